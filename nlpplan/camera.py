@@ -1,0 +1,208 @@
+"""Camera model: intrinsics, look-at orientation and projection.
+
+One implementation serves symbolic (CasADi SX/MX) and numeric evaluation: the functions
+below only use CasADi operations, and numeric callers go through the cached CasADi
+Functions built from them (``pose_function``, ``projection_function``).
+
+Conventions (DESIGN.md section 1): world-to-camera rotation ``R`` has rows
+``x_c, y_c, z_c`` with ``z_c`` pointing from the camera to the interest point, image x to
+the right and y down; camera coordinates ``Y = R (X - p)``.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+# Smoothing length [scene units] of the guarded norms and of the positive depth used in the
+# projection. Far below any realistic scene scale, it only keeps derivatives finite at
+# degenerate configurations (camera on the interest point, point in the camera plane).
+GUARD_EPS = 1e-9
+
+
+class DegeneratePoseError(ValueError):
+    """A camera sits on its interest point or looks along the up vector."""
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics with optional two-term radial distortion.
+
+    Parameters
+    ----------
+    fx, fy : float
+        Focal lengths [px].
+    cx, cy : float
+        Principal point [px].
+    width, height : float
+        Image size [px]; a pixel ``(u, v)`` is inside when ``0 <= u <= width`` and
+        ``0 <= v <= height``.
+    k1, k2 : float
+        Radial distortion, ``m_d = m (1 + k1 r^2 + k2 r^4)`` on normalized coordinates.
+    """
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: float
+    height: float
+    k1: float = 0.0
+    k2: float = 0.0
+
+    def matrix(self) -> np.ndarray:
+        """Calibration matrix ``K`` (3x3) [px]."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+
+def guarded_norm(v):
+    """Euclidean norm ``sqrt(|v|^2 + eps^2)``: equal to ``|v|`` to 1e-18 relative at any
+    realistic length, finite derivative at ``v = 0``."""
+    return ca.sqrt(ca.sumsqr(v) + GUARD_EPS**2)
+
+
+def look_at(p, c, up):
+    """World-to-camera rotation of a camera at ``p`` looking at ``c``.
+
+    Parameters
+    ----------
+    p, c : 3-vectors (CasADi or numeric)
+        Camera centre and interest point [scene units].
+    up : 3-vector
+        World up direction; image y points away from it.
+
+    Returns
+    -------
+    R : 3x3 CasADi matrix with rows ``x_c, y_c, z_c``.
+
+    Notes
+    -----
+    The norms are guarded so that the symbolic graph stays finite at a degenerate pose;
+    numeric callers must reject such poses first (``check_pose``).
+    """
+    d = c - p
+    z = d / guarded_norm(d)
+    x = ca.cross(z, up)
+    x = x / guarded_norm(x)
+    y = ca.cross(z, x)
+    return ca.horzcat(x, y, z).T
+
+
+def check_pose(p, c, up, what: str = "camera") -> None:
+    """Raise ``DegeneratePoseError`` when the look-at pose of ``p`` towards ``c`` is undefined.
+
+    Parameters
+    ----------
+    p, c, up : array_like, shape (3,)
+        Camera centre, interest point, up vector.
+    what : str
+        Name of the camera in the error message.
+    """
+    p, c, up = (np.asarray(a, dtype=float).reshape(3) for a in (p, c, up))
+    d = c - p
+    dist = float(np.linalg.norm(d))
+    scale = max(1.0, float(np.linalg.norm(c)))
+    if dist <= 1e-9 * scale:
+        raise DegeneratePoseError(
+            f"{what} at {p.tolist()} coincides with the interest point {c.tolist()}: "
+            "the viewing direction is undefined; move the camera or the interest point"
+        )
+    sin = np.linalg.norm(np.cross(d / dist, up / np.linalg.norm(up)))
+    if sin < 1e-6:
+        raise DegeneratePoseError(
+            f"{what} at {p.tolist()} looks along the up vector {up.tolist()}: "
+            "the roll of a look-at camera is undefined; choose another up vector"
+        )
+
+
+def positive_depth(y3):
+    """Smooth ``max(y3, 0)`` floored at ``GUARD_EPS/2``: divides safely for points in or
+    behind the camera plane, and equals ``y3`` to 1e-18 relative in front of it."""
+    return 0.5 * (y3 + ca.sqrt(y3 * y3 + GUARD_EPS**2))
+
+
+def project(intr: Intrinsics, R, p, X):
+    """Project a world point into a camera.
+
+    Parameters
+    ----------
+    intr : Intrinsics
+    R : 3x3 world-to-camera rotation.
+    p : 3-vector, camera centre [scene units].
+    X : 3-vector, world point [scene units].
+
+    Returns
+    -------
+    uv : 2-vector, pixel coordinates [px] (distorted).
+    depth : scalar, ``z_c . (X - p)`` [scene units]; the point is in front when positive.
+    cos : scalar, cosine of the angle between the optical axis and the ray to ``X``.
+    """
+    Y = ca.mtimes(R, X - p)
+    z = positive_depth(Y[2])
+    m1 = Y[0] / z
+    m2 = Y[1] / z
+    if intr.k1 != 0.0 or intr.k2 != 0.0:
+        r2 = m1 * m1 + m2 * m2
+        s = 1 + intr.k1 * r2 + intr.k2 * r2 * r2
+        m1 = m1 * s
+        m2 = m2 * s
+    uv = ca.vertcat(intr.fx * m1 + intr.cx, intr.fy * m2 + intr.cy)
+    return uv, Y[2], Y[2] / guarded_norm(Y)
+
+
+@functools.lru_cache(maxsize=64)
+def pose_function(up: tuple[float, float, float]) -> ca.Function:
+    """``R = pose(p, c)`` as a CasADi Function; ``R`` returned flattened column-major (9)."""
+    p = ca.SX.sym("p", 3)
+    c = ca.SX.sym("c", 3)
+    R = look_at(p, c, ca.DM(up))
+    return ca.Function("pose", [p, c], [ca.reshape(R, 9, 1)], ["p", "c"], ["R"])
+
+
+@functools.lru_cache(maxsize=64)
+def projection_function(intr: Intrinsics) -> ca.Function:
+    """``(uv, depth, duv_dX) = proj(X, R, p)`` for one point; call with 3xN ``X`` to map."""
+    X = ca.SX.sym("X", 3)
+    R = ca.SX.sym("R", 3, 3)
+    p = ca.SX.sym("p", 3)
+    uv, depth, _ = project(intr, R, p, X)
+    J = ca.jacobian(uv, X)
+    return ca.Function(
+        "proj", [X, R, p], [uv, depth, ca.reshape(J, 6, 1)], ["X", "R", "p"], ["uv", "depth", "J"]
+    )
+
+
+def rotation_numeric(p, c, up) -> np.ndarray:
+    """Look-at rotation (3x3 ndarray) of a validated camera pose; see ``look_at``."""
+    check_pose(p, c, up)
+    R = pose_function(tuple(float(u) for u in np.asarray(up, dtype=float).reshape(3)))(p, c)
+    return np.asarray(R).reshape(3, 3, order="F")
+
+
+def project_points(intr: Intrinsics, R, p, X) -> tuple[np.ndarray, np.ndarray]:
+    """Project points numerically.
+
+    Parameters
+    ----------
+    intr : Intrinsics
+    R : (3, 3) array, world-to-camera rotation.
+    p : (3,) array, camera centre [scene units].
+    X : (N, 3) array, world points [scene units].
+
+    Returns
+    -------
+    uv : (N, 2) pixels [px]; depth : (N,) [scene units].
+    """
+    X = np.asarray(X, dtype=float).reshape(-1, 3)
+    uv, depth, _ = projection_function(intr)(X.T, np.asarray(R, dtype=float), np.asarray(p))
+    return np.asarray(uv).T, np.asarray(depth).ravel()
+
+
+def projection_jacobians(intr: Intrinsics, R, p, X) -> np.ndarray:
+    """``d uv / d X`` of each point, shape (N, 2, 3) [px / scene unit]."""
+    X = np.asarray(X, dtype=float).reshape(-1, 3)
+    _, _, J = projection_function(intr)(X.T, np.asarray(R, dtype=float), np.asarray(p))
+    return np.asarray(J).T.reshape(-1, 3, 2).transpose(0, 2, 1)

@@ -1,0 +1,182 @@
+"""Fisher information of point observations, visibility weights, closed-form 3x3 traces.
+
+A symmetric 3x3 matrix is stored by its six unique entries in the order
+``(a11, a12, a13, a22, a23, a33)`` (``SYM3``), both symbolically and in arrays ``(..., 6)``.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import casadi as ca
+import numpy as np
+
+from .camera import Intrinsics, project
+
+SYM3 = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+
+
+def logistic(x):
+    """``1 / (1 + exp(-x))`` written as ``0.5 (1 + tanh(x / 2))``: no overflow, finite
+    derivatives for any ``x`` (CasADi or numpy)."""
+    tanh = np.tanh if isinstance(x, (np.ndarray, float, int)) else ca.tanh
+    return 0.5 * (1 + tanh(0.5 * x))
+
+
+def visibility_weight(intr: Intrinsics, uv, depth, cos, sharpness):
+    """Weight in [0, 1] of an observation.
+
+    Parameters
+    ----------
+    intr : Intrinsics
+    uv : 2-vector, pixel [px].
+    depth : scalar, depth along the optical axis [scene units].
+    cos : scalar, cosine of the angle between the optical axis and the ray.
+    sharpness : scalar [1/px] or None
+        Slope of the logistic edges in pixels: the weight falls from 0.88 to 0.12 over
+        ``4 / sharpness`` pixels across each image border. The in-front factor uses
+        ``sharpness * fx * cos``. ``None`` gives the hard test (in front and
+        ``0 <= u <= width, 0 <= v <= height``), the limit as sharpness grows.
+    """
+    u, v = uv[0], uv[1]
+    if sharpness is None:
+        return (depth > 0) * (u >= 0) * (u <= intr.width) * (v >= 0) * (v <= intr.height)
+    s = sharpness
+    return (
+        logistic(s * intr.fx * cos)
+        * logistic(s * u)
+        * logistic(s * (intr.width - u))
+        * logistic(s * v)
+        * logistic(s * (intr.height - v))
+    )
+
+
+def view_information(intr: Intrinsics, R, p, X, sigma, sharpness):
+    """Information ``w J^T J / sigma^2`` of one view of one point, as its six SYM3 entries.
+
+    Parameters
+    ----------
+    R, p : rotation (3x3) and centre (3) of the camera.
+    X : world point (3) [scene units].
+    sigma : pixel noise standard deviation [px].
+    sharpness : visibility sharpness [1/px], or None for the hard test.
+
+    Returns
+    -------
+    CasADi 6-vector [px^2 / scene unit^2 / px^2 = 1 / scene unit^2].
+    """
+    uv, depth, cos = project(intr, R, p, X)
+    J = ca.jacobian(uv, X)
+    w = visibility_weight(intr, uv, depth, cos, sharpness)
+    A = ca.mtimes(J.T, J) * (w / sigma**2)
+    return ca.vertcat(*[A[i, j] for i, j in SYM3])
+
+
+def trace_inv_sym3(a11, a12, a13, a22, a23, a33):
+    """``trace(A^-1)`` of a symmetric 3x3 matrix from its unique entries (closed form).
+
+    ``(A11 A22 - A12^2 + A11 A33 - A13^2 + A22 A33 - A23^2) / det(A)``; works on CasADi
+    expressions and on numpy arrays (elementwise).
+    """
+    minors = a11 * a22 - a12 * a12 + a11 * a33 - a13 * a13 + a22 * a33 - a23 * a23
+    det = (
+        a11 * (a22 * a33 - a23 * a23)
+        - a12 * (a12 * a33 - a23 * a13)
+        + a13 * (a12 * a23 - a22 * a13)
+    )
+    return minors / det
+
+
+def trace_inv_sym3_array(A: np.ndarray) -> np.ndarray:
+    """``trace(A^-1)`` for an array of symmetric matrices, (..., 3, 3) or (..., 6)."""
+    A = np.asarray(A, dtype=float)
+    if A.shape[-2:] == (3, 3):
+        A = sym3_from_matrix(A)
+    return trace_inv_sym3(*(A[..., k] for k in range(6)))
+
+
+def sym3_from_matrix(A: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) symmetric matrices -> (..., 6) unique entries (upper triangle used)."""
+    A = np.asarray(A, dtype=float)
+    return np.stack([A[..., i, j] for i, j in SYM3], axis=-1)
+
+
+def matrix_from_sym3(a: np.ndarray) -> np.ndarray:
+    """(..., 6) unique entries -> (..., 3, 3) symmetric matrices."""
+    a = np.asarray(a, dtype=float)
+    A = np.empty(a.shape[:-1] + (3, 3))
+    for k, (i, j) in enumerate(SYM3):
+        A[..., i, j] = a[..., k]
+        A[..., j, i] = a[..., k]
+    return A
+
+
+VISIBILITY_MODES = ("soft", "hard", "all")
+
+
+@functools.lru_cache(maxsize=32)
+def view_information_function(intr: Intrinsics, visibility: str) -> ca.Function:
+    """``L6 = info(X, R, p, sigma, sharpness)`` for one point and one camera.
+
+    Numeric callers pass ``X`` as 3xN to evaluate all points at once. ``visibility`` is
+    ``"soft"`` (logistic weight with the given sharpness), ``"hard"`` (the hard test; the
+    sharpness input is ignored) or ``"all"`` (weight 1: the caller knows what was observed).
+    """
+    if visibility not in VISIBILITY_MODES:
+        raise ValueError(f"visibility must be one of {VISIBILITY_MODES}, got {visibility!r}")
+    X = ca.SX.sym("X", 3)
+    R = ca.SX.sym("R", 3, 3)
+    p = ca.SX.sym("p", 3)
+    sigma = ca.SX.sym("sigma")
+    sharp = ca.SX.sym("sharpness")
+    if visibility == "all":
+        uv, _, _ = project(intr, R, p, X)
+        J = ca.jacobian(uv, X)
+        A = ca.mtimes(J.T, J) / sigma**2
+        L = ca.vertcat(*[A[i, j] for i, j in SYM3])
+    else:
+        L = view_information(intr, R, p, X, sigma, None if visibility == "hard" else sharp)
+    return ca.Function(
+        "view_info", [X, R, p, sigma, sharp], [L], ["X", "R", "p", "sigma", "sharpness"], ["L"]
+    )
+
+
+def information_from_views(
+    intr: Intrinsics,
+    X: np.ndarray,
+    rotations,
+    centres,
+    sigma: float,
+    visibility: str = "hard",
+    sharpness: float = 0.0,
+    observed=None,
+) -> np.ndarray:
+    """Summed information of the given views of each point at its estimate.
+
+    Parameters
+    ----------
+    X : (N, 3) points [scene units].
+    rotations : sequence of (3, 3) world-to-camera rotations.
+    centres : sequence of (3,) camera centres [scene units].
+    sigma : pixel noise [px].
+    visibility : "hard" (default: what a real image delivers), "soft" or "all".
+    sharpness : visibility sharpness [1/px], for "soft".
+    observed : optional sequence of (N,) boolean masks, one per view: which points that
+        view really observed (a reconstruction's tracks); implies ``visibility="all"``.
+
+    Returns
+    -------
+    (N, 6) SYM3 entries [1 / scene unit^2].
+    """
+    if observed is not None:
+        visibility = "all"
+    f = view_information_function(intr, visibility)
+    XT = np.asarray(X, dtype=float).reshape(-1, 3).T
+    total = np.zeros((XT.shape[1], 6))
+    for k, (R, p) in enumerate(zip(rotations, centres)):
+        L = np.asarray(f(XT, np.asarray(R, dtype=float), np.asarray(p, dtype=float), sigma,
+                         sharpness)).T
+        if observed is not None:
+            L = np.where(np.asarray(observed[k], dtype=bool)[:, None], L, 0.0)
+        total += L
+    return total

@@ -1,0 +1,107 @@
+"""The planner: a config's problems and solver, the bound, and hard-visibility reports.
+
+Ties ``problem`` (built once per shape and cached by waypoint count) to a ``solvers``
+backend. Everything a report needs (``evaluate``) uses the hard visibility test, while the
+solver minimizes the smooth cost.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import constraints as cons
+from .information import trace_inv_sym3_array
+from .problem import ProblemData, ProblemShape, ViewPathProblem
+from .solvers import SolveResult, make_solver
+
+
+def prior_uncertainty(prior6: np.ndarray) -> float:
+    """``U_0 = (1/N) sum_i trace(L0_i^-1)``: the uncertainty with the prior alone."""
+    return float(np.mean(trace_inv_sym3_array(prior6)))
+
+
+class Planner:
+    """Plans view paths for one config and one number of points.
+
+    Parameters
+    ----------
+    cfg : nlpplan.config.Config
+    n_points : N, points planned on.
+    """
+
+    def __init__(self, cfg, n_points: int):
+        self.cfg = cfg
+        self.n_points = int(n_points)
+        self._cache: dict[int, tuple[ViewPathProblem, object]] = {}
+        self.obstacles = self._obstacles()
+
+    def _obstacles(self) -> tuple:
+        if not self.cfg.obstacles:
+            return ()
+        from .obstacles import build_obstacles
+
+        return tuple(build_obstacles(self.cfg.obstacles))
+
+    def shape(self, n_free: int) -> ProblemShape:
+        cfg = self.cfg
+        return ProblemShape(
+            n_points=self.n_points, n_free=int(n_free), intrinsics=cfg.camera.intrinsics(),
+            up=tuple(float(u) for u in cfg.camera.up), residual_form=cfg.cost.residual,
+            obstacles=tuple(ob for ob in self.obstacles if not getattr(ob, "hard", False)),
+        )
+
+    def problem_and_solver(self, n_free: int | None = None):
+        """The (problem, solver) pair for ``n_free`` free waypoints, built once."""
+        K = int(self.cfg.path.waypoints if n_free is None else n_free)
+        if K not in self._cache:
+            problem = ViewPathProblem(self.shape(K))
+            self._cache[K] = (problem, make_solver(self.cfg.solver.name, problem, self.cfg.solver))
+        return self._cache[K]
+
+    def data(self, points, prior6, start, goal, interest) -> ProblemData:
+        """Parameter values for one solve, with the config's weights."""
+        c = self.cfg
+        return ProblemData(points=points, prior=prior6, start=start, goal=goal, interest=interest,
+                           alpha=c.cost.alpha, q=c.cost.q, offset=c.cost.offset, beta=c.cost.beta,
+                           sharpness=c.visibility.sharpness, sigma=c.camera.sigma)
+
+    def bounds(self, data: ProblemData, n_free: int | None = None) -> dict:
+        """Both ellipsoid bounds of the straight initial path and the selected one [scene
+        units]: ``{"kind", "L", "paper", "tight"}``. The tight bound needs ``d = 0`` in the
+        paper; with an offset both add ``(M-1) d`` (see ``constraints``)."""
+        problem, _ = self.problem_and_solver(n_free)
+        w0 = problem.straight_waypoints(data.start, data.goal)
+        _, u0_path, d0, phi0 = (float(v) for v in problem.cost(w0, problem.pack(data)))
+        kw = dict(n_cameras=problem.shape.n_cameras, q=data.q, alpha=data.alpha,
+                  offset=data.offset, d_initial=d0, beta_phi_initial=data.beta * phi0)
+        paper = cons.paper_bound(u_prior=prior_uncertainty(data.prior6), **kw)
+        tight = cons.tight_bound(u_initial=u0_path, **kw)
+        kind = self.cfg.bound
+        L = {"paper": paper, "tight": tight, "none": math.inf}[kind]
+        return {"kind": kind, "L": L, "paper": paper, "tight": tight}
+
+    def plan(self, data: ProblemData, w0=None, warm: SolveResult | None = None,
+             n_free: int | None = None, bound: float | None = None) -> SolveResult:
+        """Solve from ``w0`` (default: the straight path) inside the configured bound."""
+        problem, solver = self.problem_and_solver(n_free)
+        if w0 is None:
+            w0 = problem.straight_waypoints(data.start, data.goal)
+        if bound is None:
+            bound = self.bounds(data, n_free)["L"]
+        return solver.solve(data, w0, bound, warm)
+
+    def evaluate(self, w, data: ProblemData, n_free: int | None = None) -> dict:
+        """Report of a path with the hard visibility test: ``uncertainty`` U,
+        ``relative_uncertainty`` U/U_0, ``path_cost`` D, ``obstacle_cost`` Phi and
+        ``cost`` C = U + alpha D + beta Phi; ``path`` (M x 3)."""
+        problem, _ = self.problem_and_solver(n_free)
+        U, _, D, Phi = (problem.evaluate_hard(np.asarray(w, float), problem.pack(data)))
+        U, D, Phi = float(U), float(D), float(Phi)
+        u0 = prior_uncertainty(data.prior6)
+        return {
+            "path": problem.path(w, data.start, data.goal).tolist(),
+            "uncertainty": U, "relative_uncertainty": U / u0, "path_cost": D,
+            "obstacle_cost": Phi, "cost": U + data.alpha * D + data.beta * Phi,
+        }

@@ -1,0 +1,129 @@
+"""IPOPT through CasADi's ``nlpsol``.
+
+The cost is scaled by ``1 / C(w0)`` (a parameter, so nothing is rebuilt): with U ~ 1e-4
+IPOPT's absolute tolerances would otherwise be meaningless. The gradient is supplied as
+``2 Jr^T r`` from the explicitly chained residual Jacobian; the Hessian is the
+Gauss-Newton ``2 Jr^T Jr`` plus the exact constraint curvature (``hessian:
+gauss-newton``), CasADi's exact Hessian (``exact``) or IPOPT's L-BFGS (``lbfgs``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import casadi as ca
+import numpy as np
+
+from ..problem import ProblemData
+from .base import SolveResult, SolveStatus, Solver
+
+HESSIANS = ("gauss-newton", "exact", "lbfgs")
+
+_STATUS = {
+    "Solve_Succeeded": SolveStatus.SUCCESS,
+    "Solved_To_Acceptable_Level": SolveStatus.ACCEPTABLE,
+    "Maximum_Iterations_Exceeded": SolveStatus.MAX_ITER,
+    "Maximum_WallTime_Exceeded": SolveStatus.TIME_LIMIT,
+    "Maximum_CpuTime_Exceeded": SolveStatus.TIME_LIMIT,
+    "Infeasible_Problem_Detected": SolveStatus.INFEASIBLE,
+    "Invalid_Number_Detected": SolveStatus.NONFINITE,
+}
+
+# Warm-start settings (DESIGN.md section 5): start from the previous primal-dual point
+# with a small barrier parameter and small bound pushes.
+WARM_OPTIONS = {
+    "warm_start_init_point": "yes",
+    "mu_init": 1e-6,
+    "warm_start_bound_push": 1e-9,
+    "warm_start_bound_frac": 1e-9,
+    "warm_start_slack_bound_push": 1e-9,
+    "warm_start_slack_bound_frac": 1e-9,
+    "warm_start_mult_bound_push": 1e-9,
+}
+
+
+class IpoptSolver(Solver):
+    """IPOPT on the view-path NLP; ``config`` is a ``SolverConfig``."""
+
+    name = "ipopt"
+
+    def __init__(self, problem, config):
+        super().__init__(problem, config)
+        if config.hessian not in HESSIANS:
+            raise ValueError(f"solver.hessian must be one of {HESSIANS}, got {config.hessian!r}")
+        pr = problem
+        w, p = pr.w_sym, pr.p_sym
+        s = ca.MX.sym("scale")
+        ps = ca.vertcat(p, s)
+        self._nlp = {"x": w, "p": ps, "f": s * pr.C_expr, "g": pr.e_expr}
+        C, g = pr.gradient(w, p)
+        self._fns = {"grad_f": ca.Function("grad_f", [w, ps], [s * C, s * g],
+                                           ["x", "p"], ["f", "grad_f_x"])}
+        if config.hessian == "gauss-newton":
+            lam_f = ca.MX.sym("lam_f")
+            lam_g = ca.MX.sym("lam_g", pr.shape.n_free)
+            Hc = ca.hessian(ca.dot(lam_g, pr.e_expr), w)[0]
+            H = lam_f * s * pr.gn_hessian(w, p) + Hc
+            self._fns["hess_lag"] = ca.Function(
+                "hess_lag", [w, ps, lam_f, lam_g], [ca.triu(H)],
+                ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+        self._solvers: dict[bool, ca.Function] = {}
+
+    def _solver(self, warm: bool) -> ca.Function:
+        if warm not in self._solvers:
+            cfg = self.config
+            ipopt = {"print_level": 0, "max_iter": int(cfg.max_iter), "tol": float(cfg.tol),
+                     "sb": "yes"}
+            if cfg.time_limit is not None:
+                ipopt["max_wall_time"] = float(cfg.time_limit)
+            if cfg.hessian == "lbfgs":
+                ipopt["hessian_approximation"] = "limited-memory"
+            if warm:
+                ipopt.update(WARM_OPTIONS)
+            opts = {"print_time": False, "error_on_fail": False, "ipopt": ipopt,
+                    "grad_f": self._fns["grad_f"]}
+            if "hess_lag" in self._fns:
+                opts["hess_lag"] = self._fns["hess_lag"]
+            # Backend options pass through untouched ("ipopt.xxx" keys or top-level nlpsol keys).
+            for key, value in dict(cfg.options).items():
+                if key.startswith("ipopt."):
+                    ipopt[key[len("ipopt."):]] = value
+                else:
+                    opts[key] = value
+            self._solvers[warm] = ca.nlpsol(f"ipopt_{'warm' if warm else 'cold'}", "ipopt",
+                                            self._nlp, opts)
+        return self._solvers[warm]
+
+    def solve(self, data: ProblemData, w0, bound: float = math.inf,
+              warm: SolveResult | None = None) -> SolveResult:
+        pr = self.problem
+        p = pr.pack(data)
+        w0 = np.asarray(w0, dtype=float).reshape(-1)
+        c0 = float(pr.cost(w0, p)[0])
+        scale = 1.0 / c0 if math.isfinite(c0) and c0 > 0 else 1.0
+        pd = ca.DM(np.append(p, scale))
+        args = {"x0": w0, "p": pd, "lbg": -math.inf, "ubg": bound}
+        use_warm = warm is not None and "lam_g" in warm.extra
+        if use_warm:
+            args["lam_g0"] = warm.extra["lam_g"]
+            args["lam_x0"] = warm.extra["lam_x"]
+        solver = self._solver(use_warm)
+        t0 = time.perf_counter()
+        try:
+            sol = solver(**args)
+        except RuntimeError as err:  # CasADi raises on evaluation errors in some versions
+            return self.result(w0, data, p, SolveStatus.FAILED, str(err).splitlines()[0], 0,
+                               time.perf_counter() - t0, [c0])
+        seconds = time.perf_counter() - t0
+        stats = solver.stats()
+        text = stats.get("return_status", "unknown")
+        status = _STATUS.get(text, SolveStatus.SUCCESS if stats.get("success") else
+                             SolveStatus.FAILED)
+        objs = list(stats.get("iterations", {}).get("obj", []))
+        history = [o / scale for o in objs] if objs else [c0]
+        w = np.asarray(sol["x"]).ravel()
+        extra = {"lam_g": np.asarray(sol["lam_g"]).ravel(),
+                 "lam_x": np.asarray(sol["lam_x"]).ravel(), "warm": use_warm}
+        return self.result(w, data, p, status, text, stats.get("iter_count", len(objs)),
+                           seconds, history, extra)
