@@ -56,6 +56,17 @@ def ellipsoid_sums(P):
     )
 
 
+def obstacle_constraints(P, obstacles, samples_per_segment: int):
+    """Hard obstacle constraints ``violation(x) <= 0`` of every obstacle at every sample
+    point of the 3xM path (``cost.sample_points``); 0x1 without hard obstacles."""
+    from .cost import sample_points
+
+    if not obstacles:
+        return ca.SX(0, 1) if isinstance(P, ca.SX) else ca.MX(0, 1)
+    S = sample_points(P, samples_per_segment)
+    return ca.vertcat(*[ob.violation(S[:, k]) for ob in obstacles for k in range(S.shape[1])])
+
+
 def bound_value(kind: str, **kw) -> float:
     """``L`` for ``kind`` in ``BOUND_KINDS`` (``inf`` for ``"none"``); see the two bounds."""
     if kind == "paper":

@@ -49,7 +49,7 @@ class Planner:
         return ProblemShape(
             n_points=self.n_points, n_free=int(n_free), intrinsics=cfg.camera.intrinsics(),
             up=tuple(float(u) for u in cfg.camera.up), residual_form=cfg.cost.residual,
-            obstacles=tuple(ob for ob in self.obstacles if not getattr(ob, "hard", False)),
+            obstacles=self.obstacles,
         )
 
     def problem_and_solver(self, n_free: int | None = None):

@@ -43,7 +43,9 @@ class ProblemShape:
     intrinsics : camera intrinsics (constants of the graph).
     up : world up vector.
     residual_form : "vector" (default) or "scalar" path residuals (see ``cost``).
-    obstacles : obstacle objects with ``psi(x)`` (see ``cost.obstacle_residual``).
+    obstacles : obstacle objects (hashable). Soft ones (``hard`` false) add ``psi(x)`` to
+        the cost (see ``cost.obstacle_residual``); hard ones add the constraints
+        ``violation(x) <= 0`` at every sample point (``constraints.obstacle_constraints``).
     segment_samples : interior samples per segment for the obstacle potential.
     parallelization : CasADi map parallelization, "serial" or "openmp".
     """
@@ -202,8 +204,11 @@ def _path_terms(shape: ProblemShape) -> ca.Function:
     P = ca.horzcat(start, ca.reshape(w, 3, K), goal)
     D = costs.path_cost(P, q, d)
     rD = costs.path_residual(P, q, d, shape.residual_form)
-    psi = costs.obstacle_residual(P, shape.obstacles, shape.segment_samples)
-    e = cons.ellipsoid_sums(P)
+    soft = [ob for ob in shape.obstacles if not getattr(ob, "hard", False)]
+    hard = [ob for ob in shape.obstacles if getattr(ob, "hard", False)]
+    psi = costs.obstacle_residual(P, soft, shape.segment_samples)
+    e = ca.vertcat(cons.ellipsoid_sums(P),
+                   cons.obstacle_constraints(P, hard, shape.segment_samples))
     return ca.Function(
         "path_terms", [w, start, goal, q, d],
         [D, rD, ca.jacobian(rD, w), psi, ca.jacobian(psi, w), e, ca.jacobian(e, w)],
@@ -222,7 +227,8 @@ class ViewPathProblem:
     - ``residual_jac``: ``r, Jr`` (dense ``len(r) x 3K``).
     - ``gradient``: ``C, g`` with ``g = 2 Jr^T r``.
     - ``gn_hessian``: ``H = 2 Jr^T Jr`` (full symmetric 3K x 3K).
-    - ``constraints``: ``e`` (K ellipsoid sums) and its Jacobian ``Je``.
+    - ``constraints``: ``e`` (K ellipsoid sums, then the hard obstacle constraints) and its
+      Jacobian ``Je``; upper bounds from ``constraint_upper(L)``.
     - ``evaluate_hard``: ``U, traces`` with the hard visibility test (for reports).
 
     ``w_sym``, ``p_sym`` and the expressions ``C_expr``, ``g_expr`` give solvers the
@@ -288,6 +294,7 @@ class ViewPathProblem:
         self.w_sym, self.p_sym = w, p
         self.C_expr, self.e_expr = C, e
         self.n_residuals = int(r.shape[0])
+        self.n_constraints = int(e.shape[0])
         self.build_time_s = time.perf_counter() - t0
 
     # ----------------------------------------------------------------- helpers
@@ -299,6 +306,13 @@ class ViewPathProblem:
                 f"{data.points.shape} and prior {data.prior6.shape}"
             )
         return self.layout.pack(data)
+
+    def constraint_upper(self, bound: float) -> np.ndarray:
+        """Upper bounds of ``constraints``: ``L`` for the ellipsoid sums, 0 for the hard
+        obstacle constraints (lower bounds are all ``-inf``)."""
+        ub = np.zeros(self.n_constraints)
+        ub[: self.shape.n_free] = bound
+        return ub
 
     def straight_waypoints(self, start, goal) -> np.ndarray:
         """Free waypoints of the equally spaced straight path (3K)."""

@@ -62,7 +62,7 @@ class IpoptSolver(Solver):
                                            ["x", "p"], ["f", "grad_f_x"])}
         if config.hessian == "gauss-newton":
             lam_f = ca.MX.sym("lam_f")
-            lam_g = ca.MX.sym("lam_g", pr.shape.n_free)
+            lam_g = ca.MX.sym("lam_g", pr.n_constraints)
             Hc = ca.hessian(ca.dot(lam_g, pr.e_expr), w)[0]
             H = lam_f * s * pr.gn_hessian(w, p) + Hc
             self._fns["hess_lag"] = ca.Function(
@@ -103,7 +103,7 @@ class IpoptSolver(Solver):
         c0 = float(pr.cost(w0, p)[0])
         scale = 1.0 / c0 if math.isfinite(c0) and c0 > 0 else 1.0
         pd = ca.DM(np.append(p, scale))
-        args = {"x0": w0, "p": pd, "lbg": -math.inf, "ubg": bound}
+        args = {"x0": w0, "p": pd, "lbg": -math.inf, "ubg": pr.constraint_upper(bound)}
         use_warm = warm is not None and "lam_g" in warm.extra
         if use_warm:
             args["lam_g0"] = warm.extra["lam_g"]
