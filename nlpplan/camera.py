@@ -118,10 +118,28 @@ def check_pose(p, c, up, what: str = "camera") -> None:
         )
 
 
-def positive_depth(y3):
-    """Smooth ``max(y3, 0)`` floored at ``GUARD_EPS/2``: divides safely for points in or
-    behind the camera plane, and equals ``y3`` to 1e-18 relative in front of it."""
-    return 0.5 * (y3 + ca.sqrt(y3 * y3 + GUARD_EPS**2))
+# Smallest cosine between the optical axis and a ray that is projected exactly. Rays
+# further off-axis (or behind the camera) are projected with the depth floored at
+# MIN_COS * |Y|: their pixels land at least 1/MIN_COS focal lengths outside any image, so
+# every visibility weight is exactly 0 there, and nothing overflows.
+MIN_COS = 1e-3
+
+
+def positive_depth(y3, dist):
+    """Depth used for the division: ``max(y3, MIN_COS * dist)``; equal to ``y3`` for every
+    point within 89.94 degrees of the optical axis."""
+    return ca.fmax(y3, MIN_COS * dist)
+
+
+def fold_radius2(k1: float, k2: float) -> float:
+    """Squared normalized radius where ``r (1 + k1 r^2 + k2 r^4)`` stops increasing (the
+    distortion model folds back), or ``inf``. Beyond it the projection keeps the factor of
+    the fold, so points far outside the image cannot fold back into it."""
+    # d/dr [r + k1 r^3 + k2 r^5] = 1 + 3 k1 s + 5 k2 s^2 with s = r^2
+    roots = np.roots([5 * k2, 3 * k1, 1.0]) if k2 != 0 else (
+        np.array([-1.0 / (3 * k1)]) if k1 != 0 else np.array([]))
+    real = [float(r.real) for r in np.atleast_1d(roots) if abs(r.imag) < 1e-12 and r.real > 0]
+    return min(real) if real else float("inf")
 
 
 def project(intr: Intrinsics, R, p, X):
@@ -141,16 +159,20 @@ def project(intr: Intrinsics, R, p, X):
     cos : scalar, cosine of the angle between the optical axis and the ray to ``X``.
     """
     Y = ca.mtimes(R, X - p)
-    z = positive_depth(Y[2])
+    dist = guarded_norm(Y)
+    z = positive_depth(Y[2], dist)
     m1 = Y[0] / z
     m2 = Y[1] / z
     if intr.k1 != 0.0 or intr.k2 != 0.0:
         r2 = m1 * m1 + m2 * m2
+        fold = fold_radius2(intr.k1, intr.k2)
+        if np.isfinite(fold):
+            r2 = ca.fmin(r2, fold)
         s = 1 + intr.k1 * r2 + intr.k2 * r2 * r2
         m1 = m1 * s
         m2 = m2 * s
     uv = ca.vertcat(intr.fx * m1 + intr.cx, intr.fy * m2 + intr.cy)
-    return uv, Y[2], Y[2] / guarded_norm(Y)
+    return uv, Y[2], Y[2] / dist
 
 
 @functools.lru_cache(maxsize=64)

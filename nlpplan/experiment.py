@@ -39,7 +39,7 @@ def json_safe(obj):
         return int(obj)
     if isinstance(obj, (np.bool_,)):
         return bool(obj)
-    if hasattr(obj, "value") and isinstance(getattr(obj, "value"), str):  # enums
+    if hasattr(obj, "value") and isinstance(obj.value, str):  # enums
         return obj.value
     return obj
 
@@ -101,7 +101,8 @@ def _inside_bound(path, L: float) -> bool:
 def sweep_grid(sweep) -> list[dict]:
     """All combinations of a ``sweep: {dotted.key: [values]}`` section, in key order."""
     keys = list(sweep)
-    return [dict(zip(keys, combo)) for combo in itertools.product(*(sweep[k] for k in keys))]
+    combos = itertools.product(*(sweep[k] for k in keys))
+    return [dict(zip(keys, combo, strict=True)) for combo in combos]
 
 
 def run_one(cfg) -> dict:

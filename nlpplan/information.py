@@ -173,7 +173,7 @@ def information_from_views(
     f = view_information_function(intr, visibility)
     XT = np.asarray(X, dtype=float).reshape(-1, 3).T
     total = np.zeros((XT.shape[1], 6))
-    for k, (R, p) in enumerate(zip(rotations, centres)):
+    for k, (R, p) in enumerate(zip(rotations, centres, strict=False)):
         L = np.asarray(f(XT, np.asarray(R, dtype=float), np.asarray(p, dtype=float), sigma,
                          sharpness)).T
         if observed is not None:

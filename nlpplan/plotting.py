@@ -45,7 +45,7 @@ def plot_ellipsoids(ax, points, info6, scale: float, max_count: int = 40, **kw):
     from their information (N, 6)."""
     idx = np.linspace(0, len(points) - 1, min(max_count, len(points))).astype(int)
     covs = np.linalg.inv(matrix_from_sym3(np.asarray(info6)[idx]))
-    for i, cov in zip(idx, covs):
+    for i, cov in zip(idx, covs, strict=False):
         ax.plot_wireframe(*ellipsoid_mesh(points[i], cov, scale), linewidth=0.3,
                           color=kw.get("color", "tab:blue"), alpha=kw.get("alpha", 0.5))
     return ax

@@ -142,7 +142,8 @@ class ProblemData:
     def __post_init__(self):
         self.points = np.asarray(self.points, dtype=float).reshape(-1, 3)
         prior = np.asarray(self.prior, dtype=float)
-        self.prior6 = sym3_from_matrix(prior) if prior.shape[-2:] == (3, 3) else prior.reshape(-1, 6)
+        is_matrix = prior.shape[-2:] == (3, 3)
+        self.prior6 = sym3_from_matrix(prior) if is_matrix else prior.reshape(-1, 6)
         for name in ("start", "goal", "interest"):
             setattr(self, name, np.asarray(getattr(self, name), dtype=float).reshape(3))
 
@@ -300,7 +301,8 @@ class ViewPathProblem:
     # ----------------------------------------------------------------- helpers
     def pack(self, data: ProblemData) -> np.ndarray:
         """Flat parameter vector; checks that ``data`` has this problem's size."""
-        if data.points.shape[0] != self.shape.n_points or data.prior6.shape[0] != self.shape.n_points:
+        n = self.shape.n_points
+        if data.points.shape[0] != n or data.prior6.shape[0] != n:
             raise ValueError(
                 f"problem built for {self.shape.n_points} points, got points "
                 f"{data.points.shape} and prior {data.prior6.shape}"

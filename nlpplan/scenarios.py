@@ -115,7 +115,7 @@ def simulated_scene(cfg, rng: np.random.Generator) -> Scene:
         check_pose(h, c, cfg.camera.up, f"path.history[{k}]")
         rotations.append(rotation_numeric(h, c, cfg.camera.up))
     obs = [simulate_image(intr, R, h, truth, cfg.camera.sigma, rng)
-           for R, h in zip(rotations, history)]
+           for R, h in zip(rotations, history, strict=False)]
     seen = np.sum([m for _, m in obs], axis=0)
     keep = seen >= 2
     notes = []

@@ -31,7 +31,8 @@ def jacobian(K, k1, k2, R, p, X, h=1e-6):
     for a in range(3):
         e = np.zeros(3)
         e[a] = h
-        J[:, :, a] = (project(K, k1, k2, R, p, X + e)[0] - project(K, k1, k2, R, p, X - e)[0]) / (2 * h)
+        plus, minus = project(K, k1, k2, R, p, X + e)[0], project(K, k1, k2, R, p, X - e)[0]
+        J[:, :, a] = (plus - minus) / (2 * h)
     return J
 
 

@@ -181,14 +181,14 @@ def test_residual_squares_to_cost_and_jacobians_match_differences(problem_case, 
     r, Jr = (np.asarray(a) for a in pr.residual_jac(w, p))
     assert np.sum(r**2) == pytest.approx(float(pr.cost(w, p)[0]), rel=1e-10)
     h = 1e-6
-    fd = np.column_stack([
-        (np.asarray(pr.residual(w + h * e, p)).ravel() - np.asarray(pr.residual(w - h * e, p)).ravel())
-        / (2 * h) for e in np.eye(w.size)])
+    res = lambda x: np.asarray(pr.residual(x, p)).ravel()  # noqa: E731
+    fd = np.column_stack([(res(w + h * e) - res(w - h * e)) / (2 * h) for e in np.eye(w.size)])
     np.testing.assert_allclose(Jr, fd, rtol=1e-5, atol=1e-7 * np.abs(fd).max())
     C, g = pr.gradient(w, p)
     g_fd = np.array([(float(pr.cost(w + h * e, p)[0]) - float(pr.cost(w - h * e, p)[0])) / (2 * h)
                      for e in np.eye(w.size)])
-    np.testing.assert_allclose(np.asarray(g).ravel(), g_fd, rtol=1e-5, atol=1e-9 * np.abs(g_fd).max())
+    g = np.asarray(g).ravel()
+    np.testing.assert_allclose(g, g_fd, rtol=1e-5, atol=1e-9 * np.abs(g_fd).max())
     H = np.asarray(pr.gn_hessian(w, p))
     np.testing.assert_allclose(H, 2 * Jr.T @ Jr, rtol=1e-12, atol=1e-300)
     np.testing.assert_allclose(H, H.T, rtol=0, atol=1e-12 * np.abs(H).max())
@@ -215,7 +215,8 @@ def test_tight_bound_never_above_paper_bound():
         offset = rng.choice([0.0, rng.uniform(0, 1)])
         bp = rng.choice([0.0, 10 ** rng.uniform(-6, 0)])
         kw = dict(n_cameras=M, q=q, alpha=alpha, offset=offset, d_initial=d0, beta_phi_initial=bp)
-        assert cons.tight_bound(u_initial=u_init, **kw) <= cons.paper_bound(u_prior=u_prior, **kw) * (1 + 1e-12)
+        tight = cons.tight_bound(u_initial=u_init, **kw)
+        assert tight <= cons.paper_bound(u_prior=u_prior, **kw) * (1 + 1e-12)
         assert cons.tight_bound(u_initial=u_init, **kw) >= length
 
 

@@ -5,7 +5,7 @@
 
 from __future__ import annotations
 
-from .base import SolveResult, SolveStatus, Solver
+from .base import Solver, SolveResult, SolveStatus
 from .ipopt import IpoptSolver
 
 SOLVERS: dict[str, type[Solver]] = {"ipopt": IpoptSolver}

@@ -16,7 +16,7 @@ import casadi as ca
 import numpy as np
 
 from ..problem import ProblemData
-from .base import SolveResult, SolveStatus, Solver
+from .base import Solver, SolveResult, SolveStatus
 
 HESSIANS = ("gauss-newton", "exact", "lbfgs")
 

@@ -1,0 +1,352 @@
+"""Triangulation and structure-only bundle adjustment with known camera poses.
+
+With the poses fixed, each point is an independent 3-parameter least-squares problem on its
+reprojection error. Everything here is vectorized over points (batched 3x3 solves); the only
+Python loops run over the few views. Projection and its Jacobian come from
+``camera.projection_function`` (the one projection formula of the package), evaluated for all
+points of a view in one call.
+
+Conventions: rotations are world-to-camera (``Y = R (X - p)``), pixels are continuous
+coordinates [px], observations of points a view did not see are ignored (they are NaN when
+they come from ``simulate_image``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import casadi as ca
+import numpy as np
+
+from .camera import Intrinsics, project_points, projection_function
+from .information import visibility_weight
+
+# Marquardt damping (relative to diag(H)) that is always present: it keeps the batched solve
+# defined for a point whose normal matrix is (numerically) rank deficient, and is far too small
+# to slow Gauss-Newton down.
+MU_MIN = 1e-12
+# Damping after the first rejected step; it grows tenfold per further rejection.
+MU_REJECT = 1e-4
+# Smallest eigenvalue of the midpoint normal matrix sum_j (I - d_j d_j^T) below which the rays
+# of a point are treated as parallel (about 1.4e-6 rad between two rays).
+PARALLEL_EIG = 1e-12
+
+
+def simulate_image(
+    intr: Intrinsics,
+    R: np.ndarray,
+    p: np.ndarray,
+    X_true: np.ndarray,
+    sigma: float,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Simulated image of known points: noisy pixels and the hard visibility mask.
+
+    Parameters
+    ----------
+    intr : Intrinsics
+    R : (3, 3) world-to-camera rotation.
+    p : (3,) camera centre [scene units].
+    X_true : (N, 3) true points [scene units].
+    sigma : float
+        Standard deviation of the iid Gaussian pixel noise [px], per coordinate.
+    rng : numpy.random.Generator
+        Source of the noise; ``2 N`` normals are drawn whatever the visibility, so the noise of
+        a point does not depend on which other points are visible.
+
+    Returns
+    -------
+    observations : (N, 2) pixels [px]; NaN for the points the camera does not see.
+    mask : (N,) bool, the hard test on the noise-free pixel: depth > 0 and
+        ``0 <= u <= width``, ``0 <= v <= height``.
+    """
+    if not np.isfinite(sigma) or sigma < 0:
+        raise ValueError(f"sigma must be a finite number >= 0 [px], got {sigma!r}")
+    X_true = np.asarray(X_true, dtype=float).reshape(-1, 3)
+    uv, depth = project_points(intr, R, p, X_true)
+    # The hard test has one definition (information.visibility_weight with sharpness None).
+    mask = np.asarray(visibility_weight(intr, uv.T, depth, None, None), dtype=bool)
+    obs = uv + sigma * rng.standard_normal(uv.shape)
+    obs[~mask] = np.nan
+    return obs, mask
+
+
+def triangulate(
+    intr: Intrinsics,
+    rotations: Sequence[np.ndarray],
+    centres: Sequence[np.ndarray],
+    observations: Sequence[np.ndarray],
+    masks: Sequence[np.ndarray],
+    max_iter: int = 20,
+    tol: float = 1e-12,
+) -> np.ndarray:
+    """Triangulate points from known views: midpoint initialization, then Gauss-Newton.
+
+    Parameters
+    ----------
+    intr : Intrinsics
+    rotations : sequence of (3, 3) world-to-camera rotations, one per view.
+    centres : sequence of (3,) camera centres [scene units].
+    observations : sequence of (N, 2) pixels [px], one array per view.
+    masks : sequence of (N,) bool: which points each view observed.
+    max_iter : int
+        Gauss-Newton iterations of the refinement (``bundle_adjust``).
+    tol : float
+        Relative step / cost-decrease tolerance of the refinement.
+
+    Returns
+    -------
+    X : (N, 3) points [scene units] minimizing the reprojection error.
+
+    Raises
+    ------
+    ValueError
+        If a point is observed in fewer than 2 views, or its rays are (nearly) parallel.
+
+    Notes
+    -----
+    The initialization is the least-squares midpoint of the viewing rays, built from the
+    normalized coordinates ``((u - cx)/fx, (v - cy)/fy)`` with the distortion ignored; the
+    refinement on the full (distorted) projection removes that approximation.
+    """
+    Rs, ps, obs, ms, n = _check_views(intr, rotations, centres, observations, masks)
+    _require_two_views(ms)
+    X0 = _midpoint(intr, Rs, ps, obs, ms, n)
+    X, _ = bundle_adjust(intr, Rs, ps, obs, ms, X0, max_iter=max_iter, tol=tol)
+    return X
+
+
+def bundle_adjust(
+    intr: Intrinsics,
+    rotations: Sequence[np.ndarray],
+    centres: Sequence[np.ndarray],
+    observations: Sequence[np.ndarray],
+    masks: Sequence[np.ndarray],
+    X0: np.ndarray,
+    max_iter: int = 20,
+    tol: float = 1e-12,
+    *,
+    underdetermined: str = "raise",
+) -> tuple[np.ndarray, dict]:
+    """Structure-only bundle adjustment: minimize each point's reprojection error, poses fixed.
+
+    Gauss-Newton on ``c_i(X_i) = sum_j m_ij |x_j(X_i) - x_ij|^2`` for all points at once,
+    safeguarded per point by Levenberg-Marquardt damping ``H + mu diag(H)``: a step that would
+    increase a point's cost is rejected and retried with more damping, so no point's cost ever
+    increases. A point stops when its step is below ``tol`` times its mean distance to the
+    cameras, or the cost decrease its step predicts is below ``tol`` times its cost.
+
+    Parameters
+    ----------
+    intr : Intrinsics
+    rotations : sequence of (3, 3) world-to-camera rotations, one per view.
+    centres : sequence of (3,) camera centres [scene units].
+    observations : sequence of (N, 2) pixels [px], one array per view.
+    masks : sequence of (N,) bool: which points each view observed.
+    X0 : (N, 3) initial points [scene units].
+    max_iter : int
+        Maximum number of iterations (each one evaluates every view twice).
+    tol : float
+        Relative tolerance (dimensionless) on the step and on the predicted cost decrease.
+    underdetermined : {"raise", "keep"}
+        What to do with points observed in fewer than 2 views: raise a ``ValueError``
+        (default), or keep them at ``X0`` and list them in ``info["held"]``.
+
+    Returns
+    -------
+    X : (N, 3) refined points [scene units].
+    info : dict
+        ``iterations`` (int, iterations run), ``rms_px`` (float, final RMS reprojection error
+        [px]: ``sqrt(sum of |x_j(X_i) - x_ij|^2 / number of observations)``, the RMS of the 2D
+        error per observation), ``initial_rms_px`` (the same at ``X0``), ``converged`` (bool,
+        every estimated point met the tolerance) and ``held`` ((H,) int indices of the points
+        kept at ``X0``).
+    """
+    if underdetermined not in ("raise", "keep"):
+        raise ValueError(
+            f"underdetermined must be one of ('raise', 'keep'), got {underdetermined!r}"
+        )
+    if max_iter < 0:
+        raise ValueError(f"max_iter must be >= 0, got {max_iter}")
+    Rs, ps, obs, ms, n = _check_views(intr, rotations, centres, observations, masks)
+    X = np.array(X0, dtype=float).reshape(-1, 3)
+    if X.shape[0] != n:
+        raise ValueError(f"X0 has {X.shape[0]} points but the observations have {n}")
+    if not np.all(np.isfinite(X)):
+        raise ValueError("X0 contains non-finite coordinates")
+    if underdetermined == "raise":
+        _require_two_views(ms)
+    counts = np.sum(ms, axis=0)
+    held = np.flatnonzero(counts < 2)
+    estimated = np.flatnonzero(counts >= 2)
+    f = projection_function(intr)
+
+    def costs(idx: np.ndarray, Xs: np.ndarray) -> np.ndarray:
+        c = np.zeros(idx.size)
+        for R, p, o, m in zip(Rs, ps, obs, ms, strict=True):
+            uv, _ = _project(f, R, p, Xs, jacobian=False)
+            c += np.where(m[idx], np.sum((uv - o[idx]) ** 2, axis=1), 0.0)
+        return c
+
+    n_obs = int(np.sum(counts[estimated]))
+    initial_cost = costs(estimated, X[estimated])
+
+    active = estimated.copy()
+    mu = np.zeros(active.size)
+    it = 0
+    while it < max_iter and active.size:
+        it += 1
+        Xa = X[active]
+        H = np.zeros((active.size, 3, 3))
+        g = np.zeros((active.size, 3))
+        c = np.zeros(active.size)
+        scale = np.zeros(active.size)
+        for R, p, o, m in zip(Rs, ps, obs, ms, strict=True):
+            uv, J = _project(f, R, p, Xa, jacobian=True)
+            w = m[active]
+            r = np.where(w[:, None], uv - o[active], 0.0)
+            J = np.where(w[:, None, None], J, 0.0)
+            H += np.einsum("nki,nkj->nij", J, J)
+            g += np.einsum("nki,nk->ni", J, r)
+            c += np.sum(r * r, axis=1)
+            scale += np.linalg.norm(Xa - p, axis=1)
+        scale /= len(Rs)
+        d = np.einsum("nii->ni", H)
+        Hd = H + (mu + MU_MIN)[:, None, None] * (d[:, :, None] * np.eye(3))
+        dx = -np.linalg.solve(Hd, g[..., None])[..., 0]
+        Xt = Xa + dx
+        ct = costs(active, Xt)
+        # NaN trial costs compare False: rejected like any increase.
+        accept = ct <= c
+        X[active[accept]] = Xt[accept]
+        mu = np.where(accept, mu / 10, np.maximum(10 * mu, MU_REJECT))
+        mu[mu < MU_REJECT] = 0.0
+        # Decrease predicted by the Gauss-Newton model; below tol * c the step is lost in the
+        # rounding of the cost, and rejecting it must not keep the point iterating.
+        pred = -(2 * np.einsum("ni,ni->n", g, dx) + np.einsum("ni,nij,nj->n", dx, H, dx))
+        small = np.linalg.norm(dx, axis=1) <= tol * scale
+        done = small | (pred <= tol * c)
+        active = active[~done]
+        mu = mu[~done]
+
+    final_cost = costs(estimated, X[estimated])
+    info = {
+        "iterations": it,
+        "rms_px": _rms(final_cost, n_obs),
+        "initial_rms_px": _rms(initial_cost, n_obs),
+        "converged": bool(active.size == 0),
+        "held": held,
+    }
+    return X, info
+
+
+def _rms(cost: np.ndarray, n_obs: int) -> float:
+    """RMS reprojection error [px] from per-point costs [px^2] and the observation count."""
+    return float(np.sqrt(np.sum(cost) / n_obs)) if n_obs else 0.0
+
+
+def _project(
+    f: ca.Function, R: np.ndarray, p: np.ndarray, X: np.ndarray, jacobian: bool
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Pixels (N, 2) [px] and, if asked, Jacobians (N, 2, 3) [px / scene unit] of one view."""
+    uv, _, J = f(X.T, R, p)
+    uv = np.asarray(uv).T
+    if not jacobian:
+        return uv, None
+    # J is d uv / d X flattened column-major (6 = 2 rows x 3 columns) per point.
+    return uv, np.asarray(J).T.reshape(-1, 3, 2).transpose(0, 2, 1)
+
+
+def _midpoint(
+    intr: Intrinsics,
+    Rs: list[np.ndarray],
+    ps: list[np.ndarray],
+    obs: list[np.ndarray],
+    ms: list[np.ndarray],
+    n: int,
+) -> np.ndarray:
+    """Least-squares midpoint of the viewing rays: ``sum_j P_j (X - p_j) = 0`` with
+    ``P_j = I - d_j d_j^T`` the projector orthogonal to the unit ray ``d_j``."""
+    A = np.zeros((n, 3, 3))
+    b = np.zeros((n, 3))
+    eye = np.eye(3)
+    for R, p, o, m in zip(Rs, ps, obs, ms, strict=True):
+        ray = np.stack(
+            [(o[:, 0] - intr.cx) / intr.fx, (o[:, 1] - intr.cy) / intr.fy, np.ones(n)], axis=1
+        )
+        ray = ray @ R  # R^T ray: camera to world
+        ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+        P = np.where(m[:, None, None], eye - ray[:, :, None] * ray[:, None, :], 0.0)
+        A += P
+        b += P @ p
+    lam = np.linalg.eigvalsh(A)[:, 0]
+    bad = np.flatnonzero(~(lam > PARALLEL_EIG))
+    if bad.size:
+        raise ValueError(
+            f"{bad.size} point(s) have (nearly) parallel viewing rays, so their depth is "
+            f"undetermined (indices {_first(bad)}): the camera baseline is too short"
+        )
+    return np.linalg.solve(A, b[..., None])[..., 0]
+
+
+def _first(idx: np.ndarray, k: int = 10) -> str:
+    """The first ``k`` indices, for error messages."""
+    s = ", ".join(str(int(i)) for i in idx[:k])
+    return s + (", ..." if idx.size > k else "")
+
+
+def _require_two_views(ms: list[np.ndarray]) -> None:
+    """Raise ``ValueError`` naming the points observed in fewer than 2 views."""
+    counts = np.sum(ms, axis=0)
+    bad = np.flatnonzero(counts < 2)
+    if bad.size:
+        raise ValueError(
+            f"{bad.size} point(s) are observed in fewer than 2 views and cannot be "
+            f"triangulated (indices {_first(bad)}; view counts "
+            f"{', '.join(str(int(c)) for c in counts[bad[:10]])})"
+        )
+
+
+def _check_views(
+    intr: Intrinsics,
+    rotations: Sequence[np.ndarray],
+    centres: Sequence[np.ndarray],
+    observations: Sequence[np.ndarray],
+    masks: Sequence[np.ndarray],
+) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray], list[np.ndarray], int]:
+    """Validate and convert the per-view inputs; invisible observations are zeroed so that
+    no NaN enters the arithmetic (they are masked out anyway)."""
+    if not isinstance(intr, Intrinsics):
+        raise TypeError(f"intr must be an Intrinsics, got {type(intr).__name__}")
+    k = len(rotations)
+    if k == 0 or not (len(centres) == len(observations) == len(masks) == k):
+        raise ValueError(
+            "rotations, centres, observations and masks must be non-empty and of equal length, "
+            f"got {len(rotations)}, {len(centres)}, {len(observations)}, {len(masks)}"
+        )
+    Rs = [np.asarray(R, dtype=float).reshape(3, 3) for R in rotations]
+    ps = [np.asarray(p, dtype=float).reshape(3) for p in centres]
+    obs, ms = [], []
+    n = None
+    for j, (o, m) in enumerate(zip(observations, masks, strict=True)):
+        o = np.asarray(o, dtype=float)
+        m = np.asarray(m)
+        if o.ndim != 2 or o.shape[1] != 2:
+            raise ValueError(f"observations[{j}] must have shape (N, 2), got {o.shape}")
+        if m.shape != (o.shape[0],) or m.dtype != bool:
+            raise ValueError(
+                f"masks[{j}] must be a bool array of shape ({o.shape[0]},), got {m.dtype} {m.shape}"
+            )
+        if n is None:
+            n = o.shape[0]
+        elif o.shape[0] != n:
+            raise ValueError(f"observations[{j}] has {o.shape[0]} points, view 0 has {n}")
+        bad = np.flatnonzero(m & ~np.all(np.isfinite(o), axis=1))
+        if bad.size:
+            raise ValueError(
+                f"view {j}: {bad.size} point(s) marked observed have non-finite pixels "
+                f"(indices {_first(bad)})"
+            )
+        obs.append(np.where(m[:, None], o, 0.0))
+        ms.append(m)
+    return Rs, ps, obs, ms, int(n)
