@@ -26,7 +26,7 @@ import numpy as np
 
 from . import constraints as cons
 from . import cost as costs
-from .camera import Intrinsics, pose_function
+from .camera import Intrinsics, look_at, pose_function
 from .information import SYM3, sym3_from_matrix, trace_inv_sym3, view_information
 
 SCALARS = ("alpha", "beta", "q", "offset", "sharpness", "sigma")
@@ -192,6 +192,73 @@ def _point_functions(shape: ProblemShape, hard: bool = False):
     return trace, grad
 
 
+def _sym3_matrix(a):
+    """3x3 symmetric CasADi matrix from its SYM3 entries."""
+    return ca.vertcat(ca.horzcat(a[0], a[1], a[2]), ca.horzcat(a[1], a[3], a[4]),
+                      ca.horzcat(a[2], a[4], a[5]))
+
+
+def _inverse_sym3(A):
+    """Inverse of a symmetric 3x3 CasADi matrix by its adjugate."""
+    a11, a12, a13, a22, a23, a33 = A[0, 0], A[0, 1], A[0, 2], A[1, 1], A[1, 2], A[2, 2]
+    c11 = a22 * a33 - a23 * a23
+    c12 = a13 * a23 - a12 * a33
+    c13 = a12 * a23 - a13 * a22
+    c22 = a11 * a33 - a13 * a13
+    c23 = a12 * a13 - a11 * a23
+    c33 = a11 * a22 - a12 * a12
+    det = a11 * c11 + a12 * c12 + a13 * c13
+    return _sym3_matrix([c11, c12, c13, c22, c23, c33]) / det
+
+
+def _point_hessian_function(shape: ProblemShape) -> ca.Function:
+    """Per-point exact Hessian of ``t = trace(L^-1)`` in the free waypoints (3K x 3K).
+
+    With ``L = L0 + sum_j A_j(x_j)``, each camera's information depending only on its own
+    position, ``d2t/dx_ja dx_kb = 2 tr(L^-1 dA_ja L^-1 dA_kb L^-1)
+    - delta_jk tr(L^-2 d2A_j/dx_ja dx_jb)``. The first term needs only first derivatives of
+    the per-view information; the second is block diagonal. This costs O(K^2) per point
+    instead of differentiating the whole mapped graph twice. Poses are recomputed per point
+    here because the second term needs second derivatives of the look-at rotation.
+    """
+    K = shape.n_free
+    X = ca.SX.sym("X", 3)
+    L0 = ca.SX.sym("L0", 6)
+    W = ca.SX.sym("W", 3, K)
+    goal = ca.SX.sym("goal", 3)
+    c = ca.SX.sym("c", 3)
+    sigma = ca.SX.sym("sigma")
+    sharp = ca.SX.sym("sharpness")
+    up = ca.DM(shape.up)
+    cams = [W[:, j] for j in range(K)] + [goal]
+    A = [view_information(shape.intrinsics, look_at(x, c, up), x, X, sigma, sharp) for x in cams]
+    Li = _inverse_sym3(_sym3_matrix(L0 + sum(A[1:], A[0])))
+    # First-order terms: G_ja = L^-1 dA_j/dx_ja.
+    G = []
+    for j in range(K):
+        dA = ca.jacobian(A[j], cams[j])
+        G.extend(ca.mtimes(Li, _sym3_matrix(dA[:, a])) for a in range(3))
+    GLt = [ca.vec(ca.mtimes(g, Li).T) for g in G]
+    n = 3 * K
+    H = ca.SX(n, n)
+    for u in range(n):
+        for v in range(u, n):
+            h = 2 * ca.dot(ca.vec(G[u]), GLt[v])  # 2 tr(G_u G_v L^-1), symmetric in u, v
+            H[u, v] = h
+            H[v, u] = h
+    # Second-order term, block diagonal: -tr(M d2A_j) with M = L^-2 held fixed.
+    M = ca.mtimes(Li, Li)
+    Msym = ca.SX.sym("M", 6)
+    weights = ca.DM([1, 2, 2, 1, 2, 1])  # <M, A> over the SYM3 entries of symmetric matrices
+    Mvec = ca.vertcat(*[M[i, j] for i, j in SYM3])
+    for j in range(K):
+        s_j = ca.dot(Msym * weights, A[j])
+        Hj = ca.substitute(ca.hessian(s_j, cams[j])[0], Msym, Mvec)
+        H[3 * j:3 * j + 3, 3 * j:3 * j + 3] -= Hj
+    return ca.Function("point_trace_hessian", [X, L0, W, goal, c, sigma, sharp], [H],
+                       ["X", "L0", "W", "goal", "c", "sigma", "sharpness"], ["H"])
+
+
 def _path_terms(shape: ProblemShape) -> ca.Function:
     """``(D, rD, JD, psi, Jpsi, e, Je) = path_terms(w, start, goal, q, offset)``: path cost,
     path residual and Jacobian, obstacle residual and Jacobian, ellipsoid sums and Jacobian.
@@ -212,9 +279,10 @@ def _path_terms(shape: ProblemShape) -> ca.Function:
                    cons.obstacle_constraints(P, hard, shape.segment_samples))
     return ca.Function(
         "path_terms", [w, start, goal, q, d],
-        [D, rD, ca.jacobian(rD, w), psi, ca.jacobian(psi, w), e, ca.jacobian(e, w)],
+        [D, rD, ca.jacobian(rD, w), psi, ca.jacobian(psi, w), e, ca.jacobian(e, w),
+         ca.hessian(D, w)[0], ca.hessian(ca.sumsqr(psi), w)[0]],
         ["w", "start", "goal", "q", "offset"],
-        ["D", "rD", "JD", "psi", "Jpsi", "e", "Je"],
+        ["D", "rD", "JD", "psi", "Jpsi", "e", "Je", "HD", "HPhi"],
     )
 
 
@@ -228,6 +296,8 @@ class ViewPathProblem:
     - ``residual_jac``: ``r, Jr`` (dense ``len(r) x 3K``).
     - ``gradient``: ``C, g`` with ``g = 2 Jr^T r``.
     - ``gn_hessian``: ``H = 2 Jr^T Jr`` (full symmetric 3K x 3K).
+    - ``hessian``: the exact Hessian of ``C`` (full symmetric 3K x 3K), assembled per point
+      (see ``_point_hessian_function``).
     - ``constraints``: ``e`` (K ellipsoid sums, then the hard obstacle constraints) and its
       Jacobian ``Je``; upper bounds from ``constraint_upper(L)``.
     - ``evaluate_hard``: ``U, traces`` with the hard visibility test (for reports).
@@ -260,7 +330,7 @@ class ViewPathProblem:
         path_terms = _path_terms(shape)
 
         Pf, Rf, Jpose = poses(w, start, goal, c)
-        D, rD, JD, psi, Jpsi, e, Je = path_terms(w, start, goal, q, offset)
+        D, rD, JD, psi, Jpsi, e, Je, HD, HPhi = path_terms(w, start, goal, q, offset)
         Phi = ca.sumsqr(psi)
 
         # Cost: only the traces (no gradient work).
@@ -281,12 +351,19 @@ class ViewPathProblem:
 
         U_hard_traces = hard_map(X, L0, Pf, Rf, sigma, sharp)
 
+        # Exact Hessian of C: mapped per-point Hessians summed by the map's reduction.
+        hess_map = _point_hessian_function(shape).map(
+            "point_trace_hessian_map", par, N, [2, 3, 4, 5, 6], [0])
+        HU = hess_map(X, L0, ca.reshape(w, 3, K), goal, c, sigma, sharp) / N
+        H_exact = HU + alpha * HD + beta * HPhi
+
         io = (["w", "p"],)
         self.cost = ca.Function("cost", [w, p], [C, U, D, Phi], *io, ["C", "U", "D", "Phi"])
         self.residual = ca.Function("residual", [w, p], [r], *io, ["r"])
         self.residual_jac = ca.Function("residual_jac", [w, p], [r, Jr], *io, ["r", "Jr"])
         self.gradient = ca.Function("gradient", [w, p], [Cr, g], *io, ["C", "g"])
         self.gn_hessian = ca.Function("gn_hessian", [w, p], [2 * JtJ], *io, ["H"])
+        self.hessian = ca.Function("cost_hessian", [w, p], [H_exact], *io, ["H"])
         self.constraints = ca.Function("constraints", [w, p], [e, Je], *io, ["e", "Je"])
         self.evaluate_hard = ca.Function(
             "evaluate_hard", [w, p], [ca.sum2(U_hard_traces) / N, U_hard_traces, D, Phi],

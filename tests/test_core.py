@@ -239,3 +239,14 @@ def test_casadi_functions_have_named_io(problem_case):
     assert pr.cost.name_in() == ["w", "p"]
     assert pr.cost.name_out() == ["C", "U", "D", "Phi"]
     assert isinstance(pr.residual_jac, ca.Function)
+
+
+def test_exact_hessian_matches_differences_of_the_gradient(problem_case):
+    pr, data, w = problem_case
+    p = pr.pack(data)
+    H = np.asarray(pr.hessian(w, p))
+    h = 1e-6
+    grad = lambda x: np.asarray(pr.gradient(x, p)[1]).ravel()  # noqa: E731
+    fd = np.column_stack([(grad(w + h * e) - grad(w - h * e)) / (2 * h) for e in np.eye(w.size)])
+    np.testing.assert_allclose(H, fd, rtol=1e-4, atol=1e-6 * np.abs(fd).max())
+    np.testing.assert_allclose(H, H.T, rtol=0, atol=1e-14 * np.abs(H).max())

@@ -4,7 +4,8 @@ The cost is scaled by ``1 / C(w0)`` (a parameter, so nothing is rebuilt): with U
 IPOPT's absolute tolerances would otherwise be meaningless. The gradient is supplied as
 ``2 Jr^T r`` from the explicitly chained residual Jacobian; the Hessian is the
 Gauss-Newton ``2 Jr^T Jr`` plus the exact constraint curvature (``hessian:
-gauss-newton``), CasADi's exact Hessian (``exact``) or IPOPT's L-BFGS (``lbfgs``).
+gauss-newton``), the exact Hessian assembled per point (``exact``, see
+``problem._point_hessian_function``) or IPOPT's L-BFGS (``lbfgs``).
 """
 
 from __future__ import annotations
@@ -60,11 +61,12 @@ class IpoptSolver(Solver):
         C, g = pr.gradient(w, p)
         self._fns = {"grad_f": ca.Function("grad_f", [w, ps], [s * C, s * g],
                                            ["x", "p"], ["f", "grad_f_x"])}
-        if config.hessian == "gauss-newton":
+        if config.hessian in ("gauss-newton", "exact"):
             lam_f = ca.MX.sym("lam_f")
             lam_g = ca.MX.sym("lam_g", pr.n_constraints)
             Hc = ca.hessian(ca.dot(lam_g, pr.e_expr), w)[0]
-            H = lam_f * s * pr.gn_hessian(w, p) + Hc
+            Hf = pr.gn_hessian if config.hessian == "gauss-newton" else pr.hessian
+            H = lam_f * s * Hf(w, p) + Hc
             self._fns["hess_lag"] = ca.Function(
                 "hess_lag", [w, ps, lam_f, lam_g], [ca.triu(H)],
                 ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
