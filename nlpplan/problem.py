@@ -328,6 +328,7 @@ class ViewPathProblem:
         grad_map = grad_fn.map("point_trace_grad_map", par, N, [2, 3, 4, 5], [])
         hard_map = hard_fn.map("point_trace_hard_map", par, N, [2, 3, 4, 5], [])
         path_terms = _path_terms(shape)
+        self.path_terms = path_terms  # SX Function of (w, start, goal, q, offset), see above
 
         Pf, Rf, Jpose = poses(w, start, goal, c)
         D, rD, JD, psi, Jpsi, e, Je, HD, HPhi = path_terms(w, start, goal, q, offset)

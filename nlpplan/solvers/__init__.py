@@ -1,14 +1,25 @@
 """Solvers of the view-path NLP; all return ``SolveResult``.
 
-``make_solver(name, problem, config)`` selects one by ``solver.name``.
+``make_solver(name, problem, config)`` selects one by ``solver.name``:
+
+- ``ipopt``: IPOPT (Gauss-Newton, exact or L-BFGS Hessian), warm starts with multipliers.
+- ``lm``: Levenberg-Marquardt / Gauss-Newton on the residual form, exact CasADi Jacobians.
+- ``sqp``: CasADi ``sqpmethod`` + ``qrqp`` with a Gauss-Newton Hessian (code-generatable).
+- ``paper-lm``: the paper's LM (section 6.1) in numpy, forward differences with the
+  information bookkeeping of 4 evaluations per camera.
 """
 
 from __future__ import annotations
 
 from .base import Solver, SolveResult, SolveStatus
 from .ipopt import IpoptSolver
+from .lm import LMSolver
+from .paper_lm import PaperLMSolver
+from .sqp import SqpSolver
 
-SOLVERS: dict[str, type[Solver]] = {"ipopt": IpoptSolver}
+SOLVERS: dict[str, type[Solver]] = {
+    "ipopt": IpoptSolver, "lm": LMSolver, "sqp": SqpSolver, "paper-lm": PaperLMSolver,
+}
 
 
 def make_solver(name: str, problem, config) -> Solver:

@@ -39,8 +39,10 @@ class SolveResult:
         the minimized cost).
     status : SolveStatus; message : the backend's own status text.
     iterations : iterations taken; solve_time_s : wall time [s].
-    history : cost after each iteration (C, unscaled).
+    history : cost ``C`` at the start (``history[0]``) and after each iteration (unscaled).
     solver : solver name; extra : backend data (multipliers for warm starts, ...).
+    multistart : with ``solver.multistart > 0``, one JSON-ready entry per start (see
+        ``nlpplan.multistart.solve_multistart``); empty otherwise.
     """
 
     w: np.ndarray
@@ -56,6 +58,7 @@ class SolveResult:
     history: list[float] = field(default_factory=list)
     solver: str = ""
     extra: dict = field(default_factory=dict)
+    multistart: list[dict] = field(default_factory=list)
 
     def summary(self) -> dict:
         """JSON-ready dict of the scalar fields."""
@@ -64,26 +67,91 @@ class SolveResult:
             "iterations": self.iterations, "solve_time_s": self.solve_time_s,
             "cost": self.cost, "uncertainty": self.uncertainty, "path_cost": self.path_cost,
             "obstacle_cost": self.obstacle_cost,
+            **({"multistart": self.multistart} if self.multistart else {}),
         }
+
+
+def check_choice(option: str, value, choices) -> None:
+    """Raise ``ValueError`` naming ``option`` and the valid ``choices`` if ``value`` is not one."""
+    if value not in choices:
+        raise ValueError(f"{option} must be one of {tuple(choices)}, got {value!r}")
+
+
+def owned_options(solver: str, options, spec: dict) -> dict:
+    """Validate the options a solver owns (it has no backend to pass them to).
+
+    Parameters
+    ----------
+    solver : solver name, for the messages.
+    options : mapping from ``solver.options``.
+    spec : ``{key: (default, choices)}``; ``choices`` a tuple of valid values, or ``float``
+        for a number > 0.
+
+    Returns
+    -------
+    dict of every key in ``spec``, defaults filled in.
+    """
+    options = dict(options or {})
+    unknown = sorted(set(options) - set(spec))
+    if unknown:
+        raise ValueError(f"solver.options for {solver}: unknown option(s) {unknown}; "
+                         f"valid options are {sorted(spec)}")
+    out = {}
+    for key, (default, choices) in spec.items():
+        value = options.get(key, default)
+        name = f"solver.options.{key}"
+        if choices is float:
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+            if not (ok and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a number > 0, got {value!r}")
+            value = float(value)
+        else:
+            check_choice(name, value, choices)
+        out[key] = value
+    return out
 
 
 class Solver(ABC):
     """A solver of one ``ViewPathProblem``; built once, ``solve`` called many times."""
 
     name = ""
+    hessians: tuple[str, ...] = ("gauss-newton",)  # valid ``solver.hessian``, default first
 
     def __init__(self, problem: ViewPathProblem, config):
         self.problem = problem
         self.config = config
+        # ``solver.hessian`` unset (None) means this solver's default.
+        self.hessian = getattr(config, "hessian", None) or self.hessians[0]
+        check_choice(f"solver.hessian (for solver {self.name})", self.hessian, self.hessians)
 
     @abstractmethod
-    def solve(self, data: ProblemData, w0: np.ndarray, bound: float = math.inf,
+    def solve(self, data: ProblemData, w0: np.ndarray | None = None, bound: float = math.inf,
               warm: SolveResult | None = None) -> SolveResult:
         """Minimize ``C`` from ``w0`` subject to the ellipsoid bound ``L = bound``.
 
-        ``warm``: a previous result on a problem of the same shape whose multipliers may be
-        reused (the parameters may have changed).
+        Parameters
+        ----------
+        data : parameter values of this solve.
+        w0 : (3K,) initial free waypoints [scene units]; ``None``: ``warm.w`` if given,
+            else the straight path.
+        bound : ellipsoid bound ``L`` [scene units]; ``inf`` for none.
+        warm : a previous result on a problem of the same shape whose multipliers (or
+            damping) are reused; the parameters may have changed.
+
+        Never raises on numerical failure: the status says what happened and ``w`` is the
+        best iterate.
         """
+
+    def start_point(self, data: ProblemData, w0, warm: SolveResult | None) -> np.ndarray:
+        """Initial waypoints: ``w0``, else the warm result's, else the straight path."""
+        if w0 is None:
+            w0 = warm.w if warm is not None else self.problem.straight_waypoints(data.start,
+                                                                                data.goal)
+        w0 = np.asarray(w0, dtype=float).reshape(-1)
+        if w0.size != 3 * self.problem.shape.n_free:
+            raise ValueError(f"w0 has {w0.size} entries, the problem has "
+                             f"{3 * self.problem.shape.n_free} (3 per free waypoint)")
+        return w0
 
     def result(self, w, data: ProblemData, p, status: SolveStatus, message: str,
                iterations: int, seconds: float, history, extra=None) -> SolveResult:

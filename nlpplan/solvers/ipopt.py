@@ -31,6 +31,19 @@ _STATUS = {
     "Invalid_Number_Detected": SolveStatus.NONFINITE,
 }
 
+# Gauss-Newton line search. The GN model underestimates the curvature of U (eigenvalues of
+# H_GN^-1 H from 1.1 to ~4 at measured optima), so full steps overshoot; IPOPT's filter
+# accepts them and cycles (14 scenes, N = 40-200: max_iter 300 on 8, up to 14 % above the
+# optimum). The penalty (Armijo) line search with a demanding Armijo constant rejects the
+# overshoots: all converged, 19-77 iterations. Its watchdog is not implemented, hence 0.
+# At tol = 1e-8 a step's decrease (~ |g|^2 / H ~ 1e-16 of the scaled cost) is at rounding
+# level, the Armijo test fails at random and IPOPT ran on for up to 15 iterations before
+# accepting: stop as ACCEPTABLE once the scaled cost changes by less than 1e-14 for 3
+# iterations at dual infeasibility <= acceptable_tol (1e-6). The exact and L-BFGS Hessians
+# keep IPOPT's defaults. All overridable through solver.options ("ipopt.xxx").
+GN_OPTIONS = {"line_search_method": "penalty", "watchdog_shortened_iter_trigger": 0,
+              "eta_phi": 0.25, "acceptable_iter": 3, "acceptable_obj_change_tol": 1e-14}
+
 # Warm-start settings (DESIGN.md section 5): start from the previous primal-dual point
 # with a small barrier parameter and small bound pushes.
 WARM_OPTIONS = {
@@ -48,43 +61,48 @@ class IpoptSolver(Solver):
     """IPOPT on the view-path NLP; ``config`` is a ``SolverConfig``."""
 
     name = "ipopt"
+    hessians = ("exact", "gauss-newton", "lbfgs")  # exact first: the default
 
     def __init__(self, problem, config):
         super().__init__(problem, config)
-        if config.hessian not in HESSIANS:
-            raise ValueError(f"solver.hessian must be one of {HESSIANS}, got {config.hessian!r}")
         pr = problem
         w, p = pr.w_sym, pr.p_sym
         s = ca.MX.sym("scale")
         ps = ca.vertcat(p, s)
-        self._nlp = {"x": w, "p": ps, "f": s * pr.C_expr, "g": pr.e_expr}
+        # A compiled problem (nlpplan.codegen) offers its objective as a compiled call.
+        self._nlp = {"x": w, "p": ps, "f": s * getattr(pr, "C_call", pr.C_expr), "g": pr.e_expr}
         C, g = pr.gradient(w, p)
         self._fns = {"grad_f": ca.Function("grad_f", [w, ps], [s * C, s * g],
                                            ["x", "p"], ["f", "grad_f_x"])}
-        if config.hessian in ("gauss-newton", "exact"):
+        if self.hessian in ("gauss-newton", "exact"):
             lam_f = ca.MX.sym("lam_f")
             lam_g = ca.MX.sym("lam_g", pr.n_constraints)
             Hc = ca.hessian(ca.dot(lam_g, pr.e_expr), w)[0]
-            Hf = pr.gn_hessian if config.hessian == "gauss-newton" else pr.hessian
+            Hf = pr.gn_hessian if self.hessian == "gauss-newton" else pr.hessian
             H = lam_f * s * Hf(w, p) + Hc
             self._fns["hess_lag"] = ca.Function(
                 "hess_lag", [w, ps, lam_f, lam_g], [ca.triu(H)],
                 ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
         self._solvers: dict[bool, ca.Function] = {}
+        # Both solvers now: a re-solve builds nothing, and a bad backend option fails here.
+        for warm in (False, True):
+            self._solver(warm)
 
     def _solver(self, warm: bool) -> ca.Function:
         if warm not in self._solvers:
             cfg = self.config
             ipopt = {"print_level": 0, "max_iter": int(cfg.max_iter), "tol": float(cfg.tol),
                      "sb": "yes"}
+            if self.hessian == "gauss-newton":
+                ipopt.update(GN_OPTIONS)
             if cfg.time_limit is not None:
                 ipopt["max_wall_time"] = float(cfg.time_limit)
-            if cfg.hessian == "lbfgs":
+            if self.hessian == "lbfgs":
                 ipopt["hessian_approximation"] = "limited-memory"
             if warm:
                 ipopt.update(WARM_OPTIONS)
             opts = {"print_time": False, "error_on_fail": False, "ipopt": ipopt,
-                    "grad_f": self._fns["grad_f"]}
+                    "grad_f": self._fns["grad_f"], **getattr(self.problem, "nlpsol_options", {})}
             if "hess_lag" in self._fns:
                 opts["hess_lag"] = self._fns["hess_lag"]
             # Backend options pass through untouched ("ipopt.xxx" keys or top-level nlpsol keys).
@@ -97,16 +115,18 @@ class IpoptSolver(Solver):
                                             self._nlp, opts)
         return self._solvers[warm]
 
-    def solve(self, data: ProblemData, w0, bound: float = math.inf,
+    def solve(self, data: ProblemData, w0=None, bound: float = math.inf,
               warm: SolveResult | None = None) -> SolveResult:
         pr = self.problem
+        w0 = self.start_point(data, w0, warm)
         p = pr.pack(data)
-        w0 = np.asarray(w0, dtype=float).reshape(-1)
-        c0 = float(pr.cost(w0, p)[0])
+        pd = ca.DM(p)  # converted once: a numpy argument costs ~0.2 ms per call at N=1000
+        c0 = float(pr.cost(ca.DM(w0), pd)[0])
         scale = 1.0 / c0 if math.isfinite(c0) and c0 > 0 else 1.0
-        pd = ca.DM(np.append(p, scale))
-        args = {"x0": w0, "p": pd, "lbg": -math.inf, "ubg": pr.constraint_upper(bound)}
-        use_warm = warm is not None and "lam_g" in warm.extra
+        args = {"x0": w0, "p": ca.DM(np.append(p, scale)), "lbg": -math.inf,
+                "ubg": pr.constraint_upper(bound)}
+        use_warm = (warm is not None and "lam_g" in warm.extra
+                    and np.size(warm.extra["lam_g"]) == pr.n_constraints)
         if use_warm:
             args["lam_g0"] = warm.extra["lam_g"]
             args["lam_x0"] = warm.extra["lam_x"]
@@ -115,7 +135,7 @@ class IpoptSolver(Solver):
         try:
             sol = solver(**args)
         except RuntimeError as err:  # CasADi raises on evaluation errors in some versions
-            return self.result(w0, data, p, SolveStatus.FAILED, str(err).splitlines()[0], 0,
+            return self.result(w0, data, pd, SolveStatus.FAILED, str(err).splitlines()[0], 0,
                                time.perf_counter() - t0, [c0])
         seconds = time.perf_counter() - t0
         stats = solver.stats()
@@ -127,5 +147,5 @@ class IpoptSolver(Solver):
         w = np.asarray(sol["x"]).ravel()
         extra = {"lam_g": np.asarray(sol["lam_g"]).ravel(),
                  "lam_x": np.asarray(sol["lam_x"]).ravel(), "warm": use_warm}
-        return self.result(w, data, p, status, text, stats.get("iter_count", len(objs)),
+        return self.result(w, data, pd, status, text, stats.get("iter_count", len(objs)),
                            seconds, history, extra)

@@ -1,0 +1,149 @@
+"""Multi-start: seeded initial paths inside the ellipsoid bound, each solved.
+
+Theorem 1 confines every path with a cost below the initial path's to the ellipsoid
+``|w - start| + |w - goal| <= L``, so that is where the paper suggests sampling initial paths
+to find and compare several local minima (end of section 3.3). ``solve_multistart`` solves
+from the given start and from ``count`` sampled ones, returns the best, and lists every run
+in ``SolveResult.multistart`` (JSON-ready, for ``result.json``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from .solvers.base import Solver, SolveResult, SolveStatus
+from .solvers.lm import Ellipsoid
+
+SAMPLINGS = ("detour", "uniform")
+
+
+def sample_initial_paths(start, goal, bound: float, n_free: int, count: int, seed: int = 0,
+                         mode: str = "detour") -> np.ndarray:
+    """``count`` initial paths with every waypoint inside the ellipsoid of ``bound``.
+
+    Parameters
+    ----------
+    start, goal : (3,) path ends [scene units].
+    bound : ellipsoid bound L [scene units], finite.
+    n_free : K, free waypoints per path.
+    count : number of paths.
+    seed : seed of the random generator (same seed, same paths).
+    mode : "detour" (default): the polyline start -> v -> goal through a point ``v``
+        uniform in the ellipsoid, with the waypoints equally spaced along it (a plausible
+        path: a detour towards some region); "uniform": every waypoint independently uniform
+        in the ellipsoid (wilder, mostly zig-zag paths).
+
+    Returns
+    -------
+    (count, 3K) free waypoints; inside the ellipsoid because it is convex.
+    """
+    if mode not in SAMPLINGS:
+        raise ValueError(f"multistart sampling must be one of {SAMPLINGS}, got {mode!r}")
+    if not math.isfinite(bound):
+        raise ValueError("multistart samples inside the ellipsoid bound and needs a finite L "
+                         "(bound: paper or tight)")
+    ell = Ellipsoid(start, goal, bound)
+    rng = np.random.default_rng(seed)
+    if mode == "uniform":
+        return ell.sample(rng, count * n_free).reshape(count, 3 * n_free)
+    s, g = ell.start, ell.goal
+    vias = ell.sample(rng, count)
+    frac = np.arange(1, n_free + 1) / (n_free + 1)
+    paths = np.empty((count, n_free, 3))
+    for i, v in enumerate(vias):
+        l1, l2 = np.linalg.norm(v - s), np.linalg.norm(g - v)
+        total = max(l1 + l2, 1e-300)
+        arc = frac * total
+        first = arc <= l1
+        t1 = np.where(first, arc / max(l1, 1e-300), 0.0)
+        t2 = np.where(first, 0.0, (arc - l1) / max(l2, 1e-300))
+        paths[i] = np.where(first[:, None], s + t1[:, None] * (v - s), v + t2[:, None] * (g - v))
+    return ell.project(paths.reshape(-1, 3)).reshape(count, 3 * n_free)  # rounding only
+
+
+def _feasible(solver: Solver, w: np.ndarray, p, bound: float) -> bool:
+    e = np.asarray(solver.problem.constraints(w, p)[0]).ravel()
+    ub = solver.problem.constraint_upper(bound)
+    return bool(np.all(e <= ub + 1e-9 * np.maximum(1.0, np.abs(ub))))
+
+
+def solve_multistart(solver: Solver, data, w0, bound: float, count: int, seed: int = 0,
+                     warm: SolveResult | None = None, sample_bound: float | None = None,
+                     time_limit: float | None = None, mode: str = "detour",
+                     same_tol: float = 1e-4) -> SolveResult:
+    """Solve from ``w0`` and from ``count`` sampled initial paths; return the best.
+
+    Parameters
+    ----------
+    solver : any ``Solver``.
+    data : ``ProblemData`` of the solve.
+    w0 : (3K,) the primary start (warm-started with ``warm``); sampled starts are cold.
+    bound : ellipsoid bound L the solves respect [scene units] (``inf`` for none).
+    count : K_ms, extra starts.
+    seed : sampling seed.
+    sample_bound : L to sample in when ``bound`` is infinite (e.g. the tight bound).
+    time_limit : total wall time [s]; starts not begun by then are reported as skipped
+        (each solve also obeys the solver's own ``time_limit``).
+    mode : sampling mode, see ``sample_initial_paths``.
+    same_tol : two runs found the same minimum when their waypoints differ by at most
+        ``same_tol`` times the start-goal distance (max-norm).
+
+    Returns
+    -------
+    The best run's ``SolveResult`` (lowest cost among the runs with a finite cost whose path
+    satisfies the constraints; the primary run if none does), with ``solve_time_s`` the total
+    wall time, ``extra["multistart_best"]`` its index and ``multistart`` one entry per run:
+    ``{"start", "cost", "uncertainty", "path_cost", "status", "iterations", "solve_time_s",
+    "path" (M x 3), "initial_path" (M x 3), "same_as", "best"}`` where ``same_as`` is the
+    index of the first run that reached the same minimum (``None`` for a new one) and
+    ``path``/``cost`` are ``None`` for a skipped start. The runs' distinct minima are the
+    entries with ``same_as`` ``None``.
+    """
+    t0 = time.perf_counter()
+    problem = solver.problem
+    p = problem.pack(data)
+    L_sample = bound if math.isfinite(bound) else sample_bound
+    if L_sample is None or not math.isfinite(L_sample):
+        raise ValueError("multistart needs a finite bound to sample in: pass sample_bound")
+    w0 = solver.start_point(data, w0, warm)
+    starts = [w0]
+    if count > 0:
+        starts += list(sample_initial_paths(data.start, data.goal, L_sample,
+                                            problem.shape.n_free, count, seed, mode))
+    scale = max(float(np.linalg.norm(data.goal - data.start)), 1e-12)
+    results: list[SolveResult | None] = []
+    entries: list[dict] = []
+    for i, ws in enumerate(starts):
+        entry = {"start": i, "initial_path": problem.path(ws, data.start, data.goal).tolist()}
+        if i > 0 and time_limit is not None and time.perf_counter() - t0 >= time_limit:
+            results.append(None)
+            entry.update(status="skipped", cost=None, uncertainty=None, path_cost=None,
+                         iterations=0, solve_time_s=0.0, path=None, same_as=None, best=False)
+            entries.append(entry)
+            continue
+        r = solver.solve(data, ws, bound, warm if i == 0 else None)
+        results.append(r)
+        same = None
+        for j, other in enumerate(results[:-1]):
+            if other is not None and np.max(np.abs(other.w - r.w)) <= same_tol * scale:
+                same = entries[j]["same_as"] if entries[j]["same_as"] is not None else j
+                break
+        entry.update(status=r.status.value, cost=r.cost, uncertainty=r.uncertainty,
+                     path_cost=r.path_cost, iterations=r.iterations,
+                     solve_time_s=r.solve_time_s, path=r.path.tolist(), same_as=same,
+                     best=False)
+        entries.append(entry)
+    eligible = [i for i, r in enumerate(results)
+                if r is not None and math.isfinite(r.cost) and r.status != SolveStatus.NONFINITE
+                and _feasible(solver, r.w, p, bound)]
+    best = min(eligible, key=lambda i: results[i].cost) if eligible else 0
+    entries[best]["best"] = True
+    out = results[best]
+    out.solve_time_s = time.perf_counter() - t0
+    out.message = f"multistart: best of {len(starts)} starts is start {best}; {out.message}"
+    out.extra = {**out.extra, "multistart_best": best}
+    out.multistart = entries
+    return out

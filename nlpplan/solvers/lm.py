@@ -1,0 +1,452 @@
+"""Levenberg-Marquardt (and Gauss-Newton) on the residual form, with exact CasADi Jacobians.
+
+The loop (``levenberg_marquardt``) minimizes ``C = |r|^2`` from the normal equations
+``H = J^T J``, ``g = J^T r`` with the damping update of Madsen, Nielsen and Tingleff
+(*Methods for non-linear least squares problems*, 2004, algorithm 3.16): step
+``(H + mu I) h = -g``, gain ratio ``rho`` of actual to predicted decrease, accept when
+``rho > 0`` and then ``mu *= max(1/3, 1 - (2 rho - 1)^3)``, else ``mu *= nu, nu *= 2``.
+``damping: none`` is Gauss-Newton, the zero-damping case of the same loop: the minimum-norm
+solution of ``H h = -g``, halved until the gain ratio is at least 0.25 (the GN model
+underestimates the curvature of U, so a lax Armijo test accepts overshooting steps). The
+loop is shared with ``paper-lm``, which supplies a finite-difference Jacobian, and with
+``hessian: exact``, which supplies the exact Hessian (a Levenberg-damped Newton method).
+
+The ellipsoid bound ``|w_k - start| + |w_k - goal| <= L`` holds for every iterate, exactly
+(not up to a tolerance, and there is no barrier that would move the optimum):
+
+- every trial point is the Euclidean projection of ``x + h`` onto the ellipsoid, waypoint by
+  waypoint (``Ellipsoid.project``; a convex set: projected LM, Kanzow, Yamashita and
+  Fukushima 2004); the start is projected too;
+- a waypoint on the boundary whose descent direction points out is held there: its step is
+  restricted to the tangent plane and the boundary's curvature, weighted by the multiplier
+  estimate, is added to the model (``_active_model``: the Hessian of the Lagrangian, which
+  makes the projected step a Newton-like step along the boundary; without it LM crawled);
+- the gain ratio uses the projected step; convergence is the projected gradient, which is
+  the gradient away from the boundary.
+
+By Theorem 1 any path cheaper than the straight one is inside the bound, so the bound is
+active only for expensive starts (multi-start samples, warm starts after a change) or for a
+bound chosen smaller than Theorem 1's.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from ..problem import ProblemData
+from .base import Solver, SolveResult, SolveStatus, owned_options
+
+DAMPINGS = ("madsen-nielsen", "none")
+HESSIANS = ("gauss-newton", "exact")
+
+# Options LM owns, ``{key: (default, choices)}`` (``float``: a number > 0).
+LM_OPTIONS = {
+    "damping": ("madsen-nielsen", DAMPINGS),  # "none": Gauss-Newton with a line search
+    "tau": (1e-3, float),  # initial mu = tau max(diag(J^T J)) (Madsen-Nielsen)
+    "tau_warm": (1e-6, float),  # the same on a warm start (the start is close)
+    "acceptable_tol": (1e-6, float),  # relative projected gradient for ACCEPTABLE on a stall
+    "xtol": (1e-12, float),  # relative step below which the iteration has stalled
+}
+
+
+class Ellipsoid:
+    """The set ``{x : |x - start| + |x - goal| <= L}`` (Theorem 1), a prolate spheroid.
+
+    Parameters
+    ----------
+    start, goal : (3,) foci [scene units].
+    bound : L [scene units]; ``inf`` for the whole space. ``L <= |goal - start|`` leaves
+        only the segment between the foci.
+    """
+
+    def __init__(self, start, goal, bound: float):
+        self.start = np.asarray(start, dtype=float).reshape(3)
+        self.goal = np.asarray(goal, dtype=float).reshape(3)
+        self.bound = float(bound)
+        axis = self.goal - self.start
+        focal = float(np.linalg.norm(axis))
+        self.centre = 0.5 * (self.start + self.goal)
+        self.axis = axis / focal if focal > 0 else np.array([1.0, 0.0, 0.0])
+        self.a = 0.5 * self.bound  # semi-major axis
+        c = 0.5 * focal
+        self.b = math.sqrt(max(self.a**2 - c**2, 0.0)) if math.isfinite(self.a) else math.inf
+        self.bounded = math.isfinite(self.bound)
+
+    def sums(self, W) -> np.ndarray:
+        """``|w - start| + |w - goal|`` of each row of ``W`` (n, 3) [scene units]."""
+        W = np.asarray(W, dtype=float).reshape(-1, 3)
+        return (np.linalg.norm(W - self.start, axis=1) + np.linalg.norm(W - self.goal, axis=1))
+
+    def _local(self, W):
+        d = W - self.centre
+        z = d @ self.axis
+        perp = d - z[:, None] * self.axis
+        return z, perp, np.linalg.norm(perp, axis=1)
+
+    def project(self, W) -> np.ndarray:
+        """Euclidean projection of each row of ``W`` (n, 3) onto the ellipsoid.
+
+        In the axial/radial coordinates ``(z, rho)`` the nearest point of the ellipse
+        ``z^2/a^2 + rho^2/b^2 = 1`` is ``(a^2 z/(a^2+t), b^2 rho/(b^2+t))`` with ``t >= 0``
+        the root of a convex decreasing function, found by Newton's method from ``t = 0``
+        (monotone, vectorized over the rows).
+        """
+        W = np.array(W, dtype=float).reshape(-1, 3)
+        if not self.bounded:
+            return W
+        outside = self.sums(W) > self.bound
+        if not outside.any():
+            return W
+        z, perp, rho = self._local(W[outside])
+        a2, b2 = self.a**2, self.b**2
+        if self.b <= 1e-12 * self.a:  # degenerate: the segment between the foci
+            zp = np.clip(z, -self.a, self.a)
+            W[outside] = self.centre + zp[:, None] * self.axis
+            return W
+        t = np.zeros_like(z)
+        for _ in range(100):
+            u, v = a2 + t, b2 + t
+            f = a2 * z**2 / u**2 + b2 * rho**2 / v**2 - 1.0
+            df = -2.0 * (a2 * z**2 / u**3 + b2 * rho**2 / v**3)
+            step = f / df
+            t = t - step
+            if np.all(np.abs(step) <= 1e-15 * (a2 + t)):
+                break
+        zp = a2 * z / (a2 + t)
+        scale = b2 / (b2 + t)  # rho' / rho
+        Wp = self.centre + zp[:, None] * self.axis + scale[:, None] * perp
+        # Rounding may leave a point a few ulps outside: pull it in towards the centre.
+        s = self.sums(Wp)
+        over = s > self.bound
+        if over.any():
+            Wp[over] = self.centre + (Wp[over] - self.centre) * (1 - 1e-12)
+        W[outside] = Wp
+        return W
+
+    def active(self, W, G, rtol: float = 1e-9):
+        """Waypoints (rows of ``W``) on the boundary that the descent direction ``-G``
+        (rows: the cost gradient per waypoint) would push out.
+
+        Returns
+        -------
+        idx : (m,) their indices; normals : (m, 3) gradients ``n`` of the sum
+        ``|w - start| + |w - goal|``; hess : (m, 3, 3) its Hessians
+        ``sum (I - u u^T) / |w - f|`` over the foci ``f`` (``u`` the unit vector from ``f``).
+        """
+        W = np.asarray(W, dtype=float).reshape(-1, 3)
+        G = np.asarray(G, dtype=float).reshape(-1, 3)
+        d1, d2 = W - self.start, W - self.goal
+        r1 = np.maximum(np.linalg.norm(d1, axis=1), 1e-300)
+        r2 = np.maximum(np.linalg.norm(d2, axis=1), 1e-300)
+        u1, u2 = d1 / r1[:, None], d2 / r2[:, None]
+        n = u1 + u2
+        on = (r1 + r2 >= self.bound * (1 - rtol)) & (np.einsum("ij,ij->i", G, n) < 0)
+        idx = np.flatnonzero(on)
+        eye = np.eye(3)
+        hess = ((eye - np.einsum("ki,kj->kij", u1[idx], u1[idx])) / r1[idx, None, None]
+                + (eye - np.einsum("ki,kj->kij", u2[idx], u2[idx])) / r2[idx, None, None])
+        return idx, n[idx], hess
+
+    def project_flat(self, w) -> np.ndarray:
+        """``project`` for flat waypoints (3K,)."""
+        return self.project(np.asarray(w, dtype=float).reshape(-1, 3)).reshape(-1)
+
+    def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """``n`` points uniform in the ellipsoid, (n, 3) (needs a finite bound)."""
+        if not self.bounded:
+            raise ValueError("sampling inside the ellipsoid needs a finite bound L")
+        u = rng.standard_normal((n, 3))
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        u *= rng.uniform(0.0, 1.0, (n, 1)) ** (1.0 / 3.0)
+        e1 = self.axis
+        helper = np.eye(3)[int(np.argmin(np.abs(e1)))]
+        e2 = np.cross(e1, helper)
+        e2 /= np.linalg.norm(e2)
+        e3 = np.cross(e1, e2)
+        pts = self.centre + self.a * u[:, :1] * e1 + self.b * (u[:, 1:2] * e2 + u[:, 2:] * e3)
+        return self.project(pts)  # rounding only
+
+
+@dataclass
+class LMOutcome:
+    """What the loop returns: the best iterate and how it ended."""
+
+    w: np.ndarray
+    cost: float
+    status: SolveStatus
+    message: str
+    iterations: int
+    history: list
+    tau: float  # final mu / max(diag(H)): reused as the initial damping of a warm start
+    evaluations: int  # Jacobian (normal-equation) evaluations
+
+
+def projected_gradient(ell: Ellipsoid, x: np.ndarray, grad: np.ndarray) -> float:
+    """Max-norm of the projected gradient ``(x - P(x - s grad)) / s`` for a step ``s`` that
+    moves by ~1e-6 scene units: ``grad`` itself away from the boundary, its part along the
+    boundary on it."""
+    gmax = float(np.max(np.abs(grad))) if grad.size else 0.0
+    if gmax == 0.0 or not math.isfinite(gmax):
+        return gmax
+    s = 1e-6 * (1.0 + float(np.max(np.abs(x)))) / gmax
+    return float(np.max(np.abs(x - ell.project_flat(x - s * grad)))) / s
+
+
+def _active_model(ell: Ellipsoid, x: np.ndarray, g: np.ndarray, H: np.ndarray):
+    """Model Hessian and active-constraint normals at ``x``.
+
+    A waypoint on the boundary whose descent direction points out is held on it: its step
+    is restricted to the tangent plane (rows of ``A``), and the curvature of the boundary
+    weighted by the multiplier estimate ``lambda = -grad_k . n_k / |n_k|^2`` is added to the
+    model (the Lagrangian's Hessian). Without that term the projection back onto the curved
+    boundary costs a second-order amount the model does not see, the gain ratio collapses
+    and LM crawls along the boundary.
+
+    Returns
+    -------
+    Hl : (3K, 3K) ``H`` plus the curvature terms (half scale, like ``H = J^T J``).
+    A : (m, 3K) normals of the m active waypoints.
+    """
+    if not ell.bounded:
+        return H, np.zeros((0, x.size))
+    W = x.reshape(-1, 3)
+    G = (2.0 * g).reshape(-1, 3)
+    act, normals, hess = ell.active(W, G)
+    Hl = H.copy()
+    A = np.zeros((act.size, x.size))
+    for i, kk in enumerate(act):
+        n_k = normals[i]
+        lam = max(0.0, -float(G[kk] @ n_k) / float(n_k @ n_k))
+        sl = slice(3 * kk, 3 * kk + 3)
+        Hl[sl, sl] += 0.5 * lam * hess[i]
+        A[i, sl] = n_k
+    return Hl, A
+
+
+def _step(Hl: np.ndarray, A: np.ndarray, g: np.ndarray, mu: float) -> np.ndarray | None:
+    """Step ``h`` minimizing ``2 g.h + h.(Hl + mu I).h`` with ``A h = 0``.
+
+    With ``mu > 0`` (LM) ``None`` when ``Hl + mu I`` is not positive definite (an exact
+    Hessian away from a minimum): the caller raises the damping. With ``mu = 0``
+    (Gauss-Newton) the minimum-norm solution where the system is singular.
+    """
+    n, m = g.size, A.shape[0]
+    B = Hl + mu * np.eye(n)
+    if mu > 0:
+        try:
+            np.linalg.cholesky(B)
+        except np.linalg.LinAlgError:
+            return None
+    if m:
+        B = np.block([[B, A.T], [A, np.zeros((m, m))]])
+        rhs = np.concatenate([-g, np.zeros(m)])
+    else:
+        rhs = -g
+    try:
+        if mu <= 0:
+            raise np.linalg.LinAlgError
+        sol = np.linalg.solve(B, rhs)
+    except np.linalg.LinAlgError:
+        sol = np.linalg.lstsq(B, rhs, rcond=1e-14)[0]
+    return sol[:n]
+
+
+def levenberg_marquardt(normal, cost, w0: np.ndarray, ell: Ellipsoid, *, max_iter: int,
+                        tol: float, time_limit: float | None, damping: str = "madsen-nielsen",
+                        tau: float = 1e-3, acceptable_tol: float = 1e-6,
+                        xtol: float = 1e-12) -> LMOutcome:
+    """Minimize ``C(w) = |r(w)|^2`` inside the ellipsoid ``ell``.
+
+    Parameters
+    ----------
+    normal : callable ``w -> (C, g, H)`` with ``g = J^T r`` (3K,) and ``H = J^T J`` (3K, 3K).
+    cost : callable ``w -> C`` (cheaper, for trial points).
+    w0 : (3K,) start [scene units]; projected into the ellipsoid first.
+    ell : the bound.
+    max_iter : iterations (step attempts, accepted or not) before ``MAX_ITER``.
+    tol : converged when the projected gradient of ``C`` is at most ``tol C``
+        [1 / scene unit] (relative first-order optimality).
+    time_limit : wall time [s] before ``TIME_LIMIT``, or None.
+    damping : "madsen-nielsen" (LM) or "none" (Gauss-Newton with backtracking).
+    tau : initial ``mu = tau max(diag(H))``.
+    acceptable_tol : a stall with the relative projected gradient below this is
+        ``ACCEPTABLE``, above it ``FAILED``.
+    xtol : relative step length below which the iteration has stalled.
+
+    Returns
+    -------
+    LMOutcome; the cost decreases monotonically, so the last accepted iterate is the best.
+    """
+    t0 = time.perf_counter()
+    x = ell.project_flat(w0)
+    C, g, H = normal(x)
+    evals = 1
+    history = [C]
+    if not (math.isfinite(C) and np.all(np.isfinite(g)) and np.all(np.isfinite(H))):
+        return LMOutcome(x, C, SolveStatus.NONFINITE, "non-finite residual or Jacobian at the "
+                         "start", 0, history, tau, evals)
+    hmax = max(float(np.max(np.diag(H))), 1e-300)
+    mu = tau * hmax
+    nu = 2.0
+    k = 0
+
+    def done(status, message):
+        return LMOutcome(x, C, status, message, k, history, mu / max(hmax, 1e-300), evals)
+
+    def stalled(why, stat):
+        ok = stat <= acceptable_tol * C
+        return done(SolveStatus.ACCEPTABLE if ok else SolveStatus.FAILED,
+                    f"stalled ({why}) with relative projected gradient {stat / C:.2e}")
+
+    while True:
+        stat = projected_gradient(ell, x, 2.0 * g)
+        if stat <= tol * C:
+            return done(SolveStatus.SUCCESS, f"relative projected gradient {stat / C:.2e} "
+                        f"<= tol {tol:.1e}")
+        if k >= max_iter:
+            return done(SolveStatus.MAX_ITER, f"stopped after max_iter = {max_iter} "
+                        f"iterations (relative gradient {stat / C:.2e})")
+        if time_limit is not None and time.perf_counter() - t0 >= time_limit:
+            return done(SolveStatus.TIME_LIMIT, f"stopped by time_limit = {time_limit} s "
+                        f"after {k} iterations")
+
+        k += 1
+        Hl, A = _active_model(ell, x, g, H)
+        if damping == "none":
+            h = _step(Hl, A, g, 0.0)
+            if float(g @ h) >= 0:  # not a descent direction (indefinite exact Hessian)
+                h = -g / max(hmax, 1e-300)
+            t = 1.0
+            accepted = False
+            while t >= 1e-6:  # at most 20 halvings: bounded time per iteration
+                xt = ell.project_flat(x + t * h)
+                d = xt - x
+                if np.linalg.norm(d) <= xtol * (np.linalg.norm(x) + xtol):
+                    break
+                pred = -(2.0 * float(g @ d) + float(d @ Hl @ d))
+                Ct = cost(xt)
+                # A demanding ratio: the GN model underestimates the curvature of U, and an
+                # overshooting full step that passes a lax test makes GN crawl.
+                if pred > 0 and math.isfinite(Ct) and C - Ct >= 0.25 * pred:
+                    accepted = True
+                    break
+                t *= 0.5
+            if not accepted:
+                history.append(C)
+                return stalled("no decrease along the Gauss-Newton direction", stat)
+            x = xt
+        else:
+            h = _step(Hl, A, g, mu)
+            while h is None and mu <= 1e20 * hmax:  # indefinite model: damp more
+                mu = max(mu * nu, 1e-12 * hmax)
+                nu *= 2.0
+                h = _step(Hl, A, g, mu)
+            if h is None:
+                history.append(C)
+                return stalled("damping overflow", stat)
+            xt = ell.project_flat(x + h)
+            d = xt - x
+            if np.linalg.norm(d) <= xtol * (np.linalg.norm(x) + xtol):
+                history.append(C)
+                return stalled("step below xtol", stat)
+            Ct = cost(xt)
+            pred = -(2.0 * float(g @ d) + float(d @ Hl @ d))
+            if math.isfinite(Ct) and Ct < C:
+                rho = (C - Ct) / pred if pred > 0 else 0.5  # 0.5 leaves mu unchanged
+                mu *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+                nu = 2.0
+                x = xt
+            else:
+                mu *= nu
+                nu *= 2.0
+                history.append(C)
+                if mu > 1e20 * hmax:
+                    return stalled("damping overflow", stat)
+                continue
+        Cn, gn, Hn = normal(x)
+        evals += 1
+        if not (math.isfinite(Cn) and np.all(np.isfinite(gn)) and np.all(np.isfinite(Hn))):
+            history.append(Cn)
+            return done(SolveStatus.NONFINITE, "non-finite Jacobian at an accepted point")
+        C, g, H = Cn, gn, Hn
+        hmax = max(hmax, float(np.max(np.diag(H))))
+        history.append(C)
+
+
+class LMSolver(Solver):
+    """Levenberg-Marquardt / Gauss-Newton on the problem's residual form.
+
+    The residual form (``ProblemShape.residual_form``, config ``cost.residual``) is the
+    problem's: "vector" (default) converges; the paper's "scalar" gives a Gauss-Newton
+    matrix that is singular along the path and stalls (see the package notes).
+
+    ``solver.hessian``: "gauss-newton" (``J^T J``, the LM of the paper) or "exact" (the
+    problem's exact Hessian in the same damped loop: a Levenberg-damped Newton method whose
+    damping also covers indefinite Hessians; needs ``problem.hessian``).
+
+    Options (``solver.options``, all owned): ``damping`` ("madsen-nielsen" | "none" for
+    Gauss-Newton), ``tau``, ``tau_warm``, ``acceptable_tol``, ``xtol`` (see ``LM_OPTIONS``).
+    Hard obstacle constraints are not supported.
+    """
+
+    name = "lm"
+    hessians = HESSIANS
+
+    def __init__(self, problem, config):
+        super().__init__(problem, config)
+        self.options = owned_options(self.name, getattr(config, "options", {}), LM_OPTIONS)
+        if problem.n_constraints > problem.shape.n_free:
+            raise ValueError(f"solver {self.name} handles only the ellipsoid bound, not hard "
+                             "obstacle constraints: use solver ipopt or sqp, or soft obstacles")
+        w, p = problem.w_sym, problem.p_sym
+        # Normal equations inside CasADi: only 3K + (3K)^2 numbers cross into Python. The
+        # loop works at half scale: g = J^T r = grad(C)/2, H ~ hess(C)/2.
+        if self.hessian == "exact":
+            if not hasattr(problem, "hessian"):
+                raise ValueError("solver.hessian: exact needs a problem with an exact Hessian")
+            C, grad = problem.gradient(w, p)
+            outs = [C, 0.5 * grad, 0.5 * problem.hessian(w, p)]
+        else:
+            r, J = problem.residual_jac(w, p)
+            outs = [ca.sumsqr(r), ca.mtimes(J.T, r), ca.mtimes(J.T, J)]
+        self._normal = ca.Function("lm_normal", [w, p], outs, ["w", "p"], ["C", "g", "H"])
+        self._cost = problem.cost  # the problem's own (compiled when the problem is)
+
+    def _callbacks(self, pd: ca.DM):
+        def normal(x):
+            C, g, H = self._normal(ca.DM(x), pd)
+            return float(C), np.asarray(g).ravel(), np.asarray(H)
+
+        def cost(x):
+            return float(self._cost(ca.DM(x), pd)[0])
+
+        return normal, cost
+
+    def solve(self, data: ProblemData, w0=None, bound: float = math.inf,
+              warm: SolveResult | None = None) -> SolveResult:
+        w0 = self.start_point(data, w0, warm)
+        p = ca.DM(self.problem.pack(data))  # converted once per solve
+        normal, cost = self._callbacks(p)
+        opts = self.options
+        tau = opts["tau"]
+        if warm is not None:
+            tau = min(max(warm.extra.get("tau", opts["tau_warm"]), opts["tau_warm"]), opts["tau"])
+        t0 = time.perf_counter()
+        try:
+            out = levenberg_marquardt(
+                normal, cost, w0, Ellipsoid(data.start, data.goal, bound),
+                max_iter=int(self.config.max_iter), tol=float(self.config.tol),
+                time_limit=self.config.time_limit, damping=opts["damping"], tau=tau,
+                acceptable_tol=opts["acceptable_tol"], xtol=opts["xtol"])
+        except (RuntimeError, np.linalg.LinAlgError, FloatingPointError) as err:
+            return self.result(w0, data, p, SolveStatus.FAILED, str(err).splitlines()[0], 0,
+                               time.perf_counter() - t0, [])
+        seconds = time.perf_counter() - t0
+        return self.result(out.w, data, p, out.status, out.message, out.iterations, seconds,
+                           out.history, {"tau": out.tau, "jacobians": out.evaluations,
+                                         "damping": opts["damping"], "warm": warm is not None})

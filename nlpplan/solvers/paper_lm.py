@@ -1,0 +1,163 @@
+"""The paper's method as described in its section 6.1: LM with a forward-difference Jacobian.
+
+Numpy, vectorized over the points. The per-camera information comes from the package's one
+formula (``information.view_information_function``, soft visibility) and the traces from
+``information.trace_inv_sym3_array``. The bookkeeping of section 6.1: with
+``L_tot = L0 + sum_j L_j`` over the future cameras, perturbing coordinate ``a`` of free
+camera ``j`` changes only its own term, so the perturbed total is
+``L_tot - L_j + L_j(p_j + h e_a)``. Per Jacobian that is 4 information evaluations per free
+camera (the base and 3 forward perturbations) instead of ``3(M-2) + 1`` evaluations of all
+of them: O(MN) instead of O(M^2 N). The goal camera is fixed, so its information is computed
+once per solve.
+
+The path (and soft obstacle) residuals are differenced the same way; they are cheap. The
+residual form is the problem's (``cost.residual``): the paper's is "scalar", which makes
+(Gauss-Newton and) LM crawl; "vector" is the default. The LM loop, its damping, the
+ellipsoid projection and the stopping tests are those of ``lm`` (one implementation).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import casadi as ca
+import numpy as np
+
+from ..camera import pose_function
+from ..information import trace_inv_sym3_array, view_information_function
+from ..problem import SCALARS, ProblemData
+from .base import Solver, SolveResult, SolveStatus, owned_options
+from .lm import LM_OPTIONS, Ellipsoid, levenberg_marquardt
+
+PAPER_LM_OPTIONS = {
+    **LM_OPTIONS,
+    # Forward-difference step h = fd_step (1 + |x|) [scene units]: ~sqrt(machine epsilon).
+    "fd_step": (1.5e-8, float),
+}
+
+
+class PaperLMSolver(Solver):
+    """The paper's LM: forward differences with O(MN) information bookkeeping.
+
+    Options as ``lm`` (``damping``, ``tau``, ``tau_warm``, ``acceptable_tol``, ``xtol``) and
+    ``fd_step``; ``solver.hessian`` must be "gauss-newton" (or unset). Hard obstacle
+    constraints are not supported.
+    """
+
+    name = "paper-lm"
+
+    def __init__(self, problem, config):
+        super().__init__(problem, config)
+        self.options = owned_options(self.name, getattr(config, "options", {}), PAPER_LM_OPTIONS)
+        if problem.n_constraints > problem.shape.n_free:
+            raise ValueError(f"solver {self.name} handles only the ellipsoid bound, not hard "
+                             "obstacle constraints: use solver ipopt or sqp, or soft obstacles")
+        shape = problem.shape
+        N, K = shape.n_points, shape.n_free
+        self._pose = pose_function(tuple(float(u) for u in shape.up))
+        info = view_information_function(shape.intrinsics, "soft")
+        # One call evaluates every point in every camera of a batch: map over the points
+        # (pose, sigma, sharpness shared), then over the cameras (points shared).
+        per_cam = info.map("paper_info_points", "serial", N, [1, 2, 3, 4], [])
+        self._info_jac = per_cam.map("paper_info_jac", "serial", 4 * K, [0, 3, 4], [])
+        self._info_cost = per_cam.map("paper_info_cost", "serial", K, [0, 3, 4], [])
+        self._info_one = per_cam
+        # Path and obstacle residuals of a batch of paths (columns of w).
+        w = ca.SX.sym("w", 3 * K)
+        start, goal = ca.SX.sym("start", 3), ca.SX.sym("goal", 3)
+        q, offset, alpha, beta = (ca.SX.sym(n) for n in ("q", "offset", "alpha", "beta"))
+        terms = problem.path_terms.call({"w": w, "start": start, "goal": goal, "q": q,
+                                         "offset": offset})
+        rD, psi = terms["rD"], terms["psi"]
+        path_res = ca.Function("paper_path_res", [w, start, goal, q, offset, alpha, beta],
+                               [ca.vertcat(ca.sqrt(alpha) * rD, ca.sqrt(beta) * psi)])
+        self._path_res = path_res.map("paper_path_res_map", "serial", 3 * K + 1,
+                                      [1, 2, 3, 4, 5, 6], [])
+        self._path_res_one = path_res
+
+    # ------------------------------------------------------------------ numerics
+    def _setup(self, data: ProblemData):
+        """Per-solve constants: DM copies of the points, the prior plus the goal's
+        information, the scalars."""
+        shape = self.problem.shape
+        c = ca.DM(data.interest)
+        X = ca.DM(data.points.T)
+        R_goal = self._pose(ca.DM(data.goal), c)
+        L_goal = np.asarray(self._info_one(X, ca.reshape(R_goal, 3, 3), ca.DM(data.goal),
+                                           data.sigma, data.sharpness)).T
+        scal = {s: float(getattr(data, s)) for s in SCALARS}
+        return {"X": X, "c": c, "L_fixed": data.prior6 + L_goal, "scal": scal,
+                "path_args": [ca.DM(data.start), ca.DM(data.goal), scal["q"], scal["offset"],
+                              scal["alpha"], scal["beta"]],
+                "N": shape.n_points, "K": shape.n_free}
+
+    def _infos(self, fn, P: np.ndarray, ctx) -> np.ndarray:
+        """Information (n_cam, N, 6) of every point in the cameras at the rows of ``P``."""
+        R = np.asarray(self._pose(ca.DM(P.T), ctx["c"]))  # 9 x n_cam, column-major 3x3 each
+        Rcat = ca.DM(R.T.reshape(-1, 3, 3).transpose(0, 2, 1).transpose(1, 0, 2).reshape(3, -1))
+        L = np.asarray(fn(ctx["X"], Rcat, ca.DM(P.T), ctx["scal"]["sigma"],
+                          ctx["scal"]["sharpness"]))  # 6 x (N n_cam)
+        return L.reshape(6, P.shape[0], ctx["N"]).transpose(1, 2, 0)
+
+    def _residual(self, w, ctx) -> np.ndarray:
+        L = self._infos(self._info_cost, w.reshape(-1, 3), ctx)
+        t = trace_inv_sym3_array(ctx["L_fixed"] + L.sum(0))
+        rp = np.asarray(self._path_res_one(ca.DM(w), *ctx["path_args"])).ravel()
+        return np.concatenate([np.sqrt(t / ctx["N"]), rp])
+
+    def _residual_jac(self, w, ctx, step: float):
+        """Residual and its forward-difference Jacobian with the section 6.1 bookkeeping."""
+        N, K = ctx["N"], ctx["K"]
+        W = w.reshape(K, 3)
+        h = step * (1.0 + np.abs(W))  # (K, 3) per-coordinate steps
+        # Cameras: K base positions, then 3 perturbed copies of each (j, axis a).
+        pert = np.repeat(W, 3, axis=0) + (np.eye(3)[None] * h[:, :, None]).reshape(3 * K, 3)
+        L = self._infos(self._info_jac, np.vstack([W, pert]), ctx)
+        L_base, L_pert = L[:K], L[K:].reshape(K, 3, N, 6)
+        L_tot = ctx["L_fixed"] + L_base.sum(0)
+        t0 = trace_inv_sym3_array(L_tot)
+        t1 = trace_inv_sym3_array(L_tot[None, None] - L_base[:, None] + L_pert)  # K, 3, N
+        rU0 = np.sqrt(t0 / N)
+        JU = (np.sqrt(t1 / N) - rU0).reshape(3 * K, N).T / h.reshape(-1)
+        # Path residuals: the base path and the 3K perturbed paths in one call.
+        Wp = np.tile(w[:, None], (1, 3 * K + 1))
+        Wp[np.arange(3 * K), np.arange(1, 3 * K + 1)] += h.reshape(-1)
+        rp = np.asarray(self._path_res(ca.DM(Wp), *ctx["path_args"]))
+        Jp = (rp[:, 1:] - rp[:, :1]) / h.reshape(-1)
+        return np.concatenate([rU0, rp[:, 0]]), np.vstack([JU, Jp])
+
+    def solve(self, data: ProblemData, w0=None, bound: float = math.inf,
+              warm: SolveResult | None = None) -> SolveResult:
+        w0 = self.start_point(data, w0, warm)
+        p = ca.DM(self.problem.pack(data))
+        opts = self.options
+        t0 = time.perf_counter()
+        try:
+            ctx = self._setup(data)
+
+            def normal(x):
+                r, J = self._residual_jac(x, ctx, opts["fd_step"])
+                return float(r @ r), J.T @ r, J.T @ J
+
+            def cost(x):
+                r = self._residual(x, ctx)
+                return float(r @ r)
+
+            tau = opts["tau"]
+            if warm is not None:
+                tau = min(max(warm.extra.get("tau", opts["tau_warm"]), opts["tau_warm"]),
+                          opts["tau"])
+            with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+                out = levenberg_marquardt(
+                    normal, cost, w0, Ellipsoid(data.start, data.goal, bound),
+                    max_iter=int(self.config.max_iter), tol=float(self.config.tol),
+                    time_limit=self.config.time_limit, damping=opts["damping"], tau=tau,
+                    acceptable_tol=opts["acceptable_tol"], xtol=opts["xtol"])
+        except (RuntimeError, np.linalg.LinAlgError, FloatingPointError) as err:
+            return self.result(w0, data, p, SolveStatus.FAILED, str(err).splitlines()[0], 0,
+                               time.perf_counter() - t0, [])
+        seconds = time.perf_counter() - t0
+        return self.result(out.w, data, p, out.status, out.message, out.iterations, seconds,
+                           out.history, {"tau": out.tau, "jacobians": out.evaluations,
+                                         "damping": opts["damping"], "warm": warm is not None})

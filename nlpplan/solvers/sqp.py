@@ -1,0 +1,180 @@
+"""SQP through CasADi's ``sqpmethod`` with the ``qrqp`` QP solver.
+
+This is the route code generation takes (``sqpmethod`` + ``qrqp`` generate C needing only
+libm, DESIGN.md section 5). The cost is scaled by ``1 / C(w0)`` (a parameter) as for IPOPT.
+The Hessian of the Lagrangian is, by ``solver.hessian``:
+
+- ``gauss-newton`` (default): ``2 Jr^T Jr`` plus the exact curvature of the ellipsoid
+  constraints, full symmetric (``sqpmethod`` does not take a triangle). Both parts are
+  positive semidefinite for the ``g <= L`` multipliers, so every QP is convex.
+- ``lbfgs``: ``sqpmethod``'s limited-memory BFGS.
+
+``exact`` is not offered: the exact Hessian is indefinite away from a minimum, casadi 3.8.2's
+``eigen-reflect``/``eigen-clip`` convexification fails inside ``sqpmethod`` on this problem
+and ``regularize`` takes ~100 iterations; use IPOPT for exact Newton.
+
+``sqpmethod`` has no wall-time limit: a Python iteration callback records the cost history
+and stops the solve at ``solver.time_limit``. Backend options pass through untouched:
+top-level ``sqpmethod`` keys as they are, ``qpsol_options.xxx`` keys into the QP options.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import casadi as ca
+import numpy as np
+
+from ..problem import ProblemData
+from .base import Solver, SolveResult, SolveStatus
+
+HESSIANS = ("gauss-newton", "lbfgs")
+
+_STATUS = {
+    "Solve_Succeeded": SolveStatus.SUCCESS,
+    "Maximum_Iterations_Exceeded": SolveStatus.MAX_ITER,
+    "Infeasible_Problem_Detected": SolveStatus.INFEASIBLE,
+    "Invalid_Number_Detected": SolveStatus.NONFINITE,
+    "Non_Regular_Sensitivities": SolveStatus.FAILED,
+}
+
+
+# Line search. The Gauss-Newton model underestimates the curvature of U (eigenvalues of
+# H_GN^-1 H from 1.1 to ~4 at measured optima: with r = sqrt(t), 2 r'^2 = t'^2 / (2 t)), so
+# full steps overshoot, yet a full step with an overshoot below 2 passes sqpmethod's Armijo
+# test (c1 = 1e-4), and the iteration oscillates slowly. A demanding Armijo constant
+# rejects the overshoots and halving backtracks far enough. Measured on 14 scenes (N = 40 to
+# 200): defaults reached max_iter 300 on 11 of them, up to 5 % above the optimum; with
+# these, all converged in 15-61 iterations. Overridable through solver.options.
+DEFAULT_OPTIONS = {"beta": 0.5, "c1": 0.25, "max_iter_ls": 10}
+
+
+class _Monitor(ca.Callback):
+    """Iteration callback: records the (scaled) cost and stops at the deadline."""
+
+    def __init__(self, n_x: int, n_g: int, n_p: int):
+        ca.Callback.__init__(self)
+        self._sp = {"x": ca.Sparsity.dense(n_x, 1), "f": ca.Sparsity.dense(1, 1),
+                    "g": ca.Sparsity.dense(n_g, 1), "lam_x": ca.Sparsity.dense(n_x, 1),
+                    "lam_g": ca.Sparsity.dense(n_g, 1), "lam_p": ca.Sparsity.dense(n_p, 1)}
+        self.reset(None)
+        self.construct("sqp_monitor", {})
+
+    def reset(self, time_limit):
+        self.objs: list[float] = []
+        self.deadline = None if time_limit is None else time.perf_counter() + time_limit
+        self.timed_out = False
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i):
+        return "ret"
+
+    def get_sparsity_in(self, i):
+        return self._sp.get(ca.nlpsol_out(i), ca.Sparsity(0, 0))
+
+    def eval(self, arg):
+        self.objs.append(float(arg[1]))
+        if self.deadline is not None and time.perf_counter() >= self.deadline:
+            self.timed_out = True
+            return [1]  # nonzero: stop
+        return [0]
+
+
+class SqpSolver(Solver):
+    """``sqpmethod`` + ``qrqp`` on the view-path NLP; ``config`` is a ``SolverConfig``."""
+
+    name = "sqp"
+    hessians = HESSIANS
+
+    def __init__(self, problem, config):
+        super().__init__(problem, config)
+        pr = problem
+        w, p = pr.w_sym, pr.p_sym
+        s = ca.MX.sym("scale")
+        ps = ca.vertcat(p, s)
+        # A compiled problem's cost (C_call, no derivatives: they are all supplied below).
+        nlp = {"x": w, "p": ps, "f": s * getattr(pr, "C_call", pr.C_expr), "g": pr.e_expr}
+        C, g = pr.gradient(w, p)
+        e, Je = pr.constraints(w, p)
+        opts = {
+            "qpsol": "qrqp",
+            "qpsol_options": {"print_iter": False, "print_header": False, "print_info": False,
+                              "error_on_fail": False},
+            "print_time": False, "print_header": False, "print_iteration": False,
+            "print_status": False, "error_on_fail": False, **DEFAULT_OPTIONS,
+            **getattr(pr, "nlpsol_options", {}),
+            "max_iter": int(config.max_iter), "tol_du": float(config.tol),
+            "tol_pr": float(config.tol),
+            # The explicitly chained gradient (O(MN)), not AD through the map.
+            "jac_fg": ca.Function("jac_fg", [w, ps], [s * C, s * g, e, Je], ["x", "p"],
+                                  ["f", "grad_f_x", "g", "jac_g_x"]),
+        }
+        if self.hessian == "gauss-newton":
+            lam_f = ca.MX.sym("lam_f")
+            lam_g = ca.MX.sym("lam_g", pr.n_constraints)
+            Hc = ca.hessian(ca.dot(lam_g, pr.e_expr), w)[0]
+            H = lam_f * s * pr.gn_hessian(w, p) + Hc
+            opts["hess_lag"] = ca.Function("hess_lag", [w, ps, lam_f, lam_g], [ca.densify(H)],
+                                           ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
+        else:
+            opts["hessian_approximation"] = "limited-memory"
+        self._monitor = _Monitor(w.numel(), pr.n_constraints, ps.numel())
+        opts["iteration_callback"] = self._monitor
+        for key, value in dict(getattr(config, "options", {}) or {}).items():
+            if key.startswith("qpsol_options."):
+                opts["qpsol_options"][key[len("qpsol_options."):]] = value
+            elif key == "qpsol_options":
+                opts["qpsol_options"].update(dict(value))
+            else:
+                opts[key] = value
+        self._solver = ca.nlpsol("sqp", "sqpmethod", nlp, opts)
+
+    def solve(self, data: ProblemData, w0=None, bound: float = math.inf,
+              warm: SolveResult | None = None) -> SolveResult:
+        pr = self.problem
+        w0 = self.start_point(data, w0, warm)
+        p = pr.pack(data)
+        pd = ca.DM(p)
+        c0 = float(pr.cost(ca.DM(w0), pd)[0])
+        scale = 1.0 / c0 if math.isfinite(c0) and c0 > 0 else 1.0
+        args = {"x0": w0, "p": ca.DM(np.append(p, scale)), "lbg": -math.inf,
+                "ubg": pr.constraint_upper(bound)}
+        use_warm = (warm is not None and "lam_g" in warm.extra
+                    and np.size(warm.extra["lam_g"]) == pr.n_constraints)
+        if use_warm:
+            args["lam_g0"] = warm.extra["lam_g"]
+            args["lam_x0"] = warm.extra["lam_x"]
+        self._monitor.reset(self.config.time_limit)
+        t0 = time.perf_counter()
+        try:
+            sol = self._solver(**args)
+        except RuntimeError as err:  # evaluation errors raise in some CasADi versions
+            return self.result(w0, data, pd, SolveStatus.FAILED, str(err).splitlines()[0], 0,
+                               time.perf_counter() - t0, [c0])
+        seconds = time.perf_counter() - t0
+        try:
+            stats = self._solver.stats()
+        except RuntimeError:  # casadi 3.8.2 fails here after some internal QP errors
+            stats = {"return_status": "unknown (stats unavailable)", "success": False,
+                     "iter_count": len(self._monitor.objs) - 1}
+        text = stats.get("return_status", "unknown")
+        if self._monitor.timed_out:
+            status = SolveStatus.TIME_LIMIT
+        else:
+            status = _STATUS.get(text, SolveStatus.SUCCESS if stats.get("success") else
+                                 SolveStatus.FAILED)
+        history = [o / scale for o in self._monitor.objs] or [c0]
+        w = np.asarray(sol["x"]).ravel()
+        extra = {"lam_g": np.asarray(sol["lam_g"]).ravel(),
+                 "lam_x": np.asarray(sol["lam_x"]).ravel(), "warm": use_warm}
+        return self.result(w, data, pd, status, text, stats.get("iter_count", len(history) - 1),
+                           seconds, history, extra)
