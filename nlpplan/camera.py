@@ -12,6 +12,7 @@ the right and y down; camera coordinates ``Y = R (X - p)``.
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 
 import casadi as ca
@@ -135,10 +136,14 @@ def fold_radius2(k1: float, k2: float) -> float:
     """Squared normalized radius where ``r (1 + k1 r^2 + k2 r^4)`` stops increasing (the
     distortion model folds back), or ``inf``. Beyond it the projection keeps the factor of
     the fold, so points far outside the image cannot fold back into it."""
-    # d/dr [r + k1 r^3 + k2 r^5] = 1 + 3 k1 s + 5 k2 s^2 with s = r^2
-    roots = np.roots([5 * k2, 3 * k1, 1.0]) if k2 != 0 else (
-        np.array([-1.0 / (3 * k1)]) if k1 != 0 else np.array([]))
-    real = [float(r.real) for r in np.atleast_1d(roots) if abs(r.imag) < 1e-12 and r.real > 0]
+    # d/dr [r + k1 r^3 + k2 r^5] = 1 + 3 k1 s + 5 k2 s^2 with s = r^2; roots in the stable
+    # form s = 2 / (-b -+ sqrt(b^2 - 4ac)) (no overflow for tiny k2)
+    a, b = 5.0 * k2, 3.0 * k1
+    disc = b * b - 4.0 * a
+    if disc < 0:
+        return float("inf")
+    root = math.sqrt(disc)
+    real = [2.0 / den for den in (-b - root, -b + root) if den > 0]
     return min(real) if real else float("inf")
 
 

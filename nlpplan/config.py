@@ -59,6 +59,11 @@ HESSIANS = ("gauss-newton", "exact", "lbfgs")
 RESIDUAL_FORMS = ("vector", "scalar")
 BOUND_KINDS = ("paper", "tight", "none")
 POINT_FILE_SUFFIXES = (".npy", ".csv", ".npz")
+INTRINSICS_SOURCES = ("model", "config")
+OBSTACLE_KINDS = ("sphere", "box", "halfspace")
+# path.history of the non-COLMAP scenes when the config gives none (a COLMAP scene's default
+# history is its own cameras)
+DEFAULT_HISTORY = ((6.0, 0.0, 0.0), (5.0, 0.0, 0.0))
 
 
 class ConfigError(ValueError):
@@ -200,6 +205,11 @@ def _boolean(name: str, value: Any) -> bool:
     return bool(value)
 
 
+def _auto_boolean(name: str, value: Any) -> bool | None:
+    # null means "decide where it is used" (solver.compiled: wherever a C compiler is found)
+    return None if value is None else _boolean(name, value)
+
+
 def _string(optional: bool = False) -> Check:
     expected = "a non-empty string" + (" or null" if optional else "")
 
@@ -215,10 +225,12 @@ def _string(optional: bool = False) -> Check:
     return check
 
 
-def _choice(choices: tuple[str, ...]) -> Check:
-    expected = "one of " + ", ".join(f"'{c}'" for c in choices)
+def _choice(choices: tuple[str, ...], optional: bool = False) -> Check:
+    expected = "one of " + ", ".join(f"'{c}'" for c in choices) + (" or null" if optional else "")
 
-    def check(name: str, value: Any) -> str:
+    def check(name: str, value: Any) -> str | None:
+        if optional and value is None:
+            return None
         if isinstance(value, str) and value in choices:
             return value
         hint = difflib.get_close_matches(value, choices, n=1) if isinstance(value, str) else []
@@ -255,6 +267,10 @@ def _positions(name: str, value: Any) -> tuple[tuple[float, ...], ...]:
     return tuple(vec3(f"{name}[{i}]", p) for i, p in enumerate(value))
 
 
+def _history(name: str, value: Any) -> tuple[tuple[float, ...], ...] | None:
+    return None if value is None else _positions(name, value)
+
+
 def _interest(name: str, value: Any) -> str | tuple[float, ...]:
     expected = "'centroid' or 3 finite numbers"
     if isinstance(value, str):
@@ -277,13 +293,71 @@ def _options(name: str, value: Any) -> FrozenDict:
     return _mapping(name, {} if value is None else value, "a mapping of backend options")
 
 
+# Fields of every obstacle: (default, check). ``margin`` is the safety distance [scene
+# units] within which the potential is nonzero; ``weight`` scales its potential.
+_OBSTACLE_COMMON: dict[str, tuple[Any, Check]] = {
+    "margin": (0.1, _number(gt=0)),
+    "weight": (1.0, _number(gt=0)),
+    "hard": (False, _boolean),
+}
+# Required fields of each obstacle kind.
+_OBSTACLE_FIELDS: dict[str, dict[str, Check]] = {
+    "sphere": {"center": _vector(3), "radius": _number(gt=0)},
+    "box": {"lower": _vector(3), "upper": _vector(3)},
+    "halfspace": {"point": _vector(3), "normal": _vector(3, nonzero=True)},
+}
+
+
+def obstacle_entry(name: str, value: Any) -> FrozenDict:
+    """Validate one obstacle mapping and fill in its defaults.
+
+    ``{kind: sphere, center, radius}``, ``{kind: box, lower, upper}`` (axis-aligned,
+    ``lower < upper`` on every axis) or ``{kind: halfspace, point, normal}`` (the obstacle
+    is the side ``normal`` points away from), each with optional ``margin`` (> 0, default
+    0.1), ``weight`` (> 0, default 1) and ``hard`` (default false). ``name`` is the dotted
+    name used in messages (``obstacles[i]``).
+    """
+    value = _mapping(name, value)
+    if "kind" not in value:
+        raise ConfigError(f"{name}.kind: required, one of "
+                          + ", ".join(f"'{k}'" for k in OBSTACLE_KINDS))
+    kind = _choice(OBSTACLE_KINDS)(f"{name}.kind", value["kind"])
+    fields = _OBSTACLE_FIELDS[kind]
+    valid = ["kind", *fields, *_OBSTACLE_COMMON]
+    for key in value:
+        if key not in valid:
+            raise _unknown_key(key, valid, name)
+    out: dict[str, Any] = {"kind": kind}
+    for key, check in fields.items():
+        if key not in value:
+            raise ConfigError(f"{name}.{key}: required for a {kind} (a {kind} needs "
+                              f"{', '.join(fields)})")
+        out[key] = check(f"{name}.{key}", value[key])
+    for key, (default, check) in _OBSTACLE_COMMON.items():
+        out[key] = check(f"{name}.{key}", value.get(key, default))
+    if kind == "box" and not all(lo < hi for lo, hi in zip(out["lower"], out["upper"],
+                                                            strict=True)):
+        _fail(f"{name}.upper", f"3 numbers each > the lower corner {_show(out['lower'])}",
+              value["upper"])
+    return FrozenDict(out)
+
+
 def _obstacles(name: str, value: Any) -> tuple[FrozenDict, ...]:
     if value is None:
         return ()
     if not _is_sequence(value):
         _fail(name, "a list of obstacle mappings", value)
-    # the obstacle module validates the contents; here only the shape is checked
-    return tuple(_mapping(f"{name}[{i}]", item) for i, item in enumerate(value))
+    # every entry's shape first, then the contents (a non-mapping is the plainer mistake)
+    items = [_mapping(f"{name}[{i}]", item) for i, item in enumerate(value)]
+    return tuple(obstacle_entry(f"{name}[{i}]", item) for i, item in enumerate(items))
+
+
+def _percentile(name: str, value: Any) -> float | None:
+    if value is None:
+        return None
+    if not _is_number(value) or not 0 <= float(value) < 50:
+        _fail(name, "a number in [0, 50) or null", value)
+    return float(value)
 
 
 def _sweep(name: str, value: Any) -> FrozenDict:
@@ -399,6 +473,17 @@ class SceneConfig(_Section):
         ``kind: colmap``: a COLMAP model folder (required). Stored absolute.
     regularization : float
         ``lambda`` >= 0 added as ``lambda I`` to every point's prior [1 / scene unit^2].
+    intrinsics : str
+        ``kind: colmap``: ``"model"`` (default) plans with the camera of the model's last
+        image (``Config`` copies its intrinsics and distortion into ``camera``; setting a
+        different ``camera.fx`` ... is then an error), ``"config"`` with ``camera`` as given.
+    min_track : int or None
+        ``kind: colmap``: drop points seen in fewer distinct images, >= 1.
+    max_error : float or None
+        ``kind: colmap``: drop points with a larger COLMAP reprojection error [px], > 0.
+    box_percentile : float or None
+        ``kind: colmap``: q in [0, 50); drop points outside the box of the q-th to
+        (100-q)-th percentile on every axis (after the other filters).
     base_dir : str
         Init-only, not stored: the folder relative ``points`` and ``path`` are resolved
         against (the config file's folder; the working directory by default).
@@ -417,6 +502,10 @@ class SceneConfig(_Section):
     points: str | None = _field(None, _string(optional=True))
     path: str | None = _field(None, _string(optional=True))
     regularization: float = _field(0.0, _number(ge=0))
+    intrinsics: str = _field("model", _choice(INTRINSICS_SOURCES))
+    min_track: int | None = _field(None, _integer(ge=1, optional=True))
+    max_error: float | None = _field(None, _number(gt=0, optional=True))
+    box_percentile: float | None = _field(None, _percentile)
     base_dir: InitVar[str] = "."
 
     def __post_init__(self, base_dir: str = ".") -> None:
@@ -437,6 +526,11 @@ class SceneConfig(_Section):
             if key == "points" and not value.lower().endswith(POINT_FILE_SUFFIXES):
                 _fail("scene.points", "a .npy, .csv or .npz file", value)
             object.__setattr__(self, key, _existing(f"scene.{key}", value, base, what))
+        for key in ("min_track", "max_error", "box_percentile"):
+            value = getattr(self, key)
+            if value is not None and self.kind != "colmap":
+                raise ConfigError(f"scene.{key}: only used when scene.kind is 'colmap', got "
+                                  f"{_show(value)} with scene.kind '{self.kind}'")
 
 
 def _existing(name: str, value: str, base_dir: str, what: str) -> str:
@@ -455,32 +549,40 @@ class PathConfig(_Section):
 
     Attributes
     ----------
-    history : tuple of (x, y, z)
+    history : tuple of (x, y, z), or None
         Camera positions already seen [scene units], at least one; the last is the current
-        position, the start of the path.
+        position, the start of the path. None (the default): the scene's own history, the
+        cameras of a COLMAP model, ``DEFAULT_HISTORY`` for every other kind (``Config``
+        fills it in).
     goal : tuple of 3 float
         Final camera position [scene units], different from the start.
     waypoints : int
         Number ``K`` of free waypoints between start and goal, >= 1.
     interest : str or tuple of 3 float
         ``"centroid"`` of the current structure estimate, or a fixed point [scene units].
+    segment_samples : int
+        Interior points of every segment where the obstacles are evaluated (besides the
+        cameras), >= 1. Two samples ``s`` apart that keep the margin ``m`` of a sphere of
+        radius ``r`` keep the segment between them out of it while
+        ``s <= 2 sqrt(m (2 r + m))`` (``nlpplan.obstacles.max_sample_spacing``).
     """
 
     _section = "path"
 
-    history: tuple[tuple[float, float, float], ...] = _field(
-        ((6.0, 0.0, 0.0), (5.0, 0.0, 0.0)), _positions)
+    history: tuple[tuple[float, float, float], ...] | None = _field(None, _history)
     goal: tuple[float, float, float] = _field((-5.0, 0.0, 0.0), _vector(3))
     waypoints: int = _field(4, _integer(ge=1))
     interest: str | tuple[float, float, float] = _field("centroid", _interest)
+    segment_samples: int = _field(4, _integer(ge=1))
 
     @property
-    def start(self) -> tuple[float, float, float]:
-        """The current camera position, the first point of the path [scene units]."""
-        return self.history[-1]
+    def start(self) -> tuple[float, float, float] | None:
+        """The current camera position, the first point of the path [scene units]; None
+        while the history is the scene's own."""
+        return None if self.history is None else self.history[-1]
 
     def _validate(self) -> None:
-        if self.goal == self.start:
+        if self.start is not None and self.goal == self.start:
             raise ConfigError(f"path.goal: expected a position different from the start (the "
                               f"last path.history camera), got {_show(self.goal)}")
 
@@ -546,10 +648,14 @@ class SolverConfig(_Section):
         Wall-clock limit per solve [s], > 0 when given.
     multistart : int
         Number of extra initial paths sampled inside the bound, >= 0.
-    compiled : bool
-        Generate and compile C code of the problem's functions.
-    hessian : str
-        One of ``HESSIANS``.
+    compiled : bool or None
+        Generate, compile (once per shape, cached) and run C code of the problem's
+        functions; None (the default) where a C compiler is found, else CasADi's virtual
+        machine (see ``nlpplan.codegen``).
+    hessian : str or None
+        One of ``HESSIANS``; None (the default) takes the solver's own default: ``exact`` for
+        IPOPT (its filter line search cycles on some scenes with Gauss-Newton),
+        ``gauss-newton`` for lm, sqp and paper-lm.
     options : Mapping
         Backend options, passed through untouched (read-only; ``dict(options)`` or
         ``options.to_dict()`` for a plain dict).
@@ -562,8 +668,8 @@ class SolverConfig(_Section):
     tol: float = _field(1e-8, _number(gt=0))
     time_limit: float | None = _field(None, _number(gt=0, optional=True))
     multistart: int = _field(0, _integer(ge=0))
-    compiled: bool = _field(False, _boolean)
-    hessian: str = _field("exact", _choice(HESSIANS))
+    compiled: bool | None = _field(None, _auto_boolean)
+    hessian: str | None = _field(None, _choice(HESSIANS, optional=True))
     options: Mapping[str, Any] = _field(FrozenDict(), _options)
 
 
@@ -659,9 +765,21 @@ class Config(_Section):
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "base_dir", _string()("base_dir", self.base_dir))
+        raw_camera = self.camera
         for key, cls in _SECTIONS.items():
             object.__setattr__(self, key, _build_section(cls, getattr(self, key), self.base_dir))
         self._check_fields()
+        self._scene_defaults(raw_camera)
+
+    def _scene_defaults(self, raw_camera: Any) -> None:
+        """Defaults that depend on the scene: the history of non-COLMAP scenes and, for a
+        COLMAP scene with ``scene.intrinsics: model``, the model's camera."""
+        if self.path.history is None and self.scene.kind != "colmap":
+            object.__setattr__(self, "path", dataclasses.replace(self.path,
+                                                                 history=DEFAULT_HISTORY))
+        if self.scene.kind == "colmap" and self.scene.intrinsics == "model":
+            object.__setattr__(self, "camera",
+                               _model_camera(self.camera, raw_camera, self.scene.path))
 
     def with_overrides(self, overrides: Mapping[str, Any]) -> Config:
         """New validated config with dotted keys replaced.
@@ -683,6 +801,40 @@ class Config(_Section):
         return config_from_dict(data, base_dir=self.base_dir)
 
 
+def _model_camera(camera: CameraConfig, raw: Any, folder: str) -> CameraConfig:
+    """``camera`` with the intrinsics and distortion of the COLMAP model in ``folder``.
+
+    A field the config set (a key of the raw mapping, or a field of a given
+    ``CameraConfig`` that differs from its default) must agree with the model. Without
+    ``cameras.txt`` the camera is left as it is: building the scene reports the missing model.
+    """
+    if not os.path.isfile(os.path.join(folder, "cameras.txt")):
+        return camera
+    from nlpplan.colmap import ColmapError, planning_camera
+
+    try:
+        model = planning_camera(folder)
+    except ColmapError as exc:
+        raise ConfigError(f"scene.path: {exc}") from None
+    fields = model.camera_fields()
+    if isinstance(raw, Mapping):
+        given = set(raw)
+    elif isinstance(raw, CameraConfig):
+        given = {f.name for f in dataclasses.fields(CameraConfig)
+                 if getattr(raw, f.name) != f.default}
+    else:
+        given = set()
+    for key, value in fields.items():
+        mine = np.atleast_1d(getattr(camera, key))
+        if key in given and not np.allclose(mine, np.atleast_1d(value), rtol=1e-12, atol=0):
+            shown = raw[key] if isinstance(raw, Mapping) else getattr(camera, key)
+            raise ConfigError(
+                f"camera.{key}: {_show(shown)} differs from the COLMAP model's "
+                f"camera ({_show(value)}), which scene.intrinsics 'model' plans with; remove "
+                f"camera.{key} or set scene.intrinsics: config")
+    return dataclasses.replace(camera, **fields)
+
+
 def _yaml_keys(cls: type[_Section]) -> list[str]:
     return [f.name for f in dataclasses.fields(cls)
             if f.metadata.get("yaml", True)]
@@ -690,6 +842,8 @@ def _yaml_keys(cls: type[_Section]) -> list[str]:
 
 def _unknown_key(key: Any, valid: Sequence[str], where: str) -> ConfigError:
     dotted = f"{where}.{key}" if where else str(key)
+    if not dotted.isprintable():  # a key with a newline or a control character
+        dotted = dotted.encode("unicode_escape").decode("ascii")
     scope = f"in '{where}'" if where else "at the top level"
     hint = difflib.get_close_matches(str(key), valid, n=1)
     suffix = f" (did you mean '{hint[0]}'?)" if hint else ""
@@ -775,6 +929,9 @@ class _Loader(yaml.SafeLoader):
     """
 
     def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
+        if not isinstance(node, yaml.MappingNode):  # e.g. `!!set [1, 2]`
+            raise yaml.constructor.ConstructorError(
+                None, None, f"expected a mapping node, but found {node.id}", node.start_mark)
         seen: set[Any] = set()
         for key_node, _ in node.value:
             if key_node.tag == "tag:yaml.org,2002:merge":

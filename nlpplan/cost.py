@@ -56,9 +56,12 @@ def path_cost(P, q, offset):
 def path_residual(P, q, offset, form: str = "vector"):
     """Residual of the path cost, ``|r_D|^2 = D``.
 
-    ``form="vector"`` (default): one 3-vector per segment,
-    ``sqrt(c) |l_j - d|^(q/2) s_j / l_j`` with ``s_j`` the segment and ``l_j`` its length:
-    its Gauss-Newton matrix is regular across the segments. ``form="scalar"``: the paper's
+    ``form="vector"`` (default): one 4-vector per segment,
+    ``sqrt(c) |l_j - d|^(q/2) (s_j, eps) / l_j`` with ``s_j`` the segment and
+    ``l_j = sqrt(|s_j|^2 + eps^2)`` its guarded length: its Gauss-Newton matrix is regular
+    across the segments. The fourth entry is negligible except at a zero-length segment,
+    where it keeps ``|r_j|^2 = c |l_j - d|^q`` exactly (the direction of ``s_j`` is undefined
+    there, and with an offset ``d > 0`` the cost is not zero). ``form="scalar"``: the paper's
     ``sqrt(c) |l_j - d|^(q/2)``, one entry per segment, whose Gauss-Newton matrix is
     singular along the segments (kept to show the difference).
     """
@@ -71,7 +74,10 @@ def path_residual(P, q, offset, form: str = "vector"):
     for j in range(n):
         length = guarded_norm(S[:, j])
         mag = root * _offset_gap(length, offset) ** (q / 2)
-        parts.append(mag * S[:, j] / length if form == "vector" else mag)
+        if form == "vector":
+            parts.append(mag * ca.vertcat(S[:, j], GUARD_EPS) / length)
+        else:
+            parts.append(mag)
     return ca.vertcat(*parts)
 
 

@@ -12,6 +12,7 @@ import math
 import numpy as np
 
 from . import constraints as cons
+from .codegen import compile_problem
 from .information import trace_inv_sym3_array
 from .problem import ProblemData, ProblemShape, ViewPathProblem
 from .solvers import SolveResult, make_solver
@@ -49,14 +50,15 @@ class Planner:
         return ProblemShape(
             n_points=self.n_points, n_free=int(n_free), intrinsics=cfg.camera.intrinsics(),
             up=tuple(float(u) for u in cfg.camera.up), residual_form=cfg.cost.residual,
-            obstacles=self.obstacles,
+            obstacles=self.obstacles, segment_samples=cfg.path.segment_samples,
         )
 
     def problem_and_solver(self, n_free: int | None = None):
         """The (problem, solver) pair for ``n_free`` free waypoints, built once."""
         K = int(self.cfg.path.waypoints if n_free is None else n_free)
         if K not in self._cache:
-            problem = ViewPathProblem(self.shape(K))
+            # solver.compiled (None: wherever a C compiler is found): compiled C, cached.
+            problem = compile_problem(ViewPathProblem(self.shape(K)), self.cfg.solver.compiled)
             self._cache[K] = (problem, make_solver(self.cfg.solver.name, problem, self.cfg.solver))
         return self._cache[K]
 
@@ -80,17 +82,43 @@ class Planner:
         tight = cons.tight_bound(u_initial=u0_path, **kw)
         kind = self.cfg.bound
         L = {"paper": paper, "tight": tight, "none": math.inf}[kind]
+        # Theorem 1 bounds C(P*) by C(P0) only for a feasible P0: when the straight path
+        # violates a hard obstacle constraint no bound computed from it is valid.
+        e, _ = problem.constraints(w0, problem.pack(data))
+        if np.any(np.asarray(e).ravel()[problem.shape.n_free:] > 0):
+            return {"kind": kind, "L": math.inf, "paper": paper, "tight": tight,
+                    "note": "the straight path violates a hard obstacle constraint, so the "
+                            "ellipsoid bound is not applied (it could cut off every feasible "
+                            "path)"}
         return {"kind": kind, "L": L, "paper": paper, "tight": tight}
 
     def plan(self, data: ProblemData, w0=None, warm: SolveResult | None = None,
              n_free: int | None = None, bound: float | None = None) -> SolveResult:
-        """Solve from ``w0`` (default: the straight path) inside the configured bound."""
+        """Solve from ``w0`` (default: the straight path) inside the configured bound.
+
+        With ``solver.multistart: k > 0`` also from ``k`` initial paths sampled (seed
+        ``cfg.seed``) inside the ellipsoid (the tight one when ``bound: none``); the best
+        result is returned and every run is listed in its ``multistart`` field (see
+        ``multistart.solve_multistart``).
+        """
         problem, solver = self.problem_and_solver(n_free)
         if w0 is None:
             w0 = problem.straight_waypoints(data.start, data.goal)
+        bounds = None
         if bound is None:
-            bound = self.bounds(data, n_free)["L"]
-        return solver.solve(data, w0, bound, warm)
+            bounds = self.bounds(data, n_free)
+            bound = bounds["L"]
+        k = int(getattr(self.cfg.solver, "multistart", 0) or 0)
+        if k <= 0:
+            return solver.solve(data, w0, bound, warm)
+        from .multistart import solve_multistart
+
+        sample_bound = bound
+        if not math.isfinite(bound):
+            sample_bound = (bounds or self.bounds(data, n_free))["tight"]
+        return solve_multistart(solver, data, w0, bound, k, seed=int(getattr(self.cfg, "seed", 0)),
+                                warm=warm, sample_bound=sample_bound,
+                                time_limit=self.cfg.solver.time_limit)
 
     def evaluate(self, w, data: ProblemData, n_free: int | None = None) -> dict:
         """Report of a path with the hard visibility test: ``uncertainty`` U,

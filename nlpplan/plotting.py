@@ -52,11 +52,30 @@ def plot_ellipsoids(ax, points, info6, scale: float, max_count: int = 40, **kw):
 
 
 def plot_obstacles(ax, obstacles):
-    """Draw obstacle objects that know how to draw themselves (``ob.draw(ax)``)."""
+    """Draw obstacles (``nlpplan.obstacles`` objects, or the config's ``obstacles``
+    mappings) without changing the axes' limits: call it after setting them (a half-space
+    is drawn across the current limits)."""
+    from .obstacles import Obstacle, build_obstacles
+
+    obstacles = tuple(obstacles)
+    if not all(isinstance(ob, Obstacle) for ob in obstacles):
+        obstacles = build_obstacles(obstacles)
+    lims = ax.get_xlim(), ax.get_ylim(), ax.get_zlim()
     for ob in obstacles:
-        if hasattr(ob, "draw"):
-            ob.draw(ax)
+        ob.draw(ax)
+    ax.set_xlim(*lims[0])
+    ax.set_ylim(*lims[1])
+    ax.set_zlim(*lims[2])
     return ax
+
+
+def obstacle_extent(obstacles) -> list:
+    """Bounding points of the bounded obstacles (spheres, boxes) of the config's
+    ``obstacles`` mappings, for ``set_equal_3d``."""
+    from .obstacles import HalfSpace, build_obstacles
+
+    return [ob.bounding_points() for ob in build_obstacles(obstacles)
+            if not isinstance(ob, HalfSpace)]
 
 
 def plot_convergence(ax, history, label: str):
@@ -83,6 +102,115 @@ def set_equal_3d(ax, arrays):
     return ax
 
 
+def plot_view_plan(ax, points, info6, plan, cameras, interest, scale: float,
+                   max_count: int = 40):
+    """One panel of the paper's Figure 1: the structure with its ``scale``-sigma ellipsoids
+    (from the information ``info6``, N x 6), the cameras already taken (black), the plan
+    from the current camera to the goal with its free waypoints as red dots, and the
+    interest point as a red cross."""
+    points, plan, cameras = (np.asarray(a, float) for a in (points, plan, cameras))
+    plot_points(ax, points)
+    plot_ellipsoids(ax, points, info6, scale=scale, max_count=max_count)
+    ax.plot(*cameras.T, color="k", marker="o", ms=3, lw=1)
+    ax.plot(*plan.T, color="tab:red", lw=1)
+    ax.scatter(*plan[1:-1].T, color="tab:red", s=14, zorder=3)
+    ax.scatter(*plan[-1], color="k", s=14, marker="s")
+    ax.scatter(*np.asarray(interest, float), marker="x", color="tab:red", s=40)
+    return ax
+
+
+def plot_alpha_paths(ax, points, paths, labels, styles=None):
+    """The paper's Figure 2: camera paths (each M x 3) over the point cloud, on a 3D axes
+    or, on a 2D one, seen from above (x, y)."""
+    P = np.asarray(points, float)
+    three_d = hasattr(ax, "zaxis")
+    dims = (0, 1, 2) if three_d else (0, 1)
+    ax.scatter(*(P[:, d] for d in dims), s=3, c="0.5")
+    styles = styles or [{} for _ in paths]
+    for path, label, style in zip(paths, labels, styles, strict=True):
+        Q = np.asarray(path, float)
+        ax.plot(*(Q[:, d] for d in dims), marker="o", ms=3, label=label, **style)
+    if not three_d:
+        ax.set_aspect("equal")
+        ax.set_xlabel("x")
+        ax.set_ylabel("y")
+    return ax
+
+
+def _expected(cfg, frame: dict) -> np.ndarray:
+    """Expected information of a receding frame: its prior plus the plan's future views."""
+    from .camera import rotation_numeric
+    from .information import information_from_views
+
+    cams = np.asarray(frame["plan"])[1:]
+    Rs = [rotation_numeric(p, frame["interest"], cfg.camera.up) for p in cams]
+    return frame["prior"] + information_from_views(cfg.camera.intrinsics(), frame["points"], Rs,
+                                                   cams, cfg.camera.sigma)
+
+
+def write_receding_figure(cfg, scene, frames: list[dict], out_dir: Path) -> list[str]:
+    """``receding.png`` like the paper's Figure 1: (a) the initial estimate with its
+    5-sigma prior ellipsoids and the first plan, then every re-plan of trial 0 with the
+    50-sigma ellipsoids expected after all of its observations; returns the file name."""
+    plans = [f for f in frames if len(f["plan"]) > 2] or frames[:1]
+    panels = [(frames[0], frames[0]["prior"], 5.0)] + [(f, _expected(cfg, f), 50.0)
+                                                        for f in plans]
+    cols = min(3, len(panels))
+    rows = -(-len(panels) // cols)
+    fig = plt.figure(figsize=(4.2 * cols, 4.0 * rows))
+    everything = [scene.history, frames[0]["points"]] + [f["plan"] for f in frames]
+    for k, (frame, info, scale) in enumerate(panels):
+        ax = fig.add_subplot(rows, cols, k + 1, projection="3d")
+        plot_view_plan(ax, frame["points"], info, frame["plan"], frame["cameras"],
+                       frame["interest"], scale)
+        set_equal_3d(ax, everything)
+        ax.view_init(elev=40, azim=-80)
+        what = "prior" if k == 0 else "expected"
+        ax.set_title(f"({chr(97 + k)}) {len(frame['cameras'])} images, {what}, "
+                     f"{scale:g} sigma", fontsize=8)
+    fig.suptitle(f"{cfg.name}: receding horizon, alpha {cfg.cost.alpha:g}, q {cfg.cost.q:g}",
+                 fontsize=9)
+    fig.tight_layout()
+    fig.savefig(Path(out_dir) / "receding.png", dpi=100)
+    plt.close(fig)
+    return ["receding.png"]
+
+
+def write_sweep_figures(cfg, result: dict, out_dir: Path) -> list[str]:
+    """``paths.png`` like the paper's Figure 2: the paths flown (trial 0) of every run of a
+    receding-horizon sweep and the straight path, over the true points of the first grid
+    point's scene, in 3D and from above; returns the file name (none if no run finished)."""
+    from .scenarios import build_scene
+    from .sweep import grid_configs
+
+    done = [r for r in result["sweep"] if "receding" in r["result"]]
+    if not done:
+        return []
+    first = grid_configs(cfg)[0][1]
+    scene = build_scene(first)
+    points = scene.points_true if scene.points_true is not None else scene.points
+    names = [", ".join(f"{k.split('.')[-1]} {v:g}" if isinstance(v, float) else f"{k} {v}"
+                       for k, v in r["overrides"].items()) for r in done]
+    paths = [r["result"]["receding"]["optimized"]["path"] for r in done]
+    paths.append(done[0]["result"]["receding"]["straight"]["path"])
+    names.append("straight")
+    dashes = ["--", ":", "-", "-."]
+    styles = [{"linestyle": dashes[i % len(dashes)]} for i in range(len(done))]
+    styles.append({"color": "0.6", "linestyle": "-", "lw": 0.8})
+    fig = plt.figure(figsize=(11, 4.8))
+    ax = fig.add_subplot(1, 2, 1, projection="3d")
+    plot_alpha_paths(ax, points, paths, names, styles)
+    set_equal_3d(ax, [points, *paths])
+    ax2 = fig.add_subplot(1, 2, 2)
+    plot_alpha_paths(ax2, points, paths, names, styles)
+    ax2.legend(fontsize=8)
+    fig.suptitle(f"{cfg.name}: paths flown (trial 0)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(Path(out_dir) / "paths.png", dpi=110)
+    plt.close(fig)
+    return ["paths.png"]
+
+
 def write_run_figures(cfg, scene, result: dict, out_dir: Path) -> list[str]:
     """``plan.png`` (3D paths, points, expected 50-sigma ellipsoids of the plan) and
     ``convergence.png``; returns the file names."""
@@ -102,7 +230,9 @@ def write_run_figures(cfg, scene, result: dict, out_dir: Path) -> list[str]:
     plot_path(ax, straight, "straight", color="0.6", linestyle="--")
     plot_path(ax, opt, "optimized", color="tab:red")
     ax.scatter(*interest, marker="x", color="tab:red", s=40)
-    set_equal_3d(ax, [scene.points, opt, straight, scene.history])
+    set_equal_3d(ax, [scene.points, opt, straight, scene.history,
+                      *obstacle_extent(cfg.obstacles)])
+    plot_obstacles(ax, cfg.obstacles)
     ax.set_title(f"{cfg.name}: U/U0 {result['optimized']['relative_uncertainty']:.3g} "
                  f"(straight {result['straight']['relative_uncertainty']:.3g})", fontsize=9)
     ax.legend(fontsize=8)

@@ -200,6 +200,8 @@ def test_residual_is_finite_at_coincident_waypoints(problem_case):
     w = np.tile(data.start, 3)  # every waypoint on the start: zero-length segments
     r, Jr = (np.asarray(a) for a in pr.residual_jac(w, p))
     assert np.all(np.isfinite(r)) and np.all(np.isfinite(Jr))
+    # the offset d = 0.2 makes zero-length segments cost |0 - d|^q each: |r|^2 = C still
+    assert np.sum(r**2) == pytest.approx(float(pr.cost(w, p)[0]), rel=1e-12)
 
 
 def test_tight_bound_never_above_paper_bound():

@@ -1,0 +1,310 @@
+"""Obstacles: spheres, axis-aligned boxes and half-spaces with a safety margin.
+
+Each obstacle is a frozen dataclass (hashable: it is part of the problem's shape key) with
+
+- ``signed_distance(x)``: CasADi expression of a 3-vector [scene units], negative inside;
+- ``psi(x) = sqrt(weight) * max(0, margin - sd(x))^2 / margin^2``: the residual of the
+  potential ``phi = psi^2`` (``cost.obstacle_residual``). Exactly zero outside the margin,
+  ``weight`` on the obstacle's surface, growing as the fourth power of the depth inside;
+  ``psi`` is C1 (its derivative ``2 sqrt(weight) max(0, h) h' / margin^2`` is continuous),
+  ``phi`` is C3 where ``sd`` is smooth;
+- ``violation(x) = margin - sd(x)``: ``<= 0`` if and only if ``x`` is at least ``margin``
+  outside the obstacle (the hard constraint with ``hard: true``);
+- ``distance(X)``: the exact signed distance of points (n, 3) in numpy, independent of the
+  CasADi expressions, for clearance reports and tests;
+- ``draw(ax)``: the obstacle on matplotlib 3D axes.
+
+Signed distances: a sphere's ``|x - c| - r`` (guarded norm) and a half-space's
+``n . (x - point)`` are smooth. A box's exact signed distance has creases inside the box
+(where two faces are equally near), so inside it uses a smooth minimum of the six face
+distances, ``(sum d_k^-8)^(-1/8)``, which equals the nearest face distance near every face
+and is smooth everywhere inside; outside it is the exact distance, which is C1 off the box.
+The smooth inside value is never more negative than the exact one, and outside the
+distance is exact to 1e-9 (the guard of the norm, on the safe side), so ``violation <= 0``
+holds exactly when the true distance is at least ``margin``.
+
+Sampling. The potential and the constraints are evaluated at the path's cameras and at
+``segment_samples`` interior points of every segment (``cost.sample_points``). Two samples
+``s`` apart that both keep the margin ``m`` from a sphere of radius ``r`` bound the segment
+between them to a clearance of at least ``sqrt((r + m)^2 - s^2 / 4) - r``: no cut through
+while ``s <= 2 sqrt(m (2 r + m))`` (for a box edge, ``r -> 0``: ``s <= 2 m``; a half-space's
+free side is convex: never). ``segment_clearance`` measures it densely.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from .camera import GUARD_EPS, guarded_norm
+from .config import OBSTACLE_KINDS, obstacle_entry
+
+# Exponent of the smooth minimum of a box's face distances inside it: larger follows the
+# exact distance more closely (a cube's centre reads 6^(-1/8) = 0.80 of its depth) but
+# curves more sharply where two faces are equally near.
+BOX_SMOOTH_P = 8.0
+# Floor of the normalized face distances inside a box: keeps d^-p and its derivatives to
+# third order finite (d^-27 = 1e162); it changes the distance only within 1e-6 box
+# half-widths inside the surface, where every point violates the margin anyway.
+_BOX_FLOOR = 1e-6
+
+
+@dataclass(frozen=True, kw_only=True)
+class Obstacle(ABC):
+    """Common part of every obstacle.
+
+    Attributes
+    ----------
+    margin : safety distance [scene units], > 0; the potential is zero beyond it.
+    weight : factor of the potential (the potential is ``weight`` on the surface), > 0.
+    hard : a constraint ``violation(x) <= 0`` at every sample point instead of a potential.
+    """
+
+    margin: float = 0.1
+    weight: float = 1.0
+    hard: bool = False
+
+    kind = ""
+
+    def __post_init__(self):
+        if not (self.margin > 0 and math.isfinite(self.margin)):
+            raise ValueError(f"obstacle margin must be a number > 0, got {self.margin!r}")
+        if not (self.weight > 0 and math.isfinite(self.weight)):
+            raise ValueError(f"obstacle weight must be a number > 0, got {self.weight!r}")
+
+    @abstractmethod
+    def signed_distance(self, x):
+        """Signed distance of the 3-vector ``x`` [scene units] (CasADi), < 0 inside."""
+
+    @abstractmethod
+    def distance(self, X) -> np.ndarray:
+        """Exact signed distance (n,) of points ``X`` (n, 3) [scene units], numpy."""
+
+    def psi(self, x):
+        """Potential residual ``sqrt(weight) max(0, margin - sd)^2 / margin^2``."""
+        h = ca.fmax(self.margin - self.signed_distance(x), 0)
+        return math.sqrt(self.weight) * h * h / self.margin**2
+
+    def violation(self, x):
+        """``margin - sd(x)``: <= 0 iff ``x`` keeps the margin."""
+        return self.margin - self.signed_distance(x)
+
+    def potential(self, X) -> np.ndarray:
+        """``phi = psi^2`` (n,) at points ``X`` (n, 3), numpy, from the exact distance (equal
+        to the CasADi potential wherever the point is outside the obstacle)."""
+        h = np.maximum(self.margin - self.distance(X), 0.0)
+        return self.weight * (h / self.margin) ** 4
+
+    @abstractmethod
+    def bounding_points(self) -> np.ndarray:
+        """Points (n, 3) that a figure's limits should include."""
+
+    @abstractmethod
+    def draw(self, ax, **kw):
+        """Draw on 3D axes ``ax``; returns ``ax``."""
+
+
+def _vec3(value, what: str) -> tuple[float, float, float]:
+    v = tuple(float(a) for a in np.asarray(value, dtype=float).reshape(3))
+    if not all(math.isfinite(a) for a in v):
+        raise ValueError(f"obstacle {what} must be 3 finite numbers, got {v}")
+    return v
+
+
+@dataclass(frozen=True, kw_only=True)
+class Sphere(Obstacle):
+    """Ball of ``radius`` [scene units] around ``center``."""
+
+    center: tuple[float, float, float]
+    radius: float
+
+    kind = "sphere"
+
+    def __post_init__(self):
+        super().__post_init__()
+        object.__setattr__(self, "center", _vec3(self.center, "center"))
+        if not (self.radius > 0 and math.isfinite(self.radius)):
+            raise ValueError(f"sphere radius must be a number > 0, got {self.radius!r}")
+
+    def signed_distance(self, x):
+        return guarded_norm(x - ca.DM(self.center)) - self.radius
+
+    def distance(self, X) -> np.ndarray:
+        X = np.asarray(X, dtype=float).reshape(-1, 3)
+        return np.linalg.norm(X - np.array(self.center), axis=1) - self.radius
+
+    def bounding_points(self) -> np.ndarray:
+        c = np.array(self.center)
+        return np.array([c - self.radius, c + self.radius])
+
+    def draw(self, ax, **kw):
+        u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 24), np.linspace(0, np.pi, 13))
+        c, r = np.array(self.center), self.radius
+        for rad, alpha in ((r, kw.get("alpha", 0.35)), (r + self.margin, 0.08)):
+            ax.plot_surface(c[0] + rad * np.cos(u) * np.sin(v), c[1] + rad * np.sin(u) * np.sin(v),
+                            c[2] + rad * np.cos(v), color=kw.get("color", "tab:orange"),
+                            alpha=alpha, linewidth=0, shade=True)
+        return ax
+
+
+@dataclass(frozen=True, kw_only=True)
+class Box(Obstacle):
+    """Axis-aligned box between the corners ``lower`` and ``upper`` [scene units]."""
+
+    lower: tuple[float, float, float]
+    upper: tuple[float, float, float]
+
+    kind = "box"
+
+    def __post_init__(self):
+        super().__post_init__()
+        object.__setattr__(self, "lower", _vec3(self.lower, "lower"))
+        object.__setattr__(self, "upper", _vec3(self.upper, "upper"))
+        if not all(lo < hi for lo, hi in zip(self.lower, self.upper, strict=True)):
+            raise ValueError(f"box upper {self.upper} must exceed lower {self.lower} on every "
+                             "axis")
+
+    def signed_distance(self, x):
+        lo, hi = ca.DM(self.lower), ca.DM(self.upper)
+        scale = 0.5 * max(h - lo_ for lo_, h in zip(self.lower, self.upper, strict=True))
+        # outside: exact distance to the box (the guard only matters on its surface)
+        q = ca.fmax(lo - x, x - hi)
+        outside = ca.sqrt(ca.sumsqr(ca.fmax(q, 0)) + GUARD_EPS**2) - GUARD_EPS
+        # inside: smooth minimum of the six face distances, -> 0 on the surface. Outside
+        # the distances are replaced by 1 before the powers and the term is switched off:
+        # if_else evaluates both branches, and huge powers there would turn the zero
+        # derivative of the switched-off branch into 0 * inf = NaN.
+        is_inside = ca.mmax(q) < 0
+        d = ca.if_else(is_inside, ca.fmax(ca.vertcat(x - lo, hi - x) / scale, _BOX_FLOOR), 1.0)
+        inside = scale * ca.sum1(d ** (-BOX_SMOOTH_P)) ** (-1.0 / BOX_SMOOTH_P)
+        return outside - is_inside * inside
+
+    def distance(self, X) -> np.ndarray:
+        X = np.asarray(X, dtype=float).reshape(-1, 3)
+        q = np.maximum(np.array(self.lower) - X, X - np.array(self.upper))
+        return np.linalg.norm(np.maximum(q, 0), axis=1) + np.minimum(q.max(axis=1), 0)
+
+    def bounding_points(self) -> np.ndarray:
+        return np.array([self.lower, self.upper])
+
+    def draw(self, ax, **kw):
+        from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+        lo, hi = np.array(self.lower), np.array(self.upper)
+        corners = np.array([[hi[i] if (k >> i) & 1 else lo[i] for i in range(3)]
+                            for k in range(8)])
+        faces = []
+        for axis in range(3):
+            for side in (0, 1):
+                ids = [k for k in range(8) if ((k >> axis) & 1) == side]
+                a, b = [i for i in range(3) if i != axis]
+                # order the 4 corners of the face around it
+                ids.sort(key=lambda k, a=a, b=b: math.atan2(corners[k][b] - (lo[b] + hi[b]) / 2,
+                                                            corners[k][a] - (lo[a] + hi[a]) / 2))
+                faces.append(corners[ids])
+        ax.add_collection3d(Poly3DCollection(faces, facecolor=kw.get("color", "tab:orange"),
+                                             alpha=kw.get("alpha", 0.3), edgecolor="0.3",
+                                             linewidth=0.5))
+        return ax
+
+
+@dataclass(frozen=True, kw_only=True)
+class HalfSpace(Obstacle):
+    """The half-space behind the plane through ``point`` with unit ``normal``; ``normal``
+    points into the free side (a floor at z = 0: ``point [0, 0, 0], normal [0, 0, 1]``)."""
+
+    point: tuple[float, float, float]
+    normal: tuple[float, float, float]
+
+    kind = "halfspace"
+
+    def __post_init__(self):
+        super().__post_init__()
+        object.__setattr__(self, "point", _vec3(self.point, "point"))
+        n = np.array(_vec3(self.normal, "normal"))
+        if not np.linalg.norm(n) > 0:
+            raise ValueError("halfspace normal must not be zero")
+        object.__setattr__(self, "normal", tuple(float(a) for a in n / np.linalg.norm(n)))
+
+    def signed_distance(self, x):
+        return ca.dot(ca.DM(self.normal), x - ca.DM(self.point))
+
+    def distance(self, X) -> np.ndarray:
+        X = np.asarray(X, dtype=float).reshape(-1, 3)
+        return (X - np.array(self.point)) @ np.array(self.normal)
+
+    def bounding_points(self) -> np.ndarray:
+        return np.array([self.point])
+
+    def draw(self, ax, **kw):
+        # a square of the plane around the foot of the axes' centre, as wide as the axes
+        lims = np.array([ax.get_xlim(), ax.get_ylim(), ax.get_zlim()])
+        centre, half = lims.mean(axis=1), 0.5 * float((lims[:, 1] - lims[:, 0]).max())
+        n, p = np.array(self.normal), np.array(self.point)
+        foot = centre - ((centre - p) @ n) * n
+        a = np.cross(n, [1.0, 0, 0] if abs(n[0]) < 0.9 else [0, 1.0, 0])
+        a /= np.linalg.norm(a)
+        b = np.cross(n, a)
+        s, t = np.meshgrid([-half, half], [-half, half])
+        P = foot + s[..., None] * a + t[..., None] * b
+        ax.plot_surface(P[..., 0], P[..., 1], P[..., 2], color=kw.get("color", "tab:brown"),
+                        alpha=kw.get("alpha", 0.2), linewidth=0)
+        return ax
+
+
+_CLASSES = {"sphere": Sphere, "box": Box, "halfspace": HalfSpace}
+assert set(_CLASSES) == set(OBSTACLE_KINDS)
+
+
+def build_obstacles(entries: Iterable[Mapping]) -> tuple[Obstacle, ...]:
+    """Obstacle objects of the config's ``obstacles`` list (mappings as in YAML; validated
+    with messages naming ``obstacles[i].field``)."""
+    out = []
+    for i, entry in enumerate(entries):
+        e = dict(obstacle_entry(f"obstacles[{i}]", entry))
+        out.append(_CLASSES[e.pop("kind")](**e))
+    return tuple(out)
+
+
+def segment_clearance(path, obstacles, samples: int = 200) -> list[dict]:
+    """Smallest exact signed distance of every obstacle to a polyline, measured at
+    ``samples`` points per segment (plus the vertices).
+
+    Parameters
+    ----------
+    path : (M, 3) camera positions [scene units].
+    obstacles : obstacle objects.
+
+    Returns
+    -------
+    One dict per obstacle: ``kind``, ``clearance`` (min signed distance [scene units];
+    negative: the path enters the obstacle), ``margin``, ``keeps_margin``
+    (``clearance >= margin`` up to 1e-6 relative), ``segment`` (index of the nearest one).
+    """
+    P = np.asarray(path, dtype=float).reshape(-1, 3)
+    t = np.linspace(0.0, 1.0, samples + 2)
+    seg = P[:-1, None, :] + t[None, :, None] * (P[1:, None, :] - P[:-1, None, :])
+    out = []
+    for ob in obstacles:
+        d = ob.distance(seg.reshape(-1, 3)).reshape(seg.shape[:2])
+        k = int(np.argmin(d.min(axis=1)))
+        c = float(d.min())
+        out.append({"kind": ob.kind, "clearance": c, "margin": ob.margin,
+                    "keeps_margin": bool(c >= ob.margin * (1 - 1e-6)), "segment": k})
+    return out
+
+
+def max_sample_spacing(obstacle: Obstacle) -> float:
+    """Largest spacing of sample points [scene units] that keeps a segment between two
+    samples out of the obstacle when both samples keep the margin (see the module notes);
+    ``inf`` for a half-space."""
+    m = obstacle.margin
+    if isinstance(obstacle, HalfSpace):
+        return math.inf
+    r = obstacle.radius if isinstance(obstacle, Sphere) else 0.0
+    return 2.0 * math.sqrt(m * (2.0 * r + m))
