@@ -1,4 +1,5 @@
-"""Command line: ``nlpplan run CONFIG [--out DIR] [--set key=value ...]``.
+"""Command line: ``nlpplan run CONFIG [--out DIR] [--set key=value ...] [--workers N]
+[--dask ADDRESS]`` and ``nlpplan codegen CONFIG --out DIR [--set key=value ...]``.
 
 Thin: parse, load the config, call ``experiment``. Bad input ends with one line on stderr
 naming the problem, exit code 2, and no output folder.
@@ -21,6 +22,17 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--out", help="output folder (default: output.dir or runs/<name>)")
     run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                      help="override a config key, e.g. --set cost.alpha=2e-7 (repeatable)")
+    run.add_argument("--workers", type=int, default=1, metavar="N",
+                     help="run a sweep's grid points on N local processes (default 1)")
+    run.add_argument("--dask", metavar="ADDRESS",
+                     help="run a sweep on an existing Dask scheduler, e.g. tcp://host:8786 "
+                          "(needs the extra nlpplan[dask])")
+    gen = sub.add_parser("codegen", help="export a config's planner as self-contained C "
+                         "(make && ./example plans its scene)")
+    gen.add_argument("config", help="YAML config file")
+    gen.add_argument("--out", required=True, help="output folder (replaced if it exists)")
+    gen.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                     help="override a config key, e.g. --set path.waypoints=6 (repeatable)")
     return ap
 
 
@@ -33,8 +45,22 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "run":
             cfg = load_config(args.config, args.set)
             out = args.out or default_out_dir(cfg)
-            result = run(cfg, out)
+            if args.workers < 1:
+                raise ValueError(f"--workers must be >= 1, got {args.workers}")
+            result = run(cfg, out, workers=args.workers, dask=args.dask, progress=True)
             _print_summary(result, out)
+        elif args.command == "codegen":
+            from .codegen.export import export_planner
+
+            info = export_planner(load_config(args.config, args.set), args.out)
+            asked = info["config"]["solver"]
+            note = "" if info["solver_as_configured"] else (
+                f" (the config asks for {asked['name']} with the "
+                f"{asked['hessian'] or 'default'} Hessian; the export runs sqp with the "
+                "gauss-newton Hessian)")
+            print(f"{info['name']}: planner for N = {info['n_points']}, K = {info['n_free']} "
+                  f"exported to {args.out}{note}; build and run: cd {args.out} && make && "
+                  "./example")
         return 0
     except (ValueError, OSError) as err:  # ConfigError is a ValueError
         print(f"nlpplan: error: {err}", file=sys.stderr)
@@ -46,7 +72,13 @@ def main(argv: list[str] | None = None) -> int:
 
 def _print_summary(result: dict, out) -> None:
     if "sweep" in result:
-        print(f"{len(result['sweep'])} runs written to {out}")
+        failed = f" ({result['failed']} failed)" if result.get("failed") else ""
+        print(f"{len(result['sweep'])} runs{failed} in {result['sweep_time_s']:.1f} s "
+              f"written to {out}")
+        if "table" in result:
+            from .sweep import table_markdown
+
+            print(table_markdown(result["table"]), end="")
         return
     o, s = result["optimized"], result["straight"]
     print(f"{result['name']}: {o['status']} in {o['iterations']} iterations, "
@@ -55,6 +87,13 @@ def _print_summary(result: dict, out) -> None:
           f"C = {o['cost']:.4g}")
     print(f"  straight  U/U0 = {s['relative_uncertainty']:.4g}, D = {s['path_cost']:.4g}, "
           f"C = {s['cost']:.4g}")
+    rec = result.get("receding")
+    if rec:
+        trials = f"mean of {rec['trials']} trials" if rec["trials"] > 1 else "1 trial"
+        for mode in ("optimized", "straight"):
+            m = rec[mode]["mean"]
+            print(f"  receding {mode:<9} relative error {m['relative_error']:.3g}, "
+                  f"reconstruction error {m['reconstruction_error']:.3g} ({trials})")
     print(f"  written to {out}")
 
 

@@ -99,7 +99,7 @@ def test_valid_scenes_and_configs_never_give_nan_costs(data, rng_seed, special):
     K = cfg.path.waypoints
     # degenerate waypoints: on the interest point, on the start, all coincident
     candidates.append(np.tile([c, d.start, d.goal, d.start][special], K))
-    for k, wk in enumerate(candidates):
+    for wk in candidates:
         C, U, D, Phi = (float(v) for v in problem.cost(wk, p))
         assert all(math.isfinite(v) for v in (C, U, D, Phi)), (C, U, D, Phi)
         assert U > 0 and D >= 0 and Phi >= 0

@@ -52,6 +52,12 @@ LM_OPTIONS = {
     "acceptable_tol": (1e-6, float),  # relative projected gradient for ACCEPTABLE on a stall
     "xtol": (1e-12, float),  # relative step below which the iteration has stalled
 }
+# Only with ``hessian: exact`` (see ``levenberg_marquardt``'s ``reuse``). Measured at
+# N = 1000, K = 10 (cloud scene): cold 3 Newton steps need 3 Hessians at 0.1 (4 with
+# a fresh Hessian per step); a warm re-solve takes its first step with the last Hessian.
+EXACT_OPTIONS = {
+    "hessian_reuse": (0.1, float),  # keep H while |projected g| drops by this factor per step
+}
 
 
 class Ellipsoid:
@@ -184,6 +190,8 @@ class LMOutcome:
     history: list
     tau: float  # final mu / max(diag(H)): reused as the initial damping of a warm start
     evaluations: int  # Jacobian (normal-equation) evaluations
+    hessian: np.ndarray | None = None  # the last model Hessian (for a warm start's first step)
+    hessians: int = 0  # Hessian evaluations (with a separate ``hessian`` callable)
 
 
 def projected_gradient(ell: Ellipsoid, x: np.ndarray, grad: np.ndarray) -> float:
@@ -259,7 +267,8 @@ def _step(Hl: np.ndarray, A: np.ndarray, g: np.ndarray, mu: float) -> np.ndarray
 def levenberg_marquardt(normal, cost, w0: np.ndarray, ell: Ellipsoid, *, max_iter: int,
                         tol: float, time_limit: float | None, damping: str = "madsen-nielsen",
                         tau: float = 1e-3, acceptable_tol: float = 1e-6,
-                        xtol: float = 1e-12) -> LMOutcome:
+                        xtol: float = 1e-12, hessian=None, H0: np.ndarray | None = None,
+                        reuse: float = 0.0) -> LMOutcome:
     """Minimize ``C(w) = |r(w)|^2`` inside the ellipsoid ``ell``.
 
     Parameters
@@ -277,6 +286,16 @@ def levenberg_marquardt(normal, cost, w0: np.ndarray, ell: Ellipsoid, *, max_ite
     acceptable_tol : a stall with the relative projected gradient below this is
         ``ACCEPTABLE``, above it ``FAILED``.
     xtol : relative step length below which the iteration has stalled.
+    hessian : optional callable ``w -> H`` (half scale, like ``J^T J``). Then ``normal``
+        returns only ``(C, g)`` and the Hessian is evaluated only where a step is taken
+        (never at the final iterate): for the exact Hessian, ~5x the cost of the gradient.
+    H0 : with ``hessian``, a Hessian to take the first step with instead of evaluating one
+        (a warm start: the previous solve's last Hessian).
+    reuse : with ``hessian``, keep the last Hessian for the next step while the accepted
+        steps reduce the projected gradient by at least this factor (new <= reuse * old).
+        There Newton converges quadratically and the Hessian has changed by O(step), so the
+        chord step is almost a Newton step for the price of a gradient. A kept Hessian whose
+        step fails is replaced by a fresh one (the damping is left alone). 0: never keep.
 
     Returns
     -------
@@ -284,19 +303,30 @@ def levenberg_marquardt(normal, cost, w0: np.ndarray, ell: Ellipsoid, *, max_ite
     """
     t0 = time.perf_counter()
     x = ell.project_flat(w0)
-    C, g, H = normal(x)
-    evals = 1
+    lazy = hessian is not None
+    if lazy:
+        C, g = normal(x)
+        H = None if H0 is None else np.asarray(H0, dtype=float)
+    else:
+        C, g, H = normal(x)
+    fresh = not lazy  # H was evaluated at x
+    keep = H is not None  # a given H0 takes the first step
+    evals, n_hess = 1, 0
     history = [C]
-    if not (math.isfinite(C) and np.all(np.isfinite(g)) and np.all(np.isfinite(H))):
+    if not (math.isfinite(C) and np.all(np.isfinite(g))
+            and (H is None or np.all(np.isfinite(H)))):
         return LMOutcome(x, C, SolveStatus.NONFINITE, "non-finite residual or Jacobian at the "
-                         "start", 0, history, tau, evals)
-    hmax = max(float(np.max(np.diag(H))), 1e-300)
+                         "start", 0, history, tau, evals, H, n_hess)
+    hmax = max(float(np.max(np.diag(H))), 1e-300) if H is not None else 0.0
     mu = tau * hmax
     nu = 2.0
     k = 0
+    moved = False
+    stat_last = math.inf
 
     def done(status, message):
-        return LMOutcome(x, C, status, message, k, history, mu / max(hmax, 1e-300), evals)
+        return LMOutcome(x, C, status, message, k, history, mu / max(hmax, 1e-300), evals, H,
+                         n_hess)
 
     def stalled(why, stat):
         ok = stat <= acceptable_tol * C
@@ -305,6 +335,10 @@ def levenberg_marquardt(normal, cost, w0: np.ndarray, ell: Ellipsoid, *, max_ite
 
     while True:
         stat = projected_gradient(ell, x, 2.0 * g)
+        if moved:  # quadratic-convergence regime: the last Hessian is still good
+            keep = lazy and stat <= reuse * stat_last
+            moved = False
+        stat_last = stat
         if stat <= tol * C:
             return done(SolveStatus.SUCCESS, f"relative projected gradient {stat / C:.2e} "
                         f"<= tol {tol:.1e}")
@@ -316,6 +350,17 @@ def levenberg_marquardt(normal, cost, w0: np.ndarray, ell: Ellipsoid, *, max_ite
                         f"after {k} iterations")
 
         k += 1
+        if lazy and not (fresh or keep):
+            H = np.asarray(hessian(x), dtype=float)
+            n_hess += 1
+            fresh = True
+            if not np.all(np.isfinite(H)):
+                history.append(C)
+                return done(SolveStatus.NONFINITE, "non-finite Hessian")
+            first = hmax == 0.0
+            hmax = max(hmax, float(np.max(np.diag(H))), 1e-300)
+            if first:
+                mu = tau * hmax
         Hl, A = _active_model(ell, x, g, H)
         if damping == "none":
             h = _step(Hl, A, g, 0.0)
@@ -338,6 +383,9 @@ def levenberg_marquardt(normal, cost, w0: np.ndarray, ell: Ellipsoid, *, max_ite
                 t *= 0.5
             if not accepted:
                 history.append(C)
+                if not fresh:  # a kept Hessian: retry with a fresh one
+                    keep = False
+                    continue
                 return stalled("no decrease along the Gauss-Newton direction", stat)
             x = xt
         else:
@@ -353,6 +401,9 @@ def levenberg_marquardt(normal, cost, w0: np.ndarray, ell: Ellipsoid, *, max_ite
             d = xt - x
             if np.linalg.norm(d) <= xtol * (np.linalg.norm(x) + xtol):
                 history.append(C)
+                if not fresh:
+                    keep = False
+                    continue
                 return stalled("step below xtol", stat)
             Ct = cost(xt)
             pred = -(2.0 * float(g @ d) + float(d @ Hl @ d))
@@ -362,13 +413,21 @@ def levenberg_marquardt(normal, cost, w0: np.ndarray, ell: Ellipsoid, *, max_ite
                 nu = 2.0
                 x = xt
             else:
+                history.append(C)
+                if not fresh:  # the kept Hessian's step failed, not the damping
+                    keep = False
+                    continue
                 mu *= nu
                 nu *= 2.0
-                history.append(C)
                 if mu > 1e20 * hmax:
                     return stalled("damping overflow", stat)
                 continue
-        Cn, gn, Hn = normal(x)
+        if lazy:
+            Cn, gn = normal(x)
+            Hn = H  # evaluated at the previous iterate, if at all
+            fresh, moved = False, True
+        else:
+            Cn, gn, Hn = normal(x)
         evals += 1
         if not (math.isfinite(Cn) and np.all(np.isfinite(gn)) and np.all(np.isfinite(Hn))):
             history.append(Cn)
@@ -387,10 +446,14 @@ class LMSolver(Solver):
 
     ``solver.hessian``: "gauss-newton" (``J^T J``, the LM of the paper) or "exact" (the
     problem's exact Hessian in the same damped loop: a Levenberg-damped Newton method whose
-    damping also covers indefinite Hessians; needs ``problem.hessian``).
+    damping also covers indefinite Hessians; needs ``problem.hessian``). With "exact" the
+    Hessian is evaluated only where a step is taken, kept while the steps converge
+    quadratically (``hessian_reuse``), and a warm start takes its first step with the warm
+    result's last Hessian (``extra["hessian"]``).
 
     Options (``solver.options``, all owned): ``damping`` ("madsen-nielsen" | "none" for
-    Gauss-Newton), ``tau``, ``tau_warm``, ``acceptable_tol``, ``xtol`` (see ``LM_OPTIONS``).
+    Gauss-Newton), ``tau``, ``tau_warm``, ``acceptable_tol``, ``xtol`` (see ``LM_OPTIONS``),
+    and with "exact" ``hessian_reuse`` (``EXACT_OPTIONS``; e.g. 1e-300 to never keep one).
     Hard obstacle constraints are not supported.
     """
 
@@ -399,7 +462,8 @@ class LMSolver(Solver):
 
     def __init__(self, problem, config):
         super().__init__(problem, config)
-        self.options = owned_options(self.name, getattr(config, "options", {}), LM_OPTIONS)
+        spec = {**LM_OPTIONS, **(EXACT_OPTIONS if self.hessian == "exact" else {})}
+        self.options = owned_options(self.name, getattr(config, "options", {}), spec)
         if problem.n_constraints > problem.shape.n_free:
             raise ValueError(f"solver {self.name} handles only the ellipsoid bound, not hard "
                              "obstacle constraints: use solver ipopt or sqp, or soft obstacles")
@@ -409,44 +473,65 @@ class LMSolver(Solver):
         if self.hessian == "exact":
             if not hasattr(problem, "hessian"):
                 raise ValueError("solver.hessian: exact needs a problem with an exact Hessian")
-            C, grad = problem.gradient(w, p)
-            outs = [C, 0.5 * grad, 0.5 * problem.hessian(w, p)]
+            self._normal = None  # gradient and Hessian called separately (lazy Hessian)
         else:
             r, J = problem.residual_jac(w, p)
             outs = [ca.sumsqr(r), ca.mtimes(J.T, r), ca.mtimes(J.T, J)]
-        self._normal = ca.Function("lm_normal", [w, p], outs, ["w", "p"], ["C", "g", "H"])
+            self._normal = ca.Function("lm_normal", [w, p], outs, ["w", "p"], ["C", "g", "H"])
         self._cost = problem.cost  # the problem's own (compiled when the problem is)
 
     def _callbacks(self, pd: ca.DM):
+        """``(normal, cost, hessian)`` at the parameters ``pd``; ``hessian`` is None for
+        Gauss-Newton (``normal`` returns ``J^T J``)."""
+        def cost(x):
+            return float(self._cost(ca.DM(x), pd)[0])
+
+        if self._normal is None:
+            grad, hess = self.problem.gradient, self.problem.hessian
+
+            def normal(x):
+                C, g = grad(ca.DM(x), pd)
+                return float(C), 0.5 * np.asarray(g).ravel()
+
+            def hessian(x):
+                return 0.5 * np.asarray(hess(ca.DM(x), pd))
+
+            return normal, cost, hessian
+
         def normal(x):
             C, g, H = self._normal(ca.DM(x), pd)
             return float(C), np.asarray(g).ravel(), np.asarray(H)
 
-        def cost(x):
-            return float(self._cost(ca.DM(x), pd)[0])
-
-        return normal, cost
+        return normal, cost, None
 
     def solve(self, data: ProblemData, w0=None, bound: float = math.inf,
               warm: SolveResult | None = None) -> SolveResult:
         w0 = self.start_point(data, w0, warm)
         p = ca.DM(self.problem.pack(data))  # converted once per solve
-        normal, cost = self._callbacks(p)
+        normal, cost, hessian = self._callbacks(p)
         opts = self.options
         tau = opts["tau"]
+        H0 = None
         if warm is not None:
             tau = min(max(warm.extra.get("tau", opts["tau_warm"]), opts["tau_warm"]), opts["tau"])
+            H0 = warm.extra.get("hessian") if hessian is not None else None
+            if H0 is not None and np.shape(H0) != (w0.size, w0.size):
+                H0 = None
         t0 = time.perf_counter()
         try:
             out = levenberg_marquardt(
                 normal, cost, w0, Ellipsoid(data.start, data.goal, bound),
                 max_iter=int(self.config.max_iter), tol=float(self.config.tol),
                 time_limit=self.config.time_limit, damping=opts["damping"], tau=tau,
-                acceptable_tol=opts["acceptable_tol"], xtol=opts["xtol"])
+                acceptable_tol=opts["acceptable_tol"], xtol=opts["xtol"], hessian=hessian,
+                H0=H0, reuse=opts.get("hessian_reuse", 0.0))
         except (RuntimeError, np.linalg.LinAlgError, FloatingPointError) as err:
             return self.result(w0, data, p, SolveStatus.FAILED, str(err).splitlines()[0], 0,
                                time.perf_counter() - t0, [])
         seconds = time.perf_counter() - t0
+        extra = {"tau": out.tau, "jacobians": out.evaluations, "damping": opts["damping"],
+                 "warm": warm is not None}
+        if hessian is not None:
+            extra.update(hessian=out.hessian, hessians=out.hessians)
         return self.result(out.w, data, p, out.status, out.message, out.iterations, seconds,
-                           out.history, {"tau": out.tau, "jacobians": out.evaluations,
-                                         "damping": opts["damping"], "warm": warm is not None})
+                           out.history, extra)
