@@ -15,7 +15,7 @@ from . import constraints as cons
 from .codegen import compile_problem
 from .information import trace_inv_sym3_array
 from .problem import ProblemData, ProblemShape, ViewPathProblem
-from .solvers import SolveResult, make_solver
+from .solvers import SOLVERS, SolveResult, make_solver
 
 
 def prior_uncertainty(prior6: np.ndarray) -> float:
@@ -57,8 +57,12 @@ class Planner:
         """The (problem, solver) pair for ``n_free`` free waypoints, built once."""
         K = int(self.cfg.path.waypoints if n_free is None else n_free)
         if K not in self._cache:
-            # solver.compiled (None: wherever a C compiler is found): compiled C, cached.
-            problem = compile_problem(ViewPathProblem(self.shape(K)), self.cfg.solver.compiled)
+            # solver.compiled (None: wherever a C compiler is found): compiled C, cached; the
+            # exact Hessian's library compiles alongside when the solver will use it.
+            sc = self.cfg.solver
+            default = getattr(SOLVERS.get(sc.name), "hessians", ("",))[0]
+            problem = compile_problem(ViewPathProblem(self.shape(K)), sc.compiled,
+                                      exact_hessian=(sc.hessian or default) == "exact")
             self._cache[K] = (problem, make_solver(self.cfg.solver.name, problem, self.cfg.solver))
         return self._cache[K]
 

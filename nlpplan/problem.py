@@ -26,7 +26,7 @@ import numpy as np
 
 from . import constraints as cons
 from . import cost as costs
-from .camera import Intrinsics, look_at, pose_function
+from .camera import Intrinsics, pose_function
 from .information import SYM3, sym3_from_matrix, trace_inv_sym3, view_information
 
 SCALARS = ("alpha", "beta", "q", "offset", "sharpness", "sigma")
@@ -192,71 +192,87 @@ def _point_functions(shape: ProblemShape, hard: bool = False):
     return trace, grad
 
 
-def _sym3_matrix(a):
-    """3x3 symmetric CasADi matrix from its SYM3 entries."""
-    return ca.vertcat(ca.horzcat(a[0], a[1], a[2]), ca.horzcat(a[1], a[3], a[4]),
-                      ca.horzcat(a[2], a[4], a[5]))
+def _point_curvature(shape: ProblemShape) -> ca.Function:
+    """``(G, H) = f(X, L0, Pf, Rf, sigma, sharpness)``: gradient (6) and Hessian (6x6) of
+    ``trace(L^-1)`` in the SYM3 entries of one point's total information ``L``."""
+    F = shape.n_future
+    X, L0 = ca.SX.sym("X", 3), ca.SX.sym("L0", 6)
+    Pf, Rf = ca.SX.sym("Pf", 3, F), ca.SX.sym("Rf", 9, F)
+    sigma, sharp = ca.SX.sym("sigma"), ca.SX.sym("sharpness")
+    L = L0
+    for j in range(F):
+        L = L + view_information(shape.intrinsics, ca.reshape(Rf[:, j], 3, 3), Pf[:, j], X,
+                                 sigma, sharp)
+    l6 = ca.SX.sym("l6", 6)
+    t = trace_inv_sym3(*ca.vertsplit(l6))
+    derivs = ca.Function("trace_inv_derivs", [l6], [ca.gradient(t, l6), ca.hessian(t, l6)[0]])
+    G, H = derivs(L)
+    return ca.Function("point_trace_curvature", [X, L0, Pf, Rf, sigma, sharp], [G, H],
+                       ["X", "L0", "Pf", "Rf", "sigma", "sharpness"], ["G", "H"])
 
 
-def _inverse_sym3(A):
-    """Inverse of a symmetric 3x3 CasADi matrix by its adjugate."""
-    a11, a12, a13, a22, a23, a33 = A[0, 0], A[0, 1], A[0, 2], A[1, 1], A[1, 2], A[2, 2]
-    c11 = a22 * a33 - a23 * a23
-    c12 = a13 * a23 - a12 * a33
-    c13 = a12 * a23 - a13 * a22
-    c22 = a11 * a33 - a13 * a13
-    c23 = a12 * a13 - a11 * a23
-    c33 = a11 * a22 - a12 * a12
-    det = a11 * c11 + a12 * c12 + a13 * c13
-    return _sym3_matrix([c11, c12, c13, c22, c23, c33]) / det
+def _view_curvature(shape: ProblemShape) -> ca.Function:
+    """``(aT, HaT, S) = f(X, P, c, sigma, sharpness, G, H)`` for one point in one free
+    camera at ``P``: ``a = dL/dP`` (6x3, the look-at pose included) transposed, ``(H a)^T``
+    and the 3x3 Hessian of ``G . L(P)`` with ``G`` held fixed."""
+    X, P, c = ca.SX.sym("X", 3), ca.SX.sym("P", 3), ca.SX.sym("c", 3)
+    sigma, sharp = ca.SX.sym("sigma"), ca.SX.sym("sharpness")
+    G, H = ca.SX.sym("G", 6), ca.SX.sym("H", 6, 6)
+    R = ca.reshape(pose_function(shape.up)(P, c), 3, 3)
+    L = view_information(shape.intrinsics, R, P, X, sigma, sharp)
+    a = ca.jacobian(L, P)
+    S = ca.hessian(ca.dot(G, L), P)[0]
+    return ca.Function("view_curvature", [X, P, c, sigma, sharp, G, H],
+                       [a.T, ca.mtimes(H, a).T, S],
+                       ["X", "P", "c", "sigma", "sharpness", "G", "H"], ["aT", "HaT", "S"])
 
 
-def _point_hessian_function(shape: ProblemShape) -> ca.Function:
-    """Per-point exact Hessian of ``t = trace(L^-1)`` in the free waypoints (3K x 3K).
+def _uncertainty_hessian(shape: ProblemShape, X, L0, Pf, Rf, c, sigma, sharp):
+    """Exact Hessian of ``U`` in the free waypoints (3K x 3K MX expression).
 
-    With ``L = L0 + sum_j A_j(x_j)``, each camera's information depending only on its own
-    position, ``d2t/dx_ja dx_kb = 2 tr(L^-1 dA_ja L^-1 dA_kb L^-1)
-    - delta_jk tr(L^-2 d2A_j/dx_ja dx_jb)``. The first term needs only first derivatives of
-    the per-view information; the second is block diagonal. This costs O(K^2) per point
-    instead of differentiating the whole mapped graph twice. Poses are recomputed per point
-    here because the second term needs second derivatives of the look-at rotation.
+    Each camera's information depends on its own position only, so with ``G_i = dt/dL``
+    and ``H_i = d2t/dL2`` (6 and 6x6 in the SYM3 entries of point i's total information)
+    and ``a_ij = dL_ij/dP_j`` (6x3),
+    ``d2 t_i / dP_j dP_k = a_ij^T H_i a_ik + [j = k] d2 (G_i . L_ij) / dP_j^2``.
+    Only 6-dimensional curvature per point and 3x3 blocks per (point, camera) are
+    differentiated; the coupling between cameras is one dense product (3K x 6N)(6N x 3K).
+    This is O(K N + K^2 N) and compiles fast: no generated function grows with K^2.
     """
+    N, K = shape.n_points, shape.n_free
+    par = shape.parallelization
+    curv = _point_curvature(shape).map("point_trace_curvature_map", par, N, [2, 3, 4, 5], [])
+    G, H = curv(X, L0, Pf, Rf, sigma, sharp)  # 6 x N, 6 x 6N
+    # One map over (camera, point) pairs, camera-major: column m = j N + i.
+    view = _view_curvature(shape).map("view_curvature_map", par, N * K, [2, 3, 4], [])
+    P_rep = ca.horzcat(*[ca.repmat(Pf[:, j], 1, N) for j in range(K)])
+    aT, HaT, S = view(ca.repmat(X, 1, K), P_rep, c, sigma, sharp, ca.repmat(G, 1, K),
+                      ca.repmat(H, 1, K))
+    # Camera j's columns [a_0j^T ... a_(N-1)j^T] (3 x 6N) stacked over j: T_h T^T sums
+    # a_ij^T H_i a_ik over the points for every block (j, k).
+    T = ca.vertcat(*[aT[:, 6 * j * N:6 * (j + 1) * N] for j in range(K)])
+    Th = ca.vertcat(*[HaT[:, 6 * j * N:6 * (j + 1) * N] for j in range(K)])
+    coupling = ca.mtimes(Th, T.T)
+    coupling = 0.5 * (coupling + coupling.T)  # exactly symmetric despite rounding
+    # Camera j's 3x3 blocks [S_0j ... S_(N-1)j] reshaped to 9 x N: column i is vec(S_ij).
+    own = ca.diagcat(*[ca.reshape(ca.sum2(ca.reshape(S[:, 3 * j * N:3 * (j + 1) * N], 9, N)),
+                                  3, 3) for j in range(K)])
+    return (coupling + own) / N
+
+
+def _constraint_hessian(shape: ProblemShape) -> ca.Function:
+    """``H = f(w, start, goal, lam_g)``: Hessian of ``lam_g . e`` in SX (3K x 3K, dense).
+    Differentiating ``e`` inside the MX graph would go through the whole path-term
+    function (50x slower to evaluate)."""
     K = shape.n_free
-    X = ca.SX.sym("X", 3)
-    L0 = ca.SX.sym("L0", 6)
-    W = ca.SX.sym("W", 3, K)
-    goal = ca.SX.sym("goal", 3)
-    c = ca.SX.sym("c", 3)
-    sigma = ca.SX.sym("sigma")
-    sharp = ca.SX.sym("sharpness")
-    up = ca.DM(shape.up)
-    cams = [W[:, j] for j in range(K)] + [goal]
-    A = [view_information(shape.intrinsics, look_at(x, c, up), x, X, sigma, sharp) for x in cams]
-    Li = _inverse_sym3(_sym3_matrix(L0 + sum(A[1:], A[0])))
-    # First-order terms: G_ja = L^-1 dA_j/dx_ja.
-    G = []
-    for j in range(K):
-        dA = ca.jacobian(A[j], cams[j])
-        G.extend(ca.mtimes(Li, _sym3_matrix(dA[:, a])) for a in range(3))
-    GLt = [ca.vec(ca.mtimes(g, Li).T) for g in G]
-    n = 3 * K
-    H = ca.SX(n, n)
-    for u in range(n):
-        for v in range(u, n):
-            h = 2 * ca.dot(ca.vec(G[u]), GLt[v])  # 2 tr(G_u G_v L^-1), symmetric in u, v
-            H[u, v] = h
-            H[v, u] = h
-    # Second-order term, block diagonal: -tr(M d2A_j) with M = L^-2 held fixed.
-    M = ca.mtimes(Li, Li)
-    Msym = ca.SX.sym("M", 6)
-    weights = ca.DM([1, 2, 2, 1, 2, 1])  # <M, A> over the SYM3 entries of symmetric matrices
-    Mvec = ca.vertcat(*[M[i, j] for i, j in SYM3])
-    for j in range(K):
-        s_j = ca.dot(Msym * weights, A[j])
-        Hj = ca.substitute(ca.hessian(s_j, cams[j])[0], Msym, Mvec)
-        H[3 * j:3 * j + 3, 3 * j:3 * j + 3] -= Hj
-    return ca.Function("point_trace_hessian", [X, L0, W, goal, c, sigma, sharp], [H],
-                       ["X", "L0", "W", "goal", "c", "sigma", "sharpness"], ["H"])
+    w = ca.SX.sym("w", 3 * K)
+    start, goal = ca.SX.sym("start", 3), ca.SX.sym("goal", 3)
+    P = ca.horzcat(start, ca.reshape(w, 3, K), goal)
+    hard = [ob for ob in shape.obstacles if getattr(ob, "hard", False)]
+    e = ca.vertcat(cons.ellipsoid_sums(P),
+                   cons.obstacle_constraints(P, hard, shape.segment_samples))
+    lam = ca.SX.sym("lam_g", e.shape[0])
+    return ca.Function("constraint_hessian_sx", [w, start, goal, lam],
+                       [ca.densify(ca.hessian(ca.dot(lam, e), w)[0])])
 
 
 def _path_terms(shape: ProblemShape) -> ca.Function:
@@ -296,8 +312,9 @@ class ViewPathProblem:
     - ``residual_jac``: ``r, Jr`` (dense ``len(r) x 3K``).
     - ``gradient``: ``C, g`` with ``g = 2 Jr^T r``.
     - ``gn_hessian``: ``H = 2 Jr^T Jr`` (full symmetric 3K x 3K).
-    - ``hessian``: the exact Hessian of ``C`` (full symmetric 3K x 3K), assembled per point
-      (see ``_point_hessian_function``).
+    - ``hessian``: the exact Hessian of ``C`` (full symmetric 3K x 3K), assembled from
+      per-point and per-view curvature (see ``_uncertainty_hessian``).
+    - ``constraint_hessian``: ``(w, p, lam_g) -> H``, the Hessian of ``lam_g . e``.
     - ``constraints``: ``e`` (K ellipsoid sums, then the hard obstacle constraints) and its
       Jacobian ``Je``; upper bounds from ``constraint_upper(L)``.
     - ``evaluate_hard``: ``U, traces`` with the hard visibility test (for reports).
@@ -352,11 +369,11 @@ class ViewPathProblem:
 
         U_hard_traces = hard_map(X, L0, Pf, Rf, sigma, sharp)
 
-        # Exact Hessian of C: mapped per-point Hessians summed by the map's reduction.
-        hess_map = _point_hessian_function(shape).map(
-            "point_trace_hessian_map", par, N, [2, 3, 4, 5, 6], [0])
-        HU = hess_map(X, L0, ca.reshape(w, 3, K), goal, c, sigma, sharp) / N
-        H_exact = HU + alpha * HD + beta * HPhi
+        # Exact Hessian of C (see _uncertainty_hessian).
+        HU = _uncertainty_hessian(shape, X, L0, Pf, Rf, c, sigma, sharp)
+        H_exact = ca.densify(HU + alpha * HD + beta * HPhi)
+        lam_g = ca.MX.sym("lam_g", int(e.shape[0]))
+        Hg = _constraint_hessian(shape)(w, start, goal, lam_g)
 
         io = (["w", "p"],)
         self.cost = ca.Function("cost", [w, p], [C, U, D, Phi], *io, ["C", "U", "D", "Phi"])
@@ -365,6 +382,8 @@ class ViewPathProblem:
         self.gradient = ca.Function("gradient", [w, p], [Cr, g], *io, ["C", "g"])
         self.gn_hessian = ca.Function("gn_hessian", [w, p], [2 * JtJ], *io, ["H"])
         self.hessian = ca.Function("cost_hessian", [w, p], [H_exact], *io, ["H"])
+        self.constraint_hessian = ca.Function("constraint_hessian", [w, p, lam_g], [Hg],
+                                              ["w", "p", "lam_g"], ["H"])
         self.constraints = ca.Function("constraints", [w, p], [e, Je], *io, ["e", "Je"])
         self.evaluate_hard = ca.Function(
             "evaluate_hard", [w, p], [ca.sum2(U_hard_traces) / N, U_hard_traces, D, Phi],

@@ -1,5 +1,12 @@
+import os
 import sys
+import tempfile
 from pathlib import Path
 
 # The independent numpy reference lives beside the tests.
 sys.path.insert(0, str(Path(__file__).parent))
+
+# Compiled code goes to a cache of this test session, not the user's (~/.cache/nlpplan),
+# unless NLPPLAN_CACHE says where: tests then also prove the cold compile path.
+if "NLPPLAN_CACHE" not in os.environ:
+    os.environ["NLPPLAN_CACHE"] = tempfile.mkdtemp(prefix="nlpplan-test-cache-")

@@ -242,7 +242,7 @@ def test_segment_samples_are_configurable():
     problem = ViewPathProblem(Planner(cfg, 10).shape(3))
     assert problem.shape.segment_samples == 9
     # one residual per obstacle and sample point: 4 segments x 10 + the goal
-    assert problem.n_residuals == 10 + 4 * 3 + (4 * 10 + 1)
+    assert problem.n_residuals == 10 + 4 * 4 + (4 * 10 + 1)  # 4-vector path residual per segment
     with pytest.raises(ConfigError, match=r"path\.segment_samples: expected an integer >= 1"):
         cfg.with_overrides({"path.segment_samples": 0})
 

@@ -7,6 +7,7 @@ import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
+import casadi as ca
 import numpy as np
 
 from ..problem import ProblemData, ViewPathProblem
@@ -152,6 +153,29 @@ class Solver(ABC):
             raise ValueError(f"w0 has {w0.size} entries, the problem has "
                              f"{3 * self.problem.shape.n_free} (3 per free waypoint)")
         return w0
+
+    def nlpsol_args(self, data: ProblemData, w0, bound: float, warm: SolveResult | None):
+        """Arguments of a CasADi ``nlpsol`` call whose parameter is ``[p; scale]``.
+
+        Returns ``(w0, pd, c0, scale, args, use_warm)``: the start, the parameters as a
+        ``DM`` (converted once: a numpy argument costs ~0.2 ms per call at N = 1000), the
+        initial cost, the cost scale ``1 / C(w0)``, the call's arguments and whether the
+        warm result's multipliers are used (only when their size matches).
+        """
+        pr = self.problem
+        w0 = self.start_point(data, w0, warm)
+        p = pr.pack(data)
+        pd = ca.DM(p)
+        c0 = float(pr.cost(ca.DM(w0), pd)[0])
+        scale = 1.0 / c0 if math.isfinite(c0) and c0 > 0 else 1.0
+        args = {"x0": w0, "p": ca.DM(np.append(p, scale)), "lbg": -math.inf,
+                "ubg": pr.constraint_upper(bound)}
+        use_warm = (warm is not None and "lam_g" in warm.extra
+                    and np.size(warm.extra["lam_g"]) == pr.n_constraints)
+        if use_warm:
+            args["lam_g0"] = warm.extra["lam_g"]
+            args["lam_x0"] = warm.extra["lam_x"]
+        return w0, pd, c0, scale, args, use_warm
 
     def result(self, w, data: ProblemData, p, status: SolveStatus, message: str,
                iterations: int, seconds: float, history, extra=None) -> SolveResult:

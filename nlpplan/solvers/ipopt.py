@@ -5,7 +5,7 @@ IPOPT's absolute tolerances would otherwise be meaningless. The gradient is supp
 ``2 Jr^T r`` from the explicitly chained residual Jacobian; the Hessian is the
 Gauss-Newton ``2 Jr^T Jr`` plus the exact constraint curvature (``hessian:
 gauss-newton``), the exact Hessian assembled per point (``exact``, see
-``problem._point_hessian_function``) or IPOPT's L-BFGS (``lbfgs``).
+``problem._uncertainty_hessian``) or IPOPT's L-BFGS (``lbfgs``).
 """
 
 from __future__ import annotations
@@ -77,7 +77,7 @@ class IpoptSolver(Solver):
         if self.hessian in ("gauss-newton", "exact"):
             lam_f = ca.MX.sym("lam_f")
             lam_g = ca.MX.sym("lam_g", pr.n_constraints)
-            Hc = ca.hessian(ca.dot(lam_g, pr.e_expr), w)[0]
+            Hc = pr.constraint_hessian(w, p, lam_g)
             Hf = pr.gn_hessian if self.hessian == "gauss-newton" else pr.hessian
             H = lam_f * s * Hf(w, p) + Hc
             self._fns["hess_lag"] = ca.Function(
@@ -117,19 +117,7 @@ class IpoptSolver(Solver):
 
     def solve(self, data: ProblemData, w0=None, bound: float = math.inf,
               warm: SolveResult | None = None) -> SolveResult:
-        pr = self.problem
-        w0 = self.start_point(data, w0, warm)
-        p = pr.pack(data)
-        pd = ca.DM(p)  # converted once: a numpy argument costs ~0.2 ms per call at N=1000
-        c0 = float(pr.cost(ca.DM(w0), pd)[0])
-        scale = 1.0 / c0 if math.isfinite(c0) and c0 > 0 else 1.0
-        args = {"x0": w0, "p": ca.DM(np.append(p, scale)), "lbg": -math.inf,
-                "ubg": pr.constraint_upper(bound)}
-        use_warm = (warm is not None and "lam_g" in warm.extra
-                    and np.size(warm.extra["lam_g"]) == pr.n_constraints)
-        if use_warm:
-            args["lam_g0"] = warm.extra["lam_g"]
-            args["lam_x0"] = warm.extra["lam_x"]
+        w0, pd, c0, scale, args, use_warm = self.nlpsol_args(data, w0, bound, warm)
         solver = self._solver(use_warm)
         t0 = time.perf_counter()
         try:

@@ -89,6 +89,68 @@ class _Monitor(ca.Callback):
         return [0]
 
 
+def sqp_nlpsol(problem, config, name: str = "sqp", hessian: str = "gauss-newton",
+               monitor: ca.Callback | None = None, options: bool = True) -> ca.Function:
+    """The ``sqpmethod`` + ``qrqp`` nlpsol of ``problem`` (one construction for the Python
+    solver and the C export).
+
+    Parameters
+    ----------
+    problem : ViewPathProblem or a compiled one (its ``C_call`` and ``nlpsol_options`` are
+        used when present).
+    config : SolverConfig (``max_iter``, ``tol``, ``options``).
+    name : the nlpsol's name (the generated C function's name in an export).
+    hessian : "gauss-newton" or "lbfgs".
+    monitor : iteration callback (Python only: none for code generation).
+    options : pass ``config.options`` through to sqpmethod.
+
+    Returns
+    -------
+    nlpsol whose parameter is ``[p; scale]`` (the cost is ``scale C``).
+    """
+    pr = problem
+    w, p = pr.w_sym, pr.p_sym
+    s = ca.MX.sym("scale")
+    ps = ca.vertcat(p, s)
+    # A compiled problem's cost (C_call, no derivatives: they are all supplied below).
+    nlp = {"x": w, "p": ps, "f": s * getattr(pr, "C_call", pr.C_expr), "g": pr.e_expr}
+    C, g = pr.gradient(w, p)
+    e, Je = pr.constraints(w, p)
+    opts = {
+        "qpsol": "qrqp",
+        "qpsol_options": {"print_iter": False, "print_header": False, "print_info": False,
+                          "error_on_fail": False},
+        "print_time": False, "print_header": False, "print_iteration": False,
+        "print_status": False, "error_on_fail": False, **DEFAULT_OPTIONS,
+        # lam_p is never used: no Lagrangian gradient in p (nor its generated code)
+        "no_nlp_grad": True, "calc_lam_p": False,
+        **getattr(pr, "nlpsol_options", {}),
+        "max_iter": int(config.max_iter), "tol_du": float(config.tol),
+        "tol_pr": float(config.tol),
+        # The explicitly chained gradient (O(MN)), not AD through the map.
+        "jac_fg": ca.Function("jac_fg", [w, ps], [s * C, s * g, e, Je], ["x", "p"],
+                              ["f", "grad_f_x", "g", "jac_g_x"]),
+    }
+    if hessian == "gauss-newton":
+        lam_f = ca.MX.sym("lam_f")
+        lam_g = ca.MX.sym("lam_g", pr.n_constraints)
+        H = lam_f * s * pr.gn_hessian(w, p) + pr.constraint_hessian(w, p, lam_g)
+        opts["hess_lag"] = ca.Function("hess_lag", [w, ps, lam_f, lam_g], [ca.densify(H)],
+                                       ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
+    else:
+        opts["hessian_approximation"] = "limited-memory"
+    if monitor is not None:
+        opts["iteration_callback"] = monitor
+    for key, value in (dict(getattr(config, "options", {}) or {}) if options else {}).items():
+        if key.startswith("qpsol_options."):
+            opts["qpsol_options"][key[len("qpsol_options."):]] = value
+        elif key == "qpsol_options":
+            opts["qpsol_options"].update(dict(value))
+        else:
+            opts[key] = value
+    return ca.nlpsol(name, "sqpmethod", nlp, opts)
+
+
 class SqpSolver(Solver):
     """``sqpmethod`` + ``qrqp`` on the view-path NLP; ``config`` is a ``SolverConfig``."""
 
@@ -97,62 +159,13 @@ class SqpSolver(Solver):
 
     def __init__(self, problem, config):
         super().__init__(problem, config)
-        pr = problem
-        w, p = pr.w_sym, pr.p_sym
-        s = ca.MX.sym("scale")
-        ps = ca.vertcat(p, s)
-        # A compiled problem's cost (C_call, no derivatives: they are all supplied below).
-        nlp = {"x": w, "p": ps, "f": s * getattr(pr, "C_call", pr.C_expr), "g": pr.e_expr}
-        C, g = pr.gradient(w, p)
-        e, Je = pr.constraints(w, p)
-        opts = {
-            "qpsol": "qrqp",
-            "qpsol_options": {"print_iter": False, "print_header": False, "print_info": False,
-                              "error_on_fail": False},
-            "print_time": False, "print_header": False, "print_iteration": False,
-            "print_status": False, "error_on_fail": False, **DEFAULT_OPTIONS,
-            **getattr(pr, "nlpsol_options", {}),
-            "max_iter": int(config.max_iter), "tol_du": float(config.tol),
-            "tol_pr": float(config.tol),
-            # The explicitly chained gradient (O(MN)), not AD through the map.
-            "jac_fg": ca.Function("jac_fg", [w, ps], [s * C, s * g, e, Je], ["x", "p"],
-                                  ["f", "grad_f_x", "g", "jac_g_x"]),
-        }
-        if self.hessian == "gauss-newton":
-            lam_f = ca.MX.sym("lam_f")
-            lam_g = ca.MX.sym("lam_g", pr.n_constraints)
-            Hc = ca.hessian(ca.dot(lam_g, pr.e_expr), w)[0]
-            H = lam_f * s * pr.gn_hessian(w, p) + Hc
-            opts["hess_lag"] = ca.Function("hess_lag", [w, ps, lam_f, lam_g], [ca.densify(H)],
-                                           ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
-        else:
-            opts["hessian_approximation"] = "limited-memory"
-        self._monitor = _Monitor(w.numel(), pr.n_constraints, ps.numel())
-        opts["iteration_callback"] = self._monitor
-        for key, value in dict(getattr(config, "options", {}) or {}).items():
-            if key.startswith("qpsol_options."):
-                opts["qpsol_options"][key[len("qpsol_options."):]] = value
-            elif key == "qpsol_options":
-                opts["qpsol_options"].update(dict(value))
-            else:
-                opts[key] = value
-        self._solver = ca.nlpsol("sqp", "sqpmethod", nlp, opts)
+        self._monitor = _Monitor(problem.w_sym.numel(), problem.n_constraints,
+                                 problem.p_sym.numel() + 1)
+        self._solver = sqp_nlpsol(problem, config, hessian=self.hessian, monitor=self._monitor)
 
     def solve(self, data: ProblemData, w0=None, bound: float = math.inf,
               warm: SolveResult | None = None) -> SolveResult:
-        pr = self.problem
-        w0 = self.start_point(data, w0, warm)
-        p = pr.pack(data)
-        pd = ca.DM(p)
-        c0 = float(pr.cost(ca.DM(w0), pd)[0])
-        scale = 1.0 / c0 if math.isfinite(c0) and c0 > 0 else 1.0
-        args = {"x0": w0, "p": ca.DM(np.append(p, scale)), "lbg": -math.inf,
-                "ubg": pr.constraint_upper(bound)}
-        use_warm = (warm is not None and "lam_g" in warm.extra
-                    and np.size(warm.extra["lam_g"]) == pr.n_constraints)
-        if use_warm:
-            args["lam_g0"] = warm.extra["lam_g"]
-            args["lam_x0"] = warm.extra["lam_x"]
+        w0, pd, c0, scale, args, use_warm = self.nlpsol_args(data, w0, bound, warm)
         self._monitor.reset(self.config.time_limit)
         t0 = time.perf_counter()
         try:

@@ -1,0 +1,13 @@
+"""C code generation: compiled problems (``solver.compiled``) and the embedded export.
+
+- ``compile_problem(problem, compiled)``: the problem's CasADi Functions generated to C,
+  compiled once per shape and cached (``build``), loaded back as ``casadi.external``.
+- ``export_planner(cfg, out_dir)``: a self-contained C planner of a config's scene
+  (``nlpplan codegen``), see ``export``.
+"""
+
+from .build import BUILD_LOG, CompileError, cache_root, find_compiler
+from .compiled import CompiledProblem, compile_problem
+
+__all__ = ["BUILD_LOG", "CompileError", "CompiledProblem", "cache_root", "compile_problem",
+           "find_compiler"]

@@ -1,0 +1,125 @@
+/*
+ * Example driver of the nlpplan embedded planner (scene '@NAME@'): reads a scene file
+ * (default nlpplan_scene.txt; its format is described in its first lines), plans, and
+ * prints the path on stdout, one camera per line "x y z", start to goal; the status and
+ * the cost go to stderr. Exit code: 0 converged, 2 not converged (path printed), 1 error.
+ *
+ *   make && ./example [scene.txt]
+ */
+#include "nlpplan_planner.h"
+
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+
+/* Next whitespace-separated token, '#' comments skipped; 0 at the end of the file. */
+static int next_token(FILE *f, char *buf, size_t size) {
+    int c;
+    size_t n = 0;
+    for (;;) {
+        c = fgetc(f);
+        if (c == EOF) return 0;
+        if (c == '#') {
+            while (c != '\n' && c != EOF) c = fgetc(f);
+            continue;
+        }
+        if (c != ' ' && c != '\t' && c != '\n' && c != '\r') break;
+    }
+    while (c != EOF && c != ' ' && c != '\t' && c != '\n' && c != '\r' && c != '#') {
+        if (n + 1 < size) buf[n++] = (char)c;
+        c = fgetc(f);
+    }
+    if (c == '#') ungetc(c, f);
+    buf[n] = '\0';
+    return 1;
+}
+
+static int read_numbers(FILE *f, double *v, size_t n) {
+    char buf[64], *end;
+    size_t i;
+    for (i = 0; i < n; ++i) {
+        if (!next_token(f, buf, sizeof buf)) return 0;
+        v[i] = strtod(buf, &end);
+        if (end == buf || *end != '\0') return 0;
+    }
+    return 1;
+}
+
+/* Reads the scene into `in`, with points, prior and initial path in `storage` (malloc). */
+static int read_scene(const char *name, nlpplan_input *in, double **storage) {
+    char tag[64];
+    double head[3], scalars[6], bound[2];
+    double *buf;
+    size_t n_points = NLPPLAN_N_POINTS, n_free = NLPPLAN_N_FREE;
+    int ok;
+    FILE *f = fopen(name, "r");
+    if (!f) {
+        fprintf(stderr, "cannot open scene file %s\n", name);
+        return 0;
+    }
+    ok = next_token(f, tag, sizeof tag) && strcmp(tag, "nlpplan-scene") == 0 &&
+         read_numbers(f, head, 3) && head[0] == 1;
+    if (ok && (head[1] != (double)n_points || head[2] != (double)n_free)) {
+        fprintf(stderr, "%s has N = %g points and K = %g waypoints; this planner was exported "
+                "for N = %d, K = %d\n", name, head[1], head[2], NLPPLAN_N_POINTS, NLPPLAN_N_FREE);
+        fclose(f);
+        return 0;
+    }
+    buf = (double *)malloc((9 * n_points + 3 * n_free) * sizeof(double));
+    *storage = buf;
+    ok = ok && buf && read_numbers(f, buf, 3 * n_points) &&
+         read_numbers(f, buf + 3 * n_points, 6 * n_points) && read_numbers(f, in->start, 3) &&
+         read_numbers(f, in->goal, 3) && read_numbers(f, in->interest, 3) &&
+         read_numbers(f, scalars, 6) && read_numbers(f, bound, 2) &&
+         read_numbers(f, buf + 9 * n_points, 3 * n_free);
+    fclose(f);
+    if (!ok) {
+        fprintf(stderr, "%s: not a valid nlpplan scene file\n", name);
+        return 0;
+    }
+    in->points = buf;
+    in->prior = buf + 3 * n_points;
+    in->initial = buf + 9 * n_points;
+    in->alpha = scalars[0];
+    in->beta = scalars[1];
+    in->q = scalars[2];
+    in->offset = scalars[3];
+    in->sharpness = scalars[4];
+    in->sigma = scalars[5];
+    in->bound_kind = (int)bound[0];
+    in->bound = bound[1];
+    return 1;
+}
+
+int main(int argc, char **argv) {
+    const char *name = argc > 1 ? argv[1] : "nlpplan_scene.txt";
+    nlpplan_input in;
+    nlpplan_output out;
+    nlpplan_workspace *ws;
+    double *storage = NULL;
+    int status, j;
+    clock_t t0;
+    memset(&in, 0, sizeof in);
+    if (!read_scene(name, &in, &storage)) {
+        free(storage);
+        return 1;
+    }
+    ws = nlpplan_workspace_new();
+    t0 = clock();
+    status = nlpplan_plan(&in, &out, ws);
+    t0 = clock() - t0;
+    nlpplan_workspace_free(ws);
+    free(storage);
+    if (status != NLPPLAN_CONVERGED && status != NLPPLAN_NOT_CONVERGED) {
+        fprintf(stderr, "planning failed: %s\n", nlpplan_status_string(status));
+        return 1;
+    }
+    for (j = 0; j < NLPPLAN_N_CAMERAS; ++j)
+        printf("%.17g %.17g %.17g\n", out.path[3 * j], out.path[3 * j + 1], out.path[3 * j + 2]);
+    fprintf(stderr, "%s: C = %.10g (U = %.6g, D = %.6g, Phi = %.6g), bound L = %.6g, "
+            "dual/primal infeasibility %.2e/%.2e, %.3f s CPU\n", nlpplan_status_string(status),
+            out.cost, out.uncertainty, out.path_cost, out.obstacle_cost, out.bound,
+            out.dual_infeasibility, out.primal_infeasibility, (double)t0 / CLOCKS_PER_SEC);
+    return status == NLPPLAN_CONVERGED ? 0 : 2;
+}

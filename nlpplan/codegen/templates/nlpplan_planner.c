@@ -1,0 +1,311 @@
+/*
+ * nlpplan embedded planner: the C API of nlpplan_planner.h around the CasADi-generated
+ * functions of nlpplan_generated.c (nlpplan @VERSION@). Work arrays live on the heap: the
+ * solver needs megabytes at N = 1000, more than a thread's stack may hold.
+ */
+#include "nlpplan_planner.h"
+#include "nlpplan_generated.h"
+
+#include <math.h>
+#include <stddef.h>
+#include <stdlib.h>
+#include <string.h>
+
+/* Layout of the parameter vector p (nlpplan.problem.ParamLayout). */
+#define P_X @P_X@
+#define P_L0 @P_L0@
+#define P_START @P_START@
+#define P_GOAL @P_GOAL@
+#define P_INTEREST @P_INTEREST@
+#define P_ALPHA @P_ALPHA@
+#define P_BETA @P_BETA@
+#define P_Q @P_Q@
+#define P_OFFSET @P_OFFSET@
+#define P_SHARPNESS @P_SHARPNESS@
+#define P_SIGMA @P_SIGMA@
+#define N_PARAM @N_PARAM@ /* the solver's parameter is p followed by the cost scale */
+
+static const double UP[3] = {@UP_X@, @UP_Y@, @UP_Z@};
+
+enum { F_SOLVE, F_COST, F_BOUNDS, F_KKT, N_FUNCTIONS };
+
+typedef int (*generated_fn)(const casadi_real **arg, casadi_real **res, casadi_int *iw,
+                            casadi_real *w, int mem);
+typedef int (*work_fn)(casadi_int *sz_arg, casadi_int *sz_res, casadi_int *sz_iw,
+                       casadi_int *sz_w);
+
+static const struct {
+    generated_fn eval;
+    work_fn work;
+    void (*incref)(void);
+    void (*decref)(void);
+    int (*checkout)(void);
+    void (*release)(int);
+} FUNCTIONS[N_FUNCTIONS] = {
+    {nlpplan_solve, nlpplan_solve_work, nlpplan_solve_incref, nlpplan_solve_decref,
+     nlpplan_solve_checkout, nlpplan_solve_release},
+    {nlpplan_cost, nlpplan_cost_work, nlpplan_cost_incref, nlpplan_cost_decref,
+     nlpplan_cost_checkout, nlpplan_cost_release},
+    {nlpplan_bounds, nlpplan_bounds_work, nlpplan_bounds_incref, nlpplan_bounds_decref,
+     nlpplan_bounds_checkout, nlpplan_bounds_release},
+    {nlpplan_kkt, nlpplan_kkt_work, nlpplan_kkt_incref, nlpplan_kkt_decref,
+     nlpplan_kkt_checkout, nlpplan_kkt_release},
+};
+
+struct nlpplan_workspace {
+    const casadi_real **arg;
+    casadi_real **res;
+    casadi_int *iw;
+    casadi_real *w;
+    int mem[N_FUNCTIONS];
+    int held; /* functions referenced and checked out so far */
+    double p[N_PARAM + 1];
+    double x0[3 * NLPPLAN_N_FREE], x[3 * NLPPLAN_N_FREE];
+    double lbg[NLPPLAN_N_CONSTRAINTS + 1], ubg[NLPPLAN_N_CONSTRAINTS + 1];
+    double lam_g[NLPPLAN_N_CONSTRAINTS + 1];
+};
+
+void nlpplan_workspace_free(nlpplan_workspace *ws) {
+    int i;
+    if (!ws) return;
+    for (i = ws->held - 1; i >= 0; --i) {
+        FUNCTIONS[i].release(ws->mem[i]);
+        FUNCTIONS[i].decref();
+    }
+    free(ws->arg);
+    free(ws->res);
+    free(ws->iw);
+    free(ws->w);
+    free(ws);
+}
+
+nlpplan_workspace *nlpplan_workspace_new(void) {
+    casadi_int n_arg = 0, n_res = 0, n_iw = 0, n_w = 0;
+    int i;
+    nlpplan_workspace *ws = (nlpplan_workspace *)calloc(1, sizeof(nlpplan_workspace));
+    if (!ws) return NULL;
+    for (i = 0; i < N_FUNCTIONS; ++i) {
+        casadi_int a, r, iw, w;
+        FUNCTIONS[i].incref();
+        ws->mem[i] = FUNCTIONS[i].checkout();
+        if (ws->mem[i] < 0) {
+            FUNCTIONS[i].decref();
+            nlpplan_workspace_free(ws);
+            return NULL;
+        }
+        ws->held = i + 1;
+        if (FUNCTIONS[i].work(&a, &r, &iw, &w)) {
+            nlpplan_workspace_free(ws);
+            return NULL;
+        }
+        if (a > n_arg) n_arg = a;
+        if (r > n_res) n_res = r;
+        if (iw > n_iw) n_iw = iw;
+        if (w > n_w) n_w = w;
+    }
+    /* +1: malloc(0) may return NULL */
+    ws->arg = (const casadi_real **)calloc((size_t)n_arg + 1, sizeof(casadi_real *));
+    ws->res = (casadi_real **)calloc((size_t)n_res + 1, sizeof(casadi_real *));
+    ws->iw = (casadi_int *)malloc(((size_t)n_iw + 1) * sizeof(casadi_int));
+    ws->w = (casadi_real *)malloc(((size_t)n_w + 1) * sizeof(casadi_real));
+    if (!ws->arg || !ws->res || !ws->iw || !ws->w) {
+        nlpplan_workspace_free(ws);
+        return NULL;
+    }
+    return ws;
+}
+
+const char *nlpplan_status_string(int status) {
+    switch (status) {
+    case NLPPLAN_CONVERGED: return "converged";
+    case NLPPLAN_NOT_CONVERGED: return "not converged";
+    case NLPPLAN_SOLVER_ERROR: return "solver error";
+    case NLPPLAN_NONFINITE: return "non-finite result";
+    case NLPPLAN_BAD_INPUT: return "bad input";
+    case NLPPLAN_NO_MEMORY: return "no workspace";
+    default: return "unknown status";
+    }
+}
+
+/* Evaluate generated function `f` with the given inputs and outputs (NULL: unused). */
+static int call(nlpplan_workspace *ws, int f, const double **in, int n_in, double **out,
+                int n_out) {
+    int i;
+    for (i = 0; i < n_in; ++i) ws->arg[i] = in[i];
+    for (i = 0; i < n_out; ++i) ws->res[i] = out[i];
+    return FUNCTIONS[f].eval(ws->arg, ws->res, ws->iw, ws->w, ws->mem[f]);
+}
+
+static int all_finite(const double *v, size_t n) {
+    size_t i;
+    for (i = 0; i < n; ++i)
+        if (!isfinite(v[i])) return 0;
+    return 1;
+}
+
+/* Positive definite by Sylvester's criterion on the SYM3 entries a11 a12 a13 a22 a23 a33. */
+static int positive_definite(const double *a) {
+    double m2 = a[0] * a[3] - a[1] * a[1];
+    double det = a[0] * (a[3] * a[5] - a[4] * a[4]) - a[1] * (a[1] * a[5] - a[4] * a[2]) +
+                 a[2] * (a[1] * a[4] - a[3] * a[2]);
+    return a[0] > 0 && m2 > 0 && det > 0;
+}
+
+/* The look-at pose of a camera at p is undefined at the interest point c or along up
+ * (the thresholds of nlpplan.camera.check_pose). */
+static int pose_ok(const double *p, const double *c) {
+    double d[3], cr[3], dist, nc = 0, nu = 0;
+    int i;
+    for (i = 0; i < 3; ++i) {
+        d[i] = c[i] - p[i];
+        nc += c[i] * c[i];
+        nu += UP[i] * UP[i];
+    }
+    dist = sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+    if (dist <= 1e-9 * fmax(1.0, sqrt(nc))) return 0;
+    cr[0] = d[1] * UP[2] - d[2] * UP[1];
+    cr[1] = d[2] * UP[0] - d[0] * UP[2];
+    cr[2] = d[0] * UP[1] - d[1] * UP[0];
+    return sqrt(cr[0] * cr[0] + cr[1] * cr[1] + cr[2] * cr[2]) / (dist * sqrt(nu)) >= 1e-6;
+}
+
+static int check_input(const nlpplan_input *in) {
+    double scalars[6];
+    int i;
+    if (!in->points || !in->prior) return 0;
+    scalars[0] = in->alpha;
+    scalars[1] = in->beta;
+    scalars[2] = in->q;
+    scalars[3] = in->offset;
+    scalars[4] = in->sharpness;
+    scalars[5] = in->sigma;
+    if (!all_finite(in->points, 3 * (size_t)NLPPLAN_N_POINTS) ||
+        !all_finite(in->prior, 6 * (size_t)NLPPLAN_N_POINTS) || !all_finite(in->start, 3) ||
+        !all_finite(in->goal, 3) || !all_finite(in->interest, 3) || !all_finite(scalars, 6))
+        return 0;
+    if (!(in->alpha > 0) || !(in->q >= 1) || !(in->offset >= 0) || !(in->sigma > 0) ||
+        !(in->sharpness > 0) || !(in->beta >= 0))
+        return 0;
+    if (in->initial && !all_finite(in->initial, 3 * (size_t)NLPPLAN_N_FREE)) return 0;
+    if (in->bound_kind < NLPPLAN_BOUND_NONE || in->bound_kind > NLPPLAN_BOUND_GIVEN) return 0;
+    if (in->bound_kind == NLPPLAN_BOUND_GIVEN && !(in->bound > 0)) return 0;
+    for (i = 0; i < NLPPLAN_N_POINTS; ++i)
+        if (!positive_definite(in->prior + 6 * i)) return 0;
+    return pose_ok(in->start, in->interest) && pose_ok(in->goal, in->interest);
+}
+
+int nlpplan_plan(const nlpplan_input *in, nlpplan_output *out, nlpplan_workspace *ws) {
+    double *p, c0, scale, L, bounds[3], terms[4], kkt[2], f;
+    const double *args[8];
+    double *outs[6];
+    int k, flag;
+    if (!out) return NLPPLAN_BAD_INPUT;
+    memset(out, 0, sizeof(*out));
+    out->status = NLPPLAN_NO_MEMORY;
+    if (!ws) return out->status;
+    out->status = NLPPLAN_BAD_INPUT;
+    if (!in || !check_input(in)) return out->status;
+
+    /* Parameter vector, as nlpplan.problem.ParamLayout.pack. */
+    p = ws->p;
+    memcpy(p + P_X, in->points, 3 * (size_t)NLPPLAN_N_POINTS * sizeof(double));
+    memcpy(p + P_L0, in->prior, 6 * (size_t)NLPPLAN_N_POINTS * sizeof(double));
+    memcpy(p + P_START, in->start, 3 * sizeof(double));
+    memcpy(p + P_GOAL, in->goal, 3 * sizeof(double));
+    memcpy(p + P_INTEREST, in->interest, 3 * sizeof(double));
+    p[P_ALPHA] = in->alpha;
+    p[P_BETA] = in->beta;
+    p[P_Q] = in->q;
+    p[P_OFFSET] = in->offset;
+    p[P_SHARPNESS] = in->sharpness;
+    p[P_SIGMA] = in->sigma;
+
+    /* Initial free waypoints: given, or equally spaced on the straight line. */
+    for (k = 0; k < NLPPLAN_N_FREE; ++k) {
+        int a;
+        double t = (double)(k + 1) / (double)(NLPPLAN_N_FREE + 1);
+        for (a = 0; a < 3; ++a)
+            ws->x0[3 * k + a] = in->initial ? in->initial[3 * k + a]
+                                            : in->start[a] + t * (in->goal[a] - in->start[a]);
+    }
+
+    /* Ellipsoid bound, as nlpplan.planner.Planner.bounds: none when the straight path
+     * violates a hard obstacle constraint (then no bound from it is valid). */
+    L = INFINITY;
+    if (in->bound_kind == NLPPLAN_BOUND_GIVEN) {
+        L = in->bound;
+    } else if (in->bound_kind != NLPPLAN_BOUND_NONE) {
+        args[0] = p;
+        outs[0] = &bounds[0];
+        outs[1] = &bounds[1];
+        outs[2] = &bounds[2];
+        if (call(ws, F_BOUNDS, args, 1, outs, 3)) return out->status = NLPPLAN_SOLVER_ERROR;
+        L = in->bound_kind == NLPPLAN_BOUND_PAPER ? bounds[0] : bounds[1];
+        if (bounds[2] > 0) L = INFINITY;
+    }
+    for (k = 0; k < NLPPLAN_N_CONSTRAINTS; ++k) {
+        ws->lbg[k] = -INFINITY;
+        ws->ubg[k] = k < NLPPLAN_N_FREE ? L : 0.0;
+        ws->lam_g[k] = 0.0;
+    }
+
+    /* Cost scale 1 / C(w0), as the Python solvers: U ~ 1e-4 makes absolute tolerances
+     * meaningless otherwise. */
+    args[0] = ws->x0;
+    args[1] = p;
+    outs[0] = &c0;
+    outs[1] = outs[2] = outs[3] = NULL;
+    if (call(ws, F_COST, args, 2, outs, 4)) return out->status = NLPPLAN_SOLVER_ERROR;
+    scale = isfinite(c0) && c0 > 0 ? 1.0 / c0 : 1.0;
+    p[N_PARAM] = scale;
+
+    /* Solve: inputs x0 p lbx ubx lbg ubg lam_x0 lam_g0, outputs x f g lam_x lam_g lam_p
+     * (NULL bounds: -inf / +inf; NULL multipliers: 0). */
+    args[0] = ws->x0;
+    args[1] = p;
+    args[2] = args[3] = NULL;
+    args[4] = ws->lbg;
+    args[5] = ws->ubg;
+    args[6] = args[7] = NULL;
+    outs[0] = ws->x;
+    outs[1] = &f;
+    outs[2] = outs[3] = outs[5] = NULL;
+    outs[4] = ws->lam_g;
+    flag = call(ws, F_SOLVE, args, 8, outs, 6);
+
+    for (k = 0; k < 3; ++k) {
+        out->path[k] = in->start[k];
+        out->path[3 * (NLPPLAN_N_CAMERAS - 1) + k] = in->goal[k];
+    }
+    memcpy(out->path + 3, ws->x, 3 * (size_t)NLPPLAN_N_FREE * sizeof(double));
+    out->bound = L;
+    if (flag) return out->status = NLPPLAN_SOLVER_ERROR;
+
+    args[0] = ws->x;
+    args[1] = p;
+    outs[0] = &terms[0];
+    outs[1] = &terms[1];
+    outs[2] = &terms[2];
+    outs[3] = &terms[3];
+    if (call(ws, F_COST, args, 2, outs, 4)) return out->status = NLPPLAN_SOLVER_ERROR;
+    out->cost = terms[0];
+    out->uncertainty = terms[1];
+    out->path_cost = terms[2];
+    out->obstacle_cost = terms[3];
+
+    args[0] = ws->x;
+    args[1] = p;
+    args[2] = ws->lam_g;
+    args[3] = ws->ubg;
+    outs[0] = &kkt[0];
+    outs[1] = &kkt[1];
+    if (call(ws, F_KKT, args, 4, outs, 2)) return out->status = NLPPLAN_SOLVER_ERROR;
+    out->dual_infeasibility = kkt[0];
+    out->primal_infeasibility = kkt[1];
+
+    if (!all_finite(ws->x, 3 * (size_t)NLPPLAN_N_FREE) || !all_finite(terms, 4))
+        return out->status = NLPPLAN_NONFINITE;
+    out->status = kkt[0] < NLPPLAN_TOL && kkt[1] < NLPPLAN_TOL ? NLPPLAN_CONVERGED
+                                                               : NLPPLAN_NOT_CONVERGED;
+    return out->status;
+}

@@ -1,0 +1,107 @@
+/*
+ * nlpplan embedded view-path planner for scene '@NAME@' (nlpplan @VERSION@, CasADi @CASADI_VERSION@).
+ *
+ * Plans the free waypoints of a camera path from `start` to `goal` that minimize
+ *   C = U + alpha D + beta Phi,
+ * U the mean trace of the point covariances (A-optimality), D the path cost, Phi the
+ * obstacle potential, inside the ellipsoid bound of Theorem 1, with the SQP method
+ * (CasADi sqpmethod + qrqp, Gauss-Newton Hessian) generated to C@SOLVER_NOTE@.
+ *
+ * The shape is fixed at export: exactly NLPPLAN_N_POINTS points and NLPPLAN_N_FREE free
+ * waypoints; the camera intrinsics, the up vector, obstacles and the solver options are
+ * compiled in. Everything else is an input. Needs only the C library and libm.
+ *
+ * Usage:
+ *   nlpplan_workspace *ws = nlpplan_workspace_new();   (heap; NULL if out of memory)
+ *   nlpplan_input in = {...};  nlpplan_output out;
+ *   int status = nlpplan_plan(&in, &out, ws);          (re-use ws for every plan)
+ *   nlpplan_workspace_free(ws);
+ * One workspace at a time per process (the generated code keeps one static memory slot per
+ * function; compile with -DCASADI_MAX_NUM_THREADS=n for n concurrent workspaces).
+ */
+#ifndef NLPPLAN_PLANNER_H
+#define NLPPLAN_PLANNER_H
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+#define NLPPLAN_N_POINTS @N_POINTS@            /* N, points of the structure */
+#define NLPPLAN_N_FREE @N_FREE@                /* K, free waypoints */
+#define NLPPLAN_N_CAMERAS (NLPPLAN_N_FREE + 2) /* M, cameras on the path */
+#define NLPPLAN_N_CONSTRAINTS @N_CONSTRAINTS@  /* K ellipsoid sums, then hard obstacles */
+#define NLPPLAN_MAX_ITER @MAX_ITER@            /* SQP iterations at most (compiled in) */
+#define NLPPLAN_TOL @TOL@                      /* tolerance on both infeasibilities */
+
+/* Ellipsoid bound |w - start| + |w - goal| <= L on every free waypoint w. */
+enum nlpplan_bound_kind {
+    NLPPLAN_BOUND_NONE = 0,  /* no bound */
+    NLPPLAN_BOUND_PAPER = 1, /* the paper's L, from the straight path */
+    NLPPLAN_BOUND_TIGHT = 2, /* the Hoelder L, from the straight path (never larger) */
+    NLPPLAN_BOUND_GIVEN = 3  /* nlpplan_input.bound */
+};
+
+/* What nlpplan_plan returns (and stores in nlpplan_output.status). The generated SQP
+ * reports no status of its own; it is recovered from the solution: CONVERGED when the dual
+ * and primal infeasibilities (inf-norms, the tests sqpmethod stops on) are both below
+ * NLPPLAN_TOL, else NOT_CONVERGED (stopped at NLPPLAN_MAX_ITER or on a step below 1e-10;
+ * the path is the last iterate). */
+enum nlpplan_status {
+    NLPPLAN_CONVERGED = 0,
+    NLPPLAN_NOT_CONVERGED = 1, /* a path is returned, but not a verified local optimum */
+    NLPPLAN_SOLVER_ERROR = 2,  /* the generated solver returned an error flag */
+    NLPPLAN_NONFINITE = 3,     /* the solution or its cost is NaN or infinite */
+    NLPPLAN_BAD_INPUT = 4,     /* NULL or non-finite input, prior not positive definite,
+                                  camera at the interest point or looking along up */
+    NLPPLAN_NO_MEMORY = 5      /* workspace missing */
+};
+
+/* Inputs of one plan. Units are the scene's (e.g. metres), pixels for the image. */
+typedef struct {
+    const double *points;  /* [N*3] structure estimate, x y z per point */
+    const double *prior;   /* [N*6] prior information per point, symmetric 3x3 as
+                              a11 a12 a13 a22 a23 a33 [1/unit^2]; must be positive definite */
+    double start[3];       /* current camera position (its image is in the prior) */
+    double goal[3];        /* goal camera position */
+    double interest[3];    /* point every camera looks at (e.g. the structure's centroid) */
+    double alpha;          /* path weight (> 0) */
+    double beta;           /* obstacle weight */
+    double q;              /* path exponent (>= 1) */
+    double offset;         /* path offset d (>= 0) [unit] */
+    double sharpness;      /* visibility sharpness [1/px] */
+    double sigma;          /* pixel noise [px] */
+    int bound_kind;        /* enum nlpplan_bound_kind */
+    double bound;          /* L [unit], used with NLPPLAN_BOUND_GIVEN */
+    const double *initial; /* [K*3] initial free waypoints x y z, or NULL: the straight path */
+} nlpplan_input;
+
+/* Results of one plan. */
+typedef struct {
+    double path[NLPPLAN_N_CAMERAS * 3]; /* planned path, start to goal, x y z per camera */
+    double cost;                        /* C at the path (smooth visibility, as minimized) */
+    double uncertainty;                 /* U */
+    double path_cost;                   /* D */
+    double obstacle_cost;               /* Phi */
+    double bound;                       /* L applied [unit] (INFINITY: none) */
+    double dual_infeasibility;          /* |grad of the scaled Lagrangian|_inf */
+    double primal_infeasibility;        /* largest constraint violation [unit] */
+    int status;                         /* enum nlpplan_status */
+} nlpplan_output;
+
+typedef struct nlpplan_workspace nlpplan_workspace;
+
+/* Allocate the work arrays of every generated function on the heap; NULL on failure. */
+nlpplan_workspace *nlpplan_workspace_new(void);
+/* Release them (NULL is accepted). */
+void nlpplan_workspace_free(nlpplan_workspace *ws);
+/* Plan; returns out->status. `out` is filled whenever the status is CONVERGED,
+ * NOT_CONVERGED or NONFINITE. */
+int nlpplan_plan(const nlpplan_input *in, nlpplan_output *out, nlpplan_workspace *ws);
+/* "converged", "not converged", ... */
+const char *nlpplan_status_string(int status);
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif /* NLPPLAN_PLANNER_H */
