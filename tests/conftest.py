@@ -1,4 +1,6 @@
+import atexit
 import os
+import shutil
 import sys
 import tempfile
 from pathlib import Path
@@ -10,3 +12,4 @@ sys.path.insert(0, str(Path(__file__).parent))
 # unless NLPPLAN_CACHE says where: tests then also prove the cold compile path.
 if "NLPPLAN_CACHE" not in os.environ:
     os.environ["NLPPLAN_CACHE"] = tempfile.mkdtemp(prefix="nlpplan-test-cache-")
+    atexit.register(shutil.rmtree, os.environ["NLPPLAN_CACHE"], True)
