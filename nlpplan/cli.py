@@ -1,5 +1,6 @@
 """Command line: ``nlpplan run CONFIG [--out DIR] [--set key=value ...] [--workers N]
-[--dask ADDRESS]`` and ``nlpplan codegen CONFIG --out DIR [--set key=value ...]``.
+[--dask ADDRESS]``, ``nlpplan codegen CONFIG --out DIR [--set key=value ...]`` and
+``nlpplan bench [--quick] [--out DIR] [--colmap DIR]``.
 
 Thin: parse, load the config, call ``experiment``. Bad input ends with one line on stderr
 naming the problem, exit code 2, and no output folder.
@@ -33,6 +34,15 @@ def _parser() -> argparse.ArgumentParser:
     gen.add_argument("--out", required=True, help="output folder (replaced if it exists)")
     gen.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                      help="override a config key, e.g. --set path.waypoints=6 (repeatable)")
+    bench = sub.add_parser("bench", help="time every solver side by side; write bench.json, "
+                           "bench.md and scaling.png")
+    bench.add_argument("--quick", action="store_true",
+                       help="the acceptance grid only (N 250-4000, M 6-24, 3 repetitions; a "
+                            "few minutes on 2 cores); default: the full run (adds N = 16000)")
+    bench.add_argument("--out", default="benchmarks", help="output folder (default benchmarks)")
+    bench.add_argument("--colmap", metavar="DIR",
+                       help="COLMAP text model for the real-scene rows (default: data/lund_door "
+                            "when it exists; 'none' skips them)")
     return ap
 
 
@@ -49,6 +59,17 @@ def main(argv: list[str] | None = None) -> int:
                 raise ValueError(f"--workers must be >= 1, got {args.workers}")
             result = run(cfg, out, workers=args.workers, dask=args.dask, progress=True)
             _print_summary(result, out)
+        elif args.command == "bench":
+            from pathlib import Path
+
+            from .bench import default_colmap, run_bench
+
+            colmap = (None if args.colmap == "none" else
+                      Path(args.colmap) if args.colmap else default_colmap())
+            if colmap is not None and not (colmap / "points3D.txt").is_file():
+                raise ValueError(f"--colmap: no COLMAP text model (points3D.txt) in {colmap}")
+            result = run_bench(quick=args.quick, out_dir=args.out, colmap=colmap)
+            _print_bench(result, args.out)
         elif args.command == "codegen":
             from .codegen.export import export_planner
 
@@ -68,6 +89,21 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("nlpplan: interrupted; no output written", file=sys.stderr)
         return 130
+
+
+def _print_bench(result: dict, out) -> None:
+    acc = result["summary"].get("acceptance", {})
+    print(f"{len(result['rows'])} rows in {result['setup']['total_s']:.0f} s written to {out} "
+          "(bench.json, bench.md, scaling.png)")
+    if acc.get("best"):
+        print(f"  best at N = {acc['N']}, M = {acc['M']}: {acc['best']} cold "
+              f"{acc['best_cold_s'] * 1e3:.1f} ms, warm {acc['best_warm_s'] * 1e3:.1f} ms")
+    for key, label in (("speedup_vs_paper", "vs paper-lm cold"), ("warm_speedup", "cold/warm"),
+                       ("n_exponent", "N exponent")):
+        if acc.get(key) is not None:
+            ok = acc.get({"speedup_vs_paper": "speedup_ok", "warm_speedup": "warm_ok",
+                          "n_exponent": "n_exponent_ok"}[key])
+            print(f"  {label}: {acc[key]:.2f} ({'pass' if ok else 'FAIL'})")
 
 
 def _print_summary(result: dict, out) -> None:

@@ -59,6 +59,11 @@ HESSIANS = ("gauss-newton", "exact", "lbfgs")
 RESIDUAL_FORMS = ("vector", "scalar")
 BOUND_KINDS = ("paper", "tight", "none")
 POINT_FILE_SUFFIXES = (".npy", ".csv", ".npz")
+# Upper limits of sizes that grow the symbolic problem: the graph, its compile time and the
+# exact Hessian grow with K^2 and N K, so a typo (waypoints: 1548658) would exhaust memory
+# instead of failing with a message.
+MAX_WAYPOINTS = 100
+MAX_POINTS = 1_000_000
 INTRINSICS_SOURCES = ("model", "config")
 OBSTACLE_KINDS = ("sphere", "box", "halfspace")
 # path.history of the non-COLMAP scenes when the config gives none (a COLMAP scene's default
@@ -182,8 +187,9 @@ def _number(gt: float | None = None, ge: float | None = None, optional: bool = F
     return check
 
 
-def _integer(ge: int | None = None, optional: bool = False) -> Check:
-    expected = "an integer" + _limits(None, ge) + (" or null" if optional else "")
+def _integer(ge: int | None = None, optional: bool = False, le: int | None = None) -> Check:
+    expected = ("an integer" + _limits(None, ge) + (f" and <= {le}" if le is not None else "")
+                + (" or null" if optional else ""))
 
     def check(name: str, value: Any) -> int | None:
         if value is None and optional:
@@ -192,7 +198,7 @@ def _integer(ge: int | None = None, optional: bool = False) -> Check:
         if not _is_number(value) or not float(value).is_integer():
             _fail(name, expected, value)
         number = int(value)
-        if not _in_limits(number, None, ge):
+        if not _in_limits(number, None, ge) or (le is not None and number > le):
             _fail(name, expected, value)
         return number
 
@@ -492,11 +498,11 @@ class SceneConfig(_Section):
     _section = "scene"
 
     kind: str = _field("cloud", _choice(SCENE_KINDS))
-    n_points: int = _field(200, _integer(ge=1))
+    n_points: int = _field(200, _integer(ge=1, le=MAX_POINTS))
     center: tuple[float, float, float] = _field((0.0, 4.0, 0.0), _vector(3))
     extent: tuple[float, float, float] = _field((4.0, 1.0, 2.0), _vector(3, gt=0))
-    rows: int = _field(5, _integer(ge=2))
-    cols: int = _field(5, _integer(ge=2))
+    rows: int = _field(5, _integer(ge=2, le=1000))
+    cols: int = _field(5, _integer(ge=2, le=1000))
     door_width: float = _field(1.0, _number(gt=0))
     door_height: float = _field(2.0, _number(gt=0))
     points: str | None = _field(None, _string(optional=True))
@@ -571,9 +577,9 @@ class PathConfig(_Section):
 
     history: tuple[tuple[float, float, float], ...] | None = _field(None, _history)
     goal: tuple[float, float, float] = _field((-5.0, 0.0, 0.0), _vector(3))
-    waypoints: int = _field(4, _integer(ge=1))
+    waypoints: int = _field(4, _integer(ge=1, le=MAX_WAYPOINTS))
     interest: str | tuple[float, float, float] = _field("centroid", _interest)
-    segment_samples: int = _field(4, _integer(ge=1))
+    segment_samples: int = _field(4, _integer(ge=1, le=100))
 
     @property
     def start(self) -> tuple[float, float, float] | None:
@@ -667,7 +673,7 @@ class SolverConfig(_Section):
     max_iter: int = _field(200, _integer(ge=1))
     tol: float = _field(1e-8, _number(gt=0))
     time_limit: float | None = _field(None, _number(gt=0, optional=True))
-    multistart: int = _field(0, _integer(ge=0))
+    multistart: int = _field(0, _integer(ge=0, le=10000))
     compiled: bool | None = _field(None, _auto_boolean)
     hessian: str | None = _field(None, _choice(HESSIANS, optional=True))
     options: Mapping[str, Any] = _field(FrozenDict(), _options)
@@ -691,7 +697,7 @@ class RecedingConfig(_Section):
 
     enabled: bool = _field(False, _boolean)
     update_interest: bool = _field(False, _boolean)
-    trials: int = _field(1, _integer(ge=1))
+    trials: int = _field(1, _integer(ge=1, le=100000))
 
 
 @dataclass(frozen=True)

@@ -89,6 +89,9 @@ def plan_scene(cfg, scene: Scene, frames: list | None = None) -> dict:
         "bound": bounds,
         "build_time_s": build_s,
         "solver": cfg.solver.name,
+        **({"subset": {"planned_points": planner.n_planned, "points": scene.n_points,
+                       "rule": "largest prior trace(L0^-1), chosen per solve"}}
+           if planner.n_planned < scene.n_points else {}),
         "optimized": optimized,
         "straight": straight,
     }
@@ -110,6 +113,7 @@ def _solve_safely(planner, data, w0, bound: float):
     from .solvers import SolveStatus
 
     problem, solver = planner.problem_and_solver()
+    data = planner.planning_data(data)  # the cost.subset the solve sees (or data itself)
     p = problem.pack(data)
     t0 = time.perf_counter()
     try:

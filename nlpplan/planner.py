@@ -3,6 +3,16 @@
 Ties ``problem`` (built once per shape and cached by waypoint count) to a ``solvers``
 backend. Everything a report needs (``evaluate``) uses the hard visibility test, while the
 solver minimizes the smooth cost.
+
+Feature subsets (``cost.subset: K``, the paper's section 6.1 suggestion for real time):
+every solve plans on the K points whose prior is the most uncertain (largest
+``trace(L0_i^-1)``), chosen afresh from the prior of that solve, so the problem is built for
+K points whatever N is; ``evaluate`` still reports U over all N points. The subset's traces
+keep their weight 1/N in the cost (the problem's U averages over its K points, so alpha and
+beta are scaled by N/K instead): the subset problem approximates the full cost, whose
+variable part the most uncertain points dominate, and alpha keeps its meaning. (Averaging
+over the K points alone would weigh U by N/K against the path: a longer, more detoured path
+the smaller K is.)
 """
 
 from __future__ import annotations
@@ -12,8 +22,9 @@ import math
 import numpy as np
 
 from . import constraints as cons
+from .camera import pose_function
 from .codegen import compile_problem
-from .information import trace_inv_sym3_array
+from .information import information_from_views, trace_inv_sym3_array
 from .problem import ProblemData, ProblemShape, ViewPathProblem
 from .solvers import SOLVERS, SolveResult, make_solver
 
@@ -29,12 +40,15 @@ class Planner:
     Parameters
     ----------
     cfg : nlpplan.config.Config
-    n_points : N, points planned on.
+    n_points : N, points of the scene (planned on, or the ``cost.subset`` of them).
     """
 
     def __init__(self, cfg, n_points: int):
         self.cfg = cfg
         self.n_points = int(n_points)
+        subset = getattr(cfg.cost, "subset", None)
+        # Points each solve plans on (the problems' N).
+        self.n_planned = self.n_points if subset is None else min(int(subset), self.n_points)
         self._cache: dict[int, tuple[ViewPathProblem, object]] = {}
         self.obstacles = self._obstacles()
 
@@ -48,7 +62,7 @@ class Planner:
     def shape(self, n_free: int) -> ProblemShape:
         cfg = self.cfg
         return ProblemShape(
-            n_points=self.n_points, n_free=int(n_free), intrinsics=cfg.camera.intrinsics(),
+            n_points=self.n_planned, n_free=int(n_free), intrinsics=cfg.camera.intrinsics(),
             up=tuple(float(u) for u in cfg.camera.up), residual_form=cfg.cost.residual,
             obstacles=self.obstacles, segment_samples=cfg.path.segment_samples,
         )
@@ -73,10 +87,34 @@ class Planner:
                            alpha=c.cost.alpha, q=c.cost.q, offset=c.cost.offset, beta=c.cost.beta,
                            sharpness=c.visibility.sharpness, sigma=c.camera.sigma)
 
+    def subset_indices(self, prior6: np.ndarray) -> np.ndarray:
+        """Indices (sorted) of the ``n_planned`` points with the largest prior uncertainty
+        ``trace(L0_i^-1)`` (ties by index); all points without ``cost.subset``."""
+        n = prior6.shape[0]
+        if self.n_planned >= n:
+            return np.arange(n)
+        t = trace_inv_sym3_array(prior6)
+        return np.sort(np.argsort(-t, kind="stable")[:self.n_planned])
+
+    def planning_data(self, data: ProblemData) -> ProblemData:
+        """What a solve sees: ``data``, or its ``cost.subset`` most uncertain points with
+        alpha and beta scaled by N/K (see the module notes)."""
+        n = data.points.shape[0]
+        if self.n_planned >= n:
+            return data
+        idx = self.subset_indices(data.prior6)
+        scale = n / self.n_planned
+        return ProblemData(points=data.points[idx], prior=data.prior6[idx], start=data.start,
+                           goal=data.goal, interest=data.interest, alpha=data.alpha * scale,
+                           q=data.q, offset=data.offset, beta=data.beta * scale,
+                           sharpness=data.sharpness, sigma=data.sigma)
+
     def bounds(self, data: ProblemData, n_free: int | None = None) -> dict:
         """Both ellipsoid bounds of the straight initial path and the selected one [scene
         units]: ``{"kind", "L", "paper", "tight"}``. The tight bound needs ``d = 0`` in the
-        paper; with an offset both add ``(M-1) d`` (see ``constraints``)."""
+        paper; with an offset both add ``(M-1) d`` (see ``constraints``). With
+        ``cost.subset`` they bound the problem solved, the subset's."""
+        data = self.planning_data(data)
         problem, _ = self.problem_and_solver(n_free)
         w0 = problem.straight_waypoints(data.start, data.goal)
         _, u0_path, d0, phi0 = (float(v) for v in problem.cost(w0, problem.pack(data)))
@@ -103,8 +141,10 @@ class Planner:
         With ``solver.multistart: k > 0`` also from ``k`` initial paths sampled (seed
         ``cfg.seed``) inside the ellipsoid (the tight one when ``bound: none``); the best
         result is returned and every run is listed in its ``multistart`` field (see
-        ``multistart.solve_multistart``).
+        ``multistart.solve_multistart``). With ``cost.subset`` the solve (and its cost
+        terms) is on the subset chosen from ``data``'s prior (``planning_data``).
         """
+        data = self.planning_data(data)
         problem, solver = self.problem_and_solver(n_free)
         if w0 is None:
             w0 = problem.straight_waypoints(data.start, data.goal)
@@ -127,9 +167,14 @@ class Planner:
     def evaluate(self, w, data: ProblemData, n_free: int | None = None) -> dict:
         """Report of a path with the hard visibility test: ``uncertainty`` U,
         ``relative_uncertainty`` U/U_0, ``path_cost`` D, ``obstacle_cost`` Phi and
-        ``cost`` C = U + alpha D + beta Phi; ``path`` (M x 3)."""
+        ``cost`` C = U + alpha D + beta Phi; ``path`` (M x 3). Over all points of ``data``,
+        also with ``cost.subset``."""
         problem, _ = self.problem_and_solver(n_free)
-        U, _, D, Phi = (problem.evaluate_hard(np.asarray(w, float), problem.pack(data)))
+        w = np.asarray(w, float)
+        if data.points.shape[0] == problem.shape.n_points:
+            U, _, D, Phi = problem.evaluate_hard(w, problem.pack(data))
+        else:
+            U, D, Phi = self._evaluate_all(problem, w, data)
         U, D, Phi = float(U), float(D), float(Phi)
         u0 = prior_uncertainty(data.prior6)
         return {
@@ -137,3 +182,17 @@ class Planner:
             "uncertainty": U, "relative_uncertainty": U / u0, "path_cost": D,
             "obstacle_cost": Phi, "cost": U + data.alpha * D + data.beta * Phi,
         }
+
+    def _evaluate_all(self, problem, w: np.ndarray, data: ProblemData):
+        """``(U, D, Phi)`` over all points of ``data`` for a problem built on a subset: the
+        same formulas (hard visibility, guarded look-at poses, the problem's path terms)
+        evaluated point-vectorized instead of through the problem's fixed-size map."""
+        cams = problem.path(w, data.start, data.goal)[1:]
+        pose = pose_function(problem.shape.up)
+        Rs = [np.asarray(pose(p, data.interest)).reshape(3, 3, order="F") for p in cams]
+        L = data.prior6 + information_from_views(problem.shape.intrinsics, data.points, Rs,
+                                                 cams, data.sigma, "hard")
+        terms = problem.path_terms.call({"w": w, "start": data.start, "goal": data.goal,
+                                         "q": data.q, "offset": data.offset})
+        return (float(np.mean(trace_inv_sym3_array(L))), float(terms["D"]),
+                float(np.sum(np.square(np.asarray(terms["psi"])))))

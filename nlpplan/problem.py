@@ -227,6 +227,10 @@ def _view_curvature(shape: ProblemShape) -> ca.Function:
                        ["X", "P", "c", "sigma", "sharpness", "G", "H"], ["aT", "HaT", "S"])
 
 
+# Points per inner map of the exact Hessian (see _uncertainty_hessian).
+HESSIAN_CHUNK = 64
+
+
 def _uncertainty_hessian(shape: ProblemShape, X, L0, Pf, Rf, c, sigma, sharp):
     """Exact Hessian of ``U`` in the free waypoints (3K x 3K MX expression).
 
@@ -235,27 +239,46 @@ def _uncertainty_hessian(shape: ProblemShape, X, L0, Pf, Rf, c, sigma, sharp):
     and ``a_ij = dL_ij/dP_j`` (6x3),
     ``d2 t_i / dP_j dP_k = a_ij^T H_i a_ik + [j = k] d2 (G_i . L_ij) / dP_j^2``.
     Only 6-dimensional curvature per point and 3x3 blocks per (point, camera) are
-    differentiated; the coupling between cameras is one dense product (3K x 6N)(6N x 3K).
-    This is O(K N + K^2 N) and compiles fast: no generated function grows with K^2.
+    differentiated. This is O(K N + K^2 N) and compiles fast: no generated function grows
+    with K^2.
+
+    Everything is computed point by point (curvature, the K views, the point's 3K x 3K
+    coupling ``T_i T_h,i^T``) and summed by the maps' reductions, in maps of
+    ``HESSIAN_CHUNK`` points inside a map over the chunks: a map materializes its reduced
+    outputs before summing them, and over all N points that was 8 kB per point of work
+    memory. Measured (compiled, N = 1000/4000, K = 10; N = 1000, K = 22): 13/54/38 ms, where
+    one (3K x 6N)(6N x 3K) product over all points took 15/155/72 ms, its cache misses
+    growing faster than N.
     """
-    N, K = shape.n_points, shape.n_free
-    par = shape.parallelization
-    curv = _point_curvature(shape).map("point_trace_curvature_map", par, N, [2, 3, 4, 5], [])
-    G, H = curv(X, L0, Pf, Rf, sigma, sharp)  # 6 x N, 6 x 6N
-    # One map over (camera, point) pairs, camera-major: column m = j N + i.
-    view = _view_curvature(shape).map("view_curvature_map", par, N * K, [2, 3, 4], [])
-    P_rep = ca.horzcat(*[ca.repmat(Pf[:, j], 1, N) for j in range(K)])
-    aT, HaT, S = view(ca.repmat(X, 1, K), P_rep, c, sigma, sharp, ca.repmat(G, 1, K),
-                      ca.repmat(H, 1, K))
-    # Camera j's columns [a_0j^T ... a_(N-1)j^T] (3 x 6N) stacked over j: T_h T^T sums
-    # a_ij^T H_i a_ik over the points for every block (j, k).
-    T = ca.vertcat(*[aT[:, 6 * j * N:6 * (j + 1) * N] for j in range(K)])
-    Th = ca.vertcat(*[HaT[:, 6 * j * N:6 * (j + 1) * N] for j in range(K)])
-    coupling = ca.mtimes(Th, T.T)
+    N, K, F = shape.n_points, shape.n_free, shape.n_future
+    Xm, L0m = ca.MX.sym("X", 3), ca.MX.sym("L0", 6)
+    Pm, Rm = ca.MX.sym("Pf", 3, F), ca.MX.sym("Rf", 9, F)
+    cm, sm, km = ca.MX.sym("c", 3), ca.MX.sym("sigma"), ca.MX.sym("sharpness")
+    G, H = _point_curvature(shape)(Xm, L0m, Pm, Rm, sm, km)
+    views = _view_curvature(shape).map("view_curvature_cams", "serial", K, [0, 2, 3, 4, 5, 6],
+                                       [])
+    aT, HaT, S = views(Xm, Pm[:, :K], cm, sm, km, G, H)  # 3 x 6K, 3 x 6K, 3 x 3K
+    # Rows of camera j: a_ij^T and (H_i a_ij)^T; T Th^T holds a_ij^T H_i a_ik in block (j, k).
+    T = ca.vertcat(*ca.horzsplit(aT, 6))
+    Th = ca.vertcat(*ca.horzsplit(HaT, 6))
+    point = ca.Function("point_hessian", [Xm, L0m, Pm, Rm, cm, sm, km], [ca.mtimes(T, Th.T), S],
+                        ["X", "L0", "Pf", "Rf", "c", "sigma", "sharpness"], ["coupling", "S"])
+    shared = [2, 3, 4, 5, 6]
+    n_chunks, rest = divmod(N, HESSIAN_CHUNK)
+    parts = []
+    if n_chunks:
+        chunk = point.map("point_hessian_chunk", "serial", HESSIAN_CHUNK, shared, [0, 1])
+        chunks = chunk.map("point_hessian_chunks", shape.parallelization, n_chunks, shared, [0, 1])
+        m = n_chunks * HESSIAN_CHUNK
+        parts.append(chunks(X[:, :m], L0[:, :m], Pf, Rf, c, sigma, sharp))
+    if rest:
+        tail = point.map("point_hessian_rest", "serial", rest, shared, [0, 1])
+        parts.append(tail(X[:, N - rest:], L0[:, N - rest:], Pf, Rf, c, sigma, sharp))
+    coupling, S_sum = parts[0]
+    for more in parts[1:]:
+        coupling, S_sum = coupling + more[0], S_sum + more[1]
     coupling = 0.5 * (coupling + coupling.T)  # exactly symmetric despite rounding
-    # Camera j's 3x3 blocks [S_0j ... S_(N-1)j] reshaped to 9 x N: column i is vec(S_ij).
-    own = ca.diagcat(*[ca.reshape(ca.sum2(ca.reshape(S[:, 3 * j * N:3 * (j + 1) * N], 9, N)),
-                                  3, 3) for j in range(K)])
+    own = ca.diagcat(*ca.horzsplit(S_sum, 3))  # camera j's block: sum_i S_ij
     return (coupling + own) / N
 
 
@@ -310,7 +333,8 @@ class ViewPathProblem:
     - ``cost``: ``C, U, D, Phi`` (smooth visibility, what is minimized).
     - ``residual``: ``r`` with ``|r|^2 = C``.
     - ``residual_jac``: ``r, Jr`` (dense ``len(r) x 3K``).
-    - ``gradient``: ``C, g`` with ``g = 2 Jr^T r``.
+    - ``gradient``: ``C, g`` with ``g = 2 Jr^T r``, summed over the points before the
+      chain rule through the poses (no N x 3K Jacobian: 25 % faster at N = 1000).
     - ``gn_hessian``: ``H = 2 Jr^T Jr`` (full symmetric 3K x 3K).
     - ``hessian``: the exact Hessian of ``C`` (full symmetric 3K x 3K), assembled from
       per-point and per-view curvature (see ``_uncertainty_hessian``).
@@ -343,6 +367,7 @@ class ViewPathProblem:
         par = shape.parallelization
         trace_map = trace_fn.map("point_trace_map", par, N, [2, 3, 4, 5], [])
         grad_map = grad_fn.map("point_trace_grad_map", par, N, [2, 3, 4, 5], [])
+        grad_sum = grad_fn.map("point_trace_grad_sum", par, N, [2, 3, 4, 5], [0, 1])
         hard_map = hard_fn.map("point_trace_hard_map", par, N, [2, 3, 4, 5], [])
         path_terms = _path_terms(shape)
         self.path_terms = path_terms  # SX Function of (w, start, goal, q, offset), see above
@@ -364,8 +389,11 @@ class ViewPathProblem:
         JU = dt_dw * ca.repmat(0.5 / ca.sqrt(N * t_vals.T), 1, 3 * K)
         Jr = ca.vertcat(JU, ca.sqrt(alpha) * JD, ca.sqrt(beta) * Jpsi)
         JtJ = ca.mtimes(Jr.T, Jr)
-        g = 2 * ca.mtimes(Jr.T, r)
-        Cr = ca.sumsqr(r)
+        # The gradient alone: 2 Jr^T r = (sum_i dt_i/dz) dz/dw / N + the path terms'.
+        t_sum, dt_sum = grad_sum(X, L0, Pf, Rf, sigma, sharp)
+        g = (ca.mtimes(Jpose.T, dt_sum) / N + 2 * alpha * ca.mtimes(JD.T, rD)
+             + 2 * beta * ca.mtimes(Jpsi.T, psi))
+        Cr = t_sum / N + alpha * ca.sumsqr(rD) + beta * Phi
 
         U_hard_traces = hard_map(X, L0, Pf, Rf, sigma, sharp)
 

@@ -287,8 +287,9 @@ def levenberg_marquardt(normal, cost, w0: np.ndarray, ell: Ellipsoid, *, max_ite
         ``ACCEPTABLE``, above it ``FAILED``.
     xtol : relative step length below which the iteration has stalled.
     hessian : optional callable ``w -> H`` (half scale, like ``J^T J``). Then ``normal``
-        returns only ``(C, g)`` and the Hessian is evaluated only where a step is taken
-        (never at the final iterate): for the exact Hessian, ~5x the cost of the gradient.
+        returns only ``(C, g)``, evaluated at every trial point instead of ``cost``, and the
+        Hessian only where a step is taken (never at the final iterate): the exact one costs
+        ~6x the gradient.
     H0 : with ``hessian``, a Hessian to take the first step with instead of evaluating one
         (a warm start: the previous solve's last Hessian).
     reuse : with ``hessian``, keep the last Hessian for the next step while the accepted
@@ -323,6 +324,17 @@ def levenberg_marquardt(normal, cost, w0: np.ndarray, ell: Ellipsoid, *, max_ite
     k = 0
     moved = False
     stat_last = math.inf
+    g_trial = g
+
+    def trial(xt):
+        # Lazy mode: a Newton step is nearly always accepted and the gradient function
+        # returns the cost as well, so a trial point costs one gradient, not cost + gradient.
+        nonlocal g_trial, evals
+        if not lazy:
+            return cost(xt)
+        Ct, g_trial = normal(xt)
+        evals += 1
+        return Ct
 
     def done(status, message):
         return LMOutcome(x, C, status, message, k, history, mu / max(hmax, 1e-300), evals, H,
@@ -374,7 +386,7 @@ def levenberg_marquardt(normal, cost, w0: np.ndarray, ell: Ellipsoid, *, max_ite
                 if np.linalg.norm(d) <= xtol * (np.linalg.norm(x) + xtol):
                     break
                 pred = -(2.0 * float(g @ d) + float(d @ Hl @ d))
-                Ct = cost(xt)
+                Ct = trial(xt)
                 # A demanding ratio: the GN model underestimates the curvature of U, and an
                 # overshooting full step that passes a lax test makes GN crawl.
                 if pred > 0 and math.isfinite(Ct) and C - Ct >= 0.25 * pred:
@@ -405,7 +417,7 @@ def levenberg_marquardt(normal, cost, w0: np.ndarray, ell: Ellipsoid, *, max_ite
                     keep = False
                     continue
                 return stalled("step below xtol", stat)
-            Ct = cost(xt)
+            Ct = trial(xt)
             pred = -(2.0 * float(g @ d) + float(d @ Hl @ d))
             if math.isfinite(Ct) and Ct < C:
                 rho = (C - Ct) / pred if pred > 0 else 0.5  # 0.5 leaves mu unchanged
@@ -423,18 +435,51 @@ def levenberg_marquardt(normal, cost, w0: np.ndarray, ell: Ellipsoid, *, max_ite
                     return stalled("damping overflow", stat)
                 continue
         if lazy:
-            Cn, gn = normal(x)
+            Cn, gn = Ct, g_trial  # from the trial at x
             Hn = H  # evaluated at the previous iterate, if at all
             fresh, moved = False, True
         else:
             Cn, gn, Hn = normal(x)
-        evals += 1
+            evals += 1
         if not (math.isfinite(Cn) and np.all(np.isfinite(gn)) and np.all(np.isfinite(Hn))):
             history.append(Cn)
             return done(SolveStatus.NONFINITE, "non-finite Jacobian at an accepted point")
         C, g, H = Cn, gn, Hn
         hmax = max(hmax, float(np.max(np.diag(H))))
         history.append(C)
+
+
+class _Buffered:
+    """A CasADi Function of ``(w, p)`` evaluated through one persistent buffer.
+
+    A plain call allocates the work memory on every call (the exact Hessian's is 19 MB at
+    N = 1000, K = 10 and 87 MB on lund_door, page-faulted each time: 20-35 % of the call)
+    and converts the arguments to DM; here ``w``, ``p`` and the outputs are numpy arrays
+    the buffer reads and writes in place. Needs dense inputs and outputs (``usable``).
+    The outputs are overwritten by the next call: copy what you keep.
+    """
+
+    def __init__(self, f: ca.Function):
+        self.w = np.zeros(f.nnz_in(0))
+        self.p = np.zeros(f.nnz_in(1))
+        self.out = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
+        self._buf, self._eval = f.buffer()  # the buffer must outlive its trigger
+        self._buf.set_arg(0, memoryview(self.w))
+        self._buf.set_arg(1, memoryview(self.p))
+        for i, o in enumerate(self.out):
+            self._buf.set_res(i, memoryview(o))
+
+    @staticmethod
+    def usable(f: ca.Function) -> bool:
+        return (f.n_in() == 2 and all(f.sparsity_in(i).is_dense() for i in range(2))
+                and all(f.sparsity_out(i).is_dense() for i in range(f.n_out())))
+
+    def __call__(self, x) -> list[np.ndarray]:
+        self.w[:] = x
+        self._eval()
+        if self._buf.ret():
+            raise RuntimeError(f"evaluation failed (return code {self._buf.ret()})")
+        return self.out
 
 
 class LMSolver(Solver):
@@ -479,36 +524,57 @@ class LMSolver(Solver):
             outs = [ca.sumsqr(r), ca.mtimes(J.T, r), ca.mtimes(J.T, J)]
             self._normal = ca.Function("lm_normal", [w, p], outs, ["w", "p"], ["C", "g", "H"])
         self._cost = problem.cost  # the problem's own (compiled when the problem is)
+        self._buffers: dict[str, _Buffered] = {}
 
-    def _callbacks(self, pd: ca.DM):
-        """``(normal, cost, hessian)`` at the parameters ``pd``; ``hessian`` is None for
-        Gauss-Newton (``normal`` returns ``J^T J``)."""
+    def _evaluator(self, key: str, f: ca.Function, p: np.ndarray):
+        """``x -> [outputs]`` of ``f(x, p)`` as flat numpy arrays (column-major), through a
+        buffer made once per solver when ``f`` allows it."""
+        if not _Buffered.usable(f):
+            pd = ca.DM(p)
+            return lambda x: [np.asarray(v).ravel(order="F") for v in f(ca.DM(x), pd)]
+        if key not in self._buffers:
+            self._buffers[key] = _Buffered(f)
+        buf = self._buffers[key]
+        buf.p[:] = p
+        return buf
+
+    def _callbacks(self, p):
+        """``(normal, cost, hessian)`` at the parameters ``p`` (numpy or DM); ``hessian`` is
+        None for Gauss-Newton (``normal`` returns ``J^T J``)."""
+        p = np.asarray(p, dtype=float).ravel()
+        n = self.problem.w_sym.numel()
+        cost_f = self._evaluator("cost", self._cost, p)
+
         def cost(x):
-            return float(self._cost(ca.DM(x), pd)[0])
+            return float(cost_f(x)[0][0])
 
         if self._normal is None:
-            grad, hess = self.problem.gradient, self.problem.hessian
+            grad_f = self._evaluator("gradient", self.problem.gradient, p)
+            hess_f = self._evaluator("hessian", self.problem.hessian, p)
 
             def normal(x):
-                C, g = grad(ca.DM(x), pd)
-                return float(C), 0.5 * np.asarray(g).ravel()
+                C, g = grad_f(x)
+                return float(C[0]), 0.5 * g
 
             def hessian(x):
-                return 0.5 * np.asarray(hess(ca.DM(x), pd))
+                return 0.5 * hess_f(x)[0].reshape(n, n)  # symmetric: order irrelevant
 
             return normal, cost, hessian
 
+        normal_f = self._evaluator("normal", self._normal, p)
+
         def normal(x):
-            C, g, H = self._normal(ca.DM(x), pd)
-            return float(C), np.asarray(g).ravel(), np.asarray(H)
+            C, g, H = normal_f(x)
+            return float(C[0]), g.copy(), H.reshape(n, n).copy()
 
         return normal, cost, None
 
     def solve(self, data: ProblemData, w0=None, bound: float = math.inf,
               warm: SolveResult | None = None) -> SolveResult:
         w0 = self.start_point(data, w0, warm)
-        p = ca.DM(self.problem.pack(data))  # converted once per solve
-        normal, cost, hessian = self._callbacks(p)
+        pn = self.problem.pack(data)
+        p = ca.DM(pn)  # converted once per solve (for the final report)
+        normal, cost, hessian = self._callbacks(pn)
         opts = self.options
         tau = opts["tau"]
         H0 = None
