@@ -19,5 +19,6 @@ path:
   waypoints: 4
 cost: {alpha: 1.0e-5, q: 2}
 bound: tight
-solver: {name: ipopt, hessian: gauss-newton, max_iter: 200}
+# lm with the exact Hessian, compiled: 0.6 s per plan at full size (benchmarks/README.md)
+solver: {name: lm, hessian: exact, max_iter: 200}
 output: {figures: true}

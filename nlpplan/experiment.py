@@ -90,7 +90,10 @@ def plan_scene(cfg, scene: Scene, frames: list | None = None) -> dict:
         "build_time_s": build_s,
         "solver": cfg.solver.name,
         **({"subset": {"planned_points": planner.n_planned, "points": scene.n_points,
-                       "rule": "largest prior trace(L0^-1), chosen per solve"}}
+                       "rule": "largest prior trace(L0^-1), chosen per solve",
+                       "note": "smooth_cost and history are the subset problem's (alpha "
+                               "and beta scaled by N/K); the other numbers are over all "
+                               "points"}}
            if planner.n_planned < scene.n_points else {}),
         "optimized": optimized,
         "straight": straight,

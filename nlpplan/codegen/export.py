@@ -183,6 +183,10 @@ def export_planner(cfg, out_dir: str | os.PathLike) -> dict:
     from ..planner import Planner
     from ..scenarios import build_scene, interest_point
 
+    if cfg.cost.subset is not None:
+        raise ValueError("cost.subset: the C export plans on every point of the scene (its "
+                         "subset would have to be chosen in C per solve); remove cost.subset "
+                         "or export a scene file holding the subset")
     t0 = time.perf_counter()
     scene = build_scene(cfg)
     planner = Planner(cfg.with_overrides({"solver.compiled": False}), scene.n_points)

@@ -1,0 +1,69 @@
+"""Smoke test of the benchmark harness (``nlpplan bench``) on a tiny grid: the row schema,
+the files, and that every method reaches the same cost. No timing is asserted."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+
+import pytest
+
+from nlpplan.bench import ROW_KEYS, run_bench
+
+GRID = {"n_sweep": (30, 60), "m_sweep": (4, 5), "n_at": 30, "m_at": 5, "reps": 2,
+        "rep_budget_s": 0.0, "time_limit_s": 20.0, "scipy_cap_s": 20.0, "compiled": False}
+
+
+@pytest.fixture(scope="module")
+def bench(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench")
+    return out, run_bench(quick=True, out_dir=out, grid=GRID, log=lambda msg: None)
+
+
+def test_rows_have_the_schema_and_files_are_written(bench):
+    out, result = bench
+    saved = json.loads((out / "bench.json").read_text())
+    assert set(saved) >= {"rows", "machine", "setup", "summary"}
+    assert saved["rows"] == json.loads(json.dumps(saved["rows"]))
+    assert (out / "bench.md").read_text().startswith("# nlpplan bench")
+    assert (out / "scaling.png").stat().st_size > 0
+    rows = saved["rows"]
+    grid = {(30, 5), (60, 5), (30, 4)}
+    assert {(r["N"], r["M"]) for r in rows} == grid
+    names = {r["method"] for r in rows}
+    must = ["paper-lm", "lm-exact/vm", "ipopt-lbfgs/vm", "sqp-gn/vm", "eval-cost/vm",
+            "eval-cost+jac/paper-lm"]
+    if importlib.util.find_spec("scipy") is not None:  # the extra nlpplan[bench]
+        must.append("scipy-lsq")
+    assert set(must) <= names, set(must) - names
+    for r in rows:
+        assert set(ROW_KEYS) <= set(r), r
+        assert isinstance(r["method"], str) and r["N"] > 0 and r["M"] >= 3
+        assert r["cold_s"] > 0 and r["build_s"] >= 0 and r["peak_rss_mb"] > 0
+        assert math.isfinite(r["cost"]) and r["cost"] > 0
+        if r["group"] == "solver":
+            assert r["warm_s"] > 0 and r["iterations"] >= 0 and r["warm_iterations"] >= 0
+            assert 1 <= r["reps"] <= GRID["reps"]
+        else:
+            assert r["warm_s"] is None
+    acc = saved["summary"]["acceptance"]
+    assert acc["N"] == 30 and acc["M"] == 5 and acc["best"] in names
+    assert {"speedup_vs_paper", "warm_speedup", "n_exponent", "exponents"} <= set(acc)
+
+
+def test_every_method_reaches_the_same_cost(bench):
+    _, result = bench
+    for N, M in {(r["N"], r["M"]) for r in result["rows"]}:
+        solved = [r for r in result["rows"]
+                  if r["group"] == "solver" and (r["N"], r["M"]) == (N, M)]
+        assert all(r["status"] in ("success", "acceptable") and not r["capped"] for r in solved)
+        best = min(r["cost"] for r in solved)
+        best_warm = min(r["warm_cost"] for r in solved)
+        for r in solved:  # scipy stops at its own default tolerances
+            assert r["cost"] == pytest.approx(best, rel=1e-6), r["method"]
+            assert r["warm_cost"] == pytest.approx(best_warm, rel=1e-6), r["method"]
+        evals = [r for r in result["rows"] if r["group"] == "eval" and (r["N"], r["M"]) == (N, M)]
+        assert len(evals) >= 4
+        for r in evals:  # every implementation evaluates the same cost at the straight path
+            assert r["cost"] == pytest.approx(evals[0]["cost"], rel=1e-9), r["method"]
