@@ -7,6 +7,7 @@ interrupted or failed run leaves no half result. Sweeps run on the backends of `
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -184,13 +185,7 @@ def run(cfg, out_dir: str | os.PathLike | None = None, workers: int = 1,
     point is recorded with its error and the sweep goes on. A receding-horizon sweep also
     writes its table as ``<name>.md`` and, with figures, ``paths.png`` (the paths flown)."""
     out = Path(out_dir) if out_dir is not None else default_out_dir(cfg)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
-    # mkdtemp makes the folder private (0700); the result folder gets the usual mode
-    mask = os.umask(0o022)
-    os.umask(mask)
-    os.chmod(tmp, 0o777 & ~mask)
-    try:
+    with atomic_dir(out) as tmp:
         if cfg.sweep:
             result = run_sweep(cfg, workers=workers, dask=dask, progress=progress)
             if "table" in result:
@@ -215,19 +210,30 @@ def run(cfg, out_dir: str | os.PathLike | None = None, workers: int = 1,
         result["config"] = cfg.to_dict()
         with open(tmp / "result.json", "w") as f:
             json.dump(json_safe(result), f, indent=2, allow_nan=False)
-        _replace_dir(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return result
 
 
-def _replace_dir(tmp: Path, out: Path) -> None:
-    """Move ``tmp`` to ``out``, replacing an older ``out`` only once the new one is whole."""
-    if out.exists():
-        old = out.with_name(f".{out.name}.old-{os.getpid()}")
-        os.replace(out, old)
-        os.replace(tmp, out)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.replace(tmp, out)
+@contextlib.contextmanager
+def atomic_dir(out: Path):
+    """A temporary sibling folder of ``out`` that becomes ``out`` only when the block ends
+    without an exception (an older ``out`` is replaced once the new one is whole); on an
+    exception or interrupt it is removed, so no half result is ever left."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    # mkdtemp makes the folder private (0700); the result folder gets the usual mode
+    mask = os.umask(0o022)
+    os.umask(mask)
+    os.chmod(tmp, 0o777 & ~mask)
+    try:
+        yield tmp
+        if out.exists():
+            old = out.with_name(f".{out.name}.old-{os.getpid()}")
+            os.replace(out, old)
+            os.replace(tmp, out)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise

@@ -23,8 +23,6 @@ import json
 import math
 import os
 import re
-import shutil
-import tempfile
 import time
 from importlib import resources
 from pathlib import Path
@@ -198,10 +196,9 @@ def export_planner(cfg, out_dir: str | os.PathLike) -> dict:
     data = planner.data(scene.points, scene.prior, start, goal, interest)
     w0 = problem.straight_waypoints(start, goal)
 
-    out = Path(out_dir)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
-    try:
+    from ..experiment import atomic_dir
+
+    with atomic_dir(Path(out_dir)) as tmp:
         cg = ca.CodeGenerator(f"{GENERATED}.c", {"with_header": True, "main": False})
         for f in export_functions(problem, cfg.solver):
             cg.add(f)
@@ -227,19 +224,6 @@ def export_planner(cfg, out_dir: str | os.PathLike) -> dict:
             "config": cfg.to_dict(),
         }
         (tmp / "export.json").write_text(json.dumps(info, indent=2, default=str))
-        _replace_dir(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return info
 
 
-def _replace_dir(tmp: Path, out: Path) -> None:
-    """Move ``tmp`` to ``out``, replacing an older ``out`` only once the new one is whole."""
-    if out.exists():
-        old = out.with_name(f".{out.name}.old-{os.getpid()}")
-        os.replace(out, old)
-        os.replace(tmp, out)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.replace(tmp, out)
