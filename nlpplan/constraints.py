@@ -6,13 +6,9 @@ Every point ``w`` of the optimal path satisfies ``|w - p_start| + |w - p_goal| <
 
 from __future__ import annotations
 
-import math
-
 import casadi as ca
 
 from .camera import guarded_norm
-
-BOUND_KINDS = ("paper", "tight", "none")
 
 
 def paper_bound(n_cameras: int, q: float, alpha: float, offset: float, u_prior: float,
@@ -65,14 +61,3 @@ def obstacle_constraints(P, obstacles, samples_per_segment: int):
         return ca.SX(0, 1) if isinstance(P, ca.SX) else ca.MX(0, 1)
     S = sample_points(P, samples_per_segment)
     return ca.vertcat(*[ob.violation(S[:, k]) for ob in obstacles for k in range(S.shape[1])])
-
-
-def bound_value(kind: str, **kw) -> float:
-    """``L`` for ``kind`` in ``BOUND_KINDS`` (``inf`` for ``"none"``); see the two bounds."""
-    if kind == "paper":
-        return paper_bound(**{k: v for k, v in kw.items() if k != "u_initial"})
-    if kind == "tight":
-        return tight_bound(**{k: v for k, v in kw.items() if k != "u_prior"})
-    if kind == "none":
-        return math.inf
-    raise ValueError(f"bound must be one of {BOUND_KINDS}, got {kind!r}")

@@ -108,8 +108,3 @@ def obstacle_residual(P, obstacles, samples_per_segment: int):
     return ca.vertcat(
         *[ob.psi(S[:, k]) for ob in obstacles for k in range(S.shape[1])]
     )
-
-
-def uncertainty(traces, n_points: int):
-    """``U = (1/N) sum_i trace(L_i^-1)`` (A-optimality) from the per-point traces."""
-    return ca.sum2(traces) / n_points if traces.shape[0] == 1 else ca.sum1(traces) / n_points
