@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 
+import casadi as ca
 import numpy as np
 
 from . import constraints as cons
@@ -116,8 +117,9 @@ class Planner:
         ``cost.subset`` they bound the problem solved, the subset's."""
         data = self.planning_data(data)
         problem, _ = self.problem_and_solver(n_free)
-        w0 = problem.straight_waypoints(data.start, data.goal)
-        _, u0_path, d0, phi0 = (float(v) for v in problem.cost(w0, problem.pack(data)))
+        w0 = ca.DM(problem.straight_waypoints(data.start, data.goal))
+        pd = ca.DM(problem.pack(data))  # packed and converted once for both calls below
+        _, u0_path, d0, phi0 = (float(v) for v in problem.cost(w0, pd))
         kw = dict(n_cameras=problem.shape.n_cameras, q=data.q, alpha=data.alpha,
                   offset=data.offset, d_initial=d0, beta_phi_initial=data.beta * phi0)
         paper = cons.paper_bound(u_prior=prior_uncertainty(data.prior6), **kw)
@@ -126,7 +128,7 @@ class Planner:
         L = {"paper": paper, "tight": tight, "none": math.inf}[kind]
         # Theorem 1 bounds C(P*) by C(P0) only for a feasible P0: when the straight path
         # violates a hard obstacle constraint no bound computed from it is valid.
-        e, _ = problem.constraints(w0, problem.pack(data))
+        e, _ = problem.constraints(w0, pd)
         if np.any(np.asarray(e).ravel()[problem.shape.n_free:] > 0):
             return {"kind": kind, "L": math.inf, "paper": paper, "tight": tight,
                     "note": "the straight path violates a hard obstacle constraint, so the "
