@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from nlpplan.config import load_config
+from nlpplan.app.config import load_config
 from nlpplan.planner import Planner
-from nlpplan.scenarios import build_scene, interest_point
+from nlpplan.scenes.scene import build_scene, interest_point
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARPNESS = [0.01, 0.03, 0.1, 0.3, 1.0]

@@ -18,8 +18,8 @@ from collections.abc import Sequence
 import casadi as ca
 import numpy as np
 
-from .camera import Intrinsics, project_points, projection_function
-from .information import visibility_weight
+from nlpplan.model.camera import Intrinsics, project_points, projection_function
+from nlpplan.model.information import visibility_weight
 
 # Marquardt damping (relative to diag(H)) that is always present: it keeps the batched solve
 # defined for a point whose normal matrix is (numerically) rank deficient, and is far too small

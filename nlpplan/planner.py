@@ -22,12 +22,12 @@ import math
 import casadi as ca
 import numpy as np
 
-from . import constraints as cons
-from .camera import pose_function
-from .codegen import compile_problem
-from .information import information_from_views, trace_inv_sym3_array
-from .problem import ProblemData, ProblemShape, ViewPathProblem
-from .solvers import SOLVERS, SolveResult, make_solver
+from nlpplan.codegen import compile_problem
+from nlpplan.model import constraints as cons
+from nlpplan.model.camera import pose_function
+from nlpplan.model.information import information_from_views, trace_inv_sym3_array
+from nlpplan.problem import ProblemData, ProblemShape, ViewPathProblem
+from nlpplan.solvers import SOLVERS, SolveResult, make_solver
 
 
 def prior_uncertainty(prior6: np.ndarray) -> float:
@@ -40,7 +40,7 @@ class Planner:
 
     Parameters
     ----------
-    cfg : nlpplan.config.Config
+    cfg : nlpplan.app.config.Config
     n_points : N, points of the scene (planned on, or the ``cost.subset`` of them).
     """
 
@@ -56,7 +56,7 @@ class Planner:
     def _obstacles(self) -> tuple:
         if not self.cfg.obstacles:
             return ()
-        from .obstacles import build_obstacles
+        from nlpplan.model.obstacles import build_obstacles
 
         return tuple(build_obstacles(self.cfg.obstacles))
 
@@ -157,7 +157,7 @@ class Planner:
         k = int(getattr(self.cfg.solver, "multistart", 0) or 0)
         if k <= 0:
             return solver.solve(data, w0, bound, warm)
-        from .multistart import solve_multistart
+        from nlpplan.solvers.multistart import solve_multistart
 
         sample_bound = bound
         if not math.isfinite(bound):

@@ -24,10 +24,10 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from . import constraints as cons
-from . import cost as costs
-from .camera import Intrinsics, pose_function
-from .information import SYM3, sym3_from_matrix, trace_inv_sym3, view_information
+from nlpplan.model import constraints as cons
+from nlpplan.model import cost as costs
+from nlpplan.model.camera import Intrinsics, pose_function
+from nlpplan.model.information import SYM3, sym3_from_matrix, trace_inv_sym3, view_information
 
 SCALARS = ("alpha", "beta", "q", "offset", "sharpness", "sigma")
 

@@ -9,7 +9,7 @@ import math
 
 import pytest
 
-from nlpplan.bench import ROW_KEYS, run_bench
+from nlpplan.app.bench import ROW_KEYS, run_bench
 
 GRID = {"n_sweep": (30, 60), "m_sweep": (4, 5), "n_at": 30, "m_at": 5, "reps": 2,
         "rep_budget_s": 0.0, "time_limit_s": 20.0, "scipy_cap_s": 20.0, "compiled": False}

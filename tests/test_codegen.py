@@ -13,16 +13,16 @@ import numpy as np
 import pytest
 
 from nlpplan import codegen
-from nlpplan.camera import Intrinsics, rotation_numeric
-from nlpplan.cli import main
+from nlpplan.app.cli import main
+from nlpplan.app.config import load_config
 from nlpplan.codegen import build
 from nlpplan.codegen.compiled import CORE_FUNCTIONS, CompiledProblem, compile_problem
-from nlpplan.config import load_config
-from nlpplan.information import information_from_views
-from nlpplan.obstacles import build_obstacles
+from nlpplan.model.camera import Intrinsics, rotation_numeric
+from nlpplan.model.information import information_from_views
+from nlpplan.model.obstacles import build_obstacles
 from nlpplan.planner import Planner
 from nlpplan.problem import ProblemData, ProblemShape, ViewPathProblem
-from nlpplan.scenarios import build_scene, interest_point
+from nlpplan.scenes.scene import build_scene, interest_point
 
 ROOT = Path(__file__).resolve().parents[1]
 UP = np.array([0.0, 0.0, 1.0])

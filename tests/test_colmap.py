@@ -13,8 +13,10 @@ import numpy as np
 import pytest
 
 import reference as ref
-from nlpplan.cli import main
-from nlpplan.colmap import (
+from nlpplan.app.cli import main
+from nlpplan.app.config import ConfigError, config_from_dict, load_config
+from nlpplan.model.information import matrix_from_sym3
+from nlpplan.scenes.colmap import (
     ColmapError,
     estimate_up,
     filter_points,
@@ -23,9 +25,7 @@ from nlpplan.colmap import (
     read_model,
     track_prior,
 )
-from nlpplan.config import ConfigError, config_from_dict, load_config
-from nlpplan.information import matrix_from_sym3
-from nlpplan.scenarios import build_scene
+from nlpplan.scenes.scene import build_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "data"

@@ -1,4 +1,4 @@
-"""Tests of nlpplan.config: defaults, YAML round trip, paths, validation messages, overrides."""
+"""Tests of nlpplan.app.config: defaults, YAML round trip, paths, validation messages, overrides."""
 
 from __future__ import annotations
 
@@ -14,8 +14,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from nlpplan.camera import Intrinsics
-from nlpplan.config import (
+from nlpplan.app.config import (
     CameraConfig,
     Config,
     ConfigError,
@@ -27,6 +26,7 @@ from nlpplan.config import (
     load_config,
     parse_override,
 )
+from nlpplan.model.camera import Intrinsics
 
 
 def write(path: Path, text: str) -> Path:

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import reference as ref
-from nlpplan import constraints as cons
-from nlpplan.camera import (
+from nlpplan.model import constraints as cons
+from nlpplan.model.camera import (
     DegeneratePoseError,
     Intrinsics,
     check_pose,
@@ -16,7 +16,7 @@ from nlpplan.camera import (
     projection_jacobians,
     rotation_numeric,
 )
-from nlpplan.information import (
+from nlpplan.model.information import (
     information_from_views,
     matrix_from_sym3,
     sym3_from_matrix,

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from nlpplan import camera
 from nlpplan.estimation import bundle_adjust, simulate_image, triangulate
+from nlpplan.model import camera
 
 UP = np.array([0.0, 0.0, 1.0])
 PINHOLE = camera.Intrinsics(500, 500, 320, 240, 640, 480)

@@ -18,11 +18,11 @@ from hypothesis import HealthCheck, assume, event, given, settings
 from hypothesis import strategies as st
 from test_colmap import TINY, write_model
 
-from nlpplan.cli import main
-from nlpplan.colmap import ColmapError, read_model
-from nlpplan.config import Config, ConfigError, config_from_dict, load_config
+from nlpplan.app.cli import main
+from nlpplan.app.config import Config, ConfigError, config_from_dict, load_config
 from nlpplan.planner import Planner
-from nlpplan.scenarios import build_scene
+from nlpplan.scenes.colmap import ColmapError, read_model
+from nlpplan.scenes.scene import build_scene
 
 FAST = settings(max_examples=12, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.too_slow])
@@ -293,7 +293,7 @@ def test_solver_failure_is_reported_with_a_finite_path(tmp_path, monkeypatch, fa
 
 
 def test_interrupted_run_leaves_no_half_result(tmp_path, monkeypatch):
-    import nlpplan.plotting as plotting
+    import nlpplan.app.plotting as plotting
 
     cfg = _small_config(tmp_path)
     out = tmp_path / "out"

@@ -13,10 +13,10 @@ import matplotlib
 import numpy as np
 import pytest
 
-from nlpplan.cli import main
-from nlpplan.config import ConfigError, config_from_dict, load_config
-from nlpplan.experiment import plan_scene
-from nlpplan.obstacles import (
+from nlpplan.app.cli import main
+from nlpplan.app.config import ConfigError, config_from_dict, load_config
+from nlpplan.app.experiment import plan_scene
+from nlpplan.model.obstacles import (
     Box,
     HalfSpace,
     Sphere,
@@ -26,7 +26,7 @@ from nlpplan.obstacles import (
 )
 from nlpplan.planner import Planner
 from nlpplan.problem import ProblemShape, ViewPathProblem
-from nlpplan.scenarios import build_scene
+from nlpplan.scenes.scene import build_scene
 
 matplotlib.use("Agg")
 
@@ -100,7 +100,7 @@ def test_obstacles_are_hashable_and_part_of_the_shape_key():
     a = build_obstacles(OBSTACLES)
     b = build_obstacles(OBSTACLES)
     assert a == b and hash(a) == hash(b)
-    from nlpplan.camera import Intrinsics
+    from nlpplan.model.camera import Intrinsics
 
     intr = Intrinsics(500, 500, 320, 240, 640, 480)
     keys = {ProblemShape(5, 2, intr, obstacles=obs).key()
@@ -264,7 +264,7 @@ def test_obstacles_config_end_to_end_with_figure(tmp_path):
 def test_draw_all_kinds():
     import matplotlib.pyplot as plt
 
-    from nlpplan.plotting import plot_obstacles
+    from nlpplan.app.plotting import plot_obstacles
 
     fig = plt.figure()
     ax = fig.add_subplot(projection="3d")

@@ -10,11 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from nlpplan.cli import main
-from nlpplan.config import load_config
+from nlpplan.app.cli import main
+from nlpplan.app.config import load_config
+from nlpplan.loop.receding import fly, mean_interval, run_receding, t_quantile, trial_start
 from nlpplan.planner import Planner, prior_uncertainty
-from nlpplan.receding import fly, mean_interval, run_receding, t_quantile, trial_start
-from nlpplan.scenarios import build_scene
+from nlpplan.scenes.scene import build_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = ["scene.n_points=30", "path.waypoints=2", "output.figures=false"]

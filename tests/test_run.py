@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import reference as ref
-from nlpplan.cli import main
+from nlpplan.app.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = ["scene.n_points=60", "path.waypoints=3"]

@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 
 import reference as ref
-from nlpplan import constraints as cons
-from nlpplan.camera import Intrinsics, rotation_numeric
-from nlpplan.information import information_from_views, matrix_from_sym3
-from nlpplan.multistart import sample_initial_paths, solve_multistart
+from nlpplan.model import constraints as cons
+from nlpplan.model.camera import Intrinsics, rotation_numeric
+from nlpplan.model.information import information_from_views, matrix_from_sym3
 from nlpplan.problem import ProblemData, ProblemShape, ViewPathProblem
 from nlpplan.solvers import SOLVERS, SolveStatus, make_solver
 from nlpplan.solvers.lm import Ellipsoid
+from nlpplan.solvers.multistart import sample_initial_paths, solve_multistart
 
 UP = np.array([0.0, 0.0, 1.0])
 INTR = Intrinsics(500.0, 500.0, 320.0, 240.0, 640.0, 480.0)  # centred: mirror symmetric
@@ -31,7 +31,7 @@ def solver_config(**kw):
                 compiled=False, hessian="gauss-newton", options={})
     base.update(kw)
     try:
-        from nlpplan.config import SolverConfig
+        from nlpplan.app.config import SolverConfig
 
         return SolverConfig(**base)
     except Exception:  # config.py is optional for these tests
@@ -269,7 +269,7 @@ def test_multistart_is_never_worse_than_one_start(problem, solvers, name):
 
 
 def test_planner_plan_runs_multistart():
-    config = pytest.importorskip("nlpplan.config")
+    config = pytest.importorskip("nlpplan.app.config")
     from nlpplan.planner import Planner
 
     try:

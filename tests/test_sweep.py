@@ -9,10 +9,10 @@ from pathlib import Path
 
 import pytest
 
-from nlpplan.cli import main
-from nlpplan.config import load_config
-from nlpplan.experiment import json_safe, run_sweep
-from nlpplan.sweep import Progress, receding_table, run_grid, sweep_grid, table_markdown
+from nlpplan.app.cli import main
+from nlpplan.app.config import load_config
+from nlpplan.app.experiment import json_safe, run_sweep
+from nlpplan.app.sweep import Progress, receding_table, run_grid, sweep_grid, table_markdown
 
 ROOT = Path(__file__).resolve().parents[1]
 # Two path weights, and an interest point behind the history cameras that sees nothing: a

@@ -6,8 +6,8 @@
   (``nlpplan codegen``), see ``export``.
 """
 
-from .build import BUILD_LOG, CompileError, cache_root, find_compiler
-from .compiled import CompiledProblem, compile_problem
+from nlpplan.codegen.build import BUILD_LOG, CompileError, cache_root, find_compiler
+from nlpplan.codegen.compiled import CompiledProblem, compile_problem
 
 __all__ = ["BUILD_LOG", "CompileError", "CompiledProblem", "cache_root", "compile_problem",
            "find_compiler"]

@@ -27,8 +27,8 @@ import warnings
 
 import casadi as ca
 
-from ..problem import ViewPathProblem
-from . import build
+from nlpplan.codegen import build
+from nlpplan.problem import ViewPathProblem
 
 CORE_FUNCTIONS = ("cost", "residual", "residual_jac", "gradient", "gn_hessian", "constraints",
                   "evaluate_hard")

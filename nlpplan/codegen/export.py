@@ -30,10 +30,10 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from .. import __version__
-from .. import constraints as cons
-from ..information import trace_inv_sym3
-from ..problem import SCALARS, ViewPathProblem
+from nlpplan import __version__
+from nlpplan.model import constraints as cons
+from nlpplan.model.information import trace_inv_sym3
+from nlpplan.problem import SCALARS, ViewPathProblem
 
 TEMPLATES = ("nlpplan_planner.h", "nlpplan_planner.c", "example.c", "Makefile", "README.md")
 GENERATED = "nlpplan_generated"
@@ -45,7 +45,7 @@ def sqp_nlp(problem: ViewPathProblem, solver_cfg, name: str = "sqp") -> ca.Funct
     """The SQP solver's nlpsol (``nlpplan.solvers.sqp.sqp_nlpsol``, Gauss-Newton) without
     its Python iteration callback, so that it generates to C. ``solver.options`` pass
     through when ``solver.name`` is ``sqp`` (other solvers' options mean nothing here)."""
-    from ..solvers.sqp import sqp_nlpsol
+    from nlpplan.solvers.sqp import sqp_nlpsol
 
     return sqp_nlpsol(problem, solver_cfg, name,
                       options=getattr(solver_cfg, "name", "sqp") == "sqp")
@@ -168,7 +168,7 @@ def export_planner(cfg, out_dir: str | os.PathLike) -> dict:
 
     Parameters
     ----------
-    cfg : nlpplan.config.Config; the scene, path (K), cost, visibility, bound and
+    cfg : nlpplan.app.config.Config; the scene, path (K), cost, visibility, bound and
         ``solver.max_iter``/``tol`` are used; the solve is always SQP with the Gauss-Newton
         Hessian (the route that generates self-contained C).
     out_dir : folder to create.
@@ -178,8 +178,8 @@ def export_planner(cfg, out_dir: str | os.PathLike) -> dict:
     dict (also ``export.json``): shape, files and their sizes [bytes], generation time [s],
     and the Python plan's inputs needed to reproduce it (initial path, bound kind).
     """
-    from ..planner import Planner
-    from ..scenarios import build_scene, interest_point
+    from nlpplan.planner import Planner
+    from nlpplan.scenes.scene import build_scene, interest_point
 
     if cfg.cost.subset is not None:
         raise ValueError("cost.subset: the C export plans on every point of the scene (its "
@@ -196,7 +196,7 @@ def export_planner(cfg, out_dir: str | os.PathLike) -> dict:
     data = planner.data(scene.points, scene.prior, start, goal, interest)
     w0 = problem.straight_waypoints(start, goal)
 
-    from ..experiment import atomic_dir
+    from nlpplan.app.experiment import atomic_dir
 
     with atomic_dir(Path(out_dir)) as tmp:
         cg = ca.CodeGenerator(f"{GENERATED}.c", {"with_header": True, "main": False})

@@ -11,11 +11,11 @@
 
 from __future__ import annotations
 
-from .base import Solver, SolveResult, SolveStatus
-from .ipopt import IpoptSolver
-from .lm import LMSolver
-from .paper_lm import PaperLMSolver
-from .sqp import SqpSolver
+from nlpplan.solvers.base import Solver, SolveResult, SolveStatus
+from nlpplan.solvers.ipopt import IpoptSolver
+from nlpplan.solvers.lm import LMSolver
+from nlpplan.solvers.paper_lm import PaperLMSolver
+from nlpplan.solvers.sqp import SqpSolver
 
 SOLVERS: dict[str, type[Solver]] = {
     "ipopt": IpoptSolver, "lm": LMSolver, "sqp": SqpSolver, "paper-lm": PaperLMSolver,

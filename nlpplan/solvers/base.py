@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from ..problem import ProblemData, ViewPathProblem
+from nlpplan.problem import ProblemData, ViewPathProblem
 
 
 class SolveStatus(str, enum.Enum):
@@ -43,7 +43,7 @@ class SolveResult:
     history : cost ``C`` at the start (``history[0]``) and after each iteration (unscaled).
     solver : solver name; extra : backend data (multipliers for warm starts, ...).
     multistart : with ``solver.multistart > 0``, one JSON-ready entry per start (see
-        ``nlpplan.multistart.solve_multistart``); empty otherwise.
+        ``nlpplan.solvers.multistart.solve_multistart``); empty otherwise.
     """
 
     w: np.ndarray

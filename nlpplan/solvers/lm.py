@@ -38,8 +38,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ..problem import ProblemData
-from .base import Solver, SolveResult, SolveStatus, owned_options
+from nlpplan.problem import ProblemData
+from nlpplan.solvers.base import Solver, SolveResult, SolveStatus, owned_options
 
 DAMPINGS = ("madsen-nielsen", "none")
 HESSIANS = ("gauss-newton", "exact")

@@ -24,11 +24,11 @@ import time
 import casadi as ca
 import numpy as np
 
-from ..camera import pose_function
-from ..information import trace_inv_sym3_array, view_information_function
-from ..problem import SCALARS, ProblemData
-from .base import Solver, SolveResult, SolveStatus, owned_options
-from .lm import LM_OPTIONS, Ellipsoid, levenberg_marquardt
+from nlpplan.model.camera import pose_function
+from nlpplan.model.information import trace_inv_sym3_array, view_information_function
+from nlpplan.problem import SCALARS, ProblemData
+from nlpplan.solvers.base import Solver, SolveResult, SolveStatus, owned_options
+from nlpplan.solvers.lm import LM_OPTIONS, Ellipsoid, levenberg_marquardt
 
 PAPER_LM_OPTIONS = {
     **LM_OPTIONS,

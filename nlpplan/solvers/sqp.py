@@ -26,8 +26,8 @@ import time
 import casadi as ca
 import numpy as np
 
-from ..problem import ProblemData
-from .base import Solver, SolveResult, SolveStatus
+from nlpplan.problem import ProblemData
+from nlpplan.solvers.base import Solver, SolveResult, SolveStatus
 
 HESSIANS = ("gauss-newton", "lbfgs")
 

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .camera import Intrinsics, check_pose, rotation_numeric
-from .information import information_from_views, sym3_from_matrix
-from .problem import sym3_prior_check
+from nlpplan.model.camera import Intrinsics, check_pose, rotation_numeric
+from nlpplan.model.information import information_from_views, sym3_from_matrix
+from nlpplan.problem import sym3_prior_check
 
 SCENE_KINDS = ("doorway", "cloud", "random", "file", "colmap")
 
@@ -101,7 +101,7 @@ def simulated_scene(cfg, rng: np.random.Generator) -> Scene:
     (the number is recorded in ``notes``). The history cameras look at the configured
     interest point of the truth (its centroid by default).
     """
-    from .estimation import simulate_image, triangulate
+    from nlpplan.estimation import simulate_image, triangulate
 
     intr = cfg.camera.intrinsics()
     truth = _true_points(cfg, rng)
@@ -201,7 +201,7 @@ def build_scene(cfg, rng: np.random.Generator | None = None) -> Scene:
     if kind == "file":
         return file_scene(cfg)
     if kind == "colmap":
-        from .colmap import colmap_scene
+        from nlpplan.scenes.colmap import colmap_scene
 
         return colmap_scene(cfg)
     raise ValueError(f"scene.kind must be one of {SCENE_KINDS}, got {kind!r}")

@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import __version__
+from nlpplan import __version__
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -48,8 +48,8 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    from .config import load_config
-    from .experiment import default_out_dir, run
+    from nlpplan.app.config import load_config
+    from nlpplan.app.experiment import default_out_dir, run
 
     try:
         if args.command == "run":
@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
         elif args.command == "bench":
             from pathlib import Path
 
-            from .bench import default_colmap, run_bench
+            from nlpplan.app.bench import default_colmap, run_bench
 
             colmap = (None if args.colmap == "none" else
                       Path(args.colmap) if args.colmap else default_colmap())
@@ -71,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
             result = run_bench(quick=args.quick, out_dir=args.out, colmap=colmap)
             _print_bench(result, args.out)
         elif args.command == "codegen":
-            from .codegen.export import export_planner
+            from nlpplan.codegen.export import export_planner
 
             info = export_planner(load_config(args.config, args.set), args.out)
             asked = info["config"]["solver"]
@@ -112,7 +112,7 @@ def _print_summary(result: dict, out) -> None:
         print(f"{len(result['sweep'])} runs{failed} in {result['sweep_time_s']:.1f} s "
               f"written to {out}")
         if "table" in result:
-            from .sweep import table_markdown
+            from nlpplan.app.sweep import table_markdown
 
             print(table_markdown(result["table"]), end="")
         return

@@ -52,11 +52,11 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from .config import config_from_dict
-from .estimation import bundle_adjust, simulate_image
-from .planner import Planner
-from .scenarios import build_scene, history_prior, interest_point
-from .solvers import make_solver
+from nlpplan.app.config import config_from_dict
+from nlpplan.estimation import bundle_adjust, simulate_image
+from nlpplan.planner import Planner
+from nlpplan.scenes.scene import build_scene, history_prior, interest_point
+from nlpplan.solvers import make_solver
 
 ROW_KEYS = ("method", "N", "M", "cold_s", "warm_s", "iterations", "cost", "build_s",
             "peak_rss_mb")
@@ -356,8 +356,8 @@ class _Runner:
     def eval_rows(self) -> list[dict]:
         """cost and cost+Jacobian evaluation alone, per implementation, at the straight
         path (median time per evaluation; ``iterations`` is the number of calls timed)."""
-        from .solvers.lm import _Buffered
-        from .solvers.paper_lm import PaperLMSolver
+        from nlpplan.solvers.lm import _Buffered
+        from nlpplan.solvers.paper_lm import PaperLMSolver
 
         data = self.data
         w0 = self.base.straight_waypoints(data.start, data.goal)
@@ -438,8 +438,8 @@ def machine_info() -> dict:
         import scipy
 
         info["scipy"] = scipy.__version__
-    from .codegen import find_compiler
-    from .codegen.build import compiler_identity
+    from nlpplan.codegen import find_compiler
+    from nlpplan.codegen.build import compiler_identity
 
     cc = find_compiler()
     info["compiler"] = compiler_identity(cc) if cc else None

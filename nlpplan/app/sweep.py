@@ -40,8 +40,8 @@ def grid_configs(cfg) -> list[tuple[dict, object]]:
 def run_payload(payload: tuple[dict, str]) -> dict:
     """Run one grid point from ``(config dict, base_dir)``: what a worker receives (plain
     data pickles the same under every backend). Any exception becomes an ``error`` entry."""
-    from .config import config_from_dict
-    from .experiment import run_one
+    from nlpplan.app.config import config_from_dict
+    from nlpplan.app.experiment import run_one
 
     data, base_dir = payload
     try:
@@ -130,7 +130,7 @@ def run_grid(cfg, workers: int = 1, dask: str | None = None,
 
     Parameters
     ----------
-    cfg : nlpplan.config.Config with a non-empty ``sweep``.
+    cfg : nlpplan.app.config.Config with a non-empty ``sweep``.
     workers : local processes (1: in this process); ignored with ``dask``.
     dask : address of an existing Dask scheduler, e.g. ``"tcp://127.0.0.1:8786"``.
     progress : progress bar on stderr; ``None``: when stderr is a terminal.

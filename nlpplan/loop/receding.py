@@ -29,11 +29,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .camera import rotation_numeric
-from .estimation import bundle_adjust, simulate_image, triangulate
-from .information import information_from_views, matrix_from_sym3, trace_inv_sym3_array
-from .planner import Planner, prior_uncertainty
-from .scenarios import Scene, history_prior, interest_point
+from nlpplan.estimation import bundle_adjust, simulate_image, triangulate
+from nlpplan.model.camera import rotation_numeric
+from nlpplan.model.information import information_from_views, matrix_from_sym3, trace_inv_sym3_array
+from nlpplan.planner import Planner, prior_uncertainty
+from nlpplan.scenes.scene import Scene, history_prior, interest_point
 
 MODES = ("optimized", "straight")
 # Smallest eigenvalue (relative to the largest) below which a rebuilt information matrix is
@@ -176,7 +176,7 @@ def fly(cfg, planner: Planner, scene: Scene, start: Start, trial: int, mode: str
 
     Parameters
     ----------
-    cfg : nlpplan.config.Config
+    cfg : nlpplan.app.config.Config
     planner : the run's planner; its problems (one per remaining-waypoint count) are reused.
     scene : the scene (truth, history cameras).
     start : what the trial starts from (``trial_start``); not modified.
@@ -298,7 +298,7 @@ def run_receding(cfg, scene: Scene, planner: Planner | None = None,
 
     Parameters
     ----------
-    cfg : nlpplan.config.Config
+    cfg : nlpplan.app.config.Config
     scene : the scene, with ``points_true``.
     planner : reused if given (its cached problems are shared by every trial).
     frames : if a list, the plans of trial 0's optimized run are appended (see ``fly``).

@@ -28,7 +28,7 @@ import numpy as np
 import yaml
 
 if TYPE_CHECKING:  # camera imports casadi; the config must stay importable on its own
-    from nlpplan.camera import Intrinsics
+    from nlpplan.model.camera import Intrinsics
 
 __all__ = [
     "BOUND_KINDS",
@@ -449,7 +449,7 @@ class CameraConfig(_Section):
 
     def intrinsics(self) -> Intrinsics:
         """The camera model's ``Intrinsics`` of this section."""
-        from nlpplan.camera import Intrinsics
+        from nlpplan.model.camera import Intrinsics
 
         k1, k2 = self.distortion
         return Intrinsics(self.fx, self.fy, self.cx, self.cy, self.width, self.height, k1, k2)
@@ -570,7 +570,7 @@ class PathConfig(_Section):
         Interior points of every segment where the obstacles are evaluated (besides the
         cameras), >= 1. Two samples ``s`` apart that keep the margin ``m`` of a sphere of
         radius ``r`` keep the segment between them out of it while
-        ``s <= 2 sqrt(m (2 r + m))`` (``nlpplan.obstacles.max_sample_spacing``).
+        ``s <= 2 sqrt(m (2 r + m))`` (``nlpplan.model.obstacles.max_sample_spacing``).
     """
 
     _section = "path"
@@ -816,7 +816,7 @@ def _model_camera(camera: CameraConfig, raw: Any, folder: str) -> CameraConfig:
     """
     if not os.path.isfile(os.path.join(folder, "cameras.txt")):
         return camera
-    from nlpplan.colmap import ColmapError, planning_camera
+    from nlpplan.scenes.colmap import ColmapError, planning_camera
 
     try:
         model = planning_camera(folder)

@@ -14,8 +14,8 @@ import time
 
 import numpy as np
 
-from .solvers.base import Solver, SolveResult, SolveStatus
-from .solvers.lm import Ellipsoid
+from nlpplan.solvers.base import Solver, SolveResult, SolveStatus
+from nlpplan.solvers.lm import Ellipsoid
 
 SAMPLINGS = ("detour", "uniform")
 

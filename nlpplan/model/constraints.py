@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import casadi as ca
 
-from .camera import guarded_norm
+from nlpplan.model.camera import guarded_norm
 
 
 def paper_bound(n_cameras: int, q: float, alpha: float, offset: float, u_prior: float,
@@ -55,7 +55,7 @@ def ellipsoid_sums(P):
 def obstacle_constraints(P, obstacles, samples_per_segment: int):
     """Hard obstacle constraints ``violation(x) <= 0`` of every obstacle at every sample
     point of the 3xM path (``cost.sample_points``); 0x1 without hard obstacles."""
-    from .cost import sample_points
+    from nlpplan.model.cost import sample_points
 
     if not obstacles:
         return ca.SX(0, 1) if isinstance(P, ca.SX) else ca.MX(0, 1)

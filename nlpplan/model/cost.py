@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import casadi as ca
 
-from .camera import GUARD_EPS, guarded_norm
+from nlpplan.model.camera import GUARD_EPS, guarded_norm
 
 RESIDUAL_FORMS = ("vector", "scalar")
 

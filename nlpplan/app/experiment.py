@@ -18,11 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .camera import rotation_numeric
-from .information import information_from_views, matrix_from_sym3
-from .planner import Planner, prior_uncertainty
-from .scenarios import Scene, build_scene, interest_point
-from .sweep import receding_table, run_grid, sweep_grid, table_markdown
+from nlpplan.app.sweep import receding_table, run_grid, sweep_grid, table_markdown
+from nlpplan.model.camera import rotation_numeric
+from nlpplan.model.information import information_from_views, matrix_from_sym3
+from nlpplan.planner import Planner, prior_uncertainty
+from nlpplan.scenes.scene import Scene, build_scene, interest_point
 
 __all__ = ["expected_information", "json_safe", "plan_scene", "run", "run_one", "run_sweep",
            "sweep_grid"]
@@ -100,7 +100,7 @@ def plan_scene(cfg, scene: Scene, frames: list | None = None) -> dict:
         "straight": straight,
     }
     if cfg.receding.enabled:
-        from .receding import run_receding
+        from nlpplan.loop.receding import run_receding
 
         result["receding"] = run_receding(cfg, scene, planner, frames)
     return result
@@ -114,7 +114,7 @@ def _solve_safely(planner, data, w0, bound: float):
     ``w0``, the last path known to be finite. Either way ``result.json`` is written and its
     message says what happened. Configuration errors (``ValueError``) still propagate.
     """
-    from .solvers import SolveStatus
+    from nlpplan.solvers import SolveStatus
 
     problem, solver = planner.problem_and_solver()
     data = planner.planning_data(data)  # the cost.subset the solve sees (or data itself)
@@ -192,7 +192,7 @@ def run(cfg, out_dir: str | os.PathLike | None = None, workers: int = 1,
                 (tmp / f"{cfg.name}.md").write_text(table_markdown(result["table"],
                                                                    f"# {cfg.name}"))
                 if cfg.output.figures:
-                    from .plotting import write_sweep_figures
+                    from nlpplan.app.plotting import write_sweep_figures
 
                     result["figures"] = write_sweep_figures(cfg, result, tmp)
         else:
@@ -202,7 +202,7 @@ def run(cfg, out_dir: str | os.PathLike | None = None, workers: int = 1,
             interest = interest_point(cfg.path.interest, scene.points)
             _write_scene(tmp / "scene.npz", scene, interest)
             if cfg.output.figures:
-                from .plotting import write_receding_figure, write_run_figures
+                from nlpplan.app.plotting import write_receding_figure, write_run_figures
 
                 result["figures"] = write_run_figures(cfg, scene, result, tmp)
                 if frames:

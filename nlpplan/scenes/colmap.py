@@ -26,7 +26,7 @@ shift is applied.
 
 Parsing is vectorized: each file is split into tokens once and converted to one float
 array; no per-point Python work beyond splitting lines. This module imports only numpy at
-load time (``nlpplan.config`` uses ``planning_camera``); CasADi is imported by the
+load time (``nlpplan.app.config`` uses ``planning_camera``); CasADi is imported by the
 functions that project.
 """
 
@@ -89,8 +89,8 @@ class ColmapCamera:
                 "width": self.width, "height": self.height, "distortion": (p["k1"], p["k2"])}
 
     def intrinsics(self):
-        """``nlpplan.camera.Intrinsics`` of this camera."""
-        from .camera import Intrinsics
+        """``nlpplan.model.camera.Intrinsics`` of this camera."""
+        from nlpplan.model.camera import Intrinsics
 
         p = self.parameters()
         return Intrinsics(p["fx"], p["fy"], p["cx"], p["cy"], self.width, self.height,
@@ -169,7 +169,7 @@ class Reconstruction:
     def reprojection_errors(self) -> np.ndarray:
         """(T,) distance [px] between each stored observation and its point projected with
         the image's pose, intrinsics and distortion."""
-        from .camera import project_points
+        from nlpplan.model.camera import project_points
 
         err = np.empty(self.track_point.shape[0])
         for k in range(self.n_images):
@@ -534,8 +534,8 @@ def track_prior(rec: Reconstruction, sigma: float, regularization: float = 0.0) 
         A point seen in fewer than two images without regularization, or another singular
         prior (naming the point id and what to do).
     """
-    from .information import information_from_views
-    from .problem import sym3_prior_check
+    from nlpplan.model.information import information_from_views
+    from nlpplan.problem import sym3_prior_check
 
     L = np.zeros((rec.n_points, 6))
     image, point = rec.views()
@@ -568,8 +568,8 @@ def track_prior(rec: Reconstruction, sigma: float, regularization: float = 0.0) 
 
 def colmap_scene(cfg):
     """The ``Scene`` of a ``scene.kind: colmap`` config (see the module docstring)."""
-    from .camera import check_pose, rotation_numeric
-    from .scenarios import Scene, interest_point
+    from nlpplan.model.camera import check_pose, rotation_numeric
+    from nlpplan.scenes.scene import Scene, interest_point
 
     sc = cfg.scene
     try:

@@ -11,7 +11,7 @@ import functools
 import casadi as ca
 import numpy as np
 
-from .camera import Intrinsics, project
+from nlpplan.model.camera import Intrinsics, project
 
 SYM3 = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 

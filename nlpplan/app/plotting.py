@@ -13,7 +13,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .information import matrix_from_sym3  # noqa: E402
+from nlpplan.model.information import matrix_from_sym3  # noqa: E402
 
 
 def ellipsoid_mesh(center, cov, scale: float, n: int = 12):
@@ -52,10 +52,10 @@ def plot_ellipsoids(ax, points, info6, scale: float, max_count: int = 40, **kw):
 
 
 def plot_obstacles(ax, obstacles):
-    """Draw obstacles (``nlpplan.obstacles`` objects, or the config's ``obstacles``
+    """Draw obstacles (``nlpplan.model.obstacles`` objects, or the config's ``obstacles``
     mappings) without changing the axes' limits: call it after setting them (a half-space
     is drawn across the current limits)."""
-    from .obstacles import Obstacle, build_obstacles
+    from nlpplan.model.obstacles import Obstacle, build_obstacles
 
     obstacles = tuple(obstacles)
     if not all(isinstance(ob, Obstacle) for ob in obstacles):
@@ -72,7 +72,7 @@ def plot_obstacles(ax, obstacles):
 def obstacle_extent(obstacles) -> list:
     """Bounding points of the bounded obstacles (spheres, boxes) of the config's
     ``obstacles`` mappings, for ``set_equal_3d``."""
-    from .obstacles import HalfSpace, build_obstacles
+    from nlpplan.model.obstacles import HalfSpace, build_obstacles
 
     return [ob.bounding_points() for ob in build_obstacles(obstacles)
             if not isinstance(ob, HalfSpace)]
@@ -139,8 +139,8 @@ def plot_alpha_paths(ax, points, paths, labels, styles=None):
 
 def _expected(cfg, frame: dict) -> np.ndarray:
     """Expected information of a receding frame: its prior plus the plan's future views."""
-    from .camera import rotation_numeric
-    from .information import information_from_views
+    from nlpplan.model.camera import rotation_numeric
+    from nlpplan.model.information import information_from_views
 
     cams = np.asarray(frame["plan"])[1:]
     Rs = [rotation_numeric(p, frame["interest"], cfg.camera.up) for p in cams]
@@ -180,8 +180,8 @@ def write_sweep_figures(cfg, result: dict, out_dir: Path) -> list[str]:
     """``paths.png`` like the paper's Figure 2: the paths flown (trial 0) of every run of a
     receding-horizon sweep and the straight path, over the true points of the first grid
     point's scene, in 3D and from above; returns the file name (none if no run finished)."""
-    from .scenarios import build_scene
-    from .sweep import grid_configs
+    from nlpplan.app.sweep import grid_configs
+    from nlpplan.scenes.scene import build_scene
 
     done = [r for r in result["sweep"] if "receding" in r["result"]]
     if not done:
@@ -214,8 +214,8 @@ def write_sweep_figures(cfg, result: dict, out_dir: Path) -> list[str]:
 def write_run_figures(cfg, scene, result: dict, out_dir: Path) -> list[str]:
     """``plan.png`` (3D paths, points, expected 50-sigma ellipsoids of the plan) and
     ``convergence.png``; returns the file names."""
-    from .experiment import expected_information
-    from .scenarios import interest_point
+    from nlpplan.app.experiment import expected_information
+    from nlpplan.scenes.scene import interest_point
 
     out_dir = Path(out_dir)
     interest = interest_point(cfg.path.interest, scene.points)

@@ -41,8 +41,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from .camera import GUARD_EPS, guarded_norm
-from .config import OBSTACLE_KINDS, obstacle_entry
+from nlpplan.app.config import OBSTACLE_KINDS, obstacle_entry
+from nlpplan.model.camera import GUARD_EPS, guarded_norm
 
 # Exponent of the smooth minimum of a box's face distances inside it: larger follows the
 # exact distance more closely (a cube's centre reads 6^(-1/8) = 0.80 of its depth) but
