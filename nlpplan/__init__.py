@@ -1,3 +1,40 @@
-"""nlpplan: optimal view path planning for visual SLAM (continuous NLP in CasADi)."""
+"""nlpplan: optimal view path planning for visual SLAM (continuous NLP in CasADi).
 
-__version__ = "0.1.0"
+The public API is importable from here; names resolve lazily so that ``import nlpplan``
+stays cheap and the package's layers keep their one-way imports.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+from nlpplan._version import __version__
+
+# public name -> module that defines it
+_API = {
+    "Planner": "nlpplan.planner",
+    "load_config": "nlpplan.app.config",
+    "config_from_dict": "nlpplan.app.config",
+    "run": "nlpplan.app.experiment",
+    "build_scene": "nlpplan.scenes.scene",
+    "Scene": "nlpplan.scenes.scene",
+    "SolveResult": "nlpplan.solvers",
+    "SolveStatus": "nlpplan.solvers",
+    "make_solver": "nlpplan.solvers",
+    "ViewPathProblem": "nlpplan.problem",
+    "ProblemData": "nlpplan.problem",
+    "ProblemShape": "nlpplan.problem",
+    "Intrinsics": "nlpplan.model.camera",
+    "NlpplanError": "nlpplan.errors",
+    "ConfigError": "nlpplan.errors",
+}
+
+__all__ = ["__version__", *_API]
+
+
+def __getattr__(name: str):
+    if name in _API:
+        value = getattr(importlib.import_module(_API[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'nlpplan' has no attribute {name!r}")

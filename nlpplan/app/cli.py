@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from nlpplan import __version__
+from nlpplan._version import __version__
 
 
 def _parser() -> argparse.ArgumentParser:

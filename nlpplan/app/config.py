@@ -27,6 +27,8 @@ from typing import TYPE_CHECKING, Any, ClassVar, NoReturn
 import numpy as np
 import yaml
 
+from nlpplan.errors import ConfigError
+
 if TYPE_CHECKING:  # camera imports casadi; the config must stay importable on its own
     from nlpplan.model.camera import Intrinsics
 
@@ -69,10 +71,6 @@ OBSTACLE_KINDS = ("sphere", "box", "halfspace")
 # path.history of the non-COLMAP scenes when the config gives none (a COLMAP scene's default
 # history is its own cameras)
 DEFAULT_HISTORY = ((6.0, 0.0, 0.0), (5.0, 0.0, 0.0))
-
-
-class ConfigError(ValueError):
-    """Invalid configuration; the message names the dotted field, the value and what is valid."""
 
 
 # --------------------------------------------------------------------------------------------

@@ -33,6 +33,8 @@ from pathlib import Path
 
 import casadi as ca
 
+from nlpplan.errors import CompileError
+
 # -O2: measured at N = 1000, K = 10, -O3 and -march=native compile 10-30 % slower and
 # evaluate no faster; -march=native also contracts to FMA, so results leave the virtual
 # machine's by rounding, and -ffp-contract=off keeps them bitwise equal on every target
@@ -43,10 +45,6 @@ PRUNE_AFTER_DAYS = 30.0  # cache entries unused this long are removed
 # Modules whose code defines the generated graphs: part of the cache key.
 GRAPH_MODULES = ("model.camera", "model.information", "model.cost", "model.constraints",
                  "model.obstacles", "problem", "codegen.compiled")
-
-
-class CompileError(RuntimeError):
-    """The C compiler failed; the message holds the command and the compiler's output."""
 
 
 @dataclass

@@ -30,7 +30,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from nlpplan import __version__
+from nlpplan._version import __version__
 from nlpplan.model import constraints as cons
 from nlpplan.model.information import trace_inv_sym3
 from nlpplan.problem import SCALARS, ViewPathProblem

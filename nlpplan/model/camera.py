@@ -18,14 +18,12 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from nlpplan.errors import DegeneratePoseError
+
 # Smoothing length [scene units] of the guarded norms and of the positive depth used in the
 # projection. Far below any realistic scene scale, it only keeps derivatives finite at
 # degenerate configurations (camera on the interest point, point in the camera plane).
 GUARD_EPS = 1e-9
-
-
-class DegeneratePoseError(ValueError):
-    """A camera sits on its interest point or looks along the up vector."""
 
 
 @dataclass(frozen=True)

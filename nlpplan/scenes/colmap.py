@@ -40,6 +40,8 @@ from pathlib import Path
 
 import numpy as np
 
+from nlpplan.errors import ColmapError
+
 # Parameter names of the supported camera models, in COLMAP's order.
 CAMERA_MODELS: dict[str, tuple[str, ...]] = {
     "SIMPLE_PINHOLE": ("f", "cx", "cy"),
@@ -48,10 +50,6 @@ CAMERA_MODELS: dict[str, tuple[str, ...]] = {
     "RADIAL": ("f", "cx", "cy", "k1", "k2"),
 }
 MODEL_FILES = ("cameras.txt", "images.txt", "points3D.txt")
-
-
-class ColmapError(ValueError):
-    """A COLMAP model that cannot be read; the message names the file and line."""
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,53 @@
+"""One error hierarchy for the package (a leaf module: every part may import it).
+
+Every error nlpplan raises on purpose derives from ``NlpplanError``; the command line maps
+each to one line on stderr and exit status 2 (see the README's exit codes). The classes
+also derive from the built-in error they refine (``ValueError``, ``RuntimeError``,
+``ImportError``), so callers that catch those keep working.
+"""
+
+from __future__ import annotations
+
+
+class NlpplanError(Exception):
+    """Base of every error nlpplan raises on purpose."""
+
+
+class ConfigError(NlpplanError, ValueError):
+    """Invalid configuration; the message names the dotted field, the value and what is valid."""
+
+
+class SceneError(NlpplanError, ValueError):
+    """Scene input that cannot be used (points, priors, files); the message names it."""
+
+
+class ColmapError(SceneError):
+    """A COLMAP model that cannot be read; the message names the file and line."""
+
+
+class DegeneratePoseError(NlpplanError, ValueError):
+    """A camera sits on its interest point or looks along the up vector."""
+
+
+class SolverError(NlpplanError, ValueError):
+    """A solver option or backend option that is not valid; the message names it."""
+
+
+class CompileError(NlpplanError, RuntimeError):
+    """The C compiler failed; the message holds the command and the compiler's output."""
+
+
+class MissingExtraError(NlpplanError, ImportError):
+    """An optional dependency is not installed; the message names the extra to install."""
+
+
+def require_extra(module: str, extra: str, purpose: str):
+    """Import optional ``module`` or raise ``MissingExtraError`` naming ``nlpplan[extra]``."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError as err:
+        raise MissingExtraError(
+            f"{purpose} needs the optional package {module!r}: "
+            f"pip install 'nlpplan[{extra}]'") from err
