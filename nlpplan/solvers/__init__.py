@@ -11,7 +11,7 @@
 
 from __future__ import annotations
 
-from nlpplan.solvers.base import Solver, SolveResult, SolveStatus
+from nlpplan.solvers.base import Solver, SolveResult, SolverOptions, SolveStatus
 from nlpplan.solvers.ipopt import IpoptSolver
 from nlpplan.solvers.lm import LMSolver
 from nlpplan.solvers.paper_lm import PaperLMSolver
@@ -30,7 +30,7 @@ def make_solver(name: str, problem, config) -> Solver:
         raise ValueError(
             f"solver.name must be one of {tuple(SOLVERS)}, got {name!r}"
         ) from None
-    return cls(problem, config)
+    return cls(problem, SolverOptions.of(config))
 
 
-__all__ = ["SOLVERS", "SolveResult", "SolveStatus", "Solver", "make_solver"]
+__all__ = ["SOLVERS", "SolveResult", "SolveStatus", "Solver", "SolverOptions", "make_solver"]

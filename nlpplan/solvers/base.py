@@ -5,7 +5,10 @@ from __future__ import annotations
 import enum
 import math
 from abc import ABC, abstractmethod
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from types import MappingProxyType
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -70,6 +73,47 @@ class SolveResult:
             "obstacle_cost": self.obstacle_cost,
             **({"multistart": self.multistart} if self.multistart else {}),
         }
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """Options every solver reads (typed; the app builds them from the config's ``solver``).
+
+    Attributes
+    ----------
+    name : str
+        Solver name, a key of ``nlpplan.solvers.SOLVERS``.
+    max_iter : int
+        Iteration limit, >= 1.
+    tol : float
+        Convergence tolerance, > 0.
+    time_limit : float or None
+        Wall-clock limit per solve [s]; None: no limit.
+    multistart : int
+        Extra initial paths sampled inside the ellipsoid bound, >= 0.
+    compiled : bool or None
+        Run compiled C of the problem's functions; None: wherever a C compiler is found.
+    hessian : str or None
+        One of the solver's ``hessians``; None: the solver's default (its first).
+    options : Mapping
+        Backend options (IPOPT's, sqpmethod's) or the solver's own, passed through.
+    """
+
+    name: str = "ipopt"
+    max_iter: int = 200
+    tol: float = 1e-8
+    time_limit: float | None = None
+    multistart: int = 0
+    compiled: bool | None = None
+    hessian: str | None = None
+    options: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
+
+    @classmethod
+    def of(cls, obj) -> SolverOptions:
+        """The options of any object with these attributes (e.g. the config's section)."""
+        if isinstance(obj, cls):
+            return obj
+        return cls(**{f.name: getattr(obj, f.name) for f in fields(cls) if hasattr(obj, f.name)})
 
 
 def check_choice(option: str, value, choices) -> None:
