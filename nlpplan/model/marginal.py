@@ -1,0 +1,455 @@
+"""Marginal point uncertainty when the future camera poses are estimated with the points.
+
+The known-pose criterion treats the future cameras as exactly known. In visual SLAM their
+poses are estimated jointly with the points, which can only increase the points'
+uncertainty. Each future camera ``j = 1..F`` gets a pose perturbation
+``R_j exp([omega_j]x)`` (``R_j`` world-to-camera) and ``c_j + dc_j`` (centre, world
+coordinates) with an independent isotropic Gaussian prior (``rotation_sigma`` [rad],
+``position_sigma`` [scene units]). The joint information is ``H = [[A, B], [B^T, C]]``::
+
+    A_i  = L0_i + sum_j w_ij Jx_ij^T Jx_ij / sigma^2            (3x3 per point)
+    B_ij = w_ij Jx_ij^T Jp_ij / sigma^2                         (3x6)
+    C    = blockdiag_j(prior_j + sum_i w_ij Jp_ij^T Jp_ij / sigma^2)  (6x6 per camera)
+
+and the criterion reads the points' block of ``H^-1`` through the Schur complement of the
+points, ``S = C - sum_i B_i^T A_i^-1 B_i`` (6F x 6F)::
+
+    Sigma_i = A_i^-1 + W_i S^-1 W_i^T,   W_i = A_i^-1 B_i
+    U       = (1/N) sum_i trace(Sigma_i) = (1/N) [sum_i tr(A_i^-1) + tr(S^-1 G)],
+    G       = sum_i W_i^T W_i = sum_i B_i^T A_i^-2 B_i.
+
+Everything is a sum over points of per-point terms plus one 6F x 6F solve: O(N F^2 + F^3).
+
+CasADi construction (built once per number of cameras F; see
+``marginal_uncertainty_function`` for the assembled graph):
+
+- ``point_terms_function``: SX function of one point and the F poses returning
+  ``rho tr(A^-1)``, the upper triangles of ``B^T A^-1 B`` and ``rho W^T W`` and the
+  cameras' ``Jp^T Jp`` sums; ``map`` it over the points with all outputs reduced.
+- ``assembly_function``: MX function of the sums and the pose prior sigmas returning
+  ``U`` and ``S``.
+- ``point_covariance_function``: ``Sigma_i`` of one point given ``S^-1`` (for criteria
+  that are not linear in ``Sigma_i``, e.g. log det).
+
+``rho`` is a per-point weight of the criterion: ``1/N`` gives the A-optimal mean trace,
+``1 / (N tr(L0_i^-1))`` the relative criterion ``mean tr(Sigma_i) / tr(Sigma0_i)``.
+
+Conventions of ``Jp`` (2x6): derivatives of the pixel in ``(omega, dc)`` at zero
+perturbation. With ``d = X - c`` one has ``Y = R exp([omega]x) (d - dc)``, so
+``dY/domega = -R [d]x`` and ``dY/ddc = -R``, and since ``Jx = du/dY R``::
+
+    Jp = -Jx [[d]x, I]                                           (exact, distortion included)
+
+Hence ``B_ij = -Lambda_ij E_ij`` and ``Jp^T Jp w / sigma^2 = E_ij^T Lambda_ij E_ij`` with
+``Lambda_ij = w_ij Jx^T Jx / sigma^2`` (the known-pose view information) and
+``E_ij = [[d_ij]x, I]``. Because the priors are isotropic, any other orthogonal choice of
+the pose coordinates (left or right perturbation, world or body frame) changes ``H`` by an
+orthogonal congruence of the pose block only, and the points' marginals are unchanged.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import casadi as ca
+import numpy as np
+
+from nlpplan.errors import ConfigError, SceneError
+from nlpplan.model.camera import Intrinsics, project, project_points, projection_jacobians
+from nlpplan.model.information import (
+    SYM3,
+    matrix_from_sym3,
+    trace_inv_sym3,
+    visibility_weight,
+)
+
+POSE_DOF = 6
+CRITERIA = ("a", "relative-a", "d-opt")
+VISIBILITY = ("soft", "hard", "all")
+
+
+# ----------------------------------------------------------------------------- helpers
+def skew(v):
+    """``[v]x`` (3x3) with ``[v]x a = v x a``; CasADi or numpy input."""
+    if isinstance(v, np.ndarray):
+        v = v.reshape(3)
+        return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    z = 0 * v[0]
+    return ca.vertcat(ca.horzcat(z, -v[2], v[1]), ca.horzcat(v[2], z, -v[0]),
+                      ca.horzcat(-v[1], v[0], z))
+
+
+def triu_indices(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Rows and columns of the upper triangle of an n x n matrix, column after column
+    (``(0,0), (0,1), (1,1), (0,2), ...``): the order of every ``*_triu`` vector here."""
+    cols = np.concatenate([np.full(j + 1, j) for j in range(n)])
+    rows = np.concatenate([np.arange(j + 1) for j in range(n)])
+    return rows, cols
+
+
+def triu_size(n: int) -> int:
+    """Length ``n (n + 1) / 2`` of an upper-triangle vector."""
+    return n * (n + 1) // 2
+
+
+@functools.lru_cache(maxsize=32)
+def _full_from_triu_index(n: int) -> tuple[int, ...]:
+    """For each entry of an n x n matrix (column-major), its index in the triu vector."""
+    rows, cols = triu_indices(n)
+    k = np.empty((n, n), dtype=int)
+    k[rows, cols] = np.arange(len(rows))
+    k[cols, rows] = np.arange(len(rows))
+    return tuple(int(v) for v in k.reshape(-1, order="F"))
+
+
+def sym_from_triu(v, n: int):
+    """Symmetric n x n matrix from its upper-triangle vector (CasADi or numpy, see
+    ``triu_indices``); one indexing operation, so cheap inside an MX graph."""
+    idx = list(_full_from_triu_index(n))
+    if isinstance(v, np.ndarray):
+        return v.reshape(-1)[idx].reshape(n, n, order="F")
+    return ca.reshape(ca.vec(v)[idx], n, n)
+
+
+def _upper(M, n: int):
+    """Upper-triangle vector of a symmetric CasADi n x n matrix (no new operations)."""
+    rows, cols = triu_indices(n)
+    return ca.vertcat(*[M[int(r), int(c)] for r, c in zip(rows, cols, strict=True)])
+
+
+def _sym3_inverse(a):
+    """Inverse of a symmetric 3x3 matrix given by its SYM3 entries (CasADi), via the
+    adjugate: no branching, so the same graph serves every point."""
+    a11, a12, a13, a22, a23, a33 = (a[k] for k in range(6))
+    c11 = a22 * a33 - a23 * a23
+    c12 = a13 * a23 - a12 * a33
+    c13 = a12 * a23 - a13 * a22
+    c22 = a11 * a33 - a13 * a13
+    c23 = a12 * a13 - a11 * a23
+    c33 = a11 * a22 - a12 * a12
+    det = a11 * c11 + a12 * c12 + a13 * c13
+    adj = ca.vertcat(ca.horzcat(c11, c12, c13), ca.horzcat(c12, c22, c23),
+                     ca.horzcat(c13, c23, c33))
+    return adj / det, det
+
+
+def _check_visibility(visibility: str) -> None:
+    if visibility not in VISIBILITY:
+        raise ConfigError(f"visibility must be one of {VISIBILITY}, got {visibility!r}")
+
+
+# ----------------------------------------------------------------------------- Jacobians
+@functools.lru_cache(maxsize=32)
+def pose_jacobian_function(intr: Intrinsics) -> ca.Function:
+    """``(uv, depth, cos, Jx, Jp) = f(X, R, p)`` for one point and one camera.
+
+    ``Jx`` (2x3) [px / scene unit] is the CasADi derivative of ``camera.project`` in
+    ``X``; ``Jp`` (2x6) is ``d uv / d(omega, dc)`` at zero perturbation, in [px / rad] and
+    [px / scene unit], from the closed form ``Jp = -Jx [[X - p]x, I]`` (module docstring).
+    """
+    X, R, p = ca.SX.sym("X", 3), ca.SX.sym("R", 3, 3), ca.SX.sym("p", 3)
+    uv, depth, cos = project(intr, R, p, X)
+    Jx = ca.jacobian(uv, X)
+    Jp = -ca.horzcat(ca.mtimes(Jx, skew(X - p)), Jx)
+    return ca.Function("pose_jacobians", [X, R, p], [uv, depth, cos, Jx, Jp],
+                       ["X", "R", "p"], ["uv", "depth", "cos", "Jx", "Jp"])
+
+
+def pose_jacobians(intr: Intrinsics, R, p, X):
+    """Pixel derivatives of one observation in the point and in the camera pose.
+
+    Parameters
+    ----------
+    intr : Intrinsics
+    R : 3x3 world-to-camera rotation (CasADi SX/MX or numeric).
+    p : 3-vector, camera centre [scene units].
+    X : 3-vector, world point [scene units].
+
+    Returns
+    -------
+    Jx : 2x3, ``d uv / d X`` [px / scene unit].
+    Jp : 2x6, ``d uv / d(omega, dc)`` for the perturbed pose ``R exp([omega]x)``,
+        ``p + dc``, at zero perturbation; columns ``omega`` [px / rad] then ``dc``
+        [px / scene unit]. Exact (distortion included); same CasADi type as the inputs.
+    """
+    _, _, _, Jx, Jp = pose_jacobian_function(intr)(X, R, p)
+    return Jx, Jp
+
+
+# ----------------------------------------------------------------------------- CasADi
+def _view_terms(intr, X, R, p, sigma, sharp, visibility):
+    """Known-pose view information ``Lambda`` (3x3) and ``E = [[X - p]x, I]`` (3x6)."""
+    uv, depth, cos, Jx, _ = pose_jacobian_function(intr)(X, R, p)
+    if visibility == "all":
+        w = 1
+    else:
+        w = visibility_weight(intr, uv, depth, cos, None if visibility == "hard" else sharp)
+    Lam = ca.mtimes(Jx.T, Jx) * (w / sigma**2)
+    E = ca.horzcat(skew(X - p), ca.SX.eye(3))
+    return Lam, E
+
+
+def _point_blocks(intr, F, X, L0, Pf, Rf, sigma, sharp, visibility):
+    """``A^-1`` (3x3), ``B`` (3x6F) and the cameras' ``E^T Lambda E`` of one point."""
+    A6 = L0
+    B, Cp = [], []
+    for j in range(F):
+        Lam, E = _view_terms(intr, X, ca.reshape(Rf[:, j], 3, 3), Pf[:, j], sigma, sharp,
+                             visibility)
+        A6 = A6 + ca.vertcat(*[Lam[r, c] for r, c in SYM3])
+        B.append(-ca.mtimes(Lam, E))
+        Cp.append(_upper(ca.mtimes(E.T, ca.mtimes(Lam, E)), POSE_DOF))
+    Ainv, _ = _sym3_inverse(A6)
+    return Ainv, ca.horzcat(*B), ca.horzcat(*Cp)
+
+
+def _point_symbols(F):
+    names = ["X", "L0", "Pf", "Rf", "sigma", "sharpness"]
+    shapes = [(3, 1), (6, 1), (3, F), (9, F), (1, 1), (1, 1)]
+    return names, [ca.SX.sym(n, *s) for n, s in zip(names, shapes, strict=True)]
+
+
+@functools.lru_cache(maxsize=32)
+def point_terms_function(intr: Intrinsics, n_future: int, visibility: str = "soft"
+                         ) -> ca.Function:
+    """Per-point terms of the marginal criterion, to be mapped over the points and summed.
+
+    ``(t, M, G, Cp) = f(X, L0, Pf, Rf, sigma, sharpness, rho)``
+
+    Parameters (inputs)
+    -------------------
+    X : (3) point [scene units]; L0 : (6) prior information, SYM3 [1 / scene unit^2].
+    Pf : (3, F) future camera centres; Rf : (9, F) their world-to-camera rotations,
+        column-major flattened (the layout of ``problem._future_poses``).
+    sigma : pixel noise [px]; sharpness : visibility sharpness [1/px] (``"soft"`` only).
+    rho : criterion weight of the point (``1/N`` for the mean trace).
+
+    Returns (outputs)
+    -----------------
+    t : ``rho tr(A^-1)`` [scene unit^2].
+    M : upper triangle (``triu_indices(6F)``) of ``B^T A^-1 B`` (6F x 6F), pose units.
+    G : upper triangle of ``rho B^T A^-2 B``.
+    Cp : (21, F), upper triangle of each camera's ``w Jp^T Jp / sigma^2`` (6x6).
+
+    Map with ``f.map("terms", "serial", N, [2, 3, 4, 5], [0, 1, 2, 3])`` (or "openmp"): ``Pf``,
+    ``Rf``, ``sigma``, ``sharpness`` shared, every output summed over the points.
+    """
+    _check_visibility(visibility)
+    F = int(n_future)
+    n = POSE_DOF * F
+    names, (X, L0, Pf, Rf, sigma, sharp) = _point_symbols(F)
+    rho = ca.SX.sym("rho")
+    Ainv, B, Cp = _point_blocks(intr, F, X, L0, Pf, Rf, sigma, sharp, visibility)
+    W = ca.mtimes(Ainv, B)
+    rows, cols = (list(map(int, k)) for k in triu_indices(n))
+    # only the upper triangles: halves the work of the two O(F^2) products and of the sums
+    M = ca.sum1(B[:, rows] * W[:, cols]).T
+    G = rho * ca.sum1(W[:, rows] * W[:, cols]).T
+    t = rho * ca.trace(Ainv)
+    return ca.Function("marginal_point_terms", [X, L0, Pf, Rf, sigma, sharp, rho],
+                       [t, M, G, Cp], names + ["rho"], ["t", "M", "G", "Cp"])
+
+
+def pose_prior_information(rotation_sigma, position_sigma):
+    """Diagonal (6) of one camera's prior information ``(1/rs^2 x3, 1/ps^2 x3)``."""
+    r, q = 1 / rotation_sigma**2, 1 / position_sigma**2
+    return ca.vertcat(r, r, r, q, q, q)
+
+
+def schur_complement(M, Cp, rotation_sigma, position_sigma, n_future: int):
+    """``S = blockdiag_j(prior + Cp_j) - sym(M)`` (6F x 6F) from the summed point terms
+    (CasADi; ``M`` an upper-triangle vector, ``Cp`` (21, F))."""
+    prior = ca.diag(pose_prior_information(rotation_sigma, position_sigma))
+    blocks = [sym_from_triu(Cp[:, j], POSE_DOF) + prior for j in range(n_future)]
+    return ca.diagcat(*blocks) - sym_from_triu(M, POSE_DOF * n_future)
+
+
+@functools.lru_cache(maxsize=32)
+def assembly_function(n_future: int, linear_solver: str = "qr") -> ca.Function:
+    """``(U, S) = f(t, M, G, Cp, rotation_sigma, position_sigma)`` (MX).
+
+    Inputs are the point terms of ``point_terms_function`` summed over the points, and the
+    isotropic pose prior standard deviations [rad], [scene units]. ``U = t + tr(S^-1 G)``
+    [scene unit^2 for the mean trace]; ``S`` the Schur complement (6F x 6F), returned for
+    reuse (``S^-1`` gives the pose covariance and ``point_covariance_function``'s input).
+    ``linear_solver`` is the CasADi linsol plugin of the 6F x 6F solve ("qr" and "ldl"
+    are built in and code-generate; S is symmetric positive definite).
+    """
+    F = int(n_future)
+    n = POSE_DOF * F
+    t = ca.MX.sym("t")
+    M = ca.MX.sym("M", triu_size(n))
+    G = ca.MX.sym("G", triu_size(n))
+    Cp = ca.MX.sym("Cp", triu_size(POSE_DOF), F)
+    rs, ps = ca.MX.sym("rotation_sigma"), ca.MX.sym("position_sigma")
+    S = schur_complement(M, Cp, rs, ps, F)
+    U = t + ca.trace(ca.solve(S, sym_from_triu(G, n), linear_solver))
+    return ca.Function("marginal_assembly", [t, M, G, Cp, rs, ps], [U, S],
+                       ["t", "M", "G", "Cp", "rotation_sigma", "position_sigma"], ["U", "S"])
+
+
+@functools.lru_cache(maxsize=32)
+def point_covariance_function(intr: Intrinsics, n_future: int, visibility: str = "soft"
+                              ) -> ca.Function:
+    """``(Sigma, logdet) = f(X, L0, Pf, Rf, sigma, sharpness, Sinv)`` for one point.
+
+    ``Sigma`` (6, SYM3) is the marginal covariance ``A^-1 + W S^-1 W^T`` [scene unit^2],
+    ``logdet`` its log determinant; ``Sinv`` (6F x 6F) the inverse Schur complement
+    (shared when mapped: ``f.map("cov", "serial", N, [2, 3, 4, 5, 6], [])``).
+    """
+    _check_visibility(visibility)
+    F = int(n_future)
+    names, (X, L0, Pf, Rf, sigma, sharp) = _point_symbols(F)
+    Sinv = ca.SX.sym("Sinv", POSE_DOF * F, POSE_DOF * F)
+    Ainv, B, _ = _point_blocks(intr, F, X, L0, Pf, Rf, sigma, sharp, visibility)
+    W = ca.mtimes(Ainv, B)
+    Sig = Ainv + ca.mtimes(W, ca.mtimes(Sinv, W.T))
+    Sig6 = ca.vertcat(*[0.5 * (Sig[r, c] + Sig[c, r]) for r, c in SYM3])
+    return ca.Function("marginal_point_covariance", [X, L0, Pf, Rf, sigma, sharp, Sinv],
+                       [Sig6, ca.log(ca.det(Sig))], names + ["Sinv"], ["Sigma", "logdet"])
+
+
+def criterion_weights(L0, n_points: int, criterion: str):
+    """Per-point weights ``rho`` (1 x N, CasADi) of a criterion linear in ``Sigma_i``:
+    ``1/N`` ("a") or ``1 / (N tr(L0_i^-1))`` ("relative-a"; needs invertible priors)."""
+    if criterion == "a":
+        return ca.DM.ones(1, n_points) / n_points
+    l6 = ca.SX.sym("L0", 6)
+    tr0 = ca.Function("prior_trace", [l6], [trace_inv_sym3(*ca.vertsplit(l6))])
+    return 1 / (n_points * tr0.map(n_points)(L0))
+
+
+def marginal_uncertainty_function(intr: Intrinsics, n_points: int, n_future: int,
+                                  visibility: str = "soft", criterion: str = "a",
+                                  parallelization: str = "serial",
+                                  linear_solver: str = "qr") -> ca.Function:
+    """The whole marginal criterion as one MX Function (the pattern for a parametric NLP).
+
+    ``(U, S) = f(X, L0, Pf, Rf, sigma, sharpness, rotation_sigma, position_sigma)`` with
+    ``X`` (3, N), ``L0`` (6, N) SYM3, ``Pf`` (3, F), ``Rf`` (9, F) column-major rotations.
+    ``criterion``: "a" (mean tr Sigma_i [scene unit^2]), "relative-a"
+    (mean tr Sigma_i / tr L0_i^-1) or "d-opt" (mean log det Sigma_i; a second map over the
+    points with ``S^-1``). ``U`` is an exact CasADi expression of ``Pf`` and ``Rf``.
+    """
+    if criterion not in CRITERIA:
+        raise ConfigError(f"criterion must be one of {CRITERIA}, got {criterion!r}")
+    N, F = int(n_points), int(n_future)
+    X, L0 = ca.MX.sym("X", 3, N), ca.MX.sym("L0", 6, N)
+    Pf, Rf = ca.MX.sym("Pf", 3, F), ca.MX.sym("Rf", 9, F)
+    sigma, sharp = ca.MX.sym("sigma"), ca.MX.sym("sharpness")
+    rs, ps = ca.MX.sym("rotation_sigma"), ca.MX.sym("position_sigma")
+    terms = point_terms_function(intr, F, visibility).map(
+        "marginal_point_terms_sum", parallelization, N, [2, 3, 4, 5], [0, 1, 2, 3])
+    rho = criterion_weights(L0, N, "a" if criterion == "d-opt" else criterion)
+    t, M, G, Cp = terms(X, L0, Pf, Rf, sigma, sharp, rho)
+    U, S = assembly_function(F, linear_solver)(t, M, G, Cp, rs, ps)
+    if criterion == "d-opt":
+        cov = point_covariance_function(intr, F, visibility).map(
+            "marginal_point_covariance_map", parallelization, N, [2, 3, 4, 5, 6], [])
+        _, logdet = cov(X, L0, Pf, Rf, sigma, sharp, ca.inv(S))
+        U = ca.sum2(logdet) / N
+    args = [X, L0, Pf, Rf, sigma, sharp, rs, ps]
+    names = ["X", "L0", "Pf", "Rf", "sigma", "sharpness", "rotation_sigma", "position_sigma"]
+    return ca.Function("marginal_uncertainty", args, [U, S], names, ["U", "S"])
+
+
+# ----------------------------------------------------------------------------- numpy
+def _numeric_views(intr, X, rotations, centres, sigma, visibility, sharpness):
+    """Weights (F, N), view information Lambda (F, N, 3, 3) and E (F, N, 3, 6)."""
+    F, N = len(rotations), len(X)
+    if isinstance(visibility, str):
+        _check_visibility(visibility)
+        weights = np.ones((F, N))
+        if visibility != "all":
+            for j, (R, p) in enumerate(zip(rotations, centres, strict=True)):
+                uv, depth = project_points(intr, R, p, X)
+                Y = (X - p) @ np.asarray(R).T
+                cos = Y[:, 2] / np.linalg.norm(Y, axis=1)
+                s = None if visibility == "hard" else sharpness
+                weights[j] = visibility_weight(intr, uv.T, depth, cos, s)
+    else:
+        weights = np.asarray(visibility, dtype=float).reshape(F, N)
+    Lam = np.empty((F, N, 3, 3))
+    E = np.zeros((F, N, 3, 6))
+    for j, (R, p) in enumerate(zip(rotations, centres, strict=True)):
+        J = projection_jacobians(intr, R, p, X)
+        Lam[j] = weights[j][:, None, None] * np.einsum("nai,naj->nij", J, J) / sigma**2
+        d = X - np.asarray(p, dtype=float).reshape(3)
+        E[j, :, 0, 1], E[j, :, 0, 2], E[j, :, 1, 2] = -d[:, 2], d[:, 1], -d[:, 0]
+        E[j, :, 1, 0], E[j, :, 2, 0], E[j, :, 2, 1] = d[:, 2], -d[:, 1], d[:, 0]
+        E[j, :, :, 3:] = np.eye(3)
+    return weights, Lam, E
+
+
+def marginal_uncertainty(intr: Intrinsics, X, prior6, rotations, centres, sigma: float,
+                         rotation_sigma: float, position_sigma: float,
+                         visibility="hard", sharpness: float = 0.1) -> dict:
+    """Numeric marginal uncertainty of the points with jointly estimated future poses.
+
+    Parameters
+    ----------
+    intr : Intrinsics
+    X : (N, 3) points [scene units].
+    prior6 : (N, 6) SYM3 or (N, 3, 3) prior information L0 [1 / scene unit^2].
+    rotations, centres : F world-to-camera rotations (3, 3) and centres (3,) of the future
+        cameras (free waypoints and goal).
+    sigma : pixel noise [px].
+    rotation_sigma, position_sigma : isotropic pose prior standard deviations [rad],
+        [scene units]; both > 0.
+    visibility : "hard" (default), "soft" (logistic, with ``sharpness`` [1/px]), "all", or
+        an (F, N) array of weights.
+
+    Returns
+    -------
+    dict with ``U`` (mean tr Sigma_i), ``U_known`` (known-pose mean tr A_i^-1),
+    ``traces`` / ``traces_known`` (N,), ``logdets`` / ``logdets_known`` (N,) [log scene
+    unit^6], ``relative_a`` (mean tr Sigma_i / tr L0_i^-1, nan with a singular prior),
+    ``d_opt`` (mean log det Sigma_i), ``Sigma`` (N, 3, 3), ``S`` (6F, 6F) and ``weights``
+    (F, N).
+    """
+    if not (rotation_sigma > 0 and position_sigma > 0):
+        raise ConfigError(f"rotation_sigma and position_sigma must be > 0, got "
+                          f"{rotation_sigma!r} and {position_sigma!r}")
+    X = np.asarray(X, dtype=float).reshape(-1, 3)
+    L0 = np.asarray(prior6, dtype=float)
+    L0 = L0 if L0.shape[-2:] == (3, 3) else matrix_from_sym3(L0.reshape(-1, 6))
+    F, N = len(rotations), len(X)
+    weights, Lam, E = _numeric_views(intr, X, rotations, centres, sigma, visibility,
+                                     sharpness)
+    A = L0 + Lam.sum(0)
+    eig_min = np.linalg.eigvalsh(A)[:, 0]
+    if np.any(eig_min <= 1e-12 * np.abs(A).max(axis=(1, 2))):
+        bad = np.flatnonzero(eig_min <= 1e-12 * np.abs(A).max(axis=(1, 2)))
+        raise SceneError(f"points {bad[:10].tolist()} have singular information "
+                         "(not constrained by the prior and the future views)")
+    Ainv = np.linalg.inv(A)
+    B = -np.einsum("jnab,jnbc->najc", Lam, E).reshape(N, 3, POSE_DOF * F)  # (N, 3, 6F)
+    W = Ainv @ B
+    C = np.zeros((POSE_DOF * F, POSE_DOF * F))
+    prior = np.diag([rotation_sigma**-2] * 3 + [position_sigma**-2] * 3)
+    for j in range(F):
+        k = slice(POSE_DOF * j, POSE_DOF * (j + 1))
+        C[k, k] = prior + np.einsum("nba,nbc,ncd->ad", E[j], Lam[j], E[j])
+    S = C - np.einsum("nai,naj->ij", B, W)
+    S = 0.5 * (S + S.T)
+    chol = np.linalg.cholesky(S)
+    # Z_i = W_i L^-T: Sigma_i = A_i^-1 + Z_i Z_i^T
+    Z = np.linalg.solve(chol, W.transpose(2, 0, 1).reshape(POSE_DOF * F, 3 * N))
+    Z = Z.reshape(POSE_DOF * F, N, 3).transpose(1, 2, 0)
+    Sigma = Ainv + Z @ Z.transpose(0, 2, 1)
+    traces = np.trace(Sigma, axis1=1, axis2=2)
+    traces_known = np.trace(Ainv, axis1=1, axis2=2)
+    logdets = np.linalg.slogdet(Sigma)[1]
+    logdets_known = -np.linalg.slogdet(A)[1]
+    # the relative criterion needs every history prior invertible (Sigma0_i = L0_i^-1)
+    if np.all(np.linalg.matrix_rank(L0) == 3):
+        relative = float(np.mean(traces / np.trace(np.linalg.inv(L0), axis1=1, axis2=2)))
+    else:
+        relative = float("nan")
+    return {
+        "U": float(traces.mean()), "U_known": float(traces_known.mean()),
+        "traces": traces, "traces_known": traces_known,
+        "logdets": logdets, "logdets_known": logdets_known,
+        "relative_a": relative, "d_opt": float(logdets.mean()),
+        "Sigma": Sigma, "S": S, "weights": weights,
+    }
