@@ -5,12 +5,17 @@ vector ``p`` whose layout is ``ParamLayout``: structure estimate, prior informat
 start, goal, interest point and the scalar weights. A re-solve with other parameter values
 rebuilds nothing.
 
-Construction (DESIGN.md section 5): the camera poses are computed once per evaluation by a
+Construction (see docs/architecture.md): the camera poses are computed once per evaluation by a
 small SX function of the waypoints; the per-point uncertainty ``trace(L_i^-1)`` is an SX
 function of one point and all future poses, ``map``-ped over the points inside an MX graph.
 Derivatives are assembled explicitly: the mapped per-point gradient with respect to the
 poses (12 numbers per camera) is chained with the sparse Jacobian of the poses, which keeps
 the residual Jacobian O(MN) instead of the O(M^2 N) of differentiating through the map.
+
+``Problem`` is the evaluation protocol the solvers use: ``ViewPathProblem`` implements it
+with CasADi Functions run by CasADi's virtual machine, ``nlpplan.codegen.CompiledProblem``
+with the same Functions compiled to C. ``BufferedFunction`` evaluates any of them through
+one persistent buffer.
 
 This module imports no solver.
 """
@@ -19,6 +24,7 @@ from __future__ import annotations
 
 import hashlib
 import time
+from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -30,6 +36,11 @@ from nlpplan.model.camera import Intrinsics, pose_function
 from nlpplan.model.information import SYM3, sym3_from_matrix, trace_inv_sym3, view_information
 
 SCALARS = ("alpha", "beta", "q", "offset", "sharpness", "sigma")
+# Entries of the solvers' parameter after the problem's: the cost scale 1 / C(w0) of the
+# nlpsol-based solvers (IPOPT, SQP, the C export).
+SOLVER_SCALARS = ("scale",)
+# A prior is positive definite when its smallest eigenvalue exceeds this times its largest.
+PRIOR_EIG_RTOL = 1e-12
 
 
 @dataclass(frozen=True)
@@ -87,7 +98,13 @@ class ProblemShape:
 
 class ParamLayout:
     """Layout of the flat parameter vector: ``X`` (3N), ``L0`` (6N, SYM3 per point),
-    ``start`` (3), ``goal`` (3), ``interest`` (3), then ``SCALARS``."""
+    ``start`` (3), ``goal`` (3), ``interest`` (3), then ``SCALARS``, then the solvers' own
+    ``SOLVER_SCALARS`` (the cost ``scale``).
+
+    The problem's Functions take the first ``size`` entries (``p``); the nlpsol-based
+    solvers and the C export take all ``solver_size`` (``[p; scale]``, see
+    ``solver_symbols`` and ``solver_vector``). ``slices`` names every entry of both.
+    """
 
     def __init__(self, n_points: int):
         self.n_points = n_points
@@ -99,9 +116,20 @@ class ParamLayout:
             self.slices[name] = slice(k, k + n)
             k += n
         self.size = k
+        for name in SOLVER_SCALARS:
+            self.slices[name] = slice(k, k + 1)
+            k += 1
+        self.solver_size = k
+
+    def index(self, name: str) -> int:
+        """Index of the one-entry parameter ``name`` (a scalar or a solver scalar)."""
+        sl = self.slices[name]
+        if sl.stop - sl.start != 1:
+            raise KeyError(f"parameter {name!r} has {sl.stop - sl.start} entries, not one")
+        return sl.start
 
     def pack(self, values: ProblemData) -> np.ndarray:
-        """Flat numeric parameter vector of ``values``."""
+        """Flat numeric parameter vector of ``values`` (``size`` entries)."""
         p = np.empty(self.size)
         p[self.slices["X"]] = values.points.reshape(-1)
         p[self.slices["L0"]] = values.prior6.reshape(-1)
@@ -110,6 +138,21 @@ class ParamLayout:
         for name in SCALARS:
             p[self.slices[name]] = getattr(values, name)
         return p
+
+    def solver_vector(self, p: np.ndarray, scale: float) -> np.ndarray:
+        """The solvers' parameter ``[p; scale]`` (``solver_size`` entries) of ``p``."""
+        out = np.empty(self.solver_size)
+        out[: self.size] = p
+        out[self.index("scale")] = scale
+        return out
+
+    def solver_symbols(self, p: ca.MX) -> tuple[ca.MX, ca.MX]:
+        """``(ps, scale)``: the solvers' symbolic parameter ``[p; scale]`` of the problem's
+        parameter symbol ``p`` (``p_sym``), and its scale entry."""
+        if self.solver_size != self.size + 1 or self.index("scale") != self.size:
+            raise AssertionError("the solver parameter is p followed by the scale")
+        scale = ca.MX.sym("scale")
+        return ca.vertcat(p, scale), scale
 
 
 @dataclass
@@ -245,10 +288,9 @@ def _uncertainty_hessian(shape: ProblemShape, X, L0, Pf, Rf, c, sigma, sharp):
     Everything is computed point by point (curvature, the K views, the point's 3K x 3K
     coupling ``T_i T_h,i^T``) and summed by the maps' reductions, in maps of
     ``HESSIAN_CHUNK`` points inside a map over the chunks: a map materializes its reduced
-    outputs before summing them, and over all N points that was 8 kB per point of work
-    memory. Measured (compiled, N = 1000/4000, K = 10; N = 1000, K = 22): 13/54/38 ms, where
-    one (3K x 6N)(6N x 3K) product over all points took 15/155/72 ms, its cache misses
-    growing faster than N.
+    outputs before summing them, and over all N points that was kilobytes per point of work
+    memory; one (3K x 6N)(6N x 3K) product over all points was slower, its cache misses
+    growing faster than N (timings in benchmarks/README.md).
     """
     N, K, F = shape.n_points, shape.n_free, shape.n_future
     Xm, L0m = ca.MX.sym("X", 3), ca.MX.sym("L0", 6)
@@ -325,7 +367,162 @@ def _path_terms(shape: ProblemShape) -> ca.Function:
     )
 
 
-class ViewPathProblem:
+class BufferedFunction:
+    """A CasADi Function of ``(w, p)`` evaluated through one persistent buffer.
+
+    A plain call allocates the work memory on every call (the exact Hessian's is tens of MB
+    at benchmark sizes, page-faulted each time: see benchmarks/README.md) and converts the
+    arguments to DM; here ``w``, ``p`` and the outputs are numpy arrays the buffer reads and
+    writes in place. Needs dense inputs and outputs (``usable``). The outputs are
+    overwritten by the next call: copy what you keep.
+    """
+
+    def __init__(self, f: ca.Function):
+        self.w = np.zeros(f.nnz_in(0))
+        self.p = np.zeros(f.nnz_in(1))
+        self.out = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
+        self._buf, self._eval = f.buffer()  # the buffer must outlive its trigger
+        self._buf.set_arg(0, memoryview(self.w))
+        self._buf.set_arg(1, memoryview(self.p))
+        for i, o in enumerate(self.out):
+            self._buf.set_res(i, memoryview(o))
+
+    @staticmethod
+    def usable(f: ca.Function) -> bool:
+        """Whether ``f`` has the two dense inputs and dense outputs a buffer needs."""
+        return (f.n_in() == 2 and all(f.sparsity_in(i).is_dense() for i in range(2))
+                and all(f.sparsity_out(i).is_dense() for i in range(f.n_out())))
+
+    def __call__(self, x) -> list[np.ndarray]:
+        self.w[:] = x
+        self._eval()
+        if self._buf.ret():
+            raise RuntimeError(f"evaluation failed (return code {self._buf.ret()})")
+        return self.out
+
+
+def numeric_evaluator(f: ca.Function, p: np.ndarray, buffer: BufferedFunction | None = None):
+    """``x -> [outputs]`` of ``f(x, p)`` as flat numpy arrays (column-major): through
+    ``buffer`` (a ``BufferedFunction`` of ``f``) when given, else plain DM calls."""
+    if buffer is None:
+        pd = ca.DM(p)
+        return lambda x: [np.asarray(v).ravel(order="F") for v in f(ca.DM(x), pd)]
+    buffer.p[:] = p
+    return buffer
+
+
+def _function_property(name: str, doc: str) -> property:
+    def get(self) -> ca.Function:
+        return self.function(name)
+
+    get.__doc__ = doc
+    return property(get)
+
+
+class Problem(ABC):
+    """The evaluation protocol of the view-path NLP, what every solver uses.
+
+    Implemented by ``ViewPathProblem`` (CasADi Functions in the virtual machine) and by
+    ``nlpplan.codegen.CompiledProblem`` (the same Functions compiled to C). Every
+    evaluation is a CasADi Function of ``(w, p)`` (``w``: 3K free waypoints, ``p``:
+    ``layout.size`` parameters), callable on numbers and on symbols alike; an
+    implementation provides them through ``function(name)`` for every name in
+    ``FUNCTIONS``.
+
+    Attributes every implementation sets
+    ------------------------------------
+    shape : ProblemShape; layout : ParamLayout.
+    n_residuals, n_constraints : lengths of ``r`` and of ``e``.
+    w_sym, p_sym : the MX symbols the symbolic NLP is written in.
+    C_expr, e_expr : the cost and the constraints in ``w_sym, p_sym`` (the symbolic NLP,
+        for solvers that differentiate it).
+    path_terms : SX Function ``(w, start, goal, q, offset)`` of the path terms.
+    """
+
+    # Evaluation Functions, by name: see the properties of the same names.
+    FUNCTIONS = ("cost", "residual", "residual_jac", "gradient", "gn_hessian", "hessian",
+                 "constraint_hessian", "constraints", "evaluate_hard")
+    compiled = False  # whether the Functions run as compiled C
+
+    shape: ProblemShape
+    layout: ParamLayout
+    n_residuals: int
+    n_constraints: int
+    w_sym: ca.MX
+    p_sym: ca.MX
+    C_expr: ca.MX
+    e_expr: ca.MX
+    path_terms: ca.Function
+
+    @abstractmethod
+    def function(self, name: str) -> ca.Function:
+        """The evaluation Function ``name`` (one of ``FUNCTIONS``)."""
+
+    @property
+    @abstractmethod
+    def objective(self) -> ca.MX:
+        """The cost ``C`` as an nlpsol objective in ``w_sym, p_sym``."""
+
+    @property
+    @abstractmethod
+    def nlpsol_options(self) -> dict:
+        """Options an nlpsol on ``objective`` needs (merged into the solvers' own)."""
+
+    cost = _function_property("cost", "``C, U, D, Phi = cost(w, p)`` (smooth visibility).")
+    residual = _function_property("residual", "``r = residual(w, p)`` with ``|r|^2 = C``.")
+    residual_jac = _function_property(
+        "residual_jac", "``r, Jr = residual_jac(w, p)`` (``Jr`` dense ``len(r) x 3K``).")
+    gradient = _function_property("gradient", "``C, g = gradient(w, p)``, ``g = 2 Jr^T r``.")
+    gn_hessian = _function_property(
+        "gn_hessian", "``H = gn_hessian(w, p)``: Gauss-Newton ``2 Jr^T Jr`` (3K x 3K).")
+    hessian = _function_property("hessian", "``H = hessian(w, p)``: exact Hessian of ``C``.")
+    constraint_hessian = _function_property(
+        "constraint_hessian", "``H = constraint_hessian(w, p, lam_g)``: Hessian of "
+        "``lam_g . e``.")
+    constraints = _function_property(
+        "constraints", "``e, Je = constraints(w, p)``: ellipsoid sums, then the hard "
+        "obstacle constraints, and their Jacobian.")
+    evaluate_hard = _function_property(
+        "evaluate_hard", "``U, traces, D, Phi = evaluate_hard(w, p)``: hard visibility.")
+
+    def buffered(self, name: str) -> BufferedFunction | None:
+        """A new ``BufferedFunction`` of the Function ``name``, or None where a buffer
+        cannot evaluate it (sparse inputs or outputs)."""
+        f = self.function(name)
+        return BufferedFunction(f) if BufferedFunction.usable(f) else None
+
+    # ----------------------------------------------------------------- helpers
+    def pack(self, data: ProblemData) -> np.ndarray:
+        """Flat parameter vector; checks that ``data`` has this problem's size."""
+        n = self.shape.n_points
+        if data.points.shape[0] != n or data.prior6.shape[0] != n:
+            raise ValueError(
+                f"problem built for {self.shape.n_points} points, got points "
+                f"{data.points.shape} and prior {data.prior6.shape}"
+            )
+        return self.layout.pack(data)
+
+    def constraint_upper(self, bound: float) -> np.ndarray:
+        """Upper bounds of ``constraints``: ``L`` for the ellipsoid sums, 0 for the hard
+        obstacle constraints (lower bounds are all ``-inf``)."""
+        ub = np.zeros(self.n_constraints)
+        ub[: self.shape.n_free] = bound
+        return ub
+
+    def straight_waypoints(self, start, goal) -> np.ndarray:
+        """Free waypoints of the equally spaced straight path (3K)."""
+        t = np.arange(1, self.shape.n_free + 1) / (self.shape.n_free + 1)
+        start, goal = np.asarray(start, float), np.asarray(goal, float)
+        return (start[None, :] + t[:, None] * (goal - start)[None, :]).reshape(-1)
+
+    def path(self, w, start, goal) -> np.ndarray:
+        """Full path (M, 3), start to goal, from the free waypoints ``w``."""
+        return np.vstack([np.asarray(start, float).reshape(1, 3),
+                          np.asarray(w, float).reshape(-1, 3),
+                          np.asarray(goal, float).reshape(1, 3)])
+
+
+class ViewPathProblem(Problem):
     """The view-path NLP of one shape, as CasADi Functions of ``(w, p)``.
 
     Functions (all with inputs ``w`` (3K) and ``p`` (``layout.size``)):
@@ -334,7 +531,8 @@ class ViewPathProblem:
     - ``residual``: ``r`` with ``|r|^2 = C``.
     - ``residual_jac``: ``r, Jr`` (dense ``len(r) x 3K``).
     - ``gradient``: ``C, g`` with ``g = 2 Jr^T r``, summed over the points before the
-      chain rule through the poses (no N x 3K Jacobian: 25 % faster at N = 1000).
+      chain rule through the poses (no N x 3K Jacobian; timings in
+      benchmarks/README.md).
     - ``gn_hessian``: ``H = 2 Jr^T Jr`` (full symmetric 3K x 3K).
     - ``hessian``: the exact Hessian of ``C`` (full symmetric 3K x 3K), assembled from
       per-point and per-view curvature (see ``_uncertainty_hessian``).
@@ -343,8 +541,8 @@ class ViewPathProblem:
       Jacobian ``Je``; upper bounds from ``constraint_upper(L)``.
     - ``evaluate_hard``: ``U, traces`` with the hard visibility test (for reports).
 
-    ``w_sym``, ``p_sym`` and the expressions ``C_expr``, ``g_expr`` give solvers the
-    symbolic NLP (for exact Hessians).
+    ``w_sym``, ``p_sym`` and the expressions ``C_expr``, ``e_expr`` give solvers the
+    symbolic NLP (for exact Hessians). ``build_time_s``: seconds the construction took.
     """
 
     def __init__(self, shape: ProblemShape):
@@ -404,54 +602,37 @@ class ViewPathProblem:
         Hg = _constraint_hessian(shape)(w, start, goal, lam_g)
 
         io = (["w", "p"],)
-        self.cost = ca.Function("cost", [w, p], [C, U, D, Phi], *io, ["C", "U", "D", "Phi"])
-        self.residual = ca.Function("residual", [w, p], [r], *io, ["r"])
-        self.residual_jac = ca.Function("residual_jac", [w, p], [r, Jr], *io, ["r", "Jr"])
-        self.gradient = ca.Function("gradient", [w, p], [Cr, g], *io, ["C", "g"])
-        self.gn_hessian = ca.Function("gn_hessian", [w, p], [2 * JtJ], *io, ["H"])
-        self.hessian = ca.Function("cost_hessian", [w, p], [H_exact], *io, ["H"])
-        self.constraint_hessian = ca.Function("constraint_hessian", [w, p, lam_g], [Hg],
-                                              ["w", "p", "lam_g"], ["H"])
-        self.constraints = ca.Function("constraints", [w, p], [e, Je], *io, ["e", "Je"])
-        self.evaluate_hard = ca.Function(
-            "evaluate_hard", [w, p], [ca.sum2(U_hard_traces) / N, U_hard_traces, D, Phi],
-            *io, ["U", "traces", "D", "Phi"],
-        )
+        functions = [
+            ca.Function("cost", [w, p], [C, U, D, Phi], *io, ["C", "U", "D", "Phi"]),
+            ca.Function("residual", [w, p], [r], *io, ["r"]),
+            ca.Function("residual_jac", [w, p], [r, Jr], *io, ["r", "Jr"]),
+            ca.Function("gradient", [w, p], [Cr, g], *io, ["C", "g"]),
+            ca.Function("gn_hessian", [w, p], [2 * JtJ], *io, ["H"]),
+            ca.Function("cost_hessian", [w, p], [H_exact], *io, ["H"]),
+            ca.Function("constraint_hessian", [w, p, lam_g], [Hg], ["w", "p", "lam_g"], ["H"]),
+            ca.Function("constraints", [w, p], [e, Je], *io, ["e", "Je"]),
+            ca.Function("evaluate_hard", [w, p],
+                        [ca.sum2(U_hard_traces) / N, U_hard_traces, D, Phi], *io,
+                        ["U", "traces", "D", "Phi"]),
+        ]
+        self._functions = dict(zip(self.FUNCTIONS, functions, strict=True))
         self.w_sym, self.p_sym = w, p
         self.C_expr, self.e_expr = C, e
         self.n_residuals = int(r.shape[0])
         self.n_constraints = int(e.shape[0])
         self.build_time_s = time.perf_counter() - t0
 
-    # ----------------------------------------------------------------- helpers
-    def pack(self, data: ProblemData) -> np.ndarray:
-        """Flat parameter vector; checks that ``data`` has this problem's size."""
-        n = self.shape.n_points
-        if data.points.shape[0] != n or data.prior6.shape[0] != n:
-            raise ValueError(
-                f"problem built for {self.shape.n_points} points, got points "
-                f"{data.points.shape} and prior {data.prior6.shape}"
-            )
-        return self.layout.pack(data)
+    def function(self, name: str) -> ca.Function:
+        return self._functions[name]
 
-    def constraint_upper(self, bound: float) -> np.ndarray:
-        """Upper bounds of ``constraints``: ``L`` for the ellipsoid sums, 0 for the hard
-        obstacle constraints (lower bounds are all ``-inf``)."""
-        ub = np.zeros(self.n_constraints)
-        ub[: self.shape.n_free] = bound
-        return ub
+    @property
+    def objective(self) -> ca.MX:
+        """The symbolic cost ``C_expr`` (CasADi differentiates it where asked)."""
+        return self.C_expr
 
-    def straight_waypoints(self, start, goal) -> np.ndarray:
-        """Free waypoints of the equally spaced straight path (3K)."""
-        t = np.arange(1, self.shape.n_free + 1) / (self.shape.n_free + 1)
-        start, goal = np.asarray(start, float), np.asarray(goal, float)
-        return (start[None, :] + t[:, None] * (goal - start)[None, :]).reshape(-1)
-
-    def path(self, w, start, goal) -> np.ndarray:
-        """Full path (M, 3), start to goal, from the free waypoints ``w``."""
-        return np.vstack([np.asarray(start, float).reshape(1, 3),
-                          np.asarray(w, float).reshape(-1, 3),
-                          np.asarray(goal, float).reshape(1, 3)])
+    @property
+    def nlpsol_options(self) -> dict:
+        return {}
 
 
 def sym3_prior_check(prior6: np.ndarray) -> None:
@@ -461,7 +642,7 @@ def sym3_prior_check(prior6: np.ndarray) -> None:
         A[..., i, j] = prior6[..., k]
         A[..., j, i] = prior6[..., k]
     ev = np.linalg.eigvalsh(A)
-    bad = np.flatnonzero(~(ev[:, 0] > 1e-12 * np.maximum(ev[:, -1], 1e-300)))
+    bad = np.flatnonzero(~(ev[:, 0] > PRIOR_EIG_RTOL * np.maximum(ev[:, -1], 1e-300)))
     if bad.size:
         i = int(bad[0])
         raise ValueError(

@@ -13,10 +13,10 @@ import pytest
 import reference as ref
 from nlpplan.model import constraints as cons
 from nlpplan.model.camera import Intrinsics, rotation_numeric
+from nlpplan.model.constraints import Ellipsoid
 from nlpplan.model.information import information_from_views, matrix_from_sym3
 from nlpplan.problem import ProblemData, ProblemShape, ViewPathProblem
 from nlpplan.solvers import SOLVERS, SolveStatus, make_solver
-from nlpplan.solvers.lm import Ellipsoid
 from nlpplan.solvers.multistart import sample_initial_paths, solve_multistart
 
 UP = np.array([0.0, 0.0, 1.0])

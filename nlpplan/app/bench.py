@@ -356,7 +356,7 @@ class _Runner:
     def eval_rows(self) -> list[dict]:
         """cost and cost+Jacobian evaluation alone, per implementation, at the straight
         path (median time per evaluation; ``iterations`` is the number of calls timed)."""
-        from nlpplan.solvers.lm import _Buffered
+        from nlpplan.problem import BufferedFunction as _Buffered
         from nlpplan.solvers.paper_lm import PaperLMSolver
 
         data = self.data

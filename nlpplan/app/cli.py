@@ -71,9 +71,9 @@ def main(argv: list[str] | None = None) -> int:
             result = run_bench(quick=args.quick, out_dir=args.out, colmap=colmap)
             _print_bench(result, args.out)
         elif args.command == "codegen":
-            from nlpplan.codegen.export import export_planner
+            from nlpplan.app.export import export_config
 
-            info = export_planner(load_config(args.config, args.set), args.out)
+            info = export_config(load_config(args.config, args.set), args.out)
             asked = info["config"]["solver"]
             note = "" if info["solver_as_configured"] else (
                 f" (the config asks for {asked['name']} with the "

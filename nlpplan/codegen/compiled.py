@@ -1,19 +1,20 @@
-"""A ``ViewPathProblem`` whose Functions run as compiled C (``solver.compiled``).
+"""A view-path problem whose Functions run as compiled C (``solver.compiled``).
 
-``CompiledProblem`` has every attribute of the problem it wraps, with the Functions
-``cost, residual, residual_jac, gradient, gn_hessian, constraints, evaluate_hard`` replaced
-by their compiled versions (``casadi.external`` of a cached shared library, see ``build``),
-so every solver works unchanged and runs compiled. Two additions:
+``CompiledProblem`` implements the ``nlpplan.problem.Problem`` protocol of the problem it
+is built from: the Functions ``cost, residual, residual_jac, gradient, gn_hessian,
+constraints, evaluate_hard`` are compiled (``casadi.external`` of a cached shared library,
+see ``build``), so every solver works unchanged and runs compiled; the shape, layout,
+symbols and symbolic expressions are the base problem's (the same objects), and so is the
+constraint Hessian (small, SX, kept in the virtual machine). Besides:
 
 - ``hessian(w, p) -> H``, the exact Hessian of ``C`` (``hessian: exact``), is compiled on
-  first use, in its own library (1.7 s of gcc at N = 1000, K = 10).
-- ``C_call``: the compiled cost called on the symbols ``w_sym, p_sym``, for an ``nlpsol``
-  objective that evaluates compiled (``C_expr`` stays the symbolic cost, so solvers that
-  differentiate it keep working, in the virtual machine). ``C_call`` carries no
-  derivatives: a solver using it supplies its own (gradients, Jacobians and Hessians from
-  the Functions above) and passes ``nlpsol_options`` (``no_nlp_grad``: CasADi otherwise
-  differentiates the objective once more, for ``lam_p``). Measured at N = 1000, K = 10:
-  SQP 0.23 s with ``C_expr``, 0.11 s with ``C_call``; LM 0.26 s and 0.14 s.
+  first use, in its own library (seconds of gcc at benchmark sizes).
+- ``objective`` is the compiled cost called on the symbols ``w_sym, p_sym``, for an
+  ``nlpsol`` that evaluates compiled (``C_expr`` stays the symbolic cost, so solvers that
+  differentiate it keep working, in the virtual machine). It carries no derivatives: a
+  solver using it supplies its own (gradients, Jacobians and Hessians from the Functions
+  above) and passes ``nlpsol_options`` (``no_nlp_grad``: CasADi otherwise differentiates
+  the objective once more, for ``lam_p``). Timings: benchmarks/README.md.
 
 ``compile_problem`` decides: compile when asked (``True``) or by default where a compiler
 is found (``None``); without a compiler, or if it fails, it warns once and returns the
@@ -22,17 +23,17 @@ virtual-machine problem.
 
 from __future__ import annotations
 
-import functools
 import warnings
 
 import casadi as ca
 
 from nlpplan.codegen import build
-from nlpplan.problem import ViewPathProblem
+from nlpplan.problem import Problem, ViewPathProblem
 
 CORE_FUNCTIONS = ("cost", "residual", "residual_jac", "gradient", "gn_hessian", "constraints",
                   "evaluate_hard")
 EXACT_FUNCTIONS = ("cost_hessian",)
+NLPSOL_OPTIONS = {"no_nlp_grad": True, "calc_lam_p": False}
 
 _warned: set[str] = set()
 
@@ -43,7 +44,7 @@ def _warn_once(kind: str, message: str) -> None:
         warnings.warn(message, RuntimeWarning, stacklevel=3)
 
 
-class CompiledProblem:
+class CompiledProblem(Problem):
     """The problem ``base`` with its Functions compiled (see the module notes).
 
     Parameters
@@ -55,24 +56,43 @@ class CompiledProblem:
     """
 
     compiled = True
-    # For nlpsol on ``C_call`` (no derivatives): skip the Lagrangian gradient CasADi builds
-    # for lam_p; the solvers here never use lam_p.
-    nlpsol_options = {"no_nlp_grad": True, "calc_lam_p": False}
 
     def __init__(self, base: ViewPathProblem, compiler: str, exact_hessian: bool = False):
         self.base = base
         self.compiler = compiler
         self.records: list[build.BuildRecord] = []
+        # What is not compiled is the base problem's, the same objects.
+        self.shape, self.layout = base.shape, base.layout
+        self.n_residuals, self.n_constraints = base.n_residuals, base.n_constraints
+        self.w_sym, self.p_sym = base.w_sym, base.p_sym
+        self.C_expr, self.e_expr = base.C_expr, base.e_expr
+        self.path_terms = base.path_terms
+        self.build_time_s = base.build_time_s
         specs = [("core", CORE_FUNCTIONS,
-                  lambda: [getattr(base, name) for name in CORE_FUNCTIONS])]
+                  lambda: [base.function(name) for name in CORE_FUNCTIONS])]
         if exact_hessian:
             specs.append(self._exact_spec())
         recs = self._libraries(specs)
-        for name in CORE_FUNCTIONS:
-            setattr(self, name, build.load(recs[0], name))
-        if exact_hessian:  # what the cached property would compute
-            self.__dict__["hessian"] = build.load(recs[1], "cost_hessian")
-        self.C_call = self.cost(base.w_sym, base.p_sym)[0]
+        self._functions = {name: build.load(recs[0], name) for name in CORE_FUNCTIONS}
+        self._functions["constraint_hessian"] = base.constraint_hessian
+        self._exact = build.load(recs[1], "cost_hessian") if exact_hessian else None
+        self._objective = self._functions["cost"](base.w_sym, base.p_sym)[0]
+
+    def function(self, name: str) -> ca.Function:
+        if name == "hessian":
+            return self._exact_hessian()
+        return self._functions[name]
+
+    @property
+    def objective(self) -> ca.MX:
+        """The compiled cost called on ``w_sym, p_sym`` (no derivatives)."""
+        return self._objective
+
+    @property
+    def nlpsol_options(self) -> dict:
+        # For nlpsol on ``objective`` (no derivatives): skip the Lagrangian gradient CasADi
+        # builds for lam_p; the solvers here never use lam_p.
+        return dict(NLPSOL_OPTIONS)
 
     def _exact_spec(self):
         return ("exact", EXACT_FUNCTIONS, lambda: [self.base.hessian])
@@ -84,28 +104,24 @@ class CompiledProblem:
         self.records.extend(recs)
         return recs
 
-    @functools.cached_property
-    def hessian(self) -> ca.Function:
+    def _exact_hessian(self) -> ca.Function:
         """Exact Hessian of ``C``, ``H = hessian(w, p)``, compiled on first use (the
         problem's own, in the virtual machine, if that compilation fails)."""
-        try:
-            (rec,) = self._libraries([self._exact_spec()])
-        except build.CompileError as err:
-            _warn_once("compile-failed", f"solver.compiled: compilation failed, running "
-                       f"CasADi's virtual machine instead: {err}")
-            return self.base.hessian
-        return build.load(rec, "cost_hessian")
+        if self._exact is None:
+            try:
+                (rec,) = self._libraries([self._exact_spec()])
+            except build.CompileError as err:
+                _warn_once("compile-failed", f"solver.compiled: compilation failed, running "
+                           f"CasADi's virtual machine instead: {err}")
+                self._exact = self.base.hessian
+            else:
+                self._exact = build.load(rec, "cost_hessian")
+        return self._exact
 
     @property
     def compile_time_s(self) -> float:
         """Seconds spent generating and compiling for this problem (0 when all cached)."""
         return sum(r.generate_s + r.compile_s for r in self.records)
-
-    def __getattr__(self, name):
-        # Everything not compiled (shape, layout, pack, w_sym, ...) is the base problem's.
-        if name == "base":
-            raise AttributeError(name)
-        return getattr(self.base, name)
 
 
 def compile_problem(problem: ViewPathProblem, compiled: bool | None = None,

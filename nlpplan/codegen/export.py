@@ -13,16 +13,22 @@ folder holds:
   every work array on the heap;
 - ``example.c``: reads ``nlpplan_scene.txt`` and prints the planned path, one camera per
   line ``x y z``, start to goal;
-- ``Makefile`` (``make && ./example``), ``nlpplan_scene.txt`` (the config's scene),
+- ``Makefile`` (``make && ./example``), ``nlpplan_scene.txt`` (the scene's data),
   ``README.md`` and ``export.json`` (what was exported, sizes).
+
+``export_planner(problem, data, options, out_dir, ...)`` takes the problem, its data and
+the solver options; ``nlpplan.app.export`` builds them from a config (``nlpplan codegen``).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
 import re
+import shutil
+import tempfile
 import time
 from importlib import resources
 from pathlib import Path
@@ -33,27 +39,28 @@ import numpy as np
 from nlpplan._version import __version__
 from nlpplan.model import constraints as cons
 from nlpplan.model.information import trace_inv_sym3
-from nlpplan.problem import SCALARS, ViewPathProblem
+from nlpplan.problem import SCALARS, ProblemData, ViewPathProblem
+from nlpplan.solvers.base import SolverOptions
+from nlpplan.solvers.sqp import sqp_nlpsol
 
 TEMPLATES = ("nlpplan_planner.h", "nlpplan_planner.c", "example.c", "Makefile", "README.md")
 GENERATED = "nlpplan_generated"
 SCENE_FILE = "nlpplan_scene.txt"
 BOUND_CODES = {"none": 0, "paper": 1, "tight": 2}  # 3: a given L (C API only)
+# The scalars of the scene file, in its order (example.c reads them so).
+SCENE_SCALARS = ("alpha", "beta", "q", "offset", "sharpness", "sigma")
 
 
-def sqp_nlp(problem: ViewPathProblem, solver_cfg, name: str = "sqp") -> ca.Function:
+def sqp_nlp(problem: ViewPathProblem, options: SolverOptions, name: str = "sqp") -> ca.Function:
     """The SQP solver's nlpsol (``nlpplan.solvers.sqp.sqp_nlpsol``, Gauss-Newton) without
-    its Python iteration callback, so that it generates to C. ``solver.options`` pass
-    through when ``solver.name`` is ``sqp`` (other solvers' options mean nothing here)."""
-    from nlpplan.solvers.sqp import sqp_nlpsol
-
-    return sqp_nlpsol(problem, solver_cfg, name,
-                      options=getattr(solver_cfg, "name", "sqp") == "sqp")
+    its Python iteration callback, so that it generates to C. ``options.options`` pass
+    through when ``options.name`` is ``sqp`` (other solvers' options mean nothing here)."""
+    return sqp_nlpsol(problem, options, name, options=options.name == "sqp")
 
 
-def _as_configured(solver_cfg) -> bool:
-    """Whether the config's solver is the exported one (sqp, Gauss-Newton, its default)."""
-    return solver_cfg.name == "sqp" and solver_cfg.hessian in (None, "gauss-newton")
+def as_configured(options: SolverOptions) -> bool:
+    """Whether ``options`` ask for the exported solver (sqp, Gauss-Newton, its default)."""
+    return options.name == "sqp" and options.hessian in (None, "gauss-newton")
 
 
 def bounds_function(problem: ViewPathProblem) -> ca.Function:
@@ -86,13 +93,14 @@ def bounds_function(problem: ViewPathProblem) -> ca.Function:
 def kkt_function(problem: ViewPathProblem) -> ca.Function:
     """``(du, pr) = nlpplan_kkt(x, p, lam_g, ubg)``: the infinity norms ``sqpmethod`` tests,
     of the scaled Lagrangian gradient ``s g + Je^T lam_g`` and of the constraint violation
-    ``max(e - ubg, 0)`` (``p`` with the scale appended)."""
+    ``max(e - ubg, 0)`` (``p``: the solver's parameter, the scale included)."""
     pr = problem
+    lay = pr.layout
     x = ca.MX.sym("x", pr.w_sym.numel())
-    ps = ca.MX.sym("p", pr.layout.size + 1)
+    ps = ca.MX.sym("p", lay.solver_size)
     lam_g = ca.MX.sym("lam_g", pr.n_constraints)
     ubg = ca.MX.sym("ubg", pr.n_constraints)
-    p, s = ps[:pr.layout.size], ps[pr.layout.size]
+    p, s = ps[:lay.size], ps[lay.index("scale")]
     _, g = pr.gradient(x, p)
     e, Je = pr.constraints(x, p)
     du = ca.norm_inf(s * g + ca.mtimes(Je.T, lam_g))
@@ -101,12 +109,12 @@ def kkt_function(problem: ViewPathProblem) -> ca.Function:
                        ["x", "p", "lam_g", "ubg"], ["du", "pr"])
 
 
-def export_functions(problem: ViewPathProblem, solver_cfg) -> list[ca.Function]:
+def export_functions(problem: ViewPathProblem, options: SolverOptions) -> list[ca.Function]:
     """The four generated functions (see the module notes)."""
     w, p = problem.w_sym, problem.p_sym
     cost = ca.Function("nlpplan_cost", [w, p], problem.cost(w, p), ["w", "p"],
                        ["C", "U", "D", "Phi"])
-    return [sqp_nlp(problem, solver_cfg, "nlpplan_solve"), cost, bounds_function(problem),
+    return [sqp_nlp(problem, options, "nlpplan_solve"), cost, bounds_function(problem),
             kkt_function(problem)]
 
 
@@ -131,20 +139,21 @@ def scene_text(name: str, data, n_free: int, bound_kind: str, w0) -> str:
     lines += [" ".join(_num(v) for v in row) for row in data.prior6]
     for vec in (data.start, data.goal, data.interest):
         lines.append(" ".join(_num(v) for v in vec))
-    lines.append(" ".join(_num(getattr(data, s)) for s in
-                          ("alpha", "beta", "q", "offset", "sharpness", "sigma")))
+    lines.append(" ".join(_num(getattr(data, s)) for s in SCENE_SCALARS))
     lines.append(f"{BOUND_CODES[bound_kind]} inf")
     lines += [" ".join(_num(v) for v in row) for row in np.asarray(w0).reshape(-1, 3)]
     return "\n".join(lines) + "\n"
 
 
-def _header_macros(problem: ViewPathProblem, solver_cfg) -> dict[str, str]:
+def _header_macros(problem: ViewPathProblem, options: SolverOptions) -> dict[str, str]:
     shape = problem.shape
-    lay = problem.layout.slices
+    layout = problem.layout
+    lay = layout.slices
     macros = {
         "N_POINTS": str(shape.n_points), "N_FREE": str(shape.n_free),
-        "N_CONSTRAINTS": str(problem.n_constraints), "N_PARAM": str(problem.layout.size),
-        "MAX_ITER": str(int(solver_cfg.max_iter)), "TOL": _num(solver_cfg.tol),
+        "N_CONSTRAINTS": str(problem.n_constraints), "N_PARAM": str(layout.size),
+        "N_SOLVER_PARAM": str(layout.solver_size), "P_SCALE": str(layout.index("scale")),
+        "MAX_ITER": str(int(options.max_iter)), "TOL": _num(options.tol),
         "UP_X": _num(shape.up[0]), "UP_Y": _num(shape.up[1]), "UP_Z": _num(shape.up[2]),
         "VERSION": __version__, "CASADI_VERSION": ca.__version__,
     }
@@ -163,67 +172,88 @@ def _fill(text: str, values: dict[str, str]) -> str:
     return text
 
 
-def export_planner(cfg, out_dir: str | os.PathLike) -> dict:
-    """Write the embedded planner of ``cfg``'s scene to ``out_dir`` (replaced atomically).
+@contextlib.contextmanager
+def _atomic_dir(out: Path):
+    """A temporary sibling folder of ``out`` that replaces ``out`` only when the block ends
+    without an exception; removed on an exception, so no half export is left."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    mask = os.umask(0o022)  # mkdtemp makes the folder private: give it the usual mode
+    os.umask(mask)
+    os.chmod(tmp, 0o777 & ~mask)
+    try:
+        yield tmp
+        if out.exists():
+            old = out.with_name(f".{out.name}.old-{os.getpid()}")
+            os.replace(out, old)
+            os.replace(tmp, out)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def _write_sources(tmp: Path, problem: ViewPathProblem, options: SolverOptions,
+                   name: str) -> bool:
+    """The generated C and the filled templates; whether ``options`` ask for the export's
+    solver."""
+    cg = ca.CodeGenerator(f"{GENERATED}.c", {"with_header": True, "main": False})
+    for f in export_functions(problem, options):
+        cg.add(f)
+    cg.generate(str(tmp) + os.sep)
+    macros = _header_macros(problem, options)
+    same = as_configured(options)
+    macros.update(NAME=name, SOLVER_NOTE="" if same else (
+        f"\n * (the config asks for {options.name} with the "
+        f"{options.hessian or 'default'} Hessian; the export always runs this SQP)"))
+    pkg = resources.files("nlpplan.codegen") / "templates"
+    for template in TEMPLATES:
+        text = (pkg / template).read_text(encoding="utf-8")
+        (tmp / template).write_text(_fill(text, macros), encoding="utf-8")
+    return same
+
+
+def export_planner(problem: ViewPathProblem, data: ProblemData, options: SolverOptions,
+                   out_dir: str | os.PathLike, *, name: str, bound_kind: str, w0=None,
+                   extra: dict | None = None, started: float | None = None) -> dict:
+    """Write the embedded planner of ``problem`` to ``out_dir`` (replaced atomically).
 
     Parameters
     ----------
-    cfg : nlpplan.app.config.Config; the scene, path (K), cost, visibility, bound and
-        ``solver.max_iter``/``tol`` are used; the solve is always SQP with the Gauss-Newton
-        Hessian (the route that generates self-contained C).
+    problem : the symbolic problem (its shape is the exported one; never a compiled one).
+    data : the scene's parameter values, written to ``nlpplan_scene.txt``.
+    options : solver options; ``max_iter`` and ``tol`` are used (and ``options`` when the
+        solver is ``sqp``); the solve is always SQP with the Gauss-Newton Hessian (the route
+        that generates self-contained C).
     out_dir : folder to create.
+    name : the scene's name; bound_kind : "none", "paper" or "tight" (``BOUND_CODES``).
+    w0 : (3K,) initial free waypoints of the scene file; None: the straight path.
+    extra : more JSON-ready entries of ``export.json`` (e.g. the config).
+    started : ``time.perf_counter()`` when the export's work began (for ``export_s``).
 
     Returns
     -------
     dict (also ``export.json``): shape, files and their sizes [bytes], generation time [s],
-    and the Python plan's inputs needed to reproduce it (initial path, bound kind).
+    the Python plan's inputs needed to reproduce it (initial path, bound kind), ``extra``.
     """
-    from nlpplan.planner import Planner
-    from nlpplan.scenes.scene import build_scene, interest_point
-
-    if cfg.cost.subset is not None:
-        raise ValueError("cost.subset: the C export plans on every point of the scene (its "
-                         "subset would have to be chosen in C per solve); remove cost.subset "
-                         "or export a scene file holding the subset")
-    t0 = time.perf_counter()
-    scene = build_scene(cfg)
-    planner = Planner(cfg.with_overrides({"solver.compiled": False}), scene.n_points)
-    K = int(cfg.path.waypoints)
-    problem = ViewPathProblem(planner.shape(K))
-    start = scene.history[-1]
-    goal = np.asarray(cfg.path.goal, dtype=float)
-    interest = interest_point(cfg.path.interest, scene.points)
-    data = planner.data(scene.points, scene.prior, start, goal, interest)
-    w0 = problem.straight_waypoints(start, goal)
-
-    from nlpplan.app.experiment import atomic_dir
-
-    with atomic_dir(Path(out_dir)) as tmp:
-        cg = ca.CodeGenerator(f"{GENERATED}.c", {"with_header": True, "main": False})
-        for f in export_functions(problem, cfg.solver):
-            cg.add(f)
-        cg.generate(str(tmp) + os.sep)
-        macros = _header_macros(problem, cfg.solver)
-        same = _as_configured(cfg.solver)
-        macros.update(NAME=cfg.name, SOLVER_NOTE="" if same else (
-            f"\n * (the config asks for {cfg.solver.name} with the "
-            f"{cfg.solver.hessian or 'default'} Hessian; the export always runs this SQP)"))
-        pkg = resources.files("nlpplan.codegen") / "templates"
-        for name in TEMPLATES:
-            text = (pkg / name).read_text(encoding="utf-8")
-            (tmp / name).write_text(_fill(text, macros), encoding="utf-8")
-        (tmp / SCENE_FILE).write_text(scene_text(cfg.name, data, K, cfg.bound, w0))
+    t0 = time.perf_counter() if started is None else started
+    if bound_kind not in BOUND_CODES:
+        raise ValueError(f"bound kind must be one of {tuple(BOUND_CODES)}, got {bound_kind!r}")
+    K = problem.shape.n_free
+    w0 = problem.straight_waypoints(data.start, data.goal) if w0 is None else w0
+    with _atomic_dir(Path(out_dir)) as tmp:
+        same = _write_sources(tmp, problem, options, name)
+        (tmp / SCENE_FILE).write_text(scene_text(name, data, K, bound_kind, w0))
         files = {f.name: f.stat().st_size for f in sorted(tmp.iterdir())}
         info = {
-            "name": cfg.name, "n_points": scene.n_points, "n_free": K,
+            "name": name, "n_points": problem.shape.n_points, "n_free": K,
             "n_constraints": problem.n_constraints, "solver": "sqp (sqpmethod + qrqp), "
-            "gauss-newton", "max_iter": int(cfg.solver.max_iter), "tol": cfg.solver.tol,
+            "gauss-newton", "max_iter": int(options.max_iter), "tol": options.tol,
             "solver_as_configured": same,
-            "bound": cfg.bound, "casadi": ca.__version__, "nlpplan": __version__,
-            "files": files, "export_s": time.perf_counter() - t0,
-            "config": cfg.to_dict(),
+            "bound": bound_kind, "casadi": ca.__version__, "nlpplan": __version__,
+            "files": files, "export_s": time.perf_counter() - t0, **(extra or {}),
         }
         (tmp / "export.json").write_text(json.dumps(info, indent=2, default=str))
     return info
-
-

@@ -7,19 +7,29 @@
 - ``sqp``: CasADi ``sqpmethod`` + ``qrqp`` with a Gauss-Newton Hessian (code-generatable).
 - ``paper-lm``: the paper's LM (section 6.1) in numpy, forward differences with the
   information bookkeeping of 4 evaluations per camera.
+
+``SOLVER_NAMES`` and ``HESSIANS`` are the valid ``solver.name`` and ``solver.hessian``
+values (each solver's own are its class's ``hessians``, default first).
 """
 
 from __future__ import annotations
 
-from nlpplan.solvers.base import Solver, SolveResult, SolverOptions, SolveStatus
+from nlpplan.errors import SolverError
+from nlpplan.solvers.base import OwnedOptions, Solver, SolveResult, SolverOptions, SolveStatus
 from nlpplan.solvers.ipopt import IpoptSolver
-from nlpplan.solvers.lm import LMSolver
-from nlpplan.solvers.paper_lm import PaperLMSolver
+from nlpplan.solvers.lm import DampingOptions, LMOptions, LMSolver
+from nlpplan.solvers.paper_lm import PaperLMOptions, PaperLMSolver
 from nlpplan.solvers.sqp import SqpSolver
 
 SOLVERS: dict[str, type[Solver]] = {
     "ipopt": IpoptSolver, "lm": LMSolver, "sqp": SqpSolver, "paper-lm": PaperLMSolver,
 }
+SOLVER_NAMES: tuple[str, ...] = tuple(SOLVERS)
+# The union of the solvers' valid solver.hessian values: most widely offered first, ties in
+# order of first appearance (("gauss-newton", "exact", "lbfgs")).
+_OFFERED = [h for cls in SOLVERS.values() for h in cls.hessians]
+HESSIANS: tuple[str, ...] = tuple(sorted(dict.fromkeys(_OFFERED), key=_OFFERED.count,
+                                         reverse=True))
 
 
 def make_solver(name: str, problem, config) -> Solver:
@@ -27,10 +37,10 @@ def make_solver(name: str, problem, config) -> Solver:
     try:
         cls = SOLVERS[name]
     except KeyError:
-        raise ValueError(
-            f"solver.name must be one of {tuple(SOLVERS)}, got {name!r}"
-        ) from None
+        raise SolverError(f"solver.name must be one of {SOLVER_NAMES}, got {name!r}") from None
     return cls(problem, SolverOptions.of(config))
 
 
-__all__ = ["SOLVERS", "SolveResult", "SolveStatus", "Solver", "SolverOptions", "make_solver"]
+__all__ = ["HESSIANS", "SOLVERS", "SOLVER_NAMES", "DampingOptions", "LMOptions", "OwnedOptions",
+           "PaperLMOptions", "SolveResult", "SolveStatus", "Solver", "SolverOptions",
+           "make_solver"]

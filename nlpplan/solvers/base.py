@@ -1,4 +1,9 @@
-"""What every solver returns, and the interface they share."""
+"""What every solver returns, the interface they share, and their typed options.
+
+``SolverOptions`` is what every solver receives; ``OwnedOptions`` is the base of the frozen
+dataclasses of the options a solver owns (``solver.options`` of solvers without a backend
+to pass them to), validated by ``OwnedOptions.of``.
+"""
 
 from __future__ import annotations
 
@@ -6,14 +11,15 @@ import enum
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import MISSING, dataclass, field, fields
 from types import MappingProxyType
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
-from nlpplan.problem import ProblemData, ViewPathProblem
+from nlpplan.errors import SolverError
+from nlpplan.problem import Problem, ProblemData
 
 
 class SolveStatus(str, enum.Enum):
@@ -117,56 +123,74 @@ class SolverOptions:
 
 
 def check_choice(option: str, value, choices) -> None:
-    """Raise ``ValueError`` naming ``option`` and the valid ``choices`` if ``value`` is not one."""
+    """Raise ``SolverError`` naming ``option`` and the valid ``choices`` if ``value`` is not
+    one."""
     if value not in choices:
-        raise ValueError(f"{option} must be one of {tuple(choices)}, got {value!r}")
+        raise SolverError(f"{option} must be one of {tuple(choices)}, got {value!r}")
 
 
-def owned_options(solver: str, options, spec: dict) -> dict:
-    """Validate the options a solver owns (it has no backend to pass them to).
+def choice(default: str, choices: tuple, doc: str = ""):
+    """Field of an ``OwnedOptions``: one of ``choices``."""
+    return field(default=default, metadata={"choices": tuple(choices), "doc": doc})
 
-    Parameters
-    ----------
-    solver : solver name, for the messages.
-    options : mapping from ``solver.options``.
-    spec : ``{key: (default, choices)}``; ``choices`` a tuple of valid values, or ``float``
-        for a number > 0.
 
-    Returns
-    -------
-    dict of every key in ``spec``, defaults filled in.
-    """
-    options = dict(options or {})
-    unknown = sorted(set(options) - set(spec))
-    if unknown:
-        raise ValueError(f"solver.options for {solver}: unknown option(s) {unknown}; "
-                         f"valid options are {sorted(spec)}")
-    out = {}
-    for key, (default, choices) in spec.items():
-        value = options.get(key, default)
-        name = f"solver.options.{key}"
-        if choices is float:
-            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-            if not (ok and math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a number > 0, got {value!r}")
-            value = float(value)
-        else:
-            check_choice(name, value, choices)
-        out[key] = value
-    return out
+def positive(default: float, doc: str = ""):
+    """Field of an ``OwnedOptions``: a finite number > 0 (stored as float)."""
+    return field(default=default, metadata={"choices": float, "doc": doc})
+
+
+@dataclass(frozen=True)
+class OwnedOptions:
+    """Base of a solver's own options (frozen dataclasses whose fields are ``choice`` or
+    ``positive``)."""
+
+    @classmethod
+    def of(cls, solver: str, options: Mapping | None = None, exclude: tuple[str, ...] = ()):
+        """The options of ``solver`` from a ``solver.options`` mapping, defaults filled in.
+
+        ``exclude``: fields not valid in this use (they keep their defaults). Raises
+        ``SolverError`` for an unknown key or a bad value, naming the option and the valid
+        keys or values.
+        """
+        options = dict(options or {})
+        valid = [f for f in fields(cls) if f.name not in exclude]
+        unknown = sorted(set(options) - {f.name for f in valid})
+        if unknown:
+            raise SolverError(f"solver.options for {solver}: unknown option(s) {unknown}; "
+                              f"valid options are {sorted(f.name for f in valid)}")
+        values = {}
+        for f in valid:
+            if f.name not in options:
+                continue
+            value, name = options[f.name], f"solver.options.{f.name}"
+            if f.metadata["choices"] is float:
+                ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+                if not (ok and math.isfinite(value) and value > 0):
+                    raise SolverError(f"{name} must be a number > 0, got {value!r}")
+                value = float(value)
+            else:
+                check_choice(name, value, f.metadata["choices"])
+            values[f.name] = value
+        return cls(**values)
+
+    @classmethod
+    def defaults(cls) -> dict:
+        """``{option: default}`` of every field."""
+        return {f.name: f.default for f in fields(cls) if f.default is not MISSING}
 
 
 class Solver(ABC):
-    """A solver of one ``ViewPathProblem``; built once, ``solve`` called many times."""
+    """A solver of one ``Problem`` (``ViewPathProblem`` or a compiled one); built once,
+    ``solve`` called many times. ``config``: its ``SolverOptions``."""
 
     name = ""
     hessians: tuple[str, ...] = ("gauss-newton",)  # valid ``solver.hessian``, default first
 
-    def __init__(self, problem: ViewPathProblem, config):
+    def __init__(self, problem: Problem, config: SolverOptions):
         self.problem = problem
-        self.config = config
+        self.config = config = SolverOptions.of(config)
         # ``solver.hessian`` unset (None) means this solver's default.
-        self.hessian = getattr(config, "hessian", None) or self.hessians[0]
+        self.hessian = config.hessian or self.hessians[0]
         check_choice(f"solver.hessian (for solver {self.name})", self.hessian, self.hessians)
 
     @abstractmethod
@@ -194,15 +218,16 @@ class Solver(ABC):
                                                                                 data.goal)
         w0 = np.asarray(w0, dtype=float).reshape(-1)
         if w0.size != 3 * self.problem.shape.n_free:
-            raise ValueError(f"w0 has {w0.size} entries, the problem has "
+            raise SolverError(f"w0 has {w0.size} entries, the problem has "
                              f"{3 * self.problem.shape.n_free} (3 per free waypoint)")
         return w0
 
     def nlpsol_args(self, data: ProblemData, w0, bound: float, warm: SolveResult | None):
-        """Arguments of a CasADi ``nlpsol`` call whose parameter is ``[p; scale]``.
+        """Arguments of a CasADi ``nlpsol`` call whose parameter is ``[p; scale]``
+        (``ParamLayout.solver_vector``).
 
         Returns ``(w0, pd, c0, scale, args, use_warm)``: the start, the parameters as a
-        ``DM`` (converted once: a numpy argument costs ~0.2 ms per call at N = 1000), the
+        ``DM`` (converted once: a numpy argument is converted on every call), the
         initial cost, the cost scale ``1 / C(w0)``, the call's arguments and whether the
         warm result's multipliers are used (only when their size matches).
         """
@@ -212,8 +237,8 @@ class Solver(ABC):
         pd = ca.DM(p)
         c0 = float(pr.cost(ca.DM(w0), pd)[0])
         scale = 1.0 / c0 if math.isfinite(c0) and c0 > 0 else 1.0
-        args = {"x0": w0, "p": ca.DM(np.append(p, scale)), "lbg": -math.inf,
-                "ubg": pr.constraint_upper(bound)}
+        args = {"x0": w0, "p": ca.DM(pr.layout.solver_vector(p, scale)),
+                "lbg": -math.inf, "ubg": pr.constraint_upper(bound)}
         use_warm = (warm is not None and "lam_g" in warm.extra
                     and np.size(warm.extra["lam_g"]) == pr.n_constraints)
         if use_warm:

@@ -19,8 +19,6 @@ import numpy as np
 from nlpplan.problem import ProblemData
 from nlpplan.solvers.base import Solver, SolveResult, SolveStatus
 
-HESSIANS = ("gauss-newton", "exact", "lbfgs")
-
 _STATUS = {
     "Solve_Succeeded": SolveStatus.SUCCESS,
     "Solved_To_Acceptable_Level": SolveStatus.ACCEPTABLE,
@@ -31,20 +29,19 @@ _STATUS = {
     "Invalid_Number_Detected": SolveStatus.NONFINITE,
 }
 
-# Gauss-Newton line search. The GN model underestimates the curvature of U (eigenvalues of
-# H_GN^-1 H from 1.1 to ~4 at measured optima), so full steps overshoot; IPOPT's filter
-# accepts them and cycles (14 scenes, N = 40-200: max_iter 300 on 8, up to 14 % above the
-# optimum). The penalty (Armijo) line search with a demanding Armijo constant rejects the
-# overshoots: all converged, 19-77 iterations. Its watchdog is not implemented, hence 0.
-# At tol = 1e-8 a step's decrease (~ |g|^2 / H ~ 1e-16 of the scaled cost) is at rounding
-# level, the Armijo test fails at random and IPOPT ran on for up to 15 iterations before
-# accepting: stop as ACCEPTABLE once the scaled cost changes by less than 1e-14 for 3
-# iterations at dual infeasibility <= acceptable_tol (1e-6). The exact and L-BFGS Hessians
-# keep IPOPT's defaults. All overridable through solver.options ("ipopt.xxx").
+# Gauss-Newton line search. The GN model underestimates the curvature of U (H_GN^-1 H has
+# eigenvalues above 1 at the optima), so full steps overshoot; IPOPT's filter accepts them
+# and cycles. The penalty (Armijo) line search with a demanding Armijo constant rejects the
+# overshoots. Its watchdog is not implemented, hence 0. At tol = 1e-8 a step's decrease
+# (~ |g|^2 / H of the scaled cost) is at rounding level, the Armijo test fails at random and
+# IPOPT runs on before accepting: stop as ACCEPTABLE once the scaled cost changes by less
+# than ``acceptable_obj_change_tol`` for ``acceptable_iter`` iterations at dual
+# infeasibility <= acceptable_tol. Measurements: benchmarks/README.md. The exact and L-BFGS
+# Hessians keep IPOPT's defaults. All overridable through solver.options ("ipopt.xxx").
 GN_OPTIONS = {"line_search_method": "penalty", "watchdog_shortened_iter_trigger": 0,
               "eta_phi": 0.25, "acceptable_iter": 3, "acceptable_obj_change_tol": 1e-14}
 
-# Warm-start settings (DESIGN.md section 5): start from the previous primal-dual point
+# Warm-start settings (see docs/architecture.md): start from the previous primal-dual point
 # with a small barrier parameter and small bound pushes.
 WARM_OPTIONS = {
     "warm_start_init_point": "yes",
@@ -58,7 +55,7 @@ WARM_OPTIONS = {
 
 
 class IpoptSolver(Solver):
-    """IPOPT on the view-path NLP; ``config`` is a ``SolverConfig``."""
+    """IPOPT on the view-path NLP; ``config``: its ``SolverOptions``."""
 
     name = "ipopt"
     hessians = ("exact", "gauss-newton", "lbfgs")  # exact first: the default
@@ -67,10 +64,9 @@ class IpoptSolver(Solver):
         super().__init__(problem, config)
         pr = problem
         w, p = pr.w_sym, pr.p_sym
-        s = ca.MX.sym("scale")
-        ps = ca.vertcat(p, s)
-        # A compiled problem (nlpplan.codegen) offers its objective as a compiled call.
-        self._nlp = {"x": w, "p": ps, "f": s * getattr(pr, "C_call", pr.C_expr), "g": pr.e_expr}
+        ps, s = pr.layout.solver_symbols(p)
+        # A compiled problem's objective is a compiled call (no derivatives: supplied below).
+        self._nlp = {"x": w, "p": ps, "f": s * pr.objective, "g": pr.e_expr}
         C, g = pr.gradient(w, p)
         self._fns = {"grad_f": ca.Function("grad_f", [w, ps], [s * C, s * g],
                                            ["x", "p"], ["f", "grad_f_x"])}
@@ -102,7 +98,7 @@ class IpoptSolver(Solver):
             if warm:
                 ipopt.update(WARM_OPTIONS)
             opts = {"print_time": False, "error_on_fail": False, "ipopt": ipopt,
-                    "grad_f": self._fns["grad_f"], **getattr(self.problem, "nlpsol_options", {})}
+                    "grad_f": self._fns["grad_f"], **self.problem.nlpsol_options}
             if "hess_lag" in self._fns:
                 opts["hess_lag"] = self._fns["hess_lag"]
             # Backend options pass through untouched ("ipopt.xxx" keys or top-level nlpsol keys).

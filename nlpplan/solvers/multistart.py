@@ -14,10 +14,14 @@ import time
 
 import numpy as np
 
+from nlpplan.errors import SolverError
+from nlpplan.model.constraints import TINY, Ellipsoid
 from nlpplan.solvers.base import Solver, SolveResult, SolveStatus
-from nlpplan.solvers.lm import Ellipsoid
 
 SAMPLINGS = ("detour", "uniform")
+FEASIBILITY_RTOL = 1e-9  # a run is feasible when e <= ub + this max(1, |ub|)
+SAME_TOL = 1e-4  # default same_tol: runs closer than this (relative) found one minimum
+MIN_SCALE = 1e-12  # floor of the start-goal distance that scales same_tol [scene units]
 
 
 def sample_initial_paths(start, goal, bound: float, n_free: int, count: int, seed: int = 0,
@@ -41,9 +45,9 @@ def sample_initial_paths(start, goal, bound: float, n_free: int, count: int, see
     (count, 3K) free waypoints; inside the ellipsoid because it is convex.
     """
     if mode not in SAMPLINGS:
-        raise ValueError(f"multistart sampling must be one of {SAMPLINGS}, got {mode!r}")
+        raise SolverError(f"multistart sampling must be one of {SAMPLINGS}, got {mode!r}")
     if not math.isfinite(bound):
-        raise ValueError("multistart samples inside the ellipsoid bound and needs a finite L "
+        raise SolverError("multistart samples inside the ellipsoid bound and needs a finite L "
                          "(bound: paper or tight)")
     ell = Ellipsoid(start, goal, bound)
     rng = np.random.default_rng(seed)
@@ -55,11 +59,11 @@ def sample_initial_paths(start, goal, bound: float, n_free: int, count: int, see
     paths = np.empty((count, n_free, 3))
     for i, v in enumerate(vias):
         l1, l2 = np.linalg.norm(v - s), np.linalg.norm(g - v)
-        total = max(l1 + l2, 1e-300)
+        total = max(l1 + l2, TINY)
         arc = frac * total
         first = arc <= l1
-        t1 = np.where(first, arc / max(l1, 1e-300), 0.0)
-        t2 = np.where(first, 0.0, (arc - l1) / max(l2, 1e-300))
+        t1 = np.where(first, arc / max(l1, TINY), 0.0)
+        t2 = np.where(first, 0.0, (arc - l1) / max(l2, TINY))
         paths[i] = np.where(first[:, None], s + t1[:, None] * (v - s), v + t2[:, None] * (g - v))
     return ell.project(paths.reshape(-1, 3)).reshape(count, 3 * n_free)  # rounding only
 
@@ -67,13 +71,13 @@ def sample_initial_paths(start, goal, bound: float, n_free: int, count: int, see
 def _feasible(solver: Solver, w: np.ndarray, p, bound: float) -> bool:
     e = np.asarray(solver.problem.constraints(w, p)[0]).ravel()
     ub = solver.problem.constraint_upper(bound)
-    return bool(np.all(e <= ub + 1e-9 * np.maximum(1.0, np.abs(ub))))
+    return bool(np.all(e <= ub + FEASIBILITY_RTOL * np.maximum(1.0, np.abs(ub))))
 
 
 def solve_multistart(solver: Solver, data, w0, bound: float, count: int, seed: int = 0,
                      warm: SolveResult | None = None, sample_bound: float | None = None,
                      time_limit: float | None = None, mode: str = "detour",
-                     same_tol: float = 1e-4) -> SolveResult:
+                     same_tol: float = SAME_TOL) -> SolveResult:
     """Solve from ``w0`` and from ``count`` sampled initial paths; return the best.
 
     Parameters
@@ -107,13 +111,13 @@ def solve_multistart(solver: Solver, data, w0, bound: float, count: int, seed: i
     p = problem.pack(data)
     L_sample = bound if math.isfinite(bound) else sample_bound
     if L_sample is None or not math.isfinite(L_sample):
-        raise ValueError("multistart needs a finite bound to sample in: pass sample_bound")
+        raise SolverError("multistart needs a finite bound to sample in: pass sample_bound")
     w0 = solver.start_point(data, w0, warm)
     starts = [w0]
     if count > 0:
         starts += list(sample_initial_paths(data.start, data.goal, L_sample,
                                             problem.shape.n_free, count, seed, mode))
-    scale = max(float(np.linalg.norm(data.goal - data.start)), 1e-12)
+    scale = max(float(np.linalg.norm(data.goal - data.start)), MIN_SCALE)
     results: list[SolveResult | None] = []
     entries: list[dict] = []
     for i, ws in enumerate(starts):

@@ -20,39 +20,45 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
+from nlpplan.errors import SolverError
 from nlpplan.model.camera import pose_function
+from nlpplan.model.constraints import Ellipsoid
 from nlpplan.model.information import trace_inv_sym3_array, view_information_function
 from nlpplan.problem import SCALARS, ProblemData
-from nlpplan.solvers.base import Solver, SolveResult, SolveStatus, owned_options
-from nlpplan.solvers.lm import LM_OPTIONS, Ellipsoid, levenberg_marquardt
+from nlpplan.solvers.base import Solver, SolveResult, SolveStatus, positive
+from nlpplan.solvers.lm import DampingOptions, levenberg_marquardt
 
-PAPER_LM_OPTIONS = {
-    **LM_OPTIONS,
-    # Forward-difference step h = fd_step (1 + |x|) [scene units]: ~sqrt(machine epsilon).
-    "fd_step": (1.5e-8, float),
-}
+
+@dataclass(frozen=True)
+class PaperLMOptions(DampingOptions):
+    """Options of ``paper-lm``: those of the damped loop and the difference step."""
+
+    fd_step: float = positive(1.5e-8, "forward-difference step h = fd_step (1 + |x|) "
+                              "[scene units]: ~sqrt(machine epsilon)")
 
 
 class PaperLMSolver(Solver):
     """The paper's LM: forward differences with O(MN) information bookkeeping.
 
-    Options as ``lm`` (``damping``, ``tau``, ``tau_warm``, ``acceptable_tol``, ``xtol``) and
-    ``fd_step``; ``solver.hessian`` must be "gauss-newton" (or unset). Hard obstacle
-    constraints are not supported.
+    Options (``PaperLMOptions``) as ``lm`` (``damping``, ``tau``, ``tau_warm``,
+    ``acceptable_tol``, ``xtol``) and ``fd_step``; ``solver.hessian`` must be
+    "gauss-newton" (or unset). Hard obstacle constraints are not supported.
     """
 
     name = "paper-lm"
 
     def __init__(self, problem, config):
         super().__init__(problem, config)
-        self.options = owned_options(self.name, getattr(config, "options", {}), PAPER_LM_OPTIONS)
+        self.options = PaperLMOptions.of(self.name, self.config.options)
         if problem.n_constraints > problem.shape.n_free:
-            raise ValueError(f"solver {self.name} handles only the ellipsoid bound, not hard "
-                             "obstacle constraints: use solver ipopt or sqp, or soft obstacles")
+            raise SolverError(f"solver {self.name} handles only the ellipsoid bound, not hard "
+                              "obstacle constraints: use solver ipopt or sqp, or soft "
+                              "obstacles")
         shape = problem.shape
         N, K = shape.n_points, shape.n_free
         self._pose = pose_function(tuple(float(u) for u in shape.up))
@@ -137,27 +143,24 @@ class PaperLMSolver(Solver):
             ctx = self._setup(data)
 
             def normal(x):
-                r, J = self._residual_jac(x, ctx, opts["fd_step"])
+                r, J = self._residual_jac(x, ctx, opts.fd_step)
                 return float(r @ r), J.T @ r, J.T @ J
 
             def cost(x):
                 r = self._residual(x, ctx)
                 return float(r @ r)
 
-            tau = opts["tau"]
-            if warm is not None:
-                tau = min(max(warm.extra.get("tau", opts["tau_warm"]), opts["tau_warm"]),
-                          opts["tau"])
+            tau = opts.initial_tau(warm)
             with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
                 out = levenberg_marquardt(
                     normal, cost, w0, Ellipsoid(data.start, data.goal, bound),
                     max_iter=int(self.config.max_iter), tol=float(self.config.tol),
-                    time_limit=self.config.time_limit, damping=opts["damping"], tau=tau,
-                    acceptable_tol=opts["acceptable_tol"], xtol=opts["xtol"])
+                    time_limit=self.config.time_limit, damping=opts.damping, tau=tau,
+                    acceptable_tol=opts.acceptable_tol, xtol=opts.xtol)
         except (RuntimeError, np.linalg.LinAlgError, FloatingPointError) as err:
             return self.result(w0, data, p, SolveStatus.FAILED, str(err).splitlines()[0], 0,
                                time.perf_counter() - t0, [])
         seconds = time.perf_counter() - t0
         return self.result(out.w, data, p, out.status, out.message, out.iterations, seconds,
                            out.history, {"tau": out.tau, "jacobians": out.evaluations,
-                                         "damping": opts["damping"], "warm": warm is not None})
+                                         "damping": opts.damping, "warm": warm is not None})

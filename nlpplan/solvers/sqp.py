@@ -1,8 +1,8 @@
 """SQP through CasADi's ``sqpmethod`` with the ``qrqp`` QP solver.
 
 This is the route code generation takes (``sqpmethod`` + ``qrqp`` generate C needing only
-libm, DESIGN.md section 5). The cost is scaled by ``1 / C(w0)`` (a parameter) as for IPOPT.
-The Hessian of the Lagrangian is, by ``solver.hessian``:
+libm, see ``nlpplan.codegen.export``). The cost is scaled by ``1 / C(w0)`` (a parameter) as
+for IPOPT. The Hessian of the Lagrangian is, by ``solver.hessian``:
 
 - ``gauss-newton`` (default): ``2 Jr^T Jr`` plus the exact curvature of the ellipsoid
   constraints, full symmetric (``sqpmethod`` does not take a triangle). Both parts are
@@ -29,8 +29,6 @@ import numpy as np
 from nlpplan.problem import ProblemData
 from nlpplan.solvers.base import Solver, SolveResult, SolveStatus
 
-HESSIANS = ("gauss-newton", "lbfgs")
-
 _STATUS = {
     "Solve_Succeeded": SolveStatus.SUCCESS,
     "Maximum_Iterations_Exceeded": SolveStatus.MAX_ITER,
@@ -41,12 +39,11 @@ _STATUS = {
 
 
 # Line search. The Gauss-Newton model underestimates the curvature of U (eigenvalues of
-# H_GN^-1 H from 1.1 to ~4 at measured optima: with r = sqrt(t), 2 r'^2 = t'^2 / (2 t)), so
-# full steps overshoot, yet a full step with an overshoot below 2 passes sqpmethod's Armijo
-# test (c1 = 1e-4), and the iteration oscillates slowly. A demanding Armijo constant
-# rejects the overshoots and halving backtracks far enough. Measured on 14 scenes (N = 40 to
-# 200): defaults reached max_iter 300 on 11 of them, up to 5 % above the optimum; with
-# these, all converged in 15-61 iterations. Overridable through solver.options.
+# H_GN^-1 H above 1 at the optima: with r = sqrt(t), 2 r'^2 = t'^2 / (2 t)), so full steps
+# overshoot, yet a full step with an overshoot below 2 passes sqpmethod's Armijo test
+# (c1 = 1e-4), and the iteration oscillates slowly. A demanding Armijo constant rejects the
+# overshoots and halving backtracks far enough (measurements: benchmarks/README.md).
+# Overridable through solver.options.
 DEFAULT_OPTIONS = {"beta": 0.5, "c1": 0.25, "max_iter_ls": 10}
 
 
@@ -96,9 +93,8 @@ def sqp_nlpsol(problem, config, name: str = "sqp", hessian: str = "gauss-newton"
 
     Parameters
     ----------
-    problem : ViewPathProblem or a compiled one (its ``C_call`` and ``nlpsol_options`` are
-        used when present).
-    config : SolverConfig (``max_iter``, ``tol``, ``options``).
+    problem : a ``Problem`` (its ``objective`` and ``nlpsol_options`` are used).
+    config : SolverOptions, or any object with ``max_iter``, ``tol`` and ``options``.
     name : the nlpsol's name (the generated C function's name in an export).
     hessian : "gauss-newton" or "lbfgs".
     monitor : iteration callback (Python only: none for code generation).
@@ -106,14 +102,14 @@ def sqp_nlpsol(problem, config, name: str = "sqp", hessian: str = "gauss-newton"
 
     Returns
     -------
-    nlpsol whose parameter is ``[p; scale]`` (the cost is ``scale C``).
+    nlpsol whose parameter is ``[p; scale]`` (``ParamLayout.solver_symbols``; the cost is
+    ``scale C``).
     """
     pr = problem
     w, p = pr.w_sym, pr.p_sym
-    s = ca.MX.sym("scale")
-    ps = ca.vertcat(p, s)
-    # A compiled problem's cost (C_call, no derivatives: they are all supplied below).
-    nlp = {"x": w, "p": ps, "f": s * getattr(pr, "C_call", pr.C_expr), "g": pr.e_expr}
+    ps, s = pr.layout.solver_symbols(p)
+    # A compiled problem's cost is a compiled call (no derivatives: all supplied below).
+    nlp = {"x": w, "p": ps, "f": s * pr.objective, "g": pr.e_expr}
     C, g = pr.gradient(w, p)
     e, Je = pr.constraints(w, p)
     opts = {
@@ -124,7 +120,7 @@ def sqp_nlpsol(problem, config, name: str = "sqp", hessian: str = "gauss-newton"
         "print_status": False, "error_on_fail": False, **DEFAULT_OPTIONS,
         # lam_p is never used: no Lagrangian gradient in p (nor its generated code)
         "no_nlp_grad": True, "calc_lam_p": False,
-        **getattr(pr, "nlpsol_options", {}),
+        **pr.nlpsol_options,
         "max_iter": int(config.max_iter), "tol_du": float(config.tol),
         "tol_pr": float(config.tol),
         # The explicitly chained gradient (O(MN)), not AD through the map.
@@ -141,7 +137,7 @@ def sqp_nlpsol(problem, config, name: str = "sqp", hessian: str = "gauss-newton"
         opts["hessian_approximation"] = "limited-memory"
     if monitor is not None:
         opts["iteration_callback"] = monitor
-    for key, value in (dict(getattr(config, "options", {}) or {}) if options else {}).items():
+    for key, value in (dict(config.options or {}) if options else {}).items():
         if key.startswith("qpsol_options."):
             opts["qpsol_options"][key[len("qpsol_options."):]] = value
         elif key == "qpsol_options":
@@ -152,15 +148,15 @@ def sqp_nlpsol(problem, config, name: str = "sqp", hessian: str = "gauss-newton"
 
 
 class SqpSolver(Solver):
-    """``sqpmethod`` + ``qrqp`` on the view-path NLP; ``config`` is a ``SolverConfig``."""
+    """``sqpmethod`` + ``qrqp`` on the view-path NLP; ``config``: its ``SolverOptions``."""
 
     name = "sqp"
-    hessians = HESSIANS
+    hessians = ("gauss-newton", "lbfgs")  # no exact: see the module notes
 
     def __init__(self, problem, config):
         super().__init__(problem, config)
         self._monitor = _Monitor(problem.w_sym.numel(), problem.n_constraints,
-                                 problem.p_sym.numel() + 1)
+                                 problem.layout.solver_size)
         self._solver = sqp_nlpsol(problem, config, hessian=self.hessian, monitor=self._monitor)
 
     def solve(self, data: ProblemData, w0=None, bound: float = math.inf,

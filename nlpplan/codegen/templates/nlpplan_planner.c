@@ -23,7 +23,9 @@
 #define P_OFFSET @P_OFFSET@
 #define P_SHARPNESS @P_SHARPNESS@
 #define P_SIGMA @P_SIGMA@
-#define N_PARAM @N_PARAM@ /* the solver's parameter is p followed by the cost scale */
+#define N_PARAM @N_PARAM@ /* the problem's parameters p */
+#define P_SCALE @P_SCALE@ /* the cost scale, after p in the solver's parameter */
+#define N_SOLVER_PARAM @N_SOLVER_PARAM@
 
 static const double UP[3] = {@UP_X@, @UP_Y@, @UP_Z@};
 
@@ -59,7 +61,7 @@ struct nlpplan_workspace {
     casadi_real *w;
     int mem[N_FUNCTIONS];
     int held; /* functions referenced and checked out so far */
-    double p[N_PARAM + 1];
+    double p[N_SOLVER_PARAM];
     double x0[3 * NLPPLAN_N_FREE], x[3 * NLPPLAN_N_FREE];
     double lbg[NLPPLAN_N_CONSTRAINTS + 1], ubg[NLPPLAN_N_CONSTRAINTS + 1];
     double lam_g[NLPPLAN_N_CONSTRAINTS + 1];
@@ -257,7 +259,7 @@ int nlpplan_plan(const nlpplan_input *in, nlpplan_output *out, nlpplan_workspace
     outs[1] = outs[2] = outs[3] = NULL;
     if (call(ws, F_COST, args, 2, outs, 4)) return out->status = NLPPLAN_SOLVER_ERROR;
     scale = isfinite(c0) && c0 > 0 ? 1.0 / c0 : 1.0;
-    p[N_PARAM] = scale;
+    p[P_SCALE] = scale;
 
     /* Solve: inputs x0 p lbx ubx lbg ubg lam_x0 lam_g0, outputs x f g lam_x lam_g lam_p
      * (NULL bounds: -inf / +inf; NULL multipliers: 0). */

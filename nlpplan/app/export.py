@@ -1,0 +1,49 @@
+"""``nlpplan codegen``: a config's embedded C planner (``nlpplan.codegen.export``).
+
+Builds what the export takes from the config: the scene, the problem of its shape, the
+scene's parameter values, the bound kind, the name and the config for ``export.json``.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+
+from nlpplan.codegen.export import export_planner
+from nlpplan.planner import Planner
+from nlpplan.problem import ViewPathProblem
+from nlpplan.scenes.scene import build_scene, interest_point
+from nlpplan.solvers import SolverOptions
+
+
+def export_config(cfg, out_dir: str | os.PathLike) -> dict:
+    """Write the embedded planner of ``cfg``'s scene to ``out_dir`` (replaced atomically).
+
+    Parameters
+    ----------
+    cfg : nlpplan.app.config.Config; the scene, path (K), cost, visibility, bound and
+        ``solver.max_iter``/``tol`` are used; the solve is always SQP with the Gauss-Newton
+        Hessian (the route that generates self-contained C).
+    out_dir : folder to create.
+
+    Returns
+    -------
+    dict (also ``export.json``), see ``nlpplan.codegen.export.export_planner``; its
+    ``config`` entry is the config.
+    """
+    if cfg.cost.subset is not None:
+        raise ValueError("cost.subset: the C export plans on every point of the scene (its "
+                         "subset would have to be chosen in C per solve); remove cost.subset "
+                         "or export a scene file holding the subset")
+    t0 = time.perf_counter()
+    scene = build_scene(cfg)
+    # The planner only for the shape and the parameter values of the config.
+    planner = Planner(cfg.with_overrides({"solver.compiled": False}), scene.n_points)
+    problem = ViewPathProblem(planner.shape(int(cfg.path.waypoints)))
+    start = scene.history[-1]
+    data = planner.data(scene.points, scene.prior, start, np.asarray(cfg.path.goal, float),
+                        interest_point(cfg.path.interest, scene.points))
+    return export_planner(problem, data, SolverOptions.of(cfg.solver), out_dir, name=cfg.name,
+                          bound_kind=cfg.bound, extra={"config": cfg.to_dict()}, started=t0)
