@@ -642,7 +642,7 @@ def sym3_prior_check(prior6: np.ndarray) -> None:
         A[..., i, j] = prior6[..., k]
         A[..., j, i] = prior6[..., k]
     ev = np.linalg.eigvalsh(A)
-    bad = np.flatnonzero(~(ev[:, 0] > PRIOR_EIG_RTOL * np.maximum(ev[:, -1], 1e-300)))
+    bad = np.flatnonzero(~(ev[:, 0] > PRIOR_EIG_RTOL * np.maximum(ev[:, -1], cons.TINY)))
     if bad.size:
         i = int(bad[0])
         raise ValueError(

@@ -2,8 +2,9 @@
 
 - ``compile_problem(problem, compiled)``: the problem's CasADi Functions generated to C,
   compiled once per shape and cached (``build``), loaded back as ``casadi.external``.
-- ``export_planner(cfg, out_dir)``: a self-contained C planner of a config's scene
-  (``nlpplan codegen``), see ``export``.
+- ``export.export_planner(problem, data, options, out_dir, ...)``: a self-contained C
+  planner of one problem and its data (``nlpplan codegen`` builds them from a config in
+  ``nlpplan.app.export``).
 """
 
 from nlpplan.codegen.build import BUILD_LOG, CompileError, cache_root, find_compiler

@@ -35,8 +35,8 @@ import casadi as ca
 
 from nlpplan.errors import CompileError
 
-# -O2: measured at N = 1000, K = 10, -O3 and -march=native compile 10-30 % slower and
-# evaluate no faster; -march=native also contracts to FMA, so results leave the virtual
+# -O2: -O3 and -march=native compile slower and evaluate no faster (benchmarks/README.md);
+# -march=native also contracts to FMA, so results leave the virtual
 # machine's by rounding, and -ffp-contract=off keeps them bitwise equal on every target
 # (aarch64 gcc contracts by default).
 FLAGS = ("-O2", "-ffp-contract=off", "-fPIC", "-shared")

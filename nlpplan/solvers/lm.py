@@ -86,6 +86,9 @@ class LMOptions(DampingOptions):
                                     "per step")
 
 
+_DEFAULTS = DampingOptions()
+
+
 @dataclass
 class LMOutcome:
     """What the loop returns: the best iterate and how it ended."""
@@ -425,10 +428,11 @@ def run_loop(model, rule, w0: np.ndarray, ell: Ellipsoid, stop: _Stopping,
 
 
 def levenberg_marquardt(normal, cost, w0: np.ndarray, ell: Ellipsoid, *, max_iter: int,
-                        tol: float, time_limit: float | None, damping: str = "madsen-nielsen",
-                        tau: float = 1e-3, acceptable_tol: float = 1e-6,
-                        xtol: float = 1e-12, hessian=None, H0: np.ndarray | None = None,
-                        reuse: float = 0.0) -> LMOutcome:
+                        tol: float, time_limit: float | None,
+                        damping: str = _DEFAULTS.damping, tau: float = _DEFAULTS.tau,
+                        acceptable_tol: float = _DEFAULTS.acceptable_tol,
+                        xtol: float = _DEFAULTS.xtol, hessian=None,
+                        H0: np.ndarray | None = None, reuse: float = 0.0) -> LMOutcome:
     """Minimize ``C(w) = |r(w)|^2`` inside the ellipsoid ``ell``.
 
     Parameters
