@@ -157,7 +157,8 @@ class SqpSolver(Solver):
         super().__init__(problem, config)
         self._monitor = _Monitor(problem.w_sym.numel(), problem.n_constraints,
                                  problem.layout.solver_size)
-        self._solver = sqp_nlpsol(problem, config, hessian=self.hessian, monitor=self._monitor)
+        self._solver = sqp_nlpsol(problem, self.config, hessian=self.hessian,
+                                  monitor=self._monitor)
 
     def solve(self, data: ProblemData, w0=None, bound: float = math.inf,
               warm: SolveResult | None = None) -> SolveResult:
