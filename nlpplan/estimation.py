@@ -14,6 +14,7 @@ they come from ``simulate_image``).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
@@ -25,8 +26,11 @@ from nlpplan.model.information import visibility_weight
 # defined for a point whose normal matrix is (numerically) rank deficient, and is far too small
 # to slow Gauss-Newton down.
 MU_MIN = 1e-12
-# Damping after the first rejected step; it grows tenfold per further rejection.
+# Damping after the first rejected step; it grows MU_FACTOR-fold per further rejection and
+# shrinks as much per accepted step.
 MU_REJECT = 1e-4
+MU_FACTOR = 10
+UNDERDETERMINED = ("raise", "keep")
 # Smallest eigenvalue of the midpoint normal matrix sum_j (I - d_j d_j^T) below which the rays
 # of a point are treated as parallel (about 1.4e-6 rad between two rays).
 PARALLEL_EIG = 1e-12
@@ -162,74 +166,25 @@ def bundle_adjust(
         every estimated point met the tolerance) and ``held`` ((H,) int indices of the points
         kept at ``X0``).
     """
-    if underdetermined not in ("raise", "keep"):
-        raise ValueError(
-            f"underdetermined must be one of ('raise', 'keep'), got {underdetermined!r}"
-        )
-    if max_iter < 0:
-        raise ValueError(f"max_iter must be >= 0, got {max_iter}")
     Rs, ps, obs, ms, n = _check_views(intr, rotations, centres, observations, masks)
-    X = np.array(X0, dtype=float).reshape(-1, 3)
-    if X.shape[0] != n:
-        raise ValueError(f"X0 has {X.shape[0]} points but the observations have {n}")
-    if not np.all(np.isfinite(X)):
-        raise ValueError("X0 contains non-finite coordinates")
+    X = _check_start(X0, n, underdetermined, max_iter)
     if underdetermined == "raise":
         _require_two_views(ms)
     counts = np.sum(ms, axis=0)
     held = np.flatnonzero(counts < 2)
     estimated = np.flatnonzero(counts >= 2)
-    f = projection_function(intr)
-
-    def costs(idx: np.ndarray, Xs: np.ndarray) -> np.ndarray:
-        c = np.zeros(idx.size)
-        for R, p, o, m in zip(Rs, ps, obs, ms, strict=True):
-            uv, _ = _project(f, R, p, Xs, jacobian=False)
-            c += np.where(m[idx], np.sum((uv - o[idx]) ** 2, axis=1), 0.0)
-        return c
-
+    views = _Views(projection_function(intr), Rs, ps, obs, ms)
     n_obs = int(np.sum(counts[estimated]))
-    initial_cost = costs(estimated, X[estimated])
+    initial_cost = views.costs(estimated, X[estimated])
 
     active = estimated.copy()
     mu = np.zeros(active.size)
     it = 0
     while it < max_iter and active.size:
         it += 1
-        Xa = X[active]
-        H = np.zeros((active.size, 3, 3))
-        g = np.zeros((active.size, 3))
-        c = np.zeros(active.size)
-        scale = np.zeros(active.size)
-        for R, p, o, m in zip(Rs, ps, obs, ms, strict=True):
-            uv, J = _project(f, R, p, Xa, jacobian=True)
-            w = m[active]
-            r = np.where(w[:, None], uv - o[active], 0.0)
-            J = np.where(w[:, None, None], J, 0.0)
-            H += np.einsum("nki,nkj->nij", J, J)
-            g += np.einsum("nki,nk->ni", J, r)
-            c += np.sum(r * r, axis=1)
-            scale += np.linalg.norm(Xa - p, axis=1)
-        scale /= len(Rs)
-        d = np.einsum("nii->ni", H)
-        Hd = H + (mu + MU_MIN)[:, None, None] * (d[:, :, None] * np.eye(3))
-        dx = -np.linalg.solve(Hd, g[..., None])[..., 0]
-        Xt = Xa + dx
-        ct = costs(active, Xt)
-        # NaN trial costs compare False: rejected like any increase.
-        accept = ct <= c
-        X[active[accept]] = Xt[accept]
-        mu = np.where(accept, mu / 10, np.maximum(10 * mu, MU_REJECT))
-        mu[mu < MU_REJECT] = 0.0
-        # Decrease predicted by the Gauss-Newton model; below tol * c the step is lost in the
-        # rounding of the cost, and rejecting it must not keep the point iterating.
-        pred = -(2 * np.einsum("ni,ni->n", g, dx) + np.einsum("ni,nij,nj->n", dx, H, dx))
-        small = np.linalg.norm(dx, axis=1) <= tol * scale
-        done = small | (pred <= tol * c)
-        active = active[~done]
-        mu = mu[~done]
+        active, mu = _damped_step(views, X, active, mu, tol)
 
-    final_cost = costs(estimated, X[estimated])
+    final_cost = views.costs(estimated, X[estimated])
     info = {
         "iterations": it,
         "rms_px": _rms(final_cost, n_obs),
@@ -238,6 +193,81 @@ def bundle_adjust(
         "held": held,
     }
     return X, info
+
+
+def _check_start(X0, n: int, underdetermined: str, max_iter: int) -> np.ndarray:
+    """Validate ``bundle_adjust``'s options and initial points; a float copy of ``X0``."""
+    if underdetermined not in UNDERDETERMINED:
+        raise ValueError(
+            f"underdetermined must be one of {UNDERDETERMINED}, got {underdetermined!r}"
+        )
+    if max_iter < 0:
+        raise ValueError(f"max_iter must be >= 0, got {max_iter}")
+    X = np.array(X0, dtype=float).reshape(-1, 3)
+    if X.shape[0] != n:
+        raise ValueError(f"X0 has {X.shape[0]} points but the observations have {n}")
+    if not np.all(np.isfinite(X)):
+        raise ValueError("X0 contains non-finite coordinates")
+    return X
+
+
+@dataclass(frozen=True)
+class _Views:
+    """The validated views of a bundle adjustment and their projection function."""
+
+    f: ca.Function
+    Rs: list
+    ps: list
+    obs: list
+    ms: list
+
+    def __iter__(self):
+        return iter(zip(self.Rs, self.ps, self.obs, self.ms, strict=True))
+
+    def costs(self, idx: np.ndarray, Xs: np.ndarray) -> np.ndarray:
+        """Squared reprojection error [px^2] of points ``idx`` placed at ``Xs``."""
+        c = np.zeros(idx.size)
+        for R, p, o, m in self:
+            uv, _ = _project(self.f, R, p, Xs, jacobian=False)
+            c += np.where(m[idx], np.sum((uv - o[idx]) ** 2, axis=1), 0.0)
+        return c
+
+
+def _damped_step(views: _Views, X: np.ndarray, active: np.ndarray, mu: np.ndarray,
+                 tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """One damped Gauss-Newton iteration of the ``active`` points: accepted steps update
+    ``X`` in place; returns the points still active and their damping."""
+    Xa = X[active]
+    H = np.zeros((active.size, 3, 3))
+    g = np.zeros((active.size, 3))
+    c = np.zeros(active.size)
+    scale = np.zeros(active.size)
+    for R, p, o, m in views:
+        uv, J = _project(views.f, R, p, Xa, jacobian=True)
+        w = m[active]
+        r = np.where(w[:, None], uv - o[active], 0.0)
+        J = np.where(w[:, None, None], J, 0.0)
+        H += np.einsum("nki,nkj->nij", J, J)
+        g += np.einsum("nki,nk->ni", J, r)
+        c += np.sum(r * r, axis=1)
+        scale += np.linalg.norm(Xa - p, axis=1)
+    scale /= len(views.Rs)
+    d = np.einsum("nii->ni", H)
+    Hd = H + (mu + MU_MIN)[:, None, None] * (d[:, :, None] * np.eye(3))
+    dx = -np.linalg.solve(Hd, g[..., None])[..., 0]
+    Xt = Xa + dx
+    ct = views.costs(active, Xt)
+    # NaN trial costs compare False: rejected like any increase.
+    accept = ct <= c
+    X[active[accept]] = Xt[accept]
+    mu = np.where(accept, mu / MU_FACTOR, np.maximum(MU_FACTOR * mu, MU_REJECT))
+    mu[mu < MU_REJECT] = 0.0
+    # Decrease predicted by the Gauss-Newton model; below tol * c the step is lost in the
+    # rounding of the cost, and rejecting it must not keep the point iterating.
+    pred = -(2 * np.einsum("ni,ni->n", g, dx) + np.einsum("ni,nij,nj->n", dx, H, dx))
+    small = np.linalg.norm(dx, axis=1) <= tol * scale
+    done = small | (pred <= tol * c)
+    return active[~done], mu[~done]
 
 
 def _rms(cost: np.ndarray, n_obs: int) -> float:

@@ -4,7 +4,7 @@ One implementation serves symbolic (CasADi SX/MX) and numeric evaluation: the fu
 below only use CasADi operations, and numeric callers go through the cached CasADi
 Functions built from them (``pose_function``, ``projection_function``).
 
-Conventions (DESIGN.md section 1): world-to-camera rotation ``R`` has rows
+Conventions (``docs/architecture.md``, the camera model): world-to-camera rotation ``R`` has rows
 ``x_c, y_c, z_c`` with ``z_c`` pointing from the camera to the interest point, image x to
 the right and y down; camera coordinates ``Y = R (X - p)``.
 """
@@ -24,6 +24,10 @@ from nlpplan.errors import DegeneratePoseError
 # projection. Far below any realistic scene scale, it only keeps derivatives finite at
 # degenerate configurations (camera on the interest point, point in the camera plane).
 GUARD_EPS = 1e-9
+# A camera closer to its interest point than this (relative to max(1, |c|)) has no viewing
+# direction; a viewing direction whose sine with the up vector is below UP_SIN_MIN has no roll.
+COINCIDENT_REL = 1e-9
+UP_SIN_MIN = 1e-6
 
 
 @dataclass(frozen=True)
@@ -104,13 +108,13 @@ def check_pose(p, c, up, what: str = "camera") -> None:
     d = c - p
     dist = float(np.linalg.norm(d))
     scale = max(1.0, float(np.linalg.norm(c)))
-    if dist <= 1e-9 * scale:
+    if dist <= COINCIDENT_REL * scale:
         raise DegeneratePoseError(
             f"{what} at {p.tolist()} coincides with the interest point {c.tolist()}: "
             "the viewing direction is undefined; move the camera or the interest point"
         )
     sin = np.linalg.norm(np.cross(d / dist, up / np.linalg.norm(up)))
-    if sin < 1e-6:
+    if sin < UP_SIN_MIN:
         raise DegeneratePoseError(
             f"{what} at {p.tolist()} looks along the up vector {up.tolist()}: "
             "the roll of a look-at camera is undefined; choose another up vector"
@@ -205,6 +209,24 @@ def rotation_numeric(p, c, up) -> np.ndarray:
     check_pose(p, c, up)
     R = pose_function(tuple(float(u) for u in np.asarray(up, dtype=float).reshape(3)))(p, c)
     return np.asarray(R).reshape(3, 3, order="F")
+
+
+def look_at_rotations(centres, interest, up, what: str = "camera",
+                      check: bool = True) -> np.ndarray:
+    """Look-at rotations (H, 3, 3) of cameras at ``centres`` (H, 3) towards ``interest``.
+
+    With ``check`` (default) every pose is validated first (``check_pose``, the error naming
+    ``what[k]``); without it the guarded symbolic pose is evaluated as it is (what the
+    smooth problem sees).
+    """
+    up_t = tuple(float(u) for u in np.asarray(up, dtype=float).reshape(3))
+    pose = pose_function(up_t)
+    rotations = []
+    for k, p in enumerate(np.asarray(centres, dtype=float).reshape(-1, 3)):
+        if check:
+            check_pose(p, interest, up, f"{what}[{k}]")
+        rotations.append(np.asarray(pose(p, interest)).reshape(3, 3, order="F"))
+    return np.asarray(rotations, dtype=float).reshape(-1, 3, 3)
 
 
 def project_points(intr: Intrinsics, R, p, X) -> tuple[np.ndarray, np.ndarray]:

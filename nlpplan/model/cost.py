@@ -1,7 +1,7 @@
 """Cost terms: uncertainty ``U``, path cost ``D``, obstacle cost ``Phi``, and their residuals.
 
-``C = U + alpha D + beta Phi`` and the residual ``r`` with ``|r|^2 = C`` (DESIGN.md section 1).
-All functions take CasADi expressions; the path is a 3xM matrix of camera positions
+``C = U + alpha D + beta Phi`` and the residual ``r`` with ``|r|^2 = C`` (see
+``docs/architecture.md``). All functions take CasADi expressions; the path is a 3xM matrix of camera positions
 (start, free waypoints, goal).
 """
 

@@ -11,9 +11,16 @@ import functools
 import casadi as ca
 import numpy as np
 
-from nlpplan.model.camera import Intrinsics, project
+from nlpplan.errors import SceneError
+from nlpplan.model.camera import Intrinsics, look_at_rotations, project
 
 SYM3 = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+# Positions of the diagonal entries a11, a22, a33 in a SYM3 vector.
+SYM3_DIAGONAL = [0, 3, 5]
+# A symmetric 3x3 matrix counts as positive definite when its smallest eigenvalue exceeds
+# PD_REL_TOL times its largest (PD_FLOOR keeps the test defined for an all-zero matrix).
+PD_REL_TOL = 1e-12
+PD_FLOOR = 1e-300
 
 
 def logistic(x):
@@ -180,3 +187,41 @@ def information_from_views(
             L = np.where(np.asarray(observed[k], dtype=bool)[:, None], L, 0.0)
         total += L
     return total
+
+
+def add_regularization(info6: np.ndarray, regularization: float) -> np.ndarray:
+    """``info6 + regularization * I`` for SYM3 arrays (..., 6): a new array."""
+    out = np.array(info6, dtype=float)
+    out[..., SYM3_DIAGONAL] += regularization
+    return out
+
+
+def singular_points(info6: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Indices of the (N, 6) SYM3 matrices that are not positive definite (the one test of
+    the package: smallest eigenvalue ``<= PD_REL_TOL`` times the largest) and the (N, 3)
+    eigenvalues of all."""
+    ev = np.linalg.eigvalsh(matrix_from_sym3(info6))
+    bad = np.flatnonzero(~(ev[:, 0] > PD_REL_TOL * np.maximum(ev[:, -1], PD_FLOOR)))
+    return bad, ev
+
+
+def check_positive_definite(prior6: np.ndarray) -> None:
+    """Raise ``SceneError`` if a prior (N, 6) is not positive definite, naming the first
+    point (``singular_points`` is the test)."""
+    bad, ev = singular_points(prior6)
+    if bad.size:
+        i = int(bad[0])
+        raise SceneError(
+            f"prior information of point {i} (and {bad.size - 1} more) is singular or not "
+            f"positive definite (eigenvalues {ev[i].tolist()}): the point is seen by fewer "
+            "than two history cameras; add history cameras, drop the point, or set "
+            "scene.regularization > 0"
+        )
+
+
+def look_at_information(intr: Intrinsics, X: np.ndarray, cameras, interest, up, sigma: float,
+                        visibility: str = "hard", check: bool = True) -> np.ndarray:
+    """Information (N, 6) of look-at cameras at ``cameras`` (H, 3) towards ``interest`` (the
+    rotations of ``camera.look_at_rotations``, validated unless ``check`` is false)."""
+    rotations = look_at_rotations(cameras, interest, up, check=check)
+    return information_from_views(intr, X, rotations, cameras, sigma, visibility)
