@@ -1,8 +1,10 @@
-"""The planner: a config's problems and solver, the bound, and hard-visibility reports.
+"""The planner: the problems and solver of typed ``PlannerOptions``, the bound, and
+hard-visibility reports.
 
 Ties ``problem`` (built once per shape and cached by waypoint count) to a ``solvers``
-backend. Everything a report needs (``evaluate``) uses the hard visibility test, while the
-solver minimizes the smooth cost.
+backend; ``nlpplan.app.options.planner_options`` builds the options from a config.
+Everything a report needs (``evaluate``) uses the hard visibility test, while the solver
+minimizes the smooth cost.
 
 Feature subsets (``cost.subset: K``, the paper's section 6.1 suggestion for real time):
 every solve plans on the K points whose prior is the most uncertain (largest
@@ -18,16 +20,66 @@ the smaller K is.)
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
 
 from nlpplan.codegen import compile_problem
 from nlpplan.model import constraints as cons
-from nlpplan.model.camera import pose_function
-from nlpplan.model.information import information_from_views, trace_inv_sym3_array
+from nlpplan.model.camera import Intrinsics
+from nlpplan.model.information import look_at_information, trace_inv_sym3_array
 from nlpplan.problem import ProblemData, ProblemShape, ViewPathProblem
-from nlpplan.solvers import SOLVERS, SolveResult, make_solver
+from nlpplan.solvers import SOLVERS, SolveResult, SolverOptions, make_solver
+
+BOUND_KINDS = ("paper", "tight", "none")
+
+
+@dataclass(frozen=True)
+class PlannerOptions:
+    """Everything the planner reads (typed; ``nlpplan.app.options.planner_options`` builds
+    it from a config).
+
+    Attributes
+    ----------
+    intrinsics : the planning camera.
+    up : world up direction of the look-at cameras.
+    sigma : pixel noise [px].
+    alpha, q, offset, beta : weights of ``C = U + alpha D + beta Phi``, the path exponent and
+        the segment offset d [scene units].
+    residual : path residual form, one of ``model.cost.RESIDUAL_FORMS``.
+    subset : plan on this many most uncertain points (None: all), see the module notes.
+    sharpness : visibility sharpness [1/px].
+    segment_samples : obstacle samples per path segment.
+    obstacles : the built obstacle objects (``model.obstacles.build_obstacles``).
+    bound : ellipsoid bound applied, one of ``BOUND_KINDS``.
+    solver : the solver's options.
+    seed : seed of the multistart samples.
+    waypoints : free waypoints K of a plan (when a call does not give ``n_free``).
+    """
+
+    intrinsics: Intrinsics
+    up: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    sigma: float = 1.0
+    alpha: float = 1e-7
+    q: float = 2.0
+    offset: float = 0.0
+    beta: float = 1.0
+    residual: str = "vector"
+    subset: int | None = None
+    sharpness: float = 0.1
+    segment_samples: int = 4
+    obstacles: tuple = ()
+    bound: str = "tight"
+    solver: SolverOptions = field(default_factory=SolverOptions)
+    seed: int = 0
+    waypoints: int = 4
+
+    def __post_init__(self):
+        if self.bound not in BOUND_KINDS:
+            raise ValueError(f"bound must be one of {BOUND_KINDS}, got {self.bound!r}")
+        object.__setattr__(self, "up", tuple(float(u) for u in self.up))
+        object.__setattr__(self, "obstacles", tuple(self.obstacles))
 
 
 def prior_uncertainty(prior6: np.ndarray) -> float:
@@ -40,57 +92,53 @@ class Planner:
 
     Parameters
     ----------
-    cfg : nlpplan.app.config.Config
-    n_points : N, points of the scene (planned on, or the ``cost.subset`` of them).
+    options : PlannerOptions
+    n_points : N, points of the scene (planned on, or the ``subset`` of them).
     """
 
-    def __init__(self, cfg, n_points: int):
-        self.cfg = cfg
+    def __init__(self, options: PlannerOptions, n_points: int):
+        if not isinstance(options, PlannerOptions):
+            raise TypeError("Planner takes PlannerOptions (nlpplan.app.options.planner_options "
+                            f"builds them from a config), got {type(options).__name__}")
+        self.options = options
         self.n_points = int(n_points)
-        subset = getattr(cfg.cost, "subset", None)
+        subset = options.subset
         # Points each solve plans on (the problems' N).
         self.n_planned = self.n_points if subset is None else min(int(subset), self.n_points)
         self._cache: dict[int, tuple[ViewPathProblem, object]] = {}
-        self.obstacles = self._obstacles()
-
-    def _obstacles(self) -> tuple:
-        if not self.cfg.obstacles:
-            return ()
-        from nlpplan.model.obstacles import build_obstacles
-
-        return tuple(build_obstacles(self.cfg.obstacles))
+        self.obstacles = options.obstacles
 
     def shape(self, n_free: int) -> ProblemShape:
-        cfg = self.cfg
+        o = self.options
         return ProblemShape(
-            n_points=self.n_planned, n_free=int(n_free), intrinsics=cfg.camera.intrinsics(),
-            up=tuple(float(u) for u in cfg.camera.up), residual_form=cfg.cost.residual,
-            obstacles=self.obstacles, segment_samples=cfg.path.segment_samples,
+            n_points=self.n_planned, n_free=int(n_free), intrinsics=o.intrinsics, up=o.up,
+            residual_form=o.residual, obstacles=self.obstacles,
+            segment_samples=o.segment_samples,
         )
 
     def problem_and_solver(self, n_free: int | None = None):
         """The (problem, solver) pair for ``n_free`` free waypoints, built once."""
-        K = int(self.cfg.path.waypoints if n_free is None else n_free)
+        K = int(self.options.waypoints if n_free is None else n_free)
         if K not in self._cache:
             # solver.compiled (None: wherever a C compiler is found): compiled C, cached; the
             # exact Hessian's library compiles alongside when the solver will use it.
-            sc = self.cfg.solver
+            sc = self.options.solver
             default = getattr(SOLVERS.get(sc.name), "hessians", ("",))[0]
             problem = compile_problem(ViewPathProblem(self.shape(K)), sc.compiled,
                                       exact_hessian=(sc.hessian or default) == "exact")
-            self._cache[K] = (problem, make_solver(self.cfg.solver.name, problem, self.cfg.solver))
+            self._cache[K] = (problem, make_solver(sc.name, problem, sc))
         return self._cache[K]
 
     def data(self, points, prior6, start, goal, interest) -> ProblemData:
-        """Parameter values for one solve, with the config's weights."""
-        c = self.cfg
+        """Parameter values for one solve, with the options' weights."""
+        o = self.options
         return ProblemData(points=points, prior=prior6, start=start, goal=goal, interest=interest,
-                           alpha=c.cost.alpha, q=c.cost.q, offset=c.cost.offset, beta=c.cost.beta,
-                           sharpness=c.visibility.sharpness, sigma=c.camera.sigma)
+                           alpha=o.alpha, q=o.q, offset=o.offset, beta=o.beta,
+                           sharpness=o.sharpness, sigma=o.sigma)
 
     def subset_indices(self, prior6: np.ndarray) -> np.ndarray:
         """Indices (sorted) of the ``n_planned`` points with the largest prior uncertainty
-        ``trace(L0_i^-1)`` (ties by index); all points without ``cost.subset``."""
+        ``trace(L0_i^-1)`` (ties by index); all points without ``subset``."""
         n = prior6.shape[0]
         if self.n_planned >= n:
             return np.arange(n)
@@ -124,7 +172,7 @@ class Planner:
                   offset=data.offset, d_initial=d0, beta_phi_initial=data.beta * phi0)
         paper = cons.paper_bound(u_prior=prior_uncertainty(data.prior6), **kw)
         tight = cons.tight_bound(u_initial=u0_path, **kw)
-        kind = self.cfg.bound
+        kind = self.options.bound
         L = {"paper": paper, "tight": tight, "none": math.inf}[kind]
         # Theorem 1 bounds C(P*) by C(P0) only for a feasible P0: when the straight path
         # violates a hard obstacle constraint no bound computed from it is valid.
@@ -141,7 +189,7 @@ class Planner:
         """Solve from ``w0`` (default: the straight path) inside the configured bound.
 
         With ``solver.multistart: k > 0`` also from ``k`` initial paths sampled (seed
-        ``cfg.seed``) inside the ellipsoid (the tight one when ``bound: none``); the best
+        ``options.seed``) inside the ellipsoid (the tight one when ``bound: none``); the best
         result is returned and every run is listed in its ``multistart`` field (see
         ``multistart.solve_multistart``). With ``cost.subset`` the solve (and its cost
         terms) is on the subset chosen from ``data``'s prior (``planning_data``).
@@ -154,7 +202,7 @@ class Planner:
         if bound is None:
             bounds = self.bounds(data, n_free)
             bound = bounds["L"]
-        k = int(getattr(self.cfg.solver, "multistart", 0) or 0)
+        k = int(self.options.solver.multistart or 0)
         if k <= 0:
             return solver.solve(data, w0, bound, warm)
         from nlpplan.solvers.multistart import solve_multistart
@@ -162,9 +210,9 @@ class Planner:
         sample_bound = bound
         if not math.isfinite(bound):
             sample_bound = (bounds or self.bounds(data, n_free))["tight"]
-        return solve_multistart(solver, data, w0, bound, k, seed=int(getattr(self.cfg, "seed", 0)),
+        return solve_multistart(solver, data, w0, bound, k, seed=int(self.options.seed),
                                 warm=warm, sample_bound=sample_bound,
-                                time_limit=self.cfg.solver.time_limit)
+                                time_limit=self.options.solver.time_limit)
 
     def evaluate(self, w, data: ProblemData, n_free: int | None = None) -> dict:
         """Report of a path with the hard visibility test: ``uncertainty`` U,
@@ -190,10 +238,9 @@ class Planner:
         same formulas (hard visibility, guarded look-at poses, the problem's path terms)
         evaluated point-vectorized instead of through the problem's fixed-size map."""
         cams = problem.path(w, data.start, data.goal)[1:]
-        pose = pose_function(problem.shape.up)
-        Rs = [np.asarray(pose(p, data.interest)).reshape(3, 3, order="F") for p in cams]
-        L = data.prior6 + information_from_views(problem.shape.intrinsics, data.points, Rs,
-                                                 cams, data.sigma, "hard")
+        L = data.prior6 + look_at_information(problem.shape.intrinsics, data.points, cams,
+                                              data.interest, problem.shape.up, data.sigma,
+                                              "hard", check=False)
         terms = problem.path_terms.call({"w": w, "start": data.start, "goal": data.goal,
                                          "q": data.q, "offset": data.offset})
         return (float(np.mean(trace_inv_sym3_array(L))), float(terms["D"]),

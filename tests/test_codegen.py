@@ -15,6 +15,7 @@ import pytest
 from nlpplan import codegen
 from nlpplan.app.cli import main
 from nlpplan.app.config import load_config
+from nlpplan.app.options import planner_options
 from nlpplan.codegen import build
 from nlpplan.codegen.compiled import CORE_FUNCTIONS, CompiledProblem, compile_problem
 from nlpplan.model.camera import Intrinsics, rotation_numeric
@@ -121,7 +122,7 @@ def _cfg(*extra):
 
 def _plan(cfg):
     scene = build_scene(cfg)
-    planner = Planner(cfg, scene.n_points)
+    planner = Planner(planner_options(cfg), scene.n_points)
     data = planner.data(scene.points, scene.prior, scene.history[-1], cfg.path.goal,
                         interest_point(cfg.path.interest, scene.points))
     return planner, planner.plan(data)

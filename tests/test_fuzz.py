@@ -20,6 +20,7 @@ from test_colmap import TINY, write_model
 
 from nlpplan.app.cli import main
 from nlpplan.app.config import Config, ConfigError, config_from_dict, load_config
+from nlpplan.app.options import planner_options
 from nlpplan.planner import Planner
 from nlpplan.scenes.colmap import ColmapError, read_model
 from nlpplan.scenes.scene import build_scene
@@ -88,7 +89,7 @@ def test_valid_scenes_and_configs_never_give_nan_costs(data, rng_seed, special):
     except ValueError:  # e.g. goal at the start, no point seen twice: a clean error
         assume(False)
     assume(np.linalg.norm(np.subtract(cfg.path.goal, cfg.path.start)) > 1e-3)
-    planner = Planner(cfg, scene.n_points)
+    planner = Planner(planner_options(cfg), scene.n_points)
     problem, _ = planner.problem_and_solver()
     c = scene.points.mean(0)
     d = planner.data(scene.points, scene.prior, scene.history[-1], cfg.path.goal, c)

@@ -16,6 +16,7 @@ import pytest
 from nlpplan.app.cli import main
 from nlpplan.app.config import ConfigError, config_from_dict, load_config
 from nlpplan.app.experiment import plan_scene
+from nlpplan.app.options import planner_options
 from nlpplan.model.obstacles import (
     Box,
     HalfSpace,
@@ -201,7 +202,7 @@ def test_sphere_on_the_straight_line_is_avoided(hard, solver):
     assert np.all(np.isfinite(P))
     clear = segment_clearance(P, obstacles, samples=2000)[0]
     assert clear["clearance"] > 0, clear  # no segment cuts through
-    planner = Planner(cfg, scene.n_points)
+    planner = Planner(planner_options(cfg), scene.n_points)
     problem, _ = planner.problem_and_solver()
     data = planner.data(scene.points, scene.prior, scene.history[-1], cfg.path.goal,
                         scene.points.mean(0))
@@ -224,11 +225,12 @@ def test_sphere_on_the_straight_line_is_avoided(hard, solver):
 def test_soft_obstacle_term_is_in_the_bound():
     cfg = _sphere_case(False, "ipopt")
     scene = build_scene(cfg)
-    planner = Planner(cfg, scene.n_points)
+    planner = Planner(planner_options(cfg), scene.n_points)
     data = planner.data(scene.points, scene.prior, scene.history[-1], cfg.path.goal,
                         scene.points.mean(0))
     with_ball = planner.bounds(data)
-    free = Planner(cfg.with_overrides({"obstacles": []}), scene.n_points).bounds(data)
+    free = Planner(planner_options(cfg.with_overrides({"obstacles": []})),
+                   scene.n_points).bounds(data)
     problem, _ = planner.problem_and_solver()
     w0 = problem.straight_waypoints(data.start, data.goal)
     phi0 = float(problem.cost(w0, problem.pack(data))[3])
@@ -239,7 +241,7 @@ def test_soft_obstacle_term_is_in_the_bound():
 
 def test_segment_samples_are_configurable():
     cfg = _sphere_case(False, "ipopt", **{"path.segment_samples": 9})
-    problem = ViewPathProblem(Planner(cfg, 10).shape(3))
+    problem = ViewPathProblem(Planner(planner_options(cfg), 10).shape(3))
     assert problem.shape.segment_samples == 9
     # one residual per obstacle and sample point: 4 segments x 10 + the goal
     assert problem.n_residuals == 10 + 4 * 4 + (4 * 10 + 1)  # 4-vector path residual per segment

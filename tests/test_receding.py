@@ -12,7 +12,9 @@ import pytest
 
 from nlpplan.app.cli import main
 from nlpplan.app.config import load_config
-from nlpplan.loop.receding import fly, mean_interval, run_receding, t_quantile, trial_start
+from nlpplan.app.options import planner_options, receding_options, receding_result
+from nlpplan.loop.receding import RecedingHorizon
+from nlpplan.loop.report import mean_interval, t_quantile
 from nlpplan.planner import Planner, prior_uncertainty
 from nlpplan.scenes.scene import build_scene
 
@@ -32,8 +34,8 @@ def recon(X, truth):
 def pointcloud():
     cfg = small_config("receding.trials=3")
     scene = build_scene(cfg)
-    planner = Planner(cfg, scene.n_points)
-    return cfg, scene, planner, run_receding(cfg, scene, planner)
+    planner = Planner(planner_options(cfg), scene.n_points)
+    return cfg, scene, planner, receding_result(cfg, scene, planner)
 
 
 def test_receding_run_improves_the_initial_estimate(pointcloud):
@@ -60,13 +62,19 @@ def test_receding_run_improves_the_initial_estimate(pointcloud):
 
 
 def test_optimized_beats_straight_on_the_shipped_scene(pointcloud):
+    stats = pytest.importorskip("scipy.stats")
     _, _, _, rec = pointcloud
     o, s = rec["optimized"], rec["straight"]
     for key in ("relative_error", "reconstruction_error"):
         assert all(a < b for a, b in zip(o["trials"][key], s["trials"][key], strict=True)), key
         assert o["mean"][key] < s["mean"][key]
-        lo, hi = o["ci95"][key]
-        assert lo <= o["mean"][key] <= hi
+        # mean and Student-t 95% interval recomputed from the per-trial values listed
+        values = np.asarray(o["trials"][key])
+        mean = float(np.mean(values))
+        half = (stats.t.ppf(0.975, values.size - 1) * np.std(values, ddof=1)
+                / math.sqrt(values.size))
+        assert o["mean"][key] == pytest.approx(mean, rel=1e-12)
+        np.testing.assert_allclose(o["ci95"][key], [mean - half, mean + half], rtol=1e-9)
     assert [st["status"] for st in o["steps"][:-1]] == ["success"] * 2
     assert o["steps"][-1]["status"] == "goal"
     # the straight run flies the equally spaced straight line
@@ -79,9 +87,10 @@ def test_trials_draw_new_noise_and_trial_zero_is_the_scene(pointcloud):
     cfg, scene, planner, rec = pointcloud
     errs = rec["optimized"]["trials"]["initial_reconstruction_error"]
     assert len(set(errs)) == 3  # trials 1 and 2 triangulate from fresh history images
-    start = trial_start(cfg, scene, 0)
+    loop = RecedingHorizon(receding_options(cfg), planner, scene)
+    start = loop.trial_start(0)
     np.testing.assert_array_equal(start.points, scene.points)
-    again = fly(cfg, planner, scene, start, 0, "optimized")
+    again = loop.fly(start, 0, "optimized").to_dict()
     assert again["final_estimate"].tolist() == np.asarray(
         rec["optimized"]["final_estimate"]).tolist()
 
@@ -90,7 +99,7 @@ def test_straight_and_optimized_see_the_same_noise():
     # with a prohibitive path weight the optimized plan is the straight line, so with the
     # same noise per step both runs must end with the same estimate
     cfg = small_config("cost.alpha=1e3", "receding.trials=1")
-    rec = run_receding(cfg, build_scene(cfg))
+    rec = receding_result(cfg, build_scene(cfg))
     o, s = rec["optimized"], rec["straight"]
     np.testing.assert_allclose(o["path"], s["path"], atol=1e-4)
     np.testing.assert_allclose(o["final_estimate"], s["final_estimate"], atol=1e-5)
@@ -100,7 +109,7 @@ def test_straight_and_optimized_see_the_same_noise():
 def test_replans_are_warm_started_and_reuse_the_problems(monkeypatch):
     cfg = small_config("path.waypoints=3", "receding.trials=1")
     scene = build_scene(cfg)
-    planner = Planner(cfg, scene.n_points)
+    planner = Planner(planner_options(cfg), scene.n_points)
     calls, plan = [], planner.plan
 
     def spy(data, w0=None, warm=None, n_free=None, bound=None):
@@ -109,14 +118,15 @@ def test_replans_are_warm_started_and_reuse_the_problems(monkeypatch):
         return sol
 
     monkeypatch.setattr(planner, "plan", spy)
-    start = trial_start(cfg, scene, 0)
-    fly(cfg, planner, scene, start, 0, "optimized")
+    loop = RecedingHorizon(receding_options(cfg), planner, scene)
+    start = loop.trial_start(0)
+    loop.fly(start, 0, "optimized")
     assert [c[0] for c in calls] == [3, 2, 1]  # one fewer waypoint each time
     for (_, _, w_prev), (_, w0, _) in zip(calls, calls[1:], strict=False):
         np.testing.assert_array_equal(w0, w_prev[3:])  # the previous plan's remaining waypoints
     built = {k: id(v[0]) for k, v in planner._cache.items()}
     assert set(built) == {1, 2, 3}
-    fly(cfg, planner, scene, start, 0, "optimized")
+    loop.fly(start, 0, "optimized")
     assert {k: id(v[0]) for k, v in planner._cache.items()} == built  # nothing rebuilt
 
 
@@ -124,7 +134,7 @@ def test_update_interest_moves_the_look_at_point():
     frames_fixed, frames_moving = [], []
     for flag, frames in (("false", frames_fixed), ("true", frames_moving)):
         cfg = small_config(f"receding.update_interest={flag}", "receding.trials=1")
-        run_receding(cfg, build_scene(cfg), frames=frames)
+        receding_result(cfg, build_scene(cfg), frames=frames)
     assert len(frames_fixed) == 3
     fixed = [f["interest"] for f in frames_fixed]
     assert all(np.array_equal(fixed[0], c) for c in fixed)

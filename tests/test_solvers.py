@@ -270,6 +270,7 @@ def test_multistart_is_never_worse_than_one_start(problem, solvers, name):
 
 def test_planner_plan_runs_multistart():
     config = pytest.importorskip("nlpplan.app.config")
+    from nlpplan.app.options import planner_options
     from nlpplan.planner import Planner
 
     try:
@@ -283,7 +284,7 @@ def test_planner_plan_runs_multistart():
     except Exception as err:  # the config module is someone else's work in progress
         pytest.skip(f"config not usable here: {err}")
     data0 = cloud()
-    planner = Planner(cfg, 40)
+    planner = Planner(planner_options(cfg), 40)
     data = planner.data(data0.points, data0.prior6, data0.start, data0.goal, data0.interest)
     r = planner.plan(data)
     assert len(r.multistart) == 3 and r.status.converged

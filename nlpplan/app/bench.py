@@ -53,6 +53,7 @@ import casadi as ca
 import numpy as np
 
 from nlpplan.app.config import config_from_dict
+from nlpplan.app.options import planner_options
 from nlpplan.estimation import bundle_adjust, simulate_image
 from nlpplan.planner import Planner
 from nlpplan.scenes.scene import build_scene, history_prior, interest_point
@@ -246,8 +247,8 @@ class _Runner:
         start = scene.history[-1]
         # The planner of lm-exact compiled: the compiled problem (both libraries) and its base.
         t0 = time.perf_counter()
-        planner = Planner(cfg.with_overrides({"solver.compiled": bool(opts["compiled"])}),
-                          scene.n_points)
+        planner = Planner(planner_options(
+            cfg.with_overrides({"solver.compiled": bool(opts["compiled"])})), scene.n_points)
         self.planner = planner
         compiled, _ = planner.problem_and_solver(K)
         self.build_total_s = time.perf_counter() - t0
@@ -556,7 +557,7 @@ def colmap_rows(folder: str | Path, opts: dict, log) -> tuple[list[dict], dict]:
         gc.collect()
         _rss_reset()
         t0 = time.perf_counter()
-        planner = Planner(cfg, scene.n_points)
+        planner = Planner(planner_options(cfg), scene.n_points)
         problem, _ = planner.problem_and_solver()
         build_s = time.perf_counter() - t0
         start, goal = scene.history[-1], np.asarray(cfg.path.goal, dtype=float)

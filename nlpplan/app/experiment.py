@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nlpplan.app.options import planner_options, receding_result
 from nlpplan.app.sweep import receding_table, run_grid, sweep_grid, table_markdown
 from nlpplan.model.camera import rotation_numeric
 from nlpplan.model.information import information_from_views, matrix_from_sym3
@@ -60,9 +61,9 @@ def expected_information(cfg, scene: Scene, path: np.ndarray, interest) -> np.nd
 def plan_scene(cfg, scene: Scene, frames: list | None = None) -> dict:
     """Plan on ``scene`` and compare with the straight path (one run, no sweep); with
     ``receding.enabled`` also fly the receding horizon (``result["receding"]``, see
-    ``receding.run_receding``; ``frames`` collects its plans for figures)."""
+    ``options.receding_result``; ``frames`` collects its plans for figures)."""
     t0 = time.perf_counter()
-    planner = Planner(cfg, scene.n_points)
+    planner = Planner(planner_options(cfg), scene.n_points)
     start = scene.history[-1]
     goal = np.asarray(cfg.path.goal, dtype=float)
     interest = interest_point(cfg.path.interest, scene.points)
@@ -100,9 +101,7 @@ def plan_scene(cfg, scene: Scene, frames: list | None = None) -> dict:
         "straight": straight,
     }
     if cfg.receding.enabled:
-        from nlpplan.loop.receding import run_receding
-
-        result["receding"] = run_receding(cfg, scene, planner, frames)
+        result["receding"] = receding_result(cfg, scene, planner, frames)
     return result
 
 

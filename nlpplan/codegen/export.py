@@ -178,6 +178,7 @@ def export_planner(cfg, out_dir: str | os.PathLike) -> dict:
     dict (also ``export.json``): shape, files and their sizes [bytes], generation time [s],
     and the Python plan's inputs needed to reproduce it (initial path, bound kind).
     """
+    from nlpplan.app.options import planner_options
     from nlpplan.planner import Planner
     from nlpplan.scenes.scene import build_scene, interest_point
 
@@ -187,7 +188,8 @@ def export_planner(cfg, out_dir: str | os.PathLike) -> dict:
                          "or export a scene file holding the subset")
     t0 = time.perf_counter()
     scene = build_scene(cfg)
-    planner = Planner(cfg.with_overrides({"solver.compiled": False}), scene.n_points)
+    planner = Planner(planner_options(cfg.with_overrides({"solver.compiled": False})),
+                      scene.n_points)
     K = int(cfg.path.waypoints)
     problem = ViewPathProblem(planner.shape(K))
     start = scene.history[-1]

@@ -1,8 +1,8 @@
 """Cost terms: uncertainty ``U``, path cost ``D``, obstacle cost ``Phi``, and their residuals.
 
 ``C = U + alpha D + beta Phi`` and the residual ``r`` with ``|r|^2 = C`` (see
-``docs/architecture.md``). All functions take CasADi expressions; the path is a 3xM matrix of camera positions
-(start, free waypoints, goal).
+``docs/architecture.md``). All functions take CasADi expressions; the path is a 3xM matrix
+of camera positions (start, free waypoints, goal).
 """
 
 from __future__ import annotations

@@ -1,0 +1,117 @@
+"""Where the receding horizon's images come from, and the images taken so far.
+
+``ImageSource`` is what the loop asks for images; ``SimulatedImages`` (true points, hard
+visibility, Gaussian pixel noise) is the implementation the experiments use. A real camera
+is another implementation: it moves to (or is given) the pose and returns what it measured,
+ignoring the trial and step numbers, with ``truth = None``.
+
+Seeds of the simulator. Trial ``t`` and image ``k`` (``k = 0``: the history images, ``k >= 1``:
+the k-th image taken on the path) draw their noise from
+``numpy.random.default_rng([seed, t, k])``, so the optimized and the straight run of a trial
+see exactly the same noise per step, and the numbers depend on nothing but the seed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from nlpplan.errors import SceneError
+from nlpplan.estimation import simulate_image
+from nlpplan.model.camera import Intrinsics
+
+SEEDS_NOTE = ("image k of trial t: numpy.random.default_rng([seed, t, k]), k = 0 the history "
+              "images (trials t >= 1)")
+
+
+@dataclass
+class Views:
+    """Every image taken so far: world-to-camera rotations, centres [scene units], pixels
+    [px] (NaN where unseen) and visibility masks."""
+
+    rotations: list = field(default_factory=list)
+    centres: list = field(default_factory=list)
+    observations: list = field(default_factory=list)
+    masks: list = field(default_factory=list)
+
+    def add(self, R, p, obs, mask) -> None:
+        self.rotations.append(np.asarray(R, float))
+        self.centres.append(np.asarray(p, float))
+        self.observations.append(obs)
+        self.masks.append(mask)
+
+    def copy(self) -> Views:
+        return Views(list(self.rotations), list(self.centres), list(self.observations),
+                     list(self.masks))
+
+    def head(self, n: int) -> Views:
+        """The first ``n`` images."""
+        return Views(self.rotations[:n], self.centres[:n], self.observations[:n],
+                     self.masks[:n])
+
+    def __len__(self) -> int:
+        return len(self.centres)
+
+
+@runtime_checkable
+class ImageSource(Protocol):
+    """Images of the scene from given poses.
+
+    Attributes
+    ----------
+    truth : (N, 3) true points when known (a simulator), else None (a real camera): the
+        reconstruction error is reported only with truth.
+    seeds : how the noise is drawn, reported as ``receding.seeds`` ("" if not random).
+    """
+
+    truth: np.ndarray | None
+    seeds: str
+
+    def capture(self, R: np.ndarray, centre: np.ndarray, trial: int,
+                step: int) -> tuple[np.ndarray, np.ndarray]:
+        """The image of step ``step >= 1`` of trial ``trial`` from world-to-camera rotation
+        ``R`` at ``centre``: (N, 2) pixels [px] (NaN where unseen) and (N,) bool mask."""
+        ...
+
+    def capture_history(self, rotations, centres, trial: int) -> list[tuple[np.ndarray,
+                                                                              np.ndarray]]:
+        """The history cameras' images of trial ``trial`` (pixels, mask) per camera."""
+        ...
+
+
+@dataclass(frozen=True)
+class SimulatedImages:
+    """Simulated images of the true points (``estimation.simulate_image``: hard visibility,
+    pixel noise ``sigma`` [px]), image ``k`` of trial ``t`` drawn from ``image_rng(seed, t,
+    k)``."""
+
+    truth: np.ndarray
+    intrinsics: Intrinsics
+    sigma: float
+    seed: int = 0
+    seeds: str = SEEDS_NOTE
+
+    def capture(self, R, centre, trial: int, step: int):
+        return simulate_image(self.intrinsics, R, centre, self.truth, self.sigma,
+                              image_rng(self.seed, trial, step))
+
+    def capture_history(self, rotations, centres, trial: int):
+        rng = image_rng(self.seed, trial, 0)
+        return [simulate_image(self.intrinsics, R, p, self.truth, self.sigma, rng)
+                for R, p in zip(rotations, centres, strict=True)]
+
+
+def image_rng(seed: int, trial: int, image: int) -> np.random.Generator:
+    """The noise source of image ``image`` (0: the history) of trial ``trial``."""
+    return np.random.default_rng([int(seed), int(trial), int(image)])
+
+
+def simulated_source(truth, intrinsics: Intrinsics, sigma: float, seed: int) -> SimulatedImages:
+    """The simulator of a scene's ``points_true``; ``SceneError`` if the scene has none."""
+    if truth is None:
+        raise SceneError("receding.enabled: the receding horizon simulates images of the true "
+                         "points, and this scene has no points_true (give points_true in the "
+                         "scene file, or use a simulated scene)")
+    return SimulatedImages(np.asarray(truth, dtype=float), intrinsics, float(sigma), int(seed))
