@@ -222,3 +222,40 @@ def test_doorway_config_writes_the_figure_1_panels(tmp_path):
     assert (out / "receding.png").stat().st_size > 10_000
     rec = result["receding"]
     assert rec["optimized"]["relative_error"] < rec["straight"]["relative_error"]
+
+
+class _CameraWithoutTruth:
+    """An image source like a real camera: the simulator's images, but no truth."""
+
+    truth = None
+    seeds = ""
+
+    def __init__(self, simulator):
+        self.simulator = simulator
+
+    def capture(self, R, centre, trial, step):
+        return self.simulator.capture(R, centre, trial, step)
+
+    def capture_history(self, rotations, centres, trial):
+        return self.simulator.capture_history(rotations, centres, trial)
+
+
+def test_an_image_source_without_truth_reports_no_reconstruction_error():
+    from nlpplan.loop.sources import ImageSource, simulated_source
+
+    cfg = small_config("receding.trials=1")
+    scene = build_scene(cfg)
+    planner = Planner(planner_options(cfg), scene.n_points)
+    opts = receding_options(cfg)
+    sim = simulated_source(scene.points_true, planner.options.intrinsics, cfg.camera.sigma,
+                           cfg.seed)
+    camera = _CameraWithoutTruth(sim)
+    assert isinstance(camera, ImageSource)
+    with_truth = RecedingHorizon(opts, planner, scene, sim).run().to_dict()
+    without = RecedingHorizon(opts, planner, scene, camera).run().to_dict()
+    for mode in ("optimized", "straight"):
+        run, ref = without[mode], with_truth[mode]
+        assert "reconstruction_error" not in run and "reconstruction_error" not in run["steps"][0]
+        assert set(run["trials"]) == {"relative_error"}
+        assert run["relative_error"] == ref["relative_error"]
+        np.testing.assert_array_equal(run["final_estimate"], ref["final_estimate"])
