@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 
+from nlpplan.app.options import planner_options
 from nlpplan.codegen.export import export_planner
 from nlpplan.planner import Planner
 from nlpplan.problem import ViewPathProblem
@@ -40,7 +41,8 @@ def export_config(cfg, out_dir: str | os.PathLike) -> dict:
     t0 = time.perf_counter()
     scene = build_scene(cfg)
     # The planner only for the shape and the parameter values of the config.
-    planner = Planner(cfg.with_overrides({"solver.compiled": False}), scene.n_points)
+    planner = Planner(planner_options(cfg.with_overrides({"solver.compiled": False})),
+                      scene.n_points)
     problem = ViewPathProblem(planner.shape(int(cfg.path.waypoints)))
     start = scene.history[-1]
     data = planner.data(scene.points, scene.prior, start, np.asarray(cfg.path.goal, float),
