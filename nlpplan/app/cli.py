@@ -2,8 +2,10 @@
 [--dask ADDRESS]``, ``nlpplan codegen CONFIG --out DIR [--set key=value ...]`` and
 ``nlpplan bench [--quick] [--out DIR] [--colmap DIR]``.
 
-Thin: parse, load the config, call ``experiment``. Bad input ends with one line on stderr
-naming the problem, exit code 2, and no output folder.
+Thin: parse, load the config, call ``experiment``. One catch policy (``main``): every
+``nlpplan.errors.NlpplanError`` (``ConfigError``, ``SceneError``, ``SolverError``, ...) and
+every ``OSError`` ends with one line ``nlpplan: error: ...`` on stderr, exit code 2, and no
+output folder; an interrupt ends with exit code 130.
 """
 
 from __future__ import annotations
@@ -12,6 +14,14 @@ import argparse
 import sys
 
 from nlpplan._version import __version__
+from nlpplan.errors import ConfigError, NlpplanError
+
+EXIT_ERROR = 2
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports it
+# What becomes one line on stderr and EXIT_ERROR. ``ValueError`` stays in the tuple while
+# parts below app still raise plain ``ValueError`` for bad input (scenes, loop, planner);
+# once they raise ``nlpplan.errors`` classes only, it can go.
+USER_ERRORS = (NlpplanError, OSError, ValueError)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -48,47 +58,55 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    try:
+        _COMMANDS[args.command](args)
+        return 0
+    except USER_ERRORS as err:
+        print(f"nlpplan: error: {err}", file=sys.stderr)
+        return EXIT_ERROR
+    except KeyboardInterrupt:
+        print("nlpplan: interrupted; no output written", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+def _run(args) -> None:
     from nlpplan.app.config import load_config
     from nlpplan.app.experiment import default_out_dir, run
 
-    try:
-        if args.command == "run":
-            cfg = load_config(args.config, args.set)
-            out = args.out or default_out_dir(cfg)
-            if args.workers < 1:
-                raise ValueError(f"--workers must be >= 1, got {args.workers}")
-            result = run(cfg, out, workers=args.workers, dask=args.dask, progress=True)
-            _print_summary(result, out)
-        elif args.command == "bench":
-            from pathlib import Path
+    cfg = load_config(args.config, args.set)
+    out = args.out or default_out_dir(cfg)
+    if args.workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {args.workers}")
+    result = run(cfg, out, workers=args.workers, dask=args.dask, progress=True)
+    _print_summary(result, out)
 
-            from nlpplan.app.bench import default_colmap, run_bench
 
-            colmap = (None if args.colmap == "none" else
-                      Path(args.colmap) if args.colmap else default_colmap())
-            if colmap is not None and not (colmap / "points3D.txt").is_file():
-                raise ValueError(f"--colmap: no COLMAP text model (points3D.txt) in {colmap}")
-            result = run_bench(quick=args.quick, out_dir=args.out, colmap=colmap)
-            _print_bench(result, args.out)
-        elif args.command == "codegen":
-            from nlpplan.codegen.export import export_planner
+def _bench(args) -> None:
+    from pathlib import Path
 
-            info = export_planner(load_config(args.config, args.set), args.out)
-            asked = info["config"]["solver"]
-            note = "" if info["solver_as_configured"] else (
-                f" (the config asks for {asked['name']} with the "
-                f"{asked['hessian'] or 'default'} Hessian; the export runs sqp with the "
-                "gauss-newton Hessian)")
-            print(f"{info['name']}: planner for N = {info['n_points']}, K = {info['n_free']} "
-                  f"exported to {args.out}{note}; build and run: cd {args.out} && make && "
-                  "./example")
-        return 0
-    except (ValueError, OSError) as err:  # ConfigError is a ValueError
-        print(f"nlpplan: error: {err}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("nlpplan: interrupted; no output written", file=sys.stderr)
-        return 130
+    from nlpplan.app.bench import default_colmap, run_bench
+
+    colmap = (None if args.colmap == "none" else
+              Path(args.colmap) if args.colmap else default_colmap())
+    if colmap is not None and not (colmap / "points3D.txt").is_file():
+        raise ConfigError(f"--colmap: no COLMAP text model (points3D.txt) in {colmap}")
+    result = run_bench(quick=args.quick, out_dir=args.out, colmap=colmap)
+    _print_bench(result, args.out)
+
+
+def _codegen(args) -> None:
+    from nlpplan.app.config import load_config
+    from nlpplan.codegen.export import export_planner
+
+    info = export_planner(load_config(args.config, args.set), args.out)
+    asked = info["config"]["solver"]
+    note = "" if info["solver_as_configured"] else (
+        f" (the config asks for {asked['name']} with the "
+        f"{asked['hessian'] or 'default'} Hessian; the export runs sqp with the "
+        "gauss-newton Hessian)")
+    print(f"{info['name']}: planner for N = {info['n_points']}, K = {info['n_free']} "
+          f"exported to {args.out}{note}; build and run: cd {args.out} && make && "
+          "./example")
 
 
 def _print_bench(result: dict, out) -> None:
@@ -131,6 +149,9 @@ def _print_summary(result: dict, out) -> None:
             print(f"  receding {mode:<9} relative error {m['relative_error']:.3g}, "
                   f"reconstruction error {m['reconstruction_error']:.3g} ({trials})")
     print(f"  written to {out}")
+
+
+_COMMANDS = {"run": _run, "bench": _bench, "codegen": _codegen}
 
 
 if __name__ == "__main__":

@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import matplotlib
@@ -14,6 +15,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from nlpplan.model.information import matrix_from_sym3  # noqa: E402
+from nlpplan.model.obstacles import HalfSpace, Obstacle, build_obstacles  # noqa: E402
 
 
 def ellipsoid_mesh(center, cov, scale: float, n: int = 12):
@@ -51,18 +53,72 @@ def plot_ellipsoids(ax, points, info6, scale: float, max_count: int = 40, **kw):
     return ax
 
 
+def _draw_sphere(ax, ob, **kw):
+    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 24), np.linspace(0, np.pi, 13))
+    c, r = np.array(ob.center), ob.radius
+    for rad, alpha in ((r, kw.get("alpha", 0.35)), (r + ob.margin, 0.08)):
+        ax.plot_surface(c[0] + rad * np.cos(u) * np.sin(v), c[1] + rad * np.sin(u) * np.sin(v),
+                        c[2] + rad * np.cos(v), color=kw.get("color", "tab:orange"),
+                        alpha=alpha, linewidth=0, shade=True)
+    return ax
+
+
+def _draw_box(ax, ob, **kw):
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    lo, hi = np.array(ob.lower), np.array(ob.upper)
+    corners = np.array([[hi[i] if (k >> i) & 1 else lo[i] for i in range(3)]
+                        for k in range(8)])
+    faces = []
+    for axis in range(3):
+        for side in (0, 1):
+            ids = [k for k in range(8) if ((k >> axis) & 1) == side]
+            a, b = [i for i in range(3) if i != axis]
+            # order the 4 corners of the face around it
+            ids.sort(key=lambda k, a=a, b=b: math.atan2(corners[k][b] - (lo[b] + hi[b]) / 2,
+                                                        corners[k][a] - (lo[a] + hi[a]) / 2))
+            faces.append(corners[ids])
+    ax.add_collection3d(Poly3DCollection(faces, facecolor=kw.get("color", "tab:orange"),
+                                         alpha=kw.get("alpha", 0.3), edgecolor="0.3",
+                                         linewidth=0.5))
+    return ax
+
+
+def _draw_halfspace(ax, ob, **kw):
+    # a square of the plane around the foot of the axes' centre, as wide as the axes
+    lims = np.array([ax.get_xlim(), ax.get_ylim(), ax.get_zlim()])
+    centre, half = lims.mean(axis=1), 0.5 * float((lims[:, 1] - lims[:, 0]).max())
+    n, p = np.array(ob.normal), np.array(ob.point)
+    foot = centre - ((centre - p) @ n) * n
+    a = np.cross(n, [1.0, 0, 0] if abs(n[0]) < 0.9 else [0, 1.0, 0])
+    a /= np.linalg.norm(a)
+    b = np.cross(n, a)
+    s, t = np.meshgrid([-half, half], [-half, half])
+    P = foot + s[..., None] * a + t[..., None] * b
+    ax.plot_surface(P[..., 0], P[..., 1], P[..., 2], color=kw.get("color", "tab:brown"),
+                    alpha=kw.get("alpha", 0.2), linewidth=0)
+    return ax
+
+
+_DRAW = {"sphere": _draw_sphere, "box": _draw_box, "halfspace": _draw_halfspace}
+
+
+def draw_obstacle(ax, obstacle, **kw):
+    """Draw one ``nlpplan.model.obstacles`` object on 3D axes ``ax`` (``color``, ``alpha``);
+    returns ``ax``."""
+    return _DRAW[obstacle.kind](ax, obstacle, **kw)
+
+
 def plot_obstacles(ax, obstacles):
     """Draw obstacles (``nlpplan.model.obstacles`` objects, or the config's ``obstacles``
     mappings) without changing the axes' limits: call it after setting them (a half-space
     is drawn across the current limits)."""
-    from nlpplan.model.obstacles import Obstacle, build_obstacles
-
     obstacles = tuple(obstacles)
     if not all(isinstance(ob, Obstacle) for ob in obstacles):
         obstacles = build_obstacles(obstacles)
     lims = ax.get_xlim(), ax.get_ylim(), ax.get_zlim()
     for ob in obstacles:
-        ob.draw(ax)
+        draw_obstacle(ax, ob)
     ax.set_xlim(*lims[0])
     ax.set_ylim(*lims[1])
     ax.set_zlim(*lims[2])
@@ -72,8 +128,6 @@ def plot_obstacles(ax, obstacles):
 def obstacle_extent(obstacles) -> list:
     """Bounding points of the bounded obstacles (spheres, boxes) of the config's
     ``obstacles`` mappings, for ``set_equal_3d``."""
-    from nlpplan.model.obstacles import HalfSpace, build_obstacles
-
     return [ob.bounding_points() for ob in build_obstacles(obstacles)
             if not isinstance(ob, HalfSpace)]
 
@@ -214,7 +268,7 @@ def write_sweep_figures(cfg, result: dict, out_dir: Path) -> list[str]:
 def write_run_figures(cfg, scene, result: dict, out_dir: Path) -> list[str]:
     """``plan.png`` (3D paths, points, expected 50-sigma ellipsoids of the plan) and
     ``convergence.png``; returns the file names."""
-    from nlpplan.app.experiment import expected_information
+    from nlpplan.app.runs import expected_information
     from nlpplan.scenes.scene import interest_point
 
     out_dir = Path(out_dir)

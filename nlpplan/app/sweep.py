@@ -2,7 +2,7 @@
 
 Backends: in this process (``workers=1``), a local process pool (``workers > 1``) or an
 existing Dask cluster (``dask="tcp://host:port"``, the optional extra ``nlpplan[dask]``).
-Each grid point is one independent ``experiment.run_one`` of a config that carries its own
+Each grid point is one independent ``runs.run_one`` of a config that carries its own
 seed, so the numbers do not depend on the backend or on the order runs finish in; results
 are returned in grid order. A failed run is recorded with its error and the sweep goes on.
 
@@ -21,7 +21,14 @@ import traceback
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 
+from nlpplan.app.config import config_from_dict
+from nlpplan.app.runs import run_one
+from nlpplan.errors import ConfigError, MissingExtraError
+
 QUANTITIES = ("relative_error", "reconstruction_error")
+DASK_CONNECT_TIMEOUT_S = 30.0  # how long to wait for the Dask scheduler [s]
+TRACEBACK_FRAMES = 3  # innermost frames of a failed grid point's traceback kept in its entry
+ERROR_CELL_CHARS = 160  # longest error message in a table cell
 
 
 def sweep_grid(sweep) -> list[dict]:
@@ -40,15 +47,12 @@ def grid_configs(cfg) -> list[tuple[dict, object]]:
 def run_payload(payload: tuple[dict, str]) -> dict:
     """Run one grid point from ``(config dict, base_dir)``: what a worker receives (plain
     data pickles the same under every backend). Any exception becomes an ``error`` entry."""
-    from nlpplan.app.config import config_from_dict
-    from nlpplan.app.experiment import run_one
-
     data, base_dir = payload
     try:
         return run_one(config_from_dict(data, base_dir=base_dir))
     except Exception as err:  # a sweep records every failure and goes on
         return {"error": f"{type(err).__name__}: {err}",
-                "traceback": traceback.format_exc(limit=-3)}
+                "traceback": traceback.format_exc(limit=-TRACEBACK_FRAMES)}
 
 
 class Progress:
@@ -101,12 +105,12 @@ def _dask(payloads, address: str, on_done: Callable[[int, dict], None]) -> None:
         from distributed import Client
         from distributed import as_completed as dask_completed
     except ImportError:
-        raise ValueError("--dask needs the optional extra: pip install 'nlpplan[dask]' "
-                         "(dask[distributed])") from None
+        raise MissingExtraError("--dask needs the optional extra: pip install 'nlpplan[dask]' "
+                                "(dask[distributed])") from None
     try:
-        client = Client(address, timeout=30)
+        client = Client(address, timeout=DASK_CONNECT_TIMEOUT_S)
     except (OSError, TimeoutError) as err:
-        raise ValueError(f"--dask {address}: cannot connect to the scheduler ({err})") from None
+        raise ConfigError(f"--dask {address}: cannot connect to the scheduler ({err})") from None
     try:
         futures = client.map(run_payload, payloads, pure=False)
         index = {f.key: i for i, f in enumerate(futures)}
@@ -141,7 +145,7 @@ def run_grid(cfg, workers: int = 1, dask: str | None = None,
     ``{"error": "Type: message", ...}``.
     """
     if int(workers) < 1:
-        raise ValueError(f"--workers must be >= 1, got {workers}")
+        raise ConfigError(f"--workers must be >= 1, got {workers}")
     grid = grid_configs(cfg)
     payloads = [(sub.to_dict(), sub.base_dir) for _, sub in grid]
     results: list[dict | None] = [None] * len(grid)
@@ -221,7 +225,8 @@ def table_markdown(rows: list[dict], title: str = "") -> str:
         if "error" in row:
             # one line of the message, without the pipes that would split the cell
             first = (str(row["error"]).strip().splitlines() or [""])[0].replace("|", "/")
-            lines.append("| " + " | ".join(vals + [f"failed: {first[:160]}"] + [""] * 5) + " |")
+            cells = vals + [f"failed: {first[:ERROR_CELL_CHARS]}"] + [""] * 5
+            lines.append("| " + " | ".join(cells) + " |")
             continue
         o, s, r = row["optimized"], row["straight"], row["ratio"]
         vals += [_cell(o, "relative_error"), _cell(o, "reconstruction_error"),

@@ -11,8 +11,11 @@ Each obstacle is a frozen dataclass (hashable: it is part of the problem's shape
 - ``violation(x) = margin - sd(x)``: ``<= 0`` if and only if ``x`` is at least ``margin``
   outside the obstacle (the hard constraint with ``hard: true``);
 - ``distance(X)``: the exact signed distance of points (n, 3) in numpy, independent of the
-  CasADi expressions, for clearance reports and tests;
-- ``draw(ax)``: the obstacle on matplotlib 3D axes.
+  CasADi expressions, for clearance reports and tests.
+
+Drawing them is the application's part (``nlpplan.app.plotting.draw_obstacle``); the
+config's ``obstacles`` entries are validated by ``nlpplan.app.config`` and turned into
+objects here (``build_obstacles``, which takes plain mappings).
 
 Signed distances: a sphere's ``|x - c| - r`` (guarded norm) and a half-space's
 ``n . (x - point)`` are smooth. A box's exact signed distance has creases inside the box
@@ -34,15 +37,21 @@ free side is convex: never). ``segment_clearance`` measures it densely.
 from __future__ import annotations
 
 import math
+import numbers
 from abc import ABC, abstractmethod
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import casadi as ca
 import numpy as np
 
-from nlpplan.app.config import OBSTACLE_KINDS, obstacle_entry
+from nlpplan.errors import ConfigError
 from nlpplan.model.camera import GUARD_EPS, guarded_norm
+
+# The obstacle kinds, in the order messages list them (the config validates against these).
+OBSTACLE_KINDS = ("sphere", "box", "halfspace")
+# Relative tolerance of ``segment_clearance``'s ``keeps_margin``.
+CLEARANCE_RTOL = 1e-6
 
 # Exponent of the smooth minimum of a box's face distances inside it: larger follows the
 # exact distance more closely (a cube's centre reads 6^(-1/8) = 0.80 of its depth) but
@@ -72,10 +81,11 @@ class Obstacle(ABC):
     kind = ""
 
     def __post_init__(self):
-        if not (self.margin > 0 and math.isfinite(self.margin)):
-            raise ValueError(f"obstacle margin must be a number > 0, got {self.margin!r}")
-        if not (self.weight > 0 and math.isfinite(self.weight)):
-            raise ValueError(f"obstacle weight must be a number > 0, got {self.weight!r}")
+        object.__setattr__(self, "margin", _positive(self.margin, "margin"))
+        object.__setattr__(self, "weight", _positive(self.weight, "weight"))
+        if not isinstance(self.hard, (bool, np.bool_)):
+            raise ValueError(f"obstacle hard must be true or false, got {self.hard!r}")
+        object.__setattr__(self, "hard", bool(self.hard))
 
     @abstractmethod
     def signed_distance(self, x):
@@ -104,9 +114,13 @@ class Obstacle(ABC):
     def bounding_points(self) -> np.ndarray:
         """Points (n, 3) that a figure's limits should include."""
 
-    @abstractmethod
-    def draw(self, ax, **kw):
-        """Draw on 3D axes ``ax``; returns ``ax``."""
+
+def _positive(value, what: str) -> float:
+    """``value`` as a float, which must be a finite number > 0 (not a bool)."""
+    if (not isinstance(value, numbers.Real) or isinstance(value, bool)
+            or not (value > 0 and math.isfinite(value))):
+        raise ValueError(f"obstacle {what} must be a number > 0, got {value!r}")
+    return float(value)
 
 
 def _vec3(value, what: str) -> tuple[float, float, float]:
@@ -128,8 +142,7 @@ class Sphere(Obstacle):
     def __post_init__(self):
         super().__post_init__()
         object.__setattr__(self, "center", _vec3(self.center, "center"))
-        if not (self.radius > 0 and math.isfinite(self.radius)):
-            raise ValueError(f"sphere radius must be a number > 0, got {self.radius!r}")
+        object.__setattr__(self, "radius", _positive(self.radius, "radius"))
 
     def signed_distance(self, x):
         return guarded_norm(x - ca.DM(self.center)) - self.radius
@@ -142,14 +155,6 @@ class Sphere(Obstacle):
         c = np.array(self.center)
         return np.array([c - self.radius, c + self.radius])
 
-    def draw(self, ax, **kw):
-        u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 24), np.linspace(0, np.pi, 13))
-        c, r = np.array(self.center), self.radius
-        for rad, alpha in ((r, kw.get("alpha", 0.35)), (r + self.margin, 0.08)):
-            ax.plot_surface(c[0] + rad * np.cos(u) * np.sin(v), c[1] + rad * np.sin(u) * np.sin(v),
-                            c[2] + rad * np.cos(v), color=kw.get("color", "tab:orange"),
-                            alpha=alpha, linewidth=0, shade=True)
-        return ax
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -192,25 +197,6 @@ class Box(Obstacle):
     def bounding_points(self) -> np.ndarray:
         return np.array([self.lower, self.upper])
 
-    def draw(self, ax, **kw):
-        from mpl_toolkits.mplot3d.art3d import Poly3DCollection
-
-        lo, hi = np.array(self.lower), np.array(self.upper)
-        corners = np.array([[hi[i] if (k >> i) & 1 else lo[i] for i in range(3)]
-                            for k in range(8)])
-        faces = []
-        for axis in range(3):
-            for side in (0, 1):
-                ids = [k for k in range(8) if ((k >> axis) & 1) == side]
-                a, b = [i for i in range(3) if i != axis]
-                # order the 4 corners of the face around it
-                ids.sort(key=lambda k, a=a, b=b: math.atan2(corners[k][b] - (lo[b] + hi[b]) / 2,
-                                                            corners[k][a] - (lo[a] + hi[a]) / 2))
-                faces.append(corners[ids])
-        ax.add_collection3d(Poly3DCollection(faces, facecolor=kw.get("color", "tab:orange"),
-                                             alpha=kw.get("alpha", 0.3), edgecolor="0.3",
-                                             linewidth=0.5))
-        return ax
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -241,34 +227,45 @@ class HalfSpace(Obstacle):
     def bounding_points(self) -> np.ndarray:
         return np.array([self.point])
 
-    def draw(self, ax, **kw):
-        # a square of the plane around the foot of the axes' centre, as wide as the axes
-        lims = np.array([ax.get_xlim(), ax.get_ylim(), ax.get_zlim()])
-        centre, half = lims.mean(axis=1), 0.5 * float((lims[:, 1] - lims[:, 0]).max())
-        n, p = np.array(self.normal), np.array(self.point)
-        foot = centre - ((centre - p) @ n) * n
-        a = np.cross(n, [1.0, 0, 0] if abs(n[0]) < 0.9 else [0, 1.0, 0])
-        a /= np.linalg.norm(a)
-        b = np.cross(n, a)
-        s, t = np.meshgrid([-half, half], [-half, half])
-        P = foot + s[..., None] * a + t[..., None] * b
-        ax.plot_surface(P[..., 0], P[..., 1], P[..., 2], color=kw.get("color", "tab:brown"),
-                        alpha=kw.get("alpha", 0.2), linewidth=0)
-        return ax
 
 
 _CLASSES = {"sphere": Sphere, "box": Box, "halfspace": HalfSpace}
-assert set(_CLASSES) == set(OBSTACLE_KINDS)
+assert tuple(_CLASSES) == OBSTACLE_KINDS
 
 
 def build_obstacles(entries: Iterable[Mapping]) -> tuple[Obstacle, ...]:
-    """Obstacle objects of the config's ``obstacles`` list (mappings as in YAML; validated
-    with messages naming ``obstacles[i].field``)."""
-    out = []
-    for i, entry in enumerate(entries):
-        e = dict(obstacle_entry(f"obstacles[{i}]", entry))
-        out.append(_CLASSES[e.pop("kind")](**e))
-    return tuple(out)
+    """Obstacle objects of plain mappings ``{kind, <the kind's fields>, margin?, weight?,
+    hard?}`` (the config's ``obstacles`` entries, or YAML-like dicts).
+
+    Raises ``ConfigError`` naming ``obstacles[i]`` for an entry that is not a valid obstacle
+    (the config's own validation, with its more detailed messages, runs before this).
+    """
+    return tuple(_build_one(f"obstacles[{i}]", entry) for i, entry in enumerate(entries))
+
+
+def _build_one(name: str, entry) -> Obstacle:
+    if not isinstance(entry, Mapping):
+        raise ConfigError(f"{name}: expected a mapping, got {entry!r}")
+    e = dict(entry)
+    kinds = ", ".join(f"'{k}'" for k in OBSTACLE_KINDS)
+    if "kind" not in e:
+        raise ConfigError(f"{name}.kind: required, one of {kinds}")
+    kind = e.pop("kind")
+    if kind not in _CLASSES:
+        raise ConfigError(f"{name}.kind: expected one of {kinds}, got {kind!r}")
+    cls = _CLASSES[kind]
+    valid = {f.name for f in fields(cls)}
+    for key in e:
+        if key not in valid:
+            raise ConfigError(f"unknown key '{name}.{key}'; valid keys in '{name}': "
+                              + ", ".join(sorted(valid | {"kind"})))
+    for f in fields(cls):
+        if f.name not in e and f.default is f.default_factory:  # both MISSING: required
+            raise ConfigError(f"{name}.{f.name}: required for a {kind}")
+    try:
+        return cls(**e)
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"{name}: {err}") from None
 
 
 def segment_clearance(path, obstacles, samples: int = 200) -> list[dict]:
@@ -295,7 +292,7 @@ def segment_clearance(path, obstacles, samples: int = 200) -> list[dict]:
         k = int(np.argmin(d.min(axis=1)))
         c = float(d.min())
         out.append({"kind": ob.kind, "clearance": c, "margin": ob.margin,
-                    "keeps_margin": bool(c >= ob.margin * (1 - 1e-6)), "segment": k})
+                    "keeps_margin": bool(c >= ob.margin * (1 - CLEARANCE_RTOL)), "segment": k})
     return out
 
 

@@ -1,0 +1,605 @@
+"""The config's sections: frozen dataclasses, one per YAML section (see
+docs/architecture.md), and the structure of dotted keys (``_check_dotted``, ``_with_key``).
+
+Every value is validated and normalized when its dataclass is constructed (lists become
+tuples, integers become floats where floats are meant, relative file names become absolute),
+so an invalid ``Config`` cannot exist. Building one reads no input but the existence of the
+files it names; the camera of a COLMAP model is filled in afterwards by
+``nlpplan.app.resolve.resolve_config``.
+
+The name lists are their owners': solver names and Hessian kinds from ``nlpplan.solvers``,
+residual forms from ``nlpplan.model.cost``, scene kinds from ``nlpplan.scenes.scene``,
+obstacle kinds from ``nlpplan.model.obstacles``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import os
+from collections.abc import Mapping
+from dataclasses import InitVar, dataclass, field
+from typing import TYPE_CHECKING, Any, ClassVar
+
+from nlpplan.app.config.fields import (
+    FrozenDict,
+    _auto_boolean,
+    _boolean,
+    _choice,
+    _existing,
+    _fail,
+    _field,
+    _history,
+    _integer,
+    _interest,
+    _mapping,
+    _number,
+    _obstacles,
+    _options,
+    _percentile,
+    _show,
+    _string,
+    _thaw,
+    _unknown_key,
+    _vector,
+)
+from nlpplan.app.resolve import resolve_config
+from nlpplan.errors import ConfigError
+from nlpplan.model.cost import RESIDUAL_FORMS
+from nlpplan.scenes.scene import SCENE_KINDS
+from nlpplan.solvers import SOLVERS, Solver
+
+if TYPE_CHECKING:
+    from nlpplan.model.camera import Intrinsics
+
+SOLVER_NAMES = tuple(SOLVERS)
+# every solver's valid ``solver.hessian``, the base class's default (gauss-newton) first
+HESSIANS = tuple(dict.fromkeys(itertools.chain(
+    Solver.hessians, *(cls.hessians for cls in SOLVERS.values()))))
+BOUND_KINDS = ("paper", "tight", "none")
+POINT_FILE_SUFFIXES = (".npy", ".csv", ".npz")
+# Upper limits of sizes that grow the symbolic problem: the graph, its compile time and the
+# exact Hessian grow with K^2 and N K, so a typo (waypoints: 1548658) would exhaust memory
+# instead of failing with a message.
+MAX_WAYPOINTS = 100
+MAX_POINTS = 1_000_000
+MAX_GRID = 1000  # scene.rows, scene.cols
+MAX_SEGMENT_SAMPLES = 100
+MAX_MULTISTART = 10000
+MAX_TRIALS = 100000
+INTRINSICS_SOURCES = ("model", "config")
+# path.history of the non-COLMAP scenes when the config gives none (a COLMAP scene's default
+# history is its own cameras)
+DEFAULT_HISTORY = ((6.0, 0.0, 0.0), (5.0, 0.0, 0.0))
+
+
+def _sweep(name: str, value: Any) -> FrozenDict:
+    value = _mapping(name, {} if value is None else value, "a mapping of dotted keys to lists")
+    for key, values in value.items():
+        _check_dotted(key, where=name)
+        if key == "sweep" or key.startswith("sweep."):
+            raise ConfigError(f"{name}: cannot sweep '{key}'")
+        if not isinstance(values, tuple) or not values:  # lists are frozen to tuples
+            _fail(f"{name}.{key}", "a non-empty list of values", values)
+    return value
+
+
+class _Section:
+    """Shared validation and serialization of the config dataclasses."""
+
+    _section: ClassVar[str] = ""  # dotted prefix used in messages
+
+    def __post_init__(self) -> None:
+        self._check_fields()
+        self._validate()
+
+    def _name(self, key: str) -> str:
+        return f"{self._section}.{key}" if self._section else key
+
+    def _check_fields(self) -> None:
+        for f in dataclasses.fields(self):
+            check = f.metadata.get("check")
+            if check is not None:
+                # frozen dataclass: normalization has to bypass __setattr__
+                object.__setattr__(self, f.name, check(self._name(f.name), getattr(self, f.name)))
+
+    def _validate(self) -> None:
+        """Checks across fields, run after every field is normalized."""
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain, JSON-serialisable dict of this section (tuples become lists)."""
+        return {f.name: _thaw(getattr(self, f.name))
+                for f in dataclasses.fields(self)
+                if f.metadata.get("yaml", True)}
+
+
+@dataclass(frozen=True)
+class CameraConfig(_Section):
+    """Camera intrinsics, image noise and the world's up direction.
+
+    Attributes
+    ----------
+    fx, fy : float
+        Focal lengths [px], > 0.
+    cx, cy : float
+        Principal point [px].
+    width, height : float
+        Image size [px], > 0.
+    distortion : tuple of 2 float
+        Radial distortion ``(k1, k2)`` on normalized coordinates.
+    sigma : float
+        Standard deviation of the isotropic pixel noise [px], > 0.
+    up : tuple of 3 float
+        World up direction used by the look-at rotation, nonzero.
+    """
+
+    _section = "camera"
+
+    fx: float = _field(500.0, _number(gt=0))
+    fy: float = _field(500.0, _number(gt=0))
+    cx: float = _field(320.0, _number())
+    cy: float = _field(240.0, _number())
+    width: float = _field(640.0, _number(gt=0))
+    height: float = _field(480.0, _number(gt=0))
+    distortion: tuple[float, float] = _field((0.0, 0.0), _vector(2))
+    sigma: float = _field(1.0, _number(gt=0))
+    up: tuple[float, float, float] = _field((0.0, 0.0, 1.0), _vector(3, nonzero=True))
+
+    def intrinsics(self) -> Intrinsics:
+        """The camera model's ``Intrinsics`` of this section."""
+        from nlpplan.model.camera import Intrinsics
+
+        k1, k2 = self.distortion
+        return Intrinsics(self.fx, self.fy, self.cx, self.cy, self.width, self.height, k1, k2)
+
+
+@dataclass(frozen=True)
+class SceneConfig(_Section):
+    """Which structure to plan for.
+
+    Attributes
+    ----------
+    kind : str
+        One of ``SCENE_KINDS``.
+    n_points : int
+        Number of points of the ``cloud`` and ``random`` scenes, >= 1.
+    center : tuple of 3 float
+        Center of the generated scene [scene units].
+    extent : tuple of 3 float
+        Full widths of the generated scene's box [scene units], each > 0.
+    rows, cols : int
+        Grid of the ``doorway`` scene, each >= 2.
+    door_width, door_height : float
+        Size of the doorway [scene units], > 0.
+    points : str or None
+        ``kind: file``: a ``.npy``, ``.csv`` or ``.npz`` file (required). Stored absolute.
+    path : str or None
+        ``kind: colmap``: a COLMAP model folder (required). Stored absolute.
+    regularization : float
+        ``lambda`` >= 0 added as ``lambda I`` to every point's prior [1 / scene unit^2].
+    intrinsics : str
+        ``kind: colmap``: ``"model"`` (default) plans with the camera of the model's last
+        image (``Config`` copies its intrinsics and distortion into ``camera``; setting a
+        different ``camera.fx`` ... is then an error), ``"config"`` with ``camera`` as given.
+    min_track : int or None
+        ``kind: colmap``: drop points seen in fewer distinct images, >= 1.
+    max_error : float or None
+        ``kind: colmap``: drop points with a larger COLMAP reprojection error [px], > 0.
+    box_percentile : float or None
+        ``kind: colmap``: q in [0, 50); drop points outside the box of the q-th to
+        (100-q)-th percentile on every axis (after the other filters).
+    base_dir : str
+        Init-only, not stored: the folder relative ``points`` and ``path`` are resolved
+        against (the config file's folder; the working directory by default).
+    """
+
+    _section = "scene"
+
+    kind: str = _field("cloud", _choice(SCENE_KINDS))
+    n_points: int = _field(200, _integer(ge=1, le=MAX_POINTS))
+    center: tuple[float, float, float] = _field((0.0, 4.0, 0.0), _vector(3))
+    extent: tuple[float, float, float] = _field((4.0, 1.0, 2.0), _vector(3, gt=0))
+    rows: int = _field(5, _integer(ge=2, le=MAX_GRID))
+    cols: int = _field(5, _integer(ge=2, le=MAX_GRID))
+    door_width: float = _field(1.0, _number(gt=0))
+    door_height: float = _field(2.0, _number(gt=0))
+    points: str | None = _field(None, _string(optional=True))
+    path: str | None = _field(None, _string(optional=True))
+    regularization: float = _field(0.0, _number(ge=0))
+    intrinsics: str = _field("model", _choice(INTRINSICS_SOURCES))
+    min_track: int | None = _field(None, _integer(ge=1, optional=True))
+    max_error: float | None = _field(None, _number(gt=0, optional=True))
+    box_percentile: float | None = _field(None, _percentile)
+    base_dir: InitVar[str] = "."
+
+    def __post_init__(self, base_dir: str = ".") -> None:
+        self._check_fields()
+        base = os.fspath(base_dir)
+        # a file given for another kind would be silently ignored: almost surely a mistake
+        for key, kind, what in (("points", "file", "file"), ("path", "colmap", "folder")):
+            value = getattr(self, key)
+            if value is None:
+                if self.kind == kind:
+                    hint = "a .npy, .csv or .npz file" if kind == "file" else "a COLMAP folder"
+                    raise ConfigError(f"scene.{key}: required when scene.kind is '{kind}' "
+                                      f"({hint})")
+                continue
+            if self.kind != kind:
+                raise ConfigError(f"scene.{key}: only used when scene.kind is '{kind}', "
+                                  f"got {_show(value)} with scene.kind '{self.kind}'")
+            if key == "points" and not value.lower().endswith(POINT_FILE_SUFFIXES):
+                _fail("scene.points", "a .npy, .csv or .npz file", value)
+            object.__setattr__(self, key, _existing(f"scene.{key}", value, base, what))
+        for key in ("min_track", "max_error", "box_percentile"):
+            value = getattr(self, key)
+            if value is not None and self.kind != "colmap":
+                raise ConfigError(f"scene.{key}: only used when scene.kind is 'colmap', got "
+                                  f"{_show(value)} with scene.kind '{self.kind}'")
+
+
+@dataclass(frozen=True)
+class PathConfig(_Section):
+    """Cameras already taken, the goal and the number of free waypoints.
+
+    Attributes
+    ----------
+    history : tuple of (x, y, z), or None
+        Camera positions already seen [scene units], at least one; the last is the current
+        position, the start of the path. None (the default): the scene's own history, the
+        cameras of a COLMAP model, ``DEFAULT_HISTORY`` for every other kind (``Config``
+        fills it in).
+    goal : tuple of 3 float
+        Final camera position [scene units], different from the start.
+    waypoints : int
+        Number ``K`` of free waypoints between start and goal, >= 1.
+    interest : str or tuple of 3 float
+        ``"centroid"`` of the current structure estimate, or a fixed point [scene units].
+    segment_samples : int
+        Interior points of every segment where the obstacles are evaluated (besides the
+        cameras), >= 1. Two samples ``s`` apart that keep the margin ``m`` of a sphere of
+        radius ``r`` keep the segment between them out of it while
+        ``s <= 2 sqrt(m (2 r + m))`` (``nlpplan.model.obstacles.max_sample_spacing``).
+    """
+
+    _section = "path"
+
+    history: tuple[tuple[float, float, float], ...] | None = _field(None, _history)
+    goal: tuple[float, float, float] = _field((-5.0, 0.0, 0.0), _vector(3))
+    waypoints: int = _field(4, _integer(ge=1, le=MAX_WAYPOINTS))
+    interest: str | tuple[float, float, float] = _field("centroid", _interest)
+    segment_samples: int = _field(4, _integer(ge=1, le=MAX_SEGMENT_SAMPLES))
+
+    @property
+    def start(self) -> tuple[float, float, float] | None:
+        """The current camera position, the first point of the path [scene units]; None
+        while the history is the scene's own."""
+        return None if self.history is None else self.history[-1]
+
+    def _validate(self) -> None:
+        if self.start is not None and self.goal == self.start:
+            raise ConfigError(f"path.goal: expected a position different from the start (the "
+                              f"last path.history camera), got {_show(self.goal)}")
+
+
+@dataclass(frozen=True)
+class CostConfig(_Section):
+    """Weights and form of ``C = U + alpha D + beta Phi``.
+
+    Attributes
+    ----------
+    alpha : float
+        Path weight [1 / scene unit^(q+2)], > 0.
+    q : float
+        Path exponent, >= 1.
+    offset : float
+        Segment length offset ``d`` [scene units], >= 0.
+    beta : float
+        Obstacle weight, >= 0.
+    residual : str
+        Path residual per segment: ``"vector"`` (3 entries) or ``"scalar"``.
+    subset : int or None
+        Plan on a subset of this many points when given, >= 1.
+    """
+
+    _section = "cost"
+
+    alpha: float = _field(1e-7, _number(gt=0))
+    q: float = _field(2.0, _number(ge=1))
+    offset: float = _field(0.0, _number(ge=0))
+    beta: float = _field(1.0, _number(ge=0))
+    residual: str = _field("vector", _choice(RESIDUAL_FORMS))
+    subset: int | None = _field(None, _integer(ge=1, optional=True))
+
+
+@dataclass(frozen=True)
+class VisibilityConfig(_Section):
+    """Smooth visibility weights.
+
+    Attributes
+    ----------
+    sharpness : float
+        Slope of the logistic in-image weight [1/px], > 0; large tends to the hard test.
+    """
+
+    _section = "visibility"
+
+    sharpness: float = _field(0.1, _number(gt=0))
+
+
+@dataclass(frozen=True)
+class SolverConfig(_Section):
+    """Which solver runs and how.
+
+    Attributes
+    ----------
+    name : str
+        One of ``SOLVER_NAMES``.
+    max_iter : int
+        Iteration limit, >= 1.
+    tol : float
+        Convergence tolerance, > 0.
+    time_limit : float or None
+        Wall-clock limit per solve [s], > 0 when given.
+    multistart : int
+        Number of extra initial paths sampled inside the bound, >= 0.
+    compiled : bool or None
+        Generate, compile (once per shape, cached) and run C code of the problem's
+        functions; None (the default) where a C compiler is found, else CasADi's virtual
+        machine (see ``nlpplan.codegen``).
+    hessian : str or None
+        One of ``HESSIANS``; None (the default) takes the solver's own default: ``exact`` for
+        IPOPT (its filter line search cycles on some scenes with Gauss-Newton),
+        ``gauss-newton`` for lm, sqp and paper-lm.
+    options : Mapping
+        Backend options, passed through untouched (read-only; ``dict(options)`` or
+        ``options.to_dict()`` for a plain dict).
+    """
+
+    _section = "solver"
+
+    name: str = _field("ipopt", _choice(SOLVER_NAMES))
+    max_iter: int = _field(200, _integer(ge=1))
+    tol: float = _field(1e-8, _number(gt=0))
+    time_limit: float | None = _field(None, _number(gt=0, optional=True))
+    multistart: int = _field(0, _integer(ge=0, le=MAX_MULTISTART))
+    compiled: bool | None = _field(None, _auto_boolean)
+    hessian: str | None = _field(None, _choice(HESSIANS, optional=True))
+    options: Mapping[str, Any] = _field(FrozenDict(), _options)
+
+
+@dataclass(frozen=True)
+class RecedingConfig(_Section):
+    """Receding-horizon loop.
+
+    Attributes
+    ----------
+    enabled : bool
+        Run the loop (plan, move, image, re-estimate, re-plan) instead of one plan.
+    update_interest : bool
+        Move the interest point to the new estimate's centroid after each step.
+    trials : int
+        Number of noise realizations, >= 1.
+    """
+
+    _section = "receding"
+
+    enabled: bool = _field(False, _boolean)
+    update_interest: bool = _field(False, _boolean)
+    trials: int = _field(1, _integer(ge=1, le=MAX_TRIALS))
+
+
+@dataclass(frozen=True)
+class OutputConfig(_Section):
+    """Where results go.
+
+    Attributes
+    ----------
+    dir : str or None
+        Output folder (as given: relative to the working directory of the run).
+    figures : bool
+        Write PNG figures.
+    """
+
+    _section = "output"
+
+    dir: str | None = _field(None, _string(optional=True))
+    figures: bool = _field(True, _boolean)
+
+
+_SECTIONS: dict[str, type[_Section]] = {
+    "camera": CameraConfig,
+    "scene": SceneConfig,
+    "path": PathConfig,
+    "cost": CostConfig,
+    "visibility": VisibilityConfig,
+    "solver": SolverConfig,
+    "receding": RecedingConfig,
+    "output": OutputConfig,
+}
+
+
+@dataclass(frozen=True)
+class Config(_Section):
+    """A whole, validated experiment configuration.
+
+    Sections may be given as their dataclass, as a mapping (validated like YAML) or omitted.
+
+    Attributes
+    ----------
+    name : str
+        Experiment name.
+    seed : int
+        Seed of every random choice, >= 0.
+    camera, scene, path, cost, visibility, solver, receding, output
+        The sections.
+    obstacles : tuple of Mapping
+        Obstacle descriptions (read-only), validated by the obstacle module.
+    bound : str
+        Ellipsoid bound, one of ``BOUND_KINDS``.
+    sweep : Mapping[str, tuple]
+        Dotted config key -> values; one run per combination.
+    base_dir : str
+        Folder of the config file; not a YAML key, not compared, not in ``to_dict``.
+    camera_given : Mapping[str, str]
+        The ``camera`` keys the config set (a key of the raw mapping, or a field of a given
+        ``CameraConfig`` that differs from its default) -> the value as given, rendered for
+        messages; what ``resolve_config`` checks against a COLMAP model's camera. Not an
+        argument, not compared, not in ``to_dict``.
+    """
+
+    name: str = _field("nlpplan", _string())
+    seed: int = _field(0, _integer(ge=0))
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    path: PathConfig = field(default_factory=PathConfig)
+    cost: CostConfig = field(default_factory=CostConfig)
+    visibility: VisibilityConfig = field(default_factory=VisibilityConfig)
+    obstacles: tuple[Mapping[str, Any], ...] = _field((), _obstacles)
+    bound: str = _field("tight", _choice(BOUND_KINDS))
+    solver: SolverConfig = field(default_factory=SolverConfig)
+    receding: RecedingConfig = field(default_factory=RecedingConfig)
+    output: OutputConfig = field(default_factory=OutputConfig)
+    sweep: Mapping[str, tuple[Any, ...]] = _field(FrozenDict(), _sweep)
+    base_dir: str = field(default=".", compare=False, metadata={"yaml": False})
+    camera_given: Mapping[str, str] = field(default=FrozenDict(), init=False, compare=False,
+                                            repr=False, metadata={"yaml": False})
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "base_dir", _string()("base_dir", self.base_dir))
+        object.__setattr__(self, "camera_given", _given_camera(self.camera))
+        for key, cls in _SECTIONS.items():
+            object.__setattr__(self, key, _build_section(cls, getattr(self, key), self.base_dir))
+        self._check_fields()
+        self._scene_defaults()
+
+    def _scene_defaults(self) -> None:
+        """Defaults that depend on the scene: the history of non-COLMAP scenes. (The camera
+        of a COLMAP scene with ``scene.intrinsics: model`` is the model's: filled in by
+        ``nlpplan.app.resolve.resolve_config``, which ``config_from_dict`` and
+        ``load_config`` run after validation.)"""
+        if self.path.history is None and self.scene.kind != "colmap":
+            object.__setattr__(self, "path", dataclasses.replace(self.path,
+                                                                 history=DEFAULT_HISTORY))
+
+    def with_overrides(self, overrides: Mapping[str, Any]) -> Config:
+        """New validated config with dotted keys replaced.
+
+        Parameters
+        ----------
+        overrides : Mapping[str, Any]
+            Dotted key (``"cost.alpha"``, ``"solver.options.mu_init"``, ``"sweep.cost.q"``)
+            -> new value. Relative file names resolve against ``base_dir``.
+
+        Returns
+        -------
+        Config
+            The new configuration; ``self`` is unchanged.
+        """
+        data: dict[str, Any] = self.to_dict()
+        for key, value in overrides.items():
+            data = _with_key(data, key, value)
+        return resolve_config(build_config(data, base_dir=self.base_dir))
+
+
+def _given_camera(raw: Any) -> FrozenDict:
+    """``Config.camera_given`` of the ``camera`` argument as given."""
+    if isinstance(raw, Mapping):
+        return FrozenDict({str(key): _show(value) for key, value in raw.items()})
+    if isinstance(raw, CameraConfig):
+        return FrozenDict({f.name: _show(getattr(raw, f.name))
+                           for f in dataclasses.fields(CameraConfig)
+                           if getattr(raw, f.name) != f.default})
+    return FrozenDict()
+
+
+def _yaml_keys(cls: type[_Section]) -> list[str]:
+    return [f.name for f in dataclasses.fields(cls)
+            if f.metadata.get("yaml", True)]
+
+
+def _check_keys(data: Mapping[Any, Any], cls: type[_Section], where: str) -> None:
+    valid = _yaml_keys(cls)
+    for key in data:
+        if key not in valid:
+            raise _unknown_key(key, valid, where)
+
+
+def _build_section(cls: type[_Section], value: Any, base_dir: str) -> _Section:
+    if isinstance(value, cls):
+        return value
+    if value is None:  # an empty YAML section (`cost:`) means all defaults
+        value = {}
+    if not isinstance(value, Mapping):
+        _fail(cls._section, "a mapping", value)
+    _check_keys(value, cls, cls._section)
+    kwargs = dict(value)
+    if cls is SceneConfig:
+        kwargs["base_dir"] = base_dir
+    return cls(**kwargs)
+
+
+def _check_dotted(key: Any, where: str = "") -> None:
+    """Raise unless ``key`` names a config value: ``cost.alpha``, ``solver.options.x`` ..."""
+    prefix = f"{where}: " if where else ""
+    parts = key.split(".") if isinstance(key, str) else []
+    if not parts or not all(parts):
+        raise ConfigError(f"{prefix}invalid key {_show(key)}: expected a dotted name such "
+                          f"as 'cost.alpha'")
+    cls: type[_Section] = Config
+    for i, part in enumerate(parts):
+        scope = ".".join(parts[:i])
+        if part not in _yaml_keys(cls):
+            raise ConfigError(prefix + str(_unknown_key(part, _yaml_keys(cls), scope)))
+        if (cls is Config and part == "sweep") or (cls is SolverConfig and part == "options"):
+            return  # free-form mappings: any sub-key is fine
+        sub = _SECTIONS.get(part) if cls is Config else None
+        if sub is None:
+            if i + 1 < len(parts):
+                raise ConfigError(f"{prefix}invalid key '{key}': "
+                                  f"'{'.'.join(parts[:i + 1])}' is a value, not a section")
+            return
+        cls = sub
+
+
+def _with_key(data: Mapping[str, Any], key: str, value: Any) -> dict[str, Any]:
+    """Copy of the raw config ``data`` with the dotted ``key`` set to ``value``."""
+    _check_dotted(key)
+    parts = key.split(".")
+    if parts[0] == "sweep" and len(parts) > 1:  # sweep keys are dotted names themselves
+        _check_dotted(".".join(parts[1:]), where="sweep")
+        parts = ["sweep", ".".join(parts[1:])]
+    result = dict(data)
+    node = result
+    for i, part in enumerate(parts[:-1]):
+        child = node.get(part)
+        if child is None:
+            child = {}
+        elif not isinstance(child, Mapping):
+            _fail(".".join(parts[:i + 1]), "a mapping", child)
+        node[part] = dict(child)  # copy on the way down: the caller's data stays untouched
+        node = node[part]
+    node[parts[-1]] = value
+    return result
+
+
+def build_config(data: Mapping[str, Any] | None, base_dir: str | os.PathLike = ".") -> Config:
+    """Validated ``Config`` from a raw mapping, before ``resolve_config`` (which
+    ``config_from_dict`` runs): a COLMAP model's camera is not read here.
+
+    Parameters
+    ----------
+    data : Mapping or None
+        Sections and top-level keys; missing ones take their defaults.
+    base_dir : str or PathLike
+        Folder relative file names are resolved against.
+
+    Returns
+    -------
+    Config
+    """
+    if data is None:
+        data = {}
+    if not isinstance(data, Mapping):
+        _fail("config", "a mapping of sections at the top level", data)
+    _check_keys(data, Config, "")
+    return Config(**data, base_dir=os.path.abspath(os.fspath(base_dir)))

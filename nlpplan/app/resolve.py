@@ -1,0 +1,68 @@
+"""Resolution of a validated config against its inputs, a step of its own after validation.
+
+Today one thing: with ``scene.kind: colmap`` and ``scene.intrinsics: model`` the planning
+camera is the COLMAP model's (``nlpplan.scenes.colmap.planning_camera``), so its intrinsics
+and distortion replace ``camera``'s. ``nlpplan.app.config.config_from_dict``,
+``load_config`` and ``Config.with_overrides`` run ``resolve_config`` on the config they
+validated; building a ``Config`` itself reads no model. The result is what ``result.json``
+records as the config.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from typing import Any
+
+import numpy as np
+
+from nlpplan.app.values import show as _show
+from nlpplan.errors import ColmapError, ConfigError
+
+__all__ = ["resolve_config"]
+
+# Relative tolerance of the agreement between a camera field the config set and the model's.
+CAMERA_RTOL = 1e-12
+
+
+def resolve_config(cfg: Any) -> Any:
+    """``cfg`` (a validated ``nlpplan.app.config.Config``) with the camera of its COLMAP
+    model when ``scene.intrinsics`` is ``model``; ``cfg`` itself otherwise (idempotent).
+
+    Raises
+    ------
+    ConfigError
+        The model's camera cannot be read (``scene.path: ...``), or a camera field the
+        config set (``cfg.camera_given``) differs from the model's.
+    """
+    if cfg.scene.kind != "colmap" or cfg.scene.intrinsics != "model":
+        return cfg
+    camera = model_camera(cfg.camera, cfg.camera_given, cfg.scene.path)
+    return cfg if camera == cfg.camera else dataclasses.replace(cfg, camera=camera)
+
+
+def model_camera(camera: Any, given: Any, folder: str) -> Any:
+    """``camera`` with the intrinsics and distortion of the COLMAP model in ``folder``.
+
+    A field the config set (a key of ``given``, which maps it to the value as given, for
+    the message) must agree with the model. Without ``cameras.txt`` the camera is left as
+    it is: building the scene reports the missing model.
+    """
+    if not os.path.isfile(os.path.join(folder, "cameras.txt")):
+        return camera
+    from nlpplan.scenes.colmap import planning_camera
+
+    try:
+        model = planning_camera(folder)
+    except ColmapError as exc:
+        raise ConfigError(f"scene.path: {exc}") from None
+    fields = model.camera_fields()
+    for key, value in fields.items():
+        mine = np.atleast_1d(getattr(camera, key))
+        if key in given and not np.allclose(mine, np.atleast_1d(value), rtol=CAMERA_RTOL,
+                                            atol=0):
+            raise ConfigError(
+                f"camera.{key}: {given[key]} differs from the COLMAP model's "
+                f"camera ({_show(value)}), which scene.intrinsics 'model' plans with; remove "
+                f"camera.{key} or set scene.intrinsics: config")
+    return dataclasses.replace(camera, **fields)

@@ -1,0 +1,126 @@
+"""One planning run: plan a scene, compare with the straight path, report as a dict.
+
+``plan_scene`` is what ``nlpplan run`` does for one config without a sweep; ``run_one``
+is one grid point of a sweep (an error becomes an ``error`` entry); ``expected_information``
+is shared with the figures.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from nlpplan.errors import NlpplanError
+from nlpplan.model.camera import rotation_numeric
+from nlpplan.model.information import information_from_views
+from nlpplan.planner import Planner, prior_uncertainty
+from nlpplan.scenes.scene import Scene, build_scene, interest_point
+
+__all__ = ["expected_information", "plan_scene", "run_one"]
+
+# Relative slack of the check that the optimized waypoints lie inside the ellipsoid bound.
+BOUND_RTOL = 1e-9
+
+
+def expected_information(cfg, scene: Scene, path: np.ndarray, interest) -> np.ndarray:
+    """Prior plus the hard-visibility information of the future cameras of ``path``
+    (all but the start), (N, 6): the expected information after flying the path."""
+    intr = cfg.camera.intrinsics()
+    cams = np.asarray(path)[1:]
+    Rs = [rotation_numeric(p, interest, cfg.camera.up) for p in cams]
+    return scene.prior + information_from_views(intr, scene.points, Rs, cams, cfg.camera.sigma)
+
+
+def plan_scene(cfg, scene: Scene, frames: list | None = None) -> dict:
+    """Plan on ``scene`` and compare with the straight path (one run, no sweep); with
+    ``receding.enabled`` also fly the receding horizon (``result["receding"]``, see
+    ``receding.run_receding``; ``frames`` collects its plans for figures)."""
+    t0 = time.perf_counter()
+    planner = Planner(cfg, scene.n_points)
+    start = scene.history[-1]
+    goal = np.asarray(cfg.path.goal, dtype=float)
+    interest = interest_point(cfg.path.interest, scene.points)
+    data = planner.data(scene.points, scene.prior, start, goal, interest)
+    problem, _ = planner.problem_and_solver()
+    build_s = time.perf_counter() - t0
+    bounds = planner.bounds(data)
+    w_straight = problem.straight_waypoints(start, goal)
+    sol = _solve_safely(planner, data, w_straight, bounds["L"])
+    optimized = planner.evaluate(sol.w, data)
+    optimized.update(
+        status=sol.status.value, message=sol.message, iterations=sol.iterations,
+        solve_time_s=sol.solve_time_s, smooth_cost=sol.cost, history=sol.history,
+        inside_bound=bool(_inside_bound(optimized["path"], bounds["L"])),
+    )
+    if sol.multistart:  # every start's local minimum (cost, path, status), best first
+        optimized["multistart"] = sol.multistart
+    straight = planner.evaluate(w_straight, data)
+    straight.update(status="straight", message="straight line, not optimized", iterations=0,
+                    solve_time_s=0.0)
+    result = {
+        "name": cfg.name,
+        "scene": {"kind": cfg.scene.kind, "n_points": scene.n_points, "notes": scene.notes},
+        "u_prior": prior_uncertainty(scene.prior),
+        "bound": bounds,
+        "build_time_s": build_s,
+        "solver": cfg.solver.name,
+        **({"subset": {"planned_points": planner.n_planned, "points": scene.n_points,
+                       "rule": "largest prior trace(L0^-1), chosen per solve",
+                       "note": "smooth_cost and history are the subset problem's (alpha "
+                               "and beta scaled by N/K); the other numbers are over all "
+                               "points"}}
+           if planner.n_planned < scene.n_points else {}),
+        "optimized": optimized,
+        "straight": straight,
+    }
+    if cfg.receding.enabled:
+        from nlpplan.loop.receding import run_receding
+
+        result["receding"] = run_receding(cfg, scene, planner, frames)
+    return result
+
+
+def _solve_safely(planner, data, w0, bound: float):
+    """``planner.plan`` that reports a numerical failure instead of raising it.
+
+    A solver exception (CasADi raises ``RuntimeError`` on some evaluation errors) becomes
+    status ``failed`` at ``w0``; a non-finite iterate becomes status ``nonfinite`` with
+    ``w0``, the last path known to be finite. Either way ``result.json`` is written and its
+    message says what happened. Configuration errors (``ValueError``) still propagate.
+    """
+    from nlpplan.solvers import SolveStatus
+
+    problem, solver = planner.problem_and_solver()
+    data = planner.planning_data(data)  # the cost.subset the solve sees (or data itself)
+    p = problem.pack(data)
+    t0 = time.perf_counter()
+    try:
+        sol = planner.plan(data, w0, bound=bound)
+    except (RuntimeError, ArithmeticError, np.linalg.LinAlgError) as err:
+        text = (str(err).strip().splitlines() or [""])[0]
+        return solver.result(w0, data, p, SolveStatus.FAILED,
+                             f"solver raised {type(err).__name__}: {text}; the initial path "
+                             "is reported", 0, time.perf_counter() - t0, [])
+    if not np.all(np.isfinite(sol.w)):
+        return solver.result(w0, data, p, SolveStatus.NONFINITE,
+                             f"{sol.message}; the solver's iterate is not finite, the initial "
+                             "path is reported", sol.iterations, sol.solve_time_s, sol.history)
+    return sol
+
+
+def _inside_bound(path, L: float) -> bool:
+    P = np.asarray(path)
+    s = np.linalg.norm(P[1:-1] - P[0], axis=1) + np.linalg.norm(P[1:-1] - P[-1], axis=1)
+    return bool(np.all(s <= L * (1 + BOUND_RTOL))) if math.isfinite(L) else True
+
+
+def run_one(cfg) -> dict:
+    """Scene and plan of one grid point; an error becomes an ``error`` entry."""
+    try:
+        return plan_scene(cfg, build_scene(cfg))
+    except (NlpplanError, ValueError, RuntimeError, ArithmeticError) as err:
+        return {"error": f"{type(err).__name__}: {err}"}
+
+
