@@ -17,6 +17,13 @@ import numpy as np  # noqa: E402
 from nlpplan.model.information import matrix_from_sym3  # noqa: E402
 from nlpplan.model.obstacles import HalfSpace, Obstacle, build_obstacles  # noqa: E402
 
+# Ellipsoid sizes [sigma]: of the prior (visible at the scene's scale) and of the expected
+# information after a plan (much smaller, so drawn larger), as in the paper's Figure 1.
+PRIOR_SIGMA = 5.0
+EXPECTED_SIGMA = 50.0
+DPI = 110  # of plan.png, convergence.png and paths.png
+RECEDING_DPI = 100  # receding.png has up to 3 x n panels
+
 
 def ellipsoid_mesh(center, cov, scale: float, n: int = 12):
     """Surface (X, Y, Z) of the ``scale``-sigma ellipsoid of covariance ``cov`` [units]."""
@@ -193,13 +200,10 @@ def plot_alpha_paths(ax, points, paths, labels, styles=None):
 
 def _expected(cfg, frame: dict) -> np.ndarray:
     """Expected information of a receding frame: its prior plus the plan's future views."""
-    from nlpplan.model.camera import rotation_numeric
-    from nlpplan.model.information import information_from_views
+    from nlpplan.app.runs import information_after
 
-    cams = np.asarray(frame["plan"])[1:]
-    Rs = [rotation_numeric(p, frame["interest"], cfg.camera.up) for p in cams]
-    return frame["prior"] + information_from_views(cfg.camera.intrinsics(), frame["points"], Rs,
-                                                   cams, cfg.camera.sigma)
+    return information_after(cfg, frame["points"], frame["prior"], frame["plan"],
+                             frame["interest"])
 
 
 def write_receding_figure(cfg, scene, frames: list[dict], out_dir: Path) -> list[str]:
@@ -207,8 +211,8 @@ def write_receding_figure(cfg, scene, frames: list[dict], out_dir: Path) -> list
     5-sigma prior ellipsoids and the first plan, then every re-plan of trial 0 with the
     50-sigma ellipsoids expected after all of its observations; returns the file name."""
     plans = [f for f in frames if len(f["plan"]) > 2] or frames[:1]
-    panels = [(frames[0], frames[0]["prior"], 5.0)] + [(f, _expected(cfg, f), 50.0)
-                                                        for f in plans]
+    panels = [(frames[0], frames[0]["prior"], PRIOR_SIGMA)]
+    panels += [(f, _expected(cfg, f), EXPECTED_SIGMA) for f in plans]
     cols = min(3, len(panels))
     rows = -(-len(panels) // cols)
     fig = plt.figure(figsize=(4.2 * cols, 4.0 * rows))
@@ -225,7 +229,7 @@ def write_receding_figure(cfg, scene, frames: list[dict], out_dir: Path) -> list
     fig.suptitle(f"{cfg.name}: receding horizon, alpha {cfg.cost.alpha:g}, q {cfg.cost.q:g}",
                  fontsize=9)
     fig.tight_layout()
-    fig.savefig(Path(out_dir) / "receding.png", dpi=100)
+    fig.savefig(Path(out_dir) / "receding.png", dpi=RECEDING_DPI)
     plt.close(fig)
     return ["receding.png"]
 
@@ -260,7 +264,7 @@ def write_sweep_figures(cfg, result: dict, out_dir: Path) -> list[str]:
     ax2.legend(fontsize=8)
     fig.suptitle(f"{cfg.name}: paths flown (trial 0)", fontsize=9)
     fig.tight_layout()
-    fig.savefig(Path(out_dir) / "paths.png", dpi=110)
+    fig.savefig(Path(out_dir) / "paths.png", dpi=DPI)
     plt.close(fig)
     return ["paths.png"]
 
@@ -279,7 +283,7 @@ def write_run_figures(cfg, scene, result: dict, out_dir: Path) -> list[str]:
     fig = plt.figure(figsize=(7, 6))
     ax = fig.add_subplot(projection="3d")
     plot_points(ax, scene.points)
-    plot_ellipsoids(ax, scene.points, info, scale=50.0)
+    plot_ellipsoids(ax, scene.points, info, scale=EXPECTED_SIGMA)
     plot_path(ax, scene.history, "history", color="k")
     plot_path(ax, straight, "straight", color="0.6", linestyle="--")
     plot_path(ax, opt, "optimized", color="tab:red")
@@ -291,12 +295,12 @@ def write_run_figures(cfg, scene, result: dict, out_dir: Path) -> list[str]:
                  f"(straight {result['straight']['relative_uncertainty']:.3g})", fontsize=9)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(out_dir / "plan.png", dpi=110)
+    fig.savefig(out_dir / "plan.png", dpi=DPI)
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(5, 3.5))
     plot_convergence(ax, result["optimized"].get("history", []), cfg.solver.name)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(out_dir / "convergence.png", dpi=110)
+    fig.savefig(out_dir / "convergence.png", dpi=DPI)
     plt.close(fig)
     return ["plan.png", "convergence.png"]

@@ -18,7 +18,7 @@ from nlpplan.model.information import information_from_views
 from nlpplan.planner import Planner, prior_uncertainty
 from nlpplan.scenes.scene import Scene, build_scene, interest_point
 
-__all__ = ["expected_information", "plan_scene", "run_one"]
+__all__ = ["expected_information", "information_after", "plan_scene", "run_one"]
 
 # Relative slack of the check that the optimized waypoints lie inside the ellipsoid bound.
 BOUND_RTOL = 1e-9
@@ -27,10 +27,16 @@ BOUND_RTOL = 1e-9
 def expected_information(cfg, scene: Scene, path: np.ndarray, interest) -> np.ndarray:
     """Prior plus the hard-visibility information of the future cameras of ``path``
     (all but the start), (N, 6): the expected information after flying the path."""
+    return information_after(cfg, scene.points, scene.prior, path, interest)
+
+
+def information_after(cfg, points, prior, path, interest) -> np.ndarray:
+    """``prior`` (N, 6) plus the hard-visibility information of ``points`` from the cameras
+    of ``path`` but its start, each looking at ``interest`` (``cfg.camera``)."""
     intr = cfg.camera.intrinsics()
     cams = np.asarray(path)[1:]
     Rs = [rotation_numeric(p, interest, cfg.camera.up) for p in cams]
-    return scene.prior + information_from_views(intr, scene.points, Rs, cams, cfg.camera.sigma)
+    return prior + information_from_views(intr, points, Rs, cams, cfg.camera.sigma)
 
 
 def plan_scene(cfg, scene: Scene, frames: list | None = None) -> dict:

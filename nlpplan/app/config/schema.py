@@ -433,7 +433,8 @@ class Config(_Section):
     camera, scene, path, cost, visibility, solver, receding, output
         The sections.
     obstacles : tuple of Mapping
-        Obstacle descriptions (read-only), validated by the obstacle module.
+        Obstacle descriptions (read-only), validated by ``fields.obstacle_entry``; turned
+        into objects by ``nlpplan.model.obstacles.build_obstacles``.
     bound : str
         Ellipsoid bound, one of ``BOUND_KINDS``.
     sweep : Mapping[str, tuple]
