@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import matplotlib
@@ -14,6 +15,14 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from nlpplan.model.information import matrix_from_sym3  # noqa: E402
+from nlpplan.model.obstacles import HalfSpace, Obstacle, build_obstacles  # noqa: E402
+
+# Ellipsoid sizes [sigma]: of the prior (visible at the scene's scale) and of the expected
+# information after a plan (much smaller, so drawn larger), as in the paper's Figure 1.
+PRIOR_SIGMA = 5.0
+EXPECTED_SIGMA = 50.0
+DPI = 110  # of plan.png, convergence.png and paths.png
+RECEDING_DPI = 100  # receding.png has up to 3 x n panels
 
 
 def ellipsoid_mesh(center, cov, scale: float, n: int = 12):
@@ -51,18 +60,72 @@ def plot_ellipsoids(ax, points, info6, scale: float, max_count: int = 40, **kw):
     return ax
 
 
+def _draw_sphere(ax, ob, **kw):
+    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 24), np.linspace(0, np.pi, 13))
+    c, r = np.array(ob.center), ob.radius
+    for rad, alpha in ((r, kw.get("alpha", 0.35)), (r + ob.margin, 0.08)):
+        ax.plot_surface(c[0] + rad * np.cos(u) * np.sin(v), c[1] + rad * np.sin(u) * np.sin(v),
+                        c[2] + rad * np.cos(v), color=kw.get("color", "tab:orange"),
+                        alpha=alpha, linewidth=0, shade=True)
+    return ax
+
+
+def _draw_box(ax, ob, **kw):
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    lo, hi = np.array(ob.lower), np.array(ob.upper)
+    corners = np.array([[hi[i] if (k >> i) & 1 else lo[i] for i in range(3)]
+                        for k in range(8)])
+    faces = []
+    for axis in range(3):
+        for side in (0, 1):
+            ids = [k for k in range(8) if ((k >> axis) & 1) == side]
+            a, b = [i for i in range(3) if i != axis]
+            # order the 4 corners of the face around it
+            ids.sort(key=lambda k, a=a, b=b: math.atan2(corners[k][b] - (lo[b] + hi[b]) / 2,
+                                                        corners[k][a] - (lo[a] + hi[a]) / 2))
+            faces.append(corners[ids])
+    ax.add_collection3d(Poly3DCollection(faces, facecolor=kw.get("color", "tab:orange"),
+                                         alpha=kw.get("alpha", 0.3), edgecolor="0.3",
+                                         linewidth=0.5))
+    return ax
+
+
+def _draw_halfspace(ax, ob, **kw):
+    # a square of the plane around the foot of the axes' centre, as wide as the axes
+    lims = np.array([ax.get_xlim(), ax.get_ylim(), ax.get_zlim()])
+    centre, half = lims.mean(axis=1), 0.5 * float((lims[:, 1] - lims[:, 0]).max())
+    n, p = np.array(ob.normal), np.array(ob.point)
+    foot = centre - ((centre - p) @ n) * n
+    a = np.cross(n, [1.0, 0, 0] if abs(n[0]) < 0.9 else [0, 1.0, 0])
+    a /= np.linalg.norm(a)
+    b = np.cross(n, a)
+    s, t = np.meshgrid([-half, half], [-half, half])
+    P = foot + s[..., None] * a + t[..., None] * b
+    ax.plot_surface(P[..., 0], P[..., 1], P[..., 2], color=kw.get("color", "tab:brown"),
+                    alpha=kw.get("alpha", 0.2), linewidth=0)
+    return ax
+
+
+_DRAW = {"sphere": _draw_sphere, "box": _draw_box, "halfspace": _draw_halfspace}
+
+
+def draw_obstacle(ax, obstacle, **kw):
+    """Draw one ``nlpplan.model.obstacles`` object on 3D axes ``ax`` (``color``, ``alpha``);
+    returns ``ax``."""
+    return _DRAW[obstacle.kind](ax, obstacle, **kw)
+
+
 def plot_obstacles(ax, obstacles):
     """Draw obstacles (``nlpplan.model.obstacles`` objects, or the config's ``obstacles``
     mappings) without changing the axes' limits: call it after setting them (a half-space
     is drawn across the current limits)."""
-    from nlpplan.model.obstacles import Obstacle, build_obstacles
-
     obstacles = tuple(obstacles)
     if not all(isinstance(ob, Obstacle) for ob in obstacles):
         obstacles = build_obstacles(obstacles)
     lims = ax.get_xlim(), ax.get_ylim(), ax.get_zlim()
     for ob in obstacles:
-        ob.draw(ax)
+        draw_obstacle(ax, ob)
     ax.set_xlim(*lims[0])
     ax.set_ylim(*lims[1])
     ax.set_zlim(*lims[2])
@@ -72,8 +135,6 @@ def plot_obstacles(ax, obstacles):
 def obstacle_extent(obstacles) -> list:
     """Bounding points of the bounded obstacles (spheres, boxes) of the config's
     ``obstacles`` mappings, for ``set_equal_3d``."""
-    from nlpplan.model.obstacles import HalfSpace, build_obstacles
-
     return [ob.bounding_points() for ob in build_obstacles(obstacles)
             if not isinstance(ob, HalfSpace)]
 
@@ -139,13 +200,10 @@ def plot_alpha_paths(ax, points, paths, labels, styles=None):
 
 def _expected(cfg, frame: dict) -> np.ndarray:
     """Expected information of a receding frame: its prior plus the plan's future views."""
-    from nlpplan.model.camera import rotation_numeric
-    from nlpplan.model.information import information_from_views
+    from nlpplan.app.runs import information_after
 
-    cams = np.asarray(frame["plan"])[1:]
-    Rs = [rotation_numeric(p, frame["interest"], cfg.camera.up) for p in cams]
-    return frame["prior"] + information_from_views(cfg.camera.intrinsics(), frame["points"], Rs,
-                                                   cams, cfg.camera.sigma)
+    return information_after(cfg, frame["points"], frame["prior"], frame["plan"],
+                             frame["interest"])
 
 
 def write_receding_figure(cfg, scene, frames: list[dict], out_dir: Path) -> list[str]:
@@ -153,8 +211,8 @@ def write_receding_figure(cfg, scene, frames: list[dict], out_dir: Path) -> list
     5-sigma prior ellipsoids and the first plan, then every re-plan of trial 0 with the
     50-sigma ellipsoids expected after all of its observations; returns the file name."""
     plans = [f for f in frames if len(f["plan"]) > 2] or frames[:1]
-    panels = [(frames[0], frames[0]["prior"], 5.0)] + [(f, _expected(cfg, f), 50.0)
-                                                        for f in plans]
+    panels = [(frames[0], frames[0]["prior"], PRIOR_SIGMA)]
+    panels += [(f, _expected(cfg, f), EXPECTED_SIGMA) for f in plans]
     cols = min(3, len(panels))
     rows = -(-len(panels) // cols)
     fig = plt.figure(figsize=(4.2 * cols, 4.0 * rows))
@@ -171,7 +229,7 @@ def write_receding_figure(cfg, scene, frames: list[dict], out_dir: Path) -> list
     fig.suptitle(f"{cfg.name}: receding horizon, alpha {cfg.cost.alpha:g}, q {cfg.cost.q:g}",
                  fontsize=9)
     fig.tight_layout()
-    fig.savefig(Path(out_dir) / "receding.png", dpi=100)
+    fig.savefig(Path(out_dir) / "receding.png", dpi=RECEDING_DPI)
     plt.close(fig)
     return ["receding.png"]
 
@@ -206,7 +264,7 @@ def write_sweep_figures(cfg, result: dict, out_dir: Path) -> list[str]:
     ax2.legend(fontsize=8)
     fig.suptitle(f"{cfg.name}: paths flown (trial 0)", fontsize=9)
     fig.tight_layout()
-    fig.savefig(Path(out_dir) / "paths.png", dpi=110)
+    fig.savefig(Path(out_dir) / "paths.png", dpi=DPI)
     plt.close(fig)
     return ["paths.png"]
 
@@ -214,7 +272,7 @@ def write_sweep_figures(cfg, result: dict, out_dir: Path) -> list[str]:
 def write_run_figures(cfg, scene, result: dict, out_dir: Path) -> list[str]:
     """``plan.png`` (3D paths, points, expected 50-sigma ellipsoids of the plan) and
     ``convergence.png``; returns the file names."""
-    from nlpplan.app.experiment import expected_information
+    from nlpplan.app.runs import expected_information
     from nlpplan.scenes.scene import interest_point
 
     out_dir = Path(out_dir)
@@ -225,7 +283,7 @@ def write_run_figures(cfg, scene, result: dict, out_dir: Path) -> list[str]:
     fig = plt.figure(figsize=(7, 6))
     ax = fig.add_subplot(projection="3d")
     plot_points(ax, scene.points)
-    plot_ellipsoids(ax, scene.points, info, scale=50.0)
+    plot_ellipsoids(ax, scene.points, info, scale=EXPECTED_SIGMA)
     plot_path(ax, scene.history, "history", color="k")
     plot_path(ax, straight, "straight", color="0.6", linestyle="--")
     plot_path(ax, opt, "optimized", color="tab:red")
@@ -237,12 +295,12 @@ def write_run_figures(cfg, scene, result: dict, out_dir: Path) -> list[str]:
                  f"(straight {result['straight']['relative_uncertainty']:.3g})", fontsize=9)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(out_dir / "plan.png", dpi=110)
+    fig.savefig(out_dir / "plan.png", dpi=DPI)
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(5, 3.5))
     plot_convergence(ax, result["optimized"].get("history", []), cfg.solver.name)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(out_dir / "convergence.png", dpi=110)
+    fig.savefig(out_dir / "convergence.png", dpi=DPI)
     plt.close(fig)
     return ["plan.png", "convergence.png"]
