@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from nlpplan.app.config import load_config
+from nlpplan.app.options import planner_options
 from nlpplan.planner import Planner
 from nlpplan.scenes.scene import build_scene, interest_point
 
@@ -45,7 +46,7 @@ def main() -> None:
             cfg = load_config(ROOT / "configs" / f"{name}.yaml",
                               [f"visibility.sharpness={s}", "bound=tight"])
             scene = build_scene(cfg)
-            planner = Planner(cfg, scene.n_points)
+            planner = Planner(planner_options(cfg), scene.n_points)
             start, goal = scene.history[-1], np.asarray(cfg.path.goal, float)
             data = planner.data(scene.points, scene.prior, start, goal,
                                 interest_point(cfg.path.interest, scene.points))

@@ -170,3 +170,10 @@ def test_no_reference_to_design_notes():
 @pytest.mark.parametrize("part", sorted(ALLOWED))
 def test_parts_exist(part):
     assert (PACKAGE / part).is_dir() or (PACKAGE / f"{part}.py").is_file()
+
+
+def test_public_api_resolves():
+    import nlpplan
+
+    missing = [name for name in nlpplan.__all__ if getattr(nlpplan, name, None) is None]
+    assert not missing, f"public names that do not resolve: {missing}"
