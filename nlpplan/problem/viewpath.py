@@ -12,183 +12,28 @@ Derivatives are assembled explicitly: the mapped per-point gradient with respect
 poses (12 numbers per camera) is chained with the sparse Jacobian of the poses, which keeps
 the residual Jacobian O(MN) instead of the O(M^2 N) of differentiating through the map.
 
-``Problem`` is the evaluation protocol the solvers use: ``ViewPathProblem`` implements it
-with CasADi Functions run by CasADi's virtual machine, ``nlpplan.codegen.CompiledProblem``
-with the same Functions compiled to C. ``BufferedFunction`` evaluates any of them through
-one persistent buffer.
+``ViewPathProblem`` implements the ``base.Problem`` protocol with CasADi Functions run by
+CasADi's virtual machine (``nlpplan.codegen.CompiledProblem`` compiles the same Functions).
 
 This module imports no solver.
 """
 
 from __future__ import annotations
 
-import hashlib
 import time
-from abc import ABC, abstractmethod
-from dataclasses import dataclass, field
 
 import casadi as ca
-import numpy as np
 
 from nlpplan.model import constraints as cons
 from nlpplan.model import cost as costs
-from nlpplan.model.camera import Intrinsics, pose_function
-from nlpplan.model.information import SYM3, sym3_from_matrix, trace_inv_sym3, view_information
-
-SCALARS = ("alpha", "beta", "q", "offset", "sharpness", "sigma")
-# Entries of the solvers' parameter after the problem's: the cost scale 1 / C(w0) of the
-# nlpsol-based solvers (IPOPT, SQP, the C export).
-SOLVER_SCALARS = ("scale",)
-# A prior is positive definite when its smallest eigenvalue exceeds this times its largest.
-PRIOR_EIG_RTOL = 1e-12
-
-
-@dataclass(frozen=True)
-class ProblemShape:
-    """Everything that fixes the structure of the symbolic problem (and its compiled code).
-
-    Parameters
-    ----------
-    n_points : N, points in the structure estimate.
-    n_free : K, free waypoints between start and goal (M = K + 2 cameras).
-    intrinsics : camera intrinsics (constants of the graph).
-    up : world up vector.
-    residual_form : "vector" (default) or "scalar" path residuals (see ``cost``).
-    obstacles : obstacle objects (hashable). Soft ones (``hard`` false) add ``psi(x)`` to
-        the cost (see ``cost.obstacle_residual``); hard ones add the constraints
-        ``violation(x) <= 0`` at every sample point (``constraints.obstacle_constraints``).
-    segment_samples : interior samples per segment for the obstacle potential.
-    parallelization : CasADi map parallelization, "serial" or "openmp".
-    """
-
-    n_points: int
-    n_free: int
-    intrinsics: Intrinsics
-    up: tuple[float, float, float] = (0.0, 0.0, 1.0)
-    residual_form: str = "vector"
-    obstacles: tuple = ()
-    segment_samples: int = 4
-    parallelization: str = "serial"
-
-    def __post_init__(self):
-        if self.n_points < 1:
-            raise ValueError(f"n_points must be >= 1, got {self.n_points}")
-        if self.n_free < 1:
-            raise ValueError(f"path.waypoints must be >= 1, got {self.n_free}")
-        if self.residual_form not in costs.RESIDUAL_FORMS:
-            raise ValueError(
-                f"cost.residual must be one of {costs.RESIDUAL_FORMS}, got {self.residual_form!r}"
-            )
-
-    @property
-    def n_cameras(self) -> int:
-        """M, cameras on the path including start and goal."""
-        return self.n_free + 2
-
-    @property
-    def n_future(self) -> int:
-        """F = K + 1 cameras whose images are still to be taken (free waypoints and goal)."""
-        return self.n_free + 1
-
-    def key(self) -> str:
-        """Stable hash of the shape and the CasADi version (names generated code)."""
-        text = repr((self, ca.__version__))
-        return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-
-class ParamLayout:
-    """Layout of the flat parameter vector: ``X`` (3N), ``L0`` (6N, SYM3 per point),
-    ``start`` (3), ``goal`` (3), ``interest`` (3), then ``SCALARS``, then the solvers' own
-    ``SOLVER_SCALARS`` (the cost ``scale``).
-
-    The problem's Functions take the first ``size`` entries (``p``); the nlpsol-based
-    solvers and the C export take all ``solver_size`` (``[p; scale]``, see
-    ``solver_symbols`` and ``solver_vector``). ``slices`` names every entry of both.
-    """
-
-    def __init__(self, n_points: int):
-        self.n_points = n_points
-        sizes = [("X", 3 * n_points), ("L0", 6 * n_points), ("start", 3), ("goal", 3),
-                 ("interest", 3)] + [(s, 1) for s in SCALARS]
-        self.slices: dict[str, slice] = {}
-        k = 0
-        for name, n in sizes:
-            self.slices[name] = slice(k, k + n)
-            k += n
-        self.size = k
-        for name in SOLVER_SCALARS:
-            self.slices[name] = slice(k, k + 1)
-            k += 1
-        self.solver_size = k
-
-    def index(self, name: str) -> int:
-        """Index of the one-entry parameter ``name`` (a scalar or a solver scalar)."""
-        sl = self.slices[name]
-        if sl.stop - sl.start != 1:
-            raise KeyError(f"parameter {name!r} has {sl.stop - sl.start} entries, not one")
-        return sl.start
-
-    def pack(self, values: ProblemData) -> np.ndarray:
-        """Flat numeric parameter vector of ``values`` (``size`` entries)."""
-        p = np.empty(self.size)
-        p[self.slices["X"]] = values.points.reshape(-1)
-        p[self.slices["L0"]] = values.prior6.reshape(-1)
-        for name in ("start", "goal", "interest"):
-            p[self.slices[name]] = getattr(values, name)
-        for name in SCALARS:
-            p[self.slices[name]] = getattr(values, name)
-        return p
-
-    def solver_vector(self, p: np.ndarray, scale: float) -> np.ndarray:
-        """The solvers' parameter ``[p; scale]`` (``solver_size`` entries) of ``p``."""
-        out = np.empty(self.solver_size)
-        out[: self.size] = p
-        out[self.index("scale")] = scale
-        return out
-
-    def solver_symbols(self, p: ca.MX) -> tuple[ca.MX, ca.MX]:
-        """``(ps, scale)``: the solvers' symbolic parameter ``[p; scale]`` of the problem's
-        parameter symbol ``p`` (``p_sym``), and its scale entry."""
-        if self.solver_size != self.size + 1 or self.index("scale") != self.size:
-            raise AssertionError("the solver parameter is p followed by the scale")
-        scale = ca.MX.sym("scale")
-        return ca.vertcat(p, scale), scale
-
-
-@dataclass
-class ProblemData:
-    """Numeric values of the parameters of one solve.
-
-    Attributes
-    ----------
-    points : (N, 3) structure estimate [scene units].
-    prior : (N, 3, 3) or (N, 6) prior information [1 / scene unit^2].
-    start, goal, interest : (3,) positions [scene units].
-    alpha : path weight [1 / scene unit^(q-2)]; beta : obstacle weight; q : path exponent;
-    offset : path offset d [scene units]; sharpness : visibility sharpness [1/px];
-    sigma : pixel noise [px].
-    """
-
-    points: np.ndarray
-    prior: np.ndarray
-    start: np.ndarray
-    goal: np.ndarray
-    interest: np.ndarray
-    alpha: float
-    q: float = 2.0
-    offset: float = 0.0
-    beta: float = 1.0
-    sharpness: float = 0.1
-    sigma: float = 1.0
-    prior6: np.ndarray = field(init=False, repr=False)
-
-    def __post_init__(self):
-        self.points = np.asarray(self.points, dtype=float).reshape(-1, 3)
-        prior = np.asarray(self.prior, dtype=float)
-        is_matrix = prior.shape[-2:] == (3, 3)
-        self.prior6 = sym3_from_matrix(prior) if is_matrix else prior.reshape(-1, 6)
-        for name in ("start", "goal", "interest"):
-            setattr(self, name, np.asarray(getattr(self, name), dtype=float).reshape(3))
+from nlpplan.model.camera import pose_function
+from nlpplan.model.information import trace_inv_sym3, view_information
+from nlpplan.problem.base import (
+    SCALARS,
+    ParamLayout,
+    Problem,
+    ProblemShape,
+)
 
 
 def _future_poses(shape: ProblemShape) -> ca.Function:
@@ -367,161 +212,6 @@ def _path_terms(shape: ProblemShape) -> ca.Function:
     )
 
 
-class BufferedFunction:
-    """A CasADi Function of ``(w, p)`` evaluated through one persistent buffer.
-
-    A plain call allocates the work memory on every call (the exact Hessian's is tens of MB
-    at benchmark sizes, page-faulted each time: see benchmarks/README.md) and converts the
-    arguments to DM; here ``w``, ``p`` and the outputs are numpy arrays the buffer reads and
-    writes in place. Needs dense inputs and outputs (``usable``). The outputs are
-    overwritten by the next call: copy what you keep.
-    """
-
-    def __init__(self, f: ca.Function):
-        self.w = np.zeros(f.nnz_in(0))
-        self.p = np.zeros(f.nnz_in(1))
-        self.out = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
-        self._buf, self._eval = f.buffer()  # the buffer must outlive its trigger
-        self._buf.set_arg(0, memoryview(self.w))
-        self._buf.set_arg(1, memoryview(self.p))
-        for i, o in enumerate(self.out):
-            self._buf.set_res(i, memoryview(o))
-
-    @staticmethod
-    def usable(f: ca.Function) -> bool:
-        """Whether ``f`` has the two dense inputs and dense outputs a buffer needs."""
-        return (f.n_in() == 2 and all(f.sparsity_in(i).is_dense() for i in range(2))
-                and all(f.sparsity_out(i).is_dense() for i in range(f.n_out())))
-
-    def __call__(self, x) -> list[np.ndarray]:
-        self.w[:] = x
-        self._eval()
-        if self._buf.ret():
-            raise RuntimeError(f"evaluation failed (return code {self._buf.ret()})")
-        return self.out
-
-
-def numeric_evaluator(f: ca.Function, p: np.ndarray, buffer: BufferedFunction | None = None):
-    """``x -> [outputs]`` of ``f(x, p)`` as flat numpy arrays (column-major): through
-    ``buffer`` (a ``BufferedFunction`` of ``f``) when given, else plain DM calls."""
-    if buffer is None:
-        pd = ca.DM(p)
-        return lambda x: [np.asarray(v).ravel(order="F") for v in f(ca.DM(x), pd)]
-    buffer.p[:] = p
-    return buffer
-
-
-def _function_property(name: str, doc: str) -> property:
-    def get(self) -> ca.Function:
-        return self.function(name)
-
-    get.__doc__ = doc
-    return property(get)
-
-
-class Problem(ABC):
-    """The evaluation protocol of the view-path NLP, what every solver uses.
-
-    Implemented by ``ViewPathProblem`` (CasADi Functions in the virtual machine) and by
-    ``nlpplan.codegen.CompiledProblem`` (the same Functions compiled to C). Every
-    evaluation is a CasADi Function of ``(w, p)`` (``w``: 3K free waypoints, ``p``:
-    ``layout.size`` parameters), callable on numbers and on symbols alike; an
-    implementation provides them through ``function(name)`` for every name in
-    ``FUNCTIONS``.
-
-    Attributes every implementation sets
-    ------------------------------------
-    shape : ProblemShape; layout : ParamLayout.
-    n_residuals, n_constraints : lengths of ``r`` and of ``e``.
-    w_sym, p_sym : the MX symbols the symbolic NLP is written in.
-    C_expr, e_expr : the cost and the constraints in ``w_sym, p_sym`` (the symbolic NLP,
-        for solvers that differentiate it).
-    path_terms : SX Function ``(w, start, goal, q, offset)`` of the path terms.
-    """
-
-    # Evaluation Functions, by name: see the properties of the same names.
-    FUNCTIONS = ("cost", "residual", "residual_jac", "gradient", "gn_hessian", "hessian",
-                 "constraint_hessian", "constraints", "evaluate_hard")
-    compiled = False  # whether the Functions run as compiled C
-
-    shape: ProblemShape
-    layout: ParamLayout
-    n_residuals: int
-    n_constraints: int
-    w_sym: ca.MX
-    p_sym: ca.MX
-    C_expr: ca.MX
-    e_expr: ca.MX
-    path_terms: ca.Function
-
-    @abstractmethod
-    def function(self, name: str) -> ca.Function:
-        """The evaluation Function ``name`` (one of ``FUNCTIONS``)."""
-
-    @property
-    @abstractmethod
-    def objective(self) -> ca.MX:
-        """The cost ``C`` as an nlpsol objective in ``w_sym, p_sym``."""
-
-    @property
-    @abstractmethod
-    def nlpsol_options(self) -> dict:
-        """Options an nlpsol on ``objective`` needs (merged into the solvers' own)."""
-
-    cost = _function_property("cost", "``C, U, D, Phi = cost(w, p)`` (smooth visibility).")
-    residual = _function_property("residual", "``r = residual(w, p)`` with ``|r|^2 = C``.")
-    residual_jac = _function_property(
-        "residual_jac", "``r, Jr = residual_jac(w, p)`` (``Jr`` dense ``len(r) x 3K``).")
-    gradient = _function_property("gradient", "``C, g = gradient(w, p)``, ``g = 2 Jr^T r``.")
-    gn_hessian = _function_property(
-        "gn_hessian", "``H = gn_hessian(w, p)``: Gauss-Newton ``2 Jr^T Jr`` (3K x 3K).")
-    hessian = _function_property("hessian", "``H = hessian(w, p)``: exact Hessian of ``C``.")
-    constraint_hessian = _function_property(
-        "constraint_hessian", "``H = constraint_hessian(w, p, lam_g)``: Hessian of "
-        "``lam_g . e``.")
-    constraints = _function_property(
-        "constraints", "``e, Je = constraints(w, p)``: ellipsoid sums, then the hard "
-        "obstacle constraints, and their Jacobian.")
-    evaluate_hard = _function_property(
-        "evaluate_hard", "``U, traces, D, Phi = evaluate_hard(w, p)``: hard visibility.")
-
-    def buffered(self, name: str) -> BufferedFunction | None:
-        """A new ``BufferedFunction`` of the Function ``name``, or None where a buffer
-        cannot evaluate it (sparse inputs or outputs)."""
-        f = self.function(name)
-        return BufferedFunction(f) if BufferedFunction.usable(f) else None
-
-    # ----------------------------------------------------------------- helpers
-    def pack(self, data: ProblemData) -> np.ndarray:
-        """Flat parameter vector; checks that ``data`` has this problem's size."""
-        n = self.shape.n_points
-        if data.points.shape[0] != n or data.prior6.shape[0] != n:
-            raise ValueError(
-                f"problem built for {self.shape.n_points} points, got points "
-                f"{data.points.shape} and prior {data.prior6.shape}"
-            )
-        return self.layout.pack(data)
-
-    def constraint_upper(self, bound: float) -> np.ndarray:
-        """Upper bounds of ``constraints``: ``L`` for the ellipsoid sums, 0 for the hard
-        obstacle constraints (lower bounds are all ``-inf``)."""
-        ub = np.zeros(self.n_constraints)
-        ub[: self.shape.n_free] = bound
-        return ub
-
-    def straight_waypoints(self, start, goal) -> np.ndarray:
-        """Free waypoints of the equally spaced straight path (3K)."""
-        t = np.arange(1, self.shape.n_free + 1) / (self.shape.n_free + 1)
-        start, goal = np.asarray(start, float), np.asarray(goal, float)
-        return (start[None, :] + t[:, None] * (goal - start)[None, :]).reshape(-1)
-
-    def path(self, w, start, goal) -> np.ndarray:
-        """Full path (M, 3), start to goal, from the free waypoints ``w``."""
-        return np.vstack([np.asarray(start, float).reshape(1, 3),
-                          np.asarray(w, float).reshape(-1, 3),
-                          np.asarray(goal, float).reshape(1, 3)])
-
-
 class ViewPathProblem(Problem):
     """The view-path NLP of one shape, as CasADi Functions of ``(w, p)``.
 
@@ -635,19 +325,3 @@ class ViewPathProblem(Problem):
         return {}
 
 
-def sym3_prior_check(prior6: np.ndarray) -> None:
-    """Raise ``ValueError`` if any prior is not positive definite (naming the first point)."""
-    A = np.zeros(prior6.shape[:-1] + (3, 3))
-    for k, (i, j) in enumerate(SYM3):
-        A[..., i, j] = prior6[..., k]
-        A[..., j, i] = prior6[..., k]
-    ev = np.linalg.eigvalsh(A)
-    bad = np.flatnonzero(~(ev[:, 0] > PRIOR_EIG_RTOL * np.maximum(ev[:, -1], cons.TINY)))
-    if bad.size:
-        i = int(bad[0])
-        raise ValueError(
-            f"prior information of point {i} (and {bad.size - 1} more) is singular or not "
-            f"positive definite (eigenvalues {ev[i].tolist()}): the point is seen by fewer "
-            "than two history cameras; add history cameras, drop the point, or set "
-            "scene.regularization > 0"
-        )
