@@ -26,7 +26,9 @@ import casadi as ca
 import numpy as np
 
 from nlpplan.codegen import compile_problem
+from nlpplan.errors import SceneError
 from nlpplan.model import constraints as cons
+from nlpplan.model import segments
 from nlpplan.model.camera import Intrinsics
 from nlpplan.model.information import look_at_information, trace_inv_sym3_array
 from nlpplan.problem import ProblemData, ProblemShape, ViewPathProblem
@@ -194,6 +196,7 @@ class Planner:
         ``multistart.solve_multistart``). With ``cost.subset`` the solve (and its cost
         terms) is on the subset chosen from ``data``'s prior (``planning_data``).
         """
+        self.check_endpoints(data)
         data = self.planning_data(data)
         problem, solver = self.problem_and_solver(n_free)
         if w0 is None:
@@ -214,11 +217,31 @@ class Planner:
                                 warm=warm, sample_bound=sample_bound,
                                 time_limit=self.options.solver.time_limit)
 
+    def check_endpoints(self, data: ProblemData) -> None:
+        """Raise ``SceneError`` if the start or the goal is inside the margin of a hard
+        obstacle: no path can then keep it (the constraints would make every solve
+        infeasible). Soft obstacles may hold them: their potential there is a constant of
+        the cost, and the path is still pushed out of them."""
+        for i, ob in enumerate(self.obstacles):
+            if not ob.hard:
+                continue
+            for what, x in (("start", data.start), ("goal", data.goal)):
+                sd = float(ob.distance(np.asarray(x, dtype=float))[0])
+                if not sd >= ob.margin:
+                    where = "inside it" if sd < 0 else "inside its margin"
+                    raise SceneError(
+                        f"the path's {what} {tuple(round(float(v), 6) for v in x)} is {where}:"
+                        f" obstacles[{i}] ({ob.kind}, hard) needs a clearance of {ob.margin:g},"
+                        f" the {what} has {sd:.6g} (short by {ob.margin - sd:.6g}); move the "
+                        f"{what} or the obstacle, or make it soft (hard: false)")
+
     def evaluate(self, w, data: ProblemData, n_free: int | None = None) -> dict:
         """Report of a path with the hard visibility test: ``uncertainty`` U,
         ``relative_uncertainty`` U/U_0, ``path_cost`` D, ``obstacle_cost`` Phi and
         ``cost`` C = U + alpha D + beta Phi; ``path`` (M x 3). Over all points of ``data``,
-        also with ``cost.subset``."""
+        also with ``cost.subset``. With obstacles also ``segment_clearance``: per obstacle
+        the exact smallest signed distance over every segment of the path
+        (``segments.path_segment_clearance``)."""
         problem, _ = self.problem_and_solver(n_free)
         w = np.asarray(w, float)
         if data.points.shape[0] == problem.shape.n_points:
@@ -227,11 +250,15 @@ class Planner:
             U, D, Phi = self._evaluate_all(problem, w, data)
         U, D, Phi = float(U), float(D), float(Phi)
         u0 = prior_uncertainty(data.prior6)
-        return {
-            "path": problem.path(w, data.start, data.goal).tolist(),
+        path = problem.path(w, data.start, data.goal)
+        report = {
+            "path": path.tolist(),
             "uncertainty": U, "relative_uncertainty": U / u0, "path_cost": D,
             "obstacle_cost": Phi, "cost": U + data.alpha * D + data.beta * Phi,
         }
+        if self.obstacles:
+            report["segment_clearance"] = segments.path_segment_clearance(path, self.obstacles)
+        return report
 
     def _evaluate_all(self, problem, w: np.ndarray, data: ProblemData):
         """``(U, D, Phi)`` over all points of ``data`` for a problem built on a subset: the

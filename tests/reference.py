@@ -65,3 +65,19 @@ def uncertainty(prior, L_list):
 def path_cost(P, q, d):
     l = np.linalg.norm(np.diff(P, axis=0), axis=1)
     return (len(l)) ** (q - 1) * np.sum(np.abs(l - d) ** q)
+
+
+def dense_clearance(path, obstacles, samples: int = 2000) -> list[float]:
+    """Smallest exact signed distance of each obstacle over ``samples`` points per segment
+    of the polyline ``path`` (M, 3), vertices included (``obstacle.distance``: the numpy
+    point distance, independent of the segment formulas). Chunked: 1e5 samples per segment
+    stay small in memory."""
+    P = np.asarray(path, dtype=float).reshape(-1, 3)
+    out = []
+    for ob in obstacles:
+        best = np.inf
+        for a, b in zip(P[:-1], P[1:], strict=True):
+            for t in np.array_split(np.linspace(0.0, 1.0, samples + 2), max(1, samples // 20000)):
+                best = min(best, float(ob.distance(a + t[:, None] * (b - a)).min()))
+        out.append(best)
+    return out

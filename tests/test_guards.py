@@ -16,6 +16,7 @@ from nlpplan.app.yaml_guard import DEFAULT_MAX_NODES, check_yaml
 from nlpplan.errors import ConfigError, SolverError
 from nlpplan.model import segments as sg
 from nlpplan.solvers import backend_options as bo
+from reference import dense_clearance
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -403,18 +404,19 @@ def test_box_segment_exact():
 
 
 def test_obstacle_dispatch_and_path_clearance():
-    from nlpplan.model.obstacles import Box, HalfSpace, Sphere, segment_clearance
+    from nlpplan.model.obstacles import Box, HalfSpace, Sphere
 
     obstacles = (Sphere(center=(0, -0.3, 0), radius=1.0, margin=0.3),
                  Box(lower=(-6, 2.5, -2), upper=(-5, 3.5, 2), margin=0.3),
                  HalfSpace(point=(0, 0, -1.5), normal=(0, 0, 2), margin=0.3))
     path = np.array([[12, 0, 0], [6, 1.2, 0.5], [0, 1.35, 0.2], [-6, 2.2, 0], [-10, 0, -1.4]])
     exact = sg.path_segment_clearance(path, obstacles)
-    sampled = segment_clearance(path, obstacles, samples=2000)
-    for e, s in zip(exact, sampled, strict=True):
-        assert set(e) == set(s) and e["kind"] == s["kind"]
-        assert e["clearance"] <= s["clearance"] + 1e-12
-        assert s["clearance"] - e["clearance"] < 5e-3
+    sampled = dense_clearance(path, obstacles, samples=2000)
+    for e, s, ob in zip(exact, sampled, obstacles, strict=True):
+        assert set(e) == {"kind", "clearance", "margin", "keeps_margin", "segment"}
+        assert e["kind"] == ob.kind
+        assert e["clearance"] <= s + 1e-12
+        assert s - e["clearance"] < 5e-3
     assert sg.path_segment_clearance(path[:1], obstacles)[0]["clearance"] == pytest.approx(
         obstacles[0].distance(path[:1])[0])
 

@@ -23,11 +23,12 @@ from nlpplan.model.obstacles import (
     Sphere,
     build_obstacles,
     max_sample_spacing,
-    segment_clearance,
 )
+from nlpplan.model.segments import path_segment_clearance
 from nlpplan.planner import Planner
 from nlpplan.problem import ProblemShape, ViewPathProblem
 from nlpplan.scenes.scene import build_scene
+from reference import dense_clearance
 
 matplotlib.use("Agg")
 
@@ -170,13 +171,13 @@ def test_sample_spacing_bound_keeps_segments_out():
             b = a + d * s * rng.uniform(0.5, 1.0)
             if min(ob.distance(np.array([a, b]))) < ob.margin:
                 continue
-            worst = min(worst, segment_clearance(np.array([a, b]), [ob], 400)[0]["clearance"])
+            worst = min(worst, dense_clearance(np.array([a, b]), [ob], 400)[0])
         assert worst >= -1e-9
     # the tangent chord: both ends exactly on the margin, 1.01 x the spacing apart
     ob = Sphere(center=(0, 0, 0), radius=0.5, margin=0.2)
     half = 1.01 * max_sample_spacing(ob) / 2
     y = math.sqrt(0.7**2 - half**2)
-    assert segment_clearance(np.array([[-half, y, 0], [half, y, 0]]), [ob])[0]["clearance"] < 0
+    assert dense_clearance(np.array([[-half, y, 0], [half, y, 0]]), [ob])[0] < 0
     assert max_sample_spacing(HalfSpace(point=(0, 0, 0), normal=(0, 0, 1))) == math.inf
 
 
@@ -196,12 +197,13 @@ def test_sphere_on_the_straight_line_is_avoided(hard, solver):
     scene = build_scene(cfg)
     result = plan_scene(cfg, scene)
     obstacles = build_obstacles(cfg.obstacles)
-    straight = segment_clearance(result["straight"]["path"], obstacles)[0]
+    straight = path_segment_clearance(result["straight"]["path"], obstacles)[0]
     assert straight["clearance"] < -0.5  # the straight line goes through the ball
     P = np.array(result["optimized"]["path"])
     assert np.all(np.isfinite(P))
-    clear = segment_clearance(P, obstacles, samples=2000)[0]
+    clear = path_segment_clearance(P, obstacles)[0]
     assert clear["clearance"] > 0, clear  # no segment cuts through
+    assert dense_clearance(P, obstacles)[0] >= clear["clearance"] - 1e-12
     planner = Planner(planner_options(cfg), scene.n_points)
     problem, _ = planner.problem_and_solver()
     data = planner.data(scene.points, scene.prior, scene.history[-1], cfg.path.goal,
@@ -258,8 +260,10 @@ def test_obstacles_config_end_to_end_with_figure(tmp_path):
     cfg = result["config"]
     assert [o["kind"] for o in cfg["obstacles"]] == ["sphere", "box", "halfspace"]
     obstacles = build_obstacles(cfg["obstacles"])
-    for c in segment_clearance(result["optimized"]["path"], obstacles, 2000):
+    for c, dense in zip(result["optimized"]["segment_clearance"],
+                        dense_clearance(result["optimized"]["path"], obstacles), strict=True):
         assert c["clearance"] > 0, c
+        assert dense == pytest.approx(c["clearance"], abs=1e-4)  # exact <= sampled
     assert result["optimized"]["obstacle_cost"] < 1e-4 < result["straight"]["obstacle_cost"]
 
 

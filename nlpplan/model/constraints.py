@@ -68,14 +68,55 @@ def ellipsoid_sums(P):
 
 
 def obstacle_constraints(P, obstacles, samples_per_segment: int):
-    """Hard obstacle constraints ``violation(x) <= 0`` of every obstacle at every sample
-    point of the 3xM path (``cost.sample_points``); 0x1 without hard obstacles."""
-    from nlpplan.model.cost import sample_points
+    """Hard obstacle constraints ``<= 0`` that hold if and only if (sphere, half-space) or
+    only if (box, conservative by at most half a sample spacing) every point of every
+    segment of the 3xM path keeps the obstacle's margin; 0x1 without hard obstacles.
+
+    - Sphere: one constraint per segment, ``margin - sphere_segment_clearance_expr``
+      (the exact minimum over the segment, ``model/segments.py``).
+    - Half-space: the free side is convex, so the vertices suffice: one constraint per free
+      waypoint (the start and the goal are fixed; ``endpoint_violations`` checks them
+      before a solve).
+    - Box: ``margin + h/2 - sd(s) <= 0`` at the ``samples_per_segment`` interior samples and
+      the end points of every segment (``h`` the sample spacing,
+      ``segments.box_sample_margin``): sufficient because ``sd`` is 1-Lipschitz. The fixed
+      start and goal are not constrained themselves (checked before a solve) but bound
+      their segments' samples like every other vertex.
+    """
+    from nlpplan.model import segments
 
     if not obstacles:
         return ca.SX(0, 1) if isinstance(P, ca.SX) else ca.MX(0, 1)
-    S = sample_points(P, samples_per_segment)
-    return ca.vertcat(*[ob.violation(S[:, k]) for ob in obstacles for k in range(S.shape[1])])
+    n_seg = P.shape[1] - 1
+    rows = []
+    for ob in obstacles:
+        if ob.kind == "sphere":
+            rows += [ob.margin - segments.sphere_segment_clearance_expr(
+                P[:, j], P[:, j + 1], ob.center, ob.radius) for j in range(n_seg)]
+        elif ob.kind == "halfspace":
+            rows += [ob.violation(P[:, k]) for k in range(1, n_seg)]
+        else:
+            rows += _box_constraints(P, ob, samples_per_segment)
+    return ca.vertcat(*rows)
+
+
+def _box_constraints(P, ob, n: int) -> list:
+    """``box_sample_margin(margin, |b - a|, n) - sd(s)`` at the ``n + 2`` samples ``s`` of
+    every segment ``[a, b]`` (end points included, so a waypoint is constrained with the
+    margin of each of its two segments; the fixed start and goal are left out)."""
+    from nlpplan.model import segments
+
+    rows = []
+    last = P.shape[1] - 2
+    for j in range(last + 1):
+        a, b = P[:, j], P[:, j + 1]
+        m = segments.box_sample_margin(ob.margin, guarded_norm(b - a), n)
+        for k in range(n + 2):
+            if (j, k) in ((0, 0), (last, n + 1)):
+                continue  # the start and the goal: constants, checked before solving
+            t = k / (n + 1)
+            rows.append(m - ob.signed_distance((1 - t) * a + t * b))
+    return rows
 
 
 class Ellipsoid:

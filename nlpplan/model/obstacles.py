@@ -31,7 +31,9 @@ Sampling. The potential and the constraints are evaluated at the path's cameras 
 ``s`` apart that both keep the margin ``m`` from a sphere of radius ``r`` bound the segment
 between them to a clearance of at least ``sqrt((r + m)^2 - s^2 / 4) - r``: no cut through
 while ``s <= 2 sqrt(m (2 r + m))`` (for a box edge, ``r -> 0``: ``s <= 2 m``; a half-space's
-free side is convex: never). ``segment_clearance`` measures it densely.
+free side is convex: never). That is what the soft potential's samples guarantee; hard
+obstacles are exact over whole segments (``constraints.obstacle_constraints``), and
+``segments.path_segment_clearance`` reports the exact clearance of a path.
 """
 
 from __future__ import annotations
@@ -50,8 +52,6 @@ from nlpplan.model.camera import GUARD_EPS, guarded_norm
 
 # The obstacle kinds, in the order messages list them (the config validates against these).
 OBSTACLE_KINDS = ("sphere", "box", "halfspace")
-# Relative tolerance of ``segment_clearance``'s ``keeps_margin``.
-CLEARANCE_RTOL = 1e-6
 
 # Exponent of the smooth minimum of a box's face distances inside it: larger follows the
 # exact distance more closely (a cube's centre reads 6^(-1/8) = 0.80 of its depth) but
@@ -71,7 +71,8 @@ class Obstacle(ABC):
     ----------
     margin : safety distance [scene units], > 0; the potential is zero beyond it.
     weight : factor of the potential (the potential is ``weight`` on the surface), > 0.
-    hard : a constraint ``violation(x) <= 0`` at every sample point instead of a potential.
+    hard : a constraint that every segment of the path keeps the margin
+        (``constraints.obstacle_constraints``) instead of a potential.
     """
 
     margin: float = 0.1
@@ -266,34 +267,6 @@ def _build_one(name: str, entry) -> Obstacle:
         return cls(**e)
     except (TypeError, ValueError) as err:
         raise ConfigError(f"{name}: {err}") from None
-
-
-def segment_clearance(path, obstacles, samples: int = 200) -> list[dict]:
-    """Smallest exact signed distance of every obstacle to a polyline, measured at
-    ``samples`` points per segment (plus the vertices).
-
-    Parameters
-    ----------
-    path : (M, 3) camera positions [scene units].
-    obstacles : obstacle objects.
-
-    Returns
-    -------
-    One dict per obstacle: ``kind``, ``clearance`` (min signed distance [scene units];
-    negative: the path enters the obstacle), ``margin``, ``keeps_margin``
-    (``clearance >= margin`` up to 1e-6 relative), ``segment`` (index of the nearest one).
-    """
-    P = np.asarray(path, dtype=float).reshape(-1, 3)
-    t = np.linspace(0.0, 1.0, samples + 2)
-    seg = P[:-1, None, :] + t[None, :, None] * (P[1:, None, :] - P[:-1, None, :])
-    out = []
-    for ob in obstacles:
-        d = ob.distance(seg.reshape(-1, 3)).reshape(seg.shape[:2])
-        k = int(np.argmin(d.min(axis=1)))
-        c = float(d.min())
-        out.append({"kind": ob.kind, "clearance": c, "margin": ob.margin,
-                    "keeps_margin": bool(c >= ob.margin * (1 - CLEARANCE_RTOL)), "segment": k})
-    return out
 
 
 def max_sample_spacing(obstacle: Obstacle) -> float:

@@ -188,8 +188,8 @@ def obstacle_segment_clearance(a, b, obstacle) -> np.ndarray:
 
 
 def path_segment_clearance(path, obstacles) -> list[dict]:
-    """Exact smallest signed distance of every obstacle to a polyline: the exact
-    counterpart of ``obstacles.segment_clearance`` (same keys), for result.json.
+    """Exact smallest signed distance of every obstacle to a polyline (``segment_clearance``
+    of a path in result.json, ``Planner.evaluate``).
 
     Parameters
     ----------
