@@ -122,6 +122,21 @@ class SolverOptions:
         return cls(**{f.name: getattr(obj, f.name) for f in fields(cls) if hasattr(obj, f.name)})
 
 
+# IPOPT's and sqpmethod's status when the solve was stopped from outside: CasADi turns a
+# SIGINT (Ctrl-C) during nlpsol into it, as it does a Python exception in an IPOPT
+# iteration callback. nlpplan's own stop (sqp's time limit) is told apart by its solver.
+USER_STOP = "User_Requested_Stop"
+
+
+def raise_if_interrupted(err: BaseException) -> None:
+    """Raise ``KeyboardInterrupt`` if ``err`` is CasADi's report of one: a Ctrl-C, or a
+    ``KeyboardInterrupt`` raised in Python code CasADi called (a callback), reaches Python
+    as a ``RuntimeError`` whose text ends in ``KeyboardInterrupt``. An interrupted solve
+    is never a result."""
+    if "KeyboardInterrupt" in str(err):
+        raise KeyboardInterrupt("solve interrupted") from err
+
+
 def check_choice(option: str, value, choices) -> None:
     """Raise ``SolverError`` naming ``option`` and the valid ``choices`` if ``value`` is not
     one."""

@@ -17,7 +17,7 @@ import casadi as ca
 import numpy as np
 
 from nlpplan.problem import ProblemData
-from nlpplan.solvers.base import Solver, SolveResult, SolveStatus
+from nlpplan.solvers.base import USER_STOP, Solver, SolveResult, SolveStatus, raise_if_interrupted
 
 _STATUS = {
     "Solve_Succeeded": SolveStatus.SUCCESS,
@@ -119,11 +119,14 @@ class IpoptSolver(Solver):
         try:
             sol = solver(**args)
         except RuntimeError as err:  # CasADi raises on evaluation errors in some versions
+            raise_if_interrupted(err)
             return self.result(w0, data, pd, SolveStatus.FAILED, str(err).splitlines()[0], 0,
                                time.perf_counter() - t0, [c0])
         seconds = time.perf_counter() - t0
         stats = solver.stats()
         text = stats.get("return_status", "unknown")
+        if text == USER_STOP:  # nlpplan sets no IPOPT callback: a Ctrl-C stopped it
+            raise KeyboardInterrupt("IPOPT solve interrupted (User_Requested_Stop)")
         status = _STATUS.get(text, SolveStatus.SUCCESS if stats.get("success") else
                              SolveStatus.FAILED)
         objs = list(stats.get("iterations", {}).get("obj", []))

@@ -46,7 +46,15 @@ import numpy as np
 from nlpplan.errors import SolverError
 from nlpplan.model.constraints import TINY, Ellipsoid, projected_gradient
 from nlpplan.problem import BufferedFunction, ProblemData, numeric_evaluator
-from nlpplan.solvers.base import OwnedOptions, Solver, SolveResult, SolveStatus, choice, positive
+from nlpplan.solvers.base import (
+    OwnedOptions,
+    Solver,
+    SolveResult,
+    SolveStatus,
+    choice,
+    positive,
+    raise_if_interrupted,
+)
 
 DAMPINGS = ("madsen-nielsen", "none")
 
@@ -579,6 +587,7 @@ class LMSolver(Solver):
                 acceptable_tol=opts.acceptable_tol, xtol=opts.xtol, hessian=hessian,
                 H0=H0, reuse=opts.hessian_reuse if hessian is not None else 0.0)
         except (RuntimeError, np.linalg.LinAlgError, FloatingPointError) as err:
+            raise_if_interrupted(err)  # Ctrl-C inside a CasADi evaluation
             return self.result(w0, data, p, SolveStatus.FAILED, str(err).splitlines()[0], 0,
                                time.perf_counter() - t0, [])
         seconds = time.perf_counter() - t0

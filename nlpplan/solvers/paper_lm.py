@@ -30,7 +30,7 @@ from nlpplan.model.camera import pose_function
 from nlpplan.model.constraints import Ellipsoid
 from nlpplan.model.information import trace_inv_sym3_array, view_information_function
 from nlpplan.problem import SCALARS, ProblemData
-from nlpplan.solvers.base import Solver, SolveResult, SolveStatus, positive
+from nlpplan.solvers.base import Solver, SolveResult, SolveStatus, positive, raise_if_interrupted
 from nlpplan.solvers.lm import DampingOptions, levenberg_marquardt
 
 
@@ -158,6 +158,7 @@ class PaperLMSolver(Solver):
                     time_limit=self.config.time_limit, damping=opts.damping, tau=tau,
                     acceptable_tol=opts.acceptable_tol, xtol=opts.xtol)
         except (RuntimeError, np.linalg.LinAlgError, FloatingPointError) as err:
+            raise_if_interrupted(err)  # Ctrl-C inside a CasADi evaluation
             return self.result(w0, data, p, SolveStatus.FAILED, str(err).splitlines()[0], 0,
                                time.perf_counter() - t0, [])
         seconds = time.perf_counter() - t0

@@ -27,7 +27,7 @@ import casadi as ca
 import numpy as np
 
 from nlpplan.problem import ProblemData
-from nlpplan.solvers.base import Solver, SolveResult, SolveStatus
+from nlpplan.solvers.base import USER_STOP, Solver, SolveResult, SolveStatus, raise_if_interrupted
 
 _STATUS = {
     "Solve_Succeeded": SolveStatus.SUCCESS,
@@ -168,6 +168,7 @@ class SqpSolver(Solver):
         try:
             sol = self._solver(**args)
         except RuntimeError as err:  # evaluation errors raise in some CasADi versions
+            raise_if_interrupted(err)  # also a KeyboardInterrupt in the monitor
             return self.result(w0, data, pd, SolveStatus.FAILED, str(err).splitlines()[0], 0,
                                time.perf_counter() - t0, [c0])
         seconds = time.perf_counter() - t0
@@ -177,6 +178,8 @@ class SqpSolver(Solver):
             stats = {"return_status": "unknown (stats unavailable)", "success": False,
                      "iter_count": len(self._monitor.objs) - 1}
         text = stats.get("return_status", "unknown")
+        if text == USER_STOP and not self._monitor.timed_out:  # stopped, not by the monitor
+            raise KeyboardInterrupt("sqpmethod solve interrupted (User_Requested_Stop)")
         if self._monitor.timed_out:
             status = SolveStatus.TIME_LIMIT
         else:
