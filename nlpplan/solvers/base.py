@@ -21,6 +21,8 @@ import numpy as np
 from nlpplan.errors import SolverError
 from nlpplan.problem import Problem, ProblemData
 
+MAX_ITER_LIMIT = 2**31 - 1  # largest C int: IPOPT's max_iter (larger wraps to negative)
+
 
 class SolveStatus(str, enum.Enum):
     """Outcome of a solve, in words (the value is what ``result.json`` stores)."""
@@ -90,7 +92,8 @@ class SolverOptions:
     name : str
         Solver name, a key of ``nlpplan.solvers.SOLVERS``.
     max_iter : int
-        Iteration limit, >= 1.
+        Iteration limit, 1 <= max_iter <= 2**31 - 1 (IPOPT's is a C ``int``; one range
+        for every solver, checked here so that no backend wraps it around).
     tol : float
         Convergence tolerance, > 0.
     time_limit : float or None
@@ -113,6 +116,13 @@ class SolverOptions:
     compiled: bool | None = None
     hessian: str | None = None
     options: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
+
+    def __post_init__(self):
+        m = self.max_iter
+        if (isinstance(m, bool) or not isinstance(m, (int, np.integer))
+                or not 1 <= int(m) <= MAX_ITER_LIMIT):
+            raise SolverError(f"solver.max_iter: expected an integer with 1 <= max_iter <= "
+                              f"{MAX_ITER_LIMIT} (IPOPT's C int), got {m!r}")
 
     @classmethod
     def of(cls, obj) -> SolverOptions:

@@ -16,7 +16,9 @@ import time
 import casadi as ca
 import numpy as np
 
+from nlpplan.errors import SolverError
 from nlpplan.problem import ProblemData
+from nlpplan.solvers.backend_options import backend_error_message, validate_solver_options
 from nlpplan.solvers.base import USER_STOP, Solver, SolveResult, SolveStatus, raise_if_interrupted
 
 _STATUS = {
@@ -79,6 +81,8 @@ class IpoptSolver(Solver):
             self._fns["hess_lag"] = ca.Function(
                 "hess_lag", [w, ps, lam_f, lam_g], [ca.triu(H)],
                 ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+        # solver.options checked against IPOPT's and CasADi's own option lists, once
+        self._backend = validate_solver_options("ipopt", self.config.options)
         self._solvers: dict[bool, ca.Function] = {}
         # Both solvers now: a re-solve builds nothing, and a bad backend option fails here.
         for warm in (False, True):
@@ -102,13 +106,17 @@ class IpoptSolver(Solver):
             if "hess_lag" in self._fns:
                 opts["hess_lag"] = self._fns["hess_lag"]
             # Backend options pass through untouched ("ipopt.xxx" keys or top-level nlpsol keys).
-            for key, value in dict(cfg.options).items():
+            for key, value in self._backend.items():
                 if key.startswith("ipopt."):
                     ipopt[key[len("ipopt."):]] = value
                 else:
                     opts[key] = value
-            self._solvers[warm] = ca.nlpsol(f"ipopt_{'warm' if warm else 'cold'}", "ipopt",
-                                            self._nlp, opts)
+            try:
+                self._solvers[warm] = ca.nlpsol(f"ipopt_{'warm' if warm else 'cold'}", "ipopt",
+                                                self._nlp, opts)
+            except RuntimeError as err:  # what the option lists could not tell
+                raise SolverError(backend_error_message(err, cfg.options, plugin="ipopt")) \
+                    from None
         return self._solvers[warm]
 
     def solve(self, data: ProblemData, w0=None, bound: float = math.inf,

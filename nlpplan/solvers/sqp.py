@@ -26,7 +26,9 @@ import time
 import casadi as ca
 import numpy as np
 
+from nlpplan.errors import SolverError
 from nlpplan.problem import ProblemData
+from nlpplan.solvers.backend_options import backend_error_message, validate_solver_options
 from nlpplan.solvers.base import USER_STOP, Solver, SolveResult, SolveStatus, raise_if_interrupted
 
 _STATUS = {
@@ -137,14 +139,19 @@ def sqp_nlpsol(problem, config, name: str = "sqp", hessian: str = "gauss-newton"
         opts["hessian_approximation"] = "limited-memory"
     if monitor is not None:
         opts["iteration_callback"] = monitor
-    for key, value in (dict(config.options or {}) if options else {}).items():
+    # solver.options checked against sqpmethod's and qrqp's own option lists
+    backend = validate_solver_options("sqp", config.options or {}) if options else {}
+    for key, value in backend.items():
         if key.startswith("qpsol_options."):
             opts["qpsol_options"][key[len("qpsol_options."):]] = value
         elif key == "qpsol_options":
             opts["qpsol_options"].update(dict(value))
         else:
             opts[key] = value
-    return ca.nlpsol(name, "sqpmethod", nlp, opts)
+    try:
+        return ca.nlpsol(name, "sqpmethod", nlp, opts)
+    except RuntimeError as err:  # what the option lists could not tell
+        raise SolverError(backend_error_message(err, backend, plugin="sqpmethod")) from None
 
 
 class SqpSolver(Solver):
