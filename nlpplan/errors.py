@@ -37,6 +37,11 @@ class CompileError(NlpplanError, RuntimeError):
     """The C compiler failed; the message holds the command and the compiler's output."""
 
 
+class CacheError(CompileError):
+    """The compile cache folder cannot be used (a file, not writable, ...); the message
+    names the folder and the reason."""
+
+
 class MissingExtraError(NlpplanError, ImportError):
     """An optional dependency is not installed; the message names the extra to install."""
 

@@ -12,7 +12,17 @@ renamed into place. Processes asking for the same library at once (a sweep's pro
 take turns on a lock file (``<cache>/.<key>.lock``), so the first compiles and the others
 load its result; where locks are unavailable both compile and the loser's copy is dropped.
 The compiler runs from an argument list, never through a shell, with fixed flags: no user
-text reaches its command line.
+text reaches its command line. It runs in its own process group with a time limit
+(``$NLPPLAN_CC_TIMEOUT`` seconds, default ``CC_TIMEOUT_S``); past it the whole group (the
+driver and its cc1, as) is killed and ``CompileError`` says so, so a hanging ``$CC`` makes
+nlpplan fall back to the virtual machine instead of hanging with it.
+
+Sharing. Entries honour the umask as ``mkdir`` and ``open`` do (the temporary build folder,
+0700 from ``mkdtemp``, is set to ``0777 & ~umask`` before it is renamed into place): with a
+group umask (002) and a setgid cache folder (``chmod 2775``), entries are 2775 and files
+0664 and a group shares one cache. A cache that cannot be created or written (a file, a
+read-only folder) raises ``CacheError``; ``compile_problem`` then warns once and runs the
+virtual machine. Reading hits needs no write access.
 """
 
 from __future__ import annotations
@@ -21,9 +31,12 @@ import contextlib
 import functools
 import hashlib
 import json
+import math
 import os
 import platform
 import shutil
+import signal
+import stat
 import subprocess
 import tempfile
 import time
@@ -33,7 +46,7 @@ from pathlib import Path
 
 import casadi as ca
 
-from nlpplan.errors import CompileError
+from nlpplan.errors import CacheError, CompileError
 
 # -O2: -O3 and -march=native compile slower and evaluate no faster (benchmarks/README.md);
 # -march=native also contracts to FMA, so results leave the virtual
@@ -42,6 +55,8 @@ from nlpplan.errors import CompileError
 FLAGS = ("-O2", "-ffp-contract=off", "-fPIC", "-shared")
 COMPILER_NAMES = ("cc", "gcc", "clang")
 PRUNE_AFTER_DAYS = 30.0  # cache entries unused this long are removed
+CC_TIMEOUT_S = 300.0  # default compiler time limit [s] (``$NLPPLAN_CC_TIMEOUT``)
+VERSION_TIMEOUT_S = 30.0  # limit of ``cc --version`` [s] (never above the compiler's)
 # Modules whose code defines the generated graphs: part of the cache key.
 GRAPH_MODULES = ("model.camera", "model.information", "model.cost", "model.constraints",
                  "model.obstacles", "model.segments", "model.marginal", "problem.base",
@@ -88,13 +103,50 @@ def find_compiler() -> str | None:
     return None
 
 
+def compiler_timeout() -> float:
+    """The compiler's time limit [s]: ``$NLPPLAN_CC_TIMEOUT`` if set, else ``CC_TIMEOUT_S``.
+
+    Raises ``CompileError`` (so the virtual machine runs, with the warning) for a value that
+    is not a number of seconds > 0."""
+    text = os.environ.get("NLPPLAN_CC_TIMEOUT", "").strip()
+    if not text:
+        return CC_TIMEOUT_S
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (value > 0 and math.isfinite(value)):
+        raise CompileError(f"NLPPLAN_CC_TIMEOUT must be a number of seconds > 0, got {text!r}")
+    return value
+
+
+def _run(cmd: list[str], timeout: float) -> subprocess.CompletedProcess:
+    """Run ``cmd`` (no shell) in its own process group, capturing its output; past
+    ``timeout`` [s] kill the whole group (a compiler driver's children hold the pipes: killing
+    the driver alone would leave ``communicate`` waiting for them) and raise
+    ``subprocess.TimeoutExpired``."""
+    with subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                          start_new_session=True) as proc:
+        try:
+            out, err = proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(OSError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+            raise
+        except BaseException:  # Ctrl-C: do not leave the compiler running
+            with contextlib.suppress(OSError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            raise
+    return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
+
+
 @functools.lru_cache(maxsize=8)
 def compiler_identity(compiler: str) -> str:
     """First line of ``compiler --version`` (part of the cache key)."""
     try:
-        out = subprocess.run([compiler, "--version"], capture_output=True, text=True,
-                             timeout=30, check=False)
-    except (OSError, subprocess.SubprocessError) as err:
+        out = _run([compiler, "--version"], min(VERSION_TIMEOUT_S, compiler_timeout()))
+    except (OSError, subprocess.SubprocessError, CompileError) as err:
         return f"{compiler} (version unknown: {err})"
     first = (out.stdout or out.stderr).strip().splitlines()
     return f"{compiler} {first[0] if first else ''}"
@@ -147,11 +199,15 @@ def compile_shared(compiler: str, source: Path, target: Path) -> float:
         With the command and the compiler's output, if it fails.
     """
     cmd = [compiler, *FLAGS, "-o", str(target), str(source), "-lm"]
+    limit = compiler_timeout()
     t0 = time.perf_counter()
     try:
-        out = subprocess.run(cmd, capture_output=True, text=True, check=False)
+        out = _run(cmd, limit)
     except OSError as err:
         raise CompileError(f"cannot run the C compiler {compiler}: {err}") from None
+    except subprocess.TimeoutExpired:
+        raise CompileError(f"C compiler {compiler} still running after {limit:g} s, killed "
+                           "(time limit: NLPPLAN_CC_TIMEOUT [s])") from None
     if out.returncode != 0:
         tail = "\n".join((out.stderr or out.stdout).strip().splitlines()[-20:])
         raise CompileError(f"C compiler failed ({' '.join(cmd)}):\n{tail}")
@@ -192,19 +248,23 @@ def build_libraries(specs, shape_key: str, compiler: str,
     missing = [job for job in jobs if not (job[4] / f"{job[0]}.so").is_file()]
     built: dict[str, BuildRecord] = {}
     if missing:
-        root.mkdir(parents=True, exist_ok=True)
-        global _pruned
-        if not _pruned:
-            _pruned = True
-            prune_cache()
-        # Processes of a sweep wait for the first one's compilation instead of repeating it
-        # (locks taken in key order: no deadlock between processes).
-        with contextlib.ExitStack() as stack:
-            for job in sorted(missing, key=lambda j: j[3]):
-                stack.enter_context(_exclusive(root / f".{job[3]}.lock"))
-            todo = [job for job in missing if not (job[4] / f"{job[0]}.so").is_file()]
-            for rec in _build(todo, compiler, describe):
-                built[rec.key] = rec
+        try:
+            _usable(root)
+            global _pruned
+            if not _pruned:
+                _pruned = True
+                prune_cache()
+            # Processes of a sweep wait for the first one's compilation instead of repeating
+            # it (locks taken in key order: no deadlock between processes).
+            with contextlib.ExitStack() as stack:
+                for job in sorted(missing, key=lambda j: j[3]):
+                    stack.enter_context(_exclusive(root / f".{job[3]}.lock"))
+                todo = [job for job in missing if not (job[4] / f"{job[0]}.so").is_file()]
+                for rec in _build(todo, compiler, describe):
+                    built[rec.key] = rec
+        except OSError as err:  # the compiler's own failures are CompileErrors already
+            raise CacheError(f"compile cache {root} is not usable ({err.strerror or err}); "
+                             "set NLPPLAN_CACHE to a writable folder") from None
     records = []
     for group, _, _, key, entry in jobs:
         if key in built:
@@ -215,6 +275,35 @@ def build_libraries(specs, shape_key: str, compiler: str,
         BUILD_LOG.append(rec)
         records.append(rec)
     return records
+
+
+def _usable(root: Path) -> None:
+    """Create the cache folder if needed and check that entries can be written in it;
+    ``OSError`` if not (a file in the way, no write permission)."""
+    root.mkdir(parents=True, exist_ok=True)  # FileExistsError when root is a file
+    if not os.access(root, os.W_OK | os.X_OK):
+        raise PermissionError(13, "no write permission", str(root))
+
+
+def _umask() -> int:
+    """The process umask, read without changing it where the system tells (Linux), else
+    by setting and restoring it."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def _share(folder: Path) -> None:
+    """Give a ``mkdtemp`` folder (0700) the mode ``mkdir`` would: ``0777 & ~umask``, keeping
+    its setgid bit (inherited from a setgid cache folder, so the group stays the cache's)."""
+    setgid = folder.stat().st_mode & stat.S_ISGID
+    os.chmod(folder, (0o777 & ~_umask()) | setgid)
 
 
 def _touch(entry: Path) -> None:
@@ -302,6 +391,7 @@ def _build(jobs, compiler: str, describe) -> list[BuildRecord]:
                     "compiler": compiler_identity(compiler), "casadi": ca.__version__,
                     "generate_s": gen_s, "compile_s": comp_s, **(describe or {})}
             (tmp / "info.json").write_text(json.dumps(info, indent=2, default=str))
+            _share(tmp)
             try:
                 os.rename(tmp, entry)  # atomic; fails if another process got there first
             except OSError:

@@ -17,8 +17,8 @@ constraint Hessian (small, SX, kept in the virtual machine). Besides:
   the objective once more, for ``lam_p``). Timings: benchmarks/README.md.
 
 ``compile_problem`` decides: compile when asked (``True``) or by default where a compiler
-is found (``None``); without a compiler, or if it fails, it warns once and returns the
-virtual-machine problem.
+is found (``None``); without a compiler, if it fails or times out, or if the compile cache
+cannot be written, it warns once (per cause) and returns the virtual-machine problem.
 """
 
 from __future__ import annotations
@@ -110,6 +110,10 @@ class CompiledProblem(Problem):
         if self._exact is None:
             try:
                 (rec,) = self._libraries([self._exact_spec()])
+            except build.CacheError as err:
+                _warn_once("cache-unusable", f"solver.compiled: {err}; running CasADi's "
+                           "virtual machine instead")
+                self._exact = self.base.hessian
             except build.CompileError as err:
                 _warn_once("compile-failed", f"solver.compiled: compilation failed, running "
                            f"CasADi's virtual machine instead: {err}")
@@ -151,6 +155,10 @@ def compile_problem(problem: ViewPathProblem, compiled: bool | None = None,
         return problem
     try:
         return CompiledProblem(problem, compiler, exact_hessian)
+    except build.CacheError as err:
+        _warn_once("cache-unusable", f"solver.compiled: {err}; running CasADi's virtual "
+                   "machine instead")
+        return problem
     except build.CompileError as err:
         _warn_once("compile-failed", f"solver.compiled: compilation failed, running CasADi's "
                    f"virtual machine instead: {err}")
