@@ -7,6 +7,7 @@ A symmetric 3x3 matrix is stored by its six unique entries in the order
 from __future__ import annotations
 
 import functools
+import math
 
 import casadi as ca
 import numpy as np
@@ -21,6 +22,13 @@ SYM3_DIAGONAL = [0, 3, 5]
 # PD_REL_TOL times its largest (PD_FLOOR keeps the test defined for an all-zero matrix).
 PD_REL_TOL = 1e-12
 PD_FLOOR = 1e-300
+# Largest information entry [1 / scene unit^2] the closed-form 3x3 traces handle: their
+# determinant is a cubic, and 1e90^3 = 1e270 leaves room below 1.8e308 for its six terms
+# and the information the future views add (below 1e88 for SIGMA_MIN and pixel
+# derivatives below 1e4 px / scene unit).
+INFO_MAX = 1e90
+# Smallest pixel noise [px]: one pixel's information 1/sigma^2 is then 1e80.
+SIGMA_MIN = 1e-40
 
 
 def logistic(x):
@@ -175,6 +183,7 @@ def information_from_views(
     -------
     (N, 6) SYM3 entries [1 / scene unit^2].
     """
+    sigma = check_sigma(sigma)
     if observed is not None:
         visibility = "all"
     f = view_information_function(intr, visibility)
@@ -199,15 +208,48 @@ def add_regularization(info6: np.ndarray, regularization: float) -> np.ndarray:
 def singular_points(info6: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Indices of the (N, 6) SYM3 matrices that are not positive definite (the one test of
     the package: smallest eigenvalue ``<= PD_REL_TOL`` times the largest) and the (N, 3)
-    eigenvalues of all."""
-    ev = np.linalg.eigvalsh(matrix_from_sym3(info6))
-    bad = np.flatnonzero(~(ev[:, 0] > PD_REL_TOL * np.maximum(ev[:, -1], PD_FLOOR)))
+    eigenvalues of all. A matrix with a non-finite entry (an information that overflowed)
+    is not positive definite; its eigenvalues are NaN (LAPACK does not converge on it)."""
+    info6 = np.asarray(info6, dtype=float)
+    finite = np.all(np.isfinite(info6), axis=-1)
+    ev = np.full(info6.shape[:-1] + (3,), np.nan)
+    if finite.any():
+        ev[finite] = np.linalg.eigvalsh(matrix_from_sym3(info6[finite]))
+    with np.errstate(invalid="ignore"):  # NaN compares false: a bad row
+        bad = np.flatnonzero(~(ev[:, 0] > PD_REL_TOL * np.maximum(ev[:, -1], PD_FLOOR)))
     return bad, ev
 
 
+def check_information_range(prior6: np.ndarray) -> None:
+    """Raise ``SceneError`` if a prior (N, 6) has an entry that is not finite or exceeds
+    ``INFO_MAX`` in magnitude (the 3x3 traces would overflow to NaN), naming the first
+    point."""
+    prior6 = np.asarray(prior6, dtype=float)
+    with np.errstate(invalid="ignore"):
+        out = np.flatnonzero(~np.all(np.abs(prior6) <= INFO_MAX, axis=-1))  # NaN: out
+    if out.size:
+        i = int(out[0])
+        raise SceneError(
+            f"prior information of point {i} (and {out.size - 1} more) is not finite or "
+            f"beyond {INFO_MAX:g} ({prior6[i].tolist()}): an information J^T J / sigma^2 "
+            f"overflowed (camera.sigma far too small; >= {SIGMA_MIN:g} px is accepted) or a "
+            "given prior holds inf/NaN or absurdly large values")
+
+
+def check_sigma(sigma) -> float:
+    """``sigma`` [px] as a float; ``SceneError`` unless finite and >= ``SIGMA_MIN``."""
+    value = float(sigma)
+    if not (SIGMA_MIN <= value < math.inf):
+        raise SceneError(f"pixel noise sigma must be a finite number >= {SIGMA_MIN:g} px "
+                         f"(smaller overflows the information 1/sigma^2), got {sigma!r}")
+    return value
+
+
 def check_positive_definite(prior6: np.ndarray) -> None:
-    """Raise ``SceneError`` if a prior (N, 6) is not positive definite, naming the first
-    point (``singular_points`` is the test)."""
+    """Raise ``SceneError`` if a prior (N, 6) is not finite, too large
+    (``check_information_range``) or not positive definite, naming the first point
+    (``singular_points`` is the test)."""
+    check_information_range(prior6)
     bad, ev = singular_points(prior6)
     if bad.size:
         i = int(bad[0])

@@ -20,7 +20,7 @@ import numpy as np
 from nlpplan.model import constraints as cons
 from nlpplan.model import cost as costs
 from nlpplan.model.camera import Intrinsics
-from nlpplan.model.information import SYM3, sym3_from_matrix
+from nlpplan.model.information import SYM3, check_information_range, check_sigma, sym3_from_matrix
 
 SCALARS = ("alpha", "beta", "q", "offset", "sharpness", "sigma")
 # Entries of the solvers' parameter after the problem's: the cost scale 1 / C(w0) of the
@@ -176,6 +176,9 @@ class ProblemData:
         self.prior6 = sym3_from_matrix(prior) if is_matrix else prior.reshape(-1, 6)
         for name in ("start", "goal", "interest"):
             setattr(self, name, np.asarray(getattr(self, name), dtype=float).reshape(3))
+        # NaN-free costs: the closed-form traces overflow beyond these (SceneError)
+        check_information_range(self.prior6)
+        self.sigma = check_sigma(self.sigma)
 
 
 class BufferedFunction:

@@ -7,8 +7,12 @@ to pass them to), validated by ``OwnedOptions.of``.
 
 from __future__ import annotations
 
+import contextlib
 import enum
+import io
 import math
+import re
+import sys
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from dataclasses import MISSING, dataclass, field, fields
@@ -145,6 +149,46 @@ def raise_if_interrupted(err: BaseException) -> None:
     is never a result."""
     if "KeyboardInterrupt" in str(err):
         raise KeyboardInterrupt("solve interrupted") from err
+
+
+# CasADi's warning lines: 'CasADi - <time> WARNING("<text>") [<source>:<line>]'
+_CASADI_WARNING = re.compile(r'WARNING\("(.*?)"\)(?: \[[^\]]*\])?')
+
+
+@contextlib.contextmanager
+def casadi_warnings():
+    """Keep CasADi's ``WARNING(...)`` lines (NaN in an evaluation, multipliers not
+    computed, ...) off stderr during a solve; yields a list that holds their texts on exit.
+
+    CasADi writes them through Python's ``sys.stderr``, so redirecting it catches them;
+    anything else written meanwhile is passed on to the real stderr unchanged. The solver
+    reports them in its message (``with_warnings``): the status already says what happened.
+    """
+    buf = io.StringIO()
+    found: list[str] = []
+    try:
+        with contextlib.redirect_stderr(buf):
+            yield found
+    finally:
+        rest = []
+        for line in buf.getvalue().splitlines(keepends=True):
+            m = _CASADI_WARNING.search(line)
+            if m:
+                text = m.group(1)  # "<solver>:nlp_grad_f failed: ..." -> "nlp_grad_f ..."
+                found.append((text.split(":", 1)[1] if ":nlp_" in text else text)
+                             .strip().rstrip("."))
+            else:
+                rest.append(line)
+        if rest:
+            sys.stderr.write("".join(rest))
+
+
+def with_warnings(message: str, warned: list[str]) -> str:
+    """``message`` with the first CasADi warning of the solve and how many there were."""
+    if not warned:
+        return message
+    more = f"; {len(warned) - 1} more" if len(warned) > 1 else ""
+    return f"{message} (CasADi warned: {warned[0]}{more})"
 
 
 def check_choice(option: str, value, choices) -> None:

@@ -19,7 +19,15 @@ import numpy as np
 from nlpplan.errors import SolverError
 from nlpplan.problem import ProblemData
 from nlpplan.solvers.backend_options import backend_error_message, validate_solver_options
-from nlpplan.solvers.base import USER_STOP, Solver, SolveResult, SolveStatus, raise_if_interrupted
+from nlpplan.solvers.base import (
+    USER_STOP,
+    Solver,
+    SolveResult,
+    SolveStatus,
+    casadi_warnings,
+    raise_if_interrupted,
+    with_warnings,
+)
 
 _STATUS = {
     "Solve_Succeeded": SolveStatus.SUCCESS,
@@ -125,7 +133,8 @@ class IpoptSolver(Solver):
         solver = self._solver(use_warm)
         t0 = time.perf_counter()
         try:
-            sol = solver(**args)
+            with casadi_warnings() as warned:
+                sol = solver(**args)
         except RuntimeError as err:  # CasADi raises on evaluation errors in some versions
             raise_if_interrupted(err)
             return self.result(w0, data, pd, SolveStatus.FAILED, str(err).splitlines()[0], 0,
@@ -142,5 +151,5 @@ class IpoptSolver(Solver):
         w = np.asarray(sol["x"]).ravel()
         extra = {"lam_g": np.asarray(sol["lam_g"]).ravel(),
                  "lam_x": np.asarray(sol["lam_x"]).ravel(), "warm": use_warm}
-        return self.result(w, data, pd, status, text, stats.get("iter_count", len(objs)),
-                           seconds, history, extra)
+        return self.result(w, data, pd, status, with_warnings(text, warned),
+                           stats.get("iter_count", len(objs)), seconds, history, extra)

@@ -29,7 +29,15 @@ import numpy as np
 from nlpplan.errors import SolverError
 from nlpplan.problem import ProblemData
 from nlpplan.solvers.backend_options import backend_error_message, validate_solver_options
-from nlpplan.solvers.base import USER_STOP, Solver, SolveResult, SolveStatus, raise_if_interrupted
+from nlpplan.solvers.base import (
+    USER_STOP,
+    Solver,
+    SolveResult,
+    SolveStatus,
+    casadi_warnings,
+    raise_if_interrupted,
+    with_warnings,
+)
 
 _STATUS = {
     "Solve_Succeeded": SolveStatus.SUCCESS,
@@ -173,7 +181,8 @@ class SqpSolver(Solver):
         self._monitor.reset(self.config.time_limit)
         t0 = time.perf_counter()
         try:
-            sol = self._solver(**args)
+            with casadi_warnings() as warned:
+                sol = self._solver(**args)
         except RuntimeError as err:  # evaluation errors raise in some CasADi versions
             raise_if_interrupted(err)  # also a KeyboardInterrupt in the monitor
             return self.result(w0, data, pd, SolveStatus.FAILED, str(err).splitlines()[0], 0,
@@ -196,5 +205,5 @@ class SqpSolver(Solver):
         w = np.asarray(sol["x"]).ravel()
         extra = {"lam_g": np.asarray(sol["lam_g"]).ravel(),
                  "lam_x": np.asarray(sol["lam_x"]).ravel(), "warm": use_warm}
-        return self.result(w, data, pd, status, text, stats.get("iter_count", len(history) - 1),
-                           seconds, history, extra)
+        return self.result(w, data, pd, status, with_warnings(text, warned),
+                           stats.get("iter_count", len(history) - 1), seconds, history, extra)
