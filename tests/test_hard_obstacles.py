@@ -101,3 +101,30 @@ def test_an_endpoint_inside_a_hard_margin_is_refused_before_solving(center, what
                         "solver.compiled=false"])
     planner, data = _planner(soft)
     assert np.all(np.isfinite(planner.plan(data).w))
+
+
+@pytest.mark.parametrize(("entry", "samples"), [
+    ("{kind: box, lower: [1.5, -0.5, -0.5], upper: [2.5, 0.5, 0.5], margin: 0.1, "
+     "hard: true}", 4),
+    ("{kind: halfspace, point: [0, 0, -0.2], normal: [0, 0, 1], margin: 0.1, hard: true}", 1),
+])
+def test_hard_boxes_and_halfspaces_hold_between_the_samples(entry, samples):
+    # few samples per segment: a box keeps its margin through the raised sample margin
+    # (box_sample_margin, 0.1 + |segment| / 10 here), a half-space through its vertices
+    sets = [*TUNNEL[:-1], f"obstacles=[{entry}]", f"path.segment_samples={samples}",
+            "path.goal=[-15, 0, -0.05]", "solver.compiled=false", "solver.hessian=exact"]
+    cfg = load_config(ROOT / "configs/pointcloud.yaml", sets)
+    planner, data = _planner(cfg)
+    obstacles = build_obstacles(cfg.obstacles)
+    # from a feasible start beside the obstacles (the straight path through the middle of
+    # the box has no direction out of it that IPOPT's restoration finds)
+    sol = planner.plan(data, w0=np.array([-5.0, 1.5, 0.0]))
+    assert sol.status.converged, sol.message
+    report = planner.evaluate(sol.w, data)
+    dense = dense_clearance(report["path"], obstacles, DENSE)[0]
+    assert dense >= 0.1 * (1 - 1e-6), dense
+    assert report["segment_clearance"][0]["clearance"] == pytest.approx(dense, abs=1e-6)
+    straight = planner.evaluate(planner.problem_and_solver()[0].straight_waypoints(
+        data.start, data.goal), data)
+    if obstacles[0].kind == "box":  # in the way (a half-space never is, its side is convex)
+        assert straight["segment_clearance"][0]["clearance"] < 0

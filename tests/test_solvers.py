@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import reference as ref
+from nlpplan.errors import SceneError
 from nlpplan.model import constraints as cons
 from nlpplan.model.camera import Intrinsics, rotation_numeric
 from nlpplan.model.constraints import Ellipsoid
@@ -339,8 +340,11 @@ def test_owned_options_are_validated_and_backend_options_pass_through(problem):
 @pytest.mark.parametrize("name", NAMES)
 def test_numerical_failure_is_reported_not_raised(problem, solvers, name):
     data = cloud()
-    bad = ProblemData(data.points, data.prior6 * np.nan, data.start, data.goal, data.interest,
-                      alpha=data.alpha, q=data.q)
-    r = solvers[name].solve(bad, None, 12.0)
+    # a NaN prior is refused up front (SceneError); a start whose squares overflow makes the
+    # derivatives NaN inside the solver instead
+    with pytest.raises(SceneError, match="not finite"):
+        ProblemData(data.points, data.prior6 * np.nan, data.start, data.goal, data.interest,
+                    alpha=data.alpha, q=data.q)
+    r = solvers[name].solve(data, np.full(3 * K, 1e200), 12.0)
     assert r.status in (SolveStatus.NONFINITE, SolveStatus.FAILED, SolveStatus.INFEASIBLE)
     assert r.w.shape == (3 * K,)

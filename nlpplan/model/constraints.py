@@ -79,9 +79,8 @@ def obstacle_constraints(P, obstacles, samples_per_segment: int):
       before a solve).
     - Box: ``margin + h/2 - sd(s) <= 0`` at the ``samples_per_segment`` interior samples and
       the end points of every segment (``h`` the sample spacing,
-      ``segments.box_sample_margin``): sufficient because ``sd`` is 1-Lipschitz. The fixed
-      start and goal are not constrained themselves (checked before a solve) but bound
-      their segments' samples like every other vertex.
+      ``segments.box_sample_margin``): sufficient because ``sd`` is 1-Lipschitz, and
+      conservative by at most ``h / 2``.
     """
     from nlpplan.model import segments
 
@@ -102,18 +101,16 @@ def obstacle_constraints(P, obstacles, samples_per_segment: int):
 
 def _box_constraints(P, ob, n: int) -> list:
     """``box_sample_margin(margin, |b - a|, n) - sd(s)`` at the ``n + 2`` samples ``s`` of
-    every segment ``[a, b]`` (end points included, so a waypoint is constrained with the
-    margin of each of its two segments; the fixed start and goal are left out)."""
+    every segment ``[a, b]``, end points included: a waypoint is constrained with the margin
+    of each of its two segments, and the fixed start and goal too, since their raised margin
+    depends on the length of their segment."""
     from nlpplan.model import segments
 
     rows = []
-    last = P.shape[1] - 2
-    for j in range(last + 1):
+    for j in range(P.shape[1] - 1):
         a, b = P[:, j], P[:, j + 1]
         m = segments.box_sample_margin(ob.margin, guarded_norm(b - a), n)
         for k in range(n + 2):
-            if (j, k) in ((0, 0), (last, n + 1)):
-                continue  # the start and the goal: constants, checked before solving
             t = k / (n + 1)
             rows.append(m - ob.signed_distance((1 - t) * a + t * b))
     return rows

@@ -580,12 +580,15 @@ class LMSolver(Solver):
                 H0 = None
         t0 = time.perf_counter()
         try:
-            out = levenberg_marquardt(
-                normal, cost, w0, Ellipsoid(data.start, data.goal, bound),
-                max_iter=int(self.config.max_iter), tol=float(self.config.tol),
-                time_limit=self.config.time_limit, damping=opts.damping, tau=tau,
-                acceptable_tol=opts.acceptable_tol, xtol=opts.xtol, hessian=hessian,
-                H0=H0, reuse=opts.hessian_reuse if hessian is not None else 0.0)
+            # overflow in numpy (a far-off start) is found by the loop's finiteness checks
+            # and reported as NONFINITE, not as RuntimeWarnings on stderr
+            with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+                out = levenberg_marquardt(
+                    normal, cost, w0, Ellipsoid(data.start, data.goal, bound),
+                    max_iter=int(self.config.max_iter), tol=float(self.config.tol),
+                    time_limit=self.config.time_limit, damping=opts.damping, tau=tau,
+                    acceptable_tol=opts.acceptable_tol, xtol=opts.xtol, hessian=hessian,
+                    H0=H0, reuse=opts.hessian_reuse if hessian is not None else 0.0)
         except (RuntimeError, np.linalg.LinAlgError, FloatingPointError) as err:
             raise_if_interrupted(err)  # Ctrl-C inside a CasADi evaluation
             return self.result(w0, data, p, SolveStatus.FAILED, str(err).splitlines()[0], 0,
