@@ -42,8 +42,8 @@ class ProblemShape:
     up : world up vector.
     residual_form : "vector" (default) or "scalar" path residuals (see ``cost``).
     obstacles : obstacle objects (hashable). Soft ones (``hard`` false) add ``psi(x)`` to
-        the cost (see ``cost.obstacle_residual``); hard ones add the constraints
-        ``violation(x) <= 0`` at every sample point (``constraints.obstacle_constraints``).
+        the cost (see ``cost.obstacle_residual``); hard ones add constraints that keep the
+        margin on every whole segment (``constraints.obstacle_constraints``).
     segment_samples : interior samples per segment for the obstacle potential.
     parallelization : CasADi map parallelization, "serial" or "openmp".
     """
