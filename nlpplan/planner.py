@@ -228,12 +228,13 @@ class Planner:
             for what, x in (("start", data.start), ("goal", data.goal)):
                 sd = float(ob.distance(np.asarray(x, dtype=float))[0])
                 if not sd >= ob.margin:
-                    where = "inside it" if sd < 0 else "inside its margin"
+                    where = "inside" if sd < 0 else "within the margin of"
+                    pos = ", ".join(f"{float(v):.6g}" for v in x)
                     raise SceneError(
-                        f"the path's {what} {tuple(round(float(v), 6) for v in x)} is {where}:"
-                        f" obstacles[{i}] ({ob.kind}, hard) needs a clearance of {ob.margin:g},"
-                        f" the {what} has {sd:.6g} (short by {ob.margin - sd:.6g}); move the "
-                        f"{what} or the obstacle, or make it soft (hard: false)")
+                        f"the path's {what} ({pos}) is {where} hard obstacles[{i}] ({ob.kind}): "
+                        f"signed distance {sd:.6g}, margin {ob.margin:g}, short by "
+                        f"{ob.margin - sd:.6g}; move the {what} or the obstacle, or make it "
+                        "soft (hard: false)")
 
     def evaluate(self, w, data: ProblemData, n_free: int | None = None) -> dict:
         """Report of a path with the hard visibility test: ``uncertainty`` U,

@@ -91,10 +91,13 @@ def test_an_endpoint_inside_a_hard_margin_is_refused_before_solving(center, what
     planner, data = _planner(cfg)
     _, solver = planner.problem_and_solver()
     solver.solve = lambda *a, **k: pytest.fail("solved despite the endpoint")
-    with pytest.raises(SceneError, match=rf"{what} .* obstacles\[0\] \(sphere, hard\)") as err:
+    with pytest.raises(SceneError, match=rf"the path's {what} \(.*\) is .*hard obstacles\[0\] "
+                                         r"\(sphere\): signed distance") as err:
         planner.plan(data)
-    assert f"short by {short + 0.1:.6g}" in str(err.value) or \
-        f"short by {short:.6g}" in str(err.value)
+    # independent: the distance of the endpoint from the ball's centre, less the radius
+    sd = float(np.linalg.norm(np.asarray(getattr(data, what)) - center)) - 0.5
+    assert f"signed distance {sd:.6g}, margin 0.1, short by {0.1 - sd:.6g}" in str(err.value)
+    assert abs((0.1 - sd) - short) < 1e-9
     # a soft obstacle there is allowed: its potential is a constant of the cost
     soft = load_config(ROOT / "configs/pointcloud.yaml",
                        [*TUNNEL[:-1], f"obstacles=[{ball.replace('true', 'false')}]",

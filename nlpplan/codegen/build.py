@@ -280,7 +280,9 @@ def build_libraries(specs, shape_key: str, compiler: str,
 def _usable(root: Path) -> None:
     """Create the cache folder if needed and check that entries can be written in it;
     ``OSError`` if not (a file in the way, no write permission)."""
-    root.mkdir(parents=True, exist_ok=True)  # FileExistsError when root is a file
+    if root.exists() and not root.is_dir():
+        raise NotADirectoryError(20, "a file, not a folder", str(root))
+    root.mkdir(parents=True, exist_ok=True)  # NotADirectoryError under a file
     if not os.access(root, os.W_OK | os.X_OK):
         raise PermissionError(13, "no write permission", str(root))
 
