@@ -14,7 +14,14 @@ keep their weight 1/N in the cost (the problem's U averages over its K points, s
 beta are scaled by N/K instead): the subset problem approximates the full cost, whose
 variable part the most uncertain points dominate, and alpha keeps its meaning. (Averaging
 over the K points alone would weigh U by N/K against the path: a longer, more detoured path
-the smaller K is.)
+the smaller K is.) In the problem's terms the subset keeps its points' weights ``rho_i`` and
+takes the normalizer ``n_eff K / N`` (K by default).
+
+Criteria (``cost.criterion``, ``model.criteria``): the problem minimizes
+``U = (1/n_eff) sum_i rho_i c_i``; ``planning_data`` sets the weights of the criterion
+from the prior of each solve (``relative-a``: ``rho_i = 1 / trace(L0_i^-1)`` times any
+``point_weights`` of the data), ``evaluate`` reports the criterion (``criterion_value``)
+beside the mean trace (``uncertainty``).
 """
 
 from __future__ import annotations
@@ -26,7 +33,9 @@ import casadi as ca
 import numpy as np
 
 from nlpplan.codegen import compile_problem
+from nlpplan.errors import ConfigError
 from nlpplan.model import constraints as cons
+from nlpplan.model import criteria
 from nlpplan.model.camera import Intrinsics
 from nlpplan.model.information import look_at_information, trace_inv_sym3_array
 from nlpplan.problem import ProblemData, ProblemShape, ViewPathProblem
@@ -56,6 +65,8 @@ class PlannerOptions:
     solver : the solver's options.
     seed : seed of the multistart samples.
     waypoints : free waypoints K of a plan (when a call does not give ``n_free``).
+    criterion : uncertainty criterion U, one of ``model.criteria.CRITERIA`` (default
+        ``a-opt``, the mean trace); ``d-opt`` needs ``bound: none``.
     """
 
     intrinsics: Intrinsics
@@ -74,10 +85,17 @@ class PlannerOptions:
     solver: SolverOptions = field(default_factory=SolverOptions)
     seed: int = 0
     waypoints: int = 4
+    criterion: str = "a-opt"
 
     def __post_init__(self):
         if self.bound not in BOUND_KINDS:
             raise ValueError(f"bound must be one of {BOUND_KINDS}, got {self.bound!r}")
+        criteria.check_criterion(self.criterion)
+        if self.bound != "none" and not criteria.LOWER_BOUND[self.criterion]:
+            raise ConfigError(
+                f"bound: {self.bound} needs a lower bound of the criterion (Theorem 1), and "
+                f"cost.criterion {self.criterion!r} (mean log det of the covariances) has "
+                "none: use bound: none, or a criterion with one (a-opt, relative-a)")
         object.__setattr__(self, "up", tuple(float(u) for u in self.up))
         object.__setattr__(self, "obstacles", tuple(self.obstacles))
 
@@ -85,6 +103,12 @@ class PlannerOptions:
 def prior_uncertainty(prior6: np.ndarray) -> float:
     """``U_0 = (1/N) sum_i trace(L0_i^-1)``: the uncertainty with the prior alone."""
     return float(np.mean(trace_inv_sym3_array(prior6)))
+
+
+@dataclass
+class PlanningData(ProblemData):
+    """``ProblemData`` as a solve sees it (``Planner.planning_data``): the criterion's
+    weights set, the subset chosen. A marker, so that preparing it again changes nothing."""
 
 
 class Planner:
@@ -113,7 +137,7 @@ class Planner:
         return ProblemShape(
             n_points=self.n_planned, n_free=int(n_free), intrinsics=o.intrinsics, up=o.up,
             residual_form=o.residual, obstacles=self.obstacles,
-            segment_samples=o.segment_samples,
+            segment_samples=o.segment_samples, measure=criteria.MEASURE[o.criterion],
         )
 
     def problem_and_solver(self, n_free: int | None = None):
@@ -145,24 +169,54 @@ class Planner:
         t = trace_inv_sym3_array(prior6)
         return np.sort(np.argsort(-t, kind="stable")[:self.n_planned])
 
+    def criterion_data(self, data: ProblemData) -> ProblemData:
+        """``data`` with the criterion's weights (``criteria.criterion_weights`` of its
+        prior times its ``point_weights``); ``data`` itself for ``a-opt`` and ``d-opt``."""
+        if self.options.criterion != "relative-a" or isinstance(data, PlanningData):
+            return data
+        rho = criteria.criterion_weights("relative-a", data.prior6, data.point_weights)
+        return PlanningData(points=data.points, prior=data.prior6, start=data.start,
+                            goal=data.goal, interest=data.interest, alpha=data.alpha,
+                            q=data.q, offset=data.offset, beta=data.beta,
+                            sharpness=data.sharpness, sigma=data.sigma, point_weights=rho,
+                            n_effective=data.n_effective)
+
     def planning_data(self, data: ProblemData) -> ProblemData:
-        """What a solve sees: ``data``, or its ``cost.subset`` most uncertain points with
-        alpha and beta scaled by N/K (see the module notes)."""
+        """What a solve sees: ``data`` with the criterion's weights, or its ``cost.subset``
+        most uncertain points with alpha and beta scaled by N/K and the normalizer by K/N
+        (see the module notes). Preparing it twice changes nothing."""
+        if isinstance(data, PlanningData):
+            return data
+        data = self.criterion_data(data)
         n = data.points.shape[0]
         if self.n_planned >= n:
             return data
         idx = self.subset_indices(data.prior6)
         scale = n / self.n_planned
-        return ProblemData(points=data.points[idx], prior=data.prior6[idx], start=data.start,
-                           goal=data.goal, interest=data.interest, alpha=data.alpha * scale,
-                           q=data.q, offset=data.offset, beta=data.beta * scale,
-                           sharpness=data.sharpness, sigma=data.sigma)
+        rho = None if data.point_weights is None else data.point_weights[idx]
+        n_eff = None if data.n_effective is None else data.n_effective * self.n_planned / n
+        return PlanningData(points=data.points[idx], prior=data.prior6[idx], start=data.start,
+                            goal=data.goal, interest=data.interest, alpha=data.alpha * scale,
+                            q=data.q, offset=data.offset, beta=data.beta * scale,
+                            sharpness=data.sharpness, sigma=data.sigma, point_weights=rho,
+                            n_effective=n_eff)
+
+    def criterion_prior(self, data: ProblemData) -> float:
+        """``U_0``: the criterion with the prior alone, at ``data``'s weights (the
+        criterion's included: 1 for ``relative-a``)."""
+        if self.options.criterion == "a-opt" and data.point_weights is None \
+                and data.n_effective is None:
+            return prior_uncertainty(data.prior6)  # the default, computed as it always was
+        data = self.criterion_data(data)
+        return criteria.criterion_value(criteria.MEASURE[self.options.criterion], data.prior6,
+                                        data.point_weights, data.n_effective)
 
     def bounds(self, data: ProblemData, n_free: int | None = None) -> dict:
         """Both ellipsoid bounds of the straight initial path and the selected one [scene
         units]: ``{"kind", "L", "paper", "tight"}``. The tight bound needs ``d = 0`` in the
         paper; with an offset both add ``(M-1) d`` (see ``constraints``). With
-        ``cost.subset`` they bound the problem solved, the subset's."""
+        ``cost.subset`` they bound the problem solved, the subset's. A criterion without a
+        lower bound (``d-opt``) has neither: both are ``inf``."""
         data = self.planning_data(data)
         problem, _ = self.problem_and_solver(n_free)
         w0 = ca.DM(problem.straight_waypoints(data.start, data.goal))
@@ -170,8 +224,10 @@ class Planner:
         _, u0_path, d0, phi0 = (float(v) for v in problem.cost(w0, pd))
         kw = dict(n_cameras=problem.shape.n_cameras, q=data.q, alpha=data.alpha,
                   offset=data.offset, d_initial=d0, beta_phi_initial=data.beta * phi0)
-        paper = cons.paper_bound(u_prior=prior_uncertainty(data.prior6), **kw)
-        tight = cons.tight_bound(u_initial=u0_path, **kw)
+        paper, tight = math.inf, math.inf
+        if criteria.LOWER_BOUND[self.options.criterion]:
+            paper = cons.paper_bound(u_prior=self.criterion_prior(data), **kw)
+            tight = cons.tight_bound(u_initial=u0_path, **kw)
         kind = self.options.bound
         L = {"paper": paper, "tight": tight, "none": math.inf}[kind]
         # Theorem 1 bounds C(P*) by C(P0) only for a feasible P0: when the straight path
@@ -210,6 +266,9 @@ class Planner:
         sample_bound = bound
         if not math.isfinite(bound):
             sample_bound = (bounds or self.bounds(data, n_free))["tight"]
+        if not math.isfinite(sample_bound):
+            # No bound of the criterion (d-opt): sample within twice the straight length.
+            sample_bound = 2.0 * float(np.linalg.norm(data.goal - data.start))
         return solve_multistart(solver, data, w0, bound, k, seed=int(self.options.seed),
                                 warm=warm, sample_bound=sample_bound,
                                 time_limit=self.options.solver.time_limit)
@@ -217,31 +276,42 @@ class Planner:
     def evaluate(self, w, data: ProblemData, n_free: int | None = None) -> dict:
         """Report of a path with the hard visibility test: ``uncertainty`` U,
         ``relative_uncertainty`` U/U_0, ``path_cost`` D, ``obstacle_cost`` Phi and
-        ``cost`` C = U + alpha D + beta Phi; ``path`` (M x 3). Over all points of ``data``,
-        also with ``cost.subset``."""
+        ``cost`` C = V + alpha D + beta Phi with V the criterion; ``criterion`` (its name),
+        ``criterion_value`` V, ``criterion_prior`` V_0 (the prior alone) and
+        ``relative_criterion`` V / V_0; ``path`` (M x 3). Over all points of ``data`` (also
+        with ``cost.subset``) of positive weight; for ``a-opt`` V = U."""
         problem, _ = self.problem_and_solver(n_free)
         w = np.asarray(w, float)
+        full = self.criterion_data(data)
         if data.points.shape[0] == problem.shape.n_points:
-            U, _, D, Phi = problem.evaluate_hard(w, problem.pack(data))
+            U, _, D, Phi, V, _ = problem.evaluate_hard(w, problem.pack(full))
         else:
-            U, D, Phi = self._evaluate_all(problem, w, data)
-        U, D, Phi = float(U), float(D), float(Phi)
-        u0 = prior_uncertainty(data.prior6)
+            U, D, Phi, V = self._evaluate_all(problem, w, full)
+        U, D, Phi, V = float(U), float(D), float(Phi), float(V)
+        active = full.weights() > 0
+        u0 = prior_uncertainty(data.prior6 if active.all() else data.prior6[active])
+        v0 = self.criterion_prior(full)
         return {
             "path": problem.path(w, data.start, data.goal).tolist(),
             "uncertainty": U, "relative_uncertainty": U / u0, "path_cost": D,
-            "obstacle_cost": Phi, "cost": U + data.alpha * D + data.beta * Phi,
+            "obstacle_cost": Phi, "cost": V + data.alpha * D + data.beta * Phi,
+            "criterion": self.options.criterion, "criterion_value": V,
+            "criterion_prior": v0, "relative_criterion": V / v0,
         }
 
     def _evaluate_all(self, problem, w: np.ndarray, data: ProblemData):
-        """``(U, D, Phi)`` over all points of ``data`` for a problem built on a subset: the
-        same formulas (hard visibility, guarded look-at poses, the problem's path terms)
-        evaluated point-vectorized instead of through the problem's fixed-size map."""
+        """``(U, D, Phi, V)`` over all points of ``data`` for a problem built on a subset:
+        the same formulas (hard visibility, guarded look-at poses, the problem's path
+        terms, ``criteria``) evaluated point-vectorized instead of through the problem's
+        fixed-size map."""
         cams = problem.path(w, data.start, data.goal)[1:]
         L = data.prior6 + look_at_information(problem.shape.intrinsics, data.points, cams,
                                               data.interest, problem.shape.up, data.sigma,
                                               "hard", check=False)
         terms = problem.path_terms.call({"w": w, "start": data.start, "goal": data.goal,
                                          "q": data.q, "offset": data.offset})
-        return (float(np.mean(trace_inv_sym3_array(L))), float(terms["D"]),
-                float(np.sum(np.square(np.asarray(terms["psi"])))))
+        active = data.weights() > 0
+        V = criteria.criterion_value(problem.shape.measure, L, data.point_weights,
+                                     data.n_effective)
+        return (float(np.mean(trace_inv_sym3_array(L[active]))), float(terms["D"]),
+                float(np.sum(np.square(np.asarray(terms["psi"])))), V)

@@ -86,12 +86,26 @@ def trace_inv_sym3(a11, a12, a13, a22, a23, a33):
     expressions and on numpy arrays (elementwise).
     """
     minors = a11 * a22 - a12 * a12 + a11 * a33 - a13 * a13 + a22 * a33 - a23 * a23
-    det = (
+    return minors / det_sym3(a11, a12, a13, a22, a23, a33)
+
+
+def det_sym3(a11, a12, a13, a22, a23, a33):
+    """``det(A)`` of a symmetric 3x3 matrix from its unique entries (cofactors of the first
+    row); CasADi expressions or numpy arrays (elementwise)."""
+    return (
         a11 * (a22 * a33 - a23 * a23)
         - a12 * (a12 * a33 - a23 * a13)
         + a13 * (a12 * a23 - a22 * a13)
     )
-    return minors / det
+
+
+def logdet_sym3(a11, a12, a13, a22, a23, a33):
+    """``log det(A)`` of a symmetric positive definite 3x3 matrix from its unique entries
+    (closed form, ``log`` of ``det_sym3``); CasADi expressions or numpy arrays. For an
+    information matrix ``L`` [1 / unit^2], ``-logdet_sym3(L) = log det(L^-1)`` [log unit^6].
+    """
+    log = np.log if isinstance(a11, (np.ndarray, float, int)) else ca.log
+    return log(det_sym3(a11, a12, a13, a22, a23, a33))
 
 
 def trace_inv_sym3_array(A: np.ndarray) -> np.ndarray:

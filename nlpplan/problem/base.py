@@ -17,8 +17,10 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from nlpplan.errors import SceneError
 from nlpplan.model import constraints as cons
 from nlpplan.model import cost as costs
+from nlpplan.model import criteria
 from nlpplan.model.camera import Intrinsics
 from nlpplan.model.information import SYM3, sym3_from_matrix
 
@@ -46,6 +48,9 @@ class ProblemShape:
         ``violation(x) <= 0`` at every sample point (``constraints.obstacle_constraints``).
     segment_samples : interior samples per segment for the obstacle potential.
     parallelization : CasADi map parallelization, "serial" or "openmp".
+    measure : per-point measure ``c_i`` of the criterion, one of ``criteria.MEASURES``
+        ("trace" for ``a-opt`` and ``relative-a``, "logdet" for ``d-opt``; see
+        ``model.criteria``): the only part of the criterion that changes the graph.
     """
 
     n_points: int
@@ -56,6 +61,7 @@ class ProblemShape:
     obstacles: tuple = ()
     segment_samples: int = 4
     parallelization: str = "serial"
+    measure: str = "trace"
 
     def __post_init__(self):
         if self.n_points < 1:
@@ -66,6 +72,8 @@ class ProblemShape:
             raise ValueError(
                 f"cost.residual must be one of {costs.RESIDUAL_FORMS}, got {self.residual_form!r}"
             )
+        if self.measure not in criteria.MEASURES:
+            raise ValueError(f"measure must be one of {criteria.MEASURES}, got {self.measure!r}")
 
     @property
     def n_cameras(self) -> int:
@@ -85,8 +93,10 @@ class ProblemShape:
 
 class ParamLayout:
     """Layout of the flat parameter vector: ``X`` (3N), ``L0`` (6N, SYM3 per point),
-    ``start`` (3), ``goal`` (3), ``interest`` (3), then ``SCALARS``, then the solvers' own
-    ``SOLVER_SCALARS`` (the cost ``scale``).
+    ``start`` (3), ``goal`` (3), ``interest`` (3), then ``SCALARS``, the per-point criterion
+    weights ``rho`` (N) and their normalizer ``n_eff`` (1), then the solvers' own
+    ``SOLVER_SCALARS`` (the cost ``scale``). The criterion is
+    ``U = (1/n_eff) sum_i rho_i c_i`` (``model.criteria``).
 
     The problem's Functions take the first ``size`` entries (``p``); the nlpsol-based
     solvers and the C export take all ``solver_size`` (``[p; scale]``, see
@@ -96,7 +106,8 @@ class ParamLayout:
     def __init__(self, n_points: int):
         self.n_points = n_points
         sizes = [("X", 3 * n_points), ("L0", 6 * n_points), ("start", 3), ("goal", 3),
-                 ("interest", 3)] + [(s, 1) for s in SCALARS]
+                 ("interest", 3)] + [(s, 1) for s in SCALARS] + [("rho", n_points),
+                                                                ("n_eff", 1)]
         self.slices: dict[str, slice] = {}
         k = 0
         for name, n in sizes:
@@ -124,6 +135,8 @@ class ParamLayout:
             p[self.slices[name]] = getattr(values, name)
         for name in SCALARS:
             p[self.slices[name]] = getattr(values, name)
+        p[self.slices["rho"]] = values.weights()
+        p[self.slices["n_eff"]] = values.normalizer()
         return p
 
     def solver_vector(self, p: np.ndarray, scale: float) -> np.ndarray:
@@ -154,6 +167,12 @@ class ProblemData:
     alpha : path weight [1 / scene unit^(q-2)]; beta : obstacle weight; q : path exponent;
     offset : path offset d [scene units]; sharpness : visibility sharpness [1/px];
     sigma : pixel noise [px].
+    point_weights : (N,) criterion weights ``rho_i >= 0`` (finite), or None: all 1. A point
+        of weight 0 changes neither the cost nor any derivative (its residual is 0 with a
+        zero Jacobian row); its position and prior still need to be finite and its prior
+        positive definite: give a masked point any valid prior, e.g. the identity.
+    n_effective : normalizer ``n_eff > 0`` of ``U = (1/n_eff) sum_i rho_i c_i``, or None: N
+        (e.g. the number of points of weight 1 when the others are masked with 0).
     """
 
     points: np.ndarray
@@ -167,6 +186,8 @@ class ProblemData:
     beta: float = 1.0
     sharpness: float = 0.1
     sigma: float = 1.0
+    point_weights: np.ndarray | None = None
+    n_effective: float | None = None
     prior6: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self):
@@ -176,6 +197,31 @@ class ProblemData:
         self.prior6 = sym3_from_matrix(prior) if is_matrix else prior.reshape(-1, 6)
         for name in ("start", "goal", "interest"):
             setattr(self, name, np.asarray(getattr(self, name), dtype=float).reshape(3))
+        n = self.points.shape[0]
+        if self.point_weights is not None:
+            rho = np.asarray(self.point_weights, dtype=float)
+            if rho.shape != (n,):
+                raise SceneError(f"point_weights must have one entry per point ({n}), got "
+                                 f"shape {rho.shape}")
+            if not np.all(np.isfinite(rho) & (rho >= 0)):
+                i = int(np.flatnonzero(~(np.isfinite(rho) & (rho >= 0)))[0])
+                raise SceneError(f"point_weights must be finite and >= 0, got {rho[i]!r} at "
+                                 f"point {i}")
+            self.point_weights = rho
+        if self.n_effective is not None:
+            n_eff = float(self.n_effective)
+            if not (np.isfinite(n_eff) and n_eff > 0):
+                raise SceneError(f"n_effective must be a finite number > 0, got {n_eff!r}")
+            self.n_effective = n_eff
+
+    def weights(self) -> np.ndarray:
+        """The criterion weights ``rho`` (N): ``point_weights``, or all 1."""
+        n = self.points.shape[0]
+        return np.ones(n) if self.point_weights is None else self.point_weights
+
+    def normalizer(self) -> float:
+        """The normalizer ``n_eff``: ``n_effective``, or N."""
+        return float(self.points.shape[0] if self.n_effective is None else self.n_effective)
 
 
 class BufferedFunction:
@@ -294,7 +340,8 @@ class Problem(ABC):
         "constraints", "``e, Je = constraints(w, p)``: ellipsoid sums, then the hard "
         "obstacle constraints, and their Jacobian.")
     evaluate_hard = _function_property(
-        "evaluate_hard", "``U, traces, D, Phi = evaluate_hard(w, p)``: hard visibility.")
+        "evaluate_hard", "``U, traces, D, Phi, criterion, values = evaluate_hard(w, p)``: hard "
+        "visibility (``U`` the mean trace over the points of positive weight).")
 
     def buffered(self, name: str) -> BufferedFunction | None:
         """A new ``BufferedFunction`` of the Function ``name``, or None where a buffer

@@ -27,7 +27,8 @@ import casadi as ca
 from nlpplan.model import constraints as cons
 from nlpplan.model import cost as costs
 from nlpplan.model.camera import pose_function
-from nlpplan.model.information import trace_inv_sym3, view_information
+from nlpplan.model.criteria import point_measure
+from nlpplan.model.information import view_information
 from nlpplan.problem.base import (
     SCALARS,
     ParamLayout,
@@ -55,9 +56,11 @@ def _future_poses(shape: ProblemShape) -> ca.Function:
 
 
 def _point_functions(shape: ProblemShape, hard: bool = False):
-    """Per-point SX functions of ``(X, L0, Pf, Rf, sigma, sharpness)``: the trace
-    ``trace((L0 + sum_j L_ij)^-1)`` and (soft only) the trace with its gradient in
-    ``[vec(Pf); vec(Rf)]``."""
+    """Per-point SX functions of ``(X, L0, Pf, Rf, sigma, sharpness)`` with
+    ``L = L0 + sum_j L_ij``: soft, the measure ``c = point_measure(shape.measure, L)``, and
+    ``(rho c, rho dc)`` with the gradient in ``[vec(Pf); vec(Rf)]`` times a last input, the
+    point's weight ``rho`` (so that a weight 0 adds exact zeros to the maps' sums); hard,
+    ``(c, trace(L^-1))`` (the reports give both)."""
     F = shape.n_future
     X = ca.SX.sym("X", 3)
     L0 = ca.SX.sym("L0", 6)
@@ -69,20 +72,23 @@ def _point_functions(shape: ProblemShape, hard: bool = False):
     for j in range(F):
         R = ca.reshape(Rf[:, j], 3, 3)
         L = L + view_information(shape.intrinsics, R, Pf[:, j], X, sigma, None if hard else sharp)
-    t = trace_inv_sym3(*[L[k] for k in range(6)])
+    t = point_measure(shape.measure, L)
     args = [X, L0, Pf, Rf, sigma, sharp]
     names = ["X", "L0", "Pf", "Rf", "sigma", "sharpness"]
-    trace = ca.Function("point_trace_hard" if hard else "point_trace", args, [t], names, ["t"])
     if hard:
-        return trace, None
+        return ca.Function("point_trace_hard", args, [t, point_measure("trace", L)], names,
+                           ["c", "t"]), None
+    trace = ca.Function("point_trace", args, [t], names, ["t"])
+    rho = ca.SX.sym("rho")
     g = ca.gradient(t, ca.vertcat(ca.vec(Pf), ca.vec(Rf)))
-    grad = ca.Function("point_trace_grad", args, [t, g], names, ["t", "dt"])
+    grad = ca.Function("point_trace_grad", args + [rho], [rho * t, rho * g], names + ["rho"],
+                       ["t", "dt"])
     return trace, grad
 
 
 def _point_curvature(shape: ProblemShape) -> ca.Function:
     """``(G, H) = f(X, L0, Pf, Rf, sigma, sharpness)``: gradient (6) and Hessian (6x6) of
-    ``trace(L^-1)`` in the SYM3 entries of one point's total information ``L``."""
+    the measure ``c(L)`` in the SYM3 entries of one point's total information ``L``."""
     F = shape.n_future
     X, L0 = ca.SX.sym("X", 3), ca.SX.sym("L0", 6)
     Pf, Rf = ca.SX.sym("Pf", 3, F), ca.SX.sym("Rf", 9, F)
@@ -92,7 +98,7 @@ def _point_curvature(shape: ProblemShape) -> ca.Function:
         L = L + view_information(shape.intrinsics, ca.reshape(Rf[:, j], 3, 3), Pf[:, j], X,
                                  sigma, sharp)
     l6 = ca.SX.sym("l6", 6)
-    t = trace_inv_sym3(*ca.vertsplit(l6))
+    t = point_measure(shape.measure, l6)
     derivs = ca.Function("trace_inv_derivs", [l6], [ca.gradient(t, l6), ca.hessian(t, l6)[0]])
     G, H = derivs(L)
     return ca.Function("point_trace_curvature", [X, L0, Pf, Rf, sigma, sharp], [G, H],
@@ -119,8 +125,9 @@ def _view_curvature(shape: ProblemShape) -> ca.Function:
 HESSIAN_CHUNK = 64
 
 
-def _uncertainty_hessian(shape: ProblemShape, X, L0, Pf, Rf, c, sigma, sharp):
-    """Exact Hessian of ``U`` in the free waypoints (3K x 3K MX expression).
+def _uncertainty_hessian(shape: ProblemShape, X, L0, Pf, Rf, c, sigma, sharp, rho, n_eff):
+    """Exact Hessian of ``U = (1/n_eff) sum_i rho_i c_i`` in the free waypoints (3K x 3K MX
+    expression; ``rho`` 1 x N).
 
     Each camera's information depends on its own position only, so with ``G_i = dt/dL``
     and ``H_i = d2t/dL2`` (6 and 6x6 in the SYM3 entries of point i's total information)
@@ -138,7 +145,7 @@ def _uncertainty_hessian(shape: ProblemShape, X, L0, Pf, Rf, c, sigma, sharp):
     growing faster than N (timings in benchmarks/README.md).
     """
     N, K, F = shape.n_points, shape.n_free, shape.n_future
-    Xm, L0m = ca.MX.sym("X", 3), ca.MX.sym("L0", 6)
+    Xm, L0m, rm = ca.MX.sym("X", 3), ca.MX.sym("L0", 6), ca.MX.sym("rho")
     Pm, Rm = ca.MX.sym("Pf", 3, F), ca.MX.sym("Rf", 9, F)
     cm, sm, km = ca.MX.sym("c", 3), ca.MX.sym("sigma"), ca.MX.sym("sharpness")
     G, H = _point_curvature(shape)(Xm, L0m, Pm, Rm, sm, km)
@@ -148,8 +155,11 @@ def _uncertainty_hessian(shape: ProblemShape, X, L0, Pf, Rf, c, sigma, sharp):
     # Rows of camera j: a_ij^T and (H_i a_ij)^T; T Th^T holds a_ij^T H_i a_ik in block (j, k).
     T = ca.vertcat(*ca.horzsplit(aT, 6))
     Th = ca.vertcat(*ca.horzsplit(HaT, 6))
-    point = ca.Function("point_hessian", [Xm, L0m, Pm, Rm, cm, sm, km], [ca.mtimes(T, Th.T), S],
-                        ["X", "L0", "Pf", "Rf", "c", "sigma", "sharpness"], ["coupling", "S"])
+    # Times the weight (exact for 1; exact zeros for 0).
+    point = ca.Function("point_hessian", [Xm, L0m, Pm, Rm, cm, sm, km, rm],
+                        [rm * ca.mtimes(T, Th.T), rm * S],
+                        ["X", "L0", "Pf", "Rf", "c", "sigma", "sharpness", "rho"],
+                        ["coupling", "S"])
     shared = [2, 3, 4, 5, 6]
     n_chunks, rest = divmod(N, HESSIAN_CHUNK)
     parts = []
@@ -157,16 +167,17 @@ def _uncertainty_hessian(shape: ProblemShape, X, L0, Pf, Rf, c, sigma, sharp):
         chunk = point.map("point_hessian_chunk", "serial", HESSIAN_CHUNK, shared, [0, 1])
         chunks = chunk.map("point_hessian_chunks", shape.parallelization, n_chunks, shared, [0, 1])
         m = n_chunks * HESSIAN_CHUNK
-        parts.append(chunks(X[:, :m], L0[:, :m], Pf, Rf, c, sigma, sharp))
+        parts.append(chunks(X[:, :m], L0[:, :m], Pf, Rf, c, sigma, sharp, rho[:, :m]))
     if rest:
         tail = point.map("point_hessian_rest", "serial", rest, shared, [0, 1])
-        parts.append(tail(X[:, N - rest:], L0[:, N - rest:], Pf, Rf, c, sigma, sharp))
+        parts.append(tail(X[:, N - rest:], L0[:, N - rest:], Pf, Rf, c, sigma, sharp,
+                          rho[:, N - rest:]))
     coupling, S_sum = parts[0]
     for more in parts[1:]:
         coupling, S_sum = coupling + more[0], S_sum + more[1]
     coupling = 0.5 * (coupling + coupling.T)  # exactly symmetric despite rounding
     own = ca.diagcat(*ca.horzsplit(S_sum, 3))  # camera j's block: sum_i S_ij
-    return (coupling + own) / N
+    return (coupling + own) / n_eff
 
 
 def _constraint_hessian(shape: ProblemShape) -> ca.Function:
@@ -229,7 +240,15 @@ class ViewPathProblem(Problem):
     - ``constraint_hessian``: ``(w, p, lam_g) -> H``, the Hessian of ``lam_g . e``.
     - ``constraints``: ``e`` (K ellipsoid sums, then the hard obstacle constraints) and its
       Jacobian ``Je``; upper bounds from ``constraint_upper(L)``.
-    - ``evaluate_hard``: ``U, traces`` with the hard visibility test (for reports).
+    - ``evaluate_hard``: with the hard visibility test (for reports): ``U`` the mean trace
+      over the points of positive weight, the per-point ``traces``, ``D``, ``Phi``, the
+      ``criterion`` ``(1/n_eff) sum_i rho_i c_i`` and the per-point measures ``values``.
+
+    The criterion is ``U = (1/n_eff) sum_i rho_i c_i`` (``model.criteria``; ``rho`` and
+    ``n_eff`` are parameters, the measure ``c_i`` is ``shape.measure``). ``cost``,
+    ``gradient`` and the Hessians are exact for every measure; the residual Functions
+    need ``c_i >= 0`` and are NaN for a negative ``log det`` (the solvers that use them
+    refuse ``d-opt``).
 
     ``w_sym``, ``p_sym`` and the expressions ``C_expr``, ``e_expr`` give solvers the
     symbolic NLP (for exact Hessians). ``build_time_s``: seconds the construction took.
@@ -248,6 +267,7 @@ class ViewPathProblem(Problem):
         L0 = ca.reshape(p[lay["L0"]], 6, N)
         start, goal, c = p[lay["start"]], p[lay["goal"]], p[lay["interest"]]
         alpha, beta, q, offset, sharp, sigma = (p[lay[s]] for s in SCALARS)
+        rho, n_eff = p[lay["rho"]].T, p[lay["n_eff"]]  # 1 x N weights, normalizer
 
         poses = _future_poses(shape)
         trace_fn, grad_fn = _point_functions(shape)
@@ -256,6 +276,7 @@ class ViewPathProblem(Problem):
         trace_map = trace_fn.map("point_trace_map", par, N, [2, 3, 4, 5], [])
         grad_map = grad_fn.map("point_trace_grad_map", par, N, [2, 3, 4, 5], [])
         grad_sum = grad_fn.map("point_trace_grad_sum", par, N, [2, 3, 4, 5], [0, 1])
+        ones = ca.DM.ones(1, N)  # the per-point residual uses rho apart (see below)
         hard_map = hard_fn.map("point_trace_hard_map", par, N, [2, 3, 4, 5], [])
         path_terms = _path_terms(shape)
         self.path_terms = path_terms  # SX Function of (w, start, goal, q, offset), see above
@@ -264,29 +285,41 @@ class ViewPathProblem(Problem):
         D, rD, JD, psi, Jpsi, e, Je, HD, HPhi = path_terms(w, start, goal, q, offset)
         Phi = ca.sumsqr(psi)
 
-        # Cost: only the traces (no gradient work).
+        # Cost: only the measures c_i (no gradient work); U = (1/n_eff) sum_i rho_i c_i.
+        # (With rho = 1 and n_eff = N every product and quotient below is exact, so the
+        # default criterion's numbers are those of the unweighted mean.)
         t_only = trace_map(X, L0, Pf, Rf, sigma, sharp)
-        U = ca.sum2(t_only) / N
+        U = ca.sum2(rho * t_only) / n_eff
         C = U + alpha * D + beta * Phi
 
-        # Residual and its Jacobian from the mapped per-point gradients.
-        t_vals, dt = grad_map(X, L0, Pf, Rf, sigma, sharp)  # 1xN, (12F)xN
-        rU = ca.sqrt(t_vals.T / N)
+        # Residual r_i = sqrt(rho_i c_i / n_eff) and its Jacobian from the mapped per-point
+        # gradients (c_i >= 0 for the "trace" measure; "logdet" has no residual form, see
+        # model.criteria). A weight 0 gives r_i = 0 and a zero row: the guard avoids 0/0.
+        t_vals, dt = grad_map(X, L0, Pf, Rf, sigma, sharp, ones)  # 1xN, (12F)xN
+        rt = rho * t_vals
+        rU = ca.sqrt(rt.T / n_eff)
         r = ca.vertcat(rU, ca.sqrt(alpha) * rD, ca.sqrt(beta) * psi)
         dt_dw = ca.mtimes(dt.T, Jpose)  # N x 3K
-        JU = dt_dw * ca.repmat(0.5 / ca.sqrt(N * t_vals.T), 1, 3 * K)
+        factor = ca.if_else(rho > 0, 0.5 * rho / ca.sqrt(n_eff * rt), 0)
+        JU = dt_dw * ca.repmat(factor.T, 1, 3 * K)
         Jr = ca.vertcat(JU, ca.sqrt(alpha) * JD, ca.sqrt(beta) * Jpsi)
         JtJ = ca.mtimes(Jr.T, Jr)
-        # The gradient alone: 2 Jr^T r = (sum_i dt_i/dz) dz/dw / N + the path terms'.
-        t_sum, dt_sum = grad_sum(X, L0, Pf, Rf, sigma, sharp)
-        g = (ca.mtimes(Jpose.T, dt_sum) / N + 2 * alpha * ca.mtimes(JD.T, rD)
+        # The gradient alone: 2 Jr^T r = (sum_i rho_i dc_i/dz) dz/dw / n_eff + the path
+        # terms'.
+        t_sum, dt_sum = grad_sum(X, L0, Pf, Rf, sigma, sharp, rho)
+        g = (ca.mtimes(Jpose.T, dt_sum) / n_eff + 2 * alpha * ca.mtimes(JD.T, rD)
              + 2 * beta * ca.mtimes(Jpsi.T, psi))
-        Cr = t_sum / N + alpha * ca.sumsqr(rD) + beta * Phi
+        Cr = t_sum / n_eff + alpha * ca.sumsqr(rD) + beta * Phi
 
-        U_hard_traces = hard_map(X, L0, Pf, Rf, sigma, sharp)
+        # Hard visibility: the criterion and, for the reports, the mean trace over the
+        # points of positive weight (all of them by default: then exactly sum / N).
+        c_hard, t_hard = hard_map(X, L0, Pf, Rf, sigma, sharp)
+        active = rho > 0
+        U_hard = ca.sum2(ca.if_else(active, t_hard, 0)) / ca.sum2(active)
+        crit_hard = ca.sum2(rho * c_hard) / n_eff
 
         # Exact Hessian of C (see _uncertainty_hessian).
-        HU = _uncertainty_hessian(shape, X, L0, Pf, Rf, c, sigma, sharp)
+        HU = _uncertainty_hessian(shape, X, L0, Pf, Rf, c, sigma, sharp, rho, n_eff)
         H_exact = ca.densify(HU + alpha * HD + beta * HPhi)
         lam_g = ca.MX.sym("lam_g", int(e.shape[0]))
         Hg = _constraint_hessian(shape)(w, start, goal, lam_g)
@@ -301,9 +334,8 @@ class ViewPathProblem(Problem):
             ca.Function("cost_hessian", [w, p], [H_exact], *io, ["H"]),
             ca.Function("constraint_hessian", [w, p, lam_g], [Hg], ["w", "p", "lam_g"], ["H"]),
             ca.Function("constraints", [w, p], [e, Je], *io, ["e", "Je"]),
-            ca.Function("evaluate_hard", [w, p],
-                        [ca.sum2(U_hard_traces) / N, U_hard_traces, D, Phi], *io,
-                        ["U", "traces", "D", "Phi"]),
+            ca.Function("evaluate_hard", [w, p], [U_hard, t_hard, D, Phi, crit_hard, c_hard],
+                        *io, ["U", "traces", "D", "Phi", "criterion", "values"]),
         ]
         self._functions = dict(zip(self.FUNCTIONS, functions, strict=True))
         self.w_sym, self.p_sym = w, p
