@@ -306,7 +306,7 @@ def test_export_rejects_bad_input_files(exported, tmp_path):
     _, out = exported
     text = (out / "nlpplan_scene.txt").read_text().splitlines()
     bad = tmp_path / "bad.txt"
-    n_line = next(i for i, line in enumerate(text) if line == "nlpplan-scene 1") + 1
+    n_line = next(i for i, line in enumerate(text) if line == "nlpplan-scene 2") + 1
     bad.write_text("\n".join(text[:n_line] + ["41 3"] + text[n_line + 1:]))
     run = subprocess.run([str(out / "plan_demo"), str(bad)], capture_output=True, text=True)
     assert run.returncode == 1 and "exported for N = 40, K = 3" in run.stderr

@@ -48,4 +48,5 @@ def export_config(cfg, out_dir: str | os.PathLike) -> dict:
     data = planner.data(scene.points, scene.prior, start, np.asarray(cfg.path.goal, float),
                         interest_point(cfg.path.interest, scene.points))
     return export_planner(problem, data, SolverOptions.of(cfg.solver), out_dir, name=cfg.name,
-                          bound_kind=cfg.bound, extra={"config": cfg.to_dict()}, started=t0)
+                          bound_kind=cfg.bound, extra={"config": cfg.to_dict()}, started=t0,
+                          criterion=cfg.cost.criterion)

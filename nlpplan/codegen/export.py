@@ -5,10 +5,12 @@ The whole solve is CasADi's ``sqpmethod`` + ``qrqp`` with the Gauss-Newton Hessi
 without the Python iteration callback), generated to C that needs only libm. The export
 folder holds:
 
-- ``nlpplan_generated.c/.h``: CasADi's generated code of four functions:
+- ``nlpplan_generated.c/.h``: CasADi's generated code of five functions:
   ``nlpplan_solve`` (the NLP solver), ``nlpplan_cost`` (C, U, D, Phi), ``nlpplan_bounds``
-  (the ellipsoid bounds of the straight path, as ``Planner.bounds``) and ``nlpplan_kkt``
-  (dual and primal infeasibility: the status, since the generated solver reports none);
+  (the ellipsoid bounds of the straight path, as ``Planner.bounds``), ``nlpplan_kkt``
+  (dual and primal infeasibility: the status, since the generated solver reports none) and
+  ``nlpplan_weights`` (the criterion's weights ``rho`` of the prior and the caller's point
+  weights, as ``Planner.planning_data``; ``model.criteria``);
 - ``nlpplan_planner.h/.c``: our C API (``nlpplan_plan``; documented in the header), with
   every work array on the heap;
 - ``example.c``: reads ``nlpplan_scene.txt`` and prints the planned path, one camera per
@@ -37,8 +39,9 @@ import casadi as ca
 import numpy as np
 
 from nlpplan._version import __version__
+from nlpplan.errors import SolverError
 from nlpplan.model import constraints as cons
-from nlpplan.model.information import trace_inv_sym3
+from nlpplan.model import criteria
 from nlpplan.problem import SCALARS, ProblemData, ViewPathProblem
 from nlpplan.solvers.base import SolverOptions
 from nlpplan.solvers.sqp import sqp_nlpsol
@@ -79,7 +82,9 @@ def bounds_function(problem: ViewPathProblem) -> ca.Function:
     _, U0, D0, Phi0 = pr.cost(w0, p)
     alpha, beta, q, offset = (p[lay[s]] for s in ("alpha", "beta", "q", "offset"))
     L0 = ca.reshape(p[lay["L0"]], 6, N)
-    u_prior = ca.sum2(trace_inv_sym3(*[L0[k, :] for k in range(6)])) / N
+    # U_0 under the problem's criterion, at its weights (as Planner.criterion_prior).
+    c0 = criteria.point_measure(shape.measure, L0)
+    u_prior = ca.sum2(p[lay["rho"]].T * c0) / p[lay["n_eff"]]
     kw = dict(n_cameras=shape.n_cameras, q=q, alpha=alpha, offset=offset, d_initial=D0,
               beta_phi_initial=beta * Phi0)
     paper = cons.paper_bound(u_prior=u_prior, **kw)
@@ -109,13 +114,27 @@ def kkt_function(problem: ViewPathProblem) -> ca.Function:
                        ["x", "p", "lam_g", "ubg"], ["du", "pr"])
 
 
-def export_functions(problem: ViewPathProblem, options: SolverOptions) -> list[ca.Function]:
-    """The four generated functions (see the module notes)."""
+def weights_function(n_points: int, criterion: str) -> ca.Function:
+    """``rho = nlpplan_weights(L0, weights)``: the criterion's weights (N) of the prior
+    (6N, SYM3 per point) times the caller's point weights (N), as
+    ``criteria.criterion_weights``."""
+    L0 = ca.SX.sym("L0", 6, n_points)
+    mask = ca.SX.sym("weights", n_points)
+    rho = mask
+    if criterion == "relative-a":
+        rho = mask / criteria.point_measure("trace", L0).T
+    return ca.Function("nlpplan_weights", [ca.vec(L0), mask], [rho], ["L0", "weights"],
+                       ["rho"])
+
+
+def export_functions(problem: ViewPathProblem, options: SolverOptions,
+                     criterion: str = "a-opt") -> list[ca.Function]:
+    """The five generated functions (see the module notes)."""
     w, p = problem.w_sym, problem.p_sym
     cost = ca.Function("nlpplan_cost", [w, p], problem.cost(w, p), ["w", "p"],
                        ["C", "U", "D", "Phi"])
     return [sqp_nlp(problem, options, "nlpplan_solve"), cost, bounds_function(problem),
-            kkt_function(problem)]
+            kkt_function(problem), weights_function(problem.shape.n_points, criterion)]
 
 
 def _num(x: float) -> str:
@@ -128,18 +147,21 @@ def scene_text(name: str, data, n_free: int, bound_kind: str, w0) -> str:
     lines = [
         f"# nlpplan scene '{name}' for the exported planner (nlpplan {__version__}).",
         "# Whitespace-separated numbers; '#' starts a comment. In order: the tag",
-        "# 'nlpplan-scene 1', N and K, N lines 'x y z' (points), N lines",
-        "# 'a11 a12 a13 a22 a23 a33' (prior information), start, goal, interest (x y z),",
-        "# alpha beta q offset sharpness sigma, the bound kind (0 none, 1 paper, 2 tight,",
-        "# 3 given) and L (used by kind 3), then K lines 'x y z': the initial free waypoints.",
-        "nlpplan-scene 1",
+        "# 'nlpplan-scene 2', N and K, N lines 'x y z' (points), N lines",
+        "# 'a11 a12 a13 a22 a23 a33' (prior information), N lines 'w' (point weights),",
+        "# start, goal, interest (x y z), alpha beta q offset sharpness sigma, n_eff (the",
+        "# criterion's normalizer), the bound kind (0 none, 1 paper, 2 tight, 3 given) and",
+        "# L (used by kind 3), then K lines 'x y z': the initial free waypoints.",
+        "nlpplan-scene 2",
         f"{data.points.shape[0]} {n_free}",
     ]
     lines += [" ".join(_num(v) for v in row) for row in data.points]
     lines += [" ".join(_num(v) for v in row) for row in data.prior6]
+    lines += [_num(v) for v in data.weights()]
     for vec in (data.start, data.goal, data.interest):
         lines.append(" ".join(_num(v) for v in vec))
     lines.append(" ".join(_num(getattr(data, s)) for s in SCENE_SCALARS))
+    lines.append(_num(data.normalizer()))
     lines.append(f"{BOUND_CODES[bound_kind]} inf")
     lines += [" ".join(_num(v) for v in row) for row in np.asarray(w0).reshape(-1, 3)]
     return "\n".join(lines) + "\n"
@@ -157,7 +179,7 @@ def _header_macros(problem: ViewPathProblem, options: SolverOptions) -> dict[str
         "UP_X": _num(shape.up[0]), "UP_Y": _num(shape.up[1]), "UP_Z": _num(shape.up[2]),
         "VERSION": __version__, "CASADI_VERSION": ca.__version__,
     }
-    for key in ("X", "L0", "start", "goal", "interest", *SCALARS):
+    for key in ("X", "L0", "start", "goal", "interest", *SCALARS, "rho", "n_eff"):
         macros[f"P_{key.upper()}"] = str(lay[key].start)
     return macros
 
@@ -196,14 +218,15 @@ def _atomic_dir(out: Path):
 
 
 def _write_sources(tmp: Path, problem: ViewPathProblem, options: SolverOptions,
-                   name: str) -> bool:
+                   name: str, criterion: str) -> bool:
     """The generated C and the filled templates; whether ``options`` ask for the export's
     solver."""
     cg = ca.CodeGenerator(f"{GENERATED}.c", {"with_header": True, "main": False})
-    for f in export_functions(problem, options):
+    for f in export_functions(problem, options, criterion):
         cg.add(f)
     cg.generate(str(tmp) + os.sep)
     macros = _header_macros(problem, options)
+    macros["CRITERION"] = criterion
     same = as_configured(options)
     macros.update(NAME=name, SOLVER_NOTE="" if same else (
         f"\n * (the config asks for {options.name} with the "
@@ -217,13 +240,15 @@ def _write_sources(tmp: Path, problem: ViewPathProblem, options: SolverOptions,
 
 def export_planner(problem: ViewPathProblem, data: ProblemData, options: SolverOptions,
                    out_dir: str | os.PathLike, *, name: str, bound_kind: str, w0=None,
-                   extra: dict | None = None, started: float | None = None) -> dict:
+                   extra: dict | None = None, started: float | None = None,
+                   criterion: str = "a-opt") -> dict:
     """Write the embedded planner of ``problem`` to ``out_dir`` (replaced atomically).
 
     Parameters
     ----------
     problem : the symbolic problem (its shape is the exported one; never a compiled one).
-    data : the scene's parameter values, written to ``nlpplan_scene.txt``.
+    data : the scene's parameter values, written to ``nlpplan_scene.txt`` (its
+        ``point_weights``, not yet multiplied by the criterion's: the C code does that).
     options : solver options; ``max_iter`` and ``tol`` are used (and ``options`` when the
         solver is ``sqp``); the solve is always SQP with the Gauss-Newton Hessian (the route
         that generates self-contained C).
@@ -232,6 +257,8 @@ def export_planner(problem: ViewPathProblem, data: ProblemData, options: SolverO
     w0 : (3K,) initial free waypoints of the scene file; None: the straight path.
     extra : more JSON-ready entries of ``export.json`` (e.g. the config).
     started : ``time.perf_counter()`` when the export's work began (for ``export_s``).
+    criterion : ``cost.criterion`` (``model.criteria.CRITERIA``); its measure must be the
+        problem's and have a residual form (the SQP is Gauss-Newton: not ``d-opt``).
 
     Returns
     -------
@@ -241,10 +268,18 @@ def export_planner(problem: ViewPathProblem, data: ProblemData, options: SolverO
     t0 = time.perf_counter() if started is None else started
     if bound_kind not in BOUND_CODES:
         raise ValueError(f"bound kind must be one of {tuple(BOUND_CODES)}, got {bound_kind!r}")
+    criteria.check_criterion(criterion)
+    if criteria.MEASURE[criterion] != problem.shape.measure:
+        raise ValueError(f"cost.criterion {criterion!r} has the measure "
+                         f"{criteria.MEASURE[criterion]!r}, the problem {problem.shape.measure!r}")
+    if not criteria.RESIDUAL[problem.shape.measure]:
+        raise SolverError(f"the C export solves with Gauss-Newton SQP, which needs a residual "
+                          f"form, and cost.criterion {criterion!r} has none: export a-opt or "
+                          "relative-a, or plan d-opt in Python (ipopt or lm, hessian exact)")
     K = problem.shape.n_free
     w0 = problem.straight_waypoints(data.start, data.goal) if w0 is None else w0
     with _atomic_dir(Path(out_dir)) as tmp:
-        same = _write_sources(tmp, problem, options, name)
+        same = _write_sources(tmp, problem, options, name, criterion)
         (tmp / SCENE_FILE).write_text(scene_text(name, data, K, bound_kind, w0))
         files = {f.name: f.stat().st_size for f in sorted(tmp.iterdir())}
         info = {
@@ -252,7 +287,7 @@ def export_planner(problem: ViewPathProblem, data: ProblemData, options: SolverO
             "n_constraints": problem.n_constraints, "solver": "sqp (sqpmethod + qrqp), "
             "gauss-newton", "max_iter": int(options.max_iter), "tol": options.tol,
             "solver_as_configured": same,
-            "bound": bound_kind, "casadi": ca.__version__, "nlpplan": __version__,
+            "bound": bound_kind, "criterion": criterion, "casadi": ca.__version__, "nlpplan": __version__,
             "files": files, "export_s": time.perf_counter() - t0, **(extra or {}),
         }
         (tmp / "export.json").write_text(json.dumps(info, indent=2, default=str))

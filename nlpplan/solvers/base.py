@@ -19,6 +19,7 @@ import casadi as ca
 import numpy as np
 
 from nlpplan.errors import SolverError
+from nlpplan.model import criteria
 from nlpplan.problem import Problem, ProblemData
 
 
@@ -192,6 +193,14 @@ class Solver(ABC):
         # ``solver.hessian`` unset (None) means this solver's default.
         self.hessian = config.hessian or self.hessians[0]
         check_choice(f"solver.hessian (for solver {self.name})", self.hessian, self.hessians)
+        # Gauss-Newton (every solver's "gauss-newton", paper-lm's only) needs |r|^2 = C.
+        measure = getattr(problem.shape, "measure", "trace")
+        if self.hessian == "gauss-newton" and not criteria.RESIDUAL[measure]:
+            raise SolverError(
+                f"solver {self.name} with hessian gauss-newton needs a residual form of the "
+                f"criterion, and the {measure!r} measure (cost.criterion d-opt) has none "
+                "(log det is unbounded below): use solver ipopt with hessian exact or lbfgs, "
+                "lm with hessian exact, or sqp with hessian lbfgs")
 
     @abstractmethod
     def solve(self, data: ProblemData, w0: np.ndarray | None = None, bound: float = math.inf,

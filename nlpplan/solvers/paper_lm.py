@@ -96,7 +96,9 @@ class PaperLMSolver(Solver):
         return {"X": X, "c": c, "L_fixed": data.prior6 + L_goal, "scal": scal,
                 "path_args": [ca.DM(data.start), ca.DM(data.goal), scal["q"], scal["offset"],
                               scal["alpha"], scal["beta"]],
-                "N": shape.n_points, "K": shape.n_free}
+                "N": shape.n_points, "K": shape.n_free,
+                # U = (1/n_eff) sum_i rho_i t_i (ParamLayout): r_i = sqrt(rho_i t_i / n_eff)
+                "rho": data.weights(), "n_eff": data.normalizer()}
 
     def _infos(self, fn, P: np.ndarray, ctx) -> np.ndarray:
         """Information (n_cam, N, 6) of every point in the cameras at the rows of ``P``."""
@@ -110,7 +112,7 @@ class PaperLMSolver(Solver):
         L = self._infos(self._info_cost, w.reshape(-1, 3), ctx)
         t = trace_inv_sym3_array(ctx["L_fixed"] + L.sum(0))
         rp = np.asarray(self._path_res_one(ca.DM(w), *ctx["path_args"])).ravel()
-        return np.concatenate([np.sqrt(t / ctx["N"]), rp])
+        return np.concatenate([np.sqrt(ctx["rho"] * t / ctx["n_eff"]), rp])
 
     def _residual_jac(self, w, ctx, step: float):
         """Residual and its forward-difference Jacobian with the section 6.1 bookkeeping."""
@@ -124,8 +126,9 @@ class PaperLMSolver(Solver):
         L_tot = ctx["L_fixed"] + L_base.sum(0)
         t0 = trace_inv_sym3_array(L_tot)
         t1 = trace_inv_sym3_array(L_tot[None, None] - L_base[:, None] + L_pert)  # K, 3, N
-        rU0 = np.sqrt(t0 / N)
-        JU = (np.sqrt(t1 / N) - rU0).reshape(3 * K, N).T / h.reshape(-1)
+        rho, n_eff = ctx["rho"], ctx["n_eff"]
+        rU0 = np.sqrt(rho * t0 / n_eff)  # a weight 0 gives exact zeros (residual and row)
+        JU = (np.sqrt(rho * t1 / n_eff) - rU0).reshape(3 * K, N).T / h.reshape(-1)
         # Path residuals: the base path and the 3K perturbed paths in one call.
         Wp = np.tile(w[:, None], (1, 3 * K + 1))
         Wp[np.arange(3 * K), np.arange(1, 3 * K + 1)] += h.reshape(-1)

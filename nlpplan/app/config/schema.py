@@ -46,6 +46,7 @@ from nlpplan.app.config.fields import (
 from nlpplan.app.resolve import resolve_config
 from nlpplan.errors import ConfigError
 from nlpplan.model.cost import RESIDUAL_FORMS
+from nlpplan.model.criteria import CRITERIA, LOWER_BOUND
 from nlpplan.scenes.scene import SCENE_KINDS
 from nlpplan.solvers import SOLVERS, Solver
 
@@ -299,6 +300,11 @@ class CostConfig(_Section):
         Path residual per segment: ``"vector"`` (3 entries) or ``"scalar"``.
     subset : int or None
         Plan on a subset of this many points when given, >= 1.
+    criterion : str
+        What ``U`` measures (``nlpplan.model.criteria``): ``"a-opt"`` (the mean trace of
+        the point covariances, default), ``"relative-a"`` (the mean of each point's
+        trace relative to its prior's) or ``"d-opt"`` (the mean log det; needs
+        ``bound: none`` and a solver with an exact or L-BFGS Hessian).
     """
 
     _section = "cost"
@@ -309,6 +315,7 @@ class CostConfig(_Section):
     beta: float = _field(1.0, _number(ge=0))
     residual: str = _field("vector", _choice(RESIDUAL_FORMS))
     subset: int | None = _field(None, _integer(ge=1, optional=True))
+    criterion: str = _field("a-opt", _choice(CRITERIA))
 
 
 @dataclass(frozen=True)
@@ -471,7 +478,16 @@ class Config(_Section):
         for key, cls in _SECTIONS.items():
             object.__setattr__(self, key, _build_section(cls, getattr(self, key), self.base_dir))
         self._check_fields()
+        self._check_criterion_bound()
         self._scene_defaults()
+
+    def _check_criterion_bound(self) -> None:
+        """Theorem 1's bound needs a lower bound of the criterion (``criteria.LOWER_BOUND``)."""
+        if self.bound != "none" and not LOWER_BOUND[self.cost.criterion]:
+            raise ConfigError(
+                f"bound: {self.bound!r} needs a lower bound of the criterion, and "
+                f"cost.criterion {self.cost.criterion!r} (the mean log det) has none: set "
+                "bound: none, or use cost.criterion a-opt or relative-a")
 
     def _scene_defaults(self) -> None:
         """Defaults that depend on the scene: the history of non-COLMAP scenes. (The camera

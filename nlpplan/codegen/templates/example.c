@@ -49,7 +49,7 @@ static int read_numbers(FILE *f, double *v, size_t n) {
 /* Reads the scene into `in`, with points, prior and initial path in `storage` (malloc). */
 static int read_scene(const char *name, nlpplan_input *in, double **storage) {
     char tag[64];
-    double head[3], scalars[6], bound[2];
+    double head[3], scalars[6], bound[2], n_eff;
     double *buf;
     size_t n_points = NLPPLAN_N_POINTS, n_free = NLPPLAN_N_FREE;
     int ok;
@@ -59,20 +59,21 @@ static int read_scene(const char *name, nlpplan_input *in, double **storage) {
         return 0;
     }
     ok = next_token(f, tag, sizeof tag) && strcmp(tag, "nlpplan-scene") == 0 &&
-         read_numbers(f, head, 3) && head[0] == 1;
+         read_numbers(f, head, 3) && head[0] == 2;
     if (ok && (head[1] != (double)n_points || head[2] != (double)n_free)) {
         fprintf(stderr, "%s has N = %g points and K = %g waypoints; this planner was exported "
                 "for N = %d, K = %d\n", name, head[1], head[2], NLPPLAN_N_POINTS, NLPPLAN_N_FREE);
         fclose(f);
         return 0;
     }
-    buf = (double *)malloc((9 * n_points + 3 * n_free) * sizeof(double));
+    buf = (double *)malloc((10 * n_points + 3 * n_free) * sizeof(double));
     *storage = buf;
     ok = ok && buf && read_numbers(f, buf, 3 * n_points) &&
-         read_numbers(f, buf + 3 * n_points, 6 * n_points) && read_numbers(f, in->start, 3) &&
+         read_numbers(f, buf + 3 * n_points, 6 * n_points) &&
+         read_numbers(f, buf + 9 * n_points + 3 * n_free, n_points) && read_numbers(f, in->start, 3) &&
          read_numbers(f, in->goal, 3) && read_numbers(f, in->interest, 3) &&
-         read_numbers(f, scalars, 6) && read_numbers(f, bound, 2) &&
-         read_numbers(f, buf + 9 * n_points, 3 * n_free);
+         read_numbers(f, scalars, 6) && read_numbers(f, &n_eff, 1) &&
+         read_numbers(f, bound, 2) && read_numbers(f, buf + 9 * n_points, 3 * n_free);
     fclose(f);
     if (!ok) {
         fprintf(stderr, "%s: not a valid nlpplan scene file\n", name);
@@ -81,6 +82,8 @@ static int read_scene(const char *name, nlpplan_input *in, double **storage) {
     in->points = buf;
     in->prior = buf + 3 * n_points;
     in->initial = buf + 9 * n_points;
+    in->weights = buf + 9 * n_points + 3 * n_free;
+    in->n_effective = n_eff;
     in->alpha = scalars[0];
     in->beta = scalars[1];
     in->q = scalars[2];

@@ -23,13 +23,15 @@
 #define P_OFFSET @P_OFFSET@
 #define P_SHARPNESS @P_SHARPNESS@
 #define P_SIGMA @P_SIGMA@
+#define P_RHO @P_RHO@
+#define P_N_EFF @P_N_EFF@
 #define N_PARAM @N_PARAM@ /* the problem's parameters p */
 #define P_SCALE @P_SCALE@ /* the cost scale, after p in the solver's parameter */
 #define N_SOLVER_PARAM @N_SOLVER_PARAM@
 
 static const double UP[3] = {@UP_X@, @UP_Y@, @UP_Z@};
 
-enum { F_SOLVE, F_COST, F_BOUNDS, F_KKT, N_FUNCTIONS };
+enum { F_SOLVE, F_COST, F_BOUNDS, F_KKT, F_WEIGHTS, N_FUNCTIONS };
 
 typedef int (*generated_fn)(const casadi_real **arg, casadi_real **res, casadi_int *iw,
                             casadi_real *w, int mem);
@@ -52,6 +54,8 @@ static const struct {
      nlpplan_bounds_checkout, nlpplan_bounds_release},
     {nlpplan_kkt, nlpplan_kkt_work, nlpplan_kkt_incref, nlpplan_kkt_decref,
      nlpplan_kkt_checkout, nlpplan_kkt_release},
+    {nlpplan_weights, nlpplan_weights_work, nlpplan_weights_incref, nlpplan_weights_decref,
+     nlpplan_weights_checkout, nlpplan_weights_release},
 };
 
 struct nlpplan_workspace {
@@ -65,6 +69,7 @@ struct nlpplan_workspace {
     double x0[3 * NLPPLAN_N_FREE], x[3 * NLPPLAN_N_FREE];
     double lbg[NLPPLAN_N_CONSTRAINTS + 1], ubg[NLPPLAN_N_CONSTRAINTS + 1];
     double lam_g[NLPPLAN_N_CONSTRAINTS + 1];
+    double mask[NLPPLAN_N_POINTS]; /* the caller's point weights (or all 1) */
 };
 
 void nlpplan_workspace_free(nlpplan_workspace *ws) {
@@ -191,6 +196,12 @@ static int check_input(const nlpplan_input *in) {
     if (in->initial && !all_finite(in->initial, 3 * (size_t)NLPPLAN_N_FREE)) return 0;
     if (in->bound_kind < NLPPLAN_BOUND_NONE || in->bound_kind > NLPPLAN_BOUND_GIVEN) return 0;
     if (in->bound_kind == NLPPLAN_BOUND_GIVEN && !(in->bound > 0)) return 0;
+    if (!(in->n_effective >= 0) || !isfinite(in->n_effective)) return 0;
+    if (in->weights) {
+        if (!all_finite(in->weights, (size_t)NLPPLAN_N_POINTS)) return 0;
+        for (i = 0; i < NLPPLAN_N_POINTS; ++i)
+            if (!(in->weights[i] >= 0)) return 0;
+    }
     for (i = 0; i < NLPPLAN_N_POINTS; ++i)
         if (!positive_definite(in->prior + 6 * i)) return 0;
     return pose_ok(in->start, in->interest) && pose_ok(in->goal, in->interest);
@@ -221,6 +232,13 @@ int nlpplan_plan(const nlpplan_input *in, nlpplan_output *out, nlpplan_workspace
     p[P_OFFSET] = in->offset;
     p[P_SHARPNESS] = in->sharpness;
     p[P_SIGMA] = in->sigma;
+    /* Criterion weights rho of the prior and the point weights (nlpplan_weights). */
+    for (k = 0; k < NLPPLAN_N_POINTS; ++k) ws->mask[k] = in->weights ? in->weights[k] : 1.0;
+    args[0] = in->prior;
+    args[1] = ws->mask;
+    outs[0] = p + P_RHO;
+    if (call(ws, F_WEIGHTS, args, 2, outs, 1)) return out->status = NLPPLAN_SOLVER_ERROR;
+    p[P_N_EFF] = in->n_effective > 0 ? in->n_effective : (double)NLPPLAN_N_POINTS;
 
     /* Initial free waypoints: given, or equally spaced on the straight line. */
     for (k = 0; k < NLPPLAN_N_FREE; ++k) {

@@ -3,7 +3,9 @@
  *
  * Plans the free waypoints of a camera path from `start` to `goal` that minimize
  *   C = U + alpha D + beta Phi,
- * U the mean trace of the point covariances (A-optimality), D the path cost, Phi the
+ * U = (1/n_eff) sum_i rho_i c_i the uncertainty criterion (here "@CRITERION@": c_i the
+ * trace of point i's covariance; rho_i the caller's point weight, divided by the trace of
+ * the prior covariance for "relative-a"; see nlpplan.model.criteria), D the path cost, Phi the
  * obstacle potential, inside the ellipsoid bound of Theorem 1, with the SQP method
  * (CasADi sqpmethod + qrqp, Gauss-Newton Hessian) generated to C@SOLVER_NOTE@.
  *
@@ -32,6 +34,7 @@ extern "C" {
 #define NLPPLAN_N_CONSTRAINTS @N_CONSTRAINTS@  /* K ellipsoid sums, then hard obstacles */
 #define NLPPLAN_MAX_ITER @MAX_ITER@            /* SQP iterations at most (compiled in) */
 #define NLPPLAN_TOL @TOL@                      /* tolerance on both infeasibilities */
+#define NLPPLAN_CRITERION "@CRITERION@"        /* cost.criterion (compiled in) */
 
 /* Ellipsoid bound |w - start| + |w - goal| <= L on every free waypoint w. */
 enum nlpplan_bound_kind {
@@ -52,7 +55,8 @@ enum nlpplan_status {
     NLPPLAN_SOLVER_ERROR = 2,  /* the generated solver returned an error flag */
     NLPPLAN_NONFINITE = 3,     /* the solution or its cost is NaN or infinite */
     NLPPLAN_BAD_INPUT = 4,     /* NULL or non-finite input, prior not positive definite,
-                                  camera at the interest point or looking along up */
+                                  negative weight, n_effective < 0, camera at the interest
+                                  point or looking along up */
     NLPPLAN_NO_MEMORY = 5      /* workspace missing */
 };
 
@@ -73,13 +77,16 @@ typedef struct {
     int bound_kind;        /* enum nlpplan_bound_kind */
     double bound;          /* L [unit], used with NLPPLAN_BOUND_GIVEN */
     const double *initial; /* [K*3] initial free waypoints x y z, or NULL: the straight path */
+    const double *weights; /* [N] point weights >= 0, or NULL: all 1. A point of weight 0
+                              changes nothing (give it any positive definite prior) */
+    double n_effective;    /* normalizer n_eff > 0 of U, or 0: N */
 } nlpplan_input;
 
 /* Results of one plan. */
 typedef struct {
     double path[NLPPLAN_N_CAMERAS * 3]; /* planned path, start to goal, x y z per camera */
     double cost;                        /* C at the path (smooth visibility, as minimized) */
-    double uncertainty;                 /* U */
+    double uncertainty;                 /* U, the criterion (smooth visibility) */
     double path_cost;                   /* D */
     double obstacle_cost;               /* Phi */
     double bound;                       /* L applied [unit] (INFINITY: none) */
