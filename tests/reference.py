@@ -65,3 +65,21 @@ def uncertainty(prior, L_list):
 def path_cost(P, q, d):
     l = np.linalg.norm(np.diff(P, axis=0), axis=1)
     return (len(l)) ** (q - 1) * np.sum(np.abs(l - d) ** q)
+
+
+def criterion(prior, L_list, kind, weights=None, n_eff=None):
+    """The criterion of ``nlpplan.model.criteria`` from its definition, with
+    ``numpy.linalg.inv`` and ``slogdet``: ``(1/n_eff) sum_i w_i c_i`` with ``c_i`` the trace
+    of the covariance (``a-opt``), that trace over the prior covariance's (``relative-a``)
+    or the log det of the covariance (``d-opt``); ``weights`` None: 1, ``n_eff`` None: N."""
+    L = prior + sum(L_list)
+    if kind == "d-opt":
+        sign, logdet = np.linalg.slogdet(L)
+        assert np.all(sign > 0)
+        c = -logdet
+    else:
+        c = np.trace(np.linalg.inv(L), axis1=1, axis2=2)
+        if kind == "relative-a":
+            c = c / np.trace(np.linalg.inv(prior), axis1=1, axis2=2)
+    w = np.ones(len(c)) if weights is None else np.asarray(weights, float)
+    return float(np.sum(w * c) / (len(c) if n_eff is None else n_eff))

@@ -287,7 +287,8 @@ def export_planner(problem: ViewPathProblem, data: ProblemData, options: SolverO
             "n_constraints": problem.n_constraints, "solver": "sqp (sqpmethod + qrqp), "
             "gauss-newton", "max_iter": int(options.max_iter), "tol": options.tol,
             "solver_as_configured": same,
-            "bound": bound_kind, "criterion": criterion, "casadi": ca.__version__, "nlpplan": __version__,
+            "bound": bound_kind, "criterion": criterion, "casadi": ca.__version__,
+            "nlpplan": __version__,
             "files": files, "export_s": time.perf_counter() - t0, **(extra or {}),
         }
         (tmp / "export.json").write_text(json.dumps(info, indent=2, default=str))

@@ -245,7 +245,8 @@ class Solver(ABC):
         p = pr.pack(data)
         pd = ca.DM(p)
         c0 = float(pr.cost(ca.DM(w0), pd)[0])
-        scale = 1.0 / c0 if math.isfinite(c0) and c0 > 0 else 1.0
+        # 1 / |C(w0)|: a criterion without a lower bound (d-opt) can make C negative.
+        scale = 1.0 / abs(c0) if math.isfinite(c0) and c0 != 0 else 1.0
         args = {"x0": w0, "p": ca.DM(pr.layout.solver_vector(p, scale)),
                 "lbg": -math.inf, "ubg": pr.constraint_upper(bound)}
         use_warm = (warm is not None and "lam_g" in warm.extra

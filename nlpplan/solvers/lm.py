@@ -355,22 +355,25 @@ class _Stopping:
     xtol: float
 
     def check(self, it: _Iterate, stat: float, t0: float):
-        """``(status, message)`` when the loop ends at this iterate, else None."""
-        if stat <= self.tol * it.C:
-            return SolveStatus.SUCCESS, (f"relative projected gradient {stat / it.C:.2e} "
+        """``(status, message)`` when the loop ends at this iterate, else None. Relative to
+        ``|C|``: a criterion without a lower bound (d-opt) makes C negative."""
+        size = abs(it.C)
+        if stat <= self.tol * size:
+            return SolveStatus.SUCCESS, (f"relative projected gradient {stat / size:.2e} "
                                          f"<= tol {self.tol:.1e}")
         if it.k >= self.max_iter:
             return SolveStatus.MAX_ITER, (f"stopped after max_iter = {self.max_iter} "
-                                          f"iterations (relative gradient {stat / it.C:.2e})")
+                                          f"iterations (relative gradient {stat / size:.2e})")
         if self.time_limit is not None and time.perf_counter() - t0 >= self.time_limit:
             return SolveStatus.TIME_LIMIT, (f"stopped by time_limit = {self.time_limit} s "
                                             f"after {it.k} iterations")
         return None
 
     def stalled(self, it: _Iterate, why: str, stat: float):
-        ok = stat <= self.acceptable_tol * it.C
+        size = abs(it.C)
+        ok = stat <= self.acceptable_tol * size
         return (SolveStatus.ACCEPTABLE if ok else SolveStatus.FAILED,
-                f"stalled ({why}) with relative projected gradient {stat / it.C:.2e}")
+                f"stalled ({why}) with relative projected gradient {stat / size:.2e}")
 
 
 def _finite(C, g, H) -> bool:
@@ -442,7 +445,7 @@ def levenberg_marquardt(normal, cost, w0: np.ndarray, ell: Ellipsoid, *, max_ite
     w0 : (3K,) start [scene units]; projected into the ellipsoid first.
     ell : the bound.
     max_iter : iterations (step attempts, accepted or not) before ``MAX_ITER``.
-    tol : converged when the projected gradient of ``C`` is at most ``tol C``
+    tol : converged when the projected gradient of ``C`` is at most ``tol |C|``
         [1 / scene unit] (relative first-order optimality).
     time_limit : wall time [s] before ``TIME_LIMIT``, or None.
     damping : "madsen-nielsen" (LM, ``MadsenNielsen``) or "none" (Gauss-Newton with
