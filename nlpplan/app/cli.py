@@ -141,6 +141,9 @@ def _print_summary(result: dict, out) -> None:
           f"C = {o['cost']:.4g}")
     print(f"  straight  U/U0 = {s['relative_uncertainty']:.4g}, D = {s['path_cost']:.4g}, "
           f"C = {s['cost']:.4g}")
+    if o.get("criterion", "a-opt") != "a-opt":  # C holds the criterion V, not U
+        print(f"  {o['criterion']}: V/V0 optimized {o['relative_criterion']:.4g}, straight "
+              f"{s['relative_criterion']:.4g}")
     rec = result.get("receding")
     if rec:
         trials = f"mean of {rec['trials']} trials" if rec["trials"] > 1 else "1 trial"

@@ -70,6 +70,7 @@ def plan_scene(cfg, scene: Scene, frames: list | None = None) -> dict:
         "name": cfg.name,
         "scene": {"kind": cfg.scene.kind, "n_points": scene.n_points, "notes": scene.notes},
         "u_prior": prior_uncertainty(scene.prior),
+        "criterion": cfg.cost.criterion,
         "bound": bounds,
         "build_time_s": build_s,
         "solver": cfg.solver.name,
