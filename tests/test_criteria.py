@@ -281,3 +281,67 @@ def test_config_criterion_choices_and_bound():
     with pytest.raises(ConfigError, match="bound: 'tight'.*d-opt.*bound: none"):
         config_from_dict({**base, "cost": {"criterion": "d-opt"}})
     config_from_dict({**base, "cost": {"criterion": "d-opt"}, "bound": "none"})
+
+
+# ------------------------------------------------------------------ crane mast
+@pytest.fixture(scope="module")
+def crane():
+    from pathlib import Path
+
+    from nlpplan.app.config import load_config
+    from nlpplan.app.options import planner_options
+    from nlpplan.scenes.scene import build_scene
+
+    cfg = load_config(Path(__file__).resolve().parents[1] / "configs/crane_mast.yaml")
+    scene = build_scene(cfg)
+    planners = {kind: Planner(planner_options(cfg.with_overrides({"cost.criterion": kind})),
+                              scene.n_points) for kind in ("a-opt", "relative-a")}
+    return cfg, scene, planners
+
+
+def _reference_relative(cfg, scene, data, path):
+    """relative-a with hard visibility from the numpy reference (tests/reference.py)."""
+    intr = cfg.camera.intrinsics()
+    up = np.asarray(cfg.camera.up, float)
+    Ls = [ref.information(intr.matrix(), intr.k1, intr.k2, intr.width, intr.height,
+                          ref.look_at(cam, data.interest, up), cam, data.points, data.sigma,
+                          None) for cam in np.asarray(path)[1:]]
+    return ref.criterion(matrix_from_sym3(data.prior6), Ls, "relative-a")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("goal,factor", [("ahead", 1.0), ("up", 1.0), ("side", 10.0)])
+def test_relative_a_plans_where_a_opt_keeps_the_straight_line(crane, goal, factor):
+    """All 2,122 points of data/crane_mast: a few far, ill-conditioned points dominate the
+    mean trace, and the a-opt plan is the straight line (gain 1.0000); relative-a leaves the
+    line and improves its criterion (checked with the numpy reference). alpha from
+    alpha D(straight) = factor U0 / 10 under each criterion."""
+    import dataclasses
+
+    cfg, scene, planners = crane
+    start, prev = scene.history[-1], scene.history[-2]
+    ahead = (start - prev) / np.linalg.norm(start - prev)
+    offsets = {"ahead": 3 * ahead, "up": np.array([0.0, -2.5, 0.0]),
+               "side": np.array([0.0, 0.0, -2.5])}
+    goal_p = start + offsets[goal]
+    interest = scene.points.mean(axis=0)
+    gains, plans = {}, {}
+    for kind, planner in planners.items():
+        data = planner.data(scene.points, scene.prior, start, goal_p, interest)
+        u0 = planner.criterion_prior(data)
+        data = dataclasses.replace(data, alpha=factor * u0 / (10 * np.sum(offsets[goal] ** 2)))
+        problem, _ = planner.problem_and_solver()
+        w_line = problem.straight_waypoints(start, goal_p)
+        sol = planner.plan(data)
+        assert sol.status.converged, (kind, sol.message)
+        plan, line = planner.evaluate(sol.w, data), planner.evaluate(w_line, data)
+        gains[kind] = line["criterion_value"] / plan["criterion_value"]
+        plans[kind] = (data, plan, line, np.max(np.abs(sol.w - w_line)))
+    assert abs(gains["a-opt"] - 1.0) < 1e-4, gains  # the failure this criterion addresses
+    data, plan, line, moved = plans["relative-a"]
+    assert moved > 0.01 * np.linalg.norm(offsets[goal]), moved
+    assert gains["relative-a"] > 1.002, gains
+    v_plan = _reference_relative(cfg, scene, data, plan["path"])
+    v_line = _reference_relative(cfg, scene, data, line["path"])
+    assert v_plan == pytest.approx(plan["criterion_value"], rel=1e-5)
+    assert v_line / v_plan > 1.002
