@@ -326,3 +326,120 @@ def test_codegen_command_reports_bad_input_in_one_line(capsys, tmp_path):
 def test_codegen_package_exports():
     assert codegen.compile_problem is compile_problem
     assert codegen.cache_root() == Path(os.environ["NLPPLAN_CACHE"])
+
+
+# ------------------------------------------------------------------ criteria and weights
+@pytest.mark.compiler
+@requires_cc
+@pytest.mark.parametrize("measure", ["trace", "logdet"])
+def test_compiled_functions_agree_for_each_measure_and_point_weights(measure):
+    """The compiled Functions of a non-default measure, at point weights with zeros and a
+    normalizer other than N, equal the virtual machine's."""
+    problem = ViewPathProblem(ProblemShape(40, 3, INTR, measure=measure))
+    cp = compile_problem(problem, True, exact_hessian=True)
+    rng = np.random.default_rng(4)
+    lay = problem.layout.slices
+    names = CORE_FUNCTIONS if measure == "trace" else ("cost", "gradient", "constraints",
+                                                       "evaluate_hard")
+    for _ in range(2):
+        wv, pv = random_inputs(problem, rng)
+        pn = np.asarray(pv).ravel()
+        pn[lay["rho"]] = rng.uniform(0, 2, 40) * (rng.uniform(size=40) > 0.3)
+        pn[lay["n_eff"]] = 17.5
+        pv = ca.DM(pn)
+        for name in names:
+            assert_close(outputs(getattr(cp, name), wv, pv),
+                         outputs(getattr(problem, name), wv, pv), 1e-12)
+        assert_close(outputs(cp.hessian, wv, pv), outputs(problem.hessian, wv, pv), 1e-12)
+
+
+@pytest.fixture(scope="module")
+def exported_relative(tmp_path_factory):
+    if COMPILER is None or shutil.which("make") is None:
+        pytest.skip("needs a C compiler and make")
+    sets = [*SMALL, "solver.name=sqp", "solver.hessian=gauss-newton",
+            "cost.criterion=relative-a", "cost.alpha=1e-6"]
+    out = tmp_path_factory.mktemp("export-relative") / "planner"
+    assert main(["codegen", str(ROOT / "configs/pointcloud.yaml"), "--out", str(out),
+                 *[a for s in sets for a in ("--set", s)]]) == 0
+    make = subprocess.run(["make", f"CC={COMPILER}", "PROGRAM=plan_demo"], cwd=out,
+                          capture_output=True, text=True)
+    assert make.returncode == 0, make.stderr
+    return _cfg(*sets[len(SMALL):]), out
+
+
+def _scene_with_weights(out: Path, tmp_path: Path, weights, n_eff: float) -> Path:
+    """The export's scene file with other point weights and normalizer."""
+    text = (out / "nlpplan_scene.txt").read_text().splitlines()
+    head = next(i for i, line in enumerate(text) if line == "nlpplan-scene 2") + 1
+    n = int(text[head].split()[0])
+    first = head + 1 + 2 * n  # after the points and the priors
+    n_eff_line = first + n + 4  # after the weights, start, goal, interest and scalars
+    lines = text[:first] + [repr(float(v)) for v in weights] + text[first + n:n_eff_line] \
+        + [repr(float(n_eff))] + text[n_eff_line + 1:]
+    path = tmp_path / "weighted.txt"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+@pytest.mark.compiler
+@pytest.mark.slow
+@pytest.mark.parametrize("weighted", [False, True])
+def test_export_plans_relative_a_as_python(exported_relative, tmp_path, weighted):
+    """The exported relative-a planner (criterion weights computed in C from the prior,
+    times the caller's point weights) prints the Python SQP plan."""
+    import dataclasses
+
+    cfg, out = exported_relative
+    scene = build_scene(cfg.with_overrides({"solver.compiled": False}))
+    planner = Planner(planner_options(cfg.with_overrides({"solver.compiled": False})),
+                      scene.n_points)
+    data = planner.data(scene.points, scene.prior, scene.history[-1], cfg.path.goal,
+                        interest_point(cfg.path.interest, scene.points))
+    args = ["./plan_demo"]
+    if weighted:
+        rng = np.random.default_rng(8)
+        mask = rng.uniform(0.5, 2.0, scene.n_points) * (rng.uniform(size=scene.n_points) > 0.25)
+        data = dataclasses.replace(data, point_weights=mask, n_effective=31.0)
+        args.append(str(_scene_with_weights(out, tmp_path, mask, 31.0)))
+    run = subprocess.run(args, cwd=out, capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    P = np.array([[float(v) for v in line.split()] for line in run.stdout.splitlines()])
+    sol = planner.plan(data)
+    assert sol.status.converged
+    w_line = planner.problem_and_solver()[0].straight_waypoints(data.start, data.goal)
+    assert np.max(np.abs(sol.w - w_line)) > 0.3  # a plan, not the line
+    np.testing.assert_allclose(P, sol.path, rtol=0, atol=1e-8)
+
+
+def test_export_refuses_d_opt(tmp_path):
+    from nlpplan.codegen.export import export_planner
+    from nlpplan.errors import SolverError
+    from nlpplan.solvers import SolverOptions
+
+    problem = ViewPathProblem(ProblemShape(40, 3, INTR, measure="logdet"))
+    with pytest.raises(SolverError, match="d-opt.*no"):
+        export_planner(problem, scene_data(), SolverOptions(name="sqp"), tmp_path / "x",
+                       name="t", bound_kind="none", criterion="d-opt")
+
+
+@pytest.mark.parametrize("criterion", ["a-opt", "relative-a"])
+def test_export_bounds_equal_the_planner_bounds(criterion):
+    """``nlpplan_bounds`` (generated to C) computes both ellipsoid bounds as
+    ``Planner.bounds``, with the criterion's weights from ``nlpplan_weights``."""
+    from nlpplan.codegen.export import bounds_function, weights_function
+
+    cfg = _cfg(f"cost.criterion={criterion}", "solver.compiled=false")
+    scene = build_scene(cfg)
+    planner = Planner(planner_options(cfg), scene.n_points)
+    data = planner.data(scene.points, scene.prior, scene.history[-1], cfg.path.goal,
+                        interest_point(cfg.path.interest, scene.points))
+    problem = ViewPathProblem(planner.shape(cfg.path.waypoints))
+    p = problem.pack(data)
+    rho = weights_function(scene.n_points, criterion)(data.prior6.reshape(-1),
+                                                      np.ones(scene.n_points))
+    p[problem.layout.slices["rho"]] = np.asarray(rho).ravel()
+    paper, tight, _ = (float(v) for v in bounds_function(problem)(p))
+    expect = planner.bounds(data)
+    assert paper == pytest.approx(expect["paper"], rel=1e-12)
+    assert tight == pytest.approx(expect["tight"], rel=1e-12)

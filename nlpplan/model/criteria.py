@@ -47,11 +47,11 @@ def check_criterion(criterion: str) -> str:
 
 
 def point_measure(measure: str, l6):
-    """``c_i`` of one point's total information ``l6`` (its six SYM3 entries; CasADi
-    expressions or numpy arrays (..., 6) elementwise): ``trace(L^-1)`` [unit^2] or
-    ``-log det L`` [log unit^6]."""
+    """``c_i`` of one point's total information ``l6`` (its six SYM3 entries: a CasADi
+    6-vector, or 6 x N for N points, or a numpy array (..., 6), elementwise):
+    ``trace(L^-1)`` [unit^2] or ``-log det L`` [log unit^6]."""
     entries = [l6[..., k] for k in range(6)] if isinstance(l6, np.ndarray) else \
-        [l6[k] for k in range(6)]
+        [l6[k, :] for k in range(6)]
     if measure == "trace":
         return trace_inv_sym3(*entries)
     if measure == "logdet":
