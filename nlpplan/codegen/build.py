@@ -43,9 +43,9 @@ FLAGS = ("-O2", "-ffp-contract=off", "-fPIC", "-shared")
 COMPILER_NAMES = ("cc", "gcc", "clang")
 PRUNE_AFTER_DAYS = 30.0  # cache entries unused this long are removed
 # Modules whose code defines the generated graphs: part of the cache key.
-GRAPH_MODULES = ("model.camera", "model.information", "model.cost", "model.constraints",
-                 "model.obstacles", "model.segments", "model.marginal", "problem.base",
-                 "problem.viewpath", "codegen.compiled")
+GRAPH_MODULES = ("model.camera", "model.information", "model.cost", "model.criteria",
+                 "model.constraints", "model.obstacles", "model.segments", "model.marginal",
+                 "problem.base", "problem.viewpath", "codegen.compiled")
 
 
 @dataclass
