@@ -157,7 +157,8 @@ def test_every_solver_reaches_the_same_optimum(problems, kind):
         assert sol.status.converged, (name, hessian, sol.message)
         costs[(name, hessian)], paths[(name, hessian)] = sol.cost, sol.w
     best = min(costs.values())
-    assert best < float(pr.cost(w0, pr.pack(data))[0]) * (1 - 1e-4) if best > 0 else True
+    c0 = float(pr.cost(w0, pr.pack(data))[0])
+    assert best < c0 - 1e-4 * abs(c0)  # a plan, not the straight line
     for key, c in costs.items():
         assert c == pytest.approx(best, rel=1e-6, abs=1e-9 * abs(best)), costs
         assert np.max(np.abs(paths[key] - paths[("ipopt", "exact")])) < 2e-3, key
