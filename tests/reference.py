@@ -81,3 +81,21 @@ def dense_clearance(path, obstacles, samples: int = 2000) -> list[float]:
                 best = min(best, float(ob.distance(a + t[:, None] * (b - a)).min()))
         out.append(best)
     return out
+
+
+def criterion(prior, L_list, kind, weights=None, n_eff=None):
+    """The criterion of ``nlpplan.model.criteria`` from its definition, with
+    ``numpy.linalg.inv`` and ``slogdet``: ``(1/n_eff) sum_i w_i c_i`` with ``c_i`` the trace
+    of the covariance (``a-opt``), that trace over the prior covariance's (``relative-a``)
+    or the log det of the covariance (``d-opt``); ``weights`` None: 1, ``n_eff`` None: N."""
+    L = prior + sum(L_list)
+    if kind == "d-opt":
+        sign, logdet = np.linalg.slogdet(L)
+        assert np.all(sign > 0)
+        c = -logdet
+    else:
+        c = np.trace(np.linalg.inv(L), axis1=1, axis2=2)
+        if kind == "relative-a":
+            c = c / np.trace(np.linalg.inv(prior), axis1=1, axis2=2)
+    w = np.ones(len(c)) if weights is None else np.asarray(weights, float)
+    return float(np.sum(w * c) / (len(c) if n_eff is None else n_eff))

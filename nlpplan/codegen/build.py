@@ -58,9 +58,9 @@ PRUNE_AFTER_DAYS = 30.0  # cache entries unused this long are removed
 CC_TIMEOUT_S = 300.0  # default compiler time limit [s] (``$NLPPLAN_CC_TIMEOUT``)
 VERSION_TIMEOUT_S = 30.0  # limit of ``cc --version`` [s] (never above the compiler's)
 # Modules whose code defines the generated graphs: part of the cache key.
-GRAPH_MODULES = ("model.camera", "model.information", "model.cost", "model.constraints",
-                 "model.obstacles", "model.segments", "model.marginal", "problem.base",
-                 "problem.viewpath", "codegen.compiled")
+GRAPH_MODULES = ("model.camera", "model.information", "model.cost", "model.criteria",
+                 "model.constraints", "model.obstacles", "model.segments", "model.marginal",
+                 "problem.base", "problem.viewpath", "codegen.compiled")
 
 
 @dataclass

@@ -23,6 +23,7 @@ import casadi as ca
 import numpy as np
 
 from nlpplan.errors import SolverError
+from nlpplan.model import criteria
 from nlpplan.problem import Problem, ProblemData
 
 MAX_ITER_LIMIT = 2**31 - 1  # largest C int: IPOPT's max_iter (larger wraps to negative)
@@ -261,6 +262,14 @@ class Solver(ABC):
         # ``solver.hessian`` unset (None) means this solver's default.
         self.hessian = config.hessian or self.hessians[0]
         check_choice(f"solver.hessian (for solver {self.name})", self.hessian, self.hessians)
+        # Gauss-Newton (every solver's "gauss-newton", paper-lm's only) needs |r|^2 = C.
+        measure = getattr(problem.shape, "measure", "trace")
+        if self.hessian == "gauss-newton" and not criteria.RESIDUAL[measure]:
+            raise SolverError(
+                f"solver {self.name} with hessian gauss-newton needs a residual form of the "
+                f"criterion, and the {measure!r} measure (cost.criterion d-opt) has none "
+                "(log det is unbounded below): use solver ipopt with hessian exact or lbfgs, "
+                "lm with hessian exact, or sqp with hessian lbfgs")
 
     @abstractmethod
     def solve(self, data: ProblemData, w0: np.ndarray | None = None, bound: float = math.inf,
@@ -305,7 +314,8 @@ class Solver(ABC):
         p = pr.pack(data)
         pd = ca.DM(p)
         c0 = float(pr.cost(ca.DM(w0), pd)[0])
-        scale = 1.0 / c0 if math.isfinite(c0) and c0 > 0 else 1.0
+        # 1 / |C(w0)|: a criterion without a lower bound (d-opt) can make C negative.
+        scale = 1.0 / abs(c0) if math.isfinite(c0) and c0 != 0 else 1.0
         args = {"x0": w0, "p": ca.DM(pr.layout.solver_vector(p, scale)),
                 "lbg": -math.inf, "ubg": pr.constraint_upper(bound)}
         use_warm = (warm is not None and "lam_g" in warm.extra
