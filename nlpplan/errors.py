@@ -33,6 +33,11 @@ class SolverError(NlpplanError, ValueError):
     """A solver option or backend option that is not valid; the message names it."""
 
 
+class SessionError(NlpplanError, ValueError):
+    """Input to an online session (images, poses, observations, options) that cannot be
+    used; the message names it and what is accepted."""
+
+
 class CompileError(NlpplanError, RuntimeError):
     """The C compiler failed; the message holds the command and the compiler's output."""
 

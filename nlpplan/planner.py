@@ -116,6 +116,10 @@ class Planner:
             segment_samples=o.segment_samples,
         )
 
+    def has_problem(self, n_free: int | None = None) -> bool:
+        """Whether the problem of ``n_free`` free waypoints is built already."""
+        return int(self.options.waypoints if n_free is None else n_free) in self._cache
+
     def problem_and_solver(self, n_free: int | None = None):
         """The (problem, solver) pair for ``n_free`` free waypoints, built once."""
         K = int(self.options.waypoints if n_free is None else n_free)

@@ -1,0 +1,369 @@
+"""Online planning: a session that maps as images arrive and plans after each one.
+
+``Session(planner_options, session_options)``: ``add_image(image_id, R, center,
+observations)`` adds an image with its known pose (``R`` world-to-camera, ``center`` in the
+world) and its keypoints by point id; the map grows (``session_map.PointMap``: triangulation,
+bundle adjustment with the poses known, outliers dropped, priors from the images that
+really observed each point); ``plan()`` plans from the last image's centre to the goal and
+returns a ``Plan``. ``Session.from_options`` of a config lives in ``nlpplan.app.options``
+(``session_options``).
+
+Horizons (``SessionOptions.horizon``). ``shrinking`` (the receding loop's): the first plan
+after the goal is set has K = ``PlannerOptions.waypoints`` free waypoints, each image added
+after a plan removes one; with none left the plan is the segment to the goal (status
+``goal``). ``fixed``: K waypoints ``spacing`` apart towards a target on the line to the
+goal, ``(K + 1) spacing`` ahead, until the goal is within that reach; then the goal is the
+target with ``ceil(distance / spacing) - 1`` waypoints, and within one spacing the plan is
+the segment to the goal. ``spacing`` defaults to the distance at the goal's setting over
+K + 1.
+
+Compiles. The problems are built for capacity buckets of N (``buckets``): one ``Planner``
+per bucket, each caching its problem per K, so a map that grows builds one shape per
+(bucket, K) touched, and a step builds at most one shape (its own bucket and K). Building
+blocks that step (2-3 s for a new shape, 0.1-0.2 s from the compile cache); every
+``Plan`` reports whether it built one and how long it took. The solve itself obeys
+``solver.time_limit`` (an anytime result with its status).
+
+Warm starts: the previous plan's free waypoints, the first dropped when K fell by one, kept
+when K and the target are unchanged, otherwise the previous path (from the new centre
+through its remaining waypoints to the new target) resampled at K equal arc-length steps:
+across buckets and K alike.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from nlpplan.errors import SessionError
+from nlpplan.loop.buckets import bucket_size, pad_data
+from nlpplan.loop.session_map import MapOptions, PointMap
+from nlpplan.model.camera import rotation_numeric
+from nlpplan.model.information import look_at_information, trace_inv_sym3_array
+from nlpplan.planner import Planner, PlannerOptions
+from nlpplan.scenes.base import CENTROID, interest_point
+
+HORIZONS = ("shrinking", "fixed")
+
+
+@dataclass(frozen=True)
+class SessionOptions:
+    """Map management, horizon and buckets of a ``Session`` (the camera, weights, bound and
+    solver are the ``PlannerOptions``).
+
+    Attributes
+    ----------
+    goal : (3,) goal [scene units].
+    horizon : one of ``HORIZONS`` (see the module notes).
+    spacing : waypoint spacing of the ``fixed`` horizon [scene units]; None: the distance
+        to the goal when it is set over K + 1.
+    interest : ``"centroid"`` of the current map or a fixed (3,) point [scene units].
+    map : ``session_map.MapOptions`` (min_views, min_parallax_deg, max_reprojection_px).
+    bucket_base, bucket_growth : bucket sizes ``ceil(base * growth^k)`` (see ``buckets``).
+    """
+
+    goal: tuple[float, float, float]
+    horizon: str = "shrinking"
+    spacing: float | None = None
+    interest: str | tuple[float, float, float] = CENTROID
+    map: MapOptions = MapOptions()
+    bucket_base: int = 256
+    bucket_growth: float = 2.0
+
+    def __post_init__(self):
+        object.__setattr__(self, "goal", _vector3(self.goal, "goal"))
+        if self.horizon not in HORIZONS:
+            raise SessionError(f"horizon must be one of {HORIZONS}, got {self.horizon!r}")
+        if self.spacing is not None and not (np.isfinite(self.spacing) and self.spacing > 0):
+            raise SessionError(f"spacing must be a number > 0 [scene units] or None, got "
+                               f"{self.spacing!r}")
+        if not isinstance(self.interest, str):
+            object.__setattr__(self, "interest", _vector3(self.interest, "interest"))
+        elif self.interest != CENTROID:
+            raise SessionError(f"interest must be {CENTROID!r} or a 3-vector, got "
+                               f"{self.interest!r}")
+        if not isinstance(self.map, MapOptions):
+            raise SessionError(f"map must be a MapOptions, got {type(self.map).__name__}")
+        bucket_size(1, self.bucket_base, self.bucket_growth)  # validates both
+
+
+@dataclass
+class Plan:
+    """One plan of a session.
+
+    Attributes
+    ----------
+    path : (M, 3) cameras, the current centre first, the target (goal or horizon end)
+        last [scene units]; rotations : (M, 3, 3) world-to-camera (the first the current
+        image's, the others looking at the interest point).
+    uncertainty U, path_cost D, cost C : hard-visibility report over the N map points.
+    start_cost : C of the initial path (the warm start); improved : ``cost <= start_cost``
+        (if not, ``path`` is the initial path).
+    status, iterations, solve_time_s [s] : of the solve (status ``goal``: nothing to plan).
+    n_points N, bucket B, n_free K, compiled : whether this step built a problem shape,
+    compile_s : how long that took [s]; target : (3,) the path's end; interest : (3,).
+    """
+
+    path: np.ndarray
+    rotations: np.ndarray
+    uncertainty: float
+    path_cost: float
+    cost: float
+    start_cost: float
+    improved: bool
+    status: str
+    iterations: int
+    solve_time_s: float
+    n_points: int
+    bucket: int
+    n_free: int
+    compiled: bool
+    compile_s: float
+    target: np.ndarray
+    interest: np.ndarray
+
+    def to_dict(self) -> dict:
+        return {k: (v.tolist() if isinstance(v, np.ndarray) else v)
+                for k, v in self.__dict__.items()}
+
+
+def _vector3(v, what: str) -> tuple[float, float, float]:
+    a = np.asarray(v, dtype=float)
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise SessionError(f"{what} must be 3 finite numbers [scene units], got {v!r}")
+    return tuple(float(x) for x in a)
+
+
+class Session:
+    """An online mapping and planning session (see the module notes).
+
+    Parameters
+    ----------
+    planner_options : PlannerOptions (camera, sigma, weights, bound, solver, waypoints K).
+    options : SessionOptions (goal, horizon, map management, buckets).
+    """
+
+    def __init__(self, planner_options: PlannerOptions, options: SessionOptions):
+        if not isinstance(planner_options, PlannerOptions):
+            raise SessionError("Session takes PlannerOptions first, got "
+                               f"{type(planner_options).__name__}")
+        if not isinstance(options, SessionOptions):
+            raise SessionError(f"Session takes SessionOptions second, got "
+                               f"{type(options).__name__}")
+        self.planner_options = planner_options
+        self.options = options
+        self.map = PointMap(planner_options.intrinsics, float(planner_options.sigma),
+                            options.map)
+        self.planners: dict[int, Planner] = {}
+        self.builds: list[tuple[int, int, float]] = []  # (bucket, K, seconds) per build
+        self._previous: Plan | None = None
+        self.set_goal(options.goal)
+
+    @property
+    def n_points(self) -> int:
+        return self.map.n_points
+
+    @property
+    def n_images(self) -> int:
+        return len(self.map.centres)
+
+    def set_goal(self, goal) -> None:
+        """A new goal [scene units]: the shrinking horizon restarts at K, the fixed one's
+        default spacing is taken from the current centre (when there is one)."""
+        self.goal = np.array(_vector3(goal, "goal"))
+        self._moves = 0
+        self._planned_since_goal = False
+        self._goal_from = np.asarray(self.map.centres[-1]) if self.map.centres else None
+
+    def add_image(self, image_id, R, center, observations: Mapping) -> dict:
+        """Add an image with its known pose and keypoints; the map is updated.
+
+        Parameters
+        ----------
+        image_id : the caller's id of the image (hashable, unique in the session).
+        R : (3, 3) world-to-camera rotation (orthonormal, det +1).
+        center : (3,) camera centre in the world [scene units].
+        observations : mapping point id (int) -> pixel (u, v) [px].
+
+        Returns
+        -------
+        dict: ``entered``, ``dropped`` (points this image added to / removed from the map),
+        ``observed`` (its keypoints), ``rms_px`` (the adjustment's RMS [px]), ``n_points``.
+        """
+        R, center, obs = self._check_image(image_id, R, center, observations)
+        if self._planned_since_goal:
+            self._moves += 1
+        if self._goal_from is None:
+            self._goal_from = center
+        info = self.map.add(image_id, R, center, obs)
+        info["n_points"] = self.map.n_points
+        return info
+
+    def _check_image(self, image_id, R, center, observations):
+        if image_id in self.map.image_ids:
+            raise SessionError(f"image_id {image_id!r} was already added to this session")
+        R = np.asarray(R, dtype=float)
+        if R.shape != (3, 3) or not np.all(np.isfinite(R)):
+            raise SessionError(f"R must be a finite (3, 3) world-to-camera rotation, got shape "
+                               f"{R.shape}")
+        if not (np.allclose(R @ R.T, np.eye(3), atol=1e-6) and np.linalg.det(R) > 0):
+            raise SessionError("R must be a rotation (orthonormal with determinant +1), "
+                               "world-to-camera")
+        center = np.array(_vector3(center, "center"))
+        if not isinstance(observations, Mapping):
+            raise SessionError("observations must be a mapping point id -> (u, v) [px], got "
+                               f"{type(observations).__name__}")
+        obs = {}
+        for pid, uv in observations.items():
+            if isinstance(pid, bool) or not isinstance(pid, (int, np.integer)):
+                raise SessionError(f"observations: point ids must be integers, got {pid!r}")
+            a = np.asarray(uv, dtype=float)
+            if a.shape != (2,) or not np.all(np.isfinite(a)):
+                raise SessionError(f"observations[{pid}] must be a finite pixel (u, v) [px], "
+                                   f"got {uv!r}")
+            obs[int(pid)] = a
+        return R, center, obs
+
+    # ------------------------------------------------------------------ planning
+    def planner(self, bucket: int) -> Planner:
+        """The planner of capacity ``bucket`` (built on first use)."""
+        if bucket not in self.planners:
+            self.planners[bucket] = Planner(self.planner_options, bucket)
+        return self.planners[bucket]
+
+    def horizon(self, current: np.ndarray) -> tuple[int, np.ndarray]:
+        """``(K, target)`` of a plan from ``current`` (K = 0: only the segment is left)."""
+        K0 = int(self.planner_options.waypoints)
+        if self.options.horizon == "shrinking":
+            return max(K0 - self._moves, 0), self.goal
+        d = float(np.linalg.norm(self.goal - current))
+        s = self.options.spacing
+        if s is None:
+            base = self._goal_from if self._goal_from is not None else current
+            s = max(float(np.linalg.norm(self.goal - base)), d) / (K0 + 1)
+        if d <= s:
+            return 0, self.goal
+        if d <= (K0 + 1) * s:
+            return min(K0, max(math.ceil(d / s) - 1, 1)), self.goal
+        return K0, current + (K0 + 1) * s * (self.goal - current) / d
+
+    def plan(self) -> Plan:
+        """Plan from the last image's centre (see the module notes); ``SessionError`` before
+        the map has a point."""
+        if not self.map.n_points:
+            raise SessionError(f"plan(): the map is empty ({self.n_images} image(s) added; a "
+                               f"point enters once {self.options.map.min_views} images see it "
+                               f"with {self.options.map.min_parallax_deg} deg of parallax)")
+        current = np.asarray(self.map.centres[-1])
+        K, target = self.horizon(current)
+        X, prior = self.map.points, self.map.prior
+        interest = interest_point(self.options.interest, X)
+        N = X.shape[0]
+        B = bucket_size(N, self.options.bucket_base, self.options.bucket_growth)
+        planner = self.planner(B)
+        data = planner.data(X, prior, current, target, interest)
+        if K == 0:
+            plan = self._segment(planner, data, B, interest)
+        else:
+            plan = self._solve(planner, data, K, B, interest)
+        self._previous = plan
+        self._planned_since_goal = True
+        return plan
+
+    def _segment(self, planner, data, B, interest) -> Plan:
+        """The plan with no free waypoint left: the segment to the target, reported with
+        the hard-visibility U of the prior plus the target's image."""
+        path = np.vstack([data.start, data.goal])
+        o = self.planner_options
+        L = data.prior6 + look_at_information(o.intrinsics, data.points, path[1:], interest,
+                                              o.up, o.sigma)
+        U = float(np.mean(trace_inv_sym3_array(L)))
+        D = abs(float(np.linalg.norm(path[1] - path[0])) - data.offset) ** data.q
+        return Plan(path=path, rotations=self._rotations(path, interest), uncertainty=U,
+                    path_cost=D, cost=U + data.alpha * D, start_cost=U + data.alpha * D,
+                    improved=True, status="goal", iterations=0, solve_time_s=0.0,
+                    n_points=data.points.shape[0], bucket=B, n_free=0, compiled=False,
+                    compile_s=0.0, target=data.goal.copy(), interest=np.asarray(interest, float))
+
+    def _solve(self, planner: Planner, data, K: int, B: int, interest) -> Plan:
+        built = not planner.has_problem(K)
+        t0 = time.perf_counter()
+        planner.problem_and_solver(K)
+        compile_s = time.perf_counter() - t0 if built else 0.0
+        if built:
+            self.builds.append((B, K, compile_s))
+        w0 = self.warm_start(data.start, data.goal, K)
+        sol = planner.plan(pad_data(data, B), w0.copy(), n_free=K)
+        start = planner.evaluate(w0, data, K)
+        w = sol.w if np.all(np.isfinite(sol.w)) else w0
+        report = planner.evaluate(w, data, K)
+        improved = bool(getattr(sol, "improved", report["cost"] <= start["cost"]))
+        if report["cost"] > start["cost"]:  # never worse than where it started
+            w, report, improved = w0, start, False
+        path = np.asarray(report["path"])
+        return Plan(path=path, rotations=self._rotations(path, interest),
+                    uncertainty=report["uncertainty"], path_cost=report["path_cost"],
+                    cost=report["cost"], start_cost=start["cost"], improved=improved,
+                    status=sol.status.value, iterations=int(sol.iterations),
+                    solve_time_s=float(sol.solve_time_s), n_points=data.points.shape[0],
+                    bucket=B, n_free=K, compiled=built, compile_s=compile_s,
+                    target=data.goal.copy(), interest=np.asarray(interest, float))
+
+    def warm_start(self, current, target, K: int) -> np.ndarray:
+        """Initial free waypoints (3K) from the previous plan (see the module notes)."""
+        prev = self._previous
+        current, target = np.asarray(current, float), np.asarray(target, float)
+        if prev is None or prev.n_free == 0:
+            return _resample(np.vstack([current, target]), K)
+        w = prev.path[1:-1]
+        same_target = np.allclose(prev.target, target)
+        if same_target and K == prev.n_free - 1:
+            return w[1:].reshape(-1)
+        if same_target and K == prev.n_free and np.allclose(prev.path[0], current):
+            return w.reshape(-1)
+        return _resample(np.vstack([current, w, target]), K)
+
+    def _rotations(self, path: np.ndarray, interest) -> np.ndarray:
+        up = self.planner_options.up
+        Rs = [np.asarray(self.map.rotations[-1])]
+        Rs += [rotation_numeric(p, interest, up) for p in path[1:]]
+        return np.array(Rs)
+
+
+def _resample(polyline: np.ndarray, K: int) -> np.ndarray:
+    """K interior points (3K) equally spaced by arc length along ``polyline`` (P, 3)."""
+    seg = np.linalg.norm(np.diff(polyline, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    t = s[-1] * np.arange(1, K + 1) / (K + 1)
+    return np.stack([np.interp(t, s, polyline[:, i]) for i in range(3)], axis=1).reshape(-1)
+
+
+def fly_simulated(session: Session, source, rotations, centres, trial: int = 0,
+                  max_steps: int = 100) -> list[Plan]:
+    """Drive ``session`` with a simulated camera (``sources.SimulatedImages`` or any
+    ``ImageSource``): the history images at ``rotations``/``centres`` first (image 0 of
+    trial ``trial``'s noise for each, as the receding loop's trials >= 1), then plan, move
+    to the plan's next camera, take its image (keypoints: the visible points, ids = their
+    indices), add it, until the goal's image is taken. Returns every plan."""
+    images = source.capture_history(rotations, centres, trial)
+    for k, (R, p, (obs, mask)) in enumerate(zip(rotations, centres, images, strict=True)):
+        session.add_image(("history", k), R, p, _keypoints(obs, mask))
+    plans = []
+    for step in range(1, max_steps + 1):
+        plan = session.plan()
+        plans.append(plan)
+        R, nxt = plan.rotations[1], plan.path[1]
+        obs, mask = source.capture(R, nxt, trial, step)
+        session.add_image(("step", step), R, nxt, _keypoints(obs, mask))
+        if plan.n_free == 0 and np.allclose(nxt, session.goal):
+            return plans
+    raise SessionError(f"fly_simulated: the goal was not reached in {max_steps} steps")
+
+
+def _keypoints(obs: np.ndarray, mask: np.ndarray) -> dict:
+    """Point index -> pixel of the points an image saw."""
+    return {int(i): obs[i] for i in np.flatnonzero(mask)}
