@@ -1,5 +1,6 @@
 """Command line: ``nlpplan run CONFIG [--out DIR] [--set key=value ...] [--workers N]
-[--dask ADDRESS]``, ``nlpplan codegen CONFIG --out DIR [--set key=value ...]`` and
+[--dask ADDRESS] [--rerun FILE.rrd]``, ``nlpplan replay CONFIG [--out DIR] [--set ...]
+[--rerun FILE.rrd]``, ``nlpplan codegen CONFIG --out DIR [--set key=value ...]`` and
 ``nlpplan bench [--quick] [--out DIR] [--colmap DIR]``.
 
 Thin: parse, load the config, call ``experiment``. One catch policy (``main``): every
@@ -38,6 +39,16 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--dask", metavar="ADDRESS",
                      help="run a sweep on an existing Dask scheduler, e.g. tcp://host:8786 "
                           "(needs the extra nlpplan[dask])")
+    run.add_argument("--rerun", metavar="FILE.rrd",
+                     help="also write a rerun recording of the run (extra nlpplan[viz])")
+    rep = sub.add_parser("replay", help="feed a COLMAP model's images (real poses and "
+                         "keypoints) to an online session, planning after each image")
+    rep.add_argument("config", help="YAML config file with scene.kind: colmap")
+    rep.add_argument("--out", help="output folder (default: output.dir or runs/<name>-replay)")
+    rep.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                     help="override a config key, e.g. --set receding.horizon=fixed")
+    rep.add_argument("--rerun", metavar="FILE.rrd",
+                     help="also write a rerun recording of the session (extra nlpplan[viz])")
     gen = sub.add_parser("codegen", help="export a config's planner as self-contained C "
                          "(make && ./example plans its scene)")
     gen.add_argument("config", help="YAML config file")
@@ -77,8 +88,35 @@ def _run(args) -> None:
     out = args.out or default_out_dir(cfg)
     if args.workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {args.workers}")
-    result = run(cfg, out, workers=args.workers, dask=args.dask, progress=True)
+    if args.rerun and cfg.sweep:
+        raise ConfigError("--rerun records a single run; this config has a sweep")
+    result = run(cfg, out, workers=args.workers, dask=args.dask, progress=True,
+                 rerun=args.rerun)
     _print_summary(result, out)
+
+
+def _replay(args) -> None:
+    from pathlib import Path
+
+    from nlpplan.app.config import load_config
+    from nlpplan.app.replay import replay
+
+    cfg = load_config(args.config, args.set)
+    out = args.out or (Path(cfg.output.dir) if cfg.output.dir
+                       else Path("runs") / f"{cfg.name}-replay")
+
+    def log(step):
+        built = f", built in {step['compile_s']:.2f} s" if step["compiled"] else ""
+        print(f"  {step['image']}: N = {step['n_points']}, bucket {step['bucket']}, "
+              f"K = {step['n_free']}, {step['status']}, solve {step['solve_time_s']:.3f} s"
+              f"{built}", flush=True)
+
+    result = replay(cfg, out, args.rerun, log)
+    f = result["replay"]["final"]
+    print(f"{cfg.name}: {f['n_points']} map points; median point error "
+          f"{f['median_point_error']:.4g} ({f['median_point_error_relative']:.3g} of the median "
+          f"camera distance); reprojection RMS session {f['reprojection_rms_session']:.4g} px, "
+          f"COLMAP {f['reprojection_rms_colmap']:.4g} px; written to {out}")
 
 
 def _bench(args) -> None:
@@ -151,7 +189,7 @@ def _print_summary(result: dict, out) -> None:
     print(f"  written to {out}")
 
 
-_COMMANDS = {"run": _run, "bench": _bench, "codegen": _codegen}
+_COMMANDS = {"run": _run, "replay": _replay, "bench": _bench, "codegen": _codegen}
 
 
 if __name__ == "__main__":

@@ -53,14 +53,16 @@ def default_out_dir(cfg) -> Path:
 
 
 def run(cfg, out_dir: str | os.PathLike | None = None, workers: int = 1,
-        dask: str | None = None, progress: bool | None = None) -> dict:
+        dask: str | None = None, progress: bool | None = None, rerun=None) -> dict:
     """Run the experiment of ``cfg`` and write its folder (``result.json``, ``scene.npz``,
     figures). Returns the result dict.
 
     A sweep runs every grid point on ``workers`` local processes or the Dask scheduler at
     ``dask`` (``progress``: bar on stderr, default when it is a terminal); a failed grid
     point is recorded with its error and the sweep goes on. A receding-horizon sweep also
-    writes its table as ``<name>.md`` and, with figures, ``paths.png`` (the paths flown)."""
+    writes its table as ``<name>.md`` and, with figures, ``paths.png`` (the paths flown).
+    ``rerun``: also write a rerun recording of a single run to that ``.rrd`` file
+    (``viz.record_run``; extra ``nlpplan[viz]``)."""
     out = Path(out_dir) if out_dir is not None else default_out_dir(cfg)
     with atomic_dir(out) as tmp:
         if cfg.sweep:
@@ -78,6 +80,10 @@ def run(cfg, out_dir: str | os.PathLike | None = None, workers: int = 1,
             result = plan_scene(cfg, scene, frames)
             interest = interest_point(cfg.path.interest, scene.points)
             _write_scene(tmp / "scene.npz", scene, interest)
+            if rerun is not None:
+                from nlpplan.app.viz import record_run
+
+                record_run(cfg, scene, result, frames, rerun)
             if cfg.output.figures:
                 from nlpplan.app.plotting import write_receding_figure, write_run_figures
 

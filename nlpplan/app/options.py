@@ -1,16 +1,20 @@
 """Config -> typed options of the library's parts (the only place that reads a config for
 them): ``planner_options`` (``planner.PlannerOptions``), ``receding_options``
-(``loop.receding.RecedingOptions``), and ``receding_result``, the receding horizon of a
+(``loop.receding.RecedingOptions``), ``session_options`` (``loop.session.SessionOptions``)
+and ``session_from_config``, and ``receding_result``, the receding horizon of a
 config as the plain dict of ``result.json["receding"]``."""
 
 from __future__ import annotations
 
 from nlpplan.loop.receding import RecedingOptions, run_receding
+from nlpplan.loop.session import Session, SessionOptions
+from nlpplan.loop.session_map import MapOptions
 from nlpplan.planner import Planner, PlannerOptions
 from nlpplan.scenes.base import Scene
 from nlpplan.solvers import SolverOptions
 
-__all__ = ["planner_options", "receding_options", "receding_result"]
+__all__ = ["planner_options", "receding_options", "receding_result", "session_from_config",
+           "session_options"]
 
 
 def planner_options(cfg) -> PlannerOptions:
@@ -50,3 +54,23 @@ def receding_result(cfg, scene: Scene, planner: Planner | None = None,
     adjustment), as ``result.json["receding"]`` (numpy arrays inside)."""
     planner = planner or Planner(planner_options(cfg), scene.n_points)
     return run_receding(receding_options(cfg), scene, planner, frames=frames).to_dict()
+
+
+def session_options(cfg) -> SessionOptions:
+    """The ``SessionOptions`` of a config (``path.goal``, ``path.interest``,
+    ``receding.horizon``, ``receding.spacing``, the ``session`` section)."""
+    interest = cfg.path.interest
+    if not isinstance(interest, str):
+        interest = tuple(float(v) for v in interest)
+    s = cfg.session
+    return SessionOptions(
+        goal=tuple(float(v) for v in cfg.path.goal), horizon=cfg.receding.horizon,
+        spacing=cfg.receding.spacing, interest=interest,
+        map=MapOptions(min_views=int(s.min_views), min_parallax_deg=float(s.min_parallax_deg),
+                       max_reprojection_px=s.max_reprojection_px),
+        bucket_base=int(s.bucket_base), bucket_growth=float(s.bucket_growth))
+
+
+def session_from_config(cfg) -> Session:
+    """``Session(planner_options(cfg), session_options(cfg))``: an empty online session."""
+    return Session(planner_options(cfg), session_options(cfg))

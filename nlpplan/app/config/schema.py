@@ -45,6 +45,7 @@ from nlpplan.app.config.fields import (
 )
 from nlpplan.app.resolve import resolve_config
 from nlpplan.errors import ConfigError
+from nlpplan.loop.session import HORIZONS
 from nlpplan.model.cost import RESIDUAL_FORMS
 from nlpplan.scenes.scene import SCENE_KINDS
 from nlpplan.solvers import SOLVERS, Solver
@@ -379,6 +380,14 @@ class RecedingConfig(_Section):
         Move the interest point to the new estimate's centroid after each step.
     trials : int
         Number of noise realizations, >= 1.
+    horizon : str
+        ``shrinking`` (the remaining K waypoints to the goal, one fewer per image) or
+        ``fixed`` (K waypoints ``spacing`` apart ahead until the goal is within reach); used
+        by online sessions (``nlpplan replay``, ``nlpplan.Session``); the simulated loop of
+        ``nlpplan run`` flies ``shrinking``.
+    spacing : float or None
+        Waypoint spacing of the ``fixed`` horizon [scene units]; null: the distance to the
+        goal over K + 1.
     """
 
     _section = "receding"
@@ -386,6 +395,35 @@ class RecedingConfig(_Section):
     enabled: bool = _field(False, _boolean)
     update_interest: bool = _field(False, _boolean)
     trials: int = _field(1, _integer(ge=1, le=MAX_TRIALS))
+    horizon: str = _field("shrinking", _choice(HORIZONS))
+    spacing: float | None = _field(None, _number(gt=0, optional=True))
+
+
+@dataclass(frozen=True)
+class SessionConfig(_Section):
+    """Map management of an online session (``nlpplan replay``, ``nlpplan.Session``).
+
+    Attributes
+    ----------
+    min_views : int
+        Images that must see a point before it enters the map, >= 2.
+    min_parallax_deg : float
+        Smallest largest angle between two of a point's viewing rays [deg], >= 0.
+    max_reprojection_px : float or None
+        Map points with a larger reprojection error in any image are dropped [px]; null
+        keeps all.
+    bucket_base, bucket_growth : int, float
+        Capacity buckets ``ceil(base * growth^k)`` of the compiled problems
+        (``nlpplan.loop.buckets``).
+    """
+
+    _section = "session"
+
+    min_views: int = _field(2, _integer(ge=2, le=MAX_TRIALS))
+    min_parallax_deg: float = _field(1.0, _number(ge=0))
+    max_reprojection_px: float | None = _field(4.0, _number(gt=0, optional=True))
+    bucket_base: int = _field(256, _integer(ge=1, le=MAX_POINTS))
+    bucket_growth: float = _field(2.0, _number(gt=1))
 
 
 @dataclass(frozen=True)
@@ -414,6 +452,7 @@ _SECTIONS: dict[str, type[_Section]] = {
     "visibility": VisibilityConfig,
     "solver": SolverConfig,
     "receding": RecedingConfig,
+    "session": SessionConfig,
     "output": OutputConfig,
 }
 
@@ -430,7 +469,7 @@ class Config(_Section):
         Experiment name.
     seed : int
         Seed of every random choice, >= 0.
-    camera, scene, path, cost, visibility, solver, receding, output
+    camera, scene, path, cost, visibility, solver, receding, session, output
         The sections.
     obstacles : tuple of Mapping
         Obstacle descriptions (read-only), validated by ``fields.obstacle_entry``; turned
@@ -459,6 +498,7 @@ class Config(_Section):
     bound: str = _field("tight", _choice(BOUND_KINDS))
     solver: SolverConfig = field(default_factory=SolverConfig)
     receding: RecedingConfig = field(default_factory=RecedingConfig)
+    session: SessionConfig = field(default_factory=SessionConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
     sweep: Mapping[str, tuple[Any, ...]] = _field(FrozenDict(), _sweep)
     base_dir: str = field(default=".", compare=False, metadata={"yaml": False})
