@@ -28,7 +28,7 @@ class Recorder:
     def __init__(self, path, intrinsics: Intrinsics, name: str = "nlpplan",
                  n_ellipsoids: int = 50):
         self.rr = require_extra("rerun", "viz", "--rerun (a rerun recording)")
-        self.stream = self.rr.RecordingStream(f"nlpplan/{name}")
+        self.stream = self.rr.RecordingStream(f"nlpplan-{name}")
         self.stream.save(str(path))
         self.intrinsics = intrinsics
         self.n_ellipsoids = int(n_ellipsoids)
