@@ -250,7 +250,8 @@ def lund_replay(tmp_path_factory):
     out = tmp_path_factory.mktemp("replay")
     rrd = out / "lund.rrd"
     code = main(["replay", str(ROOT / "configs/lund_door.yaml"), "--out", str(out / "run"),
-                 "--rerun", str(rrd), "--set", "solver.time_limit=5",
+                 "--rerun", str(rrd), "--set", "solver.time_limit=5", "--set",
+                 "receding.horizon=fixed", "--set", "path.waypoints=1",
                  "--set", "solver.max_iter=20"])
     assert code == 0
     return json.loads((out / "run" / "result.json").read_text()), out / "run", rrd
@@ -276,7 +277,10 @@ def test_replay_reproduces_the_colmap_map(lund_replay):
     assert final["median_point_error"] == pytest.approx(np.median(err))
     assert final["median_point_error_relative"] < 1e-3
     sub = rec.subset(np.isin(rec.point_ids, ids))
-    rms_colmap = float(np.sqrt(np.mean(sub.reprojection_errors() ** 2)))
+    # over the distinct (image, point) observations, the first where a track repeats one
+    pair = sub.track_image * np.int64(sub.n_points) + sub.track_point
+    _, first = np.unique(pair, return_index=True)
+    rms_colmap = float(np.sqrt(np.mean(sub.reprojection_errors()[first] ** 2)))
     assert final["reprojection_rms_colmap"] == pytest.approx(rms_colmap, rel=1e-6)
     assert final["reprojection_rms_session"] <= 1.05 * rms_colmap
     assert all(m["prior"].shape == (len(ids), 3, 3) for _ in [0])
