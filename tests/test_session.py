@@ -52,7 +52,10 @@ def _padding_problem(N=30, B=64, K=2):
     planner = Planner(po, N)
     data = planner.data(scene.points, scene.prior, scene.history[-1], cfg.path.goal,
                         scene.points.mean(axis=0))
-    shape = lambda n: ProblemShape(n_points=n, n_free=K, intrinsics=po.intrinsics, up=po.up)
+
+    def shape(n):
+        return ProblemShape(n_points=n, n_free=K, intrinsics=po.intrinsics, up=po.up)
+
     w = np.random.default_rng(3).normal(0, 1, 3 * K) + ViewPathProblem(
         shape(N)).straight_waypoints(data.start, data.goal)
     small, big = ViewPathProblem(shape(N)), ViewPathProblem(shape(B))
