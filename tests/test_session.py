@@ -323,3 +323,45 @@ def test_replay_recording_reads_back(lund_replay):
     np.testing.assert_allclose(path[last][0], steps[-1]["path"][1], rtol=1e-6)
     n_map = dict(seen[("/world/map", "Points3D:positions")])
     assert len(n_map[last]) == steps[-1]["n_points"]
+
+
+def _recorded(rrd) -> dict:
+    """(entity, column) -> {step: value} of a rerun recording, read with rerun's reader."""
+    from rerun.chunk import RrdReader
+
+    out: dict = {}
+    for chunk in RrdReader(rrd).stream().collect().stream():
+        batch = chunk.to_record_batch()
+        if "step" not in batch.schema.names:
+            continue
+        steps = batch.column("step").to_pylist()
+        for name in batch.schema.names:
+            if ":" in name:
+                out.setdefault((chunk.entity_path, name), {}).update(
+                    zip(steps, batch.column(name).to_pylist(), strict=True))
+    return out
+
+
+def test_run_recording_reads_back(tmp_path):
+    pytest.importorskip("rerun")
+    rrd = tmp_path / "run.rrd"
+    cfg_args = ["run", str(ROOT / "configs/pointcloud.yaml"), "--out", str(tmp_path / "r"),
+                "--rerun", str(rrd)] + [a for o in SMALL for a in ("--set", o)]
+    assert main(cfg_args) == 0
+    result = json.loads((tmp_path / "r" / "result.json").read_text())
+    got = _recorded(rrd)
+    steps = result["receding"]["optimized"]["steps"]
+    assert sorted(got[("/world/map", "Points3D:positions")]) == list(range(len(steps)))
+    for k, step in enumerate(steps):  # the plan of step k, camera 1 (the next waypoint)
+        np.testing.assert_allclose(got[("/world/plan/1", "Transform3D:translation")][k][0],
+                                   step["plan"][1], rtol=1e-6)
+    scene = np.load(tmp_path / "r" / "scene.npz")
+    np.testing.assert_allclose(got[("/world/history/0", "Transform3D:translation")][0][0],
+                               scene["history"][0], rtol=1e-6)
+    res = got[("/world/history/0", "Pinhole:resolution")][0][0]
+    np.testing.assert_allclose(res, [640, 480])
+
+
+def test_replay_needs_a_colmap_scene(capsys):
+    assert main(["replay", str(ROOT / "configs/pointcloud.yaml"), "--out", "/nonexistent/x"]) == 2
+    assert "scene.kind must be 'colmap'" in capsys.readouterr().err

@@ -51,7 +51,7 @@ class Recorder:
         for j in range(n_plan):
             self._camera(f"world/plan/{j}", plan_R[j], plan_path[j])
         for j in range(n_plan, self._n_plan):  # fewer planned cameras than last step
-            s.log(f"world/plan/{j}", rr.Clear(recursive=True))
+            s.log(f"world/plan/{j}", rr.Clear.flat())
         if n_plan:
             s.log("world/plan/path", rr.LineStrips3D([np.asarray(plan_path, float)]))
         self._n_plan = n_plan
