@@ -365,3 +365,10 @@ def test_run_recording_reads_back(tmp_path):
 def test_replay_needs_a_colmap_scene(capsys):
     assert main(["replay", str(ROOT / "configs/pointcloud.yaml"), "--out", "/nonexistent/x"]) == 2
     assert "scene.kind must be 'colmap'" in capsys.readouterr().err
+
+
+def test_run_refuses_the_fixed_horizon(capsys):
+    code = main(["run", str(ROOT / "configs/pointcloud.yaml"), "--out", "/nonexistent/x",
+                 "--set", "receding.horizon=fixed"] + [a for o in SMALL for a in ("--set", o)])
+    assert code == 2
+    assert "receding.horizon: 'fixed' is used by online sessions" in capsys.readouterr().err

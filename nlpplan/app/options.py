@@ -6,6 +6,7 @@ config as the plain dict of ``result.json["receding"]``."""
 
 from __future__ import annotations
 
+from nlpplan.errors import ConfigError
 from nlpplan.loop.receding import RecedingOptions, run_receding
 from nlpplan.loop.session import Session, SessionOptions
 from nlpplan.loop.session_map import MapOptions
@@ -37,7 +38,13 @@ def planner_options(cfg) -> PlannerOptions:
 
 def receding_options(cfg) -> RecedingOptions:
     """The ``RecedingOptions`` of a config (``path``, ``receding``, ``scene.regularization``,
-    ``seed``)."""
+    ``seed``). ``ConfigError`` for ``receding.horizon: fixed``: the simulated loop flies the
+    shrinking horizon (its recorded numbers), the fixed one is the sessions'."""
+    if cfg.receding.horizon != "shrinking":
+        raise ConfigError(
+            f"receding.horizon: {cfg.receding.horizon!r} is used by online sessions (nlpplan "
+            "replay, nlpplan.Session, loop.session.fly_simulated); the simulated receding "
+            "loop of nlpplan run flies 'shrinking' only")
     interest = cfg.path.interest
     if not isinstance(interest, str):
         interest = tuple(float(v) for v in interest)
