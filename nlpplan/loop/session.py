@@ -301,7 +301,8 @@ class Session:
         start = planner.evaluate(w0, data, K)
         w = sol.w if np.all(np.isfinite(sol.w)) else w0
         report = planner.evaluate(w, data, K)
-        improved = bool(getattr(sol, "improved", report["cost"] <= start["cost"]))
+        improved = getattr(sol, "improved", None)  # Planner.plan's own, where it has one
+        improved = bool(report["cost"] <= start["cost"] if improved is None else improved)
         if report["cost"] > start["cost"]:  # never worse than where it started
             w, report, improved = w0, start, False
         path = np.asarray(report["path"])
