@@ -3,7 +3,6 @@ warm starts, API errors, compile counts of a growing map, the replay and its rec
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 from pathlib import Path
@@ -16,13 +15,13 @@ from nlpplan.app.config import load_config
 from nlpplan.app.options import planner_options, session_from_config, session_options
 from nlpplan.errors import SessionError
 from nlpplan.loop import session as session_mod
-from nlpplan.loop.buckets import bucket_size, pad_data, weights_supported
+from nlpplan.loop.buckets import bucket_size, pad_data
 from nlpplan.loop.session import Session, SessionOptions, fly_simulated
 from nlpplan.loop.session_map import MapOptions
 from nlpplan.loop.sources import SimulatedImages
 from nlpplan.model.camera import Intrinsics, look_at_rotations, project_points
 from nlpplan.planner import Planner, PlannerOptions
-from nlpplan.problem import ProblemData, ProblemShape, ViewPathProblem
+from nlpplan.problem import ProblemShape, ViewPathProblem
 from nlpplan.scenes.scene import build_scene
 from nlpplan.solvers import SolverOptions
 
@@ -65,34 +64,10 @@ def _padding_problem(N=30, B=64, K=2):
     return N, B, C, g, Cp, gp, padded
 
 
-def test_limit_padding_scales_cost_and_gradient_by_n_over_b():
-    if weights_supported():
-        pytest.skip("ProblemData has point_weights: the padding is exact "
-                    "(test_padding_is_exact_with_point_weights)")
-    N, B, C, g, Cp, gp, padded = _padding_problem()
-    # Padded slots: prior lambda I, lambda 1e10 times the largest real information, so
-    # each adds the constant trace 3 / lambda (to rounding: its views' information is
-    # 1e-10 of its prior); alpha and beta are scaled N/B.
-    lam = padded.prior6[N, 0]
-    assert np.allclose(padded.prior6[N:], lam * np.array([1, 0, 0, 1, 0, 1]))
-    assert Cp == pytest.approx(N / B * C + (B - N) / B * 3 / lam, rel=1e-12)
-    assert abs(Cp - N / B * C) < 1e-6 * Cp
-    np.testing.assert_allclose(gp, N / B * g, rtol=1e-8, atol=1e-12 * np.abs(g).max())
-
-
-@pytest.mark.skipif(not weights_supported(), reason=(
-    "ProblemData has no point_weights/n_effective yet (the per-point weight issue); until "
-    "it is merged the padding is exact only in the limit (see "
-    "test_limit_padding_scales_cost_and_gradient_by_n_over_b); un-skip at that merge"))
 def test_padding_is_exact_with_point_weights():
     N, B, C, g, Cp, gp, _ = _padding_problem()
     assert Cp == pytest.approx(C, rel=1e-12)
     np.testing.assert_allclose(gp, g, rtol=1e-10, atol=1e-14 * np.abs(g).max())
-
-
-def test_pad_data_uses_weights_when_problem_data_has_them():
-    names = {f.name for f in dataclasses.fields(ProblemData)}
-    assert weights_supported() == ({"point_weights", "n_effective"} <= names)
 
 
 # ------------------------------------------------------------------------- the session
