@@ -37,6 +37,22 @@ class CompileError(NlpplanError, RuntimeError):
     """The C compiler failed; the message holds the command and the compiler's output."""
 
 
+class OutputError(NlpplanError, ValueError):
+    """An output target nlpplan refuses to write: a file, a folder it did not write, an
+    empty name; the message names the path and what is accepted."""
+
+
+class ResultError(NlpplanError, RuntimeError):
+    """The run finished but its result is not usable (every sweep point failed, a reported
+    quantity is not finite); the folder is written, the command line exits with status 3."""
+
+
+class Terminated(BaseException):  # noqa: N818 - an interrupt like KeyboardInterrupt, not an error
+    """SIGTERM received (raised by the command line's handler so that cleanup runs).
+
+    A ``BaseException`` like ``KeyboardInterrupt``: no ``except Exception`` swallows it."""
+
+
 class MissingExtraError(NlpplanError, ImportError):
     """An optional dependency is not installed; the message names the extra to install."""
 

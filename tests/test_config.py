@@ -290,7 +290,7 @@ NAN = float("nan")
     ({"solver": {"options": [1]}}, "solver.options: expected a mapping of backend options"),
     ({"obstacles": [{"kind": "sphere"}, 3]}, "obstacles[1]: expected a mapping, got 3"),
     ({"cost": 3}, "cost: expected a mapping, got 3"),
-    ({"name": ""}, "name: expected a non-empty string, got ''"),
+    ({"name": ""}, "name: expected a non-empty plain name"),
 ])
 def test_bad_values(data: dict, message: str) -> None:
     assert error_of(data).startswith(message)

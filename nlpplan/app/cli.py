@@ -2,22 +2,29 @@
 [--dask ADDRESS]``, ``nlpplan codegen CONFIG --out DIR [--set key=value ...]`` and
 ``nlpplan bench [--quick] [--out DIR] [--colmap DIR]``.
 
-Thin: parse, load the config, call ``experiment``. One catch policy (``main``): every
-``nlpplan.errors.NlpplanError`` (``ConfigError``, ``SceneError``, ``SolverError``, ...) and
-every ``OSError`` ends with one line ``nlpplan: error: ...`` on stderr, exit code 2, and no
-output folder; an interrupt ends with exit code 130.
+Thin: parse, load the config, call ``experiment``. One catch policy (``main``, the
+README's exit codes): every ``nlpplan.errors.NlpplanError`` (``ConfigError``,
+``SceneError``, ``SolverError``, ``OutputError``, ...) and every ``OSError`` ends with one
+line ``nlpplan: error: ...`` on stderr, exit code 2, and no output folder; a
+``ResultError`` (every sweep point failed, a non-finite result) with one line and exit code
+3 after the folder is written; SIGINT with 130, SIGTERM with 143 (``interrupts``), no
+output folder written and a previous one intact.
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 
 from nlpplan._version import __version__
-from nlpplan.errors import ConfigError, NlpplanError
+from nlpplan.app import interrupts
+from nlpplan.errors import ConfigError, NlpplanError, ResultError, Terminated
 
 EXIT_ERROR = 2
-EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports it
+EXIT_FAILED_RESULT = 3
+EXIT_INTERRUPTED = interrupts.EXIT_CODES[signal.SIGINT]  # 130 = 128 + SIGINT
+EXIT_TERMINATED = interrupts.EXIT_CODES[signal.SIGTERM]  # 143 = 128 + SIGTERM
 # What becomes one line on stderr and EXIT_ERROR. ``ValueError`` stays in the tuple while
 # parts below app still raise plain ``ValueError`` for bad input (scenes, loop, planner);
 # once they raise ``nlpplan.errors`` classes only, it can go.
@@ -38,12 +45,15 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--dask", metavar="ADDRESS",
                      help="run a sweep on an existing Dask scheduler, e.g. tcp://host:8786 "
                           "(needs the extra nlpplan[dask])")
+    _output_flags(run)
     gen = sub.add_parser("codegen", help="export a config's planner as self-contained C "
                          "(make && ./example plans its scene)")
     gen.add_argument("config", help="YAML config file")
-    gen.add_argument("--out", required=True, help="output folder (replaced if it exists)")
+    gen.add_argument("--out", required=True, help="output folder (a previous export is "
+                     "replaced; see --force)")
     gen.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                      help="override a config key, e.g. --set path.waypoints=6 (repeatable)")
+    _output_flags(gen)
     bench = sub.add_parser("bench", help="time every solver side by side; write bench.json, "
                            "bench.md and scaling.png")
     bench.add_argument("--quick", action="store_true",
@@ -53,32 +63,69 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("--colmap", metavar="DIR",
                        help="COLMAP text model for the real-scene rows (default: data/lund_door "
                             "when it exists; 'none' skips them)")
+    _output_flags(bench)
     return ap
+
+
+def _output_flags(cmd: argparse.ArgumentParser) -> None:
+    cmd.add_argument("--force", action="store_true",
+                     help="write into an existing folder that nlpplan did not write (its "
+                          "contents are replaced; a file is never replaced)")
+    shown = cmd.add_mutually_exclusive_group()
+    shown.add_argument("--progress", dest="progress", action="store_true", default=None,
+                       help="progress on stderr even when it is not a terminal")
+    shown.add_argument("--quiet", dest="progress", action="store_false",
+                       help="no progress on stderr (default: progress when it is a terminal)")
 
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
-        _COMMANDS[args.command](args)
+        with interrupts.handled():
+            try:
+                _COMMANDS[args.command](args)
+            except (*USER_ERRORS, RuntimeError, NotImplementedError):
+                # an interrupt a library turned into another exception is still an interrupt
+                interrupts.reraise_pending()
+                raise
         return 0
+    except ResultError as err:
+        print(f"nlpplan: failed: {_one_line(err)}", file=sys.stderr)
+        return EXIT_FAILED_RESULT
     except USER_ERRORS as err:
-        print(f"nlpplan: error: {err}", file=sys.stderr)
+        print(f"nlpplan: error: {_one_line(err)}", file=sys.stderr)
         return EXIT_ERROR
     except KeyboardInterrupt:
-        print("nlpplan: interrupted; no output written", file=sys.stderr)
+        print("nlpplan: interrupted (SIGINT); no output written", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except Terminated:
+        print("nlpplan: terminated (SIGTERM); no output written", file=sys.stderr)
+        return EXIT_TERMINATED
+
+
+def _one_line(err: BaseException) -> str:
+    """The first line of an error's message (a library's message may hold a dump)."""
+    return (str(err).strip().splitlines() or [type(err).__name__])[0]
+
+
+def _progress(args):
+    from nlpplan.app.progress import Reporter
+
+    return Reporter(args.progress)
 
 
 def _run(args) -> None:
     from nlpplan.app.config import load_config
-    from nlpplan.app.experiment import default_out_dir, run
+    from nlpplan.app.experiment import check_result, default_out_dir, run
 
     cfg = load_config(args.config, args.set)
-    out = args.out or default_out_dir(cfg)
+    out = args.out if args.out is not None else default_out_dir(cfg)  # "" is refused
     if args.workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {args.workers}")
-    result = run(cfg, out, workers=args.workers, dask=args.dask, progress=True)
+    result = run(cfg, out, workers=args.workers, dask=args.dask, progress=_progress(args),
+                 force=args.force)
     _print_summary(result, out)
+    check_result(result)
 
 
 def _bench(args) -> None:
@@ -90,7 +137,9 @@ def _bench(args) -> None:
               Path(args.colmap) if args.colmap else default_colmap())
     if colmap is not None and not (colmap / "points3D.txt").is_file():
         raise ConfigError(f"--colmap: no COLMAP text model (points3D.txt) in {colmap}")
-    result = run_bench(quick=args.quick, out_dir=args.out, colmap=colmap)
+    reporter = _progress(args)
+    result = run_bench(quick=args.quick, out_dir=args.out, colmap=colmap, force=args.force,
+                       log=reporter.note if reporter.enabled else (lambda msg: None))
     _print_bench(result, args.out)
 
 
@@ -98,7 +147,7 @@ def _codegen(args) -> None:
     from nlpplan.app.config import load_config
     from nlpplan.app.export import export_config
 
-    info = export_config(load_config(args.config, args.set), args.out)
+    info = export_config(load_config(args.config, args.set), args.out, force=args.force)
     asked = info["config"]["solver"]
     note = "" if info["solver_as_configured"] else (
         f" (the config asks for {asked['name']} with the "

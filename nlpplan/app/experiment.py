@@ -16,13 +16,18 @@ from pathlib import Path
 import numpy as np
 
 from nlpplan.app.output import atomic_dir, json_safe
+from nlpplan.app.progress import as_reporter
 from nlpplan.app.runs import expected_information, plan_scene, run_one
 from nlpplan.app.sweep import receding_table, run_grid, sweep_grid, table_markdown
+from nlpplan.errors import ResultError
 from nlpplan.model.information import matrix_from_sym3
 from nlpplan.scenes.scene import Scene, build_scene, interest_point
 
-__all__ = ["atomic_dir", "expected_information", "json_safe", "plan_scene", "run", "run_one",
-           "run_sweep", "sweep_grid"]
+__all__ = ["atomic_dir", "check_result", "expected_information", "json_safe", "plan_scene",
+           "run", "run_one", "run_sweep", "sweep_grid"]
+
+# The reported numbers of one run that must be finite (else ``check_result`` fails it).
+FINITE_KEYS = ("relative_uncertainty", "uncertainty", "path_cost", "cost")
 
 
 def run_sweep(cfg, workers: int = 1, dask: str | None = None,
@@ -53,18 +58,22 @@ def default_out_dir(cfg) -> Path:
 
 
 def run(cfg, out_dir: str | os.PathLike | None = None, workers: int = 1,
-        dask: str | None = None, progress: bool | None = None) -> dict:
+        dask: str | None = None, progress: bool | None = None, force: bool = False) -> dict:
     """Run the experiment of ``cfg`` and write its folder (``result.json``, ``scene.npz``,
     figures). Returns the result dict.
 
     A sweep runs every grid point on ``workers`` local processes or the Dask scheduler at
     ``dask`` (``progress``: bar on stderr, default when it is a terminal); a failed grid
     point is recorded with its error and the sweep goes on. A receding-horizon sweep also
-    writes its table as ``<name>.md`` and, with figures, ``paths.png`` (the paths flown)."""
-    out = Path(out_dir) if out_dir is not None else default_out_dir(cfg)
-    with atomic_dir(out) as tmp:
+    writes its table as ``<name>.md`` and, with figures, ``paths.png`` (the paths flown).
+
+    ``out_dir`` must be new, empty or a folder nlpplan wrote (``output.check_target``; with
+    ``force`` any folder), never a file; it is checked before anything runs."""
+    out = out_dir if out_dir is not None else default_out_dir(cfg)
+    with atomic_dir(out, force=force, kind="sweep" if cfg.sweep else "run") as tmp:
         if cfg.sweep:
-            result = run_sweep(cfg, workers=workers, dask=dask, progress=progress)
+            result = run_sweep(cfg, workers=workers, dask=dask,
+                               progress=as_reporter(progress).enabled)
             if "table" in result:
                 (tmp / f"{cfg.name}.md").write_text(table_markdown(result["table"],
                                                                    f"# {cfg.name}"))
@@ -73,9 +82,11 @@ def run(cfg, out_dir: str | os.PathLike | None = None, workers: int = 1,
 
                     result["figures"] = write_sweep_figures(cfg, result, tmp)
         else:
+            report = as_reporter(progress)
+            report.note(f"{cfg.name}: building the scene ({cfg.scene.kind})")
             scene = build_scene(cfg)
             frames: list = []
-            result = plan_scene(cfg, scene, frames)
+            result = plan_scene(cfg, scene, frames, report=report.note)
             interest = interest_point(cfg.path.interest, scene.points)
             _write_scene(tmp / "scene.npz", scene, interest)
             if cfg.output.figures:
@@ -90,3 +101,24 @@ def run(cfg, out_dir: str | os.PathLike | None = None, workers: int = 1,
     return result
 
 
+
+
+def check_result(result: dict) -> None:
+    """Raise ``ResultError`` (exit status 3) when a finished run is not usable: every grid
+    point of a sweep failed, or a reported number of a run (``FINITE_KEYS`` of the optimized
+    and the straight path, the prior uncertainty) is not finite. The message names it."""
+    if "sweep" in result:
+        runs = result["sweep"]
+        if runs and result["failed"] == len(runs):
+            first = runs[0]["result"]["error"]
+            raise ResultError(f"all {len(runs)} sweep points failed (the first: {first}); "
+                              "result.json holds every error")
+        return
+    values = {"u_prior": result.get("u_prior")}
+    for mode in ("optimized", "straight"):
+        values.update({f"{mode}.{k}": result[mode].get(k) for k in FINITE_KEYS})
+    for name, v in values.items():
+        if v is not None and not np.all(np.isfinite(np.asarray(v, dtype=float))):
+            raise ResultError(f"{result['name']}: {name} is not finite ({v}); the numbers "
+                              "overflow for this config (check cost.q, cost.alpha, scene "
+                              "scale); result.json records it as null")

@@ -12,6 +12,7 @@ import time
 import numpy as np
 
 from nlpplan.app.options import planner_options
+from nlpplan.app.output import check_target, write_marker
 from nlpplan.codegen.export import export_planner
 from nlpplan.planner import Planner
 from nlpplan.problem import ViewPathProblem
@@ -19,8 +20,12 @@ from nlpplan.scenes.scene import build_scene, interest_point
 from nlpplan.solvers import SolverOptions
 
 
-def export_config(cfg, out_dir: str | os.PathLike) -> dict:
+def export_config(cfg, out_dir: str | os.PathLike, force: bool = False) -> dict:
     """Write the embedded planner of ``cfg``'s scene to ``out_dir`` (replaced atomically).
+
+    ``out_dir`` must be new, empty or an earlier nlpplan output (``output.check_target``;
+    any folder with ``force``), never a file; it is checked before the scene is built and
+    gets nlpplan's marker after the export.
 
     Parameters
     ----------
@@ -38,6 +43,7 @@ def export_config(cfg, out_dir: str | os.PathLike) -> dict:
         raise ValueError("cost.subset: the C export plans on every point of the scene (its "
                          "subset would have to be chosen in C per solve); remove cost.subset "
                          "or export a scene file holding the subset")
+    out = check_target(out_dir, force)
     t0 = time.perf_counter()
     scene = build_scene(cfg)
     # The planner only for the shape and the parameter values of the config.
@@ -47,5 +53,9 @@ def export_config(cfg, out_dir: str | os.PathLike) -> dict:
     start = scene.history[-1]
     data = planner.data(scene.points, scene.prior, start, np.asarray(cfg.path.goal, float),
                         interest_point(cfg.path.interest, scene.points))
-    return export_planner(problem, data, SolverOptions.of(cfg.solver), out_dir, name=cfg.name,
+    info = export_planner(problem, data, SolverOptions.of(cfg.solver), out, name=cfg.name,
                           bound_kind=cfg.bound, extra={"config": cfg.to_dict()}, started=t0)
+    # after the rename (the export's own atomic folder is codegen's): an interrupt between
+    # the two leaves an export without the marker, which a later export refuses to replace
+    write_marker(out, "codegen")
+    return info

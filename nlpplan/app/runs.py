@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 
+from nlpplan.app.interrupts import reraise_pending
 from nlpplan.app.options import planner_options, receding_result
 from nlpplan.errors import NlpplanError
 from nlpplan.model.camera import rotation_numeric
@@ -40,11 +41,19 @@ def information_after(cfg, points, prior, path, interest) -> np.ndarray:
     return prior + information_from_views(intr, points, Rs, cams, cfg.camera.sigma)
 
 
-def plan_scene(cfg, scene: Scene, frames: list | None = None) -> dict:
+def _silent(message: str) -> None:
+    """The default ``report`` of ``plan_scene``: no progress."""
+
+
+def plan_scene(cfg, scene: Scene, frames: list | None = None, report=_silent) -> dict:
     """Plan on ``scene`` and compare with the straight path (one run, no sweep); with
     ``receding.enabled`` also fly the receding horizon (``result["receding"]``, see
-    ``options.receding_result``; ``frames`` collects its plans for figures)."""
+    ``options.receding_result``; ``frames`` collects its plans for figures). ``report``
+    receives one progress line per stage (``progress.Reporter.note``)."""
     t0 = time.perf_counter()
+    report(f"building the problem: {scene.n_points} points, {cfg.path.waypoints} waypoints"
+           + (" (compiled: a new shape compiles once, then loads from the cache)"
+              if cfg.solver.compiled is not False else ""))
     planner = Planner(planner_options(cfg), scene.n_points)
     start = scene.history[-1]
     goal = np.asarray(cfg.path.goal, dtype=float)
@@ -54,7 +63,10 @@ def plan_scene(cfg, scene: Scene, frames: list | None = None) -> dict:
     build_s = time.perf_counter() - t0
     bounds = planner.bounds(data)
     w_straight = problem.straight_waypoints(start, goal)
+    report(f"solving with {cfg.solver.name} (problem ready in {build_s:.1f} s)")
     sol = _solve_safely(planner, data, w_straight, bounds["L"])
+    report(f"solved: {sol.status.value} in {sol.iterations} iterations, "
+           f"{sol.solve_time_s:.2f} s")
     optimized = planner.evaluate(sol.w, data)
     optimized.update(
         status=sol.status.value, message=sol.message, iterations=sol.iterations,
@@ -83,6 +95,7 @@ def plan_scene(cfg, scene: Scene, frames: list | None = None) -> dict:
         "straight": straight,
     }
     if cfg.receding.enabled:
+        report(f"flying the receding horizon: {cfg.receding.trials} trial(s)")
         result["receding"] = receding_result(cfg, scene, planner, frames)
     return result
 
@@ -103,11 +116,15 @@ def _solve_safely(planner, data, w0, bound: float):
     t0 = time.perf_counter()
     try:
         sol = planner.plan(data, w0, bound=bound)
-    except (RuntimeError, ArithmeticError, np.linalg.LinAlgError) as err:
+    except (RuntimeError, ArithmeticError, np.linalg.LinAlgError, TypeError) as err:
+        reraise_pending()  # an interrupt CasADi turned into an error is not a failed solve
+        if isinstance(err, TypeError):
+            raise
         text = (str(err).strip().splitlines() or [""])[0]
         return solver.result(w0, data, p, SolveStatus.FAILED,
                              f"solver raised {type(err).__name__}: {text}; the initial path "
                              "is reported", 0, time.perf_counter() - t0, [])
+    reraise_pending()  # a solve a signal stopped early is not a result
     if not np.all(np.isfinite(sol.w)):
         return solver.result(w0, data, p, SolveStatus.NONFINITE,
                              f"{sol.message}; the solver's iterate is not finite, the initial "
@@ -126,6 +143,7 @@ def run_one(cfg) -> dict:
     try:
         return plan_scene(cfg, build_scene(cfg))
     except (NlpplanError, ValueError, RuntimeError, ArithmeticError) as err:
+        reraise_pending()  # an interrupt is never a failed grid point
         return {"error": f"{type(err).__name__}: {err}"}
 
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import itertools
 import math
 import multiprocessing
+import signal
 import sys
 import time
 import traceback
@@ -22,6 +23,7 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 
 from nlpplan.app.config import config_from_dict
+from nlpplan.app.interrupts import reraise_pending
 from nlpplan.app.runs import run_one
 from nlpplan.errors import ConfigError, MissingExtraError
 
@@ -29,6 +31,7 @@ QUANTITIES = ("relative_error", "reconstruction_error")
 DASK_CONNECT_TIMEOUT_S = 30.0  # how long to wait for the Dask scheduler [s]
 TRACEBACK_FRAMES = 3  # innermost frames of a failed grid point's traceback kept in its entry
 ERROR_CELL_CHARS = 160  # longest error message in a table cell
+WORKER_JOIN_S = 5.0  # how long a terminated pool worker may take to exit before a kill [s]
 
 
 def sweep_grid(sweep) -> list[dict]:
@@ -51,6 +54,7 @@ def run_payload(payload: tuple[dict, str]) -> dict:
     try:
         return run_one(config_from_dict(data, base_dir=base_dir))
     except Exception as err:  # a sweep records every failure and goes on
+        reraise_pending()  # but an interrupt (even one a library turned into an error) stops it
         return {"error": f"{type(err).__name__}: {err}",
                 "traceback": traceback.format_exc(limit=-TRACEBACK_FRAMES)}
 
@@ -87,17 +91,39 @@ def _sequential(payloads, on_done: Callable[[int, dict], None]) -> None:
         on_done(i, run_payload(payload))
 
 
+def _worker_init() -> None:
+    """A pool worker leaves SIGINT to the parent (a terminal's Ctrl-C reaches the whole
+    process group): the parent stops the sweep and terminates the workers."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def _terminate(pool: ProcessPoolExecutor) -> None:
+    """Cancel what has not started and end the running workers now: ``shutdown`` alone
+    would wait for each running grid point to finish."""
+    workers = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in workers:
+        proc.terminate()
+    for proc in workers:
+        proc.join(WORKER_JOIN_S)
+        if proc.is_alive():
+            proc.kill()
+            proc.join(WORKER_JOIN_S)
+
+
 def _process_pool(payloads, workers: int, on_done: Callable[[int, dict], None]) -> None:
     # spawn: fresh interpreters, no CasADi or BLAS state (threads, locks) inherited by fork
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init)
+    try:
         futures = {pool.submit(run_payload, p): i for i, p in enumerate(payloads)}
-        try:
-            for fut in as_completed(futures):
-                on_done(futures[fut], _outcome(fut))
-        except BaseException:
-            pool.shutdown(wait=False, cancel_futures=True)
-            raise
+        for fut in as_completed(futures):
+            on_done(futures[fut], _outcome(fut))
+    except BaseException:
+        _terminate(pool)
+        raise
+    pool.shutdown(wait=True)
 
 
 def _dask(payloads, address: str, on_done: Callable[[int, dict], None]) -> None:
@@ -114,8 +140,12 @@ def _dask(payloads, address: str, on_done: Callable[[int, dict], None]) -> None:
     try:
         futures = client.map(run_payload, payloads, pure=False)
         index = {f.key: i for i, f in enumerate(futures)}
-        for fut in dask_completed(futures):
-            on_done(index[fut.key], _outcome(fut))
+        try:
+            for fut in dask_completed(futures):
+                on_done(index[fut.key], _outcome(fut))
+        except BaseException:
+            client.cancel(futures, force=True)  # an interrupt stops the cluster's tasks too
+            raise
     finally:
         client.close()
 
@@ -125,6 +155,7 @@ def _outcome(fut) -> dict:
     try:
         return fut.result()
     except Exception as err:  # whatever went wrong is recorded, the sweep goes on
+        reraise_pending()  # a worker lost to the signal that stops us is not a failure
         return {"error": f"{type(err).__name__}: {err}"}
 
 

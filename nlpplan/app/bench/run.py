@@ -16,7 +16,7 @@ from nlpplan.app.bench.grid import FULL, HISTORY, QUICK, methods
 from nlpplan.app.bench.report import acceptance, markdown, plot
 from nlpplan.app.bench.runner import Runner, colmap_rows
 from nlpplan.app.bench.timing import machine_info
-from nlpplan.app.output import json_safe
+from nlpplan.app.output import atomic_files, check_target, json_safe
 
 
 def default_colmap() -> Path | None:
@@ -27,13 +27,14 @@ def default_colmap() -> Path | None:
 
 def run_bench(quick: bool = True, out_dir: str | os.PathLike = "benchmarks",
               colmap: str | os.PathLike | None = None, seed: int = 0, grid: dict | None = None,
-              method_filter=None, log=None) -> dict:
+              method_filter=None, log=None, force: bool = False) -> dict:
     """Run the benchmark and write ``bench.json``, ``bench.md`` and ``scaling.png``.
 
     Parameters
     ----------
     quick : the acceptance grid (``QUICK``); else ``FULL`` (adds N = 16000, more reps).
-    out_dir : folder for the three files (created).
+    out_dir : folder for the three files (created; other files in it are kept; it must be
+        new, empty or hold nlpplan's marker, ``output.check_target``, unless ``force``).
     colmap : COLMAP model folder for the real-scene section; None skips it.
     seed : scene seed.
     grid : overrides of the grid options (``QUICK`` keys; tests use a tiny grid).
@@ -48,8 +49,7 @@ def run_bench(quick: bool = True, out_dir: str | os.PathLike = "benchmarks",
     with contextlib.suppress(ImportError):  # not on the clock of the first scipy solve
         import scipy.optimize  # noqa: F401
     opts = {**(QUICK if quick else FULL), **(grid or {})}
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_target(out_dir, force)  # refused before the long work, written at the end
     machine = machine_info()
     t_start = time.perf_counter()
     points = [(n, opts["m_at"]) for n in opts["n_sweep"]]
@@ -91,7 +91,9 @@ def run_bench(quick: bool = True, out_dir: str | os.PathLike = "benchmarks",
     result = {"rows": rows, "machine": machine, "setup": setup,
               "summary": {"acceptance": acceptance(rows, opts["n_at"], opts["m_at"])},
               "colmap": col_info}
-    (out / "bench.json").write_text(json.dumps(json_safe(result), indent=1, allow_nan=False))
-    (out / "bench.md").write_text(markdown(result))
-    plot(result, out / "scaling.png")
+    with atomic_files(out, force=force, kind="bench") as tmp:
+        (tmp / "bench.json").write_text(json.dumps(json_safe(result), indent=1,
+                                                   allow_nan=False))
+        (tmp / "bench.md").write_text(markdown(result))
+        plot(result, tmp / "scaling.png")
     return result

@@ -157,6 +157,22 @@ def _string(optional: bool = False) -> Check:
     return check
 
 
+def _plain_name(name: str, value: Any) -> str:
+    """A name that becomes one folder name (``runs/<name>``) and figure titles: a non-empty
+    string of printable characters, no path separator, not ``.`` or ``..``."""
+    expected = ("a non-empty plain name (printable, no slash or backslash, not '.' or "
+                "'..'), such as 'doorway'")
+    if not isinstance(value, str) or not value.strip() or value in (".", "..") \
+            or "/" in value or "\\" in value or (os.altsep and os.altsep in value) \
+            or not value.isprintable():
+        _fail(name, expected, value)
+    try:
+        value.encode("utf-8")
+    except UnicodeEncodeError:  # a lone surrogate (e.g. a "\udcff" escape)
+        _fail(name, expected, value)
+    return value
+
+
 def _choice(choices: tuple[str, ...], optional: bool = False) -> Check:
     expected = "one of " + ", ".join(f"'{c}'" for c in choices) + (" or null" if optional else "")
 

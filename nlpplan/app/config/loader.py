@@ -15,6 +15,7 @@ import yaml
 from nlpplan.app.config.schema import Config, _with_key, build_config
 from nlpplan.app.resolve import resolve_config
 from nlpplan.app.values import show as _show
+from nlpplan.app.yaml_guard import check_yaml
 from nlpplan.errors import ConfigError
 
 
@@ -85,13 +86,15 @@ def parse_override(text: str) -> tuple[str, Any]:
     Raises
     ------
     ConfigError
-        Without ``'='`` or with an empty key.
+        Without ``'='``, with an empty key, or a value over the YAML budgets
+        (``yaml_guard.check_yaml``: an alias bomb is refused before it is expanded).
     """
     key, sep, raw = text.partition("=")
     key = key.strip()
     if not sep or not key:
         raise ConfigError(f"override '{text}': expected 'dotted.key=value', "
                           f"such as 'cost.alpha=2e-7'")
+    check_yaml(raw, source=f"--set {key}")
     try:
         value = _parse_yaml(raw.strip())
     except yaml.YAMLError:
@@ -116,7 +119,8 @@ def load_config(path: str | os.PathLike, overrides: Sequence[str] = ()) -> Confi
     Raises
     ------
     ConfigError
-        Missing or unreadable file, invalid YAML, unknown key or invalid value.
+        Missing or unreadable file, invalid YAML, YAML over the size budgets (an alias
+        bomb, ``yaml_guard.check_yaml``), unknown key or invalid value.
     """
     name = os.fspath(path)
     try:
@@ -126,6 +130,7 @@ def load_config(path: str | os.PathLike, overrides: Sequence[str] = ()) -> Confi
         raise ConfigError(f"config file '{name}' not found") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"config file '{name}': cannot read it ({exc})") from None
+    check_yaml(text, source=f"config file '{name}'")
     try:
         data = _parse_yaml(text)
     except yaml.MarkedYAMLError as exc:

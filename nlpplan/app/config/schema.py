@@ -37,6 +37,7 @@ from nlpplan.app.config.fields import (
     _obstacles,
     _options,
     _percentile,
+    _plain_name,
     _show,
     _string,
     _thaw,
@@ -427,7 +428,8 @@ class Config(_Section):
     Attributes
     ----------
     name : str
-        Experiment name.
+        Experiment name: one folder name (``runs/<name>``), printable, no path separator,
+        not ``.`` or ``..``.
     seed : int
         Seed of every random choice, >= 0.
     camera, scene, path, cost, visibility, solver, receding, output
@@ -448,7 +450,7 @@ class Config(_Section):
         argument, not compared, not in ``to_dict``.
     """
 
-    name: str = _field("nlpplan", _string())
+    name: str = _field("nlpplan", _plain_name)
     seed: int = _field(0, _integer(ge=0))
     camera: CameraConfig = field(default_factory=CameraConfig)
     scene: SceneConfig = field(default_factory=SceneConfig)

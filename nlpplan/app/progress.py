@@ -1,0 +1,37 @@
+"""Progress of long work on stderr: one line per stage, only when asked or on a terminal.
+
+``Reporter(enabled)``: ``enabled=None`` shows progress when stderr is a terminal (so logs
+and pipes stay silent), ``True``/``False`` force it (``--progress`` / ``--quiet``). The
+app passes one reporter down; ``note`` is a plain callable, so a lower layer that offers a
+``progress`` hook can be given ``reporter.note`` as it is.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+__all__ = ["Reporter", "as_reporter"]
+
+
+class Reporter:
+    """Lines ``nlpplan: <message> (<elapsed> s)`` on ``stream`` (default stderr) when
+    ``enabled``; ``None``: when the stream is a terminal."""
+
+    def __init__(self, enabled: bool | None = None, stream=None):
+        self.stream = stream if stream is not None else sys.stderr
+        if enabled is None:
+            enabled = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.enabled = bool(enabled)
+        self.t0 = time.perf_counter()
+
+    def note(self, message: str) -> None:
+        """Write one progress line (elapsed time since the reporter was made, [s])."""
+        if self.enabled:
+            self.stream.write(f"nlpplan: {message} ({time.perf_counter() - self.t0:.1f} s)\n")
+            self.stream.flush()
+
+
+def as_reporter(progress) -> Reporter:
+    """A ``Reporter`` from what callers pass: a reporter, or ``True``/``False``/``None``."""
+    return progress if isinstance(progress, Reporter) else Reporter(progress)
