@@ -68,6 +68,9 @@ MAX_GRID = 1000  # scene.rows, scene.cols
 MAX_SEGMENT_SAMPLES = 100
 MAX_MULTISTART = 10000
 MAX_TRIALS = 100000
+# camera.sigma [px]: the information scales with sigma^-2, which must stay finite and
+# well above zero for the prior's eigen-decomposition (1e-300 overflows to inf).
+SIGMA_RANGE = (1e-6, 1e6)
 INTRINSICS_SOURCES = ("model", "config")
 # path.history of the non-COLMAP scenes when the config gives none (a COLMAP scene's default
 # history is its own cameras)
@@ -129,7 +132,8 @@ class CameraConfig(_Section):
     distortion : tuple of 2 float
         Radial distortion ``(k1, k2)`` on normalized coordinates.
     sigma : float
-        Standard deviation of the isotropic pixel noise [px], > 0.
+        Standard deviation of the isotropic pixel noise [px], in ``SIGMA_RANGE``
+        (1e-6 to 1e6).
     up : tuple of 3 float
         World up direction used by the look-at rotation, nonzero.
     """
@@ -143,7 +147,7 @@ class CameraConfig(_Section):
     width: float = _field(640.0, _number(gt=0))
     height: float = _field(480.0, _number(gt=0))
     distortion: tuple[float, float] = _field((0.0, 0.0), _vector(2))
-    sigma: float = _field(1.0, _number(gt=0))
+    sigma: float = _field(1.0, _number(ge=SIGMA_RANGE[0], le=SIGMA_RANGE[1]))
     up: tuple[float, float, float] = _field((0.0, 0.0, 1.0), _vector(3, nonzero=True))
 
     def intrinsics(self) -> Intrinsics:
