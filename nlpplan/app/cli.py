@@ -84,8 +84,9 @@ def main(argv: list[str] | None = None) -> int:
         with interrupts.handled():
             try:
                 _COMMANDS[args.command](args)
-            except (*USER_ERRORS, RuntimeError, NotImplementedError):
-                # an interrupt a library turned into another exception is still an interrupt
+            except Exception:
+                # an interrupt a library turned into another exception (CasADi: SystemError,
+                # TypeError, RuntimeError) is still an interrupt
                 interrupts.reraise_pending()
                 raise
         return 0

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nlpplan.app.interrupts import reraise_pending
 from nlpplan.app.output import atomic_dir, json_safe
 from nlpplan.app.progress import as_reporter
 from nlpplan.app.runs import expected_information, plan_scene, run_one
@@ -98,6 +99,7 @@ def run(cfg, out_dir: str | os.PathLike | None = None, workers: int = 1,
         result["config"] = cfg.to_dict()
         with open(tmp / "result.json", "w") as f:
             json.dump(json_safe(result), f, indent=2, allow_nan=False)
+        reraise_pending()  # a signal some library swallowed still leaves no folder
     return result
 
 

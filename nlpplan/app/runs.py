@@ -45,16 +45,46 @@ def _silent(message: str) -> None:
     """The default ``report`` of ``plan_scene``: no progress."""
 
 
+class RunPlanner(Planner):
+    """The ``Planner`` of a run: every solve first and last re-raises an interrupt already
+    received (``interrupts.reraise_pending``; a solver may have caught it and returned a
+    result, e.g. IPOPT on an exception in a callback), so a receding horizon stops at its
+    next solve instead of flying on; and it reports each solve to ``report``."""
+
+    def __init__(self, options, n_points: int, report=_silent):
+        super().__init__(options, n_points)
+        self.report, self.solves = report, 0
+
+    def plan(self, *args, **kwargs):
+        reraise_pending()
+        sol = super().plan(*args, **kwargs)
+        reraise_pending()
+        self.solves += 1
+        if self.solves > 1:  # the first is the plan itself, reported by plan_scene
+            self.report(f"receding solve {self.solves - 1}: {sol.status.value} in "
+                        f"{sol.iterations} iterations")
+        return sol
+
+
 def plan_scene(cfg, scene: Scene, frames: list | None = None, report=_silent) -> dict:
     """Plan on ``scene`` and compare with the straight path (one run, no sweep); with
     ``receding.enabled`` also fly the receding horizon (``result["receding"]``, see
     ``options.receding_result``; ``frames`` collects its plans for figures). ``report``
-    receives one progress line per stage (``progress.Reporter.note``)."""
+    receives one progress line per stage (``progress.Reporter.note``).
+
+    Floating-point overflow in the reported numbers (e.g. ``cost.q`` large enough that
+    segment lengths^q overflow) raises no numpy warning: the non-finite number itself is
+    reported (``experiment.check_result`` names it)."""
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        return _plan_scene(cfg, scene, frames, report)
+
+
+def _plan_scene(cfg, scene: Scene, frames, report) -> dict:
     t0 = time.perf_counter()
     report(f"building the problem: {scene.n_points} points, {cfg.path.waypoints} waypoints"
            + (" (compiled: a new shape compiles once, then loads from the cache)"
               if cfg.solver.compiled is not False else ""))
-    planner = Planner(planner_options(cfg), scene.n_points)
+    planner = RunPlanner(planner_options(cfg), scene.n_points, report)
     start = scene.history[-1]
     goal = np.asarray(cfg.path.goal, dtype=float)
     interest = interest_point(cfg.path.interest, scene.points)
