@@ -100,8 +100,8 @@ def test_local_dask_cluster_gives_the_same_numbers(sequential):
 
 def test_cli_sweep_writes_table_and_figure(tmp_path, capsys):
     out = tmp_path / "t"
-    args = ["run", str(ROOT / "configs/table1.yaml"), "--out", str(out), "--workers", "2", "--progress",
-            "--set", "scene.n_points=30", "--set", "path.waypoints=2",
+    args = ["run", str(ROOT / "configs/table1.yaml"), "--out", str(out), "--workers", "2",
+            "--progress", "--set", "scene.n_points=30", "--set", "path.waypoints=2",
             "--set", "receding.trials=2", "--set", "sweep.cost.alpha=[1.0e-7, 2.0e-8]"]
     assert main(args) == 0
     captured = capsys.readouterr()
