@@ -22,7 +22,7 @@ from nlpplan.app.cli import main
 from nlpplan.app.config import load_config
 from nlpplan.app.output import MARKER, atomic_dir, atomic_files
 from nlpplan.app.progress import Reporter
-from nlpplan.errors import ConfigError, OutputError, SceneError
+from nlpplan.errors import CompileError, ConfigError, OutputError, SceneError
 from nlpplan.scenes.files import load_point_arrays
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -448,3 +448,39 @@ def test_signals_stop_a_sweep_and_its_workers(tmp_path, sig, env):
             assert code == interrupts.EXIT_CODES[sig] and not out.exists()
         else:
             assert (out / "result.json").is_file()
+
+
+@pytest.mark.parametrize("error", [ConfigError, SceneError, CompileError])
+def test_bad_input_found_while_solving_is_one_line_exit_2(tmp_path, capsys, monkeypatch,
+                                                          error):
+    """An error the core raises on purpose during the solve (a start or goal inside a hard
+    obstacle's margin, a compiler failure) reaches the user, never a 'failed' status."""
+    from nlpplan.planner import Planner
+
+    def inside(self, *args, **kwargs):
+        raise error("path.goal [-10, 0, 0] lies inside obstacles[0] (sphere) and its margin")
+
+    monkeypatch.setattr(Planner, "plan", inside)
+    out = tmp_path / "o"
+    code, _, err = cli(["run", POINTCLOUD, "--out", str(out), *FAST], capsys)
+    assert code == 2 and err == ("nlpplan: error: path.goal [-10, 0, 0] lies inside "
+                                 "obstacles[0] (sphere) and its margin\n")
+    assert not out.exists()
+
+
+def test_codegen_and_bench_targets(tmp_path, capsys):
+    """``nlpplan codegen`` marks its export and refuses what ``run`` refuses; ``nlpplan
+    bench`` refuses a file before any timing starts."""
+    small = ["--set", "scene.n_points=40", "--set", "path.waypoints=2"]
+    out = tmp_path / "c"
+    assert cli(["codegen", POINTCLOUD, "--out", str(out), *small], capsys)[0] == 0
+    assert "kind: codegen" in (out / MARKER).read_text() and (out / "export.json").is_file()
+    assert cli(["codegen", POINTCLOUD, "--out", str(out), *small], capsys)[0] == 0  # re-export
+    other = tmp_path / "src"
+    other.mkdir()
+    (other / "main.c").write_text("int main(void) { return 0; }\n")
+    code, _, err = cli(["codegen", POINTCLOUD, "--out", str(other), *small], capsys)
+    assert code == 2 and "did not write" in err and (other / "main.c").is_file()
+    code, _, err = cli(["bench", "--out", str(other / "main.c"), "--quiet"], capsys)
+    assert code == 2 and "is a file" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c", "src"]

@@ -146,6 +146,8 @@ def _solve_safely(planner, data, w0, bound: float):
     t0 = time.perf_counter()
     try:
         sol = planner.plan(data, w0, bound=bound)
+    except NlpplanError:
+        raise  # bad input found while solving (e.g. a start inside a hard obstacle)
     except (RuntimeError, ArithmeticError, np.linalg.LinAlgError, TypeError) as err:
         reraise_pending()  # an interrupt CasADi turned into an error is not a failed solve
         if isinstance(err, TypeError):
