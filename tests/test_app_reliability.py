@@ -249,11 +249,11 @@ def test_non_finite_result_exits_3_naming_the_quantity(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("override, message", [
-    ("camera.sigma=1e-300", "camera.sigma: expected a number >= 1e-06 and <= 1e+06"),
-    ("camera.sigma=1e7", "camera.sigma: expected a number >= 1e-06 and <= 1e+06"),
+    ("camera.sigma=1e-300", "camera.sigma: expected a number from 1e-06 to 1e+06 (pixels"),
+    ("camera.sigma=1e7", "camera.sigma: expected a number from 1e-06 to 1e+06 (pixels"),
     ("path.goal=[1e200, 0, 0]", "path.goal: expected 3 finite numbers with |x| <= 1e+12"),
     ("path.history=[[0, 1e13, 0]]", "path.history[0]: expected 3 finite numbers"),
-    ("path.interest=[0, 0, -1e300]", "path.interest: expected 'centroid' or 3 finite"),
+    ("path.interest=[0, 0, -1e300]", "path.interest: expected 3 finite numbers with |x|"),
 ])
 def test_out_of_range_values_are_named(override, message):
     with pytest.raises(ConfigError) as info:

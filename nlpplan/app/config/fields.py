@@ -99,21 +99,31 @@ def _in_limits(x: float, gt: float | None, ge: float | None) -> bool:
     return (gt is None or x > gt) and (ge is None or x >= ge)
 
 
-def _number(gt: float | None = None, ge: float | None = None, optional: bool = False,
-            le: float | None = None) -> Check:
+def _number(gt: float | None = None, ge: float | None = None, optional: bool = False) -> Check:
     expected = ("a number" + _limits(gt, ge) if gt is not None or ge is not None
-                else "a finite number") + (f" and <= {le:g}" if le is not None else "") \
-        + (" or null" if optional else "")
+                else "a finite number") + (" or null" if optional else "")
 
     def check(name: str, value: Any) -> float | None:
         if value is None and optional:
             return None
-        if (not _is_number(value) or not _in_limits(float(value), gt, ge)
-                or (le is not None and float(value) > le)):
+        if not _is_number(value) or not _in_limits(float(value), gt, ge):
             _fail(name, expected, value)
         return float(value)
 
     return check
+
+
+def _within(check: Check, low: float, high: float, why: str) -> Check:
+    """``check``, then the range ``[low, high]`` (``why``: the reason, for the message); the
+    messages of ``check`` stay as they are."""
+
+    def bounded(name: str, value: Any) -> Any:
+        x = check(name, value)
+        if x is not None and not low <= x <= high:
+            _fail(name, f"a number from {low:g} to {high:g} ({why})", value)
+        return x
+
+    return bounded
 
 
 def _integer(ge: int | None = None, optional: bool = False, le: int | None = None) -> Check:
@@ -203,16 +213,16 @@ COORDINATE_LIMIT = 1e12
 def _vector(n: int, gt: float | None = None, nonzero: bool = False,
             expected: str | None = None) -> Check:
     what = expected or (f"{n} finite numbers" + _limits(gt, None)
-                        + f" with |x| <= {COORDINATE_LIMIT:g}"
                         + (", not all zero" if nonzero else ""))
 
     def check(name: str, value: Any) -> tuple[float, ...]:
         items = value.tolist() if isinstance(value, np.ndarray) else value
         if (not _is_sequence(value) or len(items) != n
-                or not all(_is_number(v) and _in_limits(float(v), gt, None)
-                           and abs(float(v)) <= COORDINATE_LIMIT for v in items)
+                or not all(_is_number(v) and _in_limits(float(v), gt, None) for v in items)
                 or (nonzero and not any(items))):
             _fail(name, what, value)
+        if any(abs(float(v)) > COORDINATE_LIMIT for v in items):
+            _fail(name, f"{n} finite numbers with |x| <= {COORDINATE_LIMIT:g}", value)
         return tuple(float(v) for v in items)
 
     return check
@@ -230,7 +240,7 @@ def _history(name: str, value: Any) -> tuple[tuple[float, ...], ...] | None:
 
 
 def _interest(name: str, value: Any) -> str | tuple[float, ...]:
-    expected = f"'centroid' or 3 finite numbers with |x| <= {COORDINATE_LIMIT:g}"
+    expected = "'centroid' or 3 finite numbers"
     if isinstance(value, str):
         if value != "centroid":
             _fail(name, expected, value)

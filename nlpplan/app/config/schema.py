@@ -43,6 +43,7 @@ from nlpplan.app.config.fields import (
     _thaw,
     _unknown_key,
     _vector,
+    _within,
 )
 from nlpplan.app.resolve import resolve_config
 from nlpplan.errors import ConfigError
@@ -147,7 +148,8 @@ class CameraConfig(_Section):
     width: float = _field(640.0, _number(gt=0))
     height: float = _field(480.0, _number(gt=0))
     distortion: tuple[float, float] = _field((0.0, 0.0), _vector(2))
-    sigma: float = _field(1.0, _number(ge=SIGMA_RANGE[0], le=SIGMA_RANGE[1]))
+    sigma: float = _field(1.0, _within(_number(gt=0), *SIGMA_RANGE,
+                                       "pixels; the information scales with sigma^-2"))
     up: tuple[float, float, float] = _field((0.0, 0.0, 1.0), _vector(3, nonzero=True))
 
     def intrinsics(self) -> Intrinsics:
