@@ -129,6 +129,9 @@ def test_atomic_files_keep_other_files(tmp_path):
         raise KeyboardInterrupt
     assert (folder / "bench.json").read_text() == "{}"
     assert sorted(p.name for p in folder.iterdir()) == [MARKER, "README.md", "bench.json"]
+    with pytest.raises(interrupts.Terminated), atomic_files(tmp_path / "n" / "b"):
+        raise interrupts.Terminated
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["benchmarks"]
 
 
 # --------------------------------------------------------------------------------------------

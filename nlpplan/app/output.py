@@ -152,7 +152,7 @@ def atomic_files(out: Path, force: bool = False, kind: str = "bench", what: str 
     exception, replacing files of the same names only; nothing else in ``out`` is touched.
     On an exception or interrupt the temporary folder and any folder created are removed."""
     out = check_target(out, force, what)
-    made = _make_parents(out) + ([] if out.exists() else [out])
+    made = ([] if out.exists() else [out]) + _make_parents(out)  # deepest first
     out.mkdir(exist_ok=True)
     try:
         tmp = Path(tempfile.mkdtemp(prefix=f".{kind}.tmp-", dir=out))
