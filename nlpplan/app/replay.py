@@ -92,8 +92,10 @@ def map_comparison(session, rec: Reconstruction) -> dict:
             "buckets": sorted({b for b, _, _ in session.builds})}
 
 
-def replay(cfg, out_dir: str | os.PathLike, rerun_path=None, log=None) -> dict:
-    """Replay ``cfg``'s COLMAP model through a session and write the folder ``out_dir``."""
+def replay(cfg, out_dir: str | os.PathLike, rerun_path=None, log=None,
+           force: bool = False) -> dict:
+    """Replay ``cfg``'s COLMAP model through a session and write the folder ``out_dir``
+    (new, empty or an nlpplan output; any folder with ``force``: ``output.atomic_dir``)."""
     if cfg.scene.kind != "colmap":
         raise ConfigError(f"replay: scene.kind must be 'colmap' (a recorded sequence with "
                           f"poses and keypoints), got {cfg.scene.kind!r}")
@@ -103,7 +105,7 @@ def replay(cfg, out_dir: str | os.PathLike, rerun_path=None, log=None) -> dict:
         from nlpplan.app.viz import Recorder
 
         recorder = Recorder(rerun_path, session_intrinsics(cfg), cfg.name)
-    with atomic_dir(Path(out_dir)) as tmp:
+    with atomic_dir(Path(out_dir), force=force, kind="replay") as tmp:
         t0 = time.perf_counter()
         session, steps = replay_session(cfg, rec, recorder, log)
         final = map_comparison(session, rec)

@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 
+from nlpplan.app.interrupts import reraise_pending
 from nlpplan.app.options import planner_options, receding_result
 from nlpplan.errors import NlpplanError
 from nlpplan.model.camera import rotation_numeric
@@ -40,12 +41,50 @@ def information_after(cfg, points, prior, path, interest) -> np.ndarray:
     return prior + information_from_views(intr, points, Rs, cams, cfg.camera.sigma)
 
 
-def plan_scene(cfg, scene: Scene, frames: list | None = None) -> dict:
+def _silent(message: str) -> None:
+    """The default ``report`` of ``plan_scene``: no progress."""
+
+
+class RunPlanner(Planner):
+    """The ``Planner`` of a run: every solve first and last re-raises an interrupt already
+    received (``interrupts.reraise_pending``; a solver may have caught it and returned a
+    result, e.g. IPOPT on an exception in a callback), so a receding horizon stops at its
+    next solve instead of flying on; and it reports each solve to ``report``."""
+
+    def __init__(self, options, n_points: int, report=_silent):
+        super().__init__(options, n_points)
+        self.report, self.solves = report, 0
+
+    def plan(self, *args, **kwargs):
+        reraise_pending()
+        sol = super().plan(*args, **kwargs)
+        reraise_pending()
+        self.solves += 1
+        if self.solves > 1:  # the first is the plan itself, reported by plan_scene
+            self.report(f"receding solve {self.solves - 1}: {sol.status.value} in "
+                        f"{sol.iterations} iterations")
+        return sol
+
+
+def plan_scene(cfg, scene: Scene, frames: list | None = None, report=_silent) -> dict:
     """Plan on ``scene`` and compare with the straight path (one run, no sweep); with
     ``receding.enabled`` also fly the receding horizon (``result["receding"]``, see
-    ``options.receding_result``; ``frames`` collects its plans for figures)."""
+    ``options.receding_result``; ``frames`` collects its plans for figures). ``report``
+    receives one progress line per stage (``progress.Reporter.note``).
+
+    Floating-point overflow in the reported numbers (e.g. ``cost.q`` large enough that
+    segment lengths^q overflow) raises no numpy warning: the non-finite number itself is
+    reported (``experiment.check_result`` names it)."""
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        return _plan_scene(cfg, scene, frames, report)
+
+
+def _plan_scene(cfg, scene: Scene, frames, report) -> dict:
     t0 = time.perf_counter()
-    planner = Planner(planner_options(cfg), scene.n_points)
+    report(f"building the problem: {scene.n_points} points, {cfg.path.waypoints} waypoints"
+           + (" (compiled: a new shape compiles once, then loads from the cache)"
+              if cfg.solver.compiled is not False else ""))
+    planner = RunPlanner(planner_options(cfg), scene.n_points, report)
     start = scene.history[-1]
     goal = np.asarray(cfg.path.goal, dtype=float)
     interest = interest_point(cfg.path.interest, scene.points)
@@ -54,7 +93,10 @@ def plan_scene(cfg, scene: Scene, frames: list | None = None) -> dict:
     build_s = time.perf_counter() - t0
     bounds = planner.bounds(data)
     w_straight = problem.straight_waypoints(start, goal)
+    report(f"solving with {cfg.solver.name} (problem ready in {build_s:.1f} s)")
     sol = _solve_safely(planner, data, w_straight, bounds["L"])
+    report(f"solved: {sol.status.value} in {sol.iterations} iterations, "
+           f"{sol.solve_time_s:.2f} s")
     optimized = planner.evaluate(sol.w, data)
     optimized.update(
         status=sol.status.value, message=sol.message, iterations=sol.iterations,
@@ -84,6 +126,7 @@ def plan_scene(cfg, scene: Scene, frames: list | None = None) -> dict:
         "straight": straight,
     }
     if cfg.receding.enabled:
+        report(f"flying the receding horizon: {cfg.receding.trials} trial(s)")
         result["receding"] = receding_result(cfg, scene, planner, frames)
     return result
 
@@ -104,11 +147,17 @@ def _solve_safely(planner, data, w0, bound: float):
     t0 = time.perf_counter()
     try:
         sol = planner.plan(data, w0, bound=bound)
-    except (RuntimeError, ArithmeticError, np.linalg.LinAlgError) as err:
+    except NlpplanError:
+        raise  # bad input found while solving (e.g. a start inside a hard obstacle)
+    except (RuntimeError, ArithmeticError, np.linalg.LinAlgError, TypeError) as err:
+        reraise_pending()  # an interrupt CasADi turned into an error is not a failed solve
+        if isinstance(err, TypeError):
+            raise
         text = (str(err).strip().splitlines() or [""])[0]
         return solver.result(w0, data, p, SolveStatus.FAILED,
                              f"solver raised {type(err).__name__}: {text}; the initial path "
                              "is reported", 0, time.perf_counter() - t0, [])
+    reraise_pending()  # a solve a signal stopped early is not a result
     if not np.all(np.isfinite(sol.w)):
         return solver.result(w0, data, p, SolveStatus.NONFINITE,
                              f"{sol.message}; the solver's iterate is not finite, the initial "
@@ -127,6 +176,7 @@ def run_one(cfg) -> dict:
     try:
         return plan_scene(cfg, build_scene(cfg))
     except (NlpplanError, ValueError, RuntimeError, ArithmeticError) as err:
+        reraise_pending()  # an interrupt is never a failed grid point
         return {"error": f"{type(err).__name__}: {err}"}
 
 

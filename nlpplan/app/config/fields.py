@@ -113,6 +113,19 @@ def _number(gt: float | None = None, ge: float | None = None, optional: bool = F
     return check
 
 
+def _within(check: Check, low: float, high: float, why: str) -> Check:
+    """``check``, then the range ``[low, high]`` (``why``: the reason, for the message); the
+    messages of ``check`` stay as they are."""
+
+    def bounded(name: str, value: Any) -> Any:
+        x = check(name, value)
+        if x is not None and not low <= x <= high:
+            _fail(name, f"a number from {low:g} to {high:g} ({why})", value)
+        return x
+
+    return bounded
+
+
 def _integer(ge: int | None = None, optional: bool = False, le: int | None = None) -> Check:
     expected = ("an integer" + _limits(None, ge) + (f" and <= {le}" if le is not None else "")
                 + (" or null" if optional else ""))
@@ -157,6 +170,22 @@ def _string(optional: bool = False) -> Check:
     return check
 
 
+def _plain_name(name: str, value: Any) -> str:
+    """A name that becomes one folder name (``runs/<name>``) and figure titles: a non-empty
+    string of printable characters, no path separator, not ``.`` or ``..``."""
+    expected = ("a non-empty plain name (printable, no slash or backslash, not '.' or "
+                "'..'), such as 'doorway'")
+    if not isinstance(value, str) or not value.strip() or value in (".", "..") \
+            or "/" in value or "\\" in value or (os.altsep and os.altsep in value) \
+            or not value.isprintable():
+        _fail(name, expected, value)
+    try:
+        value.encode("utf-8")
+    except UnicodeEncodeError:  # a lone surrogate (e.g. a "\udcff" escape)
+        _fail(name, expected, value)
+    return value
+
+
 def _choice(choices: tuple[str, ...], optional: bool = False) -> Check:
     expected = "one of " + ", ".join(f"'{c}'" for c in choices) + (" or null" if optional else "")
 
@@ -176,6 +205,11 @@ def _is_sequence(value: Any) -> bool:
     return isinstance(value, (list, tuple, np.ndarray))
 
 
+# Largest magnitude of a configured coordinate or vector entry [scene units]: far beyond
+# any scene, and small enough that squares and products of coordinates stay finite.
+COORDINATE_LIMIT = 1e12
+
+
 def _vector(n: int, gt: float | None = None, nonzero: bool = False,
             expected: str | None = None) -> Check:
     what = expected or (f"{n} finite numbers" + _limits(gt, None)
@@ -187,6 +221,8 @@ def _vector(n: int, gt: float | None = None, nonzero: bool = False,
                 or not all(_is_number(v) and _in_limits(float(v), gt, None) for v in items)
                 or (nonzero and not any(items))):
             _fail(name, what, value)
+        if any(abs(float(v)) > COORDINATE_LIMIT for v in items):
+            _fail(name, f"{n} finite numbers with |x| <= {COORDINATE_LIMIT:g}", value)
         return tuple(float(v) for v in items)
 
     return check
