@@ -193,7 +193,14 @@ class Planner:
         result is returned and every run is listed in its ``multistart`` field (see
         ``multistart.solve_multistart``). With ``cost.subset`` the solve (and its cost
         terms) is on the subset chosen from ``data``'s prior (``planning_data``).
+
+        Never worse than the start: the solver minimizes the smooth cost, so its path can be
+        worse under the hard visibility test (``evaluate``, over all points) than the path it
+        started from. Then that start path is returned, with ``improved`` False and a
+        ``note`` giving both hard costs; this holds for each multistart run (against its own
+        start) and for the chosen best (against ``w0``).
         """
+        full = data
         data = self.planning_data(data)
         problem, solver = self.problem_and_solver(n_free)
         if w0 is None:
@@ -202,17 +209,28 @@ class Planner:
         if bound is None:
             bounds = self.bounds(data, n_free)
             bound = bounds["L"]
+        guarded = _NeverWorse(self, solver, full, n_free)
         k = int(self.options.solver.multistart or 0)
         if k <= 0:
-            return solver.solve(data, w0, bound, warm)
+            return guarded.solve(data, w0, bound, warm)
         from nlpplan.solvers.multistart import solve_multistart
 
         sample_bound = bound
         if not math.isfinite(bound):
             sample_bound = (bounds or self.bounds(data, n_free))["tight"]
-        return solve_multistart(solver, data, w0, bound, k, seed=int(self.options.seed),
+        best = solve_multistart(guarded, data, w0, bound, k, seed=int(self.options.seed),
                                 warm=warm, sample_bound=sample_bound,
                                 time_limit=self.options.solver.time_limit)
+        return guarded.check(best, data, solver.start_point(data, w0, warm))
+
+    def hard_cost(self, w, data: ProblemData, n_free: int | None = None) -> float:
+        """Hard-visibility ``C`` of the free waypoints ``w`` over all points of ``data``
+        (``evaluate``'s ``cost``); ``inf`` for a non-finite ``w``."""
+        w = np.asarray(w, float)
+        if not np.all(np.isfinite(w)):
+            return math.inf
+        c = self.evaluate(w, data, n_free)["cost"]
+        return c if math.isfinite(c) else math.inf
 
     def evaluate(self, w, data: ProblemData, n_free: int | None = None) -> dict:
         """Report of a path with the hard visibility test: ``uncertainty`` U,
@@ -245,3 +263,40 @@ class Planner:
                                          "q": data.q, "offset": data.offset})
         return (float(np.mean(trace_inv_sym3_array(L))), float(terms["D"]),
                 float(np.sum(np.square(np.asarray(terms["psi"])))))
+
+
+class _NeverWorse:
+    """A solver whose ``solve`` returns its start path when the solver's path is worse
+    under the hard visibility test (``Planner.plan``); everything else is the solver's."""
+
+    def __init__(self, planner: Planner, solver, full: ProblemData, n_free):
+        self._planner, self._solver, self._full, self._n_free = planner, solver, full, n_free
+
+    def __getattr__(self, name):
+        return getattr(self._solver, name)
+
+    def solve(self, data: ProblemData, w0=None, bound: float = math.inf,
+              warm: SolveResult | None = None) -> SolveResult:
+        w_start = self._solver.start_point(data, w0, warm)
+        return self.check(self._solver.solve(data, w_start, bound, warm), data, w_start)
+
+    def check(self, sol: SolveResult, data: ProblemData, w_start) -> SolveResult:
+        """``sol`` with ``improved`` set, or the start path if ``sol`` is worse (hard C)."""
+        c_start = self._planner.hard_cost(w_start, self._full, self._n_free)
+        c_sol = self._planner.hard_cost(sol.w, self._full, self._n_free)
+        sol.extra = {**sol.extra, "hard_cost": c_sol, "start_hard_cost": c_start}
+        if c_sol < c_start:
+            sol.improved, sol.note = True, ""
+            return sol
+        if c_sol == c_start:
+            sol.improved = False
+            sol.note = f"the plan's hard-visibility cost equals the start's ({c_start:.6e})"
+            return sol
+        note = (f"the optimizer's path is worse under the hard visibility test (C "
+                f"{c_sol:.6e} > {c_start:.6e} of the start path): the start path is returned")
+        out = self._solver.result(w_start, data, self._solver.problem.pack(data), sol.status,
+                                  f"{sol.message}; {note}", sol.iterations, sol.solve_time_s,
+                                  sol.history, extra=sol.extra)
+        out.multistart, out.improved, out.note = sol.multistart, False, note
+        out.extra["hard_cost"] = c_start
+        return out

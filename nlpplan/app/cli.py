@@ -137,6 +137,8 @@ def _print_summary(result: dict, out) -> None:
     o, s = result["optimized"], result["straight"]
     print(f"{result['name']}: {o['status']} in {o['iterations']} iterations, "
           f"{o['solve_time_s']:.3f} s")
+    if o.get("improved") is False:  # the hard-visibility guarantee of Planner.plan
+        print(f"  the plan did not improve on the initial path: {o.get('reason', '')}")
     print(f"  optimized U/U0 = {o['relative_uncertainty']:.4g}, D = {o['path_cost']:.4g}, "
           f"C = {o['cost']:.4g}")
     print(f"  straight  U/U0 = {s['relative_uncertainty']:.4g}, D = {s['path_cost']:.4g}, "

@@ -60,6 +60,7 @@ def plan_scene(cfg, scene: Scene, frames: list | None = None) -> dict:
         status=sol.status.value, message=sol.message, iterations=sol.iterations,
         solve_time_s=sol.solve_time_s, smooth_cost=sol.cost, history=sol.history,
         inside_bound=bool(_inside_bound(optimized["path"], bounds["L"])),
+        improved=bool(sol.improved), reason=sol.note,
     )
     if sol.multistart:  # every start's local minimum (cost, path, status), best first
         optimized["multistart"] = sol.multistart
@@ -105,13 +106,17 @@ def _solve_safely(planner, data, w0, bound: float):
         sol = planner.plan(data, w0, bound=bound)
     except (RuntimeError, ArithmeticError, np.linalg.LinAlgError) as err:
         text = (str(err).strip().splitlines() or [""])[0]
-        return solver.result(w0, data, p, SolveStatus.FAILED,
-                             f"solver raised {type(err).__name__}: {text}; the initial path "
-                             "is reported", 0, time.perf_counter() - t0, [])
+        sol = solver.result(w0, data, p, SolveStatus.FAILED,
+                            f"solver raised {type(err).__name__}: {text}; the initial path "
+                            "is reported", 0, time.perf_counter() - t0, [])
+        sol.improved, sol.note = False, "the solver failed: the initial path is reported"
+        return sol
     if not np.all(np.isfinite(sol.w)):
-        return solver.result(w0, data, p, SolveStatus.NONFINITE,
-                             f"{sol.message}; the solver's iterate is not finite, the initial "
-                             "path is reported", sol.iterations, sol.solve_time_s, sol.history)
+        sol = solver.result(w0, data, p, SolveStatus.NONFINITE,
+                            f"{sol.message}; the solver's iterate is not finite, the initial "
+                            "path is reported", sol.iterations, sol.solve_time_s, sol.history)
+        sol.improved, sol.note = False, "the solver's iterate is not finite: the initial path "\
+            "is reported"
     return sol
 
 

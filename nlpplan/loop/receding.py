@@ -199,7 +199,7 @@ class RecedingHorizon:
         if mode == "optimized":
             sol = planner.plan(data, w.copy(), n_free=n_free)
             step.status, step.iterations = sol.status.value, sol.iterations
-            step.solve_time_s = sol.solve_time_s
+            step.solve_time_s, step.improved = sol.solve_time_s, sol.improved
             if np.all(np.isfinite(sol.w)):  # a failed solve still flies its last iterate
                 w = sol.w
         report = planner.evaluate(w, data, n_free)

@@ -96,9 +96,11 @@ class StepReport:
     reconstruction_error: float | None = None
     ba_rms_px: float = math.nan
     n_observed: int = 0
+    improved: bool | None = None  # the plan beat its start under hard visibility (None: no solve)
 
     def to_dict(self) -> dict:
         d = {"step": self.step, "n_free": self.n_free, "status": self.status,
+             **({"improved": self.improved} if self.improved is not None else {}),
              "iterations": self.iterations, "solve_time_s": self.solve_time_s,
              "position": self.position, "plan": self.plan,
              "planned_uncertainty": self.planned_uncertainty, "uncertainty": self.uncertainty}

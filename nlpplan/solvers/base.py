@@ -53,6 +53,10 @@ class SolveResult:
     solver : solver name; extra : backend data (multipliers for warm starts, ...).
     multistart : with ``solver.multistart > 0``, one JSON-ready entry per start (see
         ``nlpplan.solvers.multistart.solve_multistart``); empty otherwise.
+    improved : whether the path's hard-visibility cost is below that of the path the solve
+        started from (set by ``Planner.plan``, which returns the start path instead of a
+        worse one; a solver alone leaves it True).
+    note : why the start path was returned or nothing improved ("" otherwise).
     """
 
     w: np.ndarray
@@ -69,6 +73,8 @@ class SolveResult:
     solver: str = ""
     extra: dict = field(default_factory=dict)
     multistart: list[dict] = field(default_factory=list)
+    improved: bool = True
+    note: str = ""
 
     def summary(self) -> dict:
         """JSON-ready dict of the scalar fields."""
@@ -76,7 +82,8 @@ class SolveResult:
             "solver": self.solver, "status": self.status.value, "message": self.message,
             "iterations": self.iterations, "solve_time_s": self.solve_time_s,
             "cost": self.cost, "uncertainty": self.uncertainty, "path_cost": self.path_cost,
-            "obstacle_cost": self.obstacle_cost,
+            "obstacle_cost": self.obstacle_cost, "improved": self.improved,
+            **({"note": self.note} if self.note else {}),
             **({"multistart": self.multistart} if self.multistart else {}),
         }
 

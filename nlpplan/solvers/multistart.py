@@ -101,7 +101,8 @@ def solve_multistart(solver: Solver, data, w0, bound: float, count: int, seed: i
     satisfies the constraints; the primary run if none does), with ``solve_time_s`` the total
     wall time, ``extra["multistart_best"]`` its index and ``multistart`` one entry per run:
     ``{"start", "cost", "uncertainty", "path_cost", "status", "iterations", "solve_time_s",
-    "path" (M x 3), "initial_path" (M x 3), "same_as", "best"}`` where ``same_as`` is the
+    "path" (M x 3), "initial_path" (M x 3), "same_as", "best", "improved"}`` (and "note"
+    when the solver's result says why it is its start) where ``same_as`` is the
     index of the first run that reached the same minimum (``None`` for a new one) and
     ``path``/``cost`` are ``None`` for a skipped start. The runs' distinct minima are the
     entries with ``same_as`` ``None``.
@@ -138,7 +139,7 @@ def solve_multistart(solver: Solver, data, w0, bound: float, count: int, seed: i
         entry.update(status=r.status.value, cost=r.cost, uncertainty=r.uncertainty,
                      path_cost=r.path_cost, iterations=r.iterations,
                      solve_time_s=r.solve_time_s, path=r.path.tolist(), same_as=same,
-                     best=False)
+                     best=False, improved=r.improved, **({"note": r.note} if r.note else {}))
         entries.append(entry)
     eligible = [i for i, r in enumerate(results)
                 if r is not None and math.isfinite(r.cost) and r.status != SolveStatus.NONFINITE

@@ -1,0 +1,81 @@
+"""The plan is never worse than the path it started from under the hard visibility test
+(``Planner.plan``), recomputed with the independent numpy reference (tests/reference.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import reference as ref
+from nlpplan.model.information import matrix_from_sym3
+from nlpplan.planner import Planner, PlannerOptions
+from nlpplan.solvers import SolverOptions, make_solver
+from test_solvers import INTR, NAMES, UP, cloud
+
+K = 4
+
+
+def hard_cost(data, w):
+    """C = U + alpha D with hard visibility, numpy reference (no obstacles: Phi = 0)."""
+    P = np.vstack([data.start, np.reshape(w, (-1, 3)), data.goal])
+    Ls = [ref.information(INTR.matrix(), INTR.k1, INTR.k2, INTR.width, INTR.height,
+                          ref.look_at(cam, data.interest, UP), cam, data.points, data.sigma,
+                          None) for cam in P[1:]]
+    U = ref.uncertainty(matrix_from_sym3(data.prior6), Ls)
+    return U + data.alpha * ref.path_cost(P, data.q, data.offset)
+
+
+def planner(name, sharpness, multistart=0):
+    return Planner(PlannerOptions(INTR, sharpness=sharpness, alpha=1e-7, q=3.0, seed=3,
+                                  solver=SolverOptions(name=name, compiled=False, max_iter=100,
+                                                       multistart=multistart)), 40)
+
+
+def test_a_smooth_optimum_worse_under_the_hard_test_returns_the_start():
+    # Sharpness 0.005/px credits points far outside the image with visibility near 1/2:
+    # the smooth optimum trades real views for phantom ones.
+    pl = planner("lm", 0.005)
+    d0 = cloud()
+    data = pl.data(d0.points, d0.prior6, d0.start, d0.goal, d0.interest)
+    problem, _ = pl.problem_and_solver()
+    w_straight = problem.straight_waypoints(data.start, data.goal)
+    raw = make_solver("lm", problem, pl.options.solver).solve(data, w_straight)
+    assert hard_cost(data, raw.w) > hard_cost(data, w_straight) * (1 + 1e-6)  # the trap
+    r = pl.plan(data)
+    assert not r.improved and "worse under the hard visibility test" in r.note
+    np.testing.assert_allclose(r.w, w_straight, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(r.path[1:-1], w_straight.reshape(-1, 3), atol=1e-12)
+    assert r.summary()["improved"] is False and r.summary()["note"] == r.note
+
+
+@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("sharpness", [0.1, 0.005])
+def test_returned_hard_cost_never_above_the_start(name, sharpness):
+    pl = planner(name, sharpness)
+    for seed in (1, 2):
+        d0 = cloud(seed=seed)
+        data = pl.data(d0.points, d0.prior6, d0.start, d0.goal, d0.interest)
+        problem, _ = pl.problem_and_solver()
+        w0 = problem.straight_waypoints(data.start, data.goal)
+        w0 = w0 + np.tile([0.0, -0.5, 0.3], K)  # a start off the straight line
+        r = pl.plan(data, w0=w0)
+        c_r, c_0 = hard_cost(data, r.w), hard_cost(data, w0)
+        assert c_r <= c_0 * (1 + 1e-9)
+        assert r.improved == (c_r < c_0 * (1 - 1e-9))
+
+
+@pytest.mark.parametrize("sharpness", [0.1, 0.005])
+def test_multistart_every_start_and_the_best_never_worse(sharpness):
+    pl = planner("lm", sharpness, multistart=2)
+    d0 = cloud()
+    data = pl.data(d0.points, d0.prior6, d0.start, d0.goal, d0.interest)
+    r = pl.plan(data)
+    problem, _ = pl.problem_and_solver()
+    w0 = problem.straight_waypoints(data.start, data.goal)
+    assert hard_cost(data, r.w) <= hard_cost(data, w0) * (1 + 1e-9)
+    assert len(r.multistart) == 3
+    for e in r.multistart:
+        start, end = np.array(e["initial_path"]), np.array(e["path"])
+        c_end, c_start = hard_cost(data, end[1:-1]), hard_cost(data, start[1:-1])
+        assert c_end <= c_start * (1 + 1e-9)
+        assert e["improved"] == (c_end < c_start * (1 - 1e-9))
