@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_solvers import INTR, NAMES, UP, cloud
 
 import reference as ref
 from nlpplan.model.information import matrix_from_sym3
 from nlpplan.planner import Planner, PlannerOptions
 from nlpplan.solvers import SolverOptions, make_solver
-from test_solvers import INTR, NAMES, UP, cloud
 
 K = 4
 
