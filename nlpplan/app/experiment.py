@@ -48,6 +48,21 @@ def _write_scene(path: Path, scene: Scene, interest) -> None:
     np.savez(path, **arrays)
 
 
+def _export_plan(cfg, scene: Scene, result: dict, interest, folder: Path) -> dict:
+    """``colmap_plan/`` and ``trajectory_tum.txt`` of the optimized plan (``result
+    ["optimized"]["path"]``, also for a receding run: the first plan) with the map's points;
+    a COLMAP scene planned with its model's camera writes that camera as it is."""
+    from nlpplan.app.plan_export import export_plan
+
+    camera = cfg.camera.intrinsics()
+    if cfg.scene.kind == "colmap" and cfg.scene.intrinsics == "model":
+        from nlpplan.scenes.colmap_pycolmap import planning_camera_any
+
+        camera = planning_camera_any(cfg.scene.path)
+    return export_plan(folder, camera, result["optimized"]["path"], interest, cfg.camera.up,
+                       scene.points)
+
+
 def default_out_dir(cfg) -> Path:
     return Path(cfg.output.dir) if cfg.output.dir else Path("runs") / cfg.name
 
@@ -78,6 +93,7 @@ def run(cfg, out_dir: str | os.PathLike | None = None, workers: int = 1,
             result = plan_scene(cfg, scene, frames)
             interest = interest_point(cfg.path.interest, scene.points)
             _write_scene(tmp / "scene.npz", scene, interest)
+            result["exports"] = _export_plan(cfg, scene, result, interest, tmp)
             if cfg.output.figures:
                 from nlpplan.app.plotting import write_receding_figure, write_run_figures
 

@@ -11,7 +11,6 @@ records as the config.
 from __future__ import annotations
 
 import dataclasses
-import os
 from typing import Any
 
 import numpy as np
@@ -45,15 +44,18 @@ def model_camera(camera: Any, given: Any, folder: str) -> Any:
     """``camera`` with the intrinsics and distortion of the COLMAP model in ``folder``.
 
     A field the config set (a key of ``given``, which maps it to the value as given, for
-    the message) must agree with the model. Without ``cameras.txt`` the camera is left as
-    it is: building the scene reports the missing model.
+    the message) must agree with the model. A binary model (``cameras.bin``, ...) is read
+    through pycolmap. Without a model (text or binary) the camera is left as it is:
+    building the scene reports the missing model.
     """
-    if not os.path.isfile(os.path.join(folder, "cameras.txt")):
-        return camera
-    from nlpplan.scenes.colmap import planning_camera
+    from nlpplan.scenes.colmap_pycolmap import model_format, planning_camera_any
 
     try:
-        model = planning_camera(folder)
+        model_format(folder)
+    except ColmapError:
+        return camera
+    try:
+        model = planning_camera_any(folder)
     except ColmapError as exc:
         raise ConfigError(f"scene.path: {exc}") from None
     fields = model.camera_fields()

@@ -153,7 +153,7 @@ def track_prior(rec: Reconstruction, sigma: float, regularization: float = 0.0) 
 def colmap_scene(path, sigma: float, regularization: float, interest, goal, up,
                  intr: Intrinsics, intrinsics_source: str, history=None,
                  min_track: int | None = None, max_error: float | None = None,
-                 box_percentile: float | None = None) -> Scene:
+                 box_percentile: float | None = None, read=read_model) -> Scene:
     """The ``Scene`` of a COLMAP model folder ``path`` (see the module docstring).
 
     Parameters
@@ -166,9 +166,11 @@ def colmap_scene(path, sigma: float, regularization: float, interest, goal, up,
         ``"config"``), for the notes.
     history : None (the model's cameras) or (H, 3) look-at history centres.
     min_track, max_error, box_percentile : the optional filters (``filter_points``).
+    read : the folder's reader, ``read_model`` (text) by default; ``scenes.scene`` passes
+        ``colmap_pycolmap.read_any_model`` (text, else binary through pycolmap).
     """
     try:
-        rec = read_model(path)
+        rec = read(path)
     except ColmapError as err:
         raise ColmapError(f"scene.path: {err}") from None
     rec, notes = filter_points(rec, min_track, max_error, box_percentile)

@@ -22,6 +22,7 @@ from nlpplan.scenes.base import (
     interest_point,
 )
 from nlpplan.scenes.colmap import colmap_scene
+from nlpplan.scenes.colmap_pycolmap import read_any_model
 from nlpplan.scenes.files import file_scene
 from nlpplan.scenes.simulated import PointLayout, simulated_scene
 
@@ -56,5 +57,5 @@ def build_scene(cfg, rng: np.random.Generator | None = None) -> Scene:
         return colmap_scene(sc.path, cam.sigma, sc.regularization, path.interest, path.goal,
                             cam.up, cam.intrinsics(), sc.intrinsics, history=path.history,
                             min_track=sc.min_track, max_error=sc.max_error,
-                            box_percentile=sc.box_percentile)
+                            box_percentile=sc.box_percentile, read=read_any_model)
     raise SceneError(f"scene.kind must be one of {SCENE_KINDS}, got {kind!r}")
