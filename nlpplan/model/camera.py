@@ -30,9 +30,20 @@ COINCIDENT_REL = 1e-9
 UP_SIN_MIN = 1e-6
 
 
+# Camera models of the projection and the distortion coefficients each one uses, in
+# order (COLMAP's RADIAL, OPENCV and OPENCV_FISHEYE on normalized coordinates).
+CAMERA_MODELS: dict[str, tuple[str, ...]] = {
+    "pinhole": (),
+    "radial": ("k1", "k2"),
+    "opencv": ("k1", "k2", "p1", "p2"),
+    "opencv_fisheye": ("k1", "k2", "k3", "k4"),
+}
+DISTORTION_FIELDS = ("k1", "k2", "p1", "p2", "k3", "k4")
+
+
 @dataclass(frozen=True)
 class Intrinsics:
-    """Pinhole intrinsics with optional two-term radial distortion.
+    """Intrinsics of one camera model: pinhole, radial, OpenCV or OpenCV fisheye.
 
     Parameters
     ----------
@@ -43,8 +54,18 @@ class Intrinsics:
     width, height : float
         Image size [px]; a pixel ``(u, v)`` is inside when ``0 <= u <= width`` and
         ``0 <= v <= height``.
-    k1, k2 : float
-        Radial distortion, ``m_d = m (1 + k1 r^2 + k2 r^4)`` on normalized coordinates.
+    k1, k2, p1, p2, k3, k4 : float
+        Distortion coefficients (dimensionless) on normalized coordinates ``m = (x, y)``,
+        ``r^2 = x^2 + y^2``; only those of ``model`` may be nonzero (``CAMERA_MODELS``):
+
+        - ``radial``: ``m_d = m (1 + k1 r^2 + k2 r^4)``;
+        - ``opencv``: the radial term plus the tangential ``2 p1 x y + p2 (r^2 + 2 x^2)``,
+          ``p1 (r^2 + 2 y^2) + 2 p2 x y``;
+        - ``opencv_fisheye``: ``m_d = m theta_d / r`` with ``theta = atan(r)``,
+          ``theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8)``.
+    model : str
+        One of ``CAMERA_MODELS``; ``radial`` (the default) with zero coefficients is the
+        pinhole camera.
     """
 
     fx: float
@@ -55,6 +76,51 @@ class Intrinsics:
     height: float
     k1: float = 0.0
     k2: float = 0.0
+    p1: float = 0.0
+    p2: float = 0.0
+    k3: float = 0.0
+    k4: float = 0.0
+    model: str = "radial"
+
+    def __post_init__(self):
+        if self.model not in CAMERA_MODELS:
+            raise ValueError(f"camera model must be one of {tuple(CAMERA_MODELS)}, got "
+                             f"{self.model!r}")
+        unused = [f for f in DISTORTION_FIELDS
+                  if f not in CAMERA_MODELS[self.model] and getattr(self, f) != 0.0]
+        if unused:
+            used = ", ".join(CAMERA_MODELS[self.model]) or "none"
+            raise ValueError(f"camera model {self.model!r} has the distortion coefficients "
+                             f"({used}); got nonzero {', '.join(unused)}")
+        for f in DISTORTION_FIELDS:
+            if not math.isfinite(getattr(self, f)):
+                raise ValueError(f"camera distortion {f} must be finite, got "
+                                 f"{getattr(self, f)!r}")
+
+    @classmethod
+    def of(cls, model: str, fx, fy, cx, cy, width, height, distortion=()) -> Intrinsics:
+        """Intrinsics of ``model`` with its coefficients ``distortion`` in the order of
+        ``CAMERA_MODELS[model]`` (an empty ``distortion`` is all zeros)."""
+        if model not in CAMERA_MODELS:
+            raise ValueError(f"camera model must be one of {tuple(CAMERA_MODELS)}, got "
+                             f"{model!r}")
+        names = CAMERA_MODELS[model]
+        distortion = tuple(float(d) for d in distortion) or (0.0,) * len(names)
+        if len(distortion) != len(names):
+            raise ValueError(f"camera model {model!r} takes {len(names)} distortion "
+                             f"coefficients ({', '.join(names) or 'none'}), got "
+                             f"{len(distortion)}")
+        return cls(float(fx), float(fy), float(cx), float(cy), float(width), float(height),
+                   model=model, **dict(zip(names, distortion, strict=True)))
+
+    @property
+    def distortion(self) -> tuple[float, ...]:
+        """The model's coefficients in the order of ``CAMERA_MODELS[model]``."""
+        return tuple(getattr(self, f) for f in CAMERA_MODELS[self.model])
+
+    @property
+    def distorted(self) -> bool:
+        return any(v != 0.0 for v in self.distortion)
 
     def matrix(self) -> np.ndarray:
         """Calibration matrix ``K`` (3x3) [px]."""
@@ -136,8 +202,7 @@ def positive_depth(y3, dist):
 
 def fold_radius2(k1: float, k2: float) -> float:
     """Squared normalized radius where ``r (1 + k1 r^2 + k2 r^4)`` stops increasing (the
-    distortion model folds back), or ``inf``. Beyond it the projection keeps the factor of
-    the fold, so points far outside the image cannot fold back into it."""
+    distortion model folds back), or ``inf``."""
     # d/dr [r + k1 r^3 + k2 r^5] = 1 + 3 k1 s + 5 k2 s^2 with s = r^2; roots in the stable
     # form s = 2 / (-b -+ sqrt(b^2 - 4ac)) (no overflow for tiny k2)
     a, b = 5.0 * k2, 3.0 * k1
@@ -147,6 +212,70 @@ def fold_radius2(k1: float, k2: float) -> float:
     root = math.sqrt(disc)
     real = [2.0 / den for den in (-b - root, -b + root) if den > 0]
     return min(real) if real else float("inf")
+
+
+def fisheye_fold_radius2(k1: float, k2: float, k3: float, k4: float) -> float:
+    """Squared normalized radius ``tan(theta_f)^2`` where the fisheye ``theta_d(theta)``
+    stops increasing, or ``inf`` (monotone on the whole half space, ``theta < pi / 2``)."""
+    # d theta_d / d theta = 1 + 3 k1 s + 5 k2 s^2 + 7 k3 s^3 + 9 k4 s^4, s = theta^2
+    roots = np.roots([9.0 * k4, 7.0 * k3, 5.0 * k2, 3.0 * k1, 1.0])  # leading zeros dropped
+    s = [r.real for r in np.atleast_1d(roots)
+         if abs(r.imag) <= 1e-12 * max(1.0, abs(r)) and r.real > 0]
+    theta = math.sqrt(min(s)) if s else math.inf
+    return math.tan(theta) ** 2 if theta < math.pi / 2 else float("inf")
+
+
+def model_fold_radius2(intr: Intrinsics) -> float:
+    """Squared normalized radius up to which the distortion of ``intr`` is monotone along
+    rays from the principal point (``inf`` if everywhere). For ``opencv`` it is the radial
+    part's; the small tangential terms are not counted."""
+    if intr.model == "opencv_fisheye":
+        return fisheye_fold_radius2(intr.k1, intr.k2, intr.k3, intr.k4)
+    return fold_radius2(intr.k1, intr.k2)
+
+
+def image_radius(intr: Intrinsics) -> float:
+    """Largest normalized (distorted) radius of an image corner: the image lies inside the
+    disc of this radius around the principal point."""
+    du = max(abs(intr.cx), abs(intr.width - intr.cx)) / intr.fx
+    dv = max(abs(intr.cy), abs(intr.height - intr.cy)) / intr.fy
+    return math.hypot(du, dv)
+
+
+def distort(intr: Intrinsics, x, y):
+    """Distorted normalized coordinates of ``(x, y)`` for ``intr.model`` (see
+    ``Intrinsics``), symbolic."""
+    r2 = x * x + y * y
+    if intr.model == "opencv_fisheye":
+        r = ca.sqrt(r2 + GUARD_EPS**2)  # atan(r) / r -> 1 smoothly at the principal point
+        t = ca.atan(r)
+        t2 = t * t
+        f = t * (1 + t2 * (intr.k1 + t2 * (intr.k2 + t2 * (intr.k3 + t2 * intr.k4)))) / r
+        return x * f, y * f
+    s = 1 + intr.k1 * r2 + intr.k2 * r2 * r2
+    xd, yd = x * s, y * s
+    if intr.model == "opencv":
+        xd = xd + 2 * intr.p1 * x * y + intr.p2 * (r2 + 2 * x * x)
+        yd = yd + intr.p1 * (r2 + 2 * y * y) + 2 * intr.p2 * x * y
+    return xd, yd
+
+
+def distort_guarded(intr: Intrinsics, x, y):
+    """``distort`` where the model is monotone (``r^2 <= model_fold_radius2``); beyond the
+    fold radius the point is treated as outside the image: it keeps the distortion of the
+    fold circle along its ray, scaled by ``r / r_fold``, and is pushed at least to
+    ``image_radius`` (so a fold inside the image cannot fold points back into it).
+    Continuous at the fold whenever the fold circle lies outside the image (the usual
+    case)."""
+    fold = model_fold_radius2(intr)
+    if not np.isfinite(fold):
+        return distort(intr, x, y)
+    r2 = x * x + y * y
+    t = ca.sqrt(ca.fmax(r2, fold) / fold)  # 1 inside the fold circle, r / r_fold beyond
+    xd, yd = distort(intr, x / t, y / t)
+    rho = ca.sqrt(xd * xd + yd * yd + GUARD_EPS**2)
+    g = t * ca.if_else(r2 > fold, ca.fmax(1.0, image_radius(intr) / rho), 1.0)
+    return xd * g, yd * g
 
 
 def project(intr: Intrinsics, R, p, X):
@@ -161,7 +290,7 @@ def project(intr: Intrinsics, R, p, X):
 
     Returns
     -------
-    uv : 2-vector, pixel coordinates [px] (distorted).
+    uv : 2-vector, pixel coordinates [px] (distorted, ``distort_guarded``).
     depth : scalar, ``z_c . (X - p)`` [scene units]; the point is in front when positive.
     cos : scalar, cosine of the angle between the optical axis and the ray to ``X``.
     """
@@ -170,14 +299,8 @@ def project(intr: Intrinsics, R, p, X):
     z = positive_depth(Y[2], dist)
     m1 = Y[0] / z
     m2 = Y[1] / z
-    if intr.k1 != 0.0 or intr.k2 != 0.0:
-        r2 = m1 * m1 + m2 * m2
-        fold = fold_radius2(intr.k1, intr.k2)
-        if np.isfinite(fold):
-            r2 = ca.fmin(r2, fold)
-        s = 1 + intr.k1 * r2 + intr.k2 * r2 * r2
-        m1 = m1 * s
-        m2 = m2 * s
+    if intr.distorted:
+        m1, m2 = distort_guarded(intr, m1, m2)
     uv = ca.vertcat(intr.fx * m1 + intr.cx, intr.fy * m2 + intr.cy)
     return uv, Y[2], Y[2] / dist
 

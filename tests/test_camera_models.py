@@ -1,0 +1,118 @@
+"""Camera models of the one projection (pinhole, radial, OpenCV, OpenCV fisheye) against
+pycolmap's own implementation, their derivatives against central differences, and the
+fold-radius guard."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from nlpplan.model import camera
+from nlpplan.model.camera import Intrinsics, project_points, projection_jacobians
+
+pycolmap = pytest.importorskip("pycolmap")
+
+W, H = 640.0, 480.0
+# (nlpplan model, distortion, COLMAP model, COLMAP params from fx, fy, cx, cy)
+CASES = {
+    "pinhole": ("pinhole", (), "PINHOLE", lambda f: f),
+    "radial": ("radial", (-0.08, 0.012), "RADIAL", lambda f: (f[0], *f[2:], -0.08, 0.012)),
+    "radial-as-opencv": ("radial", (-0.08, 0.012), "OPENCV",
+                         lambda f: (*f, -0.08, 0.012, 0.0, 0.0)),
+    "opencv": ("opencv", (-0.21, 0.05, 1.2e-3, -8e-4), "OPENCV",
+               lambda f: (*f, -0.21, 0.05, 1.2e-3, -8e-4)),
+    "opencv_fisheye": ("opencv_fisheye", (0.05, -0.012, 3e-3, -4e-4), "OPENCV_FISHEYE",
+                       lambda f: (*f, 0.05, -0.012, 3e-3, -4e-4)),
+}
+
+
+def intrinsics(case):
+    model, dist, _, _ = CASES[case]
+    fy = 500.0 if case == "radial" else 520.0  # COLMAP's RADIAL has one focal length
+    return Intrinsics.of(model, 500.0, fy, 318.0, 243.0, W, H, dist)
+
+
+def points_in_view(rng, n=200, spread=0.6):
+    """Camera-frame points within ``spread`` of the axis (normalized), depths 1 to 6."""
+    z = rng.uniform(1.0, 6.0, n)
+    m = rng.uniform(-spread, spread, (n, 2))
+    return np.column_stack([m * z[:, None], z])
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_pixels_match_pycolmap(case):
+    intr = intrinsics(case)
+    _, _, colmap_model, params = CASES[case]
+    cam = pycolmap.Camera(model=colmap_model, width=int(W), height=int(H),
+                          params=list(params((intr.fx, intr.fy, intr.cx, intr.cy))))
+    rng = np.random.default_rng(3)
+    Y = points_in_view(rng)
+    # a random pose: world points X with Y = R (X - p)
+    R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    R *= np.sign(np.linalg.det(R))
+    p = rng.normal(size=3)
+    X = Y @ R + p
+    uv, depth = project_points(intr, R, p, X)
+    np.testing.assert_allclose(uv, cam.img_from_cam(Y), rtol=0, atol=1e-8)
+    np.testing.assert_allclose(depth, Y[:, 2], rtol=1e-12)
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_jacobians_match_central_differences(case):
+    intr = intrinsics(case)
+    rng = np.random.default_rng(4)
+    Y = points_in_view(rng, n=30)
+    Y[0] = [0.0, 0.0, 2.0]  # on the axis: the fisheye's atan(r)/r at r = 0
+    R, p = np.eye(3), np.zeros(3)
+    J = projection_jacobians(intr, R, p, Y)
+    h = 1e-6
+    for a in range(3):
+        e = np.zeros(3)
+        e[a] = h
+        fd = (project_points(intr, R, p, Y + e)[0] - project_points(intr, R, p, Y - e)[0]) / (
+            2 * h)
+        np.testing.assert_allclose(J[:, :, a], fd, rtol=1e-6, atol=1e-5)
+
+
+def radius_along_ray(intr, direction, radii):
+    """Pixel distance from the principal point of points at normalized radii on a ray."""
+    Y = np.column_stack([np.outer(radii, direction), np.ones(len(radii))])
+    uv, _ = project_points(intr, np.eye(3), np.zeros(3), Y)
+    return np.hypot((uv[:, 0] - intr.cx) / intr.fx, (uv[:, 1] - intr.cy) / intr.fy)
+
+
+@pytest.mark.parametrize("model, dist", [
+    ("radial", (-0.3, 0.0)),  # fold at r^2 = 1 / (3 * 0.3) (closed form of 1 + 3 k1 r^2)
+    ("opencv", (-0.3, 0.0, 0.0, 0.0)),
+    ("opencv_fisheye", (-0.2, 0.0, 0.0, 0.0)),  # fold at theta^2 = 1 / 0.6
+])
+def test_beyond_the_fold_points_are_outside_the_image(model, dist):
+    # a long focal length puts the fold circle inside the image: without the guard the
+    # model would fold far-off-axis points back into the image
+    intr = Intrinsics.of(model, 150.0, 150.0, 320.0, 240.0, W, H, dist)
+    fold = (1 / 0.9 if model != "opencv_fisheye" else math.tan(math.sqrt(1 / 0.6)) ** 2)
+    assert camera.model_fold_radius2(intr) == pytest.approx(fold, rel=1e-12)
+    r_fold = math.sqrt(fold)
+    direction = np.array([0.6, 0.8])
+    inside = np.linspace(0.0, r_fold * 0.999, 50)
+    rho = radius_along_ray(intr, direction, inside)
+    assert np.all(np.diff(rho) > 0)  # monotone up to the fold
+    beyond = np.linspace(r_fold * 1.001, 3 * r_fold, 50)
+    rho_b = radius_along_ray(intr, direction, beyond)
+    assert np.all(np.diff(rho_b) > 0) and np.all(rho_b >= camera.image_radius(intr))
+    Y = np.column_stack([np.outer(beyond, direction), np.ones(50)])
+    uv, _ = project_points(intr, np.eye(3), np.zeros(3), Y)
+    outside = (uv[:, 0] < 0) | (uv[:, 0] > W) | (uv[:, 1] < 0) | (uv[:, 1] > H)
+    assert np.all(outside)
+
+
+def test_models_are_validated():
+    with pytest.raises(ValueError, match=r"one of \('pinhole', 'radial', 'opencv'"):
+        Intrinsics.of("fisheye", 1, 1, 0, 0, 2, 2)
+    with pytest.raises(ValueError, match=r"takes 4 distortion coefficients \(k1, k2, p1, p2\)"):
+        Intrinsics.of("opencv", 1, 1, 0, 0, 2, 2, (0.1, 0.2))
+    with pytest.raises(ValueError, match="got nonzero p1"):
+        Intrinsics(1, 1, 0, 0, 2, 2, p1=0.1)
+    assert Intrinsics.of("pinhole", 1, 1, 0, 0, 2, 2).distortion == ()
