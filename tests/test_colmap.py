@@ -130,9 +130,9 @@ def test_tiny_prior_and_filters(tmp_path):
 
 
 @pytest.mark.parametrize(("files", "fragment"), [
-    ({"cameras.txt": "1 OPENCV 100 80 100 100 50 40 0 0 0 0\n"},
-     "camera model 'OPENCV' is not supported; supported models: SIMPLE_PINHOLE, PINHOLE, "
-     "SIMPLE_RADIAL, RADIAL"),
+    ({"cameras.txt": "1 FULL_OPENCV 100 80 100 100 50 40 0 0 0 0 0 0 0 0\n"},
+     "camera model 'FULL_OPENCV' is not supported; supported models: SIMPLE_PINHOLE, "
+     "PINHOLE, SIMPLE_RADIAL, RADIAL, OPENCV, OPENCV_FISHEYE"),
     ({"cameras.txt": "1 PINHOLE 100 80 100 50 40\n"},
      "a PINHOLE camera has 4 parameters (fx, fy, cx, cy), got 3"),
     ({"cameras.txt": "1 PINHOLE 100 80 -100 120 50 40\n"}, "focal length fx must be > 0"),
@@ -182,13 +182,18 @@ def test_all_supported_models(tmp_path):
     lines = {"SIMPLE_PINHOLE": "1 SIMPLE_PINHOLE 100 80 90 50 40",
              "PINHOLE": "1 PINHOLE 100 80 90 95 50 40",
              "SIMPLE_RADIAL": "1 SIMPLE_RADIAL 100 80 90 50 40 -0.1",
-             "RADIAL": "1 RADIAL 100 80 90 50 40 -0.1 0.02"}
+             "RADIAL": "1 RADIAL 100 80 90 50 40 -0.1 0.02",
+             "OPENCV": "1 OPENCV 100 80 90 95 50 40 -0.1 0.02 0.001 -0.002",
+             "OPENCV_FISHEYE": "1 OPENCV_FISHEYE 100 80 90 95 50 40 0.1 -0.02 0.003 -0.004"}
     expect = {"SIMPLE_PINHOLE": (90, 90, 0, 0), "PINHOLE": (90, 95, 0, 0),
-              "SIMPLE_RADIAL": (90, 90, -0.1, 0), "RADIAL": (90, 90, -0.1, 0.02)}
+              "SIMPLE_RADIAL": (90, 90, -0.1, 0), "RADIAL": (90, 90, -0.1, 0.02),
+              "OPENCV": (90, 95, -0.1, 0.02, 0.001, -0.002),
+              "OPENCV_FISHEYE": (90, 95, 0.1, -0.02, 0.003, -0.004)}
     for model, line in lines.items():
         (tmp_path / "cameras.txt").write_text(line + "\n")
         intr = read_cameras(tmp_path / "cameras.txt")[1].intrinsics()
-        assert (intr.fx, intr.fy, intr.k1, intr.k2) == expect[model]
+        assert (intr.fx, intr.fy, *intr.distortion) == expect[model] if intr.distorted else \
+            (intr.fx, intr.fy, intr.k1, intr.k2) == expect[model]
         assert (intr.cx, intr.cy, intr.width, intr.height) == (50, 40, 100, 80)
 
 

@@ -130,9 +130,10 @@ def _tiny_text_model(folder: Path, camera_line: str):
 
 
 def test_unsupported_camera_model_names_the_supported(pycolmap, tmp_path):
-    _tiny_text_model(tmp_path, "1 OPENCV 640 480 500 500 320 240 0.1 0 0 0")
-    with pytest.raises(ColmapError, match="OPENCV.*not supported.*SIMPLE_PINHOLE, PINHOLE, "
-                                          "SIMPLE_RADIAL, RADIAL"):
+    _tiny_text_model(tmp_path, "1 FULL_OPENCV 640 480 500 500 320 240 0.1 0 0 0 0 0 0 0")
+    with pytest.raises(ColmapError, match="FULL_OPENCV.*not supported.*SIMPLE_PINHOLE, "
+                                          "PINHOLE, SIMPLE_RADIAL, RADIAL, OPENCV, "
+                                          "OPENCV_FISHEYE"):
         read_model_pycolmap(tmp_path)
 
 

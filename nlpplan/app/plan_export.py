@@ -114,14 +114,22 @@ def colmap_camera_model(camera) -> tuple[str, tuple[float, ...], float, float]:
     ``cfg.camera.intrinsics()``), converted to the simplest COLMAP model that is exact:
     ``SIMPLE_PINHOLE`` / ``PINHOLE`` without distortion, ``SIMPLE_RADIAL`` (``k2 = 0``) /
     ``RADIAL`` when ``fx == fy``, else ``OPENCV`` with ``p1 = p2 = 0`` (COLMAP's radial terms
-    are nlpplan's ``m (1 + k1 r^2 + k2 r^4)`` on normalized coordinates).
+    are nlpplan's ``m (1 + k1 r^2 + k2 r^4)`` on normalized coordinates); the ``opencv`` and
+    ``opencv_fisheye`` models are COLMAP's ``OPENCV`` and ``OPENCV_FISHEYE``.
     """
     if isinstance(camera, ColmapCamera):
         model, params = camera.model, tuple(float(p) for p in camera.params)
     else:
         fx, fy, cx, cy = (float(getattr(camera, a)) for a in ("fx", "fy", "cx", "cy"))
         k1, k2 = float(getattr(camera, "k1", 0.0)), float(getattr(camera, "k2", 0.0))
-        if fx == fy:
+        kind = getattr(camera, "model", "radial")
+        if kind == "opencv_fisheye":
+            model, params = "OPENCV_FISHEYE", (fx, fy, cx, cy, k1, k2, float(camera.k3),
+                                               float(camera.k4))
+        elif kind == "opencv":
+            model, params = "OPENCV", (fx, fy, cx, cy, k1, k2, float(camera.p1),
+                                       float(camera.p2))
+        elif fx == fy:
             model, params = (("SIMPLE_PINHOLE", (fx, cx, cy)) if k1 == k2 == 0 else
                              ("SIMPLE_RADIAL", (fx, cx, cy, k1)) if k2 == 0 else
                              ("RADIAL", (fx, cx, cy, k1, k2)))

@@ -60,11 +60,18 @@ def model_camera(camera: Any, given: Any, folder: str) -> Any:
         raise ConfigError(f"scene.path: {exc}") from None
     fields = model.camera_fields()
     for key, value in fields.items():
-        mine = np.atleast_1d(getattr(camera, key))
-        if key in given and not np.allclose(mine, np.atleast_1d(value), rtol=CAMERA_RTOL,
-                                            atol=0):
+        if key in given and not _same(getattr(camera, key), value):
             raise ConfigError(
                 f"camera.{key}: {given[key]} differs from the COLMAP model's "
                 f"camera ({_show(value)}), which scene.intrinsics 'model' plans with; remove "
                 f"camera.{key} or set scene.intrinsics: config")
     return dataclasses.replace(camera, **fields)
+
+
+def _same(mine: Any, model: Any) -> bool:
+    """A config camera field agrees with the model's (a name exactly, numbers to
+    ``CAMERA_RTOL``)."""
+    if isinstance(model, str) or isinstance(mine, str):
+        return mine == model
+    a, b = np.atleast_1d(mine), np.atleast_1d(model)
+    return a.shape == b.shape and bool(np.allclose(a, b, rtol=CAMERA_RTOL, atol=0))

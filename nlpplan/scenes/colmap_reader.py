@@ -31,7 +31,12 @@ CAMERA_MODELS: dict[str, tuple[str, ...]] = {
     "PINHOLE": ("fx", "fy", "cx", "cy"),
     "SIMPLE_RADIAL": ("f", "cx", "cy", "k"),
     "RADIAL": ("f", "cx", "cy", "k1", "k2"),
+    "OPENCV": ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2"),
+    "OPENCV_FISHEYE": ("fx", "fy", "cx", "cy", "k1", "k2", "k3", "k4"),
 }
+# nlpplan's camera model (``nlpplan.model.camera.CAMERA_MODELS``) of each COLMAP model.
+PLANNING_MODELS = {"SIMPLE_PINHOLE": "radial", "PINHOLE": "radial", "SIMPLE_RADIAL": "radial",
+                   "RADIAL": "radial", "OPENCV": "opencv", "OPENCV_FISHEYE": "opencv_fisheye"}
 MODEL_FILES = ("cameras.txt", "images.txt", "points3D.txt")
 # A quaternion with a norm below this has no rotation.
 QUATERNION_MIN_NORM = 1e-12
@@ -57,27 +62,32 @@ class ColmapCamera:
     params: tuple[float, ...]
 
     def parameters(self) -> dict[str, float]:
-        """``fx, fy, cx, cy`` [px] and ``k1, k2`` (zero for pinhole models)."""
+        """``fx, fy, cx, cy`` [px] and ``k1, k2`` (zero for pinhole models), and ``p1, p2``
+        (``OPENCV``) or ``k3, k4`` (``OPENCV_FISHEYE``)."""
         p = dict(zip(CAMERA_MODELS[self.model], self.params, strict=True))
         fx = p.get("fx", p.get("f"))
         fy = p.get("fy", p.get("f"))
         k1 = p.get("k1", p.get("k", 0.0))
+        extra = {k: p[k] for k in ("p1", "p2", "k3", "k4") if k in p}
         return {"fx": fx, "fy": fy, "cx": p["cx"], "cy": p["cy"], "k1": k1,
-                "k2": p.get("k2", 0.0)}
+                "k2": p.get("k2", 0.0), **extra}
 
     def camera_fields(self) -> dict:
-        """The ``camera:`` config fields of this camera (``fx ... height``, ``distortion``)."""
-        p = self.parameters()
-        return {"fx": p["fx"], "fy": p["fy"], "cx": p["cx"], "cy": p["cy"],
-                "width": self.width, "height": self.height, "distortion": (p["k1"], p["k2"])}
+        """The ``camera:`` config fields of this camera (``fx ... height``, ``model``,
+        ``distortion``)."""
+        intr = self.intrinsics()
+        return {"fx": intr.fx, "fy": intr.fy, "cx": intr.cx, "cy": intr.cy,
+                "width": self.width, "height": self.height, "model": intr.model,
+                "distortion": intr.distortion}
 
     def intrinsics(self):
-        """``nlpplan.model.camera.Intrinsics`` of this camera."""
+        """``nlpplan.model.camera.Intrinsics`` of this camera (``PLANNING_MODELS``)."""
         from nlpplan.model.camera import Intrinsics
 
         p = self.parameters()
         return Intrinsics(p["fx"], p["fy"], p["cx"], p["cy"], self.width, self.height,
-                          p["k1"], p["k2"])
+                          **{k: v for k, v in p.items() if k not in ("fx", "fy", "cx", "cy")},
+                          model=PLANNING_MODELS[self.model])
 
 
 @dataclass

@@ -192,6 +192,16 @@ def _vector(n: int, gt: float | None = None, nonzero: bool = False,
     return check
 
 
+def _coefficients(name: str, value: Any) -> tuple[float, ...]:
+    """Up to 4 finite numbers (a camera model's distortion; its length is checked against
+    the model by the section)."""
+    items = value.tolist() if isinstance(value, np.ndarray) else value
+    if not _is_sequence(value) or len(items) > 4 or not all(_is_number(v) for v in items):
+        _fail(name, "a list of at most 4 finite numbers (the camera model's distortion "
+              "coefficients)", value)
+    return tuple(float(v) for v in items)
+
+
 def _positions(name: str, value: Any) -> tuple[tuple[float, ...], ...]:
     if not _is_sequence(value) or len(value) < 1:
         _fail(name, "a list of at least one [x, y, z] position", value)

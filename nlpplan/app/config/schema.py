@@ -26,6 +26,7 @@ from nlpplan.app.config.fields import (
     _auto_boolean,
     _boolean,
     _choice,
+    _coefficients,
     _existing,
     _fail,
     _field,
@@ -45,6 +46,7 @@ from nlpplan.app.config.fields import (
 )
 from nlpplan.app.resolve import resolve_config
 from nlpplan.errors import ConfigError
+from nlpplan.model.camera import CAMERA_MODELS
 from nlpplan.model.cost import RESIDUAL_FORMS
 from nlpplan.scenes.scene import SCENE_KINDS
 from nlpplan.solvers import SOLVERS, Solver
@@ -125,8 +127,13 @@ class CameraConfig(_Section):
         Principal point [px].
     width, height : float
         Image size [px], > 0.
-    distortion : tuple of 2 float
-        Radial distortion ``(k1, k2)`` on normalized coordinates.
+    model : str
+        Camera model, one of ``nlpplan.model.camera.CAMERA_MODELS``: ``pinhole``,
+        ``radial`` (the default), ``opencv``, ``opencv_fisheye``.
+    distortion : tuple of float
+        The model's distortion coefficients on normalized coordinates, in its order:
+        ``radial`` ``[k1, k2]``, ``opencv`` ``[k1, k2, p1, p2]``, ``opencv_fisheye``
+        ``[k1, k2, k3, k4]``, ``pinhole`` ``[]`` (or zeros).
     sigma : float
         Standard deviation of the isotropic pixel noise [px], > 0.
     up : tuple of 3 float
@@ -141,16 +148,29 @@ class CameraConfig(_Section):
     cy: float = _field(240.0, _number())
     width: float = _field(640.0, _number(gt=0))
     height: float = _field(480.0, _number(gt=0))
-    distortion: tuple[float, float] = _field((0.0, 0.0), _vector(2))
+    model: str = _field("radial", _choice(tuple(CAMERA_MODELS)))
+    distortion: tuple[float, ...] = _field((0.0, 0.0), _coefficients)
     sigma: float = _field(1.0, _number(gt=0))
     up: tuple[float, float, float] = _field((0.0, 0.0, 1.0), _vector(3, nonzero=True))
+
+    def _validate(self) -> None:
+        names = CAMERA_MODELS[self.model]
+        if self.model == "pinhole" and not any(self.distortion):
+            return
+        if len(self.distortion) != len(names):
+            raise ConfigError(
+                f"camera.distortion: camera.model {self.model!r} takes {len(names)} "
+                f"coefficients ({', '.join(names) or 'none'}), got {_show(self.distortion)}; "
+                "the models and their coefficients: " + "; ".join(
+                    f"{m}: [{', '.join(n)}]" for m, n in CAMERA_MODELS.items()))
 
     def intrinsics(self) -> Intrinsics:
         """The camera model's ``Intrinsics`` of this section."""
         from nlpplan.model.camera import Intrinsics
 
-        k1, k2 = self.distortion
-        return Intrinsics(self.fx, self.fy, self.cx, self.cy, self.width, self.height, k1, k2)
+        dist = () if self.model == "pinhole" else self.distortion
+        return Intrinsics.of(self.model, self.fx, self.fy, self.cx, self.cy, self.width,
+                             self.height, dist)
 
 
 @dataclass(frozen=True)
