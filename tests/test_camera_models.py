@@ -116,3 +116,48 @@ def test_models_are_validated():
     with pytest.raises(ValueError, match="got nonzero p1"):
         Intrinsics(1, 1, 0, 0, 2, 2, p1=0.1)
     assert Intrinsics.of("pinhole", 1, 1, 0, 0, 2, 2).distortion == ()
+
+
+OPENCV_SETS = ["scene.n_points=40", "path.waypoints=3", "solver.name=sqp",
+               "solver.hessian=gauss-newton", "camera.model=opencv",
+               "camera.distortion=[-0.12, 0.03, 0.0015, -0.001]"]
+
+
+@pytest.mark.compiler
+@pytest.mark.slow
+def test_export_with_an_opencv_camera_builds_and_matches_the_python_plan(tmp_path):
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    from nlpplan.app.cli import main
+    from nlpplan.app.config import load_config
+    from nlpplan.app.options import planner_options
+    from nlpplan.codegen import build
+    from nlpplan.planner import Planner
+    from nlpplan.scenes.scene import build_scene, interest_point
+
+    compiler = build.find_compiler()
+    if compiler is None or shutil.which("make") is None:
+        pytest.skip("needs a C compiler and make")
+    config = Path(__file__).resolve().parents[1] / "configs/pointcloud.yaml"
+    out = tmp_path / "planner"
+    assert main(["codegen", str(config), "--out", str(out),
+                 *[a for s in OPENCV_SETS for a in ("--set", s)]]) == 0
+    make = subprocess.run(["make", f"CC={compiler}", "PROGRAM=plan_demo"], cwd=out,
+                          capture_output=True, text=True)
+    assert make.returncode == 0, make.stderr
+    run = subprocess.run(["./plan_demo"], cwd=out, capture_output=True, text=True)
+    assert run.returncode == 0 and run.stderr.startswith("converged"), run.stderr
+    P = np.array([[float(v) for v in line.split()] for line in run.stdout.splitlines()])
+
+    cfg = load_config(config, [*OPENCV_SETS, "solver.compiled=false"])
+    assert cfg.camera.intrinsics().model == "opencv" and cfg.camera.intrinsics().p1 == 0.0015
+    scene = build_scene(cfg)
+    planner = Planner(planner_options(cfg), scene.n_points)
+    data = planner.data(scene.points, scene.prior, scene.history[-1], cfg.path.goal,
+                        interest_point(cfg.path.interest, scene.points))
+    sol = planner.plan(data)
+    # the export has no hard-visibility fallback: compare where the Python plan improved
+    assert sol.improved
+    np.testing.assert_allclose(P, sol.path, rtol=0, atol=1e-8)
