@@ -79,3 +79,27 @@ def test_multistart_every_start_and_the_best_never_worse(sharpness):
         c_end, c_start = hard_cost(data, end[1:-1]), hard_cost(data, start[1:-1])
         assert c_end <= c_start * (1 + 1e-9)
         assert e["improved"] == (c_end < c_start * (1 - 1e-9))
+
+
+def test_run_reports_a_plan_that_did_not_improve(tmp_path, capsys):
+    import json
+    from pathlib import Path
+
+    from nlpplan.app.cli import main
+
+    out = tmp_path / "pc"
+    config = Path(__file__).resolve().parents[1] / "configs/pointcloud.yaml"
+    sets = ["scene.n_points=40", "path.waypoints=3", "visibility.sharpness=0.003",
+            "output.figures=false", "solver.compiled=false"]
+    assert main(["run", str(config), "--out", str(out),
+                 *[a for s in sets for a in ("--set", s)]]) == 0
+    printed = capsys.readouterr().out
+    result = json.loads((out / "result.json").read_text())
+    o, s = result["optimized"], result["straight"]
+    assert o["improved"] is False and "worse under the hard visibility test" in o["reason"]
+    assert "did not improve" in printed
+    np.testing.assert_allclose(o["path"], s["path"], rtol=0, atol=1e-12)
+    assert o["cost"] == s["cost"]
+    steps = result["receding"]["optimized"]["steps"]
+    assert all(isinstance(st["improved"], bool) for st in steps if st["n_free"] > 0)
+    assert all("improved" not in st for st in steps if st["n_free"] == 0)

@@ -14,7 +14,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from nlpplan.model.information import matrix_from_sym3  # noqa: E402
+from nlpplan.model.information import matrix_from_sym3, trace_inv_sym3_array  # noqa: E402
 from nlpplan.model.obstacles import HalfSpace, Obstacle, build_obstacles  # noqa: E402
 
 # Ellipsoid sizes [sigma]: of the prior (visible at the scene's scale) and of the expected
@@ -157,6 +157,7 @@ def set_equal_3d(ax, arrays):
     ax.set_xlim(c[0] - r, c[0] + r)
     ax.set_ylim(c[1] - r, c[1] + r)
     ax.set_zlim(c[2] - r, c[2] + r)
+    ax.set_box_aspect((1.0, 1.0, 1.0))  # equal limits alone still draw a stretched box
     ax.set_xlabel("x")
     ax.set_ylabel("y")
     ax.set_zlabel("z")
@@ -269,8 +270,29 @@ def write_sweep_figures(cfg, result: dict, out_dir: Path) -> list[str]:
     return ["paths.png"]
 
 
+def uncertainty_ratio(prior6, posterior6) -> np.ndarray:
+    """Per point, ``trace(posterior covariance) / trace(prior covariance)`` (N,) from the
+    information (N, 6) before and after: 1 where a plan adds nothing, towards 0 where it
+    helps most."""
+    return trace_inv_sym3_array(np.asarray(posterior6)) / trace_inv_sym3_array(
+        np.asarray(prior6))
+
+
+def plan_title(name: str, result: dict) -> str:
+    """Title of ``plan.png``: hard-visibility C (and U/U0) of the plan and of the straight
+    path, and whether the plan improved on its initial path."""
+    o, s = result["optimized"], result["straight"]
+    title = (f"{name}: C {o['cost']:.4e} plan vs {s['cost']:.4e} straight "
+             f"(U/U0 {o['relative_uncertainty']:.3g} vs {s['relative_uncertainty']:.3g})")
+    if o.get("improved") is False:
+        title += "\nthe plan did not improve on the initial path: the initial path is shown"
+    return title
+
+
 def write_run_figures(cfg, scene, result: dict, out_dir: Path) -> list[str]:
-    """``plan.png`` (3D paths, points, expected 50-sigma ellipsoids of the plan) and
+    """``plan.png`` (3D paths at equal axis scale; the points coloured by the plan's
+    relative uncertainty reduction, ``uncertainty_ratio`` under hard visibility; expected
+    50-sigma ellipsoids; C of plan and straight path in the title) and
     ``convergence.png``; returns the file names."""
     from nlpplan.app.runs import expected_information
     from nlpplan.scenes.scene import interest_point
@@ -280,19 +302,27 @@ def write_run_figures(cfg, scene, result: dict, out_dir: Path) -> list[str]:
     opt = np.asarray(result["optimized"]["path"])
     straight = np.asarray(result["straight"]["path"])
     info = expected_information(cfg, scene, opt, interest)
-    fig = plt.figure(figsize=(7, 6))
+    ratio = uncertainty_ratio(scene.prior, info)
+    fig = plt.figure(figsize=(7.5, 6))
     ax = fig.add_subplot(projection="3d")
-    plot_points(ax, scene.points)
-    plot_ellipsoids(ax, scene.points, info, scale=EXPECTED_SIGMA)
+    # log colours: the ratios of one map span decades (a weak prior gains most)
+    good = ratio[np.isfinite(ratio) & (ratio > 0)]
+    lo, hi = (float(good.min()), float(good.max())) if good.size else (0.5, 1.0)
+    norm = matplotlib.colors.LogNorm(vmin=min(lo, hi / 1.01), vmax=hi)
+    dots = ax.scatter(*scene.points.T, s=5, c=np.clip(ratio, lo, hi), cmap="viridis",
+                      norm=norm)
+    fig.colorbar(dots, ax=ax, shrink=0.6, pad=0.1,
+                 label="trace(posterior cov) / trace(prior cov), hard visibility")
+    plot_ellipsoids(ax, scene.points, info, scale=EXPECTED_SIGMA, alpha=0.3)
     plot_path(ax, scene.history, "history", color="k")
     plot_path(ax, straight, "straight", color="0.6", linestyle="--")
-    plot_path(ax, opt, "optimized", color="tab:red")
+    plot_path(ax, opt, "optimized" if result["optimized"].get("improved", True)
+              else "optimized (= initial path)", color="tab:red")
     ax.scatter(*interest, marker="x", color="tab:red", s=40)
     set_equal_3d(ax, [scene.points, opt, straight, scene.history,
                       *obstacle_extent(cfg.obstacles)])
     plot_obstacles(ax, cfg.obstacles)
-    ax.set_title(f"{cfg.name}: U/U0 {result['optimized']['relative_uncertainty']:.3g} "
-                 f"(straight {result['straight']['relative_uncertainty']:.3g})", fontsize=9)
+    ax.set_title(plan_title(cfg.name, result), fontsize=8)
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(out_dir / "plan.png", dpi=DPI)
