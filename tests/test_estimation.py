@@ -11,6 +11,10 @@ from nlpplan.model import camera
 UP = np.array([0.0, 0.0, 1.0])
 PINHOLE = camera.Intrinsics(500, 500, 320, 240, 640, 480)
 DISTORTED = camera.Intrinsics(500, 500, 320, 240, 640, 480, k1=-0.05, k2=0.01)
+# the other models (their pixels are checked against pycolmap in test_camera_models.py)
+OPENCV = camera.Intrinsics.of("opencv", 500, 510, 320, 240, 640, 480, (-0.1, 0.02, 2e-3, -1e-3))
+FISHEYE = camera.Intrinsics.of("opencv_fisheye", 300, 300, 320, 240, 640, 480,
+                               (0.05, -0.01, 2e-3, -3e-4))
 
 
 def pinhole_project(intr: camera.Intrinsics, R, p, X) -> np.ndarray:
@@ -65,7 +69,8 @@ def images(intr, Rs, ps, X, sigma, rng):
     return list(obs), list(masks)
 
 
-@pytest.mark.parametrize("intr", [PINHOLE, DISTORTED], ids=["pinhole", "distorted"])
+@pytest.mark.parametrize("intr", [PINHOLE, DISTORTED, OPENCV, FISHEYE],
+                         ids=["pinhole", "distorted", "opencv", "fisheye"])
 @pytest.mark.parametrize("n_views", [2, 3, 4])
 def test_noise_free_recovery(intr, n_views):
     rng = np.random.default_rng(10 + n_views)
