@@ -5,6 +5,9 @@ fold-radius guard."""
 from __future__ import annotations
 
 import math
+import shutil
+import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -121,43 +124,80 @@ def test_models_are_validated():
 OPENCV_SETS = ["scene.n_points=40", "path.waypoints=3", "solver.name=sqp",
                "solver.hessian=gauss-newton", "camera.model=opencv",
                "camera.distortion=[-0.12, 0.03, 0.0015, -0.001]"]
+CONFIG = Path(__file__).resolve().parents[1] / "configs/pointcloud.yaml"
 
 
-@pytest.mark.compiler
-@pytest.mark.slow
-def test_export_with_an_opencv_camera_builds_and_matches_the_python_plan(tmp_path):
-    import shutil
-    import subprocess
-    from pathlib import Path
-
+@pytest.fixture(scope="module")
+def opencv_export(tmp_path_factory):
+    """``nlpplan codegen`` of the point cloud with an OPENCV camera, built."""
     from nlpplan.app.cli import main
-    from nlpplan.app.config import load_config
-    from nlpplan.app.options import planner_options
     from nlpplan.codegen import build
-    from nlpplan.planner import Planner
-    from nlpplan.scenes.scene import build_scene, interest_point
 
     compiler = build.find_compiler()
     if compiler is None or shutil.which("make") is None:
         pytest.skip("needs a C compiler and make")
-    config = Path(__file__).resolve().parents[1] / "configs/pointcloud.yaml"
-    out = tmp_path / "planner"
-    assert main(["codegen", str(config), "--out", str(out),
+    out = tmp_path_factory.mktemp("export") / "planner"
+    assert main(["codegen", str(CONFIG), "--out", str(out),
                  *[a for s in OPENCV_SETS for a in ("--set", s)]]) == 0
     make = subprocess.run(["make", f"CC={compiler}", "PROGRAM=plan_demo"], cwd=out,
                           capture_output=True, text=True)
     assert make.returncode == 0, make.stderr
-    run = subprocess.run(["./plan_demo"], cwd=out, capture_output=True, text=True)
-    assert run.returncode == 0 and run.stderr.startswith("converged"), run.stderr
-    P = np.array([[float(v) for v in line.split()] for line in run.stdout.splitlines()])
+    return out
 
-    cfg = load_config(config, [*OPENCV_SETS, "solver.compiled=false"])
+
+def python_plan(*sets):
+    from nlpplan.app.config import load_config
+    from nlpplan.app.options import planner_options
+    from nlpplan.planner import Planner
+    from nlpplan.scenes.scene import build_scene, interest_point
+
+    cfg = load_config(CONFIG, [*OPENCV_SETS, "solver.compiled=false", *sets])
     assert cfg.camera.intrinsics().model == "opencv" and cfg.camera.intrinsics().p1 == 0.0015
     scene = build_scene(cfg)
     planner = Planner(planner_options(cfg), scene.n_points)
     data = planner.data(scene.points, scene.prior, scene.history[-1], cfg.path.goal,
                         interest_point(cfg.path.interest, scene.points))
-    sol = planner.plan(data)
-    # the export has no hard-visibility fallback: compare where the Python plan improved
+    return planner.plan(data)
+
+
+def run_export(folder, sharpness=None):
+    """The exported program's path, on its scene file (with another sharpness if given:
+    the scalars line is ``alpha beta q offset sharpness sigma``)."""
+    scene = folder / "nlpplan_scene.txt"
+    if sharpness is not None:
+        lines = scene.read_text().splitlines()
+        data = [k for k, line in enumerate(lines) if line and not line.startswith("#")]
+        n = int(lines[data[1]].split()[0])
+        k = data[2 + 2 * n + 3]  # tag, sizes, points, priors, start, goal, interest
+        vals = lines[k].split()
+        assert len(vals) == 6
+        vals[4] = repr(float(sharpness))
+        lines[k] = " ".join(vals)
+        scene = folder / "scene_sharpness.txt"
+        scene.write_text("\n".join(lines) + "\n")
+    run = subprocess.run(["./plan_demo", scene.name], cwd=folder, capture_output=True,
+                         text=True)
+    assert run.returncode in (0, 2), run.stderr
+    P = np.array([[float(v) for v in line.split()] for line in run.stdout.splitlines()])
+    return P, run.stderr
+
+
+@pytest.mark.compiler
+@pytest.mark.slow
+def test_export_with_an_opencv_camera_builds_and_matches_the_python_plan(opencv_export):
+    P, err = run_export(opencv_export)
+    assert err.startswith("converged") and "did not improve" not in err
+    sol = python_plan()
     assert sol.improved
     np.testing.assert_allclose(P, sol.path, rtol=0, atol=1e-8)
+
+
+@pytest.mark.compiler
+@pytest.mark.slow
+def test_export_never_returns_a_plan_worse_than_its_start(opencv_export):
+    # at sharpness 0.003/px the smooth optimum is worse under the hard test (as in
+    # test_never_worse.py): both the C planner and the Python planner return the start
+    P, err = run_export(opencv_export, sharpness=0.003)
+    sol = python_plan("visibility.sharpness=0.003")
+    assert not sol.improved and "did not improve" in err
+    np.testing.assert_allclose(P, sol.path, rtol=0, atol=1e-12)

@@ -5,10 +5,12 @@ The whole solve is CasADi's ``sqpmethod`` + ``qrqp`` with the Gauss-Newton Hessi
 without the Python iteration callback), generated to C that needs only libm. The export
 folder holds:
 
-- ``nlpplan_generated.c/.h``: CasADi's generated code of four functions:
+- ``nlpplan_generated.c/.h``: CasADi's generated code of five functions:
   ``nlpplan_solve`` (the NLP solver), ``nlpplan_cost`` (C, U, D, Phi), ``nlpplan_bounds``
-  (the ellipsoid bounds of the straight path, as ``Planner.bounds``) and ``nlpplan_kkt``
-  (dual and primal infeasibility: the status, since the generated solver reports none);
+  (the ellipsoid bounds of the straight path, as ``Planner.bounds``), ``nlpplan_kkt``
+  (dual and primal infeasibility: the status, since the generated solver reports none) and
+  ``nlpplan_hard_cost`` (C under the hard visibility test: like ``Planner.plan``,
+  ``nlpplan_plan`` returns the initial path when the solution is worse under it);
 - ``nlpplan_planner.h/.c``: our C API (``nlpplan_plan``; documented in the header), with
   every work array on the heap;
 - ``example.c``: reads ``nlpplan_scene.txt`` and prints the planned path, one camera per
@@ -109,13 +111,24 @@ def kkt_function(problem: ViewPathProblem) -> ca.Function:
                        ["x", "p", "lam_g", "ubg"], ["du", "pr"])
 
 
+def hard_cost_function(problem: ViewPathProblem) -> ca.Function:
+    """``C = nlpplan_hard_cost(w, p)``: ``U + alpha D + beta Phi`` with the hard visibility
+    test (``evaluate_hard``, what ``Planner.evaluate`` reports), for the never-worse check
+    of ``nlpplan_plan``."""
+    w, p = problem.w_sym, problem.p_sym
+    lay = problem.layout.slices
+    U, _, D, Phi = problem.evaluate_hard(w, p)
+    return ca.Function("nlpplan_hard_cost", [w, p], [U + p[lay["alpha"]] * D
+                                                     + p[lay["beta"]] * Phi], ["w", "p"], ["C"])
+
+
 def export_functions(problem: ViewPathProblem, options: SolverOptions) -> list[ca.Function]:
-    """The four generated functions (see the module notes)."""
+    """The five generated functions (see the module notes)."""
     w, p = problem.w_sym, problem.p_sym
     cost = ca.Function("nlpplan_cost", [w, p], problem.cost(w, p), ["w", "p"],
                        ["C", "U", "D", "Phi"])
     return [sqp_nlp(problem, options, "nlpplan_solve"), cost, bounds_function(problem),
-            kkt_function(problem)]
+            kkt_function(problem), hard_cost_function(problem)]
 
 
 def _num(x: float) -> str:

@@ -121,5 +121,8 @@ int main(int argc, char **argv) {
             "dual/primal infeasibility %.2e/%.2e, %.3f s CPU\n", nlpplan_status_string(status),
             out.cost, out.uncertainty, out.path_cost, out.obstacle_cost, out.bound,
             out.dual_infeasibility, out.primal_infeasibility, (double)t0 / CLOCKS_PER_SEC);
+    fprintf(stderr, "hard-visibility C = %.10g (initial path %.10g)%s\n", out.hard_cost,
+            out.start_hard_cost, out.improved ? "" : ": the plan did not improve on the "
+            "initial path, the initial path is printed");
     return status == NLPPLAN_CONVERGED ? 0 : 2;
 }

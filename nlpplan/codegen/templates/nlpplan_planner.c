@@ -29,7 +29,7 @@
 
 static const double UP[3] = {@UP_X@, @UP_Y@, @UP_Z@};
 
-enum { F_SOLVE, F_COST, F_BOUNDS, F_KKT, N_FUNCTIONS };
+enum { F_SOLVE, F_COST, F_BOUNDS, F_KKT, F_HARD, N_FUNCTIONS };
 
 typedef int (*generated_fn)(const casadi_real **arg, casadi_real **res, casadi_int *iw,
                             casadi_real *w, int mem);
@@ -52,6 +52,8 @@ static const struct {
      nlpplan_bounds_checkout, nlpplan_bounds_release},
     {nlpplan_kkt, nlpplan_kkt_work, nlpplan_kkt_incref, nlpplan_kkt_decref,
      nlpplan_kkt_checkout, nlpplan_kkt_release},
+    {nlpplan_hard_cost, nlpplan_hard_cost_work, nlpplan_hard_cost_incref,
+     nlpplan_hard_cost_decref, nlpplan_hard_cost_checkout, nlpplan_hard_cost_release},
 };
 
 struct nlpplan_workspace {
@@ -283,7 +285,23 @@ int nlpplan_plan(const nlpplan_input *in, nlpplan_output *out, nlpplan_workspace
     out->bound = L;
     if (flag) return out->status = NLPPLAN_SOLVER_ERROR;
 
+    /* Never worse than the initial path under the hard visibility test, as
+     * nlpplan.planner.Planner.plan: the smooth optimum can count views the images do not
+     * deliver; then the initial path is returned (improved = 0). */
+    args[0] = ws->x0;
+    args[1] = p;
+    outs[0] = &out->start_hard_cost;
+    if (call(ws, F_HARD, args, 2, outs, 1)) return out->status = NLPPLAN_SOLVER_ERROR;
     args[0] = ws->x;
+    outs[0] = &out->hard_cost;
+    if (call(ws, F_HARD, args, 2, outs, 1)) return out->status = NLPPLAN_SOLVER_ERROR;
+    out->improved = out->hard_cost < out->start_hard_cost;
+    if (!(out->hard_cost <= out->start_hard_cost)) { /* worse, or NaN */
+        memcpy(out->path + 3, ws->x0, 3 * (size_t)NLPPLAN_N_FREE * sizeof(double));
+        out->hard_cost = out->start_hard_cost;
+    }
+
+    args[0] = out->path + 3;
     args[1] = p;
     outs[0] = &terms[0];
     outs[1] = &terms[1];

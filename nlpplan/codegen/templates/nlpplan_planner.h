@@ -85,7 +85,12 @@ typedef struct {
     double bound;                       /* L applied [unit] (INFINITY: none) */
     double dual_infeasibility;          /* |grad of the scaled Lagrangian|_inf */
     double primal_infeasibility;        /* largest constraint violation [unit] */
-    int status;                         /* enum nlpplan_status */
+    double hard_cost;                   /* C at the path, hard visibility test (reported) */
+    double start_hard_cost;             /* C at the initial path, hard visibility test */
+    int improved;                       /* 1: hard_cost < start_hard_cost; 0: the solution
+                                           was not better under the hard test, and when it
+                                           was worse the initial path is returned */
+    int status;                         /* enum nlpplan_status (of the solver's solution) */
 } nlpplan_output;
 
 typedef struct nlpplan_workspace nlpplan_workspace;
