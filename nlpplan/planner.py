@@ -30,7 +30,7 @@ from nlpplan.model import constraints as cons
 from nlpplan.model.camera import Intrinsics
 from nlpplan.model.information import look_at_information, trace_inv_sym3_array
 from nlpplan.problem import ProblemData, ProblemShape, ViewPathProblem
-from nlpplan.solvers import SOLVERS, SolveResult, SolverOptions, make_solver
+from nlpplan.solvers import SOLVERS, SolveResult, SolverOptions, SolveStatus, make_solver
 
 BOUND_KINDS = ("paper", "tight", "none")
 
@@ -292,9 +292,15 @@ class _NeverWorse:
             sol.improved = False
             sol.note = f"the plan's hard-visibility cost equals the start's ({c_start:.6e})"
             return sol
-        note = (f"the optimizer's path is worse under the hard visibility test (C "
-                f"{c_sol:.6e} > {c_start:.6e} of the start path): the start path is returned")
-        out = self._solver.result(w_start, data, self._solver.problem.pack(data), sol.status,
+        status = sol.status
+        if np.all(np.isfinite(sol.w)):
+            note = (f"the optimizer's path is worse under the hard visibility test (C "
+                    f"{c_sol:.6e} > {c_start:.6e} of the start path): the start path is "
+                    "returned")
+        else:
+            status = SolveStatus.NONFINITE
+            note = "the solver's iterate is not finite: the initial path is reported"
+        out = self._solver.result(w_start, data, self._solver.problem.pack(data), status,
                                   f"{sol.message}; {note}", sol.iterations, sol.solve_time_s,
                                   sol.history, extra=sol.extra)
         out.multistart, out.improved, out.note = sol.multistart, False, note
