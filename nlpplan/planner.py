@@ -33,6 +33,7 @@ from nlpplan.problem import ProblemData, ProblemShape, ViewPathProblem
 from nlpplan.solvers import SOLVERS, SolveResult, SolverOptions, SolveStatus, make_solver
 
 BOUND_KINDS = ("paper", "tight", "none")
+HARD_TOL = cons.HARD_TOL
 
 
 @dataclass(frozen=True)
@@ -281,28 +282,50 @@ class _NeverWorse:
         return self.check(self._solver.solve(data, w_start, bound, warm), data, w_start)
 
     def check(self, sol: SolveResult, data: ProblemData, w_start) -> SolveResult:
-        """``sol`` with ``improved`` set, or the start path if ``sol`` is worse (hard C)."""
+        """``sol`` with ``improved`` set, or the start path if ``sol`` is worse: a path that
+        violates a hard obstacle constraint is worse than one that does not, then the hard
+        C decides. A start that violates one is no plan to fall back to: ``sol`` stays."""
+        p = self._solver.problem.pack(data)
         c_start = self._planner.hard_cost(w_start, self._full, self._n_free)
         c_sol = self._planner.hard_cost(sol.w, self._full, self._n_free)
+        v_start, v_sol = self._violation(w_start, p), self._violation(sol.w, p)
         sol.extra = {**sol.extra, "hard_cost": c_sol, "start_hard_cost": c_start}
-        if c_sol < c_start:
+        if v_start > HARD_TOL and np.all(np.isfinite(sol.w)):
+            sol.improved = v_sol < v_start
+            sol.note = ("" if sol.improved else "the start path violates a hard obstacle "
+                        "constraint and the optimizer's path does not violate it less")
+            return sol
+        if v_sol <= HARD_TOL and c_sol < c_start:
             sol.improved, sol.note = True, ""
             return sol
-        if c_sol == c_start:
+        if v_sol <= HARD_TOL and c_sol == c_start:
             sol.improved = False
             sol.note = f"the plan's hard-visibility cost equals the start's ({c_start:.6e})"
             return sol
         status = sol.status
-        if np.all(np.isfinite(sol.w)):
+        if not np.all(np.isfinite(sol.w)):
+            status = SolveStatus.NONFINITE
+            note = "the solver's iterate is not finite: the initial path is reported"
+        elif v_sol > HARD_TOL:
+            note = (f"the optimizer's path violates a hard obstacle constraint by {v_sol:.3g} "
+                    "and the start path does not: the start path is returned")
+        else:
             note = (f"the optimizer's path is worse under the hard visibility test (C "
                     f"{c_sol:.6e} > {c_start:.6e} of the start path): the start path is "
                     "returned")
-        else:
-            status = SolveStatus.NONFINITE
-            note = "the solver's iterate is not finite: the initial path is reported"
-        out = self._solver.result(w_start, data, self._solver.problem.pack(data), status,
-                                  f"{sol.message}; {note}", sol.iterations, sol.solve_time_s,
-                                  sol.history, extra=sol.extra)
+        out = self._solver.result(w_start, data, p, status, f"{sol.message}; {note}",
+                                  sol.iterations, sol.solve_time_s, sol.history,
+                                  extra=sol.extra)
         out.multistart, out.improved, out.note = sol.multistart, False, note
         out.extra["hard_cost"] = c_start
         return out
+
+    def _violation(self, w, p) -> float:
+        """Largest hard-obstacle constraint value of ``w`` (<= 0: feasible; ``inf`` for a
+        non-finite ``w``) [scene units]."""
+        problem = self._solver.problem
+        if not np.all(np.isfinite(w)):
+            return math.inf
+        e = np.asarray(problem.constraints(np.asarray(w, float), p)[0]).ravel()
+        obst = e[problem.shape.n_free:]  # the first K are the ellipsoid sums
+        return float(obst.max()) if obst.size else -math.inf

@@ -103,3 +103,51 @@ def test_run_reports_a_plan_that_did_not_improve(tmp_path, capsys):
     steps = result["receding"]["optimized"]["steps"]
     assert all(isinstance(st["improved"], bool) for st in steps if st["n_free"] > 0)
     assert all("improved" not in st for st in steps if st["n_free"] == 0)
+
+
+@pytest.mark.compiler
+@pytest.mark.slow
+def test_export_keeps_a_feasible_plan_when_the_start_cuts_a_hard_obstacle(tmp_path):
+    """The straight path goes through a hard sphere: the initial path is no fallback, so
+    the C planner (like the Python one) returns the solver's feasible path."""
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    from nlpplan.app.cli import main
+    from nlpplan.app.config import load_config
+    from nlpplan.app.options import planner_options
+    from nlpplan.codegen import build
+    from nlpplan.scenes.scene import build_scene, interest_point
+
+    compiler = build.find_compiler()
+    if compiler is None or shutil.which("make") is None:
+        pytest.skip("needs a C compiler and make")
+    config = Path(__file__).resolve().parents[1] / "configs/pointcloud.yaml"
+    sets = ["scene.n_points=30", "path.waypoints=3", "solver.name=sqp",
+            "solver.hessian=gauss-newton", "solver.max_iter=300",
+            "obstacles=[{kind: sphere, center: [-5, 0.1, 0], radius: 0.8, margin: 0.3, "
+            "hard: true}]"]
+    out = tmp_path / "planner"
+    assert main(["codegen", str(config), "--out", str(out),
+                 *[a for s in sets for a in ("--set", s)]]) == 0
+    make = subprocess.run(["make", f"CC={compiler}", "PROGRAM=plan_demo"], cwd=out,
+                          capture_output=True, text=True)
+    assert make.returncode == 0, make.stderr
+    run = subprocess.run(["./plan_demo"], cwd=out, capture_output=True, text=True)
+    assert run.returncode in (0, 2), run.stderr
+    P = np.array([[float(v) for v in line.split()] for line in run.stdout.splitlines()])
+
+    cfg = load_config(config, [*sets, "solver.compiled=false"])
+    scene = build_scene(cfg)
+    pl = Planner(planner_options(cfg), scene.n_points)
+    data = pl.data(scene.points, scene.prior, scene.history[-1], cfg.path.goal,
+                   interest_point(cfg.path.interest, scene.points))
+    sol = pl.plan(data)
+    problem, _ = pl.problem_and_solver()
+    w0 = problem.straight_waypoints(data.start, data.goal)
+    e0 = np.asarray(problem.constraints(w0, problem.pack(data))[0]).ravel()[3:]
+    e = np.asarray(problem.constraints(sol.w, problem.pack(data))[0]).ravel()[3:]
+    assert e0.max() > 0.5 and e.max() <= 1e-6  # straight infeasible, the plan feasible
+    assert sol.improved and "did not improve" not in run.stderr
+    np.testing.assert_allclose(P, sol.path, rtol=0, atol=1e-7)

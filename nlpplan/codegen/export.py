@@ -112,14 +112,19 @@ def kkt_function(problem: ViewPathProblem) -> ca.Function:
 
 
 def hard_cost_function(problem: ViewPathProblem) -> ca.Function:
-    """``C = nlpplan_hard_cost(w, p)``: ``U + alpha D + beta Phi`` with the hard visibility
-    test (``evaluate_hard``, what ``Planner.evaluate`` reports), for the never-worse check
-    of ``nlpplan_plan``."""
+    """``(C, violation) = nlpplan_hard_cost(w, p)``: ``U + alpha D + beta Phi`` with the
+    hard visibility test (``evaluate_hard``, what ``Planner.evaluate`` reports) and the
+    largest hard-obstacle constraint value (``-inf`` without hard obstacles), for the
+    never-worse check of ``nlpplan_plan`` (as ``Planner.plan``'s)."""
     w, p = problem.w_sym, problem.p_sym
     lay = problem.layout.slices
+    K = problem.shape.n_free
     U, _, D, Phi = problem.evaluate_hard(w, p)
-    return ca.Function("nlpplan_hard_cost", [w, p], [U + p[lay["alpha"]] * D
-                                                     + p[lay["beta"]] * Phi], ["w", "p"], ["C"])
+    e, _ = problem.constraints(w, p)
+    viol = ca.mmax(e[K:]) if problem.n_constraints > K else ca.MX(-math.inf)
+    return ca.Function("nlpplan_hard_cost", [w, p],
+                       [U + p[lay["alpha"]] * D + p[lay["beta"]] * Phi, viol], ["w", "p"],
+                       ["C", "violation"])
 
 
 def export_functions(problem: ViewPathProblem, options: SolverOptions) -> list[ca.Function]:
@@ -167,6 +172,7 @@ def _header_macros(problem: ViewPathProblem, options: SolverOptions) -> dict[str
         "N_CONSTRAINTS": str(problem.n_constraints), "N_PARAM": str(layout.size),
         "N_SOLVER_PARAM": str(layout.solver_size), "P_SCALE": str(layout.index("scale")),
         "MAX_ITER": str(int(options.max_iter)), "TOL": _num(options.tol),
+        "HARD_TOL": _num(cons.HARD_TOL),
         "UP_X": _num(shape.up[0]), "UP_Y": _num(shape.up[1]), "UP_Z": _num(shape.up[2]),
         "VERSION": __version__, "CASADI_VERSION": ca.__version__,
     }

@@ -21,6 +21,9 @@ PROJECTION_MAX_NEWTON = 100  # Newton steps of the projection's root finding (mo
 PROJECTION_RTOL = 1e-15  # ... stopped once every step is this small relative to a^2 + t
 DEGENERATE_RTOL = 1e-12  # b <= this * a: the ellipsoid is the segment between the foci
 PULL_IN = 1e-12  # relative pull towards the centre of a projection rounded outside
+# A path violates a hard obstacle constraint when one exceeds this [scene units]; the
+# solvers meet them to their tolerances, far below it (Planner.plan, the C export).
+HARD_TOL = 1e-6
 ACTIVE_RTOL = 1e-9  # a waypoint is on the boundary when its sum is >= L (1 - this)
 PROJECTED_GRADIENT_MOVE = 1e-6  # step of the projected gradient [scene units, relative]
 TINY = 1e-300  # guards divisions by norms and maxima that may be 0

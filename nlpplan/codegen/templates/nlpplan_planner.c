@@ -28,6 +28,8 @@
 #define N_SOLVER_PARAM @N_SOLVER_PARAM@
 
 static const double UP[3] = {@UP_X@, @UP_Y@, @UP_Z@};
+/* A hard obstacle constraint is violated beyond this [unit] (model.constraints.HARD_TOL). */
+#define HARD_TOL @HARD_TOL@
 
 enum { F_SOLVE, F_COST, F_BOUNDS, F_KKT, F_HARD, N_FUNCTIONS };
 
@@ -199,7 +201,7 @@ static int check_input(const nlpplan_input *in) {
 }
 
 int nlpplan_plan(const nlpplan_input *in, nlpplan_output *out, nlpplan_workspace *ws) {
-    double *p, c0, scale, L, bounds[3], terms[4], kkt[2], f;
+    double *p, c0, scale, L, bounds[3], terms[4], kkt[2], f, viol, viol_start;
     const double *args[8];
     double *outs[6];
     int k, flag;
@@ -287,18 +289,26 @@ int nlpplan_plan(const nlpplan_input *in, nlpplan_output *out, nlpplan_workspace
 
     /* Never worse than the initial path under the hard visibility test, as
      * nlpplan.planner.Planner.plan: the smooth optimum can count views the images do not
-     * deliver; then the initial path is returned (improved = 0). */
+     * deliver; then the initial path is returned (improved = 0).
+     * A path violating a hard obstacle constraint (by more than HARD_TOL) is worse than
+     * one that does not; an initial path that violates one is no plan to fall back to. */
     args[0] = ws->x0;
     args[1] = p;
     outs[0] = &out->start_hard_cost;
-    if (call(ws, F_HARD, args, 2, outs, 1)) return out->status = NLPPLAN_SOLVER_ERROR;
+    outs[1] = &viol_start;
+    if (call(ws, F_HARD, args, 2, outs, 2)) return out->status = NLPPLAN_SOLVER_ERROR;
     args[0] = ws->x;
     outs[0] = &out->hard_cost;
-    if (call(ws, F_HARD, args, 2, outs, 1)) return out->status = NLPPLAN_SOLVER_ERROR;
-    out->improved = out->hard_cost < out->start_hard_cost;
-    if (!(out->hard_cost <= out->start_hard_cost)) { /* worse, or NaN */
-        memcpy(out->path + 3, ws->x0, 3 * (size_t)NLPPLAN_N_FREE * sizeof(double));
-        out->hard_cost = out->start_hard_cost;
+    outs[1] = &viol;
+    if (call(ws, F_HARD, args, 2, outs, 2)) return out->status = NLPPLAN_SOLVER_ERROR;
+    if (viol_start > HARD_TOL && all_finite(ws->x, 3 * (size_t)NLPPLAN_N_FREE)) {
+        out->improved = viol < viol_start;
+    } else {
+        out->improved = viol <= HARD_TOL && out->hard_cost < out->start_hard_cost;
+        if (!(viol <= HARD_TOL && out->hard_cost <= out->start_hard_cost)) { /* or NaN */
+            memcpy(out->path + 3, ws->x0, 3 * (size_t)NLPPLAN_N_FREE * sizeof(double));
+            out->hard_cost = out->start_hard_cost;
+        }
     }
 
     args[0] = out->path + 3;
