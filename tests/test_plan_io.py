@@ -93,3 +93,25 @@ def test_simulated_run_exports_plan(tmp_path):
     result = run(ROOT / "configs/pointcloud.yaml", tmp_path / "pc", "scene.n_points=40",
                  "path.waypoints=3")
     check_exports(tmp_path / "pc", result)
+
+
+def test_an_opencv_model_camera_resolves_into_the_config(tmp_path):
+    import shutil
+
+    from nlpplan.app.config import config_from_dict
+    from nlpplan.errors import ConfigError
+
+    folder = tmp_path / "m"
+    shutil.copytree(ROOT / "data/lund_door", folder)
+    (folder / "cameras.txt").write_text(
+        "1 OPENCV 1296 1936 2435.38 2440.1 648 968 -0.0336422 0.002 0.0005 -0.0003\n")
+    base = {"name": "t", "scene": {"kind": "colmap", "path": str(folder)},
+            "camera": {"up": [0, -1, 0]}, "path": {"goal": [1.0, 0.0, 8.0]}}
+    cfg = config_from_dict(base)
+    intr = cfg.camera.intrinsics()
+    assert cfg.camera.model == "opencv" and intr.model == "opencv"
+    assert (intr.fx, intr.fy, *intr.distortion) == (2435.38, 2440.1, -0.0336422, 0.002,
+                                                    0.0005, -0.0003)
+    with pytest.raises(ConfigError, match=r"camera.model: 'radial' differs from the COLMAP "
+                                          r"model's camera \('opencv'\)"):
+        config_from_dict({**base, "camera": {"up": [0, -1, 0], "model": "radial"}})
