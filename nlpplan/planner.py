@@ -39,9 +39,10 @@ from nlpplan.model import criteria, segments
 from nlpplan.model.camera import Intrinsics
 from nlpplan.model.information import look_at_information, trace_inv_sym3_array
 from nlpplan.problem import ProblemData, ProblemShape, ViewPathProblem
-from nlpplan.solvers import SOLVERS, SolveResult, SolverOptions, make_solver
+from nlpplan.solvers import SOLVERS, SolveResult, SolverOptions, SolveStatus, make_solver
 
 BOUND_KINDS = ("paper", "tight", "none")
+HARD_TOL = cons.HARD_TOL
 
 
 @dataclass(frozen=True)
@@ -253,8 +254,15 @@ class Planner:
         result is returned and every run is listed in its ``multistart`` field (see
         ``multistart.solve_multistart``). With ``cost.subset`` the solve (and its cost
         terms) is on the subset chosen from ``data``'s prior (``planning_data``).
+
+        Never worse than the start: the solver minimizes the smooth cost, so its path can be
+        worse under the hard visibility test (``evaluate``, over all points) than the path it
+        started from. Then that start path is returned, with ``improved`` False and a
+        ``note`` giving both hard costs; this holds for each multistart run (against its own
+        start) and for the chosen best (against ``w0``).
         """
         self.check_endpoints(data)
+        full = data
         data = self.planning_data(data)
         problem, solver = self.problem_and_solver(n_free)
         if w0 is None:
@@ -263,9 +271,10 @@ class Planner:
         if bound is None:
             bounds = self.bounds(data, n_free)
             bound = bounds["L"]
+        guarded = _NeverWorse(self, solver, full, n_free)
         k = int(self.options.solver.multistart or 0)
         if k <= 0:
-            return solver.solve(data, w0, bound, warm)
+            return guarded.solve(data, w0, bound, warm)
         from nlpplan.solvers.multistart import solve_multistart
 
         sample_bound = bound
@@ -274,9 +283,19 @@ class Planner:
         if not math.isfinite(sample_bound):
             # No bound of the criterion (d-opt): sample within twice the straight length.
             sample_bound = 2.0 * float(np.linalg.norm(data.goal - data.start))
-        return solve_multistart(solver, data, w0, bound, k, seed=int(self.options.seed),
+        best = solve_multistart(guarded, data, w0, bound, k, seed=int(self.options.seed),
                                 warm=warm, sample_bound=sample_bound,
                                 time_limit=self.options.solver.time_limit)
+        return guarded.check(best, data, solver.start_point(data, w0, warm))
+
+    def hard_cost(self, w, data: ProblemData, n_free: int | None = None) -> float:
+        """Hard-visibility ``C`` of the free waypoints ``w`` over all points of ``data``
+        (``evaluate``'s ``cost``); ``inf`` for a non-finite ``w``."""
+        w = np.asarray(w, float)
+        if not np.all(np.isfinite(w)):
+            return math.inf
+        c = self.evaluate(w, data, n_free)["cost"]
+        return c if math.isfinite(c) else math.inf
 
     def check_endpoints(self, data: ProblemData) -> None:
         """Raise ``SceneError`` if the start or the goal is inside the margin of a hard
@@ -345,3 +364,68 @@ class Planner:
                                      data.n_effective)
         return (float(np.mean(trace_inv_sym3_array(L[active]))), float(terms["D"]),
                 float(np.sum(np.square(np.asarray(terms["psi"])))), V)
+
+
+class _NeverWorse:
+    """A solver whose ``solve`` returns its start path when the solver's path is worse
+    under the hard visibility test (``Planner.plan``); everything else is the solver's."""
+
+    def __init__(self, planner: Planner, solver, full: ProblemData, n_free):
+        self._planner, self._solver, self._full, self._n_free = planner, solver, full, n_free
+
+    def __getattr__(self, name):
+        return getattr(self._solver, name)
+
+    def solve(self, data: ProblemData, w0=None, bound: float = math.inf,
+              warm: SolveResult | None = None) -> SolveResult:
+        w_start = self._solver.start_point(data, w0, warm)
+        return self.check(self._solver.solve(data, w_start, bound, warm), data, w_start)
+
+    def check(self, sol: SolveResult, data: ProblemData, w_start) -> SolveResult:
+        """``sol`` with ``improved`` set, or the start path if ``sol`` is worse: a path that
+        violates a hard obstacle constraint is worse than one that does not, then the hard
+        C decides. A start that violates one is no plan to fall back to: ``sol`` stays."""
+        p = self._solver.problem.pack(data)
+        c_start = self._planner.hard_cost(w_start, self._full, self._n_free)
+        c_sol = self._planner.hard_cost(sol.w, self._full, self._n_free)
+        v_start, v_sol = self._violation(w_start, p), self._violation(sol.w, p)
+        sol.extra = {**sol.extra, "hard_cost": c_sol, "start_hard_cost": c_start}
+        if v_start > HARD_TOL and np.all(np.isfinite(sol.w)):
+            sol.improved = v_sol < v_start
+            sol.note = ("" if sol.improved else "the start path violates a hard obstacle "
+                        "constraint and the optimizer's path does not violate it less")
+            return sol
+        if v_sol <= HARD_TOL and c_sol < c_start:
+            sol.improved, sol.note = True, ""
+            return sol
+        if v_sol <= HARD_TOL and c_sol == c_start:
+            sol.improved = False
+            sol.note = f"the plan's hard-visibility cost equals the start's ({c_start:.6e})"
+            return sol
+        status = sol.status
+        if not np.all(np.isfinite(sol.w)):
+            status = SolveStatus.NONFINITE
+            note = "the solver's iterate is not finite: the initial path is reported"
+        elif v_sol > HARD_TOL:
+            note = (f"the optimizer's path violates a hard obstacle constraint by {v_sol:.3g} "
+                    "and the start path does not: the start path is returned")
+        else:
+            note = (f"the optimizer's path is worse under the hard visibility test (C "
+                    f"{c_sol:.6e} > {c_start:.6e} of the start path): the start path is "
+                    "returned")
+        out = self._solver.result(w_start, data, p, status, f"{sol.message}; {note}",
+                                  sol.iterations, sol.solve_time_s, sol.history,
+                                  extra=sol.extra)
+        out.multistart, out.improved, out.note = sol.multistart, False, note
+        out.extra["hard_cost"] = c_start
+        return out
+
+    def _violation(self, w, p) -> float:
+        """Largest hard-obstacle constraint value of ``w`` (<= 0: feasible; ``inf`` for a
+        non-finite ``w``) [scene units]."""
+        problem = self._solver.problem
+        if not np.all(np.isfinite(w)):
+            return math.inf
+        e = np.asarray(problem.constraints(np.asarray(w, float), p)[0]).ravel()
+        obst = e[problem.shape.n_free:]  # the first K are the ellipsoid sums
+        return float(obst.max()) if obst.size else -math.inf

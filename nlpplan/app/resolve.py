@@ -11,7 +11,6 @@ records as the config.
 from __future__ import annotations
 
 import dataclasses
-import os
 from typing import Any
 
 import numpy as np
@@ -45,24 +44,34 @@ def model_camera(camera: Any, given: Any, folder: str) -> Any:
     """``camera`` with the intrinsics and distortion of the COLMAP model in ``folder``.
 
     A field the config set (a key of ``given``, which maps it to the value as given, for
-    the message) must agree with the model. Without ``cameras.txt`` the camera is left as
-    it is: building the scene reports the missing model.
+    the message) must agree with the model. A binary model (``cameras.bin``, ...) is read
+    through pycolmap. Without a model (text or binary) the camera is left as it is:
+    building the scene reports the missing model.
     """
-    if not os.path.isfile(os.path.join(folder, "cameras.txt")):
-        return camera
-    from nlpplan.scenes.colmap import planning_camera
+    from nlpplan.scenes.colmap_pycolmap import model_format, planning_camera_any
 
     try:
-        model = planning_camera(folder)
+        model_format(folder)
+    except ColmapError:
+        return camera
+    try:
+        model = planning_camera_any(folder)
     except ColmapError as exc:
         raise ConfigError(f"scene.path: {exc}") from None
     fields = model.camera_fields()
     for key, value in fields.items():
-        mine = np.atleast_1d(getattr(camera, key))
-        if key in given and not np.allclose(mine, np.atleast_1d(value), rtol=CAMERA_RTOL,
-                                            atol=0):
+        if key in given and not _same(getattr(camera, key), value):
             raise ConfigError(
                 f"camera.{key}: {given[key]} differs from the COLMAP model's "
                 f"camera ({_show(value)}), which scene.intrinsics 'model' plans with; remove "
                 f"camera.{key} or set scene.intrinsics: config")
     return dataclasses.replace(camera, **fields)
+
+
+def _same(mine: Any, model: Any) -> bool:
+    """A config camera field agrees with the model's (a name exactly, numbers to
+    ``CAMERA_RTOL``)."""
+    if isinstance(model, str) or isinstance(mine, str):
+        return mine == model
+    a, b = np.atleast_1d(mine), np.atleast_1d(model)
+    return a.shape == b.shape and bool(np.allclose(a, b, rtol=CAMERA_RTOL, atol=0))

@@ -11,6 +11,8 @@ folder holds:
   (dual and primal infeasibility: the status, since the generated solver reports none) and
   ``nlpplan_weights`` (the criterion's weights ``rho`` of the prior and the caller's point
   weights, as ``Planner.planning_data``; ``model.criteria``);
+  ``nlpplan_hard_cost`` (C under the hard visibility test: like ``Planner.plan``,
+  ``nlpplan_plan`` returns the initial path when the solution is worse under it);
 - ``nlpplan_planner.h/.c``: our C API (``nlpplan_plan``; documented in the header), with
   every work array on the heap;
 - ``example.c``: reads ``nlpplan_scene.txt`` and prints the planned path, one camera per
@@ -127,6 +129,24 @@ def weights_function(n_points: int, criterion: str) -> ca.Function:
                        ["rho"])
 
 
+
+
+def hard_cost_function(problem: ViewPathProblem) -> ca.Function:
+    """``(C, violation) = nlpplan_hard_cost(w, p)``: ``V + alpha D + beta Phi`` (V the
+    criterion) with the hard visibility test (``evaluate_hard``, what ``Planner.evaluate`` reports) and the
+    largest hard-obstacle constraint value (``-inf`` without hard obstacles), for the
+    never-worse check of ``nlpplan_plan`` (as ``Planner.plan``'s)."""
+    w, p = problem.w_sym, problem.p_sym
+    lay = problem.layout.slices
+    K = problem.shape.n_free
+    _, _, D, Phi, V, _ = problem.evaluate_hard(w, p)
+    e, _ = problem.constraints(w, p)
+    viol = ca.mmax(e[K:]) if problem.n_constraints > K else ca.MX(-math.inf)
+    return ca.Function("nlpplan_hard_cost", [w, p],
+                       [V + p[lay["alpha"]] * D + p[lay["beta"]] * Phi, viol], ["w", "p"],
+                       ["C", "violation"])
+
+
 def export_functions(problem: ViewPathProblem, options: SolverOptions,
                      criterion: str = "a-opt") -> list[ca.Function]:
     """The five generated functions (see the module notes)."""
@@ -134,7 +154,8 @@ def export_functions(problem: ViewPathProblem, options: SolverOptions,
     cost = ca.Function("nlpplan_cost", [w, p], problem.cost(w, p), ["w", "p"],
                        ["C", "U", "D", "Phi"])
     return [sqp_nlp(problem, options, "nlpplan_solve"), cost, bounds_function(problem),
-            kkt_function(problem), weights_function(problem.shape.n_points, criterion)]
+            kkt_function(problem), weights_function(problem.shape.n_points, criterion),
+            hard_cost_function(problem)]
 
 
 def _num(x: float) -> str:
@@ -176,6 +197,7 @@ def _header_macros(problem: ViewPathProblem, options: SolverOptions) -> dict[str
         "N_CONSTRAINTS": str(problem.n_constraints), "N_PARAM": str(layout.size),
         "N_SOLVER_PARAM": str(layout.solver_size), "P_SCALE": str(layout.index("scale")),
         "MAX_ITER": str(int(options.max_iter)), "TOL": _num(options.tol),
+        "HARD_TOL": _num(cons.HARD_TOL),
         "UP_X": _num(shape.up[0]), "UP_Y": _num(shape.up[1]), "UP_Z": _num(shape.up[2]),
         "VERSION": __version__, "CASADI_VERSION": ca.__version__,
     }

@@ -30,8 +30,10 @@
 #define N_SOLVER_PARAM @N_SOLVER_PARAM@
 
 static const double UP[3] = {@UP_X@, @UP_Y@, @UP_Z@};
+/* A hard obstacle constraint is violated beyond this [unit] (model.constraints.HARD_TOL). */
+#define HARD_TOL @HARD_TOL@
 
-enum { F_SOLVE, F_COST, F_BOUNDS, F_KKT, F_WEIGHTS, N_FUNCTIONS };
+enum { F_SOLVE, F_COST, F_BOUNDS, F_KKT, F_WEIGHTS, F_HARD, N_FUNCTIONS };
 
 typedef int (*generated_fn)(const casadi_real **arg, casadi_real **res, casadi_int *iw,
                             casadi_real *w, int mem);
@@ -56,6 +58,8 @@ static const struct {
      nlpplan_kkt_checkout, nlpplan_kkt_release},
     {nlpplan_weights, nlpplan_weights_work, nlpplan_weights_incref, nlpplan_weights_decref,
      nlpplan_weights_checkout, nlpplan_weights_release},
+    {nlpplan_hard_cost, nlpplan_hard_cost_work, nlpplan_hard_cost_incref,
+     nlpplan_hard_cost_decref, nlpplan_hard_cost_checkout, nlpplan_hard_cost_release},
 };
 
 struct nlpplan_workspace {
@@ -208,7 +212,7 @@ static int check_input(const nlpplan_input *in) {
 }
 
 int nlpplan_plan(const nlpplan_input *in, nlpplan_output *out, nlpplan_workspace *ws) {
-    double *p, c0, scale, L, bounds[3], terms[4], kkt[2], f;
+    double *p, c0, scale, L, bounds[3], terms[4], kkt[2], f, viol, viol_start;
     const double *args[8];
     double *outs[6];
     int k, flag;
@@ -301,7 +305,31 @@ int nlpplan_plan(const nlpplan_input *in, nlpplan_output *out, nlpplan_workspace
     out->bound = L;
     if (flag) return out->status = NLPPLAN_SOLVER_ERROR;
 
+    /* Never worse than the initial path under the hard visibility test, as
+     * nlpplan.planner.Planner.plan: the smooth optimum can count views the images do not
+     * deliver; then the initial path is returned (improved = 0).
+     * A path violating a hard obstacle constraint (by more than HARD_TOL) is worse than
+     * one that does not; an initial path that violates one is no plan to fall back to. */
+    args[0] = ws->x0;
+    args[1] = p;
+    outs[0] = &out->start_hard_cost;
+    outs[1] = &viol_start;
+    if (call(ws, F_HARD, args, 2, outs, 2)) return out->status = NLPPLAN_SOLVER_ERROR;
     args[0] = ws->x;
+    outs[0] = &out->hard_cost;
+    outs[1] = &viol;
+    if (call(ws, F_HARD, args, 2, outs, 2)) return out->status = NLPPLAN_SOLVER_ERROR;
+    if (viol_start > HARD_TOL && all_finite(ws->x, 3 * (size_t)NLPPLAN_N_FREE)) {
+        out->improved = viol < viol_start;
+    } else {
+        out->improved = viol <= HARD_TOL && out->hard_cost < out->start_hard_cost;
+        if (!(viol <= HARD_TOL && out->hard_cost <= out->start_hard_cost)) { /* or NaN */
+            memcpy(out->path + 3, ws->x0, 3 * (size_t)NLPPLAN_N_FREE * sizeof(double));
+            out->hard_cost = out->start_hard_cost;
+        }
+    }
+
+    args[0] = out->path + 3;
     args[1] = p;
     outs[0] = &terms[0];
     outs[1] = &terms[1];
