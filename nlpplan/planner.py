@@ -19,6 +19,7 @@ the smaller K is.)
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -28,11 +29,19 @@ import numpy as np
 from nlpplan.codegen import compile_problem
 from nlpplan.model import constraints as cons
 from nlpplan.model.camera import Intrinsics
-from nlpplan.model.information import look_at_information, trace_inv_sym3_array
+from nlpplan.model.information import (
+    look_at_information,
+    sharpness_from_edge,
+    trace_inv_sym3_array,
+)
 from nlpplan.problem import ProblemData, ProblemShape, ViewPathProblem
 from nlpplan.solvers import SOLVERS, SolveResult, SolverOptions, make_solver
 
 BOUND_KINDS = ("paper", "tight", "none")
+# Sharpness continuation (``PlannerOptions.continuation``): at most this many warm re-solves,
+# each this many times sharper than the one before.
+CONTINUATION_STAGES = 3
+CONTINUATION_FACTOR = 4.0
 
 
 @dataclass(frozen=True)
@@ -49,7 +58,16 @@ class PlannerOptions:
         the segment offset d [scene units].
     residual : path residual form, one of ``model.cost.RESIDUAL_FORMS``.
     subset : plan on this many most uncertain points (None: all), see the module notes.
-    sharpness : visibility sharpness [1/px].
+    sharpness : visibility sharpness [1/px]; None (the default): from ``edge``.
+    edge : ramp width of the smooth visibility as a fraction of the image diagonal [-]
+        (``information.sharpness_from_edge``), used when ``sharpness`` is None.
+    inset : centre of the logistic edges inside the image border [ramp widths]
+        (``information.visibility_weight``).
+    continuation : re-solve warm at sharper visibility (``CONTINUATION_FACTOR`` times, at
+        most ``CONTINUATION_STAGES`` times) until the smooth cost of the plan is within
+        ``gap_tol`` of its hard cost (see ``Planner.plan``).
+    gap_tol : relative smooth-vs-hard cost gap ``|C_smooth - C_hard| / C_hard`` [-] that
+        ends the continuation.
     segment_samples : obstacle samples per path segment.
     obstacles : the built obstacle objects (``model.obstacles.build_obstacles``).
     bound : ellipsoid bound applied, one of ``BOUND_KINDS``.
@@ -67,7 +85,11 @@ class PlannerOptions:
     beta: float = 1.0
     residual: str = "vector"
     subset: int | None = None
-    sharpness: float = 0.1
+    sharpness: float | None = None
+    edge: float = 0.05
+    inset: float = 0.0
+    continuation: bool = False
+    gap_tol: float = 2e-3
     segment_samples: int = 4
     obstacles: tuple = ()
     bound: str = "tight"
@@ -78,8 +100,21 @@ class PlannerOptions:
     def __post_init__(self):
         if self.bound not in BOUND_KINDS:
             raise ValueError(f"bound must be one of {BOUND_KINDS}, got {self.bound!r}")
+        if self.sharpness is not None and not self.sharpness > 0:
+            raise ValueError(f"visibility.sharpness must be > 0, got {self.sharpness!r}")
+        if not self.gap_tol > 0:
+            raise ValueError(f"visibility.gap_tol must be > 0, got {self.gap_tol!r}")
+        sharpness_from_edge(self.intrinsics, self.edge)  # validates edge
         object.__setattr__(self, "up", tuple(float(u) for u in self.up))
         object.__setattr__(self, "obstacles", tuple(self.obstacles))
+
+    @property
+    def sharpness_px(self) -> float:
+        """The sharpness the solves start from [1/px]: ``sharpness`` if given, else the
+        one of ``edge`` for this camera."""
+        if self.sharpness is not None:
+            return float(self.sharpness)
+        return sharpness_from_edge(self.intrinsics, self.edge)
 
 
 def prior_uncertainty(prior6: np.ndarray) -> float:
@@ -113,7 +148,7 @@ class Planner:
         return ProblemShape(
             n_points=self.n_planned, n_free=int(n_free), intrinsics=o.intrinsics, up=o.up,
             residual_form=o.residual, obstacles=self.obstacles,
-            segment_samples=o.segment_samples,
+            segment_samples=o.segment_samples, edge_inset=float(o.inset),
         )
 
     def problem_and_solver(self, n_free: int | None = None):
@@ -134,7 +169,7 @@ class Planner:
         o = self.options
         return ProblemData(points=points, prior=prior6, start=start, goal=goal, interest=interest,
                            alpha=o.alpha, q=o.q, offset=o.offset, beta=o.beta,
-                           sharpness=o.sharpness, sigma=o.sigma)
+                           sharpness=o.sharpness_px, sigma=o.sigma)
 
     def subset_indices(self, prior6: np.ndarray) -> np.ndarray:
         """Indices (sorted) of the ``n_planned`` points with the largest prior uncertainty
@@ -192,7 +227,8 @@ class Planner:
         ``options.seed``) inside the ellipsoid (the tight one when ``bound: none``); the best
         result is returned and every run is listed in its ``multistart`` field (see
         ``multistart.solve_multistart``). With ``cost.subset`` the solve (and its cost
-        terms) is on the subset chosen from ``data``'s prior (``planning_data``).
+        terms) is on the subset chosen from ``data``'s prior (``planning_data``). With
+        ``continuation`` the (best) result is then sharpened (``sharpen``).
         """
         data = self.planning_data(data)
         problem, solver = self.problem_and_solver(n_free)
@@ -204,15 +240,59 @@ class Planner:
             bound = bounds["L"]
         k = int(self.options.solver.multistart or 0)
         if k <= 0:
-            return solver.solve(data, w0, bound, warm)
-        from nlpplan.solvers.multistart import solve_multistart
+            sol = solver.solve(data, w0, bound, warm)
+        else:
+            from nlpplan.solvers.multistart import solve_multistart
 
-        sample_bound = bound
-        if not math.isfinite(bound):
-            sample_bound = (bounds or self.bounds(data, n_free))["tight"]
-        return solve_multistart(solver, data, w0, bound, k, seed=int(self.options.seed),
-                                warm=warm, sample_bound=sample_bound,
-                                time_limit=self.options.solver.time_limit)
+            sample_bound = bound
+            if not math.isfinite(bound):
+                sample_bound = (bounds or self.bounds(data, n_free))["tight"]
+            sol = solve_multistart(solver, data, w0, bound, k, seed=int(self.options.seed),
+                                   warm=warm, sample_bound=sample_bound,
+                                   time_limit=self.options.solver.time_limit)
+        return self.sharpen(sol, data, bound, n_free) if self.options.continuation else sol
+
+    def smooth_hard_gap(self, sol: SolveResult, data: ProblemData,
+                        n_free: int | None = None) -> dict:
+        """The plan ``sol`` (solved on ``data``, already ``planning_data``) under both
+        visibilities: ``{"sharpness", "smooth", "hard", "gap"}`` with the smooth cost at
+        ``data.sharpness`` [1/px], the hard cost over the planned points and
+        ``gap = |smooth - hard| / hard`` [-]."""
+        problem, _ = self.problem_and_solver(n_free)
+        U, _, D, Phi = problem.evaluate_hard(np.asarray(sol.w, float), problem.pack(data))
+        hard = float(U) + data.alpha * float(D) + data.beta * float(Phi)
+        return {"sharpness": float(data.sharpness), "smooth": float(sol.cost), "hard": hard,
+                "gap": abs(float(sol.cost) - hard) / hard}
+
+    def sharpen(self, sol: SolveResult, data: ProblemData, bound: float,
+                n_free: int | None = None) -> SolveResult:
+        """Continuation in the sharpness from the plan ``sol`` (solved on ``data``).
+
+        While the smooth-vs-hard gap of the plan exceeds ``gap_tol``, re-solve from it with
+        a ``CONTINUATION_FACTOR`` times sharper visibility (at most ``CONTINUATION_STAGES``
+        times). Returns, among the stages within ``gap_tol``, the one of least hard cost
+        (the last stage if none is), with the iterations, times and cost histories of all
+        stages summed; ``extra["continuation"]`` lists every stage's ``smooth_hard_gap``
+        and iterations.
+        """
+        _, solver = self.problem_and_solver(n_free)
+        stages = [(sol, {**self.smooth_hard_gap(sol, data, n_free),
+                         "iterations": sol.iterations})]
+        for _ in range(CONTINUATION_STAGES):
+            if stages[-1][1]["gap"] <= self.options.gap_tol:
+                break
+            data = dataclasses.replace(data, prior=data.prior6,
+                                       sharpness=data.sharpness * CONTINUATION_FACTOR)
+            nxt = solver.solve(data, stages[-1][0].w, bound, None)
+            stages.append((nxt, {**self.smooth_hard_gap(nxt, data, n_free),
+                                 "iterations": nxt.iterations}))
+        within = [st for st in stages if st[1]["gap"] <= self.options.gap_tol]
+        best = min(within, key=lambda st: st[1]["hard"])[0] if within else stages[-1][0]
+        history = [c for st, _ in stages for c in st.history]
+        return dataclasses.replace(
+            best, iterations=sum(st.iterations for st, _ in stages),
+            solve_time_s=sum(st.solve_time_s for st, _ in stages), history=history,
+            extra={**best.extra, "continuation": [info for _, info in stages]})
 
     def evaluate(self, w, data: ProblemData, n_free: int | None = None) -> dict:
         """Report of a path with the hard visibility test: ``uncertainty`` U,

@@ -21,11 +21,13 @@ def planner_options(cfg) -> PlannerOptions:
         from nlpplan.model.obstacles import build_obstacles
 
         obstacles = tuple(build_obstacles(cfg.obstacles))
-    cam, cost = cfg.camera, cfg.cost
+    cam, cost, vis = cfg.camera, cfg.cost, cfg.visibility
+    edge = {} if vis.edge is None else {"edge": vis.edge}
     return PlannerOptions(
         intrinsics=cam.intrinsics(), up=tuple(float(u) for u in cam.up), sigma=cam.sigma,
         alpha=cost.alpha, q=cost.q, offset=cost.offset, beta=cost.beta,
-        residual=cost.residual, subset=cost.subset, sharpness=cfg.visibility.sharpness,
+        residual=cost.residual, subset=cost.subset, sharpness=vis.sharpness, **edge,
+        inset=vis.inset, continuation=vis.continuation, gap_tol=vis.gap_tol,
         segment_samples=cfg.path.segment_samples, obstacles=obstacles, bound=cfg.bound,
         solver=SolverOptions.of(cfg.solver), seed=int(cfg.seed),
         waypoints=int(cfg.path.waypoints))

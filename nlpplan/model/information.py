@@ -30,7 +30,30 @@ def logistic(x):
     return 0.5 * (1 + tanh(0.5 * x))
 
 
-def visibility_weight(intr: Intrinsics, uv, depth, cos, sharpness):
+# Logistic units across one ramp: the weight rises from 0.12 to 0.88 over 4 / sharpness
+# pixels (logistic(+-2) = 0.88 / 0.12), which is what "ramp width" means below.
+RAMP_LOGITS = 4.0
+
+
+def sharpness_from_edge(intr: Intrinsics, edge: float) -> float:
+    """Sharpness [1/px] whose ramp is ``edge`` times the image diagonal.
+
+    Parameters
+    ----------
+    intr : Intrinsics (``width``, ``height`` [px]).
+    edge : ramp width (weight 0.12 to 0.88) as a fraction of the image diagonal [-], > 0.
+
+    Returns
+    -------
+    float, ``4 / (edge * hypot(width, height))`` [1/px]: the same fraction of the image
+    gives the same weights on a 640 px and on a 4056 px camera.
+    """
+    if not edge > 0:
+        raise ValueError(f"visibility edge must be > 0, got {edge!r}")
+    return RAMP_LOGITS / (float(edge) * float(np.hypot(intr.width, intr.height)))
+
+
+def visibility_weight(intr: Intrinsics, uv, depth, cos, sharpness, inset: float = 0.0):
     """Weight in [0, 1] of an observation.
 
     Parameters
@@ -40,25 +63,31 @@ def visibility_weight(intr: Intrinsics, uv, depth, cos, sharpness):
     depth : scalar, depth along the optical axis [scene units].
     cos : scalar, cosine of the angle between the optical axis and the ray.
     sharpness : scalar [1/px] or None
-        Slope of the logistic edges in pixels: the weight falls from 0.88 to 0.12 over
-        ``4 / sharpness`` pixels across each image border. The in-front factor uses
-        ``sharpness * fx * cos``. ``None`` gives the hard test (in front and
+        Slope of the logistic edges in pixels: each factor rises from 0.12 to 0.88 over
+        ``4 / sharpness`` pixels (one ramp width). The in-front factor uses
+        ``sharpness * fx * cos`` (``fx cos`` is in pixels, so it scales with the image like
+        the border factors). ``None`` gives the hard test (in front and
         ``0 <= u <= width, 0 <= v <= height``), the limit as sharpness grows.
+    inset : float [ramp widths], >= 0
+        Centre of every logistic this many ramp widths inside the border (``0``: on it). A
+        conservative edge: with ``inset >= 0.5`` the partial weights (< 0.88) fall only
+        where the hard test already counts the point, so the smooth cost never promises
+        information the images do not deliver. Ignored by the hard test.
     """
     u, v = uv[0], uv[1]
     if sharpness is None:
         return (depth > 0) * (u >= 0) * (u <= intr.width) * (v >= 0) * (v <= intr.height)
-    s = sharpness
+    s, c = sharpness, RAMP_LOGITS * inset
     return (
-        logistic(s * intr.fx * cos)
-        * logistic(s * u)
-        * logistic(s * (intr.width - u))
-        * logistic(s * v)
-        * logistic(s * (intr.height - v))
+        logistic(s * intr.fx * cos - c)
+        * logistic(s * u - c)
+        * logistic(s * (intr.width - u) - c)
+        * logistic(s * v - c)
+        * logistic(s * (intr.height - v) - c)
     )
 
 
-def view_information(intr: Intrinsics, R, p, X, sigma, sharpness):
+def view_information(intr: Intrinsics, R, p, X, sigma, sharpness, inset: float = 0.0):
     """Information ``w J^T J / sigma^2`` of one view of one point, as its six SYM3 entries.
 
     Parameters
@@ -67,6 +96,7 @@ def view_information(intr: Intrinsics, R, p, X, sigma, sharpness):
     X : world point (3) [scene units].
     sigma : pixel noise standard deviation [px].
     sharpness : visibility sharpness [1/px], or None for the hard test.
+    inset : logistic centre inside the border [ramp widths] (``visibility_weight``).
 
     Returns
     -------
@@ -74,7 +104,7 @@ def view_information(intr: Intrinsics, R, p, X, sigma, sharpness):
     """
     uv, depth, cos = project(intr, R, p, X)
     J = ca.jacobian(uv, X)
-    w = visibility_weight(intr, uv, depth, cos, sharpness)
+    w = visibility_weight(intr, uv, depth, cos, sharpness, inset)
     A = ca.mtimes(J.T, J) * (w / sigma**2)
     return ca.vertcat(*[A[i, j] for i, j in SYM3])
 
@@ -122,12 +152,14 @@ VISIBILITY_MODES = ("soft", "hard", "all")
 
 
 @functools.lru_cache(maxsize=32)
-def view_information_function(intr: Intrinsics, visibility: str) -> ca.Function:
+def view_information_function(intr: Intrinsics, visibility: str,
+                              inset: float = 0.0) -> ca.Function:
     """``L6 = info(X, R, p, sigma, sharpness)`` for one point and one camera.
 
     Numeric callers pass ``X`` as 3xN to evaluate all points at once. ``visibility`` is
     ``"soft"`` (logistic weight with the given sharpness), ``"hard"`` (the hard test; the
-    sharpness input is ignored) or ``"all"`` (weight 1: the caller knows what was observed).
+    sharpness input is ignored) or ``"all"`` (weight 1: the caller knows what was observed);
+    ``inset`` [ramp widths] as in ``visibility_weight``.
     """
     if visibility not in VISIBILITY_MODES:
         raise ValueError(f"visibility must be one of {VISIBILITY_MODES}, got {visibility!r}")
@@ -142,7 +174,8 @@ def view_information_function(intr: Intrinsics, visibility: str) -> ca.Function:
         A = ca.mtimes(J.T, J) / sigma**2
         L = ca.vertcat(*[A[i, j] for i, j in SYM3])
     else:
-        L = view_information(intr, R, p, X, sigma, None if visibility == "hard" else sharp)
+        L = view_information(intr, R, p, X, sigma, None if visibility == "hard" else sharp,
+                             inset)
     return ca.Function(
         "view_info", [X, R, p, sigma, sharp], [L], ["X", "R", "p", "sigma", "sharpness"], ["L"]
     )

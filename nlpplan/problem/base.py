@@ -46,6 +46,8 @@ class ProblemShape:
         ``violation(x) <= 0`` at every sample point (``constraints.obstacle_constraints``).
     segment_samples : interior samples per segment for the obstacle potential.
     parallelization : CasADi map parallelization, "serial" or "openmp".
+    edge_inset : centre of the smooth visibility's logistic edges inside the image border
+        [ramp widths], >= 0 (``information.visibility_weight``).
     """
 
     n_points: int
@@ -56,8 +58,11 @@ class ProblemShape:
     obstacles: tuple = ()
     segment_samples: int = 4
     parallelization: str = "serial"
+    edge_inset: float = 0.0
 
     def __post_init__(self):
+        if not self.edge_inset >= 0:
+            raise ValueError(f"visibility.inset must be >= 0, got {self.edge_inset!r}")
         if self.n_points < 1:
             raise ValueError(f"n_points must be >= 1, got {self.n_points}")
         if self.n_free < 1:

@@ -68,7 +68,8 @@ def _point_functions(shape: ProblemShape, hard: bool = False):
     L = L0
     for j in range(F):
         R = ca.reshape(Rf[:, j], 3, 3)
-        L = L + view_information(shape.intrinsics, R, Pf[:, j], X, sigma, None if hard else sharp)
+        L = L + view_information(shape.intrinsics, R, Pf[:, j], X, sigma, None if hard else sharp,
+                                 shape.edge_inset)
     t = trace_inv_sym3(*[L[k] for k in range(6)])
     args = [X, L0, Pf, Rf, sigma, sharp]
     names = ["X", "L0", "Pf", "Rf", "sigma", "sharpness"]
@@ -90,7 +91,7 @@ def _point_curvature(shape: ProblemShape) -> ca.Function:
     L = L0
     for j in range(F):
         L = L + view_information(shape.intrinsics, ca.reshape(Rf[:, j], 3, 3), Pf[:, j], X,
-                                 sigma, sharp)
+                                 sigma, sharp, shape.edge_inset)
     l6 = ca.SX.sym("l6", 6)
     t = trace_inv_sym3(*ca.vertsplit(l6))
     derivs = ca.Function("trace_inv_derivs", [l6], [ca.gradient(t, l6), ca.hessian(t, l6)[0]])
@@ -107,7 +108,7 @@ def _view_curvature(shape: ProblemShape) -> ca.Function:
     sigma, sharp = ca.SX.sym("sigma"), ca.SX.sym("sharpness")
     G, H = ca.SX.sym("G", 6), ca.SX.sym("H", 6, 6)
     R = ca.reshape(pose_function(shape.up)(P, c), 3, 3)
-    L = view_information(shape.intrinsics, R, P, X, sigma, sharp)
+    L = view_information(shape.intrinsics, R, P, X, sigma, sharp, shape.edge_inset)
     a = ca.jacobian(L, P)
     S = ca.hessian(ca.dot(G, L), P)[0]
     return ca.Function("view_curvature", [X, P, c, sigma, sharp, G, H],

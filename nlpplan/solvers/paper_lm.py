@@ -62,7 +62,7 @@ class PaperLMSolver(Solver):
         shape = problem.shape
         N, K = shape.n_points, shape.n_free
         self._pose = pose_function(tuple(float(u) for u in shape.up))
-        info = view_information_function(shape.intrinsics, "soft")
+        info = view_information_function(shape.intrinsics, "soft", shape.edge_inset)
         # One call evaluates every point in every camera of a batch: map over the points
         # (pose, sigma, sharpness shared), then over the cameras (points shared).
         per_cam = info.map("paper_info_points", "serial", N, [1, 2, 3, 4], [])

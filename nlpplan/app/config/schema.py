@@ -313,17 +313,39 @@ class CostConfig(_Section):
 
 @dataclass(frozen=True)
 class VisibilityConfig(_Section):
-    """Smooth visibility weights.
+    """Smooth visibility weights (``model.information.visibility_weight``).
 
     Attributes
     ----------
-    sharpness : float
-        Slope of the logistic in-image weight [1/px], > 0; large tends to the hard test.
+    edge : float or None
+        Ramp width of the logistic in-image weight (0.12 to 0.88) as a fraction of the image
+        diagonal [-], > 0: scale-free, the same on any image size. None (the default): the
+        planner's default edge (``planner.PlannerOptions.edge``), unless ``sharpness`` is
+        given.
+    sharpness : float or None
+        The older, absolute form [1/px], > 0 (ramp ``4 / sharpness`` px): when given it is
+        used as written (configs that set it keep their meaning); giving both is an error.
+    inset : float
+        Centre of the logistic edges this many ramp widths inside the image border, >= 0.
+    continuation : bool
+        Re-solve warm at sharper visibility until the smooth cost of the plan is within
+        ``gap_tol`` of its hard cost (``Planner.sharpen``).
+    gap_tol : float
+        Relative smooth-vs-hard cost gap that ends the continuation [-], > 0.
     """
 
     _section = "visibility"
 
-    sharpness: float = _field(0.1, _number(gt=0))
+    edge: float | None = _field(None, _number(gt=0, optional=True))
+    sharpness: float | None = _field(None, _number(gt=0, optional=True))
+    inset: float = _field(0.0, _number(ge=0))
+    continuation: bool = _field(False, _boolean)
+    gap_tol: float = _field(2e-3, _number(gt=0))
+
+    def _validate(self) -> None:
+        if self.edge is not None and self.sharpness is not None:
+            raise ConfigError("visibility: give edge (a fraction of the image diagonal) or "
+                              "sharpness (1/px), not both")
 
 
 @dataclass(frozen=True)
