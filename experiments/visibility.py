@@ -26,14 +26,16 @@ from nlpplan.app.config import load_config  # noqa: E402
 from nlpplan.app.options import planner_options  # noqa: E402
 from nlpplan.planner import Planner  # noqa: E402
 from nlpplan.scenes.scene import build_scene, interest_point  # noqa: E402
+
 SCENES = ("pointcloud", "doorway", "obstacles", "lund_door", "crane_mast")
+EDGE = ["visibility.sharpness=null", "visibility.edge=0.05"]
+INSET, CONT = ["visibility.inset=1"], ["visibility.continuation=true"]
 METHODS = {
-    "sharpness 0.1/px": ["visibility.sharpness=0.1"],
-    "edge 0.05": ["visibility.sharpness=null", "visibility.edge=0.05"],
-    "edge 0.05, inset 1": ["visibility.sharpness=null", "visibility.edge=0.05", "visibility.inset=1"],
-    "edge 0.05 + cont.": ["visibility.sharpness=null", "visibility.edge=0.05", "visibility.continuation=true"],
-    "edge 0.05, inset 1 + cont.": ["visibility.sharpness=null", "visibility.edge=0.05", "visibility.inset=1",
-                                   "visibility.continuation=true"],
+    "sharpness 0.1/px": ["visibility.sharpness=0.1", "visibility.continuation=false"],
+    "edge 0.05": EDGE + ["visibility.continuation=false"],
+    "edge 0.05, inset 1": EDGE + INSET + ["visibility.continuation=false"],
+    "edge 0.05 + cont.": EDGE + CONT,
+    "edge 0.05, inset 1 + cont.": EDGE + INSET + CONT,
 }
 STARTS = 3
 

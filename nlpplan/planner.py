@@ -88,7 +88,7 @@ class PlannerOptions:
     sharpness: float | None = None
     edge: float = 0.05
     inset: float = 0.0
-    continuation: bool = False
+    continuation: bool = True
     gap_tol: float = 2e-3
     segment_samples: int = 4
     obstacles: tuple = ()

@@ -36,22 +36,35 @@ def jacobian(K, k1, k2, R, p, X, h=1e-6):
     return J
 
 
-def weights(uv, depth, Y_cos, fx, width, height, sharpness):
+def weights(uv, depth, Y_cos, fx, width, height, sharpness, inset=0.0):
+    """Product of logistic factors of slope ``sharpness`` [1/px], each centred ``inset``
+    ramp widths (a ramp: 0.12 to 0.88, 4 / sharpness px) inside its edge; None: hard."""
     if sharpness is None:
         return ((depth > 0) & (uv[:, 0] >= 0) & (uv[:, 0] <= width) & (uv[:, 1] >= 0)
                 & (uv[:, 1] <= height)).astype(float)
     sig = lambda x: 1.0 / (1.0 + np.exp(-np.clip(x, -700, 700)))  # noqa: E731
-    s = sharpness
-    return (sig(s * fx * Y_cos) * sig(s * uv[:, 0]) * sig(s * (width - uv[:, 0]))
-            * sig(s * uv[:, 1]) * sig(s * (height - uv[:, 1])))
+    s, m = sharpness, 4.0 / sharpness * inset  # centre shift [px]
+    return (sig(s * (fx * Y_cos - m)) * sig(s * (uv[:, 0] - m))
+            * sig(s * (width - uv[:, 0] - m)) * sig(s * (uv[:, 1] - m))
+            * sig(s * (height - uv[:, 1] - m)))
 
 
-def information(K, k1, k2, width, height, R, p, X, sigma, sharpness):
+def hard_cost(intr, points, prior, path, interest, up, sigma, alpha, q, d=0.0):
+    """``C = U + alpha D`` of a path (M, 3) with the hard test; ``intr`` an object with
+    ``fx, fy, cx, cy, width, height, k1, k2``; ``prior`` (N, 3, 3); the future cameras are
+    ``path[1:]``, looking at ``interest``."""
+    K = np.array([[intr.fx, 0, intr.cx], [0, intr.fy, intr.cy], [0, 0, 1.0]])
+    Ls = [information(K, intr.k1, intr.k2, intr.width, intr.height,
+                      look_at(cam, interest, up), cam, points, sigma, None) for cam in path[1:]]
+    return uncertainty(prior, Ls) + alpha * path_cost(path, q, d)
+
+
+def information(K, k1, k2, width, height, R, p, X, sigma, sharpness, inset=0.0):
     """Per-point information (N, 3, 3) of one camera."""
     uv, depth = project(K, k1, k2, R, p, X)
     Y = (X - p) @ R.T
     cos = Y[:, 2] / np.linalg.norm(Y, axis=1)
-    w = weights(uv, depth, cos, K[0, 0], width, height, sharpness)
+    w = weights(uv, depth, cos, K[0, 0], width, height, sharpness, inset)
     J = jacobian(K, k1, k2, R, p, X)
     return w[:, None, None] * np.einsum("nai,naj->nij", J, J) / sigma**2
 
