@@ -40,7 +40,7 @@ from nlpplan.solvers import SOLVERS, SolveResult, SolverOptions, make_solver
 BOUND_KINDS = ("paper", "tight", "none")
 # Sharpness continuation (``PlannerOptions.continuation``): at most this many warm re-solves,
 # each this many times sharper than the one before.
-CONTINUATION_STAGES = 3
+CONTINUATION_STAGES = 4
 CONTINUATION_FACTOR = 4.0
 
 
