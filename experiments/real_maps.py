@@ -32,7 +32,7 @@ SOLVERS = {
     "ipopt exact": ["solver.name=ipopt", "solver.hessian=exact"],
     "lm exact": ["solver.name=lm", "solver.hessian=exact"],
     "lm gauss-newton": ["solver.name=lm", "solver.hessian=gauss-newton"],
-    "sqp": ["solver.name=sqp"],
+    "sqp": ["solver.name=sqp", "solver.hessian=gauss-newton"],
 }
 ALPHA_FACTORS = (0.1, 1.0, 10.0)
 

@@ -29,13 +29,17 @@ from nlpplan.scenes.scene import build_scene, interest_point  # noqa: E402
 
 SCENES = ("pointcloud", "doorway", "obstacles", "lund_door", "crane_mast")
 EDGE = ["visibility.sharpness=null", "visibility.edge=0.05"]
-INSET, CONT = ["visibility.inset=1"], ["visibility.continuation=true"]
+CENTRED, HALF, ONE = (["visibility.inset=0"], ["visibility.inset=0.5"],
+                      ["visibility.inset=1"])
+FIXED, CONT = ["visibility.continuation=false"], ["visibility.continuation=true"]
 METHODS = {
-    "sharpness 0.1/px": ["visibility.sharpness=0.1", "visibility.continuation=false"],
-    "edge 0.05": EDGE + ["visibility.continuation=false"],
-    "edge 0.05, inset 1": EDGE + INSET + ["visibility.continuation=false"],
-    "edge 0.05 + cont.": EDGE + CONT,
-    "edge 0.05, inset 1 + cont.": EDGE + INSET + CONT,
+    "sharpness 0.1/px": ["visibility.sharpness=0.1"] + CENTRED + FIXED,
+    "edge 0.05": EDGE + CENTRED + FIXED,
+    "edge 0.05, inset 0.5": EDGE + HALF + FIXED,
+    "edge 0.05, inset 1": EDGE + ONE + FIXED,
+    "edge 0.05 + cont.": EDGE + CENTRED + CONT,
+    "edge 0.05, inset 0.5 + cont.": EDGE + HALF + CONT,
+    "edge 0.05, inset 1 + cont.": EDGE + ONE + CONT,
 }
 STARTS = 3
 

@@ -87,7 +87,7 @@ class PlannerOptions:
     subset: int | None = None
     sharpness: float | None = None
     edge: float = 0.05
-    inset: float = 0.0
+    inset: float = 0.5
     continuation: bool = True
     gap_tol: float = 2e-3
     segment_samples: int = 4

@@ -102,10 +102,10 @@ def test_default_plan_is_within_the_gap_bound(name):
 
 
 def test_continuation_closes_the_doorway_gap():
-    # At the fixed edge 0.05 the doorway plan's smooth cost is 0.5 % off its hard cost
+    # At the fixed centred edge 0.05 the doorway plan's smooth cost is 0.5 % off its hard cost
     # (experiments/visibility.md); continuation brings it within gap_tol with a plan no worse.
-    fixed = _check_plan(*_case("doorway", ["visibility.continuation=false"]))
-    cont = _check_plan(*_case("doorway", ["visibility.gap_tol=0.002"]))
+    fixed = _check_plan(*_case("doorway", ["visibility.inset=0", "visibility.continuation=false"]))
+    cont = _check_plan(*_case("doorway", ["visibility.inset=0", "visibility.gap_tol=0.002"]))
     assert fixed[0] > 0.002
     assert cont[0] <= 0.002
     assert cont[1] <= fixed[1]

@@ -69,10 +69,11 @@ def visibility_weight(intr: Intrinsics, uv, depth, cos, sharpness, inset: float 
         the border factors). ``None`` gives the hard test (in front and
         ``0 <= u <= width, 0 <= v <= height``), the limit as sharpness grows.
     inset : float [ramp widths], >= 0
-        Centre of every logistic this many ramp widths inside the border (``0``: on it). A
-        conservative edge: with ``inset >= 0.5`` the partial weights (< 0.88) fall only
-        where the hard test already counts the point, so the smooth cost never promises
-        information the images do not deliver. Ignored by the hard test.
+        Centre of every logistic this many ramp widths inside the border (``0``: on it;
+        the weight there is ``logistic(-4 inset)``). A conservative edge: with
+        ``inset = 0.5`` the whole ramp (0.12 to 0.88) lies where the hard test counts the
+        point, and outside the image the weight stays below 0.12, so the smooth cost
+        cannot buy much information the images will not deliver. Ignored by the hard test.
     """
     u, v = uv[0], uv[1]
     if sharpness is None:

@@ -338,7 +338,7 @@ class VisibilityConfig(_Section):
 
     edge: float | None = _field(None, _number(gt=0, optional=True))
     sharpness: float | None = _field(None, _number(gt=0, optional=True))
-    inset: float = _field(0.0, _number(ge=0))
+    inset: float = _field(0.5, _number(ge=0))
     continuation: bool = _field(True, _boolean)
     gap_tol: float = _field(2e-3, _number(gt=0))
 
