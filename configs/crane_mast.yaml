@@ -21,5 +21,6 @@ path:
   waypoints: 4
 cost: {alpha: 2.5e-7, q: 2}
 bound: tight
+# lm with the exact Hessian: the real-map default chosen in experiments/real_maps.md.
 solver: {name: lm, hessian: exact, max_iter: 200}
 output: {figures: true}
