@@ -111,23 +111,30 @@ def test_continuation_closes_the_doorway_gap():
     assert cont[1] <= fixed[1]
 
 
-# A representative subset of experiments/real_maps.md: each map's config goal at the alpha of
-# the config, and one other goal direction at alpha* (alpha D(straight) = U_0 / 10).
+# A representative subset of experiments/real_maps.md: lund_door three camera spacings ahead
+# at alpha* / 10 (alpha* D(straight) = U_0 / 10; the case with the largest gap of the
+# centred edge, 3.5e-3 with IPOPT), crane_mast's config, and crane_mast half way toward the
+# structure at alpha*.
 REAL_CASES = [
-    ("lund_door", None, None),
+    ("lund_door", "ahead", 0.1),
     ("crane_mast", None, None),
     ("crane_mast", "toward", 1.0),
 ]
 
 
+def _goal(name, kind):
+    cfg = load_config(ROOT / "configs" / f"{name}.yaml")
+    H = np.asarray(build_scene(cfg).history, float)
+    if kind == "ahead":
+        h = np.mean(np.linalg.norm(np.diff(H, axis=0), axis=1))
+        return H[-1] + 3 * h * (H[-1] - H[-2]) / np.linalg.norm(H[-1] - H[-2])
+    return H[-1] + 0.5 * (np.median(build_scene(cfg).points, axis=0) - H[-1])
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name,goal,alpha_factor", REAL_CASES)
 def test_real_map_plans_within_gap_and_not_worse_than_straight(name, goal, alpha_factor):
-    if goal == "toward":
-        cfg = load_config(ROOT / "configs" / f"{name}.yaml")
-        scene = build_scene(cfg)
-        start = np.asarray(scene.history[-1], float)
-        goal = start + 0.5 * (np.median(scene.points, axis=0) - start)
+    goal = None if goal is None else _goal(name, goal)
     cfg, planner, data = _case(name, goal=goal, alpha_factor=alpha_factor)
     gap, c_plan, c_straight = _check_plan(cfg, planner, data)
     assert gap <= GAP_BOUND
