@@ -19,8 +19,8 @@ path:
   waypoints: 4
 cost: {alpha: 1.0e-5, q: 2}
 bound: tight
-# lm with the exact Hessian: the real-map default chosen in experiments/real_maps.md (the
-# best hard cost on every case there and the fastest); 0.6 s per solve at full size
-# (benchmarks/README.md), the sharpness continuation re-solving when the plan needs it.
+# lm with the exact Hessian: the real-map default chosen in experiments/real_maps.md (within
+# 0.03 % of the best of four solvers on all 24 cases there, converged on all, the fastest);
+# 0.6 s per solve at full size (benchmarks/README.md), times the continuation's re-solves.
 solver: {name: lm, hessian: exact, max_iter: 200}
 output: {figures: true}
