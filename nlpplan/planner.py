@@ -273,7 +273,7 @@ class Planner:
         times). Returns, among the stages within ``gap_tol``, the one of least hard cost
         (the last stage if none is), with the iterations, times and cost histories of all
         stages summed; ``extra["continuation"]`` lists every stage's ``smooth_hard_gap``
-        and iterations.
+        and iterations; ``multistart`` stays the first solve's list.
         """
         _, solver = self.problem_and_solver(n_free)
         stages = [(sol, {**self.smooth_hard_gap(sol, data, n_free),
@@ -292,7 +292,8 @@ class Planner:
         return dataclasses.replace(
             best, iterations=sum(st.iterations for st, _ in stages),
             solve_time_s=sum(st.solve_time_s for st, _ in stages), history=history,
-            extra={**best.extra, "continuation": [info for _, info in stages]})
+            extra={**best.extra, "continuation": [info for _, info in stages]},
+            multistart=sol.multistart)
 
     def evaluate(self, w, data: ProblemData, n_free: int | None = None) -> dict:
         """Report of a path with the hard visibility test: ``uncertainty`` U,
