@@ -293,7 +293,7 @@ def crane():
     from nlpplan.app.options import planner_options
     from nlpplan.scenes.scene import build_scene
 
-    cfg = load_config(Path(__file__).resolve().parents[1] / "configs/crane_mast.yaml")
+    cfg = load_config(Path(__file__).resolve().parents[1] / "configs/crane_mast_relative.yaml")
     scene = build_scene(cfg)
     planners = {kind: Planner(planner_options(cfg.with_overrides({"cost.criterion": kind})),
                               scene.n_points) for kind in ("a-opt", "relative-a")}

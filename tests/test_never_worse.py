@@ -25,16 +25,18 @@ def hard_cost(data, w):
     return U + data.alpha * ref.path_cost(P, data.q, data.offset)
 
 
-def planner(name, sharpness, multistart=0):
+def planner(name, sharpness, multistart=0, continuation=True):
     return Planner(PlannerOptions(INTR, sharpness=sharpness, alpha=1e-7, q=3.0, seed=3,
+                                  continuation=continuation,
                                   solver=SolverOptions(name=name, compiled=False, max_iter=100,
                                                        multistart=multistart)), 40)
 
 
 def test_a_smooth_optimum_worse_under_the_hard_test_returns_the_start():
     # Sharpness 0.005/px credits points far outside the image with visibility near 1/2:
-    # the smooth optimum trades real views for phantom ones.
-    pl = planner("lm", 0.005)
+    # the smooth optimum trades real views for phantom ones. Without the sharpness
+    # continuation (which would sharpen it out of the trap) the guarantee must catch it.
+    pl = planner("lm", 0.005, continuation=False)
     d0 = cloud()
     data = pl.data(d0.points, d0.prior6, d0.start, d0.goal, d0.interest)
     problem, _ = pl.problem_and_solver()
@@ -90,7 +92,7 @@ def test_run_reports_a_plan_that_did_not_improve(tmp_path, capsys):
     out = tmp_path / "pc"
     config = Path(__file__).resolve().parents[1] / "configs/pointcloud.yaml"
     sets = ["scene.n_points=40", "path.waypoints=3", "visibility.sharpness=0.003",
-            "output.figures=false", "solver.compiled=false"]
+            "visibility.continuation=false", "output.figures=false", "solver.compiled=false"]
     assert main(["run", str(config), "--out", str(out),
                  *[a for s in sets for a in ("--set", s)]]) == 0
     printed = capsys.readouterr().out

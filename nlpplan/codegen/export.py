@@ -133,9 +133,9 @@ def weights_function(n_points: int, criterion: str) -> ca.Function:
 
 def hard_cost_function(problem: ViewPathProblem) -> ca.Function:
     """``(C, violation) = nlpplan_hard_cost(w, p)``: ``V + alpha D + beta Phi`` (V the
-    criterion) with the hard visibility test (``evaluate_hard``, what ``Planner.evaluate`` reports) and the
-    largest hard-obstacle constraint value (``-inf`` without hard obstacles), for the
-    never-worse check of ``nlpplan_plan`` (as ``Planner.plan``'s)."""
+    criterion) with the hard visibility test (``evaluate_hard``, what ``Planner.evaluate``
+    reports) and the largest hard-obstacle constraint value (``-inf`` without hard
+    obstacles), for the never-worse check of ``nlpplan_plan`` (as ``Planner.plan``'s)."""
     w, p = problem.w_sym, problem.p_sym
     lay = problem.layout.slices
     K = problem.shape.n_free

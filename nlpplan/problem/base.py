@@ -51,6 +51,8 @@ class ProblemShape:
     measure : per-point measure ``c_i`` of the criterion, one of ``criteria.MEASURES``
         ("trace" for ``a-opt`` and ``relative-a``, "logdet" for ``d-opt``; see
         ``model.criteria``): the only part of the criterion that changes the graph.
+    edge_inset : centre of the smooth visibility's logistic edges inside the image border
+        [ramp widths], >= 0 (``information.visibility_weight``).
     """
 
     n_points: int
@@ -62,8 +64,11 @@ class ProblemShape:
     segment_samples: int = 4
     parallelization: str = "serial"
     measure: str = "trace"
+    edge_inset: float = 0.0
 
     def __post_init__(self):
+        if not self.edge_inset >= 0:
+            raise ValueError(f"visibility.inset must be >= 0, got {self.edge_inset!r}")
         if self.n_points < 1:
             raise ValueError(f"n_points must be >= 1, got {self.n_points}")
         if self.n_free < 1:
