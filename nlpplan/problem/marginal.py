@@ -32,8 +32,10 @@ Derivatives (all exact). The per-point trace gradients in the 12F pose numbers
 sweep through the mapped marginal point terms and the 6F x 6F solve (an MX gradient of a
 Function of ``z`` only, so its cost is a constant times that of ``V``, independent of the
 number of waypoints); both are chained with the sparse look-at pose Jacobian ``dz/dw``.
-The exact Hessian is viewpath's known-pose Hessian plus the Jacobian of ``(dz/dw)^T dV/dz``
-(forward over reverse: 3K directional sweeps).
+The ``hessian`` Function is viewpath's exact known-pose Hessian plus the Hessian of ``V``
+by central differences of the exact ``dV/dw`` (step ``HESSIAN_STEP (1 + |w_k|)``, 6K
+gradient sweeps in one map): CasADi's forward-over-reverse Jacobian of ``dV/dw`` is exact
+but took 82 s to build at N = 100, K = 10 (and longer with N), so it is not used.
 """
 
 from __future__ import annotations
@@ -64,6 +66,8 @@ from nlpplan.problem.viewpath import (
 )
 
 POSE_SCALARS = ("rotation_sigma", "position_sigma")
+# Relative central-difference step of the Hessian of V (cube root of machine epsilon).
+HESSIAN_STEP = 6e-6
 
 
 class MarginalParamLayout(ParamLayout):
@@ -145,6 +149,28 @@ def _coupling_gradient(shape: ProblemShape, coupling: ca.Function) -> ca.Functio
                        ["X", "L0", "Pf", "Rf", "sigma", "sharpness", "rs", "ps"], ["V", "dV"])
 
 
+def _coupling_hessian(shape: ProblemShape, coupling: ca.Function) -> ca.Function:
+    """``H = f(w, p)``: Hessian of ``V`` in the free waypoints by central differences of
+    the exact gradient ``(dz/dw)^T dV/dz`` (3K x 3K, symmetrized), all 6K gradients in one
+    map."""
+    N, K = shape.n_points, shape.n_free
+    lay = MarginalParamLayout(N).slices
+    w, p = ca.MX.sym("w", 3 * K), ca.MX.sym("p", lay["scale"].start)
+    X, L0 = ca.reshape(p[lay["X"]], 3, N), ca.reshape(p[lay["L0"]], 6, N)
+    start, goal, c = p[lay["start"]], p[lay["goal"]], p[lay["interest"]]
+    Pf, Rf, Jpose = _future_poses(shape)(w, start, goal, c)
+    _, dz = _coupling_gradient(shape, coupling)(X, L0, Pf, Rf, p[lay["sigma"]],
+                                                p[lay["sharpness"]], p[lay["rotation_sigma"]],
+                                                p[lay["position_sigma"]])
+    grad = ca.Function("coupling_grad_w", [w, p], [ca.mtimes(Jpose.T, dz)])
+    h = HESSIAN_STEP * (1 + ca.fabs(w))
+    E = ca.diag(h)
+    W = ca.horzcat(ca.repmat(w, 1, 3 * K) + E, ca.repmat(w, 1, 3 * K) - E)
+    G = grad.map("coupling_grad_fd", shape.parallelization, 6 * K, [1], [])(W, p)
+    H = (G[:, :3 * K] - G[:, 3 * K:]) / ca.repmat(2 * h.T, 3 * K, 1)
+    return ca.Function("coupling_hessian", [w, p], [0.5 * (H + H.T)])
+
+
 def _hard_traces(shape: ProblemShape) -> ca.Function:
     """``(U, traces) = f(X, L0, Pf, Rf, sigma, rs, ps)``: the marginal mean trace and the
     per-point ``tr(Sigma_i)`` (1 x N) with the hard visibility test (for reports)."""
@@ -215,8 +241,8 @@ class MarginalViewPathProblem(Problem):
         g = (ca.mtimes(Jpose.T, dt_sum) / N + gV + 2 * alpha * ca.mtimes(JD.T, rD)
              + 2 * beta * ca.mtimes(Jpsi.T, psi))
         Cr = t_sum / N + V + alpha * ca.sumsqr(rD) + beta * Phi
-        # Exact Hessian: known-pose part, plus d/dw of (dz/dw)^T dV/dz.
-        HV = ca.jacobian(gV, w)
+        # Hessian: exact known-pose part, central differences of the exact dV/dw.
+        HV = _coupling_hessian(shape, coupling)(w, p)
         HU = _uncertainty_hessian(shape, X, L0, Pf, Rf, c, sigma, sharp)
         H_exact = ca.densify(HU + 0.5 * (HV + HV.T) + alpha * HD + beta * HPhi)
         lam_g = ca.MX.sym("lam_g", int(e.shape[0]))
