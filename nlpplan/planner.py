@@ -19,6 +19,7 @@ the smaller K is.)
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -30,9 +31,11 @@ from nlpplan.model import constraints as cons
 from nlpplan.model.camera import Intrinsics
 from nlpplan.model.information import look_at_information, trace_inv_sym3_array
 from nlpplan.problem import ProblemData, ProblemShape, ViewPathProblem
+from nlpplan.problem.marginal import MarginalProblemData, MarginalViewPathProblem
 from nlpplan.solvers import SOLVERS, SolveResult, SolverOptions, make_solver
 
 BOUND_KINDS = ("paper", "tight", "none")
+POSE_MODES = ("known", "estimated")  # PlannerOptions.poses (cost.poses)
 
 
 @dataclass(frozen=True)
@@ -56,6 +59,10 @@ class PlannerOptions:
     solver : the solver's options.
     seed : seed of the multistart samples.
     waypoints : free waypoints K of a plan (when a call does not give ``n_free``).
+    poses : ``"known"`` future camera poses (``ViewPathProblem``) or ``"estimated"`` with
+        the points (``MarginalViewPathProblem``: U is the marginal mean trace).
+    pose_prior_sigma : (rotation [rad], position [scene units]) prior standard deviations
+        of every future camera's pose with ``poses: estimated``.
     """
 
     intrinsics: Intrinsics
@@ -74,10 +81,19 @@ class PlannerOptions:
     solver: SolverOptions = field(default_factory=SolverOptions)
     seed: int = 0
     waypoints: int = 4
+    poses: str = "known"
+    pose_prior_sigma: tuple[float, float] = (0.02, 0.2)
 
     def __post_init__(self):
         if self.bound not in BOUND_KINDS:
             raise ValueError(f"bound must be one of {BOUND_KINDS}, got {self.bound!r}")
+        if self.poses not in POSE_MODES:
+            raise ValueError(f"cost.poses must be one of {POSE_MODES}, got {self.poses!r}")
+        sig = tuple(float(s) for s in self.pose_prior_sigma)
+        if len(sig) != 2 or not all(math.isfinite(s) and s > 0 for s in sig):
+            raise ValueError("cost.pose_prior_sigma must be two positive numbers [rad, scene "
+                             f"units], got {self.pose_prior_sigma!r}")
+        object.__setattr__(self, "pose_prior_sigma", sig)
         object.__setattr__(self, "up", tuple(float(u) for u in self.up))
         object.__setattr__(self, "obstacles", tuple(self.obstacles))
 
@@ -124,17 +140,28 @@ class Planner:
             # exact Hessian's library compiles alongside when the solver will use it.
             sc = self.options.solver
             default = getattr(SOLVERS.get(sc.name), "hessians", ("",))[0]
-            problem = compile_problem(ViewPathProblem(self.shape(K)), sc.compiled,
+            kind = MarginalViewPathProblem if self.pose_aware else ViewPathProblem
+            problem = compile_problem(kind(self.shape(K)), sc.compiled,
                                       exact_hessian=(sc.hessian or default) == "exact")
             self._cache[K] = (problem, make_solver(sc.name, problem, sc))
         return self._cache[K]
 
+    @property
+    def pose_aware(self) -> bool:
+        """Whether the future poses are estimated (``poses: estimated``)."""
+        return self.options.poses == "estimated"
+
     def data(self, points, prior6, start, goal, interest) -> ProblemData:
-        """Parameter values for one solve, with the options' weights."""
+        """Parameter values for one solve, with the options' weights (and the pose prior,
+        a ``MarginalProblemData``, with ``poses: estimated``)."""
         o = self.options
-        return ProblemData(points=points, prior=prior6, start=start, goal=goal, interest=interest,
-                           alpha=o.alpha, q=o.q, offset=o.offset, beta=o.beta,
-                           sharpness=o.sharpness, sigma=o.sigma)
+        kw = dict(points=points, prior=prior6, start=start, goal=goal, interest=interest,
+                  alpha=o.alpha, q=o.q, offset=o.offset, beta=o.beta, sharpness=o.sharpness,
+                  sigma=o.sigma)
+        if self.pose_aware:
+            rs, ps = o.pose_prior_sigma
+            return MarginalProblemData(**kw, rotation_sigma=rs, position_sigma=ps)
+        return ProblemData(**kw)
 
     def subset_indices(self, prior6: np.ndarray) -> np.ndarray:
         """Indices (sorted) of the ``n_planned`` points with the largest prior uncertainty
@@ -153,10 +180,9 @@ class Planner:
             return data
         idx = self.subset_indices(data.prior6)
         scale = n / self.n_planned
-        return ProblemData(points=data.points[idx], prior=data.prior6[idx], start=data.start,
-                           goal=data.goal, interest=data.interest, alpha=data.alpha * scale,
-                           q=data.q, offset=data.offset, beta=data.beta * scale,
-                           sharpness=data.sharpness, sigma=data.sigma)
+        # replace keeps the data's type and its other fields (the pose prior)
+        return dataclasses.replace(data, points=data.points[idx], prior=data.prior6[idx],
+                                   alpha=data.alpha * scale, beta=data.beta * scale)
 
     def bounds(self, data: ProblemData, n_free: int | None = None) -> dict:
         """Both ellipsoid bounds of the straight initial path and the selected one [scene
@@ -227,11 +253,38 @@ class Planner:
             U, D, Phi = self._evaluate_all(problem, w, data)
         U, D, Phi = float(U), float(D), float(Phi)
         u0 = prior_uncertainty(data.prior6)
-        return {
+        report = {
             "path": problem.path(w, data.start, data.goal).tolist(),
             "uncertainty": U, "relative_uncertainty": U / u0, "path_cost": D,
             "obstacle_cost": Phi, "cost": U + data.alpha * D + data.beta * Phi,
         }
+        if self.pose_aware:
+            report.update(self._pose_aware_report(problem, w, data, U, D, Phi))
+        return report
+
+    def _pose_aware_report(self, problem, w, data: ProblemData, U: float, D: float,
+                           Phi: float) -> dict:
+        """With ``poses: estimated``: ``uncertainty`` is the marginal U (the problem's hard
+        evaluation, or ``model.marginal.marginal_uncertainty`` over all points with
+        ``cost.subset``) and ``uncertainty_known_poses`` the known-pose U of the same path;
+        U_0 is the same under both models (no future image: the poses do not touch the
+        points)."""
+        from nlpplan.model.camera import rotation_numeric
+        from nlpplan.model.marginal import marginal_uncertainty
+
+        o = self.options
+        cams = problem.path(w, data.start, data.goal)[1:]
+        rotations = [rotation_numeric(p, data.interest, o.up) for p in cams]
+        m = marginal_uncertainty(o.intrinsics, data.points, data.prior6, rotations, list(cams),
+                                 data.sigma, *o.pose_prior_sigma, visibility="hard")
+        if data.points.shape[0] != problem.shape.n_points:
+            U = m["U"]
+        u0 = prior_uncertainty(data.prior6)
+        return {"uncertainty": U, "relative_uncertainty": U / u0,
+                "cost": U + data.alpha * D + data.beta * Phi,
+                "uncertainty_known_poses": m["U_known"],
+                "relative_uncertainty_known_poses": m["U_known"] / u0,
+                "pose_prior_sigma": list(o.pose_prior_sigma)}
 
     def _evaluate_all(self, problem, w: np.ndarray, data: ProblemData):
         """``(U, D, Phi)`` over all points of ``data`` for a problem built on a subset: the

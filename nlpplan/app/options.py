@@ -28,7 +28,8 @@ def planner_options(cfg) -> PlannerOptions:
         residual=cost.residual, subset=cost.subset, sharpness=cfg.visibility.sharpness,
         segment_samples=cfg.path.segment_samples, obstacles=obstacles, bound=cfg.bound,
         solver=SolverOptions.of(cfg.solver), seed=int(cfg.seed),
-        waypoints=int(cfg.path.waypoints))
+        waypoints=int(cfg.path.waypoints), poses=cost.poses,
+        pose_prior_sigma=tuple(float(v) for v in cost.pose_prior_sigma))
 
 
 def receding_options(cfg) -> RecedingOptions:

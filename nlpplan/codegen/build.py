@@ -45,7 +45,7 @@ PRUNE_AFTER_DAYS = 30.0  # cache entries unused this long are removed
 # Modules whose code defines the generated graphs: part of the cache key.
 GRAPH_MODULES = ("model.camera", "model.information", "model.cost", "model.constraints",
                  "model.obstacles", "model.segments", "model.marginal", "problem.base",
-                 "problem.viewpath", "codegen.compiled")
+                 "problem.viewpath", "problem.marginal", "codegen.compiled")
 
 
 @dataclass

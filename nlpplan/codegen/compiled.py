@@ -99,8 +99,11 @@ class CompiledProblem(Problem):
 
     def _libraries(self, specs) -> list[build.BuildRecord]:
         shape = self.base.shape
-        recs = build.build_libraries(specs, shape.key(), self.compiler,
-                                     describe={"shape": repr(shape)})
+        # a pose-aware problem has the same shape and Function names: its own key
+        key = getattr(self.base, "cache_key", None) or shape.key()
+        recs = build.build_libraries(specs, key, self.compiler,
+                                     describe={"shape": repr(shape),
+                                               "problem": type(self.base).__name__})
         self.records.extend(recs)
         return recs
 

@@ -14,6 +14,12 @@ The path (and soft obstacle) residuals are differenced the same way; they are ch
 residual form is the problem's (``cost.residual``): the paper's is "scalar", which makes
 (Gauss-Newton and) LM crawl; "vector" is the default. The LM loop, its damping, the
 ellipsoid projection and the stopping tests are those of ``lm`` (one implementation).
+
+A pose-aware problem (``problem.pose_aware``, ``MarginalViewPathProblem``) has the residual
+``[sqrt(tr(A_i^-1) / N); sqrt(V); path]`` (see ``nlpplan.problem.marginal``); here it is
+evaluated by the numpy ``model.marginal.marginal_uncertainty`` (soft visibility) and
+differenced forward in every coordinate (3K + 1 evaluations per Jacobian: the coupling
+``V`` depends on every camera at once, so the bookkeeping above does not apply).
 """
 
 from __future__ import annotations
@@ -96,7 +102,10 @@ class PaperLMSolver(Solver):
         return {"X": X, "c": c, "L_fixed": data.prior6 + L_goal, "scal": scal,
                 "path_args": [ca.DM(data.start), ca.DM(data.goal), scal["q"], scal["offset"],
                               scal["alpha"], scal["beta"]],
-                "N": shape.n_points, "K": shape.n_free}
+                "N": shape.n_points, "K": shape.n_free,
+                "points": data.points, "prior6": data.prior6, "goal": data.goal,
+                "pose_sigma": ((float(data.rotation_sigma), float(data.position_sigma))
+                               if getattr(self.problem, "pose_aware", False) else None)}
 
     def _infos(self, fn, P: np.ndarray, ctx) -> np.ndarray:
         """Information (n_cam, N, 6) of every point in the cameras at the rows of ``P``."""
@@ -106,7 +115,34 @@ class PaperLMSolver(Solver):
                           ctx["scal"]["sharpness"]))  # 6 x (N n_cam)
         return L.reshape(6, P.shape[0], ctx["N"]).transpose(1, 2, 0)
 
+    def _marginal_residual(self, w, ctx) -> np.ndarray:
+        """Pose-aware residual by the numpy marginal (see the module notes)."""
+        from nlpplan.model.marginal import marginal_uncertainty
+
+        cams = np.vstack([w.reshape(-1, 3), ctx["goal"]])
+        R = np.asarray(self._pose(ca.DM(cams.T), ctx["c"]))
+        rotations = [R[:, j].reshape(3, 3, order="F") for j in range(cams.shape[0])]
+        s = ctx["scal"]
+        m = marginal_uncertainty(self.problem.shape.intrinsics, ctx["points"], ctx["prior6"],
+                                 rotations, list(cams), s["sigma"], *ctx["pose_sigma"],
+                                 visibility="soft", sharpness=s["sharpness"])
+        rp = np.asarray(self._path_res_one(ca.DM(w), *ctx["path_args"])).ravel()
+        V = max(m["U"] - m["U_known"], 0.0)
+        return np.concatenate([np.sqrt(m["traces_known"] / ctx["N"]), [np.sqrt(V)], rp])
+
+    def _marginal_residual_jac(self, w, ctx, step: float):
+        h = step * (1.0 + np.abs(w))
+        r0 = self._marginal_residual(w, ctx)
+        J = np.empty((r0.size, w.size))
+        for k in range(w.size):
+            wk = w.copy()
+            wk[k] += h[k]
+            J[:, k] = (self._marginal_residual(wk, ctx) - r0) / h[k]
+        return r0, J
+
     def _residual(self, w, ctx) -> np.ndarray:
+        if ctx["pose_sigma"] is not None:
+            return self._marginal_residual(w, ctx)
         L = self._infos(self._info_cost, w.reshape(-1, 3), ctx)
         t = trace_inv_sym3_array(ctx["L_fixed"] + L.sum(0))
         rp = np.asarray(self._path_res_one(ca.DM(w), *ctx["path_args"])).ravel()
@@ -114,6 +150,8 @@ class PaperLMSolver(Solver):
 
     def _residual_jac(self, w, ctx, step: float):
         """Residual and its forward-difference Jacobian with the section 6.1 bookkeeping."""
+        if ctx["pose_sigma"] is not None:
+            return self._marginal_residual_jac(w, ctx, step)
         N, K = ctx["N"], ctx["K"]
         W = w.reshape(K, 3)
         h = step * (1.0 + np.abs(W))  # (K, 3) per-coordinate steps

@@ -46,6 +46,7 @@ from nlpplan.app.config.fields import (
 from nlpplan.app.resolve import resolve_config
 from nlpplan.errors import ConfigError
 from nlpplan.model.cost import RESIDUAL_FORMS
+from nlpplan.planner import POSE_MODES
 from nlpplan.scenes.scene import SCENE_KINDS
 from nlpplan.solvers import SOLVERS, Solver
 
@@ -299,6 +300,13 @@ class CostConfig(_Section):
         Path residual per segment: ``"vector"`` (3 entries) or ``"scalar"``.
     subset : int or None
         Plan on a subset of this many points when given, >= 1.
+    poses : str
+        Future camera poses ``"known"`` (default) or ``"estimated"`` with the points (the
+        marginal U of ``model.marginal``; the receding horizon then flies with a full
+        bundle adjustment, ``loop.gtsam_ba``).
+    pose_prior_sigma : (float, float)
+        Pose prior of every future camera with ``poses: estimated``: rotation [rad] and
+        position [scene units] standard deviations, both > 0.
     """
 
     _section = "cost"
@@ -309,6 +317,8 @@ class CostConfig(_Section):
     beta: float = _field(1.0, _number(ge=0))
     residual: str = _field("vector", _choice(RESIDUAL_FORMS))
     subset: int | None = _field(None, _integer(ge=1, optional=True))
+    poses: str = _field("known", _choice(POSE_MODES))
+    pose_prior_sigma: tuple[float, float] = _field((0.02, 0.2), _vector(2, gt=0))
 
 
 @dataclass(frozen=True)
