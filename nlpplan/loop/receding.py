@@ -36,7 +36,7 @@ from nlpplan.loop.report import (
     mean_uncertainty,
     reconstruction_error,
 )
-from nlpplan.loop.sources import ImageSource, Views, simulated_source
+from nlpplan.loop.sources import ImageSource, NoisyPoseImages, Views, simulated_source
 from nlpplan.model.camera import rotation_numeric
 from nlpplan.model.information import look_at_information
 from nlpplan.planner import Planner, prior_uncertainty
@@ -99,6 +99,15 @@ class RecedingHorizon:
         self.scene = scene
         self.source = source or simulated_source(scene.points_true, po.intrinsics, po.sigma,
                                                  options.seed)
+        if planner.pose_aware and source is None:
+            self.source = NoisyPoseImages(self.source.truth, po.intrinsics, po.sigma,
+                                          options.seed, rotation_sigma=po.pose_prior_sigma[0],
+                                          position_sigma=po.pose_prior_sigma[1])
+        if estimator is None and planner.pose_aware:
+            from nlpplan.loop.gtsam_ba import FullBundleAdjustment
+
+            estimator = FullBundleAdjustment(po.intrinsics, po.sigma, *po.pose_prior_sigma,
+                                             regularization=options.regularization)
         self.estimator = estimator or BundleAdjustment(po.intrinsics, po.sigma,
                                                        options.regularization)
 
@@ -153,7 +162,8 @@ class RecedingHorizon:
             remaining = w.reshape(-1, 3)[1:] if step.n_free else None
             R = rotation_numeric(nxt, interest, self.planner.options.up)
             obs, mask = self.source.capture(R, nxt, trial, k + 1)
-            views.add(R, nxt, obs, mask)
+            measure = getattr(self.source, "pose_measurement", None)  # poses estimated
+            views.add(R, nxt, obs, mask, measure and measure(R, nxt, trial, k + 1))
             X, ba = self.estimator.refine(views, X)
             prior, bad = self.estimator.prior(X, views, start.fallback_prior)
             fallbacks = max(fallbacks, bad)
@@ -165,6 +175,8 @@ class RecedingHorizon:
             step.uncertainty = mean_uncertainty(prior)
             step.reconstruction_error = reconstruction_error(X, truth)
             step.ba_rms_px, step.n_observed = ba["rms_px"], int(mask.sum())
+            step.position_error = ba.get("position_error")
+            step.rotation_error = ba.get("rotation_error")
             steps.append(step)
         u_final = mean_uncertainty(prior)
         notes = []
@@ -179,7 +191,8 @@ class RecedingHorizon:
             u_history_final=mean_uncertainty(self.estimator.information(
                 X, views.head(n_history))),
             relative_error=u_final / u_initial,
-            total_solve_time_s=float(sum(s.solve_time_s for s in steps)), notes=notes)
+            total_solve_time_s=float(sum(s.solve_time_s for s in steps)), notes=notes,
+            position_error=steps[-1].position_error, rotation_error=steps[-1].rotation_error)
 
     def _plan(self, mode: str, k: int, X, prior, current, goal, interest, remaining):
         """Step ``k``'s report so far, the free waypoints flown and the plan (start to goal)."""

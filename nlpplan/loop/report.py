@@ -17,7 +17,8 @@ from nlpplan.model.information import trace_inv_sym3_array
 
 MODES = ("optimized", "straight")
 # Quantities over trials: relative_error always, the reconstruction errors with truth.
-TRIAL_KEYS = ("relative_error", "reconstruction_error", "initial_reconstruction_error")
+TRIAL_KEYS = ("relative_error", "reconstruction_error", "initial_reconstruction_error",
+              "position_error", "rotation_error")
 # Bisection steps of t_quantile (far more than double precision needs).
 T_BISECTIONS = 200
 
@@ -96,6 +97,8 @@ class StepReport:
     reconstruction_error: float | None = None
     ba_rms_px: float = math.nan
     n_observed: int = 0
+    position_error: float | None = None  # mean over the path images (poses estimated)
+    rotation_error: float | None = None  # [rad], likewise
 
     def to_dict(self) -> dict:
         d = {"step": self.step, "n_free": self.n_free, "status": self.status,
@@ -105,6 +108,8 @@ class StepReport:
         if self.reconstruction_error is not None:
             d["reconstruction_error"] = self.reconstruction_error
         d.update(ba_rms_px=self.ba_rms_px, n_observed=self.n_observed)
+        if self.position_error is not None:
+            d.update(position_error=self.position_error, rotation_error=self.rotation_error)
         return d
 
 
@@ -142,6 +147,8 @@ class RunReport:
     total_solve_time_s: float
     notes: list[str] = field(default_factory=list)
     stats: TrialStats | None = None
+    position_error: float | None = None  # final mean pose errors (poses estimated) [units]
+    rotation_error: float | None = None  # [rad]
 
     def trial_values(self) -> dict:
         """This run's ``TRIAL_KEYS`` values that are known."""
@@ -156,6 +163,8 @@ class RunReport:
         d.update(u_initial=self.u_initial, u_final=self.u_final,
                  u_history_final=self.u_history_final, relative_error=self.relative_error,
                  total_solve_time_s=self.total_solve_time_s, notes=self.notes)
+        if self.position_error is not None:
+            d.update(position_error=self.position_error, rotation_error=self.rotation_error)
         if self.stats is not None:
             d.update(trials=self.stats.trials, mean=self.stats.mean, ci95=self.stats.ci95)
         return d

@@ -28,28 +28,32 @@ SEEDS_NOTE = ("image k of trial t: numpy.random.default_rng([seed, t, k]), k = 0
 
 @dataclass
 class Views:
-    """Every image taken so far: world-to-camera rotations, centres [scene units], pixels
-    [px] (NaN where unseen) and visibility masks."""
+    """Every image taken so far: world-to-camera rotations, centres [scene units] (the poses
+    flown), pixels [px] (NaN where unseen) and visibility masks; ``pose_priors``: per image
+    the measured pose ``(R, centre)`` when the pose is to be estimated (``cost.poses:
+    estimated``), None for a known pose (the history)."""
 
     rotations: list = field(default_factory=list)
     centres: list = field(default_factory=list)
     observations: list = field(default_factory=list)
     masks: list = field(default_factory=list)
+    pose_priors: list = field(default_factory=list)
 
-    def add(self, R, p, obs, mask) -> None:
+    def add(self, R, p, obs, mask, pose_prior=None) -> None:
         self.rotations.append(np.asarray(R, float))
         self.centres.append(np.asarray(p, float))
         self.observations.append(obs)
         self.masks.append(mask)
+        self.pose_priors.append(pose_prior)
 
     def copy(self) -> Views:
         return Views(list(self.rotations), list(self.centres), list(self.observations),
-                     list(self.masks))
+                     list(self.masks), list(self.pose_priors))
 
     def head(self, n: int) -> Views:
         """The first ``n`` images."""
         return Views(self.rotations[:n], self.centres[:n], self.observations[:n],
-                     self.masks[:n])
+                     self.masks[:n], self.pose_priors[:n])
 
     def __len__(self) -> int:
         return len(self.centres)
@@ -101,6 +105,35 @@ class SimulatedImages:
         rng = image_rng(self.seed, trial, 0)
         return [simulate_image(self.intrinsics, R, p, self.truth, self.sigma, rng)
                 for R, p in zip(rotations, centres, strict=True)]
+
+
+@dataclass(frozen=True)
+class NoisyPoseImages(SimulatedImages):
+    """``SimulatedImages`` whose path images come with a noisy measurement of their pose
+    (``pose_measurement``): ``R exp([omega]x)``, ``centre + dc`` with ``omega ~ N(0,
+    rotation_sigma^2 I)`` [rad], ``dc ~ N(0, position_sigma^2 I)`` [scene units], drawn from
+    ``numpy.random.default_rng([seed, trial, step, 1])`` (apart from the pixels' noise)."""
+
+    rotation_sigma: float = 0.02
+    position_sigma: float = 0.2
+
+    def pose_measurement(self, R, centre, trial: int, step: int):
+        rng = np.random.default_rng([int(self.seed), int(trial), int(step), 1])
+        omega = rng.normal(0.0, self.rotation_sigma, 3)
+        dc = rng.normal(0.0, self.position_sigma, 3)
+        return (np.asarray(R, float) @ _exp_so3(omega),
+                np.asarray(centre, float).reshape(3) + dc)
+
+
+def _exp_so3(omega: np.ndarray) -> np.ndarray:
+    """Rotation matrix ``exp([omega]x)`` (Rodrigues)."""
+    theta = float(np.linalg.norm(omega))
+    k = np.array([[0.0, -omega[2], omega[1]], [omega[2], 0.0, -omega[0]],
+                  [-omega[1], omega[0], 0.0]])
+    if theta < 1e-12:
+        return np.eye(3) + k
+    return (np.eye(3) + np.sin(theta) / theta * k
+            + (1 - np.cos(theta)) / theta**2 * k @ k)
 
 
 def image_rng(seed: int, trial: int, image: int) -> np.random.Generator:
