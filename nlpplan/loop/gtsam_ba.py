@@ -30,7 +30,7 @@ from nlpplan.errors import require_extra
 from nlpplan.loop.estimators import BundleAdjustment
 from nlpplan.loop.sources import Views
 from nlpplan.model.camera import Intrinsics
-from nlpplan.model.information import add_regularization, singular_points, sym3_from_matrix
+from nlpplan.model.information import singular_points, sym3_from_matrix
 
 HISTORY_SIGMA = 1e-8  # prior standard deviation of the known history poses [rad, units]
 
@@ -54,7 +54,9 @@ class FullBundleAdjustment:
     intrinsics, sigma : the camera and its pixel noise [px].
     rotation_sigma, position_sigma : the pose prior of every image taken on the path [rad],
         [scene units].
-    regularization : ``lambda`` of the ``lambda I`` added to the initial prior.
+    regularization : ``lambda`` [1 / scene unit^2]: a ``lambda I`` prior factor on every
+        point at its previous estimate (so points seen once stay determined), also added to
+        the prior of the next plan.
     max_iterations : Levenberg-Marquardt iterations.
     last : what the last ``refine`` found: ``poses`` (estimated (R, c) per image),
         ``information`` (N, 6) marginal point information.
@@ -97,8 +99,14 @@ class FullBundleAdjustment:
                 graph.add(gtsam.GenericProjectionFactorCal3DS2(
                     gtsam.Point2(*obs[i]), pixel, key, gtsam.symbol("l", i), cal))
             seen |= np.asarray(mask, dtype=bool)
+        weak = None
+        if self.regularization > 0:  # lambda I at the previous estimate: points seen once
+            weak = gtsam.noiseModel.Isotropic.Sigma(3, self.regularization ** -0.5)
         for i in range(len(X)):
             values.insert(gtsam.symbol("l", i), gtsam.Point3(*X[i]))
+            if weak is not None:
+                graph.add(gtsam.PriorFactorPoint3(gtsam.symbol("l", i), gtsam.Point3(*X[i]),
+                                                  weak))
         return graph, values, seen
 
     def refine(self, views: Views, X: np.ndarray):
@@ -136,9 +144,9 @@ class FullBundleAdjustment:
         return self._known().information(X, views)
 
     def prior(self, X: np.ndarray, views: Views, fallback: np.ndarray):
-        """The marginal point information of the last ``refine`` plus ``regularization * I``
-        (the module notes say why); singular points keep ``fallback``."""
-        L = add_regularization(self.last["information"].copy(), self.regularization)
+        """The marginal point information of the last ``refine`` (the module notes say
+        why); singular points keep ``fallback``."""
+        L = self.last["information"].copy()  # the lambda I factor is already in it
         bad, _ = singular_points(L)
         L[bad] = fallback[bad]
         return L, int(bad.size)

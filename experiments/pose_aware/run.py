@@ -1,0 +1,139 @@
+"""Known-pose vs pose-aware plans, both flown with the full bundle adjustment (issue 14).
+
+For each scene (configs/pointcloud.yaml, doorway.yaml, localization.yaml) two planners are
+built from the config, ``cost.poses: known`` and ``estimated`` (pose priors 0.02 rad / 0.2
+scene units, the config's where given); both use IPOPT with the Gauss-Newton Hessian in the
+virtual machine (the same solver for both; the pose-aware exact Hessian costs 6K gradients).
+Each plan is flown by the receding horizon with ``NoisyPoseImages`` (pixel noise and a noisy
+pose measurement per image) and ``FullBundleAdjustment`` (GTSAM: points and path poses);
+the same seeds give both planners the same noise. Also reported: the first plan's marginal
+and known-pose U (hard visibility) against the straight path's.
+
+Run from the repository root: ``python experiments/pose_aware/run.py [trials]`` (default
+50); writes experiments/pose_aware/results.json and prints the table of README.md.
+"""
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import yaml
+
+from nlpplan.app.config.loader import config_from_dict
+from nlpplan.app.options import planner_options, receding_options
+from nlpplan.loop.gtsam_ba import FullBundleAdjustment
+from nlpplan.loop.receding import RecedingHorizon
+from nlpplan.loop.sources import NoisyPoseImages
+from nlpplan.planner import Planner
+from nlpplan.scenes.scene import build_scene
+
+SCENES = ("pointcloud", "doorway", "localization")
+SIGMAS = [0.02, 0.2]
+KEYS = ("reconstruction_error", "relative_error", "position_error", "rotation_error")
+
+
+def config(name: str, poses: str, trials: int):
+    raw = yaml.safe_load(Path(f"configs/{name}.yaml").read_text())
+    cost = dict(raw.get("cost", {}))
+    cost["poses"] = poses
+    cost.setdefault("pose_prior_sigma", SIGMAS)
+    raw["cost"] = cost
+    raw["solver"] = {"name": "ipopt", "hessian": "gauss-newton", "compiled": False,
+                     "max_iter": 200}
+    raw["receding"] = {"enabled": True, "update_interest": True, "trials": trials}
+    raw["output"] = {"figures": False}
+    return config_from_dict(raw, base_dir="configs")
+
+
+def first_plan(planner, scene, cfg) -> dict:
+    """Marginal and known-pose U of the first plan and of the straight path."""
+    from nlpplan.scenes.base import interest_point
+
+    start = scene.history[-1]
+    data = planner.data(scene.points, scene.prior, start, cfg.path.goal,
+                        interest_point(cfg.path.interest, scene.points))
+    evaluator = Planner(planner_options(config_for_eval(cfg)), scene.n_points)
+    edata = evaluator.data(scene.points, scene.prior, start, cfg.path.goal, data.interest)
+    sol = planner.plan(data)
+    problem = planner.problem_and_solver()[0]
+    out = {}
+    for what, w in (("plan", sol.w), ("straight", problem.straight_waypoints(start,
+                                                                             cfg.path.goal))):
+        rep = evaluator.evaluate(w, edata)
+        out[what] = {"U_marginal": rep["uncertainty"],
+                     "U_known": rep["uncertainty_known_poses"], "path_cost": rep["path_cost"]}
+    out["solve_time_s"] = sol.solve_time_s
+    return out
+
+
+def config_for_eval(cfg):
+    import dataclasses
+    return dataclasses.replace(cfg, cost=dataclasses.replace(cfg.cost, poses="estimated"))
+
+
+def fly(cfg, scene):
+    po = planner_options(cfg)
+    planner = Planner(po, scene.n_points)
+    ro = receding_options(cfg)
+    source = NoisyPoseImages(scene.points_true, po.intrinsics, po.sigma, ro.seed,
+                             rotation_sigma=po.pose_prior_sigma[0],
+                             position_sigma=po.pose_prior_sigma[1])
+    estimator = FullBundleAdjustment(po.intrinsics, po.sigma, *po.pose_prior_sigma,
+                                     regularization=ro.regularization)
+    rep = RecedingHorizon(ro, planner, scene, source, estimator).run()
+    return planner, {m: {"mean": {k: rep.runs[m].stats.mean.get(k) for k in KEYS},
+                         "ci95": {k: rep.runs[m].stats.ci95.get(k) for k in KEYS},
+                         "trials": {k: rep.runs[m].stats.trials.get(k) for k in KEYS}}
+                     for m in ("optimized", "straight")}
+
+
+def main(trials: int) -> None:
+    results = {"trials": trials, "pose_prior_sigma": SIGMAS}
+    for name in SCENES:
+        results[name] = {}
+        for poses in ("known", "estimated"):
+            cfg = config(name, poses, trials)
+            scene = build_scene(cfg)
+            t0 = time.perf_counter()
+            planner, flown = fly(cfg, scene)
+            results[name][poses] = {"flown": flown, "first_plan": first_plan(planner, scene,
+                                                                              cfg),
+                                    "seconds": time.perf_counter() - t0}
+            print(name, poses, f"{time.perf_counter() - t0:.0f} s", flush=True)
+    Path("experiments/pose_aware/results.json").write_text(json.dumps(results, indent=1))
+    table(results)
+
+
+def _fmt(mean, ci, scale=1.0, digits=4):
+    if mean is None:
+        return "-"
+    s = f"{mean * scale:.{digits}g}"
+    return s + (f" [{ci[0] * scale:.{digits}g}, {ci[1] * scale:.{digits}g}]" if ci else "")
+
+
+def table(results) -> None:
+    print("| scene | plan | recon. error [units] | relative error | position error [units] "
+          "| rotation error [mrad] | first plan U marginal / known (straight) |")
+    print("|---|---|---|---|---|---|---|")
+    for name in SCENES:
+        for poses in ("known", "estimated"):
+            r = results[name][poses]
+            m, c = r["flown"]["optimized"]["mean"], r["flown"]["optimized"]["ci95"]
+            fp = r["first_plan"]
+            print(f"| {name} | {poses} | {_fmt(m['reconstruction_error'], c['reconstruction_error'])}"
+                  f" | {_fmt(m['relative_error'], c['relative_error'])}"
+                  f" | {_fmt(m['position_error'], c['position_error'])}"
+                  f" | {_fmt(m['rotation_error'], c['rotation_error'], 1e3)}"
+                  f" | {fp['plan']['U_marginal']:.4g} / {fp['plan']['U_known']:.4g} "
+                  f"({fp['straight']['U_marginal']:.4g} / {fp['straight']['U_known']:.4g}) |")
+        s = results[name]["known"]["flown"]["straight"]
+        m, c = s["mean"], s["ci95"]
+        print(f"| {name} | straight | {_fmt(m['reconstruction_error'], c['reconstruction_error'])}"
+              f" | {_fmt(m['relative_error'], c['relative_error'])}"
+              f" | {_fmt(m['position_error'], c['position_error'])}"
+              f" | {_fmt(m['rotation_error'], c['rotation_error'], 1e3)} | |")
+
+
+if __name__ == "__main__":
+    main(int(sys.argv[1]) if len(sys.argv) > 1 else 50)
