@@ -2,8 +2,10 @@
 
 For each scene (configs/pointcloud.yaml, doorway.yaml, localization.yaml) two planners are
 built from the config, ``cost.poses: known`` and ``estimated`` (pose priors 0.02 rad / 0.2
-scene units, the config's where given); both use IPOPT with the Gauss-Newton Hessian in the
-virtual machine (the same solver for both; the pose-aware exact Hessian costs 6K gradients).
+scene units, the config's where given); both use SQP with the Gauss-Newton Hessian in the
+virtual machine (the same solver for both: on the pose-aware problem IPOPT-GN needed 200+
+iterations and IPOPT-exact 47 at 6K gradients each, about 10x SQP's time, for costs within
+2 %).
 Each plan is flown by the receding horizon with ``NoisyPoseImages`` (pixel noise and a noisy
 pose measurement per image) and ``FullBundleAdjustment`` (GTSAM: points and path poses);
 the same seeds give both planners the same noise. Also reported: the first plan's marginal
@@ -39,8 +41,7 @@ def config(name: str, poses: str, trials: int):
     cost["poses"] = poses
     cost.setdefault("pose_prior_sigma", SIGMAS)
     raw["cost"] = cost
-    raw["solver"] = {"name": "ipopt", "hessian": "gauss-newton", "compiled": False,
-                     "max_iter": 200}
+    raw["solver"] = {"name": "sqp", "compiled": False, "max_iter": 100, "tol": 1e-8}
     raw["receding"] = {"enabled": True, "update_interest": True, "trials": trials}
     raw["output"] = {"figures": False}
     return config_from_dict(raw, base_dir="configs")
@@ -121,7 +122,8 @@ def table(results) -> None:
             r = results[name][poses]
             m, c = r["flown"]["optimized"]["mean"], r["flown"]["optimized"]["ci95"]
             fp = r["first_plan"]
-            print(f"| {name} | {poses} | {_fmt(m['reconstruction_error'], c['reconstruction_error'])}"
+            rec = _fmt(m["reconstruction_error"], c["reconstruction_error"])
+            print(f"| {name} | {poses} | {rec}"
                   f" | {_fmt(m['relative_error'], c['relative_error'])}"
                   f" | {_fmt(m['position_error'], c['position_error'])}"
                   f" | {_fmt(m['rotation_error'], c['rotation_error'], 1e3)}"
@@ -129,7 +131,8 @@ def table(results) -> None:
                   f"({fp['straight']['U_marginal']:.4g} / {fp['straight']['U_known']:.4g}) |")
         s = results[name]["known"]["flown"]["straight"]
         m, c = s["mean"], s["ci95"]
-        print(f"| {name} | straight | {_fmt(m['reconstruction_error'], c['reconstruction_error'])}"
+        rec = _fmt(m["reconstruction_error"], c["reconstruction_error"])
+        print(f"| {name} | straight | {rec}"
               f" | {_fmt(m['relative_error'], c['relative_error'])}"
               f" | {_fmt(m['position_error'], c['position_error'])}"
               f" | {_fmt(m['rotation_error'], c['rotation_error'], 1e3)} | |")
