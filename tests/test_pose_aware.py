@@ -204,3 +204,25 @@ def test_config_poses_and_pose_prior_sigma():
         load_config({"cost": {"poses": "guessed"}})
     with pytest.raises(ConfigError, match="pose_prior_sigma"):
         load_config({"cost": {"pose_prior_sigma": [0.0, 0.1]}})
+
+
+@pytest.mark.compiler
+@pytest.mark.slow
+def test_compiled_pose_aware_functions_agree_with_the_virtual_machine(tmp_path, monkeypatch):
+    from nlpplan.codegen import build
+    from nlpplan.codegen.compiled import CompiledProblem
+
+    compiler = build.find_compiler()
+    if compiler is None:
+        pytest.skip("no C compiler")
+    monkeypatch.setenv("NLPPLAN_CACHE", str(tmp_path))
+    vm = MarginalViewPathProblem(ProblemShape(12, 2, INTR))
+    cp = CompiledProblem(vm, compiler)
+    known = CompiledProblem(ViewPathProblem(ProblemShape(12, 2, INTR)), compiler)
+    assert cp.records[0].key != known.records[0].key  # its own cache entry
+    data = make_data(12)
+    w = waypoints(vm, data)
+    p = vm.pack(data)
+    for name in ("cost", "residual_jac", "gradient", "gn_hessian", "evaluate_hard"):
+        for a, b in zip(vm.function(name)(w, p), cp.function(name)(w, p), strict=True):
+            np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-10, atol=1e-14)
