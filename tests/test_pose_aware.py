@@ -224,5 +224,6 @@ def test_compiled_pose_aware_functions_agree_with_the_virtual_machine(tmp_path, 
     w = waypoints(vm, data)
     p = vm.pack(data)
     for name in ("cost", "residual_jac", "gradient", "gn_hessian", "evaluate_hard"):
-        for a, b in zip(vm.function(name)(w, p), cp.function(name)(w, p), strict=True):
+        for a, b in zip(vm.function(name).call([w, p]), cp.function(name).call([w, p]),
+                        strict=True):
             np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-10, atol=1e-14)
