@@ -227,3 +227,12 @@ def test_compiled_pose_aware_functions_agree_with_the_virtual_machine(tmp_path, 
         for a, b in zip(vm.function(name).call([w, p]), cp.function(name).call([w, p]),
                         strict=True):
             np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-10, atol=1e-14)
+
+
+def test_c_export_refuses_estimated_poses(tmp_path):
+    from nlpplan.app.config.loader import config_from_dict
+    from nlpplan.app.export import export_config
+
+    cfg = config_from_dict({"cost": {"poses": "estimated"}, "scene": {"n_points": 10}})
+    with pytest.raises(ValueError, match="known poses only"):
+        export_config(cfg, tmp_path / "out")

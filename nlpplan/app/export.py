@@ -38,6 +38,10 @@ def export_config(cfg, out_dir: str | os.PathLike) -> dict:
         raise ValueError("cost.subset: the C export plans on every point of the scene (its "
                          "subset would have to be chosen in C per solve); remove cost.subset "
                          "or export a scene file holding the subset")
+    if cfg.cost.poses == "estimated":
+        raise ValueError("cost.poses: estimated: the C export plans with known poses only "
+                         "(its C API and scene file carry no pose prior sigmas); plan in "
+                         "Python, or export with cost.poses: known")
     t0 = time.perf_counter()
     scene = build_scene(cfg)
     # The planner only for the shape and the parameter values of the config.
