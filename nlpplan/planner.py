@@ -44,9 +44,11 @@ from nlpplan.model.information import (
     trace_inv_sym3_array,
 )
 from nlpplan.problem import ProblemData, ProblemShape, ViewPathProblem
+from nlpplan.problem.marginal import MarginalProblemData, MarginalViewPathProblem
 from nlpplan.solvers import SOLVERS, SolveResult, SolverOptions, SolveStatus, make_solver
 
 BOUND_KINDS = ("paper", "tight", "none")
+POSE_MODES = ("known", "estimated")  # PlannerOptions.poses (cost.poses)
 HARD_TOL = cons.HARD_TOL
 # Sharpness continuation (``PlannerOptions.continuation``): at most this many warm re-solves,
 # each this many times sharper than the one before.
@@ -86,6 +88,10 @@ class PlannerOptions:
     waypoints : free waypoints K of a plan (when a call does not give ``n_free``).
     criterion : uncertainty criterion U, one of ``model.criteria.CRITERIA`` (default
         ``a-opt``, the mean trace); ``d-opt`` needs ``bound: none``.
+    poses : ``"known"`` future camera poses (``ViewPathProblem``) or ``"estimated"`` with
+        the points (``MarginalViewPathProblem``: U is the marginal mean trace).
+    pose_prior_sigma : (rotation [rad], position [scene units]) prior standard deviations
+        of every future camera's pose with ``poses: estimated``.
     """
 
     intrinsics: Intrinsics
@@ -109,6 +115,8 @@ class PlannerOptions:
     seed: int = 0
     waypoints: int = 4
     criterion: str = "a-opt"
+    poses: str = "known"
+    pose_prior_sigma: tuple[float, float] = (0.02, 0.2)
 
     def __post_init__(self):
         if self.bound not in BOUND_KINDS:
@@ -124,6 +132,18 @@ class PlannerOptions:
         if not self.gap_tol > 0:
             raise ValueError(f"visibility.gap_tol must be > 0, got {self.gap_tol!r}")
         sharpness_from_edge(self.intrinsics, self.edge)  # validates edge
+        if self.poses not in POSE_MODES:
+            raise ValueError(f"cost.poses must be one of {POSE_MODES}, got {self.poses!r}")
+        sig = tuple(float(s) for s in self.pose_prior_sigma)
+        if len(sig) != 2 or not all(math.isfinite(s) and s > 0 for s in sig):
+            raise ValueError("cost.pose_prior_sigma must be two positive numbers [rad, scene "
+                             f"units], got {self.pose_prior_sigma!r}")
+        object.__setattr__(self, "pose_prior_sigma", sig)
+        if self.poses == "estimated" and self.criterion != "a-opt":
+            raise ConfigError(
+                f"cost.criterion {self.criterion!r} with cost.poses: estimated: the marginal "
+                "(pose-aware) problem is built for a-opt only; use cost.criterion: a-opt or "
+                "cost.poses: known")
         object.__setattr__(self, "up", tuple(float(u) for u in self.up))
         object.__setattr__(self, "obstacles", tuple(self.obstacles))
 
@@ -189,17 +209,28 @@ class Planner:
             # exact Hessian's library compiles alongside when the solver will use it.
             sc = self.options.solver
             default = getattr(SOLVERS.get(sc.name), "hessians", ("",))[0]
-            problem = compile_problem(ViewPathProblem(self.shape(K)), sc.compiled,
+            kind = MarginalViewPathProblem if self.pose_aware else ViewPathProblem
+            problem = compile_problem(kind(self.shape(K)), sc.compiled,
                                       exact_hessian=(sc.hessian or default) == "exact")
             self._cache[K] = (problem, make_solver(sc.name, problem, sc))
         return self._cache[K]
 
+    @property
+    def pose_aware(self) -> bool:
+        """Whether the future poses are estimated (``poses: estimated``)."""
+        return self.options.poses == "estimated"
+
     def data(self, points, prior6, start, goal, interest) -> ProblemData:
-        """Parameter values for one solve, with the options' weights."""
+        """Parameter values for one solve, with the options' weights (and the pose prior,
+        a ``MarginalProblemData``, with ``poses: estimated``)."""
         o = self.options
-        return ProblemData(points=points, prior=prior6, start=start, goal=goal, interest=interest,
-                           alpha=o.alpha, q=o.q, offset=o.offset, beta=o.beta,
-                           sharpness=o.sharpness_px, sigma=o.sigma)
+        kw = dict(points=points, prior=prior6, start=start, goal=goal, interest=interest,
+                  alpha=o.alpha, q=o.q, offset=o.offset, beta=o.beta, sharpness=o.sharpness_px,
+                  sigma=o.sigma)
+        if self.pose_aware:
+            rs, ps = o.pose_prior_sigma
+            return MarginalProblemData(**kw, rotation_sigma=rs, position_sigma=ps)
+        return ProblemData(**kw)
 
     def subset_indices(self, prior6: np.ndarray) -> np.ndarray:
         """Indices (sorted) of the ``n_planned`` points with the largest prior uncertainty
@@ -236,6 +267,9 @@ class Planner:
         scale = n / self.n_planned
         rho = None if data.point_weights is None else data.point_weights[idx]
         n_eff = None if data.n_effective is None else data.n_effective * self.n_planned / n
+        if isinstance(data, MarginalProblemData):  # keeps the pose prior (a-opt: no weights)
+            return dataclasses.replace(data, points=data.points[idx], prior=data.prior6[idx],
+                                       alpha=data.alpha * scale, beta=data.beta * scale)
         return PlanningData(points=data.points[idx], prior=data.prior6[idx], start=data.start,
                             goal=data.goal, interest=data.interest, alpha=data.alpha * scale,
                             q=data.q, offset=data.offset, beta=data.beta * scale,
@@ -431,7 +465,34 @@ class Planner:
         }
         if self.obstacles:
             report["segment_clearance"] = segments.path_segment_clearance(path, self.obstacles)
+        if self.pose_aware:
+            report.update(self._pose_aware_report(problem, w, data, U, D, Phi))
         return report
+
+    def _pose_aware_report(self, problem, w, data: ProblemData, U: float, D: float,
+                           Phi: float) -> dict:
+        """With ``poses: estimated``: ``uncertainty`` is the marginal U (the problem's hard
+        evaluation, or ``model.marginal.marginal_uncertainty`` over all points with
+        ``cost.subset``) and ``uncertainty_known_poses`` the known-pose U of the same path;
+        U_0 is the same under both models (no future image: the poses do not touch the
+        points)."""
+        from nlpplan.model.camera import rotation_numeric
+        from nlpplan.model.marginal import marginal_uncertainty
+
+        o = self.options
+        cams = problem.path(w, data.start, data.goal)[1:]
+        rotations = [rotation_numeric(p, data.interest, o.up) for p in cams]
+        m = marginal_uncertainty(o.intrinsics, data.points, data.prior6, rotations, list(cams),
+                                 data.sigma, *o.pose_prior_sigma, visibility="hard")
+        if data.points.shape[0] != problem.shape.n_points:
+            U = m["U"]
+        u0 = prior_uncertainty(data.prior6)
+        return {"uncertainty": U, "relative_uncertainty": U / u0,
+                "cost": U + data.alpha * D + data.beta * Phi, "criterion_value": U,
+                "relative_criterion": U / u0,
+                "uncertainty_known_poses": m["U_known"],
+                "relative_uncertainty_known_poses": m["U_known"] / u0,
+                "pose_prior_sigma": list(o.pose_prior_sigma)}
 
     def _evaluate_all(self, problem, w: np.ndarray, data: ProblemData):
         """``(U, D, Phi, V)`` over all points of ``data`` for a problem built on a subset:

@@ -35,7 +35,8 @@ def planner_options(cfg) -> PlannerOptions:
         inset=vis.inset, continuation=vis.continuation, gap_tol=vis.gap_tol,
         segment_samples=cfg.path.segment_samples, obstacles=obstacles, bound=cfg.bound,
         solver=SolverOptions.of(cfg.solver), seed=int(cfg.seed),
-        waypoints=int(cfg.path.waypoints), criterion=cost.criterion)
+        waypoints=int(cfg.path.waypoints), criterion=cost.criterion, poses=cost.poses,
+        pose_prior_sigma=tuple(float(v) for v in cost.pose_prior_sigma))
 
 
 def receding_options(cfg) -> RecedingOptions:

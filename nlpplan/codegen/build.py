@@ -60,7 +60,7 @@ VERSION_TIMEOUT_S = 30.0  # limit of ``cc --version`` [s] (never above the compi
 # Modules whose code defines the generated graphs: part of the cache key.
 GRAPH_MODULES = ("model.camera", "model.information", "model.cost", "model.criteria",
                  "model.constraints", "model.obstacles", "model.segments", "model.marginal",
-                 "problem.base", "problem.viewpath", "codegen.compiled")
+                 "problem.base", "problem.viewpath", "problem.marginal", "codegen.compiled")
 
 
 @dataclass

@@ -52,6 +52,7 @@ from nlpplan.loop.session import HORIZONS
 from nlpplan.model.camera import CAMERA_MODELS
 from nlpplan.model.cost import RESIDUAL_FORMS
 from nlpplan.model.criteria import CRITERIA, LOWER_BOUND
+from nlpplan.planner import POSE_MODES
 from nlpplan.scenes.scene import SCENE_KINDS
 from nlpplan.solvers import SOLVERS, Solver
 
@@ -333,6 +334,13 @@ class CostConfig(_Section):
         the point covariances, default), ``"relative-a"`` (the mean of each point's
         trace relative to its prior's) or ``"d-opt"`` (the mean log det; needs
         ``bound: none`` and a solver with an exact or L-BFGS Hessian).
+    poses : str
+        Future camera poses ``"known"`` (default) or ``"estimated"`` with the points (the
+        marginal U of ``model.marginal``; the receding horizon then flies with a full
+        bundle adjustment, ``loop.gtsam_ba``).
+    pose_prior_sigma : (float, float)
+        Pose prior of every future camera with ``poses: estimated``: rotation [rad] and
+        position [scene units] standard deviations, both > 0.
     """
 
     _section = "cost"
@@ -344,6 +352,8 @@ class CostConfig(_Section):
     residual: str = _field("vector", _choice(RESIDUAL_FORMS))
     subset: int | None = _field(None, _integer(ge=1, optional=True))
     criterion: str = _field("a-opt", _choice(CRITERIA))
+    poses: str = _field("known", _choice(POSE_MODES))
+    pose_prior_sigma: tuple[float, float] = _field((0.02, 0.2), _vector(2, gt=0))
 
 
 @dataclass(frozen=True)
