@@ -168,7 +168,8 @@ def run_export(folder, sharpness=None):
         lines = scene.read_text().splitlines()
         data = [k for k, line in enumerate(lines) if line and not line.startswith("#")]
         n = int(lines[data[1]].split()[0])
-        k = data[2 + 2 * n + 3]  # tag, sizes, points, priors, start, goal, interest
+        # tag, sizes, points, priors, point weights, start, goal, interest
+        k = data[2 + 3 * n + 3]
         vals = lines[k].split()
         assert len(vals) == 6
         vals[4] = repr(float(sharpness))
@@ -197,7 +198,8 @@ def test_export_with_an_opencv_camera_builds_and_matches_the_python_plan(opencv_
 def test_export_never_returns_a_plan_worse_than_its_start(opencv_export):
     # at sharpness 0.003/px the smooth optimum is worse under the hard test (as in
     # test_never_worse.py): both the C planner and the Python planner return the start
+    # (the export solves once: the Python plan without the sharpness continuation)
     P, err = run_export(opencv_export, sharpness=0.003)
-    sol = python_plan("visibility.sharpness=0.003")
+    sol = python_plan("visibility.sharpness=0.003", "visibility.continuation=false")
     assert not sol.improved and "did not improve" in err
     np.testing.assert_allclose(P, sol.path, rtol=0, atol=1e-12)

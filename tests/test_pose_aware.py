@@ -147,6 +147,11 @@ def test_rejects_data_without_or_with_bad_pose_sigmas(problem):
 
 
 def _planner(name, hessian, n_points, **kw):
+    # one smooth problem for every solver: the visibility the test was written for (0.1/px
+    # at the border, no continuation); with the default edge inset ipopt-exact ends in
+    # another local minimum 6 % higher on this scene
+    for key, value in (("continuation", False), ("sharpness", 0.1), ("inset", 0.0)):
+        kw.setdefault(key, value)
     opts = PlannerOptions(intrinsics=INTR, alpha=1e-4, q=2.0, waypoints=2, bound="tight",
                           poses="estimated", pose_prior_sigma=(0.02, 0.2),
                           solver=SolverOptions(name=name, hessian=hessian, max_iter=200,
