@@ -18,6 +18,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "nlpplan"
 ALLOWED = {
     "errors": set(),
     "_version": set(),
+    "_atomic": set(),
     "model": set(),
     "problem": {"model"},
     "solvers": {"model", "problem"},
@@ -29,6 +30,7 @@ ALLOWED = {
     "app": {"model", "problem", "solvers", "codegen", "estimation", "scenes", "planner",
             "loop"},
 }
+LEAVES = ("errors", "_version", "_atomic")  # modules every part may import
 MAX_FUNCTION_LINES = 100
 
 
@@ -97,7 +99,7 @@ def test_imports_point_down_the_layers():
             dst = _part(target)
             if dst is None:
                 bad.append(f"{mod}:{line} imports the package root {target}")
-            elif dst != src and dst not in ("errors", "_version") and dst not in ALLOWED[src]:
+            elif dst != src and dst not in LEAVES and dst not in ALLOWED[src]:
                 bad.append(f"{mod}:{line} ({src}) imports {target} ({dst})")
     assert not bad, "\n".join(bad)
 

@@ -59,8 +59,6 @@ def export_config(cfg, out_dir: str | os.PathLike, force: bool = False) -> dict:
                         interest_point(cfg.path.interest, scene.points))
     info = export_planner(problem, data, SolverOptions.of(cfg.solver), out, name=cfg.name,
                           bound_kind=cfg.bound, extra={"config": cfg.to_dict()}, started=t0,
-                          criterion=cfg.cost.criterion)
-    # after the rename (the export's own atomic folder is codegen's): an interrupt between
-    # the two leaves an export without the marker, which a later export refuses to replace
-    write_marker(out, "codegen")
+                          criterion=cfg.cost.criterion,
+                          finish=lambda tmp: write_marker(tmp, "codegen"))
     return info

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nlpplan._atomic import atomic_folder
 from nlpplan.app.interrupts import deferred
 from nlpplan.errors import OutputError
 
@@ -118,28 +119,11 @@ def atomic_dir(out: Path, force: bool = False, kind: str = "run", what: str = "-
     out = check_target(out, force, what)
     made = _make_parents(out)
     try:
-        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
-    except BaseException:
-        _remove_empty(made)
-        raise
-    try:
-        # mkdtemp makes the folder private (0700); the result folder gets the usual mode
-        mask = os.umask(0o022)
-        os.umask(mask)
-        os.chmod(tmp, 0o777 & ~mask)
-        yield tmp
-        write_marker(tmp, kind)
-        with deferred():
-            if out.exists():
-                old = out.with_name(f".{out.name}.old-{os.getpid()}")
-                os.replace(out, old)
-                os.replace(tmp, out)
-                shutil.rmtree(old, ignore_errors=True)
-            else:
-                os.replace(tmp, out)
+        with atomic_folder(out, hold=deferred, finish=lambda tmp: write_marker(tmp, kind)) \
+                as tmp:
+            yield tmp
     except BaseException:
         with deferred():
-            shutil.rmtree(tmp, ignore_errors=True)
             _remove_empty(made)
         raise
 

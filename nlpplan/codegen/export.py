@@ -26,13 +26,10 @@ the solver options; ``nlpplan.app.export`` builds them from a config (``nlpplan 
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import os
 import re
-import shutil
-import tempfile
 import time
 from importlib import resources
 from pathlib import Path
@@ -40,6 +37,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from nlpplan._atomic import atomic_folder
 from nlpplan._version import __version__
 from nlpplan.errors import SolverError
 from nlpplan.model import constraints as cons
@@ -216,29 +214,6 @@ def _fill(text: str, values: dict[str, str]) -> str:
     return text
 
 
-@contextlib.contextmanager
-def _atomic_dir(out: Path):
-    """A temporary sibling folder of ``out`` that replaces ``out`` only when the block ends
-    without an exception; removed on an exception, so no half export is left."""
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
-    mask = os.umask(0o022)  # mkdtemp makes the folder private: give it the usual mode
-    os.umask(mask)
-    os.chmod(tmp, 0o777 & ~mask)
-    try:
-        yield tmp
-        if out.exists():
-            old = out.with_name(f".{out.name}.old-{os.getpid()}")
-            os.replace(out, old)
-            os.replace(tmp, out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-
-
 def _write_sources(tmp: Path, problem: ViewPathProblem, options: SolverOptions,
                    name: str, criterion: str) -> bool:
     """The generated C and the filled templates; whether ``options`` ask for the export's
@@ -263,7 +238,7 @@ def _write_sources(tmp: Path, problem: ViewPathProblem, options: SolverOptions,
 def export_planner(problem: ViewPathProblem, data: ProblemData, options: SolverOptions,
                    out_dir: str | os.PathLike, *, name: str, bound_kind: str, w0=None,
                    extra: dict | None = None, started: float | None = None,
-                   criterion: str = "a-opt") -> dict:
+                   criterion: str = "a-opt", finish=None) -> dict:
     """Write the embedded planner of ``problem`` to ``out_dir`` (replaced atomically).
 
     Parameters
@@ -279,6 +254,8 @@ def export_planner(problem: ViewPathProblem, data: ProblemData, options: SolverO
     w0 : (3K,) initial free waypoints of the scene file; None: the straight path.
     extra : more JSON-ready entries of ``export.json`` (e.g. the config).
     started : ``time.perf_counter()`` when the export's work began (for ``export_s``).
+    finish : called with the finished temporary folder before it replaces ``out_dir``
+        (the command line writes its output marker there).
     criterion : ``cost.criterion`` (``model.criteria.CRITERIA``); its measure must be the
         problem's and have a residual form (the SQP is Gauss-Newton: not ``d-opt``).
 
@@ -300,7 +277,9 @@ def export_planner(problem: ViewPathProblem, data: ProblemData, options: SolverO
                           "relative-a, or plan d-opt in Python (ipopt or lm, hessian exact)")
     K = problem.shape.n_free
     w0 = problem.straight_waypoints(data.start, data.goal) if w0 is None else w0
-    with _atomic_dir(Path(out_dir)) as tmp:
+    out = Path(out_dir)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_folder(out, finish=finish) as tmp:
         same = _write_sources(tmp, problem, options, name, criterion)
         (tmp / SCENE_FILE).write_text(scene_text(name, data, K, bound_kind, w0))
         files = {f.name: f.stat().st_size for f in sorted(tmp.iterdir())}
