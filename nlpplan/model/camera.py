@@ -253,3 +253,102 @@ def projection_jacobians(intr: Intrinsics, R, p, X) -> np.ndarray:
     X = np.asarray(X, dtype=float).reshape(-1, 3)
     _, _, J = projection_function(intr)(X.T, np.asarray(R, dtype=float), np.asarray(p))
     return np.asarray(J).T.reshape(-1, 3, 2).transpose(0, 2, 1)
+
+
+# ---------------------------------------------------------------- orientation modes
+# How the rotation of a free camera is parametrized (``camera.orientation``), and how many
+# orientation variables each free camera has:
+#   look-at    0: R = look_at(p, c, up) (the paper's choice)
+#   yaw        1: theta = (psi,): heading psi [rad] about the world up, pitch the constant
+#                 ``pitch`` [rad], zero roll (``heading_rotation``)
+#   yaw-pitch  2: theta = (psi, pitch) [rad], zero roll: a two-axis gimbal
+#   free       3: theta = v, a rotation vector [rad] relative to the look-at rotation:
+#                 R = exp([v]x)^T look_at(p, c, up) (``relative_rotation``); v = 0 is the
+#                 look-at camera, v turns the camera body by |v| about v (in the look-at
+#                 camera's axes)
+ORIENTATIONS = ("look-at", "yaw", "yaw-pitch", "free")
+ORIENTATION_DOF = {"look-at": 0, "yaw": 1, "yaw-pitch": 2, "free": 3}
+# Below this squared angle [rad^2] exp([v]x) uses its Taylor series (exact to 1e-20).
+RODRIGUES_SMALL = 1e-4
+# |pitch| must stay below pi/2 by this much [rad]: at +-pi/2 the heading has no meaning.
+PITCH_MARGIN = 1e-3
+
+
+def up_basis(up) -> np.ndarray:
+    """Orthonormal world basis ``(e1, e2, u)`` (rows, 3 x 3, right-handed) with ``u`` the
+    unit up vector; heading 0 looks along ``e1``, heading pi/2 along ``e2``. ``e1`` is the
+    world axis least aligned with ``u`` made orthogonal to it (for ``up = z``: ``e1 = x``,
+    ``e2 = y``)."""
+    u = np.asarray(up, dtype=float).reshape(3)
+    u = u / np.linalg.norm(u)
+    a = np.eye(3)[int(np.argmin(np.abs(u)))]
+    e1 = a - (a @ u) * u
+    e1 = e1 / np.linalg.norm(e1)
+    return np.vstack([e1, np.cross(u, e1), u])
+
+
+def heading_rotation(psi, pitch, up):
+    """World-to-camera rotation of zero roll with heading ``psi`` and pitch ``pitch`` [rad].
+
+    The optical axis is ``z_c = cos(pitch) h + sin(pitch) u`` with
+    ``h = cos(psi) e1 + sin(psi) e2`` (``up_basis``; positive pitch looks up), ``x_c = h x u``
+    (horizontal: zero roll, image x to the right) and ``y_c = z_c x x_c`` (image y down):
+    the rotation ``look_at`` gives a camera looking along ``z_c``. Rows ``x_c, y_c, z_c``.
+    """
+    e1, e2, u = (ca.DM(v) for v in up_basis(up))
+    h = ca.cos(psi) * e1 + ca.sin(psi) * e2
+    z = ca.cos(pitch) * h + ca.sin(pitch) * u
+    x = ca.cross(h, u)
+    y = ca.cross(z, x)
+    return ca.horzcat(x, y, z).T
+
+
+def rodrigues(v):
+    """``exp([v]x)`` (3 x 3) of a rotation vector ``v`` [rad], smooth at ``v = 0``."""
+    t2 = ca.sumsqr(v)
+    safe = ca.fmax(t2, RODRIGUES_SMALL)
+    t = ca.sqrt(safe)
+    a = ca.if_else(t2 < RODRIGUES_SMALL, 1 - t2 / 6 + t2 * t2 / 120 - t2 ** 3 / 5040,
+                   ca.sin(t) / t)
+    b = ca.if_else(t2 < RODRIGUES_SMALL, 0.5 - t2 / 24 + t2 * t2 / 720 - t2 ** 3 / 40320,
+                   (1 - ca.cos(t)) / safe)
+    S = ca.skew(v)
+    return ca.DM.eye(3) + a * S + b * ca.mtimes(S, S)
+
+
+def relative_rotation(v, p, c, up):
+    """``R = exp([v]x)^T look_at(p, c, up)``: the look-at camera turned by the rotation
+    vector ``v`` [rad] about its own axes (``v = 0``: the look-at camera)."""
+    return ca.mtimes(rodrigues(v).T, look_at(p, c, up))
+
+
+def oriented_rotation(mode: str, p, c, theta, up, pitch: float = 0.0):
+    """World-to-camera rotation of a camera at ``p`` in orientation ``mode`` (one of
+    ``ORIENTATIONS``) with its ``ORIENTATION_DOF[mode]`` variables ``theta`` [rad]; ``c``
+    the interest point, ``pitch`` the fixed pitch of ``yaw`` [rad]."""
+    if mode == "look-at":
+        return look_at(p, c, up)
+    if mode == "yaw":
+        return heading_rotation(theta[0], pitch, up)
+    if mode == "yaw-pitch":
+        return heading_rotation(theta[0], theta[1], up)
+    if mode == "free":
+        return relative_rotation(theta, p, c, up)
+    raise ValueError(f"camera.orientation must be one of {ORIENTATIONS}, got {mode!r}")
+
+
+def look_at_angles(mode: str, p, c, up) -> np.ndarray:
+    """The orientation variables (``ORIENTATION_DOF[mode]``) of the camera at ``p`` that
+    come closest to looking at ``c``: the look-at heading (and pitch) for ``yaw`` and
+    ``yaw-pitch`` (exactly the look-at rotation for ``yaw-pitch``; ``yaw`` keeps its fixed
+    pitch), zero for ``free`` (exactly the look-at rotation)."""
+    dof = ORIENTATION_DOF[mode]
+    if mode in ("look-at", "free"):
+        return np.zeros(dof)
+    d = np.asarray(c, dtype=float).reshape(3) - np.asarray(p, dtype=float).reshape(3)
+    e1, e2, u = up_basis(up)
+    psi = math.atan2(float(d @ e2), float(d @ e1))
+    if mode == "yaw":
+        return np.array([psi])
+    pitch = math.atan2(float(d @ u), math.hypot(float(d @ e1), float(d @ e2)))
+    return np.array([psi, pitch])

@@ -17,11 +17,18 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from nlpplan.errors import SceneError
+from nlpplan.errors import ConfigError, SceneError
 from nlpplan.model import constraints as cons
 from nlpplan.model import cost as costs
 from nlpplan.model import criteria
-from nlpplan.model.camera import Intrinsics
+from nlpplan.model.camera import (
+    ORIENTATION_DOF,
+    ORIENTATIONS,
+    PITCH_MARGIN,
+    Intrinsics,
+    look_at_angles,
+    pose_function,
+)
 from nlpplan.model.information import SYM3, check_information_range, check_sigma, sym3_from_matrix
 
 SCALARS = ("alpha", "beta", "q", "offset", "sharpness", "sigma")
@@ -51,6 +58,16 @@ class ProblemShape:
     measure : per-point measure ``c_i`` of the criterion, one of ``criteria.MEASURES``
         ("trace" for ``a-opt`` and ``relative-a``, "logdet" for ``d-opt``; see
         ``model.criteria``): the only part of the criterion that changes the graph.
+    orientation : how the free cameras' rotations are parametrized, one of
+        ``camera.ORIENTATIONS`` (default "look-at": no orientation variables; see
+        ``model.camera``). The variables are ``x = [w (3K); theta]``, ``theta`` the
+        ``orientation_dof`` angles [rad] of each oriented camera, camera after camera.
+    pitch : the fixed pitch of ``yaw`` [rad] (positive looks up), ``|pitch| < pi/2``.
+    pitch_limits : ``(lower, upper)`` pitch bounds of ``yaw-pitch`` [rad] (variable
+        bounds), within ``(-pi/2, pi/2)``.
+    goal_orientation : "look-at" (default: the goal camera looks at the interest point) or
+        "free" (its orientation is a variable too, like the waypoints'); the start's is
+        the current camera's and never a variable.
     """
 
     n_points: int
@@ -62,6 +79,10 @@ class ProblemShape:
     segment_samples: int = 4
     parallelization: str = "serial"
     measure: str = "trace"
+    orientation: str = "look-at"
+    pitch: float = 0.0
+    pitch_limits: tuple[float, float] = (-1.2, 1.2)
+    goal_orientation: str = "look-at"
 
     def __post_init__(self):
         if self.n_points < 1:
@@ -74,6 +95,10 @@ class ProblemShape:
             )
         if self.measure not in criteria.MEASURES:
             raise ValueError(f"measure must be one of {criteria.MEASURES}, got {self.measure!r}")
+        check_orientation(self.orientation, self.pitch, self.pitch_limits,
+                          self.goal_orientation)
+        object.__setattr__(self, "pitch", float(self.pitch))
+        object.__setattr__(self, "pitch_limits", tuple(float(v) for v in self.pitch_limits))
 
     @property
     def n_cameras(self) -> int:
@@ -85,10 +110,54 @@ class ProblemShape:
         """F = K + 1 cameras whose images are still to be taken (free waypoints and goal)."""
         return self.n_free + 1
 
+    @property
+    def orientation_dof(self) -> int:
+        """Orientation variables per oriented camera (0 for look-at)."""
+        return ORIENTATION_DOF[self.orientation]
+
+    @property
+    def n_oriented(self) -> int:
+        """Cameras with orientation variables: the K waypoints, and the goal when its
+        orientation is free (0 for look-at)."""
+        if self.orientation_dof == 0:
+            return 0
+        return self.n_free + (self.goal_orientation == "free")
+
+    @property
+    def n_theta(self) -> int:
+        """Orientation variables in all."""
+        return self.orientation_dof * self.n_oriented
+
+    @property
+    def n_variables(self) -> int:
+        """Length of the variable vector ``x = [w; theta]``: 3K + ``n_theta``."""
+        return 3 * self.n_free + self.n_theta
+
     def key(self) -> str:
         """Stable hash of the shape and the CasADi version (names generated code)."""
         text = repr((self, ca.__version__))
         return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+GOAL_ORIENTATIONS = ("look-at", "free")
+
+
+def check_orientation(mode: str, pitch: float, limits, goal: str) -> None:
+    """Raise ``ConfigError`` naming the bad orientation setting and what is accepted."""
+    if mode not in ORIENTATIONS:
+        raise ConfigError(f"camera.orientation must be one of {ORIENTATIONS}, got {mode!r}")
+    if goal not in GOAL_ORIENTATIONS:
+        raise ConfigError(f"path.goal_orientation must be one of {GOAL_ORIENTATIONS}, got "
+                          f"{goal!r}")
+    top = np.pi / 2 - PITCH_MARGIN
+    if not (np.isfinite(pitch) and abs(pitch) < top):
+        raise ConfigError(f"camera.pitch must be a finite angle in (-{top:.4f}, {top:.4f}) "
+                          f"rad, got {pitch!r}")
+    lim = tuple(limits)
+    ok = len(lim) == 2 and all(isinstance(v, (int, float)) and np.isfinite(v) for v in lim)
+    if not (ok and -top < lim[0] < lim[1] < top):
+        raise ConfigError("camera.pitch_limits must be [lower, upper] with "
+                          f"-{top:.4f} < lower < upper < {top:.4f} rad, got {limits!r}")
 
 
 class ParamLayout:
@@ -297,6 +366,8 @@ class Problem(ABC):
     C_expr, e_expr : the cost and the constraints in ``w_sym, p_sym`` (the symbolic NLP,
         for solvers that differentiate it).
     path_terms : SX Function ``(w, start, goal, q, offset)`` of the path terms.
+    future_poses : SX Function ``(x, start, goal, c) -> (Pf, Rf, J)`` of the future
+        cameras' positions and rotations (see ``viewpath``).
     """
 
     # Evaluation Functions, by name: see the properties of the same names.
@@ -313,6 +384,7 @@ class Problem(ABC):
     C_expr: ca.MX
     e_expr: ca.MX
     path_terms: ca.Function
+    future_poses: ca.Function
 
     @abstractmethod
     def function(self, name: str) -> ca.Function:
@@ -370,6 +442,46 @@ class Problem(ABC):
         ub[: self.shape.n_free] = bound
         return ub
 
+    @property
+    def n_variables(self) -> int:
+        """Length of the variable vector ``x = [w (3K); theta]``."""
+        return self.shape.n_variables
+
+    def variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(lower, upper)`` of the variables (``n_variables``): unbounded but for the
+        pitch of ``yaw-pitch``, kept within ``shape.pitch_limits`` [rad]."""
+        n = self.shape.n_variables
+        lo, hi = np.full(n, -np.inf), np.full(n, np.inf)
+        if self.shape.orientation == "yaw-pitch":
+            pitch = slice(3 * self.shape.n_free + 1, n, 2)
+            lo[pitch], hi[pitch] = self.shape.pitch_limits
+        return lo, hi
+
+    def initial_variables(self, w, data: ProblemData) -> np.ndarray:
+        """The full variable vector from ``w``: ``w`` itself when it has
+        ``n_variables`` entries, else waypoints (3K) completed with the orientation
+        variables closest to the look-at cameras there (``camera.look_at_angles``; pitches
+        clipped to the limits)."""
+        sh = self.shape
+        w = np.asarray(w, dtype=float).reshape(-1)
+        if w.size == sh.n_variables or w.size != 3 * sh.n_free:
+            return w
+        cams = self.path(w, data.start, data.goal)[1:1 + sh.n_oriented]
+        theta = [look_at_angles(sh.orientation, p, data.interest, sh.up) for p in cams]
+        lo, hi = self.variable_bounds()
+        return np.clip(np.concatenate([w] + theta), lo, hi)
+
+    def rotations(self, x, data: ProblemData) -> np.ndarray:
+        """World-to-camera rotations (M, 3, 3), start to goal, of the cameras of ``x``
+        (waypoints alone for look-at, else the full ``[w; theta]``): the start's is its
+        look-at rotation (guarded, unchecked), the others those the problem optimizes."""
+        x = self.initial_variables(x, data)
+        _, Rf, _ = self.future_poses(x, data.start, data.goal, data.interest)
+        Rf = np.asarray(Rf).reshape(9, -1, order="F")
+        R0 = np.asarray(pose_function(self.shape.up)(data.start, data.interest)).ravel()
+        Rs = np.column_stack([R0, Rf])
+        return Rs.T.reshape(-1, 3, 3).transpose(0, 2, 1)
+
     def straight_waypoints(self, start, goal) -> np.ndarray:
         """Free waypoints of the equally spaced straight path (3K)."""
         t = np.arange(1, self.shape.n_free + 1) / (self.shape.n_free + 1)
@@ -378,8 +490,8 @@ class Problem(ABC):
 
     def path(self, w, start, goal) -> np.ndarray:
         """Full path (M, 3), start to goal, from the free waypoints ``w``."""
-        return np.vstack([np.asarray(start, float).reshape(1, 3),
-                          np.asarray(w, float).reshape(-1, 3),
+        w = np.asarray(w, float).reshape(-1)[: 3 * self.shape.n_free]
+        return np.vstack([np.asarray(start, float).reshape(1, 3), w.reshape(-1, 3),
                           np.asarray(goal, float).reshape(1, 3)])
 
 

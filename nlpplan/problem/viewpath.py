@@ -26,7 +26,7 @@ import casadi as ca
 
 from nlpplan.model import constraints as cons
 from nlpplan.model import cost as costs
-from nlpplan.model.camera import pose_function
+from nlpplan.model.camera import oriented_rotation, pose_function
 from nlpplan.model.criteria import point_measure
 from nlpplan.model.information import view_information
 from nlpplan.problem.base import (
@@ -38,19 +38,31 @@ from nlpplan.problem.base import (
 
 
 def _future_poses(shape: ProblemShape) -> ca.Function:
-    """``(Pf, Rf, J) = poses(w, start, goal, c)``: positions (3xF) and flattened rotations
-    (9xF) of the future cameras and the sparse Jacobian of ``[vec(Pf); vec(Rf)]`` in ``w``."""
-    K = shape.n_free
-    w = ca.SX.sym("w", 3 * K)
+    """``(Pf, Rf, J) = poses(x, start, goal, c)``: positions (3xF) and flattened rotations
+    (9xF) of the future cameras and the sparse Jacobian of ``[vec(Pf); vec(Rf)]`` in the
+    variables ``x = [w; theta]`` (``w`` alone for look-at). A camera with orientation
+    variables has ``camera.oriented_rotation``; the others (all for look-at, the goal
+    unless its orientation is free) look at ``c``."""
+    K, dof = shape.n_free, shape.orientation_dof
+    x = ca.SX.sym("w", shape.n_variables)
     start = ca.SX.sym("start", 3)
     goal = ca.SX.sym("goal", 3)
     c = ca.SX.sym("c", 3)
     pose = pose_function(shape.up)
-    Pf = ca.horzcat(ca.reshape(w, 3, K), goal)
-    Rf = ca.horzcat(*[pose(Pf[:, j], c) for j in range(shape.n_future)])
+    Pf = ca.horzcat(ca.reshape(x[: 3 * K], 3, K), goal)
+    cams = []
+    for j in range(shape.n_future):
+        if j < shape.n_oriented:
+            th = x[3 * K + dof * j: 3 * K + dof * (j + 1)]
+            R = oriented_rotation(shape.orientation, Pf[:, j], c, th, ca.DM(shape.up),
+                                  shape.pitch)
+            cams.append(ca.reshape(R, 9, 1))
+        else:
+            cams.append(pose(Pf[:, j], c))
+    Rf = ca.horzcat(*cams)
     z = ca.vertcat(ca.vec(Pf), ca.vec(Rf))
     return ca.Function(
-        "future_poses", [w, start, goal, c], [Pf, Rf, ca.jacobian(z, w)],
+        "future_poses", [x, start, goal, c], [Pf, Rf, ca.jacobian(z, x)],
         ["w", "start", "goal", "c"], ["Pf", "Rf", "J"],
     )
 
@@ -160,24 +172,103 @@ def _uncertainty_hessian(shape: ProblemShape, X, L0, Pf, Rf, c, sigma, sharp, rh
                         [rm * ca.mtimes(T, Th.T), rm * S],
                         ["X", "L0", "Pf", "Rf", "c", "sigma", "sharpness", "rho"],
                         ["coupling", "S"])
-    shared = [2, 3, 4, 5, 6]
-    n_chunks, rest = divmod(N, HESSIAN_CHUNK)
-    parts = []
-    if n_chunks:
-        chunk = point.map("point_hessian_chunk", "serial", HESSIAN_CHUNK, shared, [0, 1])
-        chunks = chunk.map("point_hessian_chunks", shape.parallelization, n_chunks, shared, [0, 1])
-        m = n_chunks * HESSIAN_CHUNK
-        parts.append(chunks(X[:, :m], L0[:, :m], Pf, Rf, c, sigma, sharp, rho[:, :m]))
-    if rest:
-        tail = point.map("point_hessian_rest", "serial", rest, shared, [0, 1])
-        parts.append(tail(X[:, N - rest:], L0[:, N - rest:], Pf, Rf, c, sigma, sharp,
-                          rho[:, N - rest:]))
-    coupling, S_sum = parts[0]
-    for more in parts[1:]:
-        coupling, S_sum = coupling + more[0], S_sum + more[1]
+    coupling, S_sum = _sum_over_points(point, N, [X, L0], [Pf, Rf, c, sigma, sharp], [rho],
+                                       shape.parallelization)
     coupling = 0.5 * (coupling + coupling.T)  # exactly symmetric despite rounding
     own = ca.diagcat(*ca.horzsplit(S_sum, 3))  # camera j's block: sum_i S_ij
     return (coupling + own) / n_eff
+
+
+def _sum_over_points(point: ca.Function, N: int, per_point, shared, last,
+                     parallelization: str):
+    """``sum_i point(per_point_i, *shared, last_i)`` over the N points (two outputs), in
+    serial maps of ``HESSIAN_CHUNK`` points inside a map over the chunks (see
+    ``_uncertainty_hessian``)."""
+    n_per, n_sh = len(per_point), len(shared)
+    idx_shared = list(range(n_per, n_per + n_sh))
+    n_chunks, rest = divmod(N, HESSIAN_CHUNK)
+    parts = []
+    if n_chunks:
+        chunk = point.map("point_hessian_chunk", "serial", HESSIAN_CHUNK, idx_shared, [0, 1])
+        chunks = chunk.map("point_hessian_chunks", parallelization, n_chunks, idx_shared,
+                           [0, 1])
+        m = n_chunks * HESSIAN_CHUNK
+        parts.append(chunks(*[a[:, :m] for a in per_point], *shared,
+                            *[a[:, :m] for a in last]))
+    if rest:
+        tail = point.map("point_hessian_rest", "serial", rest, idx_shared, [0, 1])
+        parts.append(tail(*[a[:, N - rest:] for a in per_point], *shared,
+                          *[a[:, N - rest:] for a in last]))
+    coupling, S_sum = parts[0]
+    for more in parts[1:]:
+        coupling, S_sum = coupling + more[0], S_sum + more[1]
+    return coupling, S_sum
+
+
+def _oriented_view_curvature(shape: ProblemShape) -> ca.Function:
+    """``(aT, HaT, S) = f(X, P, c, th, sigma, sharpness, G, H)``: ``_view_curvature`` of
+    one oriented camera in its local variables ``z = [P; th]`` (3 + dof): ``a = dL/dz``
+    (6 x (3 + dof)) with the rotation ``camera.oriented_rotation(P, c, th)``."""
+    dof = shape.orientation_dof
+    X, P, c = ca.SX.sym("X", 3), ca.SX.sym("P", 3), ca.SX.sym("c", 3)
+    th = ca.SX.sym("th", dof)
+    sigma, sharp = ca.SX.sym("sigma"), ca.SX.sym("sharpness")
+    G, H = ca.SX.sym("G", 6), ca.SX.sym("H", 6, 6)
+    R = oriented_rotation(shape.orientation, P, c, th, ca.DM(shape.up), shape.pitch)
+    L = view_information(shape.intrinsics, R, P, X, sigma, sharp)
+    z = ca.vertcat(P, th)
+    a = ca.jacobian(L, z)
+    S = ca.hessian(ca.dot(G, L), z)[0]
+    return ca.Function("view_curvature", [X, P, c, th, sigma, sharp, G, H],
+                       [a.T, ca.mtimes(H, a).T, S],
+                       ["X", "P", "c", "th", "sigma", "sharpness", "G", "H"],
+                       ["aT", "HaT", "S"])
+
+
+def _local_selection(shape: ProblemShape) -> ca.DM:
+    """0/1 matrix (n_variables x (3 + dof) n_oriented) that maps the oriented cameras'
+    local variables ``[P_j; th_j]`` (camera after camera) to ``x = [w; theta]``; the free
+    goal's position is no variable (its columns are zero)."""
+    K, dof, n_cam = shape.n_free, shape.orientation_dof, shape.n_oriented
+    nz = 3 + dof
+    sel = ca.DM.zeros(shape.n_variables, nz * n_cam)
+    for j in range(n_cam):
+        for k in range(3 if j < K else 0):
+            sel[3 * j + k, nz * j + k] = 1
+        for k in range(dof):
+            sel[3 * K + dof * j + k, nz * j + 3 + k] = 1
+    return ca.sparsify(sel)
+
+
+def _oriented_uncertainty_hessian(shape: ProblemShape, X, L0, Pf, Rf, theta, c, sigma, sharp,
+                                  rho, n_eff):
+    """``_uncertainty_hessian`` with orientation variables: camera j's information
+    depends on its local variables ``z_j = [P_j; th_j]`` only, so the same assembly holds
+    in the z's (``a_ij = dL_ij/dz_j``, 6 x (3 + dof)); ``_local_selection`` then maps the
+    z's Hessian to ``x = [w; theta]`` (n_variables x n_variables MX)."""
+    F, dof, n_cam = shape.n_future, shape.orientation_dof, shape.n_oriented
+    nz = 3 + dof
+    Xm, L0m, rm = ca.MX.sym("X", 3), ca.MX.sym("L0", 6), ca.MX.sym("rho")
+    Pm, Rm = ca.MX.sym("Pf", 3, F), ca.MX.sym("Rf", 9, F)
+    tm = ca.MX.sym("theta", dof, n_cam)
+    cm, sm, km = ca.MX.sym("c", 3), ca.MX.sym("sigma"), ca.MX.sym("sharpness")
+    G, H = _point_curvature(shape)(Xm, L0m, Pm, Rm, sm, km)
+    views = _oriented_view_curvature(shape).map("view_curvature_cams", "serial", n_cam,
+                                                [0, 2, 4, 5, 6, 7], [])
+    aT, HaT, S = views(Xm, Pm[:, :n_cam], cm, tm, sm, km, G, H)
+    T = ca.vertcat(*ca.horzsplit(aT, 6))
+    Th = ca.vertcat(*ca.horzsplit(HaT, 6))
+    point = ca.Function("point_hessian", [Xm, L0m, Pm, Rm, tm, cm, sm, km, rm],
+                        [rm * ca.mtimes(T, Th.T), rm * S],
+                        ["X", "L0", "Pf", "Rf", "theta", "c", "sigma", "sharpness", "rho"],
+                        ["coupling", "S"])
+    coupling, S_sum = _sum_over_points(point, shape.n_points, [X, L0],
+                                       [Pf, Rf, ca.reshape(theta, dof, n_cam), c, sigma,
+                                        sharp], [rho], shape.parallelization)
+    coupling = 0.5 * (coupling + coupling.T)
+    Hz = coupling + ca.diagcat(*ca.horzsplit(S_sum, nz))
+    sel = _local_selection(shape)
+    return ca.mtimes(sel, ca.mtimes(Hz, sel.T)) / n_eff
 
 
 def _constraint_hessian(shape: ProblemShape) -> ca.Function:
@@ -223,6 +314,16 @@ def _path_terms(shape: ProblemShape) -> ca.Function:
     )
 
 
+def _pad_theta(n_theta: int, JD, Jpsi, Je, HD, HPhi):
+    """The path terms' Jacobians and Hessians in ``x = [w; theta]``: they do not depend on
+    the orientation variables (zero columns and blocks); unchanged without them."""
+    if not n_theta:
+        return JD, Jpsi, Je, HD, HPhi
+    JD, Jpsi, Je = (ca.horzcat(J, ca.MX(J.shape[0], n_theta)) for J in (JD, Jpsi, Je))
+    HD, HPhi = (ca.diagcat(Hm, ca.MX(n_theta, n_theta)) for Hm in (HD, HPhi))
+    return JD, Jpsi, Je, HD, HPhi
+
+
 class ViewPathProblem(Problem):
     """The view-path NLP of one shape, as CasADi Functions of ``(w, p)``.
 
@@ -261,7 +362,8 @@ class ViewPathProblem(Problem):
         N, K = shape.n_points, shape.n_free
         lay = self.layout.slices
 
-        w = ca.MX.sym("w", 3 * K)
+        nx, n_theta = shape.n_variables, shape.n_theta
+        w = ca.MX.sym("w", nx)  # x = [w (3K); theta]: w itself for look-at
         p = ca.MX.sym("p", self.layout.size)
         X = ca.reshape(p[lay["X"]], 3, N)
         L0 = ca.reshape(p[lay["L0"]], 6, N)
@@ -280,9 +382,12 @@ class ViewPathProblem(Problem):
         hard_map = hard_fn.map("point_trace_hard_map", par, N, [2, 3, 4, 5], [])
         path_terms = _path_terms(shape)
         self.path_terms = path_terms  # SX Function of (w, start, goal, q, offset), see above
+        self.future_poses = poses
 
         Pf, Rf, Jpose = poses(w, start, goal, c)
-        D, rD, JD, psi, Jpsi, e, Je, HD, HPhi = path_terms(w, start, goal, q, offset)
+        wp = w[: 3 * K] if n_theta else w  # the waypoints (what the path terms depend on)
+        D, rD, JD, psi, Jpsi, e, Je, HD, HPhi = path_terms(wp, start, goal, q, offset)
+        JD, Jpsi, Je, HD, HPhi = _pad_theta(n_theta, JD, Jpsi, Je, HD, HPhi)
         Phi = ca.sumsqr(psi)
 
         # Cost: only the measures c_i (no gradient work); U = (1/n_eff) sum_i rho_i c_i.
@@ -301,7 +406,7 @@ class ViewPathProblem(Problem):
         r = ca.vertcat(rU, ca.sqrt(alpha) * rD, ca.sqrt(beta) * psi)
         dt_dw = ca.mtimes(dt.T, Jpose)  # N x 3K
         factor = ca.if_else(rho > 0, 0.5 * rho / ca.sqrt(n_eff * rt), 0)
-        JU = dt_dw * ca.repmat(factor.T, 1, 3 * K)
+        JU = dt_dw * ca.repmat(factor.T, 1, nx)
         Jr = ca.vertcat(JU, ca.sqrt(alpha) * JD, ca.sqrt(beta) * Jpsi)
         JtJ = ca.mtimes(Jr.T, Jr)
         # The gradient alone: 2 Jr^T r = (sum_i rho_i dc_i/dz) dz/dw / n_eff + the path
@@ -319,10 +424,16 @@ class ViewPathProblem(Problem):
         crit_hard = ca.sum2(rho * c_hard) / n_eff
 
         # Exact Hessian of C (see _uncertainty_hessian).
-        HU = _uncertainty_hessian(shape, X, L0, Pf, Rf, c, sigma, sharp, rho, n_eff)
+        if n_theta:
+            HU = _oriented_uncertainty_hessian(shape, X, L0, Pf, Rf, w[3 * K:], c, sigma,
+                                               sharp, rho, n_eff)
+        else:
+            HU = _uncertainty_hessian(shape, X, L0, Pf, Rf, c, sigma, sharp, rho, n_eff)
         H_exact = ca.densify(HU + alpha * HD + beta * HPhi)
         lam_g = ca.MX.sym("lam_g", int(e.shape[0]))
-        Hg = _constraint_hessian(shape)(w, start, goal, lam_g)
+        Hg = _constraint_hessian(shape)(wp, start, goal, lam_g)
+        if n_theta:
+            Hg = ca.densify(ca.diagcat(Hg, ca.MX(n_theta, n_theta)))
 
         io = (["w", "p"],)
         functions = [
