@@ -37,7 +37,11 @@ from nlpplan.errors import ConfigError, SceneError
 from nlpplan.model import constraints as cons
 from nlpplan.model import criteria, segments
 from nlpplan.model.camera import Intrinsics
-from nlpplan.model.information import look_at_information, trace_inv_sym3_array
+from nlpplan.model.information import (
+    information_from_views,
+    look_at_information,
+    trace_inv_sym3_array,
+)
 from nlpplan.problem import ProblemData, ProblemShape, ViewPathProblem
 from nlpplan.solvers import SOLVERS, SolveResult, SolverOptions, make_solver
 
@@ -67,6 +71,8 @@ class PlannerOptions:
     waypoints : free waypoints K of a plan (when a call does not give ``n_free``).
     criterion : uncertainty criterion U, one of ``model.criteria.CRITERIA`` (default
         ``a-opt``, the mean trace); ``d-opt`` needs ``bound: none``.
+    orientation, pitch, pitch_limits, goal_orientation : how the cameras turn (see
+        ``ProblemShape``; angles [rad]).
     """
 
     intrinsics: Intrinsics
@@ -86,6 +92,10 @@ class PlannerOptions:
     seed: int = 0
     waypoints: int = 4
     criterion: str = "a-opt"
+    orientation: str = "look-at"
+    pitch: float = 0.0
+    pitch_limits: tuple[float, float] = (-1.2, 1.2)
+    goal_orientation: str = "look-at"
 
     def __post_init__(self):
         if self.bound not in BOUND_KINDS:
@@ -138,6 +148,8 @@ class Planner:
             n_points=self.n_planned, n_free=int(n_free), intrinsics=o.intrinsics, up=o.up,
             residual_form=o.residual, obstacles=self.obstacles,
             segment_samples=o.segment_samples, measure=criteria.MEASURE[o.criterion],
+            orientation=o.orientation, pitch=o.pitch, pitch_limits=tuple(o.pitch_limits),
+            goal_orientation=o.goal_orientation,
         )
 
     def has_problem(self, n_free: int | None = None) -> bool:
@@ -223,7 +235,8 @@ class Planner:
         lower bound (``d-opt``) has neither: both are ``inf``."""
         data = self.planning_data(data)
         problem, _ = self.problem_and_solver(n_free)
-        w0 = ca.DM(problem.straight_waypoints(data.start, data.goal))
+        w0 = ca.DM(problem.initial_variables(problem.straight_waypoints(data.start, data.goal),
+                                             data))
         pd = ca.DM(problem.pack(data))  # packed and converted once for both calls below
         _, u0_path, d0, phi0 = (float(v) for v in problem.cost(w0, pd))
         kw = dict(n_cameras=problem.shape.n_cameras, q=data.q, alpha=data.alpha,
@@ -307,7 +320,7 @@ class Planner:
         ``segment_clearance``: per obstacle the exact smallest signed distance over every
         segment of the path (``segments.path_segment_clearance``)."""
         problem, _ = self.problem_and_solver(n_free)
-        w = np.asarray(w, float)
+        w = problem.initial_variables(np.asarray(w, float), data)
         full = self.criterion_data(data)
         if data.points.shape[0] == problem.shape.n_points:
             U, _, D, Phi, V, _ = problem.evaluate_hard(w, problem.pack(full))
@@ -320,6 +333,7 @@ class Planner:
         path = problem.path(w, data.start, data.goal)
         report = {
             "path": path.tolist(),
+            "rotations": problem.rotations(w, data).tolist(),
             "uncertainty": U, "relative_uncertainty": U / u0, "path_cost": D,
             "obstacle_cost": Phi, "cost": V + data.alpha * D + data.beta * Phi,
             "criterion": self.options.criterion, "criterion_value": V,
@@ -335,9 +349,14 @@ class Planner:
         terms, ``criteria``) evaluated point-vectorized instead of through the problem's
         fixed-size map."""
         cams = problem.path(w, data.start, data.goal)[1:]
-        L = data.prior6 + look_at_information(problem.shape.intrinsics, data.points, cams,
-                                              data.interest, problem.shape.up, data.sigma,
-                                              "hard", check=False)
+        if problem.shape.n_theta:  # the rotations the problem optimized
+            L = data.prior6 + information_from_views(
+                problem.shape.intrinsics, data.points, problem.rotations(w, data)[1:], cams,
+                data.sigma, "hard")
+        else:
+            L = data.prior6 + look_at_information(problem.shape.intrinsics, data.points, cams,
+                                                  data.interest, problem.shape.up, data.sigma,
+                                                  "hard", check=False)
         terms = problem.path_terms.call({"w": w, "start": data.start, "goal": data.goal,
                                          "q": data.q, "offset": data.offset})
         active = data.weights() > 0

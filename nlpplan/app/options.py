@@ -33,7 +33,10 @@ def planner_options(cfg) -> PlannerOptions:
         residual=cost.residual, subset=cost.subset, sharpness=cfg.visibility.sharpness,
         segment_samples=cfg.path.segment_samples, obstacles=obstacles, bound=cfg.bound,
         solver=SolverOptions.of(cfg.solver), seed=int(cfg.seed),
-        waypoints=int(cfg.path.waypoints), criterion=cost.criterion)
+        waypoints=int(cfg.path.waypoints), criterion=cost.criterion,
+        orientation=cam.orientation, pitch=float(cam.pitch),
+        pitch_limits=tuple(float(v) for v in cam.pitch_limits),
+        goal_orientation=cfg.path.goal_orientation)
 
 
 def receding_options(cfg) -> RecedingOptions:

@@ -243,3 +243,40 @@ def projected_gradient(ell: Ellipsoid, x: np.ndarray, grad: np.ndarray) -> float
         return gmax
     s = PROJECTED_GRADIENT_MOVE * (1.0 + float(np.max(np.abs(x)))) / gmax
     return float(np.max(np.abs(x - ell.project_flat(x - s * grad)))) / s
+
+
+class PoseSet:
+    """The feasible set of ``x = [w; theta]``: the ellipsoid bound on the waypoints (the
+    first ``n_positions`` entries) times the box ``lower <= theta <= upper`` (the pitch
+    limits; infinite entries unbounded). A product of convex sets: its projection is the
+    ellipsoid's on ``w`` and the clip on ``theta``.
+
+    Parameters
+    ----------
+    ellipsoid : Ellipsoid of the waypoints.
+    n_positions : 3K.
+    lower, upper : (n_theta,) bounds of the orientation variables [rad].
+    """
+
+    def __init__(self, ellipsoid: Ellipsoid, n_positions: int, lower, upper):
+        self.ellipsoid = ellipsoid
+        self.n_positions = int(n_positions)
+        self.lower = np.asarray(lower, dtype=float).reshape(-1)
+        self.upper = np.asarray(upper, dtype=float).reshape(-1)
+
+    @property
+    def bounded(self) -> bool:
+        """Whether the ellipsoid bound is finite (the box is handled by the projection)."""
+        return self.ellipsoid.bounded
+
+    def active(self, W, G):
+        """``Ellipsoid.active`` of the waypoints ``W`` (K, 3) with cost gradients ``G``."""
+        return self.ellipsoid.active(W, G)
+
+    def project_flat(self, x) -> np.ndarray:
+        """Projection of ``x`` (n_positions + n_theta) onto the set."""
+        x = np.array(x, dtype=float).reshape(-1)
+        n = self.n_positions
+        x[:n] = self.ellipsoid.project_flat(x[:n])
+        x[n:] = np.clip(x[n:], self.lower, self.upper)
+        return x

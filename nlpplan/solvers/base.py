@@ -51,7 +51,10 @@ class SolveResult:
 
     Attributes
     ----------
-    w : (3K,) free waypoints [scene units]; path : (M, 3) start to goal.
+    w : the variables: (3K,) free waypoints [scene units], then the orientation variables
+        [rad] when ``camera.orientation`` is not look-at; path : (M, 3) start to goal.
+    rotations : (M, 3, 3) world-to-camera rotations of the cameras, start to goal (the
+        start's its look-at rotation; see ``Problem.rotations``).
     cost, uncertainty, path_cost, obstacle_cost : C, U, D, Phi at ``w`` (smooth visibility,
         the minimized cost).
     status : SolveStatus; message : the backend's own status text.
@@ -76,6 +79,7 @@ class SolveResult:
     solver: str = ""
     extra: dict = field(default_factory=dict)
     multistart: list[dict] = field(default_factory=list)
+    rotations: np.ndarray | None = None
 
     def summary(self) -> dict:
         """JSON-ready dict of the scalar fields."""
@@ -295,9 +299,14 @@ class Solver(ABC):
             w0 = warm.w if warm is not None else self.problem.straight_waypoints(data.start,
                                                                                 data.goal)
         w0 = np.asarray(w0, dtype=float).reshape(-1)
-        if w0.size != 3 * self.problem.shape.n_free:
+        sh = self.problem.shape
+        if sh.n_theta and w0.size == 3 * sh.n_free:  # waypoints: cameras start look-at
+            w0 = self.problem.initial_variables(w0, data)
+        if w0.size != sh.n_variables:
+            extra = (f" or {3 * sh.n_free} (the waypoints alone)" if sh.n_theta else "")
             raise SolverError(f"w0 has {w0.size} entries, the problem has "
-                             f"{3 * self.problem.shape.n_free} (3 per free waypoint)")
+                              f"{sh.n_variables} (3 per free waypoint, then "
+                              f"{sh.n_theta} orientation variables){extra}")
         return w0
 
     def nlpsol_args(self, data: ProblemData, w0, bound: float, warm: SolveResult | None):
@@ -318,6 +327,9 @@ class Solver(ABC):
         scale = 1.0 / abs(c0) if math.isfinite(c0) and c0 != 0 else 1.0
         args = {"x0": w0, "p": ca.DM(pr.layout.solver_vector(p, scale)),
                 "lbg": -math.inf, "ubg": pr.constraint_upper(bound)}
+        lbx, ubx = pr.variable_bounds()
+        if np.isfinite(lbx).any() or np.isfinite(ubx).any():  # the pitch limits
+            args["lbx"], args["ubx"] = lbx, ubx
         use_warm = (warm is not None and "lam_g" in warm.extra
                     and np.size(warm.extra["lam_g"]) == pr.n_constraints)
         if use_warm:
@@ -338,4 +350,6 @@ class Solver(ABC):
             uncertainty=terms[1], path_cost=terms[2], obstacle_cost=terms[3], status=status,
             message=message, iterations=int(iterations), solve_time_s=float(seconds),
             history=[float(h) for h in history], solver=self.name, extra=extra or {},
+            rotations=self.problem.rotations(w, data) if w.size == self.problem.n_variables
+            else None,
         )

@@ -44,7 +44,7 @@ import casadi as ca
 import numpy as np
 
 from nlpplan.errors import SolverError
-from nlpplan.model.constraints import TINY, Ellipsoid, projected_gradient
+from nlpplan.model.constraints import TINY, Ellipsoid, PoseSet, projected_gradient
 from nlpplan.problem import BufferedFunction, ProblemData, numeric_evaluator
 from nlpplan.solvers.base import (
     OwnedOptions,
@@ -130,8 +130,9 @@ def _active_model(ell: Ellipsoid, x: np.ndarray, g: np.ndarray, H: np.ndarray):
     """
     if not ell.bounded:
         return H, np.zeros((0, x.size))
-    W = x.reshape(-1, 3)
-    G = (2.0 * g).reshape(-1, 3)
+    n = ell.n_positions if isinstance(ell, PoseSet) else x.size  # the waypoints' entries
+    W = x[:n].reshape(-1, 3)
+    G = (2.0 * g[:n]).reshape(-1, 3)
     act, normals, hess = ell.active(W, G)
     Hl = H.copy()
     A = np.zeros((act.size, x.size))
@@ -568,6 +569,16 @@ class LMSolver(Solver):
 
         return normal, cost, None
 
+    def _feasible_set(self, data: ProblemData, bound: float):
+        """The ellipsoid bound on the waypoints; with orientation variables times their
+        box (``PoseSet``): the projection acts on the positions and clips the pitches."""
+        ell = Ellipsoid(data.start, data.goal, bound)
+        if not self.problem.shape.n_theta:
+            return ell
+        lo, hi = self.problem.variable_bounds()
+        n = 3 * self.problem.shape.n_free
+        return PoseSet(ell, n, lo[n:], hi[n:])
+
     def solve(self, data: ProblemData, w0=None, bound: float = math.inf,
               warm: SolveResult | None = None) -> SolveResult:
         w0 = self.start_point(data, w0, warm)
@@ -587,7 +598,7 @@ class LMSolver(Solver):
             # and reported as NONFINITE, not as RuntimeWarnings on stderr
             with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
                 out = levenberg_marquardt(
-                    normal, cost, w0, Ellipsoid(data.start, data.goal, bound),
+                    normal, cost, w0, self._feasible_set(data, bound),
                     max_iter=int(self.config.max_iter), tol=float(self.config.tol),
                     time_limit=self.config.time_limit, damping=opts.damping, tau=tau,
                     acceptable_tol=opts.acceptable_tol, xtol=opts.xtol, hessian=hessian,

@@ -55,6 +55,8 @@ _STATUS = {
 # overshoots and halving backtracks far enough (measurements: benchmarks/README.md).
 # Overridable through solver.options.
 DEFAULT_OPTIONS = {"beta": 0.5, "c1": 0.25, "max_iter_ls": 10}
+# With orientation variables (see sqp_nlpsol).
+ORIENTED_OPTIONS = {"convexify_strategy": "regularize", "convexify_margin": 1e-6}
 
 
 class _Monitor(ca.Callback):
@@ -145,6 +147,11 @@ def sqp_nlpsol(problem, config, name: str = "sqp", hessian: str = "gauss-newton"
                                        ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
     else:
         opts["hessian_approximation"] = "limited-memory"
+    if pr.shape.n_theta:
+        # The roll about the optical axis barely changes the information (a near-zero
+        # Gauss-Newton curvature): qrqp's step is then unusable. A diagonal shift that keeps
+        # the Hessian positive definite (sqpmethod's own; overridable in solver.options).
+        opts.update(ORIENTED_OPTIONS)
     if monitor is not None:
         opts["iteration_callback"] = monitor
     # solver.options checked against sqpmethod's and qrqp's own option lists

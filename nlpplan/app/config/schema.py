@@ -46,8 +46,10 @@ from nlpplan.app.config.fields import (
 from nlpplan.app.resolve import resolve_config
 from nlpplan.errors import ConfigError
 from nlpplan.loop.session import HORIZONS
+from nlpplan.model.camera import ORIENTATIONS
 from nlpplan.model.cost import RESIDUAL_FORMS
 from nlpplan.model.criteria import CRITERIA, LOWER_BOUND
+from nlpplan.problem.base import GOAL_ORIENTATIONS, check_orientation
 from nlpplan.scenes.scene import SCENE_KINDS
 from nlpplan.solvers import SOLVERS, Solver
 
@@ -133,6 +135,17 @@ class CameraConfig(_Section):
         Standard deviation of the isotropic pixel noise [px], > 0.
     up : tuple of 3 float
         World up direction used by the look-at rotation, nonzero.
+    orientation : str
+        How the free cameras turn, one of ``nlpplan.model.camera.ORIENTATIONS``:
+        ``"look-at"`` (default: each looks at the interest point), ``"yaw"`` (a heading per
+        camera about the up vector, pitch ``pitch``, zero roll), ``"yaw-pitch"`` (heading
+        and pitch within ``pitch_limits``, zero roll), ``"free"`` (a rotation vector
+        relative to the look-at rotation).
+    pitch : float
+        The fixed pitch of ``orientation: yaw`` [rad], positive looking up, within
+        (-pi/2, pi/2).
+    pitch_limits : tuple of 2 float
+        ``[lower, upper]`` pitch of ``orientation: yaw-pitch`` [rad], within (-pi/2, pi/2).
     """
 
     _section = "camera"
@@ -146,6 +159,12 @@ class CameraConfig(_Section):
     distortion: tuple[float, float] = _field((0.0, 0.0), _vector(2))
     sigma: float = _field(1.0, _number(gt=0))
     up: tuple[float, float, float] = _field((0.0, 0.0, 1.0), _vector(3, nonzero=True))
+    orientation: str = _field("look-at", _choice(ORIENTATIONS))
+    pitch: float = _field(0.0, _number())
+    pitch_limits: tuple[float, float] = _field((-1.2, 1.2), _vector(2))
+
+    def _validate(self) -> None:
+        check_orientation(self.orientation, self.pitch, self.pitch_limits, "look-at")
 
     def intrinsics(self) -> Intrinsics:
         """The camera model's ``Intrinsics`` of this section."""
@@ -261,6 +280,9 @@ class PathConfig(_Section):
         cameras), >= 1. Two samples ``s`` apart that keep the margin ``m`` of a sphere of
         radius ``r`` keep the segment between them out of it while
         ``s <= 2 sqrt(m (2 r + m))`` (``nlpplan.model.obstacles.max_sample_spacing``).
+    goal_orientation : str
+        ``"look-at"`` (default: the goal camera looks at the interest point) or ``"free"``
+        (oriented like the waypoints, by ``camera.orientation``).
     """
 
     _section = "path"
@@ -270,6 +292,7 @@ class PathConfig(_Section):
     waypoints: int = _field(4, _integer(ge=1, le=MAX_WAYPOINTS))
     interest: str | tuple[float, float, float] = _field("centroid", _interest)
     segment_samples: int = _field(4, _integer(ge=1, le=MAX_SEGMENT_SAMPLES))
+    goal_orientation: str = _field("look-at", _choice(GOAL_ORIENTATIONS))
 
     @property
     def start(self) -> tuple[float, float, float] | None:
