@@ -151,3 +151,94 @@ def test_gradient_and_hessians_match_central_differences(case):
 def test_bad_orientation_settings_name_the_key(kwargs, word):
     with pytest.raises(ConfigError, match=word):
         ProblemShape(5, 2, INTR, **kwargs)
+
+
+# ------------------------------------------------------------------ solvers and planner
+def planner_case(mode, solver="lm", hessian=None, goal="look-at", pitch_limits=(-1.2, 1.2),
+                 compiled=False, n=30):
+    from nlpplan.planner import Planner, PlannerOptions
+    from nlpplan.solvers import SolverOptions
+
+    rng = np.random.default_rng(5)
+    X, c, hist, L0 = scene(rng, n)
+    opts = PlannerOptions(intrinsics=INTR, alpha=1e-6, waypoints=3, bound="tight",
+                          orientation=mode, pitch_limits=pitch_limits, goal_orientation=goal,
+                          solver=SolverOptions(name=solver, hessian=hessian,
+                                               compiled=compiled, max_iter=200))
+    planner = Planner(opts, len(X))
+    data = planner.data(X, L0, hist[-1], np.array([-2.0, 0.0, 0.3]), c)
+    return planner, data
+
+
+SOLVER_CASES = [("ipopt", None), ("lm", None), ("lm", "exact"), ("sqp", None)]
+
+
+@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize("solver, hessian", SOLVER_CASES)
+def test_solvers_plan_every_mode_and_report_the_reference_uncertainty(mode, solver, hessian):
+    planner, data = planner_case(mode, solver, hessian)
+    problem, _ = planner.problem_and_solver()
+    sol = planner.plan(data)
+    assert sol.w.size == problem.n_variables
+    assert sol.status.value in ("success", "acceptable", "max_iter")  # Gauss-Newton LM: slow
+    rep = planner.evaluate(sol.w, data)
+    start = planner.evaluate(problem.straight_waypoints(data.start, data.goal), data)
+    assert rep["cost"] < start["cost"]
+    # the reported U: numpy with the reported rotations and positions
+    from nlpplan.model.information import matrix_from_sym3
+
+    R, P = np.array(rep["rotations"]), np.array(rep["path"])
+    Ls = [ref.information(INTR.matrix(), INTR.k1, INTR.k2, INTR.width, INTR.height, R[j],
+                          P[j], data.points, data.sigma, None) for j in range(1, len(P))]
+    U = ref.uncertainty(matrix_from_sym3(data.prior6), Ls)
+    np.testing.assert_allclose(rep["uncertainty"], U, rtol=1e-6)
+    np.testing.assert_allclose(sol.rotations, R, atol=1e-12)
+    # the ellipsoid bound holds on the positions (Theorem 1 with theta free)
+    L = planner.bounds(data)["L"]
+    sums = (np.linalg.norm(P[1:-1] - data.start, axis=1)
+            + np.linalg.norm(P[1:-1] - data.goal, axis=1))
+    assert np.all(sums <= L * (1 + 1e-7))
+
+
+@pytest.mark.parametrize("solver, hessian", SOLVER_CASES)
+def test_yaw_pitch_keeps_its_limits(solver, hessian):
+    limits = (-0.05, 0.02)  # tighter than the look-at pitches (points above and below)
+    planner, data = planner_case("yaw-pitch", solver, hessian, pitch_limits=limits)
+    sol = planner.plan(data)
+    R = np.array(planner.evaluate(sol.w, data)["rotations"])[1:-1]
+    pitch = np.arcsin(R[:, 2] @ UP)
+    assert np.all(pitch >= limits[0] - 1e-9) and np.all(pitch <= limits[1] + 1e-9)
+    np.testing.assert_allclose(R[:, 0] @ UP, 0, atol=1e-12)  # zero roll
+
+
+@pytest.mark.parametrize("solver, hessian", SOLVER_CASES)
+def test_free_is_never_worse_than_look_at_from_the_same_start(solver, hessian):
+    la, data = planner_case("look-at", solver, hessian, goal="look-at")
+    free, _ = planner_case("free", solver, hessian, goal="free")
+    w = la.plan(data).w
+    C_la = la.evaluate(w, data)["cost"]
+    # from the look-at optimum (theta = 0 there is exactly the look-at cameras) ...
+    assert free.evaluate(w, data)["cost"] == pytest.approx(C_la, rel=1e-12)
+    C_free = free.evaluate(free.plan(data, w).w, data)["cost"]
+    assert C_free <= C_la * (1 + 1e-9)
+    # ... and from the straight path
+    C_la0 = la.evaluate(la.plan(data).w, data)["cost"]
+    assert free.evaluate(free.plan(data).w, data)["cost"] <= C_la0 * 1.05
+
+
+def test_paper_lm_refuses_orientation():
+    from nlpplan.errors import SolverError
+
+    planner, _ = planner_case("yaw", "paper-lm")
+    with pytest.raises(SolverError, match="camera.orientation"):
+        planner.problem_and_solver()
+
+
+def test_warm_start_with_theta_and_positions_only():
+    planner, data = planner_case("yaw", "lm")
+    problem, _ = planner.problem_and_solver()
+    sol = planner.plan(data)
+    again = planner.plan(data, sol.w)  # the full variables
+    assert again.cost <= sol.cost * (1 + 1e-12)
+    with pytest.raises(Exception, match="orientation variables"):
+        planner.plan(data, np.zeros(problem.n_variables + 1))

@@ -144,14 +144,15 @@ class RecedingHorizon:
         remaining = None  # the free waypoints still ahead (K_left x 3)
         steps, flown, fallbacks = [], [current.copy()], 0
         for k in range(K + 1):
-            step, w, path = self._plan(mode, k, X, prior, current, goal, interest, remaining)
+            step, w, path, R = self._plan(mode, k, X, prior, current, goal, interest,
+                                          remaining)
             if frames is not None:
                 frames.append({"points": X.copy(), "prior": prior.copy(),
                                "interest": interest.copy(), "plan": path.copy(),
                                "cameras": np.vstack([seen_before, *flown])})
             nxt = path[1]
-            remaining = w.reshape(-1, 3)[1:] if step.n_free else None
-            R = rotation_numeric(nxt, interest, self.planner.options.up)
+            # the plan's variables after its first waypoint (a warm start, theta included)
+            remaining = self._advance(w, step.n_free) if step.n_free else None
             obs, mask = self.source.capture(R, nxt, trial, k + 1)
             views.add(R, nxt, obs, mask)
             X, ba = self.estimator.refine(views, X)
@@ -190,11 +191,12 @@ class RecedingHorizon:
             path = np.vstack([current, goal])
             step.planned_uncertainty = self._expected_uncertainty(X, prior, path[1:], interest)
             step.status = "goal"
-            return step, np.zeros(0), path
+            R = rotation_numeric(goal, interest, planner.options.up)
+            return step, np.zeros(0), path, R
         data = planner.data(X, prior, current, goal, interest)
         problem, _ = planner.problem_and_solver(n_free)
         if remaining is None:
-            remaining = problem.straight_waypoints(current, goal).reshape(-1, 3)
+            remaining = problem.straight_waypoints(current, goal)
         w = remaining.reshape(-1)
         if mode == "optimized":
             sol = planner.plan(data, w.copy(), n_free=n_free)
@@ -204,7 +206,27 @@ class RecedingHorizon:
                 w = sol.w
         report = planner.evaluate(w, data, n_free)
         step.planned_uncertainty = report["uncertainty"]
-        return step, w, np.asarray(report["path"])
+        # the next image is taken with the plan's rotation of its first waypoint (look-at:
+        # towards the interest point, the pose checked)
+        path = np.asarray(report["path"])
+        if problem.shape.n_theta:
+            return step, w, path, np.asarray(report["rotations"][1])
+        return step, w, path, rotation_numeric(path[1], interest, planner.options.up)
+
+    def _advance(self, w: np.ndarray, n_free: int) -> np.ndarray:
+        """The variables of the plan ``w`` (of ``n_free`` waypoints) without its first
+        waypoint: its positions, and with orientation variables theirs (the first camera's
+        dropped): the next step's start."""
+        problem, _ = self.planner.problem_and_solver(n_free)
+        sh = problem.shape
+        w = np.asarray(w, dtype=float).reshape(-1)
+        if w.size != sh.n_variables or not sh.n_theta:
+            return w[3: 3 * n_free]
+        nxt, _ = self.planner.problem_and_solver(n_free - 1) if n_free > 1 else (None, None)
+        theta = w[3 * n_free + sh.orientation_dof:]
+        if nxt is None or theta.size != nxt.shape.n_theta:
+            return w[3: 3 * n_free]
+        return np.concatenate([w[3: 3 * n_free], theta])
 
     def _expected_uncertainty(self, X, prior, cameras, interest) -> float:
         """Hard-visibility U of ``prior`` plus the views from ``cameras`` looking at

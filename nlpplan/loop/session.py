@@ -306,7 +306,10 @@ class Session:
         if report["cost"] > start["cost"]:  # never worse than where it started
             w, report, improved = w0, start, False
         path = np.asarray(report["path"])
-        return Plan(path=path, rotations=self._rotations(path, interest),
+        rotations = self._rotations(path, interest)
+        if self.planner_options.orientation != "look-at":  # the planned ones
+            rotations[1:] = np.array(report["rotations"])[1:]
+        return Plan(path=path, rotations=rotations,
                     uncertainty=report["uncertainty"], path_cost=report["path_cost"],
                     cost=report["cost"], start_cost=start["cost"], improved=improved,
                     status=sol.status.value, iterations=int(sol.iterations),
