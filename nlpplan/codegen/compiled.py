@@ -68,6 +68,7 @@ class CompiledProblem(Problem):
         self.C_expr, self.e_expr = base.C_expr, base.e_expr
         self.path_terms = base.path_terms
         self.future_poses = base.future_poses
+        self.initial_function = base.initial_function
         self.build_time_s = base.build_time_s
         specs = [("core", CORE_FUNCTIONS,
                   lambda: [base.function(name) for name in CORE_FUNCTIONS])]

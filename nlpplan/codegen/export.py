@@ -42,6 +42,7 @@ from nlpplan._version import __version__
 from nlpplan.errors import SolverError
 from nlpplan.model import constraints as cons
 from nlpplan.model import criteria
+from nlpplan.model.camera import pose_function
 from nlpplan.problem import SCALARS, ProblemData, ViewPathProblem
 from nlpplan.solvers.base import SolverOptions
 from nlpplan.solvers.sqp import sqp_nlpsol
@@ -79,6 +80,8 @@ def bounds_function(problem: ViewPathProblem) -> ca.Function:
     start, goal = p[lay["start"]], p[lay["goal"]]
     t = ca.DM(np.arange(1, K + 1) / (K + 1)).T  # 1 x K
     w0 = ca.vec(ca.repmat(start, 1, K) + ca.mtimes(goal - start, t))
+    if shape.n_theta:  # the straight path's look-at cameras (Problem.initial_variables)
+        w0 = pr.initial_function(w0, start, goal, p[lay["interest"]])
     _, U0, D0, Phi0 = pr.cost(w0, p)
     alpha, beta, q, offset = (p[lay[s]] for s in ("alpha", "beta", "q", "offset"))
     L0 = ca.reshape(p[lay["L0"]], 6, N)
@@ -96,22 +99,51 @@ def bounds_function(problem: ViewPathProblem) -> ca.Function:
 
 
 def kkt_function(problem: ViewPathProblem) -> ca.Function:
-    """``(du, pr) = nlpplan_kkt(x, p, lam_g, ubg)``: the infinity norms ``sqpmethod`` tests,
-    of the scaled Lagrangian gradient ``s g + Je^T lam_g`` and of the constraint violation
-    ``max(e - ubg, 0)`` (``p``: the solver's parameter, the scale included)."""
+    """``(du, pr) = nlpplan_kkt(x, p, lam_g, ubg, lam_x)``: the infinity norms
+    ``sqpmethod`` tests, of the scaled Lagrangian gradient ``s g + Je^T lam_g + lam_x``
+    (``lam_x``: the variable bounds' multipliers, zero without bounds) and of the
+    constraint violation ``max(e - ubg, 0)`` (``p``: the solver's parameter, the scale
+    included)."""
     pr = problem
     lay = pr.layout
     x = ca.MX.sym("x", pr.w_sym.numel())
     ps = ca.MX.sym("p", lay.solver_size)
     lam_g = ca.MX.sym("lam_g", pr.n_constraints)
     ubg = ca.MX.sym("ubg", pr.n_constraints)
+    lam_x = ca.MX.sym("lam_x", pr.w_sym.numel())
     p, s = ps[:lay.size], ps[lay.index("scale")]
     _, g = pr.gradient(x, p)
     e, Je = pr.constraints(x, p)
-    du = ca.norm_inf(s * g + ca.mtimes(Je.T, lam_g))
+    grad = s * g + ca.mtimes(Je.T, lam_g)
+    du = ca.norm_inf(grad + lam_x if pr.shape.n_theta else grad)
     viol = ca.fmax(ca.mmax(e - ubg), 0) if pr.n_constraints else ca.MX(0)
-    return ca.Function("nlpplan_kkt", [x, ps, lam_g, ubg], [du, viol],
-                       ["x", "p", "lam_g", "ubg"], ["du", "pr"])
+    return ca.Function("nlpplan_kkt", [x, ps, lam_g, ubg, lam_x], [du, viol],
+                       ["x", "p", "lam_g", "ubg", "lam_x"], ["du", "pr"])
+
+
+def orientation_functions(problem: ViewPathProblem) -> list[ca.Function]:
+    """``(x, lbx, ubx) = nlpplan_initial(w, p)``: the variables of the waypoints ``w``
+    (3K) with the look-at cameras' orientation (``Problem.initial_function``) and the
+    variable bounds (the pitch limits); ``R = nlpplan_rotations(x, p)``: the M cameras'
+    world-to-camera rotations, 9 numbers per camera, row-major (``Problem.rotations``: the
+    start's its look-at rotation)."""
+    pr = problem
+    lay = pr.layout.slices
+    K = pr.shape.n_free
+    w = ca.MX.sym("w", 3 * K)
+    x = ca.MX.sym("x", pr.w_sym.numel())
+    p = ca.MX.sym("p", pr.layout.size)
+    start, goal, c = p[lay["start"]], p[lay["goal"]], p[lay["interest"]]
+    lbx, ubx = (ca.DM(b) for b in pr.variable_bounds())
+    init = ca.Function("nlpplan_initial", [w, p], [pr.initial_function(w, start, goal, c),
+                                                   lbx, ubx],
+                       ["w", "p"], ["x", "lbx", "ubx"])
+    _, Rf, _ = pr.future_poses(x, start, goal, c)
+    R0 = pose_function(pr.shape.up)(start, c)
+    Rs = ca.horzcat(R0, Rf)  # 9 x M, column-major 3 x 3 each
+    rows = ca.vertcat(*[ca.vec(ca.reshape(Rs[:, j], 3, 3).T) for j in range(Rs.shape[1])])
+    rot = ca.Function("nlpplan_rotations", [x, p], [rows], ["x", "p"], ["R"])
+    return [init, rot]
 
 
 def weights_function(n_points: int, criterion: str) -> ca.Function:
@@ -129,12 +161,13 @@ def weights_function(n_points: int, criterion: str) -> ca.Function:
 
 def export_functions(problem: ViewPathProblem, options: SolverOptions,
                      criterion: str = "a-opt") -> list[ca.Function]:
-    """The five generated functions (see the module notes)."""
+    """The seven generated functions (see the module notes)."""
     w, p = problem.w_sym, problem.p_sym
     cost = ca.Function("nlpplan_cost", [w, p], problem.cost(w, p), ["w", "p"],
                        ["C", "U", "D", "Phi"])
     return [sqp_nlp(problem, options, "nlpplan_solve"), cost, bounds_function(problem),
-            kkt_function(problem), weights_function(problem.shape.n_points, criterion)]
+            kkt_function(problem), weights_function(problem.shape.n_points, criterion),
+            *orientation_functions(problem)]
 
 
 def _num(x: float) -> str:
@@ -173,6 +206,8 @@ def _header_macros(problem: ViewPathProblem, options: SolverOptions) -> dict[str
     lay = layout.slices
     macros = {
         "N_POINTS": str(shape.n_points), "N_FREE": str(shape.n_free),
+        "N_VARIABLES": str(shape.n_variables), "N_THETA": str(shape.n_theta),
+        "ORIENTATION": shape.orientation,
         "N_CONSTRAINTS": str(problem.n_constraints), "N_PARAM": str(layout.size),
         "N_SOLVER_PARAM": str(layout.solver_size), "P_SCALE": str(layout.index("scale")),
         "MAX_ITER": str(int(options.max_iter)), "TOL": _num(options.tol),

@@ -337,18 +337,18 @@ def oriented_rotation(mode: str, p, c, theta, up, pitch: float = 0.0):
     raise ValueError(f"camera.orientation must be one of {ORIENTATIONS}, got {mode!r}")
 
 
-def look_at_angles(mode: str, p, c, up) -> np.ndarray:
-    """The orientation variables (``ORIENTATION_DOF[mode]``) of the camera at ``p`` that
-    come closest to looking at ``c``: the look-at heading (and pitch) for ``yaw`` and
-    ``yaw-pitch`` (exactly the look-at rotation for ``yaw-pitch``; ``yaw`` keeps its fixed
-    pitch), zero for ``free`` (exactly the look-at rotation)."""
-    dof = ORIENTATION_DOF[mode]
+def look_at_angles(mode: str, p, c, up):
+    """The orientation variables (``ORIENTATION_DOF[mode]``, CasADi) of the camera at
+    ``p`` that come closest to looking at ``c``: the look-at heading (and pitch) for
+    ``yaw`` and ``yaw-pitch`` (exactly the look-at rotation for ``yaw-pitch``; ``yaw`` keeps
+    its fixed pitch), zero for ``free`` (exactly the look-at rotation); an empty vector for
+    ``look-at``. Symbolic or numeric (DM) alike."""
     if mode in ("look-at", "free"):
-        return np.zeros(dof)
-    d = np.asarray(c, dtype=float).reshape(3) - np.asarray(p, dtype=float).reshape(3)
-    e1, e2, u = up_basis(up)
-    psi = math.atan2(float(d @ e2), float(d @ e1))
+        return ca.DM.zeros(ORIENTATION_DOF[mode], 1)
+    d = c - p
+    e1, e2, u = (ca.DM(v) for v in up_basis(up))
+    a, b = ca.dot(d, e1), ca.dot(d, e2)
+    psi = ca.atan2(b, a)
     if mode == "yaw":
-        return np.array([psi])
-    pitch = math.atan2(float(d @ u), math.hypot(float(d @ e1), float(d @ e2)))
-    return np.array([psi, pitch])
+        return psi
+    return ca.vertcat(psi, ca.atan2(ca.dot(d, u), ca.sqrt(a * a + b * b)))

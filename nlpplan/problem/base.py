@@ -26,7 +26,6 @@ from nlpplan.model.camera import (
     ORIENTATIONS,
     PITCH_MARGIN,
     Intrinsics,
-    look_at_angles,
     pose_function,
 )
 from nlpplan.model.information import SYM3, check_information_range, check_sigma, sym3_from_matrix
@@ -368,6 +367,9 @@ class Problem(ABC):
     path_terms : SX Function ``(w, start, goal, q, offset)`` of the path terms.
     future_poses : SX Function ``(x, start, goal, c) -> (Pf, Rf, J)`` of the future
         cameras' positions and rotations (see ``viewpath``).
+    initial_function : SX Function ``(w, start, goal, c) -> x``: the waypoints ``w`` (3K)
+        completed with the orientation variables of the look-at cameras there
+        (``camera.look_at_angles``; pitches clipped to the limits); ``x = w`` for look-at.
     """
 
     # Evaluation Functions, by name: see the properties of the same names.
@@ -385,6 +387,7 @@ class Problem(ABC):
     e_expr: ca.MX
     path_terms: ca.Function
     future_poses: ca.Function
+    initial_function: ca.Function
 
     @abstractmethod
     def function(self, name: str) -> ca.Function:
@@ -460,16 +463,13 @@ class Problem(ABC):
     def initial_variables(self, w, data: ProblemData) -> np.ndarray:
         """The full variable vector from ``w``: ``w`` itself when it has
         ``n_variables`` entries, else waypoints (3K) completed with the orientation
-        variables closest to the look-at cameras there (``camera.look_at_angles``; pitches
-        clipped to the limits)."""
+        variables closest to the look-at cameras there (``initial_function``)."""
         sh = self.shape
         w = np.asarray(w, dtype=float).reshape(-1)
         if w.size == sh.n_variables or w.size != 3 * sh.n_free:
             return w
-        cams = self.path(w, data.start, data.goal)[1:1 + sh.n_oriented]
-        theta = [look_at_angles(sh.orientation, p, data.interest, sh.up) for p in cams]
-        lo, hi = self.variable_bounds()
-        return np.clip(np.concatenate([w] + theta), lo, hi)
+        x = self.initial_function(w, data.start, data.goal, data.interest)
+        return np.asarray(x, dtype=float).ravel()
 
     def rotations(self, x, data: ProblemData) -> np.ndarray:
         """World-to-camera rotations (M, 3, 3), start to goal, of the cameras of ``x``

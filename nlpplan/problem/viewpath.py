@@ -26,7 +26,7 @@ import casadi as ca
 
 from nlpplan.model import constraints as cons
 from nlpplan.model import cost as costs
-from nlpplan.model.camera import oriented_rotation, pose_function
+from nlpplan.model.camera import look_at_angles, oriented_rotation, pose_function
 from nlpplan.model.criteria import point_measure
 from nlpplan.model.information import view_information
 from nlpplan.problem.base import (
@@ -65,6 +65,24 @@ def _future_poses(shape: ProblemShape) -> ca.Function:
         "future_poses", [x, start, goal, c], [Pf, Rf, ca.jacobian(z, x)],
         ["w", "start", "goal", "c"], ["Pf", "Rf", "J"],
     )
+
+
+def _initial_function(shape: ProblemShape) -> ca.Function:
+    """``x = initial(w, start, goal, c)``: the waypoints ``w`` (3K) and the orientation
+    variables closest to the look-at cameras there (``camera.look_at_angles``; the pitch of
+    ``yaw-pitch`` clipped to ``shape.pitch_limits``); ``x = w`` for look-at."""
+    K, dof = shape.n_free, shape.orientation_dof
+    w = ca.SX.sym("w", 3 * K)
+    start, goal, c = ca.SX.sym("start", 3), ca.SX.sym("goal", 3), ca.SX.sym("c", 3)
+    P = ca.horzcat(ca.reshape(w, 3, K), goal)
+    theta = [look_at_angles(shape.orientation, P[:, j], c, shape.up)
+             for j in range(shape.n_oriented)]
+    if shape.orientation == "yaw-pitch":
+        lo, hi = shape.pitch_limits
+        theta = [ca.vertcat(t[0], ca.fmin(ca.fmax(t[1], lo), hi)) for t in theta]
+    x = ca.vertcat(w, *theta) if dof else w
+    return ca.Function("initial_variables", [w, start, goal, c], [x],
+                       ["w", "start", "goal", "c"], ["x"])
 
 
 def _point_functions(shape: ProblemShape, hard: bool = False):
@@ -383,6 +401,7 @@ class ViewPathProblem(Problem):
         path_terms = _path_terms(shape)
         self.path_terms = path_terms  # SX Function of (w, start, goal, q, offset), see above
         self.future_poses = poses
+        self.initial_function = _initial_function(shape)
 
         Pf, Rf, Jpose = poses(w, start, goal, c)
         wp = w[: 3 * K] if n_theta else w  # the waypoints (what the path terms depend on)

@@ -120,6 +120,13 @@ int main(int argc, char **argv) {
     }
     for (j = 0; j < NLPPLAN_N_CAMERAS; ++j)
         printf("%.17g %.17g %.17g\n", out.path[3 * j], out.path[3 * j + 1], out.path[3 * j + 2]);
+#if NLPPLAN_N_THETA > 0
+    /* with orientation variables, then each camera's rotation (row-major, 9 numbers) */
+    for (j = 0; j < NLPPLAN_N_CAMERAS; ++j) {
+        int a;
+        for (a = 0; a < 9; ++a) printf(a < 8 ? "%.17g " : "%.17g\n", out.rotations[9 * j + a]);
+    }
+#endif
     fprintf(stderr, "%s: C = %.10g (U = %.6g, D = %.6g, Phi = %.6g), bound L = %.6g, "
             "dual/primal infeasibility %.2e/%.2e, %.3f s CPU\n", nlpplan_status_string(status),
             out.cost, out.uncertainty, out.path_cost, out.obstacle_cost, out.bound,

@@ -31,7 +31,7 @@
 
 static const double UP[3] = {@UP_X@, @UP_Y@, @UP_Z@};
 
-enum { F_SOLVE, F_COST, F_BOUNDS, F_KKT, F_WEIGHTS, N_FUNCTIONS };
+enum { F_SOLVE, F_COST, F_BOUNDS, F_KKT, F_WEIGHTS, F_INITIAL, F_ROTATIONS, N_FUNCTIONS };
 
 typedef int (*generated_fn)(const casadi_real **arg, casadi_real **res, casadi_int *iw,
                             casadi_real *w, int mem);
@@ -56,6 +56,10 @@ static const struct {
      nlpplan_kkt_checkout, nlpplan_kkt_release},
     {nlpplan_weights, nlpplan_weights_work, nlpplan_weights_incref, nlpplan_weights_decref,
      nlpplan_weights_checkout, nlpplan_weights_release},
+    {nlpplan_initial, nlpplan_initial_work, nlpplan_initial_incref, nlpplan_initial_decref,
+     nlpplan_initial_checkout, nlpplan_initial_release},
+    {nlpplan_rotations, nlpplan_rotations_work, nlpplan_rotations_incref,
+     nlpplan_rotations_decref, nlpplan_rotations_checkout, nlpplan_rotations_release},
 };
 
 struct nlpplan_workspace {
@@ -66,7 +70,10 @@ struct nlpplan_workspace {
     int mem[N_FUNCTIONS];
     int held; /* functions referenced and checked out so far */
     double p[N_SOLVER_PARAM];
-    double x0[3 * NLPPLAN_N_FREE], x[3 * NLPPLAN_N_FREE];
+    double w0[3 * NLPPLAN_N_FREE]; /* initial waypoints */
+    /* the variables [waypoints; orientation], their bounds and multipliers */
+    double x0[NLPPLAN_N_VARIABLES], x[NLPPLAN_N_VARIABLES];
+    double lbx[NLPPLAN_N_VARIABLES], ubx[NLPPLAN_N_VARIABLES], lam_x[NLPPLAN_N_VARIABLES];
     double lbg[NLPPLAN_N_CONSTRAINTS + 1], ubg[NLPPLAN_N_CONSTRAINTS + 1];
     double lam_g[NLPPLAN_N_CONSTRAINTS + 1];
     double mask[NLPPLAN_N_POINTS]; /* the caller's point weights (or all 1) */
@@ -245,9 +252,17 @@ int nlpplan_plan(const nlpplan_input *in, nlpplan_output *out, nlpplan_workspace
         int a;
         double t = (double)(k + 1) / (double)(NLPPLAN_N_FREE + 1);
         for (a = 0; a < 3; ++a)
-            ws->x0[3 * k + a] = in->initial ? in->initial[3 * k + a]
+            ws->w0[3 * k + a] = in->initial ? in->initial[3 * k + a]
                                             : in->start[a] + t * (in->goal[a] - in->start[a]);
     }
+    /* The variables: the waypoints and, with orientation variables, the look-at cameras'
+     * (nlpplan_initial; also the variable bounds, the pitch limits). */
+    args[0] = ws->w0;
+    args[1] = p;
+    outs[0] = ws->x0;
+    outs[1] = ws->lbx;
+    outs[2] = ws->ubx;
+    if (call(ws, F_INITIAL, args, 2, outs, 3)) return out->status = NLPPLAN_SOLVER_ERROR;
 
     /* Ellipsoid bound, as nlpplan.planner.Planner.bounds: none when the straight path
      * violates a hard obstacle constraint (then no bound from it is valid). */
@@ -283,13 +298,15 @@ int nlpplan_plan(const nlpplan_input *in, nlpplan_output *out, nlpplan_workspace
      * (NULL bounds: -inf / +inf; NULL multipliers: 0). */
     args[0] = ws->x0;
     args[1] = p;
-    args[2] = args[3] = NULL;
+    args[2] = ws->lbx;
+    args[3] = ws->ubx;
     args[4] = ws->lbg;
     args[5] = ws->ubg;
     args[6] = args[7] = NULL;
     outs[0] = ws->x;
     outs[1] = &f;
-    outs[2] = outs[3] = outs[5] = NULL;
+    outs[2] = outs[5] = NULL;
+    outs[3] = ws->lam_x;
     outs[4] = ws->lam_g;
     flag = call(ws, F_SOLVE, args, 8, outs, 6);
 
@@ -298,8 +315,14 @@ int nlpplan_plan(const nlpplan_input *in, nlpplan_output *out, nlpplan_workspace
         out->path[3 * (NLPPLAN_N_CAMERAS - 1) + k] = in->goal[k];
     }
     memcpy(out->path + 3, ws->x, 3 * (size_t)NLPPLAN_N_FREE * sizeof(double));
+    memcpy(out->x, ws->x, (size_t)NLPPLAN_N_VARIABLES * sizeof(double));
     out->bound = L;
     if (flag) return out->status = NLPPLAN_SOLVER_ERROR;
+
+    args[0] = ws->x;
+    args[1] = p;
+    outs[0] = out->rotations;
+    if (call(ws, F_ROTATIONS, args, 2, outs, 1)) return out->status = NLPPLAN_SOLVER_ERROR;
 
     args[0] = ws->x;
     args[1] = p;
@@ -317,13 +340,14 @@ int nlpplan_plan(const nlpplan_input *in, nlpplan_output *out, nlpplan_workspace
     args[1] = p;
     args[2] = ws->lam_g;
     args[3] = ws->ubg;
+    args[4] = ws->lam_x;
     outs[0] = &kkt[0];
     outs[1] = &kkt[1];
-    if (call(ws, F_KKT, args, 4, outs, 2)) return out->status = NLPPLAN_SOLVER_ERROR;
+    if (call(ws, F_KKT, args, 5, outs, 2)) return out->status = NLPPLAN_SOLVER_ERROR;
     out->dual_infeasibility = kkt[0];
     out->primal_infeasibility = kkt[1];
 
-    if (!all_finite(ws->x, 3 * (size_t)NLPPLAN_N_FREE) || !all_finite(terms, 4))
+    if (!all_finite(ws->x, (size_t)NLPPLAN_N_VARIABLES) || !all_finite(terms, 4))
         return out->status = NLPPLAN_NONFINITE;
     out->status = kkt[0] < NLPPLAN_TOL && kkt[1] < NLPPLAN_TOL ? NLPPLAN_CONVERGED
                                                                : NLPPLAN_NOT_CONVERGED;

@@ -31,6 +31,9 @@ extern "C" {
 #define NLPPLAN_N_POINTS @N_POINTS@            /* N, points of the structure */
 #define NLPPLAN_N_FREE @N_FREE@                /* K, free waypoints */
 #define NLPPLAN_N_CAMERAS (NLPPLAN_N_FREE + 2) /* M, cameras on the path */
+#define NLPPLAN_N_THETA @N_THETA@              /* orientation variables [rad] */
+#define NLPPLAN_N_VARIABLES @N_VARIABLES@      /* 3K waypoint entries, then N_THETA */
+#define NLPPLAN_ORIENTATION "@ORIENTATION@"    /* camera.orientation (compiled in) */
 #define NLPPLAN_N_CONSTRAINTS @N_CONSTRAINTS@  /* K ellipsoid sums, then hard obstacles */
 #define NLPPLAN_MAX_ITER @MAX_ITER@            /* SQP iterations at most (compiled in) */
 #define NLPPLAN_TOL @TOL@                      /* tolerance on both infeasibilities */
@@ -85,6 +88,11 @@ typedef struct {
 /* Results of one plan. */
 typedef struct {
     double path[NLPPLAN_N_CAMERAS * 3]; /* planned path, start to goal, x y z per camera */
+    double x[NLPPLAN_N_VARIABLES];      /* the solution: K waypoints x y z, then the
+                                           orientation variables [rad] (camera after camera) */
+    double rotations[NLPPLAN_N_CAMERAS * 9]; /* world-to-camera rotation of every camera,
+                                                start to goal, row-major 3x3 (rows x_c, y_c,
+                                                z_c); the start's its look-at rotation */
     double cost;                        /* C at the path (smooth visibility, as minimized) */
     double uncertainty;                 /* U, the criterion (smooth visibility) */
     double path_cost;                   /* D */

@@ -1,0 +1,93 @@
+"""Orientation modes compiled: the compiled problem and the standalone C export plan as the
+Python problem does (every mode)."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from nlpplan.app.cli import main
+from nlpplan.app.config import load_config
+from nlpplan.app.options import planner_options
+from nlpplan.codegen import build
+from nlpplan.codegen.compiled import CompiledProblem
+from nlpplan.planner import Planner
+from nlpplan.problem import ViewPathProblem
+from nlpplan.scenes.scene import build_scene, interest_point
+
+ROOT = Path(__file__).resolve().parents[1]
+COMPILER = build.find_compiler()
+SMALL = ["scene.n_points=40", "path.waypoints=3", "receding.enabled=false"]
+MODES = [("yaw", "look-at"), ("yaw-pitch", "look-at"), ("free", "free")]
+needs_cc = pytest.mark.skipif(COMPILER is None or shutil.which("make") is None,
+                              reason="needs a C compiler and make")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def cache(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("nlpplan-cache")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("NLPPLAN_CACHE", str(folder))
+        yield folder
+
+
+def _sets(mode, goal):
+    return [*SMALL, f"camera.orientation={mode}", f"path.goal_orientation={goal}",
+            "camera.pitch_limits=[-0.3, 0.3]", "solver.name=sqp",
+            "solver.hessian=gauss-newton"]
+
+
+def _python_plan(sets):
+    cfg = load_config(ROOT / "configs/pointcloud.yaml", [*sets, "solver.compiled=false"])
+    scene = build_scene(cfg)
+    planner = Planner(planner_options(cfg), scene.n_points)
+    data = planner.data(scene.points, scene.prior, scene.history[-1], cfg.path.goal,
+                        interest_point(cfg.path.interest, scene.points))
+    return planner, data, planner.plan(data)
+
+
+@pytest.mark.compiler
+@needs_cc
+@pytest.mark.parametrize("mode, goal", MODES)
+def test_compiled_problem_equals_the_virtual_machine(mode, goal):
+    planner, data, sol = _python_plan(_sets(mode, goal))
+    problem = planner.problem_and_solver()[0]
+    assert isinstance(problem, ViewPathProblem)
+    cp = CompiledProblem(problem, COMPILER, exact_hessian=True)
+    p = ca.DM(problem.pack(data))
+    x = ca.DM(sol.w)
+    for name in ("cost", "gradient", "residual_jac", "gn_hessian", "evaluate_hard",
+                 "hessian"):
+        for a, b in zip(getattr(cp, name).call([x, p]), getattr(problem, name).call([x, p]),
+                        strict=True):
+            a, b = np.asarray(a), np.asarray(b)
+            np.testing.assert_allclose(a, b, rtol=1e-11, atol=1e-12 * max(1, np.abs(b).max()))
+
+
+@pytest.mark.compiler
+@pytest.mark.slow
+@needs_cc
+@pytest.mark.parametrize("mode, goal", MODES)
+def test_export_plans_as_python(mode, goal, tmp_path):
+    sets = _sets(mode, goal)
+    out = tmp_path / "planner"
+    assert main(["codegen", str(ROOT / "configs/pointcloud.yaml"), "--out", str(out),
+                 *[a for s in sets for a in ("--set", s)]]) == 0
+    make = subprocess.run(["make", f"CC={COMPILER}", "PROGRAM=plan_demo"], cwd=out,
+                          capture_output=True, text=True)
+    assert make.returncode == 0, make.stderr
+    run = subprocess.run(["./plan_demo"], cwd=out, capture_output=True, text=True)
+    assert run.returncode in (0, 2), run.stderr
+    rows = [[float(v) for v in line.split()] for line in run.stdout.splitlines()]
+    planner, data, sol = _python_plan(sets)
+    M = sol.path.shape[0]
+    P, R = np.array(rows[:M]), np.array(rows[M:]).reshape(M, 3, 3)
+    np.testing.assert_allclose(P, sol.path, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(R, sol.rotations, rtol=0, atol=1e-8)
+    w_line = planner.problem_and_solver()[0].straight_waypoints(data.start, data.goal)
+    assert np.max(np.abs(sol.path[1:-1].ravel() - w_line)) > 0.05  # a plan, not the line
