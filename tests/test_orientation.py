@@ -242,3 +242,31 @@ def test_warm_start_with_theta_and_positions_only():
     assert again.cost <= sol.cost * (1 + 1e-12)
     with pytest.raises(Exception, match="orientation variables"):
         planner.plan(data, np.zeros(problem.n_variables + 1))
+
+
+def test_run_folder_recomputes_u_with_the_rotations(tmp_path):
+    import json
+    from pathlib import Path
+
+    import nlpplan
+
+    root = Path(__file__).resolve().parents[1]
+    cfg = nlpplan.load_config(root / "configs/pointcloud.yaml", [
+        "scene.n_points=40", "path.waypoints=3", "receding.enabled=false",
+        "camera.orientation=yaw-pitch", "path.goal_orientation=free",
+        "output.figures=false", "solver.compiled=false"])
+    nlpplan.run(cfg, tmp_path / "run")
+    result = json.loads((tmp_path / "run" / "result.json").read_text())
+    z = np.load(tmp_path / "run" / "scene.npz")
+    fx, fy, cx, cy, width, height, k1, k2 = z["intrinsics"]
+    K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]])
+    for plan in ("optimized", "straight"):
+        R, P = z[f"rotations_{plan}"], z[f"path_{plan}"]
+        np.testing.assert_allclose(R, np.array(result[plan]["rotations"]), rtol=0, atol=0)
+        Ls = [ref.information(K, k1, k2, width, height, R[j], P[j], z["points"],
+                              float(z["sigma"]), None) for j in range(1, len(P))]
+        np.testing.assert_allclose(result[plan]["uncertainty"],
+                                   ref.uncertainty(z["prior"], Ls), rtol=1e-6)
+    # the straight path's cameras look at the interest point
+    for p, R in zip(z["path_straight"], z["rotations_straight"], strict=True):
+        np.testing.assert_allclose(R, ref.look_at(p, z["interest"], UP), atol=1e-12)

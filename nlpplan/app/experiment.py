@@ -40,9 +40,23 @@ def run_sweep(cfg, workers: int = 1, dask: str | None = None,
     return result
 
 
-def _write_scene(path: Path, scene: Scene, interest) -> None:
+def _write_scene(path: Path, scene: Scene, interest, cfg=None, result=None) -> None:
+    """``scene.npz``: the scene and, for the plans of ``result``, what recomputes U with
+    the hard visibility test: ``path_<plan>`` (M x 3), ``rotations_<plan>`` (M x 3 x 3,
+    world-to-camera), ``intrinsics`` (fx, fy, cx, cy, width, height, k1, k2) and
+    ``sigma`` [px]."""
     arrays = {"points": scene.points, "prior": matrix_from_sym3(scene.prior),
               "history": scene.history, "interest": np.asarray(interest, float)}
+    for plan in ("optimized", "straight"):
+        rep = (result or {}).get(plan) or {}
+        if "rotations" in rep:
+            arrays[f"path_{plan}"] = np.asarray(rep["path"], float)
+            arrays[f"rotations_{plan}"] = np.asarray(rep["rotations"], float)
+    if cfg is not None:
+        intr = cfg.camera.intrinsics()
+        arrays["intrinsics"] = np.array([intr.fx, intr.fy, intr.cx, intr.cy, intr.width,
+                                         intr.height, intr.k1, intr.k2])
+        arrays["sigma"] = np.float64(cfg.camera.sigma)
     if scene.points_true is not None:
         arrays["points_true"] = scene.points_true
     np.savez(path, **arrays)
@@ -79,7 +93,7 @@ def run(cfg, out_dir: str | os.PathLike | None = None, workers: int = 1,
             frames: list = []
             result = plan_scene(cfg, scene, frames)
             interest = interest_point(cfg.path.interest, scene.points)
-            _write_scene(tmp / "scene.npz", scene, interest)
+            _write_scene(tmp / "scene.npz", scene, interest, cfg, result)
             if rerun is not None:
                 from nlpplan.app.viz import record_run
 

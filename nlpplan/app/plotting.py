@@ -49,6 +49,24 @@ def plot_path(ax, path, label: str, **kw):
     return ax
 
 
+def plot_frustums(ax, path, rotations, intrinsics, depth: float, **kw):
+    """Each camera's viewing pyramid: apex at the camera, the image corners at ``depth``
+    [scene units] along its world-to-camera rotation ``rotations`` (M, 3, 3)."""
+    intr = intrinsics
+    corners = np.array([[0.0, 0.0], [intr.width, 0.0], [intr.width, intr.height],
+                        [0.0, intr.height]])
+    rays = np.column_stack([(corners[:, 0] - intr.cx) / intr.fx,
+                            (corners[:, 1] - intr.cy) / intr.fy, np.ones(4)]) * depth
+    color = kw.get("color", "tab:red")
+    for p, R in zip(np.asarray(path), np.asarray(rotations), strict=True):
+        C = p + rays @ R  # camera to world: X = p + R^T Y
+        for c in C:
+            ax.plot(*np.column_stack([p, c]), color=color, linewidth=0.5)
+        ring = np.vstack([C, C[:1]])
+        ax.plot(ring[:, 0], ring[:, 1], ring[:, 2], color=color, linewidth=0.7)
+    return ax
+
+
 def plot_ellipsoids(ax, points, info6, scale: float, max_count: int = 40, **kw):
     """Uncertainty ellipsoids (``scale`` sigma) of up to ``max_count`` evenly chosen points,
     from their information (N, 6)."""
@@ -279,7 +297,8 @@ def write_run_figures(cfg, scene, result: dict, out_dir: Path) -> list[str]:
     interest = interest_point(cfg.path.interest, scene.points)
     opt = np.asarray(result["optimized"]["path"])
     straight = np.asarray(result["straight"]["path"])
-    info = expected_information(cfg, scene, opt, interest)
+    rotations = result["optimized"].get("rotations")
+    info = expected_information(cfg, scene, opt, interest, rotations)
     fig = plt.figure(figsize=(7, 6))
     ax = fig.add_subplot(projection="3d")
     plot_points(ax, scene.points)
@@ -287,6 +306,9 @@ def write_run_figures(cfg, scene, result: dict, out_dir: Path) -> list[str]:
     plot_path(ax, scene.history, "history", color="k")
     plot_path(ax, straight, "straight", color="0.6", linestyle="--")
     plot_path(ax, opt, "optimized", color="tab:red")
+    if rotations is not None:  # where the planned cameras look
+        depth = 0.15 * float(np.ptp(np.vstack([scene.points, opt]), axis=0).max())
+        plot_frustums(ax, opt, rotations, cfg.camera.intrinsics(), depth, color="tab:red")
     ax.scatter(*interest, marker="x", color="tab:red", s=40)
     set_equal_3d(ax, [scene.points, opt, straight, scene.history,
                       *obstacle_extent(cfg.obstacles)])

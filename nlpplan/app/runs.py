@@ -25,18 +25,23 @@ __all__ = ["expected_information", "information_after", "plan_scene", "run_one"]
 BOUND_RTOL = 1e-9
 
 
-def expected_information(cfg, scene: Scene, path: np.ndarray, interest) -> np.ndarray:
+def expected_information(cfg, scene: Scene, path: np.ndarray, interest,
+                         rotations=None) -> np.ndarray:
     """Prior plus the hard-visibility information of the future cameras of ``path``
     (all but the start), (N, 6): the expected information after flying the path."""
-    return information_after(cfg, scene.points, scene.prior, path, interest)
+    return information_after(cfg, scene.points, scene.prior, path, interest, rotations)
 
 
-def information_after(cfg, points, prior, path, interest) -> np.ndarray:
+def information_after(cfg, points, prior, path, interest, rotations=None) -> np.ndarray:
     """``prior`` (N, 6) plus the hard-visibility information of ``points`` from the cameras
-    of ``path`` but its start, each looking at ``interest`` (``cfg.camera``)."""
+    of ``path`` but its start (``cfg.camera``), with ``rotations`` (M, 3, 3, world-to-camera,
+    start to goal: a plan's ``rotations``), or each looking at ``interest`` when None."""
     intr = cfg.camera.intrinsics()
     cams = np.asarray(path)[1:]
-    Rs = [rotation_numeric(p, interest, cfg.camera.up) for p in cams]
+    if rotations is None:
+        Rs = [rotation_numeric(p, interest, cfg.camera.up) for p in cams]
+    else:
+        Rs = list(np.asarray(rotations, dtype=float)[1:])
     return prior + information_from_views(intr, points, Rs, cams, cfg.camera.sigma)
 
 
