@@ -270,3 +270,42 @@ def test_run_folder_recomputes_u_with_the_rotations(tmp_path):
     # the straight path's cameras look at the interest point
     for p, R in zip(z["path_straight"], z["rotations_straight"], strict=True):
         np.testing.assert_allclose(R, ref.look_at(p, z["interest"], UP), atol=1e-12)
+
+
+def test_random_headings_turn_the_cameras_about_up():
+    from nlpplan.solvers.multistart import random_headings
+
+    for mode in MODES:
+        planner, data = planner_case(mode, goal="free")
+        problem, _ = planner.problem_and_solver()
+        x0 = problem.initial_variables(problem.straight_waypoints(data.start, data.goal), data)
+        rng = np.random.default_rng(3)
+        x = random_headings(problem, data, x0, rng)
+        a = np.random.default_rng(3).uniform(-np.pi, np.pi, problem.shape.n_oriented)
+        R0, R = problem.rotations(x0, data)[1:], problem.rotations(x, data)[1:]
+        for j in range(problem.shape.n_oriented):
+            if mode != "free":  # the heading a_j itself, the pitch kept
+                psi0 = np.arctan2(R0[j, 2, 1], R0[j, 2, 0])
+                a[j] -= psi0
+            turn = Rotation.from_rotvec(a[j] * UP).as_matrix()  # world up, by a_j
+            # the camera's axes (rows of R, in the world) turned by a_j about up
+            np.testing.assert_allclose(R[j], R0[j] @ turn.T, atol=1e-12)
+
+
+def test_multistart_over_headings_escapes_the_look_along_the_path_saddle():
+    from pathlib import Path
+
+    import nlpplan
+    from nlpplan.scenes.scene import build_scene
+
+    root = Path(__file__).resolve().parents[1]
+    costs = {}
+    for k in (0, 6):
+        cfg = nlpplan.load_config(root / "configs/two_sides.yaml", [
+            "camera.orientation=yaw", f"solver.multistart={k}", "solver.compiled=false"])
+        scene = build_scene(cfg)
+        planner = nlpplan.Planner(nlpplan.planner_options(cfg), scene.n_points)
+        data = planner.data(scene.points, scene.prior, scene.history[-1], cfg.path.goal,
+                            scene.points.mean(axis=0))
+        costs[k] = planner.evaluate(planner.plan(data).w, data)["cost"]
+    assert costs[6] < 0.5 * costs[0]

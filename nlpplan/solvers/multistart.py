@@ -68,6 +68,25 @@ def sample_initial_paths(start, goal, bound: float, n_free: int, count: int, see
     return ell.project(paths.reshape(-1, 3)).reshape(count, 3 * n_free)  # rounding only
 
 
+def random_headings(problem, data, x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """``x`` (the full variables) with every oriented camera turned to a heading uniform in
+    [-pi, pi) about the world up: for ``yaw`` and ``yaw-pitch`` the heading itself (the
+    pitch kept), for ``free`` the rotation vector ``a R_j u`` (a turn by ``a`` about the
+    up vector ``u``, in the camera's axes, from its current rotation ``R_j``; exact from
+    the look-at start where ``v = 0``)."""
+    sh = problem.shape
+    x = np.array(x, dtype=float)
+    n, dof = 3 * sh.n_free, sh.orientation_dof
+    a = rng.uniform(-math.pi, math.pi, sh.n_oriented)
+    if sh.orientation in ("yaw", "yaw-pitch"):
+        x[n::dof] = a
+    elif sh.orientation == "free":
+        up = np.asarray(sh.up, dtype=float) / np.linalg.norm(sh.up)
+        R = problem.rotations(x, data)[1:1 + sh.n_oriented]
+        x[n:] = (a[:, None] * (R @ up)).ravel()
+    return x
+
+
 def _feasible(solver: Solver, w: np.ndarray, p, bound: float) -> bool:
     e = np.asarray(solver.problem.constraints(w, p)[0]).ravel()
     ub = solver.problem.constraint_upper(bound)
@@ -117,6 +136,10 @@ def solve_multistart(solver: Solver, data, w0, bound: float, count: int, seed: i
     if count > 0:
         starts += list(sample_initial_paths(data.start, data.goal, L_sample,
                                             problem.shape.n_free, count, seed, mode))
+    if count > 0 and problem.shape.n_theta:  # sampled starts also sample the headings
+        rng = np.random.default_rng([seed, 1])
+        starts[1:] = [random_headings(problem, data, problem.initial_variables(ws, data), rng)
+                      for ws in starts[1:]]
     scale = max(float(np.linalg.norm(data.goal - data.start)), MIN_SCALE)
     results: list[SolveResult | None] = []
     entries: list[dict] = []
@@ -132,7 +155,8 @@ def solve_multistart(solver: Solver, data, w0, bound: float, count: int, seed: i
         results.append(r)
         same = None
         for j, other in enumerate(results[:-1]):
-            if other is not None and np.max(np.abs(other.w - r.w)) <= same_tol * scale:
+            n = 3 * problem.shape.n_free  # the same minimum: the same waypoints
+            if other is not None and np.max(np.abs(other.w[:n] - r.w[:n])) <= same_tol * scale:
                 same = entries[j]["same_as"] if entries[j]["same_as"] is not None else j
                 break
         entry.update(status=r.status.value, cost=r.cost, uncertainty=r.uncertainty,
