@@ -35,6 +35,7 @@ import numpy as np
 from nlpplan.codegen import compile_problem
 from nlpplan.errors import ConfigError, SceneError
 from nlpplan.model import constraints as cons
+from nlpplan.model import cost as costs
 from nlpplan.model import criteria, segments
 from nlpplan.model.camera import Intrinsics
 from nlpplan.model.information import (
@@ -73,6 +74,10 @@ class PlannerOptions:
         ``a-opt``, the mean trace); ``d-opt`` needs ``bound: none``.
     orientation, pitch, pitch_limits, goal_orientation : how the cameras turn (see
         ``ProblemShape``; angles [rad]).
+    gamma : weight of the turning cost ``T`` (``model.cost.turning_cost``), >= 0: the cost
+        is ``C = U + alpha D + beta Phi + gamma T``.
+    max_turn : the largest rotation between consecutive cameras [rad] (IPOPT, SQP), or
+        None.
     """
 
     intrinsics: Intrinsics
@@ -96,6 +101,8 @@ class PlannerOptions:
     pitch: float = 0.0
     pitch_limits: tuple[float, float] = (-1.2, 1.2)
     goal_orientation: str = "look-at"
+    gamma: float = 0.0
+    max_turn: float | None = None
 
     def __post_init__(self):
         if self.bound not in BOUND_KINDS:
@@ -108,6 +115,14 @@ class PlannerOptions:
                 "none: use bound: none, or a criterion with one (a-opt, relative-a)")
         object.__setattr__(self, "up", tuple(float(u) for u in self.up))
         object.__setattr__(self, "obstacles", tuple(self.obstacles))
+
+
+def turn_angles(rotations) -> np.ndarray:
+    """The rotation angle [rad] between consecutive cameras of ``rotations`` (M, 3, 3):
+    ``2 asin(sqrt(phi) / 2)`` of ``cost.turn_measures`` (M - 1)."""
+    Rs = [ca.DM(R) for R in np.asarray(rotations, dtype=float)]
+    phi = np.asarray(costs.turn_measures(Rs)).ravel()
+    return 2.0 * np.arcsin(np.clip(np.sqrt(np.maximum(phi, 0.0)) / 2.0, 0.0, 1.0))
 
 
 def prior_uncertainty(prior6: np.ndarray) -> float:
@@ -150,6 +165,8 @@ class Planner:
             segment_samples=o.segment_samples, measure=criteria.MEASURE[o.criterion],
             orientation=o.orientation, pitch=o.pitch, pitch_limits=tuple(o.pitch_limits),
             goal_orientation=o.goal_orientation,
+            turning=bool(o.gamma > 0 or o.max_turn is not None),
+            max_turn=float("inf") if o.max_turn is None else float(o.max_turn),
         )
 
     def has_problem(self, n_free: int | None = None) -> bool:
@@ -174,7 +191,7 @@ class Planner:
         o = self.options
         return ProblemData(points=points, prior=prior6, start=start, goal=goal, interest=interest,
                            alpha=o.alpha, q=o.q, offset=o.offset, beta=o.beta,
-                           sharpness=o.sharpness, sigma=o.sigma)
+                           sharpness=o.sharpness, sigma=o.sigma, gamma=o.gamma)
 
     def subset_indices(self, prior6: np.ndarray) -> np.ndarray:
         """Indices (sorted) of the ``n_planned`` points with the largest prior uncertainty
@@ -195,7 +212,7 @@ class Planner:
                             goal=data.goal, interest=data.interest, alpha=data.alpha,
                             q=data.q, offset=data.offset, beta=data.beta,
                             sharpness=data.sharpness, sigma=data.sigma, point_weights=rho,
-                            n_effective=data.n_effective)
+                            n_effective=data.n_effective, gamma=data.gamma)
 
     def planning_data(self, data: ProblemData) -> ProblemData:
         """What a solve sees: ``data`` with the criterion's weights, or its ``cost.subset``
@@ -215,7 +232,7 @@ class Planner:
                             goal=data.goal, interest=data.interest, alpha=data.alpha * scale,
                             q=data.q, offset=data.offset, beta=data.beta * scale,
                             sharpness=data.sharpness, sigma=data.sigma, point_weights=rho,
-                            n_effective=n_eff)
+                            n_effective=n_eff, gamma=data.gamma)
 
     def criterion_prior(self, data: ProblemData) -> float:
         """``U_0``: the criterion with the prior alone, at ``data``'s weights (the
@@ -239,8 +256,11 @@ class Planner:
                                              data))
         pd = ca.DM(problem.pack(data))  # packed and converted once for both calls below
         _, u0_path, d0, phi0 = (float(v) for v in problem.cost(w0, pd))
+        # Theorem 1 with the turning cost: every term of C is >= 0, so alpha D(P*) <= C(P0)
+        # still holds with gamma T(P0) among the initial path's other terms.
+        other0 = data.beta * phi0 + self.turning_term(problem, np.asarray(w0).ravel(), data)
         kw = dict(n_cameras=problem.shape.n_cameras, q=data.q, alpha=data.alpha,
-                  offset=data.offset, d_initial=d0, beta_phi_initial=data.beta * phi0)
+                  offset=data.offset, d_initial=d0, beta_phi_initial=other0)
         paper, tight = math.inf, math.inf
         if criteria.LOWER_BOUND[self.options.criterion]:
             paper = cons.paper_bound(u_prior=self.criterion_prior(data), **kw)
@@ -331,17 +351,33 @@ class Planner:
         u0 = prior_uncertainty(data.prior6 if active.all() else data.prior6[active])
         v0 = self.criterion_prior(full)
         path = problem.path(w, data.start, data.goal)
+        turning = self.turning_term(problem, w, data)
         report = {
             "path": path.tolist(),
             "rotations": problem.rotations(w, data).tolist(),
             "uncertainty": U, "relative_uncertainty": U / u0, "path_cost": D,
-            "obstacle_cost": Phi, "cost": V + data.alpha * D + data.beta * Phi,
+            "obstacle_cost": Phi,
+            "cost": V + data.alpha * D + data.beta * Phi + turning if problem.shape.turning
+            else V + data.alpha * D + data.beta * Phi,
             "criterion": self.options.criterion, "criterion_value": V,
             "criterion_prior": v0, "relative_criterion": V / v0,
         }
+        if problem.shape.turning:
+            report["turning_cost"] = self.turning_term(problem, w, data, weight=1.0)  # T
+            report["turns"] = turn_angles(problem.rotations(w, data)).tolist()
         if self.obstacles:
             report["segment_clearance"] = segments.path_segment_clearance(path, self.obstacles)
         return report
+
+    @staticmethod
+    def turning_term(problem, w, data: ProblemData, weight: float | None = None) -> float:
+        """``gamma T`` of the cameras of ``w`` (``model.cost.turning_cost``; ``weight``
+        instead of ``data.gamma`` when given); 0 when the problem has no turning term."""
+        if not problem.shape.turning:
+            return 0.0
+        g = data.gamma if weight is None else weight
+        Rs = [ca.DM(R) for R in problem.rotations(problem.initial_variables(w, data), data)]
+        return float(g * float(costs.turning_cost(Rs)))
 
     def _evaluate_all(self, problem, w: np.ndarray, data: ProblemData):
         """``(U, D, Phi, V)`` over all points of ``data`` for a problem built on a subset:

@@ -309,3 +309,89 @@ def test_multistart_over_headings_escapes_the_look_along_the_path_saddle():
                             scene.points.mean(axis=0))
         costs[k] = planner.evaluate(planner.plan(data).w, data)["cost"]
     assert costs[6] < 0.5 * costs[0]
+
+
+# ------------------------------------------------------------------ turning cost
+@pytest.fixture(scope="module", params=["look-at", "yaw", "free"])
+def turning_case(request):
+    rng = np.random.default_rng(13)
+    X, c, hist, L0 = scene(rng)
+    K = 3
+    shape = ProblemShape(len(X), K, INTR, orientation=request.param, turning=True,
+                         max_turn=0.4, goal_orientation="free")
+    pr = ViewPathProblem(shape)
+    data = ProblemData(X, L0, hist[-1], np.array([-2.0, 0.0, 0.3]), c, alpha=3e-6, q=3.0,
+                       sharpness=0.08, gamma=2e-3)
+    w = pr.straight_waypoints(data.start, data.goal) + rng.normal(0, 0.3, 3 * K)
+    x = pr.initial_variables(w, data)
+    x[3 * K:] += rng.normal(0, 0.2, shape.n_theta)
+    return pr, data, x
+
+
+def ref_turning(Rs):
+    """(M-1) sum 4 sin^2(theta/2) with theta the angle of R_{j+1} R_j^T (scipy)."""
+    th = [Rotation.from_matrix(Rs[j + 1] @ Rs[j].T).magnitude() for j in range(len(Rs) - 1)]
+    return (len(Rs) - 1) * np.sum(4 * np.sin(np.array(th) / 2) ** 2), np.array(th)
+
+
+def test_turning_cost_matches_reference(turning_case):
+    pr, data, x = turning_case
+    p = pr.pack(data)
+    T, th = ref_turning(pr.rotations(x, data))
+    C, U, D, Phi = (float(v) for v in pr.cost(x, p))
+    np.testing.assert_allclose(C, U + data.alpha * D + data.beta * Phi + data.gamma * T,
+                               rtol=1e-12)
+    e = np.asarray(pr.constraints(x, p)[0]).ravel()
+    np.testing.assert_allclose(e[-len(th):], 4 * np.sin(th / 2) ** 2, rtol=1e-10, atol=1e-14)
+    ub = pr.constraint_upper(10.0)[-len(th):]
+    np.testing.assert_allclose(ub, 4 * np.sin(0.2) ** 2)
+
+
+def test_turning_derivatives_match_central_differences(turning_case):
+    pr, data, x = turning_case
+    p = pr.pack(data)
+    h = 1e-6
+    E = np.eye(x.size)
+    cost = lambda v: float(pr.cost(v, p)[0])  # noqa: E731
+    grad = lambda v: np.asarray(pr.gradient(v, p)[1]).ravel()  # noqa: E731
+    g_fd = np.array([(cost(x + h * e) - cost(x - h * e)) / (2 * h) for e in E])
+    np.testing.assert_allclose(grad(x), g_fd, rtol=1e-4, atol=1e-6 * np.abs(g_fd).max())
+    H_fd = np.column_stack([(grad(x + h * e) - grad(x - h * e)) / (2 * h) for e in E])
+    H = np.asarray(pr.hessian(x, p))
+    np.testing.assert_allclose(H, H_fd, rtol=1e-4, atol=1e-5 * np.abs(H_fd).max())
+    r = np.asarray(pr.residual(x, p)).ravel()
+    np.testing.assert_allclose(np.sum(r ** 2), cost(x), rtol=1e-10)
+    cons = lambda v: np.asarray(pr.constraints(v, p)[0]).ravel()  # noqa: E731
+    Je = np.asarray(pr.constraints(x, p)[1])
+    Je_fd = np.column_stack([(cons(x + h * e) - cons(x - h * e)) / (2 * h) for e in E])
+    np.testing.assert_allclose(Je, Je_fd, rtol=1e-5, atol=1e-7)
+    lam = np.random.default_rng(2).uniform(0.5, 2.0, pr.n_constraints)
+    lg = lambda v: Je_at(v).T @ lam  # noqa: E731
+    Je_at = lambda v: np.asarray(pr.constraints(v, p)[1])  # noqa: E731
+    Hg_fd = np.column_stack([(lg(x + h * e) - lg(x - h * e)) / (2 * h) for e in E])
+    Hg = np.asarray(pr.constraint_hessian(x, p, lam))
+    np.testing.assert_allclose(Hg, Hg_fd, rtol=1e-4, atol=1e-5 * np.abs(Hg_fd).max())
+
+
+@pytest.mark.parametrize("solver", ["ipopt", "sqp"])
+def test_max_turn_holds_in_the_plan(solver):
+    from nlpplan.planner import Planner, PlannerOptions, turn_angles
+    from nlpplan.solvers import SolverOptions
+
+    rng = np.random.default_rng(5)
+    X, c, hist, L0 = scene(rng)
+    opts = PlannerOptions(intrinsics=INTR, alpha=1e-6, waypoints=3, orientation="free",
+                          goal_orientation="free", gamma=1e-5, max_turn=0.15,
+                          solver=SolverOptions(name=solver, hessian="gauss-newton",
+                                               compiled=False))
+    planner = Planner(opts, len(X))
+    data = planner.data(X, L0, hist[-1], np.array([-2.0, 0.0, 0.3]), c)
+    rep = planner.evaluate(planner.plan(data).w, data)
+    _, th = ref_turning(np.array(rep["rotations"]))
+    assert np.all(th <= 0.15 + 1e-6)
+    np.testing.assert_allclose(turn_angles(np.array(rep["rotations"])), th, atol=1e-7)
+    T, _ = ref_turning(np.array(rep["rotations"]))
+    np.testing.assert_allclose(rep["turning_cost"], T, rtol=1e-9)
+    with pytest.raises(Exception, match="max_turn"):
+        Planner(PlannerOptions(intrinsics=INTR, orientation="yaw", max_turn=0.3,
+                               solver=SolverOptions(name="lm")), len(X)).problem_and_solver()

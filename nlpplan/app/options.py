@@ -36,7 +36,8 @@ def planner_options(cfg) -> PlannerOptions:
         waypoints=int(cfg.path.waypoints), criterion=cost.criterion,
         orientation=cam.orientation, pitch=float(cam.pitch),
         pitch_limits=tuple(float(v) for v in cam.pitch_limits),
-        goal_orientation=cfg.path.goal_orientation)
+        goal_orientation=cfg.path.goal_orientation, gamma=float(cost.gamma),
+        max_turn=cam.max_turn)
 
 
 def receding_options(cfg) -> RecedingOptions:

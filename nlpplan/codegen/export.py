@@ -311,6 +311,9 @@ def export_planner(problem: ViewPathProblem, data: ProblemData, options: SolverO
         raise SolverError(f"the C export solves with Gauss-Newton SQP, which needs a residual "
                           f"form, and cost.criterion {criterion!r} has none: export a-opt or "
                           "relative-a, or plan d-opt in Python (ipopt or lm, hessian exact)")
+    if problem.shape.turning:
+        raise SolverError("the C export has no turning cost yet: export with cost.gamma 0 "
+                          "and camera.max_turn null, or plan in Python (ipopt, sqp, lm)")
     K = problem.shape.n_free
     w0 = problem.straight_waypoints(data.start, data.goal) if w0 is None else w0
     with _atomic_dir(Path(out_dir)) as tmp:

@@ -7,6 +7,8 @@ of camera positions (start, free waypoints, goal).
 
 from __future__ import annotations
 
+import math
+
 import casadi as ca
 
 from nlpplan.model.camera import GUARD_EPS, guarded_norm
@@ -108,3 +110,34 @@ def obstacle_residual(P, obstacles, samples_per_segment: int):
     return ca.vertcat(
         *[ob.psi(S[:, k]) for ob in obstacles for k in range(S.shape[1])]
     )
+
+
+# ---------------------------------------------------------------- turning cost
+def turn_measures(Rs):
+    """Per segment ``phi_j = 3 - trace(R_{j+1}^T R_j) = 4 sin^2(theta_j / 2)`` of the
+    rotations ``Rs`` (a list of M 3 x 3, start to goal): ``theta_j`` the angle of the
+    rotation between consecutive cameras [rad]; ``phi_j = theta_j^2 - theta_j^4/12 + ...``,
+    a polynomial in the rotations' entries (smooth everywhere, unlike ``theta^2``), and
+    ``phi_j = |R_{j+1} - R_j|_F^2 / 2``. (M-1 vector.)"""
+    return ca.vertcat(*[0.5 * ca.sumsqr(Rs[j + 1] - Rs[j]) for j in range(len(Rs) - 1)])
+
+
+def turning_cost(Rs):
+    """``T = (M-1) sum_j phi_j`` (``turn_measures``): with phi ~ theta^2 this is the
+    squared-angle analogue of ``path_cost``'s ``(M-1)^(q-1)`` normalization for q = 2, so by
+    Cauchy-Schwarz ``T >= (total turn)^2`` (about) whatever M, and a turn spread evenly
+    over the path costs the same for every M. T >= 0. [rad^2]"""
+    return (len(Rs) - 1) * ca.sum1(turn_measures(Rs))
+
+
+def turning_residual(Rs):
+    """``r`` with ``|r|^2 = turning_cost``: ``sqrt((M-1)/2) vec(R_{j+1} - R_j)`` per
+    segment (9 (M-1) entries)."""
+    k = ca.sqrt((len(Rs) - 1) / 2.0)
+    return ca.vertcat(*[k * ca.vec(Rs[j + 1] - Rs[j]) for j in range(len(Rs) - 1)])
+
+
+def turn_measure_of_angle(angle: float) -> float:
+    """``phi`` of a turn by ``angle`` [rad]: ``4 sin^2(angle / 2)`` (``camera.max_turn``
+    as a bound on ``turn_measures``; increasing on [0, pi])."""
+    return 4.0 * math.sin(0.5 * float(angle)) ** 2

@@ -30,7 +30,7 @@ from nlpplan.model.camera import (
 )
 from nlpplan.model.information import SYM3, check_information_range, check_sigma, sym3_from_matrix
 
-SCALARS = ("alpha", "beta", "q", "offset", "sharpness", "sigma")
+SCALARS = ("alpha", "beta", "q", "offset", "sharpness", "sigma", "gamma")
 # Entries of the solvers' parameter after the problem's: the cost scale 1 / C(w0) of the
 # nlpsol-based solvers (IPOPT, SQP, the C export).
 SOLVER_SCALARS = ("scale",)
@@ -67,6 +67,10 @@ class ProblemShape:
     goal_orientation : "look-at" (default: the goal camera looks at the interest point) or
         "free" (its orientation is a variable too, like the waypoints'); the start's is
         the current camera's and never a variable.
+    turning : whether the graph has the turning cost ``gamma T`` (``cost.turning_cost``;
+        off: ``gamma`` is ignored and the graph is the one without it).
+    max_turn : the largest rotation angle between consecutive cameras [rad] (a constraint
+        per segment, IPOPT and SQP), in (0, pi]; inf for none. Needs ``turning``.
     """
 
     n_points: int
@@ -82,6 +86,8 @@ class ProblemShape:
     pitch: float = 0.0
     pitch_limits: tuple[float, float] = (-1.2, 1.2)
     goal_orientation: str = "look-at"
+    turning: bool = False
+    max_turn: float = float("inf")
 
     def __post_init__(self):
         if self.n_points < 1:
@@ -98,6 +104,12 @@ class ProblemShape:
                           self.goal_orientation)
         object.__setattr__(self, "pitch", float(self.pitch))
         object.__setattr__(self, "pitch_limits", tuple(float(v) for v in self.pitch_limits))
+        mt = float(self.max_turn)
+        if not (mt == float("inf") or (np.isfinite(mt) and 0 < mt <= np.pi)):
+            raise ConfigError(f"camera.max_turn must be an angle in (0, pi] rad or null (none), "
+                              f"got {self.max_turn!r}")
+        if mt != float("inf") and not self.turning:
+            raise ValueError("max_turn needs turning=True (the turn terms are in the graph)")
 
     @property
     def n_cameras(self) -> int:
@@ -234,7 +246,8 @@ class ProblemData:
     start, goal, interest : (3,) positions [scene units].
     alpha : path weight [1 / scene unit^(q-2)]; beta : obstacle weight; q : path exponent;
     offset : path offset d [scene units]; sharpness : visibility sharpness [1/px];
-    sigma : pixel noise [px].
+    sigma : pixel noise [px]; gamma : turning weight (``cost.turning_cost``; used when the
+    problem has the turning term) [1 / rad^2 in the units of C].
     point_weights : (N,) criterion weights ``rho_i >= 0`` (finite), or None: all 1. A point
         of weight 0 changes neither the cost nor any derivative (its residual is 0 with a
         zero Jacobian row); its position and prior still need to be finite and its prior
@@ -255,6 +268,7 @@ class ProblemData:
     sharpness: float = 0.1
     sigma: float = 1.0
     point_weights: np.ndarray | None = None
+    gamma: float = 0.0
     n_effective: float | None = None
     prior6: np.ndarray = field(init=False, repr=False)
 
@@ -440,9 +454,13 @@ class Problem(ABC):
 
     def constraint_upper(self, bound: float) -> np.ndarray:
         """Upper bounds of ``constraints``: ``L`` for the ellipsoid sums, 0 for the hard
-        obstacle constraints (lower bounds are all ``-inf``)."""
+        obstacle constraints, ``turn_measure(max_turn)`` for the M - 1 turns when
+        ``shape.max_turn`` is finite (they come last; lower bounds are all ``-inf``)."""
         ub = np.zeros(self.n_constraints)
         ub[: self.shape.n_free] = bound
+        if np.isfinite(self.shape.max_turn):
+            ub[self.n_constraints - (self.shape.n_cameras - 1):] = \
+                costs.turn_measure_of_angle(self.shape.max_turn)
         return ub
 
     @property

@@ -342,6 +342,64 @@ def _pad_theta(n_theta: int, JD, Jpsi, Je, HD, HPhi):
     return JD, Jpsi, Je, HD, HPhi
 
 
+def _hessians(shape: ProblemShape, w, p, point_args, H_path, turn, n_e: int):
+    """``(H_exact, Hg, lam_g)``: the exact Hessian of ``C`` (the uncertainty's, see
+    ``_uncertainty_hessian``, plus alpha HD + beta HPhi of ``H_path = (alpha, HD, beta,
+    HPhi)``, plus gamma times the
+    turning term's) and the Hessian of ``lam_g . e`` with its multiplier symbol (``n_e``
+    constraints: the ellipsoid sums and hard obstacles, then the max_turn rows)."""
+    K, n_theta = shape.n_free, shape.n_theta
+    lay = ParamLayout(shape.n_points).slices
+    start, goal, c = p[lay["start"]], p[lay["goal"]], p[lay["interest"]]
+    X, L0, Pf, Rf, c, sigma, sharp, rho, n_eff = point_args
+    if n_theta:
+        HU = _oriented_uncertainty_hessian(shape, X, L0, Pf, Rf, w[3 * K:], c, sigma, sharp,
+                                           rho, n_eff)
+    else:
+        HU = _uncertainty_hessian(shape, X, L0, Pf, Rf, c, sigma, sharp, rho, n_eff)
+    alpha, HD, beta, HPhi = H_path
+    H = HU + alpha * HD + beta * HPhi  # (this order: the look-at numbers as they were)
+    if turn is not None:
+        H = H + p[lay["gamma"]] * turn["H"]
+    n_turn = 0 if turn is None else int(turn["tau"].shape[0])
+    lam_g = ca.MX.sym("lam_g", n_e)
+    wp = w[: 3 * K] if n_theta else w
+    Hg = _constraint_hessian(shape)(wp, start, goal, lam_g[: n_e - n_turn])
+    if n_theta:
+        Hg = ca.densify(ca.diagcat(Hg, ca.MX(n_theta, n_theta)))
+    if n_turn:
+        Hg = Hg + turn["Htau"](w, start, goal, c, lam_g[n_e - n_turn:])
+    return ca.densify(H), Hg, lam_g
+
+
+def _turning(shape: ProblemShape, x, start, goal, c, gamma):
+    """The turning term (``cost.turning_cost``) over the M cameras (the start's rotation
+    its look-at one, the others as ``_future_poses``) as MX pieces in ``x``: ``T``, the
+    residual ``r = sqrt(gamma) r_T`` and its Jacobian ``Jr``, the gradient ``g`` of
+    ``gamma T``, the Hessian ``H`` of ``T``; with ``shape.max_turn`` the turn measures
+    ``tau`` (M - 1 constraints) with ``Jtau`` and ``Htau`` (an SX Function of
+    ``(x, start, goal, c, lam)``: the Hessian of ``lam . tau``). None without ``turning``."""
+    if not shape.turning:
+        return None
+    xs = ca.SX.sym("w", shape.n_variables)
+    ss, gs, cs = ca.SX.sym("start", 3), ca.SX.sym("goal", 3), ca.SX.sym("c", 3)
+    _, Rf, _ = _future_poses(shape)(xs, ss, gs, cs)
+    Rs = [ca.reshape(pose_function(shape.up)(ss, cs), 3, 3)]
+    Rs += [ca.reshape(Rf[:, j], 3, 3) for j in range(shape.n_future)]
+    T, rT = costs.turning_cost(Rs), costs.turning_residual(Rs)
+    tau = costs.turn_measures(Rs) if shape.max_turn != float("inf") else ca.SX(0, 1)
+    lam = ca.SX.sym("lam", tau.shape[0])
+    args = [xs, ss, gs, cs]
+    f = ca.Function("turning_terms", args, [T, rT, ca.jacobian(rT, xs), ca.hessian(T, xs)[0],
+                                            tau, ca.jacobian(tau, xs)])
+    Htau = ca.Function("turn_constraint_hessian", args + [lam],
+                       [ca.densify(ca.hessian(ca.dot(lam, tau), xs)[0])])
+    T, rT, JT, HT, tau, Jtau = f(x, start, goal, c)
+    k = ca.sqrt(gamma)
+    return {"T": T, "r": k * rT, "Jr": k * JT, "g": 2 * gamma * ca.mtimes(JT.T, rT), "H": HT,
+            "tau": tau, "Jtau": Jtau, "Htau": Htau}
+
+
 class ViewPathProblem(Problem):
     """The view-path NLP of one shape, as CasADi Functions of ``(w, p)``.
 
@@ -386,7 +444,7 @@ class ViewPathProblem(Problem):
         X = ca.reshape(p[lay["X"]], 3, N)
         L0 = ca.reshape(p[lay["L0"]], 6, N)
         start, goal, c = p[lay["start"]], p[lay["goal"]], p[lay["interest"]]
-        alpha, beta, q, offset, sharp, sigma = (p[lay[s]] for s in SCALARS)
+        alpha, beta, q, offset, sharp, sigma, gamma = (p[lay[s]] for s in SCALARS)
         rho, n_eff = p[lay["rho"]].T, p[lay["n_eff"]]  # 1 x N weights, normalizer
 
         poses = _future_poses(shape)
@@ -400,14 +458,16 @@ class ViewPathProblem(Problem):
         hard_map = hard_fn.map("point_trace_hard_map", par, N, [2, 3, 4, 5], [])
         path_terms = _path_terms(shape)
         self.path_terms = path_terms  # SX Function of (w, start, goal, q, offset), see above
-        self.future_poses = poses
-        self.initial_function = _initial_function(shape)
+        self.future_poses, self.initial_function = poses, _initial_function(shape)
 
         Pf, Rf, Jpose = poses(w, start, goal, c)
         wp = w[: 3 * K] if n_theta else w  # the waypoints (what the path terms depend on)
         D, rD, JD, psi, Jpsi, e, Je, HD, HPhi = path_terms(wp, start, goal, q, offset)
         JD, Jpsi, Je, HD, HPhi = _pad_theta(n_theta, JD, Jpsi, Je, HD, HPhi)
         Phi = ca.sumsqr(psi)
+        turn = _turning(shape, w, start, goal, c, gamma)  # None without the turning term
+        if turn is not None:  # the max_turn rows last
+            e, Je = ca.vertcat(e, turn["tau"]), ca.vertcat(Je, turn["Jtau"])
 
         # Cost: only the measures c_i (no gradient work); U = (1/n_eff) sum_i rho_i c_i.
         # (With rho = 1 and n_eff = N every product and quotient below is exact, so the
@@ -415,6 +475,7 @@ class ViewPathProblem(Problem):
         t_only = trace_map(X, L0, Pf, Rf, sigma, sharp)
         U = ca.sum2(rho * t_only) / n_eff
         C = U + alpha * D + beta * Phi
+        C = C if turn is None else C + gamma * turn["T"]
 
         # Residual r_i = sqrt(rho_i c_i / n_eff) and its Jacobian from the mapped per-point
         # gradients (c_i >= 0 for the "trace" measure; "logdet" has no residual form, see
@@ -422,11 +483,13 @@ class ViewPathProblem(Problem):
         t_vals, dt = grad_map(X, L0, Pf, Rf, sigma, sharp, ones)  # 1xN, (12F)xN
         rt = rho * t_vals
         rU = ca.sqrt(rt.T / n_eff)
-        r = ca.vertcat(rU, ca.sqrt(alpha) * rD, ca.sqrt(beta) * psi)
+        r = ca.vertcat(rU, ca.sqrt(alpha) * rD, ca.sqrt(beta) * psi,
+                       *([turn["r"]] if turn is not None else []))
         dt_dw = ca.mtimes(dt.T, Jpose)  # N x 3K
         factor = ca.if_else(rho > 0, 0.5 * rho / ca.sqrt(n_eff * rt), 0)
         JU = dt_dw * ca.repmat(factor.T, 1, nx)
-        Jr = ca.vertcat(JU, ca.sqrt(alpha) * JD, ca.sqrt(beta) * Jpsi)
+        Jr = ca.vertcat(JU, ca.sqrt(alpha) * JD, ca.sqrt(beta) * Jpsi,
+                        *([turn["Jr"]] if turn is not None else []))
         JtJ = ca.mtimes(Jr.T, Jr)
         # The gradient alone: 2 Jr^T r = (sum_i rho_i dc_i/dz) dz/dw / n_eff + the path
         # terms'.
@@ -434,6 +497,8 @@ class ViewPathProblem(Problem):
         g = (ca.mtimes(Jpose.T, dt_sum) / n_eff + 2 * alpha * ca.mtimes(JD.T, rD)
              + 2 * beta * ca.mtimes(Jpsi.T, psi))
         Cr = t_sum / n_eff + alpha * ca.sumsqr(rD) + beta * Phi
+        if turn is not None:  # gamma T = |r_T|^2 (r_T carries sqrt(gamma))
+            g, Cr = g + turn["g"], Cr + ca.sumsqr(turn["r"])
 
         # Hard visibility: the criterion and, for the reports, the mean trace over the
         # points of positive weight (all of them by default: then exactly sum / N).
@@ -442,17 +507,10 @@ class ViewPathProblem(Problem):
         U_hard = ca.sum2(ca.if_else(active, t_hard, 0)) / ca.sum2(active)
         crit_hard = ca.sum2(rho * c_hard) / n_eff
 
-        # Exact Hessian of C (see _uncertainty_hessian).
-        if n_theta:
-            HU = _oriented_uncertainty_hessian(shape, X, L0, Pf, Rf, w[3 * K:], c, sigma,
-                                               sharp, rho, n_eff)
-        else:
-            HU = _uncertainty_hessian(shape, X, L0, Pf, Rf, c, sigma, sharp, rho, n_eff)
-        H_exact = ca.densify(HU + alpha * HD + beta * HPhi)
-        lam_g = ca.MX.sym("lam_g", int(e.shape[0]))
-        Hg = _constraint_hessian(shape)(wp, start, goal, lam_g)
-        if n_theta:
-            Hg = ca.densify(ca.diagcat(Hg, ca.MX(n_theta, n_theta)))
+        # Exact Hessian of C (see _uncertainty_hessian) and of lam_g . e.
+        H_exact, Hg, lam_g = _hessians(shape, w, p, (X, L0, Pf, Rf, c, sigma, sharp, rho,
+                                                     n_eff), (alpha, HD, beta, HPhi), turn,
+                                       int(e.shape[0]))
 
         io = (["w", "p"],)
         functions = [

@@ -60,10 +60,11 @@ class PaperLMSolver(Solver):
                               "obstacle constraints: use solver ipopt or sqp, or soft "
                               "obstacles")
         shape = problem.shape
-        if shape.n_theta:
+        if shape.n_theta or shape.turning:
             raise SolverError(f"solver {self.name} plans look-at cameras only, got "
-                              f"camera.orientation {shape.orientation!r}: use solver lm, "
-                              "ipopt or sqp, or camera.orientation look-at")
+                              f"camera.orientation {shape.orientation!r} (and no turning "
+                              "cost, cost.gamma 0): use solver lm, ipopt or sqp, or "
+                              "camera.orientation look-at")
         N, K = shape.n_points, shape.n_free
         self._pose = pose_function(tuple(float(u) for u in shape.up))
         info = view_information_function(shape.intrinsics, "soft")

@@ -146,6 +146,9 @@ class CameraConfig(_Section):
         (-pi/2, pi/2).
     pitch_limits : tuple of 2 float
         ``[lower, upper]`` pitch of ``orientation: yaw-pitch`` [rad], within (-pi/2, pi/2).
+    max_turn : float or None
+        Largest rotation angle between consecutive cameras [rad], in (0, pi] (a constraint
+        per segment: solvers ipopt and sqp); None (default): no limit.
     """
 
     _section = "camera"
@@ -162,9 +165,13 @@ class CameraConfig(_Section):
     orientation: str = _field("look-at", _choice(ORIENTATIONS))
     pitch: float = _field(0.0, _number())
     pitch_limits: tuple[float, float] = _field((-1.2, 1.2), _vector(2))
+    max_turn: float | None = _field(None, _number(gt=0, optional=True))
 
     def _validate(self) -> None:
         check_orientation(self.orientation, self.pitch, self.pitch_limits, "look-at")
+        if self.max_turn is not None and not self.max_turn <= 3.141592653589793:
+            raise ConfigError(f"camera.max_turn must be an angle in (0, pi] rad or null, got "
+                              f"{self.max_turn!r}")
 
     def intrinsics(self) -> Intrinsics:
         """The camera model's ``Intrinsics`` of this section."""
@@ -320,6 +327,10 @@ class CostConfig(_Section):
         Segment length offset ``d`` [scene units], >= 0.
     beta : float
         Obstacle weight, >= 0.
+    gamma : float
+        Turning weight, >= 0 (default 0: none): ``C = U + alpha D + beta Phi + gamma T``
+        with ``T = (M-1) sum_j 4 sin^2(theta_j / 2)`` over the rotation angles
+        ``theta_j`` [rad] between consecutive cameras (``nlpplan.model.cost.turning_cost``).
     residual : str
         Path residual per segment: ``"vector"`` (3 entries) or ``"scalar"``.
     subset : int or None
@@ -340,6 +351,7 @@ class CostConfig(_Section):
     residual: str = _field("vector", _choice(RESIDUAL_FORMS))
     subset: int | None = _field(None, _integer(ge=1, optional=True))
     criterion: str = _field("a-opt", _choice(CRITERIA))
+    gamma: float = _field(0.0, _number(ge=0))
 
 
 @dataclass(frozen=True)

@@ -23,6 +23,7 @@
 #define P_OFFSET @P_OFFSET@
 #define P_SHARPNESS @P_SHARPNESS@
 #define P_SIGMA @P_SIGMA@
+#define P_GAMMA @P_GAMMA@
 #define P_RHO @P_RHO@
 #define P_N_EFF @P_N_EFF@
 #define N_PARAM @N_PARAM@ /* the problem's parameters p */
@@ -239,6 +240,7 @@ int nlpplan_plan(const nlpplan_input *in, nlpplan_output *out, nlpplan_workspace
     p[P_OFFSET] = in->offset;
     p[P_SHARPNESS] = in->sharpness;
     p[P_SIGMA] = in->sigma;
+    p[P_GAMMA] = 0.0; /* no turning cost in the export */
     /* Criterion weights rho of the prior and the point weights (nlpplan_weights). */
     for (k = 0; k < NLPPLAN_N_POINTS; ++k) ws->mask[k] = in->weights ? in->weights[k] : 1.0;
     args[0] = in->prior;
