@@ -8,7 +8,7 @@ the straight path and report, hard-evaluated: U/U0, C, the solve time and iterat
 the cost of orientation in solve time on a cloud of N = 1000 points with K = 10 waypoints
 (median of ``REPEATS`` solves after a warm-up, the virtual machine and compiled).
 
-Run: python experiments/orientation.py > experiments/orientation.md
+Run: PYTHONPATH=. python experiments/orientation.py > experiments/orientation.md
 (``--make-scene`` first writes ``data/two_sides/two_sides.npz``, seeded.)
 """
 
@@ -113,14 +113,29 @@ def speed() -> None:
         sys.stdout.flush()
 
 
+def multistart(starts: int = 8) -> None:
+    print(f"## two_sides with solver.multistart: {starts} (headings sampled too)\n")
+    print("| orientation | U/U0 | C | C / C(straight) | solve [s] (all starts) |")
+    print("|---|---|---|---|---|")
+    for m in MODES:
+        r = plan("two_sides", mode_sets(m) + [f"solver.multistart={starts}"])
+        print(f"| {m} | {r['U/U0']:.4g} | {r['C']:.4g} | {r['C'] / r['C0']:.4f} | "
+              f"{r['time']:.2f} |")
+    print()
+
+
 def main() -> None:
     if "--make-scene" in sys.argv:
         make_scene(ROOT / "data" / "two_sides" / "two_sides.npz")
+        return
+    if "--multistart" in sys.argv:  # the multistart section alone
+        multistart()
         return
     print("# Camera orientation as a decision\n")
     print("Recorded by `python experiments/orientation.py` "
           f"({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}).\n")
     comparison()
+    multistart()
     speed()
 
 

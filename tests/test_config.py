@@ -243,7 +243,7 @@ def test_unknown_top_level_key_with_suggestion() -> None:
 
 def test_misspelt_nested_key() -> None:
     assert error_of({"cost": {"alpa": 1}}) == (
-        "unknown key 'cost.alpa'; valid keys in 'cost': alpha, beta, criterion, offset, q, "
+        "unknown key 'cost.alpa'; valid keys in 'cost': alpha, beta, criterion, gamma, offset, q, "
         "residual, subset (did you mean 'alpha'?)")
     assert "(did you mean" not in error_of({"camera": {"zzz": 1}})
     assert error_of({"scene": {"base_dir": "x"}}).startswith("unknown key 'scene.base_dir'")
