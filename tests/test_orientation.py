@@ -226,11 +226,36 @@ def test_free_is_never_worse_than_look_at_from_the_same_start(solver, hessian):
     assert free.evaluate(free.plan(data).w, data)["cost"] <= C_la0 * 1.05
 
 
-def test_paper_lm_refuses_orientation():
-    from nlpplan.errors import SolverError
+@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize("goal", ["look-at", "free"])
+def test_paper_lm_differences_over_all_variables(mode, goal):
+    """paper-lm's numpy bookkeeping against the problem's exact residual and Jacobian; its
+    plan improves on the straight path."""
+    planner, data = planner_case(mode, "paper-lm", goal=goal)
+    problem, solver = planner.problem_and_solver()
+    data = planner.planning_data(data)
+    rng = np.random.default_rng(4)
+    x = problem.initial_variables(problem.straight_waypoints(data.start, data.goal), data)
+    x = x + rng.normal(0, 0.1, x.size)
+    ctx = solver._setup(data)
+    r, J = solver._oriented_residual_jac(x, ctx, 1e-7)
+    r_ex, J_ex = (np.asarray(v) for v in problem.residual_jac(x, problem.pack(data)))
+    np.testing.assert_allclose(r, r_ex.ravel(), rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(solver._residual(x, ctx), r_ex.ravel(), rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(J, J_ex, rtol=1e-3, atol=1e-5 * np.abs(J_ex).max())
+    C = planner.evaluate(planner.plan(data).w, data)["cost"]
+    C0 = planner.evaluate(problem.straight_waypoints(data.start, data.goal), data)["cost"]
+    assert C < 0.8 * C0  # (Gauss-Newton with differences: slow, may stop at max_iter)
 
-    planner, _ = planner_case("yaw", "paper-lm")
-    with pytest.raises(SolverError, match="camera.orientation"):
+
+def test_paper_lm_refuses_the_turning_cost():
+    from nlpplan.errors import SolverError
+    from nlpplan.planner import Planner, PlannerOptions
+    from nlpplan.solvers import SolverOptions
+
+    planner = Planner(PlannerOptions(intrinsics=INTR, orientation="yaw", gamma=1e-3,
+                                     solver=SolverOptions(name="paper-lm")), 10)
+    with pytest.raises(SolverError, match="cost.gamma"):
         planner.problem_and_solver()
 
 

@@ -26,8 +26,8 @@ import casadi as ca
 import numpy as np
 
 from nlpplan.errors import SolverError
-from nlpplan.model.camera import pose_function
-from nlpplan.model.constraints import Ellipsoid
+from nlpplan.model.camera import oriented_rotation, pose_function
+from nlpplan.model.constraints import Ellipsoid, PoseSet
 from nlpplan.model.information import trace_inv_sym3_array, view_information_function
 from nlpplan.problem import SCALARS, ProblemData
 from nlpplan.solvers.base import Solver, SolveResult, SolveStatus, positive, raise_if_interrupted
@@ -60,11 +60,9 @@ class PaperLMSolver(Solver):
                               "obstacle constraints: use solver ipopt or sqp, or soft "
                               "obstacles")
         shape = problem.shape
-        if shape.n_theta or shape.turning:
-            raise SolverError(f"solver {self.name} plans look-at cameras only, got "
-                              f"camera.orientation {shape.orientation!r} (and no turning "
-                              "cost, cost.gamma 0): use solver lm, ipopt or sqp, or "
-                              "camera.orientation look-at")
+        if shape.turning:
+            raise SolverError(f"solver {self.name} has no turning cost: set cost.gamma 0 and "
+                              "camera.max_turn null, or use solver lm, ipopt or sqp")
         N, K = shape.n_points, shape.n_free
         self._pose = pose_function(tuple(float(u) for u in shape.up))
         info = view_information_function(shape.intrinsics, "soft")
@@ -86,6 +84,20 @@ class PaperLMSolver(Solver):
         self._path_res = path_res.map("paper_path_res_map", "serial", 3 * K + 1,
                                       [1, 2, 3, 4, 5, 6], [])
         self._path_res_one = path_res
+        if shape.n_theta:
+            self._oriented_functions(shape, per_cam)
+
+    def _oriented_functions(self, shape, per_cam) -> None:
+        """With orientation variables: the rotation of a camera from its position and its
+        angles (``camera.oriented_rotation``), and the information maps over the ``n_c``
+        cameras with variables and over the ``n_variables`` perturbed ones."""
+        P, th, c = ca.SX.sym("P", 3), ca.SX.sym("th", shape.orientation_dof), ca.SX.sym("c", 3)
+        R = oriented_rotation(shape.orientation, P, c, th, ca.DM(shape.up), shape.pitch)
+        self._oriented_pose = ca.Function("paper_pose", [P, th, c], [ca.reshape(R, 9, 1)])
+        self._n_cams = shape.n_oriented  # the waypoints, and the goal when it is oriented
+        self._info_cams = per_cam.map("paper_info_cams", "serial", self._n_cams, [0, 3, 4], [])
+        self._info_vars = per_cam.map("paper_info_vars", "serial", shape.n_variables,
+                                      [0, 3, 4], [])
 
     # ------------------------------------------------------------------ numerics
     def _setup(self, data: ProblemData):
@@ -97,11 +109,15 @@ class PaperLMSolver(Solver):
         R_goal = self._pose(ca.DM(data.goal), c)
         L_goal = np.asarray(self._info_one(X, ca.reshape(R_goal, 3, 3), ca.DM(data.goal),
                                            data.sigma, data.sharpness)).T
+        oriented = bool(shape.n_theta)
+        if oriented and shape.n_oriented > shape.n_free:  # the goal's orientation is a variable
+            L_goal = np.zeros_like(L_goal)
         scal = {s: float(getattr(data, s)) for s in SCALARS}
         return {"X": X, "c": c, "L_fixed": data.prior6 + L_goal, "scal": scal,
                 "path_args": [ca.DM(data.start), ca.DM(data.goal), scal["q"], scal["offset"],
                               scal["alpha"], scal["beta"]],
-                "N": shape.n_points, "K": shape.n_free,
+                "N": shape.n_points, "K": shape.n_free, "oriented": oriented,
+                "goal": np.asarray(data.goal, dtype=float),
                 # U = (1/n_eff) sum_i rho_i t_i (ParamLayout): r_i = sqrt(rho_i t_i / n_eff)
                 "rho": data.weights(), "n_eff": data.normalizer()}
 
@@ -113,8 +129,57 @@ class PaperLMSolver(Solver):
                           ctx["scal"]["sharpness"]))  # 6 x (N n_cam)
         return L.reshape(6, P.shape[0], ctx["N"]).transpose(1, 2, 0)
 
+    def _oriented_infos(self, fn, P: np.ndarray, TH: np.ndarray, ctx) -> np.ndarray:
+        """``_infos`` of cameras at the rows of ``P`` with the angles at the rows of ``TH``."""
+        R = np.asarray(self._oriented_pose(ca.DM(P.T), ca.DM(TH.T), ctx["c"]))
+        Rcat = ca.DM(R.T.reshape(-1, 3, 3).transpose(0, 2, 1).transpose(1, 0, 2).reshape(3, -1))
+        L = np.asarray(fn(ctx["X"], Rcat, ca.DM(P.T), ctx["scal"]["sigma"],
+                          ctx["scal"]["sharpness"]))
+        return L.reshape(6, P.shape[0], ctx["N"]).transpose(1, 2, 0)
+
+    def _cameras(self, x, ctx):
+        """Positions (n_c, 3) and angles (n_c, dof) of the cameras with variables."""
+        K, n_c = ctx["K"], self._n_cams
+        P = np.vstack([x[: 3 * K].reshape(K, 3), ctx["goal"][None, :]])[:n_c]
+        return P, x[3 * K:].reshape(n_c, -1)
+
+    def _oriented_residual_jac(self, x, ctx, step: float):
+        """``_residual_jac`` with orientation variables: a variable moves one camera (its
+        position or one of its angles), so each perturbed camera's information replaces
+        that camera's in the total (the same bookkeeping)."""
+        K = ctx["K"]
+        P, TH = self._cameras(x, ctx)
+        h = step * (1.0 + np.abs(x))
+        cam = np.concatenate([np.repeat(np.arange(K), 3),
+                              np.repeat(np.arange(self._n_cams), TH.shape[1])])
+        Pp, THp = P[cam].copy(), TH[cam].copy()
+        i = np.arange(3 * K)
+        Pp[i, i % 3] += h[:3 * K]
+        j = np.arange(x.size - 3 * K)
+        THp[3 * K + j, j % TH.shape[1]] += h[3 * K:]
+        L_base = self._oriented_infos(self._info_cams, P, TH, ctx)
+        L_pert = self._oriented_infos(self._info_vars, Pp, THp, ctx)
+        L_tot = ctx["L_fixed"] + L_base.sum(0)
+        t0 = trace_inv_sym3_array(L_tot)
+        t1 = trace_inv_sym3_array(L_tot[None] - L_base[cam] + L_pert)  # n_variables, N
+        rho, n_eff = ctx["rho"], ctx["n_eff"]
+        rU0 = np.sqrt(rho * t0 / n_eff)
+        JU = (np.sqrt(rho * t1 / n_eff) - rU0).T / h
+        w = x[: 3 * K]
+        Wp = np.tile(w[:, None], (1, 3 * K + 1))
+        Wp[np.arange(3 * K), np.arange(1, 3 * K + 1)] += h[:3 * K]
+        rp = np.asarray(self._path_res(ca.DM(Wp), *ctx["path_args"]))
+        Jp = np.hstack([(rp[:, 1:] - rp[:, :1]) / h[:3 * K],
+                        np.zeros((rp.shape[0], x.size - 3 * K))])  # no path term in theta
+        return np.concatenate([rU0, rp[:, 0]]), np.vstack([JU, Jp])
+
     def _residual(self, w, ctx) -> np.ndarray:
-        L = self._infos(self._info_cost, w.reshape(-1, 3), ctx)
+        if ctx["oriented"]:
+            P, TH = self._cameras(w, ctx)
+            L = self._oriented_infos(self._info_cams, P, TH, ctx)
+            w = w[: 3 * ctx["K"]]
+        else:
+            L = self._infos(self._info_cost, w.reshape(-1, 3), ctx)
         t = trace_inv_sym3_array(ctx["L_fixed"] + L.sum(0))
         rp = np.asarray(self._path_res_one(ca.DM(w), *ctx["path_args"])).ravel()
         return np.concatenate([np.sqrt(ctx["rho"] * t / ctx["n_eff"]), rp])
@@ -141,6 +206,15 @@ class PaperLMSolver(Solver):
         Jp = (rp[:, 1:] - rp[:, :1]) / h.reshape(-1)
         return np.concatenate([rU0, rp[:, 0]]), np.vstack([JU, Jp])
 
+    def _feasible_set(self, data: ProblemData, bound: float):
+        """The ellipsoid on the waypoints (times the pitch box with orientation)."""
+        ell = Ellipsoid(data.start, data.goal, bound)
+        if not self.problem.shape.n_theta:
+            return ell
+        lo, hi = self.problem.variable_bounds()
+        n = 3 * self.problem.shape.n_free
+        return PoseSet(ell, n, lo[n:], hi[n:])
+
     def solve(self, data: ProblemData, w0=None, bound: float = math.inf,
               warm: SolveResult | None = None) -> SolveResult:
         w0 = self.start_point(data, w0, warm)
@@ -150,8 +224,10 @@ class PaperLMSolver(Solver):
         try:
             ctx = self._setup(data)
 
+            jac = self._oriented_residual_jac if ctx["oriented"] else self._residual_jac
+
             def normal(x):
-                r, J = self._residual_jac(x, ctx, opts.fd_step)
+                r, J = jac(x, ctx, opts.fd_step)
                 return float(r @ r), J.T @ r, J.T @ J
 
             def cost(x):
@@ -161,7 +237,7 @@ class PaperLMSolver(Solver):
             tau = opts.initial_tau(warm)
             with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
                 out = levenberg_marquardt(
-                    normal, cost, w0, Ellipsoid(data.start, data.goal, bound),
+                    normal, cost, w0, self._feasible_set(data, bound),
                     max_iter=int(self.config.max_iter), tol=float(self.config.tol),
                     time_limit=self.config.time_limit, damping=opts.damping, tau=tau,
                     acceptable_tol=opts.acceptable_tol, xtol=opts.xtol)
