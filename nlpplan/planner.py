@@ -393,7 +393,8 @@ class Planner:
             L = data.prior6 + look_at_information(problem.shape.intrinsics, data.points, cams,
                                                   data.interest, problem.shape.up, data.sigma,
                                                   "hard", check=False)
-        terms = problem.path_terms.call({"w": w, "start": data.start, "goal": data.goal,
+        wp = np.asarray(w, dtype=float)[: 3 * problem.shape.n_free]  # the waypoints
+        terms = problem.path_terms.call({"w": wp, "start": data.start, "goal": data.goal,
                                          "q": data.q, "offset": data.offset})
         active = data.weights() > 0
         V = criteria.criterion_value(problem.shape.measure, L, data.point_weights,

@@ -420,3 +420,41 @@ def test_max_turn_holds_in_the_plan(solver):
     with pytest.raises(Exception, match="max_turn"):
         Planner(PlannerOptions(intrinsics=INTR, orientation="yaw", max_turn=0.3,
                                solver=SolverOptions(name="lm")), len(X)).problem_and_solver()
+
+
+def test_session_flies_the_planned_rotations_and_warm_starts_theta():
+    from pathlib import Path
+
+    from nlpplan.app.config import load_config
+    from nlpplan.app.options import planner_options, session_from_config
+    from nlpplan.loop.session import fly_simulated
+    from nlpplan.loop.sources import SimulatedImages
+    from nlpplan.scenes.scene import build_scene
+
+    root = Path(__file__).resolve().parents[1]
+    cfg = load_config(root / "configs/pointcloud.yaml", [
+        "scene.n_points=30", "path.waypoints=3", "output.figures=false",
+        "solver.compiled=false", "camera.orientation=yaw-pitch"])
+    scene = build_scene(cfg)
+    po = planner_options(cfg)
+    source = SimulatedImages(scene.points_true, po.intrinsics, po.sigma, 0)
+    s = session_from_config(cfg)
+    seen = []
+    orig = s._warm_theta
+
+    def spy(planner, w0, data, K):
+        out = orig(planner, w0, data, K)
+        seen.append((K, out.size - w0.size, s._previous))
+        return out
+
+    s._warm_theta = spy
+    plans = fly_simulated(s, source, scene.history_rotations, scene.history, trial=1)
+    assert [p.n_free for p in plans] == [3, 2, 1, 0]
+    for p in plans[:-1]:  # the planned rotations: zero roll, the plan's theta
+        assert p.theta is not None and p.theta.size == 2 * p.n_free
+        R = p.rotations[1:1 + p.n_free]
+        np.testing.assert_allclose(R[:, 0] @ np.array(cfg.camera.up), 0, atol=1e-12)
+        np.testing.assert_allclose(np.arcsin(R[:, 2] @ np.array(cfg.camera.up)),
+                                   p.theta[1::2], atol=1e-9)
+    for K, extra, prev in seen[1:]:  # after the first: the previous theta, first dropped
+        assert extra == 2 * K and prev.n_free == K + 1

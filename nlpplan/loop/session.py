@@ -106,6 +106,8 @@ class Plan:
     status, iterations, solve_time_s [s] : of the solve (status ``goal``: nothing to plan).
     n_points N, bucket B, n_free K, compiled : whether this step built a problem shape,
     compile_s : how long that took [s]; target : (3,) the path's end; interest : (3,).
+    theta : the plan's orientation variables [rad] (``camera.orientation`` other than
+        look-at; None otherwise): the next plan's warm start.
     """
 
     path: np.ndarray
@@ -125,6 +127,7 @@ class Plan:
     compile_s: float
     target: np.ndarray
     interest: np.ndarray
+    theta: np.ndarray | None = None
 
     def to_dict(self) -> dict:
         return {k: (v.tolist() if isinstance(v, np.ndarray) else v)
@@ -296,7 +299,7 @@ class Session:
         compile_s = time.perf_counter() - t0 if built else 0.0
         if built:
             self.builds.append((B, K, compile_s))
-        w0 = self.warm_start(data.start, data.goal, K)
+        w0 = self._warm_theta(planner, self.warm_start(data.start, data.goal, K), data, K)
         sol = planner.plan(pad_data(data, B), w0.copy(), n_free=K)
         start = planner.evaluate(w0, data, K)
         w = sol.w if np.all(np.isfinite(sol.w)) else w0
@@ -315,7 +318,27 @@ class Session:
                     status=sol.status.value, iterations=int(sol.iterations),
                     solve_time_s=float(sol.solve_time_s), n_points=data.points.shape[0],
                     bucket=B, n_free=K, compiled=built, compile_s=compile_s,
-                    target=data.goal.copy(), interest=np.asarray(interest, float))
+                    target=data.goal.copy(), interest=np.asarray(interest, float),
+                    theta=np.asarray(w, float)[3 * K:].copy() if w.size > 3 * K else None)
+
+    def _warm_theta(self, planner: Planner, w0: np.ndarray, data, K: int) -> np.ndarray:
+        """``w0`` (3K waypoints) with the previous plan's orientation variables where its
+        waypoints are reused as they are (the first camera's dropped after it was flown);
+        ``w0`` alone otherwise (the solve then starts from the look-at cameras)."""
+        prev = self._previous
+        problem, _ = planner.problem_and_solver(K)
+        sh = problem.shape
+        if not sh.n_theta or prev is None or prev.theta is None:
+            return w0
+        same_target = np.allclose(prev.target, data.goal)
+        theta = None
+        if same_target and K == prev.n_free - 1:
+            theta = prev.theta[sh.orientation_dof:]
+        elif same_target and K == prev.n_free and np.allclose(prev.path[0], data.start):
+            theta = prev.theta
+        if theta is None or theta.size != sh.n_theta:
+            return w0
+        return np.concatenate([w0, theta])
 
     def warm_start(self, current, target, K: int) -> np.ndarray:
         """Initial free waypoints (3K) from the previous plan (see the module notes)."""
