@@ -36,9 +36,11 @@ import numpy as np
 from nlpplan.codegen import compile_problem
 from nlpplan.errors import ConfigError, SceneError
 from nlpplan.model import constraints as cons
+from nlpplan.model import cost as costs
 from nlpplan.model import criteria, segments
 from nlpplan.model.camera import Intrinsics
 from nlpplan.model.information import (
+    information_from_views,
     look_at_information,
     sharpness_from_edge,
     trace_inv_sym3_array,
@@ -92,6 +94,12 @@ class PlannerOptions:
         the points (``MarginalViewPathProblem``: U is the marginal mean trace).
     pose_prior_sigma : (rotation [rad], position [scene units]) prior standard deviations
         of every future camera's pose with ``poses: estimated``.
+    orientation, pitch, pitch_limits, goal_orientation : how the cameras turn (see
+        ``ProblemShape``; angles [rad]).
+    gamma : weight of the turning cost ``T`` (``model.cost.turning_cost``), >= 0: the cost
+        is ``C = U + alpha D + beta Phi + gamma T``.
+    max_turn : the largest rotation between consecutive cameras [rad] (IPOPT, SQP), or
+        None.
     """
 
     intrinsics: Intrinsics
@@ -117,6 +125,12 @@ class PlannerOptions:
     criterion: str = "a-opt"
     poses: str = "known"
     pose_prior_sigma: tuple[float, float] = (0.02, 0.2)
+    orientation: str = "look-at"
+    pitch: float = 0.0
+    pitch_limits: tuple[float, float] = (-1.2, 1.2)
+    goal_orientation: str = "look-at"
+    gamma: float = 0.0
+    max_turn: float | None = None
 
     def __post_init__(self):
         if self.bound not in BOUND_KINDS:
@@ -139,6 +153,17 @@ class PlannerOptions:
             raise ValueError("cost.pose_prior_sigma must be two positive numbers [rad, scene "
                              f"units], got {self.pose_prior_sigma!r}")
         object.__setattr__(self, "pose_prior_sigma", sig)
+        if self.poses == "estimated" and self.orientation != "look-at":
+            raise ConfigError(
+                f"camera.orientation {self.orientation!r} with cost.poses: estimated: the "
+                "marginal (pose-aware) problem has no orientation variables; use "
+                "camera.orientation: look-at or cost.poses: known")
+        if self.poses == "estimated" and (self.gamma > 0 or self.max_turn is not None
+                                          or self.goal_orientation != "look-at"):
+            raise ConfigError(
+                "cost.gamma, camera.max_turn and path.goal_orientation: free need orientation "
+                "variables, which the marginal (pose-aware) problem (cost.poses: estimated) "
+                "does not have; use cost.poses: known")
         if self.poses == "estimated" and self.criterion != "a-opt":
             raise ConfigError(
                 f"cost.criterion {self.criterion!r} with cost.poses: estimated: the marginal "
@@ -154,6 +179,23 @@ class PlannerOptions:
         if self.sharpness is not None:
             return float(self.sharpness)
         return sharpness_from_edge(self.intrinsics, self.edge)
+
+
+def turn_angles(rotations) -> np.ndarray:
+    """The rotation angle [rad] between consecutive cameras of ``rotations`` (M, 3, 3):
+    ``2 asin(sqrt(phi) / 2)`` of ``cost.turn_measures`` (M - 1)."""
+    Rs = [ca.DM(R) for R in np.asarray(rotations, dtype=float)]
+    phi = np.asarray(costs.turn_measures(Rs)).ravel()
+    return 2.0 * np.arcsin(np.clip(np.sqrt(np.maximum(phi, 0.0)) / 2.0, 0.0, 1.0))
+
+
+def hard_violations(problem, e) -> np.ndarray:
+    """The hard constraints' values minus their upper bounds (> 0: violated) from the
+    constraint values ``e`` of ``problem``: the hard obstacle constraints and, with
+    ``camera.max_turn``, the turns (the first K rows, the ellipsoid sums, are left out)."""
+    e = np.asarray(e, dtype=float).ravel()
+    K = problem.shape.n_free
+    return e[K:] - problem.constraint_upper(0.0)[K:]
 
 
 def prior_uncertainty(prior6: np.ndarray) -> float:
@@ -195,6 +237,10 @@ class Planner:
             residual_form=o.residual, obstacles=self.obstacles,
             segment_samples=o.segment_samples, measure=criteria.MEASURE[o.criterion],
             edge_inset=float(o.inset),
+            orientation=o.orientation, pitch=o.pitch, pitch_limits=tuple(o.pitch_limits),
+            goal_orientation=o.goal_orientation,
+            turning=bool(o.gamma > 0 or o.max_turn is not None),
+            max_turn=float("inf") if o.max_turn is None else float(o.max_turn),
         )
 
     def has_problem(self, n_free: int | None = None) -> bool:
@@ -226,7 +272,7 @@ class Planner:
         o = self.options
         kw = dict(points=points, prior=prior6, start=start, goal=goal, interest=interest,
                   alpha=o.alpha, q=o.q, offset=o.offset, beta=o.beta, sharpness=o.sharpness_px,
-                  sigma=o.sigma)
+                  sigma=o.sigma, gamma=o.gamma)
         if self.pose_aware:
             rs, ps = o.pose_prior_sigma
             return MarginalProblemData(**kw, rotation_sigma=rs, position_sigma=ps)
@@ -251,7 +297,7 @@ class Planner:
                             goal=data.goal, interest=data.interest, alpha=data.alpha,
                             q=data.q, offset=data.offset, beta=data.beta,
                             sharpness=data.sharpness, sigma=data.sigma, point_weights=rho,
-                            n_effective=data.n_effective)
+                            n_effective=data.n_effective, gamma=data.gamma)
 
     def planning_data(self, data: ProblemData) -> ProblemData:
         """What a solve sees: ``data`` with the criterion's weights, or its ``cost.subset``
@@ -274,7 +320,7 @@ class Planner:
                             goal=data.goal, interest=data.interest, alpha=data.alpha * scale,
                             q=data.q, offset=data.offset, beta=data.beta * scale,
                             sharpness=data.sharpness, sigma=data.sigma, point_weights=rho,
-                            n_effective=n_eff)
+                            n_effective=n_eff, gamma=data.gamma)
 
     def criterion_prior(self, data: ProblemData) -> float:
         """``U_0``: the criterion with the prior alone, at ``data``'s weights (the
@@ -294,11 +340,15 @@ class Planner:
         lower bound (``d-opt``) has neither: both are ``inf``."""
         data = self.planning_data(data)
         problem, _ = self.problem_and_solver(n_free)
-        w0 = ca.DM(problem.straight_waypoints(data.start, data.goal))
+        w0 = ca.DM(problem.initial_variables(problem.straight_waypoints(data.start, data.goal),
+                                             data))
         pd = ca.DM(problem.pack(data))  # packed and converted once for both calls below
         _, u0_path, d0, phi0 = (float(v) for v in problem.cost(w0, pd))
+        # Theorem 1 with the turning cost: every term of C is >= 0, so alpha D(P*) <= C(P0)
+        # still holds with gamma T(P0) among the initial path's other terms.
+        other0 = data.beta * phi0 + self.turning_term(problem, np.asarray(w0).ravel(), data)
         kw = dict(n_cameras=problem.shape.n_cameras, q=data.q, alpha=data.alpha,
-                  offset=data.offset, d_initial=d0, beta_phi_initial=data.beta * phi0)
+                  offset=data.offset, d_initial=d0, beta_phi_initial=other0)
         paper, tight = math.inf, math.inf
         if criteria.LOWER_BOUND[self.options.criterion]:
             paper = cons.paper_bound(u_prior=self.criterion_prior(data), **kw)
@@ -308,7 +358,7 @@ class Planner:
         # Theorem 1 bounds C(P*) by C(P0) only for a feasible P0: when the straight path
         # violates a hard obstacle constraint no bound computed from it is valid.
         e, _ = problem.constraints(w0, pd)
-        if np.any(np.asarray(e).ravel()[problem.shape.n_free:] > 0):
+        if np.any(hard_violations(problem, e) > 0):
             return {"kind": kind, "L": math.inf, "paper": paper, "tight": tight,
                     "note": "the straight path violates a hard obstacle constraint, so the "
                             "ellipsoid bound is not applied (it could cut off every feasible "
@@ -400,7 +450,8 @@ class Planner:
         problem, _ = self.problem_and_solver(n_free)
         _, _, D, Phi, V, _ = problem.evaluate_hard(np.asarray(sol.w, float),
                                                    problem.pack(data))
-        hard = float(V) + data.alpha * float(D) + data.beta * float(Phi)
+        hard = float(V) + data.alpha * float(D) + data.beta * float(Phi) \
+            + self.turning_term(problem, np.asarray(sol.w, float), data)
         return {"sharpness": float(data.sharpness), "smooth": float(sol.cost), "hard": hard,
                 "gap": abs(float(sol.cost) - hard) / hard}
 
@@ -445,7 +496,7 @@ class Planner:
         ``segment_clearance``: per obstacle the exact smallest signed distance over every
         segment of the path (``segments.path_segment_clearance``)."""
         problem, _ = self.problem_and_solver(n_free)
-        w = np.asarray(w, float)
+        w = problem.initial_variables(np.asarray(w, float), data)
         full = self.criterion_data(data)
         if data.points.shape[0] == problem.shape.n_points:
             U, _, D, Phi, V, _ = problem.evaluate_hard(w, problem.pack(full))
@@ -456,13 +507,20 @@ class Planner:
         u0 = prior_uncertainty(data.prior6 if active.all() else data.prior6[active])
         v0 = self.criterion_prior(full)
         path = problem.path(w, data.start, data.goal)
+        turning = self.turning_term(problem, w, data)
         report = {
             "path": path.tolist(),
+            "rotations": problem.rotations(w, data).tolist(),
             "uncertainty": U, "relative_uncertainty": U / u0, "path_cost": D,
-            "obstacle_cost": Phi, "cost": V + data.alpha * D + data.beta * Phi,
+            "obstacle_cost": Phi,
+            "cost": V + data.alpha * D + data.beta * Phi + turning if problem.shape.turning
+            else V + data.alpha * D + data.beta * Phi,
             "criterion": self.options.criterion, "criterion_value": V,
             "criterion_prior": v0, "relative_criterion": V / v0,
         }
+        if problem.shape.turning:
+            report["turning_cost"] = self.turning_term(problem, w, data, weight=1.0)  # T
+            report["turns"] = turn_angles(problem.rotations(w, data)).tolist()
         if self.obstacles:
             report["segment_clearance"] = segments.path_segment_clearance(path, self.obstacles)
         if self.pose_aware:
@@ -494,16 +552,32 @@ class Planner:
                 "relative_uncertainty_known_poses": m["U_known"] / u0,
                 "pose_prior_sigma": list(o.pose_prior_sigma)}
 
+    @staticmethod
+    def turning_term(problem, w, data: ProblemData, weight: float | None = None) -> float:
+        """``gamma T`` of the cameras of ``w`` (``model.cost.turning_cost``; ``weight``
+        instead of ``data.gamma`` when given); 0 when the problem has no turning term."""
+        if not problem.shape.turning:
+            return 0.0
+        g = data.gamma if weight is None else weight
+        Rs = [ca.DM(R) for R in problem.rotations(problem.initial_variables(w, data), data)]
+        return float(g * float(costs.turning_cost(Rs)))
+
     def _evaluate_all(self, problem, w: np.ndarray, data: ProblemData):
         """``(U, D, Phi, V)`` over all points of ``data`` for a problem built on a subset:
         the same formulas (hard visibility, guarded look-at poses, the problem's path
         terms, ``criteria``) evaluated point-vectorized instead of through the problem's
         fixed-size map."""
         cams = problem.path(w, data.start, data.goal)[1:]
-        L = data.prior6 + look_at_information(problem.shape.intrinsics, data.points, cams,
-                                              data.interest, problem.shape.up, data.sigma,
-                                              "hard", check=False)
-        terms = problem.path_terms.call({"w": w, "start": data.start, "goal": data.goal,
+        if problem.shape.n_theta:  # the rotations the problem optimized
+            L = data.prior6 + information_from_views(
+                problem.shape.intrinsics, data.points, problem.rotations(w, data)[1:], cams,
+                data.sigma, "hard")
+        else:
+            L = data.prior6 + look_at_information(problem.shape.intrinsics, data.points, cams,
+                                                  data.interest, problem.shape.up, data.sigma,
+                                                  "hard", check=False)
+        wp = np.asarray(w, dtype=float)[: 3 * problem.shape.n_free]  # the waypoints
+        terms = problem.path_terms.call({"w": wp, "start": data.start, "goal": data.goal,
                                          "q": data.q, "offset": data.offset})
         active = data.weights() > 0
         V = criteria.criterion_value(problem.shape.measure, L, data.point_weights,
@@ -572,6 +646,5 @@ class _NeverWorse:
         problem = self._solver.problem
         if not np.all(np.isfinite(w)):
             return math.inf
-        e = np.asarray(problem.constraints(np.asarray(w, float), p)[0]).ravel()
-        obst = e[problem.shape.n_free:]  # the first K are the ellipsoid sums
+        obst = hard_violations(problem, problem.constraints(np.asarray(w, float), p)[0])
         return float(obst.max()) if obst.size else -math.inf

@@ -46,9 +46,23 @@ def run_sweep(cfg, workers: int = 1, dask: str | None = None,
     return result
 
 
-def _write_scene(path: Path, scene: Scene, interest) -> None:
+def _write_scene(path: Path, scene: Scene, interest, cfg=None, result=None) -> None:
+    """``scene.npz``: the scene and, for the plans of ``result``, what recomputes U with
+    the hard visibility test: ``path_<plan>`` (M x 3), ``rotations_<plan>`` (M x 3 x 3,
+    world-to-camera), ``intrinsics`` (fx, fy, cx, cy, width, height, k1, k2) and
+    ``sigma`` [px]."""
     arrays = {"points": scene.points, "prior": matrix_from_sym3(scene.prior),
               "history": scene.history, "interest": np.asarray(interest, float)}
+    for plan in ("optimized", "straight"):
+        rep = (result or {}).get(plan) or {}
+        if "rotations" in rep:
+            arrays[f"path_{plan}"] = np.asarray(rep["path"], float)
+            arrays[f"rotations_{plan}"] = np.asarray(rep["rotations"], float)
+    if cfg is not None:
+        intr = cfg.camera.intrinsics()
+        arrays["intrinsics"] = np.array([intr.fx, intr.fy, intr.cx, intr.cy, intr.width,
+                                         intr.height, intr.k1, intr.k2])
+        arrays["sigma"] = np.float64(cfg.camera.sigma)
     if scene.points_true is not None:
         arrays["points_true"] = scene.points_true
     np.savez(path, **arrays)
@@ -66,7 +80,7 @@ def _export_plan(cfg, scene: Scene, result: dict, interest, folder: Path) -> dic
 
         camera = planning_camera_any(cfg.scene.path)
     return export_plan(folder, camera, result["optimized"]["path"], interest, cfg.camera.up,
-                       scene.points)
+                       scene.points, rotations=result["optimized"].get("rotations"))
 
 
 def default_out_dir(cfg) -> Path:
@@ -107,7 +121,7 @@ def run(cfg, out_dir: str | os.PathLike | None = None, workers: int = 1,
             frames: list = []
             result = plan_scene(cfg, scene, frames, report=report.note)
             interest = interest_point(cfg.path.interest, scene.points)
-            _write_scene(tmp / "scene.npz", scene, interest)
+            _write_scene(tmp / "scene.npz", scene, interest, cfg, result)
             result["exports"] = _export_plan(cfg, scene, result, interest, tmp)
             if rerun is not None:
                 from nlpplan.app.viz import record_run

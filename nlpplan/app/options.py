@@ -36,7 +36,11 @@ def planner_options(cfg) -> PlannerOptions:
         segment_samples=cfg.path.segment_samples, obstacles=obstacles, bound=cfg.bound,
         solver=SolverOptions.of(cfg.solver), seed=int(cfg.seed),
         waypoints=int(cfg.path.waypoints), criterion=cost.criterion, poses=cost.poses,
-        pose_prior_sigma=tuple(float(v) for v in cost.pose_prior_sigma))
+        pose_prior_sigma=tuple(float(v) for v in cost.pose_prior_sigma),
+        orientation=cam.orientation, pitch=float(cam.pitch),
+        pitch_limits=tuple(float(v) for v in cam.pitch_limits),
+        goal_orientation=cfg.path.goal_orientation, gamma=float(cost.gamma),
+        max_turn=cam.max_turn)
 
 
 def receding_options(cfg) -> RecedingOptions:

@@ -50,7 +50,6 @@ import numpy as np
 from nlpplan.errors import ConfigError
 from nlpplan.model import marginal as mg
 from nlpplan.problem.base import (
-    SCALARS,
     SOLVER_SCALARS,
     ParamLayout,
     Problem,
@@ -60,6 +59,7 @@ from nlpplan.problem.base import (
 from nlpplan.problem.viewpath import (
     _constraint_hessian,
     _future_poses,
+    _initial_function,
     _path_terms,
     _point_functions,
     _uncertainty_hessian,
@@ -205,6 +205,11 @@ class MarginalViewPathProblem(Problem):
 
     def __init__(self, shape: ProblemShape):
         t0 = time.perf_counter()
+        if shape.n_theta or shape.turning:
+            raise ConfigError("the marginal (pose-aware) problem (cost.poses: estimated) has no "
+                              "orientation variables and no turning cost: use "
+                              "camera.orientation: look-at, cost.gamma 0 and camera.max_turn "
+                              "null, or cost.poses: known")
         self.shape = shape
         self.layout = MarginalParamLayout(shape.n_points)
         N, K = shape.n_points, shape.n_free
@@ -214,7 +219,9 @@ class MarginalViewPathProblem(Problem):
         X = ca.reshape(p[lay["X"]], 3, N)
         L0 = ca.reshape(p[lay["L0"]], 6, N)
         start, goal, c = p[lay["start"]], p[lay["goal"]], p[lay["interest"]]
-        alpha, beta, q, offset, sharp, sigma = (p[lay[s]] for s in SCALARS)
+        # (SCALARS also holds gamma: no turning cost here, PlannerOptions refuses it)
+        alpha, beta, q, offset, sharp, sigma = (
+            p[lay[s]] for s in ("alpha", "beta", "q", "offset", "sharpness", "sigma"))
         rs, ps = (p[lay[s]] for s in POSE_SCALARS)
 
         trace_fn, grad_fn = _point_functions(shape)
@@ -223,7 +230,9 @@ class MarginalViewPathProblem(Problem):
         grad_sum = grad_fn.map("point_trace_grad_sum", par, N, [2, 3, 4, 5], [0, 1])
         trace_map = trace_fn.map("point_trace_map", par, N, [2, 3, 4, 5], [])
         self.path_terms = _path_terms(shape)
-        Pf, Rf, Jpose = _future_poses(shape)(w, start, goal, c)
+        poses = _future_poses(shape)  # look-at only: the variables are the waypoints
+        self.future_poses, self.initial_function = poses, _initial_function(shape)
+        Pf, Rf, Jpose = poses(w, start, goal, c)
         D, rD, JD, psi, Jpsi, e, Je, HD, HPhi = self.path_terms(w, start, goal, q, offset)
         Phi = ca.sumsqr(psi)
         pt = (X, L0, Pf, Rf, sigma, sharp)

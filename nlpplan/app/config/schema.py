@@ -49,10 +49,11 @@ from nlpplan.app.config.fields import (
 from nlpplan.app.resolve import resolve_config
 from nlpplan.errors import ConfigError
 from nlpplan.loop.session import HORIZONS
-from nlpplan.model.camera import CAMERA_MODELS
+from nlpplan.model.camera import CAMERA_MODELS, ORIENTATIONS
 from nlpplan.model.cost import RESIDUAL_FORMS
 from nlpplan.model.criteria import CRITERIA, LOWER_BOUND
 from nlpplan.planner import POSE_MODES
+from nlpplan.problem.base import GOAL_ORIENTATIONS, check_orientation
 from nlpplan.scenes.scene import SCENE_KINDS
 from nlpplan.solvers import SOLVERS, Solver
 
@@ -147,6 +148,20 @@ class CameraConfig(_Section):
         (1e-6 to 1e6).
     up : tuple of 3 float
         World up direction used by the look-at rotation, nonzero.
+    orientation : str
+        How the free cameras turn, one of ``nlpplan.model.camera.ORIENTATIONS``:
+        ``"look-at"`` (default: each looks at the interest point), ``"yaw"`` (a heading per
+        camera about the up vector, pitch ``pitch``, zero roll), ``"yaw-pitch"`` (heading
+        and pitch within ``pitch_limits``, zero roll), ``"free"`` (a rotation vector
+        relative to the look-at rotation).
+    pitch : float
+        The fixed pitch of ``orientation: yaw`` [rad], positive looking up, within
+        (-pi/2, pi/2).
+    pitch_limits : tuple of 2 float
+        ``[lower, upper]`` pitch of ``orientation: yaw-pitch`` [rad], within (-pi/2, pi/2).
+    max_turn : float or None
+        Largest rotation angle between consecutive cameras [rad], in (0, pi] (a constraint
+        per segment: solvers ipopt and sqp); None (default): no limit.
     """
 
     _section = "camera"
@@ -162,8 +177,16 @@ class CameraConfig(_Section):
     sigma: float = _field(1.0, _within(_number(gt=0), *SIGMA_RANGE,
                                        "pixels; the information scales with sigma^-2"))
     up: tuple[float, float, float] = _field((0.0, 0.0, 1.0), _vector(3, nonzero=True))
+    orientation: str = _field("look-at", _choice(ORIENTATIONS))
+    pitch: float = _field(0.0, _number())
+    pitch_limits: tuple[float, float] = _field((-1.2, 1.2), _vector(2))
+    max_turn: float | None = _field(None, _number(gt=0, optional=True))
 
     def _validate(self) -> None:
+        check_orientation(self.orientation, self.pitch, self.pitch_limits, "look-at")
+        if self.max_turn is not None and not self.max_turn <= 3.141592653589793:
+            raise ConfigError(f"camera.max_turn must be an angle in (0, pi] rad or null, got "
+                              f"{self.max_turn!r}")
         names = CAMERA_MODELS[self.model]
         if self.model == "pinhole" and not any(self.distortion):
             return
@@ -289,6 +312,9 @@ class PathConfig(_Section):
         cameras), >= 1. Two samples ``s`` apart that keep the margin ``m`` of a sphere of
         radius ``r`` keep the segment between them out of it while
         ``s <= 2 sqrt(m (2 r + m))`` (``nlpplan.model.obstacles.max_sample_spacing``).
+    goal_orientation : str
+        ``"look-at"`` (default: the goal camera looks at the interest point) or ``"free"``
+        (oriented like the waypoints, by ``camera.orientation``).
     """
 
     _section = "path"
@@ -298,6 +324,7 @@ class PathConfig(_Section):
     waypoints: int = _field(4, _integer(ge=1, le=MAX_WAYPOINTS))
     interest: str | tuple[float, float, float] = _field("centroid", _interest)
     segment_samples: int = _field(4, _integer(ge=1, le=MAX_SEGMENT_SAMPLES))
+    goal_orientation: str = _field("look-at", _choice(GOAL_ORIENTATIONS))
 
     @property
     def start(self) -> tuple[float, float, float] | None:
@@ -325,6 +352,10 @@ class CostConfig(_Section):
         Segment length offset ``d`` [scene units], >= 0.
     beta : float
         Obstacle weight, >= 0.
+    gamma : float
+        Turning weight, >= 0 (default 0: none): ``C = U + alpha D + beta Phi + gamma T``
+        with ``T = (M-1) sum_j 4 sin^2(theta_j / 2)`` over the rotation angles
+        ``theta_j`` [rad] between consecutive cameras (``nlpplan.model.cost.turning_cost``).
     residual : str
         Path residual per segment: ``"vector"`` (3 entries) or ``"scalar"``.
     subset : int or None
@@ -354,6 +385,7 @@ class CostConfig(_Section):
     criterion: str = _field("a-opt", _choice(CRITERIA))
     poses: str = _field("known", _choice(POSE_MODES))
     pose_prior_sigma: tuple[float, float] = _field((0.02, 0.2), _vector(2, gt=0))
+    gamma: float = _field(0.0, _number(ge=0))
 
 
 @dataclass(frozen=True)
