@@ -241,3 +241,12 @@ def test_c_export_refuses_estimated_poses(tmp_path):
     cfg = config_from_dict({"cost": {"poses": "estimated"}, "scene": {"n_points": 10}})
     with pytest.raises(ValueError, match="known poses only"):
         export_config(cfg, tmp_path / "out")
+
+
+@pytest.mark.parametrize("kw", [{"orientation": "yaw"}, {"gamma": 1e-3},
+                                {"max_turn": 1.0}, {"goal_orientation": "free"}])
+def test_pose_aware_refuses_orientation_variables_and_the_turning_cost(kw):
+    """The marginal problem is look-at only: orientation modes, the turning cost and a free
+    goal orientation are refused with poses: estimated (a ConfigError naming the keys)."""
+    with pytest.raises(ConfigError, match="cost.poses"):
+        _planner("ipopt", None, 10, **kw)

@@ -230,14 +230,18 @@ def write_tum(path: str | os.PathLike, rotations, centres, timestamps=None) -> P
 
 
 def export_plan(run_dir: str | os.PathLike, camera, path, interest, up, points=None,
-                point_ids=None) -> dict[str, str]:
+                point_ids=None, rotations=None) -> dict[str, str]:
     """Write ``colmap_plan/`` and ``trajectory_tum.txt`` of a planned ``path`` (M, 3) into
     ``run_dir`` with the planner's look-at rotations (``interest`` the point looked at,
-    ``up`` the world up); returns the relative file names written."""
+    ``up`` the world up) or, given, the planned ``rotations`` (M x 3 x 3, world-to-camera,
+    camera.orientation other than look-at); returns the relative file names written."""
     from nlpplan.model.camera import rotation_numeric
 
     c = np.asarray(path, dtype=float).reshape(-1, 3)
-    R = np.array([rotation_numeric(p, interest, up) for p in c])
+    if rotations is not None:
+        R = np.asarray(rotations, dtype=float).reshape(-1, 3, 3)
+    else:
+        R = np.array([rotation_numeric(p, interest, up) for p in c])
     run_dir = Path(run_dir)
     write_colmap_plan(run_dir / PLAN_FOLDER, camera, R, c, points, point_ids)
     write_tum(run_dir / TUM_FILE, R, c)

@@ -17,14 +17,20 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from nlpplan.errors import SceneError
+from nlpplan.errors import ConfigError, SceneError
 from nlpplan.model import constraints as cons
 from nlpplan.model import cost as costs
 from nlpplan.model import criteria
-from nlpplan.model.camera import Intrinsics
+from nlpplan.model.camera import (
+    ORIENTATION_DOF,
+    ORIENTATIONS,
+    PITCH_MARGIN,
+    Intrinsics,
+    pose_function,
+)
 from nlpplan.model.information import SYM3, check_information_range, check_sigma, sym3_from_matrix
 
-SCALARS = ("alpha", "beta", "q", "offset", "sharpness", "sigma")
+SCALARS = ("alpha", "beta", "q", "offset", "sharpness", "sigma", "gamma")
 # Entries of the solvers' parameter after the problem's: the cost scale 1 / C(w0) of the
 # nlpsol-based solvers (IPOPT, SQP, the C export).
 SOLVER_SCALARS = ("scale",)
@@ -53,6 +59,20 @@ class ProblemShape:
         ``model.criteria``): the only part of the criterion that changes the graph.
     edge_inset : centre of the smooth visibility's logistic edges inside the image border
         [ramp widths], >= 0 (``information.visibility_weight``).
+    orientation : how the free cameras' rotations are parametrized, one of
+        ``camera.ORIENTATIONS`` (default "look-at": no orientation variables; see
+        ``model.camera``). The variables are ``x = [w (3K); theta]``, ``theta`` the
+        ``orientation_dof`` angles [rad] of each oriented camera, camera after camera.
+    pitch : the fixed pitch of ``yaw`` [rad] (positive looks up), ``|pitch| < pi/2``.
+    pitch_limits : ``(lower, upper)`` pitch bounds of ``yaw-pitch`` [rad] (variable
+        bounds), within ``(-pi/2, pi/2)``.
+    goal_orientation : "look-at" (default: the goal camera looks at the interest point) or
+        "free" (its orientation is a variable too, like the waypoints'); the start's is
+        the current camera's and never a variable.
+    turning : whether the graph has the turning cost ``gamma T`` (``cost.turning_cost``;
+        off: ``gamma`` is ignored and the graph is the one without it).
+    max_turn : the largest rotation angle between consecutive cameras [rad] (a constraint
+        per segment, IPOPT and SQP), in (0, pi]; inf for none. Needs ``turning``.
     """
 
     n_points: int
@@ -65,6 +85,12 @@ class ProblemShape:
     parallelization: str = "serial"
     measure: str = "trace"
     edge_inset: float = 0.0
+    orientation: str = "look-at"
+    pitch: float = 0.0
+    pitch_limits: tuple[float, float] = (-1.2, 1.2)
+    goal_orientation: str = "look-at"
+    turning: bool = False
+    max_turn: float = float("inf")
 
     def __post_init__(self):
         if not self.edge_inset >= 0:
@@ -79,6 +105,16 @@ class ProblemShape:
             )
         if self.measure not in criteria.MEASURES:
             raise ValueError(f"measure must be one of {criteria.MEASURES}, got {self.measure!r}")
+        check_orientation(self.orientation, self.pitch, self.pitch_limits,
+                          self.goal_orientation)
+        object.__setattr__(self, "pitch", float(self.pitch))
+        object.__setattr__(self, "pitch_limits", tuple(float(v) for v in self.pitch_limits))
+        mt = float(self.max_turn)
+        if not (mt == float("inf") or (np.isfinite(mt) and 0 < mt <= np.pi)):
+            raise ConfigError(f"camera.max_turn must be an angle in (0, pi] rad or null (none), "
+                              f"got {self.max_turn!r}")
+        if mt != float("inf") and not self.turning:
+            raise ValueError("max_turn needs turning=True (the turn terms are in the graph)")
 
     @property
     def n_cameras(self) -> int:
@@ -90,10 +126,54 @@ class ProblemShape:
         """F = K + 1 cameras whose images are still to be taken (free waypoints and goal)."""
         return self.n_free + 1
 
+    @property
+    def orientation_dof(self) -> int:
+        """Orientation variables per oriented camera (0 for look-at)."""
+        return ORIENTATION_DOF[self.orientation]
+
+    @property
+    def n_oriented(self) -> int:
+        """Cameras with orientation variables: the K waypoints, and the goal when its
+        orientation is free (0 for look-at)."""
+        if self.orientation_dof == 0:
+            return 0
+        return self.n_free + (self.goal_orientation == "free")
+
+    @property
+    def n_theta(self) -> int:
+        """Orientation variables in all."""
+        return self.orientation_dof * self.n_oriented
+
+    @property
+    def n_variables(self) -> int:
+        """Length of the variable vector ``x = [w; theta]``: 3K + ``n_theta``."""
+        return 3 * self.n_free + self.n_theta
+
     def key(self) -> str:
         """Stable hash of the shape and the CasADi version (names generated code)."""
         text = repr((self, ca.__version__))
         return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+GOAL_ORIENTATIONS = ("look-at", "free")
+
+
+def check_orientation(mode: str, pitch: float, limits, goal: str) -> None:
+    """Raise ``ConfigError`` naming the bad orientation setting and what is accepted."""
+    if mode not in ORIENTATIONS:
+        raise ConfigError(f"camera.orientation must be one of {ORIENTATIONS}, got {mode!r}")
+    if goal not in GOAL_ORIENTATIONS:
+        raise ConfigError(f"path.goal_orientation must be one of {GOAL_ORIENTATIONS}, got "
+                          f"{goal!r}")
+    top = np.pi / 2 - PITCH_MARGIN
+    if not (np.isfinite(pitch) and abs(pitch) < top):
+        raise ConfigError(f"camera.pitch must be a finite angle in (-{top:.4f}, {top:.4f}) "
+                          f"rad, got {pitch!r}")
+    lim = tuple(limits)
+    ok = len(lim) == 2 and all(isinstance(v, (int, float)) and np.isfinite(v) for v in lim)
+    if not (ok and -top < lim[0] < lim[1] < top):
+        raise ConfigError("camera.pitch_limits must be [lower, upper] with "
+                          f"-{top:.4f} < lower < upper < {top:.4f} rad, got {limits!r}")
 
 
 class ParamLayout:
@@ -171,7 +251,8 @@ class ProblemData:
     start, goal, interest : (3,) positions [scene units].
     alpha : path weight [1 / scene unit^(q-2)]; beta : obstacle weight; q : path exponent;
     offset : path offset d [scene units]; sharpness : visibility sharpness [1/px];
-    sigma : pixel noise [px].
+    sigma : pixel noise [px]; gamma : turning weight (``cost.turning_cost``; used when the
+    problem has the turning term) [1 / rad^2 in the units of C].
     point_weights : (N,) criterion weights ``rho_i >= 0`` (finite), or None: all 1. A point
         of weight 0 changes neither the cost nor any derivative (its residual is 0 with a
         zero Jacobian row); its position and prior still need to be finite and its prior
@@ -192,6 +273,7 @@ class ProblemData:
     sharpness: float = 0.1
     sigma: float = 1.0
     point_weights: np.ndarray | None = None
+    gamma: float = 0.0
     n_effective: float | None = None
     prior6: np.ndarray = field(init=False, repr=False)
 
@@ -302,6 +384,11 @@ class Problem(ABC):
     C_expr, e_expr : the cost and the constraints in ``w_sym, p_sym`` (the symbolic NLP,
         for solvers that differentiate it).
     path_terms : SX Function ``(w, start, goal, q, offset)`` of the path terms.
+    future_poses : SX Function ``(x, start, goal, c) -> (Pf, Rf, J)`` of the future
+        cameras' positions and rotations (see ``viewpath``).
+    initial_function : SX Function ``(w, start, goal, c) -> x``: the waypoints ``w`` (3K)
+        completed with the orientation variables of the look-at cameras there
+        (``camera.look_at_angles``; pitches clipped to the limits); ``x = w`` for look-at.
     """
 
     # Evaluation Functions, by name: see the properties of the same names.
@@ -318,6 +405,8 @@ class Problem(ABC):
     C_expr: ca.MX
     e_expr: ca.MX
     path_terms: ca.Function
+    future_poses: ca.Function
+    initial_function: ca.Function
 
     @abstractmethod
     def function(self, name: str) -> ca.Function:
@@ -370,10 +459,51 @@ class Problem(ABC):
 
     def constraint_upper(self, bound: float) -> np.ndarray:
         """Upper bounds of ``constraints``: ``L`` for the ellipsoid sums, 0 for the hard
-        obstacle constraints (lower bounds are all ``-inf``)."""
+        obstacle constraints, ``turn_measure(max_turn)`` for the M - 1 turns when
+        ``shape.max_turn`` is finite (they come last; lower bounds are all ``-inf``)."""
         ub = np.zeros(self.n_constraints)
         ub[: self.shape.n_free] = bound
+        if np.isfinite(self.shape.max_turn):
+            ub[self.n_constraints - (self.shape.n_cameras - 1):] = \
+                costs.turn_measure_of_angle(self.shape.max_turn)
         return ub
+
+    @property
+    def n_variables(self) -> int:
+        """Length of the variable vector ``x = [w (3K); theta]``."""
+        return self.shape.n_variables
+
+    def variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(lower, upper)`` of the variables (``n_variables``): unbounded but for the
+        pitch of ``yaw-pitch``, kept within ``shape.pitch_limits`` [rad]."""
+        n = self.shape.n_variables
+        lo, hi = np.full(n, -np.inf), np.full(n, np.inf)
+        if self.shape.orientation == "yaw-pitch":
+            pitch = slice(3 * self.shape.n_free + 1, n, 2)
+            lo[pitch], hi[pitch] = self.shape.pitch_limits
+        return lo, hi
+
+    def initial_variables(self, w, data: ProblemData) -> np.ndarray:
+        """The full variable vector from ``w``: ``w`` itself when it has
+        ``n_variables`` entries, else waypoints (3K) completed with the orientation
+        variables closest to the look-at cameras there (``initial_function``)."""
+        sh = self.shape
+        w = np.asarray(w, dtype=float).reshape(-1)
+        if w.size == sh.n_variables or w.size != 3 * sh.n_free:
+            return w
+        x = self.initial_function(w, data.start, data.goal, data.interest)
+        return np.asarray(x, dtype=float).ravel()
+
+    def rotations(self, x, data: ProblemData) -> np.ndarray:
+        """World-to-camera rotations (M, 3, 3), start to goal, of the cameras of ``x``
+        (waypoints alone for look-at, else the full ``[w; theta]``): the start's is its
+        look-at rotation (guarded, unchecked), the others those the problem optimizes."""
+        x = self.initial_variables(x, data)
+        _, Rf, _ = self.future_poses(x, data.start, data.goal, data.interest)
+        Rf = np.asarray(Rf).reshape(9, -1, order="F")
+        R0 = np.asarray(pose_function(self.shape.up)(data.start, data.interest)).ravel()
+        Rs = np.column_stack([R0, Rf])
+        return Rs.T.reshape(-1, 3, 3).transpose(0, 2, 1)
 
     def straight_waypoints(self, start, goal) -> np.ndarray:
         """Free waypoints of the equally spaced straight path (3K)."""
@@ -383,8 +513,8 @@ class Problem(ABC):
 
     def path(self, w, start, goal) -> np.ndarray:
         """Full path (M, 3), start to goal, from the free waypoints ``w``."""
-        return np.vstack([np.asarray(start, float).reshape(1, 3),
-                          np.asarray(w, float).reshape(-1, 3),
+        w = np.asarray(w, float).reshape(-1)[: 3 * self.shape.n_free]
+        return np.vstack([np.asarray(start, float).reshape(1, 3), w.reshape(-1, 3),
                           np.asarray(goal, float).reshape(1, 3)])
 
 
