@@ -10,6 +10,7 @@ from nlpplan.problem.base import (
     Problem,
     ProblemData,
     ProblemShape,
+    SymbolicProblem,
     numeric_evaluator,
     sym3_prior_check,
 )
@@ -17,6 +18,7 @@ from nlpplan.problem.viewpath import HESSIAN_CHUNK, ViewPathProblem
 
 __all__ = [
     "HESSIAN_CHUNK", "PRIOR_EIG_RTOL", "SCALARS", "SOLVER_SCALARS", "BufferedFunction",
-    "ParamLayout", "Problem", "ProblemData", "ProblemShape", "ViewPathProblem",
+    "ParamLayout", "Problem", "ProblemData", "ProblemShape", "SymbolicProblem",
+    "ViewPathProblem",
     "numeric_evaluator", "sym3_prior_check",
 ]

@@ -520,6 +520,26 @@ class Problem(ABC):
 
 
 
+class SymbolicProblem(Problem):
+    """A problem whose Functions are CasADi Functions run by CasADi's virtual machine,
+    kept in ``_functions`` by name, with the symbolic cost ``C_expr`` as the nlpsol
+    objective (``viewpath.ViewPathProblem``, ``marginal.MarginalViewPathProblem``)."""
+
+    _functions: dict[str, ca.Function]
+
+    def function(self, name: str) -> ca.Function:
+        return self._functions[name]
+
+    @property
+    def objective(self) -> ca.MX:
+        """The symbolic cost ``C_expr`` (CasADi differentiates it where asked)."""
+        return self.C_expr
+
+    @property
+    def nlpsol_options(self) -> dict:
+        return {}
+
+
 def sym3_prior_check(prior6: np.ndarray) -> None:
     """Raise ``ValueError`` if any prior is not positive definite (naming the first point)."""
     A = np.zeros(prior6.shape[:-1] + (3, 3))

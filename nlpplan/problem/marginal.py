@@ -52,9 +52,9 @@ from nlpplan.model import marginal as mg
 from nlpplan.problem.base import (
     SOLVER_SCALARS,
     ParamLayout,
-    Problem,
     ProblemData,
     ProblemShape,
+    SymbolicProblem,
 )
 from nlpplan.problem.viewpath import (
     _constraint_hessian,
@@ -191,7 +191,7 @@ def _hard_traces(shape: ProblemShape) -> ca.Function:
                        [ca.sum2(traces) / N, traces])
 
 
-class MarginalViewPathProblem(Problem):
+class MarginalViewPathProblem(SymbolicProblem):
     """The pose-aware view-path NLP of one shape (see the module notes).
 
     Functions and their outputs are those of ``ViewPathProblem`` (the ``Problem``
@@ -291,14 +291,3 @@ class MarginalViewPathProblem(Problem):
         are the known-pose problem's)."""
         return hashlib.sha256(f"marginal:{self.shape.key()}".encode()).hexdigest()[:16]
 
-    def function(self, name: str) -> ca.Function:
-        return self._functions[name]
-
-    @property
-    def objective(self) -> ca.MX:
-        """The symbolic cost ``C_expr``."""
-        return self.C_expr
-
-    @property
-    def nlpsol_options(self) -> dict:
-        return {}

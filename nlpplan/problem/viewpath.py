@@ -32,8 +32,8 @@ from nlpplan.model.information import view_information
 from nlpplan.problem.base import (
     SCALARS,
     ParamLayout,
-    Problem,
     ProblemShape,
+    SymbolicProblem,
 )
 
 
@@ -401,7 +401,7 @@ def _turning(shape: ProblemShape, x, start, goal, c, gamma):
             "tau": tau, "Jtau": Jtau, "Htau": Htau}
 
 
-class ViewPathProblem(Problem):
+class ViewPathProblem(SymbolicProblem):
     """The view-path NLP of one shape, as CasADi Functions of ``(w, p)``.
 
     Functions (all with inputs ``w`` (3K) and ``p`` (``layout.size``)):
@@ -533,16 +533,5 @@ class ViewPathProblem(Problem):
         self.n_constraints = int(e.shape[0])
         self.build_time_s = time.perf_counter() - t0
 
-    def function(self, name: str) -> ca.Function:
-        return self._functions[name]
-
-    @property
-    def objective(self) -> ca.MX:
-        """The symbolic cost ``C_expr`` (CasADi differentiates it where asked)."""
-        return self.C_expr
-
-    @property
-    def nlpsol_options(self) -> dict:
-        return {}
 
 
