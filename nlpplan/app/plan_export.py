@@ -84,15 +84,15 @@ def _poses(rotations, centres) -> tuple[np.ndarray, np.ndarray]:
     R = np.asarray(rotations, dtype=float)
     c = np.asarray(centres, dtype=float)
     if R.ndim != 3 or R.shape[1:] != (3, 3):
-        raise ValueError(f"rotations: expected an (M, 3, 3) array, got shape {R.shape}")
+        raise ConfigError(f"rotations: expected an (M, 3, 3) array, got shape {R.shape}")
     if c.shape != (R.shape[0], 3):
-        raise ValueError(f"centres: expected an ({R.shape[0]}, 3) array (one per rotation), "
+        raise ConfigError(f"centres: expected an ({R.shape[0]}, 3) array (one per rotation), "
                          f"got shape {c.shape}")
     if not (np.all(np.isfinite(R)) and np.all(np.isfinite(c))):
-        raise ValueError("rotations and centres must be finite")
+        raise ConfigError("rotations and centres must be finite")
     err = np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max(initial=0.0)
     if err > 1e-6 or np.any(np.linalg.det(R) <= 0):
-        raise ValueError(f"rotations: expected rotation matrices (R^T R = I to 1e-6, det +1), "
+        raise ConfigError(f"rotations: expected rotation matrices (R^T R = I to 1e-6, det +1), "
                          f"worst |R^T R - I| {err:.3g}")
     return R, c
 
@@ -169,17 +169,17 @@ def write_colmap_plan(out_dir: str | os.PathLike, camera, rotations, centres, po
     cid = camera.camera_id if isinstance(camera, ColmapCamera) else 1
     names = [f"plan_{k:03d}.png" for k in range(R.shape[0])] if names is None else list(names)
     if len(names) != R.shape[0] or len(set(names)) != len(names):
-        raise ValueError(f"names: expected {R.shape[0]} distinct image names, got {names!r}")
+        raise ConfigError(f"names: expected {R.shape[0]} distinct image names, got {names!r}")
     if any(not n or any(ch.isspace() for ch in n.strip()) or n != n.strip() for n in names):
-        raise ValueError(f"names: image names must be non-empty without blanks, got {names!r}")
+        raise ConfigError(f"names: image names must be non-empty without blanks, got {names!r}")
     X = np.zeros((0, 3)) if points is None else np.asarray(points, dtype=float).reshape(-1, 3)
     if not np.all(np.isfinite(X)):
-        raise ValueError("points: expected finite coordinates")
+        raise ConfigError("points: expected finite coordinates")
     ids = (np.arange(1, X.shape[0] + 1) if point_ids is None
            else np.asarray(point_ids).reshape(-1))
     if ids.shape[0] != X.shape[0] or np.unique(ids).size != ids.size or np.any(ids < 0) \
             or not np.all(ids == np.round(ids)):
-        raise ValueError(f"point_ids: expected {X.shape[0]} distinct integers >= 0")
+        raise ConfigError(f"point_ids: expected {X.shape[0]} distinct integers >= 0")
     q = rotation_quaternion(R)
     t = -np.einsum("nij,nj->ni", R, c)
 
@@ -218,7 +218,7 @@ def write_tum(path: str | os.PathLike, rotations, centres, timestamps=None) -> P
     ts = (np.arange(R.shape[0], dtype=float) if timestamps is None
           else np.asarray(timestamps, dtype=float).reshape(-1))
     if ts.shape != (R.shape[0],) or not np.all(np.isfinite(ts)):
-        raise ValueError(f"timestamps: expected {R.shape[0]} finite numbers")
+        raise ConfigError(f"timestamps: expected {R.shape[0]} finite numbers")
     q = rotation_quaternion(np.swapaxes(R, 1, 2))  # (w, x, y, z) of camera-to-world
     lines = ["# timestamp tx ty tz qx qy qz qw (camera-to-world; nlpplan plan, start to goal)"]
     lines += [f"{_num(ts[k])} {_nums(c[k])} {_nums(q[k, [1, 2, 3, 0]])}"

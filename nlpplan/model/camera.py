@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from nlpplan.errors import DegeneratePoseError
+from nlpplan.errors import ConfigError, DegeneratePoseError
 
 # Smoothing length [scene units] of the guarded norms and of the positive depth used in the
 # projection. Far below any realistic scene scale, it only keeps derivatives finite at
@@ -84,17 +84,17 @@ class Intrinsics:
 
     def __post_init__(self):
         if self.model not in CAMERA_MODELS:
-            raise ValueError(f"camera model must be one of {tuple(CAMERA_MODELS)}, got "
+            raise ConfigError(f"camera model must be one of {tuple(CAMERA_MODELS)}, got "
                              f"{self.model!r}")
         unused = [f for f in DISTORTION_FIELDS
                   if f not in CAMERA_MODELS[self.model] and getattr(self, f) != 0.0]
         if unused:
             used = ", ".join(CAMERA_MODELS[self.model]) or "none"
-            raise ValueError(f"camera model {self.model!r} has the distortion coefficients "
+            raise ConfigError(f"camera model {self.model!r} has the distortion coefficients "
                              f"({used}); got nonzero {', '.join(unused)}")
         for f in DISTORTION_FIELDS:
             if not math.isfinite(getattr(self, f)):
-                raise ValueError(f"camera distortion {f} must be finite, got "
+                raise ConfigError(f"camera distortion {f} must be finite, got "
                                  f"{getattr(self, f)!r}")
 
     @classmethod
@@ -102,12 +102,12 @@ class Intrinsics:
         """Intrinsics of ``model`` with its coefficients ``distortion`` in the order of
         ``CAMERA_MODELS[model]`` (an empty ``distortion`` is all zeros)."""
         if model not in CAMERA_MODELS:
-            raise ValueError(f"camera model must be one of {tuple(CAMERA_MODELS)}, got "
+            raise ConfigError(f"camera model must be one of {tuple(CAMERA_MODELS)}, got "
                              f"{model!r}")
         names = CAMERA_MODELS[model]
         distortion = tuple(float(d) for d in distortion) or (0.0,) * len(names)
         if len(distortion) != len(names):
-            raise ValueError(f"camera model {model!r} takes {len(names)} distortion "
+            raise ConfigError(f"camera model {model!r} takes {len(names)} distortion "
                              f"coefficients ({', '.join(names) or 'none'}), got "
                              f"{len(distortion)}")
         return cls(float(fx), float(fy), float(cx), float(cy), float(width), float(height),

@@ -14,6 +14,7 @@ import math
 import casadi as ca
 import numpy as np
 
+from nlpplan.errors import ConfigError
 from nlpplan.model.camera import guarded_norm
 
 # Ellipsoid geometry (numeric).
@@ -224,7 +225,7 @@ class Ellipsoid:
     def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
         """``n`` points uniform in the ellipsoid, (n, 3) (needs a finite bound)."""
         if not self.bounded:
-            raise ValueError("sampling inside the ellipsoid needs a finite bound L")
+            raise ConfigError("sampling inside the ellipsoid needs a finite bound L")
         u = rng.standard_normal((n, 3))
         u /= np.linalg.norm(u, axis=1, keepdims=True)
         u *= rng.uniform(0.0, 1.0, (n, 1)) ** (1.0 / 3.0)

@@ -11,6 +11,7 @@ import math
 
 import casadi as ca
 
+from nlpplan.errors import ConfigError
 from nlpplan.model.camera import GUARD_EPS, guarded_norm
 
 RESIDUAL_FORMS = ("vector", "scalar")
@@ -68,7 +69,7 @@ def path_residual(P, q, offset, form: str = "vector"):
     singular along the segments (kept to show the difference).
     """
     if form not in RESIDUAL_FORMS:
-        raise ValueError(f"residual form must be one of {RESIDUAL_FORMS}, got {form!r}")
+        raise ConfigError(f"residual form must be one of {RESIDUAL_FORMS}, got {form!r}")
     S = segment_vectors(P)
     n = S.shape[1]
     root = ca.sqrt(path_coefficient(n, q))

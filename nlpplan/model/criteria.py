@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from nlpplan.errors import ConfigError
 from nlpplan.model.information import logdet_sym3, trace_inv_sym3
 
 CRITERIA = ("a-opt", "relative-a", "d-opt")
@@ -40,9 +41,9 @@ LOWER_BOUND = {"a-opt": True, "relative-a": True, "d-opt": False}
 
 
 def check_criterion(criterion: str) -> str:
-    """``criterion`` if it is one of ``CRITERIA``, else ``ValueError`` naming the choices."""
+    """``criterion`` if it is one of ``CRITERIA``, else ``ConfigError`` naming the choices."""
     if criterion not in CRITERIA:
-        raise ValueError(f"cost.criterion must be one of {CRITERIA}, got {criterion!r}")
+        raise ConfigError(f"cost.criterion must be one of {CRITERIA}, got {criterion!r}")
     return criterion
 
 
@@ -56,7 +57,7 @@ def point_measure(measure: str, l6):
         return trace_inv_sym3(*entries)
     if measure == "logdet":
         return -logdet_sym3(*entries)
-    raise ValueError(f"measure must be one of {MEASURES}, got {measure!r}")
+    raise ConfigError(f"measure must be one of {MEASURES}, got {measure!r}")
 
 
 def criterion_weights(criterion: str, prior6: np.ndarray, weights=None) -> np.ndarray:

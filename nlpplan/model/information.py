@@ -12,7 +12,7 @@ import math
 import casadi as ca
 import numpy as np
 
-from nlpplan.errors import SceneError
+from nlpplan.errors import ConfigError, SceneError
 from nlpplan.model.camera import Intrinsics, look_at_rotations, project
 
 SYM3 = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
@@ -57,7 +57,7 @@ def sharpness_from_edge(intr: Intrinsics, edge: float) -> float:
     gives the same weights on a 640 px and on a 4056 px camera.
     """
     if not edge > 0:
-        raise ValueError(f"visibility edge must be > 0, got {edge!r}")
+        raise ConfigError(f"visibility edge must be > 0, got {edge!r}")
     return RAMP_LOGITS / (float(edge) * float(np.hypot(intr.width, intr.height)))
 
 
@@ -185,7 +185,7 @@ def view_information_function(intr: Intrinsics, visibility: str,
     ``inset`` [ramp widths] as in ``visibility_weight``.
     """
     if visibility not in VISIBILITY_MODES:
-        raise ValueError(f"visibility must be one of {VISIBILITY_MODES}, got {visibility!r}")
+        raise ConfigError(f"visibility must be one of {VISIBILITY_MODES}, got {visibility!r}")
     X = ca.SX.sym("X", 3)
     R = ca.SX.sym("R", 3, 3)
     p = ca.SX.sym("p", 3)

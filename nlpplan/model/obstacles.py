@@ -85,7 +85,7 @@ class Obstacle(ABC):
         object.__setattr__(self, "margin", _positive(self.margin, "margin"))
         object.__setattr__(self, "weight", _positive(self.weight, "weight"))
         if not isinstance(self.hard, (bool, np.bool_)):
-            raise ValueError(f"obstacle hard must be true or false, got {self.hard!r}")
+            raise ConfigError(f"obstacle hard must be true or false, got {self.hard!r}")
         object.__setattr__(self, "hard", bool(self.hard))
 
     @abstractmethod
@@ -120,14 +120,14 @@ def _positive(value, what: str) -> float:
     """``value`` as a float, which must be a finite number > 0 (not a bool)."""
     if (not isinstance(value, numbers.Real) or isinstance(value, bool)
             or not (value > 0 and math.isfinite(value))):
-        raise ValueError(f"obstacle {what} must be a number > 0, got {value!r}")
+        raise ConfigError(f"obstacle {what} must be a number > 0, got {value!r}")
     return float(value)
 
 
 def _vec3(value, what: str) -> tuple[float, float, float]:
     v = tuple(float(a) for a in np.asarray(value, dtype=float).reshape(3))
     if not all(math.isfinite(a) for a in v):
-        raise ValueError(f"obstacle {what} must be 3 finite numbers, got {v}")
+        raise ConfigError(f"obstacle {what} must be 3 finite numbers, got {v}")
     return v
 
 
@@ -172,7 +172,7 @@ class Box(Obstacle):
         object.__setattr__(self, "lower", _vec3(self.lower, "lower"))
         object.__setattr__(self, "upper", _vec3(self.upper, "upper"))
         if not all(lo < hi for lo, hi in zip(self.lower, self.upper, strict=True)):
-            raise ValueError(f"box upper {self.upper} must exceed lower {self.lower} on every "
+            raise ConfigError(f"box upper {self.upper} must exceed lower {self.lower} on every "
                              "axis")
 
     def signed_distance(self, x):
@@ -215,7 +215,7 @@ class HalfSpace(Obstacle):
         object.__setattr__(self, "point", _vec3(self.point, "point"))
         n = np.array(_vec3(self.normal, "normal"))
         if not np.linalg.norm(n) > 0:
-            raise ValueError("halfspace normal must not be zero")
+            raise ConfigError("halfspace normal must not be zero")
         object.__setattr__(self, "normal", tuple(float(a) for a in n / np.linalg.norm(n)))
 
     def signed_distance(self, x):

@@ -42,6 +42,7 @@ import math
 import casadi as ca
 import numpy as np
 
+from nlpplan.errors import ConfigError
 from nlpplan.model.camera import GUARD_EPS, guarded_norm
 
 
@@ -307,9 +308,9 @@ def box_max_sample_spacing(sample_margin: float, margin: float) -> float:
 def box_samples_needed(segment_length: float, sample_margin: float, margin: float) -> int:
     """Fewest interior samples ``n`` per segment of ``segment_length`` [scene units] for
     which samples keeping ``sample_margin`` prove the segment keeps ``margin``:
-    ``(n + 1) >= L / h_max``. Raises ValueError if ``sample_margin <= margin``."""
+    ``(n + 1) >= L / h_max``. Raises ConfigError if ``sample_margin <= margin``."""
     h = box_max_sample_spacing(sample_margin, margin)
     if not h > 0:
-        raise ValueError(f"sample_margin {sample_margin} must exceed margin {margin}")
+        raise ConfigError(f"sample_margin {sample_margin} must exceed margin {margin}")
     # the tolerance keeps a ratio that is an integer up to rounding from adding a sample
     return max(0, math.ceil(segment_length / h * (1 - 1e-12)) - 1)
