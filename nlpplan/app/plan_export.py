@@ -87,13 +87,13 @@ def _poses(rotations, centres) -> tuple[np.ndarray, np.ndarray]:
         raise ConfigError(f"rotations: expected an (M, 3, 3) array, got shape {R.shape}")
     if c.shape != (R.shape[0], 3):
         raise ConfigError(f"centres: expected an ({R.shape[0]}, 3) array (one per rotation), "
-                         f"got shape {c.shape}")
+                          f"got shape {c.shape}")
     if not (np.all(np.isfinite(R)) and np.all(np.isfinite(c))):
         raise ConfigError("rotations and centres must be finite")
     err = np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max(initial=0.0)
     if err > 1e-6 or np.any(np.linalg.det(R) <= 0):
         raise ConfigError(f"rotations: expected rotation matrices (R^T R = I to 1e-6, det +1), "
-                         f"worst |R^T R - I| {err:.3g}")
+                          f"worst |R^T R - I| {err:.3g}")
     return R, c
 
 

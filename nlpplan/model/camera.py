@@ -85,17 +85,17 @@ class Intrinsics:
     def __post_init__(self):
         if self.model not in CAMERA_MODELS:
             raise ConfigError(f"camera model must be one of {tuple(CAMERA_MODELS)}, got "
-                             f"{self.model!r}")
+                              f"{self.model!r}")
         unused = [f for f in DISTORTION_FIELDS
                   if f not in CAMERA_MODELS[self.model] and getattr(self, f) != 0.0]
         if unused:
             used = ", ".join(CAMERA_MODELS[self.model]) or "none"
             raise ConfigError(f"camera model {self.model!r} has the distortion coefficients "
-                             f"({used}); got nonzero {', '.join(unused)}")
+                              f"({used}); got nonzero {', '.join(unused)}")
         for f in DISTORTION_FIELDS:
             if not math.isfinite(getattr(self, f)):
                 raise ConfigError(f"camera distortion {f} must be finite, got "
-                                 f"{getattr(self, f)!r}")
+                                  f"{getattr(self, f)!r}")
 
     @classmethod
     def of(cls, model: str, fx, fy, cx, cy, width, height, distortion=()) -> Intrinsics:
@@ -103,13 +103,13 @@ class Intrinsics:
         ``CAMERA_MODELS[model]`` (an empty ``distortion`` is all zeros)."""
         if model not in CAMERA_MODELS:
             raise ConfigError(f"camera model must be one of {tuple(CAMERA_MODELS)}, got "
-                             f"{model!r}")
+                              f"{model!r}")
         names = CAMERA_MODELS[model]
         distortion = tuple(float(d) for d in distortion) or (0.0,) * len(names)
         if len(distortion) != len(names):
             raise ConfigError(f"camera model {model!r} takes {len(names)} distortion "
-                             f"coefficients ({', '.join(names) or 'none'}), got "
-                             f"{len(distortion)}")
+                              f"coefficients ({', '.join(names) or 'none'}), got "
+                              f"{len(distortion)}")
         return cls(float(fx), float(fy), float(cx), float(cy), float(width), float(height),
                    model=model, **dict(zip(names, distortion, strict=True)))
 

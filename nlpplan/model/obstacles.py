@@ -173,7 +173,7 @@ class Box(Obstacle):
         object.__setattr__(self, "upper", _vec3(self.upper, "upper"))
         if not all(lo < hi for lo, hi in zip(self.lower, self.upper, strict=True)):
             raise ConfigError(f"box upper {self.upper} must exceed lower {self.lower} on every "
-                             "axis")
+                              "axis")
 
     def signed_distance(self, x):
         lo, hi = ca.DM(self.lower), ca.DM(self.upper)
