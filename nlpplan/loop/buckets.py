@@ -23,6 +23,7 @@ unpadded one.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -56,8 +57,7 @@ def pad_data(data: ProblemData, capacity: int) -> ProblemData:
     pad = capacity - n
     points = np.vstack([data.points, np.repeat(data.interest[None, :], pad, axis=0)])
     prior = np.vstack([data.prior6, np.repeat(IDENTITY6[None, :], pad, axis=0)])
-    return ProblemData(points=points, prior=prior, start=data.start, goal=data.goal,
-                       interest=data.interest, alpha=data.alpha, q=data.q, offset=data.offset,
-                       beta=data.beta, sharpness=data.sharpness, sigma=data.sigma,
-                       point_weights=np.concatenate([data.weights(), np.zeros(pad)]),
-                       n_effective=data.normalizer(), gamma=data.gamma)
+    # replace keeps the fields of subclasses (the pose-aware data's pose prior sigmas)
+    return dataclasses.replace(data, points=points, prior=prior,
+                               point_weights=np.concatenate([data.weights(), np.zeros(pad)]),
+                               n_effective=data.normalizer())

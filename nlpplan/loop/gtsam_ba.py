@@ -26,17 +26,34 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from nlpplan.errors import require_extra
+from nlpplan.errors import ConfigError, require_extra
 from nlpplan.loop.estimators import BundleAdjustment
 from nlpplan.loop.sources import Views
 from nlpplan.model.camera import Intrinsics
 from nlpplan.model.information import singular_points, sym3_from_matrix
 
+# camera models whose projection gtsam's Cal3DS2 reproduces (not the fisheye)
+GTSAM_MODELS = ("radial", "opencv")
 HISTORY_SIGMA = 1e-8  # prior standard deviation of the known history poses [rad, units]
 
 
 def _gtsam():
     return require_extra("gtsam", "slam", "the full bundle adjustment (cost.poses: estimated)")
+
+
+def check_camera(intr: Intrinsics) -> None:
+    """``ConfigError`` unless gtsam's ``Cal3DS2`` projects like ``intr`` (``GTSAM_MODELS``)."""
+    if intr.model not in GTSAM_MODELS:
+        raise ConfigError(f"the full bundle adjustment (cost.poses: estimated) supports the "
+                          f"camera models {GTSAM_MODELS} (gtsam Cal3DS2), got {intr.model!r}")
+
+
+def calibration(intr: Intrinsics):
+    """gtsam's ``Cal3DS2`` of ``intr`` (radial and OpenCV cameras share its k1, k2, p1, p2
+    convention)."""
+    check_camera(intr)
+    return _gtsam().Cal3DS2(intr.fx, intr.fy, 0.0, intr.cx, intr.cy, intr.k1, intr.k2,
+                            intr.p1, intr.p2)
 
 
 def rotation_angle(Ra: np.ndarray, Rb: np.ndarray) -> float:
@@ -70,6 +87,9 @@ class FullBundleAdjustment:
     max_iterations: int = 100
     last: dict = field(default_factory=dict)
 
+    def __post_init__(self):
+        check_camera(self.intrinsics)
+
     def _known(self) -> BundleAdjustment:
         return BundleAdjustment(self.intrinsics, self.sigma, self.regularization)
 
@@ -79,8 +99,7 @@ class FullBundleAdjustment:
 
     def _graph(self, views: Views, X: np.ndarray):
         gtsam = _gtsam()
-        intr = self.intrinsics
-        cal = gtsam.Cal3DS2(intr.fx, intr.fy, 0.0, intr.cx, intr.cy, intr.k1, intr.k2, 0.0, 0.0)
+        cal = calibration(self.intrinsics)
         graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
         pixel = gtsam.noiseModel.Isotropic.Sigma(2, self.sigma)
         fixed = gtsam.noiseModel.Isotropic.Sigma(6, HISTORY_SIGMA)

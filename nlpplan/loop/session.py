@@ -1,12 +1,16 @@
 """Online planning: a session that maps as images arrive and plans after each one.
 
 ``Session(planner_options, session_options)``: ``add_image(image_id, R, center,
-observations)`` adds an image with its known pose (``R`` world-to-camera, ``center`` in the
+observations)`` adds an image with its pose (``R`` world-to-camera, ``center`` in the
 world) and its keypoints by point id; the map grows (``session_map.PointMap``: triangulation,
-bundle adjustment with the poses known, outliers dropped, priors from the images that
-really observed each point); ``plan()`` plans from the last image's centre to the goal and
-returns a ``Plan``. ``Session.from_options`` of a config lives in ``nlpplan.app.options``
-(``session_options``).
+bundle adjustment, outliers dropped, priors from the images that really observed each
+point); ``plan()`` plans from the last image's centre to the goal and returns a ``Plan``.
+With ``cost.poses: estimated`` (``PlannerOptions.poses``) an added pose is a measurement
+with the prior ``cost.pose_prior_sigma`` (unless added ``known=True``), the map's adjustment
+estimates the poses with the points (gtsam, extra ``nlpplan[slam]``), the priors are the
+points' marginals, and the plans are pose-aware (``problem.marginal``), starting from the
+estimated pose of the last image. ``Session.from_options`` of a config lives in
+``nlpplan.app.options`` (``session_options``).
 
 Horizons (``SessionOptions.horizon``). ``shrinking`` (the receding loop's): the first plan
 after the goal is set has K = ``PlannerOptions.waypoints`` free waypoints, each image added
@@ -159,8 +163,10 @@ class Session:
                                f"{type(options).__name__}")
         self.planner_options = planner_options
         self.options = options
+        estimated = planner_options.poses == "estimated"
         self.map = PointMap(planner_options.intrinsics, float(planner_options.sigma),
-                            options.map)
+                            options.map,
+                            tuple(planner_options.pose_prior_sigma) if estimated else None)
         self.planners: dict[int, Planner] = {}
         self.builds: list[tuple[int, int, float]] = []  # (bucket, K, seconds) per build
         self._previous: Plan | None = None
@@ -182,8 +188,9 @@ class Session:
         self._planned_since_goal = False
         self._goal_from = np.asarray(self.map.centres[-1]) if self.map.centres else None
 
-    def add_image(self, image_id, R, center, observations: Mapping) -> dict:
-        """Add an image with its known pose and keypoints; the map is updated.
+    def add_image(self, image_id, R, center, observations: Mapping,
+                  known: bool | None = None) -> dict:
+        """Add an image with its pose and keypoints; the map is updated.
 
         Parameters
         ----------
@@ -191,6 +198,9 @@ class Session:
         R : (3, 3) world-to-camera rotation (orthonormal, det +1).
         center : (3,) camera centre in the world [scene units].
         observations : mapping point id (int) -> pixel (u, v) [px].
+        known : whether the pose is exact (held fixed) or a measurement with the prior
+            ``cost.pose_prior_sigma`` (estimated with the points); None: known with
+            ``cost.poses: known``, a measurement with ``estimated``.
 
         Returns
         -------
@@ -202,7 +212,9 @@ class Session:
             self._moves += 1
         if self._goal_from is None:
             self._goal_from = center
-        info = self.map.add(image_id, R, center, obs)
+        if known is None:
+            known = self.map.pose_prior_sigma is None
+        info = self.map.add(image_id, R, center, obs, known=bool(known))
         info["n_points"] = self.map.n_points
         return info
 
@@ -373,19 +385,27 @@ def fly_simulated(session: Session, source, rotations, centres, trial: int = 0,
                   max_steps: int = 100) -> list[Plan]:
     """Drive ``session`` with a simulated camera (``sources.SimulatedImages`` or any
     ``ImageSource``): the history images at ``rotations``/``centres`` first (image 0 of
-    trial ``trial``'s noise for each, as the receding loop's trials >= 1), then plan, move
-    to the plan's next camera, take its image (keypoints: the visible points, ids = their
-    indices), add it, until the goal's image is taken. Returns every plan."""
+    trial ``trial``'s noise for each, as the receding loop's trials >= 1; their poses
+    known), then plan, move to the plan's next camera, take its image (keypoints: the
+    visible points, ids = their indices), add it, until the goal's image is taken. A source
+    with ``pose_measurement`` (``sources.NoisyPoseImages``, for ``cost.poses: estimated``)
+    gives the session the measured pose of each image flown instead of the flown one.
+    Returns every plan."""
     images = source.capture_history(rotations, centres, trial)
     for k, (R, p, (obs, mask)) in enumerate(zip(rotations, centres, images, strict=True)):
-        session.add_image(("history", k), R, p, _keypoints(obs, mask))
+        session.add_image(("history", k), R, p, _keypoints(obs, mask), known=True)
+    measure = getattr(source, "pose_measurement", None)
     plans = []
     for step in range(1, max_steps + 1):
         plan = session.plan()
         plans.append(plan)
         R, nxt = plan.rotations[1], plan.path[1]
         obs, mask = source.capture(R, nxt, trial, step)
-        session.add_image(("step", step), R, nxt, _keypoints(obs, mask))
+        if measure is None:
+            session.add_image(("step", step), R, nxt, _keypoints(obs, mask), known=True)
+        else:
+            Rm, cm = measure(R, nxt, trial, step)
+            session.add_image(("step", step), Rm, cm, _keypoints(obs, mask), known=False)
         if plan.n_free == 0 and np.allclose(nxt, session.goal):
             return plans
     raise SessionError(f"fly_simulated: the goal was not reached in {max_steps} steps")

@@ -1,4 +1,4 @@
-"""The map of an online session: images with known poses, keypoint tracks by point id, and
+"""The map of an online session: images with their poses, keypoint tracks by point id, and
 the points that have entered the map.
 
 A point enters once it is seen in ``min_views`` images whose viewing rays span at least
@@ -9,6 +9,15 @@ point whose reprojection error in any of its images exceeds ``max_reprojection_p
 the adjustment is dropped as an outlier (and never re-enters). The prior of every point is
 the information of the images that really observed it
 (``information_from_views`` with the observation masks).
+
+Estimated poses (``pose_prior_sigma`` given, ``cost.poses: estimated``): an image's pose is
+a measurement (odometry, GNSS) with an isotropic Gaussian prior (rotation [rad], position
+[scene units]) unless it is added as known (held fixed: the history, the gauge). The
+adjustment is then the full one of ``gtsam_ba.FullBundleAdjustment`` (points and measured
+poses jointly, gtsam's Levenberg-Marquardt), ``rotations``/``centres`` hold the estimated
+poses (triangulation, the outlier test and the next plan's start use them), and each
+point's prior is its marginal information from the adjustment (``Sigma_i^-1``, the pose
+uncertainty included), the same model the pose-aware planner plans with.
 
 Memory: the adjustment works on dense (images x map points) arrays, built afresh at each
 update: ``O(I N)`` per image added.
@@ -22,6 +31,7 @@ import numpy as np
 
 from nlpplan.errors import SessionError
 from nlpplan.estimation import bundle_adjust, triangulate
+from nlpplan.loop.sources import Views
 from nlpplan.model.camera import Intrinsics, project_points
 from nlpplan.model.information import information_from_views, singular_points
 
@@ -61,7 +71,11 @@ class PointMap:
 
     Attributes
     ----------
-    rotations, centres : per image, world-to-camera (3, 3) and centre (3,) [scene units].
+    pose_prior_sigma : (rotation [rad], position [scene units]) prior of a measured pose,
+        None when every pose is known (the module notes).
+    rotations, centres : per image, world-to-camera (3, 3) and centre (3,) [scene units]:
+        the given poses, or with measured poses the current estimates.
+    measured : per image, the measured pose ``(R, centre)``, None for a known pose.
     image_ids : per image, the caller's id.
     tracks : point id -> list of (image index, u, v) [px].
     ids : (N,) point ids of the map, in the order they entered.
@@ -73,7 +87,9 @@ class PointMap:
     intrinsics: Intrinsics
     sigma: float
     options: MapOptions = field(default_factory=MapOptions)
+    pose_prior_sigma: tuple[float, float] | None = None
     rotations: list = field(default_factory=list)
+    measured: list = field(default_factory=list)
     centres: list = field(default_factory=list)
     image_ids: list = field(default_factory=list)
     tracks: dict = field(default_factory=dict)
@@ -83,16 +99,27 @@ class PointMap:
     dropped: set = field(default_factory=set)
     last_rms_px: float = 0.0
 
+    def __post_init__(self):
+        if self.pose_prior_sigma is not None:
+            from nlpplan.loop.gtsam_ba import check_camera
+
+            check_camera(self.intrinsics)
+
     @property
     def n_points(self) -> int:
         return int(self.ids.size)
 
-    def add(self, image_id, R, center, observations) -> dict:
-        """Record one image and update the map; returns counts ``entered``, ``dropped``,
-        ``observed`` (keypoints of this image) and the adjustment's ``rms_px``."""
+    def add(self, image_id, R, center, observations, known: bool = True) -> dict:
+        """Record one image and update the map; ``known`` False: its pose is a measurement
+        (needs ``pose_prior_sigma``). Returns counts ``entered``, ``dropped``, ``observed``
+        (keypoints of this image) and the adjustment's ``rms_px``."""
+        if not known and self.pose_prior_sigma is None:
+            raise SessionError("a measured (not known) image pose needs the pose prior of "
+                               "cost.poses: estimated (cost.pose_prior_sigma)")
         k = len(self.centres)
         self.rotations.append(R)
         self.centres.append(center)
+        self.measured.append(None if known else (R, center))
         self.image_ids.append(image_id)
         for pid, (u, v) in observations.items():
             track = self.tracks.setdefault(pid, [])
@@ -166,8 +193,13 @@ class PointMap:
             return 0
         ids = self.ids.tolist()
         obs, masks = self._dense(ids)
-        X, info = bundle_adjust(self.intrinsics, self.rotations, self.centres, obs, masks,
-                                self.points, underdetermined="keep")
+        if any(m is not None for m in self.measured):
+            X, info, L = self._full_adjustment(obs, masks)
+        else:
+            X, info = bundle_adjust(self.intrinsics, self.rotations, self.centres, obs, masks,
+                                    self.points, underdetermined="keep")
+            L = information_from_views(self.intrinsics, X, self.rotations, self.centres,
+                                       self.sigma, observed=masks)
         keep = np.ones(len(ids), dtype=bool)
         if self.options.max_reprojection_px is not None:
             worst = np.zeros(len(ids))
@@ -176,14 +208,27 @@ class PointMap:
                 e = np.where(masks[k], np.linalg.norm(uv - np.nan_to_num(obs[k]), axis=1), 0.0)
                 worst = np.maximum(worst, e)
             keep &= ~(worst > self.options.max_reprojection_px)
-        L = information_from_views(self.intrinsics, X, self.rotations, self.centres,
-                                   self.sigma, observed=masks)
         bad, _ = singular_points(L)
         keep[bad] = False
         self.dropped.update(int(p) for p in self.ids[~keep])
         self.ids, self.points, self.prior = self.ids[keep], X[keep], L[keep]
         self.last_rms_px = float(info["rms_px"])
         return int((~keep).sum())
+
+    def _full_adjustment(self, obs, masks):
+        """Points and measured poses jointly (``gtsam_ba.FullBundleAdjustment``); the
+        estimated poses replace ``rotations``/``centres``; returns the points, the
+        adjustment's info and the marginal point information (N, 6)."""
+        from nlpplan.loop.gtsam_ba import FullBundleAdjustment
+
+        views = Views(list(self.rotations), list(self.centres), obs, masks,
+                      list(self.measured))
+        ba = FullBundleAdjustment(self.intrinsics, self.sigma, *self.pose_prior_sigma)
+        X, info = ba.refine(views, self.points)
+        for j, (R, c) in enumerate(ba.last["poses"]):
+            if self.measured[j] is not None:
+                self.rotations[j], self.centres[j] = R, c
+        return X, info, ba.last["information"]
 
     def reprojection_rms(self, X: np.ndarray, ids) -> float:
         """RMS [px] over every observation of the points ``ids`` placed at ``X`` (N, 3)."""
