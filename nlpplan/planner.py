@@ -134,7 +134,7 @@ class PlannerOptions:
 
     def __post_init__(self):
         if self.bound not in BOUND_KINDS:
-            raise ValueError(f"bound must be one of {BOUND_KINDS}, got {self.bound!r}")
+            raise ConfigError(f"bound must be one of {BOUND_KINDS}, got {self.bound!r}")
         criteria.check_criterion(self.criterion)
         if self.bound != "none" and not criteria.LOWER_BOUND[self.criterion]:
             raise ConfigError(
@@ -142,16 +142,16 @@ class PlannerOptions:
                 f"cost.criterion {self.criterion!r} (mean log det of the covariances) has "
                 "none: use bound: none, or a criterion with one (a-opt, relative-a)")
         if self.sharpness is not None and not self.sharpness > 0:
-            raise ValueError(f"visibility.sharpness must be > 0, got {self.sharpness!r}")
+            raise ConfigError(f"visibility.sharpness must be > 0, got {self.sharpness!r}")
         if not self.gap_tol > 0:
-            raise ValueError(f"visibility.gap_tol must be > 0, got {self.gap_tol!r}")
+            raise ConfigError(f"visibility.gap_tol must be > 0, got {self.gap_tol!r}")
         sharpness_from_edge(self.intrinsics, self.edge)  # validates edge
         if self.poses not in POSE_MODES:
-            raise ValueError(f"cost.poses must be one of {POSE_MODES}, got {self.poses!r}")
+            raise ConfigError(f"cost.poses must be one of {POSE_MODES}, got {self.poses!r}")
         sig = tuple(float(s) for s in self.pose_prior_sigma)
         if len(sig) != 2 or not all(math.isfinite(s) and s > 0 for s in sig):
-            raise ValueError("cost.pose_prior_sigma must be two positive numbers [rad, scene "
-                             f"units], got {self.pose_prior_sigma!r}")
+            raise ConfigError("cost.pose_prior_sigma must be two positive numbers [rad, scene "
+                              f"units], got {self.pose_prior_sigma!r}")
         object.__setattr__(self, "pose_prior_sigma", sig)
         if self.poses == "estimated" and self.orientation != "look-at":
             raise ConfigError(
