@@ -12,11 +12,12 @@ import reference as ref
 import reference_marginal as refm
 from nlpplan.model.camera import Intrinsics, look_at, project
 from nlpplan.model.information import sym3_from_matrix
+from nlpplan.model.information import visibility_weight
 from nlpplan.model.marginal import (
-    assembly_function,
+    coupling_function,
+    coupling_gradient_function,
     marginal_uncertainty,
     marginal_uncertainty_function,
-    point_terms_function,
     pose_jacobians,
     sym_from_triu,
     triu_indices,
@@ -219,12 +220,74 @@ def test_casadi_soft_matches_numpy_and_mapped_terms():
     f = marginal_uncertainty_function(INTR, N, F, "soft")
     assert float(f(X.T, L06, Pf, Rf, 1.0, sharp, 0.02, 0.1)[0]) == pytest.approx(out["U"],
                                                                                  rel=1e-9)
-    # the building blocks, mapped with reduce_in / reduce_out as documented
-    terms = point_terms_function(INTR, F, "soft").map("terms", "serial", N, [2, 3, 4, 5],
-                                                      [0, 1, 2, 3])
-    sums = terms(X.T, L06, Pf, Rf, 1.0, sharp, np.full((1, N), 1.0 / N))
-    U, _ = assembly_function(F)(*sums, 0.02, 0.1)
-    assert float(U) == pytest.approx(out["U"], rel=1e-9)
+    # the building blocks with explicit weights: sum_i rho_i tr(A_i^-1) + V
+    rho = rng.uniform(0.1, 2.0, (1, N))
+    V, S, t = coupling_function(INTR, N, F, "soft")(X.T, L06, Pf, Rf, 1.0, sharp, 0.02, 0.1,
+                                                    rho)
+    expect = float(rho.ravel() @ out["traces"])
+    assert float(V) + float((rho @ np.asarray(t).T).item()) == pytest.approx(expect, rel=1e-9)
+    np.testing.assert_allclose(np.asarray(t).ravel(), out["traces_known"], rtol=1e-12)
+
+
+def test_coupling_gradient_against_central_differences():
+    """The explicit adjoint gradient of V (and of the whole weighted trace) in
+    z = [vec(Pf); vec(Rf)] against central differences of V itself."""
+    rng = np.random.default_rng(12)
+    N, F = 11, 3
+    X, L0, rotations, centres, _ = scene(rng, N, F)
+    Pf = np.column_stack(centres)
+    Rf = np.column_stack([R.reshape(-1, order="F") for R in rotations])
+    L06 = sym3_from_matrix(L0).T
+    rho = rng.uniform(0.1, 2.0, (1, N))
+    rho[0, 4] = 0.0  # a point outside the estimate
+    rest = (1.0, 0.05, 0.02, 0.1, rho)
+    coupling = coupling_function(INTR, N, F, "soft", 0.5)
+    z0 = np.concatenate([Pf.ravel(order="F"), Rf.ravel(order="F")])
+
+    def value(z, trace):
+        P, R = z[:3 * F].reshape(3, F, order="F"), z[3 * F:].reshape(9, F, order="F")
+        V, _, t = coupling(X.T, L06, P, R, *rest)
+        return float(V) + (float((rho @ np.asarray(t).T).item()) if trace else 0.0)
+
+    h = 1e-6
+    for trace in (False, True):
+        grad = coupling_gradient_function(INTR, N, F, "soft", 0.5, with_trace=trace)
+        Vg, dz = grad(X.T, L06, Pf, Rf, *rest)
+        assert float(Vg) == pytest.approx(value(z0, trace), rel=1e-12)
+        dz = np.asarray(dz).ravel()
+        fd = np.array([(value(z0 + h * e, trace) - value(z0 - h * e, trace)) / (2 * h)
+                       for e in np.eye(z0.size)])
+        np.testing.assert_allclose(dz, fd, rtol=1e-5, atol=1e-6 * np.abs(fd).max())
+
+
+def test_soft_visibility_uses_the_edge_inset():
+    """The graph's smooth weights are information.visibility_weight's with the inset: the
+    numpy marginal with those weights given explicitly (dense-inverse-checked elsewhere)."""
+    rng = np.random.default_rng(13)
+    N, F = 12, 2
+    X, L0, rotations, centres, _ = scene(rng, N, F)
+    Pf = np.column_stack(centres)
+    Rf = np.column_stack([R.reshape(-1, order="F") for R in rotations])
+    sharp, inset = 0.05, 0.5
+    weights = np.zeros((F, N))
+    for j, (R, p) in enumerate(zip(rotations, centres, strict=True)):
+        uv, depth = project_points_np(R, p, X)
+        Y = (X - p) @ R.T
+        weights[j] = visibility_weight(INTR, uv.T, depth, Y[:, 2] / np.linalg.norm(Y, axis=1),
+                                       sharp, inset)
+    Sigma_ref = reference_result(INTR, X, L0, rotations, centres, weights, 1.0, 0.02, 0.1)
+    f = marginal_uncertainty_function(INTR, N, F, "soft", inset=inset)
+    U = float(f(X.T, sym3_from_matrix(L0).T, Pf, Rf, 1.0, sharp, 0.02, 0.1)[0])
+    assert U == pytest.approx(np.trace(Sigma_ref, axis1=1, axis2=2).mean(), rel=1e-9)
+    U0 = float(marginal_uncertainty_function(INTR, N, F, "soft")(
+        X.T, sym3_from_matrix(L0).T, Pf, Rf, 1.0, sharp, 0.02, 0.1)[0])
+    assert abs(U0 - U) > 1e-6 * U, "the inset should change the smooth weights here"
+
+
+def project_points_np(R, p, X):
+    from nlpplan.model.camera import project_points
+
+    return project_points(INTR, R, p, X)
 
 
 def test_marginal_never_below_known_pose():

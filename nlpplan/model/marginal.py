@@ -177,28 +177,31 @@ def pose_jacobians(intr: Intrinsics, R, p, X):
 
 
 # ----------------------------------------------------------------------------- CasADi
-def _view_terms(intr, X, R, p, sigma, sharp, visibility):
+def _view_terms(intr, X, R, p, sigma, sharp, visibility, inset):
     """Known-pose view information ``Lambda`` (3x3) and ``E = [[X - p]x, I]`` (3x6)."""
     uv, depth, cos, Jx, _ = pose_jacobian_function(intr)(X, R, p)
     if visibility == "all":
         w = 1
     else:
-        w = visibility_weight(intr, uv, depth, cos, None if visibility == "hard" else sharp)
+        w = visibility_weight(intr, uv, depth, cos, None if visibility == "hard" else sharp,
+                              inset)
     Lam = ca.mtimes(Jx.T, Jx) * (w / sigma**2)
     E = ca.horzcat(skew(X - p), ca.SX.eye(3))
     return Lam, E
 
 
-def _point_blocks(intr, F, X, L0, Pf, Rf, sigma, sharp, visibility):
-    """``A^-1`` (3x3), ``B`` (3x6F) and the cameras' ``E^T Lambda E`` of one point."""
+def _point_blocks(intr, F, X, L0, Pf, Rf, sigma, sharp, visibility, inset):
+    """``A^-1`` (3x3), ``B`` (3x6F) and the cameras' full ``E^T Lambda E`` (6 x 6F) of one
+    point."""
     A6 = L0
     B, Cp = [], []
     for j in range(F):
         Lam, E = _view_terms(intr, X, ca.reshape(Rf[:, j], 3, 3), Pf[:, j], sigma, sharp,
-                             visibility)
+                             visibility, inset)
         A6 = A6 + ca.vertcat(*[Lam[r, c] for r, c in SYM3])
-        B.append(-ca.mtimes(Lam, E))
-        Cp.append(_upper(ca.mtimes(E.T, ca.mtimes(Lam, E)), POSE_DOF))
+        LE = ca.mtimes(Lam, E)
+        B.append(-LE)
+        Cp.append(ca.mtimes(E.T, LE))
     Ainv, _ = _sym3_inverse(A6)
     return Ainv, ca.horzcat(*B), ca.horzcat(*Cp)
 
@@ -209,12 +212,27 @@ def _point_symbols(F):
     return names, [ca.SX.sym(n, *s) for n, s in zip(names, shapes, strict=True)]
 
 
-@functools.lru_cache(maxsize=32)
-def point_terms_function(intr: Intrinsics, n_future: int, visibility: str = "soft"
-                         ) -> ca.Function:
-    """Per-point terms of the marginal criterion, to be mapped over the points and summed.
+def _block_outputs(intr, F, visibility, inset):
+    """Symbols, ``tr(A^-1)``, ``B^T``, ``W^T`` and the upper triangles of the cameras'
+    ``E^T Lambda E`` of one point, the last three times the mask ``m``."""
+    names, syms = _point_symbols(F)
+    X, L0, Pf, Rf, sigma, sharp = syms
+    m = ca.SX.sym("m")
+    Ainv, B, Cp = _point_blocks(intr, F, X, L0, Pf, Rf, sigma, sharp, visibility, inset)
+    Bt = m * B.T
+    Wt = ca.mtimes(Bt, Ainv)  # (A^-1 B)^T, A^-1 symmetric
+    Cp21 = ca.horzcat(*[_upper(Cp[:, POSE_DOF * j:POSE_DOF * (j + 1)], POSE_DOF)
+                        for j in range(F)])
+    Ainv6 = ca.vertcat(*[Ainv[r, c] for r, c in SYM3])
+    return names + ["m"], syms + [m], ca.trace(Ainv), Bt, Wt, m * Cp21, Ainv6
 
-    ``(t, M, G, Cp) = f(X, L0, Pf, Rf, sigma, sharpness, rho)``
+
+@functools.lru_cache(maxsize=32)
+def point_blocks_function(intr: Intrinsics, n_future: int, visibility: str = "soft",
+                          inset: float = 0.0) -> ca.Function:
+    """Per-point blocks of the marginal criterion, to be mapped over the points.
+
+    ``(t, Bt, Wt, Cp) = f(X, L0, Pf, Rf, sigma, sharpness, m)``
 
     Parameters (inputs)
     -------------------
@@ -222,32 +240,84 @@ def point_terms_function(intr: Intrinsics, n_future: int, visibility: str = "sof
     Pf : (3, F) future camera centres; Rf : (9, F) their world-to-camera rotations,
         column-major flattened (the layout of ``problem._future_poses``).
     sigma : pixel noise [px]; sharpness : visibility sharpness [1/px] (``"soft"`` only).
-    rho : criterion weight of the point (``1/N`` for the mean trace).
+    m : mask, 1 for a point of the estimate, 0 for none (padding: its views then inform
+        no pose and it adds exact zeros to every sum).
+    ``inset`` (a constant of the graph): the smooth visibility's edge inset [ramp widths],
+    ``information.visibility_weight``.
 
     Returns (outputs)
     -----------------
-    t : ``rho tr(A^-1)`` [scene unit^2].
-    M : upper triangle (``triu_indices(6F)``) of ``B^T A^-1 B`` (6F x 6F), pose units.
-    G : upper triangle of ``rho B^T A^-2 B``.
-    Cp : (21, F), upper triangle of each camera's ``w Jp^T Jp / sigma^2`` (6x6).
+    t : ``tr(A^-1)`` [scene unit^2] (unmasked: weigh it with the criterion).
+    Bt : (6F, 3) ``m B^T``; Wt : (6F, 3) ``m (A^-1 B)^T``.
+    Cp : (21, F), upper triangle (``triu_indices(6)``) of each camera's
+        ``m w Jp^T Jp / sigma^2``.
+    Ainv : (6) ``A^-1``, SYM3 (unmasked; ``point_adjoint_function``'s input).
 
-    Map with ``f.map("terms", "serial", N, [2, 3, 4, 5], [0, 1, 2, 3])`` (or "openmp"): ``Pf``,
-    ``Rf``, ``sigma``, ``sharpness`` shared, every output summed over the points.
+    Map with ``f.map("blocks", "serial", N, [2, 3, 4, 5], [3])``: ``Bt`` and ``Wt`` of all
+    points side by side (6F x 3N, point i in columns 3i..3i+2), ``Cp`` summed; the O(N F^2)
+    work is then two dense products (``coupling_matrices``).
+    """
+    _check_visibility(visibility)
+    names, syms, t, Bt, Wt, Cp, Ainv6 = _block_outputs(intr, int(n_future), visibility,
+                                                       float(inset))
+    return ca.Function("marginal_point_blocks", syms, [t, Bt, Wt, Cp, Ainv6], names,
+                       ["t", "Bt", "Wt", "Cp", "Ainv"])
+
+
+@functools.lru_cache(maxsize=32)
+def point_adjoint_function(intr: Intrinsics, n_future: int, visibility: str = "soft",
+                           inset: float = 0.0, with_trace: bool = False) -> ca.Function:
+    """``dz = f(X, L0, Pf, Rf, sigma, sharpness, m, rho, Ainv, PB, QB, Qd)``: one point's
+    part of the gradient of the pose coupling ``V = tr(S^-1 G)`` in ``z = [vec(Pf);
+    vec(Rf)]`` (12F); ``with_trace`` (a constant of the graph) adds that of
+    ``rho tr(A^-1)``, so that the mapped sum is the gradient of the whole weighted trace.
+
+    ``Ainv`` (6, SYM3) is the point's ``A^-1``, ``PB = P Bt``, ``QB = Q Bt`` (6F x 3, its
+    columns of the products with the whole-problem ``P = S^-1``, ``Q = P G P``) and ``Qd``
+    (6 x 6F) the diagonal 6x6 blocks of ``Q`` side by side; all held fixed. Since
+    ``dV = tr(P dG) - tr(Q dS)`` and ``Wt = Bt A^-1``, the point's part is
+    ``<Rbar, dBt> + <Abar, dA> - sum_j <Qd_j, dCp_j>`` with ``Rbar = 2 rho PB A^-2 +
+    2 QB A^-1`` and ``Abar = -A^-1 Bt^T (2 rho PB A^-1 + QB) A^-1``; with
+    ``Bt_j = -E_j^T Lambda_j`` and ``Cp_j = E_j^T Lambda_j E_j`` it is the gradient of
+    ``sum_j <Abar - E_j Rbar_j - E_j Qd_j E_j^T, Lambda_j>`` with the bars fixed: the cost
+    of the known-pose gradient plus O(F) products of 3x6 blocks.
     """
     _check_visibility(visibility)
     F = int(n_future)
     n = POSE_DOF * F
     names, (X, L0, Pf, Rf, sigma, sharp) = _point_symbols(F)
-    rho = ca.SX.sym("rho")
-    Ainv, B, Cp = _point_blocks(intr, F, X, L0, Pf, Rf, sigma, sharp, visibility)
-    W = ca.mtimes(Ainv, B)
-    rows, cols = (list(map(int, k)) for k in triu_indices(n))
-    # only the upper triangles: halves the work of the two O(F^2) products and of the sums
-    M = ca.sum1(B[:, rows] * W[:, cols]).T
-    G = rho * ca.sum1(W[:, rows] * W[:, cols]).T
-    t = rho * ca.trace(Ainv)
-    return ca.Function("marginal_point_terms", [X, L0, Pf, Rf, sigma, sharp, rho],
-                       [t, M, G, Cp], names + ["rho"], ["t", "M", "G", "Cp"])
+    m, rho, a6 = ca.SX.sym("m"), ca.SX.sym("rho"), ca.SX.sym("Ainv", 6)
+    PB, QB = ca.SX.sym("PB", n, 3), ca.SX.sym("QB", n, 3)
+    Qd = ca.SX.sym("Qd", POSE_DOF, n)
+    Ainv = matrix_from_sym3_sx(a6)
+    Abar_s, Rbar_s = ca.SX.sym("Abar", 3, 3), ca.SX.sym("Rbar", n, 3)
+    psi, Bt = 0, []
+    for j in range(F):
+        Lam, E = _view_terms(intr, X, ca.reshape(Rf[:, j], 3, 3), Pf[:, j], sigma, sharp,
+                             visibility, inset)
+        k = slice(POSE_DOF * j, POSE_DOF * (j + 1))
+        Lbar = Abar_s - ca.mtimes(E, Rbar_s[k, :]) - ca.mtimes(E, ca.mtimes(Qd[:, k], E.T))
+        psi = psi + ca.dot(Lbar, Lam)
+        Bt.append(-ca.mtimes(E.T, Lam))
+    dz = ca.gradient(psi, ca.vertcat(ca.vec(Pf), ca.vec(Rf)))
+    Bt = ca.vertcat(*Bt)  # 6F x 3, the point's (unmasked) B^T
+    PBA = ca.mtimes(PB, Ainv)
+    Rbar = 2 * ca.mtimes(rho * PBA + QB, Ainv)
+    Abar = -ca.mtimes(Ainv, ca.mtimes(ca.mtimes(Bt.T, 2 * rho * PBA + QB), Ainv))
+    Abar = 0.5 * (Abar + Abar.T)
+    if with_trace:
+        Abar = Abar - rho * ca.mtimes(Ainv, Ainv)
+    dz = m * ca.substitute(dz, ca.vertcat(ca.vec(Abar_s), ca.vec(Rbar_s)),
+                           ca.vertcat(ca.vec(Abar), ca.vec(Rbar)))
+    return ca.Function("marginal_point_adjoint",
+                       [X, L0, Pf, Rf, sigma, sharp, m, rho, a6, PB, QB, Qd], [dz],
+                       names + ["m", "rho", "Ainv", "PB", "QB", "Qd"], ["dz"])
+
+
+def matrix_from_sym3_sx(a):
+    """Symmetric 3x3 CasADi matrix of its SYM3 entries ``11 12 13 22 23 33``."""
+    return ca.vertcat(ca.horzcat(a[0], a[1], a[2]), ca.horzcat(a[1], a[3], a[4]),
+                      ca.horzcat(a[2], a[4], a[5]))
 
 
 def pose_prior_information(rotation_sigma, position_sigma):
@@ -256,41 +326,110 @@ def pose_prior_information(rotation_sigma, position_sigma):
     return ca.vertcat(r, r, r, q, q, q)
 
 
-def schur_complement(M, Cp, rotation_sigma, position_sigma, n_future: int):
-    """``S = blockdiag_j(prior + Cp_j) - sym(M)`` (6F x 6F) from the summed point terms
-    (CasADi; ``M`` an upper-triangle vector, ``Cp`` (21, F))."""
-    prior = ca.diag(pose_prior_information(rotation_sigma, position_sigma))
-    blocks = [sym_from_triu(Cp[:, j], POSE_DOF) + prior for j in range(n_future)]
-    return ca.diagcat(*blocks) - sym_from_triu(M, POSE_DOF * n_future)
+def triple_weights(rho, n_points: int):
+    """``rho`` (1 x N) repeated for the three columns of each point (1 x 3N, MX)."""
+    return ca.reshape(ca.repmat(rho, 3, 1), 1, 3 * n_points)
 
 
-@functools.lru_cache(maxsize=32)
-def assembly_function(n_future: int, linear_solver: str = "qr") -> ca.Function:
-    """``(U, S) = f(t, M, G, Cp, rotation_sigma, position_sigma)`` (MX).
-
-    Inputs are the point terms of ``point_terms_function`` summed over the points, and the
-    isotropic pose prior standard deviations [rad], [scene units]. ``U = t + tr(S^-1 G)``
-    [scene unit^2 for the mean trace]; ``S`` the Schur complement (6F x 6F), returned for
-    reuse (``S^-1`` gives the pose covariance and ``point_covariance_function``'s input).
-    ``linear_solver`` is the CasADi linsol plugin of the 6F x 6F solve ("qr" and "ldl"
-    are built in and code-generate; S is symmetric positive definite).
-    """
+def coupling_matrices(Bt, Wt, Cp, rho3, rotation_sigma, position_sigma, n_future: int):
+    """``(S, G)`` (6F x 6F, MX) from the mapped blocks: ``M = sum_i B_i^T A_i^-1 B_i =
+    Bt Wt^T`` and ``G = sum_i rho_i W_i^T W_i = (Wt diag(rho3)) Wt^T`` in one dense product
+    over the 3N columns, ``S = blockdiag_j(prior + Cp_j) - sym(M)``."""
     F = int(n_future)
     n = POSE_DOF * F
-    t = ca.MX.sym("t")
-    M = ca.MX.sym("M", triu_size(n))
-    G = ca.MX.sym("G", triu_size(n))
-    Cp = ca.MX.sym("Cp", triu_size(POSE_DOF), F)
-    rs, ps = ca.MX.sym("rotation_sigma"), ca.MX.sym("position_sigma")
-    S = schur_complement(M, Cp, rs, ps, F)
-    U = t + ca.trace(ca.solve(S, sym_from_triu(G, n), linear_solver))
-    return ca.Function("marginal_assembly", [t, M, G, Cp, rs, ps], [U, S],
-                       ["t", "M", "G", "Cp", "rotation_sigma", "position_sigma"], ["U", "S"])
+    MG = ca.mtimes(ca.vertcat(Bt, Wt * ca.repmat(rho3, n, 1)), Wt.T)
+    M, G = MG[:n, :], MG[n:, :]
+    prior = ca.diag(pose_prior_information(rotation_sigma, position_sigma))
+    blocks = [sym_from_triu(Cp[:, j], POSE_DOF) + prior for j in range(F)]
+    S = ca.diagcat(*blocks) - 0.5 * (M + M.T)
+    return S, 0.5 * (G + G.T)
+
+
+def _coupling_symbols(N, F):
+    names = ["X", "L0", "Pf", "Rf", "sigma", "sharpness", "rotation_sigma", "position_sigma",
+             "rho"]
+    shapes = [(3, N), (6, N), (3, F), (9, F), (1, 1), (1, 1), (1, 1), (1, 1), (1, N)]
+    return names, [ca.MX.sym(n, *s) for n, s in zip(names, shapes, strict=True)]
+
+
+def _coupling_forward(intr, N, F, visibility, inset, parallelization, syms):
+    """Mapped blocks and ``(t, Bt, Wt, S, G, Ainv)`` of the symbols of ``_coupling_symbols``."""
+    X, L0, Pf, Rf, sigma, sharp, rs, ps, rho = syms
+    blocks = point_blocks_function(intr, F, visibility, inset).map(
+        f"marginal_blocks_{visibility}", parallelization, N, [2, 3, 4, 5], [3])
+    mask = ca.if_else(rho > 0, 1, 0)  # exact zeros for the points of weight 0
+    t, Bt, Wt, Cp, Ainv6 = blocks(X, L0, Pf, Rf, sigma, sharp, mask)
+    S, G = coupling_matrices(Bt, Wt, Cp, triple_weights(rho, N), rs, ps, F)
+    return t, Bt, Wt, S, G, Ainv6
 
 
 @functools.lru_cache(maxsize=32)
-def point_covariance_function(intr: Intrinsics, n_future: int, visibility: str = "soft"
-                              ) -> ca.Function:
+def coupling_function(intr: Intrinsics, n_points: int, n_future: int,
+                      visibility: str = "soft", inset: float = 0.0,
+                      parallelization: str = "serial",
+                      linear_solver: str = "qr") -> ca.Function:
+    """``(V, S, t) = f(X, L0, Pf, Rf, sigma, sharpness, rotation_sigma, position_sigma,
+    rho)`` (MX): the pose coupling ``V = tr(S^-1 G)``, ``G = sum_i rho_i W_i^T W_i``, of
+    the weighted trace criterion ``sum_i rho_i tr(Sigma_i) = sum_i rho_i tr(A_i^-1) + V``,
+    the Schur complement ``S`` (6F x 6F) and the known-pose traces ``t`` (1 x N).
+
+    ``X`` (3, N), ``L0`` (6, N) SYM3, ``Pf`` (3, F), ``Rf`` (9, F) column-major rotations,
+    ``rho`` (1, N) the criterion weights (a point of weight 0 is not in the estimate: it
+    changes nothing). ``linear_solver``: CasADi linsol plugin of the 6F x 6F solve ("qr",
+    "ldl" code-generate).
+    """
+    _check_visibility(visibility)
+    N, F = int(n_points), int(n_future)
+    names, syms = _coupling_symbols(N, F)
+    t, _, _, S, G, _ = _coupling_forward(intr, N, F, visibility, inset, parallelization, syms)
+    V = ca.trace(ca.solve(S, G, linear_solver))
+    return ca.Function(f"marginal_coupling_{visibility}", syms, [V, S, t], names,
+                       ["V", "S", "t"])
+
+
+@functools.lru_cache(maxsize=32)
+def coupling_gradient_function(intr: Intrinsics, n_points: int, n_future: int,
+                               visibility: str = "soft", inset: float = 0.0,
+                               parallelization: str = "serial",
+                               linear_solver: str = "qr", with_trace: bool = False
+                               ) -> ca.Function:
+    """``(V, dV) = f(...)`` with the inputs of ``coupling_function``: ``V`` and its exact
+    gradient in ``z = [vec(Pf); vec(Rf)]`` (12F); ``with_trace``: of the whole weighted
+    trace ``sum_i rho_i tr(A_i^-1) + V`` instead (one pass for the cost's gradient).
+
+    With ``P = S^-1`` and ``Q = P G P``, ``dV = tr(P dG) - tr(Q dS)``, so the adjoints of
+    the mapped blocks are dense products, ``Wbar = 2 P Wt diag(rho3) + Q Bt``,
+    ``Bbar = Q Wt`` and ``-Q_jj`` for each camera's ``Cp_j``; with ``Wt_i = Bt_i A_i^-1``
+    both come from the one product ``[P; Q] Bt`` and a second map over the points
+    (``point_adjoint_function``) chains them to ``z``. No reverse sweep through the map:
+    two passes over the points and two dense products (12F x 3N x 6F each) in all.
+    """
+    _check_visibility(visibility)
+    N, F = int(n_points), int(n_future)
+    n = POSE_DOF * F
+    names, syms = _coupling_symbols(N, F)
+    X, L0, Pf, Rf, sigma, sharp, _, _, rho = syms
+    t, Bt, _, S, G, Ainv6 = _coupling_forward(intr, N, F, visibility, inset,
+                                              parallelization, syms)
+    P = ca.solve(S, ca.MX.eye(n), linear_solver)
+    P = 0.5 * (P + P.T)
+    Q = ca.mtimes(P, ca.mtimes(G, P))
+    V = ca.dot(P, G)
+    PQB = ca.mtimes(ca.vertcat(P, Q), Bt)  # the one backward product, 12F x 3N
+    Qd = ca.horzcat(*[Q[POSE_DOF * j:POSE_DOF * (j + 1), POSE_DOF * j:POSE_DOF * (j + 1)]
+                      for j in range(F)])
+    adjoint = point_adjoint_function(intr, F, visibility, inset, with_trace).map(
+        f"marginal_adjoint_{visibility}", parallelization, N, [2, 3, 4, 5, 11], [0])
+    mask = ca.if_else(rho > 0, 1, 0)
+    dz = adjoint(X, L0, Pf, Rf, sigma, sharp, mask, rho, Ainv6, PQB[:n, :], PQB[n:, :], Qd)
+    value = V + ca.sum2(rho * t) if with_trace else V
+    return ca.Function(f"marginal_coupling_grad_{visibility}", syms, [value, dz], names,
+                       ["V", "dV"])
+
+
+@functools.lru_cache(maxsize=32)
+def point_covariance_function(intr: Intrinsics, n_future: int, visibility: str = "soft",
+                              inset: float = 0.0) -> ca.Function:
     """``(Sigma, logdet) = f(X, L0, Pf, Rf, sigma, sharpness, Sinv)`` for one point.
 
     ``Sigma`` (6, SYM3) is the marginal covariance ``A^-1 + W S^-1 W^T`` [scene unit^2],
@@ -301,12 +440,19 @@ def point_covariance_function(intr: Intrinsics, n_future: int, visibility: str =
     F = int(n_future)
     names, (X, L0, Pf, Rf, sigma, sharp) = _point_symbols(F)
     Sinv = ca.SX.sym("Sinv", POSE_DOF * F, POSE_DOF * F)
-    Ainv, B, _ = _point_blocks(intr, F, X, L0, Pf, Rf, sigma, sharp, visibility)
+    Ainv, B, _ = _point_blocks(intr, F, X, L0, Pf, Rf, sigma, sharp, visibility, inset)
     W = ca.mtimes(Ainv, B)
     Sig = Ainv + ca.mtimes(W, ca.mtimes(Sinv, W.T))
     Sig6 = ca.vertcat(*[0.5 * (Sig[r, c] + Sig[c, r]) for r, c in SYM3])
     return ca.Function("marginal_point_covariance", [X, L0, Pf, Rf, sigma, sharp, Sinv],
                        [Sig6, ca.log(ca.det(Sig))], names + ["Sinv"], ["Sigma", "logdet"])
+
+
+def marginal_traces(t, Wt, S, n_points: int):
+    """Per-point marginal traces ``tr(Sigma_i) = t_i + tr(W_i S^-1 W_i^T)`` (1 x N, MX)
+    from the mapped blocks (``Wt`` unmasked rows give the points' own values)."""
+    quad = ca.sum1(Wt * ca.solve(S, Wt))  # 1 x 3N
+    return t + ca.sum1(ca.reshape(quad, 3, n_points))
 
 
 def criterion_weights(L0, n_points: int, criterion: str):
@@ -322,35 +468,32 @@ def criterion_weights(L0, n_points: int, criterion: str):
 def marginal_uncertainty_function(intr: Intrinsics, n_points: int, n_future: int,
                                   visibility: str = "soft", criterion: str = "a",
                                   parallelization: str = "serial",
-                                  linear_solver: str = "qr") -> ca.Function:
+                                  linear_solver: str = "qr", inset: float = 0.0
+                                  ) -> ca.Function:
     """The whole marginal criterion as one MX Function (the pattern for a parametric NLP).
 
     ``(U, S) = f(X, L0, Pf, Rf, sigma, sharpness, rotation_sigma, position_sigma)`` with
     ``X`` (3, N), ``L0`` (6, N) SYM3, ``Pf`` (3, F), ``Rf`` (9, F) column-major rotations.
     ``criterion``: "a" (mean tr Sigma_i [scene unit^2]), "relative-a"
     (mean tr Sigma_i / tr L0_i^-1) or "d-opt" (mean log det Sigma_i; a second map over the
-    points with ``S^-1``). ``U`` is an exact CasADi expression of ``Pf`` and ``Rf``.
+    points with ``S^-1``). ``inset``: the smooth visibility's edge inset [ramp widths].
+    ``U`` is an exact CasADi expression of ``Pf`` and ``Rf``.
     """
     if criterion not in CRITERIA:
         raise ConfigError(f"criterion must be one of {CRITERIA}, got {criterion!r}")
     N, F = int(n_points), int(n_future)
-    X, L0 = ca.MX.sym("X", 3, N), ca.MX.sym("L0", 6, N)
-    Pf, Rf = ca.MX.sym("Pf", 3, F), ca.MX.sym("Rf", 9, F)
-    sigma, sharp = ca.MX.sym("sigma"), ca.MX.sym("sharpness")
-    rs, ps = ca.MX.sym("rotation_sigma"), ca.MX.sym("position_sigma")
-    terms = point_terms_function(intr, F, visibility).map(
-        "marginal_point_terms_sum", parallelization, N, [2, 3, 4, 5], [0, 1, 2, 3])
+    names, syms = _coupling_symbols(N, F)
+    X, L0, Pf, Rf, sigma, sharp, rs, ps, _ = syms
     rho = criterion_weights(L0, N, "a" if criterion == "d-opt" else criterion)
-    t, M, G, Cp = terms(X, L0, Pf, Rf, sigma, sharp, rho)
-    U, S = assembly_function(F, linear_solver)(t, M, G, Cp, rs, ps)
+    V, S, t = coupling_function(intr, N, F, visibility, inset, parallelization,
+                                linear_solver)(*syms[:-1], rho)
+    U = ca.sum2(rho * t) + V
     if criterion == "d-opt":
-        cov = point_covariance_function(intr, F, visibility).map(
+        cov = point_covariance_function(intr, F, visibility, inset).map(
             "marginal_point_covariance_map", parallelization, N, [2, 3, 4, 5, 6], [])
         _, logdet = cov(X, L0, Pf, Rf, sigma, sharp, ca.inv(S))
         U = ca.sum2(logdet) / N
-    args = [X, L0, Pf, Rf, sigma, sharp, rs, ps]
-    names = ["X", "L0", "Pf", "Rf", "sigma", "sharpness", "rotation_sigma", "position_sigma"]
-    return ca.Function("marginal_uncertainty", args, [U, S], names, ["U", "S"])
+    return ca.Function("marginal_uncertainty", syms[:-1], [U, S], names[:-1], ["U", "S"])
 
 
 # ----------------------------------------------------------------------------- numpy

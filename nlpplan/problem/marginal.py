@@ -87,16 +87,14 @@ class MarginalParamLayout(ParamLayout):
         self.solver_size = k
 
     def pack(self, values: ProblemData) -> np.ndarray:
-        """Flat parameter vector; ``values`` must carry the pose sigmas (both > 0)."""
+        """Flat parameter vector; ``values`` must carry the pose sigmas (both > 0). The point
+        weights and ``n_effective`` are the known-pose problem's (a point of weight 0 is
+        not in the estimate: it informs no pose either)."""
         missing = [s for s in POSE_SCALARS if not hasattr(values, s)]
         if missing:
             raise ConfigError(f"the pose-aware problem needs {missing} in its data "
                               "(use MarginalProblemData or Planner.data with cost.poses: "
                               "estimated)")
-        if values.point_weights is not None or values.n_effective is not None:
-            raise ConfigError("the pose-aware problem weighs every point 1/N (its pose term "
-                              "couples all points): point weights and n_effective are not "
-                              "supported with cost.poses: estimated")
         sig = [float(getattr(values, s)) for s in POSE_SCALARS]
         if not all(np.isfinite(s) and s > 0 for s in sig):
             raise ConfigError(f"cost.pose_prior_sigma must be two positive numbers [rad, "
@@ -121,51 +119,49 @@ class MarginalProblemData(ProblemData):
     position_sigma: float = 0.2
 
 
+def _coupling_args(shape: ProblemShape, p):
+    """The inputs of ``model.marginal.coupling_function`` but the poses, from ``p``: the
+    weights are ``rho / n_eff``, so that ``V`` is the normalized coupling."""
+    N, lay = shape.n_points, MarginalParamLayout(shape.n_points).slices
+    X, L0 = ca.reshape(p[lay["X"]], 3, N), ca.reshape(p[lay["L0"]], 6, N)
+    rho = p[lay["rho"]].T / p[lay["n_eff"]]
+    return (X, L0, p[lay["sigma"]], p[lay["sharpness"]], p[lay["rotation_sigma"]],
+            p[lay["position_sigma"]], rho)
+
+
+def _call(fn: ca.Function, args, Pf, Rf):
+    X, L0, sigma, sharp, rs, ps, rho = args
+    return fn(X, L0, Pf, Rf, sigma, sharp, rs, ps, rho)
+
+
 def _marginal_coupling(shape: ProblemShape, hard: bool) -> ca.Function:
-    """``(V, S) = f(X, L0, Pf, Rf, sigma, sharpness, rs, ps)`` (MX): the pose coupling
-    ``V = tr(S^-1 G)`` of the mean-trace criterion and the Schur complement ``S``."""
-    N, F = shape.n_points, shape.n_future
-    X, L0 = ca.MX.sym("X", 3, N), ca.MX.sym("L0", 6, N)
-    Pf, Rf = ca.MX.sym("Pf", 3, F), ca.MX.sym("Rf", 9, F)
-    sigma, sharp = ca.MX.sym("sigma"), ca.MX.sym("sharpness")
-    rs, ps = ca.MX.sym("rotation_sigma"), ca.MX.sym("position_sigma")
-    vis = "hard" if hard else "soft"
-    terms = mg.point_terms_function(shape.intrinsics, F, vis).map(
-        f"marginal_terms_{vis}", shape.parallelization, N, [2, 3, 4, 5], [0, 1, 2, 3])
-    _, M, G, Cp = terms(X, L0, Pf, Rf, sigma, sharp, 1.0 / N)
-    # the assembly with t = 0 returns tr(S^-1 G) alone
-    V, S = mg.assembly_function(F)(0, M, G, Cp, rs, ps)
-    return ca.Function(f"marginal_coupling_{vis}", [X, L0, Pf, Rf, sigma, sharp, rs, ps],
-                       [V, S], ["X", "L0", "Pf", "Rf", "sigma", "sharpness", "rs", "ps"],
-                       ["V", "S"])
+    """``(V, S, t) = f(X, L0, Pf, Rf, sigma, sharpness, rs, ps, rho)`` (MX): the pose
+    coupling ``V = tr(S^-1 G)`` of the weighted trace criterion, the Schur complement and
+    the known-pose traces (``model.marginal.coupling_function``, the shape's inset)."""
+    return mg.coupling_function(shape.intrinsics, shape.n_points, shape.n_future,
+                                "hard" if hard else "soft", float(shape.edge_inset),
+                                shape.parallelization)
 
 
-def _coupling_gradient(shape: ProblemShape, coupling: ca.Function) -> ca.Function:
-    """``(V, dV/dz) = f(X, L0, Pf, Rf, sigma, sharpness, rs, ps)``, ``z = [vec(Pf);
-    vec(Rf)]`` (12F): one reverse sweep of ``coupling``."""
-    N, F = shape.n_points, shape.n_future
-    args = [ca.MX.sym("X", 3, N), ca.MX.sym("L0", 6, N), ca.MX.sym("Pf", 3, F),
-            ca.MX.sym("Rf", 9, F), ca.MX.sym("sigma"), ca.MX.sym("sharpness"),
-            ca.MX.sym("rs"), ca.MX.sym("ps")]
-    V, _ = coupling(*args)
-    dz = ca.gradient(V, ca.vertcat(ca.vec(args[2]), ca.vec(args[3])))
-    return ca.Function("marginal_coupling_grad", args, [V, dz],
-                       ["X", "L0", "Pf", "Rf", "sigma", "sharpness", "rs", "ps"], ["V", "dV"])
+def _coupling_gradient(shape: ProblemShape, with_trace: bool = False) -> ca.Function:
+    """``(V, dV/dz) = f(X, L0, Pf, Rf, sigma, sharpness, rs, ps, rho)``, ``z = [vec(Pf);
+    vec(Rf)]`` (12F), exact (``model.marginal.coupling_gradient_function``; with the
+    weighted known-pose traces added when ``with_trace``)."""
+    return mg.coupling_gradient_function(shape.intrinsics, shape.n_points, shape.n_future,
+                                         "soft", float(shape.edge_inset),
+                                         shape.parallelization, with_trace=with_trace)
 
 
-def _coupling_hessian(shape: ProblemShape, coupling: ca.Function) -> ca.Function:
+def _coupling_hessian(shape: ProblemShape) -> ca.Function:
     """``H = f(w, p)``: Hessian of ``V`` in the free waypoints by central differences of
     the exact gradient ``(dz/dw)^T dV/dz`` (3K x 3K, symmetrized), all 6K gradients in one
     map."""
-    N, K = shape.n_points, shape.n_free
-    lay = MarginalParamLayout(N).slices
-    w, p = ca.MX.sym("w", 3 * K), ca.MX.sym("p", lay["scale"].start)
-    X, L0 = ca.reshape(p[lay["X"]], 3, N), ca.reshape(p[lay["L0"]], 6, N)
+    K = shape.n_free
+    w, p = ca.MX.sym("w", 3 * K), ca.MX.sym("p", MarginalParamLayout(shape.n_points).size)
+    lay = MarginalParamLayout(shape.n_points).slices
     start, goal, c = p[lay["start"]], p[lay["goal"]], p[lay["interest"]]
     Pf, Rf, Jpose = _future_poses(shape)(w, start, goal, c)
-    _, dz = _coupling_gradient(shape, coupling)(X, L0, Pf, Rf, p[lay["sigma"]],
-                                                p[lay["sharpness"]], p[lay["rotation_sigma"]],
-                                                p[lay["position_sigma"]])
+    _, dz = _call(_coupling_gradient(shape), _coupling_args(shape, p), Pf, Rf)
     grad = ca.Function("coupling_grad_w", [w, p], [ca.mtimes(Jpose.T, dz)])
     h = HESSIAN_STEP * (1 + ca.fabs(w))
     E = ca.diag(h)
@@ -176,19 +172,24 @@ def _coupling_hessian(shape: ProblemShape, coupling: ca.Function) -> ca.Function
 
 
 def _hard_traces(shape: ProblemShape) -> ca.Function:
-    """``(U, traces) = f(X, L0, Pf, Rf, sigma, rs, ps)``: the marginal mean trace and the
-    per-point ``tr(Sigma_i)`` (1 x N) with the hard visibility test (for reports)."""
+    """``(U, traces, criterion) = f(Pf, Rf, p)`` with the hard visibility test (for
+    reports): the mean of the per-point marginal ``tr(Sigma_i)`` over the points of
+    positive weight, the traces (1 x N; a point of weight 0 gets its known-pose trace) and
+    the criterion ``(1/n_eff) sum_i rho_i tr(Sigma_i)``."""
     N, F = shape.n_points, shape.n_future
-    X, L0 = ca.MX.sym("X", 3, N), ca.MX.sym("L0", 6, N)
+    lay = MarginalParamLayout(N).slices
     Pf, Rf = ca.MX.sym("Pf", 3, F), ca.MX.sym("Rf", 9, F)
-    sigma, rs, ps = ca.MX.sym("sigma"), ca.MX.sym("rs"), ca.MX.sym("ps")
-    _, S = _marginal_coupling(shape, hard=True)(X, L0, Pf, Rf, sigma, 0, rs, ps)
-    cov = mg.point_covariance_function(shape.intrinsics, F, "hard").map(
-        "marginal_cov_hard", shape.parallelization, N, [2, 3, 4, 5, 6], [])
-    Sig, _ = cov(X, L0, Pf, Rf, sigma, 0, ca.inv(S))
-    traces = Sig[0, :] + Sig[3, :] + Sig[5, :]  # SYM3 order: 11 12 13 22 23 33
-    return ca.Function("marginal_hard", [X, L0, Pf, Rf, sigma, rs, ps],
-                       [ca.sum2(traces) / N, traces])
+    p = ca.MX.sym("p", MarginalParamLayout(N).size)
+    args = _coupling_args(shape, p)
+    fwd = mg.point_blocks_function(shape.intrinsics, F, "hard").map(
+        "marginal_blocks_hard", shape.parallelization, N, [2, 3, 4, 5], [3])
+    X, L0, sigma, _, rs, ps, rho = args
+    active = p[lay["rho"]].T > 0
+    t, Bt, Wt, Cp, _ = fwd(X, L0, Pf, Rf, sigma, 0, ca.if_else(active, 1, 0))
+    S, _ = mg.coupling_matrices(Bt, Wt, Cp, mg.triple_weights(rho, N), rs, ps, F)
+    traces = mg.marginal_traces(t, Wt, S, N)
+    U = ca.sum2(ca.if_else(active, traces, 0)) / ca.sum2(active)
+    return ca.Function("marginal_hard", [Pf, Rf, p], [U, traces, ca.sum2(rho * traces)])
 
 
 class MarginalViewPathProblem(SymbolicProblem):
@@ -224,44 +225,48 @@ class MarginalViewPathProblem(SymbolicProblem):
             p[lay[s]] for s in ("alpha", "beta", "q", "offset", "sharpness", "sigma"))
         rs, ps = (p[lay[s]] for s in POSE_SCALARS)
 
-        trace_fn, grad_fn = _point_functions(shape)
+        _, grad_fn = _point_functions(shape)
         par = shape.parallelization
         grad_map = grad_fn.map("point_trace_grad_map", par, N, [2, 3, 4, 5], [])
-        grad_sum = grad_fn.map("point_trace_grad_sum", par, N, [2, 3, 4, 5], [0, 1])
-        trace_map = trace_fn.map("point_trace_map", par, N, [2, 3, 4, 5], [])
         self.path_terms = _path_terms(shape)
         poses = _future_poses(shape)  # look-at only: the variables are the waypoints
         self.future_poses, self.initial_function = poses, _initial_function(shape)
         Pf, Rf, Jpose = poses(w, start, goal, c)
         D, rD, JD, psi, Jpsi, e, Je, HD, HPhi = self.path_terms(w, start, goal, q, offset)
         Phi = ca.sumsqr(psi)
+        rho, n_eff = p[lay["rho"]].T, p[lay["n_eff"]]  # 1 x N weights, normalizer
         pt = (X, L0, Pf, Rf, sigma, sharp)
-        ones = ca.DM.ones(1, N)  # the per-point weights of viewpath's functions: 1 here
-        coupling = _marginal_coupling(shape, hard=False)
-        V_only, _ = coupling(*pt, rs, ps)
-        V, dVz = _coupling_gradient(shape, coupling)(*pt, rs, ps)
+        ones = ca.DM.ones(1, N)  # the per-point residual uses rho apart (as viewpath)
+        cargs = _coupling_args(shape, p)
+        # cost: the known-pose traces come with the coupling's blocks (one pass)
+        V_only, _, t_only = _call(_marginal_coupling(shape, hard=False), cargs, Pf, Rf)
+        V, dVz = _call(_coupling_gradient(shape), cargs, Pf, Rf)
 
-        U = ca.sum2(trace_map(*pt)) / N + V_only
+        U = ca.sum2(rho * t_only) / n_eff + V_only
         C = U + alpha * D + beta * Phi
-        # Residual: the known-pose traces, sqrt(V), the path and obstacle residuals.
+        # Residual: the known-pose r_i = sqrt(rho_i t_i / n_eff) (a weight 0 gives r_i = 0
+        # and a zero row: the guard avoids 0/0), sqrt(V), the path and obstacle residuals.
         t_vals, dt = grad_map(*pt, ones)  # 1 x N, 12F x N
+        rt = rho * t_vals
         rV = ca.sqrt(V)
-        r = ca.vertcat(ca.sqrt(t_vals.T / N), rV, ca.sqrt(alpha) * rD, ca.sqrt(beta) * psi)
-        JU = ca.mtimes(dt.T, Jpose) * ca.repmat(0.5 / ca.sqrt(N * t_vals.T), 1, 3 * K)
+        r = ca.vertcat(ca.sqrt(rt.T / n_eff), rV, ca.sqrt(alpha) * rD, ca.sqrt(beta) * psi)
+        factor = ca.if_else(rho > 0, 0.5 * rho / ca.sqrt(n_eff * rt), 0)
+        JU = ca.mtimes(dt.T, Jpose) * ca.repmat(factor.T, 1, 3 * K)
         gV = ca.mtimes(Jpose.T, dVz)  # 3K
-        JV = (0.5 / rV) * gV.T
+        JV = ca.if_else(V > 0, 0.5 / rV, 0) * gV.T
         Jr = ca.vertcat(JU, JV, ca.sqrt(alpha) * JD, ca.sqrt(beta) * Jpsi)
-        t_sum, dt_sum = grad_sum(*pt, ones)
-        g = (ca.mtimes(Jpose.T, dt_sum) / N + gV + 2 * alpha * ca.mtimes(JD.T, rD)
+        # the gradient alone: U and dU/dz in one pass of the adjoint (no per-point rows)
+        U_g, dUz = _call(_coupling_gradient(shape, with_trace=True), cargs, Pf, Rf)
+        g = (ca.mtimes(Jpose.T, dUz) + 2 * alpha * ca.mtimes(JD.T, rD)
              + 2 * beta * ca.mtimes(Jpsi.T, psi))
-        Cr = t_sum / N + V + alpha * ca.sumsqr(rD) + beta * Phi
+        Cr = U_g + alpha * ca.sumsqr(rD) + beta * Phi
         # Hessian: exact known-pose part, central differences of the exact dV/dw.
-        HV = _coupling_hessian(shape, coupling)(w, p)
-        HU = _uncertainty_hessian(shape, X, L0, Pf, Rf, c, sigma, sharp, ones, N)
+        HV = _coupling_hessian(shape)(w, p)
+        HU = _uncertainty_hessian(shape, X, L0, Pf, Rf, c, sigma, sharp, rho, n_eff)
         H_exact = ca.densify(HU + 0.5 * (HV + HV.T) + alpha * HD + beta * HPhi)
         lam_g = ca.MX.sym("lam_g", int(e.shape[0]))
         Hg = _constraint_hessian(shape)(w, start, goal, lam_g)
-        U_hard, traces_hard = _hard_traces(shape)(X, L0, Pf, Rf, sigma, rs, ps)
+        U_hard, traces_hard, crit_hard = _hard_traces(shape)(Pf, Rf, p)
 
         io = (["w", "p"],)
         functions = [
@@ -273,9 +278,10 @@ class MarginalViewPathProblem(SymbolicProblem):
             ca.Function("cost_hessian", [w, p], [H_exact], *io, ["H"]),
             ca.Function("constraint_hessian", [w, p, lam_g], [Hg], ["w", "p", "lam_g"], ["H"]),
             ca.Function("constraints", [w, p], [e, Je], *io, ["e", "Je"]),
-            # the protocol's criterion outputs: a-opt only, so the criterion is U itself
+            # the protocol's criterion outputs: the weighted trace criterion (a-opt,
+            # relative-a through the weights) and the per-point traces
             ca.Function("evaluate_hard", [w, p],
-                        [U_hard, traces_hard, D, Phi, U_hard, traces_hard], *io,
+                        [U_hard, traces_hard, D, Phi, crit_hard, traces_hard], *io,
                         ["U", "traces", "D", "Phi", "criterion", "values"]),
         ]
         self._functions = dict(zip(self.FUNCTIONS, functions, strict=True))
