@@ -164,11 +164,11 @@ class PlannerOptions:
                 "cost.gamma, camera.max_turn and path.goal_orientation: free need orientation "
                 "variables, which the marginal (pose-aware) problem (cost.poses: estimated) "
                 "does not have; use cost.poses: known")
-        if self.poses == "estimated" and self.criterion != "a-opt":
+        if self.poses == "estimated" and self.criterion not in ("a-opt", "relative-a"):
             raise ConfigError(
                 f"cost.criterion {self.criterion!r} with cost.poses: estimated: the marginal "
-                "(pose-aware) problem is built for a-opt only; use cost.criterion: a-opt or "
-                "cost.poses: known")
+                "(pose-aware) problem has the criteria linear in the covariances only; use "
+                "cost.criterion: a-opt or relative-a, or cost.poses: known")
         object.__setattr__(self, "up", tuple(float(u) for u in self.up))
         object.__setattr__(self, "obstacles", tuple(self.obstacles))
 
@@ -207,6 +207,26 @@ def prior_uncertainty(prior6: np.ndarray) -> float:
 class PlanningData(ProblemData):
     """``ProblemData`` as a solve sees it (``Planner.planning_data``): the criterion's
     weights set, the subset chosen. A marker, so that preparing it again changes nothing."""
+
+
+@dataclasses.dataclass
+class MarginalPlanningData(MarginalProblemData, PlanningData):
+    """``MarginalProblemData`` as a solve sees it (the marker of ``PlanningData``)."""
+
+
+def _prepared(data: ProblemData, **changes) -> ProblemData:
+    """``data`` with ``changes``, marked prepared; keeps the pose prior of a
+    ``MarginalProblemData``."""
+    if isinstance(data, MarginalProblemData):
+        kw = {f.name: getattr(data, f.name) for f in dataclasses.fields(data) if f.init}
+        kw["prior"] = data.prior6
+        return MarginalPlanningData(**{**kw, **changes})
+    kw = dict(points=data.points, prior=data.prior6, start=data.start, goal=data.goal,
+              interest=data.interest, alpha=data.alpha, q=data.q, offset=data.offset,
+              beta=data.beta, sharpness=data.sharpness, sigma=data.sigma,
+              point_weights=data.point_weights, n_effective=data.n_effective,
+              gamma=data.gamma)
+    return PlanningData(**{**kw, **changes})
 
 
 class Planner:
@@ -293,11 +313,7 @@ class Planner:
         if self.options.criterion != "relative-a" or isinstance(data, PlanningData):
             return data
         rho = criteria.criterion_weights("relative-a", data.prior6, data.point_weights)
-        return PlanningData(points=data.points, prior=data.prior6, start=data.start,
-                            goal=data.goal, interest=data.interest, alpha=data.alpha,
-                            q=data.q, offset=data.offset, beta=data.beta,
-                            sharpness=data.sharpness, sigma=data.sigma, point_weights=rho,
-                            n_effective=data.n_effective, gamma=data.gamma)
+        return _prepared(data, point_weights=rho)
 
     def planning_data(self, data: ProblemData) -> ProblemData:
         """What a solve sees: ``data`` with the criterion's weights, or its ``cost.subset``
@@ -313,14 +329,9 @@ class Planner:
         scale = n / self.n_planned
         rho = None if data.point_weights is None else data.point_weights[idx]
         n_eff = None if data.n_effective is None else data.n_effective * self.n_planned / n
-        if isinstance(data, MarginalProblemData):  # keeps the pose prior (a-opt: no weights)
-            return dataclasses.replace(data, points=data.points[idx], prior=data.prior6[idx],
-                                       alpha=data.alpha * scale, beta=data.beta * scale)
-        return PlanningData(points=data.points[idx], prior=data.prior6[idx], start=data.start,
-                            goal=data.goal, interest=data.interest, alpha=data.alpha * scale,
-                            q=data.q, offset=data.offset, beta=data.beta * scale,
-                            sharpness=data.sharpness, sigma=data.sigma, point_weights=rho,
-                            n_effective=n_eff, gamma=data.gamma)
+        return _prepared(data, points=data.points[idx], prior=data.prior6[idx],
+                         alpha=data.alpha * scale, beta=data.beta * scale, point_weights=rho,
+                         n_effective=n_eff)
 
     def criterion_prior(self, data: ProblemData) -> float:
         """``U_0``: the criterion with the prior alone, at ``data``'s weights (the

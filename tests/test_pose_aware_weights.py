@@ -1,0 +1,95 @@
+"""Point weights, n_effective and relative-a in the pose-aware problem: a weight-0 point
+changes nothing (padded vs unpadded problem), and the weighted criterion equals the dense
+inverse of the joint information (``reference_marginal``)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from nlpplan.planner import Planner, PlannerOptions
+from nlpplan.problem import ProblemShape
+from nlpplan.problem.marginal import MarginalViewPathProblem
+from nlpplan.solvers import SolverOptions
+from test_pose_aware import INTR, make_data, reference_sigma, waypoints
+
+N, PAD = 20, 5
+
+
+def _padded(data):
+    """``data`` with PAD extra points of weight 0 (identity prior, at the interest point)
+    and the real normalizer, as loop.buckets pads."""
+    pts = np.vstack([data.points, np.tile(data.interest, (PAD, 1))])
+    prior = np.vstack([data.prior6, np.tile([1.0, 0, 0, 1, 0, 1], (PAD, 1))])
+    rho = np.concatenate([data.weights(), np.zeros(PAD)])
+    return dataclasses.replace(data, points=pts, prior=prior, point_weights=rho,
+                               n_effective=data.normalizer())
+
+
+def test_weight_zero_points_change_nothing():
+    data = make_data(N, seed=3)
+    rng = np.random.default_rng(4)
+    data = dataclasses.replace(data, point_weights=rng.uniform(0.2, 2.0, N), n_effective=13.0)
+    small = MarginalViewPathProblem(ProblemShape(N, 3, INTR))
+    big = MarginalViewPathProblem(ProblemShape(N + PAD, 3, INTR))
+    w = waypoints(small, data)
+    ps, pb = small.pack(data), big.pack(_padded(data))
+    for name in ("cost", "gradient", "hessian", "gn_hessian"):
+        out_s, out_b = small.function(name)(w, ps), big.function(name)(w, pb)
+        if not isinstance(out_s, tuple):
+            out_s, out_b = (out_s,), (out_b,)
+        for a, b in zip(out_s, out_b, strict=True):
+            a, b = np.asarray(a), np.asarray(b)
+            np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12 * np.abs(a).max(),
+                                       err_msg=name)
+    # residual: the padded rows are zero, the others equal
+    r_s, J_s = (np.asarray(v) for v in small.residual_jac(w, ps))
+    r_b, J_b = (np.asarray(v) for v in big.residual_jac(w, pb))
+    keep = np.r_[np.arange(N), np.arange(N + PAD, r_b.shape[0])]
+    np.testing.assert_allclose(r_b[keep], r_s, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(J_b[keep], J_s, rtol=1e-12, atol=1e-12 * np.abs(J_s).max())
+    assert np.all(r_b[N:N + PAD] == 0) and np.all(J_b[N:N + PAD] == 0)
+    crit_s = float(small.evaluate_hard(w, ps)[4])
+    assert float(big.evaluate_hard(w, pb)[4]) == pytest.approx(crit_s, rel=1e-12)
+
+
+def test_weighted_criterion_matches_the_dense_inverse():
+    data = make_data(N, seed=5)
+    rho = np.random.default_rng(6).uniform(0.1, 3.0, N)
+    data = dataclasses.replace(data, point_weights=rho, n_effective=7.5)
+    problem = MarginalViewPathProblem(ProblemShape(N, 3, INTR))
+    w = waypoints(problem, data)
+    Sigma, _ = reference_sigma(data, w, problem)
+    tr = np.trace(Sigma, axis1=1, axis2=2)
+    out = problem.evaluate_hard(w, problem.pack(data))
+    assert float(out[4]) == pytest.approx(rho @ tr / 7.5, rel=1e-9)
+    assert float(out[0]) == pytest.approx(tr.mean(), rel=1e-9)
+
+
+def test_planner_relative_a_with_estimated_poses():
+    data = make_data(N, seed=7)
+    opts = PlannerOptions(intrinsics=INTR, alpha=1e-4, q=2.0, waypoints=3, poses="estimated",
+                          criterion="relative-a",
+                          solver=SolverOptions(name="lm", compiled=False, max_iter=5))
+    planner = Planner(opts, N)
+    d = planner.data(data.points, data.prior6, data.start, data.goal, data.interest)
+    problem, _ = planner.problem_and_solver()
+    w = waypoints(problem, d)
+    prepared = planner.planning_data(d)
+    assert planner.planning_data(prepared) is prepared
+    Sigma, _ = reference_sigma(d, w, problem)
+    tr0 = np.trace(np.linalg.inv(np.array([[[a, b, c], [b, e, f], [c, f, g]] for a, b, c, e,
+                                            f, g in d.prior6])), axis1=1, axis2=2)
+    expect = np.mean(np.trace(Sigma, axis1=1, axis2=2) / tr0)
+    crit = float(problem.evaluate_hard(w, problem.pack(prepared))[4])
+    assert crit == pytest.approx(expect, rel=1e-9)
+
+
+def test_d_opt_stays_refused_with_estimated_poses():
+    from nlpplan.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="relative-a"):
+        PlannerOptions(intrinsics=INTR, alpha=1e-4, waypoints=3, poses="estimated",
+                       criterion="d-opt", bound="none")
