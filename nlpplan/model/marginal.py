@@ -20,19 +20,24 @@ points, ``S = C - sum_i B_i^T A_i^-1 B_i`` (6F x 6F)::
 
 Everything is a sum over points of per-point terms plus one 6F x 6F solve: O(N F^2 + F^3).
 
-CasADi construction (built once per number of cameras F; see
-``marginal_uncertainty_function`` for the assembled graph):
+CasADi construction (built once per number of cameras F): the O(N F^2) work is dense
+products over the points' columns, never per-point F^2 SX code:
 
-- ``point_terms_function``: SX function of one point and the F poses returning
-  ``rho tr(A^-1)``, the upper triangles of ``B^T A^-1 B`` and ``rho W^T W`` and the
-  cameras' ``Jp^T Jp`` sums; ``map`` it over the points with all outputs reduced.
-- ``assembly_function``: MX function of the sums and the pose prior sigmas returning
-  ``U`` and ``S``.
+- ``point_blocks_function``: SX function of one point and the F poses returning
+  ``tr(A^-1)``, ``B^T`` and ``W^T = (A^-1 B)^T`` (6F x 3 each), the cameras' ``Jp^T Jp``
+  and ``A^-1``; mapped over the points side by side (6F x 3N).
+- ``coupling_matrices``: ``M = Bt Wt^T`` and ``G = Wt diag(rho) Wt^T`` in one product,
+  ``S = C - M``; ``coupling_function`` gives ``V = tr(S^-1 G)``.
+- ``coupling_gradient_function``: the exact gradient of ``V`` from the adjoint identity
+  ``dV = tr(P dG) - tr(Q dS)`` (``P = S^-1``, ``Q = P G P``): one product ``[P; Q] Bt``
+  and a second map over the points (``point_adjoint_function``, O(F) per point).
 - ``point_covariance_function``: ``Sigma_i`` of one point given ``S^-1`` (for criteria
-  that are not linear in ``Sigma_i``, e.g. log det).
+  that are not linear in ``Sigma_i``, e.g. log det); ``marginal_traces`` the traces.
 
 ``rho`` is a per-point weight of the criterion: ``1/N`` gives the A-optimal mean trace,
-``1 / (N tr(L0_i^-1))`` the relative criterion ``mean tr(Sigma_i) / tr(Sigma0_i)``.
+``1 / (N tr(L0_i^-1))`` the relative criterion ``mean tr(Sigma_i) / tr(Sigma0_i)``. A
+point of weight 0 is masked out of the estimate (it informs no pose: padding). ``inset``
+is the smooth visibility's edge inset (``information.visibility_weight``).
 
 Conventions of ``Jp`` (2x6): derivatives of the pixel in ``(omega, dc)`` at zero
 perturbation. With ``d = X - c`` one has ``Y = R exp([omega]x) (d - dc)``, so
@@ -85,11 +90,6 @@ def triu_indices(n: int) -> tuple[np.ndarray, np.ndarray]:
     cols = np.concatenate([np.full(j + 1, j) for j in range(n)])
     rows = np.concatenate([np.arange(j + 1) for j in range(n)])
     return rows, cols
-
-
-def triu_size(n: int) -> int:
-    """Length ``n (n + 1) / 2`` of an upper-triangle vector."""
-    return n * (n + 1) // 2
 
 
 @functools.lru_cache(maxsize=32)

@@ -16,9 +16,13 @@ Parameters. ``MarginalParamLayout`` is ``ParamLayout`` with ``POSE_SCALARS``
 entries and before the solvers' ``scale``; ``MarginalProblemData`` is ``ProblemData`` with
 the two sigmas. One problem per shape serves every sigma.
 
+Weights: ``U = (1/n_eff) [sum_i rho_i tr(A_i^-1)] + V`` with ``V = tr(S^-1 G)``, ``G`` the
+``rho_i / n_eff``-weighted sum (``ProblemData.point_weights``, ``n_effective``; relative-a
+through the planner's weights); a point of weight 0 is outside the estimate (padding).
+
 Residual (``|r|^2 = C`` exactly)::
 
-    r = [ sqrt(tr(A_i^-1) / N)  (N entries);  sqrt(V)  (1 entry);
+    r = [ sqrt(rho_i tr(A_i^-1) / n_eff)  (N entries);  sqrt(V)  (1 entry);
           sqrt(alpha) r_D;  sqrt(beta) psi ]
 
 The per-point entries are the known-pose ones (their Jacobian rows cost O(F) per point);
@@ -28,14 +32,13 @@ Gauss-Newton therefore approximates the curvature of ``V`` by the rank one
 ``(grad V)(grad V)^T / (2 V)``; the exact Hessian is exact.
 
 Derivatives (all exact). The per-point trace gradients in the 12F pose numbers
-``z = [vec(Pf); vec(Rf)]`` are viewpath's mapped SX gradients; ``dV/dz`` is one reverse
-sweep through the mapped marginal point terms and the 6F x 6F solve (an MX gradient of a
-Function of ``z`` only, so its cost is a constant times that of ``V``, independent of the
-number of waypoints); both are chained with the sparse look-at pose Jacobian ``dz/dw``.
-The ``hessian`` Function is viewpath's exact known-pose Hessian plus the Hessian of ``V``
-by central differences of the exact ``dV/dw`` (step ``HESSIAN_STEP (1 + |w_k|)``, 6K
-gradient sweeps in one map): CasADi's forward-over-reverse Jacobian of ``dV/dw`` is exact
-but took 82 s to build at N = 100, K = 10 (and longer with N), so it is not used.
+``z = [vec(Pf); vec(Rf)]`` are viewpath's mapped SX gradients; ``dV/dz`` is
+``model.marginal.coupling_gradient_function`` (the adjoint identity: dense products and a
+second map over the points, no reverse sweep through the mapped blocks; the ``gradient``
+Function takes the whole weighted trace's gradient from it in one pass); both are chained
+with the sparse look-at pose Jacobian ``dz/dw``. The ``hessian`` Function is viewpath's
+exact known-pose Hessian plus the Hessian of ``V`` by central differences of the exact
+``dV/dw`` (step ``HESSIAN_STEP (1 + |w_k|)``, 6K gradient evaluations in one map).
 """
 
 from __future__ import annotations
