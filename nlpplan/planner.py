@@ -153,17 +153,6 @@ class PlannerOptions:
             raise ValueError("cost.pose_prior_sigma must be two positive numbers [rad, scene "
                              f"units], got {self.pose_prior_sigma!r}")
         object.__setattr__(self, "pose_prior_sigma", sig)
-        if self.poses == "estimated" and self.orientation != "look-at":
-            raise ConfigError(
-                f"camera.orientation {self.orientation!r} with cost.poses: estimated: the "
-                "marginal (pose-aware) problem has no orientation variables; use "
-                "camera.orientation: look-at or cost.poses: known")
-        if self.poses == "estimated" and (self.gamma > 0 or self.max_turn is not None
-                                          or self.goal_orientation != "look-at"):
-            raise ConfigError(
-                "cost.gamma, camera.max_turn and path.goal_orientation: free need orientation "
-                "variables, which the marginal (pose-aware) problem (cost.poses: estimated) "
-                "does not have; use cost.poses: known")
         if self.poses == "estimated" and self.criterion != "a-opt":
             raise ConfigError(
                 f"cost.criterion {self.criterion!r} with cost.poses: estimated: the marginal "
@@ -534,19 +523,19 @@ class Planner:
         ``cost.subset``) and ``uncertainty_known_poses`` the known-pose U of the same path;
         U_0 is the same under both models (no future image: the poses do not touch the
         points)."""
-        from nlpplan.model.camera import rotation_numeric
         from nlpplan.model.marginal import marginal_uncertainty
 
         o = self.options
         cams = problem.path(w, data.start, data.goal)[1:]
-        rotations = [rotation_numeric(p, data.interest, o.up) for p in cams]
+        rotations = list(problem.rotations(w, data)[1:])  # the planned ones (or look-at)
         m = marginal_uncertainty(o.intrinsics, data.points, data.prior6, rotations, list(cams),
                                  data.sigma, *o.pose_prior_sigma, visibility="hard")
         if data.points.shape[0] != problem.shape.n_points:
             U = m["U"]
         u0 = prior_uncertainty(data.prior6)
+        cost = U + data.alpha * D + data.beta * Phi + self.turning_term(problem, w, data)
         return {"uncertainty": U, "relative_uncertainty": U / u0,
-                "cost": U + data.alpha * D + data.beta * Phi, "criterion_value": U,
+                "cost": cost, "criterion_value": U,
                 "relative_criterion": U / u0,
                 "uncertainty_known_poses": m["U_known"],
                 "relative_uncertainty_known_poses": m["U_known"] / u0,

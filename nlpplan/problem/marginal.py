@@ -1,6 +1,8 @@
 """The pose-aware view-path NLP: the future camera poses are estimated with the points.
 
-Same variables, path terms, constraints and solver protocol as ``viewpath.ViewPathProblem``;
+Same variables ``x = [w; theta]`` (every ``camera.orientation``, ``path.goal_orientation``),
+path terms, turning cost (``cost.gamma``), constraints (``camera.max_turn`` included) and
+solver protocol as ``viewpath.ViewPathProblem``, built from viewpath's functions;
 the uncertainty term is the marginal ``U`` of ``nlpplan.model.marginal`` (the points' block
 of the inverse joint information of points and future poses, each future camera with an
 isotropic Gaussian pose prior)::
@@ -19,7 +21,7 @@ the two sigmas. One problem per shape serves every sigma.
 Residual (``|r|^2 = C`` exactly)::
 
     r = [ sqrt(tr(A_i^-1) / N)  (N entries);  sqrt(V)  (1 entry);
-          sqrt(alpha) r_D;  sqrt(beta) psi ]
+          sqrt(alpha) r_D;  sqrt(beta) psi;  sqrt(gamma) r_T  (with the turning cost) ]
 
 The per-point entries are the known-pose ones (their Jacobian rows cost O(F) per point);
 the pose coupling ``V`` is one entry, because its per-point split ``tr(W_i S^-1 W_i^T)``
@@ -31,10 +33,12 @@ Derivatives (all exact). The per-point trace gradients in the 12F pose numbers
 ``z = [vec(Pf); vec(Rf)]`` are viewpath's mapped SX gradients; ``dV/dz`` is one reverse
 sweep through the mapped marginal point terms and the 6F x 6F solve (an MX gradient of a
 Function of ``z`` only, so its cost is a constant times that of ``V``, independent of the
-number of waypoints); both are chained with the sparse look-at pose Jacobian ``dz/dw``.
-The ``hessian`` Function is viewpath's exact known-pose Hessian plus the Hessian of ``V``
-by central differences of the exact ``dV/dw`` (step ``HESSIAN_STEP (1 + |w_k|)``, 6K
-gradient sweeps in one map): CasADi's forward-over-reverse Jacobian of ``dV/dw`` is exact
+number of waypoints); both are chained with viewpath's sparse pose Jacobian ``dz/dx``
+(look-at or oriented cameras: the coupling functions see only the poses). The ``hessian``
+Function is viewpath's exact known-pose Hessian (with the path and turning terms) plus the
+Hessian of ``V`` by central differences of the exact ``dV/dx`` over all variables (step
+``HESSIAN_STEP (1 + |x_k|)``, 2n gradient sweeps in one map, n = ``shape.n_variables``):
+CasADi's forward-over-reverse Jacobian of ``dV/dw`` is exact
 but took 82 s to build at N = 100, K = 10 (and longer with N), so it is not used.
 """
 
@@ -50,6 +54,7 @@ import numpy as np
 from nlpplan.errors import ConfigError
 from nlpplan.model import marginal as mg
 from nlpplan.problem.base import (
+    SCALARS,
     SOLVER_SCALARS,
     ParamLayout,
     ProblemData,
@@ -57,12 +62,13 @@ from nlpplan.problem.base import (
     SymbolicProblem,
 )
 from nlpplan.problem.viewpath import (
-    _constraint_hessian,
     _future_poses,
+    _hessians,
     _initial_function,
+    _pad_theta,
     _path_terms,
     _point_functions,
-    _uncertainty_hessian,
+    _turning,
 )
 
 POSE_SCALARS = ("rotation_sigma", "position_sigma")
@@ -154,12 +160,12 @@ def _coupling_gradient(shape: ProblemShape, coupling: ca.Function) -> ca.Functio
 
 
 def _coupling_hessian(shape: ProblemShape, coupling: ca.Function) -> ca.Function:
-    """``H = f(w, p)``: Hessian of ``V`` in the free waypoints by central differences of
-    the exact gradient ``(dz/dw)^T dV/dz`` (3K x 3K, symmetrized), all 6K gradients in one
-    map."""
-    N, K = shape.n_points, shape.n_free
+    """``H = f(x, p)``: Hessian of ``V`` in the variables ``x = [w; theta]`` (``n`` =
+    ``shape.n_variables``) by central differences of the exact gradient ``(dz/dx)^T dV/dz``
+    (n x n, symmetrized), all 2n gradients in one map."""
+    N, n = shape.n_points, shape.n_variables
     lay = MarginalParamLayout(N).slices
-    w, p = ca.MX.sym("w", 3 * K), ca.MX.sym("p", lay["scale"].start)
+    w, p = ca.MX.sym("w", n), ca.MX.sym("p", lay["scale"].start)
     X, L0 = ca.reshape(p[lay["X"]], 3, N), ca.reshape(p[lay["L0"]], 6, N)
     start, goal, c = p[lay["start"]], p[lay["goal"]], p[lay["interest"]]
     Pf, Rf, Jpose = _future_poses(shape)(w, start, goal, c)
@@ -169,9 +175,9 @@ def _coupling_hessian(shape: ProblemShape, coupling: ca.Function) -> ca.Function
     grad = ca.Function("coupling_grad_w", [w, p], [ca.mtimes(Jpose.T, dz)])
     h = HESSIAN_STEP * (1 + ca.fabs(w))
     E = ca.diag(h)
-    W = ca.horzcat(ca.repmat(w, 1, 3 * K) + E, ca.repmat(w, 1, 3 * K) - E)
-    G = grad.map("coupling_grad_fd", shape.parallelization, 6 * K, [1], [])(W, p)
-    H = (G[:, :3 * K] - G[:, 3 * K:]) / ca.repmat(2 * h.T, 3 * K, 1)
+    W = ca.horzcat(ca.repmat(w, 1, n) + E, ca.repmat(w, 1, n) - E)
+    G = grad.map("coupling_grad_fd", shape.parallelization, 2 * n, [1], [])(W, p)
+    H = (G[:, :n] - G[:, n:]) / ca.repmat(2 * h.T, n, 1)
     return ca.Function("coupling_hessian", [w, p], [0.5 * (H + H.T)])
 
 
@@ -205,23 +211,17 @@ class MarginalViewPathProblem(SymbolicProblem):
 
     def __init__(self, shape: ProblemShape):
         t0 = time.perf_counter()
-        if shape.n_theta or shape.turning:
-            raise ConfigError("the marginal (pose-aware) problem (cost.poses: estimated) has no "
-                              "orientation variables and no turning cost: use "
-                              "camera.orientation: look-at, cost.gamma 0 and camera.max_turn "
-                              "null, or cost.poses: known")
         self.shape = shape
         self.layout = MarginalParamLayout(shape.n_points)
         N, K = shape.n_points, shape.n_free
+        nx, n_theta = shape.n_variables, shape.n_theta
         lay = self.layout.slices
-        w = ca.MX.sym("w", 3 * K)
+        w = ca.MX.sym("w", nx)  # x = [w (3K); theta]: w itself for look-at
         p = ca.MX.sym("p", self.layout.size)
         X = ca.reshape(p[lay["X"]], 3, N)
         L0 = ca.reshape(p[lay["L0"]], 6, N)
         start, goal, c = p[lay["start"]], p[lay["goal"]], p[lay["interest"]]
-        # (SCALARS also holds gamma: no turning cost here, PlannerOptions refuses it)
-        alpha, beta, q, offset, sharp, sigma = (
-            p[lay[s]] for s in ("alpha", "beta", "q", "offset", "sharpness", "sigma"))
+        alpha, beta, q, offset, sharp, sigma, gamma = (p[lay[s]] for s in SCALARS)
         rs, ps = (p[lay[s]] for s in POSE_SCALARS)
 
         trace_fn, grad_fn = _point_functions(shape)
@@ -230,11 +230,19 @@ class MarginalViewPathProblem(SymbolicProblem):
         grad_sum = grad_fn.map("point_trace_grad_sum", par, N, [2, 3, 4, 5], [0, 1])
         trace_map = trace_fn.map("point_trace_map", par, N, [2, 3, 4, 5], [])
         self.path_terms = _path_terms(shape)
-        poses = _future_poses(shape)  # look-at only: the variables are the waypoints
+        # viewpath's poses of x (orientation-aware) and their Jacobian in x (12F x nx)
+        poses = _future_poses(shape)
         self.future_poses, self.initial_function = poses, _initial_function(shape)
         Pf, Rf, Jpose = poses(w, start, goal, c)
-        D, rD, JD, psi, Jpsi, e, Je, HD, HPhi = self.path_terms(w, start, goal, q, offset)
+        wp = w[: 3 * K] if n_theta else w  # the waypoints (what the path terms depend on)
+        D, rD, JD, psi, Jpsi, e, Je, HD, HPhi = self.path_terms(wp, start, goal, q, offset)
+        JD, Jpsi, Je, HD, HPhi = _pad_theta(n_theta, JD, Jpsi, Je, HD, HPhi)
         Phi = ca.sumsqr(psi)
+        turn = _turning(shape, w, start, goal, c, gamma)  # None without the turning term
+        if turn is not None:  # the max_turn rows last (as viewpath)
+            e, Je = ca.vertcat(e, turn["tau"]), ca.vertcat(Je, turn["Jtau"])
+        extra_r = [turn["r"]] if turn is not None else []
+        extra_J = [turn["Jr"]] if turn is not None else []
         pt = (X, L0, Pf, Rf, sigma, sharp)
         ones = ca.DM.ones(1, N)  # the per-point weights of viewpath's functions: 1 here
         coupling = _marginal_coupling(shape, hard=False)
@@ -243,24 +251,27 @@ class MarginalViewPathProblem(SymbolicProblem):
 
         U = ca.sum2(trace_map(*pt)) / N + V_only
         C = U + alpha * D + beta * Phi
-        # Residual: the known-pose traces, sqrt(V), the path and obstacle residuals.
+        C = C if turn is None else C + gamma * turn["T"]
+        # Residual: the known-pose traces, sqrt(V), the path, obstacle and turning residuals.
         t_vals, dt = grad_map(*pt, ones)  # 1 x N, 12F x N
         rV = ca.sqrt(V)
-        r = ca.vertcat(ca.sqrt(t_vals.T / N), rV, ca.sqrt(alpha) * rD, ca.sqrt(beta) * psi)
-        JU = ca.mtimes(dt.T, Jpose) * ca.repmat(0.5 / ca.sqrt(N * t_vals.T), 1, 3 * K)
-        gV = ca.mtimes(Jpose.T, dVz)  # 3K
+        r = ca.vertcat(ca.sqrt(t_vals.T / N), rV, ca.sqrt(alpha) * rD, ca.sqrt(beta) * psi,
+                       *extra_r)
+        JU = ca.mtimes(dt.T, Jpose) * ca.repmat(0.5 / ca.sqrt(N * t_vals.T), 1, nx)
+        gV = ca.mtimes(Jpose.T, dVz)  # nx: dV/dz chained with the poses' Jacobian
         JV = (0.5 / rV) * gV.T
-        Jr = ca.vertcat(JU, JV, ca.sqrt(alpha) * JD, ca.sqrt(beta) * Jpsi)
+        Jr = ca.vertcat(JU, JV, ca.sqrt(alpha) * JD, ca.sqrt(beta) * Jpsi, *extra_J)
         t_sum, dt_sum = grad_sum(*pt, ones)
         g = (ca.mtimes(Jpose.T, dt_sum) / N + gV + 2 * alpha * ca.mtimes(JD.T, rD)
              + 2 * beta * ca.mtimes(Jpsi.T, psi))
         Cr = t_sum / N + V + alpha * ca.sumsqr(rD) + beta * Phi
-        # Hessian: exact known-pose part, central differences of the exact dV/dw.
-        HV = _coupling_hessian(shape, coupling)(w, p)
-        HU = _uncertainty_hessian(shape, X, L0, Pf, Rf, c, sigma, sharp, ones, N)
-        H_exact = ca.densify(HU + 0.5 * (HV + HV.T) + alpha * HD + beta * HPhi)
-        lam_g = ca.MX.sym("lam_g", int(e.shape[0]))
-        Hg = _constraint_hessian(shape)(w, start, goal, lam_g)
+        if turn is not None:  # gamma T = |r_T|^2 (r_T carries sqrt(gamma))
+            g, Cr = g + turn["g"], Cr + ca.sumsqr(turn["r"])
+        # Hessian: viewpath's exact one of the known-pose, path and turning terms (and of
+        # lam_g . e), plus central differences of the exact dV/dx.
+        H_known, Hg, lam_g = _hessians(shape, w, p, (X, L0, Pf, Rf, c, sigma, sharp, ones, N),
+                                       (alpha, HD, beta, HPhi), turn, int(e.shape[0]))
+        H_exact = ca.densify(H_known + _coupling_hessian(shape, coupling)(w, p))
         U_hard, traces_hard = _hard_traces(shape)(X, L0, Pf, Rf, sigma, rs, ps)
 
         io = (["w", "p"],)

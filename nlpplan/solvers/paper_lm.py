@@ -18,7 +18,8 @@ ellipsoid projection and the stopping tests are those of ``lm`` (one implementat
 A pose-aware problem (``problem.pose_aware``, ``MarginalViewPathProblem``) has the residual
 ``[sqrt(tr(A_i^-1) / N); sqrt(V); path]`` (see ``nlpplan.problem.marginal``); here it is
 evaluated by the numpy ``model.marginal.marginal_uncertainty`` (soft visibility) and
-differenced forward in every coordinate (3K + 1 evaluations per Jacobian: the coupling
+differenced forward in every variable (n + 1 evaluations per Jacobian, orientation
+variables included, the poses from ``problem.future_poses``: the coupling
 ``V`` depends on every camera at once, so the bookkeeping above does not apply).
 """
 
@@ -142,14 +143,17 @@ class PaperLMSolver(Solver):
         """Pose-aware residual by the numpy marginal (see the module notes)."""
         from nlpplan.model.marginal import marginal_uncertainty
 
-        cams = np.vstack([w.reshape(-1, 3), ctx["goal"]])
-        R = np.asarray(self._pose(ca.DM(cams.T), ctx["c"]))
+        # the problem's poses of x = [w; theta] (look-at or oriented cameras)
+        Pf, Rf, _ = self.problem.future_poses(ca.DM(w), ctx["path_args"][0],
+                                              ca.DM(ctx["goal"]), ctx["c"])
+        cams, R = np.asarray(Pf).T, np.asarray(Rf)
         rotations = [R[:, j].reshape(3, 3, order="F") for j in range(cams.shape[0])]
         s = ctx["scal"]
         m = marginal_uncertainty(self.problem.shape.intrinsics, ctx["points"], ctx["prior6"],
                                  rotations, list(cams), s["sigma"], *ctx["pose_sigma"],
                                  visibility="soft", sharpness=s["sharpness"])
-        rp = np.asarray(self._path_res_one(ca.DM(w), *ctx["path_args"])).ravel()
+        wp = ca.DM(w[: 3 * ctx["K"]])
+        rp = np.asarray(self._path_res_one(wp, *ctx["path_args"])).ravel()
         V = max(m["U"] - m["U_known"], 0.0)
         return np.concatenate([np.sqrt(m["traces_known"] / ctx["N"]), [np.sqrt(V)], rp])
 
