@@ -16,6 +16,7 @@ from nlpplan.app.output import check_target, write_marker
 from nlpplan.codegen.export import export_planner
 from nlpplan.planner import Planner
 from nlpplan.problem import ViewPathProblem
+from nlpplan.problem.marginal import MarginalViewPathProblem
 from nlpplan.scenes.scene import build_scene, interest_point
 from nlpplan.solvers import SolverOptions
 
@@ -29,7 +30,8 @@ def export_config(cfg, out_dir: str | os.PathLike, force: bool = False) -> dict:
 
     Parameters
     ----------
-    cfg : nlpplan.app.config.Config; the scene, path (K), cost, visibility, bound and
+    cfg : nlpplan.app.config.Config; the scene, path (K), cost (``cost.poses: estimated``
+        exports the pose-aware problem, its sigmas in the scene file), visibility, bound and
         ``solver.max_iter``/``tol`` are used; the solve is always SQP with the Gauss-Newton
         Hessian (the route that generates self-contained C).
     out_dir : folder to create.
@@ -43,17 +45,15 @@ def export_config(cfg, out_dir: str | os.PathLike, force: bool = False) -> dict:
         raise ValueError("cost.subset: the C export plans on every point of the scene (its "
                          "subset would have to be chosen in C per solve); remove cost.subset "
                          "or export a scene file holding the subset")
-    if cfg.cost.poses == "estimated":
-        raise ValueError("cost.poses: estimated: the C export plans with known poses only "
-                         "(its C API and scene file carry no pose prior sigmas); plan in "
-                         "Python, or export with cost.poses: known")
     out = check_target(out_dir, force)
     t0 = time.perf_counter()
     scene = build_scene(cfg)
     # The planner only for the shape and the parameter values of the config.
     planner = Planner(planner_options(cfg.with_overrides({"solver.compiled": False})),
                       scene.n_points)
-    problem = ViewPathProblem(planner.shape(int(cfg.path.waypoints)))
+    # the pose-aware problem with cost.poses: estimated (its data carries the sigmas)
+    kind = MarginalViewPathProblem if planner.pose_aware else ViewPathProblem
+    problem = kind(planner.shape(int(cfg.path.waypoints)))
     start = scene.history[-1]
     data = planner.data(scene.points, scene.prior, start, np.asarray(cfg.path.goal, float),
                         interest_point(cfg.path.interest, scene.points))

@@ -24,6 +24,12 @@ folder holds:
 
 ``export_planner(problem, data, options, out_dir, ...)`` takes the problem, its data and
 the solver options; ``nlpplan.app.export`` builds them from a config (``nlpplan codegen``).
+
+The pose-aware problem (``problem.marginal.MarginalViewPathProblem``, ``cost.poses:
+estimated``) exports the same way: its parameter has the two pose prior sigmas
+(``MarginalParamLayout``), which the C API takes as inputs (``rotation_sigma``,
+``position_sigma``) and the scene file carries from version 3 on (``SCENE_VERSION_POSES``);
+``U``, the bounds and the never-worse guard are then the marginal ones.
 """
 
 from __future__ import annotations
@@ -55,6 +61,15 @@ SCENE_FILE = "nlpplan_scene.txt"
 BOUND_CODES = {"none": 0, "paper": 1, "tight": 2}  # 3: a given L (C API only)
 # The scalars of the scene file, in its order (example.c reads them so).
 SCENE_SCALARS = ("alpha", "beta", "q", "offset", "sharpness", "sigma")
+# Scene-file versions: 2 (known poses), 3 (2 plus the line "rotation_sigma position_sigma"
+# after n_eff; written for pose-aware exports, read by every example.c).
+SCENE_VERSION, SCENE_VERSION_POSES = 2, 3
+POSE_SIGMAS = ("rotation_sigma", "position_sigma")  # problem.marginal.POSE_SCALARS
+
+
+def pose_aware(problem) -> bool:
+    """Whether ``problem`` is the pose-aware (marginal) one."""
+    return bool(getattr(problem, "pose_aware", False))
 
 
 def sqp_nlp(problem: ViewPathProblem, options: SolverOptions, name: str = "sqp") -> ca.Function:
@@ -195,17 +210,24 @@ def _num(x: float) -> str:
     return repr(float(x))
 
 
-def scene_text(name: str, data, n_free: int, bound_kind: str, w0) -> str:
-    """The data file ``example.c`` reads (format documented in the header lines)."""
+def scene_text(name: str, data, n_free: int, bound_kind: str, w0,
+               poses: bool = False) -> str:
+    """The data file ``example.c`` reads (format documented in the header lines): version
+    ``SCENE_VERSION``, or ``SCENE_VERSION_POSES`` with the pose prior sigmas of ``data``
+    when ``poses``."""
+    version = SCENE_VERSION_POSES if poses else SCENE_VERSION
     lines = [
         f"# nlpplan scene '{name}' for the exported planner (nlpplan {__version__}).",
         "# Whitespace-separated numbers; '#' starts a comment. In order: the tag",
-        "# 'nlpplan-scene 2', N and K, N lines 'x y z' (points), N lines",
+        f"# 'nlpplan-scene {version}', N and K, N lines 'x y z' (points), N lines",
         "# 'a11 a12 a13 a22 a23 a33' (prior information), N lines 'w' (point weights),",
         "# start, goal, interest (x y z), alpha beta q offset sharpness sigma, n_eff (the",
-        "# criterion's normalizer), the bound kind (0 none, 1 paper, 2 tight, 3 given) and",
+        "# criterion's normalizer),",
+        *(["# (version 3) the future poses' prior sigmas 'rotation [rad] position [unit]',"]
+          if poses else []),
+        "# the bound kind (0 none, 1 paper, 2 tight, 3 given) and",
         "# L (used by kind 3), then K lines 'x y z': the initial free waypoints.",
-        "nlpplan-scene 2",
+        f"nlpplan-scene {version}",
         f"{data.points.shape[0]} {n_free}",
     ]
     lines += [" ".join(_num(v) for v in row) for row in data.points]
@@ -215,6 +237,8 @@ def scene_text(name: str, data, n_free: int, bound_kind: str, w0) -> str:
         lines.append(" ".join(_num(v) for v in vec))
     lines.append(" ".join(_num(getattr(data, s)) for s in SCENE_SCALARS))
     lines.append(_num(data.normalizer()))
+    if poses:
+        lines.append(" ".join(_num(getattr(data, s)) for s in POSE_SIGMAS))
     lines.append(f"{BOUND_CODES[bound_kind]} inf")
     lines += [" ".join(_num(v) for v in row) for row in np.asarray(w0).reshape(-1, 3)]
     return "\n".join(lines) + "\n"
@@ -237,6 +261,11 @@ def _header_macros(problem: ViewPathProblem, options: SolverOptions) -> dict[str
     }
     for key in ("X", "L0", "start", "goal", "interest", *SCALARS, "rho", "n_eff"):
         macros[f"P_{key.upper()}"] = str(lay[key].start)
+    # the pose-aware layout's two sigmas (unused, -1, in a known-pose export)
+    macros["POSE_AWARE"] = str(int(pose_aware(problem)))
+    for key in POSE_SIGMAS:
+        macros[f"P_{key.upper()}"] = str(lay[key].start) if pose_aware(problem) else "-1"
+    macros["POSES"] = "estimated" if pose_aware(problem) else "known"
     return macros
 
 
@@ -279,9 +308,11 @@ def export_planner(problem: ViewPathProblem, data: ProblemData, options: SolverO
 
     Parameters
     ----------
-    problem : the symbolic problem (its shape is the exported one; never a compiled one).
+    problem : the symbolic problem (its shape is the exported one; never a compiled one):
+        ``ViewPathProblem`` or the pose-aware ``MarginalViewPathProblem``.
     data : the scene's parameter values, written to ``nlpplan_scene.txt`` (its
-        ``point_weights``, not yet multiplied by the criterion's: the C code does that).
+        ``point_weights``, not yet multiplied by the criterion's: the C code does that; a
+        ``MarginalProblemData`` for the pose-aware problem: its sigmas too).
     options : solver options; ``max_iter`` and ``tol`` are used (and ``options`` when the
         solver is ``sqp``); the solve is always SQP with the Gauss-Newton Hessian (the route
         that generates self-contained C).
@@ -311,6 +342,9 @@ def export_planner(problem: ViewPathProblem, data: ProblemData, options: SolverO
         raise SolverError(f"the C export solves with Gauss-Newton SQP, which needs a residual "
                           f"form, and cost.criterion {criterion!r} has none: export a-opt or "
                           "relative-a, or plan d-opt in Python (ipopt or lm, hessian exact)")
+    if pose_aware(problem) and criterion != "a-opt":
+        raise ValueError(f"cost.criterion {criterion!r} with cost.poses: estimated: the "
+                         "pose-aware problem is a-opt only; export a-opt or known poses")
     if problem.shape.turning:
         raise SolverError("the C export has no turning cost yet: export with cost.gamma 0 "
                           "and camera.max_turn null, or plan in Python (ipopt, sqp, lm)")
@@ -320,7 +354,8 @@ def export_planner(problem: ViewPathProblem, data: ProblemData, options: SolverO
     out.parent.mkdir(parents=True, exist_ok=True)
     with atomic_folder(out, finish=finish) as tmp:
         same = _write_sources(tmp, problem, options, name, criterion)
-        (tmp / SCENE_FILE).write_text(scene_text(name, data, K, bound_kind, w0))
+        (tmp / SCENE_FILE).write_text(scene_text(name, data, K, bound_kind, w0,
+                                                 poses=pose_aware(problem)))
         files = {f.name: f.stat().st_size for f in sorted(tmp.iterdir())}
         info = {
             "name": name, "n_points": problem.shape.n_points, "n_free": K,
@@ -328,6 +363,7 @@ def export_planner(problem: ViewPathProblem, data: ProblemData, options: SolverO
             "gauss-newton", "max_iter": int(options.max_iter), "tol": options.tol,
             "solver_as_configured": same,
             "bound": bound_kind, "criterion": criterion, "casadi": ca.__version__,
+            "poses": "estimated" if pose_aware(problem) else "known",
             "nlpplan": __version__,
             "files": files, "export_s": time.perf_counter() - t0, **(extra or {}),
         }

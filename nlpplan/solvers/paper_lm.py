@@ -266,8 +266,9 @@ class PaperLMSolver(Solver):
         try:
             ctx = self._setup(data)
 
-            # (a pose-aware problem has no orientation variables: PlannerOptions refuses them)
-            jac = self._oriented_residual_jac if ctx["oriented"] else self._residual_jac
+            # _residual_jac takes the pose-aware route first (any orientation)
+            oriented = ctx["oriented"] and ctx["pose_sigma"] is None
+            jac = self._oriented_residual_jac if oriented else self._residual_jac
 
             def normal(x):
                 r, J = jac(x, ctx, opts.fd_step)

@@ -49,7 +49,7 @@ static int read_numbers(FILE *f, double *v, size_t n) {
 /* Reads the scene into `in`, with points, prior and initial path in `storage` (malloc). */
 static int read_scene(const char *name, nlpplan_input *in, double **storage) {
     char tag[64];
-    double head[3], scalars[6], bound[2], n_eff;
+    double head[3], scalars[6], bound[2], n_eff, poses[2] = {0, 0};
     double *buf;
     size_t n_points = NLPPLAN_N_POINTS, n_free = NLPPLAN_N_FREE;
     int ok;
@@ -59,7 +59,13 @@ static int read_scene(const char *name, nlpplan_input *in, double **storage) {
         return 0;
     }
     ok = next_token(f, tag, sizeof tag) && strcmp(tag, "nlpplan-scene") == 0 &&
-         read_numbers(f, head, 3) && head[0] == 2;
+         read_numbers(f, head, 3) && (head[0] == 2 || head[0] == 3);
+    if (ok && NLPPLAN_POSE_AWARE && head[0] < 3) {
+        fprintf(stderr, "%s is a version %g scene file: this planner estimates the future "
+                "poses and needs version 3 (with the pose prior sigmas)\n", name, head[0]);
+        fclose(f);
+        return 0;
+    }
     if (ok && (head[1] != (double)n_points || head[2] != (double)n_free)) {
         fprintf(stderr, "%s has N = %g points and K = %g waypoints; this planner was exported "
                 "for N = %d, K = %d\n", name, head[1], head[2], NLPPLAN_N_POINTS, NLPPLAN_N_FREE);
@@ -73,6 +79,8 @@ static int read_scene(const char *name, nlpplan_input *in, double **storage) {
          read_numbers(f, buf + 9 * n_points + 3 * n_free, n_points) && read_numbers(f, in->start, 3) &&
          read_numbers(f, in->goal, 3) && read_numbers(f, in->interest, 3) &&
          read_numbers(f, scalars, 6) && read_numbers(f, &n_eff, 1) &&
+         /* version 3: the pose prior sigmas (rotation [rad], position [unit]) */
+         (head[0] < 3 || read_numbers(f, poses, 2)) &&
          read_numbers(f, bound, 2) && read_numbers(f, buf + 9 * n_points, 3 * n_free);
     fclose(f);
     if (!ok) {
@@ -92,6 +100,8 @@ static int read_scene(const char *name, nlpplan_input *in, double **storage) {
     in->sigma = scalars[5];
     in->bound_kind = (int)bound[0];
     in->bound = bound[1];
+    in->rotation_sigma = poses[0];
+    in->position_sigma = poses[1];
     return 1;
 }
 

@@ -26,6 +26,9 @@
 #define P_GAMMA @P_GAMMA@
 #define P_RHO @P_RHO@
 #define P_N_EFF @P_N_EFF@
+/* The pose-aware layout's pose prior sigmas (MarginalParamLayout; -1: not in p). */
+#define P_ROTATION_SIGMA @P_ROTATION_SIGMA@
+#define P_POSITION_SIGMA @P_POSITION_SIGMA@
 #define N_PARAM @N_PARAM@ /* the problem's parameters p */
 #define P_SCALE @P_SCALE@ /* the cost scale, after p in the solver's parameter */
 #define N_SOLVER_PARAM @N_SOLVER_PARAM@
@@ -220,6 +223,28 @@ static int check_input(const nlpplan_input *in) {
     return pose_ok(in->start, in->interest) && pose_ok(in->goal, in->interest);
 }
 
+/* Pose-aware export: the future poses' prior sigmas into p (finite, > 0); the marginal U
+ * weighs every point 1/N, so point weights must be NULL or all 1 and n_effective 0 or N.
+ * Returns 0 on bad input; nothing to do in a known-pose export. */
+static int set_pose_prior(const nlpplan_input *in, double *p) {
+#if NLPPLAN_POSE_AWARE
+    int i;
+    if (!(isfinite(in->rotation_sigma) && in->rotation_sigma > 0 &&
+          isfinite(in->position_sigma) && in->position_sigma > 0))
+        return 0;
+    if (in->weights)
+        for (i = 0; i < NLPPLAN_N_POINTS; ++i)
+            if (in->weights[i] != 1.0) return 0;
+    if (!(in->n_effective == 0 || in->n_effective == (double)NLPPLAN_N_POINTS)) return 0;
+    p[P_ROTATION_SIGMA] = in->rotation_sigma;
+    p[P_POSITION_SIGMA] = in->position_sigma;
+#else
+    (void)in;
+    (void)p;
+#endif
+    return 1;
+}
+
 int nlpplan_plan(const nlpplan_input *in, nlpplan_output *out, nlpplan_workspace *ws) {
     double *p, c0, scale, L, bounds[3], terms[4], kkt[2], f, viol, viol_start;
     const double *args[8], *chosen;
@@ -246,6 +271,7 @@ int nlpplan_plan(const nlpplan_input *in, nlpplan_output *out, nlpplan_workspace
     p[P_SHARPNESS] = in->sharpness;
     p[P_SIGMA] = in->sigma;
     p[P_GAMMA] = 0.0; /* no turning cost in the export */
+    if (!set_pose_prior(in, p)) return out->status; /* BAD_INPUT */
     /* Criterion weights rho of the prior and the point weights (nlpplan_weights). */
     for (k = 0; k < NLPPLAN_N_POINTS; ++k) ws->mask[k] = in->weights ? in->weights[k] : 1.0;
     args[0] = in->prior;

@@ -9,6 +9,12 @@
  * obstacle potential, inside the ellipsoid bound of Theorem 1, with the SQP method
  * (CasADi sqpmethod + qrqp, Gauss-Newton Hessian) generated to C@SOLVER_NOTE@.
  *
+ * Future camera poses: @POSES@. With "estimated" (NLPPLAN_POSE_AWARE 1, cost.poses:
+ * estimated) U is the marginal mean trace of the point covariances when the future cameras'
+ * poses are estimated with the points, each with an isotropic Gaussian prior of the
+ * inputs rotation_sigma [rad] and position_sigma [unit] (nlpplan.model.marginal); the
+ * bound, the reported U and the never-worse test use the same marginal U.
+ *
  * The shape is fixed at export: exactly NLPPLAN_N_POINTS points and NLPPLAN_N_FREE free
  * waypoints; the camera intrinsics, the up vector, obstacles and the solver options are
  * compiled in. Everything else is an input. Needs only the C library and libm.
@@ -38,6 +44,8 @@ extern "C" {
 #define NLPPLAN_MAX_ITER @MAX_ITER@            /* SQP iterations at most (compiled in) */
 #define NLPPLAN_TOL @TOL@                      /* tolerance on both infeasibilities */
 #define NLPPLAN_CRITERION "@CRITERION@"        /* cost.criterion (compiled in) */
+#define NLPPLAN_POSE_AWARE @POSE_AWARE@          /* 1: future poses estimated (marginal U) */
+#define NLPPLAN_POSES "@POSES@"                /* cost.poses (compiled in) */
 
 /* Ellipsoid bound |w - start| + |w - goal| <= L on every free waypoint w. */
 enum nlpplan_bound_kind {
@@ -59,7 +67,8 @@ enum nlpplan_status {
     NLPPLAN_NONFINITE = 3,     /* the solution or its cost is NaN or infinite */
     NLPPLAN_BAD_INPUT = 4,     /* NULL or non-finite input, prior not positive definite,
                                   negative weight, n_effective < 0, camera at the interest
-                                  point or looking along up */
+                                  point or looking along up; pose-aware: a pose sigma not
+                                  > 0, a weight other than 1, n_effective not 0 or N */
     NLPPLAN_NO_MEMORY = 5      /* workspace missing */
 };
 
@@ -83,6 +92,11 @@ typedef struct {
     const double *weights; /* [N] point weights >= 0, or NULL: all 1. A point of weight 0
                               changes nothing (give it any positive definite prior) */
     double n_effective;    /* normalizer n_eff > 0 of U, or 0: N */
+    /* The future cameras' pose prior, used when NLPPLAN_POSE_AWARE is 1 (ignored else);
+     * then weights must be NULL or all 1 and n_effective 0 or N (the marginal U weighs
+     * every point 1/N: its pose term couples all points). */
+    double rotation_sigma; /* prior standard deviation of each rotation axis [rad], > 0 */
+    double position_sigma; /* prior standard deviation of each centre coordinate [unit], > 0 */
 } nlpplan_input;
 
 /* Results of one plan. */
