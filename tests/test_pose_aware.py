@@ -232,21 +232,3 @@ def test_compiled_pose_aware_functions_agree_with_the_virtual_machine(tmp_path, 
         for a, b in zip(vm.function(name).call([w, p]), cp.function(name).call([w, p]),
                         strict=True):
             np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-10, atol=1e-14)
-
-
-def test_c_export_refuses_estimated_poses(tmp_path):
-    from nlpplan.app.config.loader import config_from_dict
-    from nlpplan.app.export import export_config
-
-    cfg = config_from_dict({"cost": {"poses": "estimated"}, "scene": {"n_points": 10}})
-    with pytest.raises(ValueError, match="known poses only"):
-        export_config(cfg, tmp_path / "out")
-
-
-@pytest.mark.parametrize("kw", [{"orientation": "yaw"}, {"gamma": 1e-3},
-                                {"max_turn": 1.0}, {"goal_orientation": "free"}])
-def test_pose_aware_refuses_orientation_variables_and_the_turning_cost(kw):
-    """The marginal problem is look-at only: orientation modes, the turning cost and a free
-    goal orientation are refused with poses: estimated (a ConfigError naming the keys)."""
-    with pytest.raises(ConfigError, match="cost.poses"):
-        _planner("ipopt", None, 10, **kw)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_orientation import INTR, ref_rotations, ref_turning, scene
 
 import reference_marginal as refm
 from nlpplan.model.information import matrix_from_sym3
@@ -15,7 +16,6 @@ from nlpplan.planner import Planner, PlannerOptions
 from nlpplan.problem import ProblemShape
 from nlpplan.problem.marginal import MarginalProblemData, MarginalViewPathProblem
 from nlpplan.solvers import SolverOptions
-from test_orientation import INTR, ref_rotations, ref_turning, scene
 
 MODES = [("yaw", "look-at"), ("yaw-pitch", "look-at"), ("free", "look-at"), ("free", "free")]
 GOAL = np.array([-2.0, 0.0, 0.3])
@@ -158,8 +158,8 @@ SOLVERS = [("ipopt", "exact"), ("ipopt", "gauss-newton"), ("lm", None), ("lm", "
 
 def _agreement_planner(mode, goal, name, hessian):
     """test_pose_aware's scene (alpha 1e-4, q 2: one clear local minimum near the start)."""
-    from test_pose_aware import START, make_data
     from test_pose_aware import GOAL as G
+    from test_pose_aware import START, make_data
 
     d0 = make_data(15, seed=3)
     opts = PlannerOptions(intrinsics=INTR, alpha=1e-4, q=2.0, waypoints=2, bound="tight",
