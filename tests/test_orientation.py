@@ -58,8 +58,10 @@ def case(request):
     rng = np.random.default_rng(11)
     X, c, hist, L0 = scene(rng)
     K = 3
+    # edge_inset: the visibility default's inset (an exact Hessian without it once passed
+    # these tests at inset 0 and was 7-240 % off at the default)
     shape = ProblemShape(len(X), K, INTR, orientation=mode, pitch=0.1,
-                         pitch_limits=(-0.6, 0.6), goal_orientation=goal_mode)
+                         pitch_limits=(-0.6, 0.6), goal_orientation=goal_mode, edge_inset=0.5)
     pr = ViewPathProblem(shape)
     data = ProblemData(X, L0, hist[-1], np.array([-2.0, 0.0, 0.3]), c, alpha=3e-6, q=3.0,
                        offset=0.2, sharpness=0.08, sigma=1.3)
@@ -117,7 +119,8 @@ def test_cost_and_hard_uncertainty_match_numpy(case):
     for sharp, got in ((data.sharpness, float(pr.cost(x, p)[1])),
                        (None, float(pr.evaluate_hard(x, p)[0]))):
         Ls = [ref.information(INTR.matrix(), INTR.k1, INTR.k2, INTR.width, INTR.height, R, pj,
-                              data.points, data.sigma, sharp) for R, pj in zip(Rs, P, strict=True)]
+                              data.points, data.sigma, sharp, sh.edge_inset)
+              for R, pj in zip(Rs, P, strict=True)]
         np.testing.assert_allclose(got, ref.uncertainty(prior, Ls), rtol=1e-6)
 
 

@@ -234,7 +234,7 @@ def _oriented_view_curvature(shape: ProblemShape) -> ca.Function:
     sigma, sharp = ca.SX.sym("sigma"), ca.SX.sym("sharpness")
     G, H = ca.SX.sym("G", 6), ca.SX.sym("H", 6, 6)
     R = oriented_rotation(shape.orientation, P, c, th, ca.DM(shape.up), shape.pitch)
-    L = view_information(shape.intrinsics, R, P, X, sigma, sharp)
+    L = view_information(shape.intrinsics, R, P, X, sigma, sharp, shape.edge_inset)
     z = ca.vertcat(P, th)
     a = ca.jacobian(L, z)
     S = ca.hessian(ca.dot(G, L), z)[0]
