@@ -254,9 +254,11 @@ class Planner:
             # solver.compiled (None: wherever a C compiler is found): compiled C, cached; the
             # exact Hessian's library compiles alongside when the solver will use it.
             sc = self.options.solver
-            default = getattr(SOLVERS.get(sc.name), "hessians", ("",))[0]
             kind = MarginalViewPathProblem if self.pose_aware else ViewPathProblem
-            problem = compile_problem(kind(self.shape(K)), sc.compiled,
+            base = kind(self.shape(K))
+            cls = SOLVERS.get(sc.name)
+            default = cls.default_hessian(base.shape) if cls is not None else ""
+            problem = compile_problem(base, sc.compiled,
                                       exact_hessian=(sc.hessian or default) == "exact")
             self._cache[K] = (problem, make_solver(sc.name, problem, sc))
         return self._cache[K]

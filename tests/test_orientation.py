@@ -174,7 +174,22 @@ def planner_case(mode, solver="lm", hessian=None, goal="look-at", pitch_limits=(
     return planner, data
 
 
-SOLVER_CASES = [("ipopt", None), ("lm", None), ("lm", "exact"), ("sqp", None)]
+# ("lm", None) is lm with the exact Hessian on oriented cameras (Solver.default_hessian)
+SOLVER_CASES = [("ipopt", None), ("lm", None), ("lm", "gauss-newton"), ("sqp", None)]
+
+
+@pytest.mark.parametrize("mode", ("look-at",) + MODES)
+def test_unset_hessian_is_exact_for_oriented_cameras_where_offered(mode):
+    from nlpplan.solvers import SOLVERS, SolverOptions
+
+    shape = ProblemShape(10, 2, INTR, orientation=mode)
+    oriented = mode != "look-at"
+    assert SOLVERS["lm"].default_hessian(shape) == ("exact" if oriented else "gauss-newton")
+    assert SOLVERS["ipopt"].default_hessian(shape) == "exact"
+    assert SOLVERS["sqp"].default_hessian(shape) == "gauss-newton"  # sqp has no exact one
+    pr = ViewPathProblem(shape)
+    assert SOLVERS["lm"](pr, SolverOptions(name="lm")).hessian == \
+        ("exact" if oriented else "gauss-newton")
 
 
 @pytest.mark.parametrize("mode", MODES)

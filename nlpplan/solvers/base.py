@@ -270,8 +270,8 @@ class Solver(ABC):
     def __init__(self, problem: Problem, config: SolverOptions):
         self.problem = problem
         self.config = config = SolverOptions.of(config)
-        # ``solver.hessian`` unset (None) means this solver's default.
-        self.hessian = config.hessian or self.hessians[0]
+        # ``solver.hessian`` unset (None) means this solver's default for the problem.
+        self.hessian = config.hessian or self.default_hessian(problem.shape)
         check_choice(f"solver.hessian (for solver {self.name})", self.hessian, self.hessians)
         # Gauss-Newton (every solver's "gauss-newton", paper-lm's only) needs |r|^2 = C.
         measure = getattr(problem.shape, "measure", "trace")
@@ -281,6 +281,19 @@ class Solver(ABC):
                 f"criterion, and the {measure!r} measure (cost.criterion d-opt) has none "
                 "(log det is unbounded below): use solver ipopt with hessian exact or lbfgs, "
                 "lm with hessian exact, or sqp with hessian lbfgs")
+
+    @classmethod
+    def default_hessian(cls, shape) -> str:
+        """The Hessian of an unset ``solver.hessian`` on a problem of ``shape``: the
+        solver's first (``hessians[0]``), except ``exact`` where offered when the cameras have
+        orientation variables (``shape.n_theta > 0``): at the look-at start every heading
+        sits at a maximum of U (negative curvature), which the Gauss-Newton model (a sum of
+        gradient outer products, 3 orders of magnitude below the exact curvature in the
+        angles there) does not see; with it LM and IPOPT ran into max_iter
+        (benchmarks/orientation_speed.md)."""
+        if getattr(shape, "n_theta", 0) and "exact" in cls.hessians:
+            return "exact"
+        return cls.hessians[0]
 
     @abstractmethod
     def solve(self, data: ProblemData, w0: np.ndarray | None = None, bound: float = math.inf,

@@ -448,7 +448,8 @@ class SolverConfig(_Section):
     hessian : str or None
         One of ``HESSIANS``; None (the default) takes the solver's own default: ``exact`` for
         IPOPT (its filter line search cycles on some scenes with Gauss-Newton),
-        ``gauss-newton`` for lm, sqp and paper-lm.
+        ``gauss-newton`` for lm, sqp and paper-lm, but ``exact`` for lm when
+        ``camera.orientation`` is not look-at (``Solver.default_hessian``).
     options : Mapping
         Backend options, passed through untouched (read-only; ``dict(options)`` or
         ``options.to_dict()`` for a plain dict).
