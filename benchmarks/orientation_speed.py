@@ -16,8 +16,13 @@ cost (same data and sharpness; one solver's histories) and that many iterations'
 the solve time. Then the time of one call of each problem Function (median of
 ``CALLS``, modes interleaved).
 
-Run from the repository root: ``PYTHONPATH=. python benchmarks/orientation_speed.py [--no-vm]``;
-recorded in benchmarks/orientation_speed.md.
+Last, the curvature at the start: the exact Hessian's eigenvalues and the mean diagonal of
+the exact and the Gauss-Newton Hessian in the positions and the angles (``--curvature``:
+that table alone).
+
+Run from the repository root:
+``PYTHONPATH=. python benchmarks/orientation_speed.py [--no-vm] [--curvature]``; recorded in
+benchmarks/orientation_speed.md.
 """
 
 from __future__ import annotations
@@ -149,8 +154,34 @@ def print_functions(compiled: bool) -> None:
     sys.stdout.flush()
 
 
+def print_curvature() -> None:
+    """The curvature at the start (the look-at cameras on the straight path): eigenvalues of
+    the exact Hessian of C (the orientation block alone too) and the mean diagonal entries of
+    the exact and the Gauss-Newton Hessian in the positions and in the angles."""
+    print("## Curvature at the look-at start\n")
+    print("| orientation | min eig(H) | max eig(H) | max eig(H_theta) | mean diag H: positions "
+          "| angles | mean diag H_GN: positions | angles |")
+    print("|---|---|---|---|---|---|---|---|")
+    for m in MODES:
+        r = setup(m, "ipopt", "exact", True)
+        pr, data = r["problem"], r["data"]
+        n = 3 * pr.shape.n_free
+        w0 = pr.initial_variables(pr.straight_waypoints(data.start, data.goal), data)
+        p = pr.pack(data)
+        H, G = (np.asarray(f(w0, p)) for f in (pr.hessian, pr.gn_hessian))
+        ev = np.linalg.eigvalsh(H)
+        th = f"{np.linalg.eigvalsh(H[n:, n:]).max():.2e}" if H.shape[0] > n else "-"
+        ang = [f"{np.diag(M)[n:].mean():.2e}" if H.shape[0] > n else "-" for M in (H, G)]
+        print(f"| {m} | {ev[0]:.2e} | {ev[-1]:.2e} | {th} | {np.diag(H)[:n].mean():.2e} | "
+              f"{ang[0]} | {np.diag(G)[:n].mean():.2e} | {ang[1]} |")
+    print()
+
+
 def main() -> None:
     vm = "--no-vm" not in sys.argv
+    if "--curvature" in sys.argv:  # the curvature table alone
+        print_curvature()
+        return
     print("# Cost of camera orientation in solve time (N = 1000, K = 10)\n")
     print("Recorded by `PYTHONPATH=. python benchmarks/orientation_speed.py` "
           f"({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}).\n")
@@ -163,6 +194,7 @@ def main() -> None:
     print("## Functions\n")
     for compiled in ((True, False) if vm else (True,)):
         print_functions(compiled)
+    print_curvature()
 
 
 if __name__ == "__main__":
