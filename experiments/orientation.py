@@ -132,8 +132,10 @@ def main() -> None:
         multistart()
         return
     print("# Camera orientation as a decision\n")
-    print("Recorded by `python experiments/orientation.py` "
-          f"({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}).\n")
+    print("Recorded by `PYTHONPATH=. python experiments/orientation.py` "
+          f"({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}). The cost of orientation "
+          "in solve time side by side (IPOPT exact and Gauss-Newton, LM; compiled and VM; "
+          "anytime): benchmarks/orientation_speed.md.\n")
     comparison()
     multistart()
     speed()
