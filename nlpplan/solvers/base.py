@@ -288,9 +288,8 @@ class Solver(ABC):
         solver's first (``hessians[0]``), except ``exact`` where offered when the cameras have
         orientation variables (``shape.n_theta > 0``): at the look-at start every heading
         sits at a maximum of U (negative curvature), which the Gauss-Newton model (a sum of
-        gradient outer products, 3 orders of magnitude below the exact curvature in the
-        angles there) does not see; with it LM and IPOPT ran into max_iter
-        (benchmarks/orientation_speed.md)."""
+        gradient outer products, far below the exact curvature in the angles there) does not
+        see; with it LM and IPOPT ran into max_iter (benchmarks/orientation_speed.md)."""
         if getattr(shape, "n_theta", 0) and "exact" in cls.hessians:
             return "exact"
         return cls.hessians[0]
