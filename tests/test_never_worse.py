@@ -83,6 +83,21 @@ def test_multistart_every_start_and_the_best_never_worse(sharpness):
         assert e["improved"] == (c_end < c_start * (1 - 1e-9))
 
 
+def test_multistart_picks_the_run_of_least_hard_cost():
+    # a soft visibility ranks the runs differently from the hard test: the best is the
+    # least hard cost (numpy reference), not the least smooth one
+    pl = planner("lm", 0.005, multistart=4, continuation=False)
+    d0 = cloud(seed=2)
+    data = pl.data(d0.points, d0.prior6, d0.start, d0.goal, d0.interest)
+    r = pl.plan(data)
+    runs = [e for e in r.multistart if e["path"] is not None]
+    hard = [hard_cost(data, np.array(e["path"])[1:-1]) for e in runs]
+    best = [e["best"] for e in runs].index(True)
+    assert hard[best] <= min(hard) * (1 + 1e-9)
+    np.testing.assert_allclose([e["hard_cost"] for e in runs], hard, rtol=1e-9)
+    assert hard_cost(data, r.w) <= min(hard) * (1 + 1e-9)
+
+
 def test_run_reports_a_plan_that_did_not_improve(tmp_path, capsys):
     import json
     from pathlib import Path

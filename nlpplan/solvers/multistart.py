@@ -93,6 +93,13 @@ def _feasible(solver: Solver, w: np.ndarray, p, bound: float) -> bool:
     return bool(np.all(e <= ub + FEASIBILITY_RTOL * np.maximum(1.0, np.abs(ub))))
 
 
+def _rank(r: SolveResult) -> float:
+    """What the best run minimizes: the hard-visibility cost where the solver reports it
+    (a smooth cost can rank a run first whose plan is worse under the hard test)."""
+    c = r.extra.get("hard_cost") if r.extra else None
+    return float(c) if c is not None and math.isfinite(c) else float(r.cost)
+
+
 def solve_multistart(solver: Solver, data, w0, bound: float, count: int, seed: int = 0,
                      warm: SolveResult | None = None, sample_bound: float | None = None,
                      time_limit: float | None = None, mode: str = "detour",
@@ -117,7 +124,9 @@ def solve_multistart(solver: Solver, data, w0, bound: float, count: int, seed: i
     Returns
     -------
     The best run's ``SolveResult`` (lowest cost among the runs with a finite cost whose path
-    satisfies the constraints; the primary run if none does), with ``solve_time_s`` the total
+    satisfies the constraints; the primary run if none does; the cost is the hard-visibility
+    ``extra["hard_cost"]`` where the solver reports it, as the planner's never-worse guard
+    does, else the solver's smooth cost), with ``solve_time_s`` the total
     wall time, ``extra["multistart_best"]`` its index and ``multistart`` one entry per run:
     ``{"start", "cost", "uncertainty", "path_cost", "status", "iterations", "solve_time_s",
     "path" (M x 3), "initial_path" (M x 3), "same_as", "best", "improved"}`` (and "note"
@@ -163,12 +172,13 @@ def solve_multistart(solver: Solver, data, w0, bound: float, count: int, seed: i
         entry.update(status=r.status.value, cost=r.cost, uncertainty=r.uncertainty,
                      path_cost=r.path_cost, iterations=r.iterations,
                      solve_time_s=r.solve_time_s, path=r.path.tolist(), same_as=same,
-                     best=False, improved=r.improved, **({"note": r.note} if r.note else {}))
+                     best=False, improved=r.improved, **({"note": r.note} if r.note else {}),
+                     **({"hard_cost": r.extra["hard_cost"]} if "hard_cost" in r.extra else {}))
         entries.append(entry)
     eligible = [i for i, r in enumerate(results)
                 if r is not None and math.isfinite(r.cost) and r.status != SolveStatus.NONFINITE
                 and _feasible(solver, r.w, p, bound)]
-    best = min(eligible, key=lambda i: results[i].cost) if eligible else 0
+    best = min(eligible, key=lambda i: _rank(results[i])) if eligible else 0
     entries[best]["best"] = True
     out = results[best]
     out.solve_time_s = time.perf_counter() - t0
