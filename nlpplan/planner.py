@@ -100,6 +100,8 @@ class PlannerOptions:
         is ``C = U + alpha D + beta Phi + gamma T``.
     max_turn : the largest rotation between consecutive cameras [rad] (IPOPT, SQP), or
         None.
+    goal_rotation : the goal camera's world-to-camera rotation (3 x 3) with
+        ``goal_orientation: given`` (``Planner.data``'s default), else None.
     """
 
     intrinsics: Intrinsics
@@ -131,6 +133,7 @@ class PlannerOptions:
     goal_orientation: str = "look-at"
     gamma: float = 0.0
     max_turn: float | None = None
+    goal_rotation: tuple | None = None
 
     def __post_init__(self):
         if self.bound not in BOUND_KINDS:
@@ -161,7 +164,7 @@ class PlannerOptions:
         if self.poses == "estimated" and (self.gamma > 0 or self.max_turn is not None
                                           or self.goal_orientation != "look-at"):
             raise ConfigError(
-                "cost.gamma, camera.max_turn and path.goal_orientation: free need orientation "
+                "cost.gamma, camera.max_turn and path.goal_orientation free or given need "
                 "variables, which the marginal (pose-aware) problem (cost.poses: estimated) "
                 "does not have; use cost.poses: known")
         if self.poses == "estimated" and self.criterion != "a-opt":
@@ -266,13 +269,19 @@ class Planner:
         """Whether the future poses are estimated (``poses: estimated``)."""
         return self.options.poses == "estimated"
 
-    def data(self, points, prior6, start, goal, interest) -> ProblemData:
+    def data(self, points, prior6, start, goal, interest, start_rotation=None,
+             goal_rotation=None) -> ProblemData:
         """Parameter values for one solve, with the options' weights (and the pose prior,
-        a ``MarginalProblemData``, with ``poses: estimated``)."""
+        a ``MarginalProblemData``, with ``poses: estimated``); ``start_rotation`` the
+        current camera's world-to-camera rotation (None: its look-at one),
+        ``goal_rotation`` the goal's (None: the options' ``goal_rotation``)."""
         o = self.options
+        if goal_rotation is None and o.goal_rotation is not None:
+            goal_rotation = np.asarray(o.goal_rotation, dtype=float).reshape(3, 3)
         kw = dict(points=points, prior=prior6, start=start, goal=goal, interest=interest,
                   alpha=o.alpha, q=o.q, offset=o.offset, beta=o.beta, sharpness=o.sharpness_px,
-                  sigma=o.sigma, gamma=o.gamma)
+                  sigma=o.sigma, gamma=o.gamma, start_rotation=start_rotation,
+                  goal_rotation=goal_rotation)
         if self.pose_aware:
             rs, ps = o.pose_prior_sigma
             return MarginalProblemData(**kw, rotation_sigma=rs, position_sigma=ps)
@@ -297,7 +306,9 @@ class Planner:
                             goal=data.goal, interest=data.interest, alpha=data.alpha,
                             q=data.q, offset=data.offset, beta=data.beta,
                             sharpness=data.sharpness, sigma=data.sigma, point_weights=rho,
-                            n_effective=data.n_effective, gamma=data.gamma)
+                            n_effective=data.n_effective, gamma=data.gamma,
+                            start_rotation=data.start_rotation,
+                            goal_rotation=data.goal_rotation)
 
     def planning_data(self, data: ProblemData) -> ProblemData:
         """What a solve sees: ``data`` with the criterion's weights, or its ``cost.subset``
@@ -320,7 +331,9 @@ class Planner:
                             goal=data.goal, interest=data.interest, alpha=data.alpha * scale,
                             q=data.q, offset=data.offset, beta=data.beta * scale,
                             sharpness=data.sharpness, sigma=data.sigma, point_weights=rho,
-                            n_effective=n_eff, gamma=data.gamma)
+                            n_effective=n_eff, gamma=data.gamma,
+                            start_rotation=data.start_rotation,
+                            goal_rotation=data.goal_rotation)
 
     def criterion_prior(self, data: ProblemData) -> float:
         """``U_0``: the criterion with the prior alone, at ``data``'s weights (the

@@ -295,9 +295,14 @@ def test_run_folder_recomputes_u_with_the_rotations(tmp_path):
                               float(z["sigma"]), None) for j in range(1, len(P))]
         np.testing.assert_allclose(result[plan]["uncertainty"],
                                    ref.uncertainty(z["prior"], Ls), rtol=1e-6)
-    # the straight path's cameras look at the interest point
-    for p, R in zip(z["path_straight"], z["rotations_straight"], strict=True):
+    # the straight path's cameras look at the interest point; its start camera is the
+    # scene's start camera (the last history camera, looking at the scene's interest point)
+    for p, R in zip(z["path_straight"][1:], z["rotations_straight"][1:], strict=True):
         np.testing.assert_allclose(R, ref.look_at(p, z["interest"], UP), atol=1e-12)
+    scene = nlpplan.build_scene(cfg)
+    for plan in ("optimized", "straight"):
+        np.testing.assert_allclose(z[f"rotations_{plan}"][0], scene.history_rotations[-1],
+                                   rtol=0, atol=1e-15)
 
 
 def test_random_headings_turn_the_cameras_about_up():

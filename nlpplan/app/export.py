@@ -56,7 +56,8 @@ def export_config(cfg, out_dir: str | os.PathLike, force: bool = False) -> dict:
     problem = ViewPathProblem(planner.shape(int(cfg.path.waypoints)))
     start = scene.history[-1]
     data = planner.data(scene.points, scene.prior, start, np.asarray(cfg.path.goal, float),
-                        interest_point(cfg.path.interest, scene.points))
+                        interest_point(cfg.path.interest, scene.points),
+                        start_rotation=scene.history_rotations[-1])
     info = export_planner(problem, data, SolverOptions.of(cfg.solver), out, name=cfg.name,
                           bound_kind=cfg.bound, extra={"config": cfg.to_dict()}, started=t0,
                           criterion=cfg.cost.criterion,

@@ -40,7 +40,7 @@ def planner_options(cfg) -> PlannerOptions:
         orientation=cam.orientation, pitch=float(cam.pitch),
         pitch_limits=tuple(float(v) for v in cam.pitch_limits),
         goal_orientation=cfg.path.goal_orientation, gamma=float(cost.gamma),
-        max_turn=cam.max_turn)
+        max_turn=cam.max_turn, goal_rotation=cfg.path.goal_rotation)
 
 
 def receding_options(cfg) -> RecedingOptions:

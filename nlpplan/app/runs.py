@@ -93,7 +93,9 @@ def _plan_scene(cfg, scene: Scene, frames, report) -> dict:
     start = scene.history[-1]
     goal = np.asarray(cfg.path.goal, dtype=float)
     interest = interest_point(cfg.path.interest, scene.points)
-    data = planner.data(scene.points, scene.prior, start, goal, interest)
+    # the start camera's real rotation (a COLMAP scene's start image's; look-at otherwise)
+    data = planner.data(scene.points, scene.prior, start, goal, interest,
+                        start_rotation=scene.history_rotations[-1])
     problem, _ = planner.problem_and_solver()
     build_s = time.perf_counter() - t0
     bounds = planner.bounds(data)

@@ -44,7 +44,6 @@ from nlpplan._version import __version__
 from nlpplan.errors import SolverError
 from nlpplan.model import constraints as cons
 from nlpplan.model import criteria
-from nlpplan.model.camera import pose_function
 from nlpplan.problem import SCALARS, ProblemData, ViewPathProblem
 from nlpplan.solvers.base import SolverOptions
 from nlpplan.solvers.sqp import sqp_nlpsol
@@ -128,7 +127,7 @@ def orientation_functions(problem: ViewPathProblem) -> list[ca.Function]:
     (3K) with the look-at cameras' orientation (``Problem.initial_function``) and the
     variable bounds (the pitch limits); ``R = nlpplan_rotations(x, p)``: the M cameras'
     world-to-camera rotations, 9 numbers per camera, row-major (``Problem.rotations``: the
-    start's its look-at rotation)."""
+    start's the parameter ``start_rotation``, the goal's ``goal_rotation`` when given)."""
     pr = problem
     lay = pr.layout.slices
     K = pr.shape.n_free
@@ -140,9 +139,8 @@ def orientation_functions(problem: ViewPathProblem) -> list[ca.Function]:
     init = ca.Function("nlpplan_initial", [w, p], [pr.initial_function(w, start, goal, c),
                                                    lbx, ubx],
                        ["w", "p"], ["x", "lbx", "ubx"])
-    _, Rf, _ = pr.future_poses(x, start, goal, c)
-    R0 = pose_function(pr.shape.up)(start, c)
-    Rs = ca.horzcat(R0, Rf)  # 9 x M, column-major 3 x 3 each
+    _, Rf, _ = pr.future_poses(x, start, goal, c, p[lay["goal_rotation"]])
+    Rs = ca.horzcat(p[lay["start_rotation"]], Rf)  # 9 x M, column-major 3 x 3 each
     rows = ca.vertcat(*[ca.vec(ca.reshape(Rs[:, j], 3, 3).T) for j in range(Rs.shape[1])])
     rot = ca.Function("nlpplan_rotations", [x, p], [rows], ["x", "p"], ["R"])
     return [init, rot]

@@ -60,4 +60,5 @@ def pad_data(data: ProblemData, capacity: int) -> ProblemData:
                        interest=data.interest, alpha=data.alpha, q=data.q, offset=data.offset,
                        beta=data.beta, sharpness=data.sharpness, sigma=data.sigma,
                        point_weights=np.concatenate([data.weights(), np.zeros(pad)]),
-                       n_effective=data.normalizer(), gamma=data.gamma)
+                       n_effective=data.normalizer(), gamma=data.gamma,
+                       start_rotation=data.start_rotation, goal_rotation=data.goal_rotation)

@@ -147,14 +147,15 @@ class RecedingHorizon:
         X, prior = start.points.copy(), start.prior.copy()
         goal = np.asarray(o.goal, dtype=float)
         current = np.asarray(views.centres[-1], dtype=float)
+        current_R = np.asarray(views.rotations[-1], dtype=float)  # the turning cost's start
         interest = interest_point(o.interest, X)
         K = int(o.waypoints)
         u_initial = prior_uncertainty(prior)
         remaining = None  # the free waypoints still ahead (K_left x 3)
         steps, flown, fallbacks = [], [current.copy()], 0
         for k in range(K + 1):
-            step, w, path, R = self._plan(mode, k, X, prior, current, goal, interest,
-                                          remaining)
+            step, w, path, R = self._plan(mode, k, X, prior, (current, current_R), goal,
+                                          interest, remaining)
             if frames is not None:
                 frames.append({"points": X.copy(), "prior": prior.copy(),
                                "interest": interest.copy(), "plan": path.copy(),
@@ -170,7 +171,7 @@ class RecedingHorizon:
             fallbacks = max(fallbacks, bad)
             if o.update_interest:
                 interest = interest_point(o.interest, X)
-            current = nxt
+            current, current_R = nxt, R
             flown.append(nxt.copy())
             step.position, step.plan = nxt, path
             step.uncertainty = mean_uncertainty(prior)
@@ -195,18 +196,23 @@ class RecedingHorizon:
             total_solve_time_s=float(sum(s.solve_time_s for s in steps)), notes=notes,
             position_error=steps[-1].position_error, rotation_error=steps[-1].rotation_error)
 
-    def _plan(self, mode: str, k: int, X, prior, current, goal, interest, remaining):
-        """Step ``k``'s report so far, the free waypoints flown and the plan (start to goal)."""
+    def _plan(self, mode: str, k: int, X, prior, camera, goal, interest, remaining):
+        """Step ``k``'s report so far, the free waypoints flown, the plan (start to goal)
+        and the rotation of its next camera; ``camera`` the current ``(centre, R)``."""
         planner = self.planner
+        current, current_R = camera
         n_free = int(self.options.waypoints) - k
         step = StepReport(step=k + 1, n_free=n_free)
         if n_free == 0:  # only the goal's image is left: nothing to plan
             path = np.vstack([current, goal])
             step.planned_uncertainty = self._expected_uncertainty(X, prior, path[1:], interest)
             step.status = "goal"
+            if planner.options.goal_orientation == "given":
+                return step, np.zeros(0), path, np.asarray(
+                    planner.options.goal_rotation, dtype=float).reshape(3, 3)
             R = rotation_numeric(goal, interest, planner.options.up)
             return step, np.zeros(0), path, R
-        data = planner.data(X, prior, current, goal, interest)
+        data = planner.data(X, prior, current, goal, interest, start_rotation=current_R)
         problem, _ = planner.problem_and_solver(n_free)
         if remaining is None:
             remaining = problem.straight_waypoints(current, goal)

@@ -268,7 +268,9 @@ class Session:
         N = X.shape[0]
         B = bucket_size(N, self.options.bucket_base, self.options.bucket_growth)
         planner = self.planner(B)
-        data = planner.data(X, prior, current, target, interest)
+        # the turning cost turns from the last image's actual rotation (add_image's R)
+        data = planner.data(X, prior, current, target, interest,
+                            start_rotation=np.asarray(self.map.rotations[-1], dtype=float))
         if K == 0:
             plan = self._segment(planner, data, B, interest)
         else:
@@ -310,7 +312,8 @@ class Session:
             w, report, improved = w0, start, False
         path = np.asarray(report["path"])
         rotations = self._rotations(path, interest)
-        if self.planner_options.orientation != "look-at":  # the planned ones
+        po = self.planner_options
+        if po.orientation != "look-at" or po.goal_orientation == "given":  # the planned ones
             rotations[1:] = np.array(report["rotations"])[1:]
         return Plan(path=path, rotations=rotations,
                     uncertainty=report["uncertainty"], path_cost=report["path_cost"],
@@ -358,6 +361,8 @@ class Session:
         up = self.planner_options.up
         Rs = [np.asarray(self.map.rotations[-1])]
         Rs += [rotation_numeric(p, interest, up) for p in path[1:]]
+        if self.planner_options.goal_orientation == "given":  # the target camera's, given
+            Rs[-1] = np.asarray(self.planner_options.goal_rotation, float).reshape(3, 3)
         return np.array(Rs)
 
 

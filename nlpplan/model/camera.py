@@ -397,6 +397,40 @@ RODRIGUES_SMALL = 1e-4
 PITCH_MARGIN = 1e-3
 
 
+def check_rotation(R, what: str, error=ValueError, atol: float = 1e-6) -> np.ndarray:
+    """``R`` as a (3, 3) float array after checking that it is a rotation: finite,
+    orthonormal (``|R R^T - I| <= atol``) with determinant +1; else ``error`` naming
+    ``what`` and what is accepted (a 3 x 3 world-to-camera rotation)."""
+    try:
+        A = np.asarray(R, dtype=float)
+    except (TypeError, ValueError):
+        raise error(f"{what} must be a 3 x 3 world-to-camera rotation (numbers), got "
+                    f"{R!r}") from None
+    if A.shape != (3, 3) or not np.all(np.isfinite(A)):
+        raise error(f"{what} must be a finite 3 x 3 world-to-camera rotation, got shape "
+                    f"{A.shape}" + ("" if A.shape != (3, 3) else " with non-finite entries"))
+    dev = float(np.max(np.abs(A @ A.T - np.eye(3))))
+    if dev > atol or np.linalg.det(A) < 0:
+        raise error(f"{what} must be a rotation (orthonormal with determinant +1, to {atol:g}),"
+                    f" got |R R^T - I| = {dev:.3g} and det {np.linalg.det(A):.6g}")
+    return A
+
+
+def heading_pitch_roll(R, up) -> tuple[float, float, float]:
+    """``(psi, pitch, roll)`` [rad] of a world-to-camera rotation (rows ``x_c, y_c, z_c``)
+    in the convention of ``heading_rotation``: ``heading_rotation(psi, pitch, up)`` turned
+    by ``roll`` about the optical axis (roll 0: ``x_c`` horizontal, image y down)."""
+    e1, e2, u = up_basis(up)
+    A = np.asarray(R, dtype=float).reshape(3, 3)
+    z = A[2]
+    pitch = float(np.arcsin(np.clip(z @ u, -1.0, 1.0)))
+    psi = float(np.arctan2(z @ e2, z @ e1))
+    x0 = np.asarray(heading_rotation(psi, pitch, up))[0]  # the zero-roll x axis
+    y0 = np.cross(z, x0)
+    roll = float(np.arctan2(A[0] @ y0, A[0] @ x0))
+    return psi, pitch, roll
+
+
 def up_basis(up) -> np.ndarray:
     """Orthonormal world basis ``(e1, e2, u)`` (rows, 3 x 3, right-handed) with ``u`` the
     unit up vector; heading 0 looks along ``e1``, heading pi/2 along ``e2``. ``e1`` is the

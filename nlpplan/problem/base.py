@@ -26,6 +26,8 @@ from nlpplan.model.camera import (
     ORIENTATIONS,
     PITCH_MARGIN,
     Intrinsics,
+    check_rotation,
+    heading_pitch_roll,
     pose_function,
 )
 from nlpplan.model.information import SYM3, check_information_range, check_sigma, sym3_from_matrix
@@ -34,6 +36,8 @@ SCALARS = ("alpha", "beta", "q", "offset", "sharpness", "sigma", "gamma")
 # Entries of the solvers' parameter after the problem's: the cost scale 1 / C(w0) of the
 # nlpsol-based solvers (IPOPT, SQP, the C export).
 SOLVER_SCALARS = ("scale",)
+# The 9-entry rotation parameters (vec of a 3 x 3 world-to-camera rotation), after n_eff.
+ROTATIONS = ("start_rotation", "goal_rotation")
 # A prior is positive definite when its smallest eigenvalue exceeds this times its largest.
 PRIOR_EIG_RTOL = 1e-12
 
@@ -66,9 +70,10 @@ class ProblemShape:
     pitch : the fixed pitch of ``yaw`` [rad] (positive looks up), ``|pitch| < pi/2``.
     pitch_limits : ``(lower, upper)`` pitch bounds of ``yaw-pitch`` [rad] (variable
         bounds), within ``(-pi/2, pi/2)``.
-    goal_orientation : "look-at" (default: the goal camera looks at the interest point) or
-        "free" (its orientation is a variable too, like the waypoints'); the start's is
-        the current camera's and never a variable.
+    goal_orientation : "look-at" (default: the goal camera looks at the interest point),
+        "free" (its orientation is a variable too, like the waypoints') or "given" (the
+        parameter ``goal_rotation``, ``ProblemData.goal_rotation``); the start's is the
+        current camera's (the parameter ``start_rotation``) and never a variable.
     turning : whether the graph has the turning cost ``gamma T`` (``cost.turning_cost``;
         off: ``gamma`` is ignored and the graph is the one without it).
     max_turn : the largest rotation angle between consecutive cameras [rad] (a constraint
@@ -155,7 +160,10 @@ class ProblemShape:
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-GOAL_ORIENTATIONS = ("look-at", "free")
+GOAL_ORIENTATIONS = ("look-at", "free", "given")
+# Tolerance of the rotation checks (orthonormality, det 1, the roll and pitch of a given goal
+# rotation in the yaw modes) [1, rad].
+ROTATION_ATOL = 1e-6
 
 
 def check_orientation(mode: str, pitch: float, limits, goal: str) -> None:
@@ -176,12 +184,38 @@ def check_orientation(mode: str, pitch: float, limits, goal: str) -> None:
                           f"-{top:.4f} < lower < upper < {top:.4f} rad, got {limits!r}")
 
 
+def check_goal_rotation(R, orientation: str, pitch: float, pitch_limits, up,
+                        error=SceneError) -> np.ndarray:
+    """The given goal rotation ``R`` (3 x 3 world-to-camera) checked for the orientation
+    mode: a rotation (``camera.check_rotation``), and in the yaw modes one the camera can
+    take (zero roll; ``yaw``: the pitch ``pitch``; ``yaw-pitch``: a pitch within
+    ``pitch_limits``) [rad]; ``error`` naming what is wrong and what is accepted."""
+    if R is None:
+        raise error("path.goal_orientation: given needs the goal rotation "
+                    "(path.goal_rotation, ProblemData.goal_rotation): a 3 x 3 "
+                    "world-to-camera rotation, got none")
+    R = check_rotation(R, "path.goal_rotation", error, ROTATION_ATOL)
+    if orientation not in ("yaw", "yaw-pitch"):
+        return R
+    _, p, roll = heading_pitch_roll(R, up)
+    lo, hi = (pitch, pitch) if orientation == "yaw" else tuple(pitch_limits)
+    if abs(roll) > ROTATION_ATOL or not lo - ROTATION_ATOL <= p <= hi + ROTATION_ATOL:
+        want = (f"pitch {pitch:.6g} rad (camera.pitch)" if orientation == "yaw"
+                else f"pitch in [{lo:.6g}, {hi:.6g}] rad (camera.pitch_limits)")
+        raise error(f"path.goal_rotation: camera.orientation {orientation} takes rotations "
+                    f"of zero roll and {want}; the given one has roll {roll:.6g} rad and "
+                    f"pitch {p:.6g} rad")
+    return R
+
+
 class ParamLayout:
     """Layout of the flat parameter vector: ``X`` (3N), ``L0`` (6N, SYM3 per point),
     ``start`` (3), ``goal`` (3), ``interest`` (3), then ``SCALARS``, the per-point criterion
-    weights ``rho`` (N) and their normalizer ``n_eff`` (1), then the solvers' own
-    ``SOLVER_SCALARS`` (the cost ``scale``). The criterion is
-    ``U = (1/n_eff) sum_i rho_i c_i`` (``model.criteria``).
+    weights ``rho`` (N) and their normalizer ``n_eff`` (1), the start camera's rotation
+    ``start_rotation`` (9) and the goal's ``goal_rotation`` (9) (world-to-camera 3 x 3,
+    column-major: ``vec(R)``; the turning cost's first camera, and the goal camera with
+    ``goal_orientation: given``), then the solvers' own ``SOLVER_SCALARS`` (the cost
+    ``scale``). The criterion is ``U = (1/n_eff) sum_i rho_i c_i`` (``model.criteria``).
 
     The problem's Functions take the first ``size`` entries (``p``); the nlpsol-based
     solvers and the C export take all ``solver_size`` (``[p; scale]``, see
@@ -192,7 +226,8 @@ class ParamLayout:
         self.n_points = n_points
         sizes = [("X", 3 * n_points), ("L0", 6 * n_points), ("start", 3), ("goal", 3),
                  ("interest", 3)] + [(s, 1) for s in SCALARS] + [("rho", n_points),
-                                                                ("n_eff", 1)]
+                                                                ("n_eff", 1)] \
+            + [(name, 9) for name in ROTATIONS]
         self.slices: dict[str, slice] = {}
         k = 0
         for name, n in sizes:
@@ -211,8 +246,10 @@ class ParamLayout:
             raise KeyError(f"parameter {name!r} has {sl.stop - sl.start} entries, not one")
         return sl.start
 
-    def pack(self, values: ProblemData) -> np.ndarray:
-        """Flat numeric parameter vector of ``values`` (``size`` entries)."""
+    def pack(self, values: ProblemData, rotations) -> np.ndarray:
+        """Flat numeric parameter vector of ``values`` (``size`` entries) with the start's
+        and the goal's rotations ``rotations`` (two 3 x 3: ``Problem.pack`` resolves the
+        defaults of ``values.start_rotation`` and ``values.goal_rotation``)."""
         p = np.empty(self.size)
         p[self.slices["X"]] = values.points.reshape(-1)
         p[self.slices["L0"]] = values.prior6.reshape(-1)
@@ -222,6 +259,8 @@ class ParamLayout:
             p[self.slices[name]] = getattr(values, name)
         p[self.slices["rho"]] = values.weights()
         p[self.slices["n_eff"]] = values.normalizer()
+        for name, R in zip(ROTATIONS, rotations, strict=True):
+            p[self.slices[name]] = np.asarray(R, dtype=float).reshape(3, 3).ravel(order="F")
         return p
 
     def solver_vector(self, p: np.ndarray, scale: float) -> np.ndarray:
@@ -259,6 +298,12 @@ class ProblemData:
         positive definite: give a masked point any valid prior, e.g. the identity.
     n_effective : normalizer ``n_eff > 0`` of ``U = (1/n_eff) sum_i rho_i c_i``, or None: N
         (e.g. the number of points of weight 1 when the others are masked with 0).
+    start_rotation : (3, 3) world-to-camera rotation of the start camera (the current
+        camera's: the turning cost's first segment turns from it), or None: the start's
+        look-at rotation towards ``interest``.
+    goal_rotation : (3, 3) world-to-camera rotation of the goal camera, used with
+        ``goal_orientation: given`` (needed then), ignored otherwise; None: the goal's
+        look-at rotation.
     """
 
     points: np.ndarray
@@ -275,6 +320,8 @@ class ProblemData:
     point_weights: np.ndarray | None = None
     gamma: float = 0.0
     n_effective: float | None = None
+    start_rotation: np.ndarray | None = None
+    goal_rotation: np.ndarray | None = None
     prior6: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self):
@@ -303,6 +350,10 @@ class ProblemData:
             if not (np.isfinite(n_eff) and n_eff > 0):
                 raise SceneError(f"n_effective must be a finite number > 0, got {n_eff!r}")
             self.n_effective = n_eff
+        for name in ROTATIONS:
+            R = getattr(self, name)
+            if R is not None:
+                setattr(self, name, check_rotation(R, name, SceneError, ROTATION_ATOL))
 
     def weights(self) -> np.ndarray:
         """The criterion weights ``rho`` (N): ``point_weights``, or all 1."""
@@ -384,8 +435,9 @@ class Problem(ABC):
     C_expr, e_expr : the cost and the constraints in ``w_sym, p_sym`` (the symbolic NLP,
         for solvers that differentiate it).
     path_terms : SX Function ``(w, start, goal, q, offset)`` of the path terms.
-    future_poses : SX Function ``(x, start, goal, c) -> (Pf, Rf, J)`` of the future
-        cameras' positions and rotations (see ``viewpath``).
+    future_poses : SX Function ``(x, start, goal, c, goal_R) -> (Pf, Rf, J)`` of the
+        future cameras' positions and rotations (see ``viewpath``; ``goal_R`` the 9 entries
+        of the ``goal_rotation`` parameter).
     initial_function : SX Function ``(w, start, goal, c) -> x``: the waypoints ``w`` (3K)
         completed with the orientation variables of the look-at cameras there
         (``camera.look_at_angles``; pitches clipped to the limits); ``x = w`` for look-at.
@@ -455,7 +507,23 @@ class Problem(ABC):
                 f"problem built for {self.shape.n_points} points, got points "
                 f"{data.points.shape} and prior {data.prior6.shape}"
             )
-        return self.layout.pack(data)
+        return self.layout.pack(data, self.endpoint_rotations(data))
+
+    def endpoint_rotations(self, data: ProblemData) -> tuple[np.ndarray, np.ndarray]:
+        """``(R_start, R_goal)`` (3 x 3 each) the parameters carry: ``data``'s, or the
+        look-at rotations (guarded, unchecked) where it has none; the goal's checked
+        against the shape with ``goal_orientation: given`` (``check_goal_rotation``)."""
+        pose = pose_function(self.shape.up)
+
+        def look(p):
+            return np.asarray(pose(p, data.interest)).reshape(3, 3, order="F")
+
+        R0 = look(data.start) if data.start_rotation is None else data.start_rotation
+        if self.shape.goal_orientation == "given":
+            sh = self.shape
+            return R0, check_goal_rotation(data.goal_rotation, sh.orientation, sh.pitch,
+                                           sh.pitch_limits, sh.up)
+        return R0, look(data.goal) if data.goal_rotation is None else data.goal_rotation
 
     def constraint_upper(self, bound: float) -> np.ndarray:
         """Upper bounds of ``constraints``: ``L`` for the ellipsoid sums, 0 for the hard
@@ -496,13 +564,16 @@ class Problem(ABC):
 
     def rotations(self, x, data: ProblemData) -> np.ndarray:
         """World-to-camera rotations (M, 3, 3), start to goal, of the cameras of ``x``
-        (waypoints alone for look-at, else the full ``[w; theta]``): the start's is its
-        look-at rotation (guarded, unchecked), the others those the problem optimizes."""
+        (waypoints alone for look-at, else the full ``[w; theta]``): the start's is
+        ``data.start_rotation`` (None: its look-at rotation, guarded, unchecked), the others
+        those the problem optimizes (the goal's the given one with ``goal_orientation:
+        given``)."""
         x = self.initial_variables(x, data)
-        _, Rf, _ = self.future_poses(x, data.start, data.goal, data.interest)
+        R0, RG = self.endpoint_rotations(data)
+        _, Rf, _ = self.future_poses(x, data.start, data.goal, data.interest,
+                                     RG.ravel(order="F"))
         Rf = np.asarray(Rf).reshape(9, -1, order="F")
-        R0 = np.asarray(pose_function(self.shape.up)(data.start, data.interest)).ravel()
-        Rs = np.column_stack([R0, Rf])
+        Rs = np.column_stack([R0.ravel(order="F"), Rf])
         return Rs.T.reshape(-1, 3, 3).transpose(0, 2, 1)
 
     def straight_waypoints(self, start, goal) -> np.ndarray:

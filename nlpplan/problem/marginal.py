@@ -86,8 +86,9 @@ class MarginalParamLayout(ParamLayout):
             k += 1
         self.solver_size = k
 
-    def pack(self, values: ProblemData) -> np.ndarray:
-        """Flat parameter vector; ``values`` must carry the pose sigmas (both > 0)."""
+    def pack(self, values: ProblemData, rotations) -> np.ndarray:
+        """Flat parameter vector; ``values`` must carry the pose sigmas (both > 0);
+        ``rotations`` as ``ParamLayout.pack``."""
         missing = [s for s in POSE_SCALARS if not hasattr(values, s)]
         if missing:
             raise ConfigError(f"the pose-aware problem needs {missing} in its data "
@@ -101,7 +102,7 @@ class MarginalParamLayout(ParamLayout):
         if not all(np.isfinite(s) and s > 0 for s in sig):
             raise ConfigError(f"cost.pose_prior_sigma must be two positive numbers [rad, "
                               f"scene units], got {sig}")
-        p = super().pack(values)
+        p = super().pack(values, rotations)
         for name, v in zip(POSE_SCALARS, sig, strict=True):
             p[self.slices[name]] = v
         return p
@@ -162,7 +163,7 @@ def _coupling_hessian(shape: ProblemShape, coupling: ca.Function) -> ca.Function
     w, p = ca.MX.sym("w", 3 * K), ca.MX.sym("p", lay["scale"].start)
     X, L0 = ca.reshape(p[lay["X"]], 3, N), ca.reshape(p[lay["L0"]], 6, N)
     start, goal, c = p[lay["start"]], p[lay["goal"]], p[lay["interest"]]
-    Pf, Rf, Jpose = _future_poses(shape)(w, start, goal, c)
+    Pf, Rf, Jpose = _future_poses(shape)(w, start, goal, c, p[lay["goal_rotation"]])
     _, dz = _coupling_gradient(shape, coupling)(X, L0, Pf, Rf, p[lay["sigma"]],
                                                 p[lay["sharpness"]], p[lay["rotation_sigma"]],
                                                 p[lay["position_sigma"]])
@@ -232,7 +233,7 @@ class MarginalViewPathProblem(SymbolicProblem):
         self.path_terms = _path_terms(shape)
         poses = _future_poses(shape)  # look-at only: the variables are the waypoints
         self.future_poses, self.initial_function = poses, _initial_function(shape)
-        Pf, Rf, Jpose = poses(w, start, goal, c)
+        Pf, Rf, Jpose = poses(w, start, goal, c, p[lay["goal_rotation"]])
         D, rD, JD, psi, Jpsi, e, Je, HD, HPhi = self.path_terms(w, start, goal, q, offset)
         Phi = ca.sumsqr(psi)
         pt = (X, L0, Pf, Rf, sigma, sharp)

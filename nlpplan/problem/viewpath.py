@@ -38,21 +38,26 @@ from nlpplan.problem.base import (
 
 
 def _future_poses(shape: ProblemShape) -> ca.Function:
-    """``(Pf, Rf, J) = poses(x, start, goal, c)``: positions (3xF) and flattened rotations
-    (9xF) of the future cameras and the sparse Jacobian of ``[vec(Pf); vec(Rf)]`` in the
-    variables ``x = [w; theta]`` (``w`` alone for look-at). A camera with orientation
-    variables has ``camera.oriented_rotation``; the others (all for look-at, the goal
-    unless its orientation is free) look at ``c``."""
+    """``(Pf, Rf, J) = poses(x, start, goal, c, goal_R)``: positions (3xF) and flattened
+    rotations (9xF) of the future cameras and the sparse Jacobian of ``[vec(Pf); vec(Rf)]``
+    in the variables ``x = [w; theta]`` (``w`` alone for look-at). A camera with
+    orientation variables has ``camera.oriented_rotation``; the goal with
+    ``goal_orientation: given`` has ``goal_R`` (``vec`` of its rotation, a parameter); the
+    others (all for look-at, the goal unless its orientation is free or given) look at
+    ``c``."""
     K, dof = shape.n_free, shape.orientation_dof
     x = ca.SX.sym("w", shape.n_variables)
     start = ca.SX.sym("start", 3)
     goal = ca.SX.sym("goal", 3)
     c = ca.SX.sym("c", 3)
+    goal_R = ca.SX.sym("goal_R", 9)
     pose = pose_function(shape.up)
     Pf = ca.horzcat(ca.reshape(x[: 3 * K], 3, K), goal)
     cams = []
     for j in range(shape.n_future):
-        if j < shape.n_oriented:
+        if j == K and shape.goal_orientation == "given":
+            cams.append(goal_R)
+        elif j < shape.n_oriented:
             th = x[3 * K + dof * j: 3 * K + dof * (j + 1)]
             R = oriented_rotation(shape.orientation, Pf[:, j], c, th, ca.DM(shape.up),
                                   shape.pitch)
@@ -62,8 +67,8 @@ def _future_poses(shape: ProblemShape) -> ca.Function:
     Rf = ca.horzcat(*cams)
     z = ca.vertcat(ca.vec(Pf), ca.vec(Rf))
     return ca.Function(
-        "future_poses", [x, start, goal, c], [Pf, Rf, ca.jacobian(z, x)],
-        ["w", "start", "goal", "c"], ["Pf", "Rf", "J"],
+        "future_poses", [x, start, goal, c, goal_R], [Pf, Rf, ca.jacobian(z, x)],
+        ["w", "start", "goal", "c", "goal_R"], ["Pf", "Rf", "J"],
     )
 
 
@@ -369,33 +374,37 @@ def _hessians(shape: ProblemShape, w, p, point_args, H_path, turn, n_e: int):
     if n_theta:
         Hg = ca.densify(ca.diagcat(Hg, ca.MX(n_theta, n_theta)))
     if n_turn:
-        Hg = Hg + turn["Htau"](w, start, goal, c, lam_g[n_e - n_turn:])
+        Hg = Hg + turn["Htau"](w, start, goal, c, p[lay["start_rotation"]],
+                               p[lay["goal_rotation"]], lam_g[n_e - n_turn:])
     return ca.densify(H), Hg, lam_g
 
 
-def _turning(shape: ProblemShape, x, start, goal, c, gamma):
+def _turning(shape: ProblemShape, x, start, goal, c, rotations, gamma):
     """The turning term (``cost.turning_cost``) over the M cameras (the start's rotation
-    its look-at one, the others as ``_future_poses``) as MX pieces in ``x``: ``T``, the
+    the parameter ``start_rotation``, the others as ``_future_poses``; ``rotations`` the
+    MX parameters ``(start_rotation, goal_rotation)``, 9 each) as MX pieces in ``x``: ``T``, the
     residual ``r = sqrt(gamma) r_T`` and its Jacobian ``Jr``, the gradient ``g`` of
     ``gamma T``, the Hessian ``H`` of ``T``; with ``shape.max_turn`` the turn measures
     ``tau`` (M - 1 constraints) with ``Jtau`` and ``Htau`` (an SX Function of
-    ``(x, start, goal, c, lam)``: the Hessian of ``lam . tau``). None without ``turning``."""
+    ``(x, start, goal, c, start_R, goal_R, lam)``: the Hessian of ``lam . tau``). None
+    without ``turning``."""
     if not shape.turning:
         return None
     xs = ca.SX.sym("w", shape.n_variables)
     ss, gs, cs = ca.SX.sym("start", 3), ca.SX.sym("goal", 3), ca.SX.sym("c", 3)
-    _, Rf, _ = _future_poses(shape)(xs, ss, gs, cs)
-    Rs = [ca.reshape(pose_function(shape.up)(ss, cs), 3, 3)]
+    R0s, RGs = ca.SX.sym("start_R", 9), ca.SX.sym("goal_R", 9)
+    _, Rf, _ = _future_poses(shape)(xs, ss, gs, cs, RGs)
+    Rs = [ca.reshape(R0s, 3, 3)]
     Rs += [ca.reshape(Rf[:, j], 3, 3) for j in range(shape.n_future)]
     T, rT = costs.turning_cost(Rs), costs.turning_residual(Rs)
     tau = costs.turn_measures(Rs) if shape.max_turn != float("inf") else ca.SX(0, 1)
     lam = ca.SX.sym("lam", tau.shape[0])
-    args = [xs, ss, gs, cs]
+    args = [xs, ss, gs, cs, R0s, RGs]
     f = ca.Function("turning_terms", args, [T, rT, ca.jacobian(rT, xs), ca.hessian(T, xs)[0],
                                             tau, ca.jacobian(tau, xs)])
     Htau = ca.Function("turn_constraint_hessian", args + [lam],
                        [ca.densify(ca.hessian(ca.dot(lam, tau), xs)[0])])
-    T, rT, JT, HT, tau, Jtau = f(x, start, goal, c)
+    T, rT, JT, HT, tau, Jtau = f(x, start, goal, c, *rotations)
     k = ca.sqrt(gamma)
     return {"T": T, "r": k * rT, "Jr": k * JT, "g": 2 * gamma * ca.mtimes(JT.T, rT), "H": HT,
             "tau": tau, "Jtau": Jtau, "Htau": Htau}
@@ -461,12 +470,13 @@ class ViewPathProblem(SymbolicProblem):
         self.path_terms = path_terms  # SX Function of (w, start, goal, q, offset), see above
         self.future_poses, self.initial_function = poses, _initial_function(shape)
 
-        Pf, Rf, Jpose = poses(w, start, goal, c)
+        rotations = (p[lay["start_rotation"]], p[lay["goal_rotation"]])
+        Pf, Rf, Jpose = poses(w, start, goal, c, rotations[1])
         wp = w[: 3 * K] if n_theta else w  # the waypoints (what the path terms depend on)
         D, rD, JD, psi, Jpsi, e, Je, HD, HPhi = path_terms(wp, start, goal, q, offset)
         JD, Jpsi, Je, HD, HPhi = _pad_theta(n_theta, JD, Jpsi, Je, HD, HPhi)
         Phi = ca.sumsqr(psi)
-        turn = _turning(shape, w, start, goal, c, gamma)  # None without the turning term
+        turn = _turning(shape, w, start, goal, c, rotations, gamma)  # None without the turning term
         if turn is not None:  # the max_turn rows last
             e, Je = ca.vertcat(e, turn["tau"]), ca.vertcat(Je, turn["Jtau"])
 

@@ -22,6 +22,7 @@ from nlpplan.app.values import show as _show
 from nlpplan.app.values import thaw as _thaw
 from nlpplan.errors import ConfigError
 from nlpplan.model.obstacles import OBSTACLE_KINDS
+from nlpplan.model.camera import check_rotation
 
 # --------------------------------------------------------------------------------------------
 # Immutable containers
@@ -247,6 +248,19 @@ def _positions(name: str, value: Any) -> tuple[tuple[float, ...], ...]:
 
 def _history(name: str, value: Any) -> tuple[tuple[float, ...], ...] | None:
     return None if value is None else _positions(name, value)
+
+
+def _rotation(name: str, value: Any) -> tuple[tuple[float, ...], ...] | None:
+    """None, or a 3 x 3 world-to-camera rotation (three rows of three numbers; orthonormal
+    with determinant +1, ``camera.check_rotation``)."""
+    if value is None:
+        return None
+    rows = value.tolist() if isinstance(value, np.ndarray) else value
+    if not (_is_sequence(rows) and len(rows) == 3 and all(
+            _is_sequence(r) and len(r) == 3 and all(_is_number(v) for v in r) for r in rows)):
+        _fail(name, "a 3 x 3 world-to-camera rotation: three rows of three numbers", value)
+    R = check_rotation([[float(v) for v in r] for r in rows], name, ConfigError)
+    return tuple(tuple(float(v) for v in r) for r in R)
 
 
 def _interest(name: str, value: Any) -> str | tuple[float, ...]:

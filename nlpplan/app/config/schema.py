@@ -39,6 +39,7 @@ from nlpplan.app.config.fields import (
     _options,
     _percentile,
     _plain_name,
+    _rotation,
     _show,
     _string,
     _thaw,
@@ -53,7 +54,7 @@ from nlpplan.model.camera import CAMERA_MODELS, ORIENTATIONS
 from nlpplan.model.cost import RESIDUAL_FORMS
 from nlpplan.model.criteria import CRITERIA, LOWER_BOUND
 from nlpplan.planner import POSE_MODES
-from nlpplan.problem.base import GOAL_ORIENTATIONS, check_orientation
+from nlpplan.problem.base import GOAL_ORIENTATIONS, check_goal_rotation, check_orientation
 from nlpplan.scenes.scene import SCENE_KINDS
 from nlpplan.solvers import SOLVERS, Solver
 
@@ -313,8 +314,14 @@ class PathConfig(_Section):
         radius ``r`` keep the segment between them out of it while
         ``s <= 2 sqrt(m (2 r + m))`` (``nlpplan.model.obstacles.max_sample_spacing``).
     goal_orientation : str
-        ``"look-at"`` (default: the goal camera looks at the interest point) or ``"free"``
-        (oriented like the waypoints, by ``camera.orientation``).
+        ``"look-at"`` (default: the goal camera looks at the interest point), ``"free"``
+        (oriented like the waypoints, by ``camera.orientation``) or ``"given"``
+        (``goal_rotation``).
+    goal_rotation : tuple of 3 tuples of 3 float or None
+        The goal camera's world-to-camera rotation (three rows; orthonormal, det +1) with
+        ``goal_orientation: given`` (needed then, refused otherwise). In the yaw modes it
+        must be one the camera can take: zero roll and ``camera.pitch`` (``yaw``) or a
+        pitch within ``camera.pitch_limits`` (``yaw-pitch``).
     """
 
     _section = "path"
@@ -325,6 +332,7 @@ class PathConfig(_Section):
     interest: str | tuple[float, float, float] = _field("centroid", _interest)
     segment_samples: int = _field(4, _integer(ge=1, le=MAX_SEGMENT_SAMPLES))
     goal_orientation: str = _field("look-at", _choice(GOAL_ORIENTATIONS))
+    goal_rotation: tuple[tuple[float, float, float], ...] | None = _field(None, _rotation)
 
     @property
     def start(self) -> tuple[float, float, float] | None:
@@ -336,6 +344,13 @@ class PathConfig(_Section):
         if self.start is not None and self.goal == self.start:
             raise ConfigError(f"path.goal: expected a position different from the start (the "
                               f"last path.history camera), got {_show(self.goal)}")
+        given = self.goal_orientation == "given"
+        if given and self.goal_rotation is None:
+            raise ConfigError("path.goal_orientation: given needs path.goal_rotation (a 3 x 3 "
+                              "world-to-camera rotation, three rows), got none")
+        if not given and self.goal_rotation is not None:
+            raise ConfigError("path.goal_rotation is used only with path.goal_orientation: "
+                              f"given, got goal_orientation {self.goal_orientation!r}")
 
 
 @dataclass(frozen=True)
@@ -611,6 +626,10 @@ class Config(_Section):
             object.__setattr__(self, key, _build_section(cls, getattr(self, key), self.base_dir))
         self._check_fields()
         self._check_criterion_bound()
+        if self.path.goal_rotation is not None:  # the yaw modes' roll and pitch
+            cam = self.camera
+            check_goal_rotation(self.path.goal_rotation, cam.orientation, cam.pitch,
+                                cam.pitch_limits, cam.up, ConfigError)
         self._scene_defaults()
 
     def _check_criterion_bound(self) -> None:
