@@ -203,3 +203,41 @@ def test_export_never_returns_a_plan_worse_than_its_start(opencv_export):
     sol = python_plan("visibility.sharpness=0.003", "visibility.continuation=false")
     assert not sol.improved and "did not improve" in err
     np.testing.assert_allclose(P, sol.path, rtol=0, atol=1e-12)
+
+
+def test_scene_npz_recomputes_u_for_an_opencv_camera(tmp_path):
+    """U of the plan from scene.npz alone: pycolmap's projection of the stored camera model
+    and coefficients, its Jacobian by central differences, the hard visibility test."""
+    import json
+
+    import nlpplan
+
+    cfg = nlpplan.load_config(CONFIG, [*OPENCV_SETS, "solver.compiled=false",
+                                       "receding.enabled=false", "output.figures=false",
+                                       "camera.orientation=yaw"])
+    nlpplan.run(cfg, tmp_path / "run")
+    result = json.loads((tmp_path / "run" / "result.json").read_text())
+    z = np.load(tmp_path / "run" / "scene.npz")
+    assert str(z["camera_model"]) == "opencv"
+    np.testing.assert_array_equal(z["distortion"], [-0.12, 0.03, 0.0015, -0.001])
+    fx, fy, cx, cy, width, height = z["intrinsics"][:6]
+    cam = pycolmap.Camera(model=str(z["camera_model"]).upper(), width=int(width),
+                          height=int(height), params=[fx, fy, cx, cy, *z["distortion"]])
+    X, sigma = z["points"], float(z["sigma"])
+    for plan in ("optimized", "straight"):
+        R, P = z[f"rotations_{plan}"], z[f"path_{plan}"]
+        L = z["prior"].copy()
+        for j in range(1, len(P)):
+            Y = (X - P[j]) @ R[j].T
+            uv = cam.img_from_cam(Y)
+            seen = ((Y[:, 2] > 0) & (uv[:, 0] >= 0) & (uv[:, 0] <= width) & (uv[:, 1] >= 0)
+                    & (uv[:, 1] <= height))
+            J = np.empty((len(X), 2, 3))
+            for a in range(3):
+                e = np.zeros(3)
+                e[a] = 1e-6
+                J[:, :, a] = (cam.img_from_cam((X + e - P[j]) @ R[j].T)
+                              - cam.img_from_cam((X - e - P[j]) @ R[j].T)) / 2e-6
+            L += seen[:, None, None] * np.einsum("nai,naj->nij", J, J) / sigma ** 2
+        U = float(np.mean(np.trace(np.linalg.inv(L), axis1=1, axis2=2)))
+        np.testing.assert_allclose(result[plan]["uncertainty"], U, rtol=1e-6)

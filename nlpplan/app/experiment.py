@@ -49,8 +49,11 @@ def run_sweep(cfg, workers: int = 1, dask: str | None = None,
 def _write_scene(path: Path, scene: Scene, interest, cfg=None, result=None) -> None:
     """``scene.npz``: the scene and, for the plans of ``result``, what recomputes U with
     the hard visibility test: ``path_<plan>`` (M x 3), ``rotations_<plan>`` (M x 3 x 3,
-    world-to-camera), ``intrinsics`` (fx, fy, cx, cy, width, height, k1, k2) and
-    ``sigma`` [px]."""
+    world-to-camera), ``intrinsics`` (fx, fy, cx, cy, width, height, k1, k2), the camera
+    model ``camera_model`` (``camera.CAMERA_MODELS``) with its ``distortion`` coefficients
+    in the model's order (``Intrinsics.distortion``: COLMAP's order after fx, fy, cx, cy;
+    all of them, e.g. p1, p2 of ``opencv``, k3, k4 of ``opencv_fisheye``) and ``sigma``
+    [px]."""
     arrays = {"points": scene.points, "prior": matrix_from_sym3(scene.prior),
               "history": scene.history, "interest": np.asarray(interest, float)}
     for plan in ("optimized", "straight"):
@@ -62,6 +65,8 @@ def _write_scene(path: Path, scene: Scene, interest, cfg=None, result=None) -> N
         intr = cfg.camera.intrinsics()
         arrays["intrinsics"] = np.array([intr.fx, intr.fy, intr.cx, intr.cy, intr.width,
                                          intr.height, intr.k1, intr.k2])
+        arrays["camera_model"] = np.array(intr.model)
+        arrays["distortion"] = np.array(intr.distortion, dtype=float)
         arrays["sigma"] = np.float64(cfg.camera.sigma)
     if scene.points_true is not None:
         arrays["points_true"] = scene.points_true

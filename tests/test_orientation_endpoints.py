@@ -1,0 +1,211 @@
+"""The path's end cameras' rotations as parameters: the start camera's real rotation
+(``ProblemData.start_rotation``, the turning cost's first segment) and a given goal rotation
+(``path.goal_orientation: given``), against numpy (the turning cost, U with the rotations)
+and central differences."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+import reference as ref
+from nlpplan.errors import ConfigError, SceneError
+from test_orientation import INTR, UP, ref_heading, scene
+
+MODES = ("look-at", "yaw", "yaw-pitch", "free")
+PITCH = 0.1  # camera.pitch of the yaw cases [rad]
+
+
+def numpy_turning(Rs):
+    """``T = (M-1) sum_j (3 - tr(R_{j+1}^T R_j))`` of the M rotations, from the definition."""
+    Rs = np.asarray(Rs)
+    return (len(Rs) - 1) * sum(3.0 - np.trace(Rs[j + 1].T @ Rs[j]) for j in range(len(Rs) - 1))
+
+
+def planner_for(mode, goal="look-at", gamma=0.3, goal_rotation=None, solver="lm", n=30):
+    from nlpplan.planner import Planner, PlannerOptions
+    from nlpplan.solvers import SolverOptions
+
+    rng = np.random.default_rng(7)
+    X, c, hist, L0 = scene(rng, n)
+    opts = PlannerOptions(intrinsics=INTR, alpha=1e-6, waypoints=3, bound="tight",
+                          continuation=False, orientation=mode, pitch=PITCH,
+                          goal_orientation=goal, gamma=gamma, goal_rotation=goal_rotation,
+                          solver=SolverOptions(name=solver, compiled=False, max_iter=100))
+    planner = Planner(opts, len(X))
+    return planner, (X, L0, hist[-1], np.array([-2.0, 0.0, 0.3]), c)
+
+
+def tilted(R, angle=0.4):
+    """``R`` turned by ``angle`` [rad] about its camera's x axis (a real, not look-at, start)."""
+    return Rotation.from_rotvec([angle, 0.0, 0.0]).as_matrix().T @ R
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_turning_cost_starts_from_the_given_start_rotation(mode):
+    planner, (X, L0, start, goal, c) = planner_for(mode)
+    R_start = tilted(ref.look_at(start, c, UP))
+    data = planner.data(X, L0, start, goal, c, start_rotation=R_start)
+    problem, _ = planner.problem_and_solver()
+    x = problem.initial_variables(problem.straight_waypoints(start, goal), data) + 0.05
+    Rs = problem.rotations(x, data)
+    np.testing.assert_array_equal(Rs[0], R_start)
+    T = numpy_turning(Rs)
+    C, U, D, Phi = (float(v) for v in problem.cost(x, problem.pack(data)))
+    np.testing.assert_allclose(C - (U + data.alpha * D + data.beta * Phi), 0.3 * T, rtol=1e-10)
+    r = np.asarray(problem.residual(x, problem.pack(data))).ravel()
+    np.testing.assert_allclose(r @ r, float(problem.gradient(x, problem.pack(data))[0]),
+                               rtol=1e-10)
+    # the default (None) is the start's look-at rotation: the same numbers as passing it
+    d0 = planner.data(X, L0, start, goal, c)
+    d1 = planner.data(X, L0, start, goal, c, start_rotation=ref.look_at(start, c, UP))
+    np.testing.assert_allclose(problem.pack(d0), problem.pack(d1), rtol=0, atol=1e-15)
+    assert T > numpy_turning(problem.rotations(x, d0))  # the tilt costs a turn
+
+
+def test_turning_gradient_with_a_start_rotation_matches_central_differences():
+    planner, (X, L0, start, goal, c) = planner_for("free")
+    data = planner.data(X, L0, start, goal, c, start_rotation=tilted(ref.look_at(start, c, UP)))
+    problem, _ = planner.problem_and_solver()
+    p = problem.pack(data)
+    x = problem.initial_variables(problem.straight_waypoints(start, goal), data) + 0.03
+    _, g = problem.gradient(x, p)
+    g = np.asarray(g).ravel()
+    h, fd = 1e-6, np.zeros(x.size)
+    for i in range(x.size):
+        e = np.zeros(x.size)
+        e[i] = h
+        fd[i] = (float(problem.cost(x + e, p)[0]) - float(problem.cost(x - e, p)[0])) / (2 * h)
+    np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-7)
+
+
+@pytest.mark.parametrize("bad, match", [
+    (np.diag([1.0, 1.0, 1.1]), "orthonormal"),
+    (np.diag([1.0, 1.0, -1.0]), "determinant"),
+    (np.full((3, 3), np.nan), "finite"),
+    (np.eye(2), "3 x 3"),
+])
+def test_bad_start_and_goal_rotations_are_refused(bad, match):
+    planner, (X, L0, start, goal, c) = planner_for("yaw")
+    for key in ("start_rotation", "goal_rotation"):
+        with pytest.raises(SceneError, match=match):
+            planner.data(X, L0, start, goal, c, **{key: bad})
+
+
+def goal_rotation_for(mode, goal, c):
+    """A goal rotation the mode's camera can take, not the look-at one."""
+    if mode == "yaw":
+        return ref_heading(2.5, PITCH)
+    if mode == "yaw-pitch":
+        return ref_heading(2.5, -0.3)
+    return tilted(ref.look_at(goal, c, UP), 0.5)
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_given_goal_rotation_is_the_plans_and_u_matches_numpy(mode):
+    from nlpplan.model.information import matrix_from_sym3
+
+    planner, (X, L0, start, goal, c) = planner_for(mode, goal="given", gamma=0.0)
+    RG = goal_rotation_for(mode, goal, c)
+    data = planner.data(X, L0, start, goal, c, goal_rotation=RG)
+    sol = planner.plan(data)
+    rep = planner.evaluate(sol.w, data)
+    R, P = np.array(rep["rotations"]), np.array(rep["path"])
+    np.testing.assert_allclose(R[-1], RG, rtol=0, atol=1e-15)
+    Ls = [ref.information(INTR.matrix(), INTR.k1, INTR.k2, INTR.width, INTR.height, R[j],
+                          P[j], data.points, data.sigma, None) for j in range(1, len(P))]
+    np.testing.assert_allclose(rep["uncertainty"], ref.uncertainty(matrix_from_sym3(L0), Ls),
+                               rtol=1e-6)
+    # one problem serves every goal rotation: another one re-solves without a rebuild
+    problem, _ = planner.problem_and_solver()
+    other = planner.data(X, L0, start, goal, c,
+                         goal_rotation=goal_rotation_for(mode, goal, c) @ np.eye(3))
+    assert planner.problem_and_solver()[0] is problem
+    np.testing.assert_allclose(problem.rotations(sol.w, other)[-1], RG, atol=1e-15)
+
+
+def test_given_goal_rotation_gradient_matches_central_differences():
+    planner, (X, L0, start, goal, c) = planner_for("yaw-pitch", goal="given", gamma=0.2)
+    data = planner.data(X, L0, start, goal, c, goal_rotation=ref_heading(2.5, -0.3),
+                        start_rotation=tilted(ref.look_at(start, c, UP)))
+    problem, _ = planner.problem_and_solver()
+    assert problem.n_variables == 9 + 2 * 3  # the goal has no orientation variables
+    p = problem.pack(data)
+    x = problem.initial_variables(problem.straight_waypoints(start, goal), data) + 0.02
+    g = np.asarray(problem.gradient(x, p)[1]).ravel()
+    h, fd = 1e-6, np.zeros(x.size)
+    for i in range(x.size):
+        e = np.zeros(x.size)
+        e[i] = h
+        fd[i] = (float(problem.cost(x + e, p)[0]) - float(problem.cost(x - e, p)[0])) / (2 * h)
+    np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-7)
+
+
+@pytest.mark.parametrize("mode, R, match", [
+    ("yaw", ref_heading(1.0, 0.3), "pitch 0.1"),  # the wrong pitch
+    ("yaw", Rotation.from_rotvec([0, 0, 0.2]).as_matrix().T @ ref_heading(1.0, PITCH),
+     "roll 0.2"),
+    ("yaw-pitch", ref_heading(1.0, 1.3), r"pitch in \[-1.2, 1.2\]"),
+])
+def test_goal_rotations_the_yaw_camera_cannot_take_are_refused(mode, R, match):
+    planner, (X, L0, start, goal, c) = planner_for(mode, goal="given", gamma=0.0)
+    data = planner.data(X, L0, start, goal, c, goal_rotation=R)
+    problem, _ = planner.problem_and_solver()
+    with pytest.raises(SceneError, match=match):
+        problem.pack(data)
+    with pytest.raises(SceneError, match="needs the goal rotation"):
+        problem.pack(planner.data(X, L0, start, goal, c))
+
+
+def test_config_goal_rotation():
+    from nlpplan.app.config.schema import Config
+
+    base = {"name": "t", "path": {"goal": [-5, 0, 0]}}
+    R = ref_heading(0.5, 0.0)
+    cfg = Config(**{**base, "path": {"goal": [-5, 0, 0], "goal_orientation": "given",
+                                             "goal_rotation": R.tolist()}})
+    np.testing.assert_array_equal(np.array(cfg.path.goal_rotation), R)
+    with pytest.raises(ConfigError, match="needs path.goal_rotation"):
+        Config(**{**base, "path": {"goal": [-5, 0, 0], "goal_orientation": "given"}})
+    with pytest.raises(ConfigError, match="only with path.goal_orientation: given"):
+        Config(**{**base, "path": {"goal": [-5, 0, 0], "goal_rotation": R.tolist()}})
+    with pytest.raises(ConfigError, match="orthonormal"):
+        Config(**{**base, "path": {"goal": [-5, 0, 0], "goal_orientation": "given",
+                                           "goal_rotation": (2 * R).tolist()}})
+    with pytest.raises(ConfigError, match="three rows of three numbers"):
+        Config(**{**base, "path": {"goal": [-5, 0, 0], "goal_orientation": "given",
+                                           "goal_rotation": [1, 0, 0]}})
+    with pytest.raises(ConfigError, match="pitch 0.2"):
+        Config(**{**base, "camera": {"orientation": "yaw", "pitch": 0.2},
+                          "path": {"goal": [-5, 0, 0], "goal_orientation": "given",
+                                   "goal_rotation": R.tolist()}})
+
+
+def test_session_turns_from_the_added_images_rotation(monkeypatch):
+    """The Session's plan data carry the last image's R (add_image) as the start rotation."""
+    from nlpplan.loop.session import Session, SessionOptions
+    from nlpplan.planner import Planner
+
+    planner, (X, L0, start, goal, c) = planner_for("yaw", gamma=0.5)
+    seen = []
+    orig = Planner.data
+
+    def spy(self, *args, **kwargs):
+        d = orig(self, *args, **kwargs)
+        seen.append(d.start_rotation)
+        return d
+
+    monkeypatch.setattr(Planner, "data", spy)
+    session = Session(planner.options, SessionOptions(goal=tuple(goal)))
+    rng = np.random.default_rng(1)
+    cams = [np.array([3.0, 0.0, 0.2]), np.array([2.5, -0.3, 0.1]), np.array([2.0, 0.0, 0.0])]
+    for k, p in enumerate(cams):
+        R = tilted(ref.look_at(p, c, UP), 0.05 * k)
+        uv, depth = ref.project(INTR.matrix(), INTR.k1, INTR.k2, R, p, X)
+        obs = {i: uv[i] + rng.normal(0, 0.3, 2) for i in range(len(X))
+               if depth[i] > 0 and 0 <= uv[i, 0] < INTR.width and 0 <= uv[i, 1] < INTR.height}
+        session.add_image(k, R, p, obs)
+    plan = session.plan()
+    np.testing.assert_array_equal(seen[-1], R)
+    np.testing.assert_array_equal(plan.rotations[0], R)
