@@ -250,14 +250,15 @@ def test_paper_lm_differences_over_all_variables(mode, goal):
     assert C < 0.8 * C0  # (Gauss-Newton with differences: slow, may stop at max_iter)
 
 
-def test_paper_lm_refuses_the_turning_cost():
+def test_paper_lm_refuses_max_turn():
+    # (the turning cost itself it has: tests/test_orientation_endpoints.py)
     from nlpplan.errors import SolverError
     from nlpplan.planner import Planner, PlannerOptions
     from nlpplan.solvers import SolverOptions
 
     planner = Planner(PlannerOptions(intrinsics=INTR, orientation="yaw", gamma=1e-3,
-                                     solver=SolverOptions(name="paper-lm")), 10)
-    with pytest.raises(SolverError, match="cost.gamma"):
+                                     max_turn=0.5, solver=SolverOptions(name="paper-lm")), 10)
+    with pytest.raises(SolverError, match="camera.max_turn"):
         planner.problem_and_solver()
 
 

@@ -209,3 +209,52 @@ def test_session_turns_from_the_added_images_rotation(monkeypatch):
     plan = session.plan()
     np.testing.assert_array_equal(seen[-1], R)
     np.testing.assert_array_equal(plan.rotations[0], R)
+
+
+def paper_case(mode, goal="look-at"):
+    planner, (X, L0, start, goal_p, c) = planner_for(mode, goal=goal, gamma=0.4,
+                                                     solver="paper-lm")
+    kw = {"goal_rotation": goal_rotation_for(mode, goal_p, c)} if goal == "given" else {}
+    data = planner.data(X, L0, start, goal_p, c,
+                        start_rotation=tilted(ref.look_at(start, c, UP)), **kw)
+    return planner, data
+
+
+@pytest.mark.parametrize("mode, goal", [("look-at", "look-at"), ("yaw", "free"),
+                                        ("yaw-pitch", "given"), ("free", "free")])
+def test_paper_lm_jacobian_with_turning_matches_central_differences(mode, goal):
+    planner, data = paper_case(mode, goal)
+    problem, solver = planner.problem_and_solver()
+    p = problem.pack(data)
+    x = problem.initial_variables(problem.straight_waypoints(data.start, data.goal), data)
+    x = x + 0.02 * np.sin(np.arange(x.size))
+    ctx = solver._setup(data)
+    jac = solver._oriented_residual_jac if problem.shape.n_theta else solver._residual_jac
+    r, J = jac(x, ctx, solver.options.fd_step)
+    n_turn = 9 * (problem.shape.n_cameras - 1)
+    assert r.size == problem.n_residuals and np.any(np.abs(r[-n_turn:]) > 1e-3)
+
+    def res(v):
+        return np.asarray(problem.residual(v, p)).ravel()
+
+    np.testing.assert_allclose(r, res(x), rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(solver._residual(x, ctx), res(x), rtol=1e-10, atol=1e-14)
+    h, fd = 1e-6, np.zeros_like(J)
+    for i in range(x.size):
+        e = np.zeros(x.size)
+        e[i] = h
+        fd[:, i] = (res(x + e) - res(x - e)) / (2 * h)
+    np.testing.assert_allclose(J, fd, rtol=0, atol=1e-5 * np.abs(fd).max())
+
+
+@pytest.mark.parametrize("mode", ["look-at", "yaw"])
+def test_paper_lm_reaches_lms_optimum_with_turning(mode):
+    planner, data = paper_case(mode)
+    problem, paper = planner.problem_and_solver()
+    lm_planner, _ = planner_for(mode, gamma=0.4, solver="lm")
+    _, lm = lm_planner.problem_and_solver()
+    x0 = problem.straight_waypoints(data.start, data.goal)
+    a = paper.solve(data, x0.copy())
+    b = lm.solve(data, x0.copy())
+    assert a.status.value in ("success", "acceptable") and b.status.value == "success"
+    np.testing.assert_allclose(a.cost, b.cost, rtol=1e-6)

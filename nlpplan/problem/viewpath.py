@@ -379,6 +379,16 @@ def _hessians(shape: ProblemShape, w, p, point_args, H_path, turn, n_e: int):
     return ca.densify(H), Hg, lam_g
 
 
+def camera_rotations(shape: ProblemShape, x, start, goal, c, start_R, goal_R) -> list:
+    """The M cameras' rotations (3 x 3 each, start to goal) of the variables ``x``: the
+    start's ``start_R`` (its 9 entries, ``vec``), the future ones as ``_future_poses``
+    (``goal_R`` the given goal's). Symbolic (SX) or numeric alike; what the turning cost
+    sums over (``_turning``; ``paper-lm`` differences the same residual)."""
+    _, Rf, _ = _future_poses(shape)(x, start, goal, c, goal_R)
+    return [ca.reshape(start_R, 3, 3)] + [ca.reshape(Rf[:, j], 3, 3)
+                                         for j in range(shape.n_future)]
+
+
 def _turning(shape: ProblemShape, x, start, goal, c, rotations, gamma):
     """The turning term (``cost.turning_cost``) over the M cameras (the start's rotation
     the parameter ``start_rotation``, the others as ``_future_poses``; ``rotations`` the
@@ -393,9 +403,7 @@ def _turning(shape: ProblemShape, x, start, goal, c, rotations, gamma):
     xs = ca.SX.sym("w", shape.n_variables)
     ss, gs, cs = ca.SX.sym("start", 3), ca.SX.sym("goal", 3), ca.SX.sym("c", 3)
     R0s, RGs = ca.SX.sym("start_R", 9), ca.SX.sym("goal_R", 9)
-    _, Rf, _ = _future_poses(shape)(xs, ss, gs, cs, RGs)
-    Rs = [ca.reshape(R0s, 3, 3)]
-    Rs += [ca.reshape(Rf[:, j], 3, 3) for j in range(shape.n_future)]
+    Rs = camera_rotations(shape, xs, ss, gs, cs, R0s, RGs)
     T, rT = costs.turning_cost(Rs), costs.turning_residual(Rs)
     tau = costs.turn_measures(Rs) if shape.max_turn != float("inf") else ca.SX(0, 1)
     lam = ca.SX.sym("lam", tau.shape[0])

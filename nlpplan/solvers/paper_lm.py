@@ -10,7 +10,10 @@ camera (the base and 3 forward perturbations) instead of ``3(M-2) + 1`` evaluati
 of them: O(MN) instead of O(M^2 N). The goal camera is fixed, so its information is computed
 once per solve.
 
-The path (and soft obstacle) residuals are differenced the same way; they are cheap. The
+The path (and soft obstacle) residuals are differenced the same way; they are cheap; so is
+the turning residual ``sqrt(gamma) r_T`` (``cost.gamma``; the problem's exact residual
+form, over the start camera's rotation ``start_rotation`` and the future cameras'),
+differenced in every variable in one mapped call. The
 residual form is the problem's (``cost.residual``): the paper's is "scalar", which makes
 (Gauss-Newton and) LM crawl; "vector" is the default. The LM loop, its damping, the
 ellipsoid projection and the stopping tests are those of ``lm`` (one implementation).
@@ -32,10 +35,12 @@ import casadi as ca
 import numpy as np
 
 from nlpplan.errors import SolverError
+from nlpplan.model import cost as costs
 from nlpplan.model.camera import oriented_rotation, pose_function
 from nlpplan.model.constraints import Ellipsoid, PoseSet
 from nlpplan.model.information import trace_inv_sym3_array, view_information_function
 from nlpplan.problem import SCALARS, ProblemData
+from nlpplan.problem.viewpath import camera_rotations
 from nlpplan.solvers.base import Solver, SolveResult, SolveStatus, positive, raise_if_interrupted
 from nlpplan.solvers.lm import DampingOptions, levenberg_marquardt
 
@@ -63,12 +68,9 @@ class PaperLMSolver(Solver):
         self.options = PaperLMOptions.of(self.name, self.config.options)
         if problem.n_constraints > problem.shape.n_free:
             raise SolverError(f"solver {self.name} handles only the ellipsoid bound, not hard "
-                              "obstacle constraints: use solver ipopt or sqp, or soft "
-                              "obstacles")
+                              "obstacle constraints or camera.max_turn: use solver ipopt or "
+                              "sqp, soft obstacles, or camera.max_turn null")
         shape = problem.shape
-        if shape.turning:
-            raise SolverError(f"solver {self.name} has no turning cost: set cost.gamma 0 and "
-                              "camera.max_turn null, or use solver lm, ipopt or sqp")
         N, K = shape.n_points, shape.n_free
         self._pose = pose_function(tuple(float(u) for u in shape.up))
         info = view_information_function(shape.intrinsics, "soft", shape.edge_inset)
@@ -92,6 +94,32 @@ class PaperLMSolver(Solver):
         self._path_res_one = path_res
         if shape.n_theta:
             self._oriented_functions(shape, per_cam)
+        if shape.turning:
+            self._turning_functions(shape)
+
+    def _turning_functions(self, shape) -> None:
+        """The turning residual ``sqrt(gamma) r_T`` (``cost.turning_residual`` over
+        ``viewpath.camera_rotations``, the problem's exact residual form) of one variable
+        vector and of the ``n_variables + 1`` columns of a forward-difference batch."""
+        x = ca.SX.sym("x", shape.n_variables)
+        args = [ca.SX.sym(n, k) for n, k in (("start", 3), ("goal", 3), ("c", 3),
+                                               ("start_R", 9), ("goal_R", 9))]
+        gamma = ca.SX.sym("gamma")
+        rT = ca.sqrt(gamma) * costs.turning_residual(camera_rotations(shape, x, *args))
+        f = ca.Function("paper_turn_res", [x, *args, gamma], [rT])
+        self._turn_res_one = f
+        self._turn_res = f.map("paper_turn_res_map", "serial", shape.n_variables + 1,
+                               [1, 2, 3, 4, 5, 6], [])
+
+    def _turn_rows(self, x, h, ctx):
+        """Turning residual rows at ``x`` and their forward differences with steps ``h``
+        (one per variable): ``(r, J)``, empty without the turning term."""
+        if ctx["turn_args"] is None:
+            return np.zeros(0), np.zeros((0, x.size))
+        X = np.tile(x[:, None], (1, x.size + 1))
+        X[np.arange(x.size), np.arange(1, x.size + 1)] += h
+        rt = np.asarray(self._turn_res(ca.DM(X), *ctx["turn_args"]))
+        return rt[:, 0], (rt[:, 1:] - rt[:, :1]) / h
 
     def _oriented_functions(self, shape, per_cam) -> None:
         """With orientation variables: the rotation of a camera from its position and its
@@ -112,7 +140,10 @@ class PaperLMSolver(Solver):
         shape = self.problem.shape
         c = ca.DM(data.interest)
         X = ca.DM(data.points.T)
-        R_goal = self._pose(ca.DM(data.goal), c)
+        R_start, R_goal = (ca.DM(R.ravel(order="F"))
+                           for R in self.problem.endpoint_rotations(data))
+        if shape.goal_orientation != "given":
+            R_goal = self._pose(ca.DM(data.goal), c)
         L_goal = np.asarray(self._info_one(X, ca.reshape(R_goal, 3, 3), ca.DM(data.goal),
                                            data.sigma, data.sharpness)).T
         oriented = bool(shape.n_theta)
@@ -128,7 +159,9 @@ class PaperLMSolver(Solver):
                 "rho": data.weights(), "n_eff": data.normalizer(),
                 "points": data.points, "prior6": data.prior6,
                 "pose_sigma": ((float(data.rotation_sigma), float(data.position_sigma))
-                               if getattr(self.problem, "pose_aware", False) else None)}
+                               if getattr(self.problem, "pose_aware", False) else None),
+                "turn_args": ([ca.DM(data.start), ca.DM(data.goal), c, R_start, R_goal,
+                               scal["gamma"]] if shape.turning else None)}
 
     def _infos(self, fn, P: np.ndarray, ctx) -> np.ndarray:
         """Information (n_cam, N, 6) of every point in the cameras at the rows of ``P``."""
@@ -205,11 +238,14 @@ class PaperLMSolver(Solver):
         rp = np.asarray(self._path_res(ca.DM(Wp), *ctx["path_args"]))
         Jp = np.hstack([(rp[:, 1:] - rp[:, :1]) / h[:3 * K],
                         np.zeros((rp.shape[0], x.size - 3 * K))])  # no path term in theta
-        return np.concatenate([rU0, rp[:, 0]]), np.vstack([JU, Jp])
+        rT, JT = self._turn_rows(x, h, ctx)
+        return np.concatenate([rU0, rp[:, 0], rT]), np.vstack([JU, Jp, JT])
 
     def _residual(self, w, ctx) -> np.ndarray:
         if ctx["pose_sigma"] is not None:
             return self._marginal_residual(w, ctx)
+        rT = (np.zeros(0) if ctx["turn_args"] is None else
+              np.asarray(self._turn_res_one(ca.DM(w), *ctx["turn_args"])).ravel())
         if ctx["oriented"]:
             P, TH = self._cameras(w, ctx)
             L = self._oriented_infos(self._info_cams, P, TH, ctx)
@@ -218,7 +254,7 @@ class PaperLMSolver(Solver):
             L = self._infos(self._info_cost, w.reshape(-1, 3), ctx)
         t = trace_inv_sym3_array(ctx["L_fixed"] + L.sum(0))
         rp = np.asarray(self._path_res_one(ca.DM(w), *ctx["path_args"])).ravel()
-        return np.concatenate([np.sqrt(ctx["rho"] * t / ctx["n_eff"]), rp])
+        return np.concatenate([np.sqrt(ctx["rho"] * t / ctx["n_eff"]), rp, rT])
 
     def _residual_jac(self, w, ctx, step: float):
         """Residual and its forward-difference Jacobian with the section 6.1 bookkeeping."""
@@ -242,7 +278,8 @@ class PaperLMSolver(Solver):
         Wp[np.arange(3 * K), np.arange(1, 3 * K + 1)] += h.reshape(-1)
         rp = np.asarray(self._path_res(ca.DM(Wp), *ctx["path_args"]))
         Jp = (rp[:, 1:] - rp[:, :1]) / h.reshape(-1)
-        return np.concatenate([rU0, rp[:, 0]]), np.vstack([JU, Jp])
+        rT, JT = self._turn_rows(w, h.reshape(-1), ctx)
+        return np.concatenate([rU0, rp[:, 0], rT]), np.vstack([JU, Jp, JT])
 
     def _feasible_set(self, data: ProblemData, bound: float):
         """The ellipsoid on the waypoints (times the pitch box with orientation)."""
