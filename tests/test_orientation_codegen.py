@@ -93,3 +93,80 @@ def test_export_plans_as_python(mode, goal, tmp_path):
     np.testing.assert_allclose(R, sol.rotations, rtol=0, atol=1e-8)
     w_line = planner.problem_and_solver()[0].straight_waypoints(data.start, data.goal)
     assert np.max(np.abs(sol.path[1:-1].ravel() - w_line)) > 0.05  # a plan, not the line
+
+
+def _heading_rows(psi, pitch):
+    """Zero-roll world-to-camera rotation (z up) of heading ``psi``, pitch ``pitch``: the
+    look-at rotation towards that direction, from the definition (rows x_c, y_c, z_c)."""
+    z = np.array([np.cos(pitch) * np.cos(psi), np.cos(pitch) * np.sin(psi), np.sin(pitch)])
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    return np.vstack([x, np.cross(z, x), z])
+
+
+# (orientation, goal orientation, extra settings): gamma > 0 in every mode, a given goal
+# rotation in the yaw modes and in free, max_turn once
+TURNING_CASES = [
+    ("look-at", "look-at", ["cost.gamma=2e-4", "camera.max_turn=0.6"]),
+    ("yaw", "given", ["cost.gamma=2e-4", "camera.pitch=0.05"]),
+    ("yaw-pitch", "free", ["cost.gamma=2e-4"]),
+    ("free", "given", ["cost.gamma=2e-4"]),
+]
+
+
+def _turning_sets(mode, goal, extra):
+    sets = [*_sets(mode, goal), *extra]
+    if goal == "given":
+        pitch = 0.05 if mode == "yaw" else 0.1
+        R = _heading_rows(2.8, pitch)
+        sets.append("path.goal_rotation=" + str(R.tolist()))
+    return sets
+
+
+def _python_plan_with_start(sets):
+    """``_python_plan`` with the start camera's real rotation (what runs and the export
+    pass: the scene's last history camera)."""
+    cfg = load_config(ROOT / "configs/pointcloud.yaml", [*sets, "solver.compiled=false"])
+    scene = build_scene(cfg)
+    planner = Planner(planner_options(cfg), scene.n_points)
+    data = planner.data(scene.points, scene.prior, scene.history[-1], cfg.path.goal,
+                        interest_point(cfg.path.interest, scene.points),
+                        start_rotation=scene.history_rotations[-1])
+    return planner, data, planner.plan(data)
+
+
+@pytest.mark.compiler
+@pytest.mark.slow
+@needs_cc
+@pytest.mark.parametrize("mode, goal, extra", TURNING_CASES,
+                         ids=[f"{m}-{g}" for m, g, _ in TURNING_CASES])
+def test_export_with_the_turning_cost_plans_as_python(mode, goal, extra, tmp_path):
+    sets = _turning_sets(mode, goal, extra)
+    out = tmp_path / "planner"
+    assert main(["codegen", str(ROOT / "configs/pointcloud.yaml"), "--out", str(out),
+                 *[a for s in sets for a in ("--set", s)]]) == 0
+    assert (out / "nlpplan_scene.txt").read_text().count("nlpplan-scene 3") == 2
+    make = subprocess.run(["make", f"CC={COMPILER}", "PROGRAM=plan_demo"], cwd=out,
+                          capture_output=True, text=True)
+    assert make.returncode == 0, make.stderr
+    run = subprocess.run(["./plan_demo"], cwd=out, capture_output=True, text=True)
+    assert run.returncode in (0, 2), run.stderr
+    rows = [[float(v) for v in line.split()] for line in run.stdout.splitlines()]
+    planner, data, sol = _python_plan_with_start(sets)
+    M = sol.path.shape[0]
+    P, R = np.array(rows[:M]), np.array(rows[M:]).reshape(M, 3, 3)
+    np.testing.assert_allclose(P, sol.path, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(R, sol.rotations, rtol=0, atol=1e-8)
+    assert sol.improved  # a plan, not the initial path
+    if goal == "given":
+        np.testing.assert_allclose(R[-1], data.goal_rotation, atol=1e-15)
+    # the same scene as a version-2 file (no gamma, look-at start rotation) still reads
+    v3 = (out / "nlpplan_scene.txt").read_text().splitlines()
+    body = [ln for ln in v3 if not ln.startswith("#")]
+    body[0] = "nlpplan-scene 2"
+    (out / "v2.txt").write_text("\n".join(body[:-7]) + "\n")
+    run2 = subprocess.run(["./plan_demo", "v2.txt"], cwd=out, capture_output=True, text=True)
+    if goal == "given":  # no goal rotation in a version-2 file: refused as bad input
+        assert run2.returncode == 1 and "bad input" in run2.stderr
+    else:
+        assert run2.returncode in (0, 2), run2.stderr

@@ -5,7 +5,7 @@ The whole solve is CasADi's ``sqpmethod`` + ``qrqp`` with the Gauss-Newton Hessi
 without the Python iteration callback), generated to C that needs only libm. The export
 folder holds:
 
-- ``nlpplan_generated.c/.h``: CasADi's generated code of eight functions:
+- ``nlpplan_generated.c/.h``: CasADi's generated code of nine functions:
   ``nlpplan_solve`` (the NLP solver), ``nlpplan_cost`` (C, U, D, Phi), ``nlpplan_bounds``
   (the ellipsoid bounds of the straight path, as ``Planner.bounds``), ``nlpplan_kkt``
   (dual and primal infeasibility: the status, since the generated solver reports none) and
@@ -15,6 +15,8 @@ folder holds:
   ``nlpplan_plan`` returns the initial path when the solution is worse under it);
   ``nlpplan_initial`` (the variables of the initial waypoints with the look-at cameras'
   orientation, and the variable bounds) and ``nlpplan_rotations`` (the cameras' rotations);
+  ``nlpplan_look_at`` (the start's and the goal's look-at rotations: the defaults of the
+  C API's start and goal rotations);
 - ``nlpplan_planner.h/.c``: our C API (``nlpplan_plan``; documented in the header), with
   every work array on the heap;
 - ``example.c``: reads ``nlpplan_scene.txt`` and prints the planned path, one camera per
@@ -43,8 +45,12 @@ from nlpplan._atomic import atomic_folder
 from nlpplan._version import __version__
 from nlpplan.errors import SolverError
 from nlpplan.model import constraints as cons
+from nlpplan.model import cost as costs
 from nlpplan.model import criteria
+from nlpplan.model.camera import pose_function
 from nlpplan.problem import SCALARS, ProblemData, ViewPathProblem
+from nlpplan.problem.base import ROTATION_ATOL
+from nlpplan.problem.viewpath import camera_rotations
 from nlpplan.solvers.base import SolverOptions
 from nlpplan.solvers.sqp import sqp_nlpsol
 
@@ -68,6 +74,28 @@ def as_configured(options: SolverOptions) -> bool:
     return options.name == "sqp" and options.hessian in (None, "gauss-newton")
 
 
+def turning_term(problem: ViewPathProblem, x, p):
+    """``gamma T`` (``cost.turning_cost`` over ``viewpath.camera_rotations``, as
+    ``Planner.turning_term``) of the variables ``x`` at the parameters ``p`` (MX); 0
+    without the turning term."""
+    if not problem.shape.turning:
+        return ca.MX(0)
+    lay = problem.layout.slices
+    Rs = camera_rotations(problem.shape, x, p[lay["start"]], p[lay["goal"]],
+                          p[lay["interest"]], p[lay["start_rotation"]], p[lay["goal_rotation"]])
+    return p[lay["gamma"]] * costs.turning_cost(Rs)
+
+
+def hard_violation(problem: ViewPathProblem, e):
+    """The largest hard constraint value minus its upper bound (``planner.hard_violations``:
+    the hard obstacles, the max_turn rows) of the constraint values ``e`` (MX); ``-inf``
+    without hard constraints."""
+    K = problem.shape.n_free
+    if problem.n_constraints <= K:
+        return ca.MX(-math.inf)
+    return ca.mmax(e[K:] - ca.DM(problem.constraint_upper(0.0)[K:]))
+
+
 def bounds_function(problem: ViewPathProblem) -> ca.Function:
     """``(paper, tight, violation) = nlpplan_bounds(p)``: the ellipsoid bounds of the
     straight path from ``constraints`` (as ``Planner.bounds``) and the largest hard-obstacle
@@ -89,12 +117,13 @@ def bounds_function(problem: ViewPathProblem) -> ca.Function:
     # U_0 under the problem's criterion, at its weights (as Planner.criterion_prior).
     c0 = criteria.point_measure(shape.measure, L0)
     u_prior = ca.sum2(p[lay["rho"]].T * c0) / p[lay["n_eff"]]
+    # gamma T(P0) among the initial path's other terms (Theorem 1, as Planner.bounds)
     kw = dict(n_cameras=shape.n_cameras, q=q, alpha=alpha, offset=offset, d_initial=D0,
-              beta_phi_initial=beta * Phi0)
+              beta_phi_initial=beta * Phi0 + turning_term(pr, w0, p))
     paper = cons.paper_bound(u_prior=u_prior, **kw)
     tight = cons.tight_bound(u_initial=U0, **kw)
     e, _ = pr.constraints(w0, p)
-    viol = ca.mmax(e[K:]) if pr.n_constraints > K else ca.MX(-math.inf)
+    viol = hard_violation(pr, e)
     return ca.Function("nlpplan_bounds", [p], [paper, tight, viol], ["p"],
                        ["paper", "tight", "violation"])
 
@@ -168,24 +197,37 @@ def hard_cost_function(problem: ViewPathProblem) -> ca.Function:
     obstacles), for the never-worse check of ``nlpplan_plan`` (as ``Planner.plan``'s)."""
     w, p = problem.w_sym, problem.p_sym
     lay = problem.layout.slices
-    K = problem.shape.n_free
     _, _, D, Phi, V, _ = problem.evaluate_hard(w, p)
     e, _ = problem.constraints(w, p)
-    viol = ca.mmax(e[K:]) if problem.n_constraints > K else ca.MX(-math.inf)
-    return ca.Function("nlpplan_hard_cost", [w, p],
-                       [V + p[lay["alpha"]] * D + p[lay["beta"]] * Phi, viol], ["w", "p"],
-                       ["C", "violation"])
+    C = V + p[lay["alpha"]] * D + p[lay["beta"]] * Phi
+    if problem.shape.turning:
+        C = C + turning_term(problem, w, p)
+    return ca.Function("nlpplan_hard_cost", [w, p], [C, hard_violation(problem, e)],
+                       ["w", "p"], ["C", "violation"])
+
+
+def look_at_function(problem: ViewPathProblem) -> ca.Function:
+    """``(R_start, R_goal) = nlpplan_look_at(p)``: the start's and the goal's look-at
+    rotations (``camera.pose_function``, row-major 3 x 3): the C API's rotations where the
+    caller gives none (``ProblemData``'s defaults)."""
+    lay = problem.layout.slices
+    p = ca.MX.sym("p", problem.layout.size)
+    pose = pose_function(problem.shape.up)
+    rows = [ca.vec(ca.reshape(pose(p[lay[k]], p[lay["interest"]]), 3, 3).T)
+            for k in ("start", "goal")]
+    return ca.Function("nlpplan_look_at", [p], rows, ["p"], ["R_start", "R_goal"])
 
 
 def export_functions(problem: ViewPathProblem, options: SolverOptions,
                      criterion: str = "a-opt") -> list[ca.Function]:
-    """The eight generated functions (see the module notes)."""
+    """The nine generated functions (see the module notes)."""
     w, p = problem.w_sym, problem.p_sym
     cost = ca.Function("nlpplan_cost", [w, p], problem.cost(w, p), ["w", "p"],
                        ["C", "U", "D", "Phi"])
     return [sqp_nlp(problem, options, "nlpplan_solve"), cost, bounds_function(problem),
             kkt_function(problem), weights_function(problem.shape.n_points, criterion),
-            hard_cost_function(problem), *orientation_functions(problem)]
+            hard_cost_function(problem), *orientation_functions(problem),
+            look_at_function(problem)]
 
 
 def _num(x: float) -> str:
@@ -193,17 +235,27 @@ def _num(x: float) -> str:
     return repr(float(x))
 
 
-def scene_text(name: str, data, n_free: int, bound_kind: str, w0) -> str:
-    """The data file ``example.c`` reads (format documented in the header lines)."""
+SCENE_VERSION = 3  # example.c reads this one and version 2 (no gamma, no rotations)
+
+
+def scene_text(name: str, data, n_free: int, bound_kind: str, w0,
+               rotations=None) -> str:
+    """The data file ``example.c`` reads (format documented in the header lines);
+    ``rotations`` the start's and the goal's rotations (``Problem.endpoint_rotations``;
+    None: ``data``'s, which must then hold both)."""
+    R0, RG = (data.start_rotation, data.goal_rotation) if rotations is None else rotations
     lines = [
         f"# nlpplan scene '{name}' for the exported planner (nlpplan {__version__}).",
         "# Whitespace-separated numbers; '#' starts a comment. In order: the tag",
-        "# 'nlpplan-scene 2', N and K, N lines 'x y z' (points), N lines",
+        f"# 'nlpplan-scene {SCENE_VERSION}', N and K, N lines 'x y z' (points), N lines",
         "# 'a11 a12 a13 a22 a23 a33' (prior information), N lines 'w' (point weights),",
         "# start, goal, interest (x y z), alpha beta q offset sharpness sigma, n_eff (the",
         "# criterion's normalizer), the bound kind (0 none, 1 paper, 2 tight, 3 given) and",
-        "# L (used by kind 3), then K lines 'x y z': the initial free waypoints.",
-        "nlpplan-scene 2",
+        "# L (used by kind 3), then K lines 'x y z': the initial free waypoints; then",
+        "# (version 3) gamma (the turning weight) and the start's and the goal's",
+        "# world-to-camera rotations, 3 lines of a row each (version 2 ends after the",
+        "# waypoints: gamma 0, the look-at rotations).",
+        f"nlpplan-scene {SCENE_VERSION}",
         f"{data.points.shape[0]} {n_free}",
     ]
     lines += [" ".join(_num(v) for v in row) for row in data.points]
@@ -215,6 +267,9 @@ def scene_text(name: str, data, n_free: int, bound_kind: str, w0) -> str:
     lines.append(_num(data.normalizer()))
     lines.append(f"{BOUND_CODES[bound_kind]} inf")
     lines += [" ".join(_num(v) for v in row) for row in np.asarray(w0).reshape(-1, 3)]
+    lines.append(_num(data.gamma))
+    for R in (R0, RG):
+        lines += [" ".join(_num(v) for v in row) for row in np.asarray(R).reshape(3, 3)]
     return "\n".join(lines) + "\n"
 
 
@@ -235,7 +290,28 @@ def _header_macros(problem: ViewPathProblem, options: SolverOptions) -> dict[str
     }
     for key in ("X", "L0", "start", "goal", "interest", *SCALARS, "rho", "n_eff"):
         macros[f"P_{key.upper()}"] = str(lay[key].start)
+    macros.update(_rotation_macros(problem))
     return macros
+
+
+def _rotation_macros(problem: ViewPathProblem) -> dict[str, str]:
+    """The template fields of the turning cost and the start and goal rotations."""
+    shape, lay = problem.shape, problem.layout.slices
+    n_turn = shape.n_cameras - 1 if np.isfinite(shape.max_turn) else 0
+    ub = problem.constraint_upper(0.0)
+    pitch_lo, pitch_hi = ((shape.pitch, shape.pitch) if shape.orientation == "yaw"
+                          else shape.pitch_limits)
+    return {
+        "P_START_ROTATION": str(lay["start_rotation"].start),
+        "P_GOAL_ROTATION": str(lay["goal_rotation"].start),
+        "TURNING": str(int(shape.turning)), "N_TURN": str(n_turn),
+        "TURN_UB": _num(ub[-1] if n_turn else 0.0),
+        "GOAL_GIVEN": str(int(shape.goal_orientation == "given")),
+        "GOAL_ORIENTATION": shape.goal_orientation,
+        "YAW_MODE": str(int(shape.orientation in ("yaw", "yaw-pitch"))),
+        "PITCH_LO": _num(pitch_lo), "PITCH_HI": _num(pitch_hi),
+        "ROTATION_ATOL": _num(ROTATION_ATOL),
+    }
 
 
 def _fill(text: str, values: dict[str, str]) -> str:
@@ -309,16 +385,14 @@ def export_planner(problem: ViewPathProblem, data: ProblemData, options: SolverO
         raise SolverError(f"the C export solves with Gauss-Newton SQP, which needs a residual "
                           f"form, and cost.criterion {criterion!r} has none: export a-opt or "
                           "relative-a, or plan d-opt in Python (ipopt or lm, hessian exact)")
-    if problem.shape.turning:
-        raise SolverError("the C export has no turning cost yet: export with cost.gamma 0 "
-                          "and camera.max_turn null, or plan in Python (ipopt, sqp, lm)")
     K = problem.shape.n_free
     w0 = problem.straight_waypoints(data.start, data.goal) if w0 is None else w0
     out = Path(out_dir)
     out.parent.mkdir(parents=True, exist_ok=True)
     with atomic_folder(out, finish=finish) as tmp:
         same = _write_sources(tmp, problem, options, name, criterion)
-        (tmp / SCENE_FILE).write_text(scene_text(name, data, K, bound_kind, w0))
+        (tmp / SCENE_FILE).write_text(scene_text(name, data, K, bound_kind, w0,
+                                                 problem.endpoint_rotations(data)))
         files = {f.name: f.stat().st_size for f in sorted(tmp.iterdir())}
         info = {
             "name": name, "n_points": problem.shape.n_points, "n_free": K,

@@ -1,6 +1,7 @@
 /*
  * Example driver of the nlpplan embedded planner (scene '@NAME@'): reads a scene file
- * (default nlpplan_scene.txt; its format is described in its first lines), plans, and
+ * (default nlpplan_scene.txt, version 3 or 2; its format is described in its first
+ * lines), plans, and
  * prints the path on stdout, one camera per line "x y z", start to goal; the status and
  * the cost go to stderr. Exit code: 0 converged, 2 not converged (path printed), 1 error.
  *
@@ -46,9 +47,20 @@ static int read_numbers(FILE *f, double *v, size_t n) {
     return 1;
 }
 
+/* Version 3's tail: gamma and the start's and the goal's rotations (row-major) into
+ * `rot` (18 numbers); version 2 has none (gamma 0, the look-at rotations). */
+static int read_rotations(FILE *f, int version, nlpplan_input *in, double *rot) {
+    if (version == 2) return 1;
+    if (!read_numbers(f, &in->gamma, 1) || !read_numbers(f, rot, 18)) return 0;
+    in->start_rotation = rot;
+    in->goal_rotation = rot + 9;
+    return 1;
+}
+
 /* Reads the scene into `in`, with points, prior and initial path in `storage` (malloc). */
 static int read_scene(const char *name, nlpplan_input *in, double **storage) {
     char tag[64];
+    static double rot[18];
     double head[3], scalars[6], bound[2], n_eff;
     double *buf;
     size_t n_points = NLPPLAN_N_POINTS, n_free = NLPPLAN_N_FREE;
@@ -59,7 +71,7 @@ static int read_scene(const char *name, nlpplan_input *in, double **storage) {
         return 0;
     }
     ok = next_token(f, tag, sizeof tag) && strcmp(tag, "nlpplan-scene") == 0 &&
-         read_numbers(f, head, 3) && head[0] == 2;
+         read_numbers(f, head, 3) && (head[0] == 2 || head[0] == 3);
     if (ok && (head[1] != (double)n_points || head[2] != (double)n_free)) {
         fprintf(stderr, "%s has N = %g points and K = %g waypoints; this planner was exported "
                 "for N = %d, K = %d\n", name, head[1], head[2], NLPPLAN_N_POINTS, NLPPLAN_N_FREE);
@@ -73,7 +85,8 @@ static int read_scene(const char *name, nlpplan_input *in, double **storage) {
          read_numbers(f, buf + 9 * n_points + 3 * n_free, n_points) && read_numbers(f, in->start, 3) &&
          read_numbers(f, in->goal, 3) && read_numbers(f, in->interest, 3) &&
          read_numbers(f, scalars, 6) && read_numbers(f, &n_eff, 1) &&
-         read_numbers(f, bound, 2) && read_numbers(f, buf + 9 * n_points, 3 * n_free);
+         read_numbers(f, bound, 2) && read_numbers(f, buf + 9 * n_points, 3 * n_free) &&
+         read_rotations(f, (int)head[0], in, rot);
     fclose(f);
     if (!ok) {
         fprintf(stderr, "%s: not a valid nlpplan scene file\n", name);
@@ -120,8 +133,9 @@ int main(int argc, char **argv) {
     }
     for (j = 0; j < NLPPLAN_N_CAMERAS; ++j)
         printf("%.17g %.17g %.17g\n", out.path[3 * j], out.path[3 * j + 1], out.path[3 * j + 2]);
-#if NLPPLAN_N_THETA > 0
-    /* with orientation variables, then each camera's rotation (row-major, 9 numbers) */
+#if NLPPLAN_N_THETA > 0 || NLPPLAN_TURNING || NLPPLAN_GOAL_GIVEN
+    /* with orientation variables, the turning cost or a given goal rotation, then each
+     * camera's rotation (row-major, 9 numbers) */
     for (j = 0; j < NLPPLAN_N_CAMERAS; ++j) {
         int a;
         for (a = 0; a < 9; ++a) printf(a < 8 ? "%.17g " : "%.17g\n", out.rotations[9 * j + a]);

@@ -29,13 +29,21 @@
 #define N_PARAM @N_PARAM@ /* the problem's parameters p */
 #define P_SCALE @P_SCALE@ /* the cost scale, after p in the solver's parameter */
 #define N_SOLVER_PARAM @N_SOLVER_PARAM@
+/* The end cameras' rotations in p (vec of the 3x3, column-major), the turning cost */
+#define P_START_ROTATION @P_START_ROTATION@
+#define P_GOAL_ROTATION @P_GOAL_ROTATION@
+#define TURN_UB @TURN_UB@ /* 4 sin^2(max_turn / 2): the max_turn rows' upper bound */
+#define YAW_MODE @YAW_MODE@ /* yaw or yaw-pitch: a given goal rotation has zero roll */
+#define PITCH_LO @PITCH_LO@ /* and a pitch in [PITCH_LO, PITCH_HI] [rad] */
+#define PITCH_HI @PITCH_HI@
+#define ROTATION_ATOL @ROTATION_ATOL@ /* nlpplan.problem.base.ROTATION_ATOL */
 
 static const double UP[3] = {@UP_X@, @UP_Y@, @UP_Z@};
 /* A hard obstacle constraint is violated beyond this [unit] (model.constraints.HARD_TOL). */
 #define HARD_TOL @HARD_TOL@
 
 enum { F_SOLVE, F_COST, F_BOUNDS, F_KKT, F_WEIGHTS, F_HARD, F_INITIAL, F_ROTATIONS,
-       N_FUNCTIONS };
+       F_LOOK_AT, N_FUNCTIONS };
 
 typedef int (*generated_fn)(const casadi_real **arg, casadi_real **res, casadi_int *iw,
                             casadi_real *w, int mem);
@@ -66,6 +74,8 @@ static const struct {
      nlpplan_initial_checkout, nlpplan_initial_release},
     {nlpplan_rotations, nlpplan_rotations_work, nlpplan_rotations_incref,
      nlpplan_rotations_decref, nlpplan_rotations_checkout, nlpplan_rotations_release},
+    {nlpplan_look_at, nlpplan_look_at_work, nlpplan_look_at_incref, nlpplan_look_at_decref,
+     nlpplan_look_at_checkout, nlpplan_look_at_release},
 };
 
 struct nlpplan_workspace {
@@ -83,6 +93,7 @@ struct nlpplan_workspace {
     double lbg[NLPPLAN_N_CONSTRAINTS + 1], ubg[NLPPLAN_N_CONSTRAINTS + 1];
     double lam_g[NLPPLAN_N_CONSTRAINTS + 1];
     double mask[NLPPLAN_N_POINTS]; /* the caller's point weights (or all 1) */
+    double look_at[2][9]; /* the start's and the goal's look-at rotations (row-major) */
 };
 
 void nlpplan_workspace_free(nlpplan_workspace *ws) {
@@ -189,6 +200,57 @@ static int pose_ok(const double *p, const double *c) {
     return sqrt(cr[0] * cr[0] + cr[1] * cr[1] + cr[2] * cr[2]) / (dist * sqrt(nu)) >= 1e-6;
 }
 
+/* ---- start and goal rotations (turning cost, path.goal_orientation: given) ---- */
+/* A rotation: finite, |R R^T - I| <= ROTATION_ATOL entrywise, det > 0 (row-major). */
+static int is_rotation(const double *R) {
+    int i, j, k;
+    double det;
+    if (!all_finite(R, 9)) return 0;
+    for (i = 0; i < 3; ++i)
+        for (j = 0; j < 3; ++j) {
+            double d = 0;
+            for (k = 0; k < 3; ++k) d += R[3 * i + k] * R[3 * j + k];
+            if (fabs(d - (i == j)) > ROTATION_ATOL) return 0;
+        }
+    det = R[0] * (R[4] * R[8] - R[5] * R[7]) - R[1] * (R[3] * R[8] - R[5] * R[6]) +
+          R[2] * (R[3] * R[7] - R[4] * R[6]);
+    return det > 0;
+}
+
+/* In the yaw modes the goal camera takes zero roll (x_c horizontal, image y down) and a
+ * pitch asin(z_c . up) within the limits (nlpplan.problem.base.check_goal_rotation). */
+static int yaw_goal_ok(const double *R) {
+    double nu = sqrt(UP[0] * UP[0] + UP[1] * UP[1] + UP[2] * UP[2]), xu = 0, yu = 0, zu = 0;
+    double pitch;
+    int i;
+    for (i = 0; i < 3; ++i) {
+        xu += R[i] * UP[i] / nu;
+        yu += R[3 + i] * UP[i] / nu;
+        zu += R[6 + i] * UP[i] / nu;
+    }
+    pitch = asin(fmax(-1.0, fmin(1.0, zu)));
+    return fabs(xu / cos(pitch)) <= ROTATION_ATOL && yu < 0 &&
+           pitch >= PITCH_LO - ROTATION_ATOL && pitch <= PITCH_HI + ROTATION_ATOL;
+}
+
+static int check_rotations(const nlpplan_input *in) {
+    if (!isfinite(in->gamma) || !(in->gamma >= 0)) return 0;
+    if (in->start_rotation && !is_rotation(in->start_rotation)) return 0;
+    if (NLPPLAN_GOAL_GIVEN) {
+        if (!in->goal_rotation || !is_rotation(in->goal_rotation)) return 0;
+        if (YAW_MODE && !yaw_goal_ok(in->goal_rotation)) return 0;
+    }
+    return 1;
+}
+
+/* p's rotation at `at` (column-major) from the row-major R. */
+static void put_rotation(double *p, int at, const double *R) {
+    int i, j;
+    for (i = 0; i < 3; ++i)
+        for (j = 0; j < 3; ++j) p[at + 3 * j + i] = R[3 * i + j];
+}
+/* ---- end of the start and goal rotations ---- */
+
 static int check_input(const nlpplan_input *in) {
     double scalars[6];
     int i;
@@ -217,6 +279,7 @@ static int check_input(const nlpplan_input *in) {
     }
     for (i = 0; i < NLPPLAN_N_POINTS; ++i)
         if (!positive_definite(in->prior + 6 * i)) return 0;
+    if (!check_rotations(in)) return 0;
     return pose_ok(in->start, in->interest) && pose_ok(in->goal, in->interest);
 }
 
@@ -245,7 +308,15 @@ int nlpplan_plan(const nlpplan_input *in, nlpplan_output *out, nlpplan_workspace
     p[P_OFFSET] = in->offset;
     p[P_SHARPNESS] = in->sharpness;
     p[P_SIGMA] = in->sigma;
-    p[P_GAMMA] = 0.0; /* no turning cost in the export */
+    /* The turning weight and the end cameras' rotations (given, or the look-at ones). */
+    p[P_GAMMA] = in->gamma;
+    args[0] = p;
+    outs[0] = ws->look_at[0];
+    outs[1] = ws->look_at[1];
+    if (call(ws, F_LOOK_AT, args, 1, outs, 2)) return out->status = NLPPLAN_SOLVER_ERROR;
+    put_rotation(p, P_START_ROTATION, in->start_rotation ? in->start_rotation : ws->look_at[0]);
+    put_rotation(p, P_GOAL_ROTATION,
+                 NLPPLAN_GOAL_GIVEN ? in->goal_rotation : ws->look_at[1]);
     /* Criterion weights rho of the prior and the point weights (nlpplan_weights). */
     for (k = 0; k < NLPPLAN_N_POINTS; ++k) ws->mask[k] = in->weights ? in->weights[k] : 1.0;
     args[0] = in->prior;
@@ -288,6 +359,7 @@ int nlpplan_plan(const nlpplan_input *in, nlpplan_output *out, nlpplan_workspace
     for (k = 0; k < NLPPLAN_N_CONSTRAINTS; ++k) {
         ws->lbg[k] = -INFINITY;
         ws->ubg[k] = k < NLPPLAN_N_FREE ? L : 0.0;
+        if (k >= NLPPLAN_N_CONSTRAINTS - NLPPLAN_N_TURN) ws->ubg[k] = TURN_UB; /* max_turn */
         ws->lam_g[k] = 0.0;
     }
 

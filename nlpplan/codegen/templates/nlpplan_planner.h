@@ -2,7 +2,7 @@
  * nlpplan embedded view-path planner for scene '@NAME@' (nlpplan @VERSION@, CasADi @CASADI_VERSION@).
  *
  * Plans the free waypoints of a camera path from `start` to `goal` that minimize
- *   C = U + alpha D + beta Phi,
+ *   C = U + alpha D + beta Phi (+ gamma T with the turning cost, NLPPLAN_TURNING),
  * U = (1/n_eff) sum_i rho_i c_i the uncertainty criterion (here "@CRITERION@": c_i the
  * trace of point i's covariance; rho_i the caller's point weight, divided by the trace of
  * the prior covariance for "relative-a"; see nlpplan.model.criteria), D the path cost, Phi the
@@ -34,10 +34,20 @@ extern "C" {
 #define NLPPLAN_N_THETA @N_THETA@              /* orientation variables [rad] */
 #define NLPPLAN_N_VARIABLES @N_VARIABLES@      /* 3K waypoint entries, then N_THETA */
 #define NLPPLAN_ORIENTATION "@ORIENTATION@"    /* camera.orientation (compiled in) */
-#define NLPPLAN_N_CONSTRAINTS @N_CONSTRAINTS@  /* K ellipsoid sums, then hard obstacles */
+#define NLPPLAN_N_CONSTRAINTS @N_CONSTRAINTS@  /* K ellipsoid sums, then hard obstacles,
+                                                 then NLPPLAN_N_TURN max_turn rows */
 #define NLPPLAN_MAX_ITER @MAX_ITER@            /* SQP iterations at most (compiled in) */
 #define NLPPLAN_TOL @TOL@                      /* tolerance on both infeasibilities */
 #define NLPPLAN_CRITERION "@CRITERION@"        /* cost.criterion (compiled in) */
+
+/* Turning cost and the end cameras' rotations (compiled in). T = (M-1) sum_j
+ * (3 - tr(R_{j+1}^T R_j)) over the M cameras, the first the start camera's rotation
+ * (nlpplan_input.start_rotation); the goal camera's is nlpplan_input.goal_rotation when
+ * NLPPLAN_GOAL_GIVEN. */
+#define NLPPLAN_TURNING @TURNING@              /* 1: the graph has gamma T (cost.gamma) */
+#define NLPPLAN_N_TURN @N_TURN@                /* max_turn constraints (camera.max_turn) */
+#define NLPPLAN_GOAL_ORIENTATION "@GOAL_ORIENTATION@" /* path.goal_orientation */
+#define NLPPLAN_GOAL_GIVEN @GOAL_GIVEN@        /* 1: goal_rotation is the goal camera's */
 
 /* Ellipsoid bound |w - start| + |w - goal| <= L on every free waypoint w. */
 enum nlpplan_bound_kind {
@@ -59,7 +69,10 @@ enum nlpplan_status {
     NLPPLAN_NONFINITE = 3,     /* the solution or its cost is NaN or infinite */
     NLPPLAN_BAD_INPUT = 4,     /* NULL or non-finite input, prior not positive definite,
                                   negative weight, n_effective < 0, camera at the interest
-                                  point or looking along up */
+                                  point or looking along up, gamma < 0, a start or goal
+                                  rotation that is none (or, in the yaw modes, a goal
+                                  rotation the camera cannot take), no goal rotation
+                                  with NLPPLAN_GOAL_GIVEN */
     NLPPLAN_NO_MEMORY = 5      /* workspace missing */
 };
 
@@ -83,6 +96,15 @@ typedef struct {
     const double *weights; /* [N] point weights >= 0, or NULL: all 1. A point of weight 0
                               changes nothing (give it any positive definite prior) */
     double n_effective;    /* normalizer n_eff > 0 of U, or 0: N */
+    /* Turning cost and the end cameras' rotations: world-to-camera, row-major 3x3 (rows
+     * x_c, y_c, z_c), orthonormal with determinant +1 (to 1e-6). Zero-initialized
+     * inputs (gamma 0, NULL) keep the plan without them. */
+    double gamma;                 /* turning weight >= 0 (used when NLPPLAN_TURNING) */
+    const double *start_rotation; /* [9] the current camera's rotation, or NULL: its
+                                     look-at rotation towards `interest` */
+    const double *goal_rotation;  /* [9] the goal camera's rotation with NLPPLAN_GOAL_GIVEN
+                                     (required then; in the yaw modes of zero roll and a
+                                     pitch the camera takes), ignored otherwise */
 } nlpplan_input;
 
 /* Results of one plan. */
@@ -92,7 +114,7 @@ typedef struct {
                                            orientation variables [rad] (camera after camera) */
     double rotations[NLPPLAN_N_CAMERAS * 9]; /* world-to-camera rotation of every camera,
                                                 start to goal, row-major 3x3 (rows x_c, y_c,
-                                                z_c); the start's its look-at rotation */
+                                                z_c); the start's start_rotation */
     double cost;                        /* C at the path (smooth visibility, as minimized) */
     double uncertainty;                 /* U, the criterion (smooth visibility) */
     double path_cost;                   /* D */
