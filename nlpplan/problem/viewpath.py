@@ -474,8 +474,7 @@ class ViewPathProblem(SymbolicProblem):
         grad_sum = grad_fn.map("point_trace_grad_sum", par, N, [2, 3, 4, 5], [0, 1])
         ones = ca.DM.ones(1, N)  # the per-point residual uses rho apart (see below)
         hard_map = hard_fn.map("point_trace_hard_map", par, N, [2, 3, 4, 5], [])
-        path_terms = _path_terms(shape)
-        self.path_terms = path_terms  # SX Function of (w, start, goal, q, offset), see above
+        self.path_terms = path_terms = _path_terms(shape)  # SX: (w, start, goal, q, offset)
         self.future_poses, self.initial_function = poses, _initial_function(shape)
 
         rotations = (p[lay["start_rotation"]], p[lay["goal_rotation"]])
