@@ -393,3 +393,24 @@ def test_shipped_config_loads():
     assert Path(cfg.scene.path) == DATA / "lund_door"
     assert (DATA / "lund_door" / "LICENSE.gtsfm").is_file()
     assert (DATA / "crane_mast" / "LICENSE.gtsfm").is_file()
+
+
+def test_turning_cost_starts_from_the_models_start_image(tmp_path, capsys):
+    """The turning cost's first camera is the COLMAP start image's rotation (not its look-at
+    one): the reported T is numpy's over that rotation and the plan's cameras."""
+    out = tmp_path / "crane"
+    code = main(["run", str(ROOT / "configs/lund_door.yaml"), "--out", str(out),
+                 "--set", "scene.path=../data/crane_mast", "--set", "path.goal=[-7, 0, 2]",
+                 "--set", "scene.box_percentile=1", "--set", "output.figures=false",
+                 "--set", "cost.gamma=1e-5", "--set", "camera.orientation=yaw"])
+    assert code == 0, capsys.readouterr().err
+    result = json.loads((out / "result.json").read_text())
+    rec = read_model(DATA / "crane_mast")
+    for which in ("optimized", "straight"):
+        Rs = np.array(result[which]["rotations"])
+        np.testing.assert_allclose(Rs[0], rec.rotations[-1], rtol=0, atol=1e-15)
+        T = (len(Rs) - 1) * sum(3 - np.trace(Rs[j + 1].T @ Rs[j]) for j in range(len(Rs) - 1))
+        assert result[which]["turning_cost"] == pytest.approx(T, rel=1e-10)
+    look = ref.look_at(rec.centres[-1], np.load(out / "scene.npz")["interest"],
+                       np.array(result["config"]["camera"]["up"], float))
+    assert np.abs(look - rec.rotations[-1]).max() > 1e-3  # the start image is no look-at

@@ -258,3 +258,62 @@ def test_paper_lm_reaches_lms_optimum_with_turning(mode):
     b = lm.solve(data, x0.copy())
     assert a.status.value in ("success", "acceptable") and b.status.value == "success"
     np.testing.assert_allclose(a.cost, b.cost, rtol=1e-6)
+
+
+def test_run_reports_the_given_goal_rotation(tmp_path):
+    """result.json's plans end with the configured goal rotation (path.goal_rotation)."""
+    import json
+    from pathlib import Path
+
+    import nlpplan
+
+    R = ref_heading(2.6, -0.2)
+    cfg = nlpplan.load_config(Path(__file__).resolve().parents[1] / "configs/pointcloud.yaml", [
+        "scene.n_points=30", "path.waypoints=2", "receding.enabled=false",
+        "output.figures=false", "solver.compiled=false", "camera.orientation=yaw-pitch",
+        "path.goal_orientation=given", "path.goal_rotation=" + str(R.tolist())])
+    nlpplan.run(cfg, tmp_path / "run")
+    result = json.loads((tmp_path / "run" / "result.json").read_text())
+    for plan in ("optimized", "straight"):
+        np.testing.assert_allclose(result[plan]["rotations"][-1], R, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(result["config"]["path"]["goal_rotation"], R, rtol=0, atol=0)
+
+
+def test_receding_loop_turns_from_the_camera_it_flew(monkeypatch):
+    """Every re-plan of the receding loop starts the turning cost from the rotation the
+    previous image was taken with (the history camera's first, then the plans')."""
+    from pathlib import Path
+
+    from nlpplan.app.config import load_config
+    from nlpplan.app.options import planner_options, receding_options
+    from nlpplan.loop.receding import RecedingHorizon
+    from nlpplan.loop.sources import Views
+    from nlpplan.planner import Planner
+    from nlpplan.scenes.scene import build_scene
+
+    cfg = load_config(Path(__file__).resolve().parents[1] / "configs/pointcloud.yaml", [
+        "scene.n_points=30", "path.waypoints=2", "output.figures=false",
+        "solver.compiled=false", "camera.orientation=yaw", "cost.gamma=1e-4"])
+    scene = build_scene(cfg)
+    planner = Planner(planner_options(cfg), scene.n_points)
+    seen, taken = [], []
+    orig_data, orig_add = Planner.data, Views.add
+
+    def data(self, *args, **kwargs):
+        seen.append(kwargs.get("start_rotation"))
+        return orig_data(self, *args, **kwargs)
+
+    def add(self, R, *args, **kwargs):
+        taken.append(np.array(R))
+        return orig_add(self, R, *args, **kwargs)
+
+    monkeypatch.setattr(Planner, "data", data)
+    monkeypatch.setattr(Views, "add", add)
+    loop = RecedingHorizon(receding_options(cfg), planner, scene)
+    start = loop.trial_start(0)
+    n_hist = len(taken)
+    loop.fly(start, 0, "optimized")
+    flown = [scene.history_rotations[-1], *taken[n_hist:]]
+    assert len(seen) >= 2 and all(R is not None for R in seen)
+    for k, R in enumerate(seen):
+        np.testing.assert_array_equal(R, flown[k])
