@@ -306,7 +306,7 @@ def test_export_rejects_bad_input_files(exported, tmp_path):
     _, out = exported
     text = (out / "nlpplan_scene.txt").read_text().splitlines()
     bad = tmp_path / "bad.txt"
-    n_line = next(i for i, line in enumerate(text) if line == "nlpplan-scene 2") + 1
+    n_line = next(i for i, line in enumerate(text) if line.startswith("nlpplan-scene ")) + 1
     bad.write_text("\n".join(text[:n_line] + ["41 3"] + text[n_line + 1:]))
     run = subprocess.run([str(out / "plan_demo"), str(bad)], capture_output=True, text=True)
     assert run.returncode == 1 and "exported for N = 40, K = 3" in run.stderr
@@ -371,7 +371,7 @@ def exported_relative(tmp_path_factory):
 def _scene_with_weights(out: Path, tmp_path: Path, weights, n_eff: float) -> Path:
     """The export's scene file with other point weights and normalizer."""
     text = (out / "nlpplan_scene.txt").read_text().splitlines()
-    head = next(i for i, line in enumerate(text) if line == "nlpplan-scene 2") + 1
+    head = next(i for i, line in enumerate(text) if line.startswith("nlpplan-scene ")) + 1
     n = int(text[head].split()[0])
     first = head + 1 + 2 * n  # after the points and the priors
     n_eff_line = first + n + 4  # after the weights, start, goal, interest and scalars

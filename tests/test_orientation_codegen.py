@@ -163,10 +163,26 @@ def test_export_with_the_turning_cost_plans_as_python(mode, goal, extra, tmp_pat
     # the same scene as a version-2 file (no gamma, look-at start rotation) still reads
     v3 = (out / "nlpplan_scene.txt").read_text().splitlines()
     body = [ln for ln in v3 if not ln.startswith("#")]
-    body[0] = "nlpplan-scene 2"
-    (out / "v2.txt").write_text("\n".join(body[:-7]) + "\n")
+    (out / "v2.txt").write_text("\n".join(["nlpplan-scene 2", *body[1:-7]]) + "\n")
     run2 = subprocess.run(["./plan_demo", "v2.txt"], cwd=out, capture_output=True, text=True)
     if goal == "given":  # no goal rotation in a version-2 file: refused as bad input
         assert run2.returncode == 1 and "bad input" in run2.stderr
     else:
         assert run2.returncode in (0, 2), run2.stderr
+    # a start rotation that is none, and (yaw) a goal rotation the camera cannot take
+    start_row = len(body) - 6
+    bad = body.copy()
+    bad[start_row] = " ".join(repr(1.01 * float(v)) for v in bad[start_row].split())
+    variants = [bad]
+    if mode == "yaw":
+        rolled = body.copy()
+        Rg = np.array([[float(v) for v in ln.split()] for ln in body[-3:]])
+        c, s_ = np.cos(0.1), np.sin(0.1)
+        Rg = np.array([[c, s_, 0], [-s_, c, 0], [0, 0, 1.0]]) @ Rg  # a roll of 0.1 rad
+        rolled[-3:] = [" ".join(repr(float(v)) for v in row) for row in Rg]
+        variants.append(rolled)
+    for lines in variants:
+        (out / "bad.txt").write_text("\n".join(lines) + "\n")
+        run3 = subprocess.run(["./plan_demo", "bad.txt"], cwd=out, capture_output=True,
+                              text=True)
+        assert run3.returncode == 1 and "bad input" in run3.stderr
