@@ -8,10 +8,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+from test_orientation import INTR, UP, ref_heading, scene
 
 import reference as ref
 from nlpplan.errors import ConfigError, SceneError
-from test_orientation import INTR, UP, ref_heading, scene
 
 MODES = ("look-at", "yaw", "yaw-pitch", "free")
 PITCH = 0.1  # camera.pitch of the yaw cases [rad]
@@ -84,7 +84,7 @@ def test_turning_gradient_with_a_start_rotation_matches_central_differences():
     (np.diag([1.0, 1.0, 1.1]), "orthonormal"),
     (np.diag([1.0, 1.0, -1.0]), "determinant"),
     (np.full((3, 3), np.nan), "finite"),
-    (np.eye(2), "3 x 3"),
+    (np.eye(2), r"\(3, 3\)"),
 ])
 def test_bad_start_and_goal_rotations_are_refused(bad, match):
     planner, (X, L0, start, goal, c) = planner_for("yaw")

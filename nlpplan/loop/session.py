@@ -42,9 +42,10 @@ import numpy as np
 from nlpplan.errors import SessionError
 from nlpplan.loop.buckets import bucket_size, pad_data
 from nlpplan.loop.session_map import MapOptions, PointMap
-from nlpplan.model.camera import rotation_numeric
+from nlpplan.model.camera import check_rotation, rotation_numeric
 from nlpplan.model.information import look_at_information, trace_inv_sym3_array
 from nlpplan.planner import Planner, PlannerOptions
+from nlpplan.problem.base import ROTATION_ATOL
 from nlpplan.scenes.base import CENTROID, interest_point
 
 HORIZONS = ("shrinking", "fixed")
@@ -209,13 +210,8 @@ class Session:
     def _check_image(self, image_id, R, center, observations):
         if image_id in self.map.image_ids:
             raise SessionError(f"image_id {image_id!r} was already added to this session")
-        R = np.asarray(R, dtype=float)
-        if R.shape != (3, 3) or not np.all(np.isfinite(R)):
-            raise SessionError(f"R must be a finite (3, 3) world-to-camera rotation, got shape "
-                               f"{R.shape}")
-        if not (np.allclose(R @ R.T, np.eye(3), atol=1e-6) and np.linalg.det(R) > 0):
-            raise SessionError("R must be a rotation (orthonormal with determinant +1), "
-                               "world-to-camera")
+        # the check the plan's start rotation gets (ProblemData.start_rotation)
+        R = check_rotation(R, "R", SessionError, ROTATION_ATOL)
         center = np.array(_vector3(center, "center"))
         if not isinstance(observations, Mapping):
             raise SessionError("observations must be a mapping point id -> (u, v) [px], got "

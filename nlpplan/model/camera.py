@@ -407,7 +407,7 @@ def check_rotation(R, what: str, error=ValueError, atol: float = 1e-6) -> np.nda
         raise error(f"{what} must be a 3 x 3 world-to-camera rotation (numbers), got "
                     f"{R!r}") from None
     if A.shape != (3, 3) or not np.all(np.isfinite(A)):
-        raise error(f"{what} must be a finite 3 x 3 world-to-camera rotation, got shape "
+        raise error(f"{what} must be a finite (3, 3) world-to-camera rotation, got shape "
                     f"{A.shape}" + ("" if A.shape != (3, 3) else " with non-finite entries"))
     dev = float(np.max(np.abs(A @ A.T - np.eye(3))))
     if dev > atol or np.linalg.det(A) < 0:

@@ -21,8 +21,8 @@ import numpy as np
 from nlpplan.app.values import show as _show
 from nlpplan.app.values import thaw as _thaw
 from nlpplan.errors import ConfigError
-from nlpplan.model.obstacles import OBSTACLE_KINDS
 from nlpplan.model.camera import check_rotation
+from nlpplan.model.obstacles import OBSTACLE_KINDS
 
 # --------------------------------------------------------------------------------------------
 # Immutable containers
