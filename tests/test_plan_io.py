@@ -56,6 +56,7 @@ def check_exports(folder: Path, result: dict, camera_model=None):
     scene = np.load(folder / "scene.npz")
     c, up = scene["interest"], np.array(cfg["camera"]["up"], float)
     R_ref = np.array([ref.look_at(p, c, up) for p in P])  # world to camera
+    R_ref[0] = scene["history_rotations"][-1]  # the start: the current camera as it is
     assert result["exports"] == {"colmap_plan": "colmap_plan",
                                  "trajectory_tum": "trajectory_tum.txt"}
 

@@ -47,7 +47,9 @@ def run_sweep(cfg, workers: int = 1, dask: str | None = None,
 
 
 def _write_scene(path: Path, scene: Scene, interest, cfg=None, result=None) -> None:
-    """``scene.npz``: the scene and, for the plans of ``result``, what recomputes U with
+    """``scene.npz``: the scene (``history_rotations``: the history cameras' world-to-camera
+    rotations, the last the plans' start camera's) and, for the plans of ``result``, what
+    recomputes U with
     the hard visibility test: ``path_<plan>`` (M x 3), ``rotations_<plan>`` (M x 3 x 3,
     world-to-camera), ``intrinsics`` (fx, fy, cx, cy, width, height, k1, k2), the camera
     model ``camera_model`` (``camera.CAMERA_MODELS``) with its ``distortion`` coefficients
@@ -55,7 +57,8 @@ def _write_scene(path: Path, scene: Scene, interest, cfg=None, result=None) -> N
     all of them, e.g. p1, p2 of ``opencv``, k3, k4 of ``opencv_fisheye``) and ``sigma``
     [px]."""
     arrays = {"points": scene.points, "prior": matrix_from_sym3(scene.prior),
-              "history": scene.history, "interest": np.asarray(interest, float)}
+              "history": scene.history, "history_rotations": scene.history_rotations,
+              "interest": np.asarray(interest, float)}
     for plan in ("optimized", "straight"):
         rep = (result or {}).get(plan) or {}
         if "rotations" in rep:
