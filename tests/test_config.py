@@ -247,6 +247,10 @@ def test_misspelt_nested_key() -> None:
         "pose_prior_sigma, poses, q, residual, subset (did you mean 'alpha'?)")
     assert "(did you mean" not in error_of({"camera": {"zzz": 1}})
     assert error_of({"scene": {"base_dir": "x"}}).startswith("unknown key 'scene.base_dir'")
+    assert error_of({"path": {"goal_rotaton": 1}}) == (
+        "unknown key 'path.goal_rotaton'; valid keys in 'path': goal, goal_orientation, "
+        "goal_rotation, history, interest, segment_samples, waypoints (did you mean "
+        "'goal_rotation'?)")
 
 
 NAN = float("nan")
