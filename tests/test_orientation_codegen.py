@@ -45,11 +45,14 @@ def _sets(mode, goal):
 
 
 def _python_plan(sets):
+    """The Python plan of the config, from the start camera's real rotation (what runs and
+    the export pass: the scene's last history camera)."""
     cfg = load_config(ROOT / "configs/pointcloud.yaml", [*sets, "solver.compiled=false"])
     scene = build_scene(cfg)
     planner = Planner(planner_options(cfg), scene.n_points)
     data = planner.data(scene.points, scene.prior, scene.history[-1], cfg.path.goal,
-                        interest_point(cfg.path.interest, scene.points))
+                        interest_point(cfg.path.interest, scene.points),
+                        start_rotation=scene.history_rotations[-1])
     return planner, data, planner.plan(data)
 
 
@@ -123,18 +126,6 @@ def _turning_sets(mode, goal, extra):
     return sets
 
 
-def _python_plan_with_start(sets):
-    """``_python_plan`` with the start camera's real rotation (what runs and the export
-    pass: the scene's last history camera)."""
-    cfg = load_config(ROOT / "configs/pointcloud.yaml", [*sets, "solver.compiled=false"])
-    scene = build_scene(cfg)
-    planner = Planner(planner_options(cfg), scene.n_points)
-    data = planner.data(scene.points, scene.prior, scene.history[-1], cfg.path.goal,
-                        interest_point(cfg.path.interest, scene.points),
-                        start_rotation=scene.history_rotations[-1])
-    return planner, data, planner.plan(data)
-
-
 @pytest.mark.compiler
 @pytest.mark.slow
 @needs_cc
@@ -152,7 +143,7 @@ def test_export_with_the_turning_cost_plans_as_python(mode, goal, extra, tmp_pat
     run = subprocess.run(["./plan_demo"], cwd=out, capture_output=True, text=True)
     assert run.returncode in (0, 2), run.stderr
     rows = [[float(v) for v in line.split()] for line in run.stdout.splitlines()]
-    planner, data, sol = _python_plan_with_start(sets)
+    planner, data, sol = _python_plan(sets)
     M = sol.path.shape[0]
     P, R = np.array(rows[:M]), np.array(rows[M:]).reshape(M, 3, 3)
     np.testing.assert_allclose(P, sol.path, rtol=0, atol=1e-8)
