@@ -45,15 +45,17 @@ def _export(out: Path, sets) -> None:
 
 
 def _python_plan(sets):
+    """The Python plan of the config, from the start camera's real rotation (as the export)."""
     cfg = load_config(CONFIG, [*sets, "solver.compiled=false"])
     scene = build_scene(cfg)
     planner = Planner(planner_options(cfg), scene.n_points)
     data = planner.data(scene.points, scene.prior, scene.history[-1], cfg.path.goal,
-                        interest_point(cfg.path.interest, scene.points))
+                        interest_point(cfg.path.interest, scene.points),
+                        start_rotation=scene.history_rotations[-1])
     return planner, data, planner.plan(data)
 
 
-def test_export_writes_the_pose_aware_layout_and_a_version_3_scene(tmp_path):
+def test_export_writes_the_pose_aware_layout_and_a_version_4_scene(tmp_path):
     out = tmp_path / "planner"
     _export(out, _sets("look-at"))
     info = json.loads((out / "export.json").read_text())
@@ -65,10 +67,10 @@ def test_export_writes_the_pose_aware_layout_and_a_version_3_scene(tmp_path):
     for name in ("rotation_sigma", "position_sigma", "scale"):
         assert re.search(rf"#define P_{name.upper()} {lay.slices[name].start}\b", src), name
     assert "#define NLPPLAN_POSE_AWARE 1" in (out / "nlpplan_planner.h").read_text()
-    # the scene file: version 3, the sigmas on the line after n_eff (comments stripped)
+    # the scene file: version 4, the sigmas on the line after n_eff (comments stripped)
     rows = [ln for ln in (out / "nlpplan_scene.txt").read_text().splitlines()
             if ln and not ln.startswith("#")]
-    assert rows[0] == "nlpplan-scene 3"
+    assert rows[0] == "nlpplan-scene 4"
     N = 40
     n_eff_row = 2 + 3 * N + 4  # tag, N K, 3N, start goal interest, scalars
     assert float(rows[n_eff_row]) == N
@@ -133,10 +135,10 @@ def test_export_links_no_casadi_or_python_and_checks_the_pose_prior(exported, tm
 
     bad = run(lines[:i] + ["0.0 0.3"] + lines[i + 1:])  # a sigma not > 0
     assert bad.returncode == 1 and "bad input" in bad.stderr
-    # a version-2 file (no sigmas) is refused by name
-    v2 = [ln.replace("nlpplan-scene 3", "nlpplan-scene 2") for ln in lines[:i] + lines[i + 1:]]
-    old = run(v2)
-    assert old.returncode == 1 and "version 3" in old.stderr
+    # a version-3 file (no sigmas) is refused by name
+    v3 = [ln.replace("nlpplan-scene 4", "nlpplan-scene 3") for ln in lines[:i] + lines[i + 1:]]
+    old = run(v3)
+    assert old.returncode == 1 and "version 4" in old.stderr
     # the planner depends on the sigmas: a tighter prior gives a smaller marginal U
     tight = run(lines[:i] + ["1e-06 1e-05"] + lines[i + 1:])
     base = run(lines)

@@ -5,7 +5,7 @@ The whole solve is CasADi's ``sqpmethod`` + ``qrqp`` with the Gauss-Newton Hessi
 without the Python iteration callback), generated to C that needs only libm. The export
 folder holds:
 
-- ``nlpplan_generated.c/.h``: CasADi's generated code of eight functions:
+- ``nlpplan_generated.c/.h``: CasADi's generated code of nine functions:
   ``nlpplan_solve`` (the NLP solver), ``nlpplan_cost`` (C, U, D, Phi), ``nlpplan_bounds``
   (the ellipsoid bounds of the straight path, as ``Planner.bounds``), ``nlpplan_kkt``
   (dual and primal infeasibility: the status, since the generated solver reports none) and
@@ -15,6 +15,8 @@ folder holds:
   ``nlpplan_plan`` returns the initial path when the solution is worse under it);
   ``nlpplan_initial`` (the variables of the initial waypoints with the look-at cameras'
   orientation, and the variable bounds) and ``nlpplan_rotations`` (the cameras' rotations);
+  ``nlpplan_look_at`` (the start's and the goal's look-at rotations: the defaults of the
+  C API's start and goal rotations);
 - ``nlpplan_planner.h/.c``: our C API (``nlpplan_plan``; documented in the header), with
   every work array on the heap;
 - ``example.c``: reads ``nlpplan_scene.txt`` and prints the planned path, one camera per
@@ -28,7 +30,7 @@ the solver options; ``nlpplan.app.export`` builds them from a config (``nlpplan 
 The pose-aware problem (``problem.marginal.MarginalViewPathProblem``, ``cost.poses:
 estimated``) exports the same way: its parameter has the two pose prior sigmas
 (``MarginalParamLayout``), which the C API takes as inputs (``rotation_sigma``,
-``position_sigma``) and the scene file carries from version 3 on (``SCENE_VERSION_POSES``);
+``position_sigma``) and the scene file carries in version 4 (``SCENE_VERSION_POSES``);
 ``U``, the bounds and the never-worse guard are then the marginal ones.
 """
 
@@ -49,9 +51,12 @@ from nlpplan._atomic import atomic_folder
 from nlpplan._version import __version__
 from nlpplan.errors import SolverError
 from nlpplan.model import constraints as cons
+from nlpplan.model import cost as costs
 from nlpplan.model import criteria
 from nlpplan.model.camera import pose_function
 from nlpplan.problem import SCALARS, ProblemData, ViewPathProblem
+from nlpplan.problem.base import ROTATION_ATOL
+from nlpplan.problem.viewpath import camera_rotations
 from nlpplan.solvers.base import SolverOptions
 from nlpplan.solvers.sqp import sqp_nlpsol
 
@@ -63,7 +68,6 @@ BOUND_CODES = {"none": 0, "paper": 1, "tight": 2}  # 3: a given L (C API only)
 SCENE_SCALARS = ("alpha", "beta", "q", "offset", "sharpness", "sigma")
 # Scene-file versions: 2 (known poses), 3 (2 plus the line "rotation_sigma position_sigma"
 # after n_eff; written for pose-aware exports, read by every example.c).
-SCENE_VERSION, SCENE_VERSION_POSES = 2, 3
 POSE_SIGMAS = ("rotation_sigma", "position_sigma")  # problem.marginal.POSE_SCALARS
 
 
@@ -82,6 +86,28 @@ def sqp_nlp(problem: ViewPathProblem, options: SolverOptions, name: str = "sqp")
 def as_configured(options: SolverOptions) -> bool:
     """Whether ``options`` ask for the exported solver (sqp, Gauss-Newton, its default)."""
     return options.name == "sqp" and options.hessian in (None, "gauss-newton")
+
+
+def turning_term(problem: ViewPathProblem, x, p):
+    """``gamma T`` (``cost.turning_cost`` over ``viewpath.camera_rotations``, as
+    ``Planner.turning_term``) of the variables ``x`` at the parameters ``p`` (MX); 0
+    without the turning term."""
+    if not problem.shape.turning:
+        return ca.MX(0)
+    lay = problem.layout.slices
+    Rs = camera_rotations(problem.shape, x, p[lay["start"]], p[lay["goal"]],
+                          p[lay["interest"]], p[lay["start_rotation"]], p[lay["goal_rotation"]])
+    return p[lay["gamma"]] * costs.turning_cost(Rs)
+
+
+def hard_violation(problem: ViewPathProblem, e):
+    """The largest hard constraint value minus its upper bound (``planner.hard_violations``:
+    the hard obstacles, the max_turn rows) of the constraint values ``e`` (MX); ``-inf``
+    without hard constraints."""
+    K = problem.shape.n_free
+    if problem.n_constraints <= K:
+        return ca.MX(-math.inf)
+    return ca.mmax(e[K:] - ca.DM(problem.constraint_upper(0.0)[K:]))
 
 
 def bounds_function(problem: ViewPathProblem) -> ca.Function:
@@ -105,12 +131,13 @@ def bounds_function(problem: ViewPathProblem) -> ca.Function:
     # U_0 under the problem's criterion, at its weights (as Planner.criterion_prior).
     c0 = criteria.point_measure(shape.measure, L0)
     u_prior = ca.sum2(p[lay["rho"]].T * c0) / p[lay["n_eff"]]
+    # gamma T(P0) among the initial path's other terms (Theorem 1, as Planner.bounds)
     kw = dict(n_cameras=shape.n_cameras, q=q, alpha=alpha, offset=offset, d_initial=D0,
-              beta_phi_initial=beta * Phi0)
+              beta_phi_initial=beta * Phi0 + turning_term(pr, w0, p))
     paper = cons.paper_bound(u_prior=u_prior, **kw)
     tight = cons.tight_bound(u_initial=U0, **kw)
     e, _ = pr.constraints(w0, p)
-    viol = ca.mmax(e[K:]) if pr.n_constraints > K else ca.MX(-math.inf)
+    viol = hard_violation(pr, e)
     return ca.Function("nlpplan_bounds", [p], [paper, tight, viol], ["p"],
                        ["paper", "tight", "violation"])
 
@@ -143,7 +170,7 @@ def orientation_functions(problem: ViewPathProblem) -> list[ca.Function]:
     (3K) with the look-at cameras' orientation (``Problem.initial_function``) and the
     variable bounds (the pitch limits); ``R = nlpplan_rotations(x, p)``: the M cameras'
     world-to-camera rotations, 9 numbers per camera, row-major (``Problem.rotations``: the
-    start's its look-at rotation)."""
+    start's the parameter ``start_rotation``, the goal's ``goal_rotation`` when given)."""
     pr = problem
     lay = pr.layout.slices
     K = pr.shape.n_free
@@ -155,9 +182,8 @@ def orientation_functions(problem: ViewPathProblem) -> list[ca.Function]:
     init = ca.Function("nlpplan_initial", [w, p], [pr.initial_function(w, start, goal, c),
                                                    lbx, ubx],
                        ["w", "p"], ["x", "lbx", "ubx"])
-    _, Rf, _ = pr.future_poses(x, start, goal, c)
-    R0 = pose_function(pr.shape.up)(start, c)
-    Rs = ca.horzcat(R0, Rf)  # 9 x M, column-major 3 x 3 each
+    _, Rf, _ = pr.future_poses(x, start, goal, c, p[lay["goal_rotation"]])
+    Rs = ca.horzcat(p[lay["start_rotation"]], Rf)  # 9 x M, column-major 3 x 3 each
     rows = ca.vertcat(*[ca.vec(ca.reshape(Rs[:, j], 3, 3).T) for j in range(Rs.shape[1])])
     rot = ca.Function("nlpplan_rotations", [x, p], [rows], ["x", "p"], ["R"])
     return [init, rot]
@@ -185,24 +211,37 @@ def hard_cost_function(problem: ViewPathProblem) -> ca.Function:
     obstacles), for the never-worse check of ``nlpplan_plan`` (as ``Planner.plan``'s)."""
     w, p = problem.w_sym, problem.p_sym
     lay = problem.layout.slices
-    K = problem.shape.n_free
     _, _, D, Phi, V, _ = problem.evaluate_hard(w, p)
     e, _ = problem.constraints(w, p)
-    viol = ca.mmax(e[K:]) if problem.n_constraints > K else ca.MX(-math.inf)
-    return ca.Function("nlpplan_hard_cost", [w, p],
-                       [V + p[lay["alpha"]] * D + p[lay["beta"]] * Phi, viol], ["w", "p"],
-                       ["C", "violation"])
+    C = V + p[lay["alpha"]] * D + p[lay["beta"]] * Phi
+    if problem.shape.turning:
+        C = C + turning_term(problem, w, p)
+    return ca.Function("nlpplan_hard_cost", [w, p], [C, hard_violation(problem, e)],
+                       ["w", "p"], ["C", "violation"])
+
+
+def look_at_function(problem: ViewPathProblem) -> ca.Function:
+    """``(R_start, R_goal) = nlpplan_look_at(p)``: the start's and the goal's look-at
+    rotations (``camera.pose_function``, row-major 3 x 3): the C API's rotations where the
+    caller gives none (``ProblemData``'s defaults)."""
+    lay = problem.layout.slices
+    p = ca.MX.sym("p", problem.layout.size)
+    pose = pose_function(problem.shape.up)
+    rows = [ca.vec(ca.reshape(pose(p[lay[k]], p[lay["interest"]]), 3, 3).T)
+            for k in ("start", "goal")]
+    return ca.Function("nlpplan_look_at", [p], rows, ["p"], ["R_start", "R_goal"])
 
 
 def export_functions(problem: ViewPathProblem, options: SolverOptions,
                      criterion: str = "a-opt") -> list[ca.Function]:
-    """The eight generated functions (see the module notes)."""
+    """The nine generated functions (see the module notes)."""
     w, p = problem.w_sym, problem.p_sym
     cost = ca.Function("nlpplan_cost", [w, p], problem.cost(w, p), ["w", "p"],
                        ["C", "U", "D", "Phi"])
     return [sqp_nlp(problem, options, "nlpplan_solve"), cost, bounds_function(problem),
             kkt_function(problem), weights_function(problem.shape.n_points, criterion),
-            hard_cost_function(problem), *orientation_functions(problem)]
+            hard_cost_function(problem), *orientation_functions(problem),
+            look_at_function(problem)]
 
 
 def _num(x: float) -> str:
@@ -210,11 +249,18 @@ def _num(x: float) -> str:
     return repr(float(x))
 
 
+# example.c reads these and version 2 (no gamma, no rotations); version 4 is version 3
+# with the pose prior sigmas (pose-aware exports)
+SCENE_VERSION, SCENE_VERSION_POSES = 3, 4
+
+
 def scene_text(name: str, data, n_free: int, bound_kind: str, w0,
-               poses: bool = False) -> str:
+               rotations=None, poses: bool = False) -> str:
     """The data file ``example.c`` reads (format documented in the header lines): version
     ``SCENE_VERSION``, or ``SCENE_VERSION_POSES`` with the pose prior sigmas of ``data``
-    when ``poses``."""
+    when ``poses``; ``rotations`` the start's and the goal's rotations
+    (``Problem.endpoint_rotations``; None: ``data``'s, which must then hold both)."""
+    R0, RG = (data.start_rotation, data.goal_rotation) if rotations is None else rotations
     version = SCENE_VERSION_POSES if poses else SCENE_VERSION
     lines = [
         f"# nlpplan scene '{name}' for the exported planner (nlpplan {__version__}).",
@@ -223,10 +269,13 @@ def scene_text(name: str, data, n_free: int, bound_kind: str, w0,
         "# 'a11 a12 a13 a22 a23 a33' (prior information), N lines 'w' (point weights),",
         "# start, goal, interest (x y z), alpha beta q offset sharpness sigma, n_eff (the",
         "# criterion's normalizer),",
-        *(["# (version 3) the future poses' prior sigmas 'rotation [rad] position [unit]',"]
+        *(["# (version 4) the future poses' prior sigmas 'rotation [rad] position [unit]',"]
           if poses else []),
         "# the bound kind (0 none, 1 paper, 2 tight, 3 given) and",
-        "# L (used by kind 3), then K lines 'x y z': the initial free waypoints.",
+        "# L (used by kind 3), then K lines 'x y z': the initial free waypoints; then",
+        "# (version 3) gamma (the turning weight) and the start's and the goal's",
+        "# world-to-camera rotations, 3 lines of a row each (version 2 ends after the",
+        "# waypoints: gamma 0, the look-at rotations).",
         f"nlpplan-scene {version}",
         f"{data.points.shape[0]} {n_free}",
     ]
@@ -241,6 +290,9 @@ def scene_text(name: str, data, n_free: int, bound_kind: str, w0,
         lines.append(" ".join(_num(getattr(data, s)) for s in POSE_SIGMAS))
     lines.append(f"{BOUND_CODES[bound_kind]} inf")
     lines += [" ".join(_num(v) for v in row) for row in np.asarray(w0).reshape(-1, 3)]
+    lines.append(_num(data.gamma))
+    for R in (R0, RG):
+        lines += [" ".join(_num(v) for v in row) for row in np.asarray(R).reshape(3, 3)]
     return "\n".join(lines) + "\n"
 
 
@@ -261,12 +313,33 @@ def _header_macros(problem: ViewPathProblem, options: SolverOptions) -> dict[str
     }
     for key in ("X", "L0", "start", "goal", "interest", *SCALARS, "rho", "n_eff"):
         macros[f"P_{key.upper()}"] = str(lay[key].start)
+    macros.update(_rotation_macros(problem))
     # the pose-aware layout's two sigmas (unused, -1, in a known-pose export)
     macros["POSE_AWARE"] = str(int(pose_aware(problem)))
     for key in POSE_SIGMAS:
         macros[f"P_{key.upper()}"] = str(lay[key].start) if pose_aware(problem) else "-1"
     macros["POSES"] = "estimated" if pose_aware(problem) else "known"
     return macros
+
+
+def _rotation_macros(problem: ViewPathProblem) -> dict[str, str]:
+    """The template fields of the turning cost and the start and goal rotations."""
+    shape, lay = problem.shape, problem.layout.slices
+    n_turn = shape.n_cameras - 1 if np.isfinite(shape.max_turn) else 0
+    ub = problem.constraint_upper(0.0)
+    pitch_lo, pitch_hi = ((shape.pitch, shape.pitch) if shape.orientation == "yaw"
+                          else shape.pitch_limits)
+    return {
+        "P_START_ROTATION": str(lay["start_rotation"].start),
+        "P_GOAL_ROTATION": str(lay["goal_rotation"].start),
+        "TURNING": str(int(shape.turning)), "N_TURN": str(n_turn),
+        "TURN_UB": _num(ub[-1] if n_turn else 0.0),
+        "GOAL_GIVEN": str(int(shape.goal_orientation == "given")),
+        "GOAL_ORIENTATION": shape.goal_orientation,
+        "YAW_MODE": str(int(shape.orientation in ("yaw", "yaw-pitch"))),
+        "PITCH_LO": _num(pitch_lo), "PITCH_HI": _num(pitch_hi),
+        "ROTATION_ATOL": _num(ROTATION_ATOL),
+    }
 
 
 def _fill(text: str, values: dict[str, str]) -> str:
@@ -343,11 +416,9 @@ def export_planner(problem: ViewPathProblem, data: ProblemData, options: SolverO
                           f"form, and cost.criterion {criterion!r} has none: export a-opt or "
                           "relative-a, or plan d-opt in Python (ipopt or lm, hessian exact)")
     if pose_aware(problem) and criterion != "a-opt":
-        raise ValueError(f"cost.criterion {criterion!r} with cost.poses: estimated: the "
-                         "pose-aware problem is a-opt only; export a-opt or known poses")
-    if problem.shape.turning:
-        raise SolverError("the C export has no turning cost yet: export with cost.gamma 0 "
-                          "and camera.max_turn null, or plan in Python (ipopt, sqp, lm)")
+        raise SolverError(f"cost.criterion {criterion!r} with cost.poses: estimated: the "
+                          "exported pose-aware planner weighs every point 1/N (a-opt); export "
+                          "a-opt, or plan relative-a with estimated poses in Python")
     K = problem.shape.n_free
     w0 = problem.straight_waypoints(data.start, data.goal) if w0 is None else w0
     out = Path(out_dir)
@@ -355,6 +426,7 @@ def export_planner(problem: ViewPathProblem, data: ProblemData, options: SolverO
     with atomic_folder(out, finish=finish) as tmp:
         same = _write_sources(tmp, problem, options, name, criterion)
         (tmp / SCENE_FILE).write_text(scene_text(name, data, K, bound_kind, w0,
+                                                 problem.endpoint_rotations(data),
                                                  poses=pose_aware(problem)))
         files = {f.name: f.stat().st_size for f in sorted(tmp.iterdir())}
         info = {

@@ -46,9 +46,10 @@ import numpy as np
 from nlpplan.errors import SessionError
 from nlpplan.loop.buckets import bucket_size, pad_data
 from nlpplan.loop.session_map import MapOptions, PointMap
-from nlpplan.model.camera import rotation_numeric
+from nlpplan.model.camera import check_rotation, rotation_numeric
 from nlpplan.model.information import look_at_information, trace_inv_sym3_array
 from nlpplan.planner import Planner, PlannerOptions
+from nlpplan.problem.base import ROTATION_ATOL
 from nlpplan.scenes.base import CENTROID, interest_point
 
 HORIZONS = ("shrinking", "fixed")
@@ -221,13 +222,8 @@ class Session:
     def _check_image(self, image_id, R, center, observations):
         if image_id in self.map.image_ids:
             raise SessionError(f"image_id {image_id!r} was already added to this session")
-        R = np.asarray(R, dtype=float)
-        if R.shape != (3, 3) or not np.all(np.isfinite(R)):
-            raise SessionError(f"R must be a finite (3, 3) world-to-camera rotation, got shape "
-                               f"{R.shape}")
-        if not (np.allclose(R @ R.T, np.eye(3), atol=1e-6) and np.linalg.det(R) > 0):
-            raise SessionError("R must be a rotation (orthonormal with determinant +1), "
-                               "world-to-camera")
+        # the check the plan's start rotation gets (ProblemData.start_rotation)
+        R = check_rotation(R, "R", SessionError, ROTATION_ATOL)
         center = np.array(_vector3(center, "center"))
         if not isinstance(observations, Mapping):
             raise SessionError("observations must be a mapping point id -> (u, v) [px], got "
@@ -280,7 +276,9 @@ class Session:
         N = X.shape[0]
         B = bucket_size(N, self.options.bucket_base, self.options.bucket_growth)
         planner = self.planner(B)
-        data = planner.data(X, prior, current, target, interest)
+        # the turning cost turns from the last image's actual rotation (add_image's R)
+        data = planner.data(X, prior, current, target, interest,
+                            start_rotation=np.asarray(self.map.rotations[-1], dtype=float))
         if K == 0:
             plan = self._segment(planner, data, B, interest)
         else:
@@ -322,7 +320,8 @@ class Session:
             w, report, improved = w0, start, False
         path = np.asarray(report["path"])
         rotations = self._rotations(path, interest)
-        if self.planner_options.orientation != "look-at":  # the planned ones
+        po = self.planner_options
+        if po.orientation != "look-at" or po.goal_orientation == "given":  # the planned ones
             rotations[1:] = np.array(report["rotations"])[1:]
         return Plan(path=path, rotations=rotations,
                     uncertainty=report["uncertainty"], path_cost=report["path_cost"],
@@ -370,6 +369,8 @@ class Session:
         up = self.planner_options.up
         Rs = [np.asarray(self.map.rotations[-1])]
         Rs += [rotation_numeric(p, interest, up) for p in path[1:]]
+        if self.planner_options.goal_orientation == "given":  # the target camera's, given
+            Rs[-1] = np.asarray(self.planner_options.goal_rotation, float).reshape(3, 3)
         return np.array(Rs)
 
 

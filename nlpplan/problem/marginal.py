@@ -93,10 +93,11 @@ class MarginalParamLayout(ParamLayout):
             k += 1
         self.solver_size = k
 
-    def pack(self, values: ProblemData) -> np.ndarray:
-        """Flat parameter vector; ``values`` must carry the pose sigmas (both > 0). The point
-        weights and ``n_effective`` are the known-pose problem's (a point of weight 0 is
-        not in the estimate: it informs no pose either)."""
+    def pack(self, values: ProblemData, rotations) -> np.ndarray:
+        """Flat parameter vector; ``values`` must carry the pose sigmas (both > 0);
+        ``rotations`` as ``ParamLayout.pack``. The point weights and ``n_effective`` are the
+        known-pose problem's (a point of weight 0 is not in the estimate: it informs no pose
+        either)."""
         missing = [s for s in POSE_SCALARS if not hasattr(values, s)]
         if missing:
             raise ConfigError(f"the pose-aware problem needs {missing} in its data "
@@ -106,7 +107,7 @@ class MarginalParamLayout(ParamLayout):
         if not all(np.isfinite(s) and s > 0 for s in sig):
             raise ConfigError(f"cost.pose_prior_sigma must be two positive numbers [rad, "
                               f"scene units], got {sig}")
-        p = super().pack(values)
+        p = super().pack(values, rotations)
         for name, v in zip(POSE_SCALARS, sig, strict=True):
             p[self.slices[name]] = v
         return p
@@ -167,7 +168,7 @@ def _coupling_hessian(shape: ProblemShape) -> ca.Function:
     lay = MarginalParamLayout(N).slices
     w, p = ca.MX.sym("w", n), ca.MX.sym("p", MarginalParamLayout(N).size)
     start, goal, c = p[lay["start"]], p[lay["goal"]], p[lay["interest"]]
-    Pf, Rf, Jpose = _future_poses(shape)(w, start, goal, c)
+    Pf, Rf, Jpose = _future_poses(shape)(w, start, goal, c, p[lay["goal_rotation"]])
     _, dz = _call(_coupling_gradient(shape), _coupling_args(shape, p), Pf, Rf)
     grad = ca.Function("coupling_grad_w", [w, p], [ca.mtimes(Jpose.T, dz)])
     h = HESSIAN_STEP * (1 + ca.fabs(w))
@@ -232,12 +233,13 @@ class MarginalViewPathProblem(SymbolicProblem):
         # viewpath's poses of x (orientation-aware) and their Jacobian in x (12F x nx)
         poses = _future_poses(shape)
         self.future_poses, self.initial_function = poses, _initial_function(shape)
-        Pf, Rf, Jpose = poses(w, start, goal, c)
+        Pf, Rf, Jpose = poses(w, start, goal, c, p[lay["goal_rotation"]])
         wp = w[: 3 * K] if n_theta else w  # the waypoints (what the path terms depend on)
         D, rD, JD, psi, Jpsi, e, Je, HD, HPhi = self.path_terms(wp, start, goal, q, offset)
         JD, Jpsi, Je, HD, HPhi = _pad_theta(n_theta, JD, Jpsi, Je, HD, HPhi)
         Phi = ca.sumsqr(psi)
-        turn = _turning(shape, w, start, goal, c, gamma)  # None without the turning term
+        rotations = (p[lay["start_rotation"]], p[lay["goal_rotation"]])
+        turn = _turning(shape, w, start, goal, c, rotations, gamma)  # None without it
         if turn is not None:  # the max_turn rows last (as viewpath)
             e, Je = ca.vertcat(e, turn["tau"]), ca.vertcat(Je, turn["Jtau"])
         extra_r = [turn["r"]] if turn is not None else []
