@@ -207,3 +207,30 @@ def test_free_is_never_worse_than_look_at_under_the_marginal(solver, hessian):
     assert free.evaluate(w, data)["cost"] == pytest.approx(C_la, rel=1e-12)
     # ... and the free plan from there is never worse
     assert free.evaluate(free.plan(data, w).w, data)["cost"] <= C_la * (1 + 1e-9)
+
+
+@pytest.mark.parametrize("mode", ["yaw-pitch", "free"])
+def test_given_goal_rotation_enters_the_marginal_U(mode):
+    from nlpplan.model.camera import rotation_numeric
+
+    rng = np.random.default_rng(5)
+    X, c, hist, L0 = scene(rng, N_POINTS)
+    shape = ProblemShape(N_POINTS, K, INTR, orientation=mode, pitch_limits=(-0.6, 0.6),
+                         goal_orientation="given")
+    pr = MarginalViewPathProblem(shape)
+    RG = rotation_numeric(GOAL, c + np.array([0.8, 0.3, 0.0]), (0.0, 0.0, 1.0))  # no roll
+    data = MarginalProblemData(X, L0, hist[-1], GOAL, c, alpha=3e-6, q=3.0, sharpness=0.08,
+                               sigma=1.3, rotation_sigma=SIGMAS[0], position_sigma=SIGMAS[1],
+                               goal_rotation=RG)
+    x = pr.initial_variables(pr.straight_waypoints(data.start, data.goal)
+                             + rng.normal(0, 0.3, 3 * K), data)
+    P, Rs = ref_rotations(mode, x, K, data.start, data.goal, data.interest, shape.pitch, False)
+    Rs = [*Rs[:-1], RG]  # the goal camera takes the given rotation
+    np.testing.assert_allclose(pr.rotations(x, data)[-1], RG, atol=1e-15)
+    tr, _ = dense_marginal_U(data, P, Rs)
+    U = float(pr.evaluate_hard(x, pr.pack(data))[0])
+    np.testing.assert_allclose(U, tr.mean(), rtol=1e-9)
+    # and it is not the look-at goal's U
+    tr_look, _ = dense_marginal_U(data, P, ref_rotations(mode, x, K, data.start, data.goal,
+                                                         data.interest, shape.pitch, False)[1])
+    assert abs(tr_look.mean() - U) > 1e-6 * U
