@@ -1,14 +1,21 @@
 """Pose-aware vs known-pose solve time at N = 1000 points, K = 10 free waypoints (issue 14).
 
 The scene of the bench harness's size: a cloud of N points beside a straight 20-unit path,
-two history cameras. Both problems are solved by IPOPT with the Gauss-Newton Hessian and by
-LM, in CasADi's virtual machine (``solver.compiled: false``), from the straight path inside
-the tight bound; build time, solve time, iterations and the per-evaluation times of the
-Functions are printed (median of 3 calls). Run from the repository root:
-``python benchmarks/pose_aware.py [N] [K]``; recorded in benchmarks/pose_aware.md.
+two history cameras. Both problems are solved by IPOPT (Gauss-Newton and exact Hessian) and
+by LM (Gauss-Newton and exact Hessian), from the straight path inside the tight bound;
+build time (with the C compilation when ``--compiled``), solve time, iterations, seconds
+per iteration and the per-evaluation times of the Functions (median of 3 calls at the
+solution) are printed as markdown rows. ``--compiled``: ``solver.compiled: true`` (compiled
+C, in a fresh cache folder so that the compilation is timed), else CasADi's virtual
+machine. ``--max-iter-exact``: iteration limit of the exact-Hessian rows (their per-
+iteration time is the comparable figure when the limit is hit). Run from the repository
+root: ``python benchmarks/pose_aware.py [--compiled] [--n 1000] [--k 10]``; recorded in
+benchmarks/pose_aware.md.
 """
 
-import sys
+import argparse
+import os
+import tempfile
 import time
 
 import numpy as np
@@ -18,21 +25,37 @@ from nlpplan.model.information import look_at_information
 from nlpplan.planner import Planner, PlannerOptions
 from nlpplan.solvers import SolverOptions
 
+ROWS = (("ipopt", "gauss-newton"), ("ipopt", "exact"), ("lm", "gauss-newton"), ("lm", "exact"))
 
-def main(N: int, K: int) -> None:
+
+def _scene(N):
     intr = Intrinsics(500.0, 500.0, 320.0, 240.0, 640.0, 480.0)
     rng = np.random.default_rng(0)
     X = rng.uniform([-9.0, 6.0, -1.0], [-1.0, 10.0, 1.0], (N, 3))
     c = X.mean(0)
     L0 = look_at_information(intr, X, np.array([[7.0, 0, 0], [5.0, 0, 0]]), c, (0, 0, 1), 1.0,
                              "hard") + 1e-2 * np.array([1, 0, 0, 1, 0, 1.0])
-    start, goal = np.array([5.0, 0, 0]), np.array([-15.0, 0, 0])
-    for solver, hessian in (("ipopt", "gauss-newton"), ("lm", None)):
+    return intr, X, L0, np.array([5.0, 0, 0]), np.array([-15.0, 0, 0]), c
+
+
+def _median_call(f, w, p):
+    ts = []
+    for _ in range(3):
+        t = time.perf_counter()
+        f(w, p)
+        ts.append(time.perf_counter() - t)
+    return float(np.median(ts))
+
+
+def run(N: int, K: int, compiled: bool, max_iter_exact: int, rows=ROWS) -> None:
+    intr, X, L0, start, goal, c = _scene(N)
+    for solver, hessian in rows:
         for poses in ("known", "estimated"):
+            max_iter = max_iter_exact if hessian == "exact" else 200
             opts = PlannerOptions(intrinsics=intr, alpha=5e-8, q=3.0, waypoints=K,
                                   poses=poses,
                                   solver=SolverOptions(name=solver, hessian=hessian,
-                                                       compiled=False, max_iter=200,
+                                                       compiled=compiled, max_iter=max_iter,
                                                        tol=1e-8))
             planner = Planner(opts, N)
             t0 = time.perf_counter()
@@ -41,22 +64,38 @@ def main(N: int, K: int) -> None:
             data = planner.data(X, L0, start, goal, c)
             sol = planner.plan(data)
             w, p = sol.w, problem.pack(data)
-            evals = {}
-            for name in ("cost", "gradient", "residual_jac"):
-                f = problem.function(name)
-                ts = []
-                for _ in range(3):
-                    t = time.perf_counter()
-                    f(w, p)
-                    ts.append(time.perf_counter() - t)
-                evals[name] = float(np.median(ts))
+            ev = {n: _median_call(problem.function(n), w, p)
+                  for n in ("cost", "gradient", "residual_jac")}
+            if hessian == "exact":
+                ev["cost_hessian"] = _median_call(problem.hessian, w, p)
             rep = planner.evaluate(w, data)
-            print(f"| {solver} | {poses} | {build:.1f} | {sol.solve_time_s:.2f} | "
-                  f"{sol.iterations} | {sol.status.value} | {evals['cost']:.3f} | "
-                  f"{evals['gradient']:.3f} | {evals['residual_jac']:.3f} | "
-                  f"{rep['uncertainty']:.4g} |", flush=True)
+            per = sol.solve_time_s / max(sol.iterations, 1)
+            print(f"| {solver} ({hessian}) | {poses} | {build:.1f} | {sol.solve_time_s:.2f} | "
+                  f"{sol.iterations} | {per:.3f} | {sol.status.value} | {ev['cost']:.4f} | "
+                  f"{ev['gradient']:.4f} | {ev['residual_jac']:.4f} | "
+                  f"{ev.get('cost_hessian', float('nan')):.3f} | {rep['uncertainty']:.4g} |",
+                  flush=True)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=1000, help="number of points")
+    ap.add_argument("--k", type=int, default=10, help="number of free waypoints")
+    ap.add_argument("--compiled", action="store_true", help="solver.compiled: true")
+    ap.add_argument("--max-iter-exact", type=int, default=200,
+                    help="iteration limit of the exact-Hessian rows")
+    ap.add_argument("--rows", default="all",
+                    help="comma-separated solver:hessian rows, e.g. lm:exact (default all)")
+    a = ap.parse_args()
+    rows = ROWS if a.rows == "all" else tuple(tuple(r.split(":")) for r in a.rows.split(","))
+    if a.compiled and "NLPPLAN_CACHE" not in os.environ:
+        os.environ["NLPPLAN_CACHE"] = tempfile.mkdtemp(prefix="nlpplan-bench-")
+    print(f"N = {a.n}, K = {a.k}, {'compiled C' if a.compiled else 'virtual machine'}")
+    print("| solver | poses | build [s] | solve [s] | iterations | per iter [s] | status | "
+          "cost [s] | gradient [s] | residual_jac [s] | cost_hessian [s] | U at the plan |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    run(a.n, a.k, a.compiled, a.max_iter_exact, rows)
 
 
 if __name__ == "__main__":
-    main(int(sys.argv[1]) if len(sys.argv) > 1 else 1000,
-         int(sys.argv[2]) if len(sys.argv) > 2 else 10)
+    main()

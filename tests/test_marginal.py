@@ -20,6 +20,7 @@ from nlpplan.model.marginal import (
     marginal_uncertainty_function,
     pose_jacobians,
     sym_from_triu,
+    symmetric_products,
     triu_indices,
 )
 
@@ -338,3 +339,39 @@ def test_rejects_bad_input():
                              visibility=np.zeros((2, 6)))
     with pytest.raises(ConfigError, match="criterion"):
         marginal_uncertainty_function(INTR, 6, 2, criterion="e-opt")
+
+
+def test_symmetric_products_mirror_the_upper_blocks():
+    """``symmetric_products`` against numpy: a symmetric product (``Bt A^-1 Bt^T`` with
+    per-point 3x3 blocks, as M) is reproduced; a non-symmetric one gives the mirror of its
+    upper 6x6 blocks with the diagonal blocks symmetrized (only j <= k is computed)."""
+    rng = np.random.default_rng(21)
+    F, N = 4, 7
+    n = 6 * F
+    Bt = rng.normal(size=(n, 3 * N))
+    blocks = [(lambda a: a @ a.T + np.eye(3))(rng.normal(size=(3, 3))) for _ in range(N)]
+    Wt = Bt @ _blockdiag(blocks)  # Wt_i = Bt_i A_i^-1: Bt Wt^T is symmetric
+    Other = rng.normal(size=(n, 3 * N))
+    L1, L2, R = (ca.MX.sym(k, n, 3 * N) for k in "abr")
+    f = ca.Function("sym", [L1, L2, R], symmetric_products([L1, L2], R, F))
+    M, P = (np.asarray(v) for v in f(Bt, Other, Wt))
+    np.testing.assert_allclose(M, Bt @ Wt.T, rtol=0, atol=1e-12 * np.abs(M).max())
+    full = Other @ Wt.T
+    expect = np.zeros_like(full)
+    for j in range(F):
+        for k in range(j, F):
+            b = full[6 * j:6 * j + 6, 6 * k:6 * k + 6]
+            if j == k:
+                expect[6 * j:6 * j + 6, 6 * j:6 * j + 6] = 0.5 * (b + b.T)
+            else:
+                expect[6 * j:6 * j + 6, 6 * k:6 * k + 6] = b
+                expect[6 * k:6 * k + 6, 6 * j:6 * j + 6] = b.T
+    np.testing.assert_allclose(P, expect, rtol=0, atol=1e-12 * np.abs(full).max())
+
+
+def _blockdiag(blocks):
+    n = 3 * len(blocks)
+    out = np.zeros((n, n))
+    for i, b in enumerate(blocks):
+        out[3 * i:3 * i + 3, 3 * i:3 * i + 3] = b
+    return out

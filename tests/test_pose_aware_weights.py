@@ -93,3 +93,40 @@ def test_d_opt_stays_refused_with_estimated_poses():
     with pytest.raises(ConfigError, match="relative-a"):
         PlannerOptions(intrinsics=INTR, alpha=1e-4, waypoints=3, poses="estimated",
                        criterion="d-opt", bound="none")
+
+
+def test_coupling_hessian_against_the_ad_hessian_of_the_exact_gradient():
+    """The forward-difference Hessian of V (``_coupling_hessian``) against CasADi's
+    forward-mode Jacobian of the exact gradient (an independent derivative), weighted."""
+    import casadi as ca
+
+    from nlpplan.problem.marginal import (
+        MarginalParamLayout,
+        _call,
+        _coupling_args,
+        _coupling_gradient,
+        _coupling_hessian,
+    )
+    from nlpplan.problem.viewpath import _future_poses
+
+    data = make_data(N, seed=8)
+    rho = np.random.default_rng(9).uniform(0.2, 2.0, N)
+    rho[3] = 0.0
+    data = dataclasses.replace(data, point_weights=rho, n_effective=11.0)
+    shape = ProblemShape(N, 3, INTR)
+    lay = MarginalParamLayout(N)
+    w_sym, p_sym = ca.MX.sym("w", 9), ca.MX.sym("p", lay.size)
+    s = lay.slices
+    Pf, Rf, Jpose = _future_poses(shape)(w_sym, p_sym[s["start"]], p_sym[s["goal"]],
+                                         p_sym[s["interest"]])
+    _, dz = _call(_coupling_gradient(shape), _coupling_args(shape, p_sym), Pf, Rf)
+    g = ca.mtimes(Jpose.T, dz)
+    ad = ca.Function("ad_hessian", [w_sym, p_sym], [ca.jacobian(g, w_sym)])
+    p = lay.pack(data)
+    for seed in (1, 2):
+        w = waypoints(MarginalViewPathProblem(shape), data, seed=seed)
+        H_ad = np.asarray(ad(w, p))
+        H = np.asarray(_coupling_hessian(shape)(w, p))
+        np.testing.assert_allclose(H, H.T, rtol=0, atol=1e-14 * np.abs(H).max())
+        np.testing.assert_allclose(H, 0.5 * (H_ad + H_ad.T), rtol=0,
+                                   atol=2e-4 * np.abs(H_ad).max())

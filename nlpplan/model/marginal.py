@@ -26,8 +26,8 @@ products over the points' columns, never per-point F^2 SX code:
 - ``point_blocks_function``: SX function of one point and the F poses returning
   ``tr(A^-1)``, ``B^T`` and ``W^T = (A^-1 B)^T`` (6F x 3 each), the cameras' ``Jp^T Jp``
   and ``A^-1``; mapped over the points side by side (6F x 3N).
-- ``coupling_matrices``: ``M = Bt Wt^T`` and ``G = Wt diag(rho) Wt^T`` in one product,
-  ``S = C - M``; ``coupling_function`` gives ``V = tr(S^-1 G)``.
+- ``coupling_matrices``: ``M = Bt Wt^T`` and ``G = Wt diag(rho) Wt^T``, their 6x6 blocks
+  ``j <= k`` only (``symmetric_products``), ``S = C - M``; ``coupling_function`` gives ``V = tr(S^-1 G)``.
 - ``coupling_gradient_function``: the exact gradient of ``V`` from the adjoint identity
   ``dV = tr(P dG) - tr(Q dS)`` (``P = S^-1``, ``Q = P G P``): one product ``[P; Q] Bt``
   and a second map over the points (``point_adjoint_function``, O(F) per point).
@@ -331,18 +331,44 @@ def triple_weights(rho, n_points: int):
     return ca.reshape(ca.repmat(rho, 3, 1), 1, 3 * n_points)
 
 
+def symmetric_products(lefts, R, n_future: int):
+    """Products ``L R^T`` (6F x 6F, MX) known to be symmetric, from their 6x6 blocks
+    ``j <= k`` only: block row ``j`` of every ``L`` (stacked, one product per block row)
+    times the columns ``6j..6F`` of ``R^T``, mirrored, the diagonal blocks symmetrized.
+
+    ``lefts``: the ``L`` (6F x 3N each), ``R`` (6F x 3N) shared: ``F`` products of
+    ``6 len(lefts) x 3N x 6(F - j)``, ``(F + 1) / (2F)`` of the full products'
+    multiply-adds. Returns the list of the products.
+    """
+    F = int(n_future)
+    b = POSE_DOF
+    RT = R.T  # 3N x 6F: column slices are contiguous
+    m = len(lefts)
+    upper = [[] for _ in range(m)]
+    for j in range(F):
+        Lj = ca.vertcat(*[L[b * j:b * (j + 1), :] for L in lefts])
+        row = ca.mtimes(Lj, RT[:, b * j:])  # 6m x 6(F - j): the blocks (j, k >= j)
+        for q in range(m):
+            upper[q].append(ca.horzcat(ca.MX(b, b * j), row[b * q:b * (q + 1), :]))
+    out = []
+    for q in range(m):
+        U = ca.vertcat(*upper[q])
+        D = ca.diagcat(*[U[b * j:b * (j + 1), b * j:b * (j + 1)] for j in range(F)])
+        out.append(U + U.T - 0.5 * (D + D.T))
+    return out
+
+
 def coupling_matrices(Bt, Wt, Cp, rho3, rotation_sigma, position_sigma, n_future: int):
     """``(S, G)`` (6F x 6F, MX) from the mapped blocks: ``M = sum_i B_i^T A_i^-1 B_i =
-    Bt Wt^T`` and ``G = sum_i rho_i W_i^T W_i = (Wt diag(rho3)) Wt^T`` in one dense product
-    over the 3N columns, ``S = blockdiag_j(prior + Cp_j) - sym(M)``."""
+    Bt Wt^T`` and ``G = sum_i rho_i W_i^T W_i = (Wt diag(rho3)) Wt^T``, both symmetric, so
+    their upper 6x6 blocks only (``symmetric_products``: F products over the 3N columns),
+    ``S = blockdiag_j(prior + Cp_j) - M``."""
     F = int(n_future)
     n = POSE_DOF * F
-    MG = ca.mtimes(ca.vertcat(Bt, Wt * ca.repmat(rho3, n, 1)), Wt.T)
-    M, G = MG[:n, :], MG[n:, :]
+    M, G = symmetric_products([Bt, Wt * ca.repmat(rho3, n, 1)], Wt, F)
     prior = ca.diag(pose_prior_information(rotation_sigma, position_sigma))
     blocks = [sym_from_triu(Cp[:, j], POSE_DOF) + prior for j in range(F)]
-    S = ca.diagcat(*blocks) - 0.5 * (M + M.T)
-    return S, 0.5 * (G + G.T)
+    return ca.diagcat(*blocks) - M, G
 
 
 def _coupling_symbols(N, F):

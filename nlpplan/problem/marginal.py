@@ -37,8 +37,8 @@ Derivatives (all exact). The per-point trace gradients in the 12F pose numbers
 second map over the points, no reverse sweep through the mapped blocks; the ``gradient``
 Function takes the whole weighted trace's gradient from it in one pass); both are chained
 with the sparse look-at pose Jacobian ``dz/dw``. The ``hessian`` Function is viewpath's
-exact known-pose Hessian plus the Hessian of ``V`` by central differences of the exact
-``dV/dw`` (step ``HESSIAN_STEP (1 + |w_k|)``, 6K gradient evaluations in one map).
+exact known-pose Hessian plus the Hessian of ``V`` by forward differences of the exact
+``dV/dw`` (step ``HESSIAN_STEP (1 + |w_k|)``, 3K + 1 gradient evaluations in one map).
 """
 
 from __future__ import annotations
@@ -69,8 +69,9 @@ from nlpplan.problem.viewpath import (
 )
 
 POSE_SCALARS = ("rotation_sigma", "position_sigma")
-# Relative central-difference step of the Hessian of V (cube root of machine epsilon).
-HESSIAN_STEP = 6e-6
+# Relative forward-difference step of the Hessian of V: about the square root of the
+# exact gradient's relative rounding (the 6F x 6F solves), which limits the accuracy.
+HESSIAN_STEP = 1e-5
 
 
 class MarginalParamLayout(ParamLayout):
@@ -156,9 +157,13 @@ def _coupling_gradient(shape: ProblemShape, with_trace: bool = False) -> ca.Func
 
 
 def _coupling_hessian(shape: ProblemShape) -> ca.Function:
-    """``H = f(w, p)``: Hessian of ``V`` in the free waypoints by central differences of
-    the exact gradient ``(dz/dw)^T dV/dz`` (3K x 3K, symmetrized), all 6K gradients in one
-    map."""
+    """``H = f(w, p)``: Hessian of ``V`` in the free waypoints by forward differences of
+    the exact gradient ``(dz/dw)^T dV/dz`` (3K x 3K, symmetrized): the gradient at ``w``
+    and at the 3K steps ``w + h_k e_k``, ``h_k = HESSIAN_STEP (1 + |w_k|)``, in one map of
+    3K + 1 evaluations (central differences need 6K; measured against the AD Hessian,
+    forward at this step and central at 6e-6 both err by about 2e-5 relative, limited by
+    the gradient's rounding; benchmarks/pose_aware.md).
+    """
     K = shape.n_free
     w, p = ca.MX.sym("w", 3 * K), ca.MX.sym("p", MarginalParamLayout(shape.n_points).size)
     lay = MarginalParamLayout(shape.n_points).slices
@@ -167,10 +172,9 @@ def _coupling_hessian(shape: ProblemShape) -> ca.Function:
     _, dz = _call(_coupling_gradient(shape), _coupling_args(shape, p), Pf, Rf)
     grad = ca.Function("coupling_grad_w", [w, p], [ca.mtimes(Jpose.T, dz)])
     h = HESSIAN_STEP * (1 + ca.fabs(w))
-    E = ca.diag(h)
-    W = ca.horzcat(ca.repmat(w, 1, 3 * K) + E, ca.repmat(w, 1, 3 * K) - E)
-    G = grad.map("coupling_grad_fd", shape.parallelization, 6 * K, [1], [])(W, p)
-    H = (G[:, :3 * K] - G[:, 3 * K:]) / ca.repmat(2 * h.T, 3 * K, 1)
+    W = ca.horzcat(w, ca.repmat(w, 1, 3 * K) + ca.diag(h))
+    G = grad.map("coupling_grad_fd", shape.parallelization, 3 * K + 1, [1], [])(W, p)
+    H = (G[:, 1:] - ca.repmat(G[:, 0], 1, 3 * K)) / ca.repmat(h.T, 3 * K, 1)
     return ca.Function("coupling_hessian", [w, p], [0.5 * (H + H.T)])
 
 
@@ -263,7 +267,7 @@ class MarginalViewPathProblem(SymbolicProblem):
         g = (ca.mtimes(Jpose.T, dUz) + 2 * alpha * ca.mtimes(JD.T, rD)
              + 2 * beta * ca.mtimes(Jpsi.T, psi))
         Cr = U_g + alpha * ca.sumsqr(rD) + beta * Phi
-        # Hessian: exact known-pose part, central differences of the exact dV/dw.
+        # Hessian: exact known-pose part, forward differences of the exact dV/dw.
         HV = _coupling_hessian(shape)(w, p)
         HU = _uncertainty_hessian(shape, X, L0, Pf, Rf, c, sigma, sharp, rho, n_eff)
         H_exact = ca.densify(HU + 0.5 * (HV + HV.T) + alpha * HD + beta * HPhi)
