@@ -11,8 +11,7 @@ import pytest
 import reference as ref
 import reference_marginal as refm
 from nlpplan.model.camera import Intrinsics, look_at, project
-from nlpplan.model.information import sym3_from_matrix
-from nlpplan.model.information import visibility_weight
+from nlpplan.model.information import sym3_from_matrix, visibility_weight
 from nlpplan.model.marginal import (
     coupling_function,
     coupling_gradient_function,

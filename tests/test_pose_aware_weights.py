@@ -8,12 +8,12 @@ import dataclasses
 
 import numpy as np
 import pytest
+from test_pose_aware import INTR, make_data, reference_sigma, waypoints
 
 from nlpplan.planner import Planner, PlannerOptions
 from nlpplan.problem import ProblemShape
 from nlpplan.problem.marginal import MarginalViewPathProblem
 from nlpplan.solvers import SolverOptions
-from test_pose_aware import INTR, make_data, reference_sigma, waypoints
 
 N, PAD = 20, 5
 

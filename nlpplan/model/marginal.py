@@ -27,7 +27,8 @@ products over the points' columns, never per-point F^2 SX code:
   ``tr(A^-1)``, ``B^T`` and ``W^T = (A^-1 B)^T`` (6F x 3 each), the cameras' ``Jp^T Jp``
   and ``A^-1``; mapped over the points side by side (6F x 3N).
 - ``coupling_matrices``: ``M = Bt Wt^T`` and ``G = Wt diag(rho) Wt^T``, their 6x6 blocks
-  ``j <= k`` only (``symmetric_products``), ``S = C - M``; ``coupling_function`` gives ``V = tr(S^-1 G)``.
+  ``j <= k`` only (``symmetric_products``), ``S = C - M``; ``coupling_function`` gives
+  ``V = tr(S^-1 G)``.
 - ``coupling_gradient_function``: the exact gradient of ``V`` from the adjoint identity
   ``dV = tr(P dG) - tr(Q dS)`` (``P = S^-1``, ``Q = P G P``): one product ``[P; Q] Bt``
   and a second map over the points (``point_adjoint_function``, O(F) per point).
@@ -255,7 +256,7 @@ def point_blocks_function(intr: Intrinsics, n_future: int, visibility: str = "so
 
     Map with ``f.map("blocks", "serial", N, [2, 3, 4, 5], [3])``: ``Bt`` and ``Wt`` of all
     points side by side (6F x 3N, point i in columns 3i..3i+2), ``Cp`` summed; the O(N F^2)
-    work is then two dense products (``coupling_matrices``).
+    work is then dense products over the 3N columns (``coupling_matrices``).
     """
     _check_visibility(visibility)
     names, syms, t, Bt, Wt, Cp, Ainv6 = _block_outputs(intr, int(n_future), visibility,
@@ -428,7 +429,8 @@ def coupling_gradient_function(intr: Intrinsics, n_points: int, n_future: int,
     ``Bbar = Q Wt`` and ``-Q_jj`` for each camera's ``Cp_j``; with ``Wt_i = Bt_i A_i^-1``
     both come from the one product ``[P; Q] Bt`` and a second map over the points
     (``point_adjoint_function``) chains them to ``z``. No reverse sweep through the map:
-    two passes over the points and two dense products (12F x 3N x 6F each) in all.
+    two passes over the points, the forward products (upper blocks of ``M`` and ``G``) and
+    the backward one (12F x 3N x 6F) in all.
     """
     _check_visibility(visibility)
     N, F = int(n_points), int(n_future)
