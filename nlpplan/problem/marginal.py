@@ -38,9 +38,9 @@ second map over the points, no reverse sweep through the mapped blocks; the ``gr
 Function takes the whole weighted trace's gradient from it in one pass); both are chained
 with viewpath's sparse pose Jacobian ``dz/dx`` (look-at or oriented cameras: the
 coupling functions see only the poses). The ``hessian`` Function is viewpath's exact
-known-pose Hessian (with the path and turning terms) plus the Hessian of ``V`` by central
-differences of the exact ``dV/dx`` over all variables (step ``HESSIAN_STEP (1 + |x_k|)``,
-2n gradient evaluations in one map, n = ``shape.n_variables``).
+known-pose Hessian (with the path and turning terms) plus the Hessian of ``V`` by
+differences of the exact ``dV/dx`` over all variables (``_coupling_hessian``: forward in
+the waypoints, central in the orientation variables, one map).
 """
 
 from __future__ import annotations
@@ -73,8 +73,9 @@ from nlpplan.problem.viewpath import (
 )
 
 POSE_SCALARS = ("rotation_sigma", "position_sigma")
-# Relative central-difference step of the Hessian of V (cube root of machine epsilon).
-HESSIAN_STEP = 6e-6
+# Relative forward-difference step of the Hessian of V: about the square root of the
+# exact gradient's relative rounding (the 6F x 6F solves), which limits the accuracy.
+HESSIAN_STEP = 1e-5
 
 
 class MarginalParamLayout(ParamLayout):
@@ -162,8 +163,13 @@ def _coupling_gradient(shape: ProblemShape, with_trace: bool = False) -> ca.Func
 
 def _coupling_hessian(shape: ProblemShape) -> ca.Function:
     """``H = f(x, p)``: Hessian of ``V`` in the variables ``x = [w; theta]`` (``n`` =
-    ``shape.n_variables``) by central differences of the exact gradient ``(dz/dx)^T dV/dz``
-    (n x n, symmetrized), all 2n gradients in one map."""
+    ``shape.n_variables``) by differences of the exact gradient ``(dz/dx)^T dV/dz`` (n x n,
+    symmetrized), steps ``h_k = HESSIAN_STEP (1 + |x_k|)``, all in one map: forward in the
+    3K waypoint coordinates (measured against the AD Hessian, forward at this step and
+    central at 6e-6 both err by about 2e-5 relative, limited by the gradient's rounding;
+    benchmarks/pose_aware.md), central in the orientation variables (forward ones erred by
+    4e-4 there): 1 + 3K + 2 n_theta gradient evaluations.
+    """
     N, n = shape.n_points, shape.n_variables
     lay = MarginalParamLayout(N).slices
     w, p = ca.MX.sym("w", n), ca.MX.sym("p", MarginalParamLayout(N).size)
@@ -172,10 +178,13 @@ def _coupling_hessian(shape: ProblemShape) -> ca.Function:
     _, dz = _call(_coupling_gradient(shape), _coupling_args(shape, p), Pf, Rf)
     grad = ca.Function("coupling_grad_w", [w, p], [ca.mtimes(Jpose.T, dz)])
     h = HESSIAN_STEP * (1 + ca.fabs(w))
+    m = 3 * shape.n_free  # waypoint coordinates first, then the orientation variables
     E = ca.diag(h)
-    W = ca.horzcat(ca.repmat(w, 1, n) + E, ca.repmat(w, 1, n) - E)
-    G = grad.map("coupling_grad_fd", shape.parallelization, 2 * n, [1], [])(W, p)
-    H = (G[:, :n] - G[:, n:]) / ca.repmat(2 * h.T, n, 1)
+    W = ca.horzcat(w, ca.repmat(w, 1, n) + E, ca.repmat(w, 1, n - m) - E[:, m:])
+    G = grad.map("coupling_grad_fd", shape.parallelization, 1 + 2 * n - m, [1], [])(W, p)
+    plus = G[:, 1:n + 1]
+    H = ca.horzcat((plus[:, :m] - ca.repmat(G[:, 0], 1, m)) / ca.repmat(h[:m].T, n, 1),
+                   (plus[:, m:] - G[:, n + 1:]) / ca.repmat(2 * h[m:].T, n, 1))
     return ca.Function("coupling_hessian", [w, p], [0.5 * (H + H.T)])
 
 
@@ -276,7 +285,7 @@ class MarginalViewPathProblem(SymbolicProblem):
         if turn is not None:  # gamma T = |r_T|^2 (r_T carries sqrt(gamma))
             g, Cr = g + turn["g"], Cr + ca.sumsqr(turn["r"])
         # Hessian: viewpath's exact one of the known-pose, path and turning terms (and of
-        # lam_g . e), plus central differences of the exact dV/dx.
+        # lam_g . e), plus differences of the exact dV/dx.
         H_known, Hg, lam_g = _hessians(shape, w, p,
                                        (X, L0, Pf, Rf, c, sigma, sharp, rho, n_eff),
                                        (alpha, HD, beta, HPhi), turn, int(e.shape[0]))
