@@ -388,8 +388,8 @@ class Planner:
         started from. Then that start path is returned, with ``improved`` False and a
         ``note`` giving both hard costs; this holds for each multistart run (against its own
         start) and for the chosen best (against ``w0``).
-        With ``continuation`` the (best) result is then sharpened (``sharpen``) before
-        that check.
+        With ``continuation`` the result is sharpened (``sharpen``) before that check; with
+        multistart every run is, before the best is chosen.
         """
         self.check_endpoints(data)
         full = data
@@ -401,8 +401,11 @@ class Planner:
         if bound is None:
             bounds = self.bounds(data, n_free)
             bound = bounds["L"]
-        guarded = _NeverWorse(self, solver, full, n_free)
         k = int(self.options.solver.multistart or 0)
+        # multistart: every run is sharpened before the runs are ranked (a run that is best
+        # before the continuation can end worse than another after it)
+        guarded = _NeverWorse(self, solver, full, n_free,
+                              sharpen=bool(self.options.continuation and k > 0))
         if k <= 0:
             sol = solver.solve(data, w0, bound, warm)
         else:
@@ -417,7 +420,7 @@ class Planner:
             sol = solve_multistart(guarded, data, w0, bound, k, seed=int(self.options.seed),
                                    warm=warm, sample_bound=sample_bound,
                                    time_limit=self.options.solver.time_limit)
-        if self.options.continuation:
+        if self.options.continuation and k <= 0:
             sol = self.sharpen(sol, data, bound, n_free)
         return guarded.check(sol, data, solver.start_point(data, w0, warm))
 
@@ -596,10 +599,14 @@ class Planner:
 
 class _NeverWorse:
     """A solver whose ``solve`` returns its start path when the solver's path is worse
-    under the hard visibility test (``Planner.plan``); everything else is the solver's."""
+    under the hard visibility test (``Planner.plan``); everything else is the solver's.
+    With ``sharpen`` each solve is followed by the sharpness continuation
+    (``Planner.sharpen``) before that check: multistart then ranks finished plans."""
 
-    def __init__(self, planner: Planner, solver, full: ProblemData, n_free):
+    def __init__(self, planner: Planner, solver, full: ProblemData, n_free,
+                 sharpen: bool = False):
         self._planner, self._solver, self._full, self._n_free = planner, solver, full, n_free
+        self._sharpen = sharpen
 
     def __getattr__(self, name):
         return getattr(self._solver, name)
@@ -607,7 +614,10 @@ class _NeverWorse:
     def solve(self, data: ProblemData, w0=None, bound: float = math.inf,
               warm: SolveResult | None = None) -> SolveResult:
         w_start = self._solver.start_point(data, w0, warm)
-        return self.check(self._solver.solve(data, w_start, bound, warm), data, w_start)
+        sol = self._solver.solve(data, w_start, bound, warm)
+        if self._sharpen:
+            sol = self._planner.sharpen(sol, data, bound, self._n_free)
+        return self.check(sol, data, w_start)
 
     def check(self, sol: SolveResult, data: ProblemData, w_start) -> SolveResult:
         """``sol`` with ``improved`` set, or the start path if ``sol`` is worse: a path that

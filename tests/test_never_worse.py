@@ -98,6 +98,18 @@ def test_multistart_picks_the_run_of_least_hard_cost():
     assert hard_cost(data, r.w) <= min(hard) * (1 + 1e-9)
 
 
+def test_multistart_with_continuation_never_worse_than_the_single_start():
+    # run 0 of a multistart is the single solve (straight start, then the continuation):
+    # ranking finished plans by their hard cost can only do as well or better
+    d0 = cloud(seed=2)
+    single, multi = planner("lm", 0.02), planner("lm", 0.02, multistart=3)
+    data = single.data(d0.points, d0.prior6, d0.start, d0.goal, d0.interest)
+    r1, rk = single.plan(data), multi.plan(data)
+    assert hard_cost(data, rk.w) <= hard_cost(data, r1.w) * (1 + 1e-9)
+    runs = [e for e in rk.multistart if e["path"] is not None]
+    np.testing.assert_allclose(np.array(runs[0]["path"])[1:-1].ravel(), r1.w, atol=1e-9)
+
+
 def test_run_reports_a_plan_that_did_not_improve(tmp_path, capsys):
     import json
     from pathlib import Path
