@@ -4,8 +4,9 @@ For each scene (configs/pointcloud.yaml, doorway.yaml, localization.yaml) two pl
 built from the config, ``cost.poses: known`` and ``estimated`` (pose priors 0.02 rad / 0.2
 scene units, the config's where given); both use SQP with the Gauss-Newton Hessian in the
 virtual machine (the same solver for both: on the pose-aware problem IPOPT-GN needed 200+
-iterations and IPOPT-exact 47 at 6K gradients each, about 10x SQP's time, for costs within
-2 %).
+iterations and IPOPT-exact 47, each exact Hessian then 6K gradient evaluations (now
+3K + 1: problem/marginal.py), about 10x SQP's time, for costs within 2 %; recorded with the
+code of 2026-12-15).
 Each plan is flown by the receding horizon with ``NoisyPoseImages`` (pixel noise and a noisy
 pose measurement per image) and ``FullBundleAdjustment`` (GTSAM: points and path poses);
 the same seeds give both planners the same noise. Also reported: the first plan's marginal
