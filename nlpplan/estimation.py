@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from nlpplan.errors import ConfigError, SceneError
 from nlpplan.model.camera import Intrinsics, project_points, projection_function
 from nlpplan.model.information import visibility_weight
 
@@ -65,7 +66,7 @@ def simulate_image(
         ``0 <= u <= width``, ``0 <= v <= height``.
     """
     if not np.isfinite(sigma) or sigma < 0:
-        raise ValueError(f"sigma must be a finite number >= 0 [px], got {sigma!r}")
+        raise ConfigError(f"sigma must be a finite number >= 0 [px], got {sigma!r}")
     X_true = np.asarray(X_true, dtype=float).reshape(-1, 3)
     uv, depth = project_points(intr, R, p, X_true)
     # The hard test has one definition (information.visibility_weight with sharpness None).
@@ -198,16 +199,16 @@ def bundle_adjust(
 def _check_start(X0, n: int, underdetermined: str, max_iter: int) -> np.ndarray:
     """Validate ``bundle_adjust``'s options and initial points; a float copy of ``X0``."""
     if underdetermined not in UNDERDETERMINED:
-        raise ValueError(
+        raise ConfigError(
             f"underdetermined must be one of {UNDERDETERMINED}, got {underdetermined!r}"
         )
     if max_iter < 0:
-        raise ValueError(f"max_iter must be >= 0, got {max_iter}")
+        raise ConfigError(f"max_iter must be >= 0, got {max_iter}")
     X = np.array(X0, dtype=float).reshape(-1, 3)
     if X.shape[0] != n:
-        raise ValueError(f"X0 has {X.shape[0]} points but the observations have {n}")
+        raise SceneError(f"X0 has {X.shape[0]} points but the observations have {n}")
     if not np.all(np.isfinite(X)):
-        raise ValueError("X0 contains non-finite coordinates")
+        raise SceneError("X0 contains non-finite coordinates")
     return X
 
 
@@ -312,7 +313,7 @@ def _midpoint(
     lam = np.linalg.eigvalsh(A)[:, 0]
     bad = np.flatnonzero(~(lam > PARALLEL_EIG))
     if bad.size:
-        raise ValueError(
+        raise SceneError(
             f"{bad.size} point(s) have (nearly) parallel viewing rays, so their depth is "
             f"undetermined (indices {_first(bad)}): the camera baseline is too short"
         )
@@ -330,7 +331,7 @@ def _require_two_views(ms: list[np.ndarray]) -> None:
     counts = np.sum(ms, axis=0)
     bad = np.flatnonzero(counts < 2)
     if bad.size:
-        raise ValueError(
+        raise SceneError(
             f"{bad.size} point(s) are observed in fewer than 2 views and cannot be "
             f"triangulated (indices {_first(bad)}; view counts "
             f"{', '.join(str(int(c)) for c in counts[bad[:10]])})"
@@ -350,7 +351,7 @@ def _check_views(
         raise TypeError(f"intr must be an Intrinsics, got {type(intr).__name__}")
     k = len(rotations)
     if k == 0 or not (len(centres) == len(observations) == len(masks) == k):
-        raise ValueError(
+        raise SceneError(
             "rotations, centres, observations and masks must be non-empty and of equal length, "
             f"got {len(rotations)}, {len(centres)}, {len(observations)}, {len(masks)}"
         )
@@ -362,18 +363,18 @@ def _check_views(
         o = np.asarray(o, dtype=float)
         m = np.asarray(m)
         if o.ndim != 2 or o.shape[1] != 2:
-            raise ValueError(f"observations[{j}] must have shape (N, 2), got {o.shape}")
+            raise SceneError(f"observations[{j}] must have shape (N, 2), got {o.shape}")
         if m.shape != (o.shape[0],) or m.dtype != bool:
-            raise ValueError(
+            raise SceneError(
                 f"masks[{j}] must be a bool array of shape ({o.shape[0]},), got {m.dtype} {m.shape}"
             )
         if n is None:
             n = o.shape[0]
         elif o.shape[0] != n:
-            raise ValueError(f"observations[{j}] has {o.shape[0]} points, view 0 has {n}")
+            raise SceneError(f"observations[{j}] has {o.shape[0]} points, view 0 has {n}")
         bad = np.flatnonzero(m & ~np.all(np.isfinite(o), axis=1))
         if bad.size:
-            raise ValueError(
+            raise SceneError(
                 f"view {j}: {bad.size} point(s) marked observed have non-finite pixels "
                 f"(indices {_first(bad)})"
             )

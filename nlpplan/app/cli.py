@@ -26,9 +26,9 @@ EXIT_ERROR = 2
 EXIT_FAILED_RESULT = 3
 EXIT_INTERRUPTED = interrupts.EXIT_CODES[signal.SIGINT]  # 130 = 128 + SIGINT
 EXIT_TERMINATED = interrupts.EXIT_CODES[signal.SIGTERM]  # 143 = 128 + SIGTERM
-# What becomes one line on stderr and EXIT_ERROR. ``ValueError`` stays in the tuple while
-# parts below app still raise plain ``ValueError`` for bad input (scenes, loop, planner);
-# once they raise ``nlpplan.errors`` classes only, it can go.
+# What becomes one line on stderr and EXIT_ERROR. The package's own input checks raise
+# ``nlpplan.errors`` classes; ``ValueError`` stays as a net for third-party conversions of
+# bad input (numpy, pycolmap) that no fuzz test has shown yet.
 USER_ERRORS = (NlpplanError, OSError, ValueError)
 
 

@@ -14,6 +14,7 @@ import numpy as np
 from nlpplan.app.options import planner_options
 from nlpplan.app.output import check_target, write_marker
 from nlpplan.codegen.export import export_planner
+from nlpplan.errors import ConfigError
 from nlpplan.planner import Planner
 from nlpplan.problem import ViewPathProblem
 from nlpplan.problem.marginal import MarginalViewPathProblem
@@ -42,9 +43,9 @@ def export_config(cfg, out_dir: str | os.PathLike, force: bool = False) -> dict:
     ``config`` entry is the config.
     """
     if cfg.cost.subset is not None:
-        raise ValueError("cost.subset: the C export plans on every point of the scene (its "
-                         "subset would have to be chosen in C per solve); remove cost.subset "
-                         "or export a scene file holding the subset")
+        raise ConfigError("cost.subset: the C export plans on every point of the scene (its "
+                          "subset would have to be chosen in C per solve); remove cost.subset "
+                          "or export a scene file holding the subset")
     out = check_target(out_dir, force)
     t0 = time.perf_counter()
     scene = build_scene(cfg)

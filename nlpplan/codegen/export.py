@@ -49,7 +49,7 @@ import numpy as np
 
 from nlpplan._atomic import atomic_folder
 from nlpplan._version import __version__
-from nlpplan.errors import SolverError
+from nlpplan.errors import ConfigError, SolverError
 from nlpplan.model import constraints as cons
 from nlpplan.model import cost as costs
 from nlpplan.model import criteria
@@ -406,11 +406,11 @@ def export_planner(problem: ViewPathProblem, data: ProblemData, options: SolverO
     """
     t0 = time.perf_counter() if started is None else started
     if bound_kind not in BOUND_CODES:
-        raise ValueError(f"bound kind must be one of {tuple(BOUND_CODES)}, got {bound_kind!r}")
+        raise ConfigError(f"bound kind must be one of {tuple(BOUND_CODES)}, got {bound_kind!r}")
     criteria.check_criterion(criterion)
     if criteria.MEASURE[criterion] != problem.shape.measure:
-        raise ValueError(f"cost.criterion {criterion!r} has the measure "
-                         f"{criteria.MEASURE[criterion]!r}, the problem {problem.shape.measure!r}")
+        raise ConfigError(f"cost.criterion {criterion!r} has the measure "
+                          f"{criteria.MEASURE[criterion]!r}, the problem {problem.shape.measure!r}")
     if not criteria.RESIDUAL[problem.shape.measure]:
         raise SolverError(f"the C export solves with Gauss-Newton SQP, which needs a residual "
                           f"form, and cost.criterion {criterion!r} has none: export a-opt or "

@@ -99,17 +99,17 @@ class ProblemShape:
 
     def __post_init__(self):
         if not self.edge_inset >= 0:
-            raise ValueError(f"visibility.inset must be >= 0, got {self.edge_inset!r}")
+            raise ConfigError(f"visibility.inset must be >= 0, got {self.edge_inset!r}")
         if self.n_points < 1:
-            raise ValueError(f"n_points must be >= 1, got {self.n_points}")
+            raise ConfigError(f"n_points must be >= 1, got {self.n_points}")
         if self.n_free < 1:
-            raise ValueError(f"path.waypoints must be >= 1, got {self.n_free}")
+            raise ConfigError(f"path.waypoints must be >= 1, got {self.n_free}")
         if self.residual_form not in costs.RESIDUAL_FORMS:
-            raise ValueError(
+            raise ConfigError(
                 f"cost.residual must be one of {costs.RESIDUAL_FORMS}, got {self.residual_form!r}"
             )
         if self.measure not in criteria.MEASURES:
-            raise ValueError(f"measure must be one of {criteria.MEASURES}, got {self.measure!r}")
+            raise ConfigError(f"measure must be one of {criteria.MEASURES}, got {self.measure!r}")
         check_orientation(self.orientation, self.pitch, self.pitch_limits,
                           self.goal_orientation)
         object.__setattr__(self, "pitch", float(self.pitch))
@@ -119,7 +119,7 @@ class ProblemShape:
             raise ConfigError(f"camera.max_turn must be an angle in (0, pi] rad or null (none), "
                               f"got {self.max_turn!r}")
         if mt != float("inf") and not self.turning:
-            raise ValueError("max_turn needs turning=True (the turn terms are in the graph)")
+            raise ConfigError("max_turn needs turning=True (the turn terms are in the graph)")
 
     @property
     def n_cameras(self) -> int:
@@ -503,7 +503,7 @@ class Problem(ABC):
         """Flat parameter vector; checks that ``data`` has this problem's size."""
         n = self.shape.n_points
         if data.points.shape[0] != n or data.prior6.shape[0] != n:
-            raise ValueError(
+            raise SceneError(
                 f"problem built for {self.shape.n_points} points, got points "
                 f"{data.points.shape} and prior {data.prior6.shape}"
             )
@@ -621,7 +621,7 @@ def sym3_prior_check(prior6: np.ndarray) -> None:
     bad = np.flatnonzero(~(ev[:, 0] > PRIOR_EIG_RTOL * np.maximum(ev[:, -1], cons.TINY)))
     if bad.size:
         i = int(bad[0])
-        raise ValueError(
+        raise SceneError(
             f"prior information of point {i} (and {bad.size - 1} more) is singular or not "
             f"positive definite (eigenvalues {ev[i].tolist()}): the point is seen by fewer "
             "than two history cameras; add history cameras, drop the point, or set "

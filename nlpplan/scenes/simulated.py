@@ -92,7 +92,7 @@ def simulated_scene(layout: PointLayout, intr: Intrinsics, history, interest, up
         # A plain ValueError on purpose, for now: a sweep records a failed grid point as
         # "<class name>: <message>" (app.experiment.run_one) and tests/test_sweep.py expects
         # "ValueError" there; becomes SceneError once run_one reports the builtin category.
-        raise ValueError(f"scene: no point of the {layout.kind} scene is seen by two history "
+        raise SceneError(f"scene: no point of the {layout.kind} scene is seen by two history "
                          "cameras; move path.history or scene.center")
     if not keep.all():
         notes.append(f"dropped {int((~keep).sum())} of {keep.size} points seen by fewer than "
