@@ -55,7 +55,7 @@ def test_failed_run_is_recorded_and_the_sweep_goes_on(sequential):
         failed = run["overrides"]["path.interest"] != "centroid"
         assert ("error" in run["result"]) == failed
         if failed:
-            assert "ValueError" in run["result"]["error"]
+            assert run["result"]["error"].startswith("SceneError: scene: no point")
         else:
             assert "receding" in run["result"]
 
@@ -79,7 +79,7 @@ def test_table_rows_hold_the_table_1_quantities(sequential):
     # smaller alpha, larger detour, smaller relative error
     assert ok[1]["optimized"]["relative_error"] < ok[0]["optimized"]["relative_error"]
     text = table_markdown(rows, "# t")
-    assert text.count("\n| ") == 5 and "failed: ValueError" in text
+    assert text.count("\n| ") == 5 and "failed: SceneError" in text
 
 
 def test_process_pool_gives_the_same_numbers(sequential):
