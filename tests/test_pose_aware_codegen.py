@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_orientation_codegen import _python_plan  # the same config and start rotation
 
 from nlpplan.app.cli import main
 from nlpplan.app.config import load_config
@@ -20,7 +21,7 @@ from nlpplan.app.options import planner_options
 from nlpplan.codegen import build
 from nlpplan.planner import Planner
 from nlpplan.problem.marginal import MarginalViewPathProblem
-from nlpplan.scenes.scene import build_scene, interest_point
+from nlpplan.scenes.scene import build_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs/pointcloud.yaml"
@@ -42,17 +43,6 @@ def _sets(mode):
 def _export(out: Path, sets) -> None:
     assert main(["codegen", str(CONFIG), "--out", str(out),
                  *[a for s in sets for a in ("--set", s)]]) == 0
-
-
-def _python_plan(sets):
-    """The Python plan of the config, from the start camera's real rotation (as the export)."""
-    cfg = load_config(CONFIG, [*sets, "solver.compiled=false"])
-    scene = build_scene(cfg)
-    planner = Planner(planner_options(cfg), scene.n_points)
-    data = planner.data(scene.points, scene.prior, scene.history[-1], cfg.path.goal,
-                        interest_point(cfg.path.interest, scene.points),
-                        start_rotation=scene.history_rotations[-1])
-    return planner, data, planner.plan(data)
 
 
 def test_export_writes_the_pose_aware_layout_and_a_version_4_scene(tmp_path):

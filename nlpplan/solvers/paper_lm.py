@@ -158,9 +158,7 @@ class PaperLMSolver(Solver):
                 "goal": np.asarray(data.goal, dtype=float),
                 # U = (1/n_eff) sum_i rho_i t_i (ParamLayout): r_i = sqrt(rho_i t_i / n_eff)
                 "rho": data.weights(), "n_eff": data.normalizer(),
-                "points": data.points, "prior6": data.prior6,
-                "pose_sigma": ((float(data.rotation_sigma), float(data.position_sigma))
-                               if getattr(self.problem, "pose_aware", False) else None),
+                "pose_aware": bool(getattr(self.problem, "pose_aware", False)),
                 "turn_args": ([ca.DM(data.start), ca.DM(data.goal), c, R_start, R_goal,
                                scal["gamma"]] if shape.turning else None)}
 
@@ -232,7 +230,7 @@ class PaperLMSolver(Solver):
         return np.concatenate([rU0, rp[:, 0], rT]), np.vstack([JU, Jp, JT])
 
     def _residual(self, w, ctx) -> np.ndarray:
-        if ctx["pose_sigma"] is not None:
+        if ctx["pose_aware"]:
             return self._marginal_residual(w, ctx)
         rT = (np.zeros(0) if ctx["turn_args"] is None else
               np.asarray(self._turn_res_one(ca.DM(w), *ctx["turn_args"])).ravel())
@@ -248,7 +246,7 @@ class PaperLMSolver(Solver):
 
     def _residual_jac(self, w, ctx, step: float):
         """Residual and its forward-difference Jacobian with the section 6.1 bookkeeping."""
-        if ctx["pose_sigma"] is not None:
+        if ctx["pose_aware"]:
             return self._marginal_residual_jac(w, ctx, step)
         N, K = ctx["N"], ctx["K"]
         W = w.reshape(K, 3)
@@ -291,7 +289,7 @@ class PaperLMSolver(Solver):
             ctx["p"] = p
 
             # _residual_jac takes the pose-aware route first (any orientation)
-            oriented = ctx["oriented"] and ctx["pose_sigma"] is None
+            oriented = ctx["oriented"] and not ctx["pose_aware"]
             jac = self._oriented_residual_jac if oriented else self._residual_jac
 
             def normal(x):
