@@ -209,13 +209,10 @@ class MarginalPlanningData(MarginalProblemData, PlanningData):
 def _prepared(data: ProblemData, **changes) -> ProblemData:
     """``data`` with ``changes``, marked prepared; keeps the pose prior of a
     ``MarginalProblemData``."""
-    if isinstance(data, MarginalProblemData):
-        kw = {f.name: getattr(data, f.name) for f in dataclasses.fields(data) if f.init}
-        kw["prior"] = data.prior6
-        return MarginalPlanningData(**{**kw, **changes})
-    kw = {f.name: getattr(data, f.name) for f in dataclasses.fields(ProblemData) if f.init}
+    cls = MarginalPlanningData if isinstance(data, MarginalProblemData) else PlanningData
+    kw = {f.name: getattr(data, f.name) for f in dataclasses.fields(cls) if f.init}
     kw["prior"] = data.prior6
-    return PlanningData(**{**kw, **changes})
+    return cls(**{**kw, **changes})
 
 
 class Planner:
