@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -174,15 +175,17 @@ def test_second_build_of_a_shape_compiles_nothing(monkeypatch):
 
 def test_prune_removes_only_long_unused_entries(tmp_path, monkeypatch):
     monkeypatch.setenv("NLPPLAN_CACHE", str(tmp_path))
-    old, new, tmp = tmp_path / "old", tmp_path / "new", tmp_path / ".key.tmp-1"
+    (tmp_path / build.CACHE_MARKER).write_text("")
+    names = ("a" * 20, "b" * 20, f".{'c' * 20}.tmp-1")
+    old, new, tmp = (tmp_path / n for n in names)
     for folder in (old, new, tmp):
         folder.mkdir()
-        (folder / "info.json").write_text("{}")
+        (folder / "info.json").write_text(json.dumps({"key": folder.name}))
     month = 31 * 86400
     os.utime(old / "info.json", (0, os.path.getmtime(old) - month))
     os.utime(tmp, (0, os.path.getmtime(tmp) - 2 * 86400))
-    assert sorted(p.name for p in build.prune_cache()) == [".key.tmp-1", "old"]
-    assert [p.name for p in tmp_path.iterdir()] == ["new"]
+    assert sorted(p.name for p in build.prune_cache()) == [names[2], names[0]]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [build.CACHE_MARKER, names[1]]
 
 
 def test_cache_key_depends_on_what_generated_the_code():

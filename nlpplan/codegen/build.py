@@ -5,7 +5,23 @@ A library is keyed by everything that determines its machine code: the problem s
 it, the compiler and its version, the fixed flags, and a hash of the package modules that
 build the symbolic graphs (so that a change of a formula never loads stale code). It lives
 in ``<cache>/<key>/`` (``cache_root``): ``<group>.so`` and ``info.json`` (what built it,
-compile times); entries unused for 30 days are pruned (``prune_cache``).
+compile times, the library's size and SHA-256), written last; entries unused for 30 days are
+pruned (``prune_cache``).
+
+Ownership. The cache folder gets a marker file (``CACHE_MARKER``) when nlpplan creates it
+(or finds it empty, or holding nothing but cache entries of an older version). A folder
+with other files and no marker (``NLPPLAN_CACHE`` pointing at a home or temporary folder by
+mistake) is never written or pruned: ``CacheError``, so ``compile_problem`` warns once and
+runs the virtual machine. Pruning removes only names the cache itself creates (an entry
+``<20 hex digits>/`` holding its ``info.json``, ``.<key>.lock``, ``.<key>.tmp-*``), never a
+plain file.
+
+Trust. A hit is loaded only when its library has the size and SHA-256 its ``info.json``
+records. Those are recorded after the fresh library was loaded in a child process
+(``probe``): a library that would kill the process (SIGBUS, SIGSEGV on a truncated or
+damaged file) kills the child instead, and is never loaded here. A damaged entry (truncated,
+zeroed, emptied, another library copied over it, ``info.json`` missing) is rebuilt with one
+warning, or, where the cache is read-only, the virtual machine runs (one warning).
 
 Builds are atomic: everything is written into a temporary folder beside the entry and
 renamed into place. Processes asking for the same library at once (a sweep's process pool)
@@ -34,12 +50,15 @@ import json
 import math
 import os
 import platform
+import re
 import shutil
 import signal
 import stat
 import subprocess
+import sys
 import tempfile
 import time
+import warnings
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -57,6 +76,18 @@ COMPILER_NAMES = ("cc", "gcc", "clang")
 PRUNE_AFTER_DAYS = 30.0  # cache entries unused this long are removed
 CC_TIMEOUT_S = 300.0  # default compiler time limit [s] (``$NLPPLAN_CC_TIMEOUT``)
 VERSION_TIMEOUT_S = 30.0  # limit of ``cc --version`` [s] (never above the compiler's)
+PROBE_TIMEOUT_S = 60.0  # limit of the child process that loads a new library [s]
+CACHE_MARKER = ".nlpplan-cache"  # the file that makes a folder nlpplan's compile cache
+# Names the cache creates in its folder (a key is 20 hex digits): nothing else is pruned.
+_KEY = r"[0-9a-f]{20}"
+ENTRY_NAME = re.compile(rf"{_KEY}")
+LOCK_NAME = re.compile(rf"\.{_KEY}\.lock")
+TMP_NAME = re.compile(rf"\.{_KEY}\.tmp-[A-Za-z0-9_]+")
+# The child process of ``probe``: load the library and call each function's n_in/n_out.
+_PROBE = ("import ctypes, sys\nlib = ctypes.CDLL(sys.argv[1])\nfor name in sys.argv[2:]:\n"
+          "    for suffix in ('_n_in', '_n_out'):\n"
+          "        f = getattr(lib, name + suffix)\n        f.restype = ctypes.c_longlong\n"
+          "        f()\n")
 # Modules whose code defines the generated graphs: part of the cache key.
 GRAPH_MODULES = ("model.camera", "model.information", "model.cost", "model.criteria",
                  "model.constraints", "model.obstacles", "model.segments", "model.marginal",
@@ -238,14 +269,21 @@ def build_library(group: str, names, make, shape_key: str, compiler: str,
 def build_libraries(specs, shape_key: str, compiler: str,
                     describe: dict | None = None) -> list[BuildRecord]:
     """``build_library`` of several ``(group, names, make)`` at once: the C of every miss is
-    generated first (CasADi is not thread-safe), then the compilers run in parallel."""
+    generated first (CasADi is not thread-safe), then the compilers run in parallel. A hit
+    is checked (``entry_problem``) before it is trusted; a damaged one is rebuilt."""
     root = cache_root()
+    try:
+        writable = _claim(root)
+    except OSError as err:
+        raise CacheError(f"compile cache {root} is not usable ({err.strerror or err}); "
+                         "set NLPPLAN_CACHE to a writable folder") from None
     jobs = []
     for group, names, make in specs:
         names = list(names)
         key = library_key(shape_key, group, names, compiler)
         jobs.append((group, names, make, key, root / key))
-    missing = [job for job in jobs if not (job[4] / f"{job[0]}.so").is_file()]
+    damaged: dict[str, str] = {}
+    missing = [job for job in jobs if _needs_build(job, damaged, writable)]
     built: dict[str, BuildRecord] = {}
     if missing:
         try:
@@ -259,12 +297,18 @@ def build_libraries(specs, shape_key: str, compiler: str,
             with contextlib.ExitStack() as stack:
                 for job in sorted(missing, key=lambda j: j[3]):
                     stack.enter_context(_exclusive(root / f".{job[3]}.lock"))
-                todo = [job for job in missing if not (job[4] / f"{job[0]}.so").is_file()]
+                todo = [job for job in missing if _needs_build(job, {}, True)]
                 for rec in _build(todo, compiler, describe):
                     built[rec.key] = rec
         except OSError as err:  # the compiler's own failures are CompileErrors already
-            raise CacheError(f"compile cache {root} is not usable ({err.strerror or err}); "
-                             "set NLPPLAN_CACHE to a writable folder") from None
+            why = "".join(f"; entry {root / k} is damaged ({r}) and cannot be rebuilt"
+                          for k, r in damaged.items())
+            raise CacheError(f"compile cache {root} is not usable ({err.strerror or err})"
+                             f"{why}; set NLPPLAN_CACHE to a writable folder") from None
+    for key, reason in damaged.items():
+        if key in built:
+            warnings.warn(f"solver.compiled: compile cache entry {root / key} was damaged "
+                          f"({reason}); it was rebuilt", RuntimeWarning, stacklevel=3)
     records = []
     for group, _, _, key, entry in jobs:
         if key in built:
@@ -277,14 +321,147 @@ def build_libraries(specs, shape_key: str, compiler: str,
     return records
 
 
+def _needs_build(job, damaged: dict, writable: bool) -> bool:
+    """Whether the entry of ``job`` must be (re)built; a damaged one's reason goes to
+    ``damaged``. An entry of an older version (no checksum) that loads in a child process
+    gets its checksum recorded (where the cache is writable) and counts as a hit."""
+    group, names, _, key, entry = job
+    if not entry.exists():
+        return True
+    reason = entry_problem(entry, group, names, record=writable)
+    if reason is not None:
+        damaged[key] = reason
+    return reason is not None
+
+
+# Libraries of this process already checked: path -> (size, mtime_ns) when checked.
+_VERIFIED: dict[str, tuple[int, int]] = {}
+
+
+def _digest(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def entry_problem(entry: Path, group: str, names, record: bool = False) -> str | None:
+    """What is wrong with the cache entry ``entry`` of library ``group`` (None: it may be
+    loaded): no ``info.json`` or one that does not describe this library, a library whose
+    size or SHA-256 differs from the recorded ones. An entry without a recorded checksum
+    (older versions) is loaded in a child process first (``probe``); with ``record`` its
+    checksum is then written into its ``info.json``."""
+    lib = entry / f"{group}.so"
+    try:
+        st = lib.stat()
+        if _VERIFIED.get(str(lib)) == (st.st_size, st.st_mtime_ns):
+            return None
+        info = json.loads((entry / "info.json").read_text())
+        if not isinstance(info, dict):
+            raise ValueError("not an object")
+    except FileNotFoundError as err:
+        return f"{Path(err.filename).name} is missing"
+    except (OSError, ValueError) as err:
+        return f"info.json cannot be read ({err})"
+    if info.get("group") != group or info.get("functions", list(names)) != list(names):
+        return "info.json describes another library"
+    if "sha256" not in info:  # written by an older version: check it the first time
+        problem = probe(lib, names)
+        if problem is not None:
+            return problem
+        if record:
+            with contextlib.suppress(OSError):
+                _write_info(entry, {**info, "size": st.st_size, "sha256": _digest(lib)})
+    elif st.st_size != info.get("size"):
+        return f"{lib.name} has {st.st_size} bytes, info.json records {info.get('size')}"
+    elif _digest(lib) != info["sha256"]:
+        return f"the SHA-256 of {lib.name} differs from the one info.json records"
+    _VERIFIED[str(lib)] = (st.st_size, st.st_mtime_ns)
+    return None
+
+
+def probe(lib: Path, names) -> str | None:
+    """Load the shared library ``lib`` in a child process and call each function's
+    ``<name>_n_in``/``<name>_n_out``; None if that works, else what went wrong (a library
+    that crashes the child with SIGBUS or SIGSEGV is never loaded into this process)."""
+    cmd = [sys.executable, "-c", _PROBE, str(lib), *names]
+    try:
+        out = _run(cmd, PROBE_TIMEOUT_S)
+    except (OSError, subprocess.SubprocessError) as err:
+        return f"it could not be checked in a child process ({err})"
+    if out.returncode == 0:
+        return None
+    if out.returncode < 0:
+        with contextlib.suppress(ValueError):
+            return f"loading it kills a process with {signal.Signals(-out.returncode).name}"
+        return f"loading it kills a process with signal {-out.returncode}"
+    last = (out.stderr.strip().splitlines() or ["no message"])[-1]
+    return f"it cannot be loaded ({last})"
+
+
+def _write_info(folder: Path, info: dict) -> None:
+    """Write ``folder/info.json`` atomically (a temporary file renamed over it)."""
+    fd, tmp = tempfile.mkstemp(prefix=".info.tmp-", dir=folder)
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(info, f, indent=2, default=str)
+        os.chmod(tmp, 0o666 & ~_umask())
+        os.replace(tmp, folder / "info.json")
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def _cache_like(path: Path) -> bool:
+    """Whether ``path`` has a name the cache creates (an entry, a lock, a temporary)."""
+    name = path.name
+    return bool(ENTRY_NAME.fullmatch(name) or LOCK_NAME.fullmatch(name)
+                or TMP_NAME.fullmatch(name) or name == CACHE_MARKER)
+
+
+def _claim(root: Path) -> bool:
+    """Make sure ``root`` is nlpplan's cache (``CACHE_MARKER``; the module notes); returns
+    whether it can be written. A missing folder is left for the first build to create.
+
+    Raises
+    ------
+    CacheError
+        A folder with files nlpplan did not write and no marker.
+    """
+    marker = root / CACHE_MARKER
+    if marker.is_file() or not root.is_dir():
+        return os.access(root, os.W_OK | os.X_OK) if root.is_dir() else True
+    others = [p.name for p in root.iterdir() if not _cache_like(p)]
+    if others:
+        raise CacheError(
+            f"compile cache {root} holds files nlpplan did not write ({len(others)}, e.g. "
+            f"{sorted(others)[0]!r}) and no {CACHE_MARKER}; nlpplan writes and prunes only a "
+            "folder it created: set NLPPLAN_CACHE to a new or empty folder")
+    writable = os.access(root, os.W_OK | os.X_OK)
+    if writable:  # empty, or a cache of an older version: adopt it
+        with contextlib.suppress(OSError):
+            _write_marker(root)
+    return writable
+
+
+def _write_marker(root: Path) -> None:
+    (root / CACHE_MARKER).write_text(
+        "nlpplan compile cache: nlpplan creates, checks and prunes the entries of this "
+        "folder (<key>/, .<key>.lock, .<key>.tmp-*); remove the folder to clear it\n")
+
+
 def _usable(root: Path) -> None:
-    """Create the cache folder if needed and check that entries can be written in it;
-    ``OSError`` if not (a file in the way, no write permission)."""
+    """Create the cache folder (with its marker) if needed and check that entries can be
+    written in it; ``OSError`` if not (a file in the way, no write permission)."""
     if root.exists() and not root.is_dir():
         raise NotADirectoryError(20, "a file, not a folder", str(root))
     root.mkdir(parents=True, exist_ok=True)  # NotADirectoryError under a file
     if not os.access(root, os.W_OK | os.X_OK):
         raise PermissionError(13, "no write permission", str(root))
+    if not (root / CACHE_MARKER).is_file():  # new, or found empty by ``_claim``
+        _write_marker(root)
 
 
 def _umask() -> int:
@@ -319,21 +496,31 @@ def _touch(entry: Path) -> None:
 def prune_cache(max_age_days: float = PRUNE_AFTER_DAYS) -> list[Path]:
     """Remove cache entries (and lock files) unused for ``max_age_days`` [days] and leftovers
     of interrupted builds older than a day; returns what was removed. Runs once per process,
-    before its first compilation (entries of other shapes, sources or versions pile up)."""
+    before its first compilation (entries of other shapes, sources or versions pile up).
+
+    Only in a folder with ``CACHE_MARKER``, and only what the cache creates: folders named
+    by a key that hold an ``info.json`` of that key, ``.<key>.lock`` files and
+    ``.<key>.tmp-*`` folders; any other file or folder is left alone, whatever its age."""
     root = cache_root()
     now = time.time()
-    removed = []
-    if not root.is_dir():
+    removed: list[Path] = []
+    if not (root / CACHE_MARKER).is_file():
         return removed
     for path in root.iterdir():
+        name = path.name
         try:
-            if ".tmp-" in path.name:
+            if TMP_NAME.fullmatch(name) and path.is_dir() and not path.is_symlink():
                 stale = now - path.stat().st_mtime > 86400.0
-            elif path.is_dir():
-                stale = now - (path / "info.json").stat().st_mtime > max_age_days * 86400.0
-            else:  # lock files
+            elif ENTRY_NAME.fullmatch(name) and path.is_dir() and not path.is_symlink():
+                info = path / "info.json"
+                if json.loads(info.read_text()).get("key") != name:
+                    continue  # not an entry this cache wrote
+                stale = now - info.stat().st_mtime > max_age_days * 86400.0
+            elif LOCK_NAME.fullmatch(name) and path.is_file() and not path.is_symlink():
                 stale = now - path.stat().st_mtime > max_age_days * 86400.0
-        except OSError:  # an entry without info.json is removed by its next build
+            else:
+                continue
+        except (OSError, ValueError, AttributeError):  # unreadable: left for its next build
             continue
         if stale:
             if path.is_dir():
@@ -389,10 +576,16 @@ def _build(jobs, compiler: str, describe) -> list[BuildRecord]:
         for (group, names, _, key, entry), tmp, gen_s, comp_s in zip(
                 jobs, tmps, gen_times, comp_times, strict=True):
             (tmp / f"{group}.c").unlink()  # as large as the library and regenerated at will
+            lib = tmp / f"{group}.so"
+            problem = probe(lib, names)  # never load a library that would crash us
+            if problem is not None:
+                raise CompileError(f"the library {compiler} built for {group} is not usable: "
+                                   f"{problem}")
             info = {"key": key, "group": group, "functions": names, "flags": list(FLAGS),
                     "compiler": compiler_identity(compiler), "casadi": ca.__version__,
-                    "generate_s": gen_s, "compile_s": comp_s, **(describe or {})}
-            (tmp / "info.json").write_text(json.dumps(info, indent=2, default=str))
+                    "generate_s": gen_s, "compile_s": comp_s, **(describe or {}),
+                    "size": lib.stat().st_size, "sha256": _digest(lib)}
+            _write_info(tmp, info)  # last: an entry with a valid info.json is complete
             _share(tmp)
             try:
                 os.rename(tmp, entry)  # atomic; fails if another process got there first
@@ -410,5 +603,10 @@ def _build(jobs, compiler: str, describe) -> list[BuildRecord]:
 
 
 def load(rec: BuildRecord, name: str) -> ca.Function:
-    """The compiled Function ``name`` of a library (``casadi.external``)."""
-    return ca.external(name, str(rec.path))
+    """The compiled Function ``name`` of a library (``casadi.external``); ``CompileError``
+    (the virtual machine then runs, with a warning) if CasADi cannot load it."""
+    try:
+        return ca.external(name, str(rec.path))
+    except RuntimeError as err:
+        text = (str(err).strip().splitlines() or [""])[0]
+        raise CompileError(f"cannot load {name} from {rec.path}: {text}") from None
