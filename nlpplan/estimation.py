@@ -6,6 +6,9 @@ Python loops run over the few views. Projection and its Jacobian come from
 ``camera.projection_function`` (the one projection formula of the package), evaluated for all
 points of a view in one call.
 
+Cameras: ``intr`` is one ``Intrinsics`` for every view, or a sequence of them, one per view
+(a sequence taken by several cameras).
+
 Conventions: rotations are world-to-camera (``Y = R (X - p)``), pixels are continuous
 coordinates [px], observations of points a view did not see are ignored (they are NaN when
 they come from ``simulate_image``).
@@ -116,7 +119,7 @@ def triangulate(
     """
     Rs, ps, obs, ms, n = _check_views(intr, rotations, centres, observations, masks)
     _require_two_views(ms)
-    X0 = _midpoint(intr, Rs, ps, obs, ms, n)
+    X0 = _midpoint(_per_view(intr, len(Rs)), Rs, ps, obs, ms, n)
     X, _ = bundle_adjust(intr, Rs, ps, obs, ms, X0, max_iter=max_iter, tol=tol)
     return X
 
@@ -174,7 +177,7 @@ def bundle_adjust(
     counts = np.sum(ms, axis=0)
     held = np.flatnonzero(counts < 2)
     estimated = np.flatnonzero(counts >= 2)
-    views = _Views(projection_function(intr), Rs, ps, obs, ms)
+    views = _Views(_projections(_per_view(intr, len(Rs))), Rs, ps, obs, ms)
     n_obs = int(np.sum(counts[estimated]))
     initial_cost = views.costs(estimated, X[estimated])
 
@@ -214,22 +217,23 @@ def _check_start(X0, n: int, underdetermined: str, max_iter: int) -> np.ndarray:
 
 @dataclass(frozen=True)
 class _Views:
-    """The validated views of a bundle adjustment and their projection function."""
+    """The validated views of a bundle adjustment and their projection functions (one per
+    view)."""
 
-    f: ca.Function
+    fs: list
     Rs: list
     ps: list
     obs: list
     ms: list
 
     def __iter__(self):
-        return iter(zip(self.Rs, self.ps, self.obs, self.ms, strict=True))
+        return iter(zip(self.fs, self.Rs, self.ps, self.obs, self.ms, strict=True))
 
     def costs(self, idx: np.ndarray, Xs: np.ndarray) -> np.ndarray:
         """Squared reprojection error [px^2] of points ``idx`` placed at ``Xs``."""
         c = np.zeros(idx.size)
-        for R, p, o, m in self:
-            uv, _ = _project(self.f, R, p, Xs, jacobian=False)
+        for f, R, p, o, m in self:
+            uv, _ = _project(f, R, p, Xs, jacobian=False)
             c += np.where(m[idx], np.sum((uv - o[idx]) ** 2, axis=1), 0.0)
         return c
 
@@ -243,8 +247,8 @@ def _damped_step(views: _Views, X: np.ndarray, active: np.ndarray, mu: np.ndarra
     g = np.zeros((active.size, 3))
     c = np.zeros(active.size)
     scale = np.zeros(active.size)
-    for R, p, o, m in views:
-        uv, J = _project(views.f, R, p, Xa, jacobian=True)
+    for f, R, p, o, m in views:
+        uv, J = _project(f, R, p, Xa, jacobian=True)
         w = m[active]
         r = np.where(w[:, None], uv - o[active], 0.0)
         J = np.where(w[:, None, None], J, 0.0)
@@ -288,8 +292,28 @@ def _project(
     return uv, np.asarray(J).T.reshape(-1, 3, 2).transpose(0, 2, 1)
 
 
+def _per_view(intr, k: int) -> list[Intrinsics]:
+    """One ``Intrinsics`` per view, from one or a sequence of ``k`` (checked)."""
+    if isinstance(intr, Intrinsics):
+        return [intr] * k
+    intrs = list(intr) if isinstance(intr, (list, tuple)) else None
+    if intrs is None or len(intrs) != k or not all(isinstance(i, Intrinsics) for i in intrs):
+        raise TypeError(f"intr must be an Intrinsics or a sequence of {k} (one per view), got "
+                        f"{type(intr).__name__}")
+    return intrs
+
+
+def _projections(intrs: list[Intrinsics]) -> list[ca.Function]:
+    """The projection function of each view (built once per distinct camera)."""
+    built: dict[Intrinsics, ca.Function] = {}
+    for i in intrs:
+        if i not in built:
+            built[i] = projection_function(i)
+    return [built[i] for i in intrs]
+
+
 def _midpoint(
-    intr: Intrinsics,
+    intrs: list[Intrinsics],
     Rs: list[np.ndarray],
     ps: list[np.ndarray],
     obs: list[np.ndarray],
@@ -301,7 +325,7 @@ def _midpoint(
     A = np.zeros((n, 3, 3))
     b = np.zeros((n, 3))
     eye = np.eye(3)
-    for R, p, o, m in zip(Rs, ps, obs, ms, strict=True):
+    for intr, R, p, o, m in zip(intrs, Rs, ps, obs, ms, strict=True):
         ray = np.stack(
             [(o[:, 0] - intr.cx) / intr.fx, (o[:, 1] - intr.cy) / intr.fy, np.ones(n)], axis=1
         )
@@ -347,9 +371,8 @@ def _check_views(
 ) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray], list[np.ndarray], int]:
     """Validate and convert the per-view inputs; invisible observations are zeroed so that
     no NaN enters the arithmetic (they are masked out anyway)."""
-    if not isinstance(intr, Intrinsics):
-        raise TypeError(f"intr must be an Intrinsics, got {type(intr).__name__}")
     k = len(rotations)
+    _per_view(intr, k)
     if k == 0 or not (len(centres) == len(observations) == len(masks) == k):
         raise SceneError(
             "rotations, centres, observations and masks must be non-empty and of equal length, "

@@ -10,13 +10,19 @@ line ``nlpplan: error: ...`` on stderr, exit code 2, and no output folder; a
 ``ResultError`` (every sweep point failed, a non-finite result) with one line and exit code
 3 after the folder is written; SIGINT with 130, SIGTERM with 143 (``interrupts``), no
 output folder written and a previous one intact.
+
+Standard output closed early (``nlpplan replay ... | head``): the lines that no longer
+fit are dropped and the command finishes its work (the output folder is written, the exit
+status is the run's). Warnings are one line each, ``nlpplan: warning: ...`` on stderr.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
+import warnings
 
 from nlpplan._version import __version__
 from nlpplan.app import interrupts
@@ -93,7 +99,8 @@ def _output_flags(cmd: argparse.ArgumentParser) -> None:
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
-        with interrupts.handled():
+        with interrupts.handled(), warnings.catch_warnings():
+            warnings.showwarning = _show_warning
             try:
                 _COMMANDS[args.command](args)
             except Exception:
@@ -114,6 +121,37 @@ def main(argv: list[str] | None = None) -> int:
     except Terminated:
         print("nlpplan: terminated (SIGTERM); no output written", file=sys.stderr)
         return EXIT_TERMINATED
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """A warning as one line ``nlpplan: warning: <first line>`` on stderr."""
+    text = (str(message).strip().splitlines() or [category.__name__])[0]
+    try:
+        print(f"nlpplan: warning: {text}", file=sys.stderr, flush=True)
+    except (BrokenPipeError, ValueError):
+        pass
+
+
+def _emit(text: str) -> None:
+    """Print one line on stdout; once stdout is a closed pipe (``| head``), drop it and
+    every later line quietly (stdout then points to the null device, so that Python's
+    final flush does not fail either)."""
+    global _stdout_closed
+    if _stdout_closed:
+        return
+    try:
+        print(text, flush=True)
+    except BrokenPipeError:
+        _stdout_closed = True
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+            os.close(devnull)
+        except (OSError, ValueError):
+            pass
+
+
+_stdout_closed = False
 
 
 def _one_line(err: BaseException) -> str:
@@ -137,6 +175,10 @@ def _run(args) -> None:
         raise ConfigError(f"--workers must be >= 1, got {args.workers}")
     if args.rerun and cfg.sweep:
         raise ConfigError("--rerun records a single run; this config has a sweep")
+    if cfg.sweep:
+        from nlpplan.app.sweep import grid_size
+
+        grid_size(cfg.sweep)  # a grid too large is refused before anything is written
     result = run(cfg, out, workers=args.workers, dask=args.dask, progress=_progress(args),
                  force=args.force, rerun=args.rerun)
     _print_summary(result, out)
@@ -155,13 +197,15 @@ def _replay(args) -> None:
 
     def log(step):
         built = f", built in {step['compile_s']:.2f} s" if step["compiled"] else ""
-        print(f"  {step['image']}: N = {step['n_points']}, bucket {step['bucket']}, "
+        _emit(f"  {step['image']}: N = {step['n_points']}, bucket {step['bucket']}, "
               f"K = {step['n_free']}, {step['status']}, solve {step['solve_time_s']:.3f} s"
-              f"{built}", flush=True)
+              f"{built}")
 
-    result = replay(cfg, out, args.rerun, log, force=args.force)
+    # one line per image, unless --quiet (a progress line like any other)
+    result = replay(cfg, out, args.rerun, None if args.progress is False else log,
+                    force=args.force)
     f = result["replay"]["final"]
-    print(f"{cfg.name}: {f['n_points']} map points; median point error "
+    _emit(f"{cfg.name}: {f['n_points']} map points; median point error "
           f"{f['median_point_error']:.4g} ({f['median_point_error_relative']:.3g} of the median "
           f"camera distance); reprojection RMS session {f['reprojection_rms_session']:.4g} px, "
           f"COLMAP {f['reprojection_rms_colmap']:.4g} px; written to {out}")
@@ -192,56 +236,56 @@ def _codegen(args) -> None:
         f" (the config asks for {asked['name']} with the "
         f"{asked['hessian'] or 'default'} Hessian; the export runs sqp with the "
         "gauss-newton Hessian)")
-    print(f"{info['name']}: planner for N = {info['n_points']}, K = {info['n_free']} "
+    _emit(f"{info['name']}: planner for N = {info['n_points']}, K = {info['n_free']} "
           f"exported to {args.out}{note}; build and run: cd {args.out} && make && "
           "./example")
 
 
 def _print_bench(result: dict, out) -> None:
     acc = result["summary"].get("acceptance", {})
-    print(f"{len(result['rows'])} rows in {result['setup']['total_s']:.0f} s written to {out} "
+    _emit(f"{len(result['rows'])} rows in {result['setup']['total_s']:.0f} s written to {out} "
           "(bench.json, bench.md, scaling.png)")
     if acc.get("best"):
-        print(f"  best at N = {acc['N']}, M = {acc['M']}: {acc['best']} cold "
+        _emit(f"  best at N = {acc['N']}, M = {acc['M']}: {acc['best']} cold "
               f"{acc['best_cold_s'] * 1e3:.1f} ms, warm {acc['best_warm_s'] * 1e3:.1f} ms")
     for key, label in (("speedup_vs_paper", "vs paper-lm cold"), ("warm_speedup", "cold/warm"),
                        ("n_exponent", "N exponent")):
         if acc.get(key) is not None:
             ok = acc.get({"speedup_vs_paper": "speedup_ok", "warm_speedup": "warm_ok",
                           "n_exponent": "n_exponent_ok"}[key])
-            print(f"  {label}: {acc[key]:.2f} ({'pass' if ok else 'FAIL'})")
+            _emit(f"  {label}: {acc[key]:.2f} ({'pass' if ok else 'FAIL'})")
 
 
 def _print_summary(result: dict, out) -> None:
     if "sweep" in result:
         failed = f" ({result['failed']} failed)" if result.get("failed") else ""
-        print(f"{len(result['sweep'])} runs{failed} in {result['sweep_time_s']:.1f} s "
+        _emit(f"{len(result['sweep'])} runs{failed} in {result['sweep_time_s']:.1f} s "
               f"written to {out}")
         if "table" in result:
             from nlpplan.app.sweep import table_markdown
 
-            print(table_markdown(result["table"]), end="")
+            _emit(table_markdown(result["table"]).rstrip("\n"))
         return
     o, s = result["optimized"], result["straight"]
-    print(f"{result['name']}: {o['status']} in {o['iterations']} iterations, "
+    _emit(f"{result['name']}: {o['status']} in {o['iterations']} iterations, "
           f"{o['solve_time_s']:.3f} s")
     if o.get("improved") is False:  # the hard-visibility guarantee of Planner.plan
-        print(f"  the plan did not improve on the initial path: {o.get('reason', '')}")
-    print(f"  optimized U/U0 = {o['relative_uncertainty']:.4g}, D = {o['path_cost']:.4g}, "
+        _emit(f"  the plan did not improve on the initial path: {o.get('reason', '')}")
+    _emit(f"  optimized U/U0 = {o['relative_uncertainty']:.4g}, D = {o['path_cost']:.4g}, "
           f"C = {o['cost']:.4g}")
-    print(f"  straight  U/U0 = {s['relative_uncertainty']:.4g}, D = {s['path_cost']:.4g}, "
+    _emit(f"  straight  U/U0 = {s['relative_uncertainty']:.4g}, D = {s['path_cost']:.4g}, "
           f"C = {s['cost']:.4g}")
     if o.get("criterion", "a-opt") != "a-opt":  # C holds the criterion V, not U
-        print(f"  {o['criterion']}: V/V0 optimized {o['relative_criterion']:.4g}, straight "
+        _emit(f"  {o['criterion']}: V/V0 optimized {o['relative_criterion']:.4g}, straight "
               f"{s['relative_criterion']:.4g}")
     rec = result.get("receding")
     if rec:
         trials = f"mean of {rec['trials']} trials" if rec["trials"] > 1 else "1 trial"
         for mode in ("optimized", "straight"):
             m = rec[mode]["mean"]
-            print(f"  receding {mode:<9} relative error {m['relative_error']:.3g}, "
+            _emit(f"  receding {mode:<9} relative error {m['relative_error']:.3g}, "
                   f"reconstruction error {m['reconstruction_error']:.3g} ({trials})")
-    print(f"  written to {out}")
+    _emit(f"  written to {out}")
 
 
 _COMMANDS = {"run": _run, "replay": _replay, "bench": _bench, "codegen": _codegen}

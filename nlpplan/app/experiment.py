@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from nlpplan.app.interrupts import reraise_pending
-from nlpplan.app.output import atomic_dir, json_safe
+from nlpplan.app.output import atomic_dir, atomic_output_file, json_safe
 from nlpplan.app.progress import as_reporter
 from nlpplan.app.runs import expected_information, plan_scene, run_one
 from nlpplan.app.sweep import receding_table, run_grid, sweep_grid, table_markdown
@@ -109,9 +109,11 @@ def run(cfg, out_dir: str | os.PathLike | None = None, workers: int = 1,
     ``out_dir`` must be new, empty or a folder nlpplan wrote (``output.check_target``; with
     ``force`` any folder), never a file; it is checked before anything runs. ``rerun``: also
     write a rerun recording of a single run to that ``.rrd`` file (``viz.record_run``; extra
-    ``nlpplan[viz]``)."""
+    ``nlpplan[viz]``), by the same rules (``output.atomic_output_file``: a file nlpplan did
+    not write is replaced only with ``force``, and only by a whole recording)."""
     out = out_dir if out_dir is not None else default_out_dir(cfg)
-    with atomic_dir(out, force=force, kind="sweep" if cfg.sweep else "run") as tmp:
+    with atomic_output_file(rerun, force, inside=out) as rrd, \
+            atomic_dir(out, force=force, kind="sweep" if cfg.sweep else "run") as tmp:
         if cfg.sweep:
             result = run_sweep(cfg, workers=workers, dask=dask,
                                progress=as_reporter(progress).enabled)
@@ -131,10 +133,10 @@ def run(cfg, out_dir: str | os.PathLike | None = None, workers: int = 1,
             interest = interest_point(cfg.path.interest, scene.points)
             _write_scene(tmp / "scene.npz", scene, interest, cfg, result)
             result["exports"] = _export_plan(cfg, scene, result, interest, tmp)
-            if rerun is not None:
+            if rrd is not None:
                 from nlpplan.app.viz import record_run
 
-                record_run(cfg, scene, result, frames, rerun)
+                record_run(cfg, scene, result, frames, rrd)
             if cfg.output.figures:
                 from nlpplan.app.plotting import write_receding_figure, write_run_figures
 

@@ -4,6 +4,11 @@ The one place results are cleaned for JSON (``json_safe``: ``result.json`` of ``
 run`` and ``bench.json`` of ``nlpplan bench``), the temporary-folder-then-rename pattern
 every output folder uses (``atomic_dir``) and the rule of what may be replaced
 (``check_target``: only folders that hold nlpplan's ``MARKER``, empty ones or new ones).
+Single output files (``--rerun FILE.rrd``) follow the same rules (``atomic_output_file``,
+``check_file_target``): a file is replaced only if nlpplan wrote it (a rerun recording
+whose application id is nlpplan's) or with ``--force``, and only once it is whole. One
+writer per output at a time (``_atomic.writer_lock``): a second process is refused at once
+with a message, writes nothing and leaves nothing.
 """
 
 from __future__ import annotations
@@ -18,15 +23,20 @@ from pathlib import Path
 
 import numpy as np
 
-from nlpplan._atomic import atomic_folder
+from nlpplan._atomic import atomic_file, atomic_folder, writer_lock
 from nlpplan.app.interrupts import deferred
 from nlpplan.errors import OutputError
 
-__all__ = ["MARKER", "atomic_dir", "atomic_files", "check_target", "is_output", "json_safe",
-           "write_marker"]
+__all__ = ["MARKER", "atomic_dir", "atomic_files", "atomic_output_file", "check_file_target",
+           "check_target", "is_output", "json_safe", "write_marker"]
 
 # The file that marks a folder as written by nlpplan (and so replaceable by it).
 MARKER = ".nlpplan-output"
+# A rerun recording nlpplan wrote: rerun's file magic, and nlpplan's application id
+# (``viz.Recorder``: "nlpplan-<name>") in the uncompressed header.
+RRD_MAGIC = b"RRF"
+RRD_APPLICATION = b"nlpplan-"
+RRD_HEADER_BYTES = 4096
 
 
 def json_safe(obj):
@@ -119,8 +129,8 @@ def atomic_dir(out: Path, force: bool = False, kind: str = "run", what: str = "-
     out = check_target(out, force, what)
     made = _make_parents(out)
     try:
-        with atomic_folder(out, hold=deferred, finish=lambda tmp: write_marker(tmp, kind)) \
-                as tmp:
+        with atomic_folder(out, hold=deferred, finish=lambda tmp: write_marker(tmp, kind),
+                           check=lambda: check_target(out, force, what), what=what) as tmp:
             yield tmp
     except BaseException:
         with deferred():
@@ -139,16 +149,82 @@ def atomic_files(out: Path, force: bool = False, kind: str = "bench", what: str 
     made = ([] if out.exists() else [out]) + _make_parents(out)  # deepest first
     out.mkdir(exist_ok=True)
     try:
-        tmp = Path(tempfile.mkdtemp(prefix=f".{kind}.tmp-", dir=out))
-        yield tmp
-        write_marker(tmp, kind)
-        with deferred():
-            for f in sorted(tmp.iterdir()):
-                os.replace(f, out / f.name)
-            tmp.rmdir()
+        with writer_lock(out, what):
+            tmp = Path(tempfile.mkdtemp(prefix=f".{kind}.tmp-", dir=out))
+            try:
+                yield tmp
+                write_marker(tmp, kind)
+                with deferred():
+                    for f in sorted(tmp.iterdir()):
+                        os.replace(f, out / f.name)
+                    tmp.rmdir()
+            except BaseException:
+                with deferred():
+                    shutil.rmtree(tmp, ignore_errors=True)
+                raise
     except BaseException:
         with deferred():
-            if "tmp" in locals():
-                shutil.rmtree(tmp, ignore_errors=True)
+            _remove_empty(made)  # a folder another writer is filling is not empty: kept
+        raise
+
+
+def is_recording(path: Path) -> bool:
+    """Whether ``path`` is a rerun recording nlpplan wrote (``RRD_MAGIC`` and nlpplan's
+    application id in its first ``RRD_HEADER_BYTES``)."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(RRD_HEADER_BYTES)
+    except OSError:
+        return False
+    return head.startswith(RRD_MAGIC) and RRD_APPLICATION in head
+
+
+def check_file_target(path, force: bool = False, what: str = "--rerun") -> Path:
+    """The output file ``path`` as a ``Path`` if nlpplan may write it, else ``OutputError``.
+
+    Accepted: a name that does not exist, a recording nlpplan wrote (``is_recording``), and
+    with ``force`` any regular file. Refused: an empty name, a folder, a symbolic link, a
+    special file, and without ``force`` a file nlpplan did not write."""
+    if path is None or not os.fspath(path).strip():
+        raise OutputError(f"{what}: expected a file name, got an empty path")
+    path = Path(path)
+    if path.is_symlink():
+        raise OutputError(f"{what}: {str(path)!r} is a symbolic link; nlpplan writes only "
+                          "plain files (choose a new file name)")
+    if path.is_dir():
+        raise OutputError(f"{what}: {str(path)!r} is a folder; expected a file name "
+                          "(e.g. run.rrd)")
+    if path.exists() and not path.is_file():
+        raise OutputError(f"{what}: {str(path)!r} is not a regular file")
+    if path.is_file() and not force and not is_recording(path):
+        raise OutputError(f"{what}: {str(path)!r} exists and is not a recording nlpplan "
+                          "wrote; choose a new file name, or pass --force to replace it")
+    return path
+
+
+@contextlib.contextmanager
+def atomic_output_file(path, force: bool = False, what: str = "--rerun", inside=None):
+    """A temporary file beside ``path`` that replaces it only when the block ends without
+    an exception (``check_file_target`` first, and again under the writer lock); on an
+    exception or interrupt it is removed with any parent folder created, so an existing
+    file is never lost to a failed run. ``None`` yields None (no file asked for).
+    ``inside``: an output folder that will be replaced, which ``path`` must not be in."""
+    if path is None:
+        yield None
+        return
+    path = check_file_target(path, force, what)
+    if inside is not None:
+        folder = Path(inside).resolve()
+        if folder in path.resolve().parents:
+            raise OutputError(f"{what}: {str(path)!r} is inside the output folder "
+                              f"{str(inside)!r}, which is replaced whole; choose a file "
+                              "outside it")
+    made = _make_parents(path)
+    try:
+        with atomic_file(path, hold=deferred, what=what,
+                         check=lambda: check_file_target(path, force, what)) as tmp:
+            yield tmp
+    except BaseException:
+        with deferred():
             _remove_empty(made)
         raise

@@ -1,12 +1,18 @@
 """``nlpplan replay CONFIG``: a recorded COLMAP sequence fed to an online ``Session``.
 
-The model's images, in name order, go through ``Session.add_image`` with their real poses
-and their real keypoints (the 2D points of ``images.txt`` that belong to a track, with the
-track's point id; nothing of ``points3D.txt`` but those ids). After each image, once the map
-has a point, the session plans to the goal. The output folder (``output.atomic_dir``) holds
-``result.json`` (``replay.steps``, one per image, and ``replay.final``: the session's map
-against the model's points) and ``replay_map.npz`` (``point_ids`` as in the model,
-``points``, ``prior`` (N x 3 x 3)).
+The model (text, or binary through pycolmap) is read, and its images, in natural name order
+(``frame_2`` before ``frame_10``: ``colmap_reader.natural_key``), go through
+``Session.add_image`` with their real poses and their real keypoints (the 2D points of
+``images.txt`` that belong to a track, with the track's point id, a Python int; nothing of
+``points3D.txt`` but those ids). Each image is added with its own camera from the model
+(``scene.intrinsics: model``); with ``scene.intrinsics: config`` every image is projected
+with the config's camera, and a warning says so when that differs from a model camera.
+After each image, once the map has a point, the session plans to the goal. The output folder
+(``output.atomic_dir``) holds ``result.json`` (``replay.steps``, one per image, and
+``replay.final``: the session's map against the model's points) and ``replay_map.npz``
+(``point_ids`` as in the model, ``points``, ``prior`` (N x 3 x 3)). A replay whose map ends
+empty writes its folder (``final.n_points`` 0, the errors null) and raises ``ResultError``
+(exit status 3): it has no map to report.
 """
 
 from __future__ import annotations
@@ -14,22 +20,24 @@ from __future__ import annotations
 import json
 import os
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
 
 from nlpplan.app.options import session_from_config
-from nlpplan.app.output import atomic_dir, json_safe
-from nlpplan.errors import ConfigError
+from nlpplan.app.output import atomic_dir, atomic_output_file, json_safe
+from nlpplan.errors import ConfigError, ResultError
 from nlpplan.model.information import matrix_from_sym3
-from nlpplan.scenes.colmap_reader import Reconstruction, read_model
+from nlpplan.scenes.colmap_pycolmap import read_any_model
+from nlpplan.scenes.colmap_reader import Reconstruction
 
 __all__ = ["image_keypoints", "map_comparison", "replay", "replay_session"]
 
 
 def image_keypoints(rec: Reconstruction, k: int) -> dict:
-    """Point id -> pixel (u, v) [px] of the keypoints of image ``k`` (name order) that
-    belong to a track (the first one where a point has two in one image)."""
+    """Point id (a Python int) -> pixel (u, v) [px] of the keypoints of image ``k`` (natural
+    name order) that belong to a track (the first one where a point has two in one image)."""
     sel = np.flatnonzero(rec.track_image == k)
     out: dict = {}
     for pid, uv in zip(rec.point_ids[rec.track_point[sel]], rec.track_xy[sel], strict=True):
@@ -37,14 +45,50 @@ def image_keypoints(rec: Reconstruction, k: int) -> dict:
     return out
 
 
+def image_cameras(cfg, rec: Reconstruction) -> list:
+    """The camera of each image (natural name order): the model's own with
+    ``scene.intrinsics: model``, the config's with ``config``; then a ``RuntimeWarning``
+    names each model camera that differs from the config's."""
+    planning = cfg.camera.intrinsics()
+    if cfg.scene.intrinsics == "model":
+        return [rec.image_camera(k).intrinsics() for k in range(rec.n_images)]
+    used = np.asarray(rec.image_camera_ids)
+    for cid in sorted(set(used.tolist())):
+        cam = rec.cameras[cid].intrinsics()
+        if not _same_camera(cam, planning):
+            warnings.warn(
+                f"scene.intrinsics: config: the config's camera ({_describe(planning)}) "
+                f"differs from the model's camera {cid} ({_describe(cam)}) that took "
+                f"{int(np.sum(used == cid))} of {rec.n_images} images; the replay projects "
+                "every image with the config's camera (scene.intrinsics: model uses each "
+                "image's own)", RuntimeWarning, stacklevel=2)
+    return [planning] * rec.n_images
+
+
+def _same_camera(a, b, rtol: float = 1e-9) -> bool:
+    va = [a.fx, a.fy, a.cx, a.cy, a.width, a.height, *a.distortion]
+    vb = [b.fx, b.fy, b.cx, b.cy, b.width, b.height, *b.distortion]
+    return a.model == b.model and len(va) == len(vb) and bool(np.allclose(va, vb, rtol=rtol,
+                                                                          atol=0.0))
+
+
+def _describe(c) -> str:
+    dist = ", ".join(f"{v:g}" for v in c.distortion)
+    return (f"{c.model}, fx {c.fx:g}, fy {c.fy:g}, cx {c.cx:g}, cy {c.cy:g}, "
+            f"{c.width:g} x {c.height:g} px" + (f", distortion {dist}" if any(c.distortion)
+                                               else ""))
+
+
 def replay_session(cfg, rec: Reconstruction, recorder=None, log=None):
-    """Feed ``rec``'s images to the config's session; returns ``(session, steps)``."""
+    """Feed ``rec``'s images, each with its camera (``image_cameras``), to the config's
+    session; returns ``(session, steps)``."""
     session = session_from_config(cfg)
+    cameras = image_cameras(cfg, rec)
     steps = []
     for k, name in enumerate(rec.image_names):
         t0 = time.perf_counter()
         info = session.add_image(name, rec.rotations[k], rec.centres[k],
-                                 image_keypoints(rec, k))
+                                 image_keypoints(rec, k), camera=cameras[k])
         step = {"image": name, "n_points": session.n_points, "entered": info["entered"],
                 "dropped": info["dropped"], "ba_rms_px": info["rms_px"],
                 "map_s": time.perf_counter() - t0}
@@ -70,8 +114,16 @@ def replay_session(cfg, rec: Reconstruction, recorder=None, log=None):
 
 
 def map_comparison(session, rec: Reconstruction) -> dict:
-    """The session's map against the model's points (the same point ids and observations)."""
+    """The session's map against the model's points (the same point ids and observations);
+    for an empty map the counts, ``status`` "map empty" and the errors None."""
     m = session.map
+    if not m.ids.size:
+        return {"status": "map empty", "n_points": 0, "n_model_points": rec.n_points,
+                "n_dropped": len(m.dropped), "n_observations": 0,
+                "median_point_error": None, "median_camera_distance": None,
+                "median_point_error_relative": None, "reprojection_rms_session": None,
+                "reprojection_rms_colmap": None, "rms_ratio": None,
+                "n_builds": len(session.builds), "buckets": []}
     order = np.argsort(rec.point_ids)
     pos = order[np.searchsorted(rec.point_ids[order], m.ids)]
     X_colmap = rec.points[pos]
@@ -81,7 +133,7 @@ def map_comparison(session, rec: Reconstruction) -> dict:
                            for c, mk in zip(m.centres, masks, strict=True)])
     rms_s = m.reprojection_rms(m.points, m.ids)
     rms_c = m.reprojection_rms(X_colmap, m.ids)
-    return {"n_points": int(m.ids.size), "n_model_points": rec.n_points,
+    return {"status": "ok", "n_points": int(m.ids.size), "n_model_points": rec.n_points,
             "n_dropped": len(m.dropped), "n_observations": int(sum(k.sum() for k in masks)),
             "median_point_error": float(np.median(err)),
             "median_camera_distance": float(np.median(dist)),
@@ -94,21 +146,28 @@ def map_comparison(session, rec: Reconstruction) -> dict:
 
 def replay(cfg, out_dir: str | os.PathLike, rerun_path=None, log=None,
            force: bool = False) -> dict:
-    """Replay ``cfg``'s COLMAP model through a session and write the folder ``out_dir``
-    (new, empty or an nlpplan output; any folder with ``force``: ``output.atomic_dir``)."""
+    """Replay ``cfg``'s COLMAP model (text or binary) through a session and write the folder
+    ``out_dir`` (new, empty or an nlpplan output; any folder with ``force``:
+    ``output.atomic_dir``) and, with ``rerun_path``, the recording (by the same rules:
+    ``output.atomic_output_file``). ``ResultError`` after writing when the map ends empty."""
     if cfg.scene.kind != "colmap":
         raise ConfigError(f"replay: scene.kind must be 'colmap' (a recorded sequence with "
                           f"poses and keypoints), got {cfg.scene.kind!r}")
-    rec = read_model(cfg.scene.path)
-    recorder = None
-    if rerun_path is not None:
-        from nlpplan.app.viz import Recorder
+    rec = read_any_model(cfg.scene.path)
+    with atomic_output_file(rerun_path, force, inside=out_dir) as rrd, \
+            atomic_dir(Path(out_dir), force=force, kind="replay") as tmp:
+        recorder = None
+        if rrd is not None:
+            from nlpplan.app.viz import Recorder
 
-        recorder = Recorder(rerun_path, session_intrinsics(cfg), cfg.name)
-    with atomic_dir(Path(out_dir), force=force, kind="replay") as tmp:
-        t0 = time.perf_counter()
-        session, steps = replay_session(cfg, rec, recorder, log)
-        final = map_comparison(session, rec)
+            recorder = Recorder(rrd, session_intrinsics(cfg), cfg.name)
+        try:
+            t0 = time.perf_counter()
+            session, steps = replay_session(cfg, rec, recorder, log)
+            final = map_comparison(session, rec)
+        finally:
+            if recorder is not None:
+                recorder.close()
         result = {"name": cfg.name, "replay": {
             "steps": steps, "final": final, "total_s": time.perf_counter() - t0,
             "builds": [{"bucket": b, "n_free": k, "compile_s": s}
@@ -117,8 +176,13 @@ def replay(cfg, out_dir: str | os.PathLike, rerun_path=None, log=None,
                  prior=matrix_from_sym3(session.map.prior))
         with open(tmp / "result.json", "w") as f:
             json.dump(json_safe(result), f, indent=2, allow_nan=False)
-    if recorder is not None:
-        recorder.close()
+    if not final["n_points"]:
+        o = cfg.session
+        raise ResultError(
+            f"{cfg.name}: the map is empty after {rec.n_images} image(s) ({final['n_dropped']} "
+            f"point(s) dropped): a point enters once {o.min_views} images see it with "
+            f"{o.min_parallax_deg:g} deg of parallax (session.min_views, "
+            "session.min_parallax_deg); result.json records the steps")
     return result
 
 

@@ -32,11 +32,29 @@ DASK_CONNECT_TIMEOUT_S = 30.0  # how long to wait for the Dask scheduler [s]
 TRACEBACK_FRAMES = 3  # innermost frames of a failed grid point's traceback kept in its entry
 ERROR_CELL_CHARS = 160  # longest error message in a table cell
 WORKER_JOIN_S = 5.0  # how long a terminated pool worker may take to exit before a kill [s]
+# Most grid points of one sweep: each is a full run, and the grid and its results are held
+# in memory (a few KB each); a larger grid is refused before anything is built.
+MAX_GRID_POINTS = 100_000
+
+
+def grid_size(sweep) -> int:
+    """Number of grid points of a ``sweep`` section (the product of its list lengths),
+    without building the grid; ``ConfigError`` above ``MAX_GRID_POINTS``."""
+    sizes = {k: len(v) for k, v in sweep.items()}
+    total = math.prod(sizes.values())
+    if total > MAX_GRID_POINTS:
+        parts = " x ".join(f"{n} ({k})" for k, n in sizes.items())
+        raise ConfigError(f"sweep: {total:.3g} grid points ({parts}) is more than the "
+                          f"{MAX_GRID_POINTS} one sweep may have; split it into several "
+                          "sweeps or give fewer values")
+    return total
 
 
 def sweep_grid(sweep) -> list[dict]:
     """All combinations of a ``sweep: {dotted.key: [values]}`` section, in key order (the
-    last key varies fastest)."""
+    last key varies fastest); ``ConfigError`` for more than ``MAX_GRID_POINTS`` (checked
+    before anything is built)."""
+    grid_size(sweep)
     keys = list(sweep)
     combos = itertools.product(*(sweep[k] for k in keys))
     return [dict(zip(keys, combo, strict=True)) for combo in combos]

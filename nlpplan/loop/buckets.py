@@ -32,19 +32,38 @@ from nlpplan.errors import SessionError
 from nlpplan.problem import ProblemData
 
 IDENTITY6 = np.array([1.0, 0.0, 0.0, 1.0, 0.0, 1.0])  # SYM3 of I: (00, 01, 02, 11, 12, 22)
+# Limits checked before anything is allocated. A bucket is one problem of that many points
+# (its arrays and generated code grow with it); a growth near 1 would make nearly every map
+# size its own bucket, i.e. a compile per image.
+MAX_CAPACITY = 1 << 20  # largest bucket [points]
+GROWTH_RANGE = (1.1, 16.0)
 
 
 def bucket_size(n: int, base: int = 256, growth: float = 2.0) -> int:
-    """The smallest bucket ``ceil(base * growth^k) >= n`` (k >= 0)."""
-    if int(base) != base or base < 1:
-        raise SessionError(f"bucket base must be an integer >= 1, got {base!r}")
-    if not (np.isfinite(growth) and growth > 1):
-        raise SessionError(f"bucket growth must be a number > 1, got {growth!r}")
-    b, k = int(base), 0
-    while b < n:
+    """The smallest bucket ``ceil(base * growth^k) >= n`` (k >= 0), computed without a loop
+    over k; ``SessionError`` for a base outside [1, ``MAX_CAPACITY``], a growth outside
+    ``GROWTH_RANGE`` or a map larger than ``MAX_CAPACITY`` points."""
+    if isinstance(base, bool) or not isinstance(base, (int, np.integer, float)) or \
+            not (np.isfinite(base) and int(base) == base and 1 <= base <= MAX_CAPACITY):
+        raise SessionError(f"bucket base (session.bucket_base) must be an integer in [1, "
+                           f"{MAX_CAPACITY}] [points], got {base!r}")
+    lo, hi = GROWTH_RANGE
+    if isinstance(growth, bool) or not isinstance(growth, (int, float, np.number)) or \
+            not (np.isfinite(growth) and lo <= growth <= hi):
+        raise SessionError(f"bucket growth (session.bucket_growth) must be a number in "
+                           f"[{lo:g}, {hi:g}], got {growth!r}")
+    if n > MAX_CAPACITY:
+        raise SessionError(f"the map has {n} points, more than the largest bucket a session "
+                           f"plans on ({MAX_CAPACITY} points)")
+    base = int(base)
+    if n <= base:
+        return base
+    k = max(math.ceil(math.log(n / base) / math.log(growth)) - 1, 0)  # then a step or two
+    for _ in range(4):  # rounding of the logarithms: a step or two past the estimate
+        if math.ceil(base * growth ** k) >= n:
+            break
         k += 1
-        b = int(math.ceil(base * growth ** k))
-    return b
+    return min(int(math.ceil(base * growth ** k)), MAX_CAPACITY)
 
 
 def pad_data(data: ProblemData, capacity: int) -> ProblemData:

@@ -53,6 +53,8 @@ from nlpplan.problem.base import ROTATION_ATOL
 from nlpplan.scenes.base import CENTROID, interest_point
 
 HORIZONS = ("shrinking", "fixed")
+# Point ids are stored as int64 (``PointMap.ids``).
+POINT_ID_MIN, POINT_ID_MAX = -(2**63), 2**63 - 1
 
 
 @dataclass(frozen=True)
@@ -190,7 +192,7 @@ class Session:
         self._goal_from = np.asarray(self.map.centres[-1]) if self.map.centres else None
 
     def add_image(self, image_id, R, center, observations: Mapping,
-                  known: bool | None = None) -> dict:
+                  known: bool | None = None, camera=None) -> dict:
         """Add an image with its pose and keypoints; the map is updated.
 
         Parameters
@@ -202,6 +204,11 @@ class Session:
         known : whether the pose is exact (held fixed) or a measurement with the prior
             ``cost.pose_prior_sigma`` (estimated with the points); None: known with
             ``cost.poses: known``, a measurement with ``estimated``.
+        camera : the ``Intrinsics`` of the camera that took the image (several cameras:
+            each image its own); None: the planning camera (``PlannerOptions.intrinsics``).
+
+        Everything is checked before anything is recorded: a refused image leaves the
+        session as it was.
 
         Returns
         -------
@@ -209,18 +216,24 @@ class Session:
         ``observed`` (its keypoints), ``rms_px`` (the adjustment's RMS [px]), ``n_points``.
         """
         R, center, obs = self._check_image(image_id, R, center, observations)
+        camera = self.map.check_camera(camera)
         if self._planned_since_goal:
             self._moves += 1
         if self._goal_from is None:
             self._goal_from = center
         if known is None:
             known = self.map.pose_prior_sigma is None
-        info = self.map.add(image_id, R, center, obs, known=bool(known))
+        info = self.map.add(image_id, R, center, obs, known=bool(known), camera=camera)
         info["n_points"] = self.map.n_points
         return info
 
     def _check_image(self, image_id, R, center, observations):
-        if image_id in self.map.image_ids:
+        try:
+            hash(image_id)
+        except TypeError:
+            raise SessionError(f"image_id must be hashable (a number, a string, a tuple), got "
+                               f"{type(image_id).__name__}") from None
+        if any(_same_id(image_id, seen) for seen in self.map.image_ids):
             raise SessionError(f"image_id {image_id!r} was already added to this session")
         # the check the plan's start rotation gets (ProblemData.start_rotation)
         R = check_rotation(R, "R", SessionError, ROTATION_ATOL)
@@ -232,6 +245,9 @@ class Session:
         for pid, uv in observations.items():
             if isinstance(pid, bool) or not isinstance(pid, (int, np.integer)):
                 raise SessionError(f"observations: point ids must be integers, got {pid!r}")
+            if not POINT_ID_MIN <= int(pid) <= POINT_ID_MAX:
+                raise SessionError(f"observations: point id {int(pid)} is outside the 64-bit "
+                                   f"signed range [-2^63, 2^63 - 1] the map stores ids in")
             a = np.asarray(uv, dtype=float)
             if a.shape != (2,) or not np.all(np.isfinite(a)):
                 raise SessionError(f"observations[{pid}] must be a finite pixel (u, v) [px], "
@@ -372,6 +388,15 @@ class Session:
         if self.planner_options.goal_orientation == "given":  # the target camera's, given
             Rs[-1] = np.asarray(self.planner_options.goal_rotation, float).reshape(3, 3)
         return np.array(Rs)
+
+
+def _same_id(a, b) -> bool:
+    """Whether two image ids are equal (ids of types that compare elementwise, numpy
+    scalars against tuples, count as different rather than raising)."""
+    try:
+        return bool(a == b)
+    except (ValueError, TypeError):
+        return False
 
 
 def _resample(polyline: np.ndarray, K: int) -> np.ndarray:

@@ -19,6 +19,10 @@ poses (triangulation, the outlier test and the next plan's start use them), and 
 point's prior is its marginal information from the adjustment (``Sigma_i^-1``, the pose
 uncertainty included), the same model the pose-aware planner plans with.
 
+Cameras: each image has its own camera (``add``'s ``camera``, by default ``intrinsics``, the
+planning camera): triangulation, the adjustment, the outlier test and the priors project
+each image with its camera. Estimated poses (gtsam) take one camera for all images.
+
 Memory: the adjustment works on dense (images x map points) arrays, built afresh at each
 update: ``O(I N)`` per image added.
 """
@@ -77,6 +81,7 @@ class PointMap:
         the given poses, or with measured poses the current estimates.
     measured : per image, the measured pose ``(R, centre)``, None for a known pose.
     image_ids : per image, the caller's id.
+    cameras : per image, its ``Intrinsics`` (``intrinsics`` unless ``add`` was given one).
     tracks : point id -> list of (image index, u, v) [px].
     ids : (N,) point ids of the map, in the order they entered.
     points : (N, 3) map points [scene units]; prior : (N, 6) their information
@@ -92,6 +97,7 @@ class PointMap:
     measured: list = field(default_factory=list)
     centres: list = field(default_factory=list)
     image_ids: list = field(default_factory=list)
+    cameras: list = field(default_factory=list)
     tracks: dict = field(default_factory=dict)
     ids: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
@@ -109,26 +115,71 @@ class PointMap:
     def n_points(self) -> int:
         return int(self.ids.size)
 
-    def add(self, image_id, R, center, observations, known: bool = True) -> dict:
+    def add(self, image_id, R, center, observations, known: bool = True,
+            camera: Intrinsics | None = None) -> dict:
         """Record one image and update the map; ``known`` False: its pose is a measurement
-        (needs ``pose_prior_sigma``). Returns counts ``entered``, ``dropped``, ``observed``
-        (keypoints of this image) and the adjustment's ``rms_px``."""
+        (needs ``pose_prior_sigma``); ``camera``: the image's camera (None: ``intrinsics``).
+        Returns counts ``entered``, ``dropped``, ``observed`` (keypoints of this image) and
+        the adjustment's ``rms_px``."""
+        camera = self.check_camera(camera)
         if not known and self.pose_prior_sigma is None:
             raise SessionError("a measured (not known) image pose needs the pose prior of "
                                "cost.poses: estimated (cost.pose_prior_sigma)")
         k = len(self.centres)
+        saved = (list(self.rotations), list(self.centres), self.ids, self.points, self.prior,
+                 set(self.dropped), self.last_rms_px)
+        self.cameras.append(camera)
         self.rotations.append(R)
         self.centres.append(center)
         self.measured.append(None if known else (R, center))
         self.image_ids.append(image_id)
-        for pid, (u, v) in observations.items():
-            track = self.tracks.setdefault(pid, [])
-            if not track or track[-1][0] != k:  # a point seen twice in one image counts once
-                track.append((k, float(u), float(v)))
-        entered = self._enter_new()
-        n_dropped = self._refine()
+        try:
+            for pid, (u, v) in observations.items():
+                track = self.tracks.setdefault(pid, [])
+                if not track or track[-1][0] != k:  # seen twice in one image: counts once
+                    track.append((k, float(u), float(v)))
+            entered = self._enter_new()
+            n_dropped = self._refine()
+        except BaseException:  # nothing of a refused image stays: the map is as before
+            self._undo(k, saved)
+            raise
         return {"entered": entered, "dropped": n_dropped, "observed": len(observations),
                 "rms_px": self.last_rms_px}
+
+    def _undo(self, k: int, saved) -> None:
+        """Forget image ``k`` (the last) and restore the map ``saved`` before it."""
+        (self.rotations, self.centres, self.ids, self.points, self.prior, self.dropped,
+         self.last_rms_px) = saved
+        for lst in (self.cameras, self.measured, self.image_ids):
+            del lst[k:]
+        for pid in [p for p, t in self.tracks.items() if t and t[-1][0] == k]:
+            self.tracks[pid].pop()
+            if not self.tracks[pid]:
+                del self.tracks[pid]
+
+    def check_camera(self, camera) -> Intrinsics:
+        """``camera`` (None: ``intrinsics``) if an image may be added with it, else
+        ``SessionError`` (not an ``Intrinsics``; another camera with estimated poses)."""
+        if camera is None:
+            return self.intrinsics
+        if not isinstance(camera, Intrinsics):
+            raise SessionError(f"camera must be an Intrinsics (the image's camera), got "
+                               f"{type(camera).__name__}")
+        if self.pose_prior_sigma is not None and camera != self.intrinsics:
+            raise SessionError("cost.poses: estimated adjusts every image with one camera "
+                               "(the planning camera); this image's camera differs from it")
+        return camera
+
+    def _information(self, X, masks) -> np.ndarray:
+        """(N, 6) information of the points ``X`` from the images that observed them
+        (``masks``), each image with its own camera: the sum over the cameras' groups."""
+        L = np.zeros((X.shape[0], 6))
+        for cam in dict.fromkeys(self.cameras):
+            sel = [k for k, c in enumerate(self.cameras) if c == cam]
+            L += information_from_views(cam, X, [self.rotations[k] for k in sel],
+                                        [self.centres[k] for k in sel], self.sigma,
+                                        observed=[masks[k] for k in sel])
+        return L
 
     def _candidates(self) -> list:
         """Ids not yet in the map, never dropped, with enough views and parallax."""
@@ -147,10 +198,10 @@ class PointMap:
     def _rays(self, track) -> np.ndarray:
         """Unit viewing rays (world frame) of a track's observations (distortion ignored,
         enough for a parallax test)."""
-        intr = self.intrinsics
         idx = [t[0] for t in track]
-        m = np.array([[(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, 1.0]
-                      for _, u, v in track])
+        cams = [self.cameras[j] for j in idx]
+        m = np.array([[(u - c.cx) / c.fx, (v - c.cy) / c.fy, 1.0]
+                      for c, (_, u, v) in zip(cams, track, strict=True)])
         Rs = np.asarray([self.rotations[j] for j in idx])
         d = np.einsum("nji,nj->ni", Rs, m)  # R^T m
         return d / np.linalg.norm(d, axis=1, keepdims=True)
@@ -173,12 +224,12 @@ class PointMap:
             return 0
         obs, masks = self._dense(cand)
         used = [k for k in range(len(self.centres)) if masks[k].any()]
-        X = triangulate(self.intrinsics, [self.rotations[k] for k in used],
+        X = triangulate([self.cameras[k] for k in used], [self.rotations[k] for k in used],
                         [self.centres[k] for k in used], [obs[k] for k in used],
                         [masks[k] for k in used])
         ok = np.all(np.isfinite(X), axis=1)
         for k in used:
-            _, depth = project_points(self.intrinsics, self.rotations[k], self.centres[k], X)
+            _, depth = project_points(self.cameras[k], self.rotations[k], self.centres[k], X)
             ok &= ~masks[k] | (depth > 0)
         cand = np.asarray(cand, dtype=np.int64)
         self.dropped.update(int(p) for p in cand[~ok])
@@ -196,15 +247,14 @@ class PointMap:
         if any(m is not None for m in self.measured):
             X, info, L = self._full_adjustment(obs, masks)
         else:
-            X, info = bundle_adjust(self.intrinsics, self.rotations, self.centres, obs, masks,
-                                    self.points, underdetermined="keep")
-            L = information_from_views(self.intrinsics, X, self.rotations, self.centres,
-                                       self.sigma, observed=masks)
+            X, info = bundle_adjust(list(self.cameras), self.rotations, self.centres, obs,
+                                    masks, self.points, underdetermined="keep")
+            L = self._information(X, masks)
         keep = np.ones(len(ids), dtype=bool)
         if self.options.max_reprojection_px is not None:
             worst = np.zeros(len(ids))
             for k in range(len(self.centres)):
-                uv, _ = project_points(self.intrinsics, self.rotations[k], self.centres[k], X)
+                uv, _ = project_points(self.cameras[k], self.rotations[k], self.centres[k], X)
                 e = np.where(masks[k], np.linalg.norm(uv - np.nan_to_num(obs[k]), axis=1), 0.0)
                 worst = np.maximum(worst, e)
             keep &= ~(worst > self.options.max_reprojection_px)
@@ -231,12 +281,13 @@ class PointMap:
         return X, info, ba.last["information"]
 
     def reprojection_rms(self, X: np.ndarray, ids) -> float:
-        """RMS [px] over every observation of the points ``ids`` placed at ``X`` (N, 3)."""
+        """RMS [px] over every observation of the points ``ids`` placed at ``X`` (N, 3);
+        NaN without an observation (an empty map has no error, not a zero one)."""
         obs, masks = self._dense(list(ids))
         total, count = 0.0, 0
         for k in range(len(self.centres)):
-            uv, _ = project_points(self.intrinsics, self.rotations[k], self.centres[k], X)
+            uv, _ = project_points(self.cameras[k], self.rotations[k], self.centres[k], X)
             r = uv[masks[k]] - obs[k][masks[k]]
             total += float(np.sum(r * r))
             count += int(masks[k].sum())
-        return float(np.sqrt(total / count)) if count else 0.0
+        return float(np.sqrt(total / count)) if count else float("nan")

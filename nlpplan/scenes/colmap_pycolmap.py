@@ -6,7 +6,8 @@
 (by name), ids and observation arrays, so one scene builder serves both.
 ``read_any_model(path)`` picks the reader from the files in the folder.
 
-Ordering: images are sorted by name (then id), as the text reader does. The points follow
+Ordering: images in natural name order (``colmap_reader.natural_key``: ``frame_2`` before
+``frame_10``), as the text reader does; names must be unique. The points follow
 ascending ``POINT3D_ID`` (a binary model has no file order that pycolmap keeps); each
 point's observations keep their track order. The text reader keeps the order of the lines
 of ``points3D.txt``, which is ascending id for every model COLMAP itself wrote, so both
@@ -52,6 +53,7 @@ from nlpplan.scenes.colmap import (
     quaternion_rotation,
     read_model,
 )
+from nlpplan.scenes.colmap_reader import ID_MAX, natural_key
 
 BINARY_FILES = ("cameras.bin", "images.bin", "points3D.bin")
 _INVALID_POINT3D_ID = 2**64 - 1
@@ -137,7 +139,12 @@ def reconstruction_from_pycolmap(rec, source: str = "model") -> Reconstruction:
     cameras = _cameras(rec, source)
     notes: list[str] = []
     images = sorted((im for im in rec.images.values() if im.has_pose),
-                    key=lambda im: (im.name, im.image_id))
+                    key=lambda im: (natural_key(im.name), im.image_id))
+    names = [im.name for im in images]
+    if len(set(names)) != len(names):
+        dup = next(n for n in names if names.count(n) > 1)
+        raise ColmapError(f"{source}: duplicate image name {dup!r}; every image needs its own "
+                          "name")
     unposed = len(rec.images) - len(images)
     if unposed:
         notes.append(f"{unposed} of {len(rec.images)} images have no pose; left out")
@@ -220,7 +227,11 @@ def _points_and_tracks(rec, images, source: str):
     """Points in ascending id with colours, errors and tracks: ids (N,), XYZ (N, 3), RGB
     (N, 3) uint8, error (N,), track point index (T,), track image index (T,), track pixel
     (T, 2), and a note on tracks that disagree with the keypoints' point ids (or "")."""
-    pids = np.array(sorted(rec.points3D.keys()), dtype=np.int64)
+    keys = sorted(rec.points3D.keys())
+    if keys and keys[-1] > ID_MAX:
+        raise ColmapError(f"{source}: point id {keys[-1]} is outside the 64-bit signed range "
+                          "ids are stored in (at most 2^63 - 1)")
+    pids = np.array(keys, dtype=np.int64)
     if pids.size == 0:
         raise ColmapError(f"{source}: no point")
     image_index = {im.image_id: k for k, im in enumerate(images)}

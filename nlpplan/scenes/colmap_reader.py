@@ -7,6 +7,14 @@ image x right and y down, as here. Pixel coordinates are continuous with the ima
 top-left corner at (0, 0) (pixel centres at +0.5), which is what ``x = f m + c`` gives: no
 shift is applied.
 
+Image order: natural name order (``natural_key``: runs of digits compare as numbers, so
+``frame_2`` comes before ``frame_10``; names equal as numbers, ``frame_02`` and ``frame_2``,
+by their text), the order of a recorded sequence. Names must be unique (COLMAP's own rule).
+
+Ids are exact Python/numpy integers end to end: ``IMAGE_ID``, ``CAMERA_ID`` and
+``POINT3D_ID`` are parsed as integers (never through a float, which changes ids >= 2^53) and
+must fit the signed 64-bit range they are stored in.
+
 Parsing is vectorized: each file is split into tokens once and converted to one float
 array; no per-point Python work beyond splitting lines. This module imports only numpy at
 load time (``nlpplan.app.config`` uses ``planning_camera``); CasADi is imported by the
@@ -18,6 +26,7 @@ from __future__ import annotations
 import itertools
 import math
 import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -40,6 +49,17 @@ PLANNING_MODELS = {"SIMPLE_PINHOLE": "radial", "PINHOLE": "radial", "SIMPLE_RADI
 MODEL_FILES = ("cameras.txt", "images.txt", "points3D.txt")
 # A quaternion with a norm below this has no rotation.
 QUATERNION_MIN_NORM = 1e-12
+# Ids are stored as int64.
+ID_MIN, ID_MAX = -(2**63), 2**63 - 1
+_DIGITS = re.compile(r"([0-9]+)")
+
+
+def natural_key(name: str) -> tuple:
+    """Sort key of an image name in natural order: ``frame_2`` < ``frame_10`` (runs of ASCII
+    digits compare as numbers, the rest as text); ties (``frame_02``, ``frame_2``) by the
+    name itself."""
+    parts = _DIGITS.split(name)
+    return (tuple(int(p) if i % 2 else p for i, p in enumerate(parts)), name)
 
 
 @dataclass(frozen=True)
@@ -92,7 +112,7 @@ class ColmapCamera:
 
 @dataclass
 class Reconstruction:
-    """A COLMAP model with its images sorted by name.
+    """A COLMAP model with its images in natural name order (``natural_key``).
 
     Attributes
     ----------
@@ -205,6 +225,21 @@ def _number(token: str, path: Path, line: int, what: str, integer: bool = False)
     return value
 
 
+def _integer(token: str, path: Path, line: int, what: str) -> int:
+    """An id of a model file: an exact integer in the int64 range (``ID_MIN``, ``ID_MAX``)."""
+    try:
+        value = int(token)
+    except ValueError:
+        value = None
+        f = _number(token, path, line, what, integer=True)  # "3.0" as COLMAP tools write
+        if abs(f) < 2**53:
+            value = int(f)
+    if value is None or not ID_MIN <= value <= ID_MAX:
+        raise ColmapError(f"{path}, line {line}: {what} must be an integer in [-2^63, 2^63 - "
+                          f"1] (ids are stored as 64-bit integers), got {token!r}")
+    return value
+
+
 def read_cameras(path: str | os.PathLike) -> dict[int, ColmapCamera]:
     """Cameras of a ``cameras.txt`` file: ``CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]``.
 
@@ -221,7 +256,7 @@ def read_cameras(path: str | os.PathLike) -> dict[int, ColmapCamera]:
         if len(tok) < 4:
             raise ColmapError(f"{path}, line {line}: expected CAMERA_ID MODEL WIDTH HEIGHT "
                               f"PARAMS[], got {text[:80]!r}")
-        cid = int(_number(tok[0], path, line, "CAMERA_ID", integer=True))
+        cid = _integer(tok[0], path, line, "CAMERA_ID")
         model = tok[1]
         if model not in CAMERA_MODELS:
             raise ColmapError(f"{path}, line {line}: camera model {model!r} is not supported; "
@@ -293,34 +328,53 @@ def _read_images(path: Path, cameras: dict[int, ColmapCamera]):
         raise ColmapError(f"{path}: no image")
     rows = []
     for line, tok, points_line in headers:
-        iid = int(_number(tok[0], path, line, "IMAGE_ID", integer=True))
+        iid = _integer(tok[0], path, line, "IMAGE_ID")
         pose = [_number(t, path, line, n) for t, n in zip(tok[1:8], ("QW", "QX", "QY", "QZ",
                                                                       "TX", "TY", "TZ"),
                                                            strict=True)]
         if math.hypot(*pose[:4]) < QUATERNION_MIN_NORM:
             raise ColmapError(f"{path}, line {line}: the quaternion is zero")
-        cid = int(_number(tok[8], path, line, "CAMERA_ID", integer=True))
+        cid = _integer(tok[8], path, line, "CAMERA_ID")
         if cid not in cameras:
             raise ColmapError(f"{path}, line {line}: CAMERA_ID {cid} is not in cameras.txt "
                               f"(cameras: {sorted(cameras)})")
-        try:
-            obs = np.array(points_line.split(), dtype=float)
-        except ValueError:
-            obs = np.array([math.nan])
-        if obs.size % 3 or not np.all(np.isfinite(obs)):
-            raise ColmapError(f"{path}, line {line + 1}: expected X Y POINT3D_ID triples of "
-                              f"numbers for image {iid}")
-        obs = obs.reshape(-1, 3)
-        rows.append((tok[9], iid, cid, pose, obs[:, :2], obs[:, 2]))
+        xy, pid = _keypoint_line(points_line, path, line + 1, iid)
+        rows.append((tok[9], iid, cid, pose, xy, pid, line))
     ids = [r[1] for r in rows]
     if len(set(ids)) != len(ids):
         dup = next(i for i in ids if ids.count(i) > 1)
         raise ColmapError(f"{path}: duplicate IMAGE_ID {dup}")
-    rows.sort(key=lambda r: r[0])
+    first: dict[str, int] = {}
+    for r in rows:
+        if r[0] in first:
+            raise ColmapError(f"{path}, line {r[6]}: duplicate image NAME {r[0]!r} (also on "
+                              f"line {first[r[0]]}); every image needs its own name")
+        first[r[0]] = r[6]
+    rows.sort(key=lambda r: natural_key(r[0]))
     poses = np.array([r[3] for r in rows])
     return ([r[1] for r in rows], [r[0] for r in rows], [r[2] for r in rows],
             quaternion_rotation(poses[:, :4]), poses[:, 4:], [r[4] for r in rows],
             [r[5] for r in rows])
+
+
+def _keypoint_line(text: str, path: Path, line: int, iid: int):
+    """The ``X Y POINT3D_ID`` triples of an image: (n, 2) pixels and (n,) int64 point ids
+    (exact; -1 where a keypoint has no point)."""
+    tok = text.split()
+    try:
+        if len(tok) % 3:
+            raise ValueError
+        a = np.array(tok, dtype=float).reshape(-1, 3)
+        xy = a[:, :2]
+        if not np.all(np.isfinite(a)) or np.any(a[:, 2] != np.round(a[:, 2])):
+            raise ValueError
+        pid = _exact(a[:, 2], lambda: tok[2::3])
+        if not np.all(np.isfinite(xy)):
+            raise ValueError
+    except (ValueError, OverflowError):
+        raise ColmapError(f"{path}, line {line}: expected X Y POINT3D_ID triples of numbers "
+                          f"(the ids integers in the 64-bit range) for image {iid}") from None
+    return xy, pid
 
 
 def _read_points(path: Path):
@@ -349,7 +403,6 @@ def _read_points(path: Path):
     head = flat[starts[:, None] + np.arange(8)]
     is_track = np.ones(flat.size, dtype=bool)
     is_track[(starts[:, None] + np.arange(8)).ravel()] = False
-    track = flat[is_track].reshape(-1, 2)
     # ids, colours and track entries must be integers
     integral = is_track.copy()
     integral[(starts[:, None] + np.array([0, 4, 5, 6])).ravel()] = True
@@ -358,14 +411,40 @@ def _read_points(path: Path):
         i = int(np.searchsorted(starts, bad[0], side="right") - 1)
         raise ColmapError(f"{path}, line {lines[i][0]}: POINT3D_ID, R G B and the track "
                           "entries must be integers")
-    ids = head[:, 0].astype(np.int64)
+    try:  # the ids exactly: through a float an id >= 2^53 would change
+        ids = _exact(flat[starts], [t[0] for t in tokens])
+        track = _exact(flat[is_track], lambda: [x for t in tokens for x in t[8:]])
+        track = track.reshape(-1, 2)
+    except (ValueError, OverflowError):
+        bad_line = next(n for (n, _), t in zip(lines, tokens, strict=True)
+                        if not all(_is_int64(x) for x in [t[0], *t[8:]]))
+        raise ColmapError(f"{path}, line {bad_line}: POINT3D_ID and the track entries must "
+                          "be integers in [-2^63, 2^63 - 1] (ids are stored as 64-bit "
+                          "integers)") from None
     if np.unique(ids).size != ids.size:
         u, c = np.unique(ids, return_counts=True)
         raise ColmapError(f"{path}: duplicate POINT3D_ID {int(u[c > 1][0])}")
     track_point = np.repeat(np.arange(len(lines)), (counts - 8) // 2)
     rgb = np.clip(head[:, 4:7], 0, 255).astype(np.uint8)
     return (ids, head[:, 1:4].copy(), rgb, head[:, 7].copy(), track_point,
-            track[:, 0].astype(np.int64), track[:, 1].astype(np.int64), lines)
+            track[:, 0], track[:, 1], lines)
+
+
+def _exact(values: np.ndarray, tokens) -> np.ndarray:
+    """int64 of integer ``values`` parsed as floats, exactly: from the floats where every
+    one is below 2^53 (exact in a double), else from their ``tokens`` (a list, or a callable
+    returning it). ``ValueError``/``OverflowError`` outside the int64 range."""
+    if not values.size or np.max(np.abs(values)) < 2.0**53:
+        return values.astype(np.int64)
+    tokens = tokens() if callable(tokens) else tokens
+    return np.array([int(t) for t in tokens], dtype=np.int64)
+
+
+def _is_int64(token: str) -> bool:
+    try:
+        return ID_MIN <= int(token) <= ID_MAX
+    except ValueError:
+        return False
 
 
 def read_model(path: str | os.PathLike) -> Reconstruction:
@@ -377,7 +456,7 @@ def read_model(path: str | os.PathLike) -> Reconstruction:
 
     Returns
     -------
-    Reconstruction, images sorted by name.
+    Reconstruction, images in natural name order (``natural_key``).
 
     Raises
     ------
@@ -412,7 +491,7 @@ def read_model(path: str | os.PathLike) -> Reconstruction:
                           f"({n_kp[track_image[k]]} keypoints in images.txt)")
     offsets = np.concatenate([[0], np.cumsum(n_kp)[:-1]])
     all_xy = np.concatenate(keypoints) if n_kp.sum() else np.zeros((0, 2))
-    all_pid = np.concatenate(kp_point_ids) if n_kp.sum() else np.zeros(0)
+    all_pid = np.concatenate(kp_point_ids) if n_kp.sum() else np.zeros(0, dtype=np.int64)
     flat_index = offsets[track_image] + track_p2d
     # The tracks in points3D.txt define the observations; images.txt's POINT3D_ID column
     # repeats them. Some exporters leave it inconsistent: say so, do not fail.
@@ -435,7 +514,8 @@ def read_model(path: str | os.PathLike) -> Reconstruction:
 
 
 def planning_camera(path: str | os.PathLike) -> ColmapCamera:
-    """The camera that took the model's last image in name order (the current camera).
+    """The camera that took the model's last image in natural name order (``natural_key``;
+    the current camera).
 
     Reads only ``cameras.txt`` when it holds a single camera, else also the image headers.
     """
@@ -447,8 +527,8 @@ def planning_camera(path: str | os.PathLike) -> ColmapCamera:
     headers = _image_headers(images_txt, _read_text(images_txt))
     if not headers:
         raise ColmapError(f"{images_txt}: no image")
-    line, tok, _ = max(headers, key=lambda h: h[1][9])
-    cid = int(_number(tok[8], images_txt, line, "CAMERA_ID", integer=True))
+    line, tok, _ = max(headers, key=lambda h: natural_key(h[1][9]))
+    cid = _integer(tok[8], images_txt, line, "CAMERA_ID")
     if cid not in cameras:
         raise ColmapError(f"{images_txt}, line {line}: CAMERA_ID {cid} is not in cameras.txt "
                           f"(cameras: {sorted(cameras)})")

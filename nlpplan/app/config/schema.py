@@ -79,10 +79,24 @@ MAX_TRIALS = 100000
 # camera.sigma [px]: the information scales with sigma^-2, which must stay finite and
 # well above zero for the prior's eigen-decomposition (1e-300 overflows to inf).
 SIGMA_RANGE = (1e-6, 1e6)
+# cost.pose_prior_sigma [rad, scene units]: the pose information scales with sigma^-2 and
+# enters products with the point information; outside this range those overflow.
+POSE_SIGMA_RANGE = (1e-8, 1e8)
 INTRINSICS_SOURCES = ("model", "config")
 # path.history of the non-COLMAP scenes when the config gives none (a COLMAP scene's default
 # history is its own cameras)
 DEFAULT_HISTORY = ((6.0, 0.0, 0.0), (5.0, 0.0, 0.0))
+
+
+def _pose_sigmas(name: str, value: Any) -> tuple[float, float]:
+    """Two numbers in ``POSE_SIGMA_RANGE``: the rotation [rad] and position [scene units]
+    standard deviations of a measured pose."""
+    sig = _vector(2, gt=0)(name, value)
+    low, high = POSE_SIGMA_RANGE
+    if not all(low <= v <= high for v in sig):
+        _fail(name, f"two numbers from {low:g} to {high:g} [rad, scene units] (the pose "
+              "information scales with sigma^-2; beyond these it overflows)", value)
+    return sig
 
 
 def _sweep(name: str, value: Any) -> FrozenDict:
@@ -399,7 +413,7 @@ class CostConfig(_Section):
     subset: int | None = _field(None, _integer(ge=1, optional=True))
     criterion: str = _field("a-opt", _choice(CRITERIA))
     poses: str = _field("known", _choice(POSE_MODES))
-    pose_prior_sigma: tuple[float, float] = _field((0.02, 0.2), _vector(2, gt=0))
+    pose_prior_sigma: tuple[float, float] = _field((0.02, 0.2), _pose_sigmas)
     gamma: float = _field(0.0, _number(ge=0))
 
 
