@@ -219,7 +219,11 @@ def atomic_output_file(path, force: bool = False, what: str = "--rerun", inside=
             raise OutputError(f"{what}: {str(path)!r} is inside the output folder "
                               f"{str(inside)!r}, which is replaced whole; choose a file "
                               "outside it")
-    made = _make_parents(path)
+    try:
+        made = _make_parents(path)
+    except OSError as err:
+        raise OutputError(f"{what}: cannot create the folder {str(path.parent)!r} "
+                          f"({err.strerror or err})") from None
     try:
         with atomic_file(path, hold=deferred, what=what,
                          check=lambda: check_file_target(path, force, what)) as tmp:
