@@ -13,6 +13,7 @@ import numpy as np
 
 from nlpplan.app.options import planner_options
 from nlpplan.app.output import check_target, write_marker
+from nlpplan.app.runs import check_goal
 from nlpplan.codegen.export import export_planner
 from nlpplan.errors import ConfigError
 from nlpplan.planner import Planner
@@ -56,8 +57,10 @@ def export_config(cfg, out_dir: str | os.PathLike, force: bool = False) -> dict:
     kind = MarginalViewPathProblem if planner.pose_aware else ViewPathProblem
     problem = kind(planner.shape(int(cfg.path.waypoints)))
     start = scene.history[-1]
+    interest = interest_point(cfg.path.interest, scene.points)
+    check_goal(cfg, cfg.path.goal, interest)
     data = planner.data(scene.points, scene.prior, start, np.asarray(cfg.path.goal, float),
-                        interest_point(cfg.path.interest, scene.points),
+                        interest,
                         start_rotation=scene.history_rotations[-1])
     info = export_planner(problem, data, SolverOptions.of(cfg.solver), out, name=cfg.name,
                           bound_kind=cfg.bound, extra={"config": cfg.to_dict()}, started=t0,

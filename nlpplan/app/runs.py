@@ -15,7 +15,7 @@ import numpy as np
 from nlpplan.app.interrupts import reraise_pending
 from nlpplan.app.options import planner_options, receding_result
 from nlpplan.errors import NlpplanError
-from nlpplan.model.camera import rotation_numeric
+from nlpplan.model.camera import check_pose, rotation_numeric
 from nlpplan.model.information import information_from_views
 from nlpplan.planner import Planner, prior_uncertainty
 from nlpplan.scenes.scene import Scene, build_scene, interest_point
@@ -44,6 +44,14 @@ def information_after(cfg, points, prior, path, interest, rotations=None) -> np.
     else:
         Rs = list(np.asarray(rotations, dtype=float)[1:])
     return prior + information_from_views(intr, points, Rs, cams, cfg.camera.sigma)
+
+
+def check_goal(cfg, goal, interest) -> None:
+    """``DegeneratePoseError`` for a goal whose camera looks at the interest point from on it
+    (or along the up vector), as for a history camera there: its look-at rotation is
+    undefined. A goal with a given rotation (``path.goal_orientation: given``) is free."""
+    if cfg.path.goal_orientation != "given":
+        check_pose(goal, interest, cfg.camera.up, "path.goal")
 
 
 def _silent(message: str) -> None:
@@ -93,6 +101,7 @@ def _plan_scene(cfg, scene: Scene, frames, report) -> dict:
     start = scene.history[-1]
     goal = np.asarray(cfg.path.goal, dtype=float)
     interest = interest_point(cfg.path.interest, scene.points)
+    check_goal(cfg, goal, interest)
     # the start camera's real rotation (a COLMAP scene's start image's; look-at otherwise)
     data = planner.data(scene.points, scene.prior, start, goal, interest,
                         start_rotation=scene.history_rotations[-1])

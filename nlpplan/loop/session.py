@@ -43,10 +43,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nlpplan.errors import SessionError
+from nlpplan.errors import DegeneratePoseError, SessionError
 from nlpplan.loop.buckets import bucket_size, pad_data
 from nlpplan.loop.session_map import MapOptions, PointMap
-from nlpplan.model.camera import check_rotation, rotation_numeric
+from nlpplan.model.camera import check_pose, check_rotation, rotation_numeric
 from nlpplan.model.information import look_at_information, trace_inv_sym3_array
 from nlpplan.planner import Planner, PlannerOptions
 from nlpplan.problem.base import ROTATION_ATOL
@@ -289,6 +289,7 @@ class Session:
         K, target = self.horizon(current)
         X, prior = self.map.points, self.map.prior
         interest = interest_point(self.options.interest, X)
+        _check_target(target, interest, self.planner_options)
         N = X.shape[0]
         B = bucket_size(N, self.options.bucket_base, self.options.bucket_growth)
         planner = self.planner(B)
@@ -388,6 +389,18 @@ class Session:
         if self.planner_options.goal_orientation == "given":  # the target camera's, given
             Rs[-1] = np.asarray(self.planner_options.goal_rotation, float).reshape(3, 3)
         return np.array(Rs)
+
+
+def _check_target(target, interest, options: PlannerOptions) -> None:
+    """``SessionError`` when the plan's target camera would look at the interest point from
+    on it (or along the up vector): its look-at rotation is undefined (as for an image
+    there). A target with a given rotation (``goal_orientation: given``) is free."""
+    if options.goal_orientation == "given":
+        return
+    try:
+        check_pose(target, interest, options.up, "goal")
+    except DegeneratePoseError as err:
+        raise SessionError(f"plan(): {err}") from None
 
 
 def _same_id(a, b) -> bool:
