@@ -28,8 +28,12 @@ class Reporter:
     def note(self, message: str) -> None:
         """Write one progress line (elapsed time since the reporter was made, [s])."""
         if self.enabled:
-            self.stream.write(f"nlpplan: {message} ({time.perf_counter() - self.t0:.1f} s)\n")
-            self.stream.flush()
+            try:
+                self.stream.write(f"nlpplan: {message} ({time.perf_counter() - self.t0:.1f} "
+                                  "s)\n")
+                self.stream.flush()
+            except (BrokenPipeError, ValueError):  # a closed pipe: progress ends, work goes on
+                self.enabled = False
 
 
 def as_reporter(progress) -> Reporter:

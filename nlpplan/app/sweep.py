@@ -100,8 +100,11 @@ class Progress:
         line = (f"sweep [{bar}] {self.done}/{self.total} runs{fail}, "
                 f"{time.perf_counter() - self.t0:.1f} s")
         end = "" if self.tty and self.done < self.total else "\n"
-        self.stream.write(("\r" if self.tty else "") + line + end)
-        self.stream.flush()
+        try:
+            self.stream.write(("\r" if self.tty else "") + line + end)
+            self.stream.flush()
+        except (BrokenPipeError, ValueError):  # a closed pipe: the bar ends, the sweep goes on
+            self.enabled = False
 
 
 def _sequential(payloads, on_done: Callable[[int, dict], None]) -> None:
