@@ -249,3 +249,16 @@ def test_unhashable_image_ids_and_a_failed_add_leave_the_session_as_it_was(monke
         s.add_image("b", np.eye(3), [1, 0, 0], {1: (5.0, 10.0), 2: (3.0, 3.0)})
     assert s.map.image_ids == ["a"] and len(s.map.cameras) == 1
     assert s.map.tracks == {1: [(0, 10.0, 10.0)]}
+
+
+def test_estimated_poses_take_one_camera():
+    pytest.importorskip("gtsam")
+    cfg = load_config(ROOT / "configs/localization.yaml", ["receding.enabled=false"])
+    s = session_from_config(cfg)
+    other = cfg.camera.intrinsics().__class__(800.0, 800.0, 400.0, 300.0, 800.0, 600.0)
+    with pytest.raises(SessionError, match="cost.poses: estimated adjusts every image with one "
+                                           "camera"):
+        s.add_image("a", np.eye(3), [0, 0, 0], {1: (10.0, 10.0)}, camera=other)
+    assert s.n_images == 0
+    with pytest.raises(SessionError, match="camera must be an Intrinsics"):
+        s.add_image("a", np.eye(3), [0, 0, 0], {}, camera=(500, 500))

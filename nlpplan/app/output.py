@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nlpplan._atomic import atomic_file, atomic_folder, writer_lock
+from nlpplan._atomic import atomic_file, atomic_folder, clean_leftovers, writer_lock
 from nlpplan.app.interrupts import deferred
 from nlpplan.errors import OutputError
 
@@ -150,6 +150,7 @@ def atomic_files(out: Path, force: bool = False, kind: str = "bench", what: str 
     out.mkdir(exist_ok=True)
     try:
         with writer_lock(out, what):
+            clean_leftovers(out / kind)  # a killed writer's .<kind>.tmp-* inside ``out``
             tmp = Path(tempfile.mkdtemp(prefix=f".{kind}.tmp-", dir=out))
             try:
                 yield tmp
