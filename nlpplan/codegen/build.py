@@ -385,7 +385,7 @@ def probe(lib: Path, names) -> str | None:
     """Load the shared library ``lib`` in a child process and call each function's
     ``<name>_n_in``/``<name>_n_out``; None if that works, else what went wrong (a library
     that crashes the child with SIGBUS or SIGSEGV is never loaded into this process)."""
-    cmd = [sys.executable, "-c", _PROBE, str(lib), *names]
+    cmd = [sys.executable, "-I", "-S", "-c", _PROBE, str(lib), *names]  # stdlib only: fast
     try:
         out = _run(cmd, PROBE_TIMEOUT_S)
     except (OSError, subprocess.SubprocessError) as err:
