@@ -90,7 +90,8 @@ def replay_session(cfg, rec: Reconstruction, recorder=None, log=None):
         info = session.add_image(name, rec.rotations[k], rec.centres[k],
                                  image_keypoints(rec, k), camera=cameras[k])
         step = {"image": name, "n_points": session.n_points, "entered": info["entered"],
-                "dropped": info["dropped"], "ba_rms_px": info["rms_px"],
+                "dropped": info["dropped"],
+                "ba_rms_px": info["rms_px"] if session.n_points else None,  # none: no map
                 "map_s": time.perf_counter() - t0}
         plan = None
         if session.n_points:
