@@ -86,6 +86,29 @@ def test_rerun_replaces_its_own_recording_and_force_a_users(tmp_path, capsys):
     assert is_recording(user)
 
 
+def test_a_recording_that_was_not_written_replaces_nothing(tmp_path, capsys, monkeypatch):
+    """A recorder that could not write (rerun writes from its own thread: a full disk does
+    not raise) leaves the previous recording and no folder."""
+    pytest.importorskip("rerun")
+    from nlpplan.app import viz
+
+    rrd, out = tmp_path / "run.rrd", tmp_path / "r"
+    assert cli(["run", POINTCLOUD, "--out", str(out), "--rerun", str(rrd), *FAST],
+               capsys)[0] == 0
+    before, listing = rrd.read_bytes(), sorted(p.name for p in out.iterdir())
+    result = (out / "result.json").read_bytes()
+    monkeypatch.setattr(viz, "record_run", lambda *a, **k: None)  # writes nothing
+    code, _, err = cli(["run", POINTCLOUD, "--out", str(out), "--rerun", str(rrd), *FAST,
+                        "--set", "seed=3"], capsys)
+    assert code == 2
+    assert err.strip() == ("nlpplan: error: --rerun: the recording was not written (0 bytes, "
+                           "no rerun header); nothing was written, the previous files are "
+                           "kept")
+    assert rrd.read_bytes() == before and sorted(p.name for p in out.iterdir()) == listing
+    assert (out / "result.json").read_bytes() == result
+    assert hidden(tmp_path) == []
+
+
 @pytest.mark.parametrize("case", ["inside", "folder", "parent-file", "empty"])
 def test_rerun_targets_that_are_refused(tmp_path, capsys, case):
     out = tmp_path / "r"

@@ -94,6 +94,8 @@ def test_an_empty_map_exits_3_with_the_folder_and_no_nan(tmp_path, capsys):
     final = json.loads(text)["replay"]["final"]
     assert final["status"] == "map empty" and final["n_points"] == 0
     assert final["median_point_error"] is None and final["reprojection_rms_session"] is None
+    steps = json.loads(text)["replay"]["steps"]
+    assert all(st["ba_rms_px"] is None and st["status"] == "map empty" for st in steps)
     assert np.load(folder / "replay_map.npz")["points"].shape == (0, 3)
 
 

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from nlpplan.app.interrupts import reraise_pending
-from nlpplan.app.output import atomic_dir, atomic_output_file, json_safe
+from nlpplan.app.output import atomic_dir, atomic_output_file, check_recording, json_safe
 from nlpplan.app.progress import as_reporter
 from nlpplan.app.runs import expected_information, plan_scene, run_one
 from nlpplan.app.sweep import receding_table, run_grid, sweep_grid, table_markdown
@@ -137,6 +137,7 @@ def run(cfg, out_dir: str | os.PathLike | None = None, workers: int = 1,
                 from nlpplan.app.viz import record_run
 
                 record_run(cfg, scene, result, frames, rrd)
+                check_recording(rrd)
             if cfg.output.figures:
                 from nlpplan.app.plotting import write_receding_figure, write_run_figures
 

@@ -180,6 +180,17 @@ def is_recording(path: Path) -> bool:
     return head.startswith(RRD_MAGIC) and RRD_APPLICATION in head
 
 
+def check_recording(tmp: Path, what: str = "--rerun") -> None:
+    """``OutputError`` unless the temporary recording ``tmp`` is one (``is_recording``):
+    a recorder that could not write (a full disk: rerun writes from its own thread and
+    does not raise) must not replace the previous file, nor let the run's folder be
+    written as if the recording were."""
+    if not is_recording(tmp):
+        size = tmp.stat().st_size if tmp.exists() else 0
+        raise OutputError(f"{what}: the recording was not written ({size} bytes, no rerun "
+                          "header); nothing was written, the previous files are kept")
+
+
 def check_file_target(path, force: bool = False, what: str = "--rerun") -> Path:
     """The output file ``path`` as a ``Path`` if nlpplan may write it, else ``OutputError``.
 

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from nlpplan.app.options import session_from_config
-from nlpplan.app.output import atomic_dir, atomic_output_file, json_safe
+from nlpplan.app.output import atomic_dir, atomic_output_file, check_recording, json_safe
 from nlpplan.errors import ConfigError, ResultError
 from nlpplan.model.information import matrix_from_sym3
 from nlpplan.scenes.colmap_pycolmap import read_any_model
@@ -169,6 +169,8 @@ def replay(cfg, out_dir: str | os.PathLike, rerun_path=None, log=None,
         finally:
             if recorder is not None:
                 recorder.close()
+        if rrd is not None:
+            check_recording(rrd)
         result = {"name": cfg.name, "replay": {
             "steps": steps, "final": final, "total_s": time.perf_counter() - t0,
             "builds": [{"bucket": b, "n_free": k, "compile_s": s}
