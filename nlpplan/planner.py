@@ -604,9 +604,11 @@ class _NeverWorse:
                  sharpen: bool = False):
         self._planner, self._solver, self._full, self._n_free = planner, solver, full, n_free
         self._sharpen = sharpen
+        self.problem = solver.problem  # what multistart reads besides solve and start_point
 
-    def __getattr__(self, name):
-        return getattr(self._solver, name)
+    def start_point(self, data: ProblemData, w0=None, warm: SolveResult | None = None):
+        """The solver's start point (``Solver.start_point``)."""
+        return self._solver.start_point(data, w0, warm)
 
     def solve(self, data: ProblemData, w0=None, bound: float = math.inf,
               warm: SolveResult | None = None) -> SolveResult:

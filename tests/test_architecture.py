@@ -179,3 +179,33 @@ def test_public_api_resolves():
 
     missing = [name for name in nlpplan.__all__ if getattr(nlpplan, name, None) is None]
     assert not missing, f"public names that do not resolve: {missing}"
+
+
+# Parts that use the problem, solver and image-source protocols: they call what the
+# protocol declares and never ask an object what it has.
+PROTOCOL_USERS = ("solvers", "codegen", "planner", "loop")
+
+
+def _probes(tree: ast.AST) -> list[tuple[int, str]]:
+    """``hasattr(...)``, ``getattr(obj, name, default)`` and ``__getattr__`` delegation."""
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Name):
+            if node.func.id == "hasattr" or (node.func.id == "getattr" and len(node.args) > 2):
+                out.append((node.lineno, node.func.id))
+        elif isinstance(node, ast.FunctionDef) and node.name == "__getattr__":
+            out.append((node.lineno, "__getattr__"))
+    return out
+
+
+def test_no_protocol_probing():
+    bad = [f"{mod}:{line} {what}" for mod, path in _modules().items()
+           if _part(mod) in PROTOCOL_USERS
+           for line, what in _probes(ast.parse(path.read_text()))]
+    assert not bad, "attribute probing instead of the protocol:\n" + "\n".join(bad)
+
+
+def test_the_probe_detector_finds_probes():
+    src = ("def f(p):\n    return getattr(p, 'x', 0) + hasattr(p, 'y')\n"
+           "class A:\n    def __getattr__(self, n):\n        return 1\n")
+    assert sorted(w for _, w in _probes(ast.parse(src))) == ["__getattr__", "getattr", "hasattr"]

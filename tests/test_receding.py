@@ -239,6 +239,9 @@ class _CameraWithoutTruth:
     def capture_history(self, rotations, centres, trial):
         return self.simulator.capture_history(rotations, centres, trial)
 
+    def pose_measurement(self, R, centre, trial, step):
+        return None
+
 
 def test_an_image_source_without_truth_reports_no_reconstruction_error():
     from nlpplan.loop.sources import ImageSource, simulated_source

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import types
 
 import casadi as ca
 import numpy as np
@@ -17,7 +16,7 @@ from nlpplan.model.camera import Intrinsics, rotation_numeric
 from nlpplan.model.constraints import Ellipsoid
 from nlpplan.model.information import information_from_views, matrix_from_sym3
 from nlpplan.problem import ProblemData, ProblemShape, ViewPathProblem
-from nlpplan.solvers import SOLVERS, SolveStatus, make_solver
+from nlpplan.solvers import SOLVERS, SolverOptions, SolveStatus, make_solver
 from nlpplan.solvers.multistart import sample_initial_paths, solve_multistart
 
 UP = np.array([0.0, 0.0, 1.0])
@@ -27,16 +26,11 @@ K = 4
 
 
 def solver_config(**kw):
-    """A ``SolverConfig`` when the config module provides one, else a stand-in."""
+    """``SolverOptions`` of these tests (the virtual machine, Gauss-Newton) with ``kw``."""
     base = dict(name="ipopt", max_iter=300, tol=1e-8, time_limit=None, multistart=0,
                 compiled=False, hessian="gauss-newton", options={})
     base.update(kw)
-    try:
-        from nlpplan.app.config import SolverConfig
-
-        return SolverConfig(**base)
-    except Exception:  # config.py is optional for these tests
-        return types.SimpleNamespace(**base)
+    return SolverOptions(**base)
 
 
 def cloud(n=40, seed=1, mirror=False, alpha=1e-7):
@@ -270,20 +264,17 @@ def test_multistart_is_never_worse_than_one_start(problem, solvers, name):
 
 
 def test_planner_plan_runs_multistart():
-    config = pytest.importorskip("nlpplan.app.config")
+    from nlpplan.app import config
     from nlpplan.app.options import planner_options
     from nlpplan.planner import Planner
 
-    try:
-        cfg = config.config_from_dict({
-            "name": "t", "camera": {"fx": 500, "fy": 500, "cx": 320, "cy": 240, "width": 640,
-                                    "height": 480},
-            "scene": {"kind": "cloud"}, "path": {"history": [[6, 0, 0], [5, 0, 0]],
-                                                 "goal": [-5, 0, 0], "waypoints": K},
-            "cost": {"alpha": 1e-7, "q": 3}, "bound": "tight",
-            "solver": {"name": "lm", "multistart": 2, "hessian": "gauss-newton"}})
-    except Exception as err:  # the config module is someone else's work in progress
-        pytest.skip(f"config not usable here: {err}")
+    cfg = config.config_from_dict({
+        "name": "t", "camera": {"fx": 500, "fy": 500, "cx": 320, "cy": 240, "width": 640,
+                                "height": 480},
+        "scene": {"kind": "cloud"}, "path": {"history": [[6, 0, 0], [5, 0, 0]],
+                                             "goal": [-5, 0, 0], "waypoints": K},
+        "cost": {"alpha": 1e-7, "q": 3}, "bound": "tight",
+        "solver": {"name": "lm", "multistart": 2, "hessian": "gauss-newton"}})
     data0 = cloud()
     planner = Planner(planner_options(cfg), 40)
     data = planner.data(data0.points, data0.prior6, data0.start, data0.goal, data0.interest)
@@ -327,8 +318,7 @@ def test_owned_options_are_validated_and_backend_options_pass_through(problem):
         make_solver("newton", problem, solver_config())
     assert set(SOLVERS) == set(NAMES)
     for name in NAMES:  # an unset solver.hessian is the solver's default
-        unset = types.SimpleNamespace(name=name, max_iter=10, tol=1e-8, time_limit=None,
-                                      multistart=0, compiled=False, hessian=None, options={})
+        unset = SolverOptions(name=name, max_iter=10, compiled=False, hessian=None)
         default = "exact" if name == "ipopt" else "gauss-newton"
         assert make_solver(name, problem, unset).hessian == default
     data = cloud()

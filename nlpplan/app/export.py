@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from nlpplan.app.options import planner_options
+from nlpplan.app.options import planner_options, solver_options
 from nlpplan.app.output import check_target, write_marker
 from nlpplan.codegen.export import export_planner
 from nlpplan.errors import ConfigError
@@ -19,7 +19,6 @@ from nlpplan.planner import Planner
 from nlpplan.problem import ViewPathProblem
 from nlpplan.problem.marginal import MarginalViewPathProblem
 from nlpplan.scenes.scene import build_scene, interest_point
-from nlpplan.solvers import SolverOptions
 
 
 def export_config(cfg, out_dir: str | os.PathLike, force: bool = False) -> dict:
@@ -59,7 +58,7 @@ def export_config(cfg, out_dir: str | os.PathLike, force: bool = False) -> dict:
     data = planner.data(scene.points, scene.prior, start, np.asarray(cfg.path.goal, float),
                         interest_point(cfg.path.interest, scene.points),
                         start_rotation=scene.history_rotations[-1])
-    info = export_planner(problem, data, SolverOptions.of(cfg.solver), out, name=cfg.name,
+    info = export_planner(problem, data, solver_options(cfg), out, name=cfg.name,
                           bound_kind=cfg.bound, extra={"config": cfg.to_dict()}, started=t0,
                           criterion=cfg.cost.criterion,
                           finish=lambda tmp: write_marker(tmp, "codegen"))

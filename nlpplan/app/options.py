@@ -15,7 +15,15 @@ from nlpplan.scenes.base import Scene
 from nlpplan.solvers import SolverOptions
 
 __all__ = ["planner_options", "receding_options", "receding_result", "session_from_config",
-           "session_options"]
+           "session_options", "solver_options"]
+
+
+def solver_options(cfg) -> SolverOptions:
+    """The ``SolverOptions`` of a config's ``solver`` section."""
+    s = cfg.solver
+    return SolverOptions(name=s.name, max_iter=s.max_iter, tol=s.tol, time_limit=s.time_limit,
+                         multistart=s.multistart, compiled=s.compiled, hessian=s.hessian,
+                         options=s.options)
 
 
 def planner_options(cfg) -> PlannerOptions:
@@ -34,7 +42,7 @@ def planner_options(cfg) -> PlannerOptions:
         residual=cost.residual, subset=cost.subset, sharpness=vis.sharpness, **edge,
         inset=vis.inset, continuation=vis.continuation, gap_tol=vis.gap_tol,
         segment_samples=cfg.path.segment_samples, obstacles=obstacles, bound=cfg.bound,
-        solver=SolverOptions.of(cfg.solver), seed=int(cfg.seed),
+        solver=solver_options(cfg), seed=int(cfg.seed),
         waypoints=int(cfg.path.waypoints), criterion=cost.criterion, poses=cost.poses,
         pose_prior_sigma=tuple(float(v) for v in cost.pose_prior_sigma),
         orientation=cam.orientation, pitch=float(cam.pitch),

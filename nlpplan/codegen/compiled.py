@@ -57,19 +57,16 @@ class CompiledProblem(Problem):
 
     compiled = True
 
-    def __init__(self, base: ViewPathProblem, compiler: str, exact_hessian: bool = False):
+    def __init__(self, base: Problem, compiler: str, exact_hessian: bool = False):
         self.base = base
         self.compiler = compiler
         self.records: list[build.BuildRecord] = []
-        # What is not compiled is the base problem's, the same objects.
-        self.shape, self.layout = base.shape, base.layout
-        self.n_residuals, self.n_constraints = base.n_residuals, base.n_constraints
-        self.w_sym, self.p_sym = base.w_sym, base.p_sym
-        self.C_expr, self.e_expr = base.C_expr, base.e_expr
-        self.path_terms = base.path_terms
-        self.future_poses = base.future_poses
-        self.initial_function = base.initial_function
-        self.build_time_s = base.build_time_s
+        # The protocol's attributes are the base problem's, the same objects (what is not
+        # compiled, and what the solvers switch on: e.g. ``pose_aware``).
+        self._attributes = {name: getattr(base, name) for name in Problem.ATTRIBUTES}
+        for name, value in self._attributes.items():
+            if name != "cache_key":
+                setattr(self, name, value)
         specs = [("core", CORE_FUNCTIONS,
                   lambda: [base.function(name) for name in CORE_FUNCTIONS])]
         if exact_hessian:
@@ -102,7 +99,7 @@ class CompiledProblem(Problem):
     def _libraries(self, specs) -> list[build.BuildRecord]:
         shape = self.base.shape
         # a pose-aware problem has the same shape and Function names: its own key
-        key = getattr(self.base, "cache_key", None) or shape.key()
+        key = self.base.cache_key
         recs = build.build_libraries(specs, key, self.compiler,
                                      describe={"shape": repr(shape),
                                                "problem": type(self.base).__name__})
@@ -126,6 +123,11 @@ class CompiledProblem(Problem):
             else:
                 self._exact = build.load(rec, "cost_hessian")
         return self._exact
+
+    @property
+    def cache_key(self) -> str:
+        """The base problem's (the libraries' key)."""
+        return self._attributes["cache_key"]
 
     @property
     def compile_time_s(self) -> float:

@@ -73,7 +73,7 @@ POSE_SIGMAS = ("rotation_sigma", "position_sigma")  # problem.marginal.POSE_SCAL
 
 def pose_aware(problem) -> bool:
     """Whether ``problem`` is the pose-aware (marginal) one."""
-    return bool(getattr(problem, "pose_aware", False))
+    return problem.pose_aware
 
 
 def sqp_nlp(problem: ViewPathProblem, options: SolverOptions, name: str = "sqp") -> ca.Function:

@@ -164,8 +164,7 @@ class RecedingHorizon:
             # the plan's variables after its first waypoint (a warm start, theta included)
             remaining = self._advance(w, step.n_free) if step.n_free else None
             obs, mask = self.source.capture(R, nxt, trial, k + 1)
-            measure = getattr(self.source, "pose_measurement", None)  # poses estimated
-            views.add(R, nxt, obs, mask, measure and measure(R, nxt, trial, k + 1))
+            views.add(R, nxt, obs, mask, self.source.pose_measurement(R, nxt, trial, k + 1))
             X, ba = self.estimator.refine(views, X)
             prior, bad = self.estimator.prior(X, views, start.fallback_prior)
             fallbacks = max(fallbacks, bad)

@@ -310,14 +310,13 @@ class Session:
         if built:
             self.builds.append((B, K, compile_s))
         w0 = self._warm_theta(planner, self.warm_start(data.start, data.goal, K), data, K)
+        # Planner.plan is never worse than its start (the one never-worse check: the start
+        # path comes back when the plan is worse under the hard visibility test)
         sol = planner.plan(pad_data(data, B), w0.copy(), n_free=K)
+        w = np.asarray(sol.w, float)
         start = planner.evaluate(w0, data, K)
-        w = sol.w if np.all(np.isfinite(sol.w)) else w0
         report = planner.evaluate(w, data, K)
-        improved = getattr(sol, "improved", None)  # Planner.plan's own, where it has one
-        improved = bool(report["cost"] <= start["cost"] if improved is None else improved)
-        if report["cost"] > start["cost"]:  # never worse than where it started
-            w, report, improved = w0, start, False
+        improved = bool(sol.improved)
         path = np.asarray(report["path"])
         rotations = self._rotations(path, interest)
         po = self.planner_options
@@ -395,17 +394,17 @@ def fly_simulated(session: Session, source, rotations, centres, trial: int = 0,
     images = source.capture_history(rotations, centres, trial)
     for k, (R, p, (obs, mask)) in enumerate(zip(rotations, centres, images, strict=True)):
         session.add_image(("history", k), R, p, _keypoints(obs, mask), known=True)
-    measure = getattr(source, "pose_measurement", None)
     plans = []
     for step in range(1, max_steps + 1):
         plan = session.plan()
         plans.append(plan)
         R, nxt = plan.rotations[1], plan.path[1]
         obs, mask = source.capture(R, nxt, trial, step)
-        if measure is None:
+        measured = source.pose_measurement(R, nxt, trial, step)
+        if measured is None:
             session.add_image(("step", step), R, nxt, _keypoints(obs, mask), known=True)
         else:
-            Rm, cm = measure(R, nxt, trial, step)
+            Rm, cm = measured
             session.add_image(("step", step), Rm, cm, _keypoints(obs, mask), known=False)
         if plan.n_free == 0 and np.allclose(nxt, session.goal):
             return plans

@@ -84,6 +84,13 @@ class ImageSource(Protocol):
         """The history cameras' images of trial ``trial`` (pixels, mask) per camera."""
         ...
 
+    def pose_measurement(self, R: np.ndarray, centre: np.ndarray, trial: int,
+                         step: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """The measured pose ``(R, centre)`` of the image of step ``step`` taken at ``R``,
+        ``centre`` when its pose is to be estimated (``cost.poses: estimated``), or None:
+        the pose is known (the one flown)."""
+        ...
+
 
 @dataclass(frozen=True)
 class SimulatedImages:
@@ -105,6 +112,10 @@ class SimulatedImages:
         rng = image_rng(self.seed, trial, 0)
         return [simulate_image(self.intrinsics, R, p, self.truth, self.sigma, rng)
                 for R, p in zip(rotations, centres, strict=True)]
+
+    def pose_measurement(self, R, centre, trial: int, step: int):
+        """None: the images' poses are the ones flown (known)."""
+        return None
 
 
 @dataclass(frozen=True)

@@ -447,6 +447,13 @@ class Problem(ABC):
     FUNCTIONS = ("cost", "residual", "residual_jac", "gradient", "gn_hessian", "hessian",
                  "constraint_hessian", "constraints", "evaluate_hard")
     compiled = False  # whether the Functions run as compiled C
+    # Whether the future poses are estimated with the points (the marginal U): what the
+    # pose-aware solver paths (paper-lm's residual, the C export's data) switch on.
+    pose_aware = False
+    # The attributes every implementation sets (a compiled problem takes all of its base's).
+    ATTRIBUTES = ("shape", "layout", "n_residuals", "n_constraints", "w_sym", "p_sym",
+                  "C_expr", "e_expr", "path_terms", "future_poses", "initial_function",
+                  "pose_aware", "cache_key", "build_time_s")
 
     shape: ProblemShape
     layout: ParamLayout
@@ -459,6 +466,13 @@ class Problem(ABC):
     path_terms: ca.Function
     future_poses: ca.Function
     initial_function: ca.Function
+    build_time_s: float
+
+    @property
+    def cache_key(self) -> str:
+        """Key of the compiled code of this problem: its shape's (``ProblemShape.key``); a
+        problem whose Functions differ for the same shape names its own."""
+        return self.shape.key()
 
     @abstractmethod
     def function(self, name: str) -> ca.Function:

@@ -303,7 +303,7 @@ def _constraint_hessian(shape: ProblemShape) -> ca.Function:
     w = ca.SX.sym("w", 3 * K)
     start, goal = ca.SX.sym("start", 3), ca.SX.sym("goal", 3)
     P = ca.horzcat(start, ca.reshape(w, 3, K), goal)
-    hard = [ob for ob in shape.obstacles if getattr(ob, "hard", False)]
+    hard = [ob for ob in shape.obstacles if ob.hard]
     e = ca.vertcat(cons.ellipsoid_sums(P),
                    cons.obstacle_constraints(P, hard, shape.segment_samples))
     lam = ca.SX.sym("lam_g", e.shape[0])
@@ -324,8 +324,8 @@ def _path_terms(shape: ProblemShape) -> ca.Function:
     P = ca.horzcat(start, ca.reshape(w, 3, K), goal)
     D = costs.path_cost(P, q, d)
     rD = costs.path_residual(P, q, d, shape.residual_form)
-    soft = [ob for ob in shape.obstacles if not getattr(ob, "hard", False)]
-    hard = [ob for ob in shape.obstacles if getattr(ob, "hard", False)]
+    soft = [ob for ob in shape.obstacles if not ob.hard]
+    hard = [ob for ob in shape.obstacles if ob.hard]
     psi = costs.obstacle_residual(P, soft, shape.segment_samples)
     e = ca.vertcat(cons.ellipsoid_sums(P),
                    cons.obstacle_constraints(P, hard, shape.segment_samples))

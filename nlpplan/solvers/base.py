@@ -142,10 +142,11 @@ class SolverOptions:
 
     @classmethod
     def of(cls, obj) -> SolverOptions:
-        """The options of any object with these attributes (e.g. the config's section)."""
-        if isinstance(obj, cls):
-            return obj
-        return cls(**{f.name: getattr(obj, f.name) for f in fields(cls) if hasattr(obj, f.name)})
+        """``obj`` checked to be ``SolverOptions`` (the app builds them from a config:
+        ``nlpplan.app.options.solver_options``)."""
+        if not isinstance(obj, cls):
+            raise TypeError(f"solvers take SolverOptions, got {type(obj).__name__}")
+        return obj
 
 
 # IPOPT's and sqpmethod's status when the solve was stopped from outside: CasADi turns a
@@ -274,7 +275,7 @@ class Solver(ABC):
         self.hessian = config.hessian or self.default_hessian(problem.shape)
         check_choice(f"solver.hessian (for solver {self.name})", self.hessian, self.hessians)
         # Gauss-Newton (every solver's "gauss-newton", paper-lm's only) needs |r|^2 = C.
-        measure = getattr(problem.shape, "measure", "trace")
+        measure = problem.shape.measure
         if self.hessian == "gauss-newton" and not criteria.RESIDUAL[measure]:
             raise SolverError(
                 f"solver {self.name} with hessian gauss-newton needs a residual form of the "
@@ -290,7 +291,7 @@ class Solver(ABC):
         sits at a maximum of U (negative curvature), which the Gauss-Newton model (a sum of
         gradient outer products, far below the exact curvature in the angles there) does not
         see; with it LM and IPOPT ran into max_iter (benchmarks/orientation_speed.md)."""
-        if getattr(shape, "n_theta", 0) and "exact" in cls.hessians:
+        if shape.n_theta and "exact" in cls.hessians:
             return "exact"
         return cls.hessians[0]
 

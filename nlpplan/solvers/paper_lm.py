@@ -158,7 +158,7 @@ class PaperLMSolver(Solver):
                 "goal": np.asarray(data.goal, dtype=float),
                 # U = (1/n_eff) sum_i rho_i t_i (ParamLayout): r_i = sqrt(rho_i t_i / n_eff)
                 "rho": data.weights(), "n_eff": data.normalizer(),
-                "pose_aware": bool(getattr(self.problem, "pose_aware", False)),
+                "pose_aware": self.problem.pose_aware,
                 "turn_args": ([ca.DM(data.start), ca.DM(data.goal), c, R_start, R_goal,
                                scal["gamma"]] if shape.turning else None)}
 
