@@ -102,14 +102,14 @@ def test_coupling_hessian_against_the_ad_hessian_of_the_exact_gradient(orientati
     exact gradient (an independent derivative), weighted."""
     import casadi as ca
 
-    from nlpplan.problem.marginal import (
+    from nlpplan.problem.poses import future_poses as _future_poses
+    from nlpplan.problem.terms.estimated_poses import (
         MarginalParamLayout,
         _call,
         _coupling_args,
         _coupling_gradient,
         _coupling_hessian,
     )
-    from nlpplan.problem.viewpath import _future_poses
 
     data = make_data(N, seed=8)
     rho = np.random.default_rng(9).uniform(0.2, 2.0, N)

@@ -60,7 +60,10 @@ VERSION_TIMEOUT_S = 30.0  # limit of ``cc --version`` [s] (never above the compi
 # Modules whose code defines the generated graphs: part of the cache key.
 GRAPH_MODULES = ("model.camera", "model.information", "model.cost", "model.criteria",
                  "model.constraints", "model.obstacles", "model.segments", "model.marginal",
-                 "problem.base", "problem.viewpath", "problem.marginal", "codegen.compiled")
+                 "problem.base", "problem.viewpath", "problem.marginal", "problem.poses",
+                 "problem.views", "problem.terms.base", "problem.terms.visibility",
+                 "problem.terms.known_poses", "problem.terms.estimated_poses",
+                 "problem.terms.path", "problem.terms.turning", "codegen.compiled")
 
 
 @dataclass

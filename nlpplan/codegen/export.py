@@ -56,7 +56,7 @@ from nlpplan.model import criteria
 from nlpplan.model.camera import pose_function
 from nlpplan.problem import SCALARS, ProblemData, ViewPathProblem
 from nlpplan.problem.base import ROTATION_ATOL
-from nlpplan.problem.viewpath import camera_rotations
+from nlpplan.problem.poses import camera_rotations
 from nlpplan.solvers.base import SolverOptions
 from nlpplan.solvers.sqp import sqp_nlpsol
 

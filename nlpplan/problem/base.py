@@ -122,6 +122,13 @@ class ProblemShape:
             raise ConfigError("max_turn needs turning=True (the turn terms are in the graph)")
 
     @property
+    def visibility(self):
+        """The visibility model (``terms.visibility.LogisticVisibility`` at ``edge_inset``)."""
+        from nlpplan.problem.terms.visibility import LogisticVisibility
+
+        return LogisticVisibility(self.edge_inset)
+
+    @property
     def n_cameras(self) -> int:
         """M, cameras on the path including start and goal."""
         return self.n_free + 2

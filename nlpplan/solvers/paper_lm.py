@@ -41,7 +41,7 @@ from nlpplan.model.camera import oriented_rotation, pose_function
 from nlpplan.model.constraints import Ellipsoid, PoseSet
 from nlpplan.model.information import trace_inv_sym3_array, view_information_function
 from nlpplan.problem import SCALARS, ProblemData
-from nlpplan.problem.viewpath import camera_rotations
+from nlpplan.problem.poses import camera_rotations
 from nlpplan.solvers.base import Solver, SolveResult, SolveStatus, positive, raise_if_interrupted
 from nlpplan.solvers.lm import DampingOptions, levenberg_marquardt
 
