@@ -276,7 +276,7 @@ def test_config_criterion_choices_and_bound():
 
     base = {"name": "t", "scene": {"kind": "cloud", "n_points": 20}, "path": {"goal": [-5, 0, 0]}}
     cfg = config_from_dict({**base, "cost": {"criterion": "relative-a"}})
-    assert planner_options(cfg).criterion == "relative-a"
+    assert planner_options(cfg).cost.criterion == "relative-a"
     with pytest.raises(ConfigError, match="cost.criterion.*a-opt.*relative-a.*d-opt"):
         config_from_dict({**base, "cost": {"criterion": "trace"}})
     with pytest.raises(ConfigError, match="bound: 'tight'.*d-opt.*bound: none"):

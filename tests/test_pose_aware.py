@@ -203,8 +203,8 @@ def test_config_poses_and_pose_prior_sigma():
 
     cfg = load_config({"cost": {"poses": "estimated", "pose_prior_sigma": [0.01, 0.5]}})
     po = planner_options(cfg)
-    assert po.poses == "estimated" and po.pose_prior_sigma == (0.01, 0.5)
-    assert planner_options(load_config({})).poses == "known"
+    assert po.poses.mode == "estimated" and po.poses.prior_sigma == (0.01, 0.5)
+    assert planner_options(load_config({})).poses.mode == "known"
     with pytest.raises(ConfigError, match="poses"):
         load_config({"cost": {"poses": "guessed"}})
     with pytest.raises(ConfigError, match="pose_prior_sigma"):

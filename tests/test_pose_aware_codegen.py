@@ -92,7 +92,7 @@ def test_export_plans_as_the_python_sqp(exported, mode):
     assert run.returncode in (0, 2), run.stderr
     rows = [[float(v) for v in line.split()] for line in run.stdout.splitlines()]
     planner, data, sol = _python_plan(_sets(mode))
-    assert isinstance(planner.problem_and_solver()[0], MarginalViewPathProblem)
+    assert planner.problem_and_solver()[0].pose_aware
     M = sol.path.shape[0]
     np.testing.assert_allclose(np.array(rows[:M]), sol.path, rtol=0, atol=1e-8)
     if mode != "look-at":

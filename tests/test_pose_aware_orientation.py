@@ -127,7 +127,7 @@ def planner(mode, goal, solver, hessian=None, gamma=0.0, max_turn=None, n=N_POIN
 def test_planned_rotations_report_the_dense_marginal_U(mode, goal):
     pl, data = planner(mode, goal, "ipopt", "gauss-newton")
     problem, _ = pl.problem_and_solver()
-    assert isinstance(problem, MarginalViewPathProblem)
+    assert problem.pose_aware
     sol = pl.plan(data)
     rep = pl.evaluate(sol.w, data)
     start = pl.evaluate(problem.straight_waypoints(data.start, data.goal), data)

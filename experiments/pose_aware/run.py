@@ -79,9 +79,9 @@ def fly(cfg, scene):
     planner = Planner(po, scene.n_points)
     ro = receding_options(cfg)
     source = NoisyPoseImages(scene.points_true, po.intrinsics, po.sigma, ro.seed,
-                             rotation_sigma=po.pose_prior_sigma[0],
-                             position_sigma=po.pose_prior_sigma[1])
-    estimator = FullBundleAdjustment(po.intrinsics, po.sigma, *po.pose_prior_sigma,
+                             rotation_sigma=po.poses.prior_sigma[0],
+                             position_sigma=po.poses.prior_sigma[1])
+    estimator = FullBundleAdjustment(po.intrinsics, po.sigma, *po.poses.prior_sigma,
                                      regularization=ro.regularization)
     rep = RecedingHorizon(ro, planner, scene, source, estimator).run()
     return planner, {m: {"mean": {k: rep.runs[m].stats.mean.get(k) for k in KEYS},

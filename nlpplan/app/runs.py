@@ -17,7 +17,7 @@ from nlpplan.app.options import planner_options, receding_result
 from nlpplan.errors import NlpplanError
 from nlpplan.model.camera import rotation_numeric
 from nlpplan.model.information import information_from_views
-from nlpplan.planner import Planner, prior_uncertainty
+from nlpplan.planner import PlanCallbacks, Planner, prior_uncertainty
 from nlpplan.scenes.scene import Scene, build_scene, interest_point
 
 __all__ = ["expected_information", "information_after", "plan_scene", "run_one"]
@@ -50,25 +50,21 @@ def _silent(message: str) -> None:
     """The default ``report`` of ``plan_scene``: no progress."""
 
 
-class RunPlanner(Planner):
+def run_planner(options, n_points: int, report=_silent) -> Planner:
     """The ``Planner`` of a run: every solve first and last re-raises an interrupt already
     received (``interrupts.reraise_pending``; a solver may have caught it and returned a
     result, e.g. IPOPT on an exception in a callback), so a receding horizon stops at its
-    next solve instead of flying on; and it reports each solve to ``report``."""
+    next solve instead of flying on; and it reports each solve after the first (the plan
+    itself, reported by ``plan_scene``) to ``report``."""
+    solves = [0]
 
-    def __init__(self, options, n_points: int, report=_silent):
-        super().__init__(options, n_points)
-        self.report, self.solves = report, 0
+    def solved(sol) -> None:
+        solves[0] += 1
+        if solves[0] > 1:
+            report(f"receding solve {solves[0] - 1}: {sol.status.value} in "
+                   f"{sol.iterations} iterations")
 
-    def plan(self, *args, **kwargs):
-        reraise_pending()
-        sol = super().plan(*args, **kwargs)
-        reraise_pending()
-        self.solves += 1
-        if self.solves > 1:  # the first is the plan itself, reported by plan_scene
-            self.report(f"receding solve {self.solves - 1}: {sol.status.value} in "
-                        f"{sol.iterations} iterations")
-        return sol
+    return Planner(options, n_points, PlanCallbacks(interrupt=reraise_pending, solved=solved))
 
 
 def plan_scene(cfg, scene: Scene, frames: list | None = None, report=_silent) -> dict:
@@ -89,7 +85,7 @@ def _plan_scene(cfg, scene: Scene, frames, report) -> dict:
     report(f"building the problem: {scene.n_points} points, {cfg.path.waypoints} waypoints"
            + (" (compiled: a new shape compiles once, then loads from the cache)"
               if cfg.solver.compiled is not False else ""))
-    planner = RunPlanner(planner_options(cfg), scene.n_points, report)
+    planner = run_planner(planner_options(cfg), scene.n_points, report)
     start = scene.history[-1]
     goal = np.asarray(cfg.path.goal, dtype=float)
     interest = interest_point(cfg.path.interest, scene.points)

@@ -101,12 +101,12 @@ class RecedingHorizon:
                                                  options.seed)
         if planner.pose_aware and source is None:
             self.source = NoisyPoseImages(self.source.truth, po.intrinsics, po.sigma,
-                                          options.seed, rotation_sigma=po.pose_prior_sigma[0],
-                                          position_sigma=po.pose_prior_sigma[1])
+                                          options.seed, rotation_sigma=po.poses.prior_sigma[0],
+                                          position_sigma=po.poses.prior_sigma[1])
         if estimator is None and planner.pose_aware:
             from nlpplan.loop.gtsam_ba import FullBundleAdjustment
 
-            estimator = FullBundleAdjustment(po.intrinsics, po.sigma, *po.pose_prior_sigma,
+            estimator = FullBundleAdjustment(po.intrinsics, po.sigma, *po.poses.prior_sigma,
                                              regularization=options.regularization)
         self.estimator = estimator or BundleAdjustment(po.intrinsics, po.sigma,
                                                        options.regularization)
@@ -206,9 +206,9 @@ class RecedingHorizon:
             path = np.vstack([current, goal])
             step.planned_uncertainty = self._expected_uncertainty(X, prior, path[1:], interest)
             step.status = "goal"
-            if planner.options.goal_orientation == "given":
+            if planner.options.orientation.goal == "given":
                 return step, np.zeros(0), path, np.asarray(
-                    planner.options.goal_rotation, dtype=float).reshape(3, 3)
+                    planner.options.orientation.goal_rotation, dtype=float).reshape(3, 3)
             R = rotation_numeric(goal, interest, planner.options.up)
             return step, np.zeros(0), path, R
         data = planner.data(X, prior, current, goal, interest, start_rotation=current_R)

@@ -47,6 +47,7 @@ from nlpplan.errors import SessionError
 from nlpplan.loop.buckets import bucket_size, pad_data
 from nlpplan.loop.session_map import MapOptions, PointMap
 from nlpplan.model.camera import check_rotation, rotation_numeric
+from nlpplan.model.cost import total_cost
 from nlpplan.model.information import look_at_information, trace_inv_sym3_array
 from nlpplan.planner import Planner, PlannerOptions
 from nlpplan.problem.base import ROTATION_ATOL
@@ -164,10 +165,10 @@ class Session:
                                f"{type(options).__name__}")
         self.planner_options = planner_options
         self.options = options
-        estimated = planner_options.poses == "estimated"
+        estimated = planner_options.poses.estimated
         self.map = PointMap(planner_options.intrinsics, float(planner_options.sigma),
                             options.map,
-                            tuple(planner_options.pose_prior_sigma) if estimated else None)
+                            tuple(planner_options.poses.prior_sigma) if estimated else None)
         self.planners: dict[int, Planner] = {}
         self.builds: list[tuple[int, int, float]] = []  # (bucket, K, seconds) per build
         self._previous: Plan | None = None
@@ -296,8 +297,9 @@ class Session:
                                               o.up, o.sigma)
         U = float(np.mean(trace_inv_sym3_array(L)))
         D = abs(float(np.linalg.norm(path[1] - path[0])) - data.offset) ** data.q
+        C = total_cost(U, D, 0.0, None, data.alpha, 0.0, 0.0)  # no obstacle, no turn
         return Plan(path=path, rotations=self._rotations(path, interest), uncertainty=U,
-                    path_cost=D, cost=U + data.alpha * D, start_cost=U + data.alpha * D,
+                    path_cost=D, cost=C, start_cost=C,
                     improved=True, status="goal", iterations=0, solve_time_s=0.0,
                     n_points=data.points.shape[0], bucket=B, n_free=0, compiled=False,
                     compile_s=0.0, target=data.goal.copy(), interest=np.asarray(interest, float))
@@ -320,7 +322,7 @@ class Session:
         path = np.asarray(report["path"])
         rotations = self._rotations(path, interest)
         po = self.planner_options
-        if po.orientation != "look-at" or po.goal_orientation == "given":  # the planned ones
+        if po.orientation.mode != "look-at" or po.orientation.goal == "given":  # as planned
             rotations[1:] = np.array(report["rotations"])[1:]
         return Plan(path=path, rotations=rotations,
                     uncertainty=report["uncertainty"], path_cost=report["path_cost"],
@@ -368,8 +370,9 @@ class Session:
         up = self.planner_options.up
         Rs = [np.asarray(self.map.rotations[-1])]
         Rs += [rotation_numeric(p, interest, up) for p in path[1:]]
-        if self.planner_options.goal_orientation == "given":  # the target camera's, given
-            Rs[-1] = np.asarray(self.planner_options.goal_rotation, float).reshape(3, 3)
+        orient = self.planner_options.orientation
+        if orient.goal == "given":  # the target camera's, given
+            Rs[-1] = np.asarray(orient.goal_rotation, float).reshape(3, 3)
         return np.array(Rs)
 
 

@@ -142,3 +142,11 @@ def turn_measure_of_angle(angle: float) -> float:
     """``phi`` of a turn by ``angle`` [rad]: ``4 sin^2(angle / 2)`` (``camera.max_turn``
     as a bound on ``turn_measures``; increasing on [0, pi])."""
     return 4.0 * math.sin(0.5 * float(angle)) ** 2
+
+
+def total_cost(V, D, Phi, T, alpha, beta, gamma):
+    """``C = V + alpha D + beta Phi + gamma T`` (``T`` None: no turning term), numbers or
+    CasADi expressions alike: the one composition of the reported (hard) cost, for the
+    planner's report and guard, the session and the C export's check."""
+    C = V + alpha * D + beta * Phi
+    return C if T is None else C + gamma * T

@@ -1,0 +1,297 @@
+"""The planner: prepare -> solve -> refine -> guard, for typed ``PlannerOptions``.
+
+Ties ``problem`` (built once per shape and cached by waypoint count) to a ``solvers``
+backend. A plan prepares the data (``prepare``: the criterion's weights, the subset),
+solves (from one start or, with ``solver.multistart``, several), refines (``refine``: the
+sharpness continuation) and guards (``guard``: never worse than its start under the hard
+visibility test). Every reported number is ``report.plan_report``'s. ``PlanCallbacks``
+let a caller follow and stop the solves without subclassing.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from nlpplan.codegen import compile_problem
+from nlpplan.errors import SceneError
+from nlpplan.model import constraints as cons
+from nlpplan.model import criteria
+from nlpplan.planner import prepare as prep
+from nlpplan.planner.guard import Guarded, never_worse
+from nlpplan.planner.options import PlannerOptions
+from nlpplan.planner.refine import sharpen, smooth_hard_gap
+from nlpplan.planner.report import PlanReport, hard_violations, plan_report, turning_value
+from nlpplan.problem import ProblemData, ProblemShape, ViewPathProblem
+from nlpplan.problem.marginal import MarginalProblemData
+from nlpplan.solvers import SOLVERS, SolveResult, make_solver
+
+
+def _nothing(*_args) -> None:
+    """The default of every callback."""
+
+
+@dataclass(frozen=True)
+class PlanCallbacks:
+    """What ``Planner.plan`` calls: ``interrupt()`` before and after every solve (raise
+    there to stop, e.g. on a pending signal), ``solved(result)`` after every plan."""
+
+    interrupt: Callable[[], None] = _nothing
+    solved: Callable[[SolveResult], None] = _nothing
+
+
+class Planner:
+    """Plans view paths for one ``PlannerOptions`` and one number of points.
+
+    Parameters
+    ----------
+    options : PlannerOptions
+    n_points : N, points of the scene (planned on, or the ``cost.subset`` of them).
+    callbacks : PlanCallbacks (default: none).
+    """
+
+    def __init__(self, options: PlannerOptions, n_points: int,
+                 callbacks: PlanCallbacks | None = None):
+        if not isinstance(options, PlannerOptions):
+            raise TypeError("Planner takes PlannerOptions (nlpplan.app.options.planner_options "
+                            f"builds them from a config), got {type(options).__name__}")
+        self.options = options
+        self.callbacks = callbacks or PlanCallbacks()
+        self.n_points = int(n_points)
+        subset = options.cost.subset
+        # Points each solve plans on (the problems' N).
+        self.n_planned = self.n_points if subset is None else min(int(subset), self.n_points)
+        self._cache: dict[int, tuple] = {}
+        self.obstacles = options.obstacles.items
+
+    # ------------------------------------------------------------------ problems
+    def shape(self, n_free: int) -> ProblemShape:
+        """The problem's shape for ``n_free`` waypoints (the options' groups)."""
+        o, orient = self.options, self.options.orientation
+        return ProblemShape(
+            n_points=self.n_planned, n_free=int(n_free), intrinsics=o.intrinsics, up=o.up,
+            residual_form=o.cost.residual, obstacles=self.obstacles,
+            segment_samples=o.obstacles.segment_samples,
+            measure=criteria.MEASURE[o.cost.criterion],
+            edge_inset=float(o.visibility.inset), orientation=orient.mode, pitch=orient.pitch,
+            pitch_limits=tuple(orient.pitch_limits), goal_orientation=orient.goal,
+            turning=o.turning,
+            max_turn=float("inf") if orient.max_turn is None else float(orient.max_turn))
+
+    def has_problem(self, n_free: int | None = None) -> bool:
+        """Whether the problem of ``n_free`` free waypoints is built already."""
+        return int(self.options.waypoints if n_free is None else n_free) in self._cache
+
+    def problem_and_solver(self, n_free: int | None = None):
+        """The (problem, solver) pair for ``n_free`` free waypoints, built once."""
+        K = int(self.options.waypoints if n_free is None else n_free)
+        if K not in self._cache:
+            # solver.compiled (None: wherever a C compiler is found): compiled C, cached; the
+            # exact Hessian's library compiles alongside when the solver will use it.
+            sc = self.options.solver
+            base = ViewPathProblem(self.shape(K), poses=self.options.poses.mode)
+            cls = SOLVERS.get(sc.name)
+            default = cls.default_hessian(base.shape) if cls is not None else ""
+            problem = compile_problem(base, sc.compiled,
+                                      exact_hessian=(sc.hessian or default) == "exact")
+            self._cache[K] = (problem, make_solver(sc.name, problem, sc))
+        return self._cache[K]
+
+    @property
+    def pose_aware(self) -> bool:
+        """Whether the future poses are estimated (``poses.mode: estimated``)."""
+        return self.options.poses.estimated
+
+    # ------------------------------------------------------------------ prepare
+    def data(self, points, prior6, start, goal, interest, start_rotation=None,
+             goal_rotation=None) -> ProblemData:
+        """Parameter values for one solve, with the options' weights (and the pose prior,
+        a ``MarginalProblemData``, with estimated poses); ``start_rotation`` the current
+        camera's world-to-camera rotation (None: its look-at one), ``goal_rotation`` the
+        goal's (None: ``orientation.goal_rotation``)."""
+        o, c = self.options, self.options.cost
+        if goal_rotation is None and o.orientation.goal_rotation is not None:
+            goal_rotation = np.asarray(o.orientation.goal_rotation, dtype=float).reshape(3, 3)
+        kw = dict(points=points, prior=prior6, start=start, goal=goal, interest=interest,
+                  alpha=c.alpha, q=c.q, offset=c.offset, beta=c.beta,
+                  sharpness=o.sharpness_px, sigma=o.sigma, gamma=c.gamma,
+                  start_rotation=start_rotation, goal_rotation=goal_rotation)
+        if self.pose_aware:
+            rs, ps = o.poses.prior_sigma
+            return MarginalProblemData(**kw, rotation_sigma=rs, position_sigma=ps)
+        return ProblemData(**kw)
+
+    def subset_indices(self, prior6: np.ndarray) -> np.ndarray:
+        """``prepare.subset_indices`` for this planner's ``n_planned``."""
+        return prep.subset_indices(prior6, self.n_planned)
+
+    def criterion_data(self, data: ProblemData) -> ProblemData:
+        """``prepare.criterion_data`` of the options' criterion."""
+        return prep.criterion_data(self.options.cost.criterion, data)
+
+    def planning_data(self, data: ProblemData) -> ProblemData:
+        """``prepare.planning_data``: what a solve sees of ``data``."""
+        return prep.planning_data(self.options.cost.criterion, self.n_planned, data)
+
+    def criterion_prior(self, data: ProblemData) -> float:
+        """``prepare.criterion_prior`` of the options' criterion."""
+        return prep.criterion_prior(self.options.cost.criterion, data)
+
+    def bounds(self, data: ProblemData, n_free: int | None = None) -> dict:
+        """Both ellipsoid bounds of the straight initial path and the selected one [scene
+        units]: ``{"kind", "L", "paper", "tight"}``. The tight bound needs ``d = 0`` in the
+        paper; with an offset both add ``(M-1) d`` (see ``constraints``). With a subset they
+        bound the problem solved, the subset's. A criterion without a lower bound
+        (``d-opt``) has neither: both are ``inf``."""
+        data = self.planning_data(data)
+        problem, _ = self.problem_and_solver(n_free)
+        w0 = ca.DM(problem.initial_variables(problem.straight_waypoints(data.start, data.goal),
+                                             data))
+        pd = ca.DM(problem.pack(data))  # packed and converted once for both calls below
+        _, u0_path, d0, phi0 = (float(v) for v in problem.cost(w0, pd))
+        # Theorem 1 with the turning cost: every term of C is >= 0, so alpha D(P*) <= C(P0)
+        # still holds with gamma T(P0) among the initial path's other terms.
+        other0 = data.beta * phi0 + self.turning_term(problem, np.asarray(w0).ravel(), data)
+        kw = dict(n_cameras=problem.shape.n_cameras, q=data.q, alpha=data.alpha,
+                  offset=data.offset, d_initial=d0, beta_phi_initial=other0)
+        paper, tight = math.inf, math.inf
+        if criteria.LOWER_BOUND[self.options.cost.criterion]:
+            paper = cons.paper_bound(u_prior=self.criterion_prior(data), **kw)
+            tight = cons.tight_bound(u_initial=u0_path, **kw)
+        kind = self.options.bound
+        L = {"paper": paper, "tight": tight, "none": math.inf}[kind]
+        # Theorem 1 bounds C(P*) by C(P0) only for a feasible P0: when the straight path
+        # violates a hard obstacle constraint no bound computed from it is valid.
+        e, _ = problem.constraints(w0, pd)
+        if np.any(hard_violations(problem, e) > 0):
+            return {"kind": kind, "L": math.inf, "paper": paper, "tight": tight,
+                    "note": "the straight path violates a hard obstacle constraint, so the "
+                            "ellipsoid bound is not applied (it could cut off every feasible "
+                            "path)"}
+        return {"kind": kind, "L": L, "paper": paper, "tight": tight}
+
+    # ------------------------------------------------------------------ the pipeline
+    def plan(self, data: ProblemData, w0=None, warm: SolveResult | None = None,
+             n_free: int | None = None, bound: float | None = None) -> SolveResult:
+        """Prepare, solve from ``w0`` (default: the straight path) inside the configured
+        bound, refine and guard.
+
+        With ``solver.multistart: k > 0`` also from ``k`` initial paths sampled (seed
+        ``options.seed``) inside the ellipsoid (the tight one when ``bound: none``); the
+        best result is returned and every run is listed in its ``multistart`` field
+        (``multistart.solve_multistart``); each run is refined and guarded against its own
+        start, the best against ``w0``. With a subset the solve is on the subset chosen
+        from ``data``'s prior (``planning_data``), every report over all points.
+        """
+        self.check_endpoints(data)
+        full = data
+        data = self.planning_data(data)
+        problem, solver = self.problem_and_solver(n_free)
+        if w0 is None:
+            w0 = problem.straight_waypoints(data.start, data.goal)
+        bounds = None
+        if bound is None:
+            bounds = self.bounds(data, n_free)
+            bound = bounds["L"]
+        self.callbacks.interrupt()
+        sol = self._solve(problem, solver, full, data, w0, warm, bound, bounds, n_free)
+        self.callbacks.interrupt()
+        self.callbacks.solved(sol)
+        return sol
+
+    def _solve(self, problem, solver, full, data, w0, warm, bound, bounds, n_free):
+        """Solve (one start or multistart), refine and guard (see ``plan``)."""
+        o = self.options
+        k = int(o.solver.multistart or 0)
+
+        def hard(w):
+            return self.hard_cost(w, full, n_free)
+
+        def refine(s, d, b):
+            return sharpen(problem, solver, s, d, b, o.visibility.gap_tol)
+
+        if k <= 0:
+            sol = solver.solve(data, w0, bound, warm)
+        else:
+            from nlpplan.solvers.multistart import solve_multistart
+
+            # multistart: every run is refined before the runs are ranked (a run that is
+            # best before the continuation can end worse than another after it)
+            guarded = Guarded(solver, hard, refine if o.visibility.continuation else None)
+            sample_bound = bound
+            if not math.isfinite(bound):
+                sample_bound = (bounds or self.bounds(data, n_free))["tight"]
+            if not math.isfinite(sample_bound):
+                # No bound of the criterion (d-opt): sample within twice the straight length.
+                sample_bound = 2.0 * float(np.linalg.norm(data.goal - data.start))
+            sol = solve_multistart(guarded, data, w0, bound, k, seed=int(o.seed), warm=warm,
+                                   sample_bound=sample_bound, time_limit=o.solver.time_limit)
+        if o.visibility.continuation and k <= 0:
+            sol = refine(sol, data, bound)
+        return never_worse(solver, sol, data, solver.start_point(data, w0, warm), hard)
+
+    # ------------------------------------------------------------------ reports
+    def report(self, w, data: ProblemData, n_free: int | None = None) -> PlanReport:
+        """The ``PlanReport`` of a path (``report.plan_report``): hard visibility, over all
+        points of ``data`` of positive weight."""
+        problem, _ = self.problem_and_solver(n_free)
+        sigma = self.options.poses.prior_sigma if self.pose_aware else None
+        return plan_report(problem, w, data, self.options.cost.criterion, self.obstacles,
+                           sigma)
+
+    def evaluate(self, w, data: ProblemData, n_free: int | None = None) -> dict:
+        """``report(...).to_dict()``: the report as ``result.json`` holds it."""
+        return self.report(w, data, n_free).to_dict()
+
+    def hard_cost(self, w, data: ProblemData, n_free: int | None = None) -> float:
+        """Hard-visibility ``C`` of the free waypoints ``w`` over all points of ``data``
+        (the report's ``cost``); ``inf`` for a non-finite ``w``."""
+        w = np.asarray(w, float)
+        if not np.all(np.isfinite(w)):
+            return math.inf
+        c = self.report(w, data, n_free).cost
+        return c if math.isfinite(c) else math.inf
+
+    def smooth_hard_gap(self, sol: SolveResult, data: ProblemData,
+                        n_free: int | None = None) -> dict:
+        """``refine.smooth_hard_gap`` of the plan ``sol`` (solved on the prepared ``data``)."""
+        problem, _ = self.problem_and_solver(n_free)
+        return smooth_hard_gap(problem, sol, data)
+
+    def sharpen(self, sol: SolveResult, data: ProblemData, bound: float,
+                n_free: int | None = None) -> SolveResult:
+        """``refine.sharpen``: the sharpness continuation from the plan ``sol``."""
+        problem, solver = self.problem_and_solver(n_free)
+        return sharpen(problem, solver, sol, data, bound, self.options.visibility.gap_tol)
+
+    @staticmethod
+    def turning_term(problem, w, data: ProblemData, weight: float | None = None) -> float:
+        """``gamma T`` of the cameras of ``w`` (``weight`` instead of ``data.gamma`` when
+        given); 0 when the problem has no turning term."""
+        T = turning_value(problem, w, data)
+        if T is None:
+            return 0.0
+        return float((data.gamma if weight is None else weight) * T)
+
+    def check_endpoints(self, data: ProblemData) -> None:
+        """Raise ``SceneError`` if the start or the goal is inside the margin of a hard
+        obstacle: no path can then keep it (the constraints would make every solve
+        infeasible). Soft obstacles may hold them: their potential there is a constant of
+        the cost, and the path is still pushed out of them."""
+        for i, ob in enumerate(self.obstacles):
+            if not ob.hard:
+                continue
+            for what, x in (("start", data.start), ("goal", data.goal)):
+                sd = float(ob.distance(np.asarray(x, dtype=float))[0])
+                if not sd >= ob.margin:
+                    where = "inside" if sd < 0 else "within the margin of"
+                    pos = ", ".join(f"{float(v):.6g}" for v in x)
+                    raise SceneError(
+                        f"the path's {what} ({pos}) is {where} hard obstacles[{i}] ({ob.kind}): "
+                        f"signed distance {sd:.6g}, margin {ob.margin:g}, short by "
+                        f"{ob.margin - sd:.6g}; move the {what} or the obstacle, or make it "
+                        "soft (hard: false)")

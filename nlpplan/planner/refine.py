@@ -1,0 +1,57 @@
+"""Refine: the sharpness continuation of a plan.
+
+While the smooth-vs-hard gap of the plan exceeds ``visibility.gap_tol``, re-solve from it
+with a ``CONTINUATION_FACTOR`` times sharper visibility (at most ``CONTINUATION_STAGES``
+times); keep, among the stages within ``gap_tol``, the one of least hard cost.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from nlpplan.planner.report import hard_cost, turning_value
+from nlpplan.problem import ProblemData
+from nlpplan.solvers import SolveResult
+
+# At most this many warm re-solves, each this many times sharper than the one before.
+CONTINUATION_STAGES = 4
+CONTINUATION_FACTOR = 4.0
+
+
+def smooth_hard_gap(problem, sol: SolveResult, data: ProblemData) -> dict:
+    """The plan ``sol`` (solved on ``data``, already prepared) under both visibilities:
+    ``{"sharpness", "smooth", "hard", "gap"}`` with the smooth cost at ``data.sharpness``
+    [1/px], the hard cost over the planned points and ``gap = |smooth - hard| / hard``."""
+    x = np.asarray(sol.w, float)
+    _, _, D, Phi, V, _ = problem.evaluate_hard(x, problem.pack(data))
+    T = turning_value(problem, x, data)
+    hard = hard_cost(float(V), float(D), float(Phi), 0.0 if T is None else T, data)
+    return {"sharpness": float(data.sharpness), "smooth": float(sol.cost), "hard": hard,
+            "gap": abs(float(sol.cost) - hard) / hard}
+
+
+def sharpen(problem, solver, sol: SolveResult, data: ProblemData, bound: float,
+            gap_tol: float) -> SolveResult:
+    """Continuation in the sharpness from the plan ``sol`` (solved on ``data``): returns
+    the chosen stage with the iterations, times and cost histories of all stages summed;
+    ``extra["continuation"]`` lists every stage's ``smooth_hard_gap`` and iterations;
+    ``multistart`` stays the first solve's list."""
+    stages = [(sol, {**smooth_hard_gap(problem, sol, data), "iterations": sol.iterations})]
+    for _ in range(CONTINUATION_STAGES):
+        if stages[-1][1]["gap"] <= gap_tol:
+            break
+        data = dataclasses.replace(data, prior=data.prior6,
+                                   sharpness=data.sharpness * CONTINUATION_FACTOR)
+        nxt = solver.solve(data, stages[-1][0].w, bound, None)
+        stages.append((nxt, {**smooth_hard_gap(problem, nxt, data),
+                             "iterations": nxt.iterations}))
+    within = [st for st in stages if st[1]["gap"] <= gap_tol]
+    best = min(within, key=lambda st: st[1]["hard"])[0] if within else stages[-1][0]
+    history = [c for st, _ in stages for c in st.history]
+    return dataclasses.replace(
+        best, iterations=sum(st.iterations for st, _ in stages),
+        solve_time_s=sum(st.solve_time_s for st, _ in stages), history=history,
+        extra={**best.extra, "continuation": [info for _, info in stages]},
+        multistart=sol.multistart)
