@@ -22,7 +22,7 @@ INTR = Intrinsics(520.0, 480.0, 310.0, 250.0, 640.0, 480.0)
 
 @pytest.fixture(scope="module")
 def problem():
-    return ViewPathProblem(ProblemShape(6, 1, INTR))
+    return ViewPathProblem(ProblemShape(6, 1, INTR, edge_inset=0.0))
 
 
 @pytest.mark.parametrize(("name", "options", "match"), [

@@ -25,7 +25,7 @@ COMPILER = build.find_compiler()
 @pytest.fixture()
 def problem(monkeypatch):
     monkeypatch.setattr(compiled_module, "_warned", set())
-    return ViewPathProblem(ProblemShape(3, 1, INTR))
+    return ViewPathProblem(ProblemShape(3, 1, INTR, edge_inset=0.0))
 
 
 def _falls_back_once(problem, match):

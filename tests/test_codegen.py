@@ -59,7 +59,7 @@ def scene_data(n=40, seed=3, alpha=1e-7):
 
 @pytest.fixture(scope="module")
 def problem():
-    return ViewPathProblem(ProblemShape(40, 3, INTR, obstacles=OBSTACLES))
+    return ViewPathProblem(ProblemShape(40, 3, INTR, obstacles=OBSTACLES, edge_inset=0.0))
 
 
 def random_inputs(problem, rng):
@@ -153,7 +153,7 @@ def test_compiled_plan_equals_the_virtual_machine_plan(solver, hessian, tol):
 @pytest.mark.compiler
 @requires_cc
 def test_second_build_of_a_shape_compiles_nothing(monkeypatch):
-    shape = ProblemShape(12, 2, INTR)
+    shape = ProblemShape(12, 2, INTR, edge_inset=0.0)
     first = compile_problem(ViewPathProblem(shape), None)  # None: compile where possible
     assert isinstance(first, CompiledProblem)
     first.hessian  # noqa: B018 (compiles the exact Hessian's library too)
@@ -192,9 +192,9 @@ def test_cache_key_depends_on_what_generated_the_code():
     assert len({base, key("other", "core", ["cost"], "/usr/bin/cc"),
                 key("shape", "exact", ["cost"], "/usr/bin/cc"),
                 key("shape", "core", ["cost", "residual"], "/usr/bin/cc")}) == 4
-    shape = ProblemShape(12, 2, INTR)
-    assert shape.key() != ProblemShape(12, 3, INTR).key()
-    assert shape.key() != ProblemShape(12, 2, INTR, obstacles=OBSTACLES).key()
+    shape = ProblemShape(12, 2, INTR, edge_inset=0.0)
+    assert shape.key() != ProblemShape(12, 3, INTR, edge_inset=0.0).key()
+    assert shape.key() != ProblemShape(12, 2, INTR, obstacles=OBSTACLES, edge_inset=0.0).key()
 
 
 @pytest.mark.compiler
@@ -243,7 +243,7 @@ def test_a_failing_compiler_falls_back_to_the_virtual_machine(monkeypatch):
     monkeypatch.setattr(build, "compiler_identity", lambda compiler: "test cc")
     monkeypatch.setattr(build, "compile_shared", fails)
     monkeypatch.setattr(module, "_warned", set())
-    problem = ViewPathProblem(ProblemShape(7, 1, INTR))
+    problem = ViewPathProblem(ProblemShape(7, 1, INTR, edge_inset=0.0))
     with pytest.warns(RuntimeWarning, match="compilation failed"):
         assert compile_problem(problem, None) is problem
     assert not [p for p in build.cache_root().iterdir() if ".tmp-" in p.name]
@@ -335,7 +335,7 @@ def test_codegen_package_exports():
 def test_compiled_functions_agree_for_each_measure_and_point_weights(measure):
     """The compiled Functions of a non-default measure, at point weights with zeros and a
     normalizer other than N, equal the virtual machine's."""
-    problem = ViewPathProblem(ProblemShape(40, 3, INTR, measure=measure))
+    problem = ViewPathProblem(ProblemShape(40, 3, INTR, measure=measure, edge_inset=0.0))
     cp = compile_problem(problem, True, exact_hessian=True)
     rng = np.random.default_rng(4)
     lay = problem.layout.slices
@@ -417,7 +417,7 @@ def test_export_refuses_d_opt(tmp_path):
     from nlpplan.errors import SolverError
     from nlpplan.solvers import SolverOptions
 
-    problem = ViewPathProblem(ProblemShape(40, 3, INTR, measure="logdet"))
+    problem = ViewPathProblem(ProblemShape(40, 3, INTR, measure="logdet", edge_inset=0.0))
     with pytest.raises(SolverError, match="d-opt.*no"):
         export_planner(problem, scene_data(), SolverOptions(name="sqp"), tmp_path / "x",
                        name="t", bound_kind="none", criterion="d-opt")

@@ -132,7 +132,7 @@ def problem_case():
     rng = np.random.default_rng(7)
     X, c, hist, L0 = scene(rng)
     K = 3
-    pr = ViewPathProblem(ProblemShape(len(X), K, INTR))
+    pr = ViewPathProblem(ProblemShape(len(X), K, INTR, edge_inset=0.0))
     data = ProblemData(X, L0, hist[-1], np.array([-2.0, 0.0, 0.3]), c, alpha=3e-6, q=3.0,
                        offset=0.2, sharpness=0.08, sigma=1.3)
     w = pr.straight_waypoints(data.start, data.goal) + rng.normal(0, 0.3, 3 * K)
@@ -165,7 +165,7 @@ def test_cost_against_numpy_reference(problem_case):
 
 
 def test_equally_spaced_path_cost_is_length_to_q():
-    pr = ViewPathProblem(ProblemShape(1, 4, INTR))
+    pr = ViewPathProblem(ProblemShape(1, 4, INTR, edge_inset=0.0))
     X = np.array([[0.0, 5.0, 0.0]])
     data = ProblemData(X, np.eye(3)[None], [0, 0, 0], [3.0, 4.0, 0.0], X[0], alpha=1.0, q=2.5)
     w = pr.straight_waypoints(data.start, data.goal)
@@ -176,7 +176,8 @@ def test_equally_spaced_path_cost_is_length_to_q():
 def test_residual_squares_to_cost_and_jacobians_match_differences(problem_case, form):
     pr0, data, w = problem_case
     pr = pr0 if form == "vector" else ViewPathProblem(ProblemShape(pr0.shape.n_points, 3, INTR,
-                                                                   residual_form="scalar"))
+                                                                   residual_form="scalar",
+                                                                   edge_inset=0.0))
     p = pr.pack(data)
     r, Jr = (np.asarray(a) for a in pr.residual_jac(w, p))
     assert np.sum(r**2) == pytest.approx(float(pr.cost(w, p)[0]), rel=1e-10)

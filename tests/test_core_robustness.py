@@ -77,7 +77,7 @@ def test_casadi_warnings_stay_off_stderr_and_reach_the_message(name, capfd):
     X, c, R = _scene()
     data = ProblemData(X, information_from_views(INTR, X, R, HIST, 1.0), HIST[-1],
                        [-3.0, 0.2, 0.1], c, alpha=1e-6)
-    problem = ViewPathProblem(ProblemShape(len(X), 2, INTR))
+    problem = ViewPathProblem(ProblemShape(len(X), 2, INTR, edge_inset=0.0))
     solver = make_solver(name, problem, SolverOptions(name=name, hessian="gauss-newton"))
     sol = solver.solve(data, w0=np.full(6, 1e200))  # |w|^2 overflows: NaN derivatives
     err = capfd.readouterr().err

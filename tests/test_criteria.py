@@ -56,7 +56,8 @@ def criterion_data(kind, **kw):
 
 @pytest.fixture(scope="module")
 def problems():
-    return {m: ViewPathProblem(ProblemShape(N, K, INTR, measure=m)) for m in criteria.MEASURES}
+    return {m: ViewPathProblem(ProblemShape(N, K, INTR, measure=m, edge_inset=0.0))
+            for m in criteria.MEASURES}
 
 
 def problem_of(problems, kind):
@@ -189,7 +190,7 @@ def test_weight_zero_points_change_nothing(problems, measure):
     masked = ProblemData(X, prior, data.start, data.goal, data.interest, alpha=data.alpha,
                          q=data.q, sharpness=data.sharpness, point_weights=rho,
                          n_effective=N)
-    big = ViewPathProblem(ProblemShape(N + extra, K, INTR, measure=measure))
+    big = ViewPathProblem(ProblemShape(N + extra, K, INTR, measure=measure, edge_inset=0.0))
     pr = problems[measure]
     w = pr.straight_waypoints(data.start, data.goal) + rng.normal(0, 0.3, 3 * K)
     p, pm = pr.pack(data), big.pack(masked)

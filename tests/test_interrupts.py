@@ -22,7 +22,7 @@ UP = np.array([0.0, 0.0, 1.0])
 
 @pytest.fixture(scope="module")
 def problem():
-    return ViewPathProblem(ProblemShape(12, 2, INTR))
+    return ViewPathProblem(ProblemShape(12, 2, INTR, edge_inset=0.0))
 
 
 @pytest.fixture(scope="module")

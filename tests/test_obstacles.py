@@ -105,7 +105,7 @@ def test_obstacles_are_hashable_and_part_of_the_shape_key():
     from nlpplan.model.camera import Intrinsics
 
     intr = Intrinsics(500, 500, 320, 240, 640, 480)
-    keys = {ProblemShape(5, 2, intr, obstacles=obs).key()
+    keys = {ProblemShape(5, 2, intr, obstacles=obs, edge_inset=0.0).key()
             for obs in ((), a, a[:1], build_obstacles([{**OBSTACLES[0], "hard": True}]))}
     assert len(keys) == 4
     assert isinstance(a[2], HalfSpace) and a[2].normal == (0.0, 0.0, 1.0)

@@ -182,7 +182,7 @@ SOLVER_CASES = [("ipopt", None), ("lm", None), ("lm", "gauss-newton"), ("sqp", N
 def test_unset_hessian_is_exact_for_oriented_cameras_where_offered(mode):
     from nlpplan.solvers import SOLVERS, SolverOptions
 
-    shape = ProblemShape(10, 2, INTR, orientation=mode)
+    shape = ProblemShape(10, 2, INTR, orientation=mode, edge_inset=0.0)
     oriented = mode != "look-at"
     assert SOLVERS["lm"].default_hessian(shape) == ("exact" if oriented else "gauss-newton")
     assert SOLVERS["ipopt"].default_hessian(shape) == "exact"
@@ -370,7 +370,7 @@ def turning_case(request):
     X, c, hist, L0 = scene(rng)
     K = 3
     shape = ProblemShape(len(X), K, INTR, orientation=request.param, turning=True,
-                         max_turn=0.4, goal_orientation="free")
+                         max_turn=0.4, goal_orientation="free", edge_inset=0.0)
     pr = ViewPathProblem(shape)
     data = ProblemData(X, L0, hist[-1], np.array([-2.0, 0.0, 0.3]), c, alpha=3e-6, q=3.0,
                        sharpness=0.08, gamma=2e-3)

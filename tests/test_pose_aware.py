@@ -34,7 +34,7 @@ def make_data(n_points, seed=0, rs=0.02, ps=0.2, alpha=1e-4):
 
 @pytest.fixture(scope="module")
 def problem():
-    return MarginalViewPathProblem(ProblemShape(25, 3, INTR))
+    return MarginalViewPathProblem(ProblemShape(25, 3, INTR, edge_inset=0.0))
 
 
 def waypoints(problem, data, seed=1):
@@ -221,9 +221,9 @@ def test_compiled_pose_aware_functions_agree_with_the_virtual_machine(tmp_path, 
     if compiler is None:
         pytest.skip("no C compiler")
     monkeypatch.setenv("NLPPLAN_CACHE", str(tmp_path))
-    vm = MarginalViewPathProblem(ProblemShape(12, 2, INTR))
+    vm = MarginalViewPathProblem(ProblemShape(12, 2, INTR, edge_inset=0.0))
     cp = CompiledProblem(vm, compiler)
-    known = CompiledProblem(ViewPathProblem(ProblemShape(12, 2, INTR)), compiler)
+    known = CompiledProblem(ViewPathProblem(ProblemShape(12, 2, INTR, edge_inset=0.0)), compiler)
     assert cp.records[0].key != known.records[0].key  # its own cache entry
     data = make_data(12)
     w = waypoints(vm, data)

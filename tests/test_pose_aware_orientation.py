@@ -47,7 +47,7 @@ def case(request):
     shape = ProblemShape(N_POINTS, K, INTR, orientation=mode, pitch=0.1,
                          pitch_limits=(-0.6, 0.6),
                          goal_orientation="free" if turning else goal, turning=turning,
-                         max_turn=0.5 if turning else float("inf"))
+                         max_turn=0.5 if turning else float("inf"), edge_inset=0.0)
     pr = MarginalViewPathProblem(shape)
     data = MarginalProblemData(X, L0, hist[-1], GOAL, c, alpha=3e-6, q=3.0, offset=0.2,
                                sharpness=0.08, sigma=1.3, gamma=2e-3 if turning else 0.0,
@@ -216,7 +216,7 @@ def test_given_goal_rotation_enters_the_marginal_U(mode):
     rng = np.random.default_rng(5)
     X, c, hist, L0 = scene(rng, N_POINTS)
     shape = ProblemShape(N_POINTS, K, INTR, orientation=mode, pitch_limits=(-0.6, 0.6),
-                         goal_orientation="given")
+                         goal_orientation="given", edge_inset=0.0)
     pr = MarginalViewPathProblem(shape)
     RG = rotation_numeric(GOAL, c + np.array([0.8, 0.3, 0.0]), (0.0, 0.0, 1.0))  # no roll
     data = MarginalProblemData(X, L0, hist[-1], GOAL, c, alpha=3e-6, q=3.0, sharpness=0.08,

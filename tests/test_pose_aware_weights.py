@@ -32,8 +32,8 @@ def test_weight_zero_points_change_nothing():
     data = make_data(N, seed=3)
     rng = np.random.default_rng(4)
     data = dataclasses.replace(data, point_weights=rng.uniform(0.2, 2.0, N), n_effective=13.0)
-    small = MarginalViewPathProblem(ProblemShape(N, 3, INTR))
-    big = MarginalViewPathProblem(ProblemShape(N + PAD, 3, INTR))
+    small = MarginalViewPathProblem(ProblemShape(N, 3, INTR, edge_inset=0.0))
+    big = MarginalViewPathProblem(ProblemShape(N + PAD, 3, INTR, edge_inset=0.0))
     w = waypoints(small, data)
     ps, pb = small.pack(data), big.pack(_padded(data))
     for name in ("cost", "gradient", "hessian", "gn_hessian"):
@@ -59,7 +59,7 @@ def test_weighted_criterion_matches_the_dense_inverse():
     data = make_data(N, seed=5)
     rho = np.random.default_rng(6).uniform(0.1, 3.0, N)
     data = dataclasses.replace(data, point_weights=rho, n_effective=7.5)
-    problem = MarginalViewPathProblem(ProblemShape(N, 3, INTR))
+    problem = MarginalViewPathProblem(ProblemShape(N, 3, INTR, edge_inset=0.0))
     w = waypoints(problem, data)
     Sigma, _ = reference_sigma(data, w, problem)
     tr = np.trace(Sigma, axis1=1, axis2=2)
@@ -115,7 +115,7 @@ def test_coupling_hessian_against_the_ad_hessian_of_the_exact_gradient(orientati
     rho = np.random.default_rng(9).uniform(0.2, 2.0, N)
     rho[3] = 0.0
     data = dataclasses.replace(data, point_weights=rho, n_effective=11.0)
-    shape = ProblemShape(N, 3, INTR, orientation=orientation)
+    shape = ProblemShape(N, 3, INTR, orientation=orientation, edge_inset=0.0)
     lay = MarginalParamLayout(N)
     w_sym, p_sym = ca.MX.sym("w", shape.n_variables), ca.MX.sym("p", lay.size)
     s = lay.slices

@@ -53,7 +53,8 @@ def _padding_problem(N=30, B=64, K=2):
                         scene.points.mean(axis=0))
 
     def shape(n):
-        return ProblemShape(n_points=n, n_free=K, intrinsics=po.intrinsics, up=po.up)
+        return ProblemShape(n_points=n, n_free=K, intrinsics=po.intrinsics, up=po.up,
+                            edge_inset=0.0)
 
     w = np.random.default_rng(3).normal(0, 1, 3 * K) + ViewPathProblem(
         shape(N)).straight_waypoints(data.start, data.goal)

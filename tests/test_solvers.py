@@ -58,7 +58,7 @@ def tight(problem, data):
 
 @pytest.fixture(scope="module")
 def problem():
-    return ViewPathProblem(ProblemShape(40, K, INTR))
+    return ViewPathProblem(ProblemShape(40, K, INTR, edge_inset=0.0))
 
 
 @pytest.fixture(scope="module")
@@ -143,7 +143,7 @@ def test_symmetric_scene_gives_a_symmetric_path(solvers, problem):
 # ------------------------------------------------------------------------- derivatives
 @pytest.mark.parametrize("form", ["vector", "scalar"])
 def test_lm_and_paper_lm_jacobians_match_central_differences(form):
-    pr = ViewPathProblem(ProblemShape(30, K, INTR, residual_form=form))
+    pr = ViewPathProblem(ProblemShape(30, K, INTR, residual_form=form, edge_inset=0.0))
     data = cloud(n=30)
     rng = np.random.default_rng(2)
     w = pr.straight_waypoints(data.start, data.goal) + rng.normal(0, 0.3, 3 * K)
@@ -287,7 +287,7 @@ def test_scalar_residual_makes_gauss_newton_stall_and_vector_does_not():
     data = cloud(n=30)
     found = {}
     for form in ("vector", "scalar"):
-        pr = ViewPathProblem(ProblemShape(30, K, INTR, residual_form=form))
+        pr = ViewPathProblem(ProblemShape(30, K, INTR, residual_form=form, edge_inset=0.0))
         L = tight(pr, data)
         gn = make_solver("lm", pr, solver_config(name="lm", max_iter=40,
                                                  options={"damping": "none"}))

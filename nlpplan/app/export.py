@@ -60,6 +60,6 @@ def export_config(cfg, out_dir: str | os.PathLike, force: bool = False) -> dict:
                         start_rotation=scene.history_rotations[-1])
     info = export_planner(problem, data, solver_options(cfg), out, name=cfg.name,
                           bound_kind=cfg.bound, extra={"config": cfg.to_dict()}, started=t0,
-                          criterion=cfg.cost.criterion,
+                          criterion=planner.options.cost.criterion,
                           finish=lambda tmp: write_marker(tmp, "codegen"))
     return info

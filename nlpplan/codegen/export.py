@@ -408,10 +408,11 @@ def export_planner(problem: ViewPathProblem, data: ProblemData, options: SolverO
     if bound_kind not in BOUND_CODES:
         raise ConfigError(f"bound kind must be one of {tuple(BOUND_CODES)}, got {bound_kind!r}")
     criteria.check_criterion(criterion)
-    if criteria.MEASURE[criterion] != problem.shape.measure:
+    if criteria.measure_of(criterion) != problem.shape.measure:
         raise ConfigError(f"cost.criterion {criterion!r} has the measure "
-                          f"{criteria.MEASURE[criterion]!r}, the problem {problem.shape.measure!r}")
-    if not criteria.RESIDUAL[problem.shape.measure]:
+                          f"{criteria.measure_of(criterion)!r}, the problem "
+                          f"{problem.shape.measure!r}")
+    if not criteria.has_residual(problem.shape.measure):
         raise SolverError(f"the C export solves with Gauss-Newton SQP, which needs a residual "
                           f"form, and cost.criterion {criterion!r} has none: export a-opt or "
                           "relative-a, or plan d-opt in Python (ipopt or lm, hessian exact)")

@@ -22,6 +22,7 @@ from nlpplan.errors import ConfigError
 from nlpplan.model import criteria
 from nlpplan.model.camera import Intrinsics
 from nlpplan.model.information import sharpness_from_edge
+from nlpplan.problem.terms.visibility import VISIBILITY_INSET
 from nlpplan.solvers import SolverOptions
 
 BOUND_KINDS = ("paper", "tight", "none")
@@ -63,7 +64,7 @@ class VisibilityOptions:
 
     sharpness: float | None = None
     edge: float = 0.05
-    inset: float = 0.5
+    inset: float = VISIBILITY_INSET
     continuation: bool = True
     gap_tol: float = 2e-3
 
@@ -209,11 +210,11 @@ class PlannerOptions:
         if self.bound not in BOUND_KINDS:
             raise ConfigError(f"bound must be one of {BOUND_KINDS}, got {self.bound!r}")
         crit = self.cost.criterion
-        if self.bound != "none" and not criteria.LOWER_BOUND[crit]:
+        if self.bound != "none" and not criteria.has_lower_bound(crit):
             raise ConfigError(
                 f"bound: {self.bound} needs a lower bound of the criterion (Theorem 1), and "
                 f"cost.criterion {crit!r} has none: use bound: none, or a criterion with one "
-                f"({', '.join(c for c in criteria.CRITERIA if criteria.LOWER_BOUND[c])})")
+                f"({', '.join(c for c in criteria.CRITERIA if criteria.has_lower_bound(c))})")
         sharpness_from_edge(self.intrinsics, self.visibility.edge)  # validates edge
         if self.poses.estimated and crit not in ("a-opt", "relative-a"):
             raise ConfigError(

@@ -76,7 +76,7 @@ class Planner:
             n_points=self.n_planned, n_free=int(n_free), intrinsics=o.intrinsics, up=o.up,
             residual_form=o.cost.residual, obstacles=self.obstacles,
             segment_samples=o.obstacles.segment_samples,
-            measure=criteria.MEASURE[o.cost.criterion],
+            measure=criteria.measure_of(o.cost.criterion),
             edge_inset=float(o.visibility.inset), orientation=orient.mode, pitch=orient.pitch,
             pitch_limits=tuple(orient.pitch_limits), goal_orientation=orient.goal,
             turning=o.turning,
@@ -159,7 +159,7 @@ class Planner:
         kw = dict(n_cameras=problem.shape.n_cameras, q=data.q, alpha=data.alpha,
                   offset=data.offset, d_initial=d0, beta_phi_initial=other0)
         paper, tight = math.inf, math.inf
-        if criteria.LOWER_BOUND[self.options.cost.criterion]:
+        if criteria.has_lower_bound(self.options.cost.criterion):
             paper = cons.paper_bound(u_prior=self.criterion_prior(data), **kw)
             tight = cons.tight_bound(u_initial=u0_path, **kw)
         kind = self.options.bound

@@ -98,5 +98,5 @@ def criterion_prior(criterion: str, data: ProblemData) -> float:
     if criterion == "a-opt" and data.point_weights is None and data.n_effective is None:
         return prior_uncertainty(data.prior6)  # the default, computed as it always was
     data = criterion_data(criterion, data)
-    return criteria.criterion_value(criteria.MEASURE[criterion], data.prior6,
+    return criteria.criterion_value(criteria.measure_of(criterion), data.prior6,
                                     data.point_weights, data.n_effective)

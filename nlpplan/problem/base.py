@@ -31,6 +31,7 @@ from nlpplan.model.camera import (
     pose_function,
 )
 from nlpplan.model.information import SYM3, check_information_range, check_sigma, sym3_from_matrix
+from nlpplan.problem.terms.visibility import VISIBILITY_INSET, LogisticVisibility
 
 SCALARS = ("alpha", "beta", "q", "offset", "sharpness", "sigma", "gamma")
 # Entries of the solvers' parameter after the problem's: the cost scale 1 / C(w0) of the
@@ -58,11 +59,12 @@ class ProblemShape:
         margin on every whole segment (``constraints.obstacle_constraints``).
     segment_samples : interior samples per segment for the obstacle potential.
     parallelization : CasADi map parallelization, "serial" or "openmp".
-    measure : per-point measure ``c_i`` of the criterion, one of ``criteria.MEASURES``
+    measure : per-point measure ``c_i`` of the criterion (``criteria.check_measure``)
         ("trace" for ``a-opt`` and ``relative-a``, "logdet" for ``d-opt``; see
         ``model.criteria``): the only part of the criterion that changes the graph.
     edge_inset : centre of the smooth visibility's logistic edges inside the image border
-        [ramp widths], >= 0 (``information.visibility_weight``).
+        [ramp widths], >= 0 (``information.visibility_weight``; default
+        ``terms.visibility.VISIBILITY_INSET``, the planner's too).
     orientation : how the free cameras' rotations are parametrized, one of
         ``camera.ORIENTATIONS`` (default "look-at": no orientation variables; see
         ``model.camera``). The variables are ``x = [w (3K); theta]``, ``theta`` the
@@ -89,7 +91,7 @@ class ProblemShape:
     segment_samples: int = 4
     parallelization: str = "serial"
     measure: str = "trace"
-    edge_inset: float = 0.0
+    edge_inset: float = VISIBILITY_INSET
     orientation: str = "look-at"
     pitch: float = 0.0
     pitch_limits: tuple[float, float] = (-1.2, 1.2)
@@ -108,8 +110,7 @@ class ProblemShape:
             raise ConfigError(
                 f"cost.residual must be one of {costs.RESIDUAL_FORMS}, got {self.residual_form!r}"
             )
-        if self.measure not in criteria.MEASURES:
-            raise ConfigError(f"measure must be one of {criteria.MEASURES}, got {self.measure!r}")
+        criteria.check_measure(self.measure)
         check_orientation(self.orientation, self.pitch, self.pitch_limits,
                           self.goal_orientation)
         object.__setattr__(self, "pitch", float(self.pitch))
@@ -122,10 +123,8 @@ class ProblemShape:
             raise ConfigError("max_turn needs turning=True (the turn terms are in the graph)")
 
     @property
-    def visibility(self):
+    def visibility(self) -> LogisticVisibility:
         """The visibility model (``terms.visibility.LogisticVisibility`` at ``edge_inset``)."""
-        from nlpplan.problem.terms.visibility import LogisticVisibility
-
         return LogisticVisibility(self.edge_inset)
 
     @property

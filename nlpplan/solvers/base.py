@@ -276,7 +276,7 @@ class Solver(ABC):
         check_choice(f"solver.hessian (for solver {self.name})", self.hessian, self.hessians)
         # Gauss-Newton (every solver's "gauss-newton", paper-lm's only) needs |r|^2 = C.
         measure = problem.shape.measure
-        if self.hessian == "gauss-newton" and not criteria.RESIDUAL[measure]:
+        if self.hessian == "gauss-newton" and not criteria.has_residual(measure):
             raise SolverError(
                 f"solver {self.name} with hessian gauss-newton needs a residual form of the "
                 f"criterion, and the {measure!r} measure (cost.criterion d-opt) has none "

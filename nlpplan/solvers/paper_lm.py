@@ -1,8 +1,8 @@
 """The paper's method as described in its section 6.1: LM with a forward-difference Jacobian.
 
 Numpy, vectorized over the points. The per-camera information comes from the package's one
-formula (``information.view_information_function``, soft visibility) and the traces from
-``information.trace_inv_sym3_array``. The bookkeeping of section 6.1: with
+formula (``information.view_information_function``, soft visibility) and the per-point
+measure of the problem's criterion (``criteria.point_measure`` of ``shape.measure``). The bookkeeping of section 6.1: with
 ``L_tot = L0 + sum_j L_j`` over the future cameras, perturbing coordinate ``a`` of free
 camera ``j`` changes only its own term, so the perturbed total is
 ``L_tot - L_j + L_j(p_j + h e_a)``. Per Jacobian that is 4 information evaluations per free
@@ -39,7 +39,8 @@ from nlpplan.errors import SolverError
 from nlpplan.model import cost as costs
 from nlpplan.model.camera import oriented_rotation, pose_function
 from nlpplan.model.constraints import Ellipsoid, PoseSet
-from nlpplan.model.information import trace_inv_sym3_array, view_information_function
+from nlpplan.model.criteria import point_measure
+from nlpplan.model.information import view_information_function
 from nlpplan.problem import SCALARS, ProblemData
 from nlpplan.problem.poses import camera_rotations
 from nlpplan.solvers.base import Solver, SolveResult, SolveStatus, positive, raise_if_interrupted
@@ -215,8 +216,8 @@ class PaperLMSolver(Solver):
         L_base = self._oriented_infos(self._info_cams, P, TH, ctx)
         L_pert = self._oriented_infos(self._info_vars, Pp, THp, ctx)
         L_tot = ctx["L_fixed"] + L_base.sum(0)
-        t0 = trace_inv_sym3_array(L_tot)
-        t1 = trace_inv_sym3_array(L_tot[None] - L_base[cam] + L_pert)  # n_variables, N
+        t0 = self._measure(L_tot)
+        t1 = self._measure(L_tot[None] - L_base[cam] + L_pert)  # n_variables, N
         rho, n_eff = ctx["rho"], ctx["n_eff"]
         rU0 = np.sqrt(rho * t0 / n_eff)
         JU = (np.sqrt(rho * t1 / n_eff) - rU0).T / h
@@ -229,6 +230,11 @@ class PaperLMSolver(Solver):
         rT, JT = self._turn_rows(x, h, ctx)
         return np.concatenate([rU0, rp[:, 0], rT]), np.vstack([JU, Jp, JT])
 
+    def _measure(self, L6: np.ndarray) -> np.ndarray:
+        """The criterion's per-point measure (``problem.shape.measure``) of informations
+        ``L6`` (..., 6)."""
+        return point_measure(self.problem.shape.measure, L6)
+
     def _residual(self, w, ctx) -> np.ndarray:
         if ctx["pose_aware"]:
             return self._marginal_residual(w, ctx)
@@ -240,7 +246,7 @@ class PaperLMSolver(Solver):
             w = w[: 3 * ctx["K"]]
         else:
             L = self._infos(self._info_cost, w.reshape(-1, 3), ctx)
-        t = trace_inv_sym3_array(ctx["L_fixed"] + L.sum(0))
+        t = self._measure(ctx["L_fixed"] + L.sum(0))
         rp = np.asarray(self._path_res_one(ca.DM(w), *ctx["path_args"])).ravel()
         return np.concatenate([np.sqrt(ctx["rho"] * t / ctx["n_eff"]), rp, rT])
 
@@ -256,8 +262,8 @@ class PaperLMSolver(Solver):
         L = self._infos(self._info_jac, np.vstack([W, pert]), ctx)
         L_base, L_pert = L[:K], L[K:].reshape(K, 3, N, 6)
         L_tot = ctx["L_fixed"] + L_base.sum(0)
-        t0 = trace_inv_sym3_array(L_tot)
-        t1 = trace_inv_sym3_array(L_tot[None, None] - L_base[:, None] + L_pert)  # K, 3, N
+        t0 = self._measure(L_tot)
+        t1 = self._measure(L_tot[None, None] - L_base[:, None] + L_pert)  # K, 3, N
         rho, n_eff = ctx["rho"], ctx["n_eff"]
         rU0 = np.sqrt(rho * t0 / n_eff)  # a weight 0 gives exact zeros (residual and row)
         JU = (np.sqrt(rho * t1 / n_eff) - rU0).reshape(3 * K, N).T / h.reshape(-1)

@@ -52,7 +52,7 @@ from nlpplan.errors import ConfigError
 from nlpplan.loop.session import HORIZONS
 from nlpplan.model.camera import CAMERA_MODELS, ORIENTATIONS
 from nlpplan.model.cost import RESIDUAL_FORMS
-from nlpplan.model.criteria import CRITERIA, LOWER_BOUND
+from nlpplan.model.criteria import CRITERIA, has_lower_bound
 from nlpplan.planner import POSE_MODES
 from nlpplan.problem.base import GOAL_ORIENTATIONS, check_goal_rotation, check_orientation
 from nlpplan.scenes.scene import SCENE_KINDS
@@ -635,7 +635,7 @@ class Config(_Section):
 
     def _check_criterion_bound(self) -> None:
         """Theorem 1's bound needs a lower bound of the criterion (``criteria.LOWER_BOUND``)."""
-        if self.bound != "none" and not LOWER_BOUND[self.cost.criterion]:
+        if self.bound != "none" and not has_lower_bound(self.cost.criterion):
             raise ConfigError(
                 f"bound: {self.bound!r} needs a lower bound of the criterion, and "
                 f"cost.criterion {self.cost.criterion!r} (the mean log det) has none: set "

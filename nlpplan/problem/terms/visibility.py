@@ -16,6 +16,11 @@ from typing import Protocol
 from nlpplan.model.camera import Intrinsics
 from nlpplan.model.information import visibility_weight
 
+# The one default of the logistic edges' inset [ramp widths] (``ProblemShape.edge_inset``,
+# the planner's ``VisibilityOptions.inset``): half a ramp, so that the whole ramp lies where
+# the hard test counts the point (``information.visibility_weight``).
+VISIBILITY_INSET = 0.5
+
 
 class VisibilityModel(Protocol):
     """Weights of the observation of a point at pixel ``uv`` [px], depth ``depth`` [scene
@@ -39,7 +44,7 @@ class LogisticVisibility:
     """Logistic edges (``information.visibility_weight``) centred ``inset`` ramp widths
     inside the border (>= 0); the hard test: in front and inside the image."""
 
-    inset: float = 0.0
+    inset: float = VISIBILITY_INSET
 
     def smooth(self, intr: Intrinsics, uv, depth, cos, sharpness):
         return visibility_weight(intr, uv, depth, cos, sharpness, self.inset)
