@@ -10,7 +10,16 @@ from nlpplan.errors import ConfigError
 from nlpplan.loop.receding import RecedingOptions, run_receding
 from nlpplan.loop.session import Session, SessionOptions
 from nlpplan.loop.session_map import MapOptions
-from nlpplan.planner import Planner, PlannerOptions
+from nlpplan.model.criteria import criterion_name
+from nlpplan.planner import (
+    CostOptions,
+    ObstacleOptions,
+    OrientationOptions,
+    Planner,
+    PlannerOptions,
+    PoseOptions,
+    VisibilityOptions,
+)
 from nlpplan.scenes.base import Scene
 from nlpplan.solvers import SolverOptions
 
@@ -35,20 +44,26 @@ def planner_options(cfg) -> PlannerOptions:
 
         obstacles = tuple(build_obstacles(cfg.obstacles))
     cam, cost, vis = cfg.camera, cfg.cost, cfg.visibility
-    edge = {} if vis.edge is None else {"edge": vis.edge}
+    visibility = VisibilityOptions(sharpness=vis.sharpness, inset=vis.inset,
+                                   continuation=vis.continuation, gap_tol=vis.gap_tol,
+                                   **({} if vis.edge is None else {"edge": vis.edge}))
     return PlannerOptions(
         intrinsics=cam.intrinsics(), up=tuple(float(u) for u in cam.up), sigma=cam.sigma,
-        alpha=cost.alpha, q=cost.q, offset=cost.offset, beta=cost.beta,
-        residual=cost.residual, subset=cost.subset, sharpness=vis.sharpness, **edge,
-        inset=vis.inset, continuation=vis.continuation, gap_tol=vis.gap_tol,
-        segment_samples=cfg.path.segment_samples, obstacles=obstacles, bound=cfg.bound,
-        solver=solver_options(cfg), seed=int(cfg.seed),
-        waypoints=int(cfg.path.waypoints), criterion=cost.criterion, poses=cost.poses,
-        pose_prior_sigma=tuple(float(v) for v in cost.pose_prior_sigma),
-        orientation=cam.orientation, pitch=float(cam.pitch),
-        pitch_limits=tuple(float(v) for v in cam.pitch_limits),
-        goal_orientation=cfg.path.goal_orientation, gamma=float(cost.gamma),
-        max_turn=cam.max_turn, goal_rotation=cfg.path.goal_rotation)
+        cost=CostOptions(alpha=cost.alpha, q=cost.q, offset=cost.offset, beta=cost.beta,
+                         gamma=float(cost.gamma), residual=cost.residual,
+                         criterion=criterion_name(cost.criterion, cost.criterion_p),
+                         subset=cost.subset),
+        visibility=visibility,
+        orientation=OrientationOptions(
+            mode=cam.orientation, pitch=float(cam.pitch),
+            pitch_limits=tuple(float(v) for v in cam.pitch_limits),
+            goal=cfg.path.goal_orientation, goal_rotation=cfg.path.goal_rotation,
+            max_turn=cam.max_turn),
+        poses=PoseOptions(mode=cost.poses,
+                          prior_sigma=tuple(float(v) for v in cost.pose_prior_sigma)),
+        obstacles=ObstacleOptions(items=obstacles, segment_samples=cfg.path.segment_samples),
+        solver=solver_options(cfg), bound=cfg.bound, seed=int(cfg.seed),
+        waypoints=int(cfg.path.waypoints))
 
 
 def receding_options(cfg) -> RecedingOptions:

@@ -2,9 +2,10 @@
 
 Numpy, vectorized over the points. The per-camera information comes from the package's one
 formula (``information.view_information_function``, soft visibility) and the per-point
-measure of the problem's criterion (``criteria.point_measure`` of ``shape.measure``). The bookkeeping of section 6.1: with
-``L_tot = L0 + sum_j L_j`` over the future cameras, perturbing coordinate ``a`` of free
-camera ``j`` changes only its own term, so the perturbed total is
+measure of the problem's criterion (``criteria.point_measure`` of ``shape.measure``). The
+bookkeeping of section 6.1: with ``L_tot = L0 + sum_j L_j`` over the future cameras,
+perturbing coordinate ``a`` of free camera ``j`` changes only its own term, so the perturbed
+total is
 ``L_tot - L_j + L_j(p_j + h e_a)``. Per Jacobian that is 4 information evaluations per free
 camera (the base and 3 forward perturbations) instead of ``3(M-2) + 1`` evaluations of all
 of them: O(MN) instead of O(M^2 N). The goal camera is fixed, so its information is computed

@@ -52,7 +52,7 @@ from nlpplan.errors import ConfigError
 from nlpplan.loop.session import HORIZONS
 from nlpplan.model.camera import CAMERA_MODELS, ORIENTATIONS
 from nlpplan.model.cost import RESIDUAL_FORMS
-from nlpplan.model.criteria import CRITERIA, has_lower_bound
+from nlpplan.model.criteria import CRITERIA, PHI_P_MAX, has_lower_bound
 from nlpplan.planner import POSE_MODES
 from nlpplan.problem.base import GOAL_ORIENTATIONS, check_goal_rotation, check_orientation
 from nlpplan.scenes.scene import SCENE_KINDS
@@ -378,8 +378,12 @@ class CostConfig(_Section):
     criterion : str
         What ``U`` measures (``nlpplan.model.criteria``): ``"a-opt"`` (the mean trace of
         the point covariances, default), ``"relative-a"`` (the mean of each point's
-        trace relative to its prior's) or ``"d-opt"`` (the mean log det; needs
-        ``bound: none`` and a solver with an exact or L-BFGS Hessian).
+        trace relative to its prior's), ``"d-opt"`` (the mean log det; needs
+        ``bound: none`` and a solver with an exact or L-BFGS Hessian) or ``"phi-p"``
+        (Kiefer's phi_p: the mean of ``(tr(Sigma_i^p) / 3)^(1/p)``, ``p = criterion_p``).
+    criterion_p : int
+        ``p`` of ``phi-p``, an integer in [1, 64] (default 1: a third of a-opt's U; large p
+        approaches each point's largest variance).
     poses : str
         Future camera poses ``"known"`` (default) or ``"estimated"`` with the points (the
         marginal U of ``model.marginal``; the receding horizon then flies with a full
@@ -398,6 +402,7 @@ class CostConfig(_Section):
     residual: str = _field("vector", _choice(RESIDUAL_FORMS))
     subset: int | None = _field(None, _integer(ge=1, optional=True))
     criterion: str = _field("a-opt", _choice(CRITERIA))
+    criterion_p: int = _field(1, _integer(ge=1, le=PHI_P_MAX))
     poses: str = _field("known", _choice(POSE_MODES))
     pose_prior_sigma: tuple[float, float] = _field((0.02, 0.2), _vector(2, gt=0))
     gamma: float = _field(0.0, _number(ge=0))
