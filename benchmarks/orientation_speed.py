@@ -35,8 +35,9 @@ import numpy as np
 
 from nlpplan.app.config import load_config
 from nlpplan.app.options import planner_options
+from nlpplan.app.scene import build_scene
 from nlpplan.planner import Planner
-from nlpplan.scenes.scene import build_scene, interest_point
+from nlpplan.scenes.scene import interest_point
 
 ROOT = Path(__file__).resolve().parents[1]
 MODES = ("look-at", "yaw", "yaw-pitch", "free")

@@ -24,8 +24,9 @@ sys.path.insert(0, str(ROOT))  # this checkout's nlpplan, not an installed one
 
 from nlpplan.app.config import load_config  # noqa: E402
 from nlpplan.app.options import planner_options  # noqa: E402
+from nlpplan.app.scene import build_scene  # noqa: E402
 from nlpplan.planner import Planner, prior_uncertainty  # noqa: E402
-from nlpplan.scenes.scene import build_scene, interest_point  # noqa: E402
+from nlpplan.scenes.scene import interest_point  # noqa: E402
 
 MAPS = ("lund_door", "crane_mast")
 SOLVERS = {

@@ -35,7 +35,7 @@ _API = {
     "load_config": "nlpplan.app.config",
     "config_from_dict": "nlpplan.app.config",
     "run": "nlpplan.app.experiment",
-    "build_scene": "nlpplan.scenes.scene",
+    "build_scene": "nlpplan.app.scene",
     "Scene": "nlpplan.scenes.scene",
     "SolveResult": "nlpplan.solvers",
     "SolveStatus": "nlpplan.solvers",

@@ -265,7 +265,7 @@ def test_out_of_range_values_are_named(override, message):
 
 
 def test_sigma_at_the_range_ends_gives_a_finite_prior():
-    from nlpplan.scenes.scene import build_scene
+    from nlpplan.app.scene import build_scene
 
     for sigma in (1e-6, 1e6):
         cfg = load_config(POINTCLOUD, [f"camera.sigma={sigma}", "scene.n_points=40",

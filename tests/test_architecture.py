@@ -31,7 +31,8 @@ ALLOWED = {
             "loop"},
 }
 LEAVES = ("errors", "_version", "_atomic")  # modules every part may import
-MAX_FUNCTION_LINES = 100
+MAX_FUNCTION_LINES = 80
+MAX_CLASS_LINES = 250
 
 
 def _module_name(path: Path) -> str:
@@ -160,6 +161,26 @@ def test_no_function_over_limit():
                 if n > MAX_FUNCTION_LINES:
                     long.append(f"{mod}.{node.name}: {n} lines")
     assert not long, "functions over the limit:\n" + "\n".join(long)
+
+
+def test_no_class_over_limit():
+    long = []
+    for mod, path in _modules().items():
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ClassDef):
+                n = node.end_lineno - node.lineno + 1
+                if n > MAX_CLASS_LINES:
+                    long.append(f"{mod}.{node.name}: {n} lines")
+    assert not long, "classes over the limit:\n" + "\n".join(long)
+
+
+def test_config_only_in_app():
+    """Only ``app/`` reads a config: no module below it imports ``app`` (the layers) or
+    names the config's loader."""
+    bad = [f"{mod}" for mod, path in _modules().items()
+           if _part(mod) not in ("app", None, "__main__")
+           and ("load_config" in path.read_text() or "cfg." in path.read_text())]
+    assert not bad, f"modules below app/ that read a config: {bad}"
 
 
 def test_no_reference_to_design_notes():

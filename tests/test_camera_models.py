@@ -148,8 +148,9 @@ def opencv_export(tmp_path_factory):
 def python_plan(*sets):
     from nlpplan.app.config import load_config
     from nlpplan.app.options import planner_options
+    from nlpplan.app.scene import build_scene
     from nlpplan.planner import Planner
-    from nlpplan.scenes.scene import build_scene, interest_point
+    from nlpplan.scenes.scene import interest_point
 
     cfg = load_config(CONFIG, [*OPENCV_SETS, "solver.compiled=false", *sets])
     assert cfg.camera.intrinsics().model == "opencv" and cfg.camera.intrinsics().p1 == 0.0015

@@ -16,6 +16,7 @@ from nlpplan import codegen
 from nlpplan.app.cli import main
 from nlpplan.app.config import load_config
 from nlpplan.app.options import planner_options
+from nlpplan.app.scene import build_scene
 from nlpplan.codegen import build
 from nlpplan.codegen.compiled import CORE_FUNCTIONS, CompiledProblem, compile_problem
 from nlpplan.model.camera import Intrinsics, rotation_numeric
@@ -23,7 +24,7 @@ from nlpplan.model.information import information_from_views
 from nlpplan.model.obstacles import build_obstacles
 from nlpplan.planner import Planner
 from nlpplan.problem import ProblemData, ProblemShape, ViewPathProblem
-from nlpplan.scenes.scene import build_scene, interest_point
+from nlpplan.scenes.scene import interest_point
 
 ROOT = Path(__file__).resolve().parents[1]
 UP = np.array([0.0, 0.0, 1.0])

@@ -15,6 +15,7 @@ import pytest
 import reference as ref
 from nlpplan.app.cli import main
 from nlpplan.app.config import ConfigError, config_from_dict, load_config
+from nlpplan.app.scene import build_scene
 from nlpplan.model.information import matrix_from_sym3
 from nlpplan.scenes.colmap import (
     ColmapError,
@@ -25,7 +26,6 @@ from nlpplan.scenes.colmap import (
     read_model,
     track_prior,
 )
-from nlpplan.scenes.scene import build_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "data"

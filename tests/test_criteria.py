@@ -292,7 +292,7 @@ def crane():
 
     from nlpplan.app.config import load_config
     from nlpplan.app.options import planner_options
-    from nlpplan.scenes.scene import build_scene
+    from nlpplan.app.scene import build_scene
 
     cfg = load_config(Path(__file__).resolve().parents[1] / "configs/crane_mast_relative.yaml")
     scene = build_scene(cfg)

@@ -21,9 +21,9 @@ from test_colmap import TINY, write_model
 from nlpplan.app.cli import main
 from nlpplan.app.config import Config, ConfigError, config_from_dict, load_config
 from nlpplan.app.options import planner_options
+from nlpplan.app.scene import build_scene
 from nlpplan.planner import Planner
 from nlpplan.scenes.colmap import ColmapError, read_model
-from nlpplan.scenes.scene import build_scene
 
 FAST = settings(max_examples=12, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.too_slow])

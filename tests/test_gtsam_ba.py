@@ -52,9 +52,9 @@ def test_recovers_truth_and_its_marginals_match_the_model():
 def test_receding_horizon_with_estimated_poses():
     from nlpplan.app.config.loader import config_from_dict
     from nlpplan.app.options import planner_options, receding_options
+    from nlpplan.app.scene import build_scene
     from nlpplan.loop.receding import RecedingHorizon
     from nlpplan.planner import Planner
-    from nlpplan.scenes.scene import build_scene
 
     cfg = config_from_dict({
         "scene": {"kind": "cloud", "n_points": 25, "center": [-3, 6, 0], "extent": [3, 2, 2]},

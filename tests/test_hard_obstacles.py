@@ -13,11 +13,12 @@ import pytest
 from nlpplan.app.cli import main
 from nlpplan.app.config import load_config
 from nlpplan.app.options import planner_options
+from nlpplan.app.scene import build_scene
 from nlpplan.codegen import build
 from nlpplan.errors import SceneError
 from nlpplan.model.obstacles import build_obstacles
 from nlpplan.planner import Planner
-from nlpplan.scenes.scene import build_scene, interest_point
+from nlpplan.scenes.scene import interest_point
 from reference import dense_clearance
 
 ROOT = Path(__file__).resolve().parents[1]

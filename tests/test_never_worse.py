@@ -146,8 +146,9 @@ def test_export_keeps_a_feasible_plan_when_the_start_cuts_a_hard_obstacle(tmp_pa
     from nlpplan.app.cli import main
     from nlpplan.app.config import load_config
     from nlpplan.app.options import planner_options
+    from nlpplan.app.scene import build_scene
     from nlpplan.codegen import build
-    from nlpplan.scenes.scene import build_scene, interest_point
+    from nlpplan.scenes.scene import interest_point
 
     compiler = build.find_compiler()
     if compiler is None or shutil.which("make") is None:

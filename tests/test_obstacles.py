@@ -17,6 +17,7 @@ from nlpplan.app.cli import main
 from nlpplan.app.config import ConfigError, config_from_dict, load_config
 from nlpplan.app.experiment import plan_scene
 from nlpplan.app.options import planner_options
+from nlpplan.app.scene import build_scene
 from nlpplan.model.obstacles import (
     Box,
     HalfSpace,
@@ -27,7 +28,6 @@ from nlpplan.model.obstacles import (
 from nlpplan.model.segments import path_segment_clearance
 from nlpplan.planner import Planner
 from nlpplan.problem import ProblemShape, ViewPathProblem
-from nlpplan.scenes.scene import build_scene
 from reference import dense_clearance
 
 matplotlib.use("Agg")

@@ -348,7 +348,7 @@ def test_multistart_over_headings_escapes_the_look_along_the_path_saddle():
     from pathlib import Path
 
     import nlpplan
-    from nlpplan.scenes.scene import build_scene
+    from nlpplan.app.scene import build_scene
 
     root = Path(__file__).resolve().parents[1]
     costs = {}
@@ -454,9 +454,9 @@ def test_session_flies_the_planned_rotations_and_warm_starts_theta():
 
     from nlpplan.app.config import load_config
     from nlpplan.app.options import planner_options, session_from_config
+    from nlpplan.app.scene import build_scene
     from nlpplan.loop.session import fly_simulated
     from nlpplan.loop.sources import SimulatedImages
-    from nlpplan.scenes.scene import build_scene
 
     root = Path(__file__).resolve().parents[1]
     cfg = load_config(root / "configs/pointcloud.yaml", [

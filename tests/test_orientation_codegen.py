@@ -14,11 +14,12 @@ import pytest
 from nlpplan.app.cli import main
 from nlpplan.app.config import load_config
 from nlpplan.app.options import planner_options
+from nlpplan.app.scene import build_scene
 from nlpplan.codegen import build
 from nlpplan.codegen.compiled import CompiledProblem
 from nlpplan.planner import Planner
 from nlpplan.problem import ViewPathProblem
-from nlpplan.scenes.scene import build_scene, interest_point
+from nlpplan.scenes.scene import interest_point
 
 ROOT = Path(__file__).resolve().parents[1]
 COMPILER = build.find_compiler()

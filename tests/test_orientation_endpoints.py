@@ -286,10 +286,10 @@ def test_receding_loop_turns_from_the_camera_it_flew(monkeypatch):
 
     from nlpplan.app.config import load_config
     from nlpplan.app.options import planner_options, receding_options
+    from nlpplan.app.scene import build_scene
     from nlpplan.loop.receding import RecedingHorizon
     from nlpplan.loop.sources import Views
     from nlpplan.planner import Planner
-    from nlpplan.scenes.scene import build_scene
 
     cfg = load_config(Path(__file__).resolve().parents[1] / "configs/pointcloud.yaml", [
         "scene.n_points=30", "path.waypoints=2", "output.figures=false",

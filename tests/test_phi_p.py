@@ -138,8 +138,9 @@ def test_the_c_export_plans_phi_p_as_python(tmp_path, monkeypatch):
     from nlpplan.app.cli import main
     from nlpplan.app.config import load_config
     from nlpplan.app.options import planner_options
+    from nlpplan.app.scene import build_scene
     from nlpplan.codegen import build
-    from nlpplan.scenes.scene import build_scene, interest_point
+    from nlpplan.scenes.scene import interest_point
 
     compiler = build.find_compiler()
     if compiler is None or shutil.which("make") is None:

@@ -18,10 +18,10 @@ from test_orientation_codegen import _python_plan  # the same config and start r
 from nlpplan.app.cli import main
 from nlpplan.app.config import load_config
 from nlpplan.app.options import planner_options
+from nlpplan.app.scene import build_scene
 from nlpplan.codegen import build
 from nlpplan.planner import Planner
 from nlpplan.problem.marginal import MarginalViewPathProblem
-from nlpplan.scenes.scene import build_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs/pointcloud.yaml"

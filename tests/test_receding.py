@@ -13,10 +13,10 @@ import pytest
 from nlpplan.app.cli import main
 from nlpplan.app.config import load_config
 from nlpplan.app.options import planner_options, receding_options, receding_result
+from nlpplan.app.scene import build_scene
 from nlpplan.loop.receding import RecedingHorizon
 from nlpplan.loop.report import mean_interval, t_quantile
 from nlpplan.planner import Planner, prior_uncertainty
-from nlpplan.scenes.scene import build_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = ["scene.n_points=30", "path.waypoints=2", "output.figures=false"]

@@ -13,6 +13,7 @@ import pytest
 from nlpplan.app.cli import main
 from nlpplan.app.config import load_config
 from nlpplan.app.options import planner_options, session_from_config, session_options
+from nlpplan.app.scene import build_scene
 from nlpplan.errors import SessionError
 from nlpplan.loop import session as session_mod
 from nlpplan.loop.buckets import bucket_size, pad_data
@@ -22,7 +23,6 @@ from nlpplan.loop.sources import SimulatedImages
 from nlpplan.model.camera import Intrinsics, look_at_rotations, project_points
 from nlpplan.planner import Planner, PlannerOptions
 from nlpplan.problem import ProblemShape, ViewPathProblem
-from nlpplan.scenes.scene import build_scene
 from nlpplan.solvers import SolverOptions
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -12,6 +12,7 @@ import pytest
 import reference as ref
 from nlpplan.app.config import ConfigError, load_config
 from nlpplan.app.options import planner_options
+from nlpplan.app.scene import build_scene
 from nlpplan.model.camera import Intrinsics, look_at_rotations
 from nlpplan.model.information import (
     matrix_from_sym3,
@@ -19,7 +20,7 @@ from nlpplan.model.information import (
     view_information_function,
 )
 from nlpplan.planner import Planner, prior_uncertainty
-from nlpplan.scenes.scene import build_scene, interest_point
+from nlpplan.scenes.scene import interest_point
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = Intrinsics(500.0, 500.0, 320.0, 240.0, 640.0, 480.0)

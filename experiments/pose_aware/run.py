@@ -25,11 +25,11 @@ import yaml
 
 from nlpplan.app.config.loader import config_from_dict
 from nlpplan.app.options import planner_options, receding_options
+from nlpplan.app.scene import build_scene
 from nlpplan.loop.gtsam_ba import FullBundleAdjustment
 from nlpplan.loop.receding import RecedingHorizon
 from nlpplan.loop.sources import NoisyPoseImages
 from nlpplan.planner import Planner
-from nlpplan.scenes.scene import build_scene
 
 SCENES = ("pointcloud", "doorway", "localization")
 SIGMAS = [0.02, 0.2]

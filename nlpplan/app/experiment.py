@@ -19,10 +19,11 @@ from nlpplan.app.interrupts import reraise_pending
 from nlpplan.app.output import atomic_dir, json_safe
 from nlpplan.app.progress import as_reporter
 from nlpplan.app.runs import expected_information, plan_scene, run_one
+from nlpplan.app.scene import build_scene
 from nlpplan.app.sweep import receding_table, run_grid, sweep_grid, table_markdown
 from nlpplan.errors import ResultError
 from nlpplan.model.information import matrix_from_sym3
-from nlpplan.scenes.scene import Scene, build_scene, interest_point
+from nlpplan.scenes.scene import Scene, interest_point
 
 __all__ = ["atomic_dir", "check_result", "expected_information", "json_safe", "plan_scene",
            "run", "run_one", "run_sweep", "sweep_grid"]

@@ -13,12 +13,13 @@ import numpy as np
 
 from nlpplan.app.options import planner_options, solver_options
 from nlpplan.app.output import check_target, write_marker
+from nlpplan.app.scene import build_scene
 from nlpplan.codegen.export import export_planner
 from nlpplan.errors import ConfigError
 from nlpplan.planner import Planner
 from nlpplan.problem import ViewPathProblem
 from nlpplan.problem.marginal import MarginalViewPathProblem
-from nlpplan.scenes.scene import build_scene, interest_point
+from nlpplan.scenes.scene import interest_point
 
 
 def export_config(cfg, out_dir: str | os.PathLike, force: bool = False) -> dict:

@@ -257,8 +257,8 @@ def write_sweep_figures(cfg, result: dict, out_dir: Path) -> list[str]:
     """``paths.png`` like the paper's Figure 2: the paths flown (trial 0) of every run of a
     receding-horizon sweep and the straight path, over the true points of the first grid
     point's scene, in 3D and from above; returns the file name (none if no run finished)."""
+    from nlpplan.app.scene import build_scene
     from nlpplan.app.sweep import grid_configs
-    from nlpplan.scenes.scene import build_scene
 
     done = [r for r in result["sweep"] if "receding" in r["result"]]
     if not done:

@@ -14,11 +14,12 @@ import numpy as np
 
 from nlpplan.app.interrupts import reraise_pending
 from nlpplan.app.options import planner_options, receding_result
+from nlpplan.app.scene import build_scene
 from nlpplan.errors import NlpplanError
 from nlpplan.model.camera import rotation_numeric
 from nlpplan.model.information import information_from_views
 from nlpplan.planner import PlanCallbacks, Planner, prior_uncertainty
-from nlpplan.scenes.scene import Scene, build_scene, interest_point
+from nlpplan.scenes.scene import Scene, interest_point
 
 __all__ = ["expected_information", "information_after", "plan_scene", "run_one"]
 

@@ -35,13 +35,22 @@ def _where(event) -> str:
     return f" (at line {mark.line + 1}, column {mark.column + 1})" if mark else ""
 
 
+def _check_size(text, max_bytes: int, source: str) -> None:
+    """``ConfigError`` when ``text`` has more than ``max_bytes`` UTF-8 bytes."""
+    # A str of n characters has at least n UTF-8 bytes: skip encoding a huge one.
+    size = len(text) if isinstance(text, bytes) or len(text) > max_bytes else \
+        len(text.encode("utf-8", "surrogatepass"))
+    if size > max_bytes:
+        raise ConfigError(f"{source}: {size} bytes exceeds the limit of {max_bytes} bytes")
+
+
 def check_yaml(text: str | bytes, *, max_bytes: int = DEFAULT_MAX_BYTES,
                max_nodes: int = DEFAULT_MAX_NODES, max_depth: int = DEFAULT_MAX_DEPTH,
                source: str = "YAML") -> int:
     """Refuse YAML text that is too large, expands to too many nodes or nests too deeply.
 
-    Call it on the raw text before ``yaml.load``. Syntax errors are left to the loader
-    (which reports them with their line): the walk stops at the first one and returns.
+    Call it on the raw text before ``yaml.load``. Syntax errors are left to the loader (it
+    reports them with their line): the walk stops at the first one.
 
     Parameters
     ----------
@@ -59,8 +68,7 @@ def check_yaml(text: str | bytes, *, max_bytes: int = DEFAULT_MAX_BYTES,
 
     Returns
     -------
-    int
-        The expanded node count (up to the first syntax error, if any).
+    int : the expanded node count (up to the first syntax error, if any).
 
     Raises
     ------
@@ -68,18 +76,14 @@ def check_yaml(text: str | bytes, *, max_bytes: int = DEFAULT_MAX_BYTES,
         One line naming the limit exceeded and its value; also for an alias to an anchor
         whose collection is still open (a recursive structure no config needs).
     """
-    # A str of n characters has at least n UTF-8 bytes: skip encoding a huge one.
-    size = len(text) if isinstance(text, bytes) or len(text) > max_bytes else \
-        len(text.encode("utf-8", "surrogatepass"))
-    if size > max_bytes:
-        raise ConfigError(f"{source}: {size} bytes exceeds the limit of {max_bytes} bytes")
+    _check_size(text, max_bytes, source)
     try:
         loader = yaml.SafeLoader(text)
-    except yaml.YAMLError:
-        return 0  # e.g. a control character: the loader reports it
+    except yaml.YAMLError:  # e.g. a control character: the loader reports it
+        return 0
     sizes: dict[str, int] = {}  # anchor -> expanded node count of its node
     open_anchors: list[tuple[str | None, int]] = []  # per open collection: anchor, count at start
-    count = 0
+    count = 0  # nodes so far (aliases as their anchor's size)
     try:
         while True:
             try:
@@ -98,10 +102,9 @@ def check_yaml(text: str | bytes, *, max_bytes: int = DEFAULT_MAX_BYTES,
                     count += 1  # undefined alias: the loader reports it
             elif isinstance(event, _NODE_EVENTS):
                 count += 1
-                if isinstance(event, yaml.ScalarEvent):
-                    if event.anchor is not None:
-                        sizes[event.anchor] = 1
-                else:
+                if isinstance(event, yaml.ScalarEvent) and event.anchor is not None:
+                    sizes[event.anchor] = 1
+                elif not isinstance(event, yaml.ScalarEvent):
                     open_anchors.append((event.anchor, count - 1))
                     if len(open_anchors) > max_depth:
                         raise ConfigError(f"{source}: nesting deeper than the limit of "

@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 
+from nlpplan.errors import SceneError
 from nlpplan.model import constraints as cons
 from nlpplan.planner.report import violation
 from nlpplan.problem import ProblemData
@@ -79,3 +80,23 @@ class Guarded:
         if self._refine is not None:
             sol = self._refine(sol, data, bound)
         return never_worse(self._solver, sol, data, w_start, self._hard_cost)
+
+
+def check_endpoints(obstacles, data: ProblemData) -> None:
+    """Raise ``SceneError`` if the start or the goal is inside the margin of a hard
+    obstacle: no path can then keep it (the constraints would make every solve
+    infeasible). Soft obstacles may hold them: their potential there is a constant of
+    the cost, and the path is still pushed out of them."""
+    for i, ob in enumerate(obstacles):
+        if not ob.hard:
+            continue
+        for what, x in (("start", data.start), ("goal", data.goal)):
+            sd = float(ob.distance(np.asarray(x, dtype=float))[0])
+            if not sd >= ob.margin:
+                where = "inside" if sd < 0 else "within the margin of"
+                pos = ", ".join(f"{float(v):.6g}" for v in x)
+                raise SceneError(
+                    f"the path's {what} ({pos}) is {where} hard obstacles[{i}] ({ob.kind}): "
+                    f"signed distance {sd:.6g}, margin {ob.margin:g}, short by "
+                    f"{ob.margin - sd:.6g}; move the {what} or the obstacle, or make it "
+                    "soft (hard: false)")

@@ -18,11 +18,10 @@ import casadi as ca
 import numpy as np
 
 from nlpplan.codegen import compile_problem
-from nlpplan.errors import SceneError
 from nlpplan.model import constraints as cons
 from nlpplan.model import criteria
 from nlpplan.planner import prepare as prep
-from nlpplan.planner.guard import Guarded, never_worse
+from nlpplan.planner.guard import Guarded, check_endpoints, never_worse
 from nlpplan.planner.options import PlannerOptions
 from nlpplan.planner.refine import sharpen, smooth_hard_gap
 from nlpplan.planner.report import PlanReport, hard_violations, plan_report, turning_value
@@ -278,20 +277,5 @@ class Planner:
         return float((data.gamma if weight is None else weight) * T)
 
     def check_endpoints(self, data: ProblemData) -> None:
-        """Raise ``SceneError`` if the start or the goal is inside the margin of a hard
-        obstacle: no path can then keep it (the constraints would make every solve
-        infeasible). Soft obstacles may hold them: their potential there is a constant of
-        the cost, and the path is still pushed out of them."""
-        for i, ob in enumerate(self.obstacles):
-            if not ob.hard:
-                continue
-            for what, x in (("start", data.start), ("goal", data.goal)):
-                sd = float(ob.distance(np.asarray(x, dtype=float))[0])
-                if not sd >= ob.margin:
-                    where = "inside" if sd < 0 else "within the margin of"
-                    pos = ", ".join(f"{float(v):.6g}" for v in x)
-                    raise SceneError(
-                        f"the path's {what} ({pos}) is {where} hard obstacles[{i}] ({ob.kind}): "
-                        f"signed distance {sd:.6g}, margin {ob.margin:g}, short by "
-                        f"{ob.margin - sd:.6g}; move the {what} or the obstacle, or make it "
-                        "soft (hard: false)")
+        """``guard.check_endpoints`` of this planner's obstacles."""
+        check_endpoints(self.obstacles, data)

@@ -4,15 +4,12 @@ Simulated kinds (``doorway``, ``cloud``, ``random``: ``scenes.simulated``) gener
 points, take a noisy image from every history camera, triangulate the estimate from those
 images and build the prior at the estimate, as the paper does (section 5). ``file``
 (``scenes.files``) reads an estimate (and optionally truth and prior) from disk; ``colmap``
-(``scenes.colmap``) reads a real reconstruction. The builders take typed arguments;
-``build_scene`` is the thin dispatcher that reads them from a config.
+(``scenes.colmap``) reads a real reconstruction. The builders take typed arguments (the
+config's dispatcher is ``nlpplan.app.scene.build_scene``); this module gathers the names.
 """
 
 from __future__ import annotations
 
-import numpy as np
-
-from nlpplan.errors import SceneError
 from nlpplan.scenes.base import (
     SCENE_KINDS,
     SIMULATED_KINDS,
@@ -22,40 +19,8 @@ from nlpplan.scenes.base import (
     interest_point,
 )
 from nlpplan.scenes.colmap import colmap_scene
-from nlpplan.scenes.colmap_pycolmap import read_any_model
 from nlpplan.scenes.files import file_scene
 from nlpplan.scenes.simulated import PointLayout, simulated_scene
 
-__all__ = ["SCENE_KINDS", "Scene", "build_scene", "check_points", "history_prior",
-           "interest_point", "point_layout"]
-
-
-def point_layout(scene_cfg) -> PointLayout:
-    """The ``PointLayout`` of a config's ``scene`` section (a simulated kind)."""
-    sc = scene_cfg
-    return PointLayout(kind=sc.kind, n_points=sc.n_points, center=tuple(sc.center),
-                       extent=tuple(sc.extent), door_width=sc.door_width,
-                       door_height=sc.door_height, rows=sc.rows, cols=sc.cols)
-
-
-def build_scene(cfg, rng: np.random.Generator | None = None) -> Scene:
-    """The scene of a config (``cfg.scene.kind``), seeded by ``cfg.seed`` unless ``rng``.
-
-    Reads ``cfg.scene``, ``cfg.camera`` and ``cfg.path`` (duck-typed) and calls the typed
-    builder of the kind.
-    """
-    rng = np.random.default_rng(cfg.seed) if rng is None else rng
-    sc, cam, path = cfg.scene, cfg.camera, cfg.path
-    kind = sc.kind
-    if kind in SIMULATED_KINDS:
-        return simulated_scene(point_layout(sc), cam.intrinsics(), path.history, path.interest,
-                               cam.up, cam.sigma, sc.regularization, rng)
-    if kind == "file":
-        return file_scene(sc.points, cam.intrinsics(), path.history, path.interest, cam.up,
-                          cam.sigma, sc.regularization)
-    if kind == "colmap":
-        return colmap_scene(sc.path, cam.sigma, sc.regularization, path.interest, path.goal,
-                            cam.up, cam.intrinsics(), sc.intrinsics, history=path.history,
-                            min_track=sc.min_track, max_error=sc.max_error,
-                            box_percentile=sc.box_percentile, read=read_any_model)
-    raise SceneError(f"scene.kind must be one of {SCENE_KINDS}, got {kind!r}")
+__all__ = ["SCENE_KINDS", "SIMULATED_KINDS", "PointLayout", "Scene", "check_points",
+           "colmap_scene", "file_scene", "history_prior", "interest_point", "simulated_scene"]

@@ -98,13 +98,13 @@ class IpoptSolver(Solver):
 
     def _solver(self, warm: bool) -> ca.Function:
         if warm not in self._solvers:
-            cfg = self.config
-            ipopt = {"print_level": 0, "max_iter": int(cfg.max_iter), "tol": float(cfg.tol),
+            sopt = self.config
+            ipopt = {"print_level": 0, "max_iter": int(sopt.max_iter), "tol": float(sopt.tol),
                      "sb": "yes"}
             if self.hessian == "gauss-newton":
                 ipopt.update(GN_OPTIONS)
-            if cfg.time_limit is not None:
-                ipopt["max_wall_time"] = float(cfg.time_limit)
+            if sopt.time_limit is not None:
+                ipopt["max_wall_time"] = float(sopt.time_limit)
             if self.hessian == "lbfgs":
                 ipopt["hessian_approximation"] = "limited-memory"
             if warm:
@@ -123,7 +123,7 @@ class IpoptSolver(Solver):
                 self._solvers[warm] = ca.nlpsol(f"ipopt_{'warm' if warm else 'cold'}", "ipopt",
                                                 self._nlp, opts)
             except RuntimeError as err:  # what the option lists could not tell
-                raise SolverError(backend_error_message(err, cfg.options, plugin="ipopt")) \
+                raise SolverError(backend_error_message(err, sopt.options, plugin="ipopt")) \
                     from None
         return self._solvers[warm]
 

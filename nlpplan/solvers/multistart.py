@@ -100,6 +100,42 @@ def _rank(r: SolveResult) -> float:
     return float(c) if c is not None and math.isfinite(c) else float(r.cost)
 
 
+def _starts(solver, data, w0, L_sample: float, count: int, seed: int, mode: str) -> list:
+    """``w0`` and ``count`` initial paths sampled inside ``L_sample`` (with random headings
+    when the cameras have orientation variables)."""
+    problem = solver.problem
+    starts = [w0]
+    if count > 0:
+        starts += list(sample_initial_paths(data.start, data.goal, L_sample,
+                                            problem.shape.n_free, count, seed, mode))
+    if count > 0 and problem.shape.n_theta:  # sampled starts also sample the headings
+        rng = np.random.default_rng([seed, 1])
+        starts[1:] = [random_headings(problem, data, problem.initial_variables(ws, data), rng)
+                      for ws in starts[1:]]
+    return starts
+
+
+def _same_as(problem, results: list, entries: list, tol: float):
+    """The index of the first earlier run that reached the last run's minimum (the same
+    waypoints within ``tol``, max-norm), or None."""
+    r = results[-1]
+    n = 3 * problem.shape.n_free
+    for j, other in enumerate(results[:-1]):
+        if other is not None and np.max(np.abs(other.w[:n] - r.w[:n])) <= tol:
+            return entries[j]["same_as"] if entries[j]["same_as"] is not None else j
+    return None
+
+
+def _entry(entry: dict, r: SolveResult, same) -> dict:
+    """``entry`` of one run completed from its result ``r``."""
+    entry.update(status=r.status.value, cost=r.cost, uncertainty=r.uncertainty,
+                 path_cost=r.path_cost, iterations=r.iterations,
+                 solve_time_s=r.solve_time_s, path=r.path.tolist(), same_as=same,
+                 best=False, improved=r.improved, **({"note": r.note} if r.note else {}),
+                 **({"hard_cost": r.extra["hard_cost"]} if "hard_cost" in r.extra else {}))
+    return entry
+
+
 def solve_multistart(solver: Solver, data, w0, bound: float, count: int, seed: int = 0,
                      warm: SolveResult | None = None, sample_bound: float | None = None,
                      time_limit: float | None = None, mode: str = "detour",
@@ -141,15 +177,8 @@ def solve_multistart(solver: Solver, data, w0, bound: float, count: int, seed: i
     L_sample = bound if math.isfinite(bound) else sample_bound
     if L_sample is None or not math.isfinite(L_sample):
         raise SolverError("multistart needs a finite bound to sample in: pass sample_bound")
-    w0 = solver.start_point(data, w0, warm)
-    starts = [w0]
-    if count > 0:
-        starts += list(sample_initial_paths(data.start, data.goal, L_sample,
-                                            problem.shape.n_free, count, seed, mode))
-    if count > 0 and problem.shape.n_theta:  # sampled starts also sample the headings
-        rng = np.random.default_rng([seed, 1])
-        starts[1:] = [random_headings(problem, data, problem.initial_variables(ws, data), rng)
-                      for ws in starts[1:]]
+    starts = _starts(solver, data, solver.start_point(data, w0, warm), L_sample, count, seed,
+                     mode)
     scale = max(float(np.linalg.norm(data.goal - data.start)), MIN_SCALE)
     results: list[SolveResult | None] = []
     entries: list[dict] = []
@@ -163,18 +192,7 @@ def solve_multistart(solver: Solver, data, w0, bound: float, count: int, seed: i
             continue
         r = solver.solve(data, ws, bound, warm if i == 0 else None)
         results.append(r)
-        same = None
-        for j, other in enumerate(results[:-1]):
-            n = 3 * problem.shape.n_free  # the same minimum: the same waypoints
-            if other is not None and np.max(np.abs(other.w[:n] - r.w[:n])) <= same_tol * scale:
-                same = entries[j]["same_as"] if entries[j]["same_as"] is not None else j
-                break
-        entry.update(status=r.status.value, cost=r.cost, uncertainty=r.uncertainty,
-                     path_cost=r.path_cost, iterations=r.iterations,
-                     solve_time_s=r.solve_time_s, path=r.path.tolist(), same_as=same,
-                     best=False, improved=r.improved, **({"note": r.note} if r.note else {}),
-                     **({"hard_cost": r.extra["hard_cost"]} if "hard_cost" in r.extra else {}))
-        entries.append(entry)
+        entries.append(_entry(entry, r, _same_as(problem, results, entries, same_tol * scale)))
     eligible = [i for i, r in enumerate(results)
                 if r is not None and math.isfinite(r.cost) and r.status != SolveStatus.NONFINITE
                 and _feasible(solver, r.w, p, bound)]

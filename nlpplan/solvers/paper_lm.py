@@ -56,6 +56,27 @@ class PaperLMOptions(DampingOptions):
                               "[scene units]: ~sqrt(machine epsilon)")
 
 
+def _information(fn, R: np.ndarray, P: np.ndarray, ctx) -> np.ndarray:
+    """Information (n_cam, N, 6) of every point from the cameras at the rows of ``P`` with
+    the rotations ``R`` (9 x n_cam, column-major 3 x 3 each)."""
+    Rcat = ca.DM(R.T.reshape(-1, 3, 3).transpose(0, 2, 1).transpose(1, 0, 2).reshape(3, -1))
+    L = np.asarray(fn(ctx["X"], Rcat, ca.DM(P.T), ctx["scal"]["sigma"],
+                      ctx["scal"]["sharpness"]))  # 6 x (N n_cam)
+    return L.reshape(6, P.shape[0], ctx["N"]).transpose(1, 2, 0)
+
+
+def _forward_jacobian(f, w: np.ndarray, step: float):
+    """``f(w)`` and its forward-difference Jacobian, steps ``step (1 + |w_k|)``."""
+    h = step * (1.0 + np.abs(w))
+    r0 = f(w)
+    J = np.empty((r0.size, w.size))
+    for k in range(w.size):
+        wk = w.copy()
+        wk[k] += h[k]
+        J[:, k] = (f(wk) - r0) / h[k]
+    return r0, J
+
+
 class PaperLMSolver(Solver):
     """The paper's LM: forward differences with O(MN) information bookkeeping.
 
@@ -166,33 +187,16 @@ class PaperLMSolver(Solver):
 
     def _infos(self, fn, P: np.ndarray, ctx) -> np.ndarray:
         """Information (n_cam, N, 6) of every point in the cameras at the rows of ``P``."""
-        R = np.asarray(self._pose(ca.DM(P.T), ctx["c"]))  # 9 x n_cam, column-major 3x3 each
-        Rcat = ca.DM(R.T.reshape(-1, 3, 3).transpose(0, 2, 1).transpose(1, 0, 2).reshape(3, -1))
-        L = np.asarray(fn(ctx["X"], Rcat, ca.DM(P.T), ctx["scal"]["sigma"],
-                          ctx["scal"]["sharpness"]))  # 6 x (N n_cam)
-        return L.reshape(6, P.shape[0], ctx["N"]).transpose(1, 2, 0)
-
-    def _marginal_residual(self, w, ctx) -> np.ndarray:
-        """Pose-aware residual: the problem's ``residual`` Function (see the module notes)."""
-        return np.asarray(self.problem.function("residual")(ca.DM(w), ctx["p"])).ravel()
-
-    def _marginal_residual_jac(self, w, ctx, step: float):
-        h = step * (1.0 + np.abs(w))
-        r0 = self._marginal_residual(w, ctx)
-        J = np.empty((r0.size, w.size))
-        for k in range(w.size):
-            wk = w.copy()
-            wk[k] += h[k]
-            J[:, k] = (self._marginal_residual(wk, ctx) - r0) / h[k]
-        return r0, J
+        return _information(fn, np.asarray(self._pose(ca.DM(P.T), ctx["c"])), P, ctx)
 
     def _oriented_infos(self, fn, P: np.ndarray, TH: np.ndarray, ctx) -> np.ndarray:
         """``_infos`` of cameras at the rows of ``P`` with the angles at the rows of ``TH``."""
         R = np.asarray(self._oriented_pose(ca.DM(P.T), ca.DM(TH.T), ctx["c"]))
-        Rcat = ca.DM(R.T.reshape(-1, 3, 3).transpose(0, 2, 1).transpose(1, 0, 2).reshape(3, -1))
-        L = np.asarray(fn(ctx["X"], Rcat, ca.DM(P.T), ctx["scal"]["sigma"],
-                          ctx["scal"]["sharpness"]))
-        return L.reshape(6, P.shape[0], ctx["N"]).transpose(1, 2, 0)
+        return _information(fn, R, P, ctx)
+
+    def _marginal_residual(self, w, ctx) -> np.ndarray:
+        """Pose-aware residual: the problem's ``residual`` Function (see the module notes)."""
+        return np.asarray(self.problem.function("residual")(ca.DM(w), ctx["p"])).ravel()
 
     def _cameras(self, x, ctx):
         """Positions (n_c, 3) and angles (n_c, dof) of the cameras with variables."""
@@ -254,7 +258,7 @@ class PaperLMSolver(Solver):
     def _residual_jac(self, w, ctx, step: float):
         """Residual and its forward-difference Jacobian with the section 6.1 bookkeeping."""
         if ctx["pose_aware"]:
-            return self._marginal_residual_jac(w, ctx, step)
+            return _forward_jacobian(lambda v: self._marginal_residual(v, ctx), w, step)
         N, K = ctx["N"], ctx["K"]
         W = w.reshape(K, 3)
         h = step * (1.0 + np.abs(W))  # (K, 3) per-coordinate steps

@@ -22,8 +22,9 @@ from nlpplan.app.bench.timing import (
 )
 from nlpplan.app.config import config_from_dict
 from nlpplan.app.options import planner_options
+from nlpplan.app.scene import build_scene
 from nlpplan.planner import Planner
-from nlpplan.scenes.scene import build_scene, interest_point
+from nlpplan.scenes.scene import interest_point
 from nlpplan.solvers import make_solver
 
 # Relative forward-difference steps: the paper-lm Jacobian's, and scipy's 2-point default
