@@ -31,7 +31,8 @@ ALLOWED = {
             "loop"},
 }
 LEAVES = ("errors", "_version", "_atomic")  # modules every part may import
-MAX_FUNCTION_LINES = 100
+MAX_FUNCTION_LINES = 80
+MAX_CLASS_LINES = 250
 
 
 def _module_name(path: Path) -> str:
@@ -162,6 +163,26 @@ def test_no_function_over_limit():
     assert not long, "functions over the limit:\n" + "\n".join(long)
 
 
+def test_no_class_over_limit():
+    long = []
+    for mod, path in _modules().items():
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ClassDef):
+                n = node.end_lineno - node.lineno + 1
+                if n > MAX_CLASS_LINES:
+                    long.append(f"{mod}.{node.name}: {n} lines")
+    assert not long, "classes over the limit:\n" + "\n".join(long)
+
+
+def test_config_only_in_app():
+    """Only ``app/`` reads a config: no module below it imports ``app`` (the layers) or
+    names the config's loader."""
+    bad = [f"{mod}" for mod, path in _modules().items()
+           if _part(mod) not in ("app", None, "__main__")
+           and ("load_config" in path.read_text() or "cfg." in path.read_text())]
+    assert not bad, f"modules below app/ that read a config: {bad}"
+
+
 def test_no_reference_to_design_notes():
     hits = [f"{p.relative_to(PACKAGE.parent)}" for p in PACKAGE.rglob("*")
             if p.is_file() and p.suffix in (".py", ".c", ".h", ".md")
@@ -179,3 +200,33 @@ def test_public_api_resolves():
 
     missing = [name for name in nlpplan.__all__ if getattr(nlpplan, name, None) is None]
     assert not missing, f"public names that do not resolve: {missing}"
+
+
+# Parts that use the problem, solver and image-source protocols: they call what the
+# protocol declares and never ask an object what it has.
+PROTOCOL_USERS = ("solvers", "codegen", "planner", "loop")
+
+
+def _probes(tree: ast.AST) -> list[tuple[int, str]]:
+    """``hasattr(...)``, ``getattr(obj, name, default)`` and ``__getattr__`` delegation."""
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Name):
+            if node.func.id == "hasattr" or (node.func.id == "getattr" and len(node.args) > 2):
+                out.append((node.lineno, node.func.id))
+        elif isinstance(node, ast.FunctionDef) and node.name == "__getattr__":
+            out.append((node.lineno, "__getattr__"))
+    return out
+
+
+def test_no_protocol_probing():
+    bad = [f"{mod}:{line} {what}" for mod, path in _modules().items()
+           if _part(mod) in PROTOCOL_USERS
+           for line, what in _probes(ast.parse(path.read_text()))]
+    assert not bad, "attribute probing instead of the protocol:\n" + "\n".join(bad)
+
+
+def test_the_probe_detector_finds_probes():
+    src = ("def f(p):\n    return getattr(p, 'x', 0) + hasattr(p, 'y')\n"
+           "class A:\n    def __getattr__(self, n):\n        return 1\n")
+    assert sorted(w for _, w in _probes(ast.parse(src))) == ["__getattr__", "getattr", "hasattr"]

@@ -56,7 +56,8 @@ def criterion_data(kind, **kw):
 
 @pytest.fixture(scope="module")
 def problems():
-    return {m: ViewPathProblem(ProblemShape(N, K, INTR, measure=m)) for m in criteria.MEASURES}
+    return {m: ViewPathProblem(ProblemShape(N, K, INTR, measure=m, edge_inset=0.0))
+            for m in criteria.MEASURES}
 
 
 def problem_of(problems, kind):
@@ -189,7 +190,7 @@ def test_weight_zero_points_change_nothing(problems, measure):
     masked = ProblemData(X, prior, data.start, data.goal, data.interest, alpha=data.alpha,
                          q=data.q, sharpness=data.sharpness, point_weights=rho,
                          n_effective=N)
-    big = ViewPathProblem(ProblemShape(N + extra, K, INTR, measure=measure))
+    big = ViewPathProblem(ProblemShape(N + extra, K, INTR, measure=measure, edge_inset=0.0))
     pr = problems[measure]
     w = pr.straight_waypoints(data.start, data.goal) + rng.normal(0, 0.3, 3 * K)
     p, pm = pr.pack(data), big.pack(masked)
@@ -276,7 +277,7 @@ def test_config_criterion_choices_and_bound():
 
     base = {"name": "t", "scene": {"kind": "cloud", "n_points": 20}, "path": {"goal": [-5, 0, 0]}}
     cfg = config_from_dict({**base, "cost": {"criterion": "relative-a"}})
-    assert planner_options(cfg).criterion == "relative-a"
+    assert planner_options(cfg).cost.criterion == "relative-a"
     with pytest.raises(ConfigError, match="cost.criterion.*a-opt.*relative-a.*d-opt"):
         config_from_dict({**base, "cost": {"criterion": "trace"}})
     with pytest.raises(ConfigError, match="bound: 'tight'.*d-opt.*bound: none"):
@@ -291,7 +292,7 @@ def crane():
 
     from nlpplan.app.config import load_config
     from nlpplan.app.options import planner_options
-    from nlpplan.scenes.scene import build_scene
+    from nlpplan.app.scene import build_scene
 
     cfg = load_config(Path(__file__).resolve().parents[1] / "configs/crane_mast_relative.yaml")
     scene = build_scene(cfg)

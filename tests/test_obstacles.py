@@ -17,6 +17,7 @@ from nlpplan.app.cli import main
 from nlpplan.app.config import ConfigError, config_from_dict, load_config
 from nlpplan.app.experiment import plan_scene
 from nlpplan.app.options import planner_options
+from nlpplan.app.scene import build_scene
 from nlpplan.model.obstacles import (
     Box,
     HalfSpace,
@@ -27,7 +28,6 @@ from nlpplan.model.obstacles import (
 from nlpplan.model.segments import path_segment_clearance
 from nlpplan.planner import Planner
 from nlpplan.problem import ProblemShape, ViewPathProblem
-from nlpplan.scenes.scene import build_scene
 from reference import dense_clearance
 
 matplotlib.use("Agg")
@@ -105,7 +105,7 @@ def test_obstacles_are_hashable_and_part_of_the_shape_key():
     from nlpplan.model.camera import Intrinsics
 
     intr = Intrinsics(500, 500, 320, 240, 640, 480)
-    keys = {ProblemShape(5, 2, intr, obstacles=obs).key()
+    keys = {ProblemShape(5, 2, intr, obstacles=obs, edge_inset=0.0).key()
             for obs in ((), a, a[:1], build_obstacles([{**OBSTACLES[0], "hard": True}]))}
     assert len(keys) == 4
     assert isinstance(a[2], HalfSpace) and a[2].normal == (0.0, 0.0, 1.0)

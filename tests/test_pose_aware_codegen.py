@@ -18,10 +18,10 @@ from test_orientation_codegen import _python_plan  # the same config and start r
 from nlpplan.app.cli import main
 from nlpplan.app.config import load_config
 from nlpplan.app.options import planner_options
+from nlpplan.app.scene import build_scene
 from nlpplan.codegen import build
 from nlpplan.planner import Planner
 from nlpplan.problem.marginal import MarginalViewPathProblem
-from nlpplan.scenes.scene import build_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs/pointcloud.yaml"
@@ -92,7 +92,7 @@ def test_export_plans_as_the_python_sqp(exported, mode):
     assert run.returncode in (0, 2), run.stderr
     rows = [[float(v) for v in line.split()] for line in run.stdout.splitlines()]
     planner, data, sol = _python_plan(_sets(mode))
-    assert isinstance(planner.problem_and_solver()[0], MarginalViewPathProblem)
+    assert planner.problem_and_solver()[0].pose_aware
     M = sol.path.shape[0]
     np.testing.assert_allclose(np.array(rows[:M]), sol.path, rtol=0, atol=1e-8)
     if mode != "look-at":

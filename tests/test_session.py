@@ -13,6 +13,7 @@ import pytest
 from nlpplan.app.cli import main
 from nlpplan.app.config import load_config
 from nlpplan.app.options import planner_options, session_from_config, session_options
+from nlpplan.app.scene import build_scene
 from nlpplan.errors import SessionError
 from nlpplan.loop import session as session_mod
 from nlpplan.loop.buckets import bucket_size, pad_data
@@ -22,7 +23,6 @@ from nlpplan.loop.sources import SimulatedImages
 from nlpplan.model.camera import Intrinsics, look_at_rotations, project_points
 from nlpplan.planner import Planner, PlannerOptions
 from nlpplan.problem import ProblemShape, ViewPathProblem
-from nlpplan.scenes.scene import build_scene
 from nlpplan.solvers import SolverOptions
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -53,7 +53,8 @@ def _padding_problem(N=30, B=64, K=2):
                         scene.points.mean(axis=0))
 
     def shape(n):
-        return ProblemShape(n_points=n, n_free=K, intrinsics=po.intrinsics, up=po.up)
+        return ProblemShape(n_points=n, n_free=K, intrinsics=po.intrinsics, up=po.up,
+                            edge_inset=0.0)
 
     w = np.random.default_rng(3).normal(0, 1, 3 * K) + ViewPathProblem(
         shape(N)).straight_waypoints(data.start, data.goal)

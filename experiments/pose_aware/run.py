@@ -25,11 +25,11 @@ import yaml
 
 from nlpplan.app.config.loader import config_from_dict
 from nlpplan.app.options import planner_options, receding_options
+from nlpplan.app.scene import build_scene
 from nlpplan.loop.gtsam_ba import FullBundleAdjustment
 from nlpplan.loop.receding import RecedingHorizon
 from nlpplan.loop.sources import NoisyPoseImages
 from nlpplan.planner import Planner
-from nlpplan.scenes.scene import build_scene
 
 SCENES = ("pointcloud", "doorway", "localization")
 SIGMAS = [0.02, 0.2]
@@ -79,9 +79,9 @@ def fly(cfg, scene):
     planner = Planner(po, scene.n_points)
     ro = receding_options(cfg)
     source = NoisyPoseImages(scene.points_true, po.intrinsics, po.sigma, ro.seed,
-                             rotation_sigma=po.pose_prior_sigma[0],
-                             position_sigma=po.pose_prior_sigma[1])
-    estimator = FullBundleAdjustment(po.intrinsics, po.sigma, *po.pose_prior_sigma,
+                             rotation_sigma=po.poses.prior_sigma[0],
+                             position_sigma=po.poses.prior_sigma[1])
+    estimator = FullBundleAdjustment(po.intrinsics, po.sigma, *po.poses.prior_sigma,
                                      regularization=ro.regularization)
     rep = RecedingHorizon(ro, planner, scene, source, estimator).run()
     return planner, {m: {"mean": {k: rep.runs[m].stats.mean.get(k) for k in KEYS},

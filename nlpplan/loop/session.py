@@ -47,6 +47,7 @@ from nlpplan.errors import DegeneratePoseError, SessionError
 from nlpplan.loop.buckets import bucket_size, pad_data
 from nlpplan.loop.session_map import MapOptions, PointMap
 from nlpplan.model.camera import check_pose, check_rotation, rotation_numeric
+from nlpplan.model.cost import total_cost
 from nlpplan.model.information import look_at_information, trace_inv_sym3_array
 from nlpplan.planner import Planner, PlannerOptions
 from nlpplan.problem.base import ROTATION_ATOL
@@ -166,10 +167,10 @@ class Session:
                                f"{type(options).__name__}")
         self.planner_options = planner_options
         self.options = options
-        estimated = planner_options.poses == "estimated"
+        estimated = planner_options.poses.estimated
         self.map = PointMap(planner_options.intrinsics, float(planner_options.sigma),
                             options.map,
-                            tuple(planner_options.pose_prior_sigma) if estimated else None)
+                            tuple(planner_options.poses.prior_sigma) if estimated else None)
         self.planners: dict[int, Planner] = {}
         self.builds: list[tuple[int, int, float]] = []  # (bucket, K, seconds) per build
         self._previous: Plan | None = None
@@ -313,8 +314,9 @@ class Session:
                                               o.up, o.sigma)
         U = float(np.mean(trace_inv_sym3_array(L)))
         D = abs(float(np.linalg.norm(path[1] - path[0])) - data.offset) ** data.q
+        C = total_cost(U, D, 0.0, None, data.alpha, 0.0, 0.0)  # no obstacle, no turn
         return Plan(path=path, rotations=self._rotations(path, interest), uncertainty=U,
-                    path_cost=D, cost=U + data.alpha * D, start_cost=U + data.alpha * D,
+                    path_cost=D, cost=C, start_cost=C,
                     improved=True, status="goal", iterations=0, solve_time_s=0.0,
                     n_points=data.points.shape[0], bucket=B, n_free=0, compiled=False,
                     compile_s=0.0, target=data.goal.copy(), interest=np.asarray(interest, float))
@@ -327,18 +329,17 @@ class Session:
         if built:
             self.builds.append((B, K, compile_s))
         w0 = self._warm_theta(planner, self.warm_start(data.start, data.goal, K), data, K)
+        # Planner.plan is never worse than its start (the one never-worse check: the start
+        # path comes back when the plan is worse under the hard visibility test)
         sol = planner.plan(pad_data(data, B), w0.copy(), n_free=K)
+        w = np.asarray(sol.w, float)
         start = planner.evaluate(w0, data, K)
-        w = sol.w if np.all(np.isfinite(sol.w)) else w0
         report = planner.evaluate(w, data, K)
-        improved = getattr(sol, "improved", None)  # Planner.plan's own, where it has one
-        improved = bool(report["cost"] <= start["cost"] if improved is None else improved)
-        if report["cost"] > start["cost"]:  # never worse than where it started
-            w, report, improved = w0, start, False
+        improved = bool(sol.improved)
         path = np.asarray(report["path"])
         rotations = self._rotations(path, interest)
         po = self.planner_options
-        if po.orientation != "look-at" or po.goal_orientation == "given":  # the planned ones
+        if po.orientation.mode != "look-at" or po.orientation.goal == "given":  # as planned
             rotations[1:] = np.array(report["rotations"])[1:]
         return Plan(path=path, rotations=rotations,
                     uncertainty=report["uncertainty"], path_cost=report["path_cost"],
@@ -386,8 +387,9 @@ class Session:
         up = self.planner_options.up
         Rs = [np.asarray(self.map.rotations[-1])]
         Rs += [rotation_numeric(p, interest, up) for p in path[1:]]
-        if self.planner_options.goal_orientation == "given":  # the target camera's, given
-            Rs[-1] = np.asarray(self.planner_options.goal_rotation, float).reshape(3, 3)
+        orient = self.planner_options.orientation
+        if orient.goal == "given":  # the target camera's, given
+            Rs[-1] = np.asarray(orient.goal_rotation, float).reshape(3, 3)
         return np.array(Rs)
 
 
@@ -395,7 +397,7 @@ def _check_target(target, interest, options: PlannerOptions) -> None:
     """``SessionError`` when the plan's target camera would look at the interest point from
     on it (or along the up vector): its look-at rotation is undefined (as for an image
     there). A target with a given rotation (``goal_orientation: given``) is free."""
-    if options.goal_orientation == "given":
+    if options.orientation.goal == "given":
         return
     try:
         check_pose(target, interest, options.up, "goal")
@@ -433,17 +435,17 @@ def fly_simulated(session: Session, source, rotations, centres, trial: int = 0,
     images = source.capture_history(rotations, centres, trial)
     for k, (R, p, (obs, mask)) in enumerate(zip(rotations, centres, images, strict=True)):
         session.add_image(("history", k), R, p, _keypoints(obs, mask), known=True)
-    measure = getattr(source, "pose_measurement", None)
     plans = []
     for step in range(1, max_steps + 1):
         plan = session.plan()
         plans.append(plan)
         R, nxt = plan.rotations[1], plan.path[1]
         obs, mask = source.capture(R, nxt, trial, step)
-        if measure is None:
+        measured = source.pose_measurement(R, nxt, trial, step)
+        if measured is None:
             session.add_image(("step", step), R, nxt, _keypoints(obs, mask), known=True)
         else:
-            Rm, cm = measure(R, nxt, trial, step)
+            Rm, cm = measured
             session.add_image(("step", step), Rm, cm, _keypoints(obs, mask), known=False)
         if plan.n_free == 0 and np.allclose(nxt, session.goal):
             return plans

@@ -31,6 +31,7 @@ from nlpplan.model.camera import (
     pose_function,
 )
 from nlpplan.model.information import SYM3, check_information_range, check_sigma, sym3_from_matrix
+from nlpplan.problem.terms.visibility import VISIBILITY_INSET, LogisticVisibility
 
 SCALARS = ("alpha", "beta", "q", "offset", "sharpness", "sigma", "gamma")
 # Entries of the solvers' parameter after the problem's: the cost scale 1 / C(w0) of the
@@ -58,11 +59,12 @@ class ProblemShape:
         margin on every whole segment (``constraints.obstacle_constraints``).
     segment_samples : interior samples per segment for the obstacle potential.
     parallelization : CasADi map parallelization, "serial" or "openmp".
-    measure : per-point measure ``c_i`` of the criterion, one of ``criteria.MEASURES``
+    measure : per-point measure ``c_i`` of the criterion (``criteria.check_measure``)
         ("trace" for ``a-opt`` and ``relative-a``, "logdet" for ``d-opt``; see
         ``model.criteria``): the only part of the criterion that changes the graph.
     edge_inset : centre of the smooth visibility's logistic edges inside the image border
-        [ramp widths], >= 0 (``information.visibility_weight``).
+        [ramp widths], >= 0 (``information.visibility_weight``; default
+        ``terms.visibility.VISIBILITY_INSET``, the planner's too).
     orientation : how the free cameras' rotations are parametrized, one of
         ``camera.ORIENTATIONS`` (default "look-at": no orientation variables; see
         ``model.camera``). The variables are ``x = [w (3K); theta]``, ``theta`` the
@@ -89,7 +91,7 @@ class ProblemShape:
     segment_samples: int = 4
     parallelization: str = "serial"
     measure: str = "trace"
-    edge_inset: float = 0.0
+    edge_inset: float = VISIBILITY_INSET
     orientation: str = "look-at"
     pitch: float = 0.0
     pitch_limits: tuple[float, float] = (-1.2, 1.2)
@@ -108,8 +110,7 @@ class ProblemShape:
             raise ConfigError(
                 f"cost.residual must be one of {costs.RESIDUAL_FORMS}, got {self.residual_form!r}"
             )
-        if self.measure not in criteria.MEASURES:
-            raise ConfigError(f"measure must be one of {criteria.MEASURES}, got {self.measure!r}")
+        criteria.check_measure(self.measure)
         check_orientation(self.orientation, self.pitch, self.pitch_limits,
                           self.goal_orientation)
         object.__setattr__(self, "pitch", float(self.pitch))
@@ -120,6 +121,11 @@ class ProblemShape:
                               f"got {self.max_turn!r}")
         if mt != float("inf") and not self.turning:
             raise ConfigError("max_turn needs turning=True (the turn terms are in the graph)")
+
+    @property
+    def visibility(self) -> LogisticVisibility:
+        """The visibility model (``terms.visibility.LogisticVisibility`` at ``edge_inset``)."""
+        return LogisticVisibility(self.edge_inset)
 
     @property
     def n_cameras(self) -> int:
@@ -447,6 +453,13 @@ class Problem(ABC):
     FUNCTIONS = ("cost", "residual", "residual_jac", "gradient", "gn_hessian", "hessian",
                  "constraint_hessian", "constraints", "evaluate_hard")
     compiled = False  # whether the Functions run as compiled C
+    # Whether the future poses are estimated with the points (the marginal U): what the
+    # pose-aware solver paths (paper-lm's residual, the C export's data) switch on.
+    pose_aware = False
+    # The attributes every implementation sets (a compiled problem takes all of its base's).
+    ATTRIBUTES = ("shape", "layout", "n_residuals", "n_constraints", "w_sym", "p_sym",
+                  "C_expr", "e_expr", "path_terms", "future_poses", "initial_function",
+                  "pose_aware", "cache_key", "build_time_s")
 
     shape: ProblemShape
     layout: ParamLayout
@@ -459,6 +472,13 @@ class Problem(ABC):
     path_terms: ca.Function
     future_poses: ca.Function
     initial_function: ca.Function
+    build_time_s: float
+
+    @property
+    def cache_key(self) -> str:
+        """Key of the compiled code of this problem: its shape's (``ProblemShape.key``); a
+        problem whose Functions differ for the same shape names its own."""
+        return self.shape.key()
 
     @abstractmethod
     def function(self, name: str) -> ca.Function:

@@ -1,10 +1,11 @@
 """The paper's method as described in its section 6.1: LM with a forward-difference Jacobian.
 
 Numpy, vectorized over the points. The per-camera information comes from the package's one
-formula (``information.view_information_function``, soft visibility) and the traces from
-``information.trace_inv_sym3_array``. The bookkeeping of section 6.1: with
-``L_tot = L0 + sum_j L_j`` over the future cameras, perturbing coordinate ``a`` of free
-camera ``j`` changes only its own term, so the perturbed total is
+formula (``information.view_information_function``, soft visibility) and the per-point
+measure of the problem's criterion (``criteria.point_measure`` of ``shape.measure``). The
+bookkeeping of section 6.1: with ``L_tot = L0 + sum_j L_j`` over the future cameras,
+perturbing coordinate ``a`` of free camera ``j`` changes only its own term, so the perturbed
+total is
 ``L_tot - L_j + L_j(p_j + h e_a)``. Per Jacobian that is 4 information evaluations per free
 camera (the base and 3 forward perturbations) instead of ``3(M-2) + 1`` evaluations of all
 of them: O(MN) instead of O(M^2 N). The goal camera is fixed, so its information is computed
@@ -39,9 +40,10 @@ from nlpplan.errors import SolverError
 from nlpplan.model import cost as costs
 from nlpplan.model.camera import oriented_rotation, pose_function
 from nlpplan.model.constraints import Ellipsoid, PoseSet
-from nlpplan.model.information import trace_inv_sym3_array, view_information_function
+from nlpplan.model.criteria import point_measure
+from nlpplan.model.information import view_information_function
 from nlpplan.problem import SCALARS, ProblemData
-from nlpplan.problem.viewpath import camera_rotations
+from nlpplan.problem.poses import camera_rotations
 from nlpplan.solvers.base import Solver, SolveResult, SolveStatus, positive, raise_if_interrupted
 from nlpplan.solvers.lm import DampingOptions, levenberg_marquardt
 
@@ -52,6 +54,27 @@ class PaperLMOptions(DampingOptions):
 
     fd_step: float = positive(1.5e-8, "forward-difference step h = fd_step (1 + |x|) "
                               "[scene units]: ~sqrt(machine epsilon)")
+
+
+def _information(fn, R: np.ndarray, P: np.ndarray, ctx) -> np.ndarray:
+    """Information (n_cam, N, 6) of every point from the cameras at the rows of ``P`` with
+    the rotations ``R`` (9 x n_cam, column-major 3 x 3 each)."""
+    Rcat = ca.DM(R.T.reshape(-1, 3, 3).transpose(0, 2, 1).transpose(1, 0, 2).reshape(3, -1))
+    L = np.asarray(fn(ctx["X"], Rcat, ca.DM(P.T), ctx["scal"]["sigma"],
+                      ctx["scal"]["sharpness"]))  # 6 x (N n_cam)
+    return L.reshape(6, P.shape[0], ctx["N"]).transpose(1, 2, 0)
+
+
+def _forward_jacobian(f, w: np.ndarray, step: float):
+    """``f(w)`` and its forward-difference Jacobian, steps ``step (1 + |w_k|)``."""
+    h = step * (1.0 + np.abs(w))
+    r0 = f(w)
+    J = np.empty((r0.size, w.size))
+    for k in range(w.size):
+        wk = w.copy()
+        wk[k] += h[k]
+        J[:, k] = (f(wk) - r0) / h[k]
+    return r0, J
 
 
 class PaperLMSolver(Solver):
@@ -158,39 +181,22 @@ class PaperLMSolver(Solver):
                 "goal": np.asarray(data.goal, dtype=float),
                 # U = (1/n_eff) sum_i rho_i t_i (ParamLayout): r_i = sqrt(rho_i t_i / n_eff)
                 "rho": data.weights(), "n_eff": data.normalizer(),
-                "pose_aware": bool(getattr(self.problem, "pose_aware", False)),
+                "pose_aware": self.problem.pose_aware,
                 "turn_args": ([ca.DM(data.start), ca.DM(data.goal), c, R_start, R_goal,
                                scal["gamma"]] if shape.turning else None)}
 
     def _infos(self, fn, P: np.ndarray, ctx) -> np.ndarray:
         """Information (n_cam, N, 6) of every point in the cameras at the rows of ``P``."""
-        R = np.asarray(self._pose(ca.DM(P.T), ctx["c"]))  # 9 x n_cam, column-major 3x3 each
-        Rcat = ca.DM(R.T.reshape(-1, 3, 3).transpose(0, 2, 1).transpose(1, 0, 2).reshape(3, -1))
-        L = np.asarray(fn(ctx["X"], Rcat, ca.DM(P.T), ctx["scal"]["sigma"],
-                          ctx["scal"]["sharpness"]))  # 6 x (N n_cam)
-        return L.reshape(6, P.shape[0], ctx["N"]).transpose(1, 2, 0)
-
-    def _marginal_residual(self, w, ctx) -> np.ndarray:
-        """Pose-aware residual: the problem's ``residual`` Function (see the module notes)."""
-        return np.asarray(self.problem.function("residual")(ca.DM(w), ctx["p"])).ravel()
-
-    def _marginal_residual_jac(self, w, ctx, step: float):
-        h = step * (1.0 + np.abs(w))
-        r0 = self._marginal_residual(w, ctx)
-        J = np.empty((r0.size, w.size))
-        for k in range(w.size):
-            wk = w.copy()
-            wk[k] += h[k]
-            J[:, k] = (self._marginal_residual(wk, ctx) - r0) / h[k]
-        return r0, J
+        return _information(fn, np.asarray(self._pose(ca.DM(P.T), ctx["c"])), P, ctx)
 
     def _oriented_infos(self, fn, P: np.ndarray, TH: np.ndarray, ctx) -> np.ndarray:
         """``_infos`` of cameras at the rows of ``P`` with the angles at the rows of ``TH``."""
         R = np.asarray(self._oriented_pose(ca.DM(P.T), ca.DM(TH.T), ctx["c"]))
-        Rcat = ca.DM(R.T.reshape(-1, 3, 3).transpose(0, 2, 1).transpose(1, 0, 2).reshape(3, -1))
-        L = np.asarray(fn(ctx["X"], Rcat, ca.DM(P.T), ctx["scal"]["sigma"],
-                          ctx["scal"]["sharpness"]))
-        return L.reshape(6, P.shape[0], ctx["N"]).transpose(1, 2, 0)
+        return _information(fn, R, P, ctx)
+
+    def _marginal_residual(self, w, ctx) -> np.ndarray:
+        """Pose-aware residual: the problem's ``residual`` Function (see the module notes)."""
+        return np.asarray(self.problem.function("residual")(ca.DM(w), ctx["p"])).ravel()
 
     def _cameras(self, x, ctx):
         """Positions (n_c, 3) and angles (n_c, dof) of the cameras with variables."""
@@ -215,8 +221,8 @@ class PaperLMSolver(Solver):
         L_base = self._oriented_infos(self._info_cams, P, TH, ctx)
         L_pert = self._oriented_infos(self._info_vars, Pp, THp, ctx)
         L_tot = ctx["L_fixed"] + L_base.sum(0)
-        t0 = trace_inv_sym3_array(L_tot)
-        t1 = trace_inv_sym3_array(L_tot[None] - L_base[cam] + L_pert)  # n_variables, N
+        t0 = self._measure(L_tot)
+        t1 = self._measure(L_tot[None] - L_base[cam] + L_pert)  # n_variables, N
         rho, n_eff = ctx["rho"], ctx["n_eff"]
         rU0 = np.sqrt(rho * t0 / n_eff)
         JU = (np.sqrt(rho * t1 / n_eff) - rU0).T / h
@@ -229,6 +235,11 @@ class PaperLMSolver(Solver):
         rT, JT = self._turn_rows(x, h, ctx)
         return np.concatenate([rU0, rp[:, 0], rT]), np.vstack([JU, Jp, JT])
 
+    def _measure(self, L6: np.ndarray) -> np.ndarray:
+        """The criterion's per-point measure (``problem.shape.measure``) of informations
+        ``L6`` (..., 6)."""
+        return point_measure(self.problem.shape.measure, L6)
+
     def _residual(self, w, ctx) -> np.ndarray:
         if ctx["pose_aware"]:
             return self._marginal_residual(w, ctx)
@@ -240,14 +251,14 @@ class PaperLMSolver(Solver):
             w = w[: 3 * ctx["K"]]
         else:
             L = self._infos(self._info_cost, w.reshape(-1, 3), ctx)
-        t = trace_inv_sym3_array(ctx["L_fixed"] + L.sum(0))
+        t = self._measure(ctx["L_fixed"] + L.sum(0))
         rp = np.asarray(self._path_res_one(ca.DM(w), *ctx["path_args"])).ravel()
         return np.concatenate([np.sqrt(ctx["rho"] * t / ctx["n_eff"]), rp, rT])
 
     def _residual_jac(self, w, ctx, step: float):
         """Residual and its forward-difference Jacobian with the section 6.1 bookkeeping."""
         if ctx["pose_aware"]:
-            return self._marginal_residual_jac(w, ctx, step)
+            return _forward_jacobian(lambda v: self._marginal_residual(v, ctx), w, step)
         N, K = ctx["N"], ctx["K"]
         W = w.reshape(K, 3)
         h = step * (1.0 + np.abs(W))  # (K, 3) per-coordinate steps
@@ -256,8 +267,8 @@ class PaperLMSolver(Solver):
         L = self._infos(self._info_jac, np.vstack([W, pert]), ctx)
         L_base, L_pert = L[:K], L[K:].reshape(K, 3, N, 6)
         L_tot = ctx["L_fixed"] + L_base.sum(0)
-        t0 = trace_inv_sym3_array(L_tot)
-        t1 = trace_inv_sym3_array(L_tot[None, None] - L_base[:, None] + L_pert)  # K, 3, N
+        t0 = self._measure(L_tot)
+        t1 = self._measure(L_tot[None, None] - L_base[:, None] + L_pert)  # K, 3, N
         rho, n_eff = ctx["rho"], ctx["n_eff"]
         rU0 = np.sqrt(rho * t0 / n_eff)  # a weight 0 gives exact zeros (residual and row)
         JU = (np.sqrt(rho * t1 / n_eff) - rU0).reshape(3 * K, N).T / h.reshape(-1)
