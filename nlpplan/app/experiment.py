@@ -76,19 +76,42 @@ def _write_scene(path: Path, scene: Scene, interest, cfg=None, result=None) -> N
     np.savez(path, **arrays)
 
 
-def _export_plan(cfg, scene: Scene, result: dict, interest, folder: Path) -> dict:
-    """``colmap_plan/`` and ``trajectory_tum.txt`` of the optimized plan (``result
-    ["optimized"]["path"]``, also for a receding run: the first plan) with the map's points;
-    a COLMAP scene planned with its model's camera writes that camera as it is."""
-    from nlpplan.app.plan_export import export_plan
+def point_gains(cfg, scene: Scene, result: dict, interest) -> tuple[np.ndarray, np.ndarray]:
+    """Per map point, the plan's gain over the straight path, ``trace(posterior cov of the
+    plan) / trace(posterior cov of the straight path)`` (hard visibility; < 1 where the plan
+    does better), and the prior uncertainty ``trace(prior cov)`` [units^2]."""
+    from nlpplan.model.information import trace_inv_sym3_array
+
+    info = {k: expected_information(cfg, scene, np.asarray(result[k]["path"]), interest,
+                                    result[k].get("rotations"))
+            for k in ("optimized", "straight")}
+    return (trace_inv_sym3_array(info["optimized"]) / trace_inv_sym3_array(info["straight"]),
+            trace_inv_sym3_array(scene.prior))
+
+
+def add_times(cfg, result: dict) -> None:
+    """``times`` [s, from 0 at the start, one per path point] and ``duration_s`` of the
+    optimized and the straight path (``plan_export.plan_times``, ``cfg.trajectory``)."""
+    from nlpplan.app.plan_export import plan_times
+
+    for key in ("optimized", "straight"):
+        t = plan_times(cfg, result[key])
+        result[key]["times"], result[key]["duration_s"] = t, float(t[-1])
+
+
+def _export_plan(cfg, scene: Scene, result: dict, gain, uncertainty, folder: Path) -> dict:
+    """The exports of ``output.exports`` (``plan_export.write_run_exports``) of the
+    optimized plan (``result["optimized"]``, also for a receding run: the first plan) with
+    the map's points; a COLMAP scene planned with its model's camera writes that camera as
+    it is."""
+    from nlpplan.app.plan_export import write_run_exports
 
     camera = cfg.camera.intrinsics()
     if cfg.scene.kind == "colmap" and cfg.scene.intrinsics == "model":
         from nlpplan.scenes.colmap_pycolmap import planning_camera_any
 
         camera = planning_camera_any(cfg.scene.path)
-    return export_plan(folder, camera, result["optimized"]["path"], interest, cfg.camera.up,
-                       scene.points, rotations=result["optimized"].get("rotations"))
+    return write_run_exports(cfg, camera, result, scene.points, gain, uncertainty, folder)
 
 
 def default_out_dir(cfg) -> Path:
@@ -123,14 +146,19 @@ def run(cfg, out_dir: str | os.PathLike | None = None, workers: int = 1,
 
                     result["figures"] = write_sweep_figures(cfg, result, tmp)
         else:
+            from nlpplan.app.plan_export import check_exports
+
+            check_exports(cfg)  # before anything is solved
             report = as_reporter(progress)
             report.note(f"{cfg.name}: building the scene ({cfg.scene.kind})")
             scene = build_scene(cfg)
             frames: list = []
             result = plan_scene(cfg, scene, frames, report=report.note)
             interest = interest_point(cfg.path.interest, scene.points)
+            add_times(cfg, result)
             _write_scene(tmp / "scene.npz", scene, interest, cfg, result)
-            result["exports"] = _export_plan(cfg, scene, result, interest, tmp)
+            gain, uncertainty = point_gains(cfg, scene, result, interest)
+            result["exports"] = _export_plan(cfg, scene, result, gain, uncertainty, tmp)
             if rerun is not None:
                 from nlpplan.app.viz import record_run
 
@@ -138,7 +166,7 @@ def run(cfg, out_dir: str | os.PathLike | None = None, workers: int = 1,
             if cfg.output.figures:
                 from nlpplan.app.plotting import write_receding_figure, write_run_figures
 
-                result["figures"] = write_run_figures(cfg, scene, result, tmp)
+                result["figures"] = write_run_figures(cfg, scene, result, tmp, gain=gain)
                 if frames:
                     result["figures"] += write_receding_figure(cfg, scene, frames, tmp)
         result["config"] = cfg.to_dict()

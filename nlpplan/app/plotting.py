@@ -307,7 +307,7 @@ def plan_title(name: str, result: dict) -> str:
     return title
 
 
-def write_run_figures(cfg, scene, result: dict, out_dir: Path) -> list[str]:
+def write_run_figures(cfg, scene, result: dict, out_dir: Path, gain=None) -> list[str]:
     """``plan.png`` (3D paths at equal axis scale; the points coloured by the plan's
     relative uncertainty reduction, ``uncertainty_ratio`` under hard visibility; expected
     50-sigma ellipsoids; C of plan and straight path in the title) and

@@ -96,6 +96,50 @@ def _sweep(name: str, value: Any) -> FrozenDict:
     return value
 
 
+EXPORTS = ("colmap", "tum", "mission", "ros2_bag")
+FRAME_KEYS = ("origin", "up", "north", "scale", "geo")
+
+
+def _exports(name: str, value: Any) -> tuple[str, ...] | None:
+    """``output.exports``: null (every export that can be written) or a list of
+    ``EXPORTS``, each at most once."""
+    if value is None:
+        return None
+    if isinstance(value, str) or not isinstance(value, (list, tuple)):
+        _fail(name, f"null or a list of {', '.join(EXPORTS)}", value)
+    out = tuple(_choice(EXPORTS)(f"{name}[{i}]", v) for i, v in enumerate(value))
+    if len(set(out)) != len(out):
+        _fail(name, "each export at most once", value)
+    return out
+
+
+def _frame(name: str, value: Any) -> FrozenDict | None:
+    """``output.frame``: where the map is on the earth (``origin`` the map point of home,
+    ``up`` and ``north`` map directions, ``scale`` [m per map unit], ``geo`` home's
+    ``[lat_deg, lon_deg, alt_m]``), or null."""
+    if value is None:
+        return None
+    raw = _mapping(name, value)
+    for key in raw:
+        if key not in FRAME_KEYS:
+            raise _unknown_key(key, list(FRAME_KEYS), name)
+    missing = [k for k in FRAME_KEYS if k not in raw and k != "scale"]
+    if missing:
+        _fail(name, f"a mapping with {', '.join(FRAME_KEYS)} (scale defaults to 1); "
+              f"missing {', '.join(missing)}", value)
+    out = {k: _vector(3, nonzero=k != "origin")(f"{name}.{k}", raw[k])
+           for k in ("origin", "up", "north")}
+    out["scale"] = _number(gt=0)(f"{name}.scale", raw.get("scale", 1.0))
+    geo = _vector(3)(f"{name}.geo", raw["geo"])
+    if not (-90 <= geo[0] <= 90 and -180 <= geo[1] <= 180):
+        _fail(f"{name}.geo", "[lat_deg in [-90, 90], lon_deg in [-180, 180], alt_m]", value)
+    out["geo"] = geo
+    from nlpplan.model.earth import enu_basis
+
+    enu_basis(out["up"], out["north"])  # refuses north parallel to up
+    return FrozenDict(out)
+
+
 class _Section:
     """Shared validation and serialization of the config dataclasses."""
 
@@ -556,6 +600,30 @@ class OutputConfig(_Section):
 
     dir: str | None = _field(None, _string(optional=True))
     figures: bool = _field(True, _boolean)
+    exports: tuple[str, ...] | None = _field(None, _exports)
+    frame: Mapping[str, Any] | None = _field(None, _frame)
+
+
+@dataclass(frozen=True)
+class TrajectoryConfig(_Section):
+    """Limits that give the plan's cameras their times (``nlpplan.model.trajectory``:
+    rest-to-rest, time-optimal straight segments).
+
+    Attributes
+    ----------
+    speed : float
+        Largest speed [m/s] (map units per second without ``output.frame``).
+    acceleration : float
+        Largest acceleration and deceleration [m/s^2].
+    yaw_rate : float or None
+        Largest heading rate about the up axis [rad/s]; null: headings do not limit.
+    """
+
+    _section = "trajectory"
+
+    speed: float = _field(2.0, _number(gt=0))
+    acceleration: float = _field(1.0, _number(gt=0))
+    yaw_rate: float | None = _field(0.5, _number(gt=0, optional=True))
 
 
 _SECTIONS: dict[str, type[_Section]] = {
@@ -568,6 +636,7 @@ _SECTIONS: dict[str, type[_Section]] = {
     "receding": RecedingConfig,
     "session": SessionConfig,
     "output": OutputConfig,
+    "trajectory": TrajectoryConfig,
 }
 
 
@@ -584,7 +653,7 @@ class Config(_Section):
         not ``.`` or ``..``.
     seed : int
         Seed of every random choice, >= 0.
-    camera, scene, path, cost, visibility, solver, receding, session, output
+    camera, scene, path, cost, visibility, solver, receding, session, output, trajectory
         The sections.
     obstacles : tuple of Mapping
         Obstacle descriptions (read-only), validated by ``fields.obstacle_entry``; turned
@@ -615,6 +684,7 @@ class Config(_Section):
     receding: RecedingConfig = field(default_factory=RecedingConfig)
     session: SessionConfig = field(default_factory=SessionConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
+    trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
     sweep: Mapping[str, tuple[Any, ...]] = _field(FrozenDict(), _sweep)
     base_dir: str = field(default=".", compare=False, metadata={"yaml": False})
     camera_given: Mapping[str, str] = field(default=FrozenDict(), init=False, compare=False,
@@ -719,7 +789,8 @@ def _check_dotted(key: Any, where: str = "") -> None:
         scope = ".".join(parts[:i])
         if part not in _yaml_keys(cls):
             raise ConfigError(prefix + str(_unknown_key(part, _yaml_keys(cls), scope)))
-        if (cls is Config and part == "sweep") or (cls is SolverConfig and part == "options"):
+        if (cls is Config and part == "sweep") or (cls is SolverConfig and part == "options") \
+                or (cls is OutputConfig and part == "frame"):
             return  # free-form mappings: any sub-key is fine
         sub = _SECTIONS.get(part) if cls is Config else None
         if sub is None:
