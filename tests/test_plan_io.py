@@ -57,8 +57,8 @@ def check_exports(folder: Path, result: dict, camera_model=None):
     c, up = scene["interest"], np.array(cfg["camera"]["up"], float)
     R_ref = np.array([ref.look_at(p, c, up) for p in P])  # world to camera
     R_ref[0] = scene["history_rotations"][-1]  # the start: the current camera as it is
-    assert result["exports"] == {"colmap_plan": "colmap_plan",
-                                 "trajectory_tum": "trajectory_tum.txt"}
+    assert {k: result["exports"][k] for k in ("colmap_plan", "trajectory_tum")} == {
+        "colmap_plan": "colmap_plan", "trajectory_tum": "trajectory_tum.txt"}
 
     rec = pycolmap.Reconstruction(str(folder / "colmap_plan"))
     assert rec.num_images() == len(P) and rec.num_points3D() == len(scene["points"])
@@ -77,7 +77,7 @@ def check_exports(folder: Path, result: dict, camera_model=None):
     rows = [line.split() for line in (folder / "trajectory_tum.txt").read_text().splitlines()
             if not line.startswith("#")]
     tum = np.array(rows, dtype=float)
-    np.testing.assert_array_equal(tum[:, 0], np.arange(len(P)))
+    np.testing.assert_array_equal(tum[:, 0], result["optimized"]["times"])  # trajectory times
     np.testing.assert_allclose(tum[:, 1:4], P, atol=1e-12)
     R_c2w = Rotation.from_quat(tum[:, 4:8]).as_matrix()  # scipy: x, y, z, w
     np.testing.assert_allclose(R_c2w, np.transpose(R_ref, (0, 2, 1)), atol=1e-9)
