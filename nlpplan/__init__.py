@@ -48,12 +48,22 @@ _API = {
     "ConfigError": "nlpplan.errors",
 }
 
-__all__ = ["__version__", *_API]
+# public namespace -> module: ``nlpplan.sessions.from_colmap(...)``
+_MODULES = {"sessions": "nlpplan.loop.sessions"}
+
+__all__ = ["__version__", *_API, *_MODULES]
 
 
 def __getattr__(name: str):
     if name in _API:
         value = getattr(importlib.import_module(_API[name]), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module 'nlpplan' has no attribute {name!r}")
+    elif name in _MODULES:
+        value = importlib.import_module(_MODULES[name])
+    else:
+        raise AttributeError(f"module 'nlpplan' has no attribute {name!r}")
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *__all__})

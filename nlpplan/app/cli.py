@@ -57,6 +57,9 @@ def _parser() -> argparse.ArgumentParser:
                      help="override a config key, e.g. --set receding.horizon=fixed")
     rep.add_argument("--rerun", metavar="FILE.rrd",
                      help="also write a rerun recording of the session (extra nlpplan[viz])")
+    rep.add_argument("--bag", metavar="DIR", help="replay a ROS 2 bag of camera poses and "
+                     "keypoints (/nlpplan/camera_pose, /nlpplan/keypoints; extra nlpplan[ros]) "
+                     "instead of the config's COLMAP model")
     _output_flags(rep)
     gen = sub.add_parser("codegen", help="export a config's planner as self-contained C "
                          "(make && ./example plans its scene)")
@@ -159,8 +162,12 @@ def _replay(args) -> None:
               f"K = {step['n_free']}, {step['status']}, solve {step['solve_time_s']:.3f} s"
               f"{built}", flush=True)
 
-    result = replay(cfg, out, args.rerun, log, force=args.force)
+    result = replay(cfg, out, args.rerun, log, force=args.force, bag=args.bag)
     f = result["replay"]["final"]
+    if args.bag is not None:
+        print(f"{cfg.name}: {f['n_points']} map points from {f['n_images']} images of "
+              f"{args.bag}; written to {out}")
+        return
     print(f"{cfg.name}: {f['n_points']} map points; median point error "
           f"{f['median_point_error']:.4g} ({f['median_point_error_relative']:.3g} of the median "
           f"camera distance); reprojection RMS session {f['reprojection_rms_session']:.4g} px, "

@@ -21,30 +21,23 @@ import numpy as np
 from nlpplan.app.options import session_from_config
 from nlpplan.app.output import atomic_dir, json_safe
 from nlpplan.errors import ConfigError
+from nlpplan.loop.sessions import image_keypoints, model_frames
 from nlpplan.model.information import matrix_from_sym3
 from nlpplan.scenes.colmap_reader import Reconstruction, read_model
 
-__all__ = ["image_keypoints", "map_comparison", "replay", "replay_session"]
+__all__ = ["image_keypoints", "map_comparison", "model_frames", "replay", "replay_session"]
 
 
-def image_keypoints(rec: Reconstruction, k: int) -> dict:
-    """Point id -> pixel (u, v) [px] of the keypoints of image ``k`` (name order) that
-    belong to a track (the first one where a point has two in one image)."""
-    sel = np.flatnonzero(rec.track_image == k)
-    out: dict = {}
-    for pid, uv in zip(rec.point_ids[rec.track_point[sel]], rec.track_xy[sel], strict=True):
-        out.setdefault(int(pid), uv)
-    return out
-
-
-def replay_session(cfg, rec: Reconstruction, recorder=None, log=None):
-    """Feed ``rec``'s images to the config's session; returns ``(session, steps)``."""
+def replay_session(cfg, rec: Reconstruction | None, recorder=None, log=None, frames=None):
+    """Feed ``rec``'s images (or ``frames``: ``(name, R, centre, keypoints)`` tuples, e.g.
+    ``ros2_bag.read_observation_bag``) to the config's session; returns
+    ``(session, steps)``."""
     session = session_from_config(cfg)
     steps = []
-    for k, name in enumerate(rec.image_names):
+    for k, (name, R, centre, keypoints) in enumerate(
+            model_frames(rec) if frames is None else frames):
         t0 = time.perf_counter()
-        info = session.add_image(name, rec.rotations[k], rec.centres[k],
-                                 image_keypoints(rec, k))
+        info = session.add_image(name, R, centre, keypoints)
         step = {"image": name, "n_points": session.n_points, "entered": info["entered"],
                 "dropped": info["dropped"], "ba_rms_px": info["rms_px"],
                 "map_s": time.perf_counter() - t0}
@@ -93,12 +86,20 @@ def map_comparison(session, rec: Reconstruction) -> dict:
 
 
 def replay(cfg, out_dir: str | os.PathLike, rerun_path=None, log=None,
-           force: bool = False) -> dict:
-    """Replay ``cfg``'s COLMAP model through a session and write the folder ``out_dir``
-    (new, empty or an nlpplan output; any folder with ``force``: ``output.atomic_dir``)."""
+           force: bool = False, bag=None) -> dict:
+    """Replay ``cfg``'s COLMAP model (or the ROS 2 bag ``bag``: ``app.ros2_bag``) through a
+    session and write the folder ``out_dir`` (new, empty or an nlpplan output; any folder
+    with ``force``: ``output.atomic_dir``)."""
+    if bag is not None:
+        from nlpplan.app.ros2_bag import replay_bag
+
+        if rerun_path is not None:
+            raise ConfigError("--rerun records a COLMAP model's replay; not with --bag")
+        return replay_bag(cfg, bag, out_dir, replay_session, log=log, force=force)
     if cfg.scene.kind != "colmap":
         raise ConfigError(f"replay: scene.kind must be 'colmap' (a recorded sequence with "
-                          f"poses and keypoints), got {cfg.scene.kind!r}")
+                          f"poses and keypoints), got {cfg.scene.kind!r}; or replay a ROS 2 "
+                          "bag (--bag)")
     rec = read_model(cfg.scene.path)
     recorder = None
     if rerun_path is not None:

@@ -275,3 +275,37 @@ def read_observation_bag(folder: str | os.PathLike) -> list[tuple]:
         raise ConfigError(f"--bag: {len(unpaired)} stamps have a camera pose or keypoints but "
                           f"not both (first {unpaired[0]} ns)")
     return [(kps[s][0], poses[s][0], poses[s][1], kps[s][1]) for s in sorted(poses)]
+
+
+def replay_bag(cfg, bag, out_dir, replay_session, log=None, force: bool = False) -> dict:
+    """``nlpplan replay --bag``: the images of ``bag`` (``read_observation_bag``) through
+    the config's session (``replay.replay_session``; the camera is ``cfg.camera``), written
+    to ``out_dir`` like a model's replay; ``replay.final`` describes the map (no model to
+    compare with: ``n_points``, ``n_dropped``, ``reprojection_rms_session``)."""
+    import json
+    import time
+
+    from nlpplan.app.output import atomic_dir, json_safe
+    from nlpplan.model.information import matrix_from_sym3
+
+    frames = read_observation_bag(bag)
+    if not frames:
+        raise ConfigError(f"--bag: {bag} holds no images")
+    with atomic_dir(Path(out_dir), force=force, kind="replay") as tmp:
+        t0 = time.perf_counter()
+        session, steps = replay_session(cfg, None, None, log, frames=frames)
+        m = session.map
+        final = {"n_points": int(m.ids.size), "n_images": len(frames),
+                 "n_dropped": len(m.dropped),
+                 "reprojection_rms_session": m.reprojection_rms(m.points, m.ids)
+                 if m.ids.size else None}
+        result = {"name": cfg.name, "replay": {
+            "source": {"bag": str(bag)}, "steps": steps, "final": final,
+            "total_s": time.perf_counter() - t0,
+            "builds": [{"bucket": b, "n_free": k, "compile_s": s}
+                       for b, k, s in session.builds]}, "config": cfg.to_dict()}
+        np.savez(tmp / "replay_map.npz", point_ids=m.ids, points=m.points,
+                 prior=matrix_from_sym3(m.prior))
+        with open(tmp / "result.json", "w") as f:
+            json.dump(json_safe(result), f, indent=2, allow_nan=False)
+    return result
