@@ -92,7 +92,7 @@ def point_gains(cfg, scene: Scene, result: dict, interest) -> tuple[np.ndarray, 
 def add_times(cfg, result: dict) -> None:
     """``times`` [s, from 0 at the start, one per path point] and ``duration_s`` of the
     optimized and the straight path (``plan_export.plan_times``, ``cfg.trajectory``)."""
-    from nlpplan.app.plan_export import plan_times
+    from nlpplan.app.run_exports import plan_times
 
     for key in ("optimized", "straight"):
         t = plan_times(cfg, result[key])
@@ -104,7 +104,7 @@ def _export_plan(cfg, scene: Scene, result: dict, gain, uncertainty, folder: Pat
     optimized plan (``result["optimized"]``, also for a receding run: the first plan) with
     the map's points; a COLMAP scene planned with its model's camera writes that camera as
     it is."""
-    from nlpplan.app.plan_export import write_run_exports
+    from nlpplan.app.run_exports import write_run_exports
 
     camera = cfg.camera.intrinsics()
     if cfg.scene.kind == "colmap" and cfg.scene.intrinsics == "model":
@@ -146,7 +146,7 @@ def run(cfg, out_dir: str | os.PathLike | None = None, workers: int = 1,
 
                     result["figures"] = write_sweep_figures(cfg, result, tmp)
         else:
-            from nlpplan.app.plan_export import check_exports
+            from nlpplan.app.run_exports import check_exports
 
             check_exports(cfg)  # before anything is solved
             report = as_reporter(progress)
