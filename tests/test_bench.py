@@ -6,6 +6,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import math
+from pathlib import Path
 
 import pytest
 
@@ -67,3 +68,19 @@ def test_every_method_reaches_the_same_cost(bench):
         assert len(evals) >= 4
         for r in evals:  # every implementation evaluates the same cost at the straight path
             assert r["cost"] == pytest.approx(evals[0]["cost"], rel=1e-9), r["method"]
+
+
+def test_default_output_is_a_new_run_folder_and_progress_counts_down(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "benchmarks").mkdir()
+    (tmp_path / "benchmarks" / "bench.md").write_text("the committed record\n")
+    lines = []
+    result = run_bench(quick=True, grid={**GRID, "n_sweep": (30,), "m_sweep": (5, 4)},
+                       log=lines.append, method_filter=lambda m: m.name == "lm-exact/vm")
+    out = Path(result["out_dir"])
+    assert out.parent == Path("runs") and out.name.startswith("bench-")
+    assert (out / "bench.json").is_file()
+    assert (tmp_path / "benchmarks" / "bench.md").read_text() == "the committed record\n"
+    points = [line for line in lines if line.startswith("grid point")]
+    assert [p.split(":")[0] for p in points] == ["grid point 1/2", "grid point 2/2"]
+    assert "s left" in points[1] and "compiles in about" in points[0]

@@ -74,7 +74,8 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("--quick", action="store_true",
                        help="the acceptance grid only (N 250-4000, M 6-24, 3 repetitions; a "
                             "few minutes on 2 cores); default: the full run (adds N = 16000)")
-    bench.add_argument("--out", default="benchmarks", help="output folder (default benchmarks)")
+    bench.add_argument("--out", help="output folder (default: a new runs/bench-<UTC time>; "
+                       "--out benchmarks updates the committed records)")
     bench.add_argument("--colmap", metavar="DIR",
                        help="COLMAP text model for the real-scene rows (default: data/lund_door "
                             "when it exists; 'none' skips them)")
@@ -186,7 +187,7 @@ def _bench(args) -> None:
     reporter = _progress(args)
     result = run_bench(quick=args.quick, out_dir=args.out, colmap=colmap, force=args.force,
                        log=reporter.note if reporter.enabled else (lambda msg: None))
-    _print_bench(result, args.out)
+    _print_bench(result, result.get("out_dir", args.out))
 
 
 def _codegen(args) -> None:

@@ -14,6 +14,7 @@ import numpy as np
 
 from nlpplan.app.interrupts import reraise_pending
 from nlpplan.app.options import planner_options, receding_result
+from nlpplan.app.progress import compile_estimate_s
 from nlpplan.errors import NlpplanError
 from nlpplan.model.camera import rotation_numeric
 from nlpplan.model.information import information_from_views
@@ -59,6 +60,13 @@ class RunPlanner(Planner):
     def __init__(self, options, n_points: int, report=_silent):
         super().__init__(options, n_points)
         self.report, self.solves = report, 0
+        self.trials, self.per_trial, self.t_receding = 1, 0, None
+
+    def expect_receding(self, trials: int, per_trial: int) -> None:
+        """The receding horizon starts: ``trials`` trials of ``per_trial`` solves each (the
+        shrinking horizon solves K, K - 1, ..., 1 waypoints), for its progress lines."""
+        self.trials, self.per_trial = int(trials), int(per_trial)
+        self.t_receding, self.solves = time.perf_counter(), 1
 
     def plan(self, *args, **kwargs):
         reraise_pending()
@@ -66,9 +74,21 @@ class RunPlanner(Planner):
         reraise_pending()
         self.solves += 1
         if self.solves > 1:  # the first is the plan itself, reported by plan_scene
-            self.report(f"receding solve {self.solves - 1}: {sol.status.value} in "
-                        f"{sol.iterations} iterations")
+            self.report(self._progress(sol))
         return sol
+
+    def _progress(self, sol) -> str:
+        done = self.solves - 1
+        line = f"receding solve {done}: {sol.status.value} in {sol.iterations} iterations"
+        if not self.per_trial or self.t_receding is None:
+            return line
+        total = self.trials * self.per_trial
+        trial, k = (done - 1) // self.per_trial + 1, (done - 1) % self.per_trial + 1
+        elapsed = time.perf_counter() - self.t_receding
+        left = elapsed / done * max(total - done, 0)
+        return (f"receding trial {trial}/{self.trials}, solve {k}/{self.per_trial}: "
+                f"{sol.status.value} in {sol.iterations} iterations; {elapsed:.0f} s so far, "
+                f"about {left:.0f} s left")
 
 
 def plan_scene(cfg, scene: Scene, frames: list | None = None, report=_silent) -> dict:
@@ -87,8 +107,10 @@ def plan_scene(cfg, scene: Scene, frames: list | None = None, report=_silent) ->
 def _plan_scene(cfg, scene: Scene, frames, report) -> dict:
     t0 = time.perf_counter()
     report(f"building the problem: {scene.n_points} points, {cfg.path.waypoints} waypoints"
-           + (" (compiled: a new shape compiles once, then loads from the cache)"
-              if cfg.solver.compiled is not False else ""))
+           + (f" (compiled: a new shape compiles once, about "
+              f"{compile_estimate_s(cfg.path.waypoints, cfg.cost.poses):.0f} s on 2 cores, then "
+              "loads from "
+              "the cache in 0.1-0.2 s)" if cfg.solver.compiled is not False else ""))
     planner = RunPlanner(planner_options(cfg), scene.n_points, report)
     start = scene.history[-1]
     goal = np.asarray(cfg.path.goal, dtype=float)
@@ -134,7 +156,9 @@ def _plan_scene(cfg, scene: Scene, frames, report) -> dict:
         "straight": straight,
     }
     if cfg.receding.enabled:
-        report(f"flying the receding horizon: {cfg.receding.trials} trial(s)")
+        report(f"flying the receding horizon: {cfg.receding.trials} trial(s) of "
+               f"{cfg.path.waypoints} solves each")
+        planner.expect_receding(cfg.receding.trials, cfg.path.waypoints)
         result["receding"] = receding_result(cfg, scene, planner, frames)
     return result
 

@@ -17,6 +17,7 @@ from nlpplan.app.bench.report import acceptance, markdown, plot
 from nlpplan.app.bench.runner import Runner, colmap_rows
 from nlpplan.app.bench.timing import machine_info
 from nlpplan.app.output import atomic_files, check_target, json_safe
+from nlpplan.app.progress import compile_estimate_s
 
 
 def default_colmap() -> Path | None:
@@ -25,7 +26,13 @@ def default_colmap() -> Path | None:
     return p if (p / "points3D.txt").is_file() else None
 
 
-def run_bench(quick: bool = True, out_dir: str | os.PathLike = "benchmarks",
+def default_out_dir() -> Path:
+    """A new run folder ``runs/bench-<UTC date and time>``: a benchmark never writes into
+    the committed ``benchmarks/`` records unless asked (``--out benchmarks``)."""
+    return Path("runs") / time.strftime("bench-%Y%m%d-%H%M%S", time.gmtime())
+
+
+def run_bench(quick: bool = True, out_dir: str | os.PathLike | None = None,
               colmap: str | os.PathLike | None = None, seed: int = 0, grid: dict | None = None,
               method_filter=None, log=None, force: bool = False) -> dict:
     """Run the benchmark and write ``bench.json``, ``bench.md`` and ``scaling.png``.
@@ -34,7 +41,8 @@ def run_bench(quick: bool = True, out_dir: str | os.PathLike = "benchmarks",
     ----------
     quick : the acceptance grid (``QUICK``); else ``FULL`` (adds N = 16000, more reps).
     out_dir : folder for the three files (created; other files in it are kept; it must be
-        new, empty or hold nlpplan's marker, ``output.check_target``, unless ``force``).
+        new, empty or hold nlpplan's marker, ``output.check_target``, unless ``force``);
+        None: ``default_out_dir()``, a new folder under ``runs/``.
     colmap : COLMAP model folder for the real-scene section; None skips it.
     seed : scene seed.
     grid : overrides of the grid options (``QUICK`` keys; tests use a tiny grid).
@@ -49,14 +57,19 @@ def run_bench(quick: bool = True, out_dir: str | os.PathLike = "benchmarks",
     with contextlib.suppress(ImportError):  # not on the clock of the first scipy solve
         import scipy.optimize  # noqa: F401
     opts = {**(QUICK if quick else FULL), **(grid or {})}
+    out_dir = default_out_dir() if out_dir is None else out_dir
     out = check_target(out_dir, force)  # refused before the long work, written at the end
     machine = machine_info()
     t_start = time.perf_counter()
     points = [(n, opts["m_at"]) for n in opts["n_sweep"]]
     points += [(opts["n_at"], m) for m in opts["m_sweep"] if (opts["n_at"], m) not in points]
     rows, changes, compiled_now = [], {}, False
-    for n, m in points:
-        log(f"N = {n}, M = {m}")
+    for i, (n, m) in enumerate(points):
+        elapsed = time.perf_counter() - t_start
+        left = f", about {elapsed / i * (len(points) - i):.0f} s left" if i else ""
+        log(f"grid point {i + 1}/{len(points)}: N = {n}, M = {m} ({elapsed:.0f} s so far"
+            f"{left}; building: a new shape compiles in about "
+            f"{compile_estimate_s(m - 2):.0f} s per library)")
         runner = Runner(n, m, opts, seed, log)
         ms = [x for x in methods(runner.compiled is not None)
               if method_filter is None or method_filter(x)]
@@ -96,4 +109,5 @@ def run_bench(quick: bool = True, out_dir: str | os.PathLike = "benchmarks",
                                                    allow_nan=False))
         (tmp / "bench.md").write_text(markdown(result))
         plot(result, tmp / "scaling.png")
+    result["out_dir"] = str(out)
     return result
