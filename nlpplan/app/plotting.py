@@ -265,16 +265,21 @@ def _draw_paths(ax, V: ViewFrame, paths: dict, start, goal, interest=None, three
     return ax
 
 
-def _equal(ax, V: ViewFrame, arrays, three_d=True):
+def _equal(ax, V: ViewFrame, arrays, three_d=True, depth: float = 0.2, zoom: float = 1.0):
+    """Equal scale on every axis around the data, axis labels with units; in 3D the box as
+    deep as the data, at least ``depth`` of its widest side."""
+    from matplotlib.ticker import MaxNLocator
+
     P = V.T(np.vstack([np.asarray(a).reshape(-1, 3) for a in arrays]))
     if three_d:
-        # equal scale on the three axes, the box as deep as the data (at least 20 %)
         lo, hi = P.min(0), P.max(0)
         c = (lo + hi) / 2
-        r = np.maximum((hi - lo) / 2 * 1.05, 0.2 * max(float((hi - lo).max()) / 2, 1e-9))
+        r = np.maximum((hi - lo) / 2 * 1.05, depth * max(float((hi - lo).max()) / 2, 1e-9))
         for setter, k in ((ax.set_xlim, 0), (ax.set_ylim, 1), (ax.set_zlim, 2)):
             setter(c[k] - r[k], c[k] + r[k])
-        ax.set_box_aspect(tuple(r / r.max()))
+        ax.set_box_aspect(tuple(r / r.max()), zoom=zoom)
+        for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
+            axis.set_major_locator(MaxNLocator(4))
         ax.set_xlabel(V.labels[0], fontsize=7)
         ax.set_ylabel(V.labels[1], fontsize=7)
         ax.set_zlabel(V.labels[2], fontsize=7, labelpad=-2)
@@ -341,7 +346,7 @@ def _expected(cfg, frame: dict) -> np.ndarray:
 def _receding_panel(ax, V, frame, info, scale, straight, goal):
     P = frame["points"]
     ax.scatter(*V.T(P).T, s=3, c="0.35", depthshade=False)
-    plot_ellipsoids(ax, P, info, scale=scale, T=V.T, alpha=0.45)
+    plot_ellipsoids(ax, P, info, scale=scale, T=V.T, alpha=0.8)
     _draw_paths(ax, V, {"straight path": (straight, STYLE["straight"]),
                         "images taken": (frame["cameras"], STYLE["history"]),
                         "plan": (frame["plan"], STYLE["plan"])},
@@ -364,15 +369,18 @@ def write_receding_figure(cfg, scene, frames: list[dict], out_dir: Path) -> list
     n = len(panels) + 1  # + the view from above
     cols = min(3, n)
     rows = -(-n // cols)
-    fig = plt.figure(figsize=(4.2 * cols, 3.9 * rows + 0.6))
+    fig = plt.figure(figsize=(4.8 * cols, 3.9 * rows + 0.6))
     goal = np.asarray(cfg.path.goal, float)
     straight = np.vstack([scene.history[-1], goal])
+    u0 = float(np.mean(trace_inv_sym3_array(frames[0]["prior"])))  # U of the first estimate
     for k, (frame, info, what) in enumerate(panels):
         ax = fig.add_subplot(rows, cols, k + 1, projection="3d")
         _receding_panel(ax, V, frame, info, scale, straight, goal)
-        _equal(ax, V, everything)
+        _equal(ax, V, everything, depth=0.35, zoom=1.05)
         ax.view_init(elev=35, azim=-70)
-        ax.set_title(f"({chr(97 + k)}) {len(frame['cameras'])} images, {what}", fontsize=8)
+        u = float(np.mean(trace_inv_sym3_array(info)) / u0)
+        ax.set_title(f"({chr(97 + k)}) {len(frame['cameras'])} images, {what}: U/U0 {u:.2g}",
+                     fontsize=8)
     ax2 = fig.add_subplot(rows, cols, len(panels) + 1)
     ax2.scatter(*V.T(frames[0]["points"])[:, :2].T, s=3, c="0.35")
     paths = {"straight path": (straight, STYLE["straight"])}
@@ -389,7 +397,7 @@ def write_receding_figure(cfg, scene, frames: list[dict], out_dir: Path) -> list
     fig.legend(handles, labels, loc="lower center", ncol=4, fontsize=7, frameon=False)
     fig.suptitle(f"{cfg.name}: receding horizon, trial 0 (alpha {cfg.cost.alpha:g}, q "
                  f"{cfg.cost.q:g}); axes in {V.unit}", fontsize=9)
-    fig.tight_layout(rect=(0, 0.05, 1, 0.97))
+    fig.tight_layout(rect=(0, 0.05, 1, 0.97), w_pad=2.5)
     fig.savefig(Path(out_dir) / "receding.png", dpi=RECEDING_DPI)
     plt.close(fig)
     return ["receding.png"]
