@@ -114,6 +114,20 @@ def _export_plan(cfg, scene: Scene, result: dict, gain, uncertainty, folder: Pat
     return write_run_exports(cfg, camera, result, scene.points, gain, uncertainty, folder)
 
 
+def preflight(cfg) -> None:
+    """Refuse, before anything is built or solved, what the run could only fail on later:
+    an export that cannot be written (``run_exports.check_exports``) and the receding
+    horizon with ``cost.poses: estimated`` without gtsam (its full bundle adjustment,
+    extra ``nlpplan[slam]``)."""
+    from nlpplan.app.run_exports import check_exports
+    from nlpplan.errors import require_extra
+
+    check_exports(cfg)
+    if cfg.cost.poses == "estimated" and cfg.receding.enabled:
+        require_extra("gtsam", "slam", "the receding horizon with cost.poses: estimated (its "
+                      "full bundle adjustment)")
+
+
 def default_out_dir(cfg) -> Path:
     return Path(cfg.output.dir) if cfg.output.dir else Path("runs") / cfg.name
 
@@ -136,6 +150,7 @@ def run(cfg, out_dir: str | os.PathLike | None = None, workers: int = 1,
     out = out_dir if out_dir is not None else default_out_dir(cfg)
     with atomic_dir(out, force=force, kind="sweep" if cfg.sweep else "run") as tmp:
         if cfg.sweep:
+            preflight(cfg)
             result = run_sweep(cfg, workers=workers, dask=dask,
                                progress=as_reporter(progress).enabled)
             if "table" in result:
@@ -146,9 +161,7 @@ def run(cfg, out_dir: str | os.PathLike | None = None, workers: int = 1,
 
                     result["figures"] = write_sweep_figures(cfg, result, tmp)
         else:
-            from nlpplan.app.run_exports import check_exports
-
-            check_exports(cfg)  # before anything is solved
+            preflight(cfg)
             report = as_reporter(progress)
             report.note(f"{cfg.name}: building the scene ({cfg.scene.kind})")
             scene = build_scene(cfg)

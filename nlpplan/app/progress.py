@@ -41,6 +41,6 @@ def compile_estimate_s(waypoints: int, poses: str = "known") -> float:
     """A rough compile time [s] of one problem shape with K ``waypoints`` on a 2-core
     machine, for progress lines: the generated functions are unrolled over the cameras, so
     it grows with K (measured 1.3 s at K = 4, 2.6 s at K = 10, 5.4 s at K = 20, hardly
-    more for larger N); the pose-aware problem (``poses: estimated``) several times that
-    (its C export: 17 s of compiler CPU at K = 5), taken as 5x."""
-    return (0.6 + 0.24 * max(int(waypoints), 1)) * (5.0 if poses == "estimated" else 1.0)
+    more for larger N); the pose-aware problem (``poses: estimated``) about 20 times that
+    (configs/localization.yaml, K = 4: 38 s to a ready problem)."""
+    return (0.6 + 0.24 * max(int(waypoints), 1)) * (20.0 if poses == "estimated" else 1.0)

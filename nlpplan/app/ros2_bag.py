@@ -52,20 +52,22 @@ FLOAT64, UINT32 = 8, 6  # sensor_msgs/msg/PointField datatypes
 
 
 def _rosbags():
-    try:
-        from rosbags.rosbag2 import Reader, StoragePlugin, Writer
-        from rosbags.typesys import Stores, get_typestore
-    except ImportError as err:
-        raise ConfigError("a ROS 2 bag needs the rosbags package: pip install "
-                          "'nlpplan[ros]' (or leave ros2_bag out of output.exports)") from err
+    from nlpplan.errors import require_extra
+
+    require_extra("rosbags", "ros", "a ROS 2 bag (output.exports: ros2_bag, replay --bag)")
+    from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
     return Reader, Writer, StoragePlugin, get_typestore(Stores.ROS2_HUMBLE)
 
 
 def available() -> bool:
     """Whether ``rosbags`` is installed (the default exports skip the bag without it)."""
+    from nlpplan.errors import MissingExtraError
+
     try:
         _rosbags()
-    except ConfigError:
+    except MissingExtraError:
         return False
     return True
 
