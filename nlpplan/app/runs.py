@@ -61,12 +61,14 @@ class RunPlanner(Planner):
         super().__init__(options, n_points)
         self.report, self.solves = report, 0
         self.trials, self.per_trial, self.t_receding = 1, 0, None
+        self.t_first_trial = None
 
     def expect_receding(self, trials: int, per_trial: int) -> None:
         """The receding horizon starts: ``trials`` trials of ``per_trial`` solves each (the
         shrinking horizon solves K, K - 1, ..., 1 waypoints), for its progress lines."""
         self.trials, self.per_trial = int(trials), int(per_trial)
         self.t_receding, self.solves = time.perf_counter(), 1
+        self.t_first_trial = None
 
     def plan(self, *args, **kwargs):
         reraise_pending()
@@ -84,11 +86,18 @@ class RunPlanner(Planner):
             return line
         total = self.trials * self.per_trial
         trial, k = (done - 1) // self.per_trial + 1, (done - 1) % self.per_trial + 1
-        elapsed = time.perf_counter() - self.t_receding
-        left = elapsed / done * max(total - done, 0)
+        now = time.perf_counter()
+        elapsed = now - self.t_receding
+        if done == self.per_trial:  # the first trial compiles every K: time the rest after it
+            self.t_first_trial = now
+        first = self.t_first_trial
+        rate = ((now - first) / (done - self.per_trial) if first is not None
+                and done > self.per_trial else elapsed / done)
+        left = rate * max(total - done, 0)
         return (f"receding trial {trial}/{self.trials}, solve {k}/{self.per_trial}: "
                 f"{sol.status.value} in {sol.iterations} iterations; {elapsed:.0f} s so far, "
-                f"about {left:.0f} s left")
+                f"about {left:.0f} s left" + (" (trial 1 builds the problems)"
+                                              if trial == 1 else ""))
 
 
 def plan_scene(cfg, scene: Scene, frames: list | None = None, report=_silent) -> dict:
