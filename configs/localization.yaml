@@ -6,8 +6,10 @@
 # the full bundle adjustment (loop/gtsam_ba.py; extra nlpplan[slam], checked before any
 # solve). Solver: lm with the exact Hessian, which converges here (34 iterations); the
 # experiment's SQP (experiments/pose_aware/) ends at max_iter under the current visibility
-# defaults, IPOPT-GN needs 200+ iterations. Run time: experiments/pose_aware/README.md; with
-# --progress every receding solve prints its trial, the time so far and the time left.
+# defaults, IPOPT-GN needs 200+ iterations. It runs about 11 min on a 2-core machine the
+# first time (4 min of it compiling the pose-aware shapes, K = 4 to 1), less from the
+# compile cache; with --progress each receding solve prints its trial, the time so far and
+# an estimate of the time left.
 name: localization
 seed: 0
 camera: {fx: 500, fy: 500, cx: 320, cy: 240, width: 640, height: 480, sigma: 1.0}

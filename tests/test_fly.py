@@ -241,3 +241,25 @@ def test_frame_and_trajectory_are_validated():
     for data, words in bad:
         with pytest.raises(ConfigError, match=words):
             config_from_dict(data)
+
+
+def test_a_missing_extra_is_refused_before_any_solve(tmp_path, monkeypatch, capsys):
+    import sys
+
+    import nlpplan.app.experiment as experiment
+
+    monkeypatch.setitem(sys.modules, "gtsam", None)  # import gtsam now fails
+
+    def no_scene(cfg):
+        raise AssertionError("the scene was built before the extras were checked")
+
+    monkeypatch.setattr(experiment, "build_scene", no_scene)
+    args = ["run", str(ROOT / "configs/localization.yaml"), "--out", str(tmp_path / "loc")]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "nlpplan[slam]" in err and not (tmp_path / "loc").exists()
+    monkeypatch.setitem(sys.modules, "rosbags", None)
+    args = ["run", str(ROOT / "configs/pointcloud.yaml"), "--out", str(tmp_path / "b"),
+            "--set", 'output.exports=["ros2_bag"]']
+    assert main(args) == 2
+    assert "nlpplan[ros]" in capsys.readouterr().err
