@@ -463,12 +463,26 @@ def plan_title(name: str, result: dict) -> str:
     return title
 
 
+def in_view(points, margin: float = 0.25) -> np.ndarray:
+    """Mask of the points (N, 3) inside the box of their 1st to 99th percentiles widened by
+    ``margin`` of its size on each side: far outliers of a reconstruction are not drawn
+    (they would shrink the scene to a dot)."""
+    P = np.asarray(points, float)
+    if len(P) < 20:
+        return np.ones(len(P), bool)
+    lo, hi = np.percentile(P, 1, axis=0), np.percentile(P, 99, axis=0)
+    pad = margin * (hi - lo)
+    return np.all((P >= lo - pad) & (P <= hi + pad), axis=1)
+
+
 def _plan_panel(ax, cfg, V, scene, result, gain, three_d: bool, interest):
     opt = np.asarray(result["optimized"]["path"])
     straight = np.asarray(result["straight"]["path"])
-    Q = V.T(scene.points)
+    shown = in_view(scene.points)
+    Q = V.T(scene.points[shown])
     dots = ax.scatter(*(Q[:, d] for d in range(3 if three_d else 2)), s=5 if three_d else 4,
-                      c=np.clip(gain, 1e-12, None), cmap="RdBu_r", norm=_gain_norm(gain),
+                      c=np.clip(gain[shown], 1e-12, None), cmap="RdBu_r",
+                      norm=_gain_norm(gain[shown]),
                       edgecolors="0.5", linewidths=0.1,
                       **({"depthshade": False} if three_d else {}))
     label = ("plan" if result["optimized"].get("improved", True)
@@ -479,10 +493,11 @@ def _plan_panel(ax, cfg, V, scene, result, gain, three_d: bool, interest):
                 scene.history[-1], cfg.path.goal, interest, three_d=three_d)
     rotations = result["optimized"].get("rotations")
     if three_d and rotations is not None:  # where the planned cameras look
-        depth = 0.12 * float(np.ptp(np.vstack([scene.points, opt]), axis=0).max())
+        depth = 0.12 * float(np.ptp(np.vstack([scene.points[shown], opt]), axis=0).max())
         plot_frustums(ax, opt, rotations, cfg.camera.intrinsics(), depth, T=V.T,
                       color="tab:red")
-    arrays = [scene.points, opt, straight, scene.history, *obstacle_extent(cfg.obstacles)]
+    arrays = [scene.points[shown], opt, straight, scene.history,
+              *obstacle_extent(cfg.obstacles)]
     _equal(ax, V, arrays, three_d=three_d)
     if three_d:
         plot_obstacles(ax, cfg.obstacles, T=V.T)
@@ -555,7 +570,9 @@ def write_run_figures(cfg, scene, result: dict, out_dir: Path, gain=None) -> lis
     cax = fig.add_axes((0.9, 0.2, 0.012, 0.62))
     bar = fig.colorbar(dots, cax=cax, extend="both")
     ticks = np.geomspace(dots.norm.vmin, dots.norm.vmax, 7)
-    bar.set_ticks(ticks, labels=[f"{t:.2g}" for t in ticks])
+    digits = next((d for d in range(2, 7) if len({f"{t:.{d}g}" for t in ticks}) == len(ticks)),
+                  7)  # enough digits to tell the ticks apart
+    bar.set_ticks(ticks, labels=[f"{t:.{digits}g}" for t in ticks])
     bar.minorticks_off()
     bar.set_label(GAIN_LABEL, fontsize=7)
     bar.ax.tick_params(labelsize=6)
@@ -568,7 +585,9 @@ def write_run_figures(cfg, scene, result: dict, out_dir: Path, gain=None) -> lis
     handles.insert(0, dots)
     labels.insert(0, "map points (colour: gain)")
     fig.legend(handles, labels, loc="lower center", ncol=4, fontsize=7, frameon=False)
-    fig.suptitle(plan_title(cfg.name, result) + f"; axes in {V.unit}", fontsize=8)
+    hidden = int((~in_view(scene.points)).sum())
+    fig.suptitle(plan_title(cfg.name, result) + f"; axes in {V.unit}" + (
+        f"; {hidden} far outlier points not drawn" if hidden else ""), fontsize=8)
     fig.subplots_adjust(left=0.0, right=0.86, bottom=0.14, top=0.9, wspace=0.3)
     fig.savefig(out_dir / "plan.png", dpi=DPI)
     plt.close(fig)
