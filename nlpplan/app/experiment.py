@@ -18,7 +18,7 @@ import numpy as np
 from nlpplan.app.interrupts import reraise_pending
 from nlpplan.app.output import atomic_dir, json_safe
 from nlpplan.app.progress import as_reporter
-from nlpplan.app.runs import expected_information, plan_scene, run_one
+from nlpplan.app.runs import expected_information, plan_scene, point_gains, run_one
 from nlpplan.app.sweep import receding_table, run_grid, sweep_grid, table_markdown
 from nlpplan.errors import ResultError
 from nlpplan.model.information import matrix_from_sym3
@@ -74,19 +74,6 @@ def _write_scene(path: Path, scene: Scene, interest, cfg=None, result=None) -> N
     if scene.points_true is not None:
         arrays["points_true"] = scene.points_true
     np.savez(path, **arrays)
-
-
-def point_gains(cfg, scene: Scene, result: dict, interest) -> tuple[np.ndarray, np.ndarray]:
-    """Per map point, the plan's gain over the straight path, ``trace(posterior cov of the
-    plan) / trace(posterior cov of the straight path)`` (hard visibility; < 1 where the plan
-    does better), and the prior uncertainty ``trace(prior cov)`` [units^2]."""
-    from nlpplan.model.information import trace_inv_sym3_array
-
-    info = {k: expected_information(cfg, scene, np.asarray(result[k]["path"]), interest,
-                                    result[k].get("rotations"))
-            for k in ("optimized", "straight")}
-    return (trace_inv_sym3_array(info["optimized"]) / trace_inv_sym3_array(info["straight"]),
-            trace_inv_sym3_array(scene.prior))
 
 
 def add_times(cfg, result: dict) -> None:

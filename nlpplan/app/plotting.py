@@ -556,7 +556,7 @@ def write_run_figures(cfg, scene, result: dict, out_dir: Path, gain=None) -> lis
     out_dir = Path(out_dir)
     interest = interest_point(cfg.path.interest, scene.points)
     if gain is None:
-        from nlpplan.app.experiment import point_gains
+        from nlpplan.app.runs import point_gains
 
         gain, _ = point_gains(cfg, scene, result, interest)
     V = ViewFrame(cfg.camera.up, cfg.output.frame)

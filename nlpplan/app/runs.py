@@ -17,11 +17,12 @@ from nlpplan.app.options import planner_options, receding_result
 from nlpplan.app.progress import compile_estimate_s
 from nlpplan.errors import NlpplanError
 from nlpplan.model.camera import rotation_numeric
-from nlpplan.model.information import information_from_views
+from nlpplan.model.information import information_from_views, trace_inv_sym3_array
 from nlpplan.planner import Planner, prior_uncertainty
 from nlpplan.scenes.scene import Scene, build_scene, interest_point
 
-__all__ = ["expected_information", "information_after", "plan_scene", "run_one"]
+__all__ = ["expected_information", "information_after", "plan_scene", "point_gains",
+           "run_one"]
 
 # Relative slack of the check that the optimized waypoints lie inside the ellipsoid bound.
 BOUND_RTOL = 1e-9
@@ -45,6 +46,17 @@ def information_after(cfg, points, prior, path, interest, rotations=None) -> np.
     else:
         Rs = list(np.asarray(rotations, dtype=float)[1:])
     return prior + information_from_views(intr, points, Rs, cams, cfg.camera.sigma)
+
+
+def point_gains(cfg, scene: Scene, result: dict, interest) -> tuple[np.ndarray, np.ndarray]:
+    """Per map point, the plan's gain over the straight path, ``trace(posterior cov of the
+    plan) / trace(posterior cov of the straight path)`` (hard visibility; < 1 where the plan
+    does better), and the prior uncertainty ``trace(prior cov)`` [units^2]."""
+    info = {k: expected_information(cfg, scene, np.asarray(result[k]["path"]), interest,
+                                    result[k].get("rotations"))
+            for k in ("optimized", "straight")}
+    return (trace_inv_sym3_array(info["optimized"]) / trace_inv_sym3_array(info["straight"]),
+            trace_inv_sym3_array(scene.prior))
 
 
 def _silent(message: str) -> None:
