@@ -263,3 +263,39 @@ def test_a_missing_extra_is_refused_before_any_solve(tmp_path, monkeypatch, caps
             "--set", 'output.exports=["ros2_bag"]']
     assert main(args) == 2
     assert "nlpplan[ros]" in capsys.readouterr().err
+
+
+def test_segment_times_triangular_trapezoidal_and_turn_limited():
+    from nlpplan.model.trajectory import waypoint_times
+
+    v, a, w = 2.0, 1.0, 0.25
+    # segments of 1 m (shorter than v^2/a = 4 m: triangular) and 10 m (trapezoidal)
+    P = np.array([[0.0, 0, 0], [1.0, 0, 0], [11.0, 0, 0], [11.0, 0.5, 0]])
+    t = waypoint_times(P, v, a)
+    for dt, L in zip(np.diff(t), [1.0, 10.0, 0.5], strict=True):
+        assert _rest_to_rest_distance(dt, v, a) == pytest.approx(L, rel=1e-12)
+    # a quarter turn of the heading on the last segment at 0.25 rad/s takes 2 pi s
+    R = np.array([[[0, -1, 0], [0, 0, -1], [1, 0, 0.0]]] * 3 + [[[1, 0, 0], [0, 0, -1],
+                                                                 [0, 1, 0.0]]])
+    t2 = waypoint_times(P, v, a, w, R, up=(0, 0, 1))
+    np.testing.assert_allclose(np.diff(t2)[:2], np.diff(t)[:2], rtol=1e-12)
+    assert t2[-1] - t2[-2] == pytest.approx(0.5 * np.pi / w, rel=1e-12)
+    # lengths in metres: scale 2 doubles every length
+    t3 = waypoint_times(P, v, a, scale=2.0)
+    for dt, L in zip(np.diff(t3), [2.0, 20.0, 1.0], strict=True):
+        assert _rest_to_rest_distance(dt, v, a) == pytest.approx(L, rel=1e-12)
+
+
+def test_enu_to_geodetic_inverts_the_forward_formula():
+    from nlpplan.model.earth import enu_to_geodetic, map_to_enu
+
+    home = [78.2, 15.6, 450.0]  # high latitude, high altitude
+    enu = np.array([[0.0, 0, 0], [1500.0, -800.0, 120.0], [-20000.0, 35000.0, -300.0]])
+    geo = enu_to_geodetic(enu, home)
+    np.testing.assert_allclose(_enu_of_geo(geo, home), enu, atol=1e-6)
+    # one metre east at the equator is 1 / a rad of longitude
+    g = enu_to_geodetic([[1.0, 0, 0]], [0.0, 0.0, 0.0])[0]
+    assert g[1] == pytest.approx(np.degrees(1 / 6378137.0), rel=1e-9) and abs(g[0]) < 1e-12
+    # the map frame: north made horizontal, east = north x up
+    e = map_to_enu([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]], [0, 0, 0], [0, -1, 0], [0, 0, 1], 1)
+    np.testing.assert_allclose(e, [[1, 0, 0], [0, 0, -1], [0, 1, 0]], atol=1e-15)  # e x n = u
