@@ -47,3 +47,23 @@ def test_equal_scale_3d_axes():
     assert spans == pytest.approx([10, 10, 10])
     assert np.allclose(ax.get_box_aspect(), ax.get_box_aspect()[0])
     plt.close(fig)
+
+
+def test_view_frame_puts_the_scene_up_vector_up():
+    X = np.array([[0.0, -3.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 2.0]])
+    V = plotting.ViewFrame((0, -1, 0))  # COLMAP models: -y up
+    Q = V.T(X)
+    np.testing.assert_allclose(Q[0], [0, 0, 3])  # 3 units along -y: 3 up
+    np.testing.assert_allclose(np.linalg.norm(Q, axis=1), np.linalg.norm(X, axis=1))
+    assert np.linalg.det(V.B) > 0 and V.labels[2].startswith("-y (up)")
+    frame = {"origin": (1.0, 0, 0), "up": (0, 0, 1.0), "north": (0, 1.0, 0), "scale": 2.0}
+    E = plotting.ViewFrame((0, 0, 1), frame)
+    np.testing.assert_allclose(E.T([[1.0, 1.0, 0.5]]), [[0.0, 2.0, 1.0]])  # east, north, up
+    assert E.labels == ("east [m]", "north [m]", "up [m]")
+
+
+def test_far_outliers_are_left_out_of_the_view_and_counted():
+    rng = np.random.default_rng(1)
+    P = np.vstack([rng.normal(size=(500, 3)), [[0, 0, 150.0], [90.0, 0, 0]]])
+    keep = plotting.in_view(P)
+    assert not keep[-2:].any() and keep[:-2].mean() > 0.97
