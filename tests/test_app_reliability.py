@@ -421,8 +421,8 @@ def test_signals_stop_a_run(tmp_path, sig, env):
             ref = json.loads((clean / "result.json").read_text())
             assert got["optimized"]["path"] == ref["optimized"]["path"]
             assert got["receding"]["optimized"]["mean"] == ref["receding"]["optimized"]["mean"]
-        else:
-            assert code == interrupts.EXIT_CODES[sig] and not out.exists()
+        else:  # -sig: the signal came while the interpreter itself started (a loaded machine)
+            assert code in (interrupts.EXIT_CODES[sig], -sig) and not out.exists()
     # with a previous run's folder in place, an interrupted run leaves it intact
     out = tmp_path / "kept"
     subprocess.run([sys.executable, "-m", "nlpplan", "run", *POINTCLOUD_FAST, "--out", str(out)],
