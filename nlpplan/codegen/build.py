@@ -412,3 +412,86 @@ def _build(jobs, compiler: str, describe) -> list[BuildRecord]:
 def load(rec: BuildRecord, name: str) -> ca.Function:
     """The compiled Function ``name`` of a library (``casadi.external``)."""
     return ca.external(name, str(rec.path))
+
+
+def build_c_library(group: str, source, key_text: str, compiler: str, flags,
+                    describe: dict | None = None) -> BuildRecord:
+    """A shared library compiled from C text, from the cache or freshly built (the point
+    kernels: their C is nlpplan's own, not CasADi's).
+
+    Parameters
+    ----------
+    group : name of the library (``<group>.so``).
+    source : zero-argument callable returning the C text; called on a cache miss only.
+    key_text : everything that determines the text (part of the key, with the compiler,
+        ``flags`` and the machine).
+    compiler : path of the C compiler; flags : its flags (``-shared -fPIC`` included).
+    describe : JSON-ready notes stored in ``info.json``.
+
+    Same cache, locking and atomic placement as ``build_libraries``; ``CacheError`` if the
+    cache cannot be written, ``CompileError`` if the compiler fails.
+    """
+    flags = list(flags)
+    key = hashlib.sha256(json.dumps({
+        "group": group, "text": key_text, "compiler": compiler_identity(compiler),
+        "flags": flags, "machine": platform.machine()}, sort_keys=True).encode()
+    ).hexdigest()[:20]
+    root = cache_root()
+    entry = root / key
+    target = entry / f"{group}.so"
+    if target.is_file():
+        _touch(entry)
+        rec = BuildRecord(key, group, target, compiled=False)
+        BUILD_LOG.append(rec)
+        return rec
+    try:
+        _usable(root)
+        with _exclusive(root / f".{key}.lock"):
+            if not target.is_file():
+                rec = _build_c(group, source, key, entry, compiler, flags, describe)
+            else:
+                rec = BuildRecord(key, group, target, compiled=False)
+    except OSError as err:
+        raise CacheError(f"compile cache {root} is not usable ({err.strerror or err}); "
+                         "set NLPPLAN_CACHE to a writable folder") from None
+    BUILD_LOG.append(rec)
+    return rec
+
+
+def _build_c(group, source, key, entry, compiler, flags, describe) -> BuildRecord:
+    """Write, compile and move into place one ``build_c_library`` entry."""
+    tmp = Path(tempfile.mkdtemp(prefix=f".{key}.tmp-", dir=entry.parent))
+    try:
+        t0 = time.perf_counter()
+        (tmp / f"{group}.c").write_text(source())
+        gen_s = time.perf_counter() - t0
+        cmd = [compiler, *flags, "-o", str(tmp / f"{group}.so"), str(tmp / f"{group}.c"), "-lm"]
+        limit = compiler_timeout()
+        t0 = time.perf_counter()
+        try:
+            out = _run(cmd, limit)
+        except OSError as err:
+            raise CompileError(f"cannot run the C compiler {compiler}: {err}") from None
+        except subprocess.TimeoutExpired:
+            raise CompileError(f"C compiler {compiler} still running after {limit:g} s, "
+                               "killed (time limit: NLPPLAN_CC_TIMEOUT [s])") from None
+        if out.returncode != 0:
+            tail = "\n".join((out.stderr or out.stdout).strip().splitlines()[-20:])
+            raise CompileError(f"C compiler failed ({' '.join(cmd[:-2])} ...):\n{tail}")
+        comp_s = time.perf_counter() - t0
+        (tmp / f"{group}.c").unlink()
+        info = {"key": key, "group": group, "flags": flags, "compiler": compiler_identity(
+            compiler), "generate_s": gen_s, "compile_s": comp_s, **(describe or {})}
+        (tmp / "info.json").write_text(json.dumps(info, indent=2, default=str))
+        _share(tmp)
+        try:
+            os.rename(tmp, entry)
+        except OSError:
+            if not (entry / f"{group}.so").is_file():
+                raise
+            shutil.rmtree(tmp, ignore_errors=True)
+        return BuildRecord(key, group, entry / f"{group}.so", compiled=True,
+                           generate_s=gen_s, compile_s=comp_s)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise

@@ -1,0 +1,395 @@
+"""The C source of one shape's point kernels: lane bodies generated from the problem's own
+per-point SX Functions (``problem.viewpath``), and the drivers that sum them over a
+runtime number of points.
+
+Every driver walks the points in blocks of ``NLPK_W`` lanes (a macro, default 8: one
+AVX-512 register of doubles, two AVX2 ones, four SSE2/NEON ones). A block's lane inputs
+are the points' ``X`` (3), ``L0`` (6) and weight ``rho`` (rows 0-9 of block ``A``); the
+last block is filled with copies of the last point at weight 0, which add exact zeros
+(every summed output carries the factor ``rho``). Shared input ``S``: ``[vec(Pf) (3F);
+vec(Rf) (9F); sigma; sharpness; c (3)]``. The drivers (``N`` a runtime argument):
+
+- ``nlpk_cost(n, X, L0, rho, S, out)``: ``out[0] = sum_i rho_i c_i``.
+- ``nlpk_grad(n, X, L0, rho, S, out)``: ``out = [sum rho c; sum rho dc/dz]`` (1 + 12F,
+  ``z = [vec(Pf); vec(Rf)]``).
+- ``nlpk_trace(n, X, L0, S, t)``: per point, the measure ``c_i``.
+- ``nlpk_hard(n, X, L0, S, c, t)``: per point, the hard-visibility measure and trace.
+- ``nlpk_jac(n, X, L0, rho, S, J, n_eff, r, Jr, ldj)``: the points' residuals
+  ``r_i = sqrt(rho_i c_i / n_eff)`` and Jacobian rows ``f_i dc_i/dz J`` (``J`` the dense
+  pose Jacobian, 12F x NX column-major; rows i of ``Jr``, leading dimension ``ldj``).
+- ``nlpk_gn(n, X, L0, rho, S, J, n_eff, H)``: ``sum_i (Jr_i)^T Jr_i`` (NX x NX).
+- ``nlpk_hess(n, X, L0, rho, S, C, Ssum)``: ``sum_i rho_i T_i H_i T_i^T`` (NX x NX) and
+  ``sum_i rho_i S_ij`` (3 x 3 per free camera) of ``viewpath._uncertainty_hessian``.
+
+All return 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from nlpplan.codegen.kernels.emit import Body, Port, lane_body
+from nlpplan.errors import ConfigError
+from nlpplan.problem.base import ProblemShape
+from nlpplan.problem.viewpath import (
+    _future_poses,
+    _point_curvature,
+    _point_functions,
+    _view_curvature,
+)
+
+# Rows of the point block A.
+ROW_X, ROW_L0, ROW_RHO, A_ROWS = 0, 3, 9, 10
+
+PRELUDE = r"""
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
+#ifndef NLPK_W
+#define NLPK_W 8
+#endif
+#define NLPK_SIMD _Pragma("omp simd")
+
+/* tanh without branches (the lane loops vectorize): Cephes' rational form below 0.625,
+   1 - 2 / (exp(2|x|) + 1) above it, one division for both; exp(y) = 2^k exp(r),
+   |r| <= ln(2)/2, by its Taylor polynomial of degree 13 (truncation below 1e-17), 2^k
+   built in the exponent bits (k <= 58: |x| is clamped at 20, where tanh is 1 in double). */
+static inline double nlpk_tanh(double x)
+{
+    const double a = fabs(x);
+    const double z = x * x;
+    const double ps = (-9.64399179425052238628e-1 * z - 9.92877231001918586564e1) * z
+                      - 1.61468768441708447952e3;
+    const double qs = ((z + 1.12811678491632931402e2) * z + 2.23548839060100448583e3) * z
+                      + 4.84406305325125486048e3;
+    const double y = 2.0 * (a < 20.0 ? a : 20.0);
+    const double t = y * 1.4426950408889634074 + 6755399441055744.0;
+    const double k = t - 6755399441055744.0;
+    const double r = (y - k * 6.93145751953125e-1) - k * 1.42860682030941723212e-6;
+    double e = 1.0 / 6227020800.0;
+    e = e * r + 1.0 / 479001600.0;
+    e = e * r + 1.0 / 39916800.0;
+    e = e * r + 1.0 / 3628800.0;
+    e = e * r + 1.0 / 362880.0;
+    e = e * r + 1.0 / 40320.0;
+    e = e * r + 1.0 / 5040.0;
+    e = e * r + 1.0 / 720.0;
+    e = e * r + 1.0 / 120.0;
+    e = e * r + 1.0 / 24.0;
+    e = e * r + 1.0 / 6.0;
+    e = e * r + 0.5;
+    e = e * r + 1.0;
+    e = e * r + 1.0;
+    uint64_t bits;
+    memcpy(&bits, &t, sizeof bits);
+    bits = (bits << 52) + ((uint64_t)1023 << 52);
+    double s;
+    memcpy(&s, &bits, sizeof s);
+    e *= s;
+    const int small = a < 0.625;
+    const double d = (small ? x * z * ps : 2.0) / (small ? qs : e + 1.0);
+    const double big = 1.0 - d;
+    return small ? x + d : (x < 0 ? -big : big);
+}
+
+/* A block of points: rows X (3), L0 (6), rho (1); lanes past n copy the last point with
+   weight 0. */
+static void nlpk_load(int n, int base, const double* X, const double* L0, const double* rho,
+                      double* A)
+{
+    for (int l = 0; l < NLPK_W; ++l) {
+        const int i = base + l < n ? base + l : n - 1;
+        for (int k = 0; k < 3; ++k) A[k * NLPK_W + l] = X[3 * i + k];
+        for (int k = 0; k < 6; ++k) A[(3 + k) * NLPK_W + l] = L0[6 * i + k];
+        A[9 * NLPK_W + l] = base + l < n ? (rho ? rho[i] : 1.0) : 0.0;
+    }
+}
+
+static double nlpk_lanesum(const double* v)
+{
+    double s = 0.0;
+    for (int l = 0; l < NLPK_W; ++l) s += v[l];
+    return s;
+}
+"""
+
+
+@dataclass
+class KernelSource:
+    """The C text of a shape's kernels and what the benchmark records count: flops per
+    point (lane work of each driver's bodies; shared work per block counted apart),
+    divisions per point, and whether every body vectorizes."""
+
+    code: str
+    bodies: dict[str, Body]
+    n_future: int
+    n_free: int
+    n_variables: int
+
+    def flops_per_point(self, driver: str) -> int:
+        """Floating-point operations per point of ``driver`` (its bodies' lane work plus the
+        driver's own sums and products)."""
+        b, F, K, nx = self.bodies, self.n_future, self.n_free, self.n_variables
+        if driver == "cost":
+            return b["body_trace"].flops_lane + 2
+        if driver == "grad":
+            return b["body_grad"].flops_lane + 1 + 12 * F
+        if driver == "jac":
+            return b["body_grad"].flops_lane + 2 * 36 * K + 8
+        if driver == "gn":
+            return self.flops_per_point("jac") + nx * (nx + 1)
+        if driver == "hess":
+            views = K * (b["body_view"].flops_lane + 18)
+            return b["body_curv"].flops_lane + views + 12 * (nx * (nx + 1) // 2) + 9 * K
+        raise KeyError(driver)
+
+    def divisions_per_point(self, driver: str) -> int:
+        b, K = self.bodies, self.n_free
+        if driver == "hess":
+            return b["body_curv"].divisions_lane + K * b["body_view"].divisions_lane
+        name = "body_trace" if driver == "cost" else "body_grad"
+        return b[name].divisions_lane + (2 if driver in ("jac", "gn") else 0)
+
+
+def check_supported(shape: ProblemShape) -> None:
+    """``ConfigError`` unless the kernels cover ``shape``: look-at cameras without the
+    turning term (the orientation variables and the turning cost have no kernels)."""
+    if shape.orientation != "look-at" or shape.turning:
+        raise ConfigError("point kernels cover camera.orientation look-at without the turning "
+                          f"cost; got orientation {shape.orientation!r}, turning "
+                          f"{shape.turning}: use solver.compiled (the CasADi code)")
+
+
+def _point_ports(F: int, with_rho: bool):
+    ports = [Port("A", ROW_X), Port("A", ROW_L0), Port("S", 0), Port("S", 3 * F),
+             Port("S", 12 * F), Port("S", 12 * F + 1)]
+    return ports + ([Port("A", ROW_RHO)] if with_rho else [])
+
+
+def _bodies(shape: ProblemShape) -> dict[str, Body]:
+    F = shape.n_future
+    trace, grad = _point_functions(shape)
+    hard, _ = _point_functions(shape, hard=True)
+    out = {
+        "body_trace": lane_body(trace, "body_trace", _point_ports(F, False),
+                                [Port("O", 0)], ["A", "O"]),
+        "body_grad": lane_body(grad, "body_grad", _point_ports(F, True),
+                               [Port("O", 0), Port("O", 1)], ["A", "O"]),
+        "body_hard": lane_body(hard, "body_hard", _point_ports(F, False),
+                               [Port("O", 0), Port("O", 1)], ["A", "O"]),
+        "body_curv": lane_body(_point_curvature(shape), "body_curv", _point_ports(F, False),
+                               [Port("O", 0), Port("O", 6)], ["A", "O"]),
+        # (X, P, c, sigma, sharpness, G, H): shared [P; c; sigma; sharpness] per camera
+        "body_view": lane_body(_view_curvature(shape), "body_view",
+                               [Port("A", ROW_X), Port("S", 0), Port("S", 3), Port("S", 6),
+                                Port("S", 7), Port("B", 0), Port("B", 6)],
+                               [Port("O", 0), Port("O", 18), Port("O", 36)], ["A", "B", "O"]),
+    }
+    return out
+
+
+def _chain(shape: ProblemShape) -> str:
+    """``Ab[c] = f * sum_r J[c, r] dc/dz_r`` over the structural nonzeros of the pose
+    Jacobian (the dense ``J`` indexed by them), for one block."""
+    sp = _future_poses(shape).sparsity_out(2)
+    rows_of = sp.get_col()  # column index of each nonzero
+    rows = sp.row()
+    nrow = sp.size1()
+    terms: dict[int, list[str]] = {c: [] for c in range(sp.size2())}
+    for r, c in zip(rows, rows_of, strict=True):
+        terms[c].append(f"J[{c * nrow + r}] * O[{1 + r}*NLPK_W + l]")
+    lines = [f"Ab[{c}*NLPK_W + l] = f * ({' + '.join(t) if t else '0.0'});"
+             for c, t in terms.items()]
+    inner = "\n        ".join(lines)
+    return ("static void nlpk_chain(const double* restrict O, const double* restrict J,\n"
+            "                       const double* restrict fac, double* restrict Ab)\n{\n"
+            f"    NLPK_SIMD\n    for (int l = 0; l < NLPK_W; ++l) {{\n"
+            f"        const double f = fac[l];\n        {inner}\n    }}\n}}\n")
+
+
+def _drivers(F: int, K: int, nx: int) -> str:
+    nz = 12 * F
+    return f"""
+#define NLPK_F {F}
+#define NLPK_K {K}
+#define NLPK_NX {nx}
+#define NLPK_NZ {nz}
+#define NLPK_NT (NLPK_NX * (NLPK_NX + 1) / 2)
+
+int nlpk_cost(int n, const double* X, const double* L0, const double* rho, const double* S,
+              double* out)
+{{
+    double A[10 * NLPK_W], O[NLPK_W], acc[NLPK_W] = {{0}};
+    for (int base = 0; base < n; base += NLPK_W) {{
+        nlpk_load(n, base, X, L0, rho, A);
+        body_trace(A, O, S);
+        for (int l = 0; l < NLPK_W; ++l) acc[l] += A[9 * NLPK_W + l] * O[l];
+    }}
+    out[0] = nlpk_lanesum(acc);
+    return 0;
+}}
+
+int nlpk_grad(int n, const double* X, const double* L0, const double* rho, const double* S,
+              double* out)
+{{
+    double A[10 * NLPK_W], O[(1 + NLPK_NZ) * NLPK_W], acc[(1 + NLPK_NZ) * NLPK_W];
+    memset(acc, 0, sizeof acc);
+    for (int base = 0; base < n; base += NLPK_W) {{
+        nlpk_load(n, base, X, L0, rho, A);
+        body_grad(A, O, S);
+        for (int k = 0; k < (1 + NLPK_NZ) * NLPK_W; ++k) acc[k] += O[k];
+    }}
+    for (int k = 0; k < 1 + NLPK_NZ; ++k) out[k] = nlpk_lanesum(acc + k * NLPK_W);
+    return 0;
+}}
+
+int nlpk_trace(int n, const double* X, const double* L0, const double* S, double* t)
+{{
+    double A[10 * NLPK_W], O[NLPK_W];
+    for (int base = 0; base < n; base += NLPK_W) {{
+        nlpk_load(n, base, X, L0, 0, A);
+        body_trace(A, O, S);
+        for (int l = 0; l < NLPK_W && base + l < n; ++l) t[base + l] = O[l];
+    }}
+    return 0;
+}}
+
+int nlpk_hard(int n, const double* X, const double* L0, const double* S, double* c, double* t)
+{{
+    double A[10 * NLPK_W], O[2 * NLPK_W];
+    for (int base = 0; base < n; base += NLPK_W) {{
+        nlpk_load(n, base, X, L0, 0, A);
+        body_hard(A, O, S);
+        for (int l = 0; l < NLPK_W && base + l < n; ++l) {{
+            c[base + l] = O[l];
+            t[base + l] = O[NLPK_W + l];
+        }}
+    }}
+    return 0;
+}}
+
+/* The Jacobian rows of one block: Ab = f_i dc_i/dz J with f_i = rho_i / (2 sqrt(n_eff rho_i
+   c_i)) (0 for rho_i = 0), and the residuals r_i = sqrt(rho_i c_i / n_eff). */
+static void nlpk_rows(int n, int base, const double* X, const double* L0, const double* rho,
+                      const double* S, const double* J, double n_eff, double* A, double* O,
+                      double* r, double* Ab)
+{{
+    double fac[NLPK_W];
+    nlpk_load(n, base, X, L0, 0, A);
+    body_grad(A, O, S);
+    for (int l = 0; l < NLPK_W; ++l) {{
+        const int i = base + l < n ? base + l : n - 1;
+        const double w = base + l < n ? rho[i] : 0.0;
+        const double rt = w * O[l];
+        r[l] = sqrt(rt / n_eff);
+        fac[l] = w > 0 ? 0.5 * w / sqrt(n_eff * rt) : 0.0;
+    }}
+    nlpk_chain(O, J, fac, Ab);
+}}
+
+int nlpk_jac(int n, const double* X, const double* L0, const double* rho, const double* S,
+             const double* J, double n_eff, double* r, double* Jr, int ldj)
+{{
+    double A[10 * NLPK_W], O[(1 + NLPK_NZ) * NLPK_W], rb[NLPK_W], Ab[NLPK_NX * NLPK_W];
+    for (int base = 0; base < n; base += NLPK_W) {{
+        nlpk_rows(n, base, X, L0, rho, S, J, n_eff, A, O, rb, Ab);
+        for (int l = 0; l < NLPK_W && base + l < n; ++l) {{
+            r[base + l] = rb[l];
+            for (int c = 0; c < NLPK_NX; ++c) Jr[(long)c * ldj + base + l] = Ab[c * NLPK_W + l];
+        }}
+    }}
+    return 0;
+}}
+
+static void nlpk_unpack_sym(const double* acc, double* H)
+{{
+    int k = 0;
+    for (int p = 0; p < NLPK_NX; ++p)
+        for (int q = p; q < NLPK_NX; ++q, ++k) {{
+            const double v = nlpk_lanesum(acc + k * NLPK_W);
+            H[p * NLPK_NX + q] = v;
+            H[q * NLPK_NX + p] = v;
+        }}
+}}
+
+int nlpk_gn(int n, const double* X, const double* L0, const double* rho, const double* S,
+            const double* J, double n_eff, double* H)
+{{
+    double A[10 * NLPK_W], O[(1 + NLPK_NZ) * NLPK_W], rb[NLPK_W], Ab[NLPK_NX * NLPK_W];
+    double acc[NLPK_NT * NLPK_W];
+    memset(acc, 0, sizeof acc);
+    for (int base = 0; base < n; base += NLPK_W) {{
+        nlpk_rows(n, base, X, L0, rho, S, J, n_eff, A, O, rb, Ab);
+        int k = 0;
+        for (int p = 0; p < NLPK_NX; ++p)
+            for (int q = p; q < NLPK_NX; ++q, ++k) {{
+                NLPK_SIMD
+                for (int l = 0; l < NLPK_W; ++l)
+                    acc[k * NLPK_W + l] += Ab[p * NLPK_W + l] * Ab[q * NLPK_W + l];
+            }}
+    }}
+    nlpk_unpack_sym(acc, H);
+    return 0;
+}}
+
+int nlpk_hess(int n, const double* X, const double* L0, const double* rho, const double* S,
+              double* C, double* Ssum)
+{{
+    double A[10 * NLPK_W], GH[42 * NLPK_W], Sj[8];
+    double V[NLPK_K * 45 * NLPK_W], acc[NLPK_NT * NLPK_W], accS[NLPK_K * 9 * NLPK_W];
+    memset(acc, 0, sizeof acc);
+    memset(accS, 0, sizeof accS);
+    for (int k = 0; k < 3; ++k) Sj[3 + k] = S[12 * NLPK_F + 2 + k];
+    Sj[6] = S[12 * NLPK_F];
+    Sj[7] = S[12 * NLPK_F + 1];
+    for (int base = 0; base < n; base += NLPK_W) {{
+        nlpk_load(n, base, X, L0, rho, A);
+        const double* w = A + 9 * NLPK_W;
+        body_curv(A, GH, S);
+        for (int j = 0; j < NLPK_K; ++j) {{
+            double* Vj = V + j * 45 * NLPK_W;
+            for (int k = 0; k < 3; ++k) Sj[k] = S[3 * j + k];
+            body_view(A, GH, Vj, Sj);
+            for (int k = 18; k < 45; ++k) {{  /* rho (H a)^T and rho S */
+                NLPK_SIMD
+                for (int l = 0; l < NLPK_W; ++l) Vj[k * NLPK_W + l] *= w[l];
+            }}
+            for (int k = 0; k < 9; ++k) {{
+                NLPK_SIMD
+                for (int l = 0; l < NLPK_W; ++l)
+                    accS[(j * 9 + k) * NLPK_W + l] += Vj[(36 + k) * NLPK_W + l];
+            }}
+        }}
+        /* T row p = (camera p / 3, entry p % 3) of a^T (3 x 6, column-major: (a, m) at
+           m * 3 + a); Th the same rows of rho (H a)^T */
+        int k = 0;
+        for (int p = 0; p < NLPK_NX; ++p) {{
+            const double* T = V + (p / 3) * 45 * NLPK_W + (p % 3) * NLPK_W;
+            for (int q = p; q < NLPK_NX; ++q, ++k) {{
+                const double* Th = V + (q / 3) * 45 * NLPK_W + (18 + q % 3) * NLPK_W;
+                NLPK_SIMD
+                for (int l = 0; l < NLPK_W; ++l) {{
+                    double s = 0.0;
+                    for (int m = 0; m < 6; ++m)
+                        s += T[3 * m * NLPK_W + l] * Th[3 * m * NLPK_W + l];
+                    acc[k * NLPK_W + l] += s;
+                }}
+            }}
+        }}
+    }}
+    nlpk_unpack_sym(acc, C);
+    for (int k = 0; k < NLPK_K * 9; ++k) Ssum[k] = nlpk_lanesum(accS + k * NLPK_W);
+    return 0;
+}}
+"""
+
+
+def kernel_source(shape: ProblemShape) -> KernelSource:
+    """The kernels of ``shape`` (any point count: ``shape.n_points`` is not used)."""
+    check_supported(shape)
+    K, F, nx = shape.n_free, shape.n_future, shape.n_variables
+    bodies = _bodies(shape)
+    parts = [PRELUDE] + [b.code for b in bodies.values()] + [_chain(shape),
+                                                             _drivers(F, K, nx)]
+    return KernelSource("\n".join(parts), bodies, F, K, nx)
+
