@@ -135,7 +135,7 @@ def _reciprocals(vals) -> dict[int, int]:
     """Denominators worth inverting once: used by two divisions or more, or shared under a
     varying numerator (the product then runs in the loop, the division before it)."""
     uses: dict[int, int] = {}
-    for expr, shared, op, args in vals:
+    for _expr, shared, op, args in vals:
         if op == ca.OP_DIV and not shared:
             uses[args[1]] = uses.get(args[1], 0) + (2 if vals[args[1]][1] else 1)
     return {d: n for d, n in uses.items() if n >= 2}

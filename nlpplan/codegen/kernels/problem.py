@@ -322,7 +322,8 @@ class KernelProblem(Problem):
         nr = self.n_residuals
 
         def sig(name, outs, names):
-            return ca.Function(name, [w, p], [ca.MX(ca.Sparsity.dense(*o), 0.0) for o in outs], ["w", "p"], names)
+            dense = [ca.MX(ca.Sparsity.dense(*o), 0.0) for o in outs]
+            return ca.Function(name, [w, p], dense, ["w", "p"], names)
 
         return {
             "cost": sig("cost", [(1, 1)] * 4, ["C", "U", "D", "Phi"]),

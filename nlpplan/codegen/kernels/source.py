@@ -49,12 +49,18 @@ PRELUDE = r"""
 #define NLPK_W 8
 #endif
 #define NLPK_SIMD _Pragma("omp simd")
+#if defined(__GNUC__)
+#define NLPK_INLINE static inline __attribute__((always_inline))
+#else
+#define NLPK_INLINE static inline
+#endif
 
 /* tanh without branches (the lane loops vectorize): Cephes' rational form below 0.625,
    1 - 2 / (exp(2|x|) + 1) above it, one division for both; exp(y) = 2^k exp(r),
    |r| <= ln(2)/2, by its Taylor polynomial of degree 13 (truncation below 1e-17), 2^k
-   built in the exponent bits (k <= 58: |x| is clamped at 20, where tanh is 1 in double). */
-static inline double nlpk_tanh(double x)
+   built in the exponent bits (k <= 58: |x| is clamped at 20, where tanh is 1 in double).
+   Always inlined: a call in a lane loop would keep it from vectorizing. */
+NLPK_INLINE double nlpk_tanh(double x)
 {
     const double a = fabs(x);
     const double z = x * x;

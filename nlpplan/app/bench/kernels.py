@@ -1,0 +1,189 @@
+"""The ``kernels`` table of ``nlpplan bench``: the point kernels against CasADi's generated
+code per function (see benchmarks/kernels.py for what is measured and how)."""
+
+from __future__ import annotations
+
+import ctypes
+import statistics
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+# Functions timed: name in the Problem protocol, label, kernel driver (for the flop count).
+FUNCTIONS = (("cost", "cost", "cost"), ("gradient", "cost + gradient", "grad"),
+             ("residual_jac", "cost + Jacobian", "jac"), ("gn_hessian", "Gauss-Newton", "gn"),
+             ("hessian", "exact Hessian", "hess"))
+BATCH_S = 0.02  # seconds of calls per batch (each side, each repetition)
+
+PEAK_C = r"""
+#define CH 12
+#define LN 8
+double nlpk_peak(long iters, double b, double c)
+{
+    double a[CH][LN];
+    for (int k = 0; k < CH; ++k) for (int l = 0; l < LN; ++l) a[k][l] = 1.0 + 1e-3 * (k + l);
+    for (long it = 0; it < iters; ++it)
+        for (int k = 0; k < CH; ++k)
+            _Pragma("omp simd")
+            for (int l = 0; l < LN; ++l) a[k][l] = a[k][l] * b + c;
+    double s = 0.0;
+    for (int k = 0; k < CH; ++k) for (int l = 0; l < LN; ++l) s += a[k][l];
+    return s;
+}
+"""
+
+
+def peak_gflops(compiler: str, flags) -> float:
+    """Double-precision GFLOP/s of one core on independent FMA chains (12 x 8 lanes),
+    compiled with ``flags`` (best of 5 runs of ~0.1 s)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        src, lib = Path(tmp) / "peak.c", Path(tmp) / "peak.so"
+        src.write_text(PEAK_C)
+        subprocess.run([compiler, *flags, "-ffp-contract=fast", "-o", str(lib), str(src)],
+                       check=True, capture_output=True)
+        fn = ctypes.CDLL(str(lib)).nlpk_peak
+        fn.argtypes = [ctypes.c_long, ctypes.c_double, ctypes.c_double]
+        fn.restype = ctypes.c_double
+        iters, best = 2_000_000, 0.0
+        for _ in range(5):
+            t0 = time.perf_counter()
+            fn(iters, 0.999999, 1e-6)
+            best = max(best, 2 * 12 * 8 * iters / (time.perf_counter() - t0) / 1e9)
+    return best
+
+
+def casadi_ops_per_point(problem, shape) -> dict[str, int]:
+    """Arithmetic SX instructions per point of the Functions CasADi's code runs per point."""
+    from nlpplan.problem.viewpath import (
+        _point_curvature,
+        _point_functions,
+        _view_curvature,
+    )
+
+    def ops(f):
+        skip = (ca.OP_INPUT, ca.OP_OUTPUT, ca.OP_CONST)
+        return sum(f.instruction_id(k) not in skip for k in range(f.n_instructions()))
+
+    trace, grad = _point_functions(shape)
+    K, nx = shape.n_free, shape.n_variables
+    chain = 2 * 36 * K  # dt^T J over the pose Jacobian's nonzeros
+    return {"cost": ops(trace) + 1, "grad": ops(grad) + 1,
+            "jac": ops(grad) + chain + 4, "gn": ops(grad) + chain + 4 + 2 * nx * nx,
+            "hess": ops(_point_curvature(shape)) + K * ops(_view_curvature(shape))
+            + 2 * 6 * nx * nx + 9 * K}
+
+
+def _dense(nz: np.ndarray, sp) -> np.ndarray:
+    """Column-major dense values of the nonzeros ``nz`` of sparsity ``sp``."""
+    out = np.zeros(sp.numel())
+    out[np.array(sp.find(), dtype=int)] = nz
+    return out
+
+
+def _interleaved(calls, reps: int):
+    """Per-call times [s] of each callable, ``reps`` batches each, interleaved."""
+    for f in calls:
+        f()
+    per = []
+    for f in calls:
+        t0 = time.perf_counter()
+        f()
+        per.append(max(1, int(BATCH_S / max(time.perf_counter() - t0, 1e-7))))
+    times = [[] for _ in calls]
+    for _ in range(reps):
+        for k, f in enumerate(calls):
+            t0 = time.perf_counter()
+            for _ in range(per[k]):
+                f()
+            times[k].append((time.perf_counter() - t0) / per[k])
+    return times
+
+
+def kernel_rows(N: int = 1000, M: int = 12, reps: int = 15, seed: int = 0, log=print):
+    """Rows (one per function) and machine info of the kernels-vs-CasADi comparison."""
+    from nlpplan.app.bench.grid import scene_config
+    from nlpplan.app.options import planner_options
+    from nlpplan.codegen import build
+    from nlpplan.codegen.kernels.library import BASE_FLAGS, ISA_FLAGS
+    from nlpplan.codegen.kernels.problem import PointKernels
+    from nlpplan.codegen.kernels.source import kernel_source
+    from nlpplan.planner import Planner
+    from nlpplan.problem import BufferedFunction
+    from nlpplan.scenes.scene import build_scene, interest_point
+
+    cfg = scene_config(N, M, seed, 60.0)
+    scene = build_scene(cfg)
+    planner = Planner(planner_options(cfg.with_overrides({"solver.compiled": True})),
+                      scene.n_points)
+    comp, _ = planner.problem_and_solver(M - 2)
+    data = planner.data(scene.points, scene.prior, scene.history[-1],
+                        np.asarray(cfg.path.goal, float),
+                        interest_point(cfg.path.interest, scene.points))
+    compiler = build.find_compiler()
+    t0 = time.perf_counter()
+    kernels = PointKernels(comp.shape, compiler)
+    log(f"kernels ready in {time.perf_counter() - t0:.1f} s (isa {kernels.library.isa}, "
+        f"compile {kernels.compile_time_s:.1f} s)")
+    kp = kernels.problem(N)
+    src = kernel_source(comp.shape)
+    cas_ops = casadi_ops_per_point(comp, comp.shape)
+    p = comp.pack(data)
+    w = comp.straight_waypoints(data.start, data.goal)
+    w = w + 0.05 * np.random.default_rng(seed).normal(size=w.size)
+    F = comp.shape.n_future
+    rows = []
+    for name, label, driver in FUNCTIONS:
+        f = comp.function(name)
+        ref = BufferedFunction(f)  # as nlpplan bench's eval rows (sparse outputs too)
+        ker = kp.buffered(name)
+        ref.p[:] = p
+        ker.p[:] = p
+        a = [_dense(o, f.sparsity_out(i)) for i, o in enumerate(ref(w))]
+        b = ker(w)
+        err = max(float(np.max(np.abs(x - y)) / max(np.max(np.abs(x)), 1e-300))
+                  for x, y in zip(a, b, strict=True))
+        t_ref, t_ker = _interleaved([lambda ref=ref: ref(w), lambda ker=ker: ker(w)], reps)
+        flops = src.flops_per_point(driver)
+        row = {"function": label, "N": N, "M": M,
+               "casadi_min_s": min(t_ref), "casadi_median_s": statistics.median(t_ref),
+               "kernel_min_s": min(t_ker), "kernel_median_s": statistics.median(t_ker),
+               "flops_per_pair": flops / F, "casadi_ops_per_pair": cas_ops[driver] / F,
+               "divisions_per_pair": src.divisions_per_point(driver) / F,
+               "max_rel_diff": err}
+        row["speedup_min"] = row["casadi_min_s"] / row["kernel_min_s"]
+        row["speedup_median"] = row["casadi_median_s"] / row["kernel_median_s"]
+        row["kernel_gflops"] = flops * N / row["kernel_min_s"] / 1e9
+        row["casadi_gflops"] = cas_ops[driver] * N / row["casadi_min_s"] / 1e9
+        rows.append(row)
+        log(f"  {label:16s} casadi {row['casadi_min_s'] * 1e3:8.3f} ms  kernel "
+            f"{row['kernel_min_s'] * 1e3:8.3f} ms  x{row['speedup_min']:.1f} "
+            f"(median x{row['speedup_median']:.1f})  {row['kernel_gflops']:.1f} GFLOP/s  "
+            f"diff {err:.1e}")
+    flags = list(BASE_FLAGS[:-2]) + list(ISA_FLAGS[kernels.library.isa]) + ["-fPIC", "-shared"]
+    info = {"isa": kernels.library.isa, "peak_gflops": peak_gflops(compiler, flags),
+            "compile_s": kernels.compile_time_s, "compiler": build.compiler_identity(compiler)}
+    return rows, info
+
+
+def markdown_table(rows, info) -> str:
+    """The rows as a markdown table, with the peak."""
+    head = ("| function | CasADi min / median [ms] | kernel min / median [ms] | speed-up min "
+            "(median) | flops / pair kernel (CasADi ops) | divisions / pair | GFLOP/s | "
+            "% of peak | max rel. diff |\n|---|---|---|---|---|---|---|---|---|")
+    lines = [head]
+    for r in rows:
+        lines.append(
+            f"| {r['function']} | {r['casadi_min_s'] * 1e3:.3f} / "
+            f"{r['casadi_median_s'] * 1e3:.3f} | {r['kernel_min_s'] * 1e3:.3f} / "
+            f"{r['kernel_median_s'] * 1e3:.3f} | {r['speedup_min']:.1f} "
+            f"({r['speedup_median']:.1f}) | {r['flops_per_pair']:.0f} "
+            f"({r['casadi_ops_per_pair']:.0f}) | {r['divisions_per_pair']:.1f} | "
+            f"{r['kernel_gflops']:.1f} | {100 * r['kernel_gflops'] / info['peak_gflops']:.0f} | "
+            f"{r['max_rel_diff']:.1e} |")
+    lines.append(f"\nPeak (FMA loop, one core, {info['isa']}): {info['peak_gflops']:.1f} "
+                 f"GFLOP/s. Kernel compile: {info['compile_s']:.1f} s ({info['compiler']}).")
+    return "\n".join(lines)

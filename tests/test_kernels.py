@@ -1,0 +1,209 @@
+"""Point kernels (``codegen.kernels``): the generated SIMD C against CasADi's generated code
+and its virtual machine, one compiled shape for every point count, and plans with them."""
+
+from __future__ import annotations
+
+import ctypes
+import dataclasses
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from nlpplan.codegen import build
+from nlpplan.codegen.compiled import CompiledProblem
+from nlpplan.codegen.kernels.library import KernelLibrary, kernel_isa
+from nlpplan.codegen.kernels.problem import PointKernels
+from nlpplan.codegen.kernels.source import PRELUDE, check_supported
+from nlpplan.errors import ConfigError
+from nlpplan.model.camera import Intrinsics, rotation_numeric
+from nlpplan.model.information import information_from_views
+from nlpplan.model.obstacles import build_obstacles
+from nlpplan.problem import ProblemData, ProblemShape, ViewPathProblem
+from nlpplan.solvers import make_solver
+from nlpplan.solvers.base import SolverOptions
+
+UP = np.array([0.0, 0.0, 1.0])
+INTR = Intrinsics(520.0, 480.0, 310.0, 250.0, 640.0, 480.0, k1=-0.05, k2=0.01)
+OBSTACLES = build_obstacles([
+    {"kind": "sphere", "center": [1.0, 0.2, 0.0], "radius": 0.5, "margin": 0.4},
+    {"kind": "box", "lower": [-2.0, 1.5, -1.0], "upper": [-1.0, 2.0, 1.0], "margin": 0.3,
+     "hard": True},
+])
+COMPILER = build.find_compiler()
+requires_cc = pytest.mark.skipif(COMPILER is None,
+                                 reason="no C compiler (cc, gcc, clang or $CC) on PATH")
+N = 37  # not a multiple of the 8 lanes: the last block is padded
+FUNCTIONS = ("cost", "residual", "residual_jac", "gradient", "gn_hessian", "hessian",
+             "constraints", "evaluate_hard", "constraint_hessian")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def cache(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("nlpplan-cache")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("NLPPLAN_CACHE", str(folder))
+        yield folder
+
+
+def scene_data(n=N, seed=3, weights=False):
+    """Points before two history cameras (some outside their images: every visibility
+    logistic in both of its branches), a distorted camera, soft and hard obstacles."""
+    rng = np.random.default_rng(seed)
+    X = rng.uniform([-2.5, 3.0, -1.2], [2.5, 5.0, 1.2], (n, 3))
+    c = X.mean(0)
+    hist = [np.array([3.0, 0.0, 0.2]), np.array([2.0, 0.0, 0.0])]
+    L0 = information_from_views(INTR, X, [rotation_numeric(h, c, UP) for h in hist], hist, 1.0,
+                                visibility="all")
+    rho = rng.uniform(0.2, 2.0, n) if weights else None
+    if weights:
+        rho[[0, 5, n - 1]] = 0.0  # masked points, one in the padded last block
+    return ProblemData(X, L0, hist[-1], [-3.0, 0.2, 0.1], c, alpha=1e-3, q=3.0, beta=0.5,
+                       sharpness=0.05, point_weights=rho,
+                       n_effective=float(n - 3) if weights else None)
+
+
+def shape(n=N):
+    return ProblemShape(n, 3, INTR, obstacles=OBSTACLES)
+
+
+@pytest.fixture(scope="module")
+def kernels():
+    if COMPILER is None:
+        pytest.skip("no C compiler")
+    return PointKernels(shape(), COMPILER)
+
+
+def values(f, w, p, *more):
+    return [np.asarray(v, dtype=float).ravel(order="F")
+            for v in f.call([ca.DM(w), ca.DM(p), *[ca.DM(m) for m in more]])]
+
+
+def assert_close(a, b, rtol):
+    for x, y in zip(a, b, strict=True):
+        scale = max(float(np.max(np.abs(y), initial=0.0)), 1e-300)
+        assert np.max(np.abs(x - y), initial=0.0) <= rtol * scale
+
+
+def compare(kp, ref, data, rng, rtol=1e-12):
+    """Every Function of the kernel problem (as a CasADi Function and through its buffered
+    evaluator) against ``ref``'s at perturbed straight paths."""
+    p = ref.pack(data)
+    for _ in range(2):
+        w = ref.straight_waypoints(data.start, data.goal) + rng.normal(0, 0.4, 9)
+        for name in FUNCTIONS:
+            more = [rng.uniform(0, 1, ref.n_constraints)] if name == "constraint_hessian" else []
+            want = values(ref.function(name), w, p, *more)
+            assert_close(values(kp.function(name), w, p, *more), want, rtol)
+            buf = kp.buffered(name)
+            if buf is not None:
+                buf.p[:] = p
+                assert_close([o.copy() for o in buf(w)], want, rtol)
+
+
+@pytest.mark.compiler
+@pytest.mark.slow
+@requires_cc
+@pytest.mark.parametrize("weights", [False, True])
+def test_kernels_equal_casadis_generated_code(kernels, weights):
+    """Cost, gradient, residual and its Jacobian, Gauss-Newton and exact Hessians, hard
+    evaluation: the kernels equal CasADi's generated C to 1e-12 relative."""
+    compiled = CompiledProblem(ViewPathProblem(shape()), COMPILER, exact_hessian=True)
+    compare(kernels.problem(N), compiled, scene_data(weights=weights),
+            np.random.default_rng(1))
+
+
+@pytest.mark.compiler
+@pytest.mark.slow
+@requires_cc
+def test_one_compiled_shape_serves_every_point_count(kernels):
+    """A growing map: problems of 9 and 60 points from the same kernels compile nothing and
+    equal the virtual machine's problem of their size."""
+    before = len([r for r in build.BUILD_LOG if r.compiled])
+    again = PointKernels(shape(5), COMPILER)  # other point count, same library (cache hit)
+    assert again.library.record.path == kernels.library.record.path
+    for n in (9, 60):
+        compare(kernels.problem(n), ViewPathProblem(shape(n)), scene_data(n, seed=n),
+                np.random.default_rng(n))
+    assert len([r for r in build.BUILD_LOG if r.compiled]) == before
+
+
+@pytest.mark.compiler
+@requires_cc
+def test_tanh_is_accurate_to_two_ulps(tmp_path):
+    """The kernels' branch-free tanh against libm's (numpy) over 600 decades and both
+    branches of its formula."""
+    code = PRELUDE + """
+void tanh_block(int n, const double* x, double* y)
+{
+    for (int b = 0; b < n; b += NLPK_W) {
+        NLPK_SIMD
+        for (int l = 0; l < NLPK_W; ++l) y[b + l] = nlpk_tanh(x[b + l]);
+    }
+}
+"""
+    rec = build.build_c_library("tanh_test", lambda: code, "tanh test", COMPILER,
+                                ["-O2", "-fopenmp-simd", "-fno-math-errno", "-fPIC",
+                                 "-shared"])
+    fn = ctypes.CDLL(str(rec.path)).tanh_block
+    rng = np.random.default_rng(0)
+    x = np.concatenate([rng.uniform(-1, 1, 40000) * 10.0 ** rng.uniform(-300, 2, 40000),
+                        np.linspace(-25, 25, 40000),
+                        [0.625, -0.625, np.nextafter(0.625, 0), 20.0, -20.0, 1e-320, -0.0,
+                         0.0]])
+    x = x[: x.size // 8 * 8]
+    y = np.empty_like(x)
+    fn(ctypes.c_int(x.size), ctypes.c_void_p(x.ctypes.data), ctypes.c_void_p(y.ctypes.data))
+    ref = np.tanh(x)
+    assert np.all(np.abs(y - ref) <= 4.5e-16 * np.abs(ref))
+
+
+@pytest.mark.compiler
+@pytest.mark.slow
+@requires_cc
+def test_the_portable_build_equals_the_native_one(kernels, monkeypatch):
+    """No instruction set is required: the baseline build compiles and gives the same
+    values (to rounding: contraction to FMA differs)."""
+    monkeypatch.setenv("NLPPLAN_KERNEL_ISA", "portable")
+    portable = PointKernels(shape(), COMPILER)
+    assert portable.library.isa == "portable"
+    data = scene_data()
+    p = ViewPathProblem(shape()).pack(data)
+    w = portable.problem(N).straight_waypoints(data.start, data.goal)
+    for name in ("gradient", "gn_hessian", "hessian"):
+        assert_close(values(portable.problem(N).function(name), w, p),
+                     values(kernels.problem(N).function(name), w, p), 1e-12)
+
+
+def _solver_cfg(name, hessian):
+    return SolverOptions(name=name, hessian=hessian, tol=1e-10, max_iter=200)
+
+
+@pytest.mark.compiler
+@pytest.mark.slow
+@requires_cc
+@pytest.mark.parametrize("name,hessian", [("lm", "exact"), ("lm", "gauss-newton"),
+                                          ("ipopt", "exact"), ("ipopt", "gauss-newton")])
+def test_plans_with_kernels_equal_the_compiled_problems(kernels, name, hessian):
+    """LM and IPOPT on the kernel problem return the compiled problem's plan to 1e-8
+    (same iterations: the evaluations agree to rounding)."""
+    sh = dataclasses.replace(shape(), obstacles=OBSTACLES[:1] if name == "lm" else OBSTACLES)
+    ker = PointKernels(sh, COMPILER).problem(N) if name == "lm" else kernels.problem(N)
+    compiled = CompiledProblem(ViewPathProblem(sh), COMPILER, exact_hessian=True)
+    data = scene_data(weights=True)
+    bound = 12.0
+    a = make_solver(name, compiled, _solver_cfg(name, hessian)).solve(data, bound=bound)
+    b = make_solver(name, ker, _solver_cfg(name, hessian)).solve(data, bound=bound)
+    assert a.status == b.status and a.iterations == b.iterations
+    assert np.max(np.abs(a.w - b.w)) <= 1e-8 * max(1.0, np.max(np.abs(a.w)))
+    assert abs(a.cost - b.cost) <= 1e-10 * abs(a.cost)
+
+
+def test_unsupported_shapes_and_settings_are_refused(monkeypatch):
+    with pytest.raises(ConfigError, match="look-at without the turning"):
+        check_supported(dataclasses.replace(shape(), orientation="yaw"))
+    with pytest.raises(ConfigError, match="look-at without the turning"):
+        KernelLibrary(dataclasses.replace(shape(), turning=True), "cc")
+    monkeypatch.setenv("NLPPLAN_KERNEL_ISA", "avx9000")
+    with pytest.raises(ConfigError, match="NLPPLAN_KERNEL_ISA must be one of"):
+        kernel_isa("cc")
