@@ -250,6 +250,8 @@ class _KernelCallback(ca.Callback):
         self._core = _Core(problem.kernels, problem.layout)
         self._eval = getattr(self._core, name)
         self._bound = None
+        # outputs a caller does not ask for (nlpsol: the cost alone of ``cost``)
+        self._scratch = [np.zeros(self._sig.nnz_out(i)) for i in range(self._sig.n_out())]
         self.construct(name, {})
 
     def get_n_in(self):
@@ -279,7 +281,8 @@ class _KernelCallback(ca.Callback):
         if self._bound is None or not np.array_equal(self._bound, p):
             self._bound = p.copy()
             self._core.bind(self._bound)
-        outs = [np.frombuffer(r, dtype=np.float64) for r in res]
+        outs = [s if r is None else np.frombuffer(r, dtype=np.float64)
+                for r, s in zip(res, self._scratch, strict=True)]
         self._eval(w, outs)
         return 0
 
