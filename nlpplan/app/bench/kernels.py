@@ -187,3 +187,34 @@ def markdown_table(rows, info) -> str:
     lines.append(f"\nPeak (FMA loop, one core, {info['isa']}): {info['peak_gflops']:.1f} "
                  f"GFLOP/s. Kernel compile: {info['compile_s']:.1f} s ({info['compiler']}).")
     return "\n".join(lines)
+
+
+def bench_kernels(opts: dict, seed: int, log) -> dict | None:
+    """The ``kernels`` section of ``nlpplan bench`` at ``(n_at, m_at)``: ``{"rows", ...}``
+    of ``kernel_rows``, or None where the grid runs no compiled code (``compiled`` false,
+    ``kernels`` false) or no kernel compiles (no compiler, a failed build: logged)."""
+    from nlpplan.codegen import build
+    from nlpplan.errors import CacheError, CompileError
+
+    if not (opts.get("compiled") and opts.get("kernels", True)):
+        return None
+    if build.find_compiler() is None:
+        log("kernels: skipped (no C compiler)")
+        return None
+    log(f"kernels at N = {opts['n_at']}, M = {opts['m_at']}")
+    try:
+        rows, info = kernel_rows(opts["n_at"], opts["m_at"], reps=max(5, 3 * opts["reps"]),
+                                 seed=seed, log=log)
+    except (CompileError, CacheError) as err:
+        log(f"kernels: skipped ({err})")
+        return None
+    return {"rows": rows, **info}
+
+
+def kernels_markdown(kernels: dict | None) -> str:
+    """The kernels table of bench.md ("" without one)."""
+    if not kernels:
+        return ""
+    N, M = kernels["rows"][0]["N"], kernels["rows"][0]["M"]
+    return (f"\n## kernels (N = {N}, M = {M}): point kernels vs CasADi's generated code\n\n"
+            + markdown_table(kernels["rows"], kernels) + "\n")

@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 from nlpplan.app.bench.grid import FULL, HISTORY, QUICK, methods
+from nlpplan.app.bench.kernels import bench_kernels, kernels_markdown
 from nlpplan.app.bench.report import acceptance, markdown, plot
 from nlpplan.app.bench.runner import Runner, colmap_rows
 from nlpplan.app.bench.timing import machine_info
@@ -66,6 +67,7 @@ def run_bench(quick: bool = True, out_dir: str | os.PathLike = "benchmarks",
         compiled_now |= runner.compiled_now
         del runner
         gc.collect()
+    kernels = bench_kernels(opts, seed, log)  # None unless compiled (the kernels table)
     col_info = None
     if colmap is not None:
         log(f"real scene {colmap}")
@@ -90,10 +92,10 @@ def run_bench(quick: bool = True, out_dir: str | os.PathLike = "benchmarks",
     setup["total_s"] = time.perf_counter() - t_start
     result = {"rows": rows, "machine": machine, "setup": setup,
               "summary": {"acceptance": acceptance(rows, opts["n_at"], opts["m_at"])},
-              "colmap": col_info}
+              "colmap": col_info, "kernels": kernels}
     with atomic_files(out, force=force, kind="bench") as tmp:
         (tmp / "bench.json").write_text(json.dumps(json_safe(result), indent=1,
                                                    allow_nan=False))
-        (tmp / "bench.md").write_text(markdown(result))
+        (tmp / "bench.md").write_text(markdown(result) + kernels_markdown(kernels))
         plot(result, tmp / "scaling.png")
     return result
