@@ -84,6 +84,7 @@ def triangulate(
     masks: Sequence[np.ndarray],
     max_iter: int = 20,
     tol: float = 1e-12,
+    projection=None,
 ) -> np.ndarray:
     """Triangulate points from known views: midpoint initialization, then Gauss-Newton.
 
@@ -98,6 +99,7 @@ def triangulate(
         Gauss-Newton iterations of the refinement (``bundle_adjust``).
     tol : float
         Relative step / cost-decrease tolerance of the refinement.
+    projection : the refinement's projection (``bundle_adjust``); None: CasADi's.
 
     Returns
     -------
@@ -117,7 +119,8 @@ def triangulate(
     Rs, ps, obs, ms, n = _check_views(intr, rotations, centres, observations, masks)
     _require_two_views(ms)
     X0 = _midpoint(intr, Rs, ps, obs, ms, n)
-    X, _ = bundle_adjust(intr, Rs, ps, obs, ms, X0, max_iter=max_iter, tol=tol)
+    X, _ = bundle_adjust(intr, Rs, ps, obs, ms, X0, max_iter=max_iter, tol=tol,
+                         projection=projection)
     return X
 
 
@@ -132,6 +135,7 @@ def bundle_adjust(
     tol: float = 1e-12,
     *,
     underdetermined: str = "raise",
+    projection=None,
 ) -> tuple[np.ndarray, dict]:
     """Structure-only bundle adjustment: minimize each point's reprojection error, poses fixed.
 
@@ -166,6 +170,9 @@ def bundle_adjust(
         error per observation), ``initial_rms_px`` (the same at ``X0``), ``converged`` (bool,
         every estimated point met the tolerance) and ``held`` ((H,) int indices of the points
         kept at ``X0``).
+    projection : callable or None
+        ``(uv, depth, J) = projection(X (3, N), R, p)`` as ``projection_function(intr)``
+        (that Function when None): a compiled evaluation of it (the session map's).
     """
     Rs, ps, obs, ms, n = _check_views(intr, rotations, centres, observations, masks)
     X = _check_start(X0, n, underdetermined, max_iter)
@@ -174,7 +181,7 @@ def bundle_adjust(
     counts = np.sum(ms, axis=0)
     held = np.flatnonzero(counts < 2)
     estimated = np.flatnonzero(counts >= 2)
-    views = _Views(projection_function(intr), Rs, ps, obs, ms)
+    views = _Views(projection or projection_function(intr), Rs, ps, obs, ms)
     n_obs = int(np.sum(counts[estimated]))
     initial_cost = views.costs(estimated, X[estimated])
 
@@ -216,7 +223,7 @@ def _check_start(X0, n: int, underdetermined: str, max_iter: int) -> np.ndarray:
 class _Views:
     """The validated views of a bundle adjustment and their projection function."""
 
-    f: ca.Function
+    f: ca.Function  # or a callable with its signature (``bundle_adjust``'s projection)
     Rs: list
     ps: list
     obs: list

@@ -21,6 +21,16 @@ uncertainty included), the same model the pose-aware planner plans with.
 
 Memory: the adjustment works on dense (images x map points) arrays, built afresh at each
 update: ``O(I N)`` per image added.
+
+Incremental updates (``MapOptions.full_every`` > 1, known poses): with the poses fixed every
+point's adjustment is its own problem (no point couples to another: the BA graph has no
+edges between points), so after an image only the points it observed (the new ones among
+them) can move. Those are adjusted over the images that observed them, and only their
+priors are rebuilt and only they are tested as outliers; every ``full_every``-th image (and
+on ``PointMap.adjust_all``) the whole map is, as without the option. The two agree to the
+adjustment's tolerance (a converged point that is adjusted again moves by rounding-level
+steps; tests and benchmarks/kernels.md). With measured poses the adjustment is joint and
+every update is full.
 """
 
 from __future__ import annotations
@@ -46,11 +56,20 @@ class MapOptions:
     min_parallax_deg : smallest largest angle between two of its viewing rays [deg], >= 0.
     max_reprojection_px : a map point with a larger reprojection error [px] in any of its
         images after the adjustment is dropped; None keeps every point.
+    full_every : every this many images the whole map is adjusted; in between only the
+        points the image observed (module notes: incremental updates). 1 (default): every
+        image adjusts the whole map.
+    compiled : evaluate the adjustment's projections and the priors' view information in
+        compiled C (``codegen.kernels.pointwise``: the same formulas, many points per
+        instruction) instead of CasADi's virtual machine; without a compiler, or if it fails,
+        the virtual machine with one warning.
     """
 
     min_views: int = 2
     min_parallax_deg: float = 1.0
     max_reprojection_px: float | None = 4.0
+    full_every: int = 1
+    compiled: bool = False
 
     def __post_init__(self):
         if int(self.min_views) != self.min_views or self.min_views < 2:
@@ -63,6 +82,10 @@ class MapOptions:
         if r is not None and not (np.isfinite(r) and r > 0):
             raise SessionError(f"max_reprojection_px must be a number > 0 [px] or None, got "
                                f"{r!r}")
+        if isinstance(self.full_every, bool) or int(self.full_every) != self.full_every \
+                or self.full_every < 1:
+            raise SessionError("full_every must be an integer >= 1 (images between two "
+                               f"adjustments of the whole map), got {self.full_every!r}")
 
 
 @dataclass
@@ -126,9 +149,81 @@ class PointMap:
             if not track or track[-1][0] != k:  # a point seen twice in one image counts once
                 track.append((k, float(u), float(v)))
         entered = self._enter_new()
-        n_dropped = self._refine()
+        touched = self._touched(observations, k)
+        n_dropped = self._refine() if touched is None else self._refine_points(touched)
         return {"entered": entered, "dropped": n_dropped, "observed": len(observations),
-                "rms_px": self.last_rms_px}
+                "rms_px": self.last_rms_px,
+                "adjusted": self.n_points + n_dropped if touched is None else touched.size}
+
+    def _evaluators(self):
+        """``(projection, information)`` callables for ``bundle_adjust`` and
+        ``information_from_views`` (compiled, ``MapOptions.compiled``), or ``(None, None)``."""
+        if not self.options.compiled:
+            return None, None
+        if getattr(self, "_compiled", None) is None:
+            self._compiled = _compiled_evaluators(self.intrinsics)
+        return self._compiled
+
+    def _project(self, R, c, X) -> np.ndarray:
+        """Pixels (N, 2) of the points ``X`` in the camera ``(R, c)``."""
+        proj, _ = self._evaluators()
+        if proj is None:
+            return project_points(self.intrinsics, R, c, X)[0]
+        return proj(X.T, R, c)[0].T
+
+    def adjust_all(self) -> int:
+        """Adjust the whole map now (the full update); returns the points dropped."""
+        return self._refine()
+
+    def _touched(self, observations, k: int):
+        """Indices (into ``ids``) of the map points image ``k`` observed, or None when this
+        update adjusts the whole map (``full_every``, measured poses)."""
+        every = int(self.options.full_every)
+        if every == 1 or (k + 1) % every == 0 or any(m is not None for m in self.measured):
+            return None
+        return np.flatnonzero(np.isin(self.ids, np.fromiter(observations, np.int64,
+                                                             len(observations))))
+
+    def _refine_points(self, idx: np.ndarray) -> int:
+        """``_refine`` of the map points ``idx`` alone over the images that observed them
+        (the others keep their points and priors: module notes); the rms is theirs."""
+        if not idx.size:
+            return 0
+        new = self.ids.size - self.prior.shape[0]  # entered now (observed: all in idx)
+        self.prior = np.vstack([self.prior, np.zeros((new, 6))])
+        obs, masks = self._dense(self.ids[idx].tolist())
+        used = [j for j in range(len(self.centres)) if masks[j].any()]
+        Rs, cs = [self.rotations[j] for j in used], [self.centres[j] for j in used]
+        obs, masks = [obs[j] for j in used], [masks[j] for j in used]
+        proj, info_fn = self._evaluators()
+        X, info = bundle_adjust(self.intrinsics, Rs, cs, obs, masks, self.points[idx],
+                                underdetermined="keep", projection=proj)
+        L = information_from_views(self.intrinsics, X, Rs, cs, self.sigma, observed=masks,
+                                   information=info_fn)
+        keep = self._inliers(X, L, Rs, cs, obs, masks)
+        self.points[idx], self.prior[idx] = X, L
+        gone = idx[~keep]
+        self.dropped.update(int(p) for p in self.ids[gone])
+        stay = np.ones(self.ids.size, dtype=bool)
+        stay[gone] = False
+        self.ids, self.points, self.prior = self.ids[stay], self.points[stay], self.prior[stay]
+        self.last_rms_px = float(info["rms_px"])
+        return int(gone.size)
+
+    def _inliers(self, X, L, Rs, cs, obs, masks) -> np.ndarray:
+        """Which points keep: reprojection error within ``max_reprojection_px`` in every
+        image that observed them, and a positive definite prior."""
+        keep = np.ones(X.shape[0], dtype=bool)
+        if self.options.max_reprojection_px is not None:
+            worst = np.zeros(X.shape[0])
+            for R, c, o, m in zip(Rs, cs, obs, masks, strict=True):
+                uv = self._project(R, c, X)
+                e = np.where(m, np.linalg.norm(uv - np.nan_to_num(o), axis=1), 0.0)
+                worst = np.maximum(worst, e)
+            keep &= ~(worst > self.options.max_reprojection_px)
+        bad, _ = singular_points(L)
+        keep[bad] = False
+        return keep
 
     def _candidates(self) -> list:
         """Ids not yet in the map, never dropped, with enough views and parallax."""
@@ -173,9 +268,10 @@ class PointMap:
             return 0
         obs, masks = self._dense(cand)
         used = [k for k in range(len(self.centres)) if masks[k].any()]
+        proj, _ = self._evaluators()
         X = triangulate(self.intrinsics, [self.rotations[k] for k in used],
                         [self.centres[k] for k in used], [obs[k] for k in used],
-                        [masks[k] for k in used])
+                        [masks[k] for k in used], projection=proj)
         ok = np.all(np.isfinite(X), axis=1)
         for k in used:
             _, depth = project_points(self.intrinsics, self.rotations[k], self.centres[k], X)
@@ -196,20 +292,12 @@ class PointMap:
         if any(m is not None for m in self.measured):
             X, info, L = self._full_adjustment(obs, masks)
         else:
+            proj, info_fn = self._evaluators()
             X, info = bundle_adjust(self.intrinsics, self.rotations, self.centres, obs, masks,
-                                    self.points, underdetermined="keep")
+                                    self.points, underdetermined="keep", projection=proj)
             L = information_from_views(self.intrinsics, X, self.rotations, self.centres,
-                                       self.sigma, observed=masks)
-        keep = np.ones(len(ids), dtype=bool)
-        if self.options.max_reprojection_px is not None:
-            worst = np.zeros(len(ids))
-            for k in range(len(self.centres)):
-                uv, _ = project_points(self.intrinsics, self.rotations[k], self.centres[k], X)
-                e = np.where(masks[k], np.linalg.norm(uv - np.nan_to_num(obs[k]), axis=1), 0.0)
-                worst = np.maximum(worst, e)
-            keep &= ~(worst > self.options.max_reprojection_px)
-        bad, _ = singular_points(L)
-        keep[bad] = False
+                                       self.sigma, observed=masks, information=info_fn)
+        keep = self._inliers(X, L, self.rotations, self.centres, obs, masks)
         self.dropped.update(int(p) for p in self.ids[~keep])
         self.ids, self.points, self.prior = self.ids[keep], X[keep], L[keep]
         self.last_rms_px = float(info["rms_px"])
@@ -240,3 +328,32 @@ class PointMap:
             total += float(np.sum(r * r))
             count += int(masks[k].sum())
         return float(np.sqrt(total / count)) if count else 0.0
+
+
+def _compiled_evaluators(intr: Intrinsics):
+    """Compiled projection and view information of ``intr`` with the signatures of
+    ``projection_function`` and ``view_information_function`` (transposed arrays), or
+    ``(None, None)`` with one warning where no kernel compiles."""
+    import warnings
+
+    from nlpplan.codegen import build
+    from nlpplan.codegen.kernels.pointwise import information_kernel, projection_kernel
+    from nlpplan.errors import CacheError, CompileError
+
+    compiler = build.find_compiler()
+    try:
+        if compiler is None:
+            raise CompileError("no C compiler found (cc, gcc, clang or $CC)")
+        pk, ik = projection_kernel(intr, compiler), information_kernel(intr, compiler)
+    except (CompileError, CacheError) as err:
+        warnings.warn(f"session map: compiled projections unavailable ({err}); running "
+                      "CasADi's virtual machine", RuntimeWarning, stacklevel=3)
+        return None, None
+
+    def projection(XT, R, p):
+        return [a.T for a in pk(np.asarray(XT).T, R, p)]
+
+    def information(XT, R, p, sigma, sharpness):
+        return ik(np.asarray(XT).T, R, p, sigma, sharpness)[0].T
+
+    return projection, information

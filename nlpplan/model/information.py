@@ -213,6 +213,7 @@ def information_from_views(
     visibility: str = "hard",
     sharpness: float = 0.0,
     observed=None,
+    information=None,
 ) -> np.ndarray:
     """Summed information of the given views of each point at its estimate.
 
@@ -226,6 +227,9 @@ def information_from_views(
     sharpness : visibility sharpness [1/px], for "soft".
     observed : optional sequence of (N,) boolean masks, one per view: which points that
         view really observed (a reconstruction's tracks); implies ``visibility="all"``.
+    information : optional callable ``L (6, N) = information(X (3, N), R, p, sigma,
+        sharpness)`` evaluating ``view_information_function(intr, visibility)`` (a compiled
+        one: the session map's); None: that Function.
 
     Returns
     -------
@@ -234,7 +238,7 @@ def information_from_views(
     sigma = check_sigma(sigma)
     if observed is not None:
         visibility = "all"
-    f = view_information_function(intr, visibility)
+    f = information or view_information_function(intr, visibility)
     XT = np.asarray(X, dtype=float).reshape(-1, 3).T
     total = np.zeros((XT.shape[1], 6))
     for k, (R, p) in enumerate(zip(rotations, centres, strict=False)):

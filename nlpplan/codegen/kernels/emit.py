@@ -153,6 +153,11 @@ def _write(name, vals, stores, blocks) -> Body:
             names.append(expr if op == ca.OP_CONST else nm)
             if op == ca.OP_INPUT:
                 (pre if shared else loop).append(f"const double {nm} = {expr};")
+            if v in recip:
+                (pre if shared else loop).append(f"const double r{v} = 1.0 / {names[v]};")
+                flops_shared += shared
+                flops_lane += not shared
+                divs += not shared
             continue
         a = [names[i] for i in args]
         if op == ca.OP_DIV and args[1] in recip:

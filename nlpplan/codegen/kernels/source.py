@@ -213,134 +213,127 @@ def _chain(shape: ProblemShape) -> str:
             f"        const double f = fac[l];\n        {inner}\n    }}\n}}\n")
 
 
-def _drivers(F: int, K: int, nx: int) -> str:
-    nz = 12 * F
-    return f"""
-#define NLPK_F {F}
-#define NLPK_K {K}
-#define NLPK_NX {nx}
-#define NLPK_NZ {nz}
-#define NLPK_NT (NLPK_NX * (NLPK_NX + 1) / 2)
-
+# The drivers (module notes), after the shape's NLPK_F, NLPK_K, NLPK_NX, NLPK_NZ.
+DRIVERS = r"""
 int nlpk_cost(int n, const double* X, const double* L0, const double* rho, const double* S,
               double* out)
-{{
-    double A[10 * NLPK_W], O[NLPK_W], acc[NLPK_W] = {{0}};
-    for (int base = 0; base < n; base += NLPK_W) {{
+{
+    double A[10 * NLPK_W], O[NLPK_W], acc[NLPK_W] = {0};
+    for (int base = 0; base < n; base += NLPK_W) {
         nlpk_load(n, base, X, L0, rho, A);
         body_trace(A, O, S);
         for (int l = 0; l < NLPK_W; ++l) acc[l] += A[9 * NLPK_W + l] * O[l];
-    }}
+    }
     out[0] = nlpk_lanesum(acc);
     return 0;
-}}
+}
 
 int nlpk_grad(int n, const double* X, const double* L0, const double* rho, const double* S,
               double* out)
-{{
+{
     double A[10 * NLPK_W], O[(1 + NLPK_NZ) * NLPK_W], acc[(1 + NLPK_NZ) * NLPK_W];
     memset(acc, 0, sizeof acc);
-    for (int base = 0; base < n; base += NLPK_W) {{
+    for (int base = 0; base < n; base += NLPK_W) {
         nlpk_load(n, base, X, L0, rho, A);
         body_grad(A, O, S);
         for (int k = 0; k < (1 + NLPK_NZ) * NLPK_W; ++k) acc[k] += O[k];
-    }}
+    }
     for (int k = 0; k < 1 + NLPK_NZ; ++k) out[k] = nlpk_lanesum(acc + k * NLPK_W);
     return 0;
-}}
+}
 
 int nlpk_trace(int n, const double* X, const double* L0, const double* S, double* t)
-{{
+{
     double A[10 * NLPK_W], O[NLPK_W];
-    for (int base = 0; base < n; base += NLPK_W) {{
+    for (int base = 0; base < n; base += NLPK_W) {
         nlpk_load(n, base, X, L0, 0, A);
         body_trace(A, O, S);
         for (int l = 0; l < NLPK_W && base + l < n; ++l) t[base + l] = O[l];
-    }}
+    }
     return 0;
-}}
+}
 
 int nlpk_hard(int n, const double* X, const double* L0, const double* S, double* c, double* t)
-{{
+{
     double A[10 * NLPK_W], O[2 * NLPK_W];
-    for (int base = 0; base < n; base += NLPK_W) {{
+    for (int base = 0; base < n; base += NLPK_W) {
         nlpk_load(n, base, X, L0, 0, A);
         body_hard(A, O, S);
-        for (int l = 0; l < NLPK_W && base + l < n; ++l) {{
+        for (int l = 0; l < NLPK_W && base + l < n; ++l) {
             c[base + l] = O[l];
             t[base + l] = O[NLPK_W + l];
-        }}
-    }}
+        }
+    }
     return 0;
-}}
+}
 
 /* The Jacobian rows of one block: Ab = f_i dc_i/dz J with f_i = rho_i / (2 sqrt(n_eff rho_i
    c_i)) (0 for rho_i = 0), and the residuals r_i = sqrt(rho_i c_i / n_eff). */
 static void nlpk_rows(int n, int base, const double* X, const double* L0, const double* rho,
                       const double* S, const double* J, double n_eff, double* A, double* O,
                       double* r, double* Ab)
-{{
+{
     double fac[NLPK_W];
     nlpk_load(n, base, X, L0, 0, A);
     body_grad(A, O, S);
-    for (int l = 0; l < NLPK_W; ++l) {{
+    for (int l = 0; l < NLPK_W; ++l) {
         const int i = base + l < n ? base + l : n - 1;
         const double w = base + l < n ? rho[i] : 0.0;
         const double rt = w * O[l];
         r[l] = sqrt(rt / n_eff);
         fac[l] = w > 0 ? 0.5 * w / sqrt(n_eff * rt) : 0.0;
-    }}
+    }
     nlpk_chain(O, J, fac, Ab);
-}}
+}
 
 int nlpk_jac(int n, const double* X, const double* L0, const double* rho, const double* S,
              const double* J, double n_eff, double* r, double* Jr, int ldj)
-{{
+{
     double A[10 * NLPK_W], O[(1 + NLPK_NZ) * NLPK_W], rb[NLPK_W], Ab[NLPK_NX * NLPK_W];
-    for (int base = 0; base < n; base += NLPK_W) {{
+    for (int base = 0; base < n; base += NLPK_W) {
         nlpk_rows(n, base, X, L0, rho, S, J, n_eff, A, O, rb, Ab);
-        for (int l = 0; l < NLPK_W && base + l < n; ++l) {{
+        for (int l = 0; l < NLPK_W && base + l < n; ++l) {
             r[base + l] = rb[l];
             for (int c = 0; c < NLPK_NX; ++c) Jr[(long)c * ldj + base + l] = Ab[c * NLPK_W + l];
-        }}
-    }}
+        }
+    }
     return 0;
-}}
+}
 
 static void nlpk_unpack_sym(const double* acc, double* H)
-{{
+{
     int k = 0;
     for (int p = 0; p < NLPK_NX; ++p)
-        for (int q = p; q < NLPK_NX; ++q, ++k) {{
+        for (int q = p; q < NLPK_NX; ++q, ++k) {
             const double v = nlpk_lanesum(acc + k * NLPK_W);
             H[p * NLPK_NX + q] = v;
             H[q * NLPK_NX + p] = v;
-        }}
-}}
+        }
+}
 
 int nlpk_gn(int n, const double* X, const double* L0, const double* rho, const double* S,
             const double* J, double n_eff, double* H)
-{{
+{
     double A[10 * NLPK_W], O[(1 + NLPK_NZ) * NLPK_W], rb[NLPK_W], Ab[NLPK_NX * NLPK_W];
     double acc[NLPK_NT * NLPK_W];
     memset(acc, 0, sizeof acc);
-    for (int base = 0; base < n; base += NLPK_W) {{
+    for (int base = 0; base < n; base += NLPK_W) {
         nlpk_rows(n, base, X, L0, rho, S, J, n_eff, A, O, rb, Ab);
         int k = 0;
         for (int p = 0; p < NLPK_NX; ++p)
-            for (int q = p; q < NLPK_NX; ++q, ++k) {{
+            for (int q = p; q < NLPK_NX; ++q, ++k) {
                 NLPK_SIMD
                 for (int l = 0; l < NLPK_W; ++l)
                     acc[k * NLPK_W + l] += Ab[p * NLPK_W + l] * Ab[q * NLPK_W + l];
-            }}
-    }}
+            }
+    }
     nlpk_unpack_sym(acc, H);
     return 0;
-}}
+}
 
 int nlpk_hess(int n, const double* X, const double* L0, const double* rho, const double* S,
               double* C, double* Ssum)
-{{
+{
     double A[10 * NLPK_W], GH[42 * NLPK_W], Sj[8];
     double V[NLPK_K * 45 * NLPK_W], acc[NLPK_NT * NLPK_W], accS[NLPK_K * 9 * NLPK_W];
     memset(acc, 0, sizeof acc);
@@ -348,46 +341,52 @@ int nlpk_hess(int n, const double* X, const double* L0, const double* rho, const
     for (int k = 0; k < 3; ++k) Sj[3 + k] = S[12 * NLPK_F + 2 + k];
     Sj[6] = S[12 * NLPK_F];
     Sj[7] = S[12 * NLPK_F + 1];
-    for (int base = 0; base < n; base += NLPK_W) {{
+    for (int base = 0; base < n; base += NLPK_W) {
         nlpk_load(n, base, X, L0, rho, A);
         const double* w = A + 9 * NLPK_W;
         body_curv(A, GH, S);
-        for (int j = 0; j < NLPK_K; ++j) {{
+        for (int j = 0; j < NLPK_K; ++j) {
             double* Vj = V + j * 45 * NLPK_W;
             for (int k = 0; k < 3; ++k) Sj[k] = S[3 * j + k];
             body_view(A, GH, Vj, Sj);
-            for (int k = 18; k < 45; ++k) {{  /* rho (H a)^T and rho S */
+            for (int k = 18; k < 45; ++k) {  /* rho (H a)^T and rho S */
                 NLPK_SIMD
                 for (int l = 0; l < NLPK_W; ++l) Vj[k * NLPK_W + l] *= w[l];
-            }}
-            for (int k = 0; k < 9; ++k) {{
+            }
+            for (int k = 0; k < 9; ++k) {
                 NLPK_SIMD
                 for (int l = 0; l < NLPK_W; ++l)
                     accS[(j * 9 + k) * NLPK_W + l] += Vj[(36 + k) * NLPK_W + l];
-            }}
-        }}
+            }
+        }
         /* T row p = (camera p / 3, entry p % 3) of a^T (3 x 6, column-major: (a, m) at
            m * 3 + a); Th the same rows of rho (H a)^T */
         int k = 0;
-        for (int p = 0; p < NLPK_NX; ++p) {{
+        for (int p = 0; p < NLPK_NX; ++p) {
             const double* T = V + (p / 3) * 45 * NLPK_W + (p % 3) * NLPK_W;
-            for (int q = p; q < NLPK_NX; ++q, ++k) {{
+            for (int q = p; q < NLPK_NX; ++q, ++k) {
                 const double* Th = V + (q / 3) * 45 * NLPK_W + (18 + q % 3) * NLPK_W;
                 NLPK_SIMD
-                for (int l = 0; l < NLPK_W; ++l) {{
+                for (int l = 0; l < NLPK_W; ++l) {
                     double s = 0.0;
                     for (int m = 0; m < 6; ++m)
                         s += T[3 * m * NLPK_W + l] * Th[3 * m * NLPK_W + l];
                     acc[k * NLPK_W + l] += s;
-                }}
-            }}
-        }}
-    }}
+                }
+            }
+        }
+    }
     nlpk_unpack_sym(acc, C);
     for (int k = 0; k < NLPK_K * 9; ++k) Ssum[k] = nlpk_lanesum(accS + k * NLPK_W);
     return 0;
-}}
+}
 """
+
+
+def _drivers(F: int, K: int, nx: int) -> str:
+    return (f"#define NLPK_F {F}\n#define NLPK_K {K}\n#define NLPK_NX {nx}\n"
+            f"#define NLPK_NZ {12 * F}\n#define NLPK_NT (NLPK_NX * (NLPK_NX + 1) / 2)\n"
+            + DRIVERS)
 
 
 def kernel_source(shape: ProblemShape) -> KernelSource:
