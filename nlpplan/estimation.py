@@ -236,8 +236,11 @@ class _Views:
         """Squared reprojection error [px^2] of points ``idx`` placed at ``Xs``."""
         c = np.zeros(idx.size)
         for R, p, o, m in self:
-            uv, _ = _project(self.f, R, p, Xs, jacobian=False)
-            c += np.where(m[idx], np.sum((uv - o[idx]) ** 2, axis=1), 0.0)
+            sel = np.flatnonzero(m[idx])  # the points this view observed (others add 0)
+            if not sel.size:
+                continue
+            uv, _ = _project(self.f, R, p, Xs[sel], jacobian=False)
+            c[sel] += np.sum((uv - o[idx[sel]]) ** 2, axis=1)
         return c
 
 
@@ -251,14 +254,15 @@ def _damped_step(views: _Views, X: np.ndarray, active: np.ndarray, mu: np.ndarra
     c = np.zeros(active.size)
     scale = np.zeros(active.size)
     for R, p, o, m in views:
-        uv, J = _project(views.f, R, p, Xa, jacobian=True)
-        w = m[active]
-        r = np.where(w[:, None], uv - o[active], 0.0)
-        J = np.where(w[:, None, None], J, 0.0)
-        H += np.einsum("nki,nkj->nij", J, J)
-        g += np.einsum("nki,nk->ni", J, r)
-        c += np.sum(r * r, axis=1)
         scale += np.linalg.norm(Xa - p, axis=1)
+        sel = np.flatnonzero(m[active])  # the points this view observed (others add 0)
+        if not sel.size:
+            continue
+        uv, J = _project(views.f, R, p, Xa[sel], jacobian=True)
+        r = uv - o[active[sel]]
+        H[sel] += np.einsum("nki,nkj->nij", J, J)
+        g[sel] += np.einsum("nki,nk->ni", J, r)
+        c[sel] += np.sum(r * r, axis=1)
     scale /= len(views.Rs)
     d = np.einsum("nii->ni", H)
     Hd = H + (mu + MU_MIN)[:, None, None] * (d[:, :, None] * np.eye(3))
