@@ -148,7 +148,7 @@ class PointMap:
             track = self.tracks.setdefault(pid, [])
             if not track or track[-1][0] != k:  # a point seen twice in one image counts once
                 track.append((k, float(u), float(v)))
-        entered = self._enter_new()
+        entered = self._enter_new(observations)
         touched = self._touched(observations, k)
         n_dropped = self._refine() if touched is None else self._refine_points(touched)
         return {"entered": entered, "dropped": n_dropped, "observed": len(observations),
@@ -225,14 +225,17 @@ class PointMap:
         keep[bad] = False
         return keep
 
-    def _candidates(self) -> list:
-        """Ids not yet in the map, never dropped, with enough views and parallax."""
+    def _candidates(self, fresh=None) -> list:
+        """Ids not yet in the map, never dropped, with enough views and parallax; only
+        those in ``fresh`` when given (the ids the last image observed: with fixed poses no
+        other track changed since the last test)."""
         in_map = set(self.ids.tolist())
         o = self.options
         cos_min = np.cos(np.radians(o.min_parallax_deg))
         out = []
         for pid, track in self.tracks.items():
-            if len(track) < o.min_views or pid in in_map or pid in self.dropped:
+            if len(track) < o.min_views or pid in in_map or pid in self.dropped or (
+                    fresh is not None and pid not in fresh):
                 continue
             rays = self._rays(track)
             if o.min_parallax_deg <= 0 or np.min(rays @ rays.T) <= cos_min:
@@ -261,9 +264,10 @@ class PointMap:
                 masks[k][i] = True
         return obs, masks
 
-    def _enter_new(self) -> int:
+    def _enter_new(self, fresh=None) -> int:
         """Triangulate the candidates and append those in front of their cameras."""
-        cand = self._candidates()
+        fixed = all(m is None for m in self.measured)  # poses that never move
+        cand = self._candidates(fresh if fixed else None)
         if not cand:
             return 0
         obs, masks = self._dense(cand)
