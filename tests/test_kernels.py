@@ -207,3 +207,40 @@ def test_unsupported_shapes_and_settings_are_refused(monkeypatch):
     monkeypatch.setenv("NLPPLAN_KERNEL_ISA", "avx9000")
     with pytest.raises(ConfigError, match="NLPPLAN_KERNEL_ISA must be one of"):
         kernel_isa("cc")
+
+
+@pytest.mark.compiler
+@pytest.mark.slow
+@requires_cc
+def test_the_planner_plans_with_kernels_as_with_the_compiled_problem(monkeypatch):
+    """The wiring the planner needs: its compiled problem replaced by the kernels' (same
+    shape, any N) gives the same plan through the whole pipeline (continuation, hard
+    evaluation, never-worse check) to 1e-8."""
+    from pathlib import Path
+
+    from nlpplan import planner as planner_module
+    from nlpplan.app.config import load_config
+    from nlpplan.app.options import planner_options
+    from nlpplan.planner import Planner
+    from nlpplan.scenes.scene import build_scene, interest_point
+
+    root = Path(__file__).resolve().parents[1]
+    cfg = load_config(root / "configs/pointcloud.yaml",
+                      ["scene.n_points=45", "path.waypoints=3", "solver.name=lm",
+                       "solver.hessian=exact"])
+    scene = build_scene(cfg)
+
+    def plan():
+        planner = Planner(planner_options(cfg), scene.n_points)
+        data = planner.data(scene.points, scene.prior, scene.history[-1], cfg.path.goal,
+                            interest_point(cfg.path.interest, scene.points))
+        return planner.plan(data)
+
+    reference = plan()
+    monkeypatch.setattr(planner_module, "compile_problem",
+                        lambda base, compiled=None, exact_hessian=False:
+                        PointKernels(base.shape, COMPILER).problem(base.shape.n_points))
+    with_kernels = plan()
+    assert with_kernels.status == reference.status
+    assert np.max(np.abs(with_kernels.w - reference.w)) <= 1e-8 * np.max(np.abs(reference.w))
+    assert abs(with_kernels.cost - reference.cost) <= 1e-10 * abs(reference.cost)
