@@ -7,12 +7,17 @@ evaluate the same problem at the same perturbed straight path: CasADi's generate
 batch of calls of each side in turn; min and median over the repetitions of the time per
 call. The values are checked to agree (max relative difference printed).
 
+Times: CPU time of the calling thread (``time.thread_time``: on a shared machine the waits
+for a core are not counted; wall minima printed beside).
+
 Flops per pair (point x future camera): the kernels' floating-point operations per point
-(their lane bodies, ``tanh`` counted as the ~50 it executes, plus the drivers' sums and
-products; per-camera work shared by all points not counted) over F = M - 1; CasADi's: the
-arithmetic instructions of the same SX Functions per point, ``tanh`` a libm call counted 1,
-pose work included (it repeats it for every point). GFLOP/s: the kernels' flops / their
-time. Peak: an FMA loop compiled with the kernels' flags (``peak_gflops``), one core.
+(their lane bodies, ``tanh`` counted as the 58 operations ``nlpk_tanh`` executes, plus
+the drivers' sums and products; per-camera work shared by all points not counted) over
+F = M - 1. CasADi's: the arithmetic instructions of the same SX Functions per point
+(``tanh`` a libm call counted 1, the pose work included: it repeats it for every point).
+GFLOP/s: the kernels' flops / their time. Peak: an FMA loop compiled with the kernels'
+flags, and with 512-bit vectors preferred (the better of the two; ``peak_gflops``), one
+core.
 
 Run from the repository root: ``PYTHONPATH=. python benchmarks/kernels.py [N] [M]``;
 recorded in benchmarks/kernels.md.

@@ -20,39 +20,48 @@ FUNCTIONS = (("cost", "cost", "cost"), ("gradient", "cost + gradient", "grad"),
 BATCH_S = 0.02  # seconds of calls per batch (each side, each repetition)
 
 PEAK_C = r"""
-#define CH 12
-#define LN 8
+typedef double v8 __attribute__((vector_size(64)));
 double nlpk_peak(long iters, double b, double c)
 {
-    double a[CH][LN];
-    for (int k = 0; k < CH; ++k) for (int l = 0; l < LN; ++l) a[k][l] = 1.0 + 1e-3 * (k + l);
-    for (long it = 0; it < iters; ++it)
-        for (int k = 0; k < CH; ++k)
-            _Pragma("omp simd")
-            for (int l = 0; l < LN; ++l) a[k][l] = a[k][l] * b + c;
-    double s = 0.0;
-    for (int k = 0; k < CH; ++k) for (int l = 0; l < LN; ++l) s += a[k][l];
-    return s;
+    v8 a0 = {1, 2, 3, 4, 5, 6, 7, 8}, a1 = a0 + 1, a2 = a0 + 2, a3 = a0 + 3, a4 = a0 + 4,
+       a5 = a0 + 5, a6 = a0 + 6, a7 = a0 + 7, a8 = a0 + 8, a9 = a0 + 9, a10 = a0 + 10,
+       a11 = a0 + 11;
+    for (long it = 0; it < iters; ++it) {
+        a0 = a0 * b + c; a1 = a1 * b + c; a2 = a2 * b + c; a3 = a3 * b + c;
+        a4 = a4 * b + c; a5 = a5 * b + c; a6 = a6 * b + c; a7 = a7 * b + c;
+        a8 = a8 * b + c; a9 = a9 * b + c; a10 = a10 * b + c; a11 = a11 * b + c;
+    }
+    v8 s = a0 + a1 + a2 + a3 + a4 + a5 + a6 + a7 + a8 + a9 + a10 + a11;
+    double t = 0.0;
+    for (int l = 0; l < 8; ++l) t += s[l];
+    return t;
 }
 """
 
 
 def peak_gflops(compiler: str, flags) -> float:
-    """Double-precision GFLOP/s of one core on independent FMA chains (12 x 8 lanes),
-    compiled with ``flags`` (best of 5 runs of ~0.1 s)."""
+    """Double-precision GFLOP/s of one core on 12 independent chains of 8-lane FMAs (GNU C
+    vector extensions, gcc and clang), compiled with ``flags`` and with
+    ``-mprefer-vector-width=512`` added (the better; a compiler refusing it is skipped):
+    best of 5 runs, CPU time of this thread."""
+    best = 0.0
     with tempfile.TemporaryDirectory() as tmp:
-        src, lib = Path(tmp) / "peak.c", Path(tmp) / "peak.so"
+        src = Path(tmp) / "peak.c"
         src.write_text(PEAK_C)
-        subprocess.run([compiler, *flags, "-ffp-contract=fast", "-o", str(lib), str(src)],
-                       check=True, capture_output=True)
-        fn = ctypes.CDLL(str(lib)).nlpk_peak
-        fn.argtypes = [ctypes.c_long, ctypes.c_double, ctypes.c_double]
-        fn.restype = ctypes.c_double
-        iters, best = 2_000_000, 0.0
-        for _ in range(5):
-            t0 = time.perf_counter()
-            fn(iters, 0.999999, 1e-6)
-            best = max(best, 2 * 12 * 8 * iters / (time.perf_counter() - t0) / 1e9)
+        for k, extra in enumerate(([], ["-mprefer-vector-width=512"])):
+            lib = Path(tmp) / f"peak{k}.so"
+            out = subprocess.run([compiler, *flags, *extra, "-ffp-contract=fast", "-o",
+                                  str(lib), str(src)], capture_output=True)
+            if out.returncode:
+                continue
+            fn = ctypes.CDLL(str(lib)).nlpk_peak
+            fn.argtypes = [ctypes.c_long, ctypes.c_double, ctypes.c_double]
+            fn.restype = ctypes.c_double
+            iters = 2_000_000
+            for _ in range(5):
+                t0 = time.thread_time()
+                fn(iters, 0.999999, 1e-6)
+                best = max(best, 2 * 12 * 8 * iters / max(time.thread_time() - t0, 1e-9) / 1e9)
     return best
 
 
@@ -85,7 +94,8 @@ def _dense(nz: np.ndarray, sp) -> np.ndarray:
 
 
 def _interleaved(calls, reps: int):
-    """Per-call times [s] of each callable, ``reps`` batches each, interleaved."""
+    """Per-call CPU times [s] of each callable (this thread's: a shared machine's waits for
+    a core are not counted) and wall times, ``reps`` batches each, interleaved."""
     for f in calls:
         f()
     per = []
@@ -93,14 +103,15 @@ def _interleaved(calls, reps: int):
         t0 = time.perf_counter()
         f()
         per.append(max(1, int(BATCH_S / max(time.perf_counter() - t0, 1e-7))))
-    times = [[] for _ in calls]
+    cpu, wall = [[] for _ in calls], [[] for _ in calls]
     for _ in range(reps):
         for k, f in enumerate(calls):
-            t0 = time.perf_counter()
+            c0, t0 = time.thread_time(), time.perf_counter()
             for _ in range(per[k]):
                 f()
-            times[k].append((time.perf_counter() - t0) / per[k])
-    return times
+            cpu[k].append((time.thread_time() - c0) / per[k])
+            wall[k].append((time.perf_counter() - t0) / per[k])
+    return cpu, wall
 
 
 def kernel_rows(N: int = 1000, M: int = 12, reps: int = 15, seed: int = 0, log=print):
@@ -146,14 +157,16 @@ def kernel_rows(N: int = 1000, M: int = 12, reps: int = 15, seed: int = 0, log=p
         b = ker(w)
         err = max(float(np.max(np.abs(x - y)) / max(np.max(np.abs(x)), 1e-300))
                   for x, y in zip(a, b, strict=True))
-        t_ref, t_ker = _interleaved([lambda ref=ref: ref(w), lambda ker=ker: ker(w)], reps)
+        (t_ref, t_ker), (w_ref, w_ker) = _interleaved(
+            [lambda ref=ref: ref(w), lambda ker=ker: ker(w)], reps)
         flops = src.flops_per_point(driver)
         row = {"function": label, "N": N, "M": M,
                "casadi_min_s": min(t_ref), "casadi_median_s": statistics.median(t_ref),
                "kernel_min_s": min(t_ker), "kernel_median_s": statistics.median(t_ker),
                "flops_per_pair": flops / F, "casadi_ops_per_pair": cas_ops[driver] / F,
                "divisions_per_pair": src.divisions_per_point(driver) / F,
-               "max_rel_diff": err}
+               "max_rel_diff": err, "casadi_wall_min_s": min(w_ref),
+               "kernel_wall_min_s": min(w_ker)}
         row["speedup_min"] = row["casadi_min_s"] / row["kernel_min_s"]
         row["speedup_median"] = row["casadi_median_s"] / row["kernel_median_s"]
         row["kernel_gflops"] = flops * N / row["kernel_min_s"] / 1e9
@@ -171,16 +184,19 @@ def kernel_rows(N: int = 1000, M: int = 12, reps: int = 15, seed: int = 0, log=p
 
 def markdown_table(rows, info) -> str:
     """The rows as a markdown table, with the peak."""
-    head = ("| function | CasADi min / median [ms] | kernel min / median [ms] | speed-up min "
-            "(median) | flops / pair kernel (CasADi ops) | divisions / pair | GFLOP/s | "
-            "% of peak | max rel. diff |\n|---|---|---|---|---|---|---|---|---|")
+    head = ("| function | CasADi CPU min / median [ms] | kernel CPU min / median [ms] | "
+            "speed-up min "
+            "(median) | wall min CasADi / kernel [ms] | flops / pair kernel (CasADi ops) | "
+            "divisions / pair | GFLOP/s | % of peak | max rel. diff |\n"
+            "|---|---|---|---|---|---|---|---|---|---|")
     lines = [head]
     for r in rows:
         lines.append(
             f"| {r['function']} | {r['casadi_min_s'] * 1e3:.3f} / "
             f"{r['casadi_median_s'] * 1e3:.3f} | {r['kernel_min_s'] * 1e3:.3f} / "
             f"{r['kernel_median_s'] * 1e3:.3f} | {r['speedup_min']:.1f} "
-            f"({r['speedup_median']:.1f}) | {r['flops_per_pair']:.0f} "
+            f"({r['speedup_median']:.1f}) | {r['casadi_wall_min_s'] * 1e3:.3f} / "
+            f"{r['kernel_wall_min_s'] * 1e3:.3f} | {r['flops_per_pair']:.0f} "
             f"({r['casadi_ops_per_pair']:.0f}) | {r['divisions_per_pair']:.1f} | "
             f"{r['kernel_gflops']:.1f} | {100 * r['kernel_gflops'] / info['peak_gflops']:.0f} | "
             f"{r['max_rel_diff']:.1e} |")

@@ -42,7 +42,7 @@ _UNARY = {ca.OP_NEG: "(-{0})", ca.OP_SQ: "({0} * {0})", ca.OP_TWICE: "(2.0 * {0}
           ca.OP_SIGN: "(({0} > 0) - ({0} < 0))", ca.OP_ASSIGN: "{0}"}
 # Floating-point operations each op costs (for the flop counts of the benchmark records):
 # arithmetic, comparisons and selections 1, tanh what nlpk_tanh executes.
-TANH_FLOPS = 28
+TANH_FLOPS = 58
 _FLOPS = {ca.OP_TANH: TANH_FLOPS, ca.OP_ASSIGN: 0}
 # Ops that only vectorize through a vector math library: a body using them still compiles
 # and is exact, its loop runs one lane at a time.
