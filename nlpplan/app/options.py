@@ -81,7 +81,8 @@ def session_options(cfg) -> SessionOptions:
         goal=tuple(float(v) for v in cfg.path.goal), horizon=cfg.receding.horizon,
         spacing=cfg.receding.spacing, interest=interest,
         map=MapOptions(min_views=int(s.min_views), min_parallax_deg=float(s.min_parallax_deg),
-                       max_reprojection_px=s.max_reprojection_px),
+                       max_reprojection_px=s.max_reprojection_px,
+                       full_every=int(s.full_every), compiled=bool(s.compiled_map)),
         bucket_base=int(s.bucket_base), bucket_growth=float(s.bucket_growth))
 
 

@@ -529,6 +529,12 @@ class SessionConfig(_Section):
     bucket_base, bucket_growth : int, float
         Capacity buckets ``ceil(base * growth^k)`` of the compiled problems
         (``nlpplan.loop.buckets``).
+    full_every : int
+        The whole map is adjusted every this many images; in between only the points the
+        image observed (``loop.session_map``, known poses); 1: after every image.
+    compiled_map : bool
+        The map's adjustment projects and builds priors in compiled C
+        (``codegen.kernels.pointwise``) instead of CasADi's virtual machine.
     """
 
     _section = "session"
@@ -538,6 +544,8 @@ class SessionConfig(_Section):
     max_reprojection_px: float | None = _field(4.0, _number(gt=0, optional=True))
     bucket_base: int = _field(256, _integer(ge=1, le=MAX_POINTS))
     bucket_growth: float = _field(2.0, _number(gt=1))
+    full_every: int = _field(1, _integer(ge=1))
+    compiled_map: bool = _field(False, _boolean)
 
 
 @dataclass(frozen=True)
