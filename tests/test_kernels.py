@@ -85,12 +85,25 @@ def assert_close(a, b, rtol):
         assert np.max(np.abs(x - y), initial=0.0) <= rtol * scale
 
 
+def lm_normal(problem) -> ca.Function:
+    """LM's normal equations as LM builds them (``solvers.lm``) from ``residual_jac``."""
+    w, p = problem.w_sym, problem.p_sym
+    r, J = problem.residual_jac(w, p)
+    return ca.Function("lm_normal", [w, p], [ca.sumsqr(r), ca.mtimes(J.T, r),
+                                             ca.mtimes(J.T, J)])
+
+
 def compare(kp, ref, data, rng, rtol=1e-12):
     """Every Function of the kernel problem (as a CasADi Function and through its buffered
-    evaluator) against ``ref``'s at perturbed straight paths."""
+    evaluator) against ``ref``'s at perturbed straight paths, and its one-pass LM normal
+    equations against LM's."""
     p = ref.pack(data)
+    normal = lm_normal(ref)
     for _ in range(2):
         w = ref.straight_waypoints(data.start, data.goal) + rng.normal(0, 0.4, 9)
+        buf = kp.buffered("lm_normal")
+        buf.p[:] = p
+        assert_close([o.copy() for o in buf(w)], values(normal, w, p), rtol)
         for name in FUNCTIONS:
             more = [rng.uniform(0, 1, ref.n_constraints)] if name == "constraint_hessian" else []
             want = values(ref.function(name), w, p, *more)

@@ -40,6 +40,7 @@ SIGNATURES = {
     "nlpk_hard": [_INT, _PTR, _PTR, _PTR, _PTR, _PTR],
     "nlpk_jac": [_INT, _PTR, _PTR, _PTR, _PTR, _PTR, _DBL, _PTR, _PTR, _INT],
     "nlpk_gn": [_INT, _PTR, _PTR, _PTR, _PTR, _PTR, _DBL, _PTR],
+    "nlpk_normal": [_INT, _PTR, _PTR, _PTR, _PTR, _PTR, _DBL, _PTR],
     "nlpk_hess": [_INT, _PTR, _PTR, _PTR, _PTR, _PTR, _PTR],
 }
 

@@ -102,6 +102,7 @@ class _Core:
         self.frame = BufferedFunction(kernels.frame)
         self.S = np.zeros(12 * self.F + 5)
         self.acc = np.zeros(1 + 12 * self.F)
+        self.normal_out = np.zeros(1 + self.nx + self.nx * self.nx)
 
     def bind(self, p: np.ndarray):
         """Read the small parameters of ``p`` (C-contiguous float64) and keep its address."""
@@ -187,6 +188,18 @@ class _Core:
         Hm = H.reshape(self.nx, self.nx)
         Hm += Jp.T @ Jp
         Hm *= 2.0
+
+    def lm_normal(self, x, outs):
+        """LM's normal equations at half scale: ``|r|^2, Jr^T r, Jr^T Jr``."""
+        fr = self.poses(x)
+        C, g, H = outs
+        nx = self.nx
+        tmp = self.normal_out
+        self.lib.normal(*self.args(), fr[2].ctypes.data, self.sc["n_eff"], tmp.ctypes.data)
+        rp, Jp = self._path_rows(fr)
+        C[0] = tmp[0] + rp @ rp
+        g[:] = tmp[1: 1 + nx] + Jp.T @ rp
+        H[:] = (tmp[1 + nx:].reshape(nx, nx) + Jp.T @ Jp).ravel()
 
     def hessian(self, x, outs):
         fr = self.poses(x)
@@ -334,6 +347,8 @@ class KernelProblem(Problem):
             "residual_jac": sig("residual_jac", [(nr, 1), (nr, nx)], ["r", "Jr"]),
             "gradient": sig("gradient", [(1, 1), (nx, 1)], ["C", "g"]),
             "gn_hessian": sig("gn_hessian", [(nx, nx)], ["H"]),
+            # LM's normal equations (its ``lm_normal``: |r|^2, Jr^T r, Jr^T Jr), one pass
+            "lm_normal": sig("lm_normal", [(1, 1), (nx, 1), (nx, nx)], ["C", "g", "H"]),
             "hessian": sig("hessian", [(nx, nx)], ["H"]),
             "constraints": sig("constraints", [(e.shape[0], 1), Je.shape], ["e", "Je"]),
             "evaluate_hard": sig("evaluate_hard", [(1, 1), (1, N), (1, 1), (1, 1), (1, 1),

@@ -18,6 +18,8 @@ vec(Rf) (9F); sigma; sharpness; c (3)]``. The drivers (``N`` a runtime argument)
   ``r_i = sqrt(rho_i c_i / n_eff)`` and Jacobian rows ``f_i dc_i/dz J`` (``J`` the dense
   pose Jacobian, 12F x NX column-major; rows i of ``Jr``, leading dimension ``ldj``).
 - ``nlpk_gn(n, X, L0, rho, S, J, n_eff, H)``: ``sum_i (Jr_i)^T Jr_i`` (NX x NX).
+- ``nlpk_normal(n, X, L0, rho, S, J, n_eff, out)``: ``[|r|^2; Jr^T r; Jr^T Jr]`` of the
+  points' rows (1 + NX + NX^2): LM's normal equations in one pass.
 - ``nlpk_hess(n, X, L0, rho, S, C, Ssum)``: ``sum_i rho_i T_i H_i T_i^T`` (NX x NX) and
   ``sum_i rho_i S_ij`` (3 x 3 per free camera) of ``viewpath._uncertainty_hessian``.
 
@@ -328,6 +330,35 @@ int nlpk_gn(int n, const double* X, const double* L0, const double* rho, const d
             }
     }
     nlpk_unpack_sym(acc, H);
+    return 0;
+}
+
+int nlpk_normal(int n, const double* X, const double* L0, const double* rho, const double* S,
+                const double* J, double n_eff, double* out)
+{
+    double A[10 * NLPK_W], O[(1 + NLPK_NZ) * NLPK_W], rb[NLPK_W], Ab[NLPK_NX * NLPK_W];
+    double acc[NLPK_NT * NLPK_W], accg[NLPK_NX * NLPK_W], accc[NLPK_W];
+    memset(acc, 0, sizeof acc);
+    memset(accg, 0, sizeof accg);
+    memset(accc, 0, sizeof accc);
+    for (int base = 0; base < n; base += NLPK_W) {
+        nlpk_rows(n, base, X, L0, rho, S, J, n_eff, A, O, rb, Ab);
+        for (int l = 0; l < NLPK_W; ++l) accc[l] += rb[l] * rb[l];
+        for (int p = 0; p < NLPK_NX; ++p) {
+            NLPK_SIMD
+            for (int l = 0; l < NLPK_W; ++l) accg[p * NLPK_W + l] += Ab[p * NLPK_W + l] * rb[l];
+        }
+        int k = 0;
+        for (int p = 0; p < NLPK_NX; ++p)
+            for (int q = p; q < NLPK_NX; ++q, ++k) {
+                NLPK_SIMD
+                for (int l = 0; l < NLPK_W; ++l)
+                    acc[k * NLPK_W + l] += Ab[p * NLPK_W + l] * Ab[q * NLPK_W + l];
+            }
+    }
+    out[0] = nlpk_lanesum(accc);
+    for (int p = 0; p < NLPK_NX; ++p) out[1 + p] = nlpk_lanesum(accg + p * NLPK_W);
+    nlpk_unpack_sym(acc, out + 1 + NLPK_NX);
     return 0;
 }
 
