@@ -10,7 +10,8 @@ renamed to single assignments so that
   the lane loop (the look-at pose of a camera and its derivatives, ``1 / sigma^2``);
 - a denominator used more than once (or a shared one) is inverted once and the divisions
   become products (``x / z``, ``y / z``, ``x / z^2``, ... share ``1 / z``);
-- ``tanh`` is ``nlpk_tanh`` (kernel source), branch-free so the loop vectorizes.
+- ``tanh`` is ``nlpk_tanh`` (kernel source), branch-free so the loop vectorizes;
+- common subexpressions are merged first (``casadi.cse``).
 
 The lane loop carries ``#pragma omp simd``; it needs no instruction set and compiles
 everywhere, the compiler choosing the vector width at build time.
@@ -103,7 +104,9 @@ def lane_body(f: ca.Function, name: str, inputs: list[Port], outputs: list[Port]
         if not f.sparsity_in(i).is_dense():
             raise ConfigError(f"kernel body {name}: input {i} of {f.name()} is sparse")
     sx_in = f.sx_in()
-    f = ca.Function(f.name(), sx_in, [ca.densify(o) for o in f.call(sx_in)])
+    # common subexpressions of the outputs merged (a fifth of the view curvature's ops:
+    # its Jacobian and Hessian repeat each other's terms); the same values, bitwise
+    f = ca.Function(f.name(), sx_in, ca.cse([ca.densify(o) for o in f.call(sx_in)]))
     vals: list[tuple[str, bool, int, list[int]]] = []  # (expr, shared, op, args)
     work: dict[int, int] = {}
     stores: list[tuple[Port, int, int]] = []

@@ -362,6 +362,9 @@ int nlpk_normal(int n, const double* X, const double* L0, const double* rho, con
     return 0;
 }
 
+/* Row q of rho (H a)^T in the view outputs V of a block. */
+#define NLPK_TH(q) (V + ((q) / 3) * 45 * NLPK_W + (18 + (q) % 3) * NLPK_W)
+
 int nlpk_hess(int n, const double* X, const double* L0, const double* rho, const double* S,
               double* C, double* Ssum)
 {
@@ -395,13 +398,35 @@ int nlpk_hess(int n, const double* X, const double* L0, const double* rho, const
         int k = 0;
         for (int p = 0; p < NLPK_NX; ++p) {
             const double* T = V + (p / 3) * 45 * NLPK_W + (p % 3) * NLPK_W;
-            for (int q = p; q < NLPK_NX; ++q, ++k) {
-                const double* Th = V + (q / 3) * 45 * NLPK_W + (18 + q % 3) * NLPK_W;
+            int q = p;
+            /* four entries at a time: four independent FMA chains (one chain of six waits
+               on the FMA latency) */
+            for (; q + 4 <= NLPK_NX; q += 4, k += 4) {
+                const double *U0 = NLPK_TH(q), *U1 = NLPK_TH(q + 1), *U2 = NLPK_TH(q + 2),
+                             *U3 = NLPK_TH(q + 3);
+                NLPK_SIMD
+                for (int l = 0; l < NLPK_W; ++l) {
+                    double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0;
+                    for (int m = 0; m < 6; ++m) {
+                        const double t = T[3 * m * NLPK_W + l];
+                        s0 += t * U0[3 * m * NLPK_W + l];
+                        s1 += t * U1[3 * m * NLPK_W + l];
+                        s2 += t * U2[3 * m * NLPK_W + l];
+                        s3 += t * U3[3 * m * NLPK_W + l];
+                    }
+                    acc[k * NLPK_W + l] += s0;
+                    acc[(k + 1) * NLPK_W + l] += s1;
+                    acc[(k + 2) * NLPK_W + l] += s2;
+                    acc[(k + 3) * NLPK_W + l] += s3;
+                }
+            }
+            for (; q < NLPK_NX; ++q, ++k) {
+                const double* U = NLPK_TH(q);
                 NLPK_SIMD
                 for (int l = 0; l < NLPK_W; ++l) {
                     double s = 0.0;
                     for (int m = 0; m < 6; ++m)
-                        s += T[3 * m * NLPK_W + l] * Th[3 * m * NLPK_W + l];
+                        s += T[3 * m * NLPK_W + l] * U[3 * m * NLPK_W + l];
                     acc[k * NLPK_W + l] += s;
                 }
             }
