@@ -70,8 +70,9 @@ def main(argv) -> None:
               f"incremental {times['incremental'][-1]:.3f} s ({info['adjusted']} adjusted)",
               flush=True)
         if (k + 1) % every == 0 or k == n_img - 1 or k == every // 2:
-            checks.append((k, {t: compare(maps["full"], maps[t])
-                               for t in ("full-compiled", "incremental")}))
+            checks.append((k, {"compiled vs VM": compare(maps["full"], maps["full-compiled"]),
+                               "incremental vs full (compiled)": compare(
+                                   maps["full-compiled"], maps["incremental"])}))
             print("   ", checks[-1][1], flush=True)
     print()
     print("| map update | min [s] | median [s] | max [s] | total [s] |\n|---|---|---|---|---|")
