@@ -10,7 +10,9 @@ graph of N points), implementing the ``nlpplan.problem.Problem`` protocol:
 
 - ``buffered(name)``: an evaluator with the interface of ``BufferedFunction`` (``w``,
   ``p``, ``out``, call): frame, kernel, and the few products with the path terms in
-  numpy; the kernels read ``X``, ``L0`` and ``rho`` in place in ``p``.
+  numpy; the kernels read ``X``, ``L0`` and ``rho`` in place in ``p``. Besides the
+  protocol's names, ``lm_normal``: LM's normal equations ``|r|^2, Jr^T r, Jr^T Jr`` in one
+  pass.
 - ``function(name)``: a CasADi Function of the same values (a ``Callback`` on raw buffers,
   no conversion), for solvers that call the problem's Functions on symbols (IPOPT's
   ``grad_f`` and ``hess_lag``, ``objective``). The constraints and their Hessian are small
