@@ -24,6 +24,9 @@ kernels' bodies); the values equal its compiled Functions to rounding (tests).
 
 from __future__ import annotations
 
+import hashlib
+from pathlib import Path
+
 import casadi as ca
 import numpy as np
 
@@ -73,7 +76,9 @@ class PointKernels:
     def __init__(self, shape: ProblemShape, compiler: str, isa: str | None = None):
         self.shape = point_shape(shape)
         self.library = KernelLibrary(self.shape, compiler, isa)
-        key = f"{self.shape.key()}-kernel-frame"
+        # the frame's formulas are this module's (not among build.GRAPH_MODULES)
+        own = hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:16]
+        key = f"{self.shape.key()}-kernel-frame-{own}"
         (rec,) = build.build_libraries([("frame", ["kernel_frame"],
                                          lambda: [_frame_function(self.shape)])], key,
                                        compiler, describe={"shape": repr(self.shape)})
