@@ -260,8 +260,9 @@ def _damped_step(views: _Views, X: np.ndarray, active: np.ndarray, mu: np.ndarra
             continue
         uv, J = _project(views.f, R, p, Xa[sel], jacobian=True)
         r = uv - o[active[sel]]
-        H[sel] += np.einsum("nki,nkj->nij", J, J)
-        g[sel] += np.einsum("nki,nk->ni", J, r)
+        # J^T J and J^T r of the two pixel rows, written out (einsum is slower on these)
+        H[sel] += J[:, 0, :, None] * J[:, 0, None, :] + J[:, 1, :, None] * J[:, 1, None, :]
+        g[sel] += J[:, 0, :] * r[:, 0, None] + J[:, 1, :] * r[:, 1, None]
         c[sel] += np.sum(r * r, axis=1)
     scale /= len(views.Rs)
     d = np.einsum("nii->ni", H)

@@ -257,3 +257,19 @@ def test_the_planner_plans_with_kernels_as_with_the_compiled_problem(monkeypatch
     assert with_kernels.status == reference.status
     assert np.max(np.abs(with_kernels.w - reference.w)) <= 1e-8 * np.max(np.abs(reference.w))
     assert abs(with_kernels.cost - reference.cost) <= 1e-10 * abs(reference.cost)
+
+
+@pytest.mark.compiler
+@pytest.mark.slow
+@requires_cc
+def test_the_bench_kernels_table_compares_equal_values():
+    """``nlpplan bench``'s kernels section on a tiny scene: every function timed, both
+    sides agreeing to 1e-12, the table written (no timing is asserted)."""
+    from nlpplan.app.bench.kernels import kernel_rows, kernels_markdown
+
+    rows, info = kernel_rows(20, 4, reps=1, log=lambda msg: None)
+    assert [r["function"] for r in rows] == ["cost", "cost + gradient", "cost + Jacobian",
+                                             "Gauss-Newton", "exact Hessian"]
+    assert all(r["max_rel_diff"] <= 1e-12 and r["kernel_min_s"] > 0 for r in rows)
+    assert info["peak_gflops"] > 0
+    assert "| exact Hessian |" in kernels_markdown({"rows": rows, **info})
