@@ -130,12 +130,12 @@ def test_kernels_equal_casadis_generated_code(kernels, weights):
 @pytest.mark.slow
 @requires_cc
 def test_one_compiled_shape_serves_every_point_count(kernels):
-    """A growing map: problems of 9 and 60 points from the same kernels compile nothing and
-    equal the virtual machine's problem of their size."""
+    """A growing map: problems of 1, 9 and 60 points from the same kernels compile nothing
+    and equal the virtual machine's problem of their size."""
     before = len([r for r in build.BUILD_LOG if r.compiled])
     again = PointKernels(shape(5), COMPILER)  # other point count, same library (cache hit)
     assert again.library.record.path == kernels.library.record.path
-    for n in (9, 60):
+    for n in (1, 9, 60):
         compare(kernels.problem(n), ViewPathProblem(shape(n)), scene_data(n, seed=n),
                 np.random.default_rng(n))
     assert len([r for r in build.BUILD_LOG if r.compiled]) == before
