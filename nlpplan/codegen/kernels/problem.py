@@ -313,6 +313,9 @@ class KernelProblem(Problem):
     supply their own, as with ``CompiledProblem``)."""
 
     compiled = True
+    # Evaluations beyond the protocol's FUNCTIONS (``buffered`` and ``function`` take them):
+    # what a solver may look for (LM's normal equations in one pass).
+    EXTRA_FUNCTIONS = ("lm_normal",)
 
     def __init__(self, kernels: PointKernels, n_points: int):
         import dataclasses
