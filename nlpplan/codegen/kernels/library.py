@@ -23,9 +23,9 @@ from nlpplan.codegen.kernels.source import check_supported, kernel_source
 from nlpplan.errors import CompileError, ConfigError
 from nlpplan.problem.base import ProblemShape
 
-# -O2 compiles the large straight-line bodies in half the time of -O3 and runs as fast
-# (benchmarks/kernels.md); -fopenmp-simd honours the lane loops' pragma without OpenMP's
-# runtime; -fno-math-errno lets sqrt vectorize (it sets no errno, results unchanged).
+# -O2 as CasADi's code (what else was tried: benchmarks/kernels.md); -fopenmp-simd honours
+# the lane loops' pragma without OpenMP's runtime; -fno-math-errno lets sqrt vectorize (it
+# sets no errno, results unchanged).
 BASE_FLAGS = ("-O2", "-fopenmp-simd", "-fno-math-errno", "-fPIC", "-shared")
 ISA_FLAGS = {"portable": (), "native": ("-march=native",)}
 ISAS = tuple(ISA_FLAGS)
