@@ -7,6 +7,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 import pytest
+from marginal_functions import marginal_uncertainty_function, pose_jacobians
 
 import reference as ref
 import reference_marginal as refm
@@ -16,8 +17,6 @@ from nlpplan.model.marginal import (
     coupling_function,
     coupling_gradient_function,
     marginal_uncertainty,
-    marginal_uncertainty_function,
-    pose_jacobians,
     sym_from_triu,
     symmetric_products,
     triu_indices,

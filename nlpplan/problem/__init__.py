@@ -1,8 +1,9 @@
-"""The parametric view-path NLP, built once per shape (see ``base`` for the data types and
-the evaluation protocol, ``viewpath`` for the known-pose problem). Imports no solver."""
+"""The parametric view-path NLP, built once per shape: ``base`` (the data types and the
+evaluation protocol), ``terms`` (one object per cost term), ``views`` (a waypoint's pose to
+its cameras' information), ``poses`` (the cameras of the variables) and ``viewpath`` (the
+problem assembled from the terms). Imports no solver."""
 
 from nlpplan.problem.base import (
-    PRIOR_EIG_RTOL,
     SCALARS,
     SOLVER_SCALARS,
     BufferedFunction,
@@ -12,13 +13,12 @@ from nlpplan.problem.base import (
     ProblemShape,
     SymbolicProblem,
     numeric_evaluator,
-    sym3_prior_check,
 )
 from nlpplan.problem.viewpath import HESSIAN_CHUNK, ViewPathProblem
 
 __all__ = [
-    "HESSIAN_CHUNK", "PRIOR_EIG_RTOL", "SCALARS", "SOLVER_SCALARS", "BufferedFunction",
+    "HESSIAN_CHUNK", "SCALARS", "SOLVER_SCALARS", "BufferedFunction",
     "ParamLayout", "Problem", "ProblemData", "ProblemShape", "SymbolicProblem",
     "ViewPathProblem",
-    "numeric_evaluator", "sym3_prior_check",
+    "numeric_evaluator",
 ]

@@ -18,7 +18,6 @@ import casadi as ca
 import numpy as np
 
 from nlpplan.errors import ConfigError, SceneError
-from nlpplan.model import constraints as cons
 from nlpplan.model import cost as costs
 from nlpplan.model import criteria
 from nlpplan.model.camera import (
@@ -30,7 +29,7 @@ from nlpplan.model.camera import (
     heading_pitch_roll,
     pose_function,
 )
-from nlpplan.model.information import SYM3, check_information_range, check_sigma, sym3_from_matrix
+from nlpplan.model.information import check_information_range, check_sigma, sym3_from_matrix
 from nlpplan.problem.terms.visibility import VISIBILITY_INSET, LogisticVisibility
 
 SCALARS = ("alpha", "beta", "q", "offset", "sharpness", "sigma", "gamma")
@@ -39,8 +38,6 @@ SCALARS = ("alpha", "beta", "q", "offset", "sharpness", "sigma", "gamma")
 SOLVER_SCALARS = ("scale",)
 # The 9-entry rotation parameters (vec of a 3 x 3 world-to-camera rotation), after n_eff.
 ROTATIONS = ("start_rotation", "goal_rotation")
-# A prior is positive definite when its smallest eigenvalue exceeds this times its largest.
-PRIOR_EIG_RTOL = 1e-12
 
 
 @dataclass(frozen=True)
@@ -629,21 +626,3 @@ class SymbolicProblem(Problem):
     @property
     def nlpsol_options(self) -> dict:
         return {}
-
-
-def sym3_prior_check(prior6: np.ndarray) -> None:
-    """Raise ``ValueError`` if any prior is not positive definite (naming the first point)."""
-    A = np.zeros(prior6.shape[:-1] + (3, 3))
-    for k, (i, j) in enumerate(SYM3):
-        A[..., i, j] = prior6[..., k]
-        A[..., j, i] = prior6[..., k]
-    ev = np.linalg.eigvalsh(A)
-    bad = np.flatnonzero(~(ev[:, 0] > PRIOR_EIG_RTOL * np.maximum(ev[:, -1], cons.TINY)))
-    if bad.size:
-        i = int(bad[0])
-        raise SceneError(
-            f"prior information of point {i} (and {bad.size - 1} more) is singular or not "
-            f"positive definite (eigenvalues {ev[i].tolist()}): the point is seen by fewer "
-            "than two history cameras; add history cameras, drop the point, or set "
-            "scene.regularization > 0"
-        )
