@@ -243,8 +243,8 @@ def test_unknown_top_level_key_with_suggestion() -> None:
 
 def test_misspelt_nested_key() -> None:
     assert error_of({"cost": {"alpa": 1}}) == (
-        "unknown key 'cost.alpa'; valid keys in 'cost': alpha, beta, criterion, gamma, offset, "
-        "pose_prior_sigma, poses, q, residual, subset (did you mean 'alpha'?)")
+        "unknown key 'cost.alpa'; valid keys in 'cost': alpha, beta, criterion, criterion_p, "
+        "gamma, offset, pose_prior_sigma, poses, q, residual, subset (did you mean 'alpha'?)")
     assert "(did you mean" not in error_of({"camera": {"zzz": 1}})
     assert error_of({"scene": {"base_dir": "x"}}).startswith("unknown key 'scene.base_dir'")
     assert error_of({"path": {"goal_rotaton": 1}}) == (
@@ -350,8 +350,8 @@ def test_load_with_overrides(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(("override", "fragment"), [
     ("cost.alpa=1", "unknown key 'cost.alpa'; valid keys in 'cost': alpha, beta, criterion, "
-                    "gamma, offset, pose_prior_sigma, poses, q, residual, subset (did you "
-                    "mean 'alpha'?)"),
+                    "criterion_p, gamma, offset, pose_prior_sigma, poses, q, residual, "
+                    "subset (did you mean 'alpha'?)"),
     ("colour=1", "unknown key 'colour'; valid keys at the top level:"),
     ("cost.alpha.x=1", "invalid key 'cost.alpha.x': 'cost.alpha' is a value, not a section"),
     ("sweep.cost.alpa=[1]", "sweep: unknown key 'cost.alpa'"),
