@@ -4,15 +4,16 @@ A refactoring must not change any number: run this on the code before the change
 code after it, then compare (timings, which the shared machine makes noisy, are skipped).
 
     python experiments/compare_configs.py run OUT [--code DIR]   # OUT/<config>/result.json
-    python experiments/compare_configs.py compare BEFORE AFTER   # differences, one a line
+    python experiments/compare_configs.py compare BEFORE AFTER [--exact]  # one a line
 
 ``run`` runs ``nlpplan run configs/NAME.yaml --out OUT/NAME`` for every shipped config with
 the overrides of ``OVERRIDES`` (fewer receding trials, no figures: the runs must stay small
 on a shared machine; the same overrides before and after), with ``--code DIR`` on the front of
 ``PYTHONPATH`` (default: this checkout), so that an older checkout's code can produce the
 "before" set. ``compare`` walks both JSON trees; keys that are timings (``TIMING``) are
-skipped, numbers equal within ``RTOL`` relative (or ``ATOL`` absolute) count as equal. It
-exits 1 when anything differs.
+skipped, numbers equal within ``RTOL`` relative (or ``ATOL`` absolute; ``--exact``: none)
+count as equal, and the data files of two checkouts are the same file. It exits 1 when
+anything differs.
 """
 
 from __future__ import annotations
@@ -75,8 +76,15 @@ def diff(a, b, path: str, out: list) -> None:
                 or abs(a - b) <= ATOL + RTOL * max(abs(a), abs(b))):
             rel = abs(a - b) / max(abs(a), abs(b))
             out.append(f"{path}: {a!r} -> {b!r} (relative {rel:.2e})")
-    elif a != b:
+    elif a != b and not _same_file(a, b):
         out.append(f"{path}: {str(a)[:80]!r} -> {str(b)[:80]!r}")
+
+
+def _same_file(a, b) -> bool:
+    """Whether ``a`` and ``b`` are the same file of two checkouts (the config's resolved
+    data paths: ``.../data/x`` in both)."""
+    return (isinstance(a, str) and isinstance(b, str) and "/data/" in a and "/data/" in b
+            and a.split("/data/", 1)[1] == b.split("/data/", 1)[1])
 
 
 def compare(before: Path, after: Path) -> int:
@@ -101,7 +109,9 @@ if __name__ == "__main__":
     if len(sys.argv) >= 3 and sys.argv[1] == "run":
         code = Path(sys.argv[sys.argv.index("--code") + 1]) if "--code" in sys.argv else ROOT
         run(Path(sys.argv[2]).resolve(), code.resolve())
-    elif len(sys.argv) == 4 and sys.argv[1] == "compare":
+    elif len(sys.argv) in (4, 5) and sys.argv[1] == "compare":
+        if sys.argv[4:] == ["--exact"]:
+            RTOL, ATOL = 0.0, 0.0
         sys.exit(1 if compare(Path(sys.argv[2]), Path(sys.argv[3])) else 0)
     else:
         sys.exit(__doc__)
