@@ -88,16 +88,22 @@ def as_configured(options: SolverOptions) -> bool:
     return options.name == "sqp" and options.hessian in (None, "gauss-newton")
 
 
-def turning_term(problem: ViewPathProblem, x, p):
-    """``gamma T`` (``cost.turning_cost`` over ``viewpath.camera_rotations``, as
-    ``Planner.turning_term``) of the variables ``x`` at the parameters ``p`` (MX); 0
-    without the turning term."""
+def turning_value(problem: ViewPathProblem, x, p):
+    """``T`` (``cost.turning_cost`` over ``poses.camera_rotations``, as the planner's
+    report) of the variables ``x`` at the parameters ``p`` (MX); None without the turning
+    term."""
     if not problem.shape.turning:
-        return ca.MX(0)
+        return None
     lay = problem.layout.slices
     Rs = camera_rotations(problem.shape, x, p[lay["start"]], p[lay["goal"]],
                           p[lay["interest"]], p[lay["start_rotation"]], p[lay["goal_rotation"]])
-    return p[lay["gamma"]] * costs.turning_cost(Rs)
+    return costs.turning_cost(Rs)
+
+
+def turning_term(problem: ViewPathProblem, x, p):
+    """``gamma T`` of ``turning_value`` (MX); 0 without the turning term."""
+    T = turning_value(problem, x, p)
+    return ca.MX(0) if T is None else p[problem.layout.slices["gamma"]] * T
 
 
 def hard_violation(problem: ViewPathProblem, e):
@@ -213,9 +219,8 @@ def hard_cost_function(problem: ViewPathProblem) -> ca.Function:
     lay = problem.layout.slices
     _, _, D, Phi, V, _ = problem.evaluate_hard(w, p)
     e, _ = problem.constraints(w, p)
-    C = V + p[lay["alpha"]] * D + p[lay["beta"]] * Phi
-    if problem.shape.turning:
-        C = C + turning_term(problem, w, p)
+    C = costs.total_cost(V, D, Phi, turning_value(problem, w, p), p[lay["alpha"]],
+                         p[lay["beta"]], p[lay["gamma"]])
     return ca.Function("nlpplan_hard_cost", [w, p], [C, hard_violation(problem, e)],
                        ["w", "p"], ["C", "violation"])
 

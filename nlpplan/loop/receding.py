@@ -222,13 +222,13 @@ class RecedingHorizon:
             step.solve_time_s, step.improved = sol.solve_time_s, sol.improved
             if np.all(np.isfinite(sol.w)):  # a failed solve still flies its last iterate
                 w = sol.w
-        report = planner.evaluate(w, data, n_free)
-        step.planned_uncertainty = report["uncertainty"]
+        report = planner.report(w, data, n_free)
+        step.planned_uncertainty = report.uncertainty
         # the next image is taken with the plan's rotation of its first waypoint (look-at:
         # towards the interest point, the pose checked)
-        path = np.asarray(report["path"])
+        path = np.asarray(report.path)
         if problem.shape.n_theta:
-            return step, w, path, np.asarray(report["rotations"][1])
+            return step, w, path, np.asarray(report.rotations[1])
         return step, w, path, rotation_numeric(path[1], interest, planner.options.up)
 
     def _advance(self, w: np.ndarray, n_free: int) -> np.ndarray:

@@ -316,17 +316,17 @@ class Session:
         # path comes back when the plan is worse under the hard visibility test)
         sol = planner.plan(pad_data(data, B), w0.copy(), n_free=K)
         w = np.asarray(sol.w, float)
-        start = planner.evaluate(w0, data, K)
-        report = planner.evaluate(w, data, K)
+        start = planner.report(w0, data, K)
+        report = planner.report(w, data, K)
         improved = bool(sol.improved)
-        path = np.asarray(report["path"])
+        path = np.asarray(report.path, dtype=float)
         rotations = self._rotations(path, interest)
         po = self.planner_options
         if po.orientation.mode != "look-at" or po.orientation.goal == "given":  # as planned
-            rotations[1:] = np.array(report["rotations"])[1:]
+            rotations[1:] = np.asarray(report.rotations, dtype=float)[1:]
         return Plan(path=path, rotations=rotations,
-                    uncertainty=report["uncertainty"], path_cost=report["path_cost"],
-                    cost=report["cost"], start_cost=start["cost"], improved=improved,
+                    uncertainty=report.uncertainty, path_cost=report.path_cost,
+                    cost=report.cost, start_cost=start.cost, improved=improved,
                     status=sol.status.value, iterations=int(sol.iterations),
                     solve_time_s=float(sol.solve_time_s), n_points=data.points.shape[0],
                     bucket=B, n_free=K, compiled=built, compile_s=compile_s,
