@@ -37,6 +37,7 @@ from nlpplan.loop.report import (
     reconstruction_error,
 )
 from nlpplan.loop.sources import ImageSource, NoisyPoseImages, Views, simulated_source
+from nlpplan.loop.step import plan_step
 from nlpplan.model.camera import rotation_numeric
 from nlpplan.model.information import look_at_information
 from nlpplan.planner import Planner, prior_uncertainty
@@ -215,14 +216,10 @@ class RecedingHorizon:
         problem, _ = planner.problem_and_solver(n_free)
         if remaining is None:
             remaining = problem.straight_waypoints(current, goal)
-        w = remaining.reshape(-1)
-        if mode == "optimized":
-            sol = planner.plan(data, w.copy(), n_free=n_free)
+        sol, w, report = plan_step(planner, data, remaining, n_free, mode == "optimized")
+        if sol is not None:
             step.status, step.iterations = sol.status.value, sol.iterations
             step.solve_time_s, step.improved = sol.solve_time_s, sol.improved
-            if np.all(np.isfinite(sol.w)):  # a failed solve still flies its last iterate
-                w = sol.w
-        report = planner.report(w, data, n_free)
         step.planned_uncertainty = report.uncertainty
         # the next image is taken with the plan's rotation of its first waypoint (look-at:
         # towards the interest point, the pose checked)

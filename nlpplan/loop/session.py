@@ -46,6 +46,7 @@ import numpy as np
 from nlpplan.errors import SessionError
 from nlpplan.loop.buckets import bucket_size, pad_data
 from nlpplan.loop.session_map import MapOptions, PointMap
+from nlpplan.loop.step import plan_step
 from nlpplan.model.camera import check_rotation, rotation_numeric
 from nlpplan.model.cost import total_cost
 from nlpplan.model.information import look_at_information, trace_inv_sym3_array
@@ -314,10 +315,8 @@ class Session:
         w0 = self._warm_theta(planner, self.warm_start(data.start, data.goal, K), data, K)
         # Planner.plan is never worse than its start (the one never-worse check: the start
         # path comes back when the plan is worse under the hard visibility test)
-        sol = planner.plan(pad_data(data, B), w0.copy(), n_free=K)
-        w = np.asarray(sol.w, float)
+        sol, w, report = plan_step(planner, data, w0, K, solve_data=pad_data(data, B))
         start = planner.report(w0, data, K)
-        report = planner.report(w, data, K)
         improved = bool(sol.improved)
         path = np.asarray(report.path, dtype=float)
         rotations = self._rotations(path, interest)
