@@ -21,7 +21,7 @@ from nlpplan.app.bench.timing import (
     time_per_call,
 )
 from nlpplan.app.config import config_from_dict
-from nlpplan.app.options import planner_options
+from nlpplan.app.options import planner_options, solver_options
 from nlpplan.app.scene import build_scene
 from nlpplan.planner import Planner
 from nlpplan.scenes.scene import interest_point
@@ -55,7 +55,7 @@ class Runner:
         self.build_total_s = time.perf_counter() - t0
         self.compiled = compiled if getattr(compiled, "compiled", False) else None
         self.base = compiled.base if self.compiled is not None else compiled
-        self.base_build_s = float(getattr(self.base, "build_time_s", 0.0))
+        self.base_build_s = float(self.base.build_time_s)
         self.compile_s = self.build_total_s - self.base_build_s
         self.compiled_now = bool(self.compiled is not None and self.compiled.compile_time_s > 0)
         c0 = interest_point(cfg.path.interest, scene.points)
@@ -76,7 +76,7 @@ class Runner:
 
     def solver(self, m: Method):
         cfg = self.cfg.with_overrides({"solver.name": m.solver, "solver.hessian": m.hessian})
-        return make_solver(m.solver, self.problem(m), cfg.solver)
+        return make_solver(m.solver, self.problem(m), solver_options(cfg))
 
     def run(self, ms: list[Method]) -> list[dict]:
         """Rows of every method in ``ms`` (solvers, paper-lm, scipy)."""
@@ -185,8 +185,8 @@ class Runner:
                 buf.p[:] = p
                 add(f"eval-{what}/{tag}", lambda buf=buf: buf(w0), cost_of, build)
         t0 = time.perf_counter()
-        plm = PaperLMSolver(self.base, self.cfg.with_overrides(
-            {"solver.name": "paper-lm", "solver.hessian": None}).solver)
+        plm = PaperLMSolver(self.base, solver_options(self.cfg.with_overrides(
+            {"solver.name": "paper-lm", "solver.hessian": None})))
         ctx = plm._setup(data)
         build = self.base_build_s + time.perf_counter() - t0
         add("eval-cost/paper-lm", lambda: plm._residual(w0, ctx), lambda r: r @ r, build)
