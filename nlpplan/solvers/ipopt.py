@@ -5,7 +5,7 @@ IPOPT's absolute tolerances would otherwise be meaningless. The gradient is supp
 ``2 Jr^T r`` from the explicitly chained residual Jacobian; the Hessian is the
 Gauss-Newton ``2 Jr^T Jr`` plus the exact constraint curvature (``hessian:
 gauss-newton``), the exact Hessian assembled per point (``exact``, see
-``problem._uncertainty_hessian``) or IPOPT's L-BFGS (``lbfgs``).
+``problem.terms.known_poses``) or IPOPT's L-BFGS (``lbfgs``).
 """
 
 from __future__ import annotations

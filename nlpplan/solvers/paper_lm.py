@@ -123,7 +123,7 @@ class PaperLMSolver(Solver):
 
     def _turning_functions(self, shape) -> None:
         """The turning residual ``sqrt(gamma) r_T`` (``cost.turning_residual`` over
-        ``viewpath.camera_rotations``, the problem's exact residual form) of one variable
+        ``poses.camera_rotations``, the problem's exact residual form) of one variable
         vector and of the ``n_variables + 1`` columns of a forward-difference batch."""
         x = ca.SX.sym("x", shape.n_variables)
         args = [ca.SX.sym(n, k) for n, k in (("start", 3), ("goal", 3), ("c", 3),
