@@ -23,7 +23,8 @@ from nlpplan.solvers import SolverOptions, make_solver
 UP = np.array([0.0, 0.0, 1.0])
 INTR = Intrinsics(500.0, 500.0, 320.0, 240.0, 640.0, 480.0, k1=-0.03)
 N, K = 30, 3
-KINDS = criteria.CRITERIA
+# phi-p (a criterion with a parameter) has its own tests: tests/test_phi_p.py
+KINDS = tuple(c for c in criteria.CRITERIA if c != "phi-p")
 
 
 def cloud(n=N, seed=3, alpha=1e-6, **kw):
