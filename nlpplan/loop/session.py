@@ -46,6 +46,7 @@ import numpy as np
 from nlpplan.errors import DegeneratePoseError, SessionError
 from nlpplan.loop.buckets import bucket_size, pad_data
 from nlpplan.loop.session_map import MapOptions, PointMap
+from nlpplan.loop.step import plan_step
 from nlpplan.model.camera import check_pose, check_rotation, rotation_numeric
 from nlpplan.model.cost import total_cost
 from nlpplan.model.information import look_at_information, trace_inv_sym3_array
@@ -331,19 +332,17 @@ class Session:
         w0 = self._warm_theta(planner, self.warm_start(data.start, data.goal, K), data, K)
         # Planner.plan is never worse than its start (the one never-worse check: the start
         # path comes back when the plan is worse under the hard visibility test)
-        sol = planner.plan(pad_data(data, B), w0.copy(), n_free=K)
-        w = np.asarray(sol.w, float)
-        start = planner.evaluate(w0, data, K)
-        report = planner.evaluate(w, data, K)
+        sol, w, report = plan_step(planner, data, w0, K, solve_data=pad_data(data, B))
+        start = planner.report(w0, data, K)
         improved = bool(sol.improved)
-        path = np.asarray(report["path"])
+        path = np.asarray(report.path, dtype=float)
         rotations = self._rotations(path, interest)
         po = self.planner_options
         if po.orientation.mode != "look-at" or po.orientation.goal == "given":  # as planned
-            rotations[1:] = np.array(report["rotations"])[1:]
+            rotations[1:] = np.asarray(report.rotations, dtype=float)[1:]
         return Plan(path=path, rotations=rotations,
-                    uncertainty=report["uncertainty"], path_cost=report["path_cost"],
-                    cost=report["cost"], start_cost=start["cost"], improved=improved,
+                    uncertainty=report.uncertainty, path_cost=report.path_cost,
+                    cost=report.cost, start_cost=start.cost, improved=improved,
                     status=sol.status.value, iterations=int(sol.iterations),
                     solve_time_s=float(sol.solve_time_s), n_points=data.points.shape[0],
                     bucket=B, n_free=K, compiled=built, compile_s=compile_s,
