@@ -2,9 +2,11 @@
 
 A model folder becomes a ``Scene`` (``scene.kind: colmap``, ``scene.path: DIR``):
 
-- points: the model's 3D points, the structure estimate planned on; all kept unless the
-  optional filters ``scene.min_track``, ``scene.max_error`` and ``scene.box_percentile``
-  drop some (the scene's notes say how many each).
+- points: the model's 3D points, the structure estimate planned on, after COLMAP's own kind
+  of filters (on by default, ``scenes.colmap_filters``: ``scene.max_reprojection_error``,
+  ``scene.positive_depth``, ``scene.min_triangulation_angle``) and the optional
+  ``scene.min_track``, ``scene.max_error`` and ``scene.box_percentile`` (the scene's notes
+  say how many each dropped and why).
 - prior of point ``i``: the information of the images in its own track, each with its real
   pose (not look-at), its camera's intrinsics and radial distortion, at ``camera.sigma``,
   plus ``scene.regularization * I``.
@@ -35,6 +37,11 @@ from nlpplan.model.information import (
     information_from_views,
 )
 from nlpplan.scenes.base import Scene, history_array, interest_point
+from nlpplan.scenes.colmap_filters import (
+    DEFAULT_MAX_REPROJECTION_ERROR,
+    DEFAULT_MIN_TRIANGULATION_ANGLE,
+    colmap_filters,
+)
 from nlpplan.scenes.colmap_reader import (
     CAMERA_MODELS,
     MODEL_FILES,
@@ -153,7 +160,11 @@ def track_prior(rec: Reconstruction, sigma: float, regularization: float = 0.0) 
 def colmap_scene(path, sigma: float, regularization: float, interest, goal, up,
                  intr: Intrinsics, intrinsics_source: str, history=None,
                  min_track: int | None = None, max_error: float | None = None,
-                 box_percentile: float | None = None, read=read_model) -> Scene:
+                 box_percentile: float | None = None, read=read_model,
+                 max_reprojection_error: float | None = DEFAULT_MAX_REPROJECTION_ERROR,
+                 positive_depth: bool = True,
+                 min_triangulation_angle: float | None = DEFAULT_MIN_TRIANGULATION_ANGLE
+                 ) -> Scene:
     """The ``Scene`` of a COLMAP model folder ``path`` (see the module docstring).
 
     Parameters
@@ -168,13 +179,17 @@ def colmap_scene(path, sigma: float, regularization: float, interest, goal, up,
     min_track, max_error, box_percentile : the optional filters (``filter_points``).
     read : the folder's reader, ``read_model`` (text) by default; ``scenes.scene`` passes
         ``colmap_pycolmap.read_any_model`` (text, else binary through pycolmap).
+    max_reprojection_error, positive_depth, min_triangulation_angle : COLMAP's kind of
+        point filters (``colmap_filters``), on by default, applied before the others.
     """
     try:
         rec = read(path)
     except ColmapError as err:
         raise ColmapError(f"scene.path: {err}") from None
+    rec, colmap_notes = colmap_filters(rec, max_reprojection_error, positive_depth,
+                                       min_triangulation_angle)
     rec, notes = filter_points(rec, min_track, max_error, box_percentile)
-    notes = rec.notes + notes
+    notes = rec.notes + colmap_notes + notes
     prior = track_prior(rec, sigma, regularization)
     c = interest_point(interest, rec.points)
     goal = np.asarray(goal, dtype=float)

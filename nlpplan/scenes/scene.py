@@ -57,5 +57,8 @@ def build_scene(cfg, rng: np.random.Generator | None = None) -> Scene:
         return colmap_scene(sc.path, cam.sigma, sc.regularization, path.interest, path.goal,
                             cam.up, cam.intrinsics(), sc.intrinsics, history=path.history,
                             min_track=sc.min_track, max_error=sc.max_error,
-                            box_percentile=sc.box_percentile, read=read_any_model)
+                            box_percentile=sc.box_percentile, read=read_any_model,
+                            max_reprojection_error=sc.max_reprojection_error,
+                            positive_depth=sc.positive_depth,
+                            min_triangulation_angle=sc.min_triangulation_angle)
     raise SceneError(f"scene.kind must be one of {SCENE_KINDS}, got {kind!r}")

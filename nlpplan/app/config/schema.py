@@ -55,6 +55,10 @@ from nlpplan.model.cost import RESIDUAL_FORMS
 from nlpplan.model.criteria import CRITERIA, LOWER_BOUND
 from nlpplan.planner import POSE_MODES
 from nlpplan.problem.base import GOAL_ORIENTATIONS, check_goal_rotation, check_orientation
+from nlpplan.scenes.colmap_filters import (
+    DEFAULT_MAX_REPROJECTION_ERROR,
+    DEFAULT_MIN_TRIANGULATION_ANGLE,
+)
 from nlpplan.scenes.scene import SCENE_KINDS
 from nlpplan.solvers import SOLVERS, Solver
 
@@ -80,6 +84,9 @@ MAX_TRIALS = 100000
 # well above zero for the prior's eigen-decomposition (1e-300 overflows to inf).
 SIGMA_RANGE = (1e-6, 1e6)
 INTRINSICS_SOURCES = ("model", "config")
+# scene.* keys of COLMAP's point filters: on by default, so only a changed value is an error
+# for another scene kind.
+COLMAP_FILTER_KEYS = ("max_reprojection_error", "positive_depth", "min_triangulation_angle")
 # path.history of the non-COLMAP scenes when the config gives none (a COLMAP scene's default
 # history is its own cameras)
 DEFAULT_HISTORY = ((6.0, 0.0, 0.0), (5.0, 0.0, 0.0))
@@ -242,6 +249,16 @@ class SceneConfig(_Section):
     box_percentile : float or None
         ``kind: colmap``: q in [0, 50); drop points outside the box of the q-th to
         (100-q)-th percentile on every axis (after the other filters).
+    max_reprojection_error : float or None
+        ``kind: colmap``: remove observations farther than this from their point's
+        projection [px], > 0 (default 4, COLMAP's; null: off); points left with fewer
+        than 2 images are dropped. Applied first (``scenes.colmap_filters``).
+    positive_depth : bool
+        ``kind: colmap``: drop points behind or at the centre of an observing image
+        (default true).
+    min_triangulation_angle : float or None
+        ``kind: colmap``: drop points whose largest angle between two observing rays is
+        smaller [deg], in [0, 180) (default 1.5, COLMAP's; null: off).
     base_dir : str
         Init-only, not stored: the folder relative ``points`` and ``path`` are resolved
         against (the config file's folder; the working directory by default).
@@ -264,6 +281,12 @@ class SceneConfig(_Section):
     min_track: int | None = _field(None, _integer(ge=1, optional=True))
     max_error: float | None = _field(None, _number(gt=0, optional=True))
     box_percentile: float | None = _field(None, _percentile)
+    max_reprojection_error: float | None = _field(DEFAULT_MAX_REPROJECTION_ERROR,
+                                                  _number(gt=0, optional=True))
+    positive_depth: bool = _field(True, _boolean)
+    min_triangulation_angle: float | None = _field(
+        DEFAULT_MIN_TRIANGULATION_ANGLE,
+        _within(_number(ge=0, optional=True), 0, 179.999, "degrees"))
     base_dir: InitVar[str] = "."
 
     def __post_init__(self, base_dir: str = ".") -> None:
@@ -289,6 +312,12 @@ class SceneConfig(_Section):
             if value is not None and self.kind != "colmap":
                 raise ConfigError(f"scene.{key}: only used when scene.kind is 'colmap', got "
                                   f"{_show(value)} with scene.kind '{self.kind}'")
+        for f in dataclasses.fields(self):
+            if f.name in COLMAP_FILTER_KEYS and self.kind != "colmap" \
+                    and getattr(self, f.name) != f.default:
+                raise ConfigError(f"scene.{f.name}: only used when scene.kind is 'colmap', "
+                                  f"got {_show(getattr(self, f.name))} with scene.kind "
+                                  f"'{self.kind}'")
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,138 @@
+"""COLMAP's kind of point filters: a generated model with one defect of each kind, the
+dropped points and notes against the construction, brute-force triangulation angles, and a
+raw model with a point at a camera centre that plans with the defaults."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nlpplan.app.config import ConfigError, config_from_dict
+from nlpplan.errors import NlpplanError
+from nlpplan.scenes.colmap import read_model
+from nlpplan.scenes.colmap_filters import colmap_filters, max_triangulation_angles
+from nlpplan.scenes.scene import build_scene
+
+F, W, H = 400.0, 640, 480
+
+
+def project(c, X):
+    """Pixel of X in a camera at c with identity rotation (looking along +z)."""
+    Y = X - c
+    return F * Y[0] / Y[2] + W / 2, F * Y[1] / Y[2] + H / 2
+
+
+def write_line_model(folder: Path, defects: bool = True) -> dict:
+    """Six cameras on the x axis looking along +z, 30 points 8 in front; with ``defects``:
+    point 100 at the centre of camera 2 (seen by cameras 0, 2 and 4), point 101 behind camera
+    0 (seen by 0, 1, 2: its stored pixel is the projection), point 102 very far (rays
+    within 0.1 deg), point 103 with one observation 10 px off (in a track of 3: the
+    observation goes, the point stays) and point 104 with 2 observations, one 10 px off
+    (dropped)."""
+    rng = np.random.default_rng(0)
+    cams = [np.array([0.5 * k, 0.0, 0.0]) for k in range(6)]
+    pts = {i: np.array([rng.uniform(-2, 2), rng.uniform(-1, 1), 8.0]) for i in range(30)}
+    tracks = {i: list(range(6)) for i in pts}
+    offsets = {}
+    if defects:
+        pts[100], tracks[100] = cams[2].copy(), [0, 2, 4]
+        pts[101], tracks[101] = np.array([0.2, 0.1, -3.0]), [0, 1, 2]
+        pts[102], tracks[102] = np.array([0.0, 0.0, 3000.0]), [0, 5]
+        pts[103], tracks[103] = np.array([0.3, 0.2, 6.0]), [1, 2, 3]
+        offsets[(103, 2)] = 10.0
+        pts[104], tracks[104] = np.array([-0.3, 0.2, 6.0]), [3, 4]
+        offsets[(104, 4)] = 10.0
+    kp = {k: [] for k in range(6)}
+    pt_lines = []
+    for pid, X in pts.items():
+        refs = []
+        for k in tracks[pid]:
+            u, v = project(cams[k], X) if X[2] != cams[k][2] else (W / 2, H / 2)
+            kp[k].append((u + offsets.get((pid, k), 0.0), v, pid))
+            refs += [k + 1, len(kp[k]) - 1]
+        pt_lines.append(f"{pid} {float(X[0])!r} {float(X[1])!r} {float(X[2])!r} 0 0 0 0.5 "
+                        + " ".join(map(str, refs)))
+    img_lines = []
+    for k, c in enumerate(cams):
+        img_lines.append(f"{k + 1} 1 0 0 0 {-float(c[0])!r} 0 0 1 im{k}.png")
+        img_lines.append(" ".join(f"{float(u)!r} {float(v)!r} {p}" for u, v, p in kp[k]))
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "cameras.txt").write_text(f"1 PINHOLE {W} {H} {F} {F} {W / 2} {H / 2}\n")
+    (folder / "images.txt").write_text("\n".join(img_lines) + "\n")
+    (folder / "points3D.txt").write_text("\n".join(pt_lines) + "\n")
+    return {"cams": cams, "pts": pts}
+
+
+def test_each_filter_drops_its_defect(tmp_path):
+    write_line_model(tmp_path / "m")
+    rec = read_model(tmp_path / "m")
+    ids = rec.point_ids.tolist()
+
+    def dropped(kept):
+        return set(ids) - set(kept.point_ids.tolist())
+
+    # each filter alone
+    kept, notes = colmap_filters(rec, None, True, None)
+    assert dropped(kept) == {100, 101}  # depth 0 (all cameras at z = 0) and behind
+    assert any("positive_depth: dropped 2 of 35" in n for n in notes)
+    kept, notes = colmap_filters(rec, None, False, 1.5)
+    assert dropped(kept) == {102}
+    assert any("min_triangulation_angle 1.5 deg: dropped 1 of 35" in n for n in notes)
+    kept, notes = colmap_filters(rec, 4.0, False, None)
+    assert {104} <= dropped(kept) and 103 not in dropped(kept) and 102 not in dropped(kept)
+    assert kept.track_lengths()[kept.point_ids.tolist().index(103)] == 2
+    # all three (the defaults)
+    kept, notes = colmap_filters(rec)
+    assert dropped(kept) == {100, 101, 102, 104}
+    assert "kept 31 of 35 points" in notes[0]
+    # switched off: nothing happens
+    same, notes = colmap_filters(rec, None, False, None)
+    assert same.n_points == rec.n_points and notes == []
+
+
+def test_triangulation_angles_brute_force(tmp_path):
+    write_line_model(tmp_path / "m")
+    rec = read_model(tmp_path / "m")
+    got = max_triangulation_angles(rec)
+    for i, X in enumerate(rec.points):
+        C = rec.centres[rec.track_image[rec.track_point == i]]
+        best = 0.0
+        for a in C:
+            for b in C:
+                u, v = a - X, b - X
+                if not (np.linalg.norm(u) and np.linalg.norm(v)):
+                    continue  # point 100 at a camera centre: no ray
+                cos = u @ v / np.linalg.norm(u) / np.linalg.norm(v)
+                best = max(best, np.degrees(np.arccos(np.clip(cos, -1, 1))))
+        assert got[i] == pytest.approx(best, abs=1e-6)
+
+
+def config(path, **scene):
+    return config_from_dict({"name": "f", "camera": {"sigma": 1.0, "up": [0, -1, 0]},
+                             "scene": {"kind": "colmap", "path": str(path), **scene},
+                             "path": {"goal": [3.0, 0.0, 1.0], "waypoints": 2}})
+
+
+def test_raw_model_with_a_point_at_a_camera_centre_plans_by_default(tmp_path):
+    write_line_model(tmp_path / "m")
+    scene = build_scene(config(tmp_path / "m"))
+    assert scene.points.shape[0] == 31
+    assert np.all(np.isfinite(scene.prior))
+    assert any("kept 31 of 35 points" in n for n in scene.notes)
+    with pytest.raises(NlpplanError):
+        build_scene(config(tmp_path / "m", max_reprojection_error=None, positive_depth=False,
+                           min_triangulation_angle=None))
+
+
+def test_filter_keys_are_checked(tmp_path):
+    write_line_model(tmp_path / "m", defects=False)
+    with pytest.raises(ConfigError, match="scene.min_triangulation_angle"):
+        config(tmp_path / "m", min_triangulation_angle=-1)
+    with pytest.raises(ConfigError, match="scene.positive_depth"):
+        config(tmp_path / "m", positive_depth=1)
+    with pytest.raises(ConfigError, match="only used when scene.kind is 'colmap'"):
+        config_from_dict({"name": "f", "scene": {"kind": "cloud", "positive_depth": False}})
+    clean = build_scene(config(tmp_path / "m"))
+    assert clean.points.shape[0] == 30
