@@ -1,7 +1,8 @@
 """Command line: ``nlpplan run CONFIG [--out DIR] [--set key=value ...] [--workers N]
 [--dask ADDRESS] [--rerun FILE.rrd]``, ``nlpplan replay CONFIG [--out DIR] [--set ...]
 [--rerun FILE.rrd]``, ``nlpplan codegen CONFIG --out DIR [--set key=value ...]`` and
-``nlpplan bench [--quick] [--out DIR] [--colmap DIR]``.
+``nlpplan bench [--quick] [--out DIR] [--colmap DIR]`` and ``nlpplan visibility MODEL_DIR
+--holdout NAME ... | all [--out DIR] [--set ...]`` (``app.visibility``).
 
 Thin: parse, load the config, call ``experiment``. One catch policy (``main``, the
 README's exit codes): every ``nlpplan.errors.NlpplanError`` (``ConfigError``,
@@ -76,6 +77,9 @@ def _parser() -> argparse.ArgumentParser:
                        help="COLMAP text model for the real-scene rows (default: data/lund_door "
                             "when it exists; 'none' skips them)")
     _output_flags(bench)
+    from nlpplan.app import visibility
+
+    visibility.add_parser(sub)
     return ap
 
 
@@ -244,7 +248,14 @@ def _print_summary(result: dict, out) -> None:
     print(f"  written to {out}")
 
 
-_COMMANDS = {"run": _run, "replay": _replay, "bench": _bench, "codegen": _codegen}
+def _visibility(args) -> None:
+    from nlpplan.app.visibility import command
+
+    command(args)
+
+
+_COMMANDS = {"run": _run, "replay": _replay, "bench": _bench, "codegen": _codegen,
+             "visibility": _visibility}
 
 
 if __name__ == "__main__":
