@@ -114,7 +114,7 @@ def test_obstacles_are_hashable_and_part_of_the_shape_key():
 
 @pytest.mark.parametrize(("entry", "message"), [
     ({"center": [0, 0, 0]}, "obstacles[0].kind: required, one of 'sphere', 'box', 'halfspace'"),
-    ({"kind": "cube"}, "obstacles[0].kind: expected one of 'sphere', 'box', 'halfspace', "
+    ({"kind": "cube"}, "obstacles[0].kind: expected one of 'sphere', 'box', 'halfspace', 'map', "
                        "got 'cube'"),
     ({"kind": "sphere", "center": [0, 0, 0]},
      "obstacles[0].radius: required for a sphere (a sphere needs center, radius)"),

@@ -81,6 +81,9 @@ def obstacle_constraints(P, obstacles, samples_per_segment: int):
     - Half-space: the free side is convex, so the vertices suffice: one constraint per free
       waypoint (the start and the goal are fixed; ``endpoint_violations`` checks them
       before a solve).
+    - Map (``model/map_obstacle.py``): one constraint per segment, ``margin`` minus a smooth
+      minimum of the exact point-segment distances (sufficient, conservative by at most
+      ``MAP_SOFTMIN_SLACK * margin``).
     - Box: ``margin + h/2 - sd(s) <= 0`` at the ``samples_per_segment`` interior samples and
       the end points of every segment (``h`` the sample spacing,
       ``segments.box_sample_margin``): sufficient because ``sd`` is 1-Lipschitz, and
@@ -98,6 +101,9 @@ def obstacle_constraints(P, obstacles, samples_per_segment: int):
                 P[:, j], P[:, j + 1], ob.center, ob.radius) for j in range(n_seg)]
         elif ob.kind == "halfspace":
             rows += [ob.violation(P[:, k]) for k in range(1, n_seg)]
+        elif ob.kind == "map":
+            rows += [ob.margin - ob.segment_softmin(P[:, j], P[:, j + 1])
+                     for j in range(n_seg)]
         else:
             rows += _box_constraints(P, ob, samples_per_segment)
     return ca.vertcat(*rows)

@@ -52,6 +52,10 @@ from nlpplan.model.camera import GUARD_EPS, guarded_norm
 
 # The obstacle kinds, in the order messages list them (the config validates against these).
 OBSTACLE_KINDS = ("sphere", "box", "halfspace")
+# The kinds a config may give: the geometric ones and the map (``model/map_obstacle.py``),
+# which needs the scene's points (``build_obstacles(..., points=...)``).
+MAP_KIND = "map"
+CONFIG_OBSTACLE_KINDS = (*OBSTACLE_KINDS, MAP_KIND)
 
 # Exponent of the smooth minimum of a box's face distances inside it: larger follows the
 # exact distance more closely (a cube's centre reads 6^(-1/8) = 0.80 of its depth) but
@@ -234,14 +238,35 @@ _CLASSES = {"sphere": Sphere, "box": Box, "halfspace": HalfSpace}
 assert tuple(_CLASSES) == OBSTACLE_KINDS
 
 
-def build_obstacles(entries: Iterable[Mapping]) -> tuple[Obstacle, ...]:
+def build_obstacles(entries: Iterable[Mapping], points=None,
+                    ellipsoid=None) -> tuple[Obstacle, ...]:
     """Obstacle objects of plain mappings ``{kind, <the kind's fields>, margin?, weight?,
     hard?}`` (the config's ``obstacles`` entries, or YAML-like dicts).
+
+    ``kind: map`` entries become ``map_obstacle.MapObstacle`` of the scene's ``points``
+    (N, 3), culled to ``ellipsoid`` ``(start, goal, bound)`` when given (an entry with no
+    point near the ellipsoid is left out); without ``points`` they are a ``ConfigError``.
 
     Raises ``ConfigError`` naming ``obstacles[i]`` for an entry that is not a valid obstacle
     (the config's own validation, with its more detailed messages, runs before this).
     """
-    return tuple(_build_one(f"obstacles[{i}]", entry) for i, entry in enumerate(entries))
+    out = []
+    for i, entry in enumerate(entries):
+        if isinstance(entry, Mapping) and entry.get("kind") == MAP_KIND:
+            if points is None:
+                raise ConfigError(
+                    f"obstacles[{i}]: kind 'map' keeps the path away from the scene's "
+                    "points and needs them; this planner does not take the map obstacle "
+                    "yet (model.map_obstacle builds it from the points)")
+            from nlpplan.model.map_obstacle import map_obstacle
+
+            start, goal, bound = ellipsoid if ellipsoid is not None else (None, None, math.inf)
+            ob = map_obstacle(entry, points, start, goal, bound)
+            if ob is not None:
+                out.append(ob)
+            continue
+        out.append(_build_one(f"obstacles[{i}]", entry))
+    return tuple(out)
 
 
 def _build_one(name: str, entry) -> Obstacle:

@@ -177,7 +177,8 @@ def box_segment_clearance(a, b, lower, upper, return_t: bool = False):
 
 def obstacle_segment_clearance(a, b, obstacle) -> np.ndarray:
     """Exact clearance (n,) of segments ``[a, b]`` from an obstacle of
-    ``model/obstacles.py`` (chosen by its ``kind``: sphere, box, halfspace)."""
+    ``model/obstacles.py`` (chosen by its ``kind``: sphere, box, halfspace) or the map
+    (``model/map_obstacle.py``: the nearest point's exact distance)."""
     kind = getattr(obstacle, "kind", "")
     if kind == "sphere":
         return sphere_segment_clearance(a, b, obstacle.center, obstacle.radius)
@@ -185,6 +186,10 @@ def obstacle_segment_clearance(a, b, obstacle) -> np.ndarray:
         return box_segment_clearance(a, b, obstacle.lower, obstacle.upper)
     if kind == "halfspace":
         return halfspace_segment_clearance(a, b, obstacle.point, obstacle.normal)
+    if kind == "map":
+        from nlpplan.model.map_obstacle import map_segment_clearance
+
+        return map_segment_clearance(a, b, obstacle.points)[0]
     raise TypeError(f"no segment clearance for an obstacle of kind {kind!r}")
 
 

@@ -22,7 +22,7 @@ from nlpplan.app.values import show as _show
 from nlpplan.app.values import thaw as _thaw
 from nlpplan.errors import ConfigError
 from nlpplan.model.camera import check_rotation
-from nlpplan.model.obstacles import OBSTACLE_KINDS
+from nlpplan.model.obstacles import CONFIG_OBSTACLE_KINDS
 
 # --------------------------------------------------------------------------------------------
 # Immutable containers
@@ -297,6 +297,7 @@ _OBSTACLE_FIELDS: dict[str, dict[str, Check]] = {
     "sphere": {"center": _vector(3), "radius": _number(gt=0)},
     "box": {"lower": _vector(3), "upper": _vector(3)},
     "halfspace": {"point": _vector(3), "normal": _vector(3, nonzero=True)},
+    "map": {},  # the scene's points (model/map_obstacle.py)
 }
 
 
@@ -305,15 +306,16 @@ def obstacle_entry(name: str, value: Any) -> FrozenDict:
 
     ``{kind: sphere, center, radius}``, ``{kind: box, lower, upper}`` (axis-aligned,
     ``lower < upper`` on every axis) or ``{kind: halfspace, point, normal}`` (the obstacle
-    is the side ``normal`` points away from), each with optional ``margin`` (> 0, default
+    is the side ``normal`` points away from) or ``{kind: map}`` (the scene's points), each
+    with optional ``margin`` (> 0, default
     0.1), ``weight`` (> 0, default 1) and ``hard`` (default false). ``name`` is the dotted
     name used in messages (``obstacles[i]``).
     """
     value = _mapping(name, value)
     if "kind" not in value:
         raise ConfigError(f"{name}.kind: required, one of "
-                          + ", ".join(f"'{k}'" for k in OBSTACLE_KINDS))
-    kind = _choice(OBSTACLE_KINDS)(f"{name}.kind", value["kind"])
+                          + ", ".join(f"'{k}'" for k in CONFIG_OBSTACLE_KINDS))
+    kind = _choice(CONFIG_OBSTACLE_KINDS)(f"{name}.kind", value["kind"])
     fields = _OBSTACLE_FIELDS[kind]
     valid = ["kind", *fields, *_OBSTACLE_COMMON]
     for key in value:
