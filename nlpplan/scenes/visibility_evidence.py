@@ -88,7 +88,7 @@ def in_view_pairs(points, centres, rotations, intrinsics) -> tuple[np.ndarray, n
 
 
 def collect_evidence(points, centres, rotations, intrinsics: list[Intrinsics], obs_image,
-                     obs_point):
+                     obs_point, in_view=None):
     """Per-point evidence and the fit's pairs.
 
     Parameters
@@ -96,6 +96,8 @@ def collect_evidence(points, centres, rotations, intrinsics: list[Intrinsics], o
     points : (N, 3) [scene units]; centres : (I, 3); rotations : (I, 3, 3) world-to-camera.
     intrinsics : I ``Intrinsics``, one per image.
     obs_image, obs_point : (T,) distinct observation pairs (image index, point index).
+    in_view : optional ``(image, point)`` pairs of the hard field-of-view test
+        (``in_view_pairs``), when the caller has them (a leave-one-out over many images).
 
     Returns
     -------
@@ -105,7 +107,8 @@ def collect_evidence(points, centres, rotations, intrinsics: list[Intrinsics], o
     points, centres = np.asarray(points, float), np.asarray(centres, float)
     n_pts, n_img = points.shape[0], centres.shape[0]
     key_obs = np.unique(np.asarray(obs_image, np.int64) * n_pts + np.asarray(obs_point))
-    vi, vp = in_view_pairs(points, centres, rotations, intrinsics)
+    vi, vp = (in_view_pairs(points, centres, rotations, intrinsics) if in_view is None
+              else (np.asarray(in_view[0], np.int64), np.asarray(in_view[1], np.int64)))
     key_all = np.union1d(key_obs, vi * n_pts + vp)
     observed = np.isin(key_all, key_obs)
     image, point = key_all // n_pts, key_all % n_pts
@@ -158,7 +161,7 @@ def pair_features(ev: PointEvidence, points, centres, rotations, image, point, o
 
 
 def logistic_fit(F: np.ndarray, y: np.ndarray, ridge: float = RIDGE,
-                 max_iter: int = 100) -> tuple[np.ndarray, float]:
+                 max_iter: int = 50) -> tuple[np.ndarray, float]:
     """Penalized maximum-likelihood logistic regression by Newton's method.
 
     The columns after the first (the intercept) are standardized, penalized by
@@ -179,7 +182,7 @@ def logistic_fit(F: np.ndarray, y: np.ndarray, ridge: float = RIDGE,
         H = (Z * (p * (1 - p))[:, None]).T @ Z + np.diag(pen + 1e-9 * P)
         step = np.linalg.solve(H, g)
         w -= step
-        if np.max(np.abs(step)) < 1e-10:
+        if np.max(np.abs(step)) < 1e-8:
             break
     z = Z @ w
     loglik = float(np.mean(y * z - np.logaddexp(0, z)))
@@ -207,7 +210,8 @@ def point_params(ev: PointEvidence, weights: np.ndarray) -> tuple[np.ndarray, fl
 
 
 def fit_visibility(points, centres, rotations, intrinsics, obs_image, obs_point,
-                   ridge: float = RIDGE, min_track: int = MIN_TRACK) -> VisibilityFit:
+                   ridge: float = RIDGE, min_track: int = MIN_TRACK,
+                   in_view=None) -> VisibilityFit:
     """Fit the model to a map's evidence (the module docstring; inputs as
     ``collect_evidence``). A pair enters the fit when its point has ``min_track`` observing
     images besides the pair's own, the condition a map point meets for a new image (the
@@ -215,7 +219,7 @@ def fit_visibility(points, centres, rotations, intrinsics, obs_image, obs_point,
     such pair, or only observed or only missed pairs)."""
     points = np.asarray(points, dtype=float)
     ev, (image, point, observed) = collect_evidence(points, centres, rotations, intrinsics,
-                                                    obs_image, obs_point)
+                                                    obs_image, obs_point, in_view)
     F, keep = pair_features(ev, points, np.asarray(centres, float), rotations, image, point,
                             observed, min_track)
     y = observed[keep].astype(float)

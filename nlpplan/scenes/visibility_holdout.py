@@ -49,21 +49,30 @@ def map_without(rec, held) -> tuple[np.ndarray, np.ndarray]:
     return fit_images, keep
 
 
-def predict_held_out(rec, held) -> tuple[list[HeldOutImage], object]:
+def all_in_view(rec) -> np.ndarray:
+    """(I, N) 0/1: the hard field-of-view test of every image for every point."""
+    return np.array([hard_field_of_view(rec.image_camera(k).intrinsics(), rec.rotations[k],
+                                        rec.centres[k], rec.points)
+                     for k in range(rec.n_images)])
+
+
+def predict_held_out(rec, held, in_view=None) -> tuple[list[HeldOutImage], object]:
     """Fit without the images ``held`` (indices) and predict each of them; returns the
-    predictions and the fit. ``SceneError`` when no point keeps 2 observing images."""
+    predictions and the fit. ``in_view``: ``all_in_view(rec)`` when the caller has it.
+    ``SceneError`` when no point keeps 2 observing images."""
     fit_images, keep = map_without(rec, held)
     if not keep.any():
         raise SceneError(f"visibility: no point is observed in {MIN_TRACK} or more of the "
                          f"{fit_images.size} images left after holding out {len(held)}")
     sub = rec.subset(keep)
-    fit = fit_visibility(*reconstruction_arrays(sub, fit_images))
+    V = (all_in_view(rec) if in_view is None else np.asarray(in_view))[:, keep]
+    vi, vp = np.nonzero(V[fit_images])
+    fit = fit_visibility(*reconstruction_arrays(sub, fit_images), in_view=(vi, vp))
     img, pt = sub.views()
     out = []
     for k in np.atleast_1d(held):
-        cam = sub.image_camera(int(k)).intrinsics()
         R, c = sub.rotations[k], sub.centres[k]
-        fov = hard_field_of_view(cam, R, c, sub.points)
+        fov = V[k].astype(float)
         prob = fov * point_probabilities(sub.points, c, R, fit.params, fit.far_coef,
                                          fit.axis_coef)
         observed = np.zeros(sub.n_points)
@@ -76,7 +85,8 @@ def holdout_predictions(rec, names) -> list[HeldOutImage]:
     """Predictions for the images named ``names`` held out together, or for every image
     held out alone when ``names`` is ``"all"``. ``SceneError`` names an unknown image."""
     if names == "all":
-        return [predict_held_out(rec, [k])[0][0] for k in range(rec.n_images)]
+        V = all_in_view(rec)
+        return [predict_held_out(rec, [k], V)[0][0] for k in range(rec.n_images)]
     index = {n: k for k, n in enumerate(rec.image_names)}
     unknown = [n for n in names if n not in index]
     if unknown:
