@@ -211,17 +211,23 @@ def point_params(ev: PointEvidence, weights: np.ndarray) -> tuple[np.ndarray, fl
 
 def fit_visibility(points, centres, rotations, intrinsics, obs_image, obs_point,
                    ridge: float = RIDGE, min_track: int = MIN_TRACK,
-                   in_view=None) -> VisibilityFit:
+                   in_view=None, drop: tuple[str, ...] = ()) -> VisibilityFit:
     """Fit the model to a map's evidence (the module docstring; inputs as
     ``collect_evidence``). A pair enters the fit when its point has ``min_track`` observing
     images besides the pair's own, the condition a map point meets for a new image (the
     maps keep points seen at least twice). ``SceneError`` when there is nothing to fit (no
-    such pair, or only observed or only missed pairs)."""
+    such pair, or only observed or only missed pairs). ``drop``: names of ``FEATURES`` left
+    out of the fit (their weights 0), for ablations."""
     points = np.asarray(points, dtype=float)
     ev, (image, point, observed) = collect_evidence(points, centres, rotations, intrinsics,
                                                     obs_image, obs_point, in_view)
     F, keep = pair_features(ev, points, np.asarray(centres, float), rotations, image, point,
                             observed, min_track)
+    unknown = set(drop) - set(FEATURES[1:])
+    if unknown:
+        raise SceneError(f"visibility fit: unknown feature(s) {sorted(unknown)}; the features "
+                         f"are {', '.join(FEATURES[1:])}")
+    F[:, [FEATURES.index(f) for f in drop]] = 0.0
     y = observed[keep].astype(float)
     if y.size == 0 or y.min() == y.max():
         raise SceneError(f"visibility fit: {y.size} usable (point, image) pairs, "

@@ -56,9 +56,10 @@ def all_in_view(rec) -> np.ndarray:
                      for k in range(rec.n_images)])
 
 
-def predict_held_out(rec, held, in_view=None) -> tuple[list[HeldOutImage], object]:
+def predict_held_out(rec, held, in_view=None, drop=()) -> tuple[list[HeldOutImage], object]:
     """Fit without the images ``held`` (indices) and predict each of them; returns the
-    predictions and the fit. ``in_view``: ``all_in_view(rec)`` when the caller has it.
+    predictions and the fit. ``in_view``: ``all_in_view(rec)`` when the caller has it;
+    ``drop``: features left out of the fit (``fit_visibility``).
     ``SceneError`` when no point keeps 2 observing images."""
     fit_images, keep = map_without(rec, held)
     if not keep.any():
@@ -67,7 +68,8 @@ def predict_held_out(rec, held, in_view=None) -> tuple[list[HeldOutImage], objec
     sub = rec.subset(keep)
     V = (all_in_view(rec) if in_view is None else np.asarray(in_view))[:, keep]
     vi, vp = np.nonzero(V[fit_images])
-    fit = fit_visibility(*reconstruction_arrays(sub, fit_images), in_view=(vi, vp))
+    fit = fit_visibility(*reconstruction_arrays(sub, fit_images), in_view=(vi, vp),
+                         drop=drop)
     img, pt = sub.views()
     out = []
     for k in np.atleast_1d(held):
