@@ -27,9 +27,9 @@ VARIANTS = {
     "angle without concentration": ("angle_x_concentration",),
     "no scale": ("log_dist", "log_dist_sq", "log_dist_sq_x_precision"),
     "no detection rate": ("rate_logit",),
-    "no track length": ("log_n",),
+    "no track length": ("log_fraction",),
     "no optical axis": ("off_axis",),
-    "intercept only": ("rate_logit", "log_n", "angle", "angle_x_concentration", "log_dist",
+    "intercept only": ("rate_logit", "log_fraction", "angle", "angle_x_concentration", "log_dist",
                        "log_dist_sq", "log_dist_sq_x_precision", "off_axis"),
 }
 

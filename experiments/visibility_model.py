@@ -17,7 +17,8 @@ planning scene is):
    its field of view (fov) or with the expected information ``p_ij w_ij J^T J`` (learned).
    Spearman of predicted vs true gain, the true gain of the top predicted candidate over
    the best true gain, and predicted / true gain (sum over candidates; median per
-   candidate).
+   candidate). A diagnostic row: the exact expected gain of independent detections,
+   ``sum_i p_i (trace(L_i^-1) - trace((L_i + J_i^T J_i)^-1))``.
 
 Run from the repository root:
     python experiments/visibility_model.py [NAME=DIR ...] [--step N]
@@ -104,11 +105,15 @@ def next_best_view(rec) -> dict | None:
         fov = hard_field_of_view(sub.image_camera(int(k)).intrinsics(), R, c, X)
         p = fov * point_probabilities(X, c, R, fit.params, fit.far_coef, fit.axis_coef)
         gain = [U0 - trace_inv_sym3_array(L + w[:, None] * J).sum() for w in (obs, fov, p)]
-        rows.append(gain)
+        # U is a sum over points, so with independent detections the expected gain is
+        # sum_i p_i gain_i(one observation): a diagnostic beside the expected information
+        whole = trace_inv_sym3_array(L) - trace_inv_sym3_array(L + J)
+        rows.append(gain + [float(p @ whole)])
     G = np.array(rows)
-    true, fov, learned = G[:, 0], G[:, 1], G[:, 2]
+    true = G[:, 0]
     out = {"candidates": len(later), "map_points": sub.n_points}
-    for name, pred in (("fov", fov), ("learned", learned)):
+    for name, pred in (("fov", G[:, 1]), ("learned", G[:, 2]),
+                       ("learned, expected gain", G[:, 3])):
         ok = true > 0
         out[name] = {"spearman": float(spearmanr(pred, true).statistic),
                      "top_over_best": float(true[np.argmax(pred)] / true.max()),
@@ -159,7 +164,7 @@ def main(argv) -> None:
           "predicted / true gain (sum) | (median) |")
     print("|---|---|---|---|---|---|---|---|")
     for name, r in nbv:
-        for model in ("fov", "learned"):
+        for model in ("fov", "learned", "learned, expected gain"):
             m = r[model]
             print(f"| {name} | {r['candidates']} | {r['map_points']} | {model} | "
                   f"{fmt(m['spearman'])} | {fmt(m['top_over_best'])} | "

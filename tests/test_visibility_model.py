@@ -185,7 +185,7 @@ def test_leave_one_out_features_equal_brute_force():
         var = max(ev2.log_sq_sum[i] / n - mean_log**2, 0)
         dl = logd - mean_log
         angle = 1 - d @ normal
-        expect = [1, np.log((n + 0.5) / (m + 0.5)), np.log(n), angle,
+        expect = [1, np.log((n + 0.5) / (m + 0.5)), np.log(n / 9), angle,
                   angle / (spread + 1 - np.cos(np.radians(10))), dl, dl**2,
                   dl**2 / (var + np.log(1.25) ** 2), 1 + Rs[j, 2] @ d]
         np.testing.assert_allclose(F[np.flatnonzero(keep) == k][0], expect, rtol=1e-9,

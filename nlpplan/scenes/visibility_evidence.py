@@ -35,7 +35,7 @@ RATE_PRIOR = 0.5
 MIN_TRACK = 2
 # Ridge on the standardized coefficients (not the intercept) [per pair of the fit].
 RIDGE = 1e-4
-FEATURES = ("intercept", "rate_logit", "log_n", "angle", "angle_x_concentration",
+FEATURES = ("intercept", "rate_logit", "log_fraction", "angle", "angle_x_concentration",
             "log_dist", "log_dist_sq", "log_dist_sq_x_precision", "off_axis")
 
 
@@ -155,6 +155,9 @@ def pair_features(ev: PointEvidence, points, centres, rotations, image, point, o
     angle = 1 - np.einsum("ij,ij->i", d, normal)
     off_axis = 1 + np.einsum("ij,ij->i", np.asarray(rotations)[image, 2], d)
     dl = logd - mean_log
+    # the fraction of the other images that observed the point: the pair's image is not
+    # one of them, so there are n_images - 1 (a new image: all n_images of the map)
+    logn = logn - np.log(max(len(centres) - 1, 1))
     F = np.column_stack([np.ones_like(n), rate, logn, angle, angle * conc, dl, dl * dl,
                          dl * dl * prec, off_axis])
     return F, keep
@@ -190,7 +193,8 @@ def logistic_fit(F: np.ndarray, y: np.ndarray, ridge: float = RIDGE,
     return np.concatenate([[w[0] - mu @ wb], wb]), loglik
 
 
-def point_params(ev: PointEvidence, weights: np.ndarray) -> tuple[np.ndarray, float, float]:
+def point_params(ev: PointEvidence, weights: np.ndarray,
+                 n_images: int) -> tuple[np.ndarray, float, float]:
     """(N, 7) per-point parameters and the globals ``(far_coef, axis_coef)`` from the fit's
     weights and the full evidence; points without an observation get the mean direction
     (1, 0, 0) and the intercept of ``n = 1, m`` (they are dropped before planning anyway)."""
@@ -202,7 +206,7 @@ def point_params(ev: PointEvidence, weights: np.ndarray) -> tuple[np.ndarray, fl
     w = weights
     out = np.empty((n.size, N_POINT_PARAMS))
     out[:, :3] = normal
-    out[:, 3] = w[0] + w[1] * rate + w[2] * logn
+    out[:, 3] = w[0] + w[1] * rate + w[2] * (logn - np.log(max(n_images, 1)))
     out[:, 4] = -(w[3] + w[4] * conc)
     out[:, 5] = mean_log
     out[:, 6] = -(w[6] + w[7] * prec)
@@ -234,7 +238,7 @@ def fit_visibility(points, centres, rotations, intrinsics, obs_image, obs_point,
                          f"{int(y.sum())} observed; the fit needs points seen in >= 2 images "
                          "and both observed and missed pairs")
     weights, loglik = logistic_fit(F, y, ridge)
-    params, far, axis = point_params(ev, weights)
+    params, far, axis = point_params(ev, weights, len(centres))
     return VisibilityFit(params=params, far_coef=far, axis_coef=axis, weights=weights,
                          n_pairs=int(y.size), n_positive=int(y.sum()), log_likelihood=loglik)
 
