@@ -15,6 +15,7 @@ from nlpplan.app.config import ConfigError, config_from_dict
 from nlpplan.model.constraints import Ellipsoid, obstacle_constraints
 from nlpplan.model.map_obstacle import (
     MapObstacle,
+    build_with_map,
     cull_to_ellipsoid,
     map_segment_clearance,
 )
@@ -109,9 +110,11 @@ def test_config_entry_and_build():
     with pytest.raises(ConfigError, match="kind 'map'.*needs them"):
         build_obstacles(cfg.obstacles)
     X = np.array([[0.0, 0, 0], [100.0, 0, 0]])
-    (ob,) = build_obstacles(cfg.obstacles, points=X,
-                            ellipsoid=(np.array([-1.0, 0, 0]), np.array([1.0, 0, 0]), 3.0))
+    ell = (np.array([-1.0, 0, 0]), np.array([1.0, 0, 0]), 3.0)
+    (ob,) = build_with_map(cfg.obstacles, X, ell)
     assert ob.points.shape == (1, 3) and ob.hard
-    assert build_obstacles(cfg.obstacles, points=X[1:], ellipsoid=(
-        np.array([-1.0, 0, 0]), np.array([1.0, 0, 0]), 3.0)) == ()
+    assert build_with_map(cfg.obstacles, X[1:], ell) == ()
+    both = build_with_map([{"kind": "sphere", "center": [0, 0, 0], "radius": 1.0},
+                           *cfg.obstacles], X)
+    assert [o.kind for o in both] == ["sphere", "map"] and both[1].points.shape == (2, 3)
     assert hash(ob) == hash(MapObstacle(points=X[:1], margin=0.5, hard=True))

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -32,7 +33,7 @@ import numpy as np
 
 from nlpplan.errors import ConfigError
 from nlpplan.model.camera import GUARD_EPS, guarded_norm
-from nlpplan.model.obstacles import Obstacle
+from nlpplan.model.obstacles import MAP_KIND, Obstacle, build_obstacles
 
 # Largest amount [fraction of the margin] by which the hard constraint's smooth minimum
 # may undercut the exact clearance (``tau = MAP_SOFTMIN_SLACK * margin / log n``).
@@ -179,3 +180,18 @@ def map_obstacle(entry, points, start=None, goal=None, bound: float = math.inf):
     if X.shape[0] == 0:
         return None
     return MapObstacle(points=X, **e)
+
+
+def build_with_map(entries: Iterable[Mapping], points, ellipsoid=None) -> tuple:
+    """``obstacles.build_obstacles`` with ``kind: map`` entries made ``MapObstacle`` of the
+    scene's ``points`` (N, 3), culled to ``ellipsoid`` ``(start, goal, bound)`` when given;
+    an entry with no point near the ellipsoid is left out (nothing to avoid)."""
+    start, goal, bound = ellipsoid if ellipsoid is not None else (None, None, math.inf)
+    out = []
+    for entry in entries:
+        if isinstance(entry, Mapping) and entry.get("kind") == MAP_KIND:
+            ob = map_obstacle(entry, points, start, goal, bound)
+            out += [] if ob is None else [ob]
+        else:
+            out += list(build_obstacles([entry]))
+    return tuple(out)

@@ -238,14 +238,12 @@ _CLASSES = {"sphere": Sphere, "box": Box, "halfspace": HalfSpace}
 assert tuple(_CLASSES) == OBSTACLE_KINDS
 
 
-def build_obstacles(entries: Iterable[Mapping], points=None,
-                    ellipsoid=None) -> tuple[Obstacle, ...]:
+def build_obstacles(entries: Iterable[Mapping]) -> tuple[Obstacle, ...]:
     """Obstacle objects of plain mappings ``{kind, <the kind's fields>, margin?, weight?,
     hard?}`` (the config's ``obstacles`` entries, or YAML-like dicts).
 
-    ``kind: map`` entries become ``map_obstacle.MapObstacle`` of the scene's ``points``
-    (N, 3), culled to ``ellipsoid`` ``(start, goal, bound)`` when given (an entry with no
-    point near the ellipsoid is left out); without ``points`` they are a ``ConfigError``.
+    ``kind: map`` entries need the scene's points: ``map_obstacle.build_with_map`` builds
+    them; here they are a ``ConfigError``.
 
     Raises ``ConfigError`` naming ``obstacles[i]`` for an entry that is not a valid obstacle
     (the config's own validation, with its more detailed messages, runs before this).
@@ -253,18 +251,10 @@ def build_obstacles(entries: Iterable[Mapping], points=None,
     out = []
     for i, entry in enumerate(entries):
         if isinstance(entry, Mapping) and entry.get("kind") == MAP_KIND:
-            if points is None:
-                raise ConfigError(
-                    f"obstacles[{i}]: kind 'map' keeps the path away from the scene's "
-                    "points and needs them; this planner does not take the map obstacle "
-                    "yet (model.map_obstacle builds it from the points)")
-            from nlpplan.model.map_obstacle import map_obstacle
-
-            start, goal, bound = ellipsoid if ellipsoid is not None else (None, None, math.inf)
-            ob = map_obstacle(entry, points, start, goal, bound)
-            if ob is not None:
-                out.append(ob)
-            continue
+            raise ConfigError(
+                f"obstacles[{i}]: kind 'map' keeps the path away from the scene's points and "
+                "needs them; this planner does not take the map obstacle yet "
+                "(model.map_obstacle.build_with_map builds it from the points)")
         out.append(_build_one(f"obstacles[{i}]", entry))
     return tuple(out)
 
