@@ -58,31 +58,26 @@ def build(n: int, k: int, learned: bool, rng) -> tuple[ca.Function, np.ndarray]:
     return f, x0
 
 
-def timed(f, x0, reps: int = 30) -> float:
-    t = []
-    for _ in range(reps):
-        a = time.perf_counter()
-        f(x0)
-        t.append(time.perf_counter() - a)
-    return float(np.median(t)), float(np.min(t))
-
-
 def main(argv) -> None:
     n = int(argv[0]) if argv else 1000
     k = int(argv[1]) if len(argv) > 1 else 10
-    rng = np.random.default_rng(0)
-    rows = {}
-    for learned in (False, True):
-        f, x0 = build(n, k, learned, np.random.default_rng(0))
-        rows["learned" if learned else "fov"] = timed(f, x0)
-    fov, lrn = rows["fov"], rows["learned"]
-    del rng
-    print(f"N = {n}, K = {k}: U and its gradient (SX Function, virtual machine)")
+    funcs = {name: build(n, k, name == "learned", np.random.default_rng(0))
+             for name in ("fov", "learned")}
+    times = {name: [] for name in funcs}
+    for _ in range(30):  # interleaved, so that a change of the machine's load hits both
+        for name, (f, x0) in funcs.items():
+            a = time.perf_counter()
+            f(x0)
+            times[name].append(time.perf_counter() - a)
+    print(f"N = {n}, K = {k}: U and its gradient (SX Function, virtual machine), 30 "
+          "interleaved evaluations each")
     print("| model | median [ms] | min [ms] |")
     print("|---|---|---|")
-    for name, (med, mn) in rows.items():
-        print(f"| {name} | {med * 1e3:.2f} | {mn * 1e3:.2f} |")
-    print(f"\nlearned / fov: median {lrn[0] / fov[0]:.2f}, min {lrn[1] / fov[1]:.2f}")
+    for name, t in times.items():
+        print(f"| {name} | {np.median(t) * 1e3:.2f} | {np.min(t) * 1e3:.2f} |")
+    ratio = {f: getattr(np, f)(times["learned"]) / getattr(np, f)(times["fov"])
+             for f in ("median", "min")}
+    print(f"\nlearned / fov: median {ratio['median']:.2f}, min {ratio['min']:.2f}")
 
 
 if __name__ == "__main__":
