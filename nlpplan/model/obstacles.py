@@ -52,6 +52,10 @@ from nlpplan.model.camera import GUARD_EPS, guarded_norm
 
 # The obstacle kinds, in the order messages list them (the config validates against these).
 OBSTACLE_KINDS = ("sphere", "box", "halfspace")
+# The kinds a config may give: the geometric ones and the map (``model/map_obstacle.py``),
+# which needs the scene's points (``build_obstacles(..., points=...)``).
+MAP_KIND = "map"
+CONFIG_OBSTACLE_KINDS = (*OBSTACLE_KINDS, MAP_KIND)
 
 # Exponent of the smooth minimum of a box's face distances inside it: larger follows the
 # exact distance more closely (a cube's centre reads 6^(-1/8) = 0.80 of its depth) but
@@ -238,10 +242,21 @@ def build_obstacles(entries: Iterable[Mapping]) -> tuple[Obstacle, ...]:
     """Obstacle objects of plain mappings ``{kind, <the kind's fields>, margin?, weight?,
     hard?}`` (the config's ``obstacles`` entries, or YAML-like dicts).
 
+    ``kind: map`` entries need the scene's points: ``map_obstacle.build_with_map`` builds
+    them; here they are a ``ConfigError``.
+
     Raises ``ConfigError`` naming ``obstacles[i]`` for an entry that is not a valid obstacle
     (the config's own validation, with its more detailed messages, runs before this).
     """
-    return tuple(_build_one(f"obstacles[{i}]", entry) for i, entry in enumerate(entries))
+    out = []
+    for i, entry in enumerate(entries):
+        if isinstance(entry, Mapping) and entry.get("kind") == MAP_KIND:
+            raise ConfigError(
+                f"obstacles[{i}]: kind 'map' keeps the path away from the scene's points and "
+                "needs them; this planner does not take the map obstacle yet "
+                "(model.map_obstacle.build_with_map builds it from the points)")
+        out.append(_build_one(f"obstacles[{i}]", entry))
+    return tuple(out)
 
 
 def _build_one(name: str, entry) -> Obstacle:
