@@ -22,6 +22,7 @@ from nlpplan.errors import ConfigError
 from nlpplan.model import criteria
 from nlpplan.model.camera import Intrinsics
 from nlpplan.model.information import sharpness_from_edge
+from nlpplan.model.rig import check_rig
 from nlpplan.problem.terms.visibility import VISIBILITY_INSET
 from nlpplan.solvers import SolverOptions
 
@@ -161,6 +162,8 @@ class PlannerOptions:
     solver : the solver's options.
     bound : ellipsoid bound applied, one of ``BOUND_KINDS``.
     seed : seed of the multistart samples; waypoints : free waypoints K of a plan.
+    rig : the cameras of a multi-camera rig (``model.rig.RigCamera``; ``()``: the one
+        planning camera); with a rig ``intrinsics`` and ``sigma`` are its first camera's.
 
     The constructor also takes the flat keywords of ``FLAT`` (``alpha=``, ``inset=``,
     ``poses="estimated"``, ``orientation="yaw"``, ``obstacles=(...)``, ...): each replaces
@@ -179,10 +182,12 @@ class PlannerOptions:
     bound: str = "tight"
     seed: int = 0
     waypoints: int = 4
+    rig: tuple = ()
 
     def __init__(self, intrinsics: Intrinsics, up=(0.0, 0.0, 1.0), sigma: float = 1.0,
                  cost=None, visibility=None, orientation=None, poses=None, obstacles=None,
-                 solver=None, bound: str = "tight", seed: int = 0, waypoints: int = 4, **flat):
+                 solver=None, bound: str = "tight", seed: int = 0, waypoints: int = 4,
+                 rig=(), **flat):
         given = {"cost": cost, "visibility": visibility, "orientation": orientation,
                  "poses": poses, "obstacles": obstacles}
         for name in ("orientation", "poses", "obstacles"):  # the flat keywords' values
@@ -204,6 +209,11 @@ class PlannerOptions:
         object.__setattr__(self, "bound", bound)
         object.__setattr__(self, "seed", seed)
         object.__setattr__(self, "waypoints", waypoints)
+        rig = check_rig(rig)
+        object.__setattr__(self, "rig", rig)
+        if rig:
+            object.__setattr__(self, "intrinsics", rig[0].intrinsics)
+            object.__setattr__(self, "sigma", rig[0].sigma)
         self._check()
 
     def _check(self) -> None:

@@ -22,6 +22,7 @@ from nlpplan.model.information import (
     look_at_information,
     trace_inv_sym3_array,
 )
+from nlpplan.model.rig import rig_information
 from nlpplan.planner.prepare import criterion_data, criterion_prior, prior_uncertainty
 from nlpplan.problem import ProblemData
 
@@ -137,7 +138,10 @@ def _all_points(problem, x: np.ndarray, data: ProblemData):
     map."""
     sh = problem.shape
     cams = problem.path(x, data.start, data.goal)[1:]
-    if sh.n_theta:  # the rotations the problem optimized
+    if sh.rig:  # every camera of the rig at the body poses
+        L = data.prior6 + rig_information(sh.rig, data.points, problem.rotations(x, data)[1:],
+                                          cams, data.sigma, "hard")
+    elif sh.n_theta:  # the rotations the problem optimized
         L = data.prior6 + information_from_views(sh.intrinsics, data.points,
                                                  problem.rotations(x, data)[1:], cams,
                                                  data.sigma, "hard")

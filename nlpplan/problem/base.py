@@ -31,6 +31,7 @@ from nlpplan.model.camera import (
     pose_function,
 )
 from nlpplan.model.information import SYM3, check_information_range, check_sigma, sym3_from_matrix
+from nlpplan.model.rig import check_rig
 from nlpplan.problem.terms.visibility import VISIBILITY_INSET, LogisticVisibility
 
 SCALARS = ("alpha", "beta", "q", "offset", "sharpness", "sigma", "gamma")
@@ -80,6 +81,9 @@ class ProblemShape:
         off: ``gamma`` is ignored and the graph is the one without it).
     max_turn : the largest rotation angle between consecutive cameras [rad] (a constraint
         per segment, IPOPT and SQP), in (0, pi]; inf for none. Needs ``turning``.
+    rig : the cameras of a multi-camera rig (``model.rig.RigCamera``), ``()`` for the one
+        planning camera: the poses are then the body's and every camera is a view
+        (``problem.views.rig_views``); the parameter ``sigma`` is the first camera's.
     """
 
     n_points: int
@@ -98,8 +102,10 @@ class ProblemShape:
     goal_orientation: str = "look-at"
     turning: bool = False
     max_turn: float = float("inf")
+    rig: tuple = ()
 
     def __post_init__(self):
+        object.__setattr__(self, "rig", check_rig(self.rig))
         if not self.edge_inset >= 0:
             raise ConfigError(f"visibility.inset must be >= 0, got {self.edge_inset!r}")
         if self.n_points < 1:
@@ -163,6 +169,8 @@ class ProblemShape:
     def key(self) -> str:
         """Stable hash of the shape and the CasADi version (names generated code)."""
         text = repr((self, ca.__version__))
+        if not self.rig:  # the keys of shapes without a rig are those before rigs
+            text = text.replace(", rig=()", "")
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 

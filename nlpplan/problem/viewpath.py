@@ -44,8 +44,18 @@ def default_terms(shape: ProblemShape, poses: str = "known") -> list:
     term with ``shape.turning``."""
     if poses not in POSES:
         raise ConfigError(f"poses must be one of {POSES}, got {poses!r}")
+    if poses == "estimated" and not single_camera(shape):
+        raise ConfigError("cost.poses: estimated plans one camera per pose; a rig of several "
+                          "cameras (or one off the body) needs cost.poses: known")
     uncertainty = KnownPoses() if poses == "known" else EstimatedPoses()
     return [uncertainty, PathLength(), Obstacles()] + ([Turning()] if shape.turning else [])
+
+
+def single_camera(shape: ProblemShape) -> bool:
+    """Whether every waypoint has the one planning camera (no rig, or the body itself)."""
+    rig = shape.rig
+    return not rig or (len(rig) == 1 and rig[0].is_body
+                       and rig[0].intrinsics == shape.intrinsics)
 
 
 def _sum(values):

@@ -44,6 +44,7 @@ from nlpplan.model.criteria import point_measure
 from nlpplan.model.information import view_information_function
 from nlpplan.problem import SCALARS, ProblemData
 from nlpplan.problem.poses import camera_rotations
+from nlpplan.problem.viewpath import single_camera
 from nlpplan.solvers.base import Solver, SolveResult, SolveStatus, positive, raise_if_interrupted
 from nlpplan.solvers.lm import DampingOptions, levenberg_marquardt
 
@@ -95,6 +96,9 @@ class PaperLMSolver(Solver):
                               "obstacle constraints or camera.max_turn: use solver ipopt or "
                               "sqp, soft obstacles, or camera.max_turn null")
         shape = problem.shape
+        if not single_camera(shape):
+            raise SolverError(f"solver {self.name} bookkeeps one camera per waypoint; a rig "
+                              "needs solver lm, ipopt or sqp")
         N, K = shape.n_points, shape.n_free
         self._pose = pose_function(tuple(float(u) for u in shape.up))
         info = view_information_function(shape.intrinsics, "soft", shape.edge_inset)

@@ -43,7 +43,7 @@ def _point_functions(shape: ProblemShape, hard: bool = False):
     for j in range(F):
         R = ca.reshape(Rf[:, j], 3, 3)
         L = L + waypoint_information(shape.intrinsics, R, Pf[:, j], X, sigma, shape.visibility,
-                                     None if hard else sharp)
+                                     None if hard else sharp, shape.rig)
     t = point_measure(shape.measure, L)
     args = [X, L0, Pf, Rf, sigma, sharp]
     names = ["X", "L0", "Pf", "Rf", "sigma", "sharpness"]
@@ -68,7 +68,7 @@ def _point_curvature(shape: ProblemShape) -> ca.Function:
     L = L0
     for j in range(F):
         L = L + waypoint_information(shape.intrinsics, ca.reshape(Rf[:, j], 3, 3), Pf[:, j],
-                                     X, sigma, shape.visibility, sharp)
+                                     X, sigma, shape.visibility, sharp, shape.rig)
     l6 = ca.SX.sym("l6", 6)
     t = point_measure(shape.measure, l6)
     derivs = ca.Function("trace_inv_derivs", [l6], [ca.gradient(t, l6), ca.hessian(t, l6)[0]])
@@ -85,7 +85,8 @@ def _view_curvature(shape: ProblemShape) -> ca.Function:
     sigma, sharp = ca.SX.sym("sigma"), ca.SX.sym("sharpness")
     G, H = ca.SX.sym("G", 6), ca.SX.sym("H", 6, 6)
     R = ca.reshape(pose_function(shape.up)(P, c), 3, 3)
-    L = waypoint_information(shape.intrinsics, R, P, X, sigma, shape.visibility, sharp)
+    L = waypoint_information(shape.intrinsics, R, P, X, sigma, shape.visibility, sharp,
+                             shape.rig)
     a = ca.jacobian(L, P)
     S = ca.hessian(ca.dot(G, L), P)[0]
     return ca.Function("view_curvature", [X, P, c, sigma, sharp, G, H],
@@ -171,7 +172,8 @@ def _oriented_view_curvature(shape: ProblemShape) -> ca.Function:
     sigma, sharp = ca.SX.sym("sigma"), ca.SX.sym("sharpness")
     G, H = ca.SX.sym("G", 6), ca.SX.sym("H", 6, 6)
     R = oriented_rotation(shape.orientation, P, c, th, ca.DM(shape.up), shape.pitch)
-    L = waypoint_information(shape.intrinsics, R, P, X, sigma, shape.visibility, sharp)
+    L = waypoint_information(shape.intrinsics, R, P, X, sigma, shape.visibility, sharp,
+                             shape.rig)
     z = ca.vertcat(P, th)
     a = ca.jacobian(L, z)
     S = ca.hessian(ca.dot(G, L), z)[0]
