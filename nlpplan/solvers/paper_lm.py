@@ -78,6 +78,13 @@ def _forward_jacobian(f, w: np.ndarray, step: float):
     return r0, J
 
 
+def _refuse_rig(name: str, shape) -> None:
+    """``SolverError`` for a rig of several cameras (the bookkeeping is one per waypoint)."""
+    if not single_camera(shape):
+        raise SolverError(f"solver {name} bookkeeps one camera per waypoint; a rig needs "
+                          "solver lm, ipopt or sqp")
+
+
 class PaperLMSolver(Solver):
     """The paper's LM: forward differences with O(MN) information bookkeeping.
 
@@ -96,9 +103,7 @@ class PaperLMSolver(Solver):
                               "obstacle constraints or camera.max_turn: use solver ipopt or "
                               "sqp, soft obstacles, or camera.max_turn null")
         shape = problem.shape
-        if not single_camera(shape):
-            raise SolverError(f"solver {self.name} bookkeeps one camera per waypoint; a rig "
-                              "needs solver lm, ipopt or sqp")
+        _refuse_rig(self.name, shape)
         N, K = shape.n_points, shape.n_free
         self._pose = pose_function(tuple(float(u) for u in shape.up))
         info = view_information_function(shape.intrinsics, "soft", shape.edge_inset)
