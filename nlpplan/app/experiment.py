@@ -83,6 +83,12 @@ def _export_plan(cfg, scene: Scene, result: dict, interest, folder: Path) -> dic
     a COLMAP scene planned with its model's camera writes that camera as it is."""
     from nlpplan.app.plan_export import export_plan
 
+    if cfg.rig:  # one camera per rig camera, one image per camera and waypoint
+        from nlpplan.app.config.rig import rig_cameras
+        from nlpplan.app.rig_export import export_rig_plan
+
+        return export_rig_plan(folder, rig_cameras(cfg), result["optimized"]["path"],
+                               result["optimized"]["rotations"], scene.points)
     camera = cfg.camera.intrinsics()
     if cfg.scene.kind == "colmap" and cfg.scene.intrinsics == "model":
         from nlpplan.scenes.colmap_pycolmap import planning_camera_any

@@ -6,6 +6,7 @@ config as the plain dict of ``result.json["receding"]``."""
 
 from __future__ import annotations
 
+from nlpplan.app.config.rig import rig_cameras
 from nlpplan.errors import ConfigError
 from nlpplan.loop.receding import RecedingOptions, run_receding
 from nlpplan.loop.session import Session, SessionOptions
@@ -63,7 +64,7 @@ def planner_options(cfg) -> PlannerOptions:
                           prior_sigma=tuple(float(v) for v in cost.pose_prior_sigma)),
         obstacles=ObstacleOptions(items=obstacles, segment_samples=cfg.path.segment_samples),
         solver=solver_options(cfg), bound=cfg.bound, seed=int(cfg.seed),
-        waypoints=int(cfg.path.waypoints))
+        waypoints=int(cfg.path.waypoints), rig=rig_cameras(cfg))
 
 
 def receding_options(cfg) -> RecedingOptions:

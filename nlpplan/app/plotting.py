@@ -339,7 +339,12 @@ def write_run_figures(cfg, scene, result: dict, out_dir: Path) -> list[str]:
               else "optimized (= initial path)", color="tab:red")
     if rotations is not None:  # where the planned cameras look
         depth = 0.15 * float(np.ptp(np.vstack([scene.points, opt]), axis=0).max())
-        plot_frustums(ax, opt, rotations, cfg.camera.intrinsics(), depth, color="tab:red")
+        if "rig_views" in result["optimized"]:  # each camera of the rig
+            from nlpplan.app.rig_export import plot_rig_frustums
+
+            plot_rig_frustums(ax, cfg, result["optimized"]["rig_views"], depth)
+        else:
+            plot_frustums(ax, opt, rotations, cfg.camera.intrinsics(), depth, color="tab:red")
     ax.scatter(*interest, marker="x", color="tab:red", s=40)
     set_equal_3d(ax, [scene.points, opt, straight, scene.history,
                       *obstacle_extent(cfg.obstacles)])

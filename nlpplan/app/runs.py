@@ -44,6 +44,12 @@ def information_after(cfg, points, prior, path, interest, rotations=None) -> np.
         Rs = [rotation_numeric(p, interest, cfg.camera.up) for p in cams]
     else:
         Rs = list(np.asarray(rotations, dtype=float)[1:])
+    if cfg.rig:  # every camera of the rig at the body poses
+        from nlpplan.app.config.rig import rig_cameras
+        from nlpplan.model.rig import rig_information
+
+        rig = rig_cameras(cfg)
+        return prior + rig_information(rig, points, Rs, cams, rig[0].sigma)
     return prior + information_from_views(intr, points, Rs, cams, cfg.camera.sigma)
 
 

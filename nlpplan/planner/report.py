@@ -22,7 +22,7 @@ from nlpplan.model.information import (
     look_at_information,
     trace_inv_sym3_array,
 )
-from nlpplan.model.rig import rig_information
+from nlpplan.model.rig import rig_information, rig_poses
 from nlpplan.planner.prepare import criterion_data, criterion_prior, prior_uncertainty
 from nlpplan.problem import ProblemData
 
@@ -85,6 +85,8 @@ class PlanReport:
         for a problem built on a subset).
     uncertainty_known_poses, relative_uncertainty_known_poses, pose_prior_sigma : with
         estimated poses.
+    rig_views : with a rig (``rotations`` are then the body's): per camera on the path a
+        list over the rig's cameras of ``{"rotation": world-to-camera 3 x 3, "centre"}``.
     """
 
     path: np.ndarray
@@ -107,6 +109,7 @@ class PlanReport:
     uncertainty_known_poses: float | None = None
     relative_uncertainty_known_poses: float | None = None
     pose_prior_sigma: list | None = None
+    rig_views: list | None = None
 
     def to_dict(self) -> dict:
         """The report as ``result.json`` holds it (plain lists; the optional entries only
@@ -124,6 +127,8 @@ class PlanReport:
             out["turning_cost"], out["turns"] = self.turning_cost, self.turns
         if self.segment_clearance is not None:
             out["segment_clearance"] = self.segment_clearance
+        if self.rig_views is not None:
+            out["rig_views"] = self.rig_views
         if self.pose_prior_sigma is not None:
             out["uncertainty_known_poses"] = self.uncertainty_known_poses
             out["relative_uncertainty_known_poses"] = self.relative_uncertainty_known_poses
@@ -211,6 +216,9 @@ def plan_report(problem, x, data: ProblemData, criterion: str, obstacles=(),
         segment_clearance=(segments.path_segment_clearance(path, obstacles) if obstacles
                            else None),
         violation=violation(problem, x, p) if p is not None else None)
+    if problem.shape.rig:  # every camera's pose, per waypoint (rotations are the body's)
+        report.rig_views = [[{"rotation": R.tolist(), "centre": c.tolist()} for R, c in views]
+                            for views in rig_poses(problem.shape.rig, rotations, path)]
     if pose_sigma is not None:
         _estimated_poses(report, problem, x, data, pose_sigma, subset)
     return report

@@ -47,6 +47,7 @@ from nlpplan.app.config.fields import (
     _vector,
     _within,
 )
+from nlpplan.app.config.rig import rig_cameras, rig_entries
 from nlpplan.app.resolve import resolve_config
 from nlpplan.errors import ConfigError
 from nlpplan.loop.session import HORIZONS
@@ -612,6 +613,9 @@ class Config(_Section):
         Ellipsoid bound, one of ``BOUND_KINDS``.
     sweep : Mapping[str, tuple]
         Dotted config key -> values; one run per combination.
+    rig : tuple of Mapping
+        The cameras of a multi-camera rig (``app.config.rig``; ``()``: the ``camera``
+        alone), validated by ``rig.rig_entries``; ``rig.rig_cameras`` builds them.
     base_dir : str
         Folder of the config file; not a YAML key, not compared, not in ``to_dict``.
     camera_given : Mapping[str, str]
@@ -635,6 +639,7 @@ class Config(_Section):
     session: SessionConfig = field(default_factory=SessionConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
     sweep: Mapping[str, tuple[Any, ...]] = _field(FrozenDict(), _sweep)
+    rig: tuple[Mapping[str, Any], ...] = _field((), rig_entries)
     base_dir: str = field(default=".", compare=False, metadata={"yaml": False})
     camera_given: Mapping[str, str] = field(default=FrozenDict(), init=False, compare=False,
                                             repr=False, metadata={"yaml": False})
@@ -646,6 +651,7 @@ class Config(_Section):
             object.__setattr__(self, key, _build_section(cls, getattr(self, key), self.base_dir))
         self._check_fields()
         self._check_criterion_bound()
+        rig_cameras(self)  # the rig's cameras against the camera section
         if self.path.goal_rotation is not None:  # the yaw modes' roll and pitch
             cam = self.camera
             check_goal_rotation(self.path.goal_rotation, cam.orientation, cam.pitch,
