@@ -54,6 +54,7 @@ from nlpplan.model import constraints as cons
 from nlpplan.model import cost as costs
 from nlpplan.model import criteria
 from nlpplan.model.camera import pose_function
+from nlpplan.model.rig import describe_rig
 from nlpplan.problem import SCALARS, ProblemData, ViewPathProblem
 from nlpplan.problem.base import ROTATION_ATOL
 from nlpplan.problem.poses import camera_rotations
@@ -301,6 +302,17 @@ def scene_text(name: str, data, n_free: int, bound_kind: str, w0,
     return "\n".join(lines) + "\n"
 
 
+def rig_comment(rig) -> str:
+    """The scene file's comment lines of a rig (``model.rig.describe_rig``; compiled into
+    the planner: the C API plans for this rig); empty without one."""
+    if not rig:
+        return ""
+    head = ["# The rig (compiled into this planner; the poses are the body's), lines 'rig k fx "
+            "fy cx cy width height model distortion... sigma rotation (body-to-camera, 9 "
+            "row-major) position (3, body coordinates)'"]
+    return "\n".join(head + ["# rig " + line for line in describe_rig(rig)]) + "\n"
+
+
 def _header_macros(problem: ViewPathProblem, options: SolverOptions) -> dict[str, str]:
     shape = problem.shape
     layout = problem.layout
@@ -431,9 +443,9 @@ def export_planner(problem: ViewPathProblem, data: ProblemData, options: SolverO
     out.parent.mkdir(parents=True, exist_ok=True)
     with atomic_folder(out, finish=finish) as tmp:
         same = _write_sources(tmp, problem, options, name, criterion)
-        (tmp / SCENE_FILE).write_text(scene_text(name, data, K, bound_kind, w0,
-                                                 problem.endpoint_rotations(data),
-                                                 poses=pose_aware(problem)))
+        (tmp / SCENE_FILE).write_text(rig_comment(problem.shape.rig) + scene_text(
+            name, data, K, bound_kind, w0, problem.endpoint_rotations(data),
+            poses=pose_aware(problem)))
         files = {f.name: f.stat().st_size for f in sorted(tmp.iterdir())}
         info = {
             "name": name, "n_points": problem.shape.n_points, "n_free": K,

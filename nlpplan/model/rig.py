@@ -133,3 +133,16 @@ def rig_information(rig, X, rotations, centres, sigma: float, visibility: str = 
                                         sigma * (cam.sigma / rig[0].sigma), visibility,
                                         sharpness)
     return total
+
+
+def describe_rig(rig) -> list[str]:
+    """One text line per camera of ``rig``: ``k fx fy cx cy width height model
+    [distortion] sigma rotation (9, row-major) position (3)`` (numbers with ``repr``)."""
+    lines = []
+    for k, cam in enumerate(rig):
+        i = cam.intrinsics
+        nums = [i.fx, i.fy, i.cx, i.cy, i.width, i.height]
+        lines.append(" ".join([str(k), *map(repr, map(float, nums)), i.model,
+                               *map(repr, map(float, i.distortion)), repr(cam.sigma),
+                               *map(repr, cam.rotation), *map(repr, cam.position)]))
+    return lines

@@ -1,0 +1,73 @@
+"""The C export of a rig: the rig compiled into the planner and recorded in the scene file;
+its plan equals the Python plan of the same config (``configs/stereo.yaml``, a stereo
+pair with a third camera pitched down, in the yaw mode)."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nlpplan.app.cli import main
+from nlpplan.app.config import load_config
+from nlpplan.app.options import planner_options
+from nlpplan.app.scene import build_scene
+from nlpplan.codegen import build
+from nlpplan.planner import Planner
+from nlpplan.scenes.scene import interest_point
+
+ROOT = Path(__file__).resolve().parents[1]
+COMPILER = build.find_compiler()
+SETS = ["path.waypoints=3", "camera.orientation=yaw", "solver.name=sqp",
+        "solver.hessian=gauss-newton", "visibility.continuation=false",
+        "output.figures=false",
+        "rig=[{position: [0, 0, 0]}, {position: [0.12, 0, 0], sigma: 1.5},"
+        " {rotation: [[1, 0, 0], [0, 0.9553364891, 0.2955202067],"
+        " [0, -0.2955202067, 0.9553364891]], position: [0.06, 0.05, 0], fx: 400}]"]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def cache(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("nlpplan-cache")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("NLPPLAN_CACHE", str(folder))
+        yield folder
+
+
+def _python_plan():
+    cfg = load_config(ROOT / "configs/stereo.yaml", [*SETS, "solver.compiled=false"])
+    scene = build_scene(cfg)
+    planner = Planner(planner_options(cfg), scene.n_points)
+    data = planner.data(scene.points, scene.prior, scene.history[-1], cfg.path.goal,
+                        interest_point(cfg.path.interest, scene.points),
+                        start_rotation=scene.history_rotations[-1])
+    return planner, data, planner.plan(data)
+
+
+@pytest.mark.compiler
+@pytest.mark.slow
+@pytest.mark.skipif(COMPILER is None or shutil.which("make") is None,
+                    reason="needs a C compiler and make")
+def test_rig_export_plans_as_python(tmp_path):
+    out = tmp_path / "planner"
+    assert main(["codegen", str(ROOT / "configs/stereo.yaml"), "--out", str(out),
+                 *[a for s in SETS for a in ("--set", s)]]) == 0
+    text = (out / "nlpplan_scene.txt").read_text()
+    rig_rows = [ln.split()[2:] for ln in text.splitlines() if ln.startswith("# rig ")]
+    assert len(rig_rows) == 3 and float(rig_rows[2][1]) == 400.0  # camera 2's fx
+    make = subprocess.run(["make", f"CC={COMPILER}", "PROGRAM=plan_demo"], cwd=out,
+                          capture_output=True, text=True)
+    assert make.returncode == 0, make.stderr
+    run = subprocess.run(["./plan_demo"], cwd=out, capture_output=True, text=True)
+    assert run.returncode in (0, 2), run.stderr
+    rows = [[float(v) for v in line.split()] for line in run.stdout.splitlines()]
+    planner, data, sol = _python_plan()
+    M = sol.path.shape[0]
+    P, R = np.array(rows[:M]), np.array(rows[M:]).reshape(M, 3, 3)
+    np.testing.assert_allclose(P, sol.path, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(R, sol.rotations, rtol=0, atol=1e-8)
+    w_line = planner.problem_and_solver()[0].straight_waypoints(data.start, data.goal)
+    assert np.max(np.abs(sol.path[1:-1].ravel() - w_line)) > 0.05  # a plan, not the line
