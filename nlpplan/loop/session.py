@@ -12,6 +12,12 @@ points' marginals, and the plans are pose-aware (``problem.marginal``), starting
 estimated pose of the last image. ``Session.from_options`` of a config lives in
 ``nlpplan.app.options`` (``session_options``).
 
+Rigs (``PlannerOptions.rig``): every image is added with the pose of the camera that took
+it and ``camera=k``, its index in the rig (its intrinsics are the rig's); the session keeps
+the body pose of each image (``rig.body_pose``) and plans from the body pose of the last
+image added (add the images of one body pose in any order: their body poses agree). A plan's
+path and rotations are the body's; ``Plan.rig_views`` gives every camera's pose.
+
 Horizons (``SessionOptions.horizon``). ``shrinking`` (the receding loop's): the first plan
 after the goal is set has K = ``PlannerOptions.waypoints`` free waypoints, each image added
 after a plan removes one; with none left the plan is the segment to the goal (status
@@ -49,6 +55,7 @@ from nlpplan.loop.session_map import MapOptions, PointMap
 from nlpplan.model.camera import check_pose, check_rotation, rotation_numeric
 from nlpplan.model.cost import total_cost
 from nlpplan.model.information import look_at_information, trace_inv_sym3_array
+from nlpplan.model.rig import body_pose, rig_information, rig_poses
 from nlpplan.planner import Planner, PlannerOptions
 from nlpplan.problem.base import ROTATION_ATOL
 from nlpplan.scenes.base import CENTROID, interest_point
@@ -116,6 +123,8 @@ class Plan:
     compile_s : how long that took [s]; target : (3,) the path's end; interest : (3,).
     theta : the plan's orientation variables [rad] (``camera.orientation`` other than
         look-at; None otherwise): the next plan's warm start.
+    rig_views : with a rig (``path``, ``rotations`` the body's): per pose on the path a list
+        over the rig's cameras of ``(R world-to-camera, centre)``; None otherwise.
     """
 
     path: np.ndarray
@@ -136,10 +145,15 @@ class Plan:
     target: np.ndarray
     interest: np.ndarray
     theta: np.ndarray | None = None
+    rig_views: list | None = None
 
     def to_dict(self) -> dict:
-        return {k: (v.tolist() if isinstance(v, np.ndarray) else v)
-                for k, v in self.__dict__.items()}
+        out = {k: (v.tolist() if isinstance(v, np.ndarray) else v)
+               for k, v in self.__dict__.items() if k != "rig_views"}
+        if self.rig_views is not None:
+            out["rig_views"] = [[{"rotation": R.tolist(), "centre": c.tolist()}
+                                 for R, c in views] for views in self.rig_views]
+        return out
 
 
 def _vector3(v, what: str) -> tuple[float, float, float]:
@@ -174,6 +188,7 @@ class Session:
         self.planners: dict[int, Planner] = {}
         self.builds: list[tuple[int, int, float]] = []  # (bucket, K, seconds) per build
         self._previous: Plan | None = None
+        self._bodies: list[tuple[np.ndarray, np.ndarray]] = []  # body pose of each image
         self.set_goal(options.goal)
 
     @property
@@ -190,7 +205,7 @@ class Session:
         self.goal = np.array(_vector3(goal, "goal"))
         self._moves = 0
         self._planned_since_goal = False
-        self._goal_from = np.asarray(self.map.centres[-1]) if self.map.centres else None
+        self._goal_from = self._current()[1] if self._bodies else None
 
     def add_image(self, image_id, R, center, observations: Mapping,
                   known: bool | None = None, camera=None) -> dict:
@@ -206,7 +221,9 @@ class Session:
             ``cost.pose_prior_sigma`` (estimated with the points); None: known with
             ``cost.poses: known``, a measurement with ``estimated``.
         camera : the ``Intrinsics`` of the camera that took the image (several cameras:
-            each image its own); None: the planning camera (``PlannerOptions.intrinsics``).
+            each image its own); None: the planning camera (``PlannerOptions.intrinsics``);
+            with a rig, the index of the rig's camera that took it (``R``, ``center`` that
+            camera's pose; see the module notes).
 
         Everything is checked before anything is recorded: a refused image leaves the
         session as it was.
@@ -217,16 +234,36 @@ class Session:
         ``observed`` (its keypoints), ``rms_px`` (the adjustment's RMS [px]), ``n_points``.
         """
         R, center, obs = self._check_image(image_id, R, center, observations)
+        body, camera = self._rig_camera(camera, R, center)
         camera = self.map.check_camera(camera)
         if self._planned_since_goal:
             self._moves += 1
         if self._goal_from is None:
-            self._goal_from = center
+            self._goal_from = np.asarray(body[1], float)
         if known is None:
             known = self.map.pose_prior_sigma is None
         info = self.map.add(image_id, R, center, obs, known=bool(known), camera=camera)
+        self._bodies.append(body)
         info["n_points"] = self.map.n_points
         return info
+
+    def _rig_camera(self, camera, R, center):
+        """``((R_body, p_body), intrinsics)`` of an image of camera ``camera``: the rig's
+        camera ``camera`` (an index) with a rig, else the camera itself at its pose."""
+        rig = self.planner_options.rig
+        if not rig:
+            return (R, center), camera
+        if isinstance(camera, bool) or not isinstance(camera, (int, np.integer)) \
+                or not 0 <= int(camera) < len(rig):
+            raise SessionError(f"camera must be the index of the rig's camera that took the "
+                               f"image, 0 to {len(rig) - 1}, got {camera!r}")
+        cam = rig[int(camera)]
+        return body_pose(cam, R, center), cam.intrinsics
+
+    def _current(self) -> tuple[np.ndarray, np.ndarray]:
+        """The body pose ``(R, centre)`` of the last image (the camera's without a rig)."""
+        R, c = self._bodies[-1]
+        return np.asarray(R, float), np.asarray(c, float)
 
     def _check_image(self, image_id, R, center, observations):
         try:
@@ -286,7 +323,7 @@ class Session:
             raise SessionError(f"plan(): the map is empty ({self.n_images} image(s) added; a "
                                f"point enters once {self.options.map.min_views} images see it "
                                f"with {self.options.map.min_parallax_deg} deg of parallax)")
-        current = np.asarray(self.map.centres[-1])
+        current_R, current = self._current()
         K, target = self.horizon(current)
         X, prior = self.map.points, self.map.prior
         interest = interest_point(self.options.interest, X)
@@ -296,11 +333,13 @@ class Session:
         planner = self.planner(B)
         # the turning cost turns from the last image's actual rotation (add_image's R)
         data = planner.data(X, prior, current, target, interest,
-                            start_rotation=np.asarray(self.map.rotations[-1], dtype=float))
+                            start_rotation=current_R)
         if K == 0:
             plan = self._segment(planner, data, B, interest)
         else:
             plan = self._solve(planner, data, K, B, interest)
+        if self.planner_options.rig:
+            plan.rig_views = rig_poses(self.planner_options.rig, plan.rotations, plan.path)
         self._previous = plan
         self._planned_since_goal = True
         return plan
@@ -310,8 +349,13 @@ class Session:
         the hard-visibility U of the prior plus the target's image."""
         path = np.vstack([data.start, data.goal])
         o = self.planner_options
-        L = data.prior6 + look_at_information(o.intrinsics, data.points, path[1:], interest,
-                                              o.up, o.sigma)
+        if o.rig:  # every camera of the rig at the target's look-at body pose
+            L = data.prior6 + rig_information(o.rig, data.points,
+                                              self._rotations(path, interest)[1:], path[1:],
+                                              o.sigma)
+        else:
+            L = data.prior6 + look_at_information(o.intrinsics, data.points, path[1:],
+                                                  interest, o.up, o.sigma)
         U = float(np.mean(trace_inv_sym3_array(L)))
         D = abs(float(np.linalg.norm(path[1] - path[0])) - data.offset) ** data.q
         C = total_cost(U, D, 0.0, None, data.alpha, 0.0, 0.0)  # no obstacle, no turn
@@ -385,7 +429,7 @@ class Session:
 
     def _rotations(self, path: np.ndarray, interest) -> np.ndarray:
         up = self.planner_options.up
-        Rs = [np.asarray(self.map.rotations[-1])]
+        Rs = [self._current()[0]]
         Rs += [rotation_numeric(p, interest, up) for p in path[1:]]
         orient = self.planner_options.orientation
         if orient.goal == "given":  # the target camera's, given

@@ -146,3 +146,12 @@ def describe_rig(rig) -> list[str]:
                                *map(repr, map(float, i.distortion)), repr(cam.sigma),
                                *map(repr, cam.rotation), *map(repr, cam.position)]))
     return lines
+
+
+def body_pose(cam: RigCamera, R, centre) -> tuple[np.ndarray, np.ndarray]:
+    """The body pose ``(R_body, p)`` of an image of ``cam`` taken at ``(R, centre)``
+    (world-to-camera, [scene units]): the inverse of ``camera_pose``,
+    ``R_body = rotation^T R`` and ``p = centre - R_body^T position`` (numpy)."""
+    R = np.asarray(R, dtype=float).reshape(3, 3)
+    R_body = cam.rotation_matrix.T @ R
+    return R_body, np.asarray(centre, dtype=float) - R_body.T @ np.array(cam.position)

@@ -1,0 +1,76 @@
+"""A rig in an online session: images added per camera (``camera=k``), the session plans
+from the body pose of the last image, the plan's ``rig_views`` compose the body and the
+extrinsics; a stereo pair maps points a lone camera at the same poses would need a second
+pose for."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nlpplan.app.config import load_config
+from nlpplan.app.options import planner_options, session_from_config
+from nlpplan.app.scene import build_scene
+from nlpplan.errors import SessionError
+from nlpplan.loop.sources import SimulatedImages
+from nlpplan.model.camera import look_at_rotations
+
+ROOT = Path(__file__).resolve().parents[1]
+SETS = ["scene.n_points=30", "path.waypoints=2", "output.figures=false",
+        "solver.compiled=false", "solver.name=lm",
+        "rig=[{position: [0, 0, 0]}, {position: [0.5, 0, 0]}]"]
+
+
+def _session():
+    cfg = load_config(ROOT / "configs/pointcloud.yaml", SETS)
+    scene = build_scene(cfg)
+    po = planner_options(cfg)
+    return cfg, scene, po, session_from_config(cfg)
+
+
+def _add_body(session, po, source, scene, k, R_body, p):
+    """The images of every rig camera at body pose ``(R_body, p)``, composed here."""
+    for i, cam in enumerate(po.rig):
+        Rc = np.array(cam.rotation).reshape(3, 3) @ R_body
+        cc = p + R_body.T @ np.array(cam.position)
+        obs, mask = source.capture(Rc, cc, 0, k + 1)
+        session.add_image((k, i), Rc, cc, {int(j): obs[j] for j in np.flatnonzero(mask)},
+                          camera=i)
+
+
+def test_session_plans_from_the_body_pose_of_the_last_image():
+    cfg, scene, po, session = _session()
+    source = SimulatedImages(scene.points_true, po.intrinsics, po.sigma, 0)
+    centres = np.asarray(scene.history, float)
+    Rs = look_at_rotations(centres, scene.points.mean(0), po.up)
+    for k, (R, p) in enumerate(zip(Rs, centres, strict=True)):
+        _add_body(session, po, source, scene, k, R, p)
+    assert session.n_images == 2 * len(centres)
+    plan = session.plan()
+    np.testing.assert_allclose(plan.path[0], centres[-1], atol=1e-12)  # the body, not cam 1
+    np.testing.assert_allclose(plan.rotations[0], Rs[-1], atol=1e-12)
+    assert len(plan.rig_views) == len(plan.path)
+    for R, p, views in zip(plan.rotations, plan.path, plan.rig_views, strict=True):
+        np.testing.assert_allclose(views[1][0], R, atol=1e-14)
+        np.testing.assert_allclose(views[1][1], p + R.T @ np.array([0.5, 0, 0]), atol=1e-14)
+    assert plan.to_dict()["rig_views"][0][1]["centre"] == list(plan.rig_views[0][1][1])
+
+
+def test_a_stereo_pair_maps_points_from_one_body_pose():
+    cfg, scene, po, session = _session()
+    source = SimulatedImages(scene.points_true, po.intrinsics, po.sigma, 0)
+    c = np.asarray(scene.history[-1], float)
+    R = look_at_rotations(c[None], scene.points.mean(0), po.up)[0]
+    _add_body(session, po, source, scene, 0, R, c)
+    assert session.n_points > 0  # triangulated from the pair's baseline alone
+
+
+def test_a_rig_session_names_the_camera_index():
+    cfg, scene, po, session = _session()
+    R = np.eye(3)
+    for bad in (None, 2, -1, True, "0"):
+        with pytest.raises(SessionError, match="index of the rig's camera"):
+            session.add_image("a", R, [0, 0, 0], {}, camera=bad)
+    assert session.n_images == 0
