@@ -151,3 +151,40 @@ def test_plan_report_rig_views_compose_the_body_and_the_extrinsics():
             np.testing.assert_allclose(views[k][i]["rotation"], Rc, atol=1e-14)
             np.testing.assert_allclose(views[k][i]["centre"],
                                        P[k] + R[k].T @ np.array(cam.position), atol=1e-14)
+
+
+def test_a_rig_read_from_a_colmap_model_is_the_rig_written(tmp_path):
+    pytest.importorskip("pycolmap")
+    from nlpplan.app.rig_export import write_rig_colmap_plan
+    from nlpplan.scenes.colmap_rig import model_rig
+
+    R, c = body_poses(3)
+    # a body whose first camera is off the body: COLMAP's rig frame is that camera's
+    rig = (RigCamera(INTR, 1.0, rotation=tuple(Rotation.from_rotvec([0, 0.2, 0])
+                                              .as_matrix().ravel()), position=(0.1, 0, 0)),
+           *RIG)
+    write_rig_colmap_plan(tmp_path, rig, R, c)
+    got, camera_of = model_rig(tmp_path, 0.8)
+    assert len(got) == 3 and all(cam.sigma == 0.8 for cam in got) and got[0].is_body
+    assert camera_of == {f"plan_{k:03d}_cam{i}.png": i for k in range(3) for i in range(3)}
+    # the same cameras at every waypoint: each body pose of the model (the first camera's)
+    # composed with the rig read gives the poses the plan's rig gives
+    from nlpplan.model.rig import camera_pose, rig_poses
+
+    want = rig_poses(rig, R, c)
+    for k in range(3):
+        Rb, pb = want[k][0]  # the first camera's pose is the model's rig frame
+        for i, cam in enumerate(got):
+            Rc, cc = camera_pose(cam, Rb, pb)
+            np.testing.assert_allclose(Rc, want[k][i][0], atol=1e-12)
+            np.testing.assert_allclose(cc, want[k][i][1], atol=1e-12)
+    # fx != fy with radial distortion is COLMAP's OPENCV with p1 = p2 = 0: the same camera
+    a = got[2].intrinsics
+    assert (a.model, a.p1, a.p2) == ("opencv", 0.0, 0.0)
+    assert [getattr(a, k) for k in ("fx", "fy", "cx", "cy", "width", "height", "k1", "k2")] \
+        == [getattr(INTR2, k) for k in ("fx", "fy", "cx", "cy", "width", "height", "k1", "k2")]
+
+
+def test_rig_model_needs_a_colmap_scene():
+    with pytest.raises(ConfigError, match="rig: model"):
+        config_from_dict({"rig": "model"})

@@ -84,6 +84,10 @@ def replay_session(cfg, rec: Reconstruction, recorder=None, log=None):
     session; returns ``(session, steps)``."""
     session = session_from_config(cfg)
     cameras = image_cameras(cfg, rec)
+    if cfg.rig:  # each image's camera in the rig (rig: model, its frames)
+        from nlpplan.app.config.rig import replay_rig_cameras
+
+        cameras = replay_rig_cameras(cfg, rec.image_names)
     steps = []
     for k, name in enumerate(rec.image_names):
         t0 = time.perf_counter()

@@ -4,8 +4,10 @@ Each entry is a mapping with any of the ``camera`` section's intrinsics keys (``
 cx, cy, width, height, model, distortion``) and ``sigma`` (a key not given is the
 ``camera`` section's), ``rotation`` (3 x 3 body-to-camera, its rows the camera's axes in
 body coordinates, or ``identity``, the default) and ``position`` (the camera centre in body
-coordinates [scene units], default ``[0, 0, 0]``). ``rig_entries`` validates the entries'
-form; ``rig_cameras`` builds the ``RigCamera`` objects against the config's camera.
+coordinates [scene units], default ``[0, 0, 0]``). ``rig: model`` reads the rig of a COLMAP
+scene's model (``scenes.colmap_rig``: images that share frames), each camera with
+``camera.sigma``. ``rig_entries`` validates the entries' form; ``rig_cameras`` builds the
+``RigCamera`` objects against the config's camera.
 """
 
 from __future__ import annotations
@@ -47,9 +49,11 @@ def rig_entries(name: str, value: Any) -> tuple[FrozenDict, ...]:
     """The validated ``rig`` entries (``()`` for none); ``ConfigError`` naming the entry."""
     if value is None:
         return ()
+    if isinstance(value, str) and value == "model":
+        return "model"
     if not _is_sequence(value):
-        _fail(name, "a list of camera mappings (each: intrinsics keys, sigma, rotation, "
-                    "position)", value)
+        _fail(name, "'model' (a COLMAP scene's rig) or a list of camera mappings (each: "
+                    "intrinsics keys, sigma, rotation, position)", value)
     out = []
     for i, item in enumerate(value):
         where = f"{name}[{i}]"
@@ -68,6 +72,8 @@ def rig_cameras(cfg) -> tuple:
     """The ``RigCamera`` tuple of ``cfg.rig`` (``()`` without one): each entry's intrinsics
     keys over the ``camera`` section's (validated as that section), its rotation and
     position."""
+    if cfg.rig == "model":
+        return model_rig_cameras(cfg)[0]
     cams = []
     for i, entry in enumerate(cfg.rig):
         keys = {k: entry[k] for k in INTRINSICS_KEYS if k in entry}
@@ -79,3 +85,32 @@ def rig_cameras(cfg) -> tuple:
         rot = IDENTITY if rot == "identity" else tuple(v for row in rot for v in row)
         cams.append(RigCamera(cam.intrinsics(), cam.sigma, rot, tuple(entry["position"])))
     return tuple(cams)
+
+
+def model_rig_cameras(cfg) -> tuple[tuple, dict]:
+    """``rig: model``: the rig of the COLMAP scene's model and each image's camera index
+    (``scenes.colmap_rig.model_rig``); ``ConfigError`` without a COLMAP scene or a rig."""
+    if cfg.scene.kind != "colmap":
+        raise ConfigError(f"rig: model reads the rig of a COLMAP model (scene.kind: colmap), "
+                          f"got scene.kind {cfg.scene.kind!r}; give the rig's cameras instead")
+    from nlpplan.scenes.colmap_rig import model_rig
+
+    rig, camera_of = model_rig(cfg.scene.path, cfg.camera.sigma)
+    if not rig:
+        raise ConfigError(f"rig: model: the model {cfg.scene.path} has no rig of several "
+                          "cameras (its images share no frames); give the rig's cameras "
+                          "instead")
+    return rig, camera_of
+
+
+def replay_rig_cameras(cfg, names) -> list[int]:
+    """The rig camera index of each image ``names`` of a replay (``rig: model``: the model's
+    frames say which camera took which image); ``ConfigError`` otherwise."""
+    if cfg.rig != "model":
+        raise ConfigError("nlpplan replay with a rig needs rig: model (the model's frames say "
+                          "which rig camera took each image)")
+    _, camera_of = model_rig_cameras(cfg)
+    missing = [n for n in names if n not in camera_of]
+    if missing:
+        raise ConfigError(f"rig: model: images outside the rig: {missing[:5]}")
+    return [camera_of[n] for n in names]

@@ -613,9 +613,10 @@ class Config(_Section):
         Ellipsoid bound, one of ``BOUND_KINDS``.
     sweep : Mapping[str, tuple]
         Dotted config key -> values; one run per combination.
-    rig : tuple of Mapping
+    rig : tuple of Mapping, or "model"
         The cameras of a multi-camera rig (``app.config.rig``; ``()``: the ``camera``
-        alone), validated by ``rig.rig_entries``; ``rig.rig_cameras`` builds them.
+        alone; ``model``: a COLMAP scene's rig), validated by ``rig.rig_entries``;
+        ``rig.rig_cameras`` builds them.
     base_dir : str
         Folder of the config file; not a YAML key, not compared, not in ``to_dict``.
     camera_given : Mapping[str, str]
@@ -639,7 +640,7 @@ class Config(_Section):
     session: SessionConfig = field(default_factory=SessionConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
     sweep: Mapping[str, tuple[Any, ...]] = _field(FrozenDict(), _sweep)
-    rig: tuple[Mapping[str, Any], ...] = _field((), rig_entries)
+    rig: tuple[Mapping[str, Any], ...] | str = _field((), rig_entries)
     base_dir: str = field(default=".", compare=False, metadata={"yaml": False})
     camera_given: Mapping[str, str] = field(default=FrozenDict(), init=False, compare=False,
                                             repr=False, metadata={"yaml": False})
