@@ -342,7 +342,7 @@ def write_run_figures(cfg, scene, result: dict, out_dir: Path) -> list[str]:
         if "rig_views" in result["optimized"]:  # each camera of the rig
             from nlpplan.app.rig_export import plot_rig_frustums
 
-            plot_rig_frustums(ax, cfg, result["optimized"]["rig_views"], depth)
+            plot_rig_frustums(ax, cfg, result["optimized"]["rig_views"], depth, plot_frustums)
         else:
             plot_frustums(ax, opt, rotations, cfg.camera.intrinsics(), depth, color="tab:red")
     ax.scatter(*interest, marker="x", color="tab:red", s=40)

@@ -137,11 +137,10 @@ def export_rig_plan(run_dir: str | os.PathLike, rig, path, rotations,
 RIG_COLORS = ("tab:red", "tab:blue", "tab:green", "tab:purple", "tab:orange", "tab:brown")
 
 
-def plot_rig_frustums(ax, cfg, rig_views, depth: float) -> None:
+def plot_rig_frustums(ax, cfg, rig_views, depth: float, plot_frustums) -> None:
     """Each rig camera's viewing pyramids along the plan (``rig_views`` of result.json),
-    one colour per camera (``plotting.plot_frustums``)."""
+    one colour per camera, drawn by ``plot_frustums`` (``plotting.plot_frustums``)."""
     from nlpplan.app.config.rig import rig_cameras
-    from nlpplan.app.plotting import plot_frustums
 
     for i, cam in enumerate(rig_cameras(cfg)):
         R = np.array([v[i]["rotation"] for v in rig_views], float)

@@ -223,8 +223,7 @@ class Session:
             ``cost.poses: known``, a measurement with ``estimated``.
         camera : the ``Intrinsics`` of the camera that took the image (several cameras:
             each image its own); None: the planning camera (``PlannerOptions.intrinsics``);
-            with a rig, the index of the rig's camera that took it (``R``, ``center`` that
-            camera's pose; see the module notes).
+            with a rig, the index of the rig's camera that took it (see the module notes).
 
         Everything is checked before anything is recorded: a refused image leaves the
         session as it was.
@@ -235,7 +234,7 @@ class Session:
         ``observed`` (its keypoints), ``rms_px`` (the adjustment's RMS [px]), ``n_points``.
         """
         R, center, obs = self._check_image(image_id, R, center, observations)
-        body, camera = self._rig_camera(camera, R, center)
+        body, camera = _rig_camera(self.planner_options.rig, camera, R, center)
         camera = self.map.check_camera(camera)
         if self._planned_since_goal:
             self._moves += 1
@@ -248,23 +247,9 @@ class Session:
         info["n_points"] = self.map.n_points
         return info
 
-    def _rig_camera(self, camera, R, center):
-        """``((R_body, p_body), intrinsics)`` of an image of camera ``camera``: the rig's
-        camera ``camera`` (an index) with a rig, else the camera itself at its pose."""
-        rig = self.planner_options.rig
-        if not rig:
-            return (R, center), camera
-        if isinstance(camera, bool) or not isinstance(camera, (int, np.integer)) \
-                or not 0 <= int(camera) < len(rig):
-            raise SessionError(f"camera must be the index of the rig's camera that took the "
-                               f"image, 0 to {len(rig) - 1}, got {camera!r}")
-        cam = rig[int(camera)]
-        return body_pose(cam, R, center), cam.intrinsics
-
     def _current(self) -> tuple[np.ndarray, np.ndarray]:
         """The body pose ``(R, centre)`` of the last image (the camera's without a rig)."""
-        R, c = self._bodies[-1]
-        return np.asarray(R, float), np.asarray(c, float)
+        return tuple(np.asarray(v, float) for v in self._bodies[-1])
 
     def _check_image(self, image_id, R, center, observations):
         try:
@@ -350,13 +335,8 @@ class Session:
         the hard-visibility U of the prior plus the target's image."""
         path = np.vstack([data.start, data.goal])
         o = self.planner_options
-        if o.rig:  # every camera of the rig at the target's look-at body pose
-            L = data.prior6 + rig_information(o.rig, data.points,
-                                              self._rotations(path, interest)[1:], path[1:],
-                                              o.sigma)
-        else:
-            L = data.prior6 + look_at_information(o.intrinsics, data.points, path[1:],
-                                                  interest, o.up, o.sigma)
+        L = data.prior6 + _target_information(o, data.points, path,
+                                              self._rotations(path, interest), interest)
         U = float(np.mean(trace_inv_sym3_array(L)))
         D = abs(float(np.linalg.norm(path[1] - path[0])) - data.offset) ** data.q
         C = total_cost(U, D, 0.0, None, data.alpha, 0.0, 0.0)  # no obstacle, no turn
@@ -434,6 +414,27 @@ class Session:
         if orient.goal == "given":  # the target camera's, given
             Rs[-1] = np.asarray(orient.goal_rotation, float).reshape(3, 3)
         return np.array(Rs)
+
+
+def _rig_camera(rig, camera, R, center):
+    """``((R_body, p_body), intrinsics)`` of an image of camera ``camera``: with a rig the
+    rig's camera of that index, else the camera itself at its pose."""
+    if not rig:
+        return (R, center), camera
+    if isinstance(camera, bool) or not isinstance(camera, (int, np.integer)) \
+            or not 0 <= int(camera) < len(rig):
+        raise SessionError(f"camera must be the index of the rig's camera that took the "
+                           f"image, 0 to {len(rig) - 1}, got {camera!r}")
+    cam = rig[int(camera)]
+    return body_pose(cam, R, center), cam.intrinsics
+
+
+def _target_information(o: PlannerOptions, X, path, rotations, interest) -> np.ndarray:
+    """Hard-visibility information of the target's image(s) (``path[1:]``): every camera
+    of the rig at the body's ``rotations``, or the planning camera looking at ``interest``."""
+    if o.rig:
+        return rig_information(o.rig, X, rotations[1:], path[1:], o.sigma)
+    return look_at_information(o.intrinsics, X, path[1:], interest, o.up, o.sigma)
 
 
 def _check_target(target, interest, options: PlannerOptions) -> None:
