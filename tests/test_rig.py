@@ -168,7 +168,8 @@ def test_rig_derivatives_match_central_differences(mode, goal):
     np.testing.assert_allclose(np.sum(r ** 2), cost(x), rtol=1e-10)
 
 
-def rig_planner(mode, solver, hessian=None, rig=RIG, sigma=1.3, compiled=False):
+def rig_planner(mode, solver, hessian=None, rig=RIG, sigma=1.3, compiled=False,
+                multistart=1):
     from nlpplan.planner import Planner, PlannerOptions
     from nlpplan.solvers import SolverOptions
 
@@ -177,7 +178,7 @@ def rig_planner(mode, solver, hessian=None, rig=RIG, sigma=1.3, compiled=False):
     opts = PlannerOptions(intrinsics=INTR, sigma=sigma, alpha=1e-6, waypoints=3, rig=rig,
                           orientation=mode,
                           solver=SolverOptions(name=solver, hessian=hessian, max_iter=200,
-                                               compiled=compiled))
+                                               compiled=compiled, multistart=multistart))
     planner = Planner(opts, len(X))
     return planner, planner.data(X, L0, hist[-1], np.array([-2.0, 0.0, 0.3]), c)
 
@@ -201,6 +202,19 @@ def test_every_solver_plans_a_rig_and_reports_the_reference_uncertainty(mode, so
           for L in ref_rig_information(RIG, R[j], P[j], data.points, data.sigma, None, 0.0)]
     U = ref.uncertainty(matrix_from_sym3(data.prior6), Ls)
     np.testing.assert_allclose(rep["uncertainty"], U, rtol=1e-6)
+
+
+@pytest.mark.slow
+def test_multistart_plans_a_rig_and_reports_the_reference_uncertainty():
+    planner, data = rig_planner("yaw", "lm", multistart=3)
+    rep = planner.evaluate(planner.plan(data).w, data)
+    R, P = np.array(rep["rotations"]), np.array(rep["path"])
+    Ls = [L for j in range(1, len(P))
+          for L in ref_rig_information(RIG, R[j], P[j], data.points, data.sigma, None, 0.0)]
+    np.testing.assert_allclose(rep["uncertainty"],
+                               ref.uncertainty(matrix_from_sym3(data.prior6), Ls), rtol=1e-6)
+    single, _ = rig_planner("yaw", "lm")
+    assert rep["cost"] <= single.evaluate(single.plan(data).w, data)["cost"] * (1 + 1e-9)
 
 
 def test_two_cameras_plan_as_one_with_sigma_over_sqrt2():
