@@ -21,8 +21,12 @@ Printed (markdown): per scene and camera set the hard-evaluated U/U0 and C of th
 and of the straight path, the path length, the largest distance of a waypoint from the
 straight line, the middle waypoint, the solve time, iterations and status.
 
-Run from the repository root: ``PYTHONPATH=. python experiments/rigs.py``; recorded in
-experiments/rigs.md.
+``--extra``: ``EXTRA_RIGS`` on ``EXTRA_SCENES`` (the second camera pitched 30 degrees down;
+the forward + downward pair with the body free to pitch; ``C / C(mono)`` there is against
+the first row, the tilted pair in look-at).
+
+Run from the repository root: ``PYTHONPATH=. python experiments/rigs.py [--extra]``;
+recorded in experiments/rigs.md.
 """
 
 from __future__ import annotations
@@ -49,12 +53,20 @@ RIGS = {
                  f" position: [0, {DOWN_OFFSET}, 0]}}]"],
 }
 SCENES = {"doorway": [], "pointcloud": [], "two_sides": [], "lund_door": ["cost.subset=500"]}
+# --extra: a second camera pitched 30 degrees down instead of 90, and the forward + downward
+# pair with the body free to pitch (camera.orientation: yaw-pitch)
+TILT = ("rig=[{position: [0, 0, 0]}, {rotation: [[1, 0, 0], [0, 0.8660254037844387, -0.5],"
+        f" [0, 0.5, 0.8660254037844387]], position: [0, {DOWN_OFFSET}, 0]}}]")
+EXTRA_RIGS = {"fwd+30deg down": [TILT],
+              "mono, yaw-pitch": ["camera.orientation=yaw-pitch"],
+              "fwd+down, yaw-pitch": [*RIGS["fwd+down"], "camera.orientation=yaw-pitch"]}
+EXTRA_SCENES = ("doorway", "pointcloud", "lund_door")
 COMMON = ["receding.enabled=false", "output.figures=false", "solver.compiled=false"]
 
 
-def plan(scene_name: str, rig: str) -> dict:
+def plan(scene_name: str, rig: str, sets: list) -> dict:
     cfg = load_config(ROOT / "configs" / f"{scene_name}.yaml",
-                      [*COMMON, *SCENES[scene_name], *RIGS[rig]])
+                      [*COMMON, *SCENES[scene_name], *sets])
     scene = build_scene(cfg)
     planner = Planner(planner_options(cfg), scene.n_points)
     data = planner.data(scene.points, scene.prior, scene.history[-1],
@@ -80,14 +92,15 @@ def plan(scene_name: str, rig: str) -> dict:
 
 
 def main() -> None:
+    rigs, scenes = (EXTRA_RIGS, EXTRA_SCENES) if "--extra" in sys.argv else (RIGS, SCENES)
     print("| scene | cameras | U/U0 plan | U/U0 straight | C plan | C straight | C / C(mono) |"
           " path length | largest offset from the line | middle waypoint | solve [s] |"
           " iterations | status |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
-    for scene_name in SCENES:
+    for scene_name in scenes:
         base = None
-        for rig in RIGS:
-            r = plan(scene_name, rig)
+        for rig in rigs:
+            r = plan(scene_name, rig, rigs[rig])
             base = r["C"] if base is None else base
             mid = ", ".join(f"{v:.2f}" for v in r["mid"])
             print(f"| {scene_name} (N = {r['n']}) | {rig} | {r['U']:.4g} | {r['U_line']:.4g} |"
