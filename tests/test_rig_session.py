@@ -74,3 +74,62 @@ def test_a_rig_session_names_the_camera_index():
         with pytest.raises(SessionError, match="index of the rig's camera"):
             session.add_image("a", R, [0, 0, 0], {}, camera=bad)
     assert session.n_images == 0
+
+
+def _rig_model(folder: Path):
+    """The synthetic model of tests/colmap_synth.py (6 images, cameras 1 and 2 alternating,
+    0.5 apart) restructured with pycolmap into one rig of both cameras (camera 2 at x = 0.5
+    of camera 1) and three frames, each holding one image of each camera."""
+    import pycolmap
+    from colmap_synth import write_model
+
+    names = [f"im_{k}" for k in range(6)]
+    truth = write_model(folder / "text", names, [1, 2, 1, 2, 1, 2])
+    rec = pycolmap.Reconstruction(str(folder / "text"))
+    rig = pycolmap.Rig(rig_id=1)
+    rig.add_ref_sensor(rec.cameras[1].sensor_id)
+    rig.add_sensor(rec.cameras[2].sensor_id,
+                   pycolmap.Rigid3d(pycolmap.Rotation3d(np.eye(3)), np.array([-0.5, 0, 0])))
+    byname = {im.name: im for im in rec.images.values()}
+    frames = []
+    for f in range(3):
+        frame = pycolmap.Frame(frame_id=f + 1, rig_id=1)
+        frame.rig_from_world = pycolmap.Rigid3d(pycolmap.Rotation3d(np.eye(3)),
+                                                -truth["centres"][2 * f])
+        for k in (2 * f, 2 * f + 1):
+            frame.add_data_id(byname[names[k]].data_id)
+            byname[names[k]].reset_frame_ptr()
+            byname[names[k]].frame_id = f + 1
+        frames.append(frame)
+    rec.set_rigs_and_frames([rig], frames)
+    (folder / "rig").mkdir()
+    rec.write_text(str(folder / "rig"))
+    return folder / "rig", truth
+
+
+def test_replay_of_a_colmap_rig_plans_the_body(tmp_path, capsys):
+    pytest.importorskip("pycolmap")
+    import json
+
+    from colmap_synth import replay_config
+
+    from nlpplan.app.cli import main
+    from nlpplan.app.config.rig import rig_cameras
+
+    model, truth = _rig_model(tmp_path)
+    cfg_path = replay_config(tmp_path, model, "rig: model")
+    cfg = load_config(cfg_path)
+    rig = rig_cameras(cfg)
+    assert len(rig) == 2 and rig[1].position == (0.5, 0.0, 0.0) and rig[0].is_body
+    out = tmp_path / "out"
+    code = main(["replay", str(cfg_path), "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 0, err
+    result = json.loads((out / "result.json").read_text())["replay"]
+    assert result["final"]["n_points"] == len(truth["X"])
+    # the plans start from the body (camera 1's centre of the last frame), not camera 2's
+    last = result["steps"][-1]
+    assert last["image"] == "im_5" and last["path"] is not None
+    np.testing.assert_allclose(last["path"][0], truth["centres"][4], atol=1e-9)
+    np.testing.assert_allclose(last["rig_views"][0][1]["centre"], truth["centres"][5],
+                               atol=1e-9)

@@ -105,6 +105,8 @@ def replay_session(cfg, rec: Reconstruction, recorder=None, log=None):
                         status=plan.status, iterations=plan.iterations,
                         improved=plan.improved, path=plan.path, cost=plan.cost,
                         uncertainty=plan.uncertainty)
+            if plan.rig_views is not None:  # every camera's pose on the body's path
+                step["rig_views"] = plan.to_dict()["rig_views"]
         else:
             step.update(bucket=None, n_free=None, compiled=False, compile_s=0.0,
                         solve_time_s=0.0, status="map empty", path=None, cost=None)
