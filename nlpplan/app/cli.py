@@ -63,6 +63,9 @@ def _parser() -> argparse.ArgumentParser:
                      help="override a config key, e.g. --set receding.horizon=fixed")
     rep.add_argument("--rerun", metavar="FILE.rrd",
                      help="also write a rerun recording of the session (extra nlpplan[viz])")
+    rep.add_argument("--bag", metavar="DIR", help="replay a ROS 2 bag of camera poses and "
+                     "keypoints (/nlpplan/camera_pose, /nlpplan/keypoints; extra nlpplan[ros]) "
+                     "instead of the config's COLMAP model")
     _output_flags(rep)
     gen = sub.add_parser("codegen", help="export a config's planner as self-contained C "
                          "(make && ./example plans its scene)")
@@ -77,7 +80,8 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("--quick", action="store_true",
                        help="the acceptance grid only (N 250-4000, M 6-24, 3 repetitions; a "
                             "few minutes on 2 cores); default: the full run (adds N = 16000)")
-    bench.add_argument("--out", default="benchmarks", help="output folder (default benchmarks)")
+    bench.add_argument("--out", help="output folder (default: a new runs/bench-<UTC time>; "
+                       "--out benchmarks updates the committed records)")
     bench.add_argument("--colmap", metavar="DIR",
                        help="COLMAP text model for the real-scene rows (default: data/lund_door "
                             "when it exists; 'none' skips them)")
@@ -203,8 +207,12 @@ def _replay(args) -> None:
 
     # one line per image, unless --quiet (a progress line like any other)
     result = replay(cfg, out, args.rerun, None if args.progress is False else log,
-                    force=args.force)
+                    force=args.force, bag=args.bag)
     f = result["replay"]["final"]
+    if args.bag is not None:
+        _emit(f"{cfg.name}: {f['n_points']} map points from {f['n_images']} images of "
+              f"{args.bag}; written to {out}")
+        return
     _emit(f"{cfg.name}: {f['n_points']} map points; median point error "
           f"{f['median_point_error']:.4g} ({f['median_point_error_relative']:.3g} of the median "
           f"camera distance); reprojection RMS session {f['reprojection_rms_session']:.4g} px, "
@@ -223,7 +231,7 @@ def _bench(args) -> None:
     reporter = _progress(args)
     result = run_bench(quick=args.quick, out_dir=args.out, colmap=colmap, force=args.force,
                        log=reporter.note if reporter.enabled else (lambda msg: None))
-    _print_bench(result, args.out)
+    _print_bench(result, result.get("out_dir", args.out))
 
 
 def _codegen(args) -> None:

@@ -1,4 +1,5 @@
-"""A planned path as files other tools open: a COLMAP text model and a TUM trajectory.
+"""A planned path as files other tools open: a COLMAP text model and a TUM trajectory
+(``run_exports`` writes every export of a run: these, the mission and the ROS 2 bag).
 
 - ``write_colmap_plan(out_dir, camera, rotations, centres, points)``: ``cameras.txt`` (the
   planning camera), ``images.txt`` (one image per planned camera, no 2D points) and
@@ -14,7 +15,7 @@ first nonzero of ``x, y, z`` positive), from ``rotation_quaternion`` (Shepperd's
 ``nlpplan.scenes.colmap.quaternion_rotation`` is its inverse. Numbers are written with
 ``repr`` (the shortest text that reads back to the same double).
 
-numpy only (no matplotlib, no pycolmap).
+The COLMAP and TUM writers are numpy only (no matplotlib, no pycolmap).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from nlpplan.scenes.colmap import ColmapCamera
 
 PLAN_FOLDER = "colmap_plan"
 TUM_FILE = "trajectory_tum.txt"
+STRAIGHT_TUM_FILE = "straight_tum.txt"
 
 
 def rotation_quaternion(R) -> np.ndarray:
@@ -246,3 +248,4 @@ def export_plan(run_dir: str | os.PathLike, camera, path, interest, up, points=N
     write_colmap_plan(run_dir / PLAN_FOLDER, camera, R, c, points, point_ids)
     write_tum(run_dir / TUM_FILE, R, c)
     return {"colmap_plan": PLAN_FOLDER, "trajectory_tum": TUM_FILE}
+

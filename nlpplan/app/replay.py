@@ -28,21 +28,12 @@ import numpy as np
 from nlpplan.app.options import session_from_config
 from nlpplan.app.output import atomic_dir, atomic_output_file, check_recording, json_safe
 from nlpplan.errors import ConfigError, ResultError
+from nlpplan.loop.sessions import add_images, image_keypoints, model_frames
 from nlpplan.model.information import matrix_from_sym3
 from nlpplan.scenes.colmap_pycolmap import read_any_model
 from nlpplan.scenes.colmap_reader import Reconstruction
 
-__all__ = ["image_keypoints", "map_comparison", "replay", "replay_session"]
-
-
-def image_keypoints(rec: Reconstruction, k: int) -> dict:
-    """Point id (a Python int) -> pixel (u, v) [px] of the keypoints of image ``k`` (natural
-    name order) that belong to a track (the first one where a point has two in one image)."""
-    sel = np.flatnonzero(rec.track_image == k)
-    out: dict = {}
-    for pid, uv in zip(rec.point_ids[rec.track_point[sel]], rec.track_xy[sel], strict=True):
-        out.setdefault(int(pid), uv)
-    return out
+__all__ = ["image_keypoints", "map_comparison", "model_frames", "replay", "replay_session"]
 
 
 def image_cameras(cfg, rec: Reconstruction) -> list:
@@ -79,20 +70,23 @@ def _describe(c) -> str:
                                                else ""))
 
 
-def replay_session(cfg, rec: Reconstruction, recorder=None, log=None):
-    """Feed ``rec``'s images, each with its camera (``image_cameras``), to the config's
-    session; returns ``(session, steps)``."""
+def replay_session(cfg, rec: Reconstruction | None, recorder=None, log=None, frames=None):
+    """Feed ``rec``'s images, each with its camera (``image_cameras``), or ``frames``
+    (``(name, R, centre, keypoints)`` tuples, e.g. ``ros2_bag.read_observation_bag``, taken
+    with the planning camera) to the config's session; returns ``(session, steps)``."""
     session = session_from_config(cfg)
-    cameras = image_cameras(cfg, rec)
-    if cfg.rig:  # each image's camera in the rig (rig: model, its frames)
-        from nlpplan.app.config.rig import replay_rig_cameras
-
-        cameras = replay_rig_cameras(cfg, rec.image_names)
     steps = []
-    for k, name in enumerate(rec.image_names):
+    if frames is None:
+        cameras = image_cameras(cfg, rec)
+        if cfg.rig:  # each image's camera in the rig (rig: model, its frames)
+            from nlpplan.app.config.rig import replay_rig_cameras
+
+            cameras = replay_rig_cameras(cfg, rec.image_names)
+        frames = model_frames(rec, cameras=cameras)
+    for k, frame in enumerate(frames):
+        name = frame[0]
         t0 = time.perf_counter()
-        info = session.add_image(name, rec.rotations[k], rec.centres[k],
-                                 image_keypoints(rec, k), camera=cameras[k])
+        info = add_images(session, [frame])[0]
         step = {"image": name, "n_points": session.n_points, "entered": info["entered"],
                 "dropped": info["dropped"],
                 "ba_rms_px": info["rms_px"] if session.n_points else None,  # none: no map
@@ -152,14 +146,22 @@ def map_comparison(session, rec: Reconstruction) -> dict:
 
 
 def replay(cfg, out_dir: str | os.PathLike, rerun_path=None, log=None,
-           force: bool = False) -> dict:
-    """Replay ``cfg``'s COLMAP model (text or binary) through a session and write the folder
-    ``out_dir`` (new, empty or an nlpplan output; any folder with ``force``:
-    ``output.atomic_dir``) and, with ``rerun_path``, the recording (by the same rules:
-    ``output.atomic_output_file``). ``ResultError`` after writing when the map ends empty."""
+           force: bool = False, bag=None) -> dict:
+    """Replay ``cfg``'s COLMAP model (text or binary; or the ROS 2 bag ``bag``:
+    ``app.ros2_bag``) through a session and write the folder ``out_dir`` (new, empty or an
+    nlpplan output; any folder with ``force``: ``output.atomic_dir``) and, with
+    ``rerun_path``, the recording (by the same rules: ``output.atomic_output_file``).
+    ``ResultError`` after writing when the map ends empty."""
+    if bag is not None:
+        from nlpplan.app.ros2_bag import replay_bag
+
+        if rerun_path is not None:
+            raise ConfigError("--rerun records a COLMAP model's replay; not with --bag")
+        return replay_bag(cfg, bag, out_dir, replay_session, log=log, force=force)
     if cfg.scene.kind != "colmap":
         raise ConfigError(f"replay: scene.kind must be 'colmap' (a recorded sequence with "
-                          f"poses and keypoints), got {cfg.scene.kind!r}")
+                          f"poses and keypoints), got {cfg.scene.kind!r}; or replay a ROS 2 "
+                          "bag (--bag)")
     rec = read_any_model(cfg.scene.path)
     with atomic_output_file(rerun_path, force, inside=out_dir) as rrd, \
             atomic_dir(Path(out_dir), force=force, kind="replay") as tmp:
