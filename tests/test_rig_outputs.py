@@ -188,3 +188,36 @@ def test_a_rig_read_from_a_colmap_model_is_the_rig_written(tmp_path):
 def test_rig_model_needs_a_colmap_scene():
     with pytest.raises(ConfigError, match="rig: model"):
         config_from_dict({"rig": "model"})
+
+
+@pytest.mark.slow
+def test_a_stereo_run_writes_the_rig_views_model_and_reports_their_uncertainty(tmp_path):
+    import json
+    from pathlib import Path
+
+    import reference as ref
+    from nlpplan.app.cli import main
+    from nlpplan.model.information import matrix_from_sym3
+
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / "run"
+    assert main(["run", str(root / "configs/stereo.yaml"), "--out", str(out), "--quiet",
+                 "--set", "solver.compiled=false", "--set", "output.figures=false"]) == 0
+    o = json.loads((out / "result.json").read_text())["optimized"]
+    R, P = np.array(o["rotations"]), np.array(o["path"])
+    for Rb, p, views in zip(R, P, o["rig_views"], strict=True):
+        np.testing.assert_allclose(views[0]["centre"], p, atol=1e-14)
+        np.testing.assert_allclose(views[1]["centre"], p + Rb.T @ [0.12, 0, 0], atol=1e-14)
+        np.testing.assert_allclose(views[1]["rotation"], Rb, atol=1e-14)
+    # U from the cameras' poses of result.json, in numpy
+    scene = np.load(out / "scene.npz")
+    K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
+    Ls = [ref.information(K, 0.0, 0.0, 640, 480, np.array(v["rotation"]),
+                          np.array(v["centre"]), scene["points"], 1.0, None)
+          for views in o["rig_views"][1:] for v in views]
+    prior = scene["prior"] if scene["prior"].ndim == 3 else matrix_from_sym3(scene["prior"])
+    np.testing.assert_allclose(o["uncertainty"], ref.uncertainty(prior, Ls), rtol=1e-6)
+    pycolmap = pytest.importorskip("pycolmap")
+    rec = pycolmap.Reconstruction(str(out / "colmap_plan"))
+    assert rec.num_cameras() == 2 and rec.num_images() == 2 * len(P)
+    assert rec.num_rigs() == 1 and rec.num_frames() == len(P)
