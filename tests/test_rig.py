@@ -235,6 +235,14 @@ def test_paper_lm_and_estimated_poses_refuse_a_rig():
     shape = ProblemShape(5, 2, INTR, rig=RIG)
     with pytest.raises(ConfigError, match="rig"):
         ViewPathProblem(shape, poses="estimated")
+    from nlpplan.planner import PlannerOptions
+
+    with pytest.raises(ConfigError, match="cost.poses: estimated"):
+        PlannerOptions(INTR, rig=RIG, poses="estimated")
+    # one camera on the body plans with estimated poses as without a rig
+    assert PlannerOptions(INTR, rig=RIG[:1], poses="estimated").poses.estimated
+    assert ViewPathProblem(ProblemShape(5, 2, INTR, rig=(RigCamera(INTR),)),
+                           poses="estimated").pose_aware
 
 
 @pytest.mark.parametrize("kwargs, word", [
