@@ -494,8 +494,14 @@ def _plan_panel(ax, cfg, V, scene, result, gain, three_d: bool, interest):
     rotations = result["optimized"].get("rotations")
     if three_d and rotations is not None:  # where the planned cameras look
         depth = 0.12 * float(np.ptp(np.vstack([scene.points[shown], opt]), axis=0).max())
-        plot_frustums(ax, opt, rotations, cfg.camera.intrinsics(), depth, T=V.T,
-                      color="tab:red")
+        if "rig_views" in result["optimized"]:  # each camera of the rig
+            from nlpplan.app.rig_export import plot_rig_frustums
+
+            plot_rig_frustums(ax, cfg, result["optimized"]["rig_views"], depth, plot_frustums,
+                              T=V.T)
+        else:
+            plot_frustums(ax, opt, rotations, cfg.camera.intrinsics(), depth, T=V.T,
+                          color="tab:red")
     arrays = [scene.points[shown], opt, straight, scene.history,
               *obstacle_extent(cfg.obstacles)]
     _equal(ax, V, arrays, three_d=three_d)

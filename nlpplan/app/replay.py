@@ -77,7 +77,12 @@ def replay_session(cfg, rec: Reconstruction | None, recorder=None, log=None, fra
     session = session_from_config(cfg)
     steps = []
     if frames is None:
-        frames = model_frames(rec, cameras=image_cameras(cfg, rec))
+        cameras = image_cameras(cfg, rec)
+        if cfg.rig:  # each image's camera in the rig (rig: model, its frames)
+            from nlpplan.app.config.rig import replay_rig_cameras
+
+            cameras = replay_rig_cameras(cfg, rec.image_names)
+        frames = model_frames(rec, cameras=cameras)
     for k, frame in enumerate(frames):
         name = frame[0]
         t0 = time.perf_counter()
@@ -94,6 +99,8 @@ def replay_session(cfg, rec: Reconstruction | None, recorder=None, log=None, fra
                         status=plan.status, iterations=plan.iterations,
                         improved=plan.improved, path=plan.path, cost=plan.cost,
                         uncertainty=plan.uncertainty)
+            if plan.rig_views is not None:  # every camera's pose on the body's path
+                step["rig_views"] = plan.to_dict()["rig_views"]
         else:
             step.update(bucket=None, n_free=None, compiled=False, compile_s=0.0,
                         solve_time_s=0.0, status="map empty", path=None, cost=None)
