@@ -271,6 +271,10 @@ def _print_summary(result: dict, out) -> None:
           f"{o['solve_time_s']:.3f} s")
     if o.get("improved") is False:  # the hard-visibility guarantee of Planner.plan
         _emit(f"  the plan did not improve on the initial path: {o.get('reason', '')}")
+    if o.get("breaks"):  # the guard found no path that keeps every hard constraint
+        _emit(f"  the plan breaks a hard constraint: {'; '.join(o['breaks'].values())}"
+              + (" (the straight path breaks it too)"
+                 if set(o["breaks"]) <= set(s.get("breaks") or {}) else ""))
     _emit(f"  optimized U/U0 = {o['relative_uncertainty']:.4g}, D = {o['path_cost']:.4g}, "
           f"C = {o['cost']:.4g}")
     _emit(f"  straight  U/U0 = {s['relative_uncertainty']:.4g}, D = {s['path_cost']:.4g}, "

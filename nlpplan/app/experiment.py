@@ -165,6 +165,12 @@ def check_result(result: dict) -> None:
             raise ResultError(f"all {len(runs)} sweep points failed (the first: {first}); "
                               "result.json holds every error")
         return
+    broken = result["optimized"].get("breaks") or {}
+    new = [n for n in broken if n not in (result["straight"].get("breaks") or {})]
+    if new:
+        raise ResultError(f"{result['name']}: the plan breaks "
+                          f"{'; '.join(broken[n] for n in new)}, which the straight path "
+                          "keeps; result.json records it (optimized.breaks)")
     values = {"u_prior": result.get("u_prior")}
     for mode in ("optimized", "straight"):
         values.update({f"{mode}.{k}": result[mode].get(k) for k in FINITE_KEYS})

@@ -116,12 +116,13 @@ def _plan_scene(cfg, scene: Scene, frames, report) -> dict:
         solve_time_s=sol.solve_time_s, smooth_cost=sol.cost, history=sol.history,
         inside_bound=bool(_inside_bound(optimized["path"], bounds["L"])),
         improved=bool(sol.improved), reason=sol.note,
+        breaks=planner.broken_constraints(sol.w, data, bounds["L"]),
     )
     if sol.multistart:  # every start's local minimum (cost, path, status), best first
         optimized["multistart"] = sol.multistart
     straight = planner.evaluate(w_straight, data)
     straight.update(status="straight", message="straight line, not optimized", iterations=0,
-                    solve_time_s=0.0)
+                    solve_time_s=0.0, breaks=planner.broken_constraints(w_straight, data))
     result = {
         "name": cfg.name,
         "scene": {"kind": cfg.scene.kind, "n_points": scene.n_points, "notes": scene.notes},

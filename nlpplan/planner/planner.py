@@ -21,10 +21,10 @@ from nlpplan.codegen import compile_problem
 from nlpplan.model import constraints as cons
 from nlpplan.model import criteria
 from nlpplan.planner import prepare as prep
-from nlpplan.planner.guard import Guarded, check_endpoints, never_worse
+from nlpplan.planner.guard import Guarded, broken_constraints, check_endpoints, never_worse
 from nlpplan.planner.options import PlannerOptions
 from nlpplan.planner.refine import sharpen, smooth_hard_gap
-from nlpplan.planner.report import PlanReport, hard_violations, plan_report, turning_value
+from nlpplan.planner.report import PlanReport, plan_report, turning_value
 from nlpplan.problem import ProblemData, ProblemShape, ViewPathProblem
 from nlpplan.problem.marginal import MarginalProblemData
 from nlpplan.solvers import SOLVERS, SolveResult, make_solver
@@ -165,12 +165,12 @@ class Planner:
         L = {"paper": paper, "tight": tight, "none": math.inf}[kind]
         # Theorem 1 bounds C(P*) by C(P0) only for a feasible P0: when the straight path
         # violates a hard obstacle constraint no bound computed from it is valid.
-        e, _ = problem.constraints(w0, pd)
-        if np.any(hard_violations(problem, e) > 0):
+        broken = broken_constraints(problem, np.asarray(w0).ravel(), data, pd, math.inf)
+        if broken:
+            what = "; ".join(text for _, text in broken.values())
             return {"kind": kind, "L": math.inf, "paper": paper, "tight": tight,
-                    "note": "the straight path violates a hard obstacle constraint, so the "
-                            "ellipsoid bound is not applied (it could cut off every feasible "
-                            "path)"}
+                    "note": f"the straight path breaks {what}, so the ellipsoid bound is not "
+                            "applied (it could cut off every feasible path)"}
         return {"kind": kind, "L": L, "paper": paper, "tight": tight}
 
     # ------------------------------------------------------------------ the pipeline
@@ -231,7 +231,7 @@ class Planner:
                                    sample_bound=sample_bound, time_limit=o.solver.time_limit)
         if o.visibility.continuation and k <= 0:
             sol = refine(sol, data, bound)
-        return never_worse(solver, sol, data, solver.start_point(data, w0, warm), hard)
+        return never_worse(solver, sol, data, solver.start_point(data, w0, warm), hard, bound)
 
     # ------------------------------------------------------------------ reports
     def report(self, w, data: ProblemData, n_free: int | None = None) -> PlanReport:
@@ -275,6 +275,19 @@ class Planner:
         if T is None:
             return 0.0
         return float((data.gamma if weight is None else weight) * T)
+
+    def broken_constraints(self, w, data: ProblemData, bound: float = math.inf,
+                           n_free: int | None = None) -> dict:
+        """``guard.broken_constraints`` of the path ``w`` on ``data`` (the data it was
+        planned on) within the ellipsoid ``bound``: constraint name -> a sentence; empty
+        when it keeps every hard constraint (or is no valid path: see ``guard.assess``)."""
+        problem, _ = self.problem_and_solver(n_free)
+        data = self.planning_data(data)
+        x = np.asarray(problem.initial_variables(np.asarray(w, float), data), float).ravel()
+        if not np.all(np.isfinite(x)):
+            return {}
+        found = broken_constraints(problem, x, data, problem.pack(data), bound)
+        return {name: text for name, (_, text) in found.items()}
 
     def check_endpoints(self, data: ProblemData) -> None:
         """``guard.check_endpoints`` of this planner's obstacles."""
