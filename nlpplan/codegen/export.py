@@ -55,7 +55,7 @@ from nlpplan.model import cost as costs
 from nlpplan.model import criteria
 from nlpplan.model.camera import pose_function
 from nlpplan.problem import SCALARS, ProblemData, ViewPathProblem
-from nlpplan.problem.base import ROTATION_ATOL
+from nlpplan.problem.base import ROTATION_ATOL, constraint_groups
 from nlpplan.problem.poses import camera_rotations
 from nlpplan.solvers.base import SolverOptions
 from nlpplan.solvers.sqp import sqp_nlpsol
@@ -210,19 +210,65 @@ def weights_function(n_points: int, criterion: str) -> ca.Function:
 
 
 
+def guard_groups(problem: ViewPathProblem) -> list[tuple[str, str]]:
+    """``(key, label)`` of the constraint groups the C guard checks, in the order of
+    ``nlpplan_hard_cost``'s ``excess`` (``problem.base.constraint_groups``, then the pitch
+    limits when the variables are bounded)."""
+    groups = [(k, label) for k, label, _ in constraint_groups(problem.shape)]
+    lo, hi = problem.variable_bounds()
+    if np.any(np.isfinite(lo) | np.isfinite(hi)):
+        groups.append(("pitch_limits", "camera.pitch_limits"))
+    return groups
+
+
 def hard_cost_function(problem: ViewPathProblem) -> ca.Function:
-    """``(C, violation) = nlpplan_hard_cost(w, p)``: ``V + alpha D + beta Phi`` (V the
-    criterion) with the hard visibility test (``evaluate_hard``, what ``Planner.evaluate``
-    reports) and the largest hard-obstacle constraint value (``-inf`` without hard
-    obstacles), for the never-worse check of ``nlpplan_plan`` (as ``Planner.plan``'s)."""
+    """``(C, excess, invalid) = nlpplan_hard_cost(w, p, L)``: ``V + alpha D + beta Phi +
+    gamma T`` (V the criterion) with the hard visibility test (``evaluate_hard``, what
+    ``Planner.evaluate`` reports); per group of ``guard_groups`` the amount it is broken
+    by (0 within its tolerance: ``HARD_TOL``, times ``max(1, L)`` for the ellipsoid bound
+    ``L``); ``invalid`` 1 for a rotation that is none (``|R R^T - I| > ROTATION_ATOL`` or
+    det <= 0), 2 for a camera more than ``FAR_FACTOR`` times the scene's size from the
+    start, else 0. The rules of ``planner.guard``, for ``nlpplan_plan``'s guard."""
     w, p = problem.w_sym, problem.p_sym
-    lay = problem.layout.slices
+    L = ca.MX.sym("L")
+    sh, lay = problem.shape, problem.layout.slices
     _, _, D, Phi, V, _ = problem.evaluate_hard(w, p)
     e, _ = problem.constraints(w, p)
     C = costs.total_cost(V, D, Phi, turning_value(problem, w, p), p[lay["alpha"]],
                          p[lay["beta"]], p[lay["gamma"]])
-    return ca.Function("nlpplan_hard_cost", [w, p], [C, hard_violation(problem, e)],
-                       ["w", "p"], ["C", "violation"])
+    excess = []
+    for key, _, rows in constraint_groups(sh):
+        if rows.stop <= rows.start:
+            excess.append(ca.MX(0))
+            continue
+        top = ca.mmax(e[rows.start:rows.stop])
+        over, tol = top, cons.HARD_TOL
+        if key == "bound":
+            over, tol = top - L, cons.HARD_TOL * ca.fmax(1.0, L)
+        elif key == "max_turn":
+            over = top - costs.turn_measure_of_angle(sh.max_turn)
+        excess.append(ca.if_else(over > tol, over, 0))
+    lo, hi = problem.variable_bounds()
+    idx = np.flatnonzero(np.isfinite(lo) | np.isfinite(hi))
+    if idx.size:
+        xb = ca.vertcat(*[w[int(i)] for i in idx])
+        over = ca.mmax(ca.fmax(ca.DM(lo[idx]) - xb, xb - ca.DM(hi[idx])))
+        excess.append(ca.if_else(over > cons.HARD_TOL, over, 0))
+    start, goal, c = p[lay["start"]], p[lay["goal"]], p[lay["interest"]]
+    Pf, Rf, _ = problem.future_poses(w, start, goal, c, p[lay["goal_rotation"]])
+    bad = ca.MX(0)
+    for j in range(sh.n_future):
+        R = ca.reshape(Rf[:, j], 3, 3)
+        dev = ca.mmax(ca.fabs(ca.mtimes(R, R.T) - ca.DM.eye(3)))
+        bad = ca.fmax(bad, ca.if_else(ca.logic_or(dev > ROTATION_ATOL, ca.det(R) <= 0), 1, 0))
+    X = ca.reshape(p[lay["X"]], 3, sh.n_points)
+    pts = ca.horzcat(X, goal, c) - ca.repmat(start, 1, sh.n_points + 2)
+    size = ca.fmax(1.0, ca.sqrt(ca.mmax(ca.sum1(pts * pts))))
+    cams = Pf - ca.repmat(start, 1, sh.n_future)
+    far = ca.sqrt(ca.mmax(ca.sum1(cams * cams)))
+    invalid = ca.if_else(far > cons.FAR_FACTOR * size, 2, ca.if_else(bad > 0, 1, 0))
+    return ca.Function("nlpplan_hard_cost", [w, p, L], [C, ca.vertcat(*excess), invalid],
+                       ["w", "p", "L"], ["C", "excess", "invalid"])
 
 
 def look_at_function(problem: ViewPathProblem) -> ca.Function:
@@ -344,6 +390,8 @@ def _rotation_macros(problem: ViewPathProblem) -> dict[str, str]:
         "YAW_MODE": str(int(shape.orientation in ("yaw", "yaw-pitch"))),
         "PITCH_LO": _num(pitch_lo), "PITCH_HI": _num(pitch_hi),
         "ROTATION_ATOL": _num(ROTATION_ATOL),
+        "N_GUARD": str(len(guard_groups(problem))),
+        "GUARD_LABELS": ", ".join(json.dumps(label) for _, label in guard_groups(problem)),
     }
 
 

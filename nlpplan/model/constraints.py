@@ -25,6 +25,9 @@ PULL_IN = 1e-12  # relative pull towards the centre of a projection rounded outs
 # A path violates a hard obstacle constraint when one exceeds this [scene units]; the
 # solvers meet them to their tolerances, far below it (Planner.plan, the C export).
 HARD_TOL = 1e-6
+# A camera farther than this many times the scene's size from the start is no plan (a
+# solver that ran off, e.g. 1e11 units away with no bound to keep it; the guard's rule).
+FAR_FACTOR = 1e6
 ACTIVE_RTOL = 1e-9  # a waypoint is on the boundary when its sum is >= L (1 - this)
 PROJECTED_GRADIENT_MOVE = 1e-6  # step of the projected gradient [scene units, relative]
 TINY = 1e-300  # guards divisions by norms and maxima that may be 0

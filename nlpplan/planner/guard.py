@@ -33,14 +33,11 @@ from nlpplan.errors import SceneError
 from nlpplan.model import constraints as cons
 from nlpplan.model import cost as costs
 from nlpplan.problem import ProblemData
+from nlpplan.problem.base import ROTATION_ATOL, constraint_groups
 from nlpplan.solvers import SolveResult, SolveStatus
 
 HARD_TOL = cons.HARD_TOL
-# A camera farther than this many times the scene's size from the start is no plan (a
-# solver that ran off, e.g. 1e11 units away with no bound to keep it).
-FAR_FACTOR = 1e6
-# Largest |R R^T - I| of a camera rotation (camera.check_rotation's default tolerance).
-ROTATION_TOL = 1e-6
+FAR_FACTOR = cons.FAR_FACTOR
 START = "start path"  # the name of the first candidate, the path the solve started from
 PLAN = "optimizer's path"
 
@@ -135,7 +132,7 @@ def _invalid(problem, x: np.ndarray, data: ProblemData) -> str:
     R = np.asarray(problem.rotations(x, data), float)
     dev = np.max(np.abs(R @ R.transpose(0, 2, 1) - np.eye(3)), axis=(1, 2))
     det = np.linalg.det(R)
-    bad = np.flatnonzero(~(dev <= ROTATION_TOL) | ~(det > 0))
+    bad = np.flatnonzero(~(dev <= ROTATION_ATOL) | ~(det > 0))
     if bad.size:
         j = int(bad[0])
         gap = float(np.linalg.norm(P[j] - np.asarray(data.interest, float)))
@@ -144,42 +141,32 @@ def _invalid(problem, x: np.ndarray, data: ProblemData) -> str:
     return ""
 
 
-def _obstacle_rows(shape) -> list[tuple[int, object, int]]:
-    """``(index in shape.obstacles, obstacle, rows)`` of the hard obstacles, in the order
-    of their constraint rows (``constraints.obstacle_constraints``)."""
-    M, K = shape.n_cameras, shape.n_free
-    rows = {"sphere": M - 1, "halfspace": K}
-    return [(i, ob, rows.get(ob.kind, (M - 1) * (shape.segment_samples + 2)))
-            for i, ob in enumerate(shape.obstacles) if ob.hard]
-
-
 def broken_constraints(problem, x: np.ndarray, data: ProblemData, p, bound: float) -> dict:
     """Each hard constraint the variables ``x`` break (see ``Assessment.broken``): the
-    ellipsoid bound ``bound`` (when finite), every hard obstacle, ``camera.max_turn``,
-    ``camera.pitch_limits``; ``x`` must be valid (``_invalid``)."""
+    ellipsoid bound ``bound`` (when finite), every hard obstacle, ``camera.max_turn``
+    (``problem.base.constraint_groups``), ``camera.pitch_limits``; ``x`` must be valid
+    (``_invalid``)."""
     sh = problem.shape
     e = np.asarray(problem.constraints(x, p)[0], float).ravel()
     out: dict = {}
-    K = sh.n_free
-    if math.isfinite(bound) and K:
-        over = float(np.max(e[:K])) - bound
-        if over > HARD_TOL * max(1.0, bound):
-            out["bound"] = (over, f"the ellipsoid bound (L = {bound:.6g}) by {over:.3g}")
-    k = K
-    for i, ob, n in _obstacle_rows(sh):
-        over = float(np.max(e[k:k + n])) if n else -math.inf
-        k += n
-        if over > HARD_TOL:
-            out[f"obstacles[{i}]"] = (over, f"hard obstacles[{i}] ({ob.kind}) by {over:.3g} "
-                                             "inside its margin")
-    if math.isfinite(sh.max_turn):
-        limit = costs.turn_measure_of_angle(sh.max_turn)
-        over = float(np.max(e[k:])) - limit
-        if over > HARD_TOL:
-            turns = 2.0 * np.arcsin(np.clip(np.sqrt(np.maximum(e[k:], 0.0)) / 2.0, 0.0, 1.0))
-            j = int(np.argmax(turns))
-            out["max_turn"] = (over, f"camera.max_turn ({sh.max_turn:.6g} rad): the turn "
-                                     f"from camera {j} to {j + 1} is {turns[j]:.6g} rad")
+    for key, label, rows in constraint_groups(sh):
+        if rows.stop <= rows.start:
+            continue
+        top = float(np.max(e[rows]))
+        if key == "bound":
+            over = top - bound
+            if over > HARD_TOL * max(1.0, bound):
+                out[key] = (over, f"{label} (L = {bound:.6g}) by {over:.3g}")
+        elif key == "max_turn":
+            over = top - costs.turn_measure_of_angle(sh.max_turn)
+            if over > HARD_TOL:
+                turns = 2.0 * np.arcsin(np.clip(np.sqrt(np.maximum(e[rows], 0.0)) / 2.0,
+                                                0.0, 1.0))
+                j = int(np.argmax(turns))
+                out[key] = (over, f"{label} ({sh.max_turn:.6g} rad): the turn from camera "
+                                  f"{j} to {j + 1} is {turns[j]:.6g} rad")
+        elif top > HARD_TOL:
+            out[key] = (top, f"{label} by {top:.3g} inside its margin")
     lo, hi = problem.variable_bounds()
     if np.any(np.isfinite(lo) | np.isfinite(hi)):
         over_v = np.maximum(lo - x, x - hi)

@@ -40,6 +40,11 @@ SOLVER_SCALARS = ("scale",)
 ROTATIONS = ("start_rotation", "goal_rotation")
 
 
+# Free waypoints of the look-at modes keep this fraction of |goal - start| from the
+# interest point (ProblemShape.interest_margin, terms.clearance).
+INTEREST_MARGIN = 1e-3
+
+
 @dataclass(frozen=True)
 class ProblemShape:
     """Everything that fixes the structure of the symbolic problem (and its compiled code).
@@ -77,6 +82,9 @@ class ProblemShape:
         off: ``gamma`` is ignored and the graph is the one without it).
     max_turn : the largest rotation angle between consecutive cameras [rad] (a constraint
         per segment, IPOPT and SQP), in (0, pi]; inf for none. Needs ``turning``.
+    interest_margin : the interest clearance's margin relative to ``|goal - start|``
+        (``terms.clearance``: free waypoints of the look-at modes are kept that far from
+        the interest point, where their rotations degenerate), >= 0; 0: no clearance term.
     """
 
     n_points: int
@@ -95,8 +103,11 @@ class ProblemShape:
     goal_orientation: str = "look-at"
     turning: bool = False
     max_turn: float = float("inf")
+    interest_margin: float = INTEREST_MARGIN
 
     def __post_init__(self):
+        if not self.interest_margin >= 0:
+            raise ConfigError(f"interest_margin must be >= 0, got {self.interest_margin!r}")
         if not self.edge_inset >= 0:
             raise ConfigError(f"visibility.inset must be >= 0, got {self.edge_inset!r}")
         if self.n_points < 1:
@@ -167,6 +178,26 @@ GOAL_ORIENTATIONS = ("look-at", "free", "given")
 # Tolerance of the rotation checks (orthonormality, det 1, the roll and pitch of a given goal
 # rotation in the yaw modes) [1, rad].
 ROTATION_ATOL = 1e-6
+
+
+def constraint_groups(shape: ProblemShape) -> list[tuple[str, str, slice]]:
+    """The rows of ``Problem.constraints`` by what they keep, in order: ``(key, label,
+    rows)`` with ``"bound"`` (the K ellipsoid sums), ``"obstacles[i]"`` for each hard
+    obstacle (``i`` its index in ``shape.obstacles``; rows as
+    ``constraints.obstacle_constraints`` writes them) and ``"max_turn"`` (the M - 1 turn
+    measures). What the never-worse guard checks (in Python and in the C export)."""
+    M, K = shape.n_cameras, shape.n_free
+    groups, k = [("bound", "the ellipsoid bound", slice(0, K))], K
+    for i, ob in enumerate(shape.obstacles):
+        if not ob.hard:
+            continue
+        n = {"sphere": M - 1, "halfspace": K}.get(ob.kind, (M - 1) * (shape.segment_samples
+                                                                      + 2))
+        groups.append((f"obstacles[{i}]", f"hard obstacles[{i}] ({ob.kind})", slice(k, k + n)))
+        k += n
+    if np.isfinite(shape.max_turn):
+        groups.append(("max_turn", "camera.max_turn", slice(k, k + M - 1)))
+    return groups
 
 
 def check_orientation(mode: str, pitch: float, limits, goal: str) -> None:

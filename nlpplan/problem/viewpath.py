@@ -27,6 +27,7 @@ from nlpplan.errors import ConfigError
 from nlpplan.problem.base import ProblemShape, SymbolicProblem
 from nlpplan.problem.poses import camera_rotations, future_poses, initial_function
 from nlpplan.problem.terms.base import Piece, Symbols
+from nlpplan.problem.terms.clearance import InterestClearance, has_clearance
 from nlpplan.problem.terms.estimated_poses import EstimatedPoses
 from nlpplan.problem.terms.known_poses import HESSIAN_CHUNK, KnownPoses
 from nlpplan.problem.terms.path import Obstacles, PathLength, path_outputs, path_terms
@@ -40,12 +41,14 @@ POSES = ("known", "estimated")  # the uncertainty terms, by how the future poses
 
 def default_terms(shape: ProblemShape, poses: str = "known") -> list:
     """The terms of the view-path cost, in the order they are summed: the uncertainty
-    (``poses`` ``known`` or ``estimated``), the path length, the obstacles, and the turning
-    term with ``shape.turning``."""
+    (``poses`` ``known`` or ``estimated``), the path length, the obstacles, the turning
+    term with ``shape.turning`` and, last (it adds exact zeros away from the interest
+    point), the interest clearance of the look-at modes (``terms.clearance``)."""
     if poses not in POSES:
         raise ConfigError(f"poses must be one of {POSES}, got {poses!r}")
     uncertainty = KnownPoses() if poses == "known" else EstimatedPoses()
-    return [uncertainty, PathLength(), Obstacles()] + ([Turning()] if shape.turning else [])
+    return ([uncertainty, PathLength(), Obstacles()] + ([Turning()] if shape.turning else [])
+            + ([InterestClearance()] if has_clearance(shape) else []))
 
 
 def _sum(values):

@@ -3,7 +3,9 @@
  * (default nlpplan_scene.txt, version 2, 3 or 4; its format is described in its first
  * lines), plans, and
  * prints the path on stdout, one camera per line "x y z", start to goal; the status and
- * the cost go to stderr. Exit code: 0 converged, 2 not converged (path printed), 1 error.
+ * the cost, the never-worse guard's reason and every hard constraint the printed path
+ * breaks go to stderr. Exit code: 0 converged, 2 not converged, non-finite (the initial
+ * path printed) or breaking a hard constraint (path printed), 1 error.
  *
  *   make && ./example [scene.txt]
  */
@@ -137,7 +139,8 @@ int main(int argc, char **argv) {
     t0 = clock() - t0;
     nlpplan_workspace_free(ws);
     free(storage);
-    if (status != NLPPLAN_CONVERGED && status != NLPPLAN_NOT_CONVERGED) {
+    if (status != NLPPLAN_CONVERGED && status != NLPPLAN_NOT_CONVERGED &&
+        status != NLPPLAN_INFEASIBLE && status != NLPPLAN_NONFINITE) {
         fprintf(stderr, "planning failed: %s\n", nlpplan_status_string(status));
         return 1;
     }
@@ -158,5 +161,11 @@ int main(int argc, char **argv) {
     fprintf(stderr, "hard-visibility C = %.10g (initial path %.10g)%s\n", out.hard_cost,
             out.start_hard_cost, out.improved ? "" : ": the plan did not improve on the "
             "initial path, the initial path is printed");
+    fprintf(stderr, "guard: %s\n", out.reason);
+    for (j = 0; j < NLPPLAN_N_GUARD; ++j)
+        if (out.excess[j] > 0)
+            fprintf(stderr, "the printed path breaks %s by %.6g%s\n", nlpplan_guard_label(j),
+                    out.excess[j], out.start_excess[j] > 0 ? " (the initial path breaks it too)"
+                                                           : "");
     return status == NLPPLAN_CONVERGED ? 0 : 2;
 }

@@ -157,6 +157,7 @@ const char *nlpplan_status_string(int status) {
     case NLPPLAN_NONFINITE: return "non-finite result";
     case NLPPLAN_BAD_INPUT: return "bad input";
     case NLPPLAN_NO_MEMORY: return "no workspace";
+    case NLPPLAN_INFEASIBLE: return "breaks a hard constraint";
     default: return "unknown status";
     }
 }
@@ -308,8 +309,104 @@ static int set_pose_prior(const nlpplan_input *in, double *p) {
     return 1;
 }
 
+/* The never-worse guard (nlpplan.planner.guard's rules). A candidate is valid when its
+ * variables and hard cost are finite, its rotations are rotations and no camera is
+ * farther than FAR_FACTOR times the scene's size from the start (nlpplan_hard_cost's
+ * `invalid`: 0 valid, 1 a rotation that is none, 2 far; 3 here: not finite); its
+ * excess[k] is how much it breaks the guard group k (0: kept). */
+static int guard_feasible(const double *excess) {
+    int k;
+    for (k = 0; k < NLPPLAN_N_GUARD; ++k)
+        if (excess[k] > 0) return 0;
+    return 1;
+}
+
+/* Whether candidate a is strictly better than b: valid beats invalid, feasible beats
+ * infeasible, then the least hard cost; among infeasible ones a must break no group more
+ * and some less (or all equally at a lower cost). */
+static int guard_better(int inv_a, double c_a, const double *ex_a, int inv_b, double c_b,
+                        const double *ex_b) {
+    int k, less = 0;
+    if ((inv_a != 0) != (inv_b != 0)) return inv_a == 0;
+    if (inv_a) return 0;
+    if (guard_feasible(ex_a) != guard_feasible(ex_b)) return guard_feasible(ex_a);
+    if (guard_feasible(ex_a)) return c_a < c_b;
+    for (k = 0; k < NLPPLAN_N_GUARD; ++k) {
+        if (ex_a[k] > ex_b[k]) return 0;
+        if (ex_a[k] < ex_b[k]) less = 1;
+    }
+    return less || c_a < c_b;
+}
+
+static int guard_assess(nlpplan_workspace *ws, const double *x, const double *p, double L,
+                        double *cost, double *excess, int *invalid) {
+    const double *args[3];
+    double *outs[3], code = 0.0;
+    int k;
+    args[0] = x;
+    args[1] = p;
+    args[2] = &L;
+    outs[0] = cost;
+    outs[1] = excess;
+    outs[2] = &code;
+    if (call(ws, F_HARD, args, 3, outs, 3)) return 1;
+    *invalid = (int)code;
+    if (!all_finite(x, (size_t)NLPPLAN_N_VARIABLES) || !isfinite(*cost)) *invalid = 3;
+    if (*invalid) {
+        *cost = INFINITY;
+        for (k = 0; k < NLPPLAN_N_GUARD; ++k) excess[k] = 0.0;
+    }
+    return 0;
+}
+
+/* Assess the initial path (ws->x0) and the solver's (ws->x); *chosen is the better (the
+ * initial path unless the solver's is strictly better); fills out's guard fields. */
+static int guard(nlpplan_workspace *ws, const double *p, double L, nlpplan_output *out,
+                 const double **chosen) {
+    int inv0, inv;
+    double plan_excess[NLPPLAN_N_GUARD], plan_cost;
+    if (guard_assess(ws, ws->x0, p, L, &out->start_hard_cost, out->start_excess, &inv0) ||
+        guard_assess(ws, ws->x, p, L, &plan_cost, plan_excess, &inv))
+        return 1;
+    out->invalid = inv;
+    out->improved = guard_better(inv, plan_cost, plan_excess, inv0, out->start_hard_cost,
+                                 out->start_excess);
+    out->returned_initial = !out->improved;
+    *chosen = out->improved ? ws->x : ws->x0;
+    out->hard_cost = out->improved ? plan_cost : out->start_hard_cost;
+    memcpy(out->excess, out->improved ? plan_excess : out->start_excess,
+           sizeof(out->excess));
+    if (out->improved)
+        out->reason = guard_feasible(plan_excess)
+            ? "the solver's path is better under the hard visibility test"
+            : "the solver's path breaks the hard constraints less than the initial path";
+    else if (inv == 3)
+        out->reason = "the solver's path is not finite: the initial path is returned";
+    else if (inv == 2)
+        out->reason = "a camera of the solver's path is farther than FAR_FACTOR times the "
+                      "scene's size from the start: the initial path is returned";
+    else if (inv == 1)
+        out->reason = "a camera rotation of the solver's path is none (a camera on the "
+                      "interest point): the initial path is returned";
+    else if (!guard_feasible(plan_excess))
+        out->reason = "the solver's path breaks a hard constraint no less than the initial "
+                      "path: the initial path is returned";
+    else if (plan_cost == out->start_hard_cost)
+        out->reason = "the solver's path costs the same as the initial path under the hard "
+                      "visibility test: the initial path is returned";
+    else
+        out->reason = "the solver's path is worse under the hard visibility test: the "
+                      "initial path is returned";
+    return 0;
+}
+
+const char *nlpplan_guard_label(int k) {
+    static const char *const LABELS[NLPPLAN_N_GUARD] = {@GUARD_LABELS@};
+    return k >= 0 && k < NLPPLAN_N_GUARD ? LABELS[k] : "";
+}
+
 int nlpplan_plan(const nlpplan_input *in, nlpplan_output *out, nlpplan_workspace *ws) {
-    double *p, c0, scale, L, bounds[3], terms[4], kkt[2], f, viol, viol_start;
+    double *p, c0, scale, L, bounds[3], terms[4], kkt[2], f;
     const double *args[8], *chosen;
     double *outs[6];
     int k, flag;
@@ -424,31 +521,11 @@ int nlpplan_plan(const nlpplan_input *in, nlpplan_output *out, nlpplan_workspace
     out->bound = L;
     if (flag) return out->status = NLPPLAN_SOLVER_ERROR;
 
-    /* Never worse than the initial path under the hard visibility test, as
-     * nlpplan.planner.Planner.plan: the smooth optimum can count views the images do not
-     * deliver; then the initial path is returned (improved = 0).
-     * A path violating a hard obstacle constraint (by more than HARD_TOL) is worse than
-     * one that does not; an initial path that violates one is no plan to fall back to. */
-    args[0] = ws->x0;
-    args[1] = p;
-    outs[0] = &out->start_hard_cost;
-    outs[1] = &viol_start;
-    if (call(ws, F_HARD, args, 2, outs, 2)) return out->status = NLPPLAN_SOLVER_ERROR;
-    args[0] = ws->x;
-    outs[0] = &out->hard_cost;
-    outs[1] = &viol;
-    if (call(ws, F_HARD, args, 2, outs, 2)) return out->status = NLPPLAN_SOLVER_ERROR;
-    chosen = ws->x;
-    if (viol_start > HARD_TOL && all_finite(ws->x, (size_t)NLPPLAN_N_VARIABLES)) {
-        out->improved = viol < viol_start;
-    } else {
-        out->improved = viol <= HARD_TOL && out->hard_cost < out->start_hard_cost;
-        if (!(viol <= HARD_TOL && out->hard_cost <= out->start_hard_cost)) { /* or NaN */
-            chosen = ws->x0; /* the initial variables: waypoints and orientation */
-            memcpy(out->path + 3, ws->x0, 3 * (size_t)NLPPLAN_N_FREE * sizeof(double));
-            memcpy(out->x, ws->x0, (size_t)NLPPLAN_N_VARIABLES * sizeof(double));
-            out->hard_cost = out->start_hard_cost;
-        }
+    /* Never worse than the initial path (guard below, the rules of planner.guard). */
+    if (guard(ws, p, L, out, &chosen)) return out->status = NLPPLAN_SOLVER_ERROR;
+    if (chosen == ws->x0) { /* the initial variables: waypoints and orientation */
+        memcpy(out->path + 3, ws->x0, 3 * (size_t)NLPPLAN_N_FREE * sizeof(double));
+        memcpy(out->x, ws->x0, (size_t)NLPPLAN_N_VARIABLES * sizeof(double));
     }
 
     /* The returned plan's rotations and cost (the solver's or, not improved, the initial's). */
@@ -480,6 +557,7 @@ int nlpplan_plan(const nlpplan_input *in, nlpplan_output *out, nlpplan_workspace
     out->dual_infeasibility = kkt[0];
     out->primal_infeasibility = kkt[1];
 
+    if (guard_feasible(out->excess) == 0) return out->status = NLPPLAN_INFEASIBLE;
     if (!all_finite(ws->x, (size_t)NLPPLAN_N_VARIABLES) || !all_finite(terms, 4))
         return out->status = NLPPLAN_NONFINITE;
     out->status = kkt[0] < NLPPLAN_TOL && kkt[1] < NLPPLAN_TOL ? NLPPLAN_CONVERGED

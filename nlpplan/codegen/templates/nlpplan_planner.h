@@ -53,6 +53,8 @@ extern "C" {
  * (nlpplan_input.start_rotation); the goal camera's is nlpplan_input.goal_rotation when
  * NLPPLAN_GOAL_GIVEN. */
 #define NLPPLAN_TURNING @TURNING@              /* 1: the graph has gamma T (cost.gamma) */
+#define NLPPLAN_N_GUARD @N_GUARD@              /* hard constraint groups the guard checks
+                                                  (nlpplan_guard_label) */
 #define NLPPLAN_N_TURN @N_TURN@                /* max_turn constraints (camera.max_turn) */
 #define NLPPLAN_GOAL_ORIENTATION "@GOAL_ORIENTATION@" /* path.goal_orientation */
 #define NLPPLAN_GOAL_GIVEN @GOAL_GIVEN@        /* 1: goal_rotation is the goal camera's */
@@ -82,7 +84,10 @@ enum nlpplan_status {
                                   rotation the camera cannot take), no goal rotation
                                   with NLPPLAN_GOAL_GIVEN; pose-aware: a pose sigma not
                                   > 0, a weight other than 1, n_effective not 0 or N */
-    NLPPLAN_NO_MEMORY = 5      /* workspace missing */
+    NLPPLAN_NO_MEMORY = 5,     /* workspace missing */
+    NLPPLAN_INFEASIBLE = 6     /* the returned path breaks a hard constraint (out filled;
+                                  see excess): no path found keeps it, and the initial
+                                  path breaks it too (else the initial path is returned) */
 };
 
 /* Inputs of one plan. Units are the scene's (e.g. metres), pixels for the image. */
@@ -142,6 +147,17 @@ typedef struct {
                                            was not better under the hard test, and when it
                                            was worse the initial path is returned */
     int status;                         /* enum nlpplan_status (of the solver's solution) */
+    /* The never-worse guard (the rules of nlpplan.planner.guard): the solver's path
+     * replaces the initial path only when strictly better: valid over invalid, keeping
+     * every hard constraint over breaking one, then the lower hard cost. */
+    double excess[NLPPLAN_N_GUARD];       /* per group (nlpplan_guard_label): how much the
+                                             returned path breaks it (its unit), 0: kept */
+    double start_excess[NLPPLAN_N_GUARD]; /* the same of the initial path */
+    int invalid;          /* the solver's path is no plan: 1 a rotation that is none (a
+                             camera on the interest point), 2 a camera farther than 1e6
+                             times the scene's size from the start, 3 not finite; 0: it is */
+    int returned_initial; /* 1: the initial path is returned */
+    const char *reason;   /* why, in words (static) */
 } nlpplan_output;
 
 typedef struct nlpplan_workspace nlpplan_workspace;
@@ -153,6 +169,9 @@ void nlpplan_workspace_free(nlpplan_workspace *ws);
 /* Plan; returns out->status. `out` is filled whenever the status is CONVERGED,
  * NOT_CONVERGED or NONFINITE. */
 int nlpplan_plan(const nlpplan_input *in, nlpplan_output *out, nlpplan_workspace *ws);
+/* The name of guard group k (0 <= k < NLPPLAN_N_GUARD): "the ellipsoid bound",
+ * "hard obstacles[i] (sphere)", "camera.max_turn", "camera.pitch_limits"; "" else. */
+const char *nlpplan_guard_label(int k);
 /* "converged", "not converged", ... */
 const char *nlpplan_status_string(int status);
 
