@@ -123,5 +123,27 @@ def test_free_orientation_near_the_interest_point_finishes_cleanly(tmp_path, cap
     c = np.array([-5.0, 1.0, 0.0])
     m = INTEREST_MARGIN * np.linalg.norm(P[-1] - P[0])
     assert np.linalg.norm(P[1:-1] - c, axis=1).min() >= m
-    for name in ("trajectory_tum.txt", "scene.npz"):
-        assert (out / name).is_file()
+    # the exports hold the same rotations (scipy reads the TUM quaternions)
+    from scipy.spatial.transform import Rotation
+
+    tum = np.loadtxt(out / "trajectory_tum.txt")
+    np.testing.assert_allclose(np.linalg.norm(tum[:, 4:], axis=1), 1.0, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(Rotation.from_quat(tum[:, 4:]).as_matrix(),
+                               R.transpose(0, 2, 1), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(tum[:, 1:4], P, rtol=0, atol=1e-9)
+    assert (out / "colmap_plan" / "images.txt").is_file()
+
+
+@pytest.mark.parametrize("command", ["run", "codegen"])
+def test_a_straight_path_through_the_interest_point_is_refused(tmp_path, capsys, command):
+    # the straight path's second waypoint (of four from [5, 0, 0] to [-15, 0, 0]) is at
+    # [-3, 0, 0]: its look-at rotation would be zero in result.json and the exports
+    out = tmp_path / "out"
+    sets = BASE + ["path.interest=[-3,0,0]", "scene.center=[-3,1,0]", "scene.extent=[1,1,1]"]
+    rc = main([command, str(CONFIG), "--out", str(out), *[a for s in sets for a in ("--set", s)]])
+    assert rc == 2
+    assert capsys.readouterr().err.strip() == (
+        "nlpplan: error: the straight path's waypoint 2 (of path.waypoints = 4) at [-3.0, 0.0, "
+        "0.0] coincides with the interest point [-3.0, 0.0, 0.0]: the viewing direction is "
+        "undefined; move the camera or the interest point")
+    assert list(tmp_path.iterdir()) == []

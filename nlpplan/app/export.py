@@ -58,7 +58,7 @@ def export_config(cfg, out_dir: str | os.PathLike, force: bool = False) -> dict:
     problem = kind(planner.shape(int(cfg.path.waypoints)))
     start = scene.history[-1]
     interest = interest_point(cfg.path.interest, scene.points)
-    check_goal(cfg, cfg.path.goal, interest)
+    check_goal(cfg, cfg.path.goal, interest, start)
     data = planner.data(scene.points, scene.prior, start, np.asarray(cfg.path.goal, float),
                         interest,
                         start_rotation=scene.history_rotations[-1])

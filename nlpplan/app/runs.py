@@ -19,6 +19,7 @@ from nlpplan.errors import NlpplanError
 from nlpplan.model.camera import check_pose, rotation_numeric
 from nlpplan.model.information import information_from_views
 from nlpplan.planner import PlanCallbacks, Planner, prior_uncertainty
+from nlpplan.problem.terms.clearance import LOOK_AT_MODES
 from nlpplan.scenes.scene import Scene, interest_point
 
 __all__ = ["expected_information", "information_after", "plan_scene", "run_one"]
@@ -47,12 +48,22 @@ def information_after(cfg, points, prior, path, interest, rotations=None) -> np.
     return prior + information_from_views(intr, points, Rs, cams, cfg.camera.sigma)
 
 
-def check_goal(cfg, goal, interest) -> None:
+def check_goal(cfg, goal, interest, start=None) -> None:
     """``DegeneratePoseError`` for a goal whose camera looks at the interest point from on it
     (or along the up vector), as for a history camera there: its look-at rotation is
-    undefined. A goal with a given rotation (``path.goal_orientation: given``) is free."""
+    undefined. A goal with a given rotation (``path.goal_orientation: given``) is free.
+    With ``start``, the same for each waypoint of the straight path (the initial path and
+    the comparison) when its cameras look at the interest point (``look-at``, ``free``)."""
     if cfg.path.goal_orientation != "given":
         check_pose(goal, interest, cfg.camera.up, "path.goal")
+    if start is None or cfg.camera.orientation not in LOOK_AT_MODES:
+        return
+    K = int(cfg.path.waypoints)
+    t = np.arange(1, K + 1) / (K + 1)
+    s, g = np.asarray(start, float), np.asarray(goal, float)
+    for k, p in enumerate(s[None, :] + t[:, None] * (g - s)[None, :]):
+        check_pose(p, interest, cfg.camera.up,
+                   f"the straight path's waypoint {k + 1} (of path.waypoints = {K})")
 
 
 def _silent(message: str) -> None:
@@ -98,7 +109,7 @@ def _plan_scene(cfg, scene: Scene, frames, report) -> dict:
     start = scene.history[-1]
     goal = np.asarray(cfg.path.goal, dtype=float)
     interest = interest_point(cfg.path.interest, scene.points)
-    check_goal(cfg, goal, interest)
+    check_goal(cfg, goal, interest, start)
     # the start camera's real rotation (a COLMAP scene's start image's; look-at otherwise)
     data = planner.data(scene.points, scene.prior, start, goal, interest,
                         start_rotation=scene.history_rotations[-1])
