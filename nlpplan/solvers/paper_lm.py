@@ -44,6 +44,7 @@ from nlpplan.model.criteria import point_measure
 from nlpplan.model.information import view_information_function
 from nlpplan.problem import SCALARS, ProblemData
 from nlpplan.problem.poses import camera_rotations
+from nlpplan.problem.terms.clearance import clearance_function, has_clearance
 from nlpplan.solvers.base import Solver, SolveResult, SolveStatus, positive, raise_if_interrupted
 from nlpplan.solvers.lm import DampingOptions, levenberg_marquardt
 
@@ -96,6 +97,7 @@ class PaperLMSolver(Solver):
                               "sqp, soft obstacles, or camera.max_turn null")
         shape = problem.shape
         N, K = shape.n_points, shape.n_free
+        self._clearance = clearance_function(shape) if has_clearance(shape) else None
         self._pose = pose_function(tuple(float(u) for u in shape.up))
         info = view_information_function(shape.intrinsics, "soft", shape.edge_inset)
         # One call evaluates every point in every camera of a batch: map over the points
@@ -145,6 +147,18 @@ class PaperLMSolver(Solver):
         rt = np.asarray(self._turn_res(ca.DM(X), *ctx["turn_args"]))
         return rt[:, 0], (rt[:, 1:] - rt[:, :1]) / h
 
+    def _clearance_rows(self, x, ctx):
+        """The interest clearance's residual rows at the variables ``x`` and their exact
+        Jacobian (``terms.clearance``), only where they are not all zero (inside the
+        margin): away from the interest point the residual is the one without them."""
+        if self._clearance is None:
+            return np.zeros(0), np.zeros((0, x.size))
+        r, Jr, _ = self._clearance(ca.DM(x), *ctx["clearance_args"])
+        r = np.asarray(r).ravel()
+        if not r.any():
+            return np.zeros(0), np.zeros((0, x.size))
+        return r, np.asarray(Jr)
+
     def _oriented_functions(self, shape, per_cam) -> None:
         """With orientation variables: the rotation of a camera from its position and its
         angles (``camera.oriented_rotation``), and the information maps over the ``n_c``
@@ -183,7 +197,8 @@ class PaperLMSolver(Solver):
                 "rho": data.weights(), "n_eff": data.normalizer(),
                 "pose_aware": self.problem.pose_aware,
                 "turn_args": ([ca.DM(data.start), ca.DM(data.goal), c, R_start, R_goal,
-                               scal["gamma"]] if shape.turning else None)}
+                               scal["gamma"]] if shape.turning else None),
+                "clearance_args": [ca.DM(data.start), ca.DM(data.goal), c]}
 
     def _infos(self, fn, P: np.ndarray, ctx) -> np.ndarray:
         """Information (n_cam, N, 6) of every point in the cameras at the rows of ``P``."""
@@ -233,7 +248,8 @@ class PaperLMSolver(Solver):
         Jp = np.hstack([(rp[:, 1:] - rp[:, :1]) / h[:3 * K],
                         np.zeros((rp.shape[0], x.size - 3 * K))])  # no path term in theta
         rT, JT = self._turn_rows(x, h, ctx)
-        return np.concatenate([rU0, rp[:, 0], rT]), np.vstack([JU, Jp, JT])
+        rB, JB = self._clearance_rows(x, ctx)
+        return np.concatenate([rU0, rp[:, 0], rT, rB]), np.vstack([JU, Jp, JT, JB])
 
     def _measure(self, L6: np.ndarray) -> np.ndarray:
         """The criterion's per-point measure (``problem.shape.measure``) of informations
@@ -245,6 +261,7 @@ class PaperLMSolver(Solver):
             return self._marginal_residual(w, ctx)
         rT = (np.zeros(0) if ctx["turn_args"] is None else
               np.asarray(self._turn_res_one(ca.DM(w), *ctx["turn_args"])).ravel())
+        rB, _ = self._clearance_rows(w, ctx)
         if ctx["oriented"]:
             P, TH = self._cameras(w, ctx)
             L = self._oriented_infos(self._info_cams, P, TH, ctx)
@@ -253,7 +270,7 @@ class PaperLMSolver(Solver):
             L = self._infos(self._info_cost, w.reshape(-1, 3), ctx)
         t = self._measure(ctx["L_fixed"] + L.sum(0))
         rp = np.asarray(self._path_res_one(ca.DM(w), *ctx["path_args"])).ravel()
-        return np.concatenate([np.sqrt(ctx["rho"] * t / ctx["n_eff"]), rp, rT])
+        return np.concatenate([np.sqrt(ctx["rho"] * t / ctx["n_eff"]), rp, rT, rB])
 
     def _residual_jac(self, w, ctx, step: float):
         """Residual and its forward-difference Jacobian with the section 6.1 bookkeeping."""
@@ -278,7 +295,8 @@ class PaperLMSolver(Solver):
         rp = np.asarray(self._path_res(ca.DM(Wp), *ctx["path_args"]))
         Jp = (rp[:, 1:] - rp[:, :1]) / h.reshape(-1)
         rT, JT = self._turn_rows(w, h.reshape(-1), ctx)
-        return np.concatenate([rU0, rp[:, 0], rT]), np.vstack([JU, Jp, JT])
+        rB, JB = self._clearance_rows(w, ctx)
+        return np.concatenate([rU0, rp[:, 0], rT, rB]), np.vstack([JU, Jp, JT, JB])
 
     def _feasible_set(self, data: ProblemData, bound: float):
         """The ellipsoid on the waypoints (times the pitch box with orientation)."""
