@@ -143,9 +143,9 @@ typedef struct {
     double primal_infeasibility;        /* largest constraint violation [unit] */
     double hard_cost;                   /* C at the path, hard visibility test (reported) */
     double start_hard_cost;             /* C at the initial path, hard visibility test */
-    int improved;                       /* 1: hard_cost < start_hard_cost; 0: the solution
-                                           was not better under the hard test, and when it
-                                           was worse the initial path is returned */
+    int improved;                       /* 1: the solver's path is returned (strictly
+                                           better than the initial path by the guard's
+                                           rules below); 0: the initial path is returned */
     int status;                         /* enum nlpplan_status (of the solver's solution) */
     /* The never-worse guard (the rules of nlpplan.planner.guard): the solver's path
      * replaces the initial path only when strictly better: valid over invalid, keeping
