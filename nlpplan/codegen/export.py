@@ -11,8 +11,10 @@ folder holds:
   (dual and primal infeasibility: the status, since the generated solver reports none) and
   ``nlpplan_weights`` (the criterion's weights ``rho`` of the prior and the caller's point
   weights, as ``Planner.planning_data``; ``model.criteria``);
-  ``nlpplan_hard_cost`` (C under the hard visibility test: like ``Planner.plan``,
-  ``nlpplan_plan`` returns the initial path when the solution is worse under it);
+  ``nlpplan_hard_cost`` (C under the hard visibility test, what each hard constraint
+  group is broken by and whether the path is valid: ``nlpplan_plan``'s never-worse guard,
+  the rules of ``planner.guard``, returns the initial path unless the solution is strictly
+  better);
   ``nlpplan_initial`` (the variables of the initial waypoints with the look-at cameras'
   orientation, and the variable bounds) and ``nlpplan_rotations`` (the cameras' rotations);
   ``nlpplan_look_at`` (the start's and the goal's look-at rotations: the defaults of the
