@@ -180,3 +180,25 @@ def test_choose_prefers_feasible_then_least_cost_then_less_breaking():
     assert guard.choose([start, cheaper, feasible]) == 1
     assert guard.choose([start, invalid]) == 0
     assert guard.choose([feasible, A("plan", np.zeros(1), cost=3.0)]) == 0  # a tie
+
+
+def test_a_better_reference_is_returned(planned):
+    # a plan of another solve passed as a reference beats a one-iteration solve
+    import dataclasses
+
+    from nlpplan.planner import Planner, Reference
+
+    pl, data = planned
+    good = pl.plan(data)
+    opts = pl.options
+    short = Planner(dataclasses.replace(opts, solver=dataclasses.replace(opts.solver,
+                                                                         max_iter=1)),
+                    pl.n_points)
+    alone = short.plan(data)
+    assert pl.hard_cost(alone.w, data) > pl.hard_cost(good.w, data)
+    r = short.plan(data, references=[Reference("earlier plan", good.w)])
+    np.testing.assert_array_equal(r.w, good.w)
+    assert r.improved and r.note.endswith("; the earlier plan is returned")
+    assert [g["name"] for g in r.extra["guard"]] == ["start path", "earlier plan",
+                                                     "optimizer's path"]
+    assert [g["chosen"] for g in r.extra["guard"]] == [False, True, False]

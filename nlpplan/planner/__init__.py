@@ -2,6 +2,7 @@
 nested ``PlannerOptions`` and one report (``report.PlanReport``)."""
 
 from nlpplan.model.constraints import HARD_TOL
+from nlpplan.planner.guard import Reference
 from nlpplan.planner.options import (
     BOUND_KINDS,
     POSE_MODES,
@@ -20,5 +21,5 @@ from nlpplan.planner.report import PlanReport, hard_violations, plan_report, tur
 __all__ = ["BOUND_KINDS", "CONTINUATION_FACTOR", "CONTINUATION_STAGES", "HARD_TOL",
            "POSE_MODES", "CostOptions", "MarginalPlanningData", "ObstacleOptions",
            "OrientationOptions", "PlanCallbacks", "PlanReport", "Planner", "PlannerOptions",
-           "PlanningData", "PoseOptions", "VisibilityOptions", "hard_violations",
+           "PlanningData", "PoseOptions", "Reference", "VisibilityOptions", "hard_violations",
            "plan_report", "prior_uncertainty", "turn_angles"]

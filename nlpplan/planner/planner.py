@@ -175,9 +175,12 @@ class Planner:
 
     # ------------------------------------------------------------------ the pipeline
     def plan(self, data: ProblemData, w0=None, warm: SolveResult | None = None,
-             n_free: int | None = None, bound: float | None = None) -> SolveResult:
+             n_free: int | None = None, bound: float | None = None,
+             references=()) -> SolveResult:
         """Prepare, solve from ``w0`` (default: the straight path) inside the configured
-        bound, refine and guard.
+        bound, refine and guard (``guard.never_worse``: against the start and the
+        ``references``, ``guard.Reference`` paths in this problem's variables, e.g. a
+        simpler mode's plan; the best valid, feasible, cheapest is returned).
 
         With ``solver.multistart: k > 0`` also from ``k`` initial paths sampled (seed
         ``options.seed``) inside the ellipsoid (the tight one when ``bound: none``); the
@@ -197,12 +200,13 @@ class Planner:
             bounds = self.bounds(data, n_free)
             bound = bounds["L"]
         self.callbacks.interrupt()
-        sol = self._solve(problem, solver, full, data, w0, warm, bound, bounds, n_free)
+        sol = self._solve(problem, solver, full, data, w0, warm, bound, bounds, n_free,
+                          tuple(references))
         self.callbacks.interrupt()
         self.callbacks.solved(sol)
         return sol
 
-    def _solve(self, problem, solver, full, data, w0, warm, bound, bounds, n_free):
+    def _solve(self, problem, solver, full, data, w0, warm, bound, bounds, n_free, references):
         """Solve (one start or multistart), refine and guard (see ``plan``)."""
         o = self.options
         k = int(o.solver.multistart or 0)
@@ -231,7 +235,8 @@ class Planner:
                                    sample_bound=sample_bound, time_limit=o.solver.time_limit)
         if o.visibility.continuation and k <= 0:
             sol = refine(sol, data, bound)
-        return never_worse(solver, sol, data, solver.start_point(data, w0, warm), hard, bound)
+        return never_worse(solver, sol, data, solver.start_point(data, w0, warm), hard, bound,
+                           references)
 
     # ------------------------------------------------------------------ reports
     def report(self, w, data: ProblemData, n_free: int | None = None) -> PlanReport:
