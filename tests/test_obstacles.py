@@ -246,7 +246,8 @@ def test_segment_samples_are_configurable():
     problem = ViewPathProblem(Planner(planner_options(cfg), 10).shape(3))
     assert problem.shape.segment_samples == 9
     # one residual per obstacle and sample point: 4 segments x 10 + the goal
-    assert problem.n_residuals == 10 + 4 * 4 + (4 * 10 + 1)  # 4-vector path residual per segment
+    # (4-vector path residual per segment; the interest clearance's K = 3 rows)
+    assert problem.n_residuals == 10 + 4 * 4 + (4 * 10 + 1) + 3
     with pytest.raises(ConfigError, match=r"path\.segment_samples: expected an integer >= 1"):
         cfg.with_overrides({"path.segment_samples": 0})
 

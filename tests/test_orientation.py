@@ -12,6 +12,7 @@ from nlpplan.errors import ConfigError
 from nlpplan.model.camera import Intrinsics, rotation_numeric
 from nlpplan.model.information import information_from_views
 from nlpplan.problem import ProblemData, ProblemShape, ViewPathProblem
+from nlpplan.problem.terms.clearance import has_clearance
 
 UP = np.array([0.0, 0.0, 1.0])
 INTR = Intrinsics(520.0, 480.0, 310.0, 250.0, 640.0, 480.0, k1=-0.05, k2=0.01)
@@ -260,6 +261,12 @@ def test_paper_lm_differences_over_all_variables(mode, goal):
     ctx = solver._setup(data)
     r, J = solver._oriented_residual_jac(x, ctx, 1e-7)
     r_ex, J_ex = (np.asarray(v) for v in problem.residual_jac(x, problem.pack(data)))
+    if has_clearance(problem.shape):  # its K rows (before the turning rows) are zero
+        K = problem.shape.n_free      # here: paper-lm leaves them out where they are
+        n = r_ex.size - problem.shape.turning * 9 * (problem.shape.n_cameras - 1)
+        rows = np.r_[0:n - K, n:r_ex.size]
+        assert not np.any(r_ex[n - K:n]) and not np.any(J_ex[n - K:n])
+        r_ex, J_ex = r_ex[rows], J_ex[rows]
     np.testing.assert_allclose(r, r_ex.ravel(), rtol=1e-9, atol=1e-15)
     np.testing.assert_allclose(solver._residual(x, ctx), r_ex.ravel(), rtol=1e-9, atol=1e-15)
     np.testing.assert_allclose(J, J_ex, rtol=1e-3, atol=1e-5 * np.abs(J_ex).max())

@@ -41,14 +41,16 @@ POSES = ("known", "estimated")  # the uncertainty terms, by how the future poses
 
 def default_terms(shape: ProblemShape, poses: str = "known") -> list:
     """The terms of the view-path cost, in the order they are summed: the uncertainty
-    (``poses`` ``known`` or ``estimated``), the path length, the obstacles, the turning
-    term with ``shape.turning`` and, last (it adds exact zeros away from the interest
-    point), the interest clearance of the look-at modes (``terms.clearance``)."""
+    (``poses`` ``known`` or ``estimated``), the path length, the obstacles, the interest
+    clearance of the look-at modes (``terms.clearance``: exact zeros away from the
+    interest point, so the sums are those without it) and the turning term with
+    ``shape.turning`` (its residual rows last)."""
     if poses not in POSES:
         raise ConfigError(f"poses must be one of {POSES}, got {poses!r}")
     uncertainty = KnownPoses() if poses == "known" else EstimatedPoses()
-    return ([uncertainty, PathLength(), Obstacles()] + ([Turning()] if shape.turning else [])
-            + ([InterestClearance()] if has_clearance(shape) else []))
+    return ([uncertainty, PathLength(), Obstacles()]
+            + ([InterestClearance()] if has_clearance(shape) else [])
+            + ([Turning()] if shape.turning else []))
 
 
 def _sum(values):

@@ -249,7 +249,7 @@ class PaperLMSolver(Solver):
                         np.zeros((rp.shape[0], x.size - 3 * K))])  # no path term in theta
         rT, JT = self._turn_rows(x, h, ctx)
         rB, JB = self._clearance_rows(x, ctx)
-        return np.concatenate([rU0, rp[:, 0], rT, rB]), np.vstack([JU, Jp, JT, JB])
+        return np.concatenate([rU0, rp[:, 0], rB, rT]), np.vstack([JU, Jp, JB, JT])
 
     def _measure(self, L6: np.ndarray) -> np.ndarray:
         """The criterion's per-point measure (``problem.shape.measure``) of informations
@@ -270,7 +270,7 @@ class PaperLMSolver(Solver):
             L = self._infos(self._info_cost, w.reshape(-1, 3), ctx)
         t = self._measure(ctx["L_fixed"] + L.sum(0))
         rp = np.asarray(self._path_res_one(ca.DM(w), *ctx["path_args"])).ravel()
-        return np.concatenate([np.sqrt(ctx["rho"] * t / ctx["n_eff"]), rp, rT, rB])
+        return np.concatenate([np.sqrt(ctx["rho"] * t / ctx["n_eff"]), rp, rB, rT])
 
     def _residual_jac(self, w, ctx, step: float):
         """Residual and its forward-difference Jacobian with the section 6.1 bookkeeping."""
@@ -296,7 +296,7 @@ class PaperLMSolver(Solver):
         Jp = (rp[:, 1:] - rp[:, :1]) / h.reshape(-1)
         rT, JT = self._turn_rows(w, h.reshape(-1), ctx)
         rB, JB = self._clearance_rows(w, ctx)
-        return np.concatenate([rU0, rp[:, 0], rT, rB]), np.vstack([JU, Jp, JT, JB])
+        return np.concatenate([rU0, rp[:, 0], rB, rT]), np.vstack([JU, Jp, JB, JT])
 
     def _feasible_set(self, data: ProblemData, bound: float):
         """The ellipsoid on the waypoints (times the pitch box with orientation)."""
