@@ -12,6 +12,7 @@ from test_orientation import INTR, UP, ref_heading, scene
 
 import reference as ref
 from nlpplan.errors import ConfigError, SceneError
+from nlpplan.problem.terms.clearance import has_clearance
 
 MODES = ("look-at", "yaw", "yaw-pitch", "free")
 PITCH = 0.1  # camera.pitch of the yaw cases [rad]
@@ -232,10 +233,17 @@ def test_paper_lm_jacobian_with_turning_matches_central_differences(mode, goal):
     jac = solver._oriented_residual_jac if problem.shape.n_theta else solver._residual_jac
     r, J = jac(x, ctx, solver.options.fd_step)
     n_turn = 9 * (problem.shape.n_cameras - 1)
-    assert r.size == problem.n_residuals and np.any(np.abs(r[-n_turn:]) > 1e-3)
+    # the interest clearance's K rows (before the turning rows) are zero here: paper-lm
+    # leaves them out where they are
+    K = problem.shape.n_free if has_clearance(problem.shape) else 0
+    n = problem.n_residuals
+    keep = np.r_[0:n - n_turn - K, n - n_turn:n]
+    assert r.size == keep.size and np.any(np.abs(r[-n_turn:]) > 1e-3)
 
     def res(v):
-        return np.asarray(problem.residual(v, p)).ravel()
+        full = np.asarray(problem.residual(v, p)).ravel()
+        assert not np.any(full[n - n_turn - K:n - n_turn])
+        return full[keep]
 
     np.testing.assert_allclose(r, res(x), rtol=1e-10, atol=1e-14)
     np.testing.assert_allclose(solver._residual(x, ctx), res(x), rtol=1e-10, atol=1e-14)

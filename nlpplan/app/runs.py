@@ -20,6 +20,7 @@ from nlpplan.errors import NlpplanError
 from nlpplan.model.camera import check_pose, rotation_numeric
 from nlpplan.model.information import information_from_views, trace_inv_sym3_array
 from nlpplan.planner import PlanCallbacks, Planner, prior_uncertainty
+from nlpplan.planner.guard import path_breaks
 from nlpplan.problem.terms.clearance import LOOK_AT_MODES
 from nlpplan.scenes.scene import Scene, interest_point
 
@@ -180,13 +181,13 @@ def _plan_scene(cfg, scene: Scene, frames, report) -> dict:
         solve_time_s=sol.solve_time_s, smooth_cost=sol.cost, history=sol.history,
         inside_bound=bool(_inside_bound(optimized["path"], bounds["L"])),
         improved=bool(sol.improved), reason=sol.note,
-        breaks=planner.broken_constraints(sol.w, data, bounds["L"]),
+        breaks=path_breaks(planner, sol.w, data, bounds["L"]),
     )
     if sol.multistart:  # every start's local minimum (cost, path, status), best first
         optimized["multistart"] = sol.multistart
     straight = planner.evaluate(w_straight, data)
     straight.update(status="straight", message="straight line, not optimized", iterations=0,
-                    solve_time_s=0.0, breaks=planner.broken_constraints(w_straight, data))
+                    solve_time_s=0.0, breaks=path_breaks(planner, w_straight, data))
     result = {
         "name": cfg.name,
         "scene": {"kind": cfg.scene.kind, "n_points": scene.n_points, "notes": scene.notes},

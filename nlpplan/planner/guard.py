@@ -178,6 +178,20 @@ def broken_constraints(problem, x: np.ndarray, data: ProblemData, p, bound: floa
     return out
 
 
+def path_breaks(planner, w, data: ProblemData, bound: float = math.inf,
+                n_free: int | None = None) -> dict:
+    """``broken_constraints`` of the path ``w`` of ``planner`` (a ``Planner``) on ``data``
+    (the data it was planned on) within the ellipsoid ``bound``: constraint -> a sentence;
+    empty when it keeps every hard constraint (or is not finite)."""
+    problem, _ = planner.problem_and_solver(n_free)
+    data = planner.planning_data(data)
+    x = np.asarray(problem.initial_variables(np.asarray(w, float), data), float).ravel()
+    if not np.all(np.isfinite(x)):
+        return {}
+    found = broken_constraints(problem, x, data, problem.pack(data), bound)
+    return {name: text for name, (_, text) in found.items()}
+
+
 def assess(problem, name: str, w, data: ProblemData, p, hard_cost,
            bound: float = math.inf) -> Assessment:
     """The ``Assessment`` of the path ``w`` named ``name`` (``hard_cost(w)``: its hard C;

@@ -281,19 +281,6 @@ class Planner:
             return 0.0
         return float((data.gamma if weight is None else weight) * T)
 
-    def broken_constraints(self, w, data: ProblemData, bound: float = math.inf,
-                           n_free: int | None = None) -> dict:
-        """``guard.broken_constraints`` of the path ``w`` on ``data`` (the data it was
-        planned on) within the ellipsoid ``bound``: constraint name -> a sentence; empty
-        when it keeps every hard constraint (or is no valid path: see ``guard.assess``)."""
-        problem, _ = self.problem_and_solver(n_free)
-        data = self.planning_data(data)
-        x = np.asarray(problem.initial_variables(np.asarray(w, float), data), float).ravel()
-        if not np.all(np.isfinite(x)):
-            return {}
-        found = broken_constraints(problem, x, data, problem.pack(data), bound)
-        return {name: text for name, (_, text) in found.items()}
-
     def check_endpoints(self, data: ProblemData) -> None:
         """``guard.check_endpoints`` of this planner's obstacles."""
         check_endpoints(self.obstacles, data)

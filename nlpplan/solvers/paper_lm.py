@@ -29,6 +29,7 @@ every camera at once, so the bookkeeping above does not apply).
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass
@@ -55,6 +56,32 @@ class PaperLMOptions(DampingOptions):
 
     fd_step: float = positive(1.5e-8, "forward-difference step h = fd_step (1 + |x|) "
                               "[scene units]: ~sqrt(machine epsilon)")
+
+
+@functools.lru_cache(maxsize=16)
+def _clearance(shape):
+    """``terms.clearance.clearance_function`` of ``shape`` (None without the term)."""
+    return clearance_function(shape) if has_clearance(shape) else None
+
+
+def _clearance_rows(shape, x, ctx):
+    """The interest clearance's residual rows at the variables ``x`` and their exact
+    Jacobian, only where they are not all zero (inside the margin): away from the interest
+    point the residual is the one without them, bit for bit."""
+    f = _clearance(shape)
+    r, Jr = (np.zeros(0), None) if f is None else f(ca.DM(x), *ctx["path_args"][:2],
+                                                     ctx["c"])[:2]
+    r = np.asarray(r).ravel()
+    if not r.any():
+        return np.zeros(0), np.zeros((0, x.size))
+    return r, np.asarray(Jr)
+
+
+def _turn_residual(solver, x, args) -> np.ndarray:
+    """The turning residual of ``solver`` at ``x`` (empty without the term: ``args``
+    None; ``_turn_res_one`` exists only with it)."""
+    return (np.zeros(0) if args is None else
+            np.asarray(solver._turn_res_one(ca.DM(x), *args)).ravel())
 
 
 def _information(fn, R: np.ndarray, P: np.ndarray, ctx) -> np.ndarray:
@@ -97,7 +124,6 @@ class PaperLMSolver(Solver):
                               "sqp, soft obstacles, or camera.max_turn null")
         shape = problem.shape
         N, K = shape.n_points, shape.n_free
-        self._clearance = clearance_function(shape) if has_clearance(shape) else None
         self._pose = pose_function(tuple(float(u) for u in shape.up))
         info = view_information_function(shape.intrinsics, "soft", shape.edge_inset)
         # One call evaluates every point in every camera of a batch: map over the points
@@ -138,26 +164,15 @@ class PaperLMSolver(Solver):
                                [1, 2, 3, 4, 5, 6], [])
 
     def _turn_rows(self, x, h, ctx):
-        """Turning residual rows at ``x`` and their forward differences with steps ``h``
-        (one per variable): ``(r, J)``, empty without the turning term."""
+        """``(r, J)``: ``_clearance_rows`` and the turning rows at ``x`` with their forward
+        differences with steps ``h`` (one per variable); empty without either."""
+        rB, JB = _clearance_rows(self.problem.shape, x, ctx)
         if ctx["turn_args"] is None:
-            return np.zeros(0), np.zeros((0, x.size))
+            return rB, JB
         X = np.tile(x[:, None], (1, x.size + 1))
         X[np.arange(x.size), np.arange(1, x.size + 1)] += h
         rt = np.asarray(self._turn_res(ca.DM(X), *ctx["turn_args"]))
-        return rt[:, 0], (rt[:, 1:] - rt[:, :1]) / h
-
-    def _clearance_rows(self, x, ctx):
-        """The interest clearance's residual rows at the variables ``x`` and their exact
-        Jacobian (``terms.clearance``), only where they are not all zero (inside the
-        margin): away from the interest point the residual is the one without them."""
-        if self._clearance is None:
-            return np.zeros(0), np.zeros((0, x.size))
-        r, Jr, _ = self._clearance(ca.DM(x), *ctx["clearance_args"])
-        r = np.asarray(r).ravel()
-        if not r.any():
-            return np.zeros(0), np.zeros((0, x.size))
-        return r, np.asarray(Jr)
+        return np.concatenate([rB, rt[:, 0]]), np.vstack([JB, (rt[:, 1:] - rt[:, :1]) / h])
 
     def _oriented_functions(self, shape, per_cam) -> None:
         """With orientation variables: the rotation of a camera from its position and its
@@ -197,8 +212,7 @@ class PaperLMSolver(Solver):
                 "rho": data.weights(), "n_eff": data.normalizer(),
                 "pose_aware": self.problem.pose_aware,
                 "turn_args": ([ca.DM(data.start), ca.DM(data.goal), c, R_start, R_goal,
-                               scal["gamma"]] if shape.turning else None),
-                "clearance_args": [ca.DM(data.start), ca.DM(data.goal), c]}
+                               scal["gamma"]] if shape.turning else None)}
 
     def _infos(self, fn, P: np.ndarray, ctx) -> np.ndarray:
         """Information (n_cam, N, 6) of every point in the cameras at the rows of ``P``."""
@@ -248,8 +262,7 @@ class PaperLMSolver(Solver):
         Jp = np.hstack([(rp[:, 1:] - rp[:, :1]) / h[:3 * K],
                         np.zeros((rp.shape[0], x.size - 3 * K))])  # no path term in theta
         rT, JT = self._turn_rows(x, h, ctx)
-        rB, JB = self._clearance_rows(x, ctx)
-        return np.concatenate([rU0, rp[:, 0], rB, rT]), np.vstack([JU, Jp, JB, JT])
+        return np.concatenate([rU0, rp[:, 0], rT]), np.vstack([JU, Jp, JT])
 
     def _measure(self, L6: np.ndarray) -> np.ndarray:
         """The criterion's per-point measure (``problem.shape.measure``) of informations
@@ -259,9 +272,8 @@ class PaperLMSolver(Solver):
     def _residual(self, w, ctx) -> np.ndarray:
         if ctx["pose_aware"]:
             return self._marginal_residual(w, ctx)
-        rT = (np.zeros(0) if ctx["turn_args"] is None else
-              np.asarray(self._turn_res_one(ca.DM(w), *ctx["turn_args"])).ravel())
-        rB, _ = self._clearance_rows(w, ctx)
+        rT = np.concatenate([_clearance_rows(self.problem.shape, w, ctx)[0], _turn_residual(
+            self, w, ctx["turn_args"])])
         if ctx["oriented"]:
             P, TH = self._cameras(w, ctx)
             L = self._oriented_infos(self._info_cams, P, TH, ctx)
@@ -270,7 +282,7 @@ class PaperLMSolver(Solver):
             L = self._infos(self._info_cost, w.reshape(-1, 3), ctx)
         t = self._measure(ctx["L_fixed"] + L.sum(0))
         rp = np.asarray(self._path_res_one(ca.DM(w), *ctx["path_args"])).ravel()
-        return np.concatenate([np.sqrt(ctx["rho"] * t / ctx["n_eff"]), rp, rB, rT])
+        return np.concatenate([np.sqrt(ctx["rho"] * t / ctx["n_eff"]), rp, rT])
 
     def _residual_jac(self, w, ctx, step: float):
         """Residual and its forward-difference Jacobian with the section 6.1 bookkeeping."""
@@ -295,8 +307,7 @@ class PaperLMSolver(Solver):
         rp = np.asarray(self._path_res(ca.DM(Wp), *ctx["path_args"]))
         Jp = (rp[:, 1:] - rp[:, :1]) / h.reshape(-1)
         rT, JT = self._turn_rows(w, h.reshape(-1), ctx)
-        rB, JB = self._clearance_rows(w, ctx)
-        return np.concatenate([rU0, rp[:, 0], rB, rT]), np.vstack([JU, Jp, JB, JT])
+        return np.concatenate([rU0, rp[:, 0], rT]), np.vstack([JU, Jp, JT])
 
     def _feasible_set(self, data: ProblemData, bound: float):
         """The ellipsoid on the waypoints (times the pitch box with orientation)."""
