@@ -87,6 +87,7 @@ def triangulate(
     masks: Sequence[np.ndarray],
     max_iter: int = 20,
     tol: float = 1e-12,
+    projection=None,
 ) -> np.ndarray:
     """Triangulate points from known views: midpoint initialization, then Gauss-Newton.
 
@@ -101,6 +102,7 @@ def triangulate(
         Gauss-Newton iterations of the refinement (``bundle_adjust``).
     tol : float
         Relative step / cost-decrease tolerance of the refinement.
+    projection : the refinement's projection (``bundle_adjust``); None: CasADi's.
 
     Returns
     -------
@@ -120,7 +122,8 @@ def triangulate(
     Rs, ps, obs, ms, n = _check_views(intr, rotations, centres, observations, masks)
     _require_two_views(ms)
     X0 = _midpoint(_per_view(intr, len(Rs)), Rs, ps, obs, ms, n)
-    X, _ = bundle_adjust(intr, Rs, ps, obs, ms, X0, max_iter=max_iter, tol=tol)
+    X, _ = bundle_adjust(intr, Rs, ps, obs, ms, X0, max_iter=max_iter, tol=tol,
+                         projection=projection)
     return X
 
 
@@ -135,6 +138,7 @@ def bundle_adjust(
     tol: float = 1e-12,
     *,
     underdetermined: str = "raise",
+    projection=None,
 ) -> tuple[np.ndarray, dict]:
     """Structure-only bundle adjustment: minimize each point's reprojection error, poses fixed.
 
@@ -169,6 +173,9 @@ def bundle_adjust(
         error per observation), ``initial_rms_px`` (the same at ``X0``), ``converged`` (bool,
         every estimated point met the tolerance) and ``held`` ((H,) int indices of the points
         kept at ``X0``).
+    projection : callable or None
+        ``(uv, depth, J) = projection(X (3, N), R, p)`` as ``projection_function(intr)``
+        (that Function when None): a compiled evaluation of it (the session map's).
     """
     Rs, ps, obs, ms, n = _check_views(intr, rotations, centres, observations, masks)
     X = _check_start(X0, n, underdetermined, max_iter)
@@ -177,7 +184,7 @@ def bundle_adjust(
     counts = np.sum(ms, axis=0)
     held = np.flatnonzero(counts < 2)
     estimated = np.flatnonzero(counts >= 2)
-    views = _Views(_projections(_per_view(intr, len(Rs))), Rs, ps, obs, ms)
+    views = _Views(_view_projections(projection, intr, len(Rs)), Rs, ps, obs, ms)
     n_obs = int(np.sum(counts[estimated]))
     initial_cost = views.costs(estimated, X[estimated])
 
@@ -220,7 +227,7 @@ class _Views:
     """The validated views of a bundle adjustment and their projection functions (one per
     view)."""
 
-    fs: list
+    fs: list  # per view: a ca.Function or a callable with its signature (``projection``)
     Rs: list
     ps: list
     obs: list
@@ -233,8 +240,11 @@ class _Views:
         """Squared reprojection error [px^2] of points ``idx`` placed at ``Xs``."""
         c = np.zeros(idx.size)
         for f, R, p, o, m in self:
-            uv, _ = _project(f, R, p, Xs, jacobian=False)
-            c += np.where(m[idx], np.sum((uv - o[idx]) ** 2, axis=1), 0.0)
+            sel = np.flatnonzero(m[idx])  # the points this view observed (others add 0)
+            if not sel.size:
+                continue
+            uv, _ = _project(f, R, p, Xs[sel], jacobian=False)
+            c[sel] += np.sum((uv - o[idx[sel]]) ** 2, axis=1)
         return c
 
 
@@ -248,14 +258,16 @@ def _damped_step(views: _Views, X: np.ndarray, active: np.ndarray, mu: np.ndarra
     c = np.zeros(active.size)
     scale = np.zeros(active.size)
     for f, R, p, o, m in views:
-        uv, J = _project(f, R, p, Xa, jacobian=True)
-        w = m[active]
-        r = np.where(w[:, None], uv - o[active], 0.0)
-        J = np.where(w[:, None, None], J, 0.0)
-        H += np.einsum("nki,nkj->nij", J, J)
-        g += np.einsum("nki,nk->ni", J, r)
-        c += np.sum(r * r, axis=1)
         scale += np.linalg.norm(Xa - p, axis=1)
+        sel = np.flatnonzero(m[active])  # the points this view observed (others add 0)
+        if not sel.size:
+            continue
+        uv, J = _project(f, R, p, Xa[sel], jacobian=True)
+        r = uv - o[active[sel]]
+        # J^T J and J^T r of the two pixel rows, written out (einsum is slower on these)
+        H[sel] += J[:, 0, :, None] * J[:, 0, None, :] + J[:, 1, :, None] * J[:, 1, None, :]
+        g[sel] += J[:, 0, :] * r[:, 0, None] + J[:, 1, :] * r[:, 1, None]
+        c[sel] += np.sum(r * r, axis=1)
     scale /= len(views.Rs)
     d = np.einsum("nii->ni", H)
     Hd = H + (mu + MU_MIN)[:, None, None] * (d[:, :, None] * np.eye(3))
@@ -301,6 +313,19 @@ def _per_view(intr, k: int) -> list[Intrinsics]:
         raise TypeError(f"intr must be an Intrinsics or a sequence of {k} (one per view), got "
                         f"{type(intr).__name__}")
     return intrs
+
+
+def _view_projections(projection, intr, k: int) -> list:
+    """The projection of each of ``k`` views: ``projection`` (one callable for every view, or
+    a sequence of ``k``), else CasADi's of each view's camera (``_projections``)."""
+    if projection is None:
+        return _projections(_per_view(intr, k))
+    if callable(projection):
+        return [projection] * k
+    fs = list(projection)
+    if len(fs) != k:
+        raise TypeError(f"projection must be one callable or {k} (one per view), got {len(fs)}")
+    return fs
 
 
 def _projections(intrs: list[Intrinsics]) -> list[ca.Function]:

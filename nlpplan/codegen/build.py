@@ -613,3 +613,101 @@ def load(rec: BuildRecord, name: str) -> ca.Function:
     except RuntimeError as err:
         text = (str(err).strip().splitlines() or [""])[0]
         raise CompileError(f"cannot load {name} from {rec.path}: {text}") from None
+
+
+def build_c_library(group: str, source, key_text: str, compiler: str, flags,
+                    describe: dict | None = None) -> BuildRecord:
+    """A shared library compiled from C text, from the cache or freshly built (the point
+    kernels: their C is nlpplan's own, not CasADi's).
+
+    Parameters
+    ----------
+    group : name of the library (``<group>.so``).
+    source : zero-argument callable returning the C text; called on a cache miss only.
+    key_text : everything that determines the text (part of the key, with the compiler,
+        ``flags`` and the machine).
+    compiler : path of the C compiler; flags : its flags (``-shared -fPIC`` included).
+    describe : JSON-ready notes stored in ``info.json``.
+
+    The same cache rules as ``build_libraries``: the cache's marker, a hit checked
+    (``entry_problem``: size and SHA-256) before it is trusted, a damaged entry rebuilt with
+    one warning, a new library loaded in a child process first, ``info.json`` written last,
+    locking and atomic placement. ``CacheError`` if the cache cannot be written,
+    ``CompileError`` if the compiler fails or its library cannot be loaded.
+    """
+    flags = list(flags)
+    key = hashlib.sha256(json.dumps({
+        "group": group, "text": key_text, "compiler": compiler_identity(compiler),
+        "flags": flags, "machine": platform.machine()}, sort_keys=True).encode()
+    ).hexdigest()[:20]
+    root = cache_root()
+    entry = root / key
+    try:
+        writable = _claim(root)
+        reason = entry_problem(entry, group, [], record=writable) if entry.exists() else ""
+        if reason is None:
+            _touch(entry)
+            rec = BuildRecord(key, group, entry / f"{group}.so", compiled=False)
+            BUILD_LOG.append(rec)
+            return rec
+        _usable(root)
+        with _exclusive(root / f".{key}.lock"):
+            again = entry_problem(entry, group, [], record=True) if entry.exists() else ""
+            rec = (BuildRecord(key, group, entry / f"{group}.so", compiled=False)
+                   if again is None else
+                   _build_c(group, source, key, entry, compiler, flags, describe))
+    except OSError as err:
+        raise CacheError(f"compile cache {root} is not usable ({err.strerror or err}); "
+                         "set NLPPLAN_CACHE to a writable folder") from None
+    if reason and rec.compiled:
+        warnings.warn(f"solver.compiled: compile cache entry {entry} was damaged ({reason}); "
+                      "it was rebuilt", RuntimeWarning, stacklevel=2)
+    BUILD_LOG.append(rec)
+    return rec
+
+
+def _build_c(group, source, key, entry, compiler, flags, describe) -> BuildRecord:
+    """Write, compile, check and move into place one ``build_c_library`` entry."""
+    if entry.exists():  # damaged (``entry_problem``): rebuild it
+        shutil.rmtree(entry, ignore_errors=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{key}.tmp-", dir=entry.parent))
+    try:
+        t0 = time.perf_counter()
+        (tmp / f"{group}.c").write_text(source())
+        gen_s = time.perf_counter() - t0
+        cmd = [compiler, *flags, "-o", str(tmp / f"{group}.so"), str(tmp / f"{group}.c"), "-lm"]
+        limit = compiler_timeout()
+        t0 = time.perf_counter()
+        try:
+            out = _run(cmd, limit)
+        except OSError as err:
+            raise CompileError(f"cannot run the C compiler {compiler}: {err}") from None
+        except subprocess.TimeoutExpired:
+            raise CompileError(f"C compiler {compiler} still running after {limit:g} s, "
+                               "killed (time limit: NLPPLAN_CC_TIMEOUT [s])") from None
+        if out.returncode != 0:
+            tail = "\n".join((out.stderr or out.stdout).strip().splitlines()[-20:])
+            raise CompileError(f"C compiler failed ({' '.join(cmd[:-2])} ...):\n{tail}")
+        comp_s = time.perf_counter() - t0
+        (tmp / f"{group}.c").unlink()
+        lib = tmp / f"{group}.so"
+        problem = probe(lib, [])  # never load a library that would crash us
+        if problem is not None:
+            raise CompileError(f"the library {compiler} built for {group} is not usable: "
+                               f"{problem}")
+        _write_info(tmp, {  # last: an entry with a valid info.json is complete
+            "key": key, "group": group, "functions": [], "flags": flags,
+            "compiler": compiler_identity(compiler), "generate_s": gen_s, "compile_s": comp_s,
+            **(describe or {}), "size": lib.stat().st_size, "sha256": _digest(lib)})
+        _share(tmp)
+        try:
+            os.rename(tmp, entry)
+        except OSError:
+            if not (entry / f"{group}.so").is_file():
+                raise
+            shutil.rmtree(tmp, ignore_errors=True)
+        return BuildRecord(key, group, entry / f"{group}.so", compiled=True,
+                           generate_s=gen_s, compile_s=comp_s)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise

@@ -25,6 +25,16 @@ each image with its camera. Estimated poses (gtsam) take one camera for all imag
 
 Memory: the adjustment works on dense (images x map points) arrays, built afresh at each
 update: ``O(I N)`` per image added.
+
+Incremental updates (``MapOptions.full_every`` > 1, known poses): with the poses fixed every
+point's adjustment is its own problem (no point couples to another: the BA graph has no
+edges between points), so after an image only the points it observed (the new ones among
+them) can move. Those are adjusted over the images that observed them, and only their
+priors are rebuilt and only they are tested as outliers; every ``full_every``-th image (and
+on ``PointMap.adjust_all``) the whole map is, as without the option. The two agree to the
+adjustment's tolerance (a converged point that is adjusted again moves by rounding-level
+steps; tests and benchmarks/kernels.md). With measured poses the adjustment is joint and
+every update is full.
 """
 
 from __future__ import annotations
@@ -35,9 +45,10 @@ import numpy as np
 
 from nlpplan.errors import SessionError
 from nlpplan.estimation import bundle_adjust, triangulate
+from nlpplan.loop.map_cameras import MapCameras
 from nlpplan.loop.sources import Views
 from nlpplan.model.camera import Intrinsics, project_points
-from nlpplan.model.information import information_from_views, singular_points
+from nlpplan.model.information import singular_points
 
 
 @dataclass(frozen=True)
@@ -50,11 +61,20 @@ class MapOptions:
     min_parallax_deg : smallest largest angle between two of its viewing rays [deg], >= 0.
     max_reprojection_px : a map point with a larger reprojection error [px] in any of its
         images after the adjustment is dropped; None keeps every point.
+    full_every : every this many images the whole map is adjusted; in between only the
+        points the image observed (module notes: incremental updates). 1 (default): every
+        image adjusts the whole map.
+    compiled : evaluate the adjustment's projections and the priors' view information in
+        compiled C (``codegen.kernels.pointwise``: the same formulas, many points per
+        instruction) instead of CasADi's virtual machine; without a compiler, or if it fails,
+        the virtual machine with one warning.
     """
 
     min_views: int = 2
     min_parallax_deg: float = 1.0
     max_reprojection_px: float | None = 4.0
+    full_every: int = 1
+    compiled: bool = False
 
     def __post_init__(self):
         if int(self.min_views) != self.min_views or self.min_views < 2:
@@ -67,6 +87,10 @@ class MapOptions:
         if r is not None and not (np.isfinite(r) and r > 0):
             raise SessionError(f"max_reprojection_px must be a number > 0 [px] or None, got "
                                f"{r!r}")
+        if isinstance(self.full_every, bool) or int(self.full_every) != self.full_every \
+                or self.full_every < 1:
+            raise SessionError("full_every must be an integer >= 1 (images between two "
+                               f"adjustments of the whole map), got {self.full_every!r}")
 
 
 @dataclass
@@ -104,8 +128,10 @@ class PointMap:
     prior: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
     dropped: set = field(default_factory=set)
     last_rms_px: float = 0.0
+    _cams: MapCameras = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
+        self._cams = MapCameras(self.options.compiled)
         if self.pose_prior_sigma is not None:
             from nlpplan.loop.gtsam_ba import check_camera
 
@@ -121,7 +147,7 @@ class PointMap:
         (needs ``pose_prior_sigma``); ``camera``: the image's camera (None: ``intrinsics``).
         Returns counts ``entered``, ``dropped``, ``observed`` (keypoints of this image) and
         the adjustment's ``rms_px``."""
-        camera = self.check_camera(camera)
+        camera = _checked_camera(self, camera)
         if not known and self.pose_prior_sigma is None:
             raise SessionError("a measured (not known) image pose needs the pose prior of "
                                "cost.poses: estimated (cost.pose_prior_sigma)")
@@ -138,57 +164,85 @@ class PointMap:
                 track = self.tracks.setdefault(pid, [])
                 if not track or track[-1][0] != k:  # seen twice in one image: counts once
                     track.append((k, float(u), float(v)))
-            entered = self._enter_new()
-            n_dropped = self._refine()
+            entered = self._enter_new(observations)
+            touched = self._touched(observations, k)
+            n_dropped = self._refine() if touched is None else self._refine_points(touched)
         except BaseException:  # nothing of a refused image stays: the map is as before
-            self._undo(k, saved)
+            _undo(self, k, saved)
             raise
         return {"entered": entered, "dropped": n_dropped, "observed": len(observations),
-                "rms_px": self.last_rms_px}
-
-    def _undo(self, k: int, saved) -> None:
-        """Forget image ``k`` (the last) and restore the map ``saved`` before it."""
-        (self.rotations, self.centres, self.ids, self.points, self.prior, self.dropped,
-         self.last_rms_px) = saved
-        for lst in (self.cameras, self.measured, self.image_ids):
-            del lst[k:]
-        for pid in [p for p, t in self.tracks.items() if t and t[-1][0] == k]:
-            self.tracks[pid].pop()
-            if not self.tracks[pid]:
-                del self.tracks[pid]
+                "rms_px": self.last_rms_px,
+                "adjusted": self.n_points + n_dropped if touched is None else touched.size}
 
     def check_camera(self, camera) -> Intrinsics:
         """``camera`` (None: ``intrinsics``) if an image may be added with it, else
-        ``SessionError`` (not an ``Intrinsics``; another camera with estimated poses)."""
-        if camera is None:
-            return self.intrinsics
-        if not isinstance(camera, Intrinsics):
-            raise SessionError(f"camera must be an Intrinsics (the image's camera), got "
-                               f"{type(camera).__name__}")
-        if self.pose_prior_sigma is not None and camera != self.intrinsics:
-            raise SessionError("cost.poses: estimated adjusts every image with one camera "
-                               "(the planning camera); this image's camera differs from it")
-        return camera
+        ``SessionError``."""
+        return _checked_camera(self, camera)
 
-    def _information(self, X, masks) -> np.ndarray:
-        """(N, 6) information of the points ``X`` from the images that observed them
-        (``masks``), each image with its own camera: the sum over the cameras' groups."""
-        L = np.zeros((X.shape[0], 6))
-        for cam in dict.fromkeys(self.cameras):
-            sel = [k for k, c in enumerate(self.cameras) if c == cam]
-            L += information_from_views(cam, X, [self.rotations[k] for k in sel],
-                                        [self.centres[k] for k in sel], self.sigma,
-                                        observed=[masks[k] for k in sel])
-        return L
+    def _information(self, X, masks, views=None) -> np.ndarray:
+        """(N, 6) information of ``X`` from the images ``views`` (None: all) that observed
+        them (``masks``), each with its camera (``MapCameras.information``)."""
+        views = list(range(len(self.centres))) if views is None else list(views)
+        return self._cams.information([self.cameras[k] for k in views],
+                                      [self.rotations[k] for k in views],
+                                      [self.centres[k] for k in views], X, masks, self.sigma)
 
-    def _candidates(self) -> list:
-        """Ids not yet in the map, never dropped, with enough views and parallax."""
+    def _projections(self, views):
+        return self._cams.projections([self.cameras[k] for k in views])
+
+    def _project(self, k: int, X) -> np.ndarray:
+        """Pixels (N, 2) of the points ``X`` in image ``k``."""
+        return self._cams.project(self.cameras[k], self.rotations[k], self.centres[k], X)
+
+    def adjust_all(self) -> int:
+        """Adjust the whole map now (the full update); returns the points dropped."""
+        return self._refine()
+
+    def _touched(self, observations, k: int):
+        """Indices (into ``ids``) of the map points image ``k`` observed, or None when this
+        update adjusts the whole map (``full_every``, measured poses)."""
+        every = int(self.options.full_every)
+        if every == 1 or (k + 1) % every == 0 or any(m is not None for m in self.measured):
+            return None
+        return np.flatnonzero(np.isin(self.ids, np.fromiter(observations, np.int64,
+                                                             len(observations))))
+
+    def _refine_points(self, idx: np.ndarray) -> int:
+        """``_refine`` of the map points ``idx`` alone over the images that observed them
+        (the others keep their points and priors: module notes); the rms is theirs."""
+        if not idx.size:
+            return 0
+        new = self.ids.size - self.prior.shape[0]  # entered now (observed: all in idx)
+        self.prior = np.vstack([self.prior, np.zeros((new, 6))])
+        obs, masks = self._dense(self.ids[idx].tolist())
+        used = [j for j in range(len(self.centres)) if masks[j].any()]
+        Rs, cs = [self.rotations[j] for j in used], [self.centres[j] for j in used]
+        obs, masks = [obs[j] for j in used], [masks[j] for j in used]
+        X, info = bundle_adjust([self.cameras[j] for j in used], Rs, cs, obs, masks,
+                                self.points[idx], underdetermined="keep",
+                                projection=self._projections(used))
+        L = self._information(X, masks, used)
+        keep = _inliers(self, X, L, used, obs, masks)
+        self.points[idx], self.prior[idx] = X, L
+        gone = idx[~keep]
+        self.dropped.update(int(p) for p in self.ids[gone])
+        stay = np.ones(self.ids.size, dtype=bool)
+        stay[gone] = False
+        self.ids, self.points, self.prior = self.ids[stay], self.points[stay], self.prior[stay]
+        self.last_rms_px = float(info["rms_px"])
+        return int(gone.size)
+
+    def _candidates(self, fresh=None) -> list:
+        """Ids not yet in the map, never dropped, with enough views and parallax; only
+        those in ``fresh`` when given (the ids the last image observed: with fixed poses no
+        other track changed since the last test)."""
         in_map = set(self.ids.tolist())
         o = self.options
         cos_min = np.cos(np.radians(o.min_parallax_deg))
         out = []
         for pid, track in self.tracks.items():
-            if len(track) < o.min_views or pid in in_map or pid in self.dropped:
+            if len(track) < o.min_views or pid in in_map or pid in self.dropped or (
+                    fresh is not None and pid not in fresh):
                 continue
             rays = self._rays(track)
             if o.min_parallax_deg <= 0 or np.min(rays @ rays.T) <= cos_min:
@@ -217,16 +271,17 @@ class PointMap:
                 masks[k][i] = True
         return obs, masks
 
-    def _enter_new(self) -> int:
+    def _enter_new(self, fresh=None) -> int:
         """Triangulate the candidates and append those in front of their cameras."""
-        cand = self._candidates()
+        fixed = all(m is None for m in self.measured)  # poses that never move
+        cand = self._candidates(fresh if fixed else None)
         if not cand:
             return 0
         obs, masks = self._dense(cand)
         used = [k for k in range(len(self.centres)) if masks[k].any()]
         X = triangulate([self.cameras[k] for k in used], [self.rotations[k] for k in used],
                         [self.centres[k] for k in used], [obs[k] for k in used],
-                        [masks[k] for k in used])
+                        [masks[k] for k in used], projection=self._projections(used))
         ok = np.all(np.isfinite(X), axis=1)
         for k in used:
             _, depth = project_points(self.cameras[k], self.rotations[k], self.centres[k], X)
@@ -248,18 +303,10 @@ class PointMap:
             X, info, L = self._full_adjustment(obs, masks)
         else:
             X, info = bundle_adjust(list(self.cameras), self.rotations, self.centres, obs,
-                                    masks, self.points, underdetermined="keep")
+                                    masks, self.points, underdetermined="keep",
+                                    projection=self._projections(range(len(self.centres))))
             L = self._information(X, masks)
-        keep = np.ones(len(ids), dtype=bool)
-        if self.options.max_reprojection_px is not None:
-            worst = np.zeros(len(ids))
-            for k in range(len(self.centres)):
-                uv, _ = project_points(self.cameras[k], self.rotations[k], self.centres[k], X)
-                e = np.where(masks[k], np.linalg.norm(uv - np.nan_to_num(obs[k]), axis=1), 0.0)
-                worst = np.maximum(worst, e)
-            keep &= ~(worst > self.options.max_reprojection_px)
-        bad, _ = singular_points(L)
-        keep[bad] = False
+        keep = _inliers(self, X, L, list(range(len(self.centres))), obs, masks)
         self.dropped.update(int(p) for p in self.ids[~keep])
         self.ids, self.points, self.prior = self.ids[keep], X[keep], L[keep]
         self.last_rms_px = float(info["rms_px"])
@@ -291,3 +338,45 @@ class PointMap:
             total += float(np.sum(r * r))
             count += int(masks[k].sum())
         return float(np.sqrt(total / count)) if count else float("nan")
+
+
+def _undo(pmap: PointMap, k: int, saved) -> None:
+    """Forget image ``k`` (the last) and restore the map ``saved`` before it."""
+    (pmap.rotations, pmap.centres, pmap.ids, pmap.points, pmap.prior, pmap.dropped,
+     pmap.last_rms_px) = saved
+    for lst in (pmap.cameras, pmap.measured, pmap.image_ids):
+        del lst[k:]
+    for pid in [p for p, t in pmap.tracks.items() if t and t[-1][0] == k]:
+        pmap.tracks[pid].pop()
+        if not pmap.tracks[pid]:
+            del pmap.tracks[pid]
+
+
+def _checked_camera(pmap: PointMap, camera) -> Intrinsics:
+    """``camera`` (None: ``intrinsics``) if an image may be added with it, else
+    ``SessionError`` (not an ``Intrinsics``; another camera with estimated poses)."""
+    if camera is None:
+        return pmap.intrinsics
+    if not isinstance(camera, Intrinsics):
+        raise SessionError(f"camera must be an Intrinsics (the image's camera), got "
+                           f"{type(camera).__name__}")
+    if pmap.pose_prior_sigma is not None and camera != pmap.intrinsics:
+        raise SessionError("cost.poses: estimated adjusts every image with one camera "
+                           "(the planning camera); this image's camera differs from it")
+    return camera
+
+
+def _inliers(pmap: PointMap, X, L, views, obs, masks) -> np.ndarray:
+    """Which points keep: reprojection error within ``max_reprojection_px`` in every
+    image of ``views`` (indices) that observed them, and a positive definite prior."""
+    keep = np.ones(X.shape[0], dtype=bool)
+    if pmap.options.max_reprojection_px is not None:
+        worst = np.zeros(X.shape[0])
+        for k, o, m in zip(views, obs, masks, strict=True):
+            uv = pmap._project(k, X)
+            e = np.where(m, np.linalg.norm(uv - np.nan_to_num(o), axis=1), 0.0)
+            worst = np.maximum(worst, e)
+        keep &= ~(worst > pmap.options.max_reprojection_px)
+    bad, _ = singular_points(L)
+    keep[bad] = False
+    return keep
