@@ -64,7 +64,8 @@ def scene_data(n=N, seed=3, weights=False):
 
 
 def shape(n=N):
-    return ProblemShape(n, 3, INTR, obstacles=OBSTACLES)
+    # the kernels leave the interest clearance out (kernels.library.point_shape)
+    return ProblemShape(n, 3, INTR, obstacles=OBSTACLES, interest_margin=0.0)
 
 
 @pytest.fixture(scope="module")
