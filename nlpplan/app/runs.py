@@ -20,6 +20,8 @@ from nlpplan.errors import NlpplanError
 from nlpplan.model.camera import check_pose, rotation_numeric
 from nlpplan.model.information import information_from_views, trace_inv_sym3_array
 from nlpplan.planner import PlanCallbacks, Planner, prior_uncertainty
+from nlpplan.planner.guard import path_breaks
+from nlpplan.problem.terms.clearance import LOOK_AT_MODES
 from nlpplan.scenes.scene import Scene, interest_point
 
 __all__ = ["expected_information", "information_after", "plan_scene", "point_gains",
@@ -55,12 +57,22 @@ def information_after(cfg, points, prior, path, interest, rotations=None) -> np.
     return prior + information_from_views(intr, points, Rs, cams, cfg.camera.sigma)
 
 
-def check_goal(cfg, goal, interest) -> None:
+def check_goal(cfg, goal, interest, start=None) -> None:
     """``DegeneratePoseError`` for a goal whose camera looks at the interest point from on it
     (or along the up vector), as for a history camera there: its look-at rotation is
-    undefined. A goal with a given rotation (``path.goal_orientation: given``) is free."""
+    undefined. A goal with a given rotation (``path.goal_orientation: given``) is free.
+    With ``start``, the same for each waypoint of the straight path (the initial path and
+    the comparison) when its cameras look at the interest point (``look-at``, ``free``)."""
     if cfg.path.goal_orientation != "given":
         check_pose(goal, interest, cfg.camera.up, "path.goal")
+    if start is None or cfg.camera.orientation not in LOOK_AT_MODES:
+        return
+    K = int(cfg.path.waypoints)
+    t = np.arange(1, K + 1) / (K + 1)
+    s, g = np.asarray(start, float), np.asarray(goal, float)
+    for k, p in enumerate(s[None, :] + t[:, None] * (g - s)[None, :]):
+        check_pose(p, interest, cfg.camera.up,
+                   f"the straight path's waypoint {k + 1} (of path.waypoints = {K})")
 
 
 def point_gains(cfg, scene: Scene, result: dict, interest) -> tuple[np.ndarray, np.ndarray]:
@@ -157,7 +169,7 @@ def _plan_scene(cfg, scene: Scene, frames, report) -> dict:
     start = scene.history[-1]
     goal = np.asarray(cfg.path.goal, dtype=float)
     interest = interest_point(cfg.path.interest, scene.points)
-    check_goal(cfg, goal, interest)
+    check_goal(cfg, goal, interest, start)
     # the start camera's real rotation (a COLMAP scene's start image's; look-at otherwise)
     data = planner.data(scene.points, scene.prior, start, goal, interest,
                         start_rotation=scene.history_rotations[-1])
@@ -175,12 +187,13 @@ def _plan_scene(cfg, scene: Scene, frames, report) -> dict:
         solve_time_s=sol.solve_time_s, smooth_cost=sol.cost, history=sol.history,
         inside_bound=bool(_inside_bound(optimized["path"], bounds["L"])),
         improved=bool(sol.improved), reason=sol.note,
+        breaks=path_breaks(planner, sol.w, data, bounds["L"]),
     )
     if sol.multistart:  # every start's local minimum (cost, path, status), best first
         optimized["multistart"] = sol.multistart
     straight = planner.evaluate(w_straight, data)
     straight.update(status="straight", message="straight line, not optimized", iterations=0,
-                    solve_time_s=0.0)
+                    solve_time_s=0.0, breaks=path_breaks(planner, w_straight, data))
     result = {
         "name": cfg.name,
         "scene": {"kind": cfg.scene.kind, "n_points": scene.n_points, "notes": scene.notes},

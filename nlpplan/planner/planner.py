@@ -21,10 +21,10 @@ from nlpplan.codegen import compile_problem
 from nlpplan.model import constraints as cons
 from nlpplan.model import criteria
 from nlpplan.planner import prepare as prep
-from nlpplan.planner.guard import Guarded, check_endpoints, never_worse
+from nlpplan.planner.guard import Guarded, broken_constraints, check_endpoints, never_worse
 from nlpplan.planner.options import PlannerOptions
 from nlpplan.planner.refine import sharpen, smooth_hard_gap
-from nlpplan.planner.report import PlanReport, hard_violations, plan_report, turning_value
+from nlpplan.planner.report import PlanReport, plan_report, turning_value
 from nlpplan.problem import ProblemData, ProblemShape, ViewPathProblem
 from nlpplan.problem.marginal import MarginalProblemData
 from nlpplan.solvers import SOLVERS, SolveResult, make_solver
@@ -165,19 +165,22 @@ class Planner:
         L = {"paper": paper, "tight": tight, "none": math.inf}[kind]
         # Theorem 1 bounds C(P*) by C(P0) only for a feasible P0: when the straight path
         # violates a hard obstacle constraint no bound computed from it is valid.
-        e, _ = problem.constraints(w0, pd)
-        if np.any(hard_violations(problem, e) > 0):
+        broken = broken_constraints(problem, np.asarray(w0).ravel(), data, pd, math.inf)
+        if broken:
+            what = "; ".join(text for _, text in broken.values())
             return {"kind": kind, "L": math.inf, "paper": paper, "tight": tight,
-                    "note": "the straight path violates a hard obstacle constraint, so the "
-                            "ellipsoid bound is not applied (it could cut off every feasible "
-                            "path)"}
+                    "note": f"the straight path breaks {what}, so the ellipsoid bound is not "
+                            "applied (it could cut off every feasible path)"}
         return {"kind": kind, "L": L, "paper": paper, "tight": tight}
 
     # ------------------------------------------------------------------ the pipeline
     def plan(self, data: ProblemData, w0=None, warm: SolveResult | None = None,
-             n_free: int | None = None, bound: float | None = None) -> SolveResult:
+             n_free: int | None = None, bound: float | None = None,
+             references=()) -> SolveResult:
         """Prepare, solve from ``w0`` (default: the straight path) inside the configured
-        bound, refine and guard.
+        bound, refine and guard (``guard.never_worse``: against the start and the
+        ``references``, ``guard.Reference`` paths in this problem's variables, e.g. a
+        simpler mode's plan; the best valid, feasible, cheapest is returned).
 
         With ``solver.multistart: k > 0`` also from ``k`` initial paths sampled (seed
         ``options.seed``) inside the ellipsoid (the tight one when ``bound: none``); the
@@ -197,12 +200,13 @@ class Planner:
             bounds = self.bounds(data, n_free)
             bound = bounds["L"]
         self.callbacks.interrupt()
-        sol = self._solve(problem, solver, full, data, w0, warm, bound, bounds, n_free)
+        sol = self._solve(problem, solver, full, data, w0, warm, bound, bounds, n_free,
+                          tuple(references))
         self.callbacks.interrupt()
         self.callbacks.solved(sol)
         return sol
 
-    def _solve(self, problem, solver, full, data, w0, warm, bound, bounds, n_free):
+    def _solve(self, problem, solver, full, data, w0, warm, bound, bounds, n_free, references):
         """Solve (one start or multistart), refine and guard (see ``plan``)."""
         o = self.options
         k = int(o.solver.multistart or 0)
@@ -231,7 +235,8 @@ class Planner:
                                    sample_bound=sample_bound, time_limit=o.solver.time_limit)
         if o.visibility.continuation and k <= 0:
             sol = refine(sol, data, bound)
-        return never_worse(solver, sol, data, solver.start_point(data, w0, warm), hard)
+        return never_worse(solver, sol, data, solver.start_point(data, w0, warm), hard, bound,
+                           references)
 
     # ------------------------------------------------------------------ reports
     def report(self, w, data: ProblemData, n_free: int | None = None) -> PlanReport:

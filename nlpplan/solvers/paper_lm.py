@@ -29,6 +29,7 @@ every camera at once, so the bookkeeping above does not apply).
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass
@@ -44,6 +45,7 @@ from nlpplan.model.criteria import point_measure
 from nlpplan.model.information import view_information_function
 from nlpplan.problem import SCALARS, ProblemData
 from nlpplan.problem.poses import camera_rotations
+from nlpplan.problem.terms.clearance import clearance_function, has_clearance
 from nlpplan.problem.viewpath import single_camera
 from nlpplan.solvers.base import Solver, SolveResult, SolveStatus, positive, raise_if_interrupted
 from nlpplan.solvers.lm import DampingOptions, levenberg_marquardt
@@ -55,6 +57,32 @@ class PaperLMOptions(DampingOptions):
 
     fd_step: float = positive(1.5e-8, "forward-difference step h = fd_step (1 + |x|) "
                               "[scene units]: ~sqrt(machine epsilon)")
+
+
+@functools.lru_cache(maxsize=16)
+def _clearance(shape):
+    """``terms.clearance.clearance_function`` of ``shape`` (None without the term)."""
+    return clearance_function(shape) if has_clearance(shape) else None
+
+
+def _clearance_rows(shape, x, ctx):
+    """The interest clearance's residual rows at the variables ``x`` and their exact
+    Jacobian, only where they are not all zero (inside the margin): away from the interest
+    point the residual is the one without them, bit for bit."""
+    f = _clearance(shape)
+    r, Jr = (np.zeros(0), None) if f is None else f(ca.DM(x), *ctx["path_args"][:2],
+                                                     ctx["c"])[:2]
+    r = np.asarray(r).ravel()
+    if not r.any():
+        return np.zeros(0), np.zeros((0, x.size))
+    return r, np.asarray(Jr)
+
+
+def _turn_residual(solver, x, args) -> np.ndarray:
+    """The turning residual of ``solver`` at ``x`` (empty without the term: ``args``
+    None; ``_turn_res_one`` exists only with it)."""
+    return (np.zeros(0) if args is None else
+            np.asarray(solver._turn_res_one(ca.DM(x), *args)).ravel())
 
 
 def _information(fn, R: np.ndarray, P: np.ndarray, ctx) -> np.ndarray:
@@ -145,14 +173,15 @@ class PaperLMSolver(Solver):
                                [1, 2, 3, 4, 5, 6], [])
 
     def _turn_rows(self, x, h, ctx):
-        """Turning residual rows at ``x`` and their forward differences with steps ``h``
-        (one per variable): ``(r, J)``, empty without the turning term."""
+        """``(r, J)``: ``_clearance_rows`` and the turning rows at ``x`` with their forward
+        differences with steps ``h`` (one per variable); empty without either."""
+        rB, JB = _clearance_rows(self.problem.shape, x, ctx)
         if ctx["turn_args"] is None:
-            return np.zeros(0), np.zeros((0, x.size))
+            return rB, JB
         X = np.tile(x[:, None], (1, x.size + 1))
         X[np.arange(x.size), np.arange(1, x.size + 1)] += h
         rt = np.asarray(self._turn_res(ca.DM(X), *ctx["turn_args"]))
-        return rt[:, 0], (rt[:, 1:] - rt[:, :1]) / h
+        return np.concatenate([rB, rt[:, 0]]), np.vstack([JB, (rt[:, 1:] - rt[:, :1]) / h])
 
     def _oriented_functions(self, shape, per_cam) -> None:
         """With orientation variables: the rotation of a camera from its position and its
@@ -245,15 +274,14 @@ class PaperLMSolver(Solver):
         return np.concatenate([rU0, rp[:, 0], rT]), np.vstack([JU, Jp, JT])
 
     def _measure(self, L6: np.ndarray) -> np.ndarray:
-        """The criterion's per-point measure (``problem.shape.measure``) of informations
-        ``L6`` (..., 6)."""
+        """The criterion's per-point measure (``shape.measure``) of informations (..., 6)."""
         return point_measure(self.problem.shape.measure, L6)
 
     def _residual(self, w, ctx) -> np.ndarray:
         if ctx["pose_aware"]:
             return self._marginal_residual(w, ctx)
-        rT = (np.zeros(0) if ctx["turn_args"] is None else
-              np.asarray(self._turn_res_one(ca.DM(w), *ctx["turn_args"])).ravel())
+        rT = np.concatenate([_clearance_rows(self.problem.shape, w, ctx)[0], _turn_residual(
+            self, w, ctx["turn_args"])])
         if ctx["oriented"]:
             P, TH = self._cameras(w, ctx)
             L = self._oriented_infos(self._info_cams, P, TH, ctx)
