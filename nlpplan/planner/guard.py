@@ -22,11 +22,16 @@ from nlpplan.solvers import SolveResult, SolveStatus
 HARD_TOL = cons.HARD_TOL
 
 
-def never_worse(solver, sol: SolveResult, data: ProblemData, w_start, hard_cost) -> SolveResult:
+def never_worse(solver, sol: SolveResult, data: ProblemData, w_start, hard_cost,
+                reference=None) -> SolveResult:
     """``sol`` (solved by ``solver`` on ``data`` from ``w_start``) with ``improved`` set, or
     the start path if ``sol`` is worse; ``hard_cost(w)`` is the reported hard C of a path
-    (``inf`` for a non-finite one)."""
+    (``inf`` for a non-finite one). ``reference``: another path (the full variables) the
+    plan must not be worse than either (the straight path when ``w_start`` is the simpler
+    model's plan): the better of the two is the one compared and fallen back to."""
     p = solver.problem.pack(data)
+    if reference is not None:
+        w_start = better_path(solver.problem, p, w_start, reference, hard_cost)
     c_start, c_sol = hard_cost(w_start), hard_cost(sol.w)
     v_start = violation(solver.problem, w_start, p)
     v_sol = violation(solver.problem, sol.w, p)
@@ -59,6 +64,15 @@ def never_worse(solver, sol: SolveResult, data: ProblemData, w_start, hard_cost)
     out.multistart, out.improved, out.note = sol.multistart, False, note
     out.extra["hard_cost"] = c_start
     return out
+
+
+def better_path(problem, p, a, b, hard_cost):
+    """Of the paths ``a`` and ``b``: the one violating the hard constraints less (beyond
+    ``HARD_TOL``), else the one of lower hard C; ``a`` on a tie."""
+    va, vb = max(violation(problem, a, p), HARD_TOL), max(violation(problem, b, p), HARD_TOL)
+    if va != vb:
+        return a if va < vb else b
+    return b if hard_cost(b) < hard_cost(a) else a
 
 
 class Guarded:

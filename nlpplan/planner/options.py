@@ -84,6 +84,8 @@ class OrientationOptions:
     mode : ``camera.ORIENTATIONS``; pitch, pitch_limits : of the yaw modes;
     goal : ``look-at``, ``free`` or ``given`` (``goal_rotation``, 3 x 3);
     max_turn : largest rotation between consecutive cameras, or None.
+    staged : start an oriented solve from the plan of the simpler mode (``planner.staged``:
+        look-at -> yaw -> yaw-pitch -> free) and guard against it (default True).
     """
 
     mode: str = "look-at"
@@ -92,6 +94,7 @@ class OrientationOptions:
     goal: str = "look-at"
     goal_rotation: tuple | None = None
     max_turn: float | None = None
+    staged: bool = True
 
 
 @dataclass(frozen=True)
@@ -101,6 +104,7 @@ class PoseOptions:
 
     mode: str = "known"
     prior_sigma: tuple[float, float] = (0.02, 0.2)
+    staged: bool = True  # estimated poses start from the known-pose plan (planner.staged)
 
     def __post_init__(self):
         if self.mode not in POSE_MODES:

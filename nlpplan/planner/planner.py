@@ -25,6 +25,7 @@ from nlpplan.planner.guard import Guarded, check_endpoints, never_worse
 from nlpplan.planner.options import PlannerOptions
 from nlpplan.planner.refine import sharpen, smooth_hard_gap
 from nlpplan.planner.report import PlanReport, hard_violations, plan_report, turning_value
+from nlpplan.planner.staged import simpler_options, stage_entry, staged_start
 from nlpplan.problem import ProblemData, ProblemShape, ViewPathProblem
 from nlpplan.problem.marginal import MarginalProblemData
 from nlpplan.solvers import SOLVERS, SolveResult, make_solver
@@ -66,6 +67,7 @@ class Planner:
         self.n_planned = self.n_points if subset is None else min(int(subset), self.n_points)
         self._cache: dict[int, tuple] = {}
         self.obstacles = options.obstacles.items
+        self._simpler: Planner | None | bool = False  # simpler(): built when first asked
 
     # ------------------------------------------------------------------ problems
     def shape(self, n_free: int) -> ProblemShape:
@@ -190,19 +192,43 @@ class Planner:
         full = data
         data = self.planning_data(data)
         problem, solver = self.problem_and_solver(n_free)
+        staged = w0 is None and warm is None and self.simpler() is not None
+        given_bound = bound  # the simpler plans compute their own bound unless one is given
         if w0 is None:
             w0 = problem.straight_waypoints(data.start, data.goal)
         bounds = None
         if bound is None:
             bounds = self.bounds(data, n_free)
             bound = bounds["L"]
+        reference, stages = None, []
+        if staged:
+            # the simpler model's plan (in this problem's variables) is the start; the
+            # straight path stays a reference the plan is not worse than
+            reference = solver.start_point(data, w0, None)
+            w0, stages = staged_start(self.simpler(), problem, full, data, n_free,
+                                      given_bound)
         self.callbacks.interrupt()
-        sol = self._solve(problem, solver, full, data, w0, warm, bound, bounds, n_free)
+        sol = self._solve(problem, solver, full, data, w0, warm, bound, bounds, n_free,
+                          reference)
+        if stages:
+            sol.extra = {**sol.extra, "stages": [*stages, stage_entry(self.options, sol)]}
+            sol.iterations += sum(st["iterations"] for st in stages)
+            sol.solve_time_s += sum(st["solve_time_s"] for st in stages)
         self.callbacks.interrupt()
         self.callbacks.solved(sol)
         return sol
 
-    def _solve(self, problem, solver, full, data, w0, warm, bound, bounds, n_free):
+    def simpler(self) -> Planner | None:
+        """The planner of the simpler model this one's plans start from
+        (``staged.simpler_options``), built once; None for the simplest model."""
+        if self._simpler is False:
+            opts = simpler_options(self.options)
+            self._simpler = None if opts is None else Planner(
+                opts, self.n_points, PlanCallbacks(interrupt=self.callbacks.interrupt))
+        return self._simpler
+
+    def _solve(self, problem, solver, full, data, w0, warm, bound, bounds, n_free,
+               reference=None):
         """Solve (one start or multistart), refine and guard (see ``plan``)."""
         o = self.options
         k = int(o.solver.multistart or 0)
@@ -231,7 +257,8 @@ class Planner:
                                    sample_bound=sample_bound, time_limit=o.solver.time_limit)
         if o.visibility.continuation and k <= 0:
             sol = refine(sol, data, bound)
-        return never_worse(solver, sol, data, solver.start_point(data, w0, warm), hard)
+        return never_worse(solver, sol, data, solver.start_point(data, w0, warm), hard,
+                           reference)
 
     # ------------------------------------------------------------------ reports
     def report(self, w, data: ProblemData, n_free: int | None = None) -> PlanReport:

@@ -1,0 +1,117 @@
+"""Staged starts: a richer model's solve starts from the simpler model's optimum.
+
+Each orientation mode contains the one before it in ``SIMPLER_MODE`` when they share the
+pitch settings (``yaw`` at ``camera.pitch`` is ``yaw-pitch`` with that pitch; ``yaw-pitch``
+is ``free`` without roll; ``look-at`` is ``yaw`` where the look-at pitch is
+``camera.pitch``), and estimated poses plan the same variables as known poses. So the
+simpler model's plan, written in the richer model's variables (``convert_variables``), is
+a feasible start of the richer solve, and the guard compares the richer plan with it under
+the richer model's hard cost: the richer plan is never worse by construction.
+
+The chain is ``look-at -> yaw -> yaw-pitch -> free`` (``yaw-pitch`` starts from ``look-at``
+when ``camera.pitch`` is outside ``camera.pitch_limits``), and estimated poses start from
+the known-pose plan of the same orientation mode (itself staged).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from nlpplan.errors import SceneError
+from nlpplan.model.camera import heading_pitch_roll, rotation_numeric
+from nlpplan.planner.options import PlannerOptions
+from nlpplan.planner.prepare import PlanningData
+from nlpplan.problem import ProblemData
+from nlpplan.problem.marginal import MarginalProblemData
+
+# The mode each oriented mode starts from (see the module notes).
+SIMPLER_MODE = {"yaw": "look-at", "yaw-pitch": "yaw", "free": "yaw-pitch"}
+
+
+def simpler_options(options: PlannerOptions) -> PlannerOptions | None:
+    """The options of the simpler model a plan of ``options`` starts from, or None (the
+    simplest model, or staging switched off): known poses for estimated ones (the same
+    orientation), else ``SIMPLER_MODE``'s orientation with the same pitch settings. The
+    goal camera keeps its setting where the simpler mode takes it (``look-at`` has no
+    orientation variables, so its goal looks at the interest point; a given goal rotation,
+    which the yaw modes may not take, makes their goal free: a start only, the plan is
+    compared with it under the given goal)."""
+    o = options.orientation
+    if options.poses.estimated and options.poses.staged:
+        return dataclasses.replace(
+            options, poses=dataclasses.replace(options.poses, mode="known"))
+    if o.mode not in SIMPLER_MODE or not o.staged:
+        return None
+    mode = SIMPLER_MODE[o.mode]
+    lo, hi = o.pitch_limits
+    if mode == "yaw" and not lo <= o.pitch <= hi:
+        mode = "look-at"  # yaw at camera.pitch is no yaw-pitch camera
+    goal, goal_rotation = o.goal, o.goal_rotation
+    if mode == "look-at" and goal == "free":
+        goal = "look-at"
+    if goal == "given" and mode in ("yaw", "yaw-pitch"):
+        # a given rotation the yaw modes may not take (roll, pitch): their goal is free
+        goal, goal_rotation = "free", None
+    orient = dataclasses.replace(o, mode=mode, goal=goal, goal_rotation=goal_rotation)
+    return dataclasses.replace(options, orientation=orient)
+
+
+def simpler_data(data: ProblemData, options: PlannerOptions) -> ProblemData:
+    """``data`` for the simpler model of ``simpler_options``: without the pose prior when
+    the simpler model has known poses (the same class of preparation)."""
+    if options.poses.estimated or not isinstance(data, MarginalProblemData):
+        return data
+    cls = PlanningData if isinstance(data, PlanningData) else ProblemData
+    kw = {f.name: getattr(data, f.name) for f in dataclasses.fields(ProblemData) if f.init}
+    kw["prior"] = data.prior6
+    return cls(**kw)
+
+
+def convert_variables(problem, rotations: np.ndarray, w: np.ndarray,
+                      data: ProblemData) -> np.ndarray:
+    """The variables ``x = [w; theta]`` of ``problem`` whose cameras at the waypoints ``w``
+    (3K) take the world-to-camera ``rotations`` (M, 3, 3; start to goal, as
+    ``SolveResult.rotations``) as closely as the mode allows: ``yaw`` their heading,
+    ``yaw-pitch`` heading and pitch (clipped to the limits), ``free`` the rotation vector
+    ``v`` with ``exp([v]x)^T look_at = R`` (exact)."""
+    sh = problem.shape
+    w = np.asarray(w, dtype=float).reshape(-1)[: 3 * sh.n_free]
+    if sh.n_theta == 0:
+        return w
+    P = problem.path(w, data.start, data.goal)
+    theta = []
+    for j in range(sh.n_oriented):
+        R, p = np.asarray(rotations[j + 1], dtype=float), P[j + 1]
+        if sh.orientation == "free":
+            La = rotation_numeric(p, data.interest, sh.up)
+            theta.append(Rotation.from_matrix(La @ R.T).as_rotvec())
+            continue
+        psi, pitch, _ = heading_pitch_roll(R, sh.up)
+        if sh.orientation == "yaw":
+            theta.append([psi])
+        else:
+            theta.append([psi, float(np.clip(pitch, *sh.pitch_limits))])
+    x = np.concatenate([w, np.concatenate(theta)])
+    if not np.all(np.isfinite(x)):
+        raise SceneError("the simpler model's plan has non-finite rotations")
+    return x
+
+
+def stage_entry(options: PlannerOptions, sol) -> dict:
+    """One stage of ``extra["stages"]``: the model, its hard C and its cost in time."""
+    return {"orientation": options.orientation.mode, "poses": options.poses.mode,
+            "hard_cost": float(sol.extra.get("hard_cost", np.nan)),
+            "iterations": int(sol.iterations), "solve_time_s": float(sol.solve_time_s)}
+
+
+def staged_start(sub, problem, full: ProblemData, data: ProblemData, n_free, bound):
+    """The plan of the simpler model's planner ``sub`` of ``full`` (inside ``bound``; None:
+    the simpler planner's own, so that it is that planner's plan exactly) as the
+    variables of ``problem`` (prepared ``data``), and the stages so far
+    (``extra["stages"]``, simplest first, each with its own iterations and time)."""
+    sol = sub.plan(simpler_data(full, sub.options), n_free=n_free, bound=bound)
+    stages = [dict(st) for st in sol.extra.get("stages") or [stage_entry(sub.options, sol)]]
+    return convert_variables(problem, sol.rotations, sol.w, data), stages
