@@ -21,12 +21,16 @@ the exact and the Gauss-Newton Hessian in the positions and the angles (``--curv
 that table alone).
 
 Run from the repository root:
-``PYTHONPATH=. python benchmarks/orientation_speed.py [--no-vm] [--curvature]``; recorded in
+``PYTHONPATH=. python benchmarks/orientation_speed.py [--no-vm] [--exact-only] [--curvature]``
+(every oriented mode twice: from the straight start, ``(straight)``, the solve before the
+staged starts, and ``(staged)``, from the simpler mode's plan, the stages' iterations and
+times included); recorded in
 benchmarks/orientation_speed.md.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -47,7 +51,13 @@ CALLS = 9
 FUNCTIONS = ("cost", "gradient", "residual_jac", "gn_hessian", "hessian")
 
 
-def setup(mode: str, solver: str, hessian: str, compiled: bool) -> dict:
+def staged_options(opts, staged: bool):
+    """``opts`` with the staged start (``planner.staged``) on or off."""
+    return dataclasses.replace(opts, orientation=dataclasses.replace(opts.orientation,
+                                                                     staged=staged))
+
+
+def setup(mode: str, solver: str, hessian: str, compiled: bool, staged: bool = True) -> dict:
     goal = "look-at" if mode == "look-at" else "free"
     sets = ["scene.n_points=1000", "path.waypoints=10", "receding.enabled=false",
             "output.figures=false", f"solver.name={solver}", f"solver.hessian={hessian}",
@@ -55,7 +65,7 @@ def setup(mode: str, solver: str, hessian: str, compiled: bool) -> dict:
             f"path.goal_orientation={goal}"]
     cfg = load_config(ROOT / "configs" / "pointcloud.yaml", sets)
     scene = build_scene(cfg)
-    planner = Planner(planner_options(cfg), scene.n_points)
+    planner = Planner(staged_options(planner_options(cfg), staged), scene.n_points)
     data = planner.data(scene.points, scene.prior, scene.history[-1], cfg.path.goal,
                         interest_point(cfg.path.interest, scene.points))
     t0 = time.perf_counter()
@@ -72,7 +82,9 @@ def first_stage(sol) -> list[float]:
 
 
 def solve_rows(solver: str, hessian: str, compiled: bool) -> list[dict]:
-    rows = {m: setup(m, solver, hessian, compiled) for m in MODES}
+    """Every mode from the straight start (``staged`` off: before) and staged (after)."""
+    rows = {f"{m} ({'staged' if st else 'straight'})": setup(m, solver, hessian, compiled, st)
+            for m in MODES for st in ((False, True) if m != "look-at" else (True,))}
     for r in rows.values():  # warm-up (first calls allocate); the VM's solve is slow
         if compiled:
             r["sol"] = r["planner"].plan(r["data"])
@@ -86,7 +98,7 @@ def solve_rows(solver: str, hessian: str, compiled: bool) -> list[dict]:
             r["sol"] = r["planner"].plan(r["data"])
             r["times"].append(r["sol"].solve_time_s)
     out = []
-    ref_smooth = first_stage(rows["look-at"]["sol"])[-1]
+    ref_smooth = first_stage(rows["look-at (staged)"]["sol"])[-1]
     for m, r in rows.items():
         sol = r["sol"]
         rep = r["planner"].evaluate(sol.w, r["data"])
@@ -95,7 +107,8 @@ def solve_rows(solver: str, hessian: str, compiled: bool) -> list[dict]:
         out.append({"mode": m, "n_var": r["problem"].n_variables, "build": r["build"],
                     "time": float(np.median(r["times"])), "iters": sol.iterations,
                     "U": rep["relative_uncertainty"], "C": rep["cost"], "reach": reach,
-                    "stages": [st["iterations"] for st in sol.extra.get("continuation", [])],
+                    "stages": [st["iterations"] for st in sol.extra.get("stages")
+                               or sol.extra.get("continuation", [])],
                     "status": sol.status.value})
     return out
 
@@ -189,8 +202,8 @@ def main() -> None:
     print("## Solves\n")
     for compiled in ((True, False) if vm else (True,)):
         for solver, hessian in SOLVERS:
-            if not compiled and hessian == "gauss-newton":
-                continue  # the VM's slowest solves; the exact ones tell the same
+            if hessian == "gauss-newton" and (not compiled or "--exact-only" in sys.argv):
+                continue  # the slowest solves; the exact ones tell the same
             print_solves(solver, hessian, compiled)
     print("## Functions\n")
     for compiled in ((True, False) if vm else (True,)):

@@ -40,7 +40,14 @@ def ref_rotations(mode, x, K, start, goal, c, pitch, goal_free):
     th = x[3 * K:].reshape(-1, dof)
     Rs = []
     for j, p in enumerate(P):
-        if j >= th.shape[0]:
+        if j >= th.shape[0] and mode in ("yaw", "yaw-pitch"):
+            # the default goal camera: the look-at heading at the mode's pitch (yaw-pitch:
+            # the look-at pitch clipped to the limits), zero roll
+            z = ref.look_at(p, c, UP)[2]
+            look = np.arcsin(z @ UP)
+            Rs.append(ref_heading(np.arctan2(z[1], z[0]),
+                                  pitch if mode == "yaw" else np.clip(look, -0.6, 0.6)))
+        elif j >= th.shape[0]:
             Rs.append(ref.look_at(p, c, UP))
         elif mode == "yaw":
             Rs.append(ref_heading(th[j, 0], pitch))
@@ -81,8 +88,8 @@ def test_sizes_and_initial_cameras_are_look_at(case):
     assert R.shape == (sh.n_cameras, 3, 3)
     for j, p in enumerate(P):
         R_la = ref.look_at(p, data.interest, UP)
-        if sh.orientation == "yaw" and 1 <= j <= sh.n_oriented:
-            # same heading; the fixed pitch
+        if sh.orientation == "yaw" and j >= 1:
+            # same heading; the fixed pitch (the default goal camera too)
             np.testing.assert_allclose(R[j], ref_heading(np.arctan2(*(R_la[2, 1::-1])), 0.1),
                                        atol=1e-12)
         else:

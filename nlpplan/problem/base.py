@@ -72,7 +72,9 @@ class ProblemShape:
     pitch : the fixed pitch of ``yaw`` [rad] (positive looks up), ``|pitch| < pi/2``.
     pitch_limits : ``(lower, upper)`` pitch bounds of ``yaw-pitch`` [rad] (variable
         bounds), within ``(-pi/2, pi/2)``.
-    goal_orientation : "look-at" (default: the goal camera looks at the interest point),
+    goal_orientation : "look-at" (default: the goal camera looks at the interest point; in
+        ``yaw`` and ``yaw-pitch`` as the mode's camera can: the look-at heading at the
+        fixed pitch, or the look-at pitch clipped to the limits, zero roll),
         "free" (its orientation is a variable too, like the waypoints') or "given" (the
         parameter ``goal_rotation``, ``ProblemData.goal_rotation``); the start's is the
         current camera's (the parameter ``start_rotation``) and never a variable.

@@ -20,7 +20,9 @@ def future_poses(shape: ProblemShape) -> ca.Function:
     orientation variables has ``camera.oriented_rotation``; the goal with
     ``goal_orientation: given`` has ``goal_R`` (``vec`` of its rotation, a parameter); the
     others (all for look-at, the goal unless its orientation is free or given) look at
-    ``c``."""
+    ``c``, in ``yaw`` and ``yaw-pitch`` as the mode's camera can (``mode_look_at_angles``:
+    the look-at heading at the fixed pitch, or the look-at pitch within the limits; zero
+    roll)."""
     K, dof = shape.n_free, shape.orientation_dof
     x = ca.SX.sym("w", shape.n_variables)
     start = ca.SX.sym("start", 3)
@@ -38,6 +40,11 @@ def future_poses(shape: ProblemShape) -> ca.Function:
             R = oriented_rotation(shape.orientation, Pf[:, j], c, th, ca.DM(shape.up),
                                   shape.pitch)
             cams.append(ca.reshape(R, 9, 1))
+        elif shape.orientation in ("yaw", "yaw-pitch"):  # the goal the mode's camera takes
+            R = oriented_rotation(shape.orientation, Pf[:, j], c,
+                                  mode_look_at_angles(shape, Pf[:, j], c), ca.DM(shape.up),
+                                  shape.pitch)
+            cams.append(ca.reshape(R, 9, 1))
         else:
             cams.append(pose(Pf[:, j], c))
     Rf = ca.horzcat(*cams)
@@ -48,6 +55,17 @@ def future_poses(shape: ProblemShape) -> ca.Function:
     )
 
 
+def mode_look_at_angles(shape: ProblemShape, p, c):
+    """The orientation variables of the camera at ``p`` closest to looking at ``c``
+    (``camera.look_at_angles``), the pitch of ``yaw-pitch`` clipped to
+    ``shape.pitch_limits``."""
+    theta = look_at_angles(shape.orientation, p, c, shape.up)
+    if shape.orientation == "yaw-pitch":
+        lo, hi = shape.pitch_limits
+        theta = ca.vertcat(theta[0], ca.fmin(ca.fmax(theta[1], lo), hi))
+    return theta
+
+
 def initial_function(shape: ProblemShape) -> ca.Function:
     """``x = initial(w, start, goal, c)``: the waypoints ``w`` (3K) and the orientation
     variables closest to the look-at cameras there (``camera.look_at_angles``; the pitch of
@@ -56,11 +74,7 @@ def initial_function(shape: ProblemShape) -> ca.Function:
     w = ca.SX.sym("w", 3 * K)
     start, goal, c = ca.SX.sym("start", 3), ca.SX.sym("goal", 3), ca.SX.sym("c", 3)
     P = ca.horzcat(ca.reshape(w, 3, K), goal)
-    theta = [look_at_angles(shape.orientation, P[:, j], c, shape.up)
-             for j in range(shape.n_oriented)]
-    if shape.orientation == "yaw-pitch":
-        lo, hi = shape.pitch_limits
-        theta = [ca.vertcat(t[0], ca.fmin(ca.fmax(t[1], lo), hi)) for t in theta]
+    theta = [mode_look_at_angles(shape, P[:, j], c) for j in range(shape.n_oriented)]
     x = ca.vertcat(w, *theta) if dof else w
     return ca.Function("initial_variables", [w, start, goal, c], [x],
                        ["w", "start", "goal", "c"], ["x"])
