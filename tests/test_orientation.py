@@ -352,6 +352,7 @@ def test_random_headings_turn_the_cameras_about_up():
 
 
 def test_multistart_over_headings_escapes_the_look_along_the_path_saddle():
+    import dataclasses
     from pathlib import Path
 
     import nlpplan
@@ -363,7 +364,11 @@ def test_multistart_over_headings_escapes_the_look_along_the_path_saddle():
         cfg = nlpplan.load_config(root / "configs/two_sides.yaml", [
             "camera.orientation=yaw", f"solver.multistart={k}", "solver.compiled=false"])
         scene = build_scene(cfg)
-        planner = nlpplan.Planner(nlpplan.planner_options(cfg), scene.n_points)
+        opts = nlpplan.planner_options(cfg)
+        # from the straight start (the saddle), not the staged one (tests/test_staged.py)
+        opts = dataclasses.replace(opts, orientation=dataclasses.replace(opts.orientation,
+                                                                         staged=False))
+        planner = nlpplan.Planner(opts, scene.n_points)
         data = planner.data(scene.points, scene.prior, scene.history[-1], cfg.path.goal,
                             scene.points.mean(axis=0))
         costs[k] = planner.evaluate(planner.plan(data).w, data)["cost"]
