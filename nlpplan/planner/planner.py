@@ -25,7 +25,7 @@ from nlpplan.planner.guard import Guarded, check_endpoints, never_worse
 from nlpplan.planner.options import PlannerOptions
 from nlpplan.planner.refine import sharpen, smooth_hard_gap
 from nlpplan.planner.report import PlanReport, hard_violations, plan_report, turning_value
-from nlpplan.planner.staged import simpler_options, stage_entry, staged_start
+from nlpplan.planner.staged import simpler_planner, staged_start, with_stages
 from nlpplan.problem import ProblemData, ProblemShape, ViewPathProblem
 from nlpplan.problem.marginal import MarginalProblemData
 from nlpplan.solvers import SOLVERS, SolveResult, make_solver
@@ -186,49 +186,37 @@ class Planner:
         best result is returned and every run is listed in its ``multistart`` field
         (``multistart.solve_multistart``); each run is refined and guarded against its own
         start, the best against ``w0``. With a subset the solve is on the subset chosen
-        from ``data``'s prior (``planning_data``), every report over all points.
+        from ``data``'s prior (``planning_data``), every report over all points. Without
+        ``w0`` and ``warm`` the solve is staged (``staged``: from the simpler model's plan).
         """
         self.check_endpoints(data)
         full = data
         data = self.planning_data(data)
         problem, solver = self.problem_and_solver(n_free)
-        staged = w0 is None and warm is None and self.simpler() is not None
-        given_bound = bound  # the simpler plans compute their own bound unless one is given
+        reference, stages = None, []
+        if w0 is None and warm is None and self.simpler() is not None:  # staged (see above)
+            reference = solver.start_point(data, None, None)  # the straight path
+            w0, stages = staged_start(self.simpler(), problem, full, data, n_free, bound)
         if w0 is None:
             w0 = problem.straight_waypoints(data.start, data.goal)
         bounds = None
         if bound is None:
             bounds = self.bounds(data, n_free)
             bound = bounds["L"]
-        reference, stages = None, []
-        if staged:
-            # the simpler model's plan (in this problem's variables) is the start; the
-            # straight path stays a reference the plan is not worse than
-            reference = solver.start_point(data, w0, None)
-            w0, stages = staged_start(self.simpler(), problem, full, data, n_free,
-                                      given_bound)
         self.callbacks.interrupt()
-        sol = self._solve(problem, solver, full, data, w0, warm, bound, bounds, n_free,
-                          reference)
-        if stages:
-            sol.extra = {**sol.extra, "stages": [*stages, stage_entry(self.options, sol)]}
-            sol.iterations += sum(st["iterations"] for st in stages)
-            sol.solve_time_s += sum(st["solve_time_s"] for st in stages)
+        sol = with_stages(self._solve(problem, solver, full, data, w0, warm, bound, bounds,
+                                      n_free, reference), stages, self.options)
         self.callbacks.interrupt()
         self.callbacks.solved(sol)
         return sol
 
     def simpler(self) -> Planner | None:
-        """The planner of the simpler model this one's plans start from
-        (``staged.simpler_options``), built once; None for the simplest model."""
+        """``staged.simpler_planner`` of this planner, built once (None: simplest model)."""
         if self._simpler is False:
-            opts = simpler_options(self.options)
-            self._simpler = None if opts is None else Planner(
-                opts, self.n_points, PlanCallbacks(interrupt=self.callbacks.interrupt))
+            self._simpler = simpler_planner(self)
         return self._simpler
 
-    def _solve(self, problem, solver, full, data, w0, warm, bound, bounds, n_free,
-               reference=None):
+    def _solve(self, problem, solver, full, data, w0, warm, bound, bounds, n_free, ref):
         """Solve (one start or multistart), refine and guard (see ``plan``)."""
         o = self.options
         k = int(o.solver.multistart or 0)
@@ -257,8 +245,7 @@ class Planner:
                                    sample_bound=sample_bound, time_limit=o.solver.time_limit)
         if o.visibility.continuation and k <= 0:
             sol = refine(sol, data, bound)
-        return never_worse(solver, sol, data, solver.start_point(data, w0, warm), hard,
-                           reference)
+        return never_worse(solver, sol, data, solver.start_point(data, w0, warm), hard, ref)
 
     # ------------------------------------------------------------------ reports
     def report(self, w, data: ProblemData, n_free: int | None = None) -> PlanReport:

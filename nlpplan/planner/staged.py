@@ -115,3 +115,23 @@ def staged_start(sub, problem, full: ProblemData, data: ProblemData, n_free, bou
     sol = sub.plan(simpler_data(full, sub.options), n_free=n_free, bound=bound)
     stages = [dict(st) for st in sol.extra.get("stages") or [stage_entry(sub.options, sol)]]
     return convert_variables(problem, sol.rotations, sol.w, data), stages
+
+
+def simpler_planner(planner):
+    """A planner (``planner``'s class, its point count and interrupt callback) of
+    ``simpler_options(planner.options)``, or None."""
+    opts = simpler_options(planner.options)
+    if opts is None:
+        return None
+    callbacks = type(planner.callbacks)(interrupt=planner.callbacks.interrupt)
+    return type(planner)(opts, planner.n_points, callbacks)
+
+
+def with_stages(sol, stages: list, options: PlannerOptions):
+    """``sol`` (the last stage's plan) with ``extra["stages"]`` and the totals of all
+    stages' iterations and seconds; ``sol`` itself without earlier stages."""
+    if stages:
+        sol.extra = {**sol.extra, "stages": [*stages, stage_entry(options, sol)]}
+        sol.iterations += sum(st["iterations"] for st in stages)
+        sol.solve_time_s += sum(st["solve_time_s"] for st in stages)
+    return sol

@@ -167,9 +167,8 @@ class PaperLMSolver(Solver):
         R_start, R_goal = (ca.DM(R.ravel(order="F"))
                            for R in self.problem.endpoint_rotations(data))
         if shape.goal_orientation != "given":  # the problem's goal camera (the mode's)
-            x0 = self.problem.initial_variables(
-                self.problem.straight_waypoints(data.start, data.goal), data)
-            R_goal = ca.DM(self.problem.rotations(x0, data)[-1].ravel(order="F"))
+            w_s = self.problem.straight_waypoints(data.start, data.goal)
+            R_goal = ca.DM(self.problem.rotations(w_s, data)[-1].ravel(order="F"))
         L_goal = np.asarray(self._info_one(X, ca.reshape(R_goal, 3, 3), ca.DM(data.goal),
                                            data.sigma, data.sharpness)).T
         oriented = bool(shape.n_theta)
