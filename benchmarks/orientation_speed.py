@@ -46,7 +46,7 @@ from nlpplan.scenes.scene import interest_point
 ROOT = Path(__file__).resolve().parents[1]
 MODES = ("look-at", "yaw", "yaw-pitch", "free")
 SOLVERS = (("ipopt", "exact"), ("ipopt", "gauss-newton"), ("lm", "exact"))
-REPEATS = 3
+REPEATS = 3  # --repeats R: another count
 CALLS = 9
 FUNCTIONS = ("cost", "gradient", "residual_jac", "gn_hessian", "hessian")
 
@@ -93,7 +93,8 @@ def solve_rows(solver: str, hessian: str, compiled: bool) -> list[dict]:
                 r["problem"].straight_waypoints(r["data"].start, r["data"].goal), r["data"])
             for name in FUNCTIONS:
                 getattr(r["problem"], name)(w0, r["problem"].pack(r["data"]))
-    for _ in range(REPEATS if compiled else 1):
+    repeats = int(sys.argv[sys.argv.index("--repeats") + 1]) if "--repeats" in sys.argv else REPEATS
+    for _ in range(repeats if compiled else 1):
         for r in rows.values():  # interleaved: the load drifts alike for every mode
             r["sol"] = r["planner"].plan(r["data"])
             r["times"].append(r["sol"].solve_time_s)
