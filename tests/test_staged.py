@@ -134,14 +134,32 @@ def test_simpler_options_chain():
 @pytest.mark.parametrize("seed", [1, 2, 3, 4, 5, 6])
 def test_each_mode_never_worse_than_the_simpler_one(seed):
     X, prior = two_clusters(seed)
-    costs = {}
+    costs, sols = {}, {}
     for mode in MODES:
         sol, data = plan(options(mode), X, prior)
-        costs[mode] = hard_known(sol, data)
+        costs[mode], sols[mode] = hard_known(sol, data), sol
         np.testing.assert_allclose(costs[mode], sol.extra["hard_cost"], rtol=1e-8)
-    # free <= yaw-pitch <= yaw <= look-at (1e-9: the numpy reference's rounding)
-    for simpler, richer in zip(MODES[:-1], MODES[1:], strict=True):
+    # free <= yaw-pitch <= yaw (1e-9: the numpy reference's rounding): each contains the one
+    # before at these pitch settings
+    for simpler, richer in zip(MODES[1:-1], MODES[2:], strict=True):
         assert costs[richer] <= costs[simpler] * (1 + 1e-9), (seed, costs)
+    # yaw at pitch 0 contains the look-at cameras only where they have pitch 0: yaw is never
+    # worse than the look-at plan's cameras turned to pitch 0 (built here in numpy), and
+    # below the look-at plan itself where that turn changes nothing
+    la = sols["look-at"]
+    turned = np.array([yaw_camera(R) for R in la.rotations])
+    c_turned = hard_known(dataclasses.replace(la, rotations=turned), data)
+    assert costs["yaw"] <= c_turned * (1 + 1e-9), (seed, costs, c_turned)
+    if np.allclose(turned[1:], la.rotations[1:], atol=1e-9):
+        assert costs["yaw"] <= costs["look-at"] * (1 + 1e-9), (seed, costs)
+
+
+def yaw_camera(R):
+    """The zero-roll camera of ``R``'s heading at pitch 0 (rows x_c, y_c, z_c)."""
+    z = R[2] - (R[2] @ UP) * UP
+    z = z / np.linalg.norm(z)
+    x = np.cross(z, UP)
+    return np.vstack([x, np.cross(z, x), z])
 
 
 @pytest.mark.slow
