@@ -18,7 +18,7 @@ import numpy as np
 from nlpplan.app.interrupts import reraise_pending
 from nlpplan.app.output import atomic_dir, atomic_output_file, check_recording, json_safe
 from nlpplan.app.progress import as_reporter
-from nlpplan.app.runs import expected_information, plan_scene, run_one
+from nlpplan.app.runs import expected_information, plan_scene, point_gains, run_one
 from nlpplan.app.scene import build_scene
 from nlpplan.app.sweep import receding_table, run_grid, sweep_grid, table_markdown
 from nlpplan.errors import ResultError
@@ -77,19 +77,49 @@ def _write_scene(path: Path, scene: Scene, interest, cfg=None, result=None) -> N
     np.savez(path, **arrays)
 
 
-def _export_plan(cfg, scene: Scene, result: dict, interest, folder: Path) -> dict:
-    """``colmap_plan/`` and ``trajectory_tum.txt`` of the optimized plan (``result
-    ["optimized"]["path"]``, also for a receding run: the first plan) with the map's points;
-    a COLMAP scene planned with its model's camera writes that camera as it is."""
-    from nlpplan.app.plan_export import export_plan
+def add_times(cfg, result: dict) -> None:
+    """``times`` [s, from 0 at the start, one per path point] and ``duration_s`` of the
+    optimized and the straight path (``plan_export.plan_times``, ``cfg.trajectory``)."""
+    from nlpplan.app.run_exports import plan_times
 
+    for key in ("optimized", "straight"):
+        t = plan_times(cfg, result[key])
+        result[key]["times"], result[key]["duration_s"] = t, float(t[-1])
+
+
+def _export_plan(cfg, scene: Scene, result: dict, gain, uncertainty, folder: Path) -> dict:
+    """The exports of ``output.exports`` (``plan_export.write_run_exports``) of the
+    optimized plan (``result["optimized"]``, also for a receding run: the first plan) with
+    the map's points; a COLMAP scene planned with its model's camera writes that camera as
+    it is."""
+    from nlpplan.app.run_exports import write_run_exports
+
+    if cfg.rig:  # one camera per rig camera, one image per camera and waypoint
+        from nlpplan.app.config.rig import rig_cameras
+        from nlpplan.app.rig_export import export_rig_plan
+
+        return export_rig_plan(folder, rig_cameras(cfg), result["optimized"]["path"],
+                               result["optimized"]["rotations"], scene.points)
     camera = cfg.camera.intrinsics()
     if cfg.scene.kind == "colmap" and cfg.scene.intrinsics == "model":
         from nlpplan.scenes.colmap_pycolmap import planning_camera_any
 
         camera = planning_camera_any(cfg.scene.path)
-    return export_plan(folder, camera, result["optimized"]["path"], interest, cfg.camera.up,
-                       scene.points, rotations=result["optimized"].get("rotations"))
+    return write_run_exports(cfg, camera, result, scene.points, gain, uncertainty, folder)
+
+
+def preflight(cfg) -> None:
+    """Refuse, before anything is built or solved, what the run could only fail on later:
+    an export that cannot be written (``run_exports.check_exports``) and the receding
+    horizon with ``cost.poses: estimated`` without gtsam (its full bundle adjustment,
+    extra ``nlpplan[slam]``)."""
+    from nlpplan.app.run_exports import check_exports
+    from nlpplan.errors import require_extra
+
+    check_exports(cfg)
+    if cfg.cost.poses == "estimated" and cfg.receding.enabled:
+        require_extra("gtsam", "slam", "the receding horizon with cost.poses: estimated (its "
+                      "full bundle adjustment)")
 
 
 def default_out_dir(cfg) -> Path:
@@ -116,6 +146,7 @@ def run(cfg, out_dir: str | os.PathLike | None = None, workers: int = 1,
     with atomic_output_file(rerun, force, inside=out) as rrd, \
             atomic_dir(out, force=force, kind="sweep" if cfg.sweep else "run") as tmp:
         if cfg.sweep:
+            preflight(cfg)
             result = run_sweep(cfg, workers=workers, dask=dask,
                                progress=as_reporter(progress).enabled)
             if "table" in result:
@@ -126,14 +157,17 @@ def run(cfg, out_dir: str | os.PathLike | None = None, workers: int = 1,
 
                     result["figures"] = write_sweep_figures(cfg, result, tmp)
         else:
+            preflight(cfg)
             report = as_reporter(progress)
             report.note(f"{cfg.name}: building the scene ({cfg.scene.kind})")
             scene = build_scene(cfg)
             frames: list = []
             result = plan_scene(cfg, scene, frames, report=report.note)
             interest = interest_point(cfg.path.interest, scene.points)
+            add_times(cfg, result)
             _write_scene(tmp / "scene.npz", scene, interest, cfg, result)
-            result["exports"] = _export_plan(cfg, scene, result, interest, tmp)
+            gain, uncertainty = point_gains(cfg, scene, result, interest)
+            result["exports"] = _export_plan(cfg, scene, result, gain, uncertainty, tmp)
             if rrd is not None:
                 from nlpplan.app.viz import record_run
 
@@ -142,7 +176,7 @@ def run(cfg, out_dir: str | os.PathLike | None = None, workers: int = 1,
             if cfg.output.figures:
                 from nlpplan.app.plotting import write_receding_figure, write_run_figures
 
-                result["figures"] = write_run_figures(cfg, scene, result, tmp)
+                result["figures"] = write_run_figures(cfg, scene, result, tmp, gain=gain)
                 if frames:
                     result["figures"] += write_receding_figure(cfg, scene, frames, tmp)
         result["config"] = cfg.to_dict()

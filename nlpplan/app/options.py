@@ -6,6 +6,7 @@ config as the plain dict of ``result.json["receding"]``."""
 
 from __future__ import annotations
 
+from nlpplan.app.config.rig import rig_cameras
 from nlpplan.errors import ConfigError
 from nlpplan.loop.receding import RecedingOptions, run_receding
 from nlpplan.loop.session import Session, SessionOptions
@@ -63,13 +64,18 @@ def planner_options(cfg) -> PlannerOptions:
                           prior_sigma=tuple(float(v) for v in cost.pose_prior_sigma)),
         obstacles=ObstacleOptions(items=obstacles, segment_samples=cfg.path.segment_samples),
         solver=solver_options(cfg), bound=cfg.bound, seed=int(cfg.seed),
-        waypoints=int(cfg.path.waypoints))
+        waypoints=int(cfg.path.waypoints), rig=rig_cameras(cfg))
 
 
 def receding_options(cfg) -> RecedingOptions:
     """The ``RecedingOptions`` of a config (``path``, ``receding``, ``scene.regularization``,
     ``seed``). ``ConfigError`` for ``receding.horizon: fixed``: the simulated loop flies the
     shrinking horizon (its recorded numbers), the fixed one is the sessions'."""
+    if cfg.rig:
+        raise ConfigError("receding.enabled with rig: the simulated receding loop flies one "
+                          "camera; plan a rig online with the Session (add_image with "
+                          "camera=k per rig camera, docs/rigs.md), or set receding.enabled: "
+                          "false")
     if cfg.receding.horizon != "shrinking":
         raise ConfigError(
             f"receding.horizon: {cfg.receding.horizon!r} is used by online sessions (nlpplan "
@@ -104,7 +110,8 @@ def session_options(cfg) -> SessionOptions:
         goal=tuple(float(v) for v in cfg.path.goal), horizon=cfg.receding.horizon,
         spacing=cfg.receding.spacing, interest=interest,
         map=MapOptions(min_views=int(s.min_views), min_parallax_deg=float(s.min_parallax_deg),
-                       max_reprojection_px=s.max_reprojection_px),
+                       max_reprojection_px=s.max_reprojection_px,
+                       full_every=int(s.full_every), compiled=bool(s.compiled_map)),
         bucket_base=int(s.bucket_base), bucket_growth=float(s.bucket_growth))
 
 

@@ -14,14 +14,16 @@ import numpy as np
 
 from nlpplan.app.interrupts import reraise_pending
 from nlpplan.app.options import planner_options, receding_result
+from nlpplan.app.progress import compile_estimate_s
 from nlpplan.app.scene import build_scene
 from nlpplan.errors import NlpplanError
 from nlpplan.model.camera import check_pose, rotation_numeric
-from nlpplan.model.information import information_from_views
+from nlpplan.model.information import information_from_views, trace_inv_sym3_array
 from nlpplan.planner import PlanCallbacks, Planner, prior_uncertainty
 from nlpplan.scenes.scene import Scene, interest_point
 
-__all__ = ["expected_information", "information_after", "plan_scene", "run_one"]
+__all__ = ["expected_information", "information_after", "plan_scene", "point_gains",
+           "run_one"]
 
 # Relative slack of the check that the optimized waypoints lie inside the ellipsoid bound.
 BOUND_RTOL = 1e-9
@@ -44,6 +46,12 @@ def information_after(cfg, points, prior, path, interest, rotations=None) -> np.
         Rs = [rotation_numeric(p, interest, cfg.camera.up) for p in cams]
     else:
         Rs = list(np.asarray(rotations, dtype=float)[1:])
+    if cfg.rig:  # every camera of the rig at the body poses
+        from nlpplan.app.config.rig import rig_cameras
+        from nlpplan.model.rig import rig_information
+
+        rig = rig_cameras(cfg)
+        return prior + rig_information(rig, points, Rs, cams, rig[0].sigma)
     return prior + information_from_views(intr, points, Rs, cams, cfg.camera.sigma)
 
 
@@ -55,25 +63,74 @@ def check_goal(cfg, goal, interest) -> None:
         check_pose(goal, interest, cfg.camera.up, "path.goal")
 
 
+def point_gains(cfg, scene: Scene, result: dict, interest) -> tuple[np.ndarray, np.ndarray]:
+    """Per map point, the plan's gain over the straight path, ``trace(posterior cov of the
+    plan) / trace(posterior cov of the straight path)`` (hard visibility; < 1 where the plan
+    does better), and the prior uncertainty ``trace(prior cov)`` [units^2]."""
+    info = {k: expected_information(cfg, scene, np.asarray(result[k]["path"]), interest,
+                                    result[k].get("rotations"))
+            for k in ("optimized", "straight")}
+    return (trace_inv_sym3_array(info["optimized"]) / trace_inv_sym3_array(info["straight"]),
+            trace_inv_sym3_array(scene.prior))
+
+
 def _silent(message: str) -> None:
     """The default ``report`` of ``plan_scene``: no progress."""
 
 
-def run_planner(options, n_points: int, report=_silent) -> Planner:
-    """The ``Planner`` of a run: every solve first and last re-raises an interrupt already
-    received (``interrupts.reraise_pending``; a solver may have caught it and returned a
-    result, e.g. IPOPT on an exception in a callback), so a receding horizon stops at its
-    next solve instead of flying on; and it reports each solve after the first (the plan
-    itself, reported by ``plan_scene``) to ``report``."""
-    solves = [0]
+class SolveProgress:
+    """The ``solved`` callback of a run's planner: one progress line per solve after the
+    first (the plan itself, reported by ``plan_scene``) to ``report``; during a receding
+    horizon (``expect_receding``) with trial counts and the time left."""
 
-    def solved(sol) -> None:
-        solves[0] += 1
-        if solves[0] > 1:
-            report(f"receding solve {solves[0] - 1}: {sol.status.value} in "
-                   f"{sol.iterations} iterations")
+    def __init__(self, report=_silent):
+        self.report, self.solves = report, 0
+        self.trials, self.per_trial, self.t_receding = 1, 0, None
+        self.t_first_trial = None
 
-    return Planner(options, n_points, PlanCallbacks(interrupt=reraise_pending, solved=solved))
+    def expect_receding(self, trials: int, per_trial: int) -> None:
+        """The receding horizon starts: ``trials`` trials of ``per_trial`` solves each (the
+        shrinking horizon solves K, K - 1, ..., 1 waypoints), for its progress lines."""
+        self.trials, self.per_trial = int(trials), int(per_trial)
+        self.t_receding, self.solves = time.perf_counter(), 1
+        self.t_first_trial = None
+
+    def __call__(self, sol) -> None:
+        self.solves += 1
+        if self.solves > 1:
+            self.report(self._line(sol))
+
+    def _line(self, sol) -> str:
+        done = self.solves - 1
+        line = f"receding solve {done}: {sol.status.value} in {sol.iterations} iterations"
+        if not self.per_trial or self.t_receding is None:
+            return line
+        total = self.trials * self.per_trial
+        trial, k = (done - 1) // self.per_trial + 1, (done - 1) % self.per_trial + 1
+        now = time.perf_counter()
+        elapsed = now - self.t_receding
+        if done == self.per_trial:  # the first trial compiles every K: time the rest after it
+            self.t_first_trial = now
+        first = self.t_first_trial
+        rate = ((now - first) / (done - self.per_trial) if first is not None
+                and done > self.per_trial else elapsed / done)
+        left = rate * max(total - done, 0)
+        return (f"receding trial {trial}/{self.trials}, solve {k}/{self.per_trial}: "
+                f"{sol.status.value} in {sol.iterations} iterations; {elapsed:.0f} s so far, "
+                f"about {left:.0f} s left" + (" (trial 1 builds the problems)"
+                                              if trial == 1 else ""))
+
+
+def run_planner(options, n_points: int, report=_silent) -> tuple[Planner, SolveProgress]:
+    """The ``Planner`` of a run and its progress: every solve first and last re-raises an
+    interrupt already received (``interrupts.reraise_pending``; a solver may have caught it
+    and returned a result, e.g. IPOPT on an exception in a callback), so a receding horizon
+    stops at its next solve instead of flying on; and it reports each solve
+    (``SolveProgress``) to ``report``."""
+    progress = SolveProgress(report)
+    planner = Planner(options, n_points,
+                      PlanCallbacks(interrupt=reraise_pending, solved=progress))
+    return planner, progress
 
 
 def plan_scene(cfg, scene: Scene, frames: list | None = None, report=_silent) -> dict:
@@ -92,9 +149,11 @@ def plan_scene(cfg, scene: Scene, frames: list | None = None, report=_silent) ->
 def _plan_scene(cfg, scene: Scene, frames, report) -> dict:
     t0 = time.perf_counter()
     report(f"building the problem: {scene.n_points} points, {cfg.path.waypoints} waypoints"
-           + (" (compiled: a new shape compiles once, then loads from the cache)"
-              if cfg.solver.compiled is not False else ""))
-    planner = run_planner(planner_options(cfg), scene.n_points, report)
+           + (f" (compiled: a new shape compiles once, about "
+              f"{compile_estimate_s(cfg.path.waypoints, cfg.cost.poses):.0f} s on 2 cores, then "
+              "loads from the cache in 0.1-0.2 s)" if cfg.solver.compiled is not False
+              else ""))
+    planner, progress = run_planner(planner_options(cfg), scene.n_points, report)
     start = scene.history[-1]
     goal = np.asarray(cfg.path.goal, dtype=float)
     interest = interest_point(cfg.path.interest, scene.points)
@@ -140,7 +199,9 @@ def _plan_scene(cfg, scene: Scene, frames, report) -> dict:
         "straight": straight,
     }
     if cfg.receding.enabled:
-        report(f"flying the receding horizon: {cfg.receding.trials} trial(s)")
+        report(f"flying the receding horizon: {cfg.receding.trials} trial(s) of "
+               f"{cfg.path.waypoints} solves each")
+        progress.expect_receding(cfg.receding.trials, cfg.path.waypoints)
         result["receding"] = receding_result(cfg, scene, planner, frames)
     return result
 

@@ -47,6 +47,7 @@ from nlpplan.app.config.fields import (
     _vector,
     _within,
 )
+from nlpplan.app.config.rig import rig_cameras, rig_entries
 from nlpplan.app.resolve import resolve_config
 from nlpplan.errors import ConfigError
 from nlpplan.loop.session import HORIZONS
@@ -55,6 +56,10 @@ from nlpplan.model.cost import RESIDUAL_FORMS
 from nlpplan.model.criteria import CRITERIA, PHI_P_MAX, has_lower_bound
 from nlpplan.planner import POSE_MODES
 from nlpplan.problem.base import GOAL_ORIENTATIONS, check_goal_rotation, check_orientation
+from nlpplan.scenes.colmap_filters import (
+    DEFAULT_MAX_REPROJECTION_ERROR,
+    DEFAULT_MIN_TRIANGULATION_ANGLE,
+)
 from nlpplan.scenes.scene import SCENE_KINDS
 from nlpplan.solvers import SOLVERS, Solver
 
@@ -83,6 +88,9 @@ SIGMA_RANGE = (1e-6, 1e6)
 # enters products with the point information; outside this range those overflow.
 POSE_SIGMA_RANGE = (1e-8, 1e8)
 INTRINSICS_SOURCES = ("model", "config")
+# scene.* keys of COLMAP's point filters: on by default, so only a changed value is an error
+# for another scene kind.
+COLMAP_FILTER_KEYS = ("max_reprojection_error", "positive_depth", "min_triangulation_angle")
 # path.history of the non-COLMAP scenes when the config gives none (a COLMAP scene's default
 # history is its own cameras)
 DEFAULT_HISTORY = ((6.0, 0.0, 0.0), (5.0, 0.0, 0.0))
@@ -108,6 +116,50 @@ def _sweep(name: str, value: Any) -> FrozenDict:
         if not isinstance(values, tuple) or not values:  # lists are frozen to tuples
             _fail(f"{name}.{key}", "a non-empty list of values", values)
     return value
+
+
+EXPORTS = ("colmap", "tum", "mission", "ros2_bag")
+FRAME_KEYS = ("origin", "up", "north", "scale", "geo")
+
+
+def _exports(name: str, value: Any) -> tuple[str, ...] | None:
+    """``output.exports``: null (every export that can be written) or a list of
+    ``EXPORTS``, each at most once."""
+    if value is None:
+        return None
+    if isinstance(value, str) or not isinstance(value, (list, tuple)):
+        _fail(name, f"null or a list of {', '.join(EXPORTS)}", value)
+    out = tuple(_choice(EXPORTS)(f"{name}[{i}]", v) for i, v in enumerate(value))
+    if len(set(out)) != len(out):
+        _fail(name, "each export at most once", value)
+    return out
+
+
+def _frame(name: str, value: Any) -> FrozenDict | None:
+    """``output.frame``: where the map is on the earth (``origin`` the map point of home,
+    ``up`` and ``north`` map directions, ``scale`` [m per map unit], ``geo`` home's
+    ``[lat_deg, lon_deg, alt_m]``), or null."""
+    if value is None:
+        return None
+    raw = _mapping(name, value)
+    for key in raw:
+        if key not in FRAME_KEYS:
+            raise _unknown_key(key, list(FRAME_KEYS), name)
+    missing = [k for k in FRAME_KEYS if k not in raw and k != "scale"]
+    if missing:
+        _fail(name, f"a mapping with {', '.join(FRAME_KEYS)} (scale defaults to 1); "
+              f"missing {', '.join(missing)}", value)
+    out = {k: _vector(3, nonzero=k != "origin")(f"{name}.{k}", raw[k])
+           for k in ("origin", "up", "north")}
+    out["scale"] = _number(gt=0)(f"{name}.scale", raw.get("scale", 1.0))
+    geo = _vector(3)(f"{name}.geo", raw["geo"])
+    if not (-90 <= geo[0] <= 90 and -180 <= geo[1] <= 180):
+        _fail(f"{name}.geo", "[lat_deg in [-90, 90], lon_deg in [-180, 180], alt_m]", value)
+    out["geo"] = geo
+    from nlpplan.model.earth import enu_basis
+
+    enu_basis(out["up"], out["north"])  # refuses north parallel to up
+    return FrozenDict(out)
 
 
 class _Section:
@@ -256,6 +308,16 @@ class SceneConfig(_Section):
     box_percentile : float or None
         ``kind: colmap``: q in [0, 50); drop points outside the box of the q-th to
         (100-q)-th percentile on every axis (after the other filters).
+    max_reprojection_error : float or None
+        ``kind: colmap``: remove observations farther than this from their point's
+        projection [px], > 0 (default 4, COLMAP's; null: off); points left with fewer
+        than 2 images are dropped. Applied first (``scenes.colmap_filters``).
+    positive_depth : bool
+        ``kind: colmap``: drop points behind or at the centre of an observing image
+        (default true).
+    min_triangulation_angle : float or None
+        ``kind: colmap``: drop points whose largest angle between two observing rays is
+        smaller [deg], in [0, 180) (default 1.5, COLMAP's; null: off).
     base_dir : str
         Init-only, not stored: the folder relative ``points`` and ``path`` are resolved
         against (the config file's folder; the working directory by default).
@@ -278,6 +340,12 @@ class SceneConfig(_Section):
     min_track: int | None = _field(None, _integer(ge=1, optional=True))
     max_error: float | None = _field(None, _number(gt=0, optional=True))
     box_percentile: float | None = _field(None, _percentile)
+    max_reprojection_error: float | None = _field(DEFAULT_MAX_REPROJECTION_ERROR,
+                                                  _number(gt=0, optional=True))
+    positive_depth: bool = _field(True, _boolean)
+    min_triangulation_angle: float | None = _field(
+        DEFAULT_MIN_TRIANGULATION_ANGLE,
+        _within(_number(ge=0, optional=True), 0, 179.999, "degrees"))
     base_dir: InitVar[str] = "."
 
     def __post_init__(self, base_dir: str = ".") -> None:
@@ -303,6 +371,12 @@ class SceneConfig(_Section):
             if value is not None and self.kind != "colmap":
                 raise ConfigError(f"scene.{key}: only used when scene.kind is 'colmap', got "
                                   f"{_show(value)} with scene.kind '{self.kind}'")
+        for f in dataclasses.fields(self):
+            if f.name in COLMAP_FILTER_KEYS and self.kind != "colmap" \
+                    and getattr(self, f.name) != f.default:
+                raise ConfigError(f"scene.{f.name}: only used when scene.kind is 'colmap', "
+                                  f"got {_show(getattr(self, f.name))} with scene.kind "
+                                  f"'{self.kind}'")
 
 
 @dataclass(frozen=True)
@@ -548,6 +622,12 @@ class SessionConfig(_Section):
     bucket_base, bucket_growth : int, float
         Capacity buckets ``ceil(base * growth^k)`` of the compiled problems
         (``nlpplan.loop.buckets``).
+    full_every : int
+        The whole map is adjusted every this many images; in between only the points the
+        image observed (``loop.session_map``, known poses); 1: after every image.
+    compiled_map : bool
+        The map's adjustment projects and builds priors in compiled C
+        (``codegen.kernels.pointwise``) instead of CasADi's virtual machine.
     """
 
     _section = "session"
@@ -557,6 +637,8 @@ class SessionConfig(_Section):
     max_reprojection_px: float | None = _field(4.0, _number(gt=0, optional=True))
     bucket_base: int = _field(256, _integer(ge=1, le=MAX_POINTS))
     bucket_growth: float = _field(2.0, _number(gt=1))
+    full_every: int = _field(1, _integer(ge=1))
+    compiled_map: bool = _field(False, _boolean)
 
 
 @dataclass(frozen=True)
@@ -575,6 +657,30 @@ class OutputConfig(_Section):
 
     dir: str | None = _field(None, _string(optional=True))
     figures: bool = _field(True, _boolean)
+    exports: tuple[str, ...] | None = _field(None, _exports)
+    frame: Mapping[str, Any] | None = _field(None, _frame)
+
+
+@dataclass(frozen=True)
+class TrajectoryConfig(_Section):
+    """Limits that give the plan's cameras their times (``nlpplan.model.trajectory``:
+    rest-to-rest, time-optimal straight segments).
+
+    Attributes
+    ----------
+    speed : float
+        Largest speed [m/s] (map units per second without ``output.frame``).
+    acceleration : float
+        Largest acceleration and deceleration [m/s^2].
+    yaw_rate : float or None
+        Largest heading rate about the up axis [rad/s]; null: headings do not limit.
+    """
+
+    _section = "trajectory"
+
+    speed: float = _field(2.0, _number(gt=0))
+    acceleration: float = _field(1.0, _number(gt=0))
+    yaw_rate: float | None = _field(0.5, _number(gt=0, optional=True))
 
 
 _SECTIONS: dict[str, type[_Section]] = {
@@ -587,6 +693,7 @@ _SECTIONS: dict[str, type[_Section]] = {
     "receding": RecedingConfig,
     "session": SessionConfig,
     "output": OutputConfig,
+    "trajectory": TrajectoryConfig,
 }
 
 
@@ -603,7 +710,7 @@ class Config(_Section):
         not ``.`` or ``..``.
     seed : int
         Seed of every random choice, >= 0.
-    camera, scene, path, cost, visibility, solver, receding, session, output
+    camera, scene, path, cost, visibility, solver, receding, session, output, trajectory
         The sections.
     obstacles : tuple of Mapping
         Obstacle descriptions (read-only), validated by ``fields.obstacle_entry``; turned
@@ -612,6 +719,10 @@ class Config(_Section):
         Ellipsoid bound, one of ``BOUND_KINDS``.
     sweep : Mapping[str, tuple]
         Dotted config key -> values; one run per combination.
+    rig : tuple of Mapping, or "model"
+        The cameras of a multi-camera rig (``app.config.rig``; ``()``: the ``camera``
+        alone; ``model``: a COLMAP scene's rig), validated by ``rig.rig_entries``;
+        ``rig.rig_cameras`` builds them.
     base_dir : str
         Folder of the config file; not a YAML key, not compared, not in ``to_dict``.
     camera_given : Mapping[str, str]
@@ -634,7 +745,9 @@ class Config(_Section):
     receding: RecedingConfig = field(default_factory=RecedingConfig)
     session: SessionConfig = field(default_factory=SessionConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
+    trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
     sweep: Mapping[str, tuple[Any, ...]] = _field(FrozenDict(), _sweep)
+    rig: tuple[Mapping[str, Any], ...] | str = _field((), rig_entries)
     base_dir: str = field(default=".", compare=False, metadata={"yaml": False})
     camera_given: Mapping[str, str] = field(default=FrozenDict(), init=False, compare=False,
                                             repr=False, metadata={"yaml": False})
@@ -646,6 +759,7 @@ class Config(_Section):
             object.__setattr__(self, key, _build_section(cls, getattr(self, key), self.base_dir))
         self._check_fields()
         self._check_criterion_bound()
+        rig_cameras(self)  # the rig's cameras against the camera section
         if self.path.goal_rotation is not None:  # the yaw modes' roll and pitch
             cam = self.camera
             check_goal_rotation(self.path.goal_rotation, cam.orientation, cam.pitch,
@@ -738,7 +852,8 @@ def _check_dotted(key: Any, where: str = "") -> None:
         scope = ".".join(parts[:i])
         if part not in _yaml_keys(cls):
             raise ConfigError(prefix + str(_unknown_key(part, _yaml_keys(cls), scope)))
-        if (cls is Config and part == "sweep") or (cls is SolverConfig and part == "options"):
+        if (cls is Config and part == "sweep") or (cls is SolverConfig and part == "options") \
+                or (cls is OutputConfig and part == "frame"):
             return  # free-form mappings: any sub-key is fine
         sub = _SECTIONS.get(part) if cls is Config else None
         if sub is None:
