@@ -173,11 +173,9 @@ class PaperLMSolver(Solver):
         shape = self.problem.shape
         c = ca.DM(data.interest)
         X = ca.DM(data.points.T)
-        R_start, R_goal = (ca.DM(R.ravel(order="F"))
-                           for R in self.problem.endpoint_rotations(data))
-        if shape.goal_orientation != "given":  # the problem's goal camera (the mode's)
-            w_s = self.problem.straight_waypoints(data.start, data.goal)
-            R_goal = ca.DM(self.problem.rotations(w_s, data)[-1].ravel(order="F"))
+        # the problem's start and goal cameras (the goal's the mode's, or the given one)
+        Rs = self.problem.rotations(self.problem.straight_waypoints(data.start, data.goal), data)
+        R_start, R_goal = (ca.DM(R.ravel(order="F")) for R in (Rs[0], Rs[-1]))
         L_goal = np.asarray(self._info_one(X, ca.reshape(R_goal, 3, 3), ca.DM(data.goal),
                                            data.sigma, data.sharpness)).T
         oriented = bool(shape.n_theta)
