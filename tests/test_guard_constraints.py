@@ -199,6 +199,7 @@ def test_a_better_reference_is_returned(planned):
     r = short.plan(data, references=[Reference("earlier plan", good.w)])
     np.testing.assert_array_equal(r.w, good.w)
     assert r.improved and r.note.endswith("; the earlier plan is returned")
-    assert [g["name"] for g in r.extra["guard"]] == ["start path", "earlier plan",
-                                                     "optimizer's path"]
-    assert [g["chosen"] for g in r.extra["guard"]] == [False, True, False]
+    names = [g["name"] for g in r.extra["guard"]]  # staged: the stages' plans are there too
+    assert names[0] == "start path" and names[-1] == "optimizer's path"
+    assert "earlier plan" in names and "straight path" in names
+    assert [g["name"] for g in r.extra["guard"] if g["chosen"]] == ["earlier plan"]

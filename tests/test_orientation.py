@@ -41,7 +41,14 @@ def ref_rotations(mode, x, K, start, goal, c, pitch, goal_free):
     th = x[3 * K:].reshape(-1, dof)
     Rs = []
     for j, p in enumerate(P):
-        if j >= th.shape[0]:
+        if j >= th.shape[0] and mode in ("yaw", "yaw-pitch"):
+            # the default goal camera: the look-at heading at the mode's pitch (yaw-pitch:
+            # the look-at pitch clipped to the limits), zero roll
+            z = ref.look_at(p, c, UP)[2]
+            look = np.arcsin(z @ UP)
+            Rs.append(ref_heading(np.arctan2(z[1], z[0]),
+                                  pitch if mode == "yaw" else np.clip(look, -0.6, 0.6)))
+        elif j >= th.shape[0]:
             Rs.append(ref.look_at(p, c, UP))
         elif mode == "yaw":
             Rs.append(ref_heading(th[j, 0], pitch))
@@ -82,8 +89,8 @@ def test_sizes_and_initial_cameras_are_look_at(case):
     assert R.shape == (sh.n_cameras, 3, 3)
     for j, p in enumerate(P):
         R_la = ref.look_at(p, data.interest, UP)
-        if sh.orientation == "yaw" and 1 <= j <= sh.n_oriented:
-            # same heading; the fixed pitch
+        if sh.orientation == "yaw" and j >= 1:
+            # same heading; the fixed pitch (the default goal camera too)
             np.testing.assert_allclose(R[j], ref_heading(np.arctan2(*(R_la[2, 1::-1])), 0.1),
                                        atol=1e-12)
         else:
@@ -352,6 +359,7 @@ def test_random_headings_turn_the_cameras_about_up():
 
 
 def test_multistart_over_headings_escapes_the_look_along_the_path_saddle():
+    import dataclasses
     from pathlib import Path
 
     import nlpplan
@@ -363,7 +371,11 @@ def test_multistart_over_headings_escapes_the_look_along_the_path_saddle():
         cfg = nlpplan.load_config(root / "configs/two_sides.yaml", [
             "camera.orientation=yaw", f"solver.multistart={k}", "solver.compiled=false"])
         scene = build_scene(cfg)
-        planner = nlpplan.Planner(nlpplan.planner_options(cfg), scene.n_points)
+        opts = nlpplan.planner_options(cfg)
+        # from the straight start (the saddle), not the staged one (tests/test_staged.py)
+        opts = dataclasses.replace(opts, orientation=dataclasses.replace(opts.orientation,
+                                                                         staged=False))
+        planner = nlpplan.Planner(opts, scene.n_points)
         data = planner.data(scene.points, scene.prior, scene.history[-1], cfg.path.goal,
                             scene.points.mean(axis=0))
         costs[k] = planner.evaluate(planner.plan(data).w, data)["cost"]

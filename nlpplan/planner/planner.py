@@ -25,6 +25,7 @@ from nlpplan.planner.guard import Guarded, broken_constraints, check_endpoints, 
 from nlpplan.planner.options import PlannerOptions
 from nlpplan.planner.refine import sharpen, smooth_hard_gap
 from nlpplan.planner.report import PlanReport, plan_report, turning_value
+from nlpplan.planner.staged import simpler_planner, stages_of, with_stages
 from nlpplan.problem import ProblemData, ProblemShape, ViewPathProblem
 from nlpplan.problem.marginal import MarginalProblemData
 from nlpplan.solvers import SOLVERS, SolveResult, make_solver
@@ -66,6 +67,7 @@ class Planner:
         self.n_planned = self.n_points if subset is None else min(int(subset), self.n_points)
         self._cache: dict[int, tuple] = {}
         self.obstacles = options.obstacles.items
+        self._simpler: Planner | None | bool = False  # simpler(): built when first asked
 
     # ------------------------------------------------------------------ problems
     def shape(self, n_free: int) -> ProblemShape:
@@ -177,22 +179,20 @@ class Planner:
     def plan(self, data: ProblemData, w0=None, warm: SolveResult | None = None,
              n_free: int | None = None, bound: float | None = None,
              references=()) -> SolveResult:
-        """Prepare, solve from ``w0`` (default: the straight path) inside the configured
-        bound, refine and guard (``guard.never_worse``: against the start and the
-        ``references``, ``guard.Reference`` paths in this problem's variables, e.g. a
-        simpler mode's plan; the best valid, feasible, cheapest is returned).
-
-        With ``solver.multistart: k > 0`` also from ``k`` initial paths sampled (seed
-        ``options.seed``) inside the ellipsoid (the tight one when ``bound: none``); the
-        best result is returned and every run is listed in its ``multistart`` field
-        (``multistart.solve_multistart``); each run is refined and guarded against its own
-        start, the best against ``w0``. With a subset the solve is on the subset chosen
-        from ``data``'s prior (``planning_data``), every report over all points.
-        """
+        """Prepare, solve from ``w0`` (default: staged from the simpler model's plan,
+        ``staged.stages_of``; the straight path for the simplest) inside the configured
+        bound, refine and guard (``guard.never_worse``: against the start, the stages' plans
+        and the ``references``, ``guard.Reference`` paths in this problem's variables).
+        With ``solver.multistart: k > 0`` also from ``k`` paths sampled (seed
+        ``options.seed``) in the ellipsoid (the tight one with ``bound: none``): the best
+        is returned, every run listed in ``multistart``, each guarded against its start.
+        With a subset the solve is on ``planning_data``, every report over all points."""
         self.check_endpoints(data)
         full = data
         data = self.planning_data(data)
         problem, solver = self.problem_and_solver(n_free)
+        w0, stages, refs, plans = stages_of(self, problem, solver, full, data, w0, warm,
+                                            n_free, bound)
         if w0 is None:
             w0 = problem.straight_waypoints(data.start, data.goal)
         bounds = None
@@ -200,11 +200,18 @@ class Planner:
             bounds = self.bounds(data, n_free)
             bound = bounds["L"]
         self.callbacks.interrupt()
-        sol = self._solve(problem, solver, full, data, w0, warm, bound, bounds, n_free,
-                          tuple(references))
+        sol = with_stages(self._solve(problem, solver, full, data, w0, warm, bound, bounds,
+                                      n_free, (*refs, *references)), stages, self.options,
+                          plans)
         self.callbacks.interrupt()
         self.callbacks.solved(sol)
         return sol
+
+    def simpler(self) -> Planner | None:
+        """``staged.simpler_planner`` of this planner, built once (None: simplest model)."""
+        if self._simpler is False:
+            self._simpler = simpler_planner(self)
+        return self._simpler
 
     def _solve(self, problem, solver, full, data, w0, warm, bound, bounds, n_free, references):
         """Solve (one start or multistart), refine and guard (see ``plan``)."""
