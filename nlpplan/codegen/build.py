@@ -224,15 +224,15 @@ def library_key(shape_key: str, group: str, names, compiler: str) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
 
-def compile_shared(compiler: str, source: Path, target: Path) -> float:
-    """Compile ``source`` into the shared library ``target`` with ``FLAGS``; seconds taken.
+def compile_shared(compiler: str, source: Path, target: Path, flags=FLAGS) -> float:
+    """Compile ``source`` into the shared library ``target`` with ``flags``; seconds taken.
 
     Raises
     ------
     CompileError
         With the command and the compiler's output, if it fails.
     """
-    cmd = [compiler, *FLAGS, "-o", str(target), str(source), "-lm"]
+    cmd = [compiler, *flags, "-o", str(target), str(source), "-lm"]
     limit = compiler_timeout()
     t0 = time.perf_counter()
     try:
@@ -675,20 +675,7 @@ def _build_c(group, source, key, entry, compiler, flags, describe) -> BuildRecor
         t0 = time.perf_counter()
         (tmp / f"{group}.c").write_text(source())
         gen_s = time.perf_counter() - t0
-        cmd = [compiler, *flags, "-o", str(tmp / f"{group}.so"), str(tmp / f"{group}.c"), "-lm"]
-        limit = compiler_timeout()
-        t0 = time.perf_counter()
-        try:
-            out = _run(cmd, limit)
-        except OSError as err:
-            raise CompileError(f"cannot run the C compiler {compiler}: {err}") from None
-        except subprocess.TimeoutExpired:
-            raise CompileError(f"C compiler {compiler} still running after {limit:g} s, "
-                               "killed (time limit: NLPPLAN_CC_TIMEOUT [s])") from None
-        if out.returncode != 0:
-            tail = "\n".join((out.stderr or out.stdout).strip().splitlines()[-20:])
-            raise CompileError(f"C compiler failed ({' '.join(cmd[:-2])} ...):\n{tail}")
-        comp_s = time.perf_counter() - t0
+        comp_s = compile_shared(compiler, tmp / f"{group}.c", tmp / f"{group}.so", flags)
         (tmp / f"{group}.c").unlink()
         lib = tmp / f"{group}.so"
         problem = probe(lib, [])  # never load a library that would crash us
