@@ -105,10 +105,10 @@ def _output_flags(cmd: argparse.ArgumentParser) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
     try:
         with interrupts.handled(), warnings.catch_warnings():
             warnings.showwarning = _show_warning
+            args = _parser().parse_args(argv)  # under the handlers: it imports modules
             try:
                 _COMMANDS[args.command](args)
             except Exception:
