@@ -47,14 +47,16 @@ def _sets(mode, goal):
 
 def _python_plan(sets):
     """The Python plan of the config, from the start camera's real rotation (what runs and
-    the export pass: the scene's last history camera)."""
+    the export pass: the scene's last history camera), solved from the straight path as
+    the export solves (a given start: not staged from the simpler mode's plan)."""
     cfg = load_config(ROOT / "configs/pointcloud.yaml", [*sets, "solver.compiled=false"])
     scene = build_scene(cfg)
     planner = Planner(planner_options(cfg), scene.n_points)
     data = planner.data(scene.points, scene.prior, scene.history[-1], cfg.path.goal,
                         interest_point(cfg.path.interest, scene.points),
                         start_rotation=scene.history_rotations[-1])
-    return planner, data, planner.plan(data)
+    w0 = planner.problem_and_solver()[0].straight_waypoints(data.start, data.goal)
+    return planner, data, planner.plan(data, w0)
 
 
 @pytest.mark.compiler
