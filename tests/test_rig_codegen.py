@@ -44,7 +44,9 @@ def _python_plan():
     data = planner.data(scene.points, scene.prior, scene.history[-1], cfg.path.goal,
                         interest_point(cfg.path.interest, scene.points),
                         start_rotation=scene.history_rotations[-1])
-    return planner, data, planner.plan(data)
+    # solved from the straight path, as the export solves (a given start: not staged)
+    w0 = planner.problem_and_solver()[0].straight_waypoints(data.start, data.goal)
+    return planner, data, planner.plan(data, w0)
 
 
 @pytest.mark.compiler
