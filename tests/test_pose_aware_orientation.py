@@ -178,7 +178,9 @@ def test_solvers_agree_on_the_oriented_pose_aware_plan(mode, goal):
     the exact-Hessian ones to 1e-8 in C (rotations 1e-6), the Gauss-Newton ones and paper-lm
     (rank-one curvature of V, linear convergence) to 2e-3."""
     pl, data = _agreement_planner(mode, goal, "sqp", None)
-    x_star = pl.plan(data, pl.plan(data).w).w
+    # from the straight path (a given start: not staged), then again from SQP's end
+    straight = pl.problem_and_solver()[0].straight_waypoints(data.start, data.goal)
+    x_star = pl.plan(data, pl.plan(data, straight).w).w
     ref = pl.evaluate(x_star, data)
     R_star, C_star = np.array(ref["rotations"]), ref["cost"]
     x1 = x_star + np.random.default_rng(0).normal(0, 0.05, x_star.size)
