@@ -288,7 +288,9 @@ def test_solver_failure_is_reported_with_a_finite_path(tmp_path, monkeypatch, fa
     result = json.loads((out / "result.json").read_text())
     opt, straight = result["optimized"], result["straight"]
     assert opt["status"] == {"raise": "failed", "nan": "nonfinite"}[failure]
-    assert "initial path is reported" in opt["message"]
+    # said by the run's fallback (a raise) or by the guard (a non-finite path)
+    assert ("initial path is reported" in opt["message"]
+            or "the start path is returned" in opt["message"]), opt["message"]
     assert opt["path"] == straight["path"]  # the last finite path known
     assert all(math.isfinite(opt[k]) for k in ("uncertainty", "cost", "path_cost"))
 

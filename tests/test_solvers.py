@@ -161,8 +161,12 @@ def test_lm_and_paper_lm_jacobians_match_central_differences(form):
     plm = make_solver("paper-lm", pr, solver_config(name="paper-lm"))
     ctx = plm._setup(data)
     r_fd, J_fd = plm._residual_jac(w, ctx, 1.5e-8)
-    np.testing.assert_allclose(r_fd, r, rtol=1e-12, atol=1e-15)
-    np.testing.assert_allclose(J_fd, J, rtol=0, atol=1e-5 * np.abs(J).max())
+    # the problem's last rows are the interest clearance's, exactly 0 this far from the
+    # interest point: paper-lm leaves zero clearance rows out
+    n = r_fd.size
+    assert np.all(r[n:] == 0.0) and np.all(J[n:] == 0.0)
+    np.testing.assert_allclose(r_fd, r[:n], rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(J_fd, J[:n], rtol=0, atol=1e-5 * np.abs(J).max())
 
 
 def test_ellipsoid_projection_is_the_nearest_point():
