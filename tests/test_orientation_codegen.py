@@ -45,11 +45,11 @@ def _sets(mode, goal):
             "visibility.continuation=false"]
 
 
-def _python_plan(sets):
+def _python_plan(sets, config="configs/pointcloud.yaml"):
     """The Python plan of the config, from the start camera's real rotation (what runs and
     the export pass: the scene's last history camera), solved from the straight path as
     the export solves (a given start: not staged from the simpler mode's plan)."""
-    cfg = load_config(ROOT / "configs/pointcloud.yaml", [*sets, "solver.compiled=false"])
+    cfg = load_config(ROOT / config, [*sets, "solver.compiled=false"])
     scene = build_scene(cfg)
     planner = Planner(planner_options(cfg), scene.n_points)
     data = planner.data(scene.points, scene.prior, scene.history[-1], cfg.path.goal,

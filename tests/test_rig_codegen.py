@@ -10,14 +10,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_orientation_codegen import _python_plan as orientation_python_plan
 
 from nlpplan.app.cli import main
-from nlpplan.app.config import load_config
-from nlpplan.app.options import planner_options
-from nlpplan.app.scene import build_scene
 from nlpplan.codegen import build
-from nlpplan.planner import Planner
-from nlpplan.scenes.scene import interest_point
 
 ROOT = Path(__file__).resolve().parents[1]
 COMPILER = build.find_compiler()
@@ -38,15 +34,7 @@ def cache(tmp_path_factory):
 
 
 def _python_plan():
-    cfg = load_config(ROOT / "configs/stereo.yaml", [*SETS, "solver.compiled=false"])
-    scene = build_scene(cfg)
-    planner = Planner(planner_options(cfg), scene.n_points)
-    data = planner.data(scene.points, scene.prior, scene.history[-1], cfg.path.goal,
-                        interest_point(cfg.path.interest, scene.points),
-                        start_rotation=scene.history_rotations[-1])
-    # solved from the straight path, as the export solves (a given start: not staged)
-    w0 = planner.problem_and_solver()[0].straight_waypoints(data.start, data.goal)
-    return planner, data, planner.plan(data, w0)
+    return orientation_python_plan(SETS, "configs/stereo.yaml")
 
 
 @pytest.mark.compiler
