@@ -122,7 +122,9 @@ def test_shape_keys_without_a_rig_are_unchanged():
     import casadi as ca
 
     shape = ProblemShape(5, 2, INTR)
-    text = repr((shape, ca.__version__)).replace(", rig=()", "")
+    # (nor those of the field-of-view visibility model)
+    text = repr((shape, ca.__version__)).replace(", rig=()", "").replace(
+        ", visibility_model='fov'", "")
     assert shape.key() == hashlib.sha256(text.encode()).hexdigest()[:16]
 
 

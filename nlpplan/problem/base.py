@@ -31,6 +31,7 @@ from nlpplan.model.camera import (
 )
 from nlpplan.model.information import check_information_range, check_sigma, sym3_from_matrix
 from nlpplan.model.rig import check_rig
+from nlpplan.model.visibility_model import GLOBAL_PARAMS, N_POINT_PARAMS, check_params
 from nlpplan.problem.terms.visibility import VISIBILITY_INSET, LogisticVisibility
 
 SCALARS = ("alpha", "beta", "q", "offset", "sharpness", "sigma", "gamma")
@@ -40,6 +41,10 @@ SOLVER_SCALARS = ("scale",)
 # The 9-entry rotation parameters (vec of a 3 x 3 world-to-camera rotation), after n_eff.
 ROTATIONS = ("start_rotation", "goal_rotation")
 
+
+# The visibility models (``ProblemShape.visibility_model``): the field-of-view test alone, or
+# times the learned detection probability (``model.visibility_model``).
+VISIBILITY_MODELS = ("fov", "learned")
 
 # Free waypoints of the look-at modes keep this fraction of |goal - start| from the
 # interest point (ProblemShape.interest_margin, terms.clearance).
@@ -91,6 +96,11 @@ class ProblemShape:
     interest_margin : the interest clearance's margin relative to ``|goal - start|``
         (``terms.clearance``: free waypoints of the look-at modes are kept that far from
         the interest point, where their rotations degenerate), >= 0; 0: no clearance term.
+    visibility_model : "fov" (default: the field-of-view test, smooth or hard) or
+        "learned": every view's weight times the point's detection probability
+        (``model.visibility_model.detection_probability``), whose per-point parameters
+        (``ParamLayout`` ``vis``, ``ProblemData.visibility_params``) and two globals
+        (``far_coef``, ``axis_coef``) are parameters of the problem.
     """
 
     n_points: int
@@ -111,9 +121,13 @@ class ProblemShape:
     max_turn: float = float("inf")
     rig: tuple = ()
     interest_margin: float = INTEREST_MARGIN
+    visibility_model: str = "fov"
 
     def __post_init__(self):
         object.__setattr__(self, "rig", check_rig(self.rig))
+        if self.visibility_model not in VISIBILITY_MODELS:
+            raise ConfigError(f"visibility_model must be one of {VISIBILITY_MODELS}, got "
+                              f"{self.visibility_model!r}")
         if not self.interest_margin >= 0:
             raise ConfigError(f"interest_margin must be >= 0, got {self.interest_margin!r}")
         if not self.edge_inset >= 0:
@@ -142,6 +156,11 @@ class ProblemShape:
     def visibility(self) -> LogisticVisibility:
         """The visibility model (``terms.visibility.LogisticVisibility`` at ``edge_inset``)."""
         return LogisticVisibility(self.edge_inset)
+
+    @property
+    def learned(self) -> bool:
+        """Whether the views' weights carry the learned detection probability."""
+        return self.visibility_model == "learned"
 
     @property
     def n_cameras(self) -> int:
@@ -181,6 +200,8 @@ class ProblemShape:
         text = repr((self, ca.__version__))
         if not self.rig:  # the keys of shapes without a rig are those before rigs
             text = text.replace(", rig=()", "")
+        # and those of the field-of-view test those before the learned model
+        text = text.replace(", visibility_model='fov'", "")
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -260,18 +281,24 @@ class ParamLayout:
     column-major: ``vec(R)``; the turning cost's first camera, and the goal camera with
     ``goal_orientation: given``), then the solvers' own ``SOLVER_SCALARS`` (the cost
     ``scale``). The criterion is ``U = (1/n_eff) sum_i rho_i c_i`` (``model.criteria``).
+    With ``learned`` (the shape's learned visibility) the rotations are followed by the
+    points' visibility parameters ``vis`` (7N, point after point,
+    ``visibility_model.POINT_PARAMS``) and the globals ``far_coef``, ``axis_coef``.
 
     The problem's Functions take the first ``size`` entries (``p``); the nlpsol-based
     solvers and the C export take all ``solver_size`` (``[p; scale]``, see
     ``solver_symbols`` and ``solver_vector``). ``slices`` names every entry of both.
     """
 
-    def __init__(self, n_points: int):
+    def __init__(self, n_points: int, learned: bool = False):
         self.n_points = n_points
+        self.learned = bool(learned)
         sizes = [("X", 3 * n_points), ("L0", 6 * n_points), ("start", 3), ("goal", 3),
                  ("interest", 3)] + [(s, 1) for s in SCALARS] + [("rho", n_points),
                                                                 ("n_eff", 1)] \
             + [(name, 9) for name in ROTATIONS]
+        if self.learned:
+            sizes += [("vis", N_POINT_PARAMS * n_points)] + [(g, 1) for g in GLOBAL_PARAMS]
         self.slices: dict[str, slice] = {}
         k = 0
         for name, n in sizes:
@@ -305,6 +332,11 @@ class ParamLayout:
         p[self.slices["n_eff"]] = values.normalizer()
         for name, R in zip(ROTATIONS, rotations, strict=True):
             p[self.slices[name]] = np.asarray(R, dtype=float).reshape(3, 3).ravel(order="F")
+        if self.learned:
+            params, globals_ = values.visibility()
+            p[self.slices["vis"]] = params.reshape(-1)
+            for name, v in zip(GLOBAL_PARAMS, globals_, strict=True):
+                p[self.slices[name]] = v
         return p
 
     def solver_vector(self, p: np.ndarray, scale: float) -> np.ndarray:
@@ -348,6 +380,12 @@ class ProblemData:
     goal_rotation : (3, 3) world-to-camera rotation of the goal camera, used with
         ``goal_orientation: given`` (needed then), ignored otherwise; None: the goal's
         look-at rotation.
+    visibility_params : (N, 7) per-point parameters of the learned visibility model
+        (``model.visibility_model.POINT_PARAMS``: unit mean observing direction, intercept,
+        angle coefficient, mean log distance, scale coefficient), needed by a problem with
+        ``visibility_model: learned``, ignored otherwise; None: none.
+    visibility_globals : its two global coefficients ``(far_coef, axis_coef)``
+        (``GLOBAL_PARAMS``), needed with ``visibility_params``.
     """
 
     points: np.ndarray
@@ -366,6 +404,8 @@ class ProblemData:
     n_effective: float | None = None
     start_rotation: np.ndarray | None = None
     goal_rotation: np.ndarray | None = None
+    visibility_params: np.ndarray | None = None
+    visibility_globals: tuple[float, float] | None = None
     prior6: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self):
@@ -398,6 +438,26 @@ class ProblemData:
             R = getattr(self, name)
             if R is not None:
                 setattr(self, name, check_rotation(R, name, SceneError, ROTATION_ATOL))
+        if self.visibility_params is not None:
+            self.visibility_params = check_params(self.visibility_params, n)
+            g = np.asarray(self.visibility_globals if self.visibility_globals is not None
+                           else (), dtype=float).reshape(-1)
+            if g.shape != (len(GLOBAL_PARAMS),) or not np.all(np.isfinite(g)):
+                raise SceneError(f"visibility_globals must be {len(GLOBAL_PARAMS)} finite "
+                                 f"numbers {GLOBAL_PARAMS} with visibility_params, got "
+                                 f"{self.visibility_globals!r}")
+            self.visibility_globals = (float(g[0]), float(g[1]))
+
+    def visibility(self) -> tuple[np.ndarray, tuple[float, float]]:
+        """``(visibility_params, visibility_globals)``; ``SceneError`` when there are none
+        (a problem with the learned visibility model needs them)."""
+        if self.visibility_params is None:
+            raise SceneError("the learned visibility model needs the points' visibility "
+                             "parameters (ProblemData.visibility_params, (N, 7), and "
+                             "visibility_globals); fit them from the map's observations "
+                             "(scenes.visibility_evidence.fit_visibility) or use the "
+                             "field-of-view model")
+        return self.visibility_params, self.visibility_globals
 
     def weights(self) -> np.ndarray:
         """The criterion weights ``rho`` (N): ``point_weights``, or all 1."""

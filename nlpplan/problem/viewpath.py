@@ -136,7 +136,7 @@ class ViewPathProblem(SymbolicProblem):
         terms = default_terms(shape, poses)
         uncertainty = terms[0]
         self.shape, self.terms = shape, terms
-        self.layout = uncertainty.layout(shape.n_points)
+        self.layout = uncertainty.layout(shape.n_points, shape.learned)
         self.pose_aware = uncertainty.pose_aware
         self._cache_key = uncertainty.cache_key(shape)
         w = ca.MX.sym("w", shape.n_variables)  # x = [w (3K); theta]: w itself for look-at

@@ -6,7 +6,10 @@ information of a point from a waypoint is the sum over its views, each weighted 
 visibility model (``terms.visibility``). Without a rig every waypoint has one view, the
 planning camera at the waypoint's pose (``single_view``); with a rig (``model.rig``, the
 shape's ``rig``) the waypoint's pose is the body's and every rig camera is a view
-(``rig_views``), with its own intrinsics, visibility and noise.
+(``rig_views``), with its own intrinsics, visibility and noise. With the learned
+visibility model every view's weight is also multiplied by the point's detection
+probability from that view's pose (``model.visibility_model``; ``detect``, the point's
+parameters and the two globals, symbols of the per-point functions: ``detection_symbols``).
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import casadi as ca
 from nlpplan.model.camera import Intrinsics, project
 from nlpplan.model.information import SYM3
 from nlpplan.model.rig import camera_pose
+from nlpplan.model.visibility_model import N_POINT_PARAMS, detection_probability
 
 
 @dataclass(frozen=True)
@@ -48,25 +52,45 @@ def rig_views(rig, R, p) -> list[View]:
     return views
 
 
-def view_information(view: View, X, sigma, visibility, sharpness):
+# The names of the learned model's inputs (``detection_symbols``), in order.
+DETECT_NAMES = ("vis", "far_coef", "axis_coef")
+
+
+def detection_symbols(learned: bool):
+    """``(lane, shared, detect)``: the SX inputs a per-point function adds for the learned
+    model, the point's parameters (``lane``: one 7-vector) and the globals (``shared``:
+    ``far_coef``, ``axis_coef``), and ``detect`` for ``view_information``; ``([], [],
+    None)`` for the field-of-view test (the functions are then exactly those without)."""
+    if not learned:
+        return [], [], None
+    V = ca.SX.sym("vis", N_POINT_PARAMS)
+    g, h = ca.SX.sym("far_coef"), ca.SX.sym("axis_coef")
+    return [V], [g, h], (V, g, h)
+
+
+def view_information(view: View, X, sigma, visibility, sharpness, detect=None):
     """Information ``w J^T J / sigma^2`` of the point ``X`` in ``view`` (its six SYM3
     entries, CasADi): ``J`` the projection's Jacobian in ``X``, ``w`` the visibility
-    model's weight (``sharpness`` [1/px] the smooth one, None the hard test)."""
+    model's weight (``sharpness`` [1/px] the smooth one, None the hard test), times the
+    detection probability ``p(X, view)`` when ``detect`` (the point's parameters and the
+    globals, ``detection_symbols``) is given: the expected information."""
     uv, depth, cos = project(view.intrinsics, view.R, view.p, X)
     J = ca.jacobian(uv, X)
     w = visibility.weight(view.intrinsics, uv, depth, cos, sharpness)
+    if detect is not None:
+        w = w * detection_probability(X, view.p, view.R, *detect)
     s2 = sigma**2 if view.noise == 1.0 else (sigma * view.noise) ** 2
     A = ca.mtimes(J.T, J) * (w / s2)
     return ca.vertcat(*[A[i, j] for i, j in SYM3])
 
 
 def waypoint_information(intrinsics: Intrinsics, R, p, X, sigma, visibility, sharpness,
-                         rig=()):
+                         rig=(), detect=None):
     """Information of ``X`` from every view of the waypoint at pose ``(R, p)``: the sum
-    over its views (``view_information``): ``single_view``'s, or ``rig_views`` with a
-    ``rig``."""
+    over its views (``view_information``, ``detect`` the learned model's inputs or None):
+    ``single_view``'s, or ``rig_views`` with a ``rig``."""
     views = rig_views(rig, R, p) if rig else single_view(intrinsics, R, p)
-    L = view_information(views[0], X, sigma, visibility, sharpness)
+    L = view_information(views[0], X, sigma, visibility, sharpness, detect)
     for v in views[1:]:
-        L = L + view_information(v, X, sigma, visibility, sharpness)
+        L = L + view_information(v, X, sigma, visibility, sharpness, detect)
     return L

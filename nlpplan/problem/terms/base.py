@@ -16,6 +16,7 @@ from typing import Protocol
 
 import casadi as ca
 
+from nlpplan.model.visibility_model import GLOBAL_PARAMS, N_POINT_PARAMS
 from nlpplan.problem.base import SCALARS, ParamLayout, ProblemShape
 
 
@@ -28,7 +29,9 @@ class Symbols:
     point), ``s`` the scalars by name (``SCALARS``), ``rho`` (1 x N) and ``n_eff``; ``Pf``,
     ``Rf``, ``Jpose`` the future poses and their Jacobian in ``x``; ``wp`` the waypoints
     (3K); ``path`` the outputs of the shape's ``path_terms`` (padded to ``x``);
-    ``rotations`` the parameters ``start_rotation``, ``goal_rotation``."""
+    ``rotations`` the parameters ``start_rotation``, ``goal_rotation``; with the learned
+    visibility model ``V`` (7 x N) the points' parameters and ``vg`` the two globals
+    (``V`` None and ``vg`` empty otherwise)."""
 
     shape: ProblemShape
     layout: ParamLayout
@@ -50,6 +53,20 @@ class Symbols:
         self.rotations = (p[lay["start_rotation"]], p[lay["goal_rotation"]])
         K = self.shape.n_free
         self.wp = self.w[: 3 * K] if self.shape.n_theta else self.w
+        self.V, self.vg = None, []
+        if self.layout.learned:
+            self.V = ca.reshape(p[lay["vis"]], N_POINT_PARAMS, N)
+            self.vg = [p[lay[g]] for g in GLOBAL_PARAMS]
+
+    def point_args(self) -> tuple:
+        """The first inputs of the mapped per-point functions (``known_poses``): ``X, L0``
+        per point, then ``Pf, Rf, sigma, sharpness`` shared."""
+        return (self.X, self.L0, self.Pf, self.Rf, self.s["sigma"], self.s["sharpness"])
+
+    def detect_args(self) -> tuple:
+        """The learned model's inputs those functions take last: ``V`` per point and the
+        globals (``views.detection_symbols``); empty for the field-of-view test."""
+        return () if self.V is None else (self.V, *self.vg)
 
 
 @dataclass

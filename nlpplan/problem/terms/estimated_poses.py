@@ -205,7 +205,11 @@ class EstimatedPoses:
     pose_aware = True
 
     @staticmethod
-    def layout(n_points: int) -> ParamLayout:
+    def layout(n_points: int, learned: bool = False) -> ParamLayout:
+        if learned:
+            raise ConfigError("estimated poses (poses: estimated) take the field-of-view "
+                              "visibility model only (visibility_model: fov); the learned "
+                              "model plans with known poses")
         return MarginalParamLayout(n_points)
 
     @staticmethod
