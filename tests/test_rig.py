@@ -228,21 +228,15 @@ def test_two_cameras_plan_as_one_with_sigma_over_sqrt2():
                                one.evaluate(b.w, data1)["uncertainty"], rtol=1e-6)
 
 
-def test_paper_lm_and_estimated_poses_refuse_a_rig():
+def test_paper_lm_refuses_a_rig_and_estimated_poses_take_one():
     planner, _ = rig_planner("look-at", "paper-lm")
     with pytest.raises(SolverError, match="rig"):
         planner.problem_and_solver()
-    shape = ProblemShape(5, 2, INTR, rig=RIG)
-    with pytest.raises(ConfigError, match="rig"):
-        ViewPathProblem(shape, poses="estimated")
     from nlpplan.planner import PlannerOptions
 
-    with pytest.raises(ConfigError, match="cost.poses: estimated"):
-        PlannerOptions(INTR, rig=RIG, poses="estimated")
-    # one camera on the body plans with estimated poses as without a rig
-    assert PlannerOptions(INTR, rig=RIG[:1], poses="estimated").poses.estimated
-    assert ViewPathProblem(ProblemShape(5, 2, INTR, rig=(RigCamera(INTR),)),
-                           poses="estimated").pose_aware
+    # estimated poses: one pose per body (tests/test_rig_estimated.py)
+    assert PlannerOptions(INTR, rig=RIG, poses="estimated").poses.estimated
+    assert ViewPathProblem(ProblemShape(5, 2, INTR, rig=RIG), poses="estimated").pose_aware
 
 
 @pytest.mark.parametrize("kwargs, word", [

@@ -50,6 +50,18 @@ Hence ``B_ij = -Lambda_ij E_ij`` and ``Jp^T Jp w / sigma^2 = E_ij^T Lambda_ij E_
 ``E_ij = [[d_ij]x, I]``. Because the priors are isotropic, any other orthogonal choice of
 the pose coordinates (left or right perturbation, world or body frame) changes ``H`` by an
 orthogonal congruence of the pose block only, and the points' marginals are unchanged.
+
+Rigs (``model.rig``): with several cameras fixed on one body, the estimated pose is the
+body's (one 6-dof prior per waypoint, not per camera). Camera ``k`` is at
+``R_k = Q_k R`` and ``c_k = p + R^T t_k`` (``Q_k``, ``t_k`` its extrinsics); the body
+perturbation ``R exp([omega]x)``, ``p + dp`` moves it to ``Q_k R exp([omega]x)`` and
+``c_k + dp + [R^T t_k]x omega`` (first order), so with ``d_k = X - c_k``
+``dY_k/domega = -R_k [d_k + R^T t_k]x = -R_k [X - p]x`` and ``dY_k/ddp = -R_k``: the
+chain through the extrinsics gives ``Jp_k = -Jx_k [[X - p]x, I]`` with the BODY's ``p``
+for every camera. ``E`` is the same for all cameras of a body, so ``B`` and ``C`` take the
+sum of the cameras' ``Lambda_k`` (each with its intrinsics, visibility and noise). A prior
+on the body pose is not the one on a camera's pose when the camera is off the body's
+origin (``dc_k = dp + [R^T t_k]x omega`` is a shear, not an orthogonal change).
 """
 
 from __future__ import annotations
@@ -67,6 +79,7 @@ from nlpplan.model.information import (
     trace_inv_sym3,
     visibility_weight,
 )
+from nlpplan.model.rig import camera_pose
 
 POSE_DOF = 6
 CRITERIA = ("a", "relative-a", "d-opt")
@@ -156,27 +169,43 @@ def pose_jacobian_function(intr: Intrinsics) -> ca.Function:
 
 
 
-def _view_terms(intr, X, R, p, sigma, sharp, visibility, inset):
-    """Known-pose view information ``Lambda`` (3x3) and ``E = [[X - p]x, I]`` (3x6)."""
+def _camera_information(intr, X, R, p, sigma, sharp, visibility, inset):
+    """Known-pose information ``w Jx^T Jx / sigma^2`` (3x3) of one camera at ``(R, p)``."""
     uv, depth, cos, Jx, _ = pose_jacobian_function(intr)(X, R, p)
     if visibility == "all":
         w = 1
     else:
         w = visibility_weight(intr, uv, depth, cos, None if visibility == "hard" else sharp,
                               inset)
-    Lam = ca.mtimes(Jx.T, Jx) * (w / sigma**2)
+    return ca.mtimes(Jx.T, Jx) * (w / sigma**2)
+
+
+def _view_terms(intr, X, R, p, sigma, sharp, visibility, inset, rig=()):
+    """Known-pose view information ``Lambda`` (3x3) and ``E = [[X - p]x, I]`` (3x6) of one
+    pose; with a ``rig`` the pose ``(R, p)`` is the body's and ``Lambda`` the sum over its
+    cameras (module notes: "Rigs"), camera ``k`` at ``rig.camera_pose`` with the noise
+    ``sigma * rig[k].sigma / rig[0].sigma``."""
+    if not rig:
+        Lam = _camera_information(intr, X, R, p, sigma, sharp, visibility, inset)
+    else:
+        Lam = 0
+        for cam in rig:
+            Rc, pc = camera_pose(cam, R, p)
+            s = sigma if cam.sigma == rig[0].sigma else sigma * (cam.sigma / rig[0].sigma)
+            Lam = Lam + _camera_information(cam.intrinsics, X, Rc, pc, s, sharp, visibility,
+                                            inset)
     E = ca.horzcat(skew(X - p), ca.SX.eye(3))
     return Lam, E
 
 
-def _point_blocks(intr, F, X, L0, Pf, Rf, sigma, sharp, visibility, inset):
+def _point_blocks(intr, F, X, L0, Pf, Rf, sigma, sharp, visibility, inset, rig=()):
     """``A^-1`` (3x3), ``B`` (3x6F) and the cameras' full ``E^T Lambda E`` (6 x 6F) of one
     point."""
     A6 = L0
     B, Cp = [], []
     for j in range(F):
         Lam, E = _view_terms(intr, X, ca.reshape(Rf[:, j], 3, 3), Pf[:, j], sigma, sharp,
-                             visibility, inset)
+                             visibility, inset, rig)
         A6 = A6 + ca.vertcat(*[Lam[r, c] for r, c in SYM3])
         LE = ca.mtimes(Lam, E)
         B.append(-LE)
@@ -191,13 +220,13 @@ def _point_symbols(F):
     return names, [ca.SX.sym(n, *s) for n, s in zip(names, shapes, strict=True)]
 
 
-def _block_outputs(intr, F, visibility, inset):
+def _block_outputs(intr, F, visibility, inset, rig=()):
     """Symbols, ``tr(A^-1)``, ``B^T``, ``W^T`` and the upper triangles of the cameras'
     ``E^T Lambda E`` of one point, the last three times the mask ``m``."""
     names, syms = _point_symbols(F)
     X, L0, Pf, Rf, sigma, sharp = syms
     m = ca.SX.sym("m")
-    Ainv, B, Cp = _point_blocks(intr, F, X, L0, Pf, Rf, sigma, sharp, visibility, inset)
+    Ainv, B, Cp = _point_blocks(intr, F, X, L0, Pf, Rf, sigma, sharp, visibility, inset, rig)
     Bt = m * B.T
     Wt = ca.mtimes(Bt, Ainv)  # (A^-1 B)^T, A^-1 symmetric
     Cp21 = ca.horzcat(*[_upper(Cp[:, POSE_DOF * j:POSE_DOF * (j + 1)], POSE_DOF)
@@ -208,7 +237,7 @@ def _block_outputs(intr, F, visibility, inset):
 
 @functools.lru_cache(maxsize=32)
 def point_blocks_function(intr: Intrinsics, n_future: int, visibility: str = "soft",
-                          inset: float = 0.0) -> ca.Function:
+                          inset: float = 0.0, rig: tuple = ()) -> ca.Function:
     """Per-point blocks of the marginal criterion, to be mapped over the points.
 
     ``(t, Bt, Wt, Cp) = f(X, L0, Pf, Rf, sigma, sharpness, m)``
@@ -222,7 +251,8 @@ def point_blocks_function(intr: Intrinsics, n_future: int, visibility: str = "so
     m : mask, 1 for a point of the estimate, 0 for none (padding: its views then inform
         no pose and it adds exact zeros to every sum).
     ``inset`` (a constant of the graph): the smooth visibility's edge inset [ramp widths],
-    ``information.visibility_weight``.
+    ``information.visibility_weight``. ``rig`` (``model.rig.RigCamera``, ``()`` for none):
+    the poses are the bodies' and every camera of the rig sees the point (``_view_terms``).
 
     Returns (outputs)
     -----------------
@@ -238,14 +268,15 @@ def point_blocks_function(intr: Intrinsics, n_future: int, visibility: str = "so
     """
     _check_visibility(visibility)
     names, syms, t, Bt, Wt, Cp, Ainv6 = _block_outputs(intr, int(n_future), visibility,
-                                                       float(inset))
+                                                       float(inset), tuple(rig))
     return ca.Function("marginal_point_blocks", syms, [t, Bt, Wt, Cp, Ainv6], names,
                        ["t", "Bt", "Wt", "Cp", "Ainv"])
 
 
 @functools.lru_cache(maxsize=32)
 def point_adjoint_function(intr: Intrinsics, n_future: int, visibility: str = "soft",
-                           inset: float = 0.0, with_trace: bool = False) -> ca.Function:
+                           inset: float = 0.0, with_trace: bool = False,
+                           rig: tuple = ()) -> ca.Function:
     """``dz = f(X, L0, Pf, Rf, sigma, sharpness, m, rho, Ainv, PB, QB, Qd)``: one point's
     part of the gradient of the pose coupling ``V = tr(S^-1 G)`` in ``z = [vec(Pf);
     vec(Rf)]`` (12F); ``with_trace`` (a constant of the graph) adds that of
@@ -259,7 +290,8 @@ def point_adjoint_function(intr: Intrinsics, n_future: int, visibility: str = "s
     2 QB A^-1`` and ``Abar = -A^-1 Bt^T (2 rho PB A^-1 + QB) A^-1``; with
     ``Bt_j = -E_j^T Lambda_j`` and ``Cp_j = E_j^T Lambda_j E_j`` it is the gradient of
     ``sum_j <Abar - E_j Rbar_j - E_j Qd_j E_j^T, Lambda_j>`` with the bars fixed: the cost
-    of the known-pose gradient plus O(F) products of 3x6 blocks.
+    of the known-pose gradient plus O(F) products of 3x6 blocks. ``rig``: as
+    ``point_blocks_function``.
     """
     _check_visibility(visibility)
     F = int(n_future)
@@ -273,7 +305,7 @@ def point_adjoint_function(intr: Intrinsics, n_future: int, visibility: str = "s
     psi, Bt = 0, []
     for j in range(F):
         Lam, E = _view_terms(intr, X, ca.reshape(Rf[:, j], 3, 3), Pf[:, j], sigma, sharp,
-                             visibility, inset)
+                             visibility, inset, tuple(rig))
         k = slice(POSE_DOF * j, POSE_DOF * (j + 1))
         Lbar = Abar_s - ca.mtimes(E, Rbar_s[k, :]) - ca.mtimes(E, ca.mtimes(Qd[:, k], E.T))
         psi = psi + ca.dot(Lbar, Lam)
@@ -357,10 +389,10 @@ def _coupling_symbols(N, F):
     return names, [ca.MX.sym(n, *s) for n, s in zip(names, shapes, strict=True)]
 
 
-def _coupling_forward(intr, N, F, visibility, inset, parallelization, syms):
+def _coupling_forward(intr, N, F, visibility, inset, parallelization, syms, rig=()):
     """Mapped blocks and ``(t, Bt, Wt, S, G, Ainv)`` of the symbols of ``_coupling_symbols``."""
     X, L0, Pf, Rf, sigma, sharp, rs, ps, rho = syms
-    blocks = point_blocks_function(intr, F, visibility, inset).map(
+    blocks = point_blocks_function(intr, F, visibility, inset, rig).map(
         f"marginal_blocks_{visibility}", parallelization, N, [2, 3, 4, 5], [3])
     mask = ca.if_else(rho > 0, 1, 0)  # exact zeros for the points of weight 0
     t, Bt, Wt, Cp, Ainv6 = blocks(X, L0, Pf, Rf, sigma, sharp, mask)
@@ -372,7 +404,7 @@ def _coupling_forward(intr, N, F, visibility, inset, parallelization, syms):
 def coupling_function(intr: Intrinsics, n_points: int, n_future: int,
                       visibility: str = "soft", inset: float = 0.0,
                       parallelization: str = "serial",
-                      linear_solver: str = "qr") -> ca.Function:
+                      linear_solver: str = "qr", rig: tuple = ()) -> ca.Function:
     """``(V, S, t) = f(X, L0, Pf, Rf, sigma, sharpness, rotation_sigma, position_sigma,
     rho)`` (MX): the pose coupling ``V = tr(S^-1 G)``, ``G = sum_i rho_i W_i^T W_i``, of
     the weighted trace criterion ``sum_i rho_i tr(Sigma_i) = sum_i rho_i tr(A_i^-1) + V``,
@@ -381,12 +413,13 @@ def coupling_function(intr: Intrinsics, n_points: int, n_future: int,
     ``X`` (3, N), ``L0`` (6, N) SYM3, ``Pf`` (3, F), ``Rf`` (9, F) column-major rotations,
     ``rho`` (1, N) the criterion weights (a point of weight 0 is not in the estimate: it
     changes nothing). ``linear_solver``: CasADi linsol plugin of the 6F x 6F solve ("qr",
-    "ldl" code-generate).
+    "ldl" code-generate). ``rig``: the poses are the bodies' (``point_blocks_function``).
     """
     _check_visibility(visibility)
     N, F = int(n_points), int(n_future)
     names, syms = _coupling_symbols(N, F)
-    t, _, _, S, G, _ = _coupling_forward(intr, N, F, visibility, inset, parallelization, syms)
+    t, _, _, S, G, _ = _coupling_forward(intr, N, F, visibility, inset, parallelization, syms,
+                                         tuple(rig))
     V = ca.trace(ca.solve(S, G, linear_solver))
     return ca.Function(f"marginal_coupling_{visibility}", syms, [V, S, t], names,
                        ["V", "S", "t"])
@@ -396,8 +429,8 @@ def coupling_function(intr: Intrinsics, n_points: int, n_future: int,
 def coupling_gradient_function(intr: Intrinsics, n_points: int, n_future: int,
                                visibility: str = "soft", inset: float = 0.0,
                                parallelization: str = "serial",
-                               linear_solver: str = "qr", with_trace: bool = False
-                               ) -> ca.Function:
+                               linear_solver: str = "qr", with_trace: bool = False,
+                               rig: tuple = ()) -> ca.Function:
     """``(V, dV) = f(...)`` with the inputs of ``coupling_function``: ``V`` and its exact
     gradient in ``z = [vec(Pf); vec(Rf)]`` (12F); ``with_trace``: of the whole weighted
     trace ``sum_i rho_i tr(A_i^-1) + V`` instead (one pass for the cost's gradient).
@@ -408,7 +441,7 @@ def coupling_gradient_function(intr: Intrinsics, n_points: int, n_future: int,
     both come from the one product ``[P; Q] Bt`` and a second map over the points
     (``point_adjoint_function``) chains them to ``z``. No reverse sweep through the map:
     two passes over the points, the forward products (upper blocks of ``M`` and ``G``) and
-    the backward one (12F x 3N x 6F) in all.
+    the backward one (12F x 3N x 6F) in all. ``rig``: the poses are the bodies'.
     """
     _check_visibility(visibility)
     N, F = int(n_points), int(n_future)
@@ -416,7 +449,7 @@ def coupling_gradient_function(intr: Intrinsics, n_points: int, n_future: int,
     names, syms = _coupling_symbols(N, F)
     X, L0, Pf, Rf, sigma, sharp, _, _, rho = syms
     t, Bt, _, S, G, Ainv6 = _coupling_forward(intr, N, F, visibility, inset,
-                                              parallelization, syms)
+                                              parallelization, syms, tuple(rig))
     P = ca.solve(S, ca.MX.eye(n), linear_solver)
     P = 0.5 * (P + P.T)
     Q = ca.mtimes(P, ca.mtimes(G, P))
@@ -424,7 +457,7 @@ def coupling_gradient_function(intr: Intrinsics, n_points: int, n_future: int,
     PQB = ca.mtimes(ca.vertcat(P, Q), Bt)  # the one backward product, 12F x 3N
     Qd = ca.horzcat(*[Q[POSE_DOF * j:POSE_DOF * (j + 1), POSE_DOF * j:POSE_DOF * (j + 1)]
                       for j in range(F)])
-    adjoint = point_adjoint_function(intr, F, visibility, inset, with_trace).map(
+    adjoint = point_adjoint_function(intr, F, visibility, inset, with_trace, rig).map(
         f"marginal_adjoint_{visibility}", parallelization, N, [2, 3, 4, 5, 11], [0])
     mask = ca.if_else(rho > 0, 1, 0)
     dz = adjoint(X, L0, Pf, Rf, sigma, sharp, mask, rho, Ainv6, PQB[:n, :], PQB[n:, :], Qd)
@@ -480,9 +513,28 @@ def _numeric_views(intr, X, rotations, centres, sigma, visibility, sharpness):
     return weights, Lam, E
 
 
+def _numeric_rig_views(rig, X, rotations, centres, sigma, visibility, sharpness):
+    """Weights (F, n_cameras, N) and summed view information Lambda (F, N, 3, 3) of the
+    cameras of ``rig`` on the bodies at ``rotations`` (world-to-body), ``centres``."""
+    from nlpplan.model.rig import rig_poses
+
+    if not isinstance(visibility, str):
+        raise ConfigError("marginal_uncertainty with a rig takes visibility 'hard', 'soft' "
+                          "or 'all' (the weights come from each camera's pose)")
+    poses = rig_poses(rig, rotations, centres)
+    weights = np.empty((len(poses), len(rig), len(X)))
+    Lam = 0.0
+    for k, cam in enumerate(rig):
+        w, L, _ = _numeric_views(cam.intrinsics, X, [v[k][0] for v in poses],
+                                 [v[k][1] for v in poses], sigma * cam.sigma / rig[0].sigma,
+                                 visibility, sharpness)
+        weights[:, k], Lam = w, Lam + L
+    return weights, Lam
+
+
 def marginal_uncertainty(intr: Intrinsics, X, prior6, rotations, centres, sigma: float,
                          rotation_sigma: float, position_sigma: float,
-                         visibility="hard", sharpness: float = 0.1) -> dict:
+                         visibility="hard", sharpness: float = 0.1, rig=()) -> dict:
     """Numeric marginal uncertainty of the points with jointly estimated future poses.
 
     Parameters
@@ -497,6 +549,9 @@ def marginal_uncertainty(intr: Intrinsics, X, prior6, rotations, centres, sigma:
         [scene units]; both > 0.
     visibility : "hard" (default), "soft" (logistic, with ``sharpness`` [1/px]), "all", or
         an (F, N) array of weights.
+    rig : the cameras of a rig (``model.rig.RigCamera``; ``()``: the one camera
+        ``intr``): ``rotations`` and ``centres`` are then the bodies' (world-to-body), one
+        pose prior per body, ``sigma`` the first camera's noise (module notes: "Rigs").
 
     Returns
     -------
@@ -504,7 +559,7 @@ def marginal_uncertainty(intr: Intrinsics, X, prior6, rotations, centres, sigma:
     ``traces`` / ``traces_known`` (N,), ``logdets`` / ``logdets_known`` (N,) [log scene
     unit^6], ``relative_a`` (mean tr Sigma_i / tr L0_i^-1, nan with a singular prior),
     ``d_opt`` (mean log det Sigma_i), ``Sigma`` (N, 3, 3), ``S`` (6F, 6F) and ``weights``
-    (F, N).
+    (F, N; with a rig (F, n_cameras, N)).
     """
     if not (rotation_sigma > 0 and position_sigma > 0):
         raise ConfigError(f"rotation_sigma and position_sigma must be > 0, got "
@@ -515,6 +570,9 @@ def marginal_uncertainty(intr: Intrinsics, X, prior6, rotations, centres, sigma:
     F, N = len(rotations), len(X)
     weights, Lam, E = _numeric_views(intr, X, rotations, centres, sigma, visibility,
                                      sharpness)
+    if rig:  # the bodies' poses: E at the body, Lambda summed over the cameras
+        weights, Lam = _numeric_rig_views(rig, X, rotations, centres, sigma, visibility,
+                                          sharpness)
     A = L0 + Lam.sum(0)
     eig_min = np.linalg.eigvalsh(A)[:, 0]
     if np.any(eig_min <= 1e-12 * np.abs(A).max(axis=(1, 2))):

@@ -230,10 +230,6 @@ class PlannerOptions:
                 f"cost.criterion {crit!r} has none: use bound: none, or a criterion with one "
                 f"({', '.join(c for c in criteria.CRITERIA if criteria.has_lower_bound(c))})")
         sharpness_from_edge(self.intrinsics, self.visibility.edge)  # validates edge
-        rig = self.rig
-        if self.poses.estimated and (len(rig) > 1 or (rig and not rig[0].is_body)):
-            raise ConfigError("cost.poses: estimated plans one camera per pose; a rig of several "
-                              "cameras (or one off the body) needs cost.poses: known")
         if self.poses.estimated and crit not in ("a-opt", "relative-a"):
             raise ConfigError(
                 f"cost.criterion {crit!r} with cost.poses: estimated: the marginal "

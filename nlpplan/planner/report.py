@@ -173,7 +173,8 @@ def _estimated_poses(report: PlanReport, problem, x, data: ProblemData, pose_sig
     cams = problem.path(x, data.start, data.goal)[1:]
     rotations = list(problem.rotations(x, data)[1:])  # the planned ones (or look-at)
     m = marginal_uncertainty(problem.shape.intrinsics, data.points, data.prior6, rotations,
-                             list(cams), data.sigma, *pose_sigma, visibility="hard")
+                             list(cams), data.sigma, *pose_sigma, visibility="hard",
+                             rig=problem.shape.rig)
     U = m["U"] if subset else report.uncertainty
     u0 = prior_uncertainty(data.prior6)
     T = turning_value(problem, x, data)

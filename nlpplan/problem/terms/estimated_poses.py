@@ -31,6 +31,10 @@ depends on every point through ``S^-1`` and a per-point Jacobian would cost O(N 
 Gauss-Newton therefore approximates the curvature of ``V`` by the rank one
 ``(grad V)(grad V)^T / (2 V)``; the exact Hessian is exact.
 
+Rigs (``shape.rig``): the future poses are the bodies', one pose prior per body; each
+camera's pose and observation Jacobian are composed from the body's through its fixed
+extrinsics inside ``model.marginal`` (its notes: "Rigs").
+
 Derivatives (all exact). The per-point trace gradients in the 12F pose numbers
 ``z = [vec(Pf); vec(Rf)]`` are the known-pose term's mapped SX gradients; ``dV/dz`` is
 ``model.marginal.coupling_gradient_function`` (the adjoint identity: dense products and a
@@ -135,7 +139,7 @@ def _marginal_coupling(shape: ProblemShape, hard: bool) -> ca.Function:
     the known-pose traces (``model.marginal.coupling_function``, the shape's inset)."""
     return mg.coupling_function(shape.intrinsics, shape.n_points, shape.n_future,
                                 "hard" if hard else "soft", float(shape.edge_inset),
-                                shape.parallelization)
+                                shape.parallelization, rig=shape.rig)
 
 
 def _coupling_gradient(shape: ProblemShape, with_trace: bool = False) -> ca.Function:
@@ -144,7 +148,8 @@ def _coupling_gradient(shape: ProblemShape, with_trace: bool = False) -> ca.Func
     weighted known-pose traces added when ``with_trace``)."""
     return mg.coupling_gradient_function(shape.intrinsics, shape.n_points, shape.n_future,
                                          "soft", float(shape.edge_inset),
-                                         shape.parallelization, with_trace=with_trace)
+                                         shape.parallelization, with_trace=with_trace,
+                                         rig=shape.rig)
 
 
 def _coupling_hessian(shape: ProblemShape) -> ca.Function:
@@ -184,7 +189,7 @@ def _hard_traces(shape: ProblemShape) -> ca.Function:
     Pf, Rf = ca.MX.sym("Pf", 3, F), ca.MX.sym("Rf", 9, F)
     p = ca.MX.sym("p", MarginalParamLayout(N).size)
     args = _coupling_args(shape, p)
-    fwd = mg.point_blocks_function(shape.intrinsics, F, "hard").map(
+    fwd = mg.point_blocks_function(shape.intrinsics, F, "hard", rig=shape.rig).map(
         "marginal_blocks_hard", shape.parallelization, N, [2, 3, 4, 5], [3])
     X, L0, sigma, _, rs, ps, rho = args
     active = p[lay["rho"]].T > 0
