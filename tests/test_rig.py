@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import reference as ref
-from nlpplan.errors import ConfigError, SolverError
+from nlpplan.errors import ConfigError
 from nlpplan.model.camera import Intrinsics, rotation_numeric
 from nlpplan.model.information import information_from_views, matrix_from_sym3
 from nlpplan.model.rig import RigCamera
@@ -228,10 +228,44 @@ def test_two_cameras_plan_as_one_with_sigma_over_sqrt2():
                                one.evaluate(b.w, data1)["uncertainty"], rtol=1e-6)
 
 
-def test_paper_lm_refuses_a_rig_and_estimated_poses_take_one():
-    planner, _ = rig_planner("look-at", "paper-lm")
-    with pytest.raises(SolverError, match="rig"):
-        planner.problem_and_solver()
+STEREO = (RigCamera(INTR, 1.3), RigCamera(INTR, 1.3, position=(0.12, 0.0, 0.0)))
+
+
+@pytest.mark.parametrize("mode", ("look-at", "yaw"))
+def test_paper_lm_residual_and_jacobian_of_a_rig_are_the_problems(mode):
+    from nlpplan.solvers import SolverOptions, make_solver
+
+    pr, data, x = make(mode, n=20)
+    p = pr.pack(data)
+    r = np.asarray(pr.residual(x, p)).ravel()
+    J = np.asarray(pr.residual_jac(x, p)[1])
+    plm = make_solver("paper-lm", pr, SolverOptions(name="paper-lm", compiled=False,
+                                                    hessian="gauss-newton"))
+    ctx = plm._setup(data)
+    jac = plm._oriented_residual_jac if pr.shape.n_theta else plm._residual_jac
+    r_fd, J_fd = jac(x, ctx, 1.5e-8)
+    n = r_fd.size  # paper-lm leaves the interest clearance's zero rows out
+    assert np.all(r[n:] == 0.0)
+    np.testing.assert_allclose(r_fd, r[:n], rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(plm._residual(x, ctx), r[:n], rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(J_fd, J[:n], rtol=0, atol=1e-5 * np.abs(J).max())
+
+
+@pytest.mark.slow
+def test_paper_lm_plans_a_stereo_rig_to_the_lm_minimum():
+    # look-at (the paper's cameras): both stop at max_iter with a relative gradient ~5e-8
+    # (alpha is tiny here); with yaw paper-lm's forward differences stall 2.7 % away from
+    # lm's minimum, as they do without a rig (docs/rigs.md)
+    lm, data = rig_planner("look-at", "lm", rig=STEREO)
+    plm, _ = rig_planner("look-at", "paper-lm", rig=STEREO)
+    a, b = lm.plan(data), plm.plan(data)
+    ra, rb = lm.evaluate(a.w, data), plm.evaluate(b.w, data)
+    np.testing.assert_allclose(b.cost, a.cost, rtol=1e-5)
+    np.testing.assert_allclose(rb["uncertainty"], ra["uncertainty"], rtol=1e-4)
+    np.testing.assert_allclose(np.array(rb["path"]), np.array(ra["path"]), atol=2e-3)
+
+
+def test_estimated_poses_take_a_rig():
     from nlpplan.planner import PlannerOptions
 
     # estimated poses: one pose per body (tests/test_rig_estimated.py)

@@ -9,7 +9,9 @@ total is
 ``L_tot - L_j + L_j(p_j + h e_a)``. Per Jacobian that is 4 information evaluations per free
 camera (the base and 3 forward perturbations) instead of ``3(M-2) + 1`` evaluations of all
 of them: O(MN) instead of O(M^2 N). The goal camera is fixed, so its information is computed
-once per solve.
+once per solve. With a rig (``shape.rig``) a "camera" of this bookkeeping is a waypoint:
+its information is the sum over the rig's views of the body pose
+(``waypoint_information_function``), and a perturbed waypoint moves all its cameras.
 
 The path (and soft obstacle) residuals are differenced the same way; they are cheap; so is
 the turning residual ``sqrt(gamma) r_T`` (``cost.gamma``; the problem's exact residual
@@ -47,6 +49,7 @@ from nlpplan.problem import SCALARS, ProblemData
 from nlpplan.problem.poses import camera_rotations
 from nlpplan.problem.terms.clearance import clearance_function, has_clearance
 from nlpplan.problem.viewpath import single_camera
+from nlpplan.problem.views import waypoint_information
 from nlpplan.solvers.base import Solver, SolveResult, SolveStatus, positive, raise_if_interrupted
 from nlpplan.solvers.lm import DampingOptions, levenberg_marquardt
 
@@ -106,11 +109,19 @@ def _forward_jacobian(f, w: np.ndarray, step: float):
     return r0, J
 
 
-def _refuse_rig(name: str, shape) -> None:
-    """``SolverError`` for a rig of several cameras (the bookkeeping is one per waypoint)."""
-    if not single_camera(shape):
-        raise SolverError(f"solver {name} bookkeeps one camera per waypoint; a rig needs "
-                          "solver lm, ipopt or sqp")
+def waypoint_information_function(shape) -> ca.Function:
+    """``L6 = info(X, R, p, sigma, sharpness)``: the soft information of one point from
+    every view of a waypoint at ``(R, p)`` (world-to-body rotation, position): the planning
+    camera's (``information.view_information_function``), or with a rig the sum over its
+    cameras (``views.waypoint_information``: each camera's pose, visibility and noise)."""
+    if single_camera(shape):
+        return view_information_function(shape.intrinsics, "soft", shape.edge_inset)
+    X, R, p = ca.SX.sym("X", 3), ca.SX.sym("R", 3, 3), ca.SX.sym("p", 3)
+    sigma, sharp = ca.SX.sym("sigma"), ca.SX.sym("sharpness")
+    L = waypoint_information(shape.intrinsics, R, p, X, sigma, shape.visibility, sharp,
+                             shape.rig)
+    return ca.Function("waypoint_info", [X, R, p, sigma, sharp], [L],
+                       ["X", "R", "p", "sigma", "sharpness"], ["L"])
 
 
 class PaperLMSolver(Solver):
@@ -131,12 +142,11 @@ class PaperLMSolver(Solver):
                               "obstacle constraints or camera.max_turn: use solver ipopt or "
                               "sqp, soft obstacles, or camera.max_turn null")
         shape = problem.shape
-        _refuse_rig(self.name, shape)
         N, K = shape.n_points, shape.n_free
         self._pose = pose_function(tuple(float(u) for u in shape.up))
-        info = view_information_function(shape.intrinsics, "soft", shape.edge_inset)
-        # One call evaluates every point in every camera of a batch: map over the points
-        # (pose, sigma, sharpness shared), then over the cameras (points shared).
+        info = waypoint_information_function(shape)
+        # One call evaluates every point in every waypoint of a batch: map over the points
+        # (pose, sigma, sharpness shared), then over the waypoints (points shared).
         per_cam = info.map("paper_info_points", "serial", N, [1, 2, 3, 4], [])
         self._info_jac = per_cam.map("paper_info_jac", "serial", 4 * K, [0, 3, 4], [])
         self._info_cost = per_cam.map("paper_info_cost", "serial", K, [0, 3, 4], [])
