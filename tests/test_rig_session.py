@@ -16,6 +16,7 @@ from nlpplan.app.scene import build_scene
 from nlpplan.errors import SessionError
 from nlpplan.loop.sources import SimulatedImages
 from nlpplan.model.camera import look_at_rotations
+from nlpplan.model.information import matrix_from_sym3
 
 ROOT = Path(__file__).resolve().parents[1]
 SETS = ["scene.n_points=30", "path.waypoints=2", "output.figures=false",
@@ -65,6 +66,37 @@ def test_a_stereo_pair_maps_points_from_one_body_pose():
     R = look_at_rotations(c[None], scene.points.mean(0), po.up)[0]
     _add_body(session, po, source, scene, 0, R, c)
     assert session.n_points > 0  # triangulated from the pair's baseline alone
+
+
+def test_the_map_priors_take_each_rig_cameras_sigma():
+    import reference as ref
+
+    sets = SETS[:-1] + ["rig=[{position: [0, 0, 0]}, {position: [0.5, 0, 0], sigma: 2.5}]"]
+    cfg = load_config(ROOT / "configs/pointcloud.yaml", sets)
+    scene, po, session = build_scene(cfg), planner_options(cfg), session_from_config(cfg)
+    source = SimulatedImages(scene.points_true, po.intrinsics, po.sigma, 0)
+    centres = np.asarray(scene.history, float)
+    Rs = look_at_rotations(centres, scene.points.mean(0), po.up)
+    for k, (R, p) in enumerate(zip(Rs, centres, strict=True)):
+        _add_body(session, po, source, scene, k, R, p)
+    m = session.map
+    assert m.n_points > 0 and m.sigmas == [po.rig[k % 2].sigma for k in range(len(m.sigmas))]
+    # the prior of every map point: J^T J / sigma_k^2 of the images that observed it, each
+    # with its camera's noise (numpy central differences of the projection)
+    L = np.zeros((m.n_points, 3, 3))
+    for i, pid in enumerate(m.ids):
+        for k, _, _ in m.tracks[int(pid)]:
+            cam = po.rig[k % 2].intrinsics
+            J = ref.jacobian(cam.matrix(), cam.k1, cam.k2, m.rotations[k], m.centres[k],
+                             m.points[i:i + 1])[0]
+            L[i] += J.T @ J / po.rig[k % 2].sigma ** 2
+    np.testing.assert_allclose(matrix_from_sym3(m.prior), L, rtol=1e-6)
+    # with estimated poses (one noise in gtsam's adjustment) another noise is refused
+    sets_e = sets + ["cost.poses=estimated"]
+    session_e = session_from_config(load_config(ROOT / "configs/pointcloud.yaml", sets_e))
+    with pytest.raises(SessionError, match="one pixel noise"):
+        session_e.add_image("b", Rs[0], centres[0], {}, camera=1)
+    assert session_e.n_images == 0
 
 
 def test_a_rig_session_names_the_camera_index():

@@ -44,12 +44,15 @@ class MapCameras:
             return project_points(camera, R, c, X)[0]
         return proj(X.T, R, c)[0].T
 
-    def information(self, cameras, rotations, centres, X, masks, sigma: float) -> np.ndarray:
+    def information(self, cameras, rotations, centres, X, masks, sigmas) -> np.ndarray:
         """(N, 6) information of the points ``X`` from the views (one camera, rotation,
-        centre and observed mask each): the sum over the groups of views of one camera."""
+        centre, observed mask and pixel noise [px] each; ``sigmas`` one number: every
+        view's): the sum over the groups of views of one camera and noise."""
+        if np.ndim(sigmas) == 0:
+            sigmas = [float(sigmas)] * len(cameras)
         L = np.zeros((X.shape[0], 6))
-        for cam in dict.fromkeys(cameras):
-            sel = [j for j, c in enumerate(cameras) if c == cam]
+        for cam, sigma in dict.fromkeys(zip(cameras, sigmas, strict=True)):
+            sel = [j for j, c in enumerate(cameras) if c == cam and sigmas[j] == sigma]
             L += information_from_views(cam, X, [rotations[j] for j in sel],
                                         [centres[j] for j in sel], sigma,
                                         observed=[masks[j] for j in sel],

@@ -51,7 +51,7 @@ import numpy as np
 
 from nlpplan.errors import DegeneratePoseError, SessionError
 from nlpplan.loop.buckets import bucket_size, pad_data
-from nlpplan.loop.session_map import MapOptions, PointMap
+from nlpplan.loop.session_map import MapOptions, PointMap, checked_sigma
 from nlpplan.loop.step import plan_step
 from nlpplan.model.camera import check_pose, check_rotation, rotation_numeric
 from nlpplan.model.cost import total_cost
@@ -234,15 +234,15 @@ class Session:
         ``observed`` (its keypoints), ``rms_px`` (the adjustment's RMS [px]), ``n_points``.
         """
         R, center, obs = self._check_image(image_id, R, center, observations)
-        body, camera = _rig_camera(self.planner_options.rig, camera, R, center)
-        camera = self.map.check_camera(camera)
+        body, camera, sigma = _rig_camera(self.planner_options.rig, camera, R, center)
+        camera, sigma = self.map.check_camera(camera), checked_sigma(self.map, sigma)
         if self._planned_since_goal:
             self._moves += 1
         if self._goal_from is None:
             self._goal_from = np.asarray(body[1], float)
         if known is None:
             known = self.map.pose_prior_sigma is None
-        info = self.map.add(image_id, R, center, obs, known=bool(known), camera=camera)
+        info = self.map.add(image_id, R, center, obs, bool(known), camera, sigma)
         self._bodies.append(body)
         info["n_points"] = self.map.n_points
         return info
@@ -417,16 +417,17 @@ class Session:
 
 
 def _rig_camera(rig, camera, R, center):
-    """``((R_body, p_body), intrinsics)`` of an image of camera ``camera``: with a rig the
-    rig's camera of that index, else the camera itself at its pose."""
+    """``((R_body, p_body), intrinsics, sigma)`` of an image of camera ``camera``: with a
+    rig the rig's camera of that index (its pixel noise), else the camera itself at its
+    pose (sigma None: the map's)."""
     if not rig:
-        return (R, center), camera
+        return (R, center), camera, None
     if isinstance(camera, bool) or not isinstance(camera, (int, np.integer)) \
             or not 0 <= int(camera) < len(rig):
         raise SessionError(f"camera must be the index of the rig's camera that took the "
                            f"image, 0 to {len(rig) - 1}, got {camera!r}")
     cam = rig[int(camera)]
-    return body_pose(cam, R, center), cam.intrinsics
+    return body_pose(cam, R, center), cam.intrinsics, cam.sigma
 
 
 def _target_information(o: PlannerOptions, X, path, rotations, interest) -> np.ndarray:

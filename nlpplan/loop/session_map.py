@@ -20,8 +20,11 @@ point's prior is its marginal information from the adjustment (``Sigma_i^-1``, t
 uncertainty included), the same model the pose-aware planner plans with.
 
 Cameras: each image has its own camera (``add``'s ``camera``, by default ``intrinsics``, the
-planning camera): triangulation, the adjustment, the outlier test and the priors project
-each image with its camera. Estimated poses (gtsam) take one camera for all images.
+planning camera) and pixel noise (``add``'s ``sigma``, by default ``sigma``: a rig camera's
+own): triangulation, the adjustment, the outlier test and the priors project each image
+with its camera, and each image's information in the priors is ``J^T J / sigma_k^2``
+with its own noise (the adjustment itself is unweighted). Estimated poses (gtsam) take
+one camera and one noise for all images.
 
 Memory: the adjustment works on dense (images x map points) arrays, built afresh at each
 update: ``O(I N)`` per image added.
@@ -106,6 +109,7 @@ class PointMap:
     measured : per image, the measured pose ``(R, centre)``, None for a known pose.
     image_ids : per image, the caller's id.
     cameras : per image, its ``Intrinsics`` (``intrinsics`` unless ``add`` was given one).
+    sigmas : per image, its pixel noise [px] (``sigma`` unless ``add`` was given one).
     tracks : point id -> list of (image index, u, v) [px].
     ids : (N,) point ids of the map, in the order they entered.
     points : (N, 3) map points [scene units]; prior : (N, 6) their information
@@ -122,6 +126,7 @@ class PointMap:
     centres: list = field(default_factory=list)
     image_ids: list = field(default_factory=list)
     cameras: list = field(default_factory=list)
+    sigmas: list = field(default_factory=list)
     tracks: dict = field(default_factory=dict)
     ids: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
@@ -142,12 +147,14 @@ class PointMap:
         return int(self.ids.size)
 
     def add(self, image_id, R, center, observations, known: bool = True,
-            camera: Intrinsics | None = None) -> dict:
+            camera: Intrinsics | None = None, sigma: float | None = None) -> dict:
         """Record one image and update the map; ``known`` False: its pose is a measurement
-        (needs ``pose_prior_sigma``); ``camera``: the image's camera (None: ``intrinsics``).
+        (needs ``pose_prior_sigma``); ``camera``: the image's camera (None: ``intrinsics``);
+        ``sigma``: its pixel noise [px] (None: ``sigma``).
         Returns counts ``entered``, ``dropped``, ``observed`` (keypoints of this image) and
         the adjustment's ``rms_px``."""
         camera = _checked_camera(self, camera)
+        sigma = checked_sigma(self, sigma)
         if not known and self.pose_prior_sigma is None:
             raise SessionError("a measured (not known) image pose needs the pose prior of "
                                "cost.poses: estimated (cost.pose_prior_sigma)")
@@ -155,6 +162,7 @@ class PointMap:
         saved = (list(self.rotations), list(self.centres), self.ids, self.points, self.prior,
                  set(self.dropped), self.last_rms_px)
         self.cameras.append(camera)
+        self.sigmas.append(sigma)
         self.rotations.append(R)
         self.centres.append(center)
         self.measured.append(None if known else (R, center))
@@ -181,11 +189,12 @@ class PointMap:
 
     def _information(self, X, masks, views=None) -> np.ndarray:
         """(N, 6) information of ``X`` from the images ``views`` (None: all) that observed
-        them (``masks``), each with its camera (``MapCameras.information``)."""
+        them (``masks``), each with its camera and noise (``MapCameras.information``)."""
         views = list(range(len(self.centres))) if views is None else list(views)
         return self._cams.information([self.cameras[k] for k in views],
                                       [self.rotations[k] for k in views],
-                                      [self.centres[k] for k in views], X, masks, self.sigma)
+                                      [self.centres[k] for k in views], X, masks,
+                                      [self.sigmas[k] for k in views])
 
     def _projections(self, views):
         return self._cams.projections([self.cameras[k] for k in views])
@@ -344,7 +353,7 @@ def _undo(pmap: PointMap, k: int, saved) -> None:
     """Forget image ``k`` (the last) and restore the map ``saved`` before it."""
     (pmap.rotations, pmap.centres, pmap.ids, pmap.points, pmap.prior, pmap.dropped,
      pmap.last_rms_px) = saved
-    for lst in (pmap.cameras, pmap.measured, pmap.image_ids):
+    for lst in (pmap.cameras, pmap.sigmas, pmap.measured, pmap.image_ids):
         del lst[k:]
     for pid in [p for p, t in pmap.tracks.items() if t and t[-1][0] == k]:
         pmap.tracks[pid].pop()
@@ -364,6 +373,23 @@ def _checked_camera(pmap: PointMap, camera) -> Intrinsics:
         raise SessionError("cost.poses: estimated adjusts every image with one camera "
                            "(the planning camera); this image's camera differs from it")
     return camera
+
+
+def checked_sigma(pmap: PointMap, sigma) -> float:
+    """``sigma`` [px] (None: the map's) if an image may be added with it, else
+    ``SessionError`` (not a positive number; another noise with estimated poses)."""
+    if sigma is None:
+        return float(pmap.sigma)
+    ok = isinstance(sigma, (int, float, np.floating, np.integer)) and not isinstance(sigma,
+                                                                                       bool)
+    s = float(sigma) if ok else float("nan")
+    if not (np.isfinite(s) and s > 0):
+        raise SessionError(f"an image's sigma must be a positive number [px], got {sigma!r}")
+    if pmap.pose_prior_sigma is not None and s != float(pmap.sigma):
+        raise SessionError(f"cost.poses: estimated adjusts every image with one pixel noise "
+                           f"(the planning camera's sigma {pmap.sigma!r} px); this image's "
+                           f"is {s!r} px")
+    return s
 
 
 def _inliers(pmap: PointMap, X, L, views, obs, masks) -> np.ndarray:
