@@ -71,11 +71,6 @@ def receding_options(cfg) -> RecedingOptions:
     """The ``RecedingOptions`` of a config (``path``, ``receding``, ``scene.regularization``,
     ``seed``). ``ConfigError`` for ``receding.horizon: fixed``: the simulated loop flies the
     shrinking horizon (its recorded numbers), the fixed one is the sessions'."""
-    if cfg.rig:
-        raise ConfigError("receding.enabled with rig: the simulated receding loop flies one "
-                          "camera; plan a rig online with the Session (add_image with "
-                          "camera=k per rig camera, docs/rigs.md), or set receding.enabled: "
-                          "false")
     if cfg.receding.horizon != "shrinking":
         raise ConfigError(
             f"receding.horizon: {cfg.receding.horizon!r} is used by online sessions (nlpplan "

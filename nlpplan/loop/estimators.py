@@ -13,6 +13,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from nlpplan.estimation import bundle_adjust, triangulate
+from nlpplan.loop.map_cameras import MapCameras
 from nlpplan.loop.sources import Views
 from nlpplan.model.camera import Intrinsics
 from nlpplan.model.information import (
@@ -68,12 +69,25 @@ class BundleAdjustment:
         return points, prior
 
     def refine(self, views: Views, X: np.ndarray):
-        return bundle_adjust(self.intrinsics, views.rotations, views.centres,
+        """Bundle adjustment over every image, each with its camera (``Views.cameras``: a
+        rig camera's intrinsics, else ``intrinsics``)."""
+        intr = self.intrinsics
+        if any(c is not None for c in views.cameras):
+            intr = [intr if c is None else c.intrinsics for c in views.cameras]
+        return bundle_adjust(intr, views.rotations, views.centres,
                              views.observations, views.masks, X, underdetermined="keep")
 
     def information(self, X: np.ndarray, views: Views) -> np.ndarray:
-        L = information_from_views(self.intrinsics, X, views.rotations, views.centres,
-                                   self.sigma, observed=views.masks)
+        """The information of what each image saw at ``X``, each with its camera and noise
+        (``Views.cameras``: a rig camera's, else ``intrinsics`` and ``sigma``)."""
+        if any(c is not None for c in views.cameras):
+            L = MapCameras(False).information(
+                [self.intrinsics if c is None else c.intrinsics for c in views.cameras],
+                views.rotations, views.centres, X, views.masks,
+                [self.sigma if c is None else c.sigma for c in views.cameras])
+        else:
+            L = information_from_views(self.intrinsics, X, views.rotations, views.centres,
+                                       self.sigma, observed=views.masks)
         return add_regularization(L, self.regularization)
 
     def prior(self, X: np.ndarray, views: Views, fallback: np.ndarray):

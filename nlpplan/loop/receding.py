@@ -13,6 +13,13 @@ trial of a scene read from a file, take their history images anew from the sourc
 scene keeps its given estimate and prior for the first plan. The simulator's seeds: see
 ``sources``.
 
+Rigs (``PlannerOptions.rig``): the plan is the body's; each step takes one image per rig
+camera at its pose (``model.rig.camera_pose`` of the body's), with its intrinsics and
+noise (``sources.RigImageSource.capture_camera``), and the estimator adjusts and weighs
+each image with its camera (``Views.cameras``). The history images are the scene's (its
+camera's), the plan starts from the body at the last one. ``n_observed`` sums the step's
+images.
+
 Reported (per run, ``report.RunReport``): the Table 1 quantities ``reconstruction_error``
 ``(1/N) sum_i |X_i - X_true_i|`` of the final estimate (with truth) and ``relative_error =
 U_final / U_0``, with ``U_0`` the uncertainty of the initial prior at the initial estimate
@@ -22,10 +29,11 @@ visibility) at the final estimate.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from nlpplan.errors import ConfigError
 from nlpplan.loop.estimators import BundleAdjustment, Estimator
 from nlpplan.loop.report import (
     MODES,
@@ -36,10 +44,18 @@ from nlpplan.loop.report import (
     mean_uncertainty,
     reconstruction_error,
 )
-from nlpplan.loop.sources import ImageSource, NoisyPoseImages, Views, simulated_source
+from nlpplan.loop.sources import (
+    RIG_SEEDS_NOTE,
+    ImageSource,
+    NoisyPoseImages,
+    RigImageSource,
+    Views,
+    simulated_source,
+)
 from nlpplan.loop.step import plan_step
 from nlpplan.model.camera import rotation_numeric
 from nlpplan.model.information import look_at_information
+from nlpplan.model.rig import camera_pose, rig_information
 from nlpplan.planner import Planner, prior_uncertainty
 from nlpplan.scenes.base import CENTROID, Scene, interest_point
 
@@ -100,6 +116,10 @@ class RecedingHorizon:
         self.scene = scene
         self.source = source or simulated_source(scene.points_true, po.intrinsics, po.sigma,
                                                  options.seed)
+        if po.rig:
+            _check_rig_loop(planner, self.source)
+            if source is None:
+                self.source = replace(self.source, seeds=RIG_SEEDS_NOTE)
         if planner.pose_aware and source is None:
             self.source = NoisyPoseImages(self.source.truth, po.intrinsics, po.sigma,
                                           options.seed, rotation_sigma=po.poses.prior_sigma[0],
@@ -164,8 +184,7 @@ class RecedingHorizon:
             nxt = path[1]
             # the plan's variables after its first waypoint (a warm start, theta included)
             remaining = self._advance(w, step.n_free) if step.n_free else None
-            obs, mask = self.source.capture(R, nxt, trial, k + 1)
-            views.add(R, nxt, obs, mask, self.source.pose_measurement(R, nxt, trial, k + 1))
+            n_seen = self._take_images(views, R, nxt, trial, k + 1)
             X, ba = self.estimator.refine(views, X)
             prior, bad = self.estimator.prior(X, views, start.fallback_prior)
             fallbacks = max(fallbacks, bad)
@@ -176,7 +195,7 @@ class RecedingHorizon:
             step.position, step.plan = nxt, path
             step.uncertainty = mean_uncertainty(prior)
             step.reconstruction_error = reconstruction_error(X, truth)
-            step.ba_rms_px, step.n_observed = ba["rms_px"], int(mask.sum())
+            step.ba_rms_px, step.n_observed = ba["rms_px"], n_seen
             step.position_error = ba.get("position_error")
             step.rotation_error = ba.get("rotation_error")
             steps.append(step)
@@ -205,12 +224,14 @@ class RecedingHorizon:
         step = StepReport(step=k + 1, n_free=n_free)
         if n_free == 0:  # only the goal's image is left: nothing to plan
             path = np.vstack([current, goal])
-            step.planned_uncertainty = self._expected_uncertainty(X, prior, path[1:], interest)
             step.status = "goal"
             if planner.options.orientation.goal == "given":
-                return step, np.zeros(0), path, np.asarray(
-                    planner.options.orientation.goal_rotation, dtype=float).reshape(3, 3)
-            R = rotation_numeric(goal, interest, planner.options.up)
+                R = np.asarray(planner.options.orientation.goal_rotation,
+                               dtype=float).reshape(3, 3)
+            else:
+                R = rotation_numeric(goal, interest, planner.options.up)
+            step.planned_uncertainty = self._expected_uncertainty(X, prior, path[1:], interest,
+                                                                  R)
             return step, np.zeros(0), path, R
         data = planner.data(X, prior, current, goal, interest, start_rotation=current_R)
         problem, _ = planner.problem_and_solver(n_free)
@@ -228,6 +249,23 @@ class RecedingHorizon:
             return step, w, path, np.asarray(report.rotations[1])
         return step, w, path, rotation_numeric(path[1], interest, planner.options.up)
 
+    def _take_images(self, views: Views, R, p, trial: int, step: int) -> int:
+        """The images of step ``step`` at the body pose ``(R, p)`` added to ``views``: one,
+        or with a rig one per camera (``RigImageSource.capture_camera`` at
+        ``rig.camera_pose``); returns the keypoints observed (summed over the cameras)."""
+        rig = self.planner.options.rig
+        if not rig:
+            obs, mask = self.source.capture(R, p, trial, step)
+            views.add(R, p, obs, mask, self.source.pose_measurement(R, p, trial, step))
+            return int(mask.sum())
+        seen = 0
+        for k, cam in enumerate(rig):
+            Rc, pc = camera_pose(cam, np.asarray(R, float), np.asarray(p, float))
+            obs, mask = self.source.capture_camera(cam, Rc, pc, trial, step, k)
+            views.add(Rc, pc, obs, mask, None, cam)
+            seen += int(mask.sum())
+        return seen
+
     def _advance(self, w: np.ndarray, n_free: int) -> np.ndarray:
         """The variables of the plan ``w`` (of ``n_free`` waypoints) without its first
         waypoint: its positions, and with orientation variables theirs (the first camera's
@@ -243,10 +281,13 @@ class RecedingHorizon:
             return w[3: 3 * n_free]
         return np.concatenate([w[3: 3 * n_free], theta])
 
-    def _expected_uncertainty(self, X, prior, cameras, interest) -> float:
+    def _expected_uncertainty(self, X, prior, cameras, interest, R=None) -> float:
         """Hard-visibility U of ``prior`` plus the views from ``cameras`` looking at
-        ``interest``."""
+        ``interest`` (with a rig, every camera of the body at ``cameras`` with the body's
+        rotation ``R``)."""
         po = self.planner.options
+        if po.rig:
+            return mean_uncertainty(prior + rig_information(po.rig, X, [R], cameras, po.sigma))
         return mean_uncertainty(prior + look_at_information(po.intrinsics, X, cameras,
                                                             interest, po.up, po.sigma))
 
@@ -270,6 +311,19 @@ class RecedingHorizon:
             first[mode].stats = TrialStats.of(per_trial[mode])
         return RecedingReport(trials=T, update_interest=bool(self.options.update_interest),
                               seeds=self.source.seeds, runs=first)
+
+
+def _check_rig_loop(planner: Planner, source) -> None:
+    """``ConfigError`` for a rig the loop cannot fly: estimated poses (its adjustment has
+    one camera) or a source without ``capture_camera``."""
+    if planner.pose_aware:
+        raise ConfigError("receding.enabled with rig and cost.poses: estimated: the loop's "
+                          "joint adjustment (gtsam) has one camera; use cost.poses: known, "
+                          "or the Session")
+    if not isinstance(source, RigImageSource):
+        raise ConfigError(f"the receding loop with a rig takes one image per camera: its "
+                          f"image source must implement RigImageSource.capture_camera, "
+                          f"{type(source).__name__} does not")
 
 
 def run_receding(options: RecedingOptions, scene: Scene, planner: Planner,

@@ -24,6 +24,7 @@ from nlpplan.model.camera import Intrinsics
 
 SEEDS_NOTE = ("image k of trial t: numpy.random.default_rng([seed, t, k]), k = 0 the history "
               "images (trials t >= 1)")
+RIG_SEEDS_NOTE = SEEDS_NOTE + "; rig camera c >= 1 of image k: default_rng([seed, t, k, 1 + c])"
 
 
 @dataclass
@@ -31,29 +32,33 @@ class Views:
     """Every image taken so far: world-to-camera rotations, centres [scene units] (the poses
     flown), pixels [px] (NaN where unseen) and visibility masks; ``pose_priors``: per image
     the measured pose ``(R, centre)`` when the pose is to be estimated (``cost.poses:
-    estimated``), None for a known pose (the history)."""
+    estimated``), None for a known pose (the history); ``cameras``: per image the
+    ``model.rig.RigCamera`` that took it (its intrinsics and noise), None for the
+    estimator's camera (no rig, the history)."""
 
     rotations: list = field(default_factory=list)
     centres: list = field(default_factory=list)
     observations: list = field(default_factory=list)
     masks: list = field(default_factory=list)
     pose_priors: list = field(default_factory=list)
+    cameras: list = field(default_factory=list)
 
-    def add(self, R, p, obs, mask, pose_prior=None) -> None:
+    def add(self, R, p, obs, mask, pose_prior=None, camera=None) -> None:
         self.rotations.append(np.asarray(R, float))
         self.centres.append(np.asarray(p, float))
         self.observations.append(obs)
         self.masks.append(mask)
         self.pose_priors.append(pose_prior)
+        self.cameras.append(camera)
 
     def copy(self) -> Views:
         return Views(list(self.rotations), list(self.centres), list(self.observations),
-                     list(self.masks), list(self.pose_priors))
+                     list(self.masks), list(self.pose_priors), list(self.cameras))
 
     def head(self, n: int) -> Views:
         """The first ``n`` images."""
         return Views(self.rotations[:n], self.centres[:n], self.observations[:n],
-                     self.masks[:n], self.pose_priors[:n])
+                     self.masks[:n], self.pose_priors[:n], self.cameras[:n])
 
     def __len__(self) -> int:
         return len(self.centres)
@@ -92,6 +97,19 @@ class ImageSource(Protocol):
         ...
 
 
+@runtime_checkable
+class RigImageSource(ImageSource, Protocol):
+    """An ``ImageSource`` that also takes the image of one camera of a rig (the receding
+    loop with a rig: one image per camera and step)."""
+
+    def capture_camera(self, camera, R: np.ndarray, centre: np.ndarray, trial: int,
+                       step: int, index: int) -> tuple[np.ndarray, np.ndarray]:
+        """The image of rig camera ``camera`` (``model.rig.RigCamera``), number ``index``
+        of the rig, from its world-to-camera ``R`` at its ``centre``: (N, 2) pixels [px]
+        (NaN where unseen) and (N,) bool mask."""
+        ...
+
+
 @dataclass(frozen=True)
 class SimulatedImages:
     """Simulated images of the true points (``estimation.simulate_image``: hard visibility,
@@ -116,6 +134,15 @@ class SimulatedImages:
     def pose_measurement(self, R, centre, trial: int, step: int):
         """None: the images' poses are the ones flown (known)."""
         return None
+
+    def capture_camera(self, camera, R, centre, trial: int, step: int, index: int):
+        """The image of rig camera ``camera`` (``model.rig.RigCamera``: its intrinsics and
+        noise), number ``index`` in the rig, at its pose ``(R, centre)`` on step ``step``:
+        camera 0 draws from ``image_rng(seed, trial, step)`` (``capture``'s), camera
+        ``k >= 1`` from ``numpy.random.default_rng([seed, trial, step, 1 + k])``."""
+        rng = (image_rng(self.seed, trial, step) if index == 0 else
+               np.random.default_rng([int(self.seed), int(trial), int(step), 1 + int(index)]))
+        return simulate_image(camera.intrinsics, R, centre, self.truth, camera.sigma, rng)
 
 
 @dataclass(frozen=True)
