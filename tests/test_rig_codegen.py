@@ -46,7 +46,9 @@ def test_rig_export_plans_as_python(tmp_path):
     assert main(["codegen", str(ROOT / "configs/stereo.yaml"), "--out", str(out),
                  *[a for s in SETS for a in ("--set", s)]]) == 0
     text = (out / "nlpplan_scene.txt").read_text()
-    rig_rows = [ln.split()[2:] for ln in text.splitlines() if ln.startswith("# rig ")]
+    lines = text.splitlines()
+    head = lines.index("rig 3")
+    rig_rows = [ln.split() for ln in lines[head + 1:]]
     assert len(rig_rows) == 3 and float(rig_rows[2][1]) == 400.0  # camera 2's fx
     make = subprocess.run(["make", f"CC={COMPILER}", "PROGRAM=plan_demo"], cwd=out,
                           capture_output=True, text=True)
@@ -61,3 +63,22 @@ def test_rig_export_plans_as_python(tmp_path):
     np.testing.assert_allclose(R, sol.rotations, rtol=0, atol=1e-8)
     w_line = planner.problem_and_solver()[0].straight_waypoints(data.start, data.goal)
     assert np.max(np.abs(sol.path[1:-1].ravel() - w_line)) > 0.05  # a plan, not the line
+    # the rig is compiled in: a scene whose rig differs (an extrinsic, a camera less, no
+    # rig section) is refused, naming what differs; the same numbers written otherwise pass
+    moved = [*lines[:head + 2], " ".join([*rig_rows[1][:-3], "0.13", "0", "0"]),
+             *lines[head + 3:]]
+    fewer = [*lines[:head], "rig 2", *lines[head + 1:head + 3]]
+    cases = {"moved.txt": (moved, "differs"), "fewer.txt": (fewer, "rig of 2 cameras"),
+             "none.txt": (lines[:head], "no rig section")}
+    for name, (rows_, word) in cases.items():
+        (out / name).write_text("\n".join(rows_) + "\n")
+        bad = subprocess.run(["./plan_demo", name], cwd=out, capture_output=True, text=True)
+        assert bad.returncode == 1 and word in bad.stderr, (name, bad.stderr)
+        assert bad.stdout == ""
+    same = [*lines[:head + 2], " ".join(rig_rows[1][:-3] + ["1.2e-1", "0.0", "0"]),
+            *lines[head + 3:]]
+    assert rig_rows[1][-3:] == ["0.12", "0.0", "0.0"]
+    (out / "same.txt").write_text("\n".join(same) + "\n")
+    again = subprocess.run(["./plan_demo", "same.txt"], cwd=out, capture_output=True,
+                           text=True)
+    assert again.returncode == run.returncode and again.stdout == run.stdout, again.stderr

@@ -351,14 +351,30 @@ def scene_text(name: str, data, n_free: int, bound_kind: str, w0,
 
 
 def rig_comment(rig) -> str:
-    """The scene file's comment lines of a rig (``model.rig.describe_rig``; compiled into
-    the planner: the C API plans for this rig); empty without one."""
+    """The scene file's comment lines on its rig section (empty without a rig)."""
     if not rig:
         return ""
-    head = ["# The rig (compiled into this planner; the poses are the body's), lines 'rig k fx "
-            "fy cx cy width height model distortion... sigma rotation (body-to-camera, 9 "
-            "row-major) position (3, body coordinates)'"]
-    return "\n".join(head + ["# rig " + line for line in describe_rig(rig)]) + "\n"
+    return ("# After the rotations: 'rig M' and M lines 'k fx fy cx cy width height model "
+            "distortion... sigma rotation (body-to-camera, 9 row-major) position (3, body "
+            "coordinates)': the rig compiled into this planner (the poses are the body's). It "
+            "is checked, not read: example refuses a scene whose rig differs from the "
+            "compiled one (change the rig with nlpplan codegen).\n")
+
+
+def rig_section(rig) -> str:
+    """The scene file's last lines with a rig: ``rig M`` and one line per camera
+    (``model.rig.describe_rig``); empty without one."""
+    if not rig:
+        return ""
+    return "\n".join([f"rig {len(rig)}", *describe_rig(rig)]) + "\n"
+
+
+def _rig_macros(rig) -> dict[str, str]:
+    """``RIG_CAMERAS`` and ``RIG_TOKENS`` (the C initializer of the rig section's tokens,
+    NULL-terminated: what example.c compares a scene's rig with)."""
+    tokens = [t for line in describe_rig(rig) for t in line.split()]
+    return {"RIG_CAMERAS": str(len(rig)),
+            "RIG_TOKENS": "".join(f"{json.dumps(t)}, " for t in tokens) + "NULL"}
 
 
 def _header_macros(problem: ViewPathProblem, options: SolverOptions) -> dict[str, str]:
@@ -429,6 +445,7 @@ def _write_sources(tmp: Path, problem: ViewPathProblem, options: SolverOptions,
     cg.generate(str(tmp) + os.sep)
     macros = _header_macros(problem, options)
     macros["CRITERION"] = criterion
+    macros.update(_rig_macros(problem.shape.rig))
     same = as_configured(options)
     macros.update(NAME=name, SOLVER_NOTE="" if same else (
         f"\n * (the config asks for {options.name} with the "
@@ -495,7 +512,7 @@ def export_planner(problem: ViewPathProblem, data: ProblemData, options: SolverO
         same = _write_sources(tmp, problem, options, name, criterion)
         (tmp / SCENE_FILE).write_text(rig_comment(problem.shape.rig) + scene_text(
             name, data, K, bound_kind, w0, problem.endpoint_rotations(data),
-            poses=pose_aware(problem)))
+            poses=pose_aware(problem)) + rig_section(problem.shape.rig))
         files = {f.name: f.stat().st_size for f in sorted(tmp.iterdir())}
         info = {
             "name": name, "n_points": problem.shape.n_points, "n_free": K,

@@ -11,6 +11,7 @@
  */
 #include "nlpplan_planner.h"
 
+#include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -59,6 +60,62 @@ static int read_rotations(FILE *f, int version, nlpplan_input *in, double *rot) 
     return 1;
 }
 
+/* The rig compiled into this planner: its cameras' lines as the scene file writes them
+ * ('k fx fy cx cy width height model distortion... sigma rotation(9) position(3)'), token
+ * by token; none without a rig. Its extrinsics and intrinsics are constants of the
+ * generated code: a scene's rig section is checked against them, never used. */
+#define RIG_CAMERAS @RIG_CAMERAS@
+static const char *const rig_tokens[] = {@RIG_TOKENS@};
+
+/* Whether a scene token is the compiled one: the same number (to 1e-12 relative: the
+ * file's numbers are written to read back exactly) or the same word. */
+static int same_token(const char *a, const char *b) {
+    char *ea, *eb;
+    double x = strtod(a, &ea), y = strtod(b, &eb), scale;
+    if (ea == a || *ea != '\0' || eb == b || *eb != '\0') return strcmp(a, b) == 0;
+    scale = fabs(x) > fabs(y) ? fabs(x) : fabs(y);
+    return fabs(x - y) <= 1e-12 * (scale > 1 ? scale : 1);
+}
+
+/* The end of the scene: nothing without a rig; with one, 'rig M' and the M camera lines,
+ * which must be the compiled rig. 0 (with a message) otherwise. */
+static int read_rig(FILE *f, const char *name) {
+    char buf[64];
+    double m;
+    size_t i;
+    if (!next_token(f, buf, sizeof buf)) {
+        if (RIG_CAMERAS == 0) return 1;
+        fprintf(stderr, "%s has no rig section: this planner was exported for a rig of %d "
+                "cameras (compiled in)\n", name, RIG_CAMERAS);
+        return 0;
+    }
+    if (strcmp(buf, "rig") != 0 || !read_numbers(f, &m, 1)) {
+        fprintf(stderr, "%s: not a valid nlpplan scene file ('%s' after the rotations)\n",
+                name, buf);
+        return 0;
+    }
+    if (m != (double)RIG_CAMERAS) {
+        fprintf(stderr, "%s has a rig of %g cameras; this planner was exported for %d (the rig "
+                "is compiled in: export again with nlpplan codegen to change it)\n", name, m,
+                RIG_CAMERAS);
+        return 0;
+    }
+    for (i = 0; rig_tokens[i]; ++i) {
+        if (!next_token(f, buf, sizeof buf) || !same_token(buf, rig_tokens[i])) {
+            fprintf(stderr, "%s: its rig differs from the one compiled into this planner "
+                    "(entry %u: '%s', compiled '%s'); the rig is constants of the generated "
+                    "code: export again with nlpplan codegen to change it\n", name,
+                    (unsigned)i + 1, buf, rig_tokens[i]);
+            return 0;
+        }
+    }
+    if (next_token(f, buf, sizeof buf)) {
+        fprintf(stderr, "%s: not a valid nlpplan scene file ('%s' after the rig)\n", name, buf);
+        return 0;
+    }
+    return 1;
+}
+
 /* Reads the scene into `in`, with points, prior and initial path in `storage` (malloc). */
 static int read_scene(const char *name, nlpplan_input *in, double **storage) {
     char tag[64];
@@ -97,11 +154,14 @@ static int read_scene(const char *name, nlpplan_input *in, double **storage) {
          (head[0] < 4 || read_numbers(f, poses, 2)) &&
          read_numbers(f, bound, 2) && read_numbers(f, buf + 9 * n_points, 3 * n_free) &&
          read_rotations(f, (int)head[0], in, rot);
-    fclose(f);
     if (!ok) {
+        fclose(f);
         fprintf(stderr, "%s: not a valid nlpplan scene file\n", name);
         return 0;
     }
+    ok = read_rig(f, name);
+    fclose(f);
+    if (!ok) return 0;
     in->points = buf;
     in->prior = buf + 3 * n_points;
     in->initial = buf + 9 * n_points;
