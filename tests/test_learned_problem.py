@@ -125,3 +125,72 @@ def test_learned_problem_needs_the_parameters():
     bad = np.zeros((N, 7))
     with pytest.raises(Exception, match="unit vector"):
         _data(X, bad)
+
+
+def _estimated(params, globals_=(0.4, 1.5), seed=0):
+    from nlpplan.problem.marginal import MarginalProblemData
+
+    X, _ = _scene(seed)
+    return MarginalProblemData(points=X, prior=np.tile(np.eye(3) * 0.05, (N, 1, 1)),
+                               start=[-4.0, 0.0, 0.5], goal=[4.0, 0.0, 0.0],
+                               interest=[0.0, 6.0, 0.0], alpha=1e-3, sharpness=0.2,
+                               visibility_params=params, visibility_globals=globals_,
+                               rotation_sigma=0.02, position_sigma=0.2)
+
+
+def test_estimated_poses_hard_uncertainty_against_the_dense_joint_inverse():
+    import reference_marginal as refm
+    from nlpplan.model.visibility_model import hard_probabilities
+
+    _, params = _scene()
+    data = _estimated(params)
+    pr = ViewPathProblem(ProblemShape(N, K, INTR, visibility_model="learned"), "estimated")
+    w = _w()
+    U, traces = (np.asarray(v).ravel() for v in pr.evaluate_hard(w, pr.pack(data))[:2])
+    centres = list(w.reshape(K, 3)) + [data.goal]
+    pose = pose_function((0.0, 0.0, 1.0))
+    rotations = [np.asarray(pose(c, data.interest)).reshape(3, 3, order="F") for c in centres]
+    weights = np.array([hard_probabilities(INTR, data.points, c, R, params,
+                                           *data.visibility_globals)
+                        for R, c in zip(rotations, centres, strict=True)])
+    assert 0.05 < weights.mean() < 0.8
+    L0 = np.tile(np.eye(3) * 0.05, (N, 1, 1))
+    H = refm.joint_information(INTR.matrix(), INTR.k1, INTR.k2, data.points, L0, rotations,
+                               centres, weights, data.sigma, data.rotation_sigma,
+                               data.position_sigma)
+    ref = np.trace(refm.point_marginals(H, N), axis1=1, axis2=2)
+    np.testing.assert_allclose(traces, ref, rtol=1e-9)
+    assert U == pytest.approx(ref.mean(), rel=1e-9)
+
+
+def test_estimated_poses_certain_detection_is_the_field_of_view_problem_bitwise():
+    _, params = _scene()
+    params[:, 3:] = [50.0, 0.0, 0.0, 0.0]
+    data = _estimated(params, (0.0, 0.0))
+    fov = ViewPathProblem(ProblemShape(N, K, INTR), "estimated")
+    lrn = ViewPathProblem(ProblemShape(N, K, INTR, visibility_model="learned"), "estimated")
+    x = _w()
+    for name in ("cost", "gradient", "evaluate_hard", "residual"):
+        a = fov.function(name)(x, fov.pack(data))
+        b = lrn.function(name)(x, lrn.pack(data))
+        a, b = (a, b) if isinstance(a, (list, tuple)) else ([a], [b])
+        for u, v in zip(a, b, strict=True):
+            np.testing.assert_array_equal(np.asarray(u), np.asarray(v), err_msg=name)
+
+
+@pytest.mark.parametrize("orientation", ["look-at", "yaw"])
+def test_estimated_poses_learned_gradient_matches_central_differences(orientation):
+    _, params = _scene(2)
+    data = _estimated(params, seed=2)
+    pr = ViewPathProblem(ProblemShape(N, K, INTR, orientation=orientation,
+                                      visibility_model="learned"), "estimated")
+    p = pr.pack(data)
+    x = pr.initial_variables(_w(3), data)
+
+    def cost(v):
+        return float(pr.cost(v, p)[0])
+
+    g = np.asarray(pr.gradient(x, p)[1]).ravel()
+    h = 1e-6
+    fd = np.array([(cost(x + h * e) - cost(x - h * e)) / (2 * h) for e in np.eye(x.size)])
+    np.testing.assert_allclose(g, fd, atol=1e-6 * np.abs(g).max())

@@ -80,6 +80,7 @@ from nlpplan.model.information import (
     visibility_weight,
 )
 from nlpplan.model.rig import camera_pose
+from nlpplan.model.visibility_model import N_POINT_PARAMS, detection_probability
 
 POSE_DOF = 6
 CRITERIA = ("a", "relative-a", "d-opt")
@@ -169,43 +170,59 @@ def pose_jacobian_function(intr: Intrinsics) -> ca.Function:
 
 
 
-def _camera_information(intr, X, R, p, sigma, sharp, visibility, inset):
-    """Known-pose information ``w Jx^T Jx / sigma^2`` (3x3) of one camera at ``(R, p)``."""
+def _camera_information(intr, X, R, p, sigma, sharp, visibility, inset, detect=None):
+    """Known-pose information ``w Jx^T Jx / sigma^2`` (3x3) of one camera at ``(R, p)``;
+    ``detect`` (the learned model's point parameters and globals, ``_detect_symbols``)
+    multiplies ``w`` by the detection probability (the expected information)."""
     uv, depth, cos, Jx, _ = pose_jacobian_function(intr)(X, R, p)
     if visibility == "all":
         w = 1
     else:
         w = visibility_weight(intr, uv, depth, cos, None if visibility == "hard" else sharp,
                               inset)
+    if detect is not None:
+        w = w * detection_probability(X, p, R, *detect)
     return ca.mtimes(Jx.T, Jx) * (w / sigma**2)
 
 
-def _view_terms(intr, X, R, p, sigma, sharp, visibility, inset, rig=()):
+def _detect_symbols(learned: bool, n_points: int = 1, kind=ca.SX):
+    """The learned model's inputs, appended last to the per-point (``n_points`` 1) and the
+    mapped functions: ``(names, symbols)``, the points' parameters ``vis`` (7 x n) and the
+    globals ``far_coef``, ``axis_coef``; empty for the field-of-view test."""
+    if not learned:
+        return [], []
+    names = ["vis", "far_coef", "axis_coef"]
+    return names, [kind.sym("vis", N_POINT_PARAMS, n_points), kind.sym("far_coef"),
+                   kind.sym("axis_coef")]
+
+
+def _view_terms(intr, X, R, p, sigma, sharp, visibility, inset, rig=(), detect=None):
     """Known-pose view information ``Lambda`` (3x3) and ``E = [[X - p]x, I]`` (3x6) of one
     pose; with a ``rig`` the pose ``(R, p)`` is the body's and ``Lambda`` the sum over its
     cameras (module notes: "Rigs"), camera ``k`` at ``rig.camera_pose`` with the noise
-    ``sigma * rig[k].sigma / rig[0].sigma``."""
+    ``sigma * rig[k].sigma / rig[0].sigma``; ``detect`` as ``_camera_information``."""
     if not rig:
-        Lam = _camera_information(intr, X, R, p, sigma, sharp, visibility, inset)
+        Lam = _camera_information(intr, X, R, p, sigma, sharp, visibility, inset, detect)
     else:
         Lam = 0
         for cam in rig:
             Rc, pc = camera_pose(cam, R, p)
             s = sigma if cam.sigma == rig[0].sigma else sigma * (cam.sigma / rig[0].sigma)
             Lam = Lam + _camera_information(cam.intrinsics, X, Rc, pc, s, sharp, visibility,
-                                            inset)
+                                            inset, detect)
     E = ca.horzcat(skew(X - p), ca.SX.eye(3))
     return Lam, E
 
 
-def _point_blocks(intr, F, X, L0, Pf, Rf, sigma, sharp, visibility, inset, rig=()):
+def _point_blocks(intr, F, X, L0, Pf, Rf, sigma, sharp, visibility, inset, rig=(),
+                  detect=None):
     """``A^-1`` (3x3), ``B`` (3x6F) and the cameras' full ``E^T Lambda E`` (6 x 6F) of one
     point."""
     A6 = L0
     B, Cp = [], []
     for j in range(F):
         Lam, E = _view_terms(intr, X, ca.reshape(Rf[:, j], 3, 3), Pf[:, j], sigma, sharp,
-                             visibility, inset, rig)
+                             visibility, inset, rig, detect)
         A6 = A6 + ca.vertcat(*[Lam[r, c] for r, c in SYM3])
         LE = ca.mtimes(Lam, E)
         B.append(-LE)
@@ -220,24 +237,28 @@ def _point_symbols(F):
     return names, [ca.SX.sym(n, *s) for n, s in zip(names, shapes, strict=True)]
 
 
-def _block_outputs(intr, F, visibility, inset, rig=()):
+def _block_outputs(intr, F, visibility, inset, rig=(), learned=False):
     """Symbols, ``tr(A^-1)``, ``B^T``, ``W^T`` and the upper triangles of the cameras'
-    ``E^T Lambda E`` of one point, the last three times the mask ``m``."""
+    ``E^T Lambda E`` of one point, the last three times the mask ``m`` (the learned
+    model's inputs after ``m``)."""
     names, syms = _point_symbols(F)
     X, L0, Pf, Rf, sigma, sharp = syms
     m = ca.SX.sym("m")
-    Ainv, B, Cp = _point_blocks(intr, F, X, L0, Pf, Rf, sigma, sharp, visibility, inset, rig)
+    dn, ds = _detect_symbols(learned)
+    Ainv, B, Cp = _point_blocks(intr, F, X, L0, Pf, Rf, sigma, sharp, visibility, inset, rig,
+                                tuple(ds) or None)
     Bt = m * B.T
     Wt = ca.mtimes(Bt, Ainv)  # (A^-1 B)^T, A^-1 symmetric
     Cp21 = ca.horzcat(*[_upper(Cp[:, POSE_DOF * j:POSE_DOF * (j + 1)], POSE_DOF)
                         for j in range(F)])
     Ainv6 = ca.vertcat(*[Ainv[r, c] for r, c in SYM3])
-    return names + ["m"], syms + [m], ca.trace(Ainv), Bt, Wt, m * Cp21, Ainv6
+    return names + ["m"] + dn, syms + [m] + ds, ca.trace(Ainv), Bt, Wt, m * Cp21, Ainv6
 
 
 @functools.lru_cache(maxsize=32)
 def point_blocks_function(intr: Intrinsics, n_future: int, visibility: str = "soft",
-                          inset: float = 0.0, rig: tuple = ()) -> ca.Function:
+                          inset: float = 0.0, rig: tuple = (),
+                          learned: bool = False) -> ca.Function:
     """Per-point blocks of the marginal criterion, to be mapped over the points.
 
     ``(t, Bt, Wt, Cp) = f(X, L0, Pf, Rf, sigma, sharpness, m)``
@@ -253,6 +274,9 @@ def point_blocks_function(intr: Intrinsics, n_future: int, visibility: str = "so
     ``inset`` (a constant of the graph): the smooth visibility's edge inset [ramp widths],
     ``information.visibility_weight``. ``rig`` (``model.rig.RigCamera``, ``()`` for none):
     the poses are the bodies' and every camera of the rig sees the point (``_view_terms``).
+    ``learned``: three more inputs after ``m``, the point's visibility parameters (7) and
+    the globals ``far_coef``, ``axis_coef`` (``model.visibility_model``): every weight times
+    the detection probability.
 
     Returns (outputs)
     -----------------
@@ -268,7 +292,7 @@ def point_blocks_function(intr: Intrinsics, n_future: int, visibility: str = "so
     """
     _check_visibility(visibility)
     names, syms, t, Bt, Wt, Cp, Ainv6 = _block_outputs(intr, int(n_future), visibility,
-                                                       float(inset), tuple(rig))
+                                                       float(inset), tuple(rig), learned)
     return ca.Function("marginal_point_blocks", syms, [t, Bt, Wt, Cp, Ainv6], names,
                        ["t", "Bt", "Wt", "Cp", "Ainv"])
 
@@ -276,7 +300,7 @@ def point_blocks_function(intr: Intrinsics, n_future: int, visibility: str = "so
 @functools.lru_cache(maxsize=32)
 def point_adjoint_function(intr: Intrinsics, n_future: int, visibility: str = "soft",
                            inset: float = 0.0, with_trace: bool = False,
-                           rig: tuple = ()) -> ca.Function:
+                           rig: tuple = (), learned: bool = False) -> ca.Function:
     """``dz = f(X, L0, Pf, Rf, sigma, sharpness, m, rho, Ainv, PB, QB, Qd)``: one point's
     part of the gradient of the pose coupling ``V = tr(S^-1 G)`` in ``z = [vec(Pf);
     vec(Rf)]`` (12F); ``with_trace`` (a constant of the graph) adds that of
@@ -290,8 +314,8 @@ def point_adjoint_function(intr: Intrinsics, n_future: int, visibility: str = "s
     2 QB A^-1`` and ``Abar = -A^-1 Bt^T (2 rho PB A^-1 + QB) A^-1``; with
     ``Bt_j = -E_j^T Lambda_j`` and ``Cp_j = E_j^T Lambda_j E_j`` it is the gradient of
     ``sum_j <Abar - E_j Rbar_j - E_j Qd_j E_j^T, Lambda_j>`` with the bars fixed: the cost
-    of the known-pose gradient plus O(F) products of 3x6 blocks. ``rig``: as
-    ``point_blocks_function``.
+    of the known-pose gradient plus O(F) products of 3x6 blocks. ``rig``, ``learned`` (its
+    inputs last): as ``point_blocks_function``.
     """
     _check_visibility(visibility)
     F = int(n_future)
@@ -302,10 +326,11 @@ def point_adjoint_function(intr: Intrinsics, n_future: int, visibility: str = "s
     Qd = ca.SX.sym("Qd", POSE_DOF, n)
     Ainv = matrix_from_sym3_sx(a6)
     Abar_s, Rbar_s = ca.SX.sym("Abar", 3, 3), ca.SX.sym("Rbar", n, 3)
+    dn, ds = _detect_symbols(learned)
     psi, Bt = 0, []
     for j in range(F):
         Lam, E = _view_terms(intr, X, ca.reshape(Rf[:, j], 3, 3), Pf[:, j], sigma, sharp,
-                             visibility, inset, tuple(rig))
+                             visibility, inset, tuple(rig), tuple(ds) or None)
         k = slice(POSE_DOF * j, POSE_DOF * (j + 1))
         Lbar = Abar_s - ca.mtimes(E, Rbar_s[k, :]) - ca.mtimes(E, ca.mtimes(Qd[:, k], E.T))
         psi = psi + ca.dot(Lbar, Lam)
@@ -321,8 +346,8 @@ def point_adjoint_function(intr: Intrinsics, n_future: int, visibility: str = "s
     dz = m * ca.substitute(dz, ca.vertcat(ca.vec(Abar_s), ca.vec(Rbar_s)),
                            ca.vertcat(ca.vec(Abar), ca.vec(Rbar)))
     return ca.Function("marginal_point_adjoint",
-                       [X, L0, Pf, Rf, sigma, sharp, m, rho, a6, PB, QB, Qd], [dz],
-                       names + ["m", "rho", "Ainv", "PB", "QB", "Qd"], ["dz"])
+                       [X, L0, Pf, Rf, sigma, sharp, m, rho, a6, PB, QB, Qd] + ds, [dz],
+                       names + ["m", "rho", "Ainv", "PB", "QB", "Qd"] + dn, ["dz"])
 
 
 def matrix_from_sym3_sx(a):
@@ -382,20 +407,24 @@ def coupling_matrices(Bt, Wt, Cp, rho3, rotation_sigma, position_sigma, n_future
     return ca.diagcat(*blocks) - M, G
 
 
-def _coupling_symbols(N, F):
+def _coupling_symbols(N, F, learned=False):
     names = ["X", "L0", "Pf", "Rf", "sigma", "sharpness", "rotation_sigma", "position_sigma",
              "rho"]
     shapes = [(3, N), (6, N), (3, F), (9, F), (1, 1), (1, 1), (1, 1), (1, 1), (1, N)]
-    return names, [ca.MX.sym(n, *s) for n, s in zip(names, shapes, strict=True)]
+    dn, ds = _detect_symbols(learned, N, ca.MX)
+    return names + dn, [ca.MX.sym(n, *s) for n, s in zip(names, shapes, strict=True)] + ds
 
 
 def _coupling_forward(intr, N, F, visibility, inset, parallelization, syms, rig=()):
-    """Mapped blocks and ``(t, Bt, Wt, S, G, Ainv)`` of the symbols of ``_coupling_symbols``."""
-    X, L0, Pf, Rf, sigma, sharp, rs, ps, rho = syms
-    blocks = point_blocks_function(intr, F, visibility, inset, rig).map(
-        f"marginal_blocks_{visibility}", parallelization, N, [2, 3, 4, 5], [3])
+    """Mapped blocks and ``(t, Bt, Wt, S, G, Ainv)`` of the symbols of ``_coupling_symbols``
+    (with the learned model's three last)."""
+    X, L0, Pf, Rf, sigma, sharp, rs, ps, rho = syms[:9]
+    detect = syms[9:]
+    blocks = point_blocks_function(intr, F, visibility, inset, rig, bool(detect)).map(
+        f"marginal_blocks_{visibility}", parallelization, N, [2, 3, 4, 5] + ([8, 9] if detect
+                                                                            else []), [3])
     mask = ca.if_else(rho > 0, 1, 0)  # exact zeros for the points of weight 0
-    t, Bt, Wt, Cp, Ainv6 = blocks(X, L0, Pf, Rf, sigma, sharp, mask)
+    t, Bt, Wt, Cp, Ainv6 = blocks(X, L0, Pf, Rf, sigma, sharp, mask, *detect)
     S, G = coupling_matrices(Bt, Wt, Cp, triple_weights(rho, N), rs, ps, F)
     return t, Bt, Wt, S, G, Ainv6
 
@@ -404,9 +433,11 @@ def _coupling_forward(intr, N, F, visibility, inset, parallelization, syms, rig=
 def coupling_function(intr: Intrinsics, n_points: int, n_future: int,
                       visibility: str = "soft", inset: float = 0.0,
                       parallelization: str = "serial",
-                      linear_solver: str = "qr", rig: tuple = ()) -> ca.Function:
+                      linear_solver: str = "qr", rig: tuple = (),
+                      learned: bool = False) -> ca.Function:
     """``(V, S, t) = f(X, L0, Pf, Rf, sigma, sharpness, rotation_sigma, position_sigma,
-    rho)`` (MX): the pose coupling ``V = tr(S^-1 G)``, ``G = sum_i rho_i W_i^T W_i``, of
+    rho)`` (MX; ``learned``: then ``vis`` (7, N), ``far_coef``, ``axis_coef``): the pose
+    coupling ``V = tr(S^-1 G)``, ``G = sum_i rho_i W_i^T W_i``, of
     the weighted trace criterion ``sum_i rho_i tr(Sigma_i) = sum_i rho_i tr(A_i^-1) + V``,
     the Schur complement ``S`` (6F x 6F) and the known-pose traces ``t`` (1 x N).
 
@@ -417,7 +448,7 @@ def coupling_function(intr: Intrinsics, n_points: int, n_future: int,
     """
     _check_visibility(visibility)
     N, F = int(n_points), int(n_future)
-    names, syms = _coupling_symbols(N, F)
+    names, syms = _coupling_symbols(N, F, learned)
     t, _, _, S, G, _ = _coupling_forward(intr, N, F, visibility, inset, parallelization, syms,
                                          tuple(rig))
     V = ca.trace(ca.solve(S, G, linear_solver))
@@ -430,7 +461,7 @@ def coupling_gradient_function(intr: Intrinsics, n_points: int, n_future: int,
                                visibility: str = "soft", inset: float = 0.0,
                                parallelization: str = "serial",
                                linear_solver: str = "qr", with_trace: bool = False,
-                               rig: tuple = ()) -> ca.Function:
+                               rig: tuple = (), learned: bool = False) -> ca.Function:
     """``(V, dV) = f(...)`` with the inputs of ``coupling_function``: ``V`` and its exact
     gradient in ``z = [vec(Pf); vec(Rf)]`` (12F); ``with_trace``: of the whole weighted
     trace ``sum_i rho_i tr(A_i^-1) + V`` instead (one pass for the cost's gradient).
@@ -442,12 +473,14 @@ def coupling_gradient_function(intr: Intrinsics, n_points: int, n_future: int,
     (``point_adjoint_function``) chains them to ``z``. No reverse sweep through the map:
     two passes over the points, the forward products (upper blocks of ``M`` and ``G``) and
     the backward one (12F x 3N x 6F) in all. ``rig``: the poses are the bodies'.
+    ``learned``: the inputs of ``coupling_function`` with the learned model.
     """
     _check_visibility(visibility)
     N, F = int(n_points), int(n_future)
     n = POSE_DOF * F
-    names, syms = _coupling_symbols(N, F)
-    X, L0, Pf, Rf, sigma, sharp, _, _, rho = syms
+    names, syms = _coupling_symbols(N, F, learned)
+    X, L0, Pf, Rf, sigma, sharp, _, _, rho = syms[:9]
+    detect = syms[9:]
     t, Bt, _, S, G, Ainv6 = _coupling_forward(intr, N, F, visibility, inset,
                                               parallelization, syms, tuple(rig))
     P = ca.solve(S, ca.MX.eye(n), linear_solver)
@@ -457,10 +490,13 @@ def coupling_gradient_function(intr: Intrinsics, n_points: int, n_future: int,
     PQB = ca.mtimes(ca.vertcat(P, Q), Bt)  # the one backward product, 12F x 3N
     Qd = ca.horzcat(*[Q[POSE_DOF * j:POSE_DOF * (j + 1), POSE_DOF * j:POSE_DOF * (j + 1)]
                       for j in range(F)])
-    adjoint = point_adjoint_function(intr, F, visibility, inset, with_trace, rig).map(
-        f"marginal_adjoint_{visibility}", parallelization, N, [2, 3, 4, 5, 11], [0])
+    adjoint = point_adjoint_function(intr, F, visibility, inset, with_trace, rig,
+                                     learned).map(
+        f"marginal_adjoint_{visibility}", parallelization, N,
+        [2, 3, 4, 5, 11] + ([13, 14] if learned else []), [0])
     mask = ca.if_else(rho > 0, 1, 0)
-    dz = adjoint(X, L0, Pf, Rf, sigma, sharp, mask, rho, Ainv6, PQB[:n, :], PQB[n:, :], Qd)
+    dz = adjoint(X, L0, Pf, Rf, sigma, sharp, mask, rho, Ainv6, PQB[:n, :], PQB[n:, :], Qd,
+                 *detect)
     value = V + ca.sum2(rho * t) if with_trace else V
     return ca.Function(f"marginal_coupling_grad_{visibility}", syms, [value, dz], names,
                        ["V", "dV"])

@@ -57,6 +57,7 @@ import numpy as np
 
 from nlpplan.errors import ConfigError
 from nlpplan.model import marginal as mg
+from nlpplan.model.visibility_model import GLOBAL_PARAMS, N_POINT_PARAMS
 from nlpplan.problem.base import SOLVER_SCALARS, ParamLayout, ProblemData, ProblemShape
 from nlpplan.problem.poses import future_poses
 from nlpplan.problem.terms.base import Piece, Symbols
@@ -72,8 +73,8 @@ class MarginalParamLayout(ParamLayout):
     """``ParamLayout`` with ``POSE_SCALARS`` after the base entries (``size`` grows by 2),
     then the solvers' ``SOLVER_SCALARS`` (the cost ``scale`` stays the last entry)."""
 
-    def __init__(self, n_points: int):
-        super().__init__(n_points)
+    def __init__(self, n_points: int, learned: bool = False):
+        super().__init__(n_points, learned)
         k = self.size
         for name in POSE_SCALARS:
             self.slices[name] = slice(k, k + 1)
@@ -118,19 +119,26 @@ class MarginalProblemData(ProblemData):
     position_sigma: float = 0.2
 
 
+def _layout(shape: ProblemShape) -> MarginalParamLayout:
+    return MarginalParamLayout(shape.n_points, shape.learned)
+
+
 def _coupling_args(shape: ProblemShape, p):
     """The inputs of ``model.marginal.coupling_function`` but the poses, from ``p``: the
-    weights are ``rho / n_eff``, so that ``V`` is the normalized coupling."""
-    N, lay = shape.n_points, MarginalParamLayout(shape.n_points).slices
+    weights are ``rho / n_eff``, so that ``V`` is the normalized coupling; with the
+    learned model its inputs (the points' parameters, the globals) last."""
+    N, lay = shape.n_points, _layout(shape).slices
     X, L0 = ca.reshape(p[lay["X"]], 3, N), ca.reshape(p[lay["L0"]], 6, N)
     rho = p[lay["rho"]].T / p[lay["n_eff"]]
+    detect = ((ca.reshape(p[lay["vis"]], N_POINT_PARAMS, N),
+               *[p[lay[g]] for g in GLOBAL_PARAMS]) if shape.learned else ())
     return (X, L0, p[lay["sigma"]], p[lay["sharpness"]], p[lay["rotation_sigma"]],
-            p[lay["position_sigma"]], rho)
+            p[lay["position_sigma"]], rho, *detect)
 
 
 def _call(fn: ca.Function, args, Pf, Rf):
-    X, L0, sigma, sharp, rs, ps, rho = args
-    return fn(X, L0, Pf, Rf, sigma, sharp, rs, ps, rho)
+    X, L0, sigma, sharp, rs, ps, rho = args[:7]
+    return fn(X, L0, Pf, Rf, sigma, sharp, rs, ps, rho, *args[7:])
 
 
 def _marginal_coupling(shape: ProblemShape, hard: bool) -> ca.Function:
@@ -139,7 +147,8 @@ def _marginal_coupling(shape: ProblemShape, hard: bool) -> ca.Function:
     the known-pose traces (``model.marginal.coupling_function``, the shape's inset)."""
     return mg.coupling_function(shape.intrinsics, shape.n_points, shape.n_future,
                                 "hard" if hard else "soft", float(shape.edge_inset),
-                                shape.parallelization, rig=shape.rig)
+                                shape.parallelization, rig=shape.rig,
+                                learned=shape.learned)
 
 
 def _coupling_gradient(shape: ProblemShape, with_trace: bool = False) -> ca.Function:
@@ -149,7 +158,7 @@ def _coupling_gradient(shape: ProblemShape, with_trace: bool = False) -> ca.Func
     return mg.coupling_gradient_function(shape.intrinsics, shape.n_points, shape.n_future,
                                          "soft", float(shape.edge_inset),
                                          shape.parallelization, with_trace=with_trace,
-                                         rig=shape.rig)
+                                         rig=shape.rig, learned=shape.learned)
 
 
 def _coupling_hessian(shape: ProblemShape) -> ca.Function:
@@ -161,9 +170,9 @@ def _coupling_hessian(shape: ProblemShape) -> ca.Function:
     benchmarks/pose_aware.md), central in the orientation variables (forward ones erred by
     4e-4 there): 1 + 3K + 2 n_theta gradient evaluations.
     """
-    N, n = shape.n_points, shape.n_variables
-    lay = MarginalParamLayout(N).slices
-    w, p = ca.MX.sym("w", n), ca.MX.sym("p", MarginalParamLayout(N).size)
+    n = shape.n_variables
+    lay = _layout(shape).slices
+    w, p = ca.MX.sym("w", n), ca.MX.sym("p", _layout(shape).size)
     start, goal, c = p[lay["start"]], p[lay["goal"]], p[lay["interest"]]
     Pf, Rf, Jpose = future_poses(shape)(w, start, goal, c, p[lay["goal_rotation"]])
     _, dz = _call(_coupling_gradient(shape), _coupling_args(shape, p), Pf, Rf)
@@ -185,15 +194,17 @@ def _hard_traces(shape: ProblemShape) -> ca.Function:
     positive weight, the traces (1 x N; a point of weight 0 gets its known-pose trace) and
     the criterion ``(1/n_eff) sum_i rho_i tr(Sigma_i)``."""
     N, F = shape.n_points, shape.n_future
-    lay = MarginalParamLayout(N).slices
+    lay = _layout(shape).slices
     Pf, Rf = ca.MX.sym("Pf", 3, F), ca.MX.sym("Rf", 9, F)
-    p = ca.MX.sym("p", MarginalParamLayout(N).size)
+    p = ca.MX.sym("p", _layout(shape).size)
     args = _coupling_args(shape, p)
-    fwd = mg.point_blocks_function(shape.intrinsics, F, "hard", rig=shape.rig).map(
-        "marginal_blocks_hard", shape.parallelization, N, [2, 3, 4, 5], [3])
-    X, L0, sigma, _, rs, ps, rho = args
+    fwd = mg.point_blocks_function(shape.intrinsics, F, "hard", rig=shape.rig,
+                                   learned=shape.learned).map(
+        "marginal_blocks_hard", shape.parallelization, N,
+        [2, 3, 4, 5] + ([8, 9] if shape.learned else []), [3])
+    X, L0, sigma, _, rs, ps, rho = args[:7]
     active = p[lay["rho"]].T > 0
-    t, Bt, Wt, Cp, _ = fwd(X, L0, Pf, Rf, sigma, 0, ca.if_else(active, 1, 0))
+    t, Bt, Wt, Cp, _ = fwd(X, L0, Pf, Rf, sigma, 0, ca.if_else(active, 1, 0), *args[7:])
     S, _ = mg.coupling_matrices(Bt, Wt, Cp, mg.triple_weights(rho, N), rs, ps, F)
     traces = mg.marginal_traces(t, Wt, S, N)
     U = ca.sum2(ca.if_else(active, traces, 0)) / ca.sum2(active)
@@ -211,11 +222,7 @@ class EstimatedPoses:
 
     @staticmethod
     def layout(n_points: int, learned: bool = False) -> ParamLayout:
-        if learned:
-            raise ConfigError("estimated poses (poses: estimated) take the field-of-view "
-                              "visibility model only (visibility_model: fov); the learned "
-                              "model plans with known poses")
-        return MarginalParamLayout(n_points)
+        return MarginalParamLayout(n_points, learned)
 
     @staticmethod
     def cache_key(shape: ProblemShape) -> str:
