@@ -47,6 +47,13 @@ def export_config(cfg, out_dir: str | os.PathLike, force: bool = False) -> dict:
         raise ConfigError("cost.subset: the C export plans on every point of the scene (its "
                           "subset would have to be chosen in C per solve); remove cost.subset "
                           "or export a scene file holding the subset")
+    for i, e in enumerate(cfg.obstacles):
+        if e.get("kind") == "map":
+            raise ConfigError(
+                f"obstacles[{i}]: kind map is not exported to C (its points would be compiled "
+                "in as constants, culled to one start's and goal's ellipsoid, while the C API "
+                "takes the points, start and goal as inputs); plan with nlpplan run, or "
+                "export with geometric obstacles (sphere, box, halfspace)")
     out = check_target(out_dir, force)
     t0 = time.perf_counter()
     scene = build_scene(cfg)

@@ -36,11 +36,17 @@ def solver_options(cfg) -> SolverOptions:
                          options=s.options)
 
 
-def planner_options(cfg) -> PlannerOptions:
+def planner_options(cfg, map_points=None, ellipsoid=None) -> PlannerOptions:
     """The ``PlannerOptions`` of a config (obstacles built with
-    ``model.obstacles.build_obstacles``)."""
+    ``model.obstacles.build_obstacles``; with ``map_points`` (N, 3), the scene's points,
+    ``kind: map`` entries too, culled to ``ellipsoid`` ``(start, goal, L)`` when given:
+    ``model.map_obstacle.build_with_map``, see ``app.map_obstacles``)."""
     obstacles = ()
-    if cfg.obstacles:
+    if cfg.obstacles and map_points is not None:
+        from nlpplan.model.map_obstacle import build_with_map
+
+        obstacles = build_with_map(cfg.obstacles, map_points, ellipsoid)
+    elif cfg.obstacles:
         from nlpplan.model.obstacles import build_obstacles
 
         obstacles = tuple(build_obstacles(cfg.obstacles))

@@ -19,7 +19,12 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from nlpplan.model.information import matrix_from_sym3, trace_inv_sym3_array  # noqa: E402
-from nlpplan.model.obstacles import HalfSpace, Obstacle, build_obstacles  # noqa: E402
+from nlpplan.model.obstacles import (  # noqa: E402
+    MAP_KIND,
+    HalfSpace,
+    Obstacle,
+    build_obstacles,
+)
 
 DPI = 110  # of plan.png, convergence.png and paths.png
 RECEDING_DPI = 100  # receding.png has up to 3 x n panels
@@ -145,13 +150,22 @@ def draw_obstacle(ax, obstacle, T=_identity, **kw):
     return _DRAW[obstacle.kind](ax, obstacle, T, **kw)
 
 
+def _geometric(obstacles) -> tuple:
+    """The obstacle objects to draw of ``nlpplan.model.obstacles`` objects or the config's
+    ``obstacles`` mappings: all but the map (``kind: map``, drawn as the scene's points)."""
+    obstacles = tuple(ob for ob in obstacles or ()
+                      if (ob.kind if isinstance(ob, Obstacle) else ob.get("kind")) != MAP_KIND)
+    if not all(isinstance(ob, Obstacle) for ob in obstacles):
+        obstacles = build_obstacles(obstacles)
+    return obstacles
+
+
 def plot_obstacles(ax, obstacles, T=_identity):
     """Draw obstacles (``nlpplan.model.obstacles`` objects, or the config's ``obstacles``
     mappings) without changing the axes' limits: call it after setting them (a half-space
-    is drawn across the current limits)."""
-    obstacles = tuple(obstacles)
-    if not all(isinstance(ob, Obstacle) for ob in obstacles):
-        obstacles = build_obstacles(obstacles)
+    is drawn across the current limits). The map obstacle is the scene's points, drawn as
+    such: nothing more here."""
+    obstacles = _geometric(obstacles)
     lims = ax.get_xlim(), ax.get_ylim(), ax.get_zlim()
     for ob in obstacles:
         draw_obstacle(ax, ob, T)
@@ -164,7 +178,7 @@ def plot_obstacles(ax, obstacles, T=_identity):
 def obstacle_extent(obstacles) -> list:
     """Bounding points of the bounded obstacles (spheres, boxes) of the config's
     ``obstacles`` mappings, for ``set_equal_3d``."""
-    return [ob.bounding_points() for ob in build_obstacles(obstacles)
+    return [ob.bounding_points() for ob in _geometric(obstacles)
             if not isinstance(ob, HalfSpace)]
 
 
@@ -517,7 +531,7 @@ def plot_footprints(ax, obstacles, T=_identity):
     their points mapped by ``T``, first two plot coordinates."""
     from matplotlib.patches import Polygon
 
-    for ob in build_obstacles(obstacles) if obstacles else ():
+    for ob in _geometric(obstacles):
         if isinstance(ob, HalfSpace):
             continue
         if ob.kind == "sphere":

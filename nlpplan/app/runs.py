@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 
+from nlpplan.app import map_obstacles as maps
 from nlpplan.app.interrupts import reraise_pending
 from nlpplan.app.options import planner_options, receding_result
 from nlpplan.app.progress import compile_estimate_s
@@ -165,17 +166,14 @@ def _plan_scene(cfg, scene: Scene, frames, report) -> dict:
               f"{compile_estimate_s(cfg.path.waypoints, cfg.cost.poses):.0f} s on 2 cores, then "
               "loads from the cache in 0.1-0.2 s)" if cfg.solver.compiled is not False
               else ""))
-    planner, progress = run_planner(planner_options(cfg), scene.n_points, report)
     start = scene.history[-1]
     goal = np.asarray(cfg.path.goal, dtype=float)
     interest = interest_point(cfg.path.interest, scene.points)
     check_goal(cfg, goal, interest, start)
-    # the start camera's real rotation (a COLMAP scene's start image's; look-at otherwise)
-    data = planner.data(scene.points, scene.prior, start, goal, interest,
-                        start_rotation=scene.history_rotations[-1])
+    planner, progress, data, bounds, cull = _run_planner(cfg, scene, start, goal, interest,
+                                                         report)
     problem, _ = planner.problem_and_solver()
     build_s = time.perf_counter() - t0
-    bounds = planner.bounds(data)
     w_straight = problem.straight_waypoints(start, goal)
     report(f"solving with {cfg.solver.name} (problem ready in {build_s:.1f} s)")
     sol = _solve_safely(planner, data, w_straight, bounds["L"])
@@ -194,6 +192,10 @@ def _plan_scene(cfg, scene: Scene, frames, report) -> dict:
     straight = planner.evaluate(w_straight, data)
     straight.update(status="straight", message="straight line, not optimized", iterations=0,
                     solve_time_s=0.0, breaks=path_breaks(planner, w_straight, data))
+    if cull is not None:  # the map's clearance over every point, not the culled ones
+        for entry in (optimized, straight):
+            entry["segment_clearance"] = maps.segment_clearance(
+                cfg, scene.points, entry["path"], start, goal, cull)
     result = {
         "name": cfg.name,
         "scene": {"kind": cfg.scene.kind, "n_points": scene.n_points, "notes": scene.notes},
@@ -217,6 +219,27 @@ def _plan_scene(cfg, scene: Scene, frames, report) -> dict:
         progress.expect_receding(cfg.receding.trials, cfg.path.waypoints)
         result["receding"] = receding_result(cfg, scene, planner, frames)
     return result
+
+
+def _run_planner(cfg, scene: Scene, start, goal, interest, report):
+    """The run's planner and progress, its data (the start camera's real rotation: a
+    COLMAP scene's start image's, look-at otherwise), its bounds and the ellipsoid bound
+    the map obstacle was culled to (None without one; ``app.map_obstacles``)."""
+    rotation = scene.history_rotations[-1]
+    cull = None
+    if maps.has_map(cfg):
+        maps.check_map_solver(cfg)
+        cull = maps.culling_bound(cfg, scene, start, goal, interest, rotation)
+    while True:
+        options = planner_options(cfg) if cull is None else maps.map_options(
+            cfg, scene, start, goal, cull)
+        planner, progress = run_planner(options, scene.n_points, report)
+        data = planner.data(scene.points, scene.prior, start, goal, interest,
+                            start_rotation=rotation)
+        bounds = planner.bounds(data)
+        if cull is None or not bounds["L"] > cull:
+            return planner, progress, data, bounds, cull
+        cull = math.inf  # the culled map's bound was smaller (module notes of map_obstacles)
 
 
 def _solve_safely(planner, data, w0, bound: float):

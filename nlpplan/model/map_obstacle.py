@@ -95,6 +95,19 @@ def segment_distance_expr(a, b, X):
     return guarded_norm(a + t * d - c)
 
 
+def segment_distances_expr(a, b, X):
+    """CasADi exact distances (n,) of the points ``X`` (n, 3) from the segment ``[a, b]``:
+    ``segment_distance_expr`` of every point, in matrix operations (a third fewer nodes
+    than one point at a time, and built in one call)."""
+    C = ca.DM(np.asarray(X, float).reshape(-1, 3).T)  # 3 x n
+    n = C.shape[1]
+    d = b - a
+    rel = C - ca.repmat(a, 1, n)
+    t = ca.fmin(ca.fmax(ca.mtimes(d.T, rel) / (ca.sumsqr(d) + GUARD_EPS**2), 0), 1)
+    v = rel - ca.mtimes(d, t)
+    return ca.sqrt(ca.sum1(v * v) + GUARD_EPS**2).T
+
+
 @dataclass(frozen=True, kw_only=True, eq=False)
 class MapObstacle(Obstacle):
     """The map points (culled, ``cull_to_ellipsoid``) as an obstacle; hashable by content.
@@ -102,12 +115,13 @@ class MapObstacle(Obstacle):
     Attributes
     ----------
     points : (n, 3) array [scene units], n >= 1.
-    margin, weight, hard : as every obstacle's.
+    margin, weight, hard : as every obstacle's (``weight`` may be 0).
     """
 
     points: np.ndarray = field(repr=False)
 
     kind = "map"
+    zero_weight = True
 
     def __post_init__(self):
         super().__post_init__()
@@ -135,8 +149,7 @@ class MapObstacle(Obstacle):
     def signed_distance(self, x):
         """Smooth minimum of the distances of ``x`` to the points (within ``tau log n``
         below the exact one)."""
-        d = ca.vertcat(*[guarded_norm(x - ca.DM(p)) for p in self.points])
-        return self._softmin(d)
+        return self._softmin(segment_distances_expr(x, x, self.points))
 
     def _softmin(self, d):
         lo = ca.mmin(d)  # shifted: exp never underflows to log(0)
@@ -145,8 +158,7 @@ class MapObstacle(Obstacle):
     def segment_softmin(self, a, b):
         """Smooth minimum of the exact distances of the points from the segment ``[a, b]``
         (the hard constraint is ``margin - segment_softmin <= 0``)."""
-        return self._softmin(ca.vertcat(*[segment_distance_expr(a, b, p)
-                                          for p in self.points]))
+        return self._softmin(segment_distances_expr(a, b, self.points))
 
     def distance(self, X) -> np.ndarray:
         X = np.asarray(X, dtype=float).reshape(-1, 3)
@@ -154,8 +166,9 @@ class MapObstacle(Obstacle):
 
     def psi(self, x):
         """``sqrt(weight) sum_i max(0, margin - |x - X_i|)^2 / margin^2``."""
-        h = [ca.fmax(self.margin - guarded_norm(x - ca.DM(p)), 0) for p in self.points]
-        return math.sqrt(self.weight) * sum(hi * hi for hi in h) / self.margin**2
+        rel = ca.DM(self.points.T) - ca.repmat(x, 1, self.points.shape[0])
+        h = ca.fmax(self.margin - ca.sqrt(ca.sum1(rel * rel) + GUARD_EPS**2), 0)
+        return math.sqrt(self.weight) * ca.sumsqr(h) / self.margin**2
 
     def potential(self, X) -> np.ndarray:
         """``psi^2`` (n,) at points ``X`` (n, 3), numpy."""

@@ -53,7 +53,7 @@ from nlpplan.model.camera import GUARD_EPS, guarded_norm
 # The obstacle kinds, in the order messages list them (the config validates against these).
 OBSTACLE_KINDS = ("sphere", "box", "halfspace")
 # The kinds a config may give: the geometric ones and the map (``model/map_obstacle.py``),
-# which needs the scene's points (``build_obstacles(..., points=...)``).
+# which needs the scene's points (``map_obstacle.build_with_map``).
 MAP_KIND = "map"
 CONFIG_OBSTACLE_KINDS = (*OBSTACLE_KINDS, MAP_KIND)
 
@@ -74,7 +74,8 @@ class Obstacle(ABC):
     Attributes
     ----------
     margin : safety distance [scene units], > 0; the potential is zero beyond it.
-    weight : factor of the potential (the potential is ``weight`` on the surface), > 0.
+    weight : factor of the potential (the potential is ``weight`` on the surface), > 0
+        (>= 0 for the map).
     hard : a constraint that every segment of the path keeps the margin
         (``constraints.obstacle_constraints``) instead of a potential.
     """
@@ -84,10 +85,13 @@ class Obstacle(ABC):
     hard: bool = False
 
     kind = ""
+    # The map may weigh 0 (hard: the weight is unused; soft: only reported); the geometric
+    # kinds need > 0.
+    zero_weight = False
 
     def __post_init__(self):
         object.__setattr__(self, "margin", _positive(self.margin, "margin"))
-        object.__setattr__(self, "weight", _positive(self.weight, "weight"))
+        object.__setattr__(self, "weight", _positive(self.weight, "weight", self.zero_weight))
         if not isinstance(self.hard, (bool, np.bool_)):
             raise ConfigError(f"obstacle hard must be true or false, got {self.hard!r}")
         object.__setattr__(self, "hard", bool(self.hard))
@@ -120,11 +124,13 @@ class Obstacle(ABC):
         """Points (n, 3) that a figure's limits should include."""
 
 
-def _positive(value, what: str) -> float:
-    """``value`` as a float, which must be a finite number > 0 (not a bool)."""
+def _positive(value, what: str, zero: bool = False) -> float:
+    """``value`` as a float, which must be a finite number > 0 (>= 0 with ``zero``; not a
+    bool)."""
     if (not isinstance(value, numbers.Real) or isinstance(value, bool)
-            or not (value > 0 and math.isfinite(value))):
-        raise ConfigError(f"obstacle {what} must be a number > 0, got {value!r}")
+            or not ((value >= 0 if zero else value > 0) and math.isfinite(value))):
+        raise ConfigError(f"obstacle {what} must be a number {'>=' if zero else '>'} 0, got "
+                          f"{value!r}")
     return float(value)
 
 
@@ -253,8 +259,9 @@ def build_obstacles(entries: Iterable[Mapping]) -> tuple[Obstacle, ...]:
         if isinstance(entry, Mapping) and entry.get("kind") == MAP_KIND:
             raise ConfigError(
                 f"obstacles[{i}]: kind 'map' keeps the path away from the scene's points and "
-                "needs them; this planner does not take the map obstacle yet "
-                "(model.map_obstacle.build_with_map builds it from the points)")
+                "needs them: nlpplan run and sweeps build it from the scene "
+                "(model.map_obstacle.build_with_map, from the points and the ellipsoid); "
+                "this caller has no scene points")
         out.append(_build_one(f"obstacles[{i}]", entry))
     return tuple(out)
 

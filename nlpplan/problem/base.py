@@ -201,8 +201,8 @@ def constraint_groups(shape: ProblemShape) -> list[tuple[str, str, slice]]:
     for i, ob in enumerate(shape.obstacles):
         if not ob.hard:
             continue
-        n = {"sphere": M - 1, "halfspace": K}.get(ob.kind, (M - 1) * (shape.segment_samples
-                                                                      + 2))
+        n = {"sphere": M - 1, "map": M - 1, "halfspace": K}.get(
+            ob.kind, (M - 1) * (shape.segment_samples + 2))
         groups.append((f"obstacles[{i}]", f"hard obstacles[{i}] ({ob.kind})", slice(k, k + n)))
         k += n
     if np.isfinite(shape.max_turn):

@@ -14,7 +14,8 @@ information). COLMAP's mapper filters the same three things (``filter_max_reproj
 - ``min_triangulation_angle`` [deg]: points whose largest angle between two observing rays
   is smaller are dropped.
 
-Each filter is optional (``None`` / ``False`` switches it off) and says what it dropped.
+Each filter is optional (``None`` / ``False`` switches it off) and says what it dropped
+(how many, and the POINT3D_IDs of up to ``NOTE_IDS`` of them).
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ from nlpplan.errors import ColmapError
 MIN_DEPTH_REL = 1e-9
 # Points per chunk times (longest track)^2 in the pairwise-angle computation.
 ANGLE_CHUNK = 4_000_000
+# POINT3D_IDs a note lists of the points a filter dropped (then "and k more").
+NOTE_IDS = 20
 # Defaults (the scene.* config keys): COLMAP's mapper values.
 DEFAULT_MAX_REPROJECTION_ERROR = 4.0
 DEFAULT_MIN_TRIANGULATION_ANGLE = 1.5
@@ -59,6 +62,14 @@ def max_triangulation_angles(rec) -> np.ndarray:
         G = np.einsum("nik,njk->nij", V[a:a + step], V[a:a + step])
         out[a:a + step] = np.nanmin(np.where(np.isnan(G), 1.0, G), axis=(1, 2))
     return np.degrees(np.arccos(np.clip(out, -1.0, 1.0)))
+
+
+def dropped_ids(rec, bad: np.ndarray) -> str:
+    """`` (POINT3D_ID a, b, ...)``: the model's ids of the points where ``bad`` (N,), at most
+    ``NOTE_IDS`` of them, for a note."""
+    ids = [int(i) for i in np.asarray(rec.point_ids)[np.asarray(bad, dtype=bool)]]
+    more = f" and {len(ids) - NOTE_IDS} more" if len(ids) > NOTE_IDS else ""
+    return f" (POINT3D_ID {', '.join(map(str, ids[:NOTE_IDS]))}{more})" if ids else ""
 
 
 def without_observations(rec, keep_obs: np.ndarray):
@@ -94,7 +105,7 @@ def colmap_filters(rec, max_reprojection_error: float | None = DEFAULT_MAX_REPRO
             notes.append(f"scene.max_reprojection_error {max_reprojection_error:g} px: removed "
                          f"{int(bad.sum())} of {bad.size} observations farther from their "
                          f"point's projection; dropped {int(lost.sum())} points left with "
-                         "fewer than 2 observing images")
+                         "fewer than 2 observing images" + dropped_ids(rec, lost))
             rec = rec.subset(~lost)
     if positive_depth:
         ran.append("positive depth")
@@ -106,7 +117,8 @@ def colmap_filters(rec, max_reprojection_error: float | None = DEFAULT_MAX_REPRO
         bad[rec.track_point[~(depth > floor)]] = True
         if bad.any():
             notes.append(f"scene.positive_depth: dropped {int(bad.sum())} of {n} points "
-                         "behind or at the centre of an observing image")
+                         "behind or at the centre of an observing image"
+                         + dropped_ids(rec, bad))
             rec = rec.subset(~bad)
     if min_triangulation_angle is not None:
         ran.append(f"triangulation angle >= {min_triangulation_angle:g} deg")
@@ -114,7 +126,7 @@ def colmap_filters(rec, max_reprojection_error: float | None = DEFAULT_MAX_REPRO
         if bad.any():
             notes.append(f"scene.min_triangulation_angle {min_triangulation_angle:g} deg: "
                          f"dropped {int(bad.sum())} of {n} points whose observing rays are "
-                         "more nearly parallel")
+                         f"more nearly parallel{dropped_ids(rec, bad)}")
             rec = rec.subset(~bad)
     if rec.n_points == 0:
         raise ColmapError(f"scene: COLMAP's point filters dropped all {n} points of the model "

@@ -267,6 +267,9 @@ class Solver(ABC):
 
     name = ""
     hessians: tuple[str, ...] = ("gauss-newton",)  # valid ``solver.hessian``, default first
+    # Whether it keeps hard constraints beyond the ellipsoid bound (hard obstacles,
+    # ``camera.max_turn``); the others raise ``SolverError`` on a problem that has them.
+    handles_constraints = True
 
     def __init__(self, problem: Problem, config: SolverOptions):
         self.problem = problem

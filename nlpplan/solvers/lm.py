@@ -502,6 +502,7 @@ class LMSolver(Solver):
     """
 
     name = "lm"
+    handles_constraints = False
     hessians = ("gauss-newton", "exact")
 
     def __init__(self, problem, config):

@@ -122,6 +122,7 @@ class PaperLMSolver(Solver):
     """
 
     name = "paper-lm"
+    handles_constraints = False
 
     def __init__(self, problem, config):
         super().__init__(problem, config)

@@ -307,8 +307,8 @@ def obstacle_entry(name: str, value: Any) -> FrozenDict:
     ``{kind: sphere, center, radius}``, ``{kind: box, lower, upper}`` (axis-aligned,
     ``lower < upper`` on every axis) or ``{kind: halfspace, point, normal}`` (the obstacle
     is the side ``normal`` points away from) or ``{kind: map}`` (the scene's points), each
-    with optional ``margin`` (> 0, default
-    0.1), ``weight`` (> 0, default 1) and ``hard`` (default false). ``name`` is the dotted
+    with optional ``margin`` (> 0, default 0.1), ``weight`` (> 0, default 1; >= 0 for the
+    map) and ``hard`` (default false). ``name`` is the dotted
     name used in messages (``obstacles[i]``).
     """
     value = _mapping(name, value)
@@ -328,6 +328,8 @@ def obstacle_entry(name: str, value: Any) -> FrozenDict:
                               f"{', '.join(fields)})")
         out[key] = check(f"{name}.{key}", value[key])
     for key, (default, check) in _OBSTACLE_COMMON.items():
+        if kind == "map" and key == "weight":  # 0: the map is kept hard or only reported
+            check = _number(ge=0)
         out[key] = check(f"{name}.{key}", value.get(key, default))
     if kind == "box" and not all(lo < hi for lo, hi in zip(out["lower"], out["upper"],
                                                             strict=True)):
