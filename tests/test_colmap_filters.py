@@ -24,13 +24,14 @@ def project(c, X):
     return F * Y[0] / Y[2] + W / 2, F * Y[1] / Y[2] + H / 2
 
 
-def write_line_model(folder: Path, defects: bool = True) -> dict:
+def write_line_model(folder: Path, defects: bool = True, far=()) -> dict:
     """Six cameras on the x axis looking along +z, 30 points 8 in front; with ``defects``:
     point 100 at the centre of camera 2 (seen by cameras 0, 2 and 4), point 101 behind camera
     0 (seen by 0, 1, 2: its stored pixel is the projection), point 102 very far (rays
     within 0.1 deg), point 103 with one observation 10 px off (in a track of 3: the
     observation goes, the point stays) and point 104 with 2 observations, one 10 px off
-    (dropped)."""
+    (dropped); ``far``: ids of more points seen by every camera from 400 to 600 units away
+    (rays within 0.4 deg)."""
     rng = np.random.default_rng(0)
     cams = [np.array([0.5 * k, 0.0, 0.0]) for k in range(6)]
     pts = {i: np.array([rng.uniform(-2, 2), rng.uniform(-1, 1), 8.0]) for i in range(30)}
@@ -44,6 +45,8 @@ def write_line_model(folder: Path, defects: bool = True) -> dict:
         offsets[(103, 2)] = 10.0
         pts[104], tracks[104] = np.array([-0.3, 0.2, 6.0]), [3, 4]
         offsets[(104, 4)] = 10.0
+    for j, pid in enumerate(far):
+        pts[pid], tracks[pid] = np.array([0.5 * j - 1.0, 0.3, 400.0 + 100.0 * j]), list(range(6))
     kp = {k: [] for k in range(6)}
     pt_lines = []
     for pid, X in pts.items():
@@ -136,3 +139,53 @@ def test_filter_keys_are_checked(tmp_path):
         config_from_dict({"name": "f", "scene": {"kind": "cloud", "positive_depth": False}})
     clean = build_scene(config(tmp_path / "m"))
     assert clean.points.shape[0] == 30
+
+
+@pytest.mark.slow
+def test_nlpplan_run_plans_a_raw_model_and_names_what_it_dropped(tmp_path, capsys):
+    """``nlpplan run`` on a raw model (a point at a camera centre, one behind a camera,
+    three with tiny triangulation angles, one left with one good observation) with the
+    default filters: it plans, and result.json's scene.notes give each filter's count and
+    POINT3D_IDs, which are the construction's; with a filter that leaves nothing a
+    SceneError says so and nothing is written."""
+    import json
+
+    import yaml
+
+    from nlpplan.app.cli import main
+    from nlpplan.errors import SceneError
+
+    truth = write_line_model(tmp_path / "m", far=(105, 106))
+    angles = {pid: np.degrees(max(
+        np.arccos(np.clip((a - X) @ (b - X) / np.linalg.norm(a - X) / np.linalg.norm(b - X),
+                          -1, 1)) for a in truth["cams"] for b in truth["cams"]))
+        for pid, X in truth["pts"].items() if pid in (102, 105, 106)}
+    assert max(angles.values()) < 1.5  # the tiny angles the filter must catch
+    cfg = {"name": "raw", "camera": {"sigma": 1.0, "up": [0, -1, 0]},
+           "scene": {"kind": "colmap", "path": str(tmp_path / "m")},
+           "path": {"goal": [3.0, 0.0, 1.0], "waypoints": 2},
+           "output": {"figures": False}}
+    (tmp_path / "raw.yaml").write_text(yaml.safe_dump(cfg))
+    assert main(["run", str(tmp_path / "raw.yaml"), "--out", str(tmp_path / "out")]) == 0
+    res = json.loads((tmp_path / "out" / "result.json").read_text())
+    notes = res["scene"]["notes"]
+    assert res["scene"]["n_points"] == 37 - 6  # 100, 101, 102, 104, 105, 106
+    assert np.all(np.isfinite(np.asarray(res["optimized"]["path"], float)))
+    assert "kept 31 of 37 points" in notes[0]
+    text = "\n".join(notes)
+    assert "scene.positive_depth: dropped 2 of 37 points behind or at the centre of an " \
+           "observing image (POINT3D_ID 100, 101)" in text
+    assert "scene.min_triangulation_angle 1.5 deg: dropped 3 of 37 points whose observing " \
+           "rays are more nearly parallel (POINT3D_ID 102, 105, 106)" in text
+    assert "scene.max_reprojection_error 4 px: removed 2 of" in text  # 103, 104
+    assert "dropped 1 points left with fewer than 2 observing images (POINT3D_ID 104)" in text
+    # every point filtered: a SceneError naming the filters, and no result folder
+    cfg["scene"]["min_triangulation_angle"] = 60.0
+    with pytest.raises(SceneError, match="filters dropped all 37 points.*"
+                                         "min_triangulation_angle 60 deg: dropped"):
+        build_scene(config_from_dict(cfg))
+    (tmp_path / "all.yaml").write_text(yaml.safe_dump(cfg))
+    capsys.readouterr()
+    assert main(["run", str(tmp_path / "all.yaml"), "--out", str(tmp_path / "none")]) != 0
+    assert "dropped all 37 points" in capsys.readouterr().err
+    assert not (tmp_path / "none").exists()

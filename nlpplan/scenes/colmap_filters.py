@@ -6,11 +6,12 @@ from its point's projection; each breaks the track prior (an infinite or singula
 information). COLMAP's mapper filters the same three things (``filter_max_reproj_error``
 4 px, ``filter_min_tri_angle`` 1.5 deg, positive depth); here:
 
+- ``positive_depth``: points with a depth at most ``MIN_DEPTH_REL`` times the median
+  observation distance in any observing image are dropped (behind or at that camera);
+  first, so that such a point is dropped for what it is, in every observing image;
 - ``max_reprojection_error`` [px]: observations whose distance to the point's projection
   (pose, intrinsics, distortion of their image) exceeds it are removed (as COLMAP does),
   then points left with fewer than 2 observing images are dropped;
-- ``positive_depth``: points with a depth at most ``MIN_DEPTH_REL`` times the median
-  observation distance in any observing image are dropped (behind or at that camera);
 - ``min_triangulation_angle`` [deg]: points whose largest angle between two observing rays
   is smaller are dropped.
 
@@ -94,19 +95,6 @@ def colmap_filters(rec, max_reprojection_error: float | None = DEFAULT_MAX_REPRO
     """
     n = rec.n_points
     notes, ran = [], []
-    if max_reprojection_error is not None:
-        ran.append(f"reprojection error <= {max_reprojection_error:g} px")
-        err = rec.reprojection_errors()
-        bad = ~(err <= max_reprojection_error)  # NaN: bad
-        if bad.any():
-            before = rec.track_lengths() >= 2
-            rec = without_observations(rec, ~bad)
-            lost = before & (rec.track_lengths() < 2)
-            notes.append(f"scene.max_reprojection_error {max_reprojection_error:g} px: removed "
-                         f"{int(bad.sum())} of {bad.size} observations farther from their "
-                         f"point's projection; dropped {int(lost.sum())} points left with "
-                         "fewer than 2 observing images" + dropped_ids(rec, lost))
-            rec = rec.subset(~lost)
     if positive_depth:
         ran.append("positive depth")
         depth = observation_depths(rec)
@@ -120,6 +108,19 @@ def colmap_filters(rec, max_reprojection_error: float | None = DEFAULT_MAX_REPRO
                          "behind or at the centre of an observing image"
                          + dropped_ids(rec, bad))
             rec = rec.subset(~bad)
+    if max_reprojection_error is not None:
+        ran.append(f"reprojection error <= {max_reprojection_error:g} px")
+        err = rec.reprojection_errors()
+        bad = ~(err <= max_reprojection_error)  # NaN: bad
+        if bad.any():
+            before = rec.track_lengths() >= 2
+            rec = without_observations(rec, ~bad)
+            lost = before & (rec.track_lengths() < 2)
+            notes.append(f"scene.max_reprojection_error {max_reprojection_error:g} px: removed "
+                         f"{int(bad.sum())} of {bad.size} observations farther from their "
+                         f"point's projection; dropped {int(lost.sum())} points left with "
+                         "fewer than 2 observing images" + dropped_ids(rec, lost))
+            rec = rec.subset(~lost)
     if min_triangulation_angle is not None:
         ran.append(f"triangulation angle >= {min_triangulation_angle:g} deg")
         bad = max_triangulation_angles(rec) < min_triangulation_angle
