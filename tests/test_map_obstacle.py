@@ -18,6 +18,8 @@ from nlpplan.model.map_obstacle import (
     build_with_map,
     cull_to_ellipsoid,
     map_segment_clearance,
+    segment_distance_expr,
+    segment_distances_expr,
 )
 from nlpplan.model.obstacles import build_obstacles
 from nlpplan.model.segments import path_segment_clearance
@@ -118,3 +120,16 @@ def test_config_entry_and_build():
                            *cfg.obstacles], X)
     assert [o.kind for o in both] == ["sphere", "map"] and both[1].points.shape == (2, 3)
     assert hash(ob) == hash(MapObstacle(points=X[:1], margin=0.5, hard=True))
+
+
+def test_matrix_distances_equal_the_one_point_form():
+    rng = np.random.default_rng(4)
+    X = rng.normal(size=(25, 3))
+    a, b = ca.SX.sym("a", 3), ca.SX.sym("b", 3)
+    f = ca.Function("f", [a, b], [segment_distances_expr(a, b, X),
+                                  ca.vertcat(*[segment_distance_expr(a, b, p) for p in X])])
+    for a0, b0 in [(rng.normal(size=3), rng.normal(size=3)), (np.ones(3), np.ones(3))]:
+        many, one = (np.asarray(v).ravel() for v in f(a0, b0))
+        np.testing.assert_allclose(many, one, rtol=1e-14, atol=1e-15)
+        exact = [map_segment_clearance(a0, b0, x[None])[0][0] for x in X]
+        np.testing.assert_allclose(many, exact, rtol=1e-12)

@@ -69,9 +69,10 @@ def test_result_clearance_is_the_dense_minimum_and_culling_is_safe():
 
 
 def crane(**obstacle):
-    """The shipped crane mast map (points seen in >= 4 images: 355 points), with a goal
-    behind the mast: the straight path passes 0.90 from the map."""
-    sets = ["scene.min_track=4", "path.goal=[-2.0,1.0,7.0]", "solver.compiled=false",
+    """The shipped crane mast map (points seen in >= 5 images: 80 points), with a goal
+    behind the mast: the straight path passes 2.47 from the map, the plan without the
+    obstacle (lm) 2.84; the start is 5.2 from it, the goal 3.45."""
+    sets = ["scene.min_track=5", "path.goal=[-2.0,1.0,7.0]", "solver.compiled=false",
             "output.figures=false"]
     cfg = load_config(ROOT / "configs/crane_mast.yaml", sets)
     if obstacle:
@@ -81,21 +82,21 @@ def crane(**obstacle):
 
 @pytest.mark.slow
 def test_hard_map_obstacle_on_a_real_map_keeps_the_margin():
-    cfg = crane(margin=1.2, hard=True).with_overrides({"solver.name": "ipopt"})
+    cfg = crane(margin=3.2, hard=True).with_overrides({"solver.name": "ipopt"})
     scene = build_scene(cfg)
     res = plan_scene(cfg, scene)
     straight, _ = dense_clearance(res["straight"]["path"], scene.points)
     plan, half = dense_clearance(res["optimized"]["path"], scene.points)
-    assert straight < 1.2 - half  # the straight path breaks it ...
+    assert straight < 3.2 - half  # the straight path breaks it ...
     assert "obstacles[0]" in res["straight"]["breaks"]
-    assert plan >= 1.2 - 1e-6  # ... the plan keeps it on every segment
+    assert plan >= 3.2 - 1e-6  # ... the plan keeps it on every segment
     assert res["optimized"]["breaks"] == {} and res["optimized"]["status"] != "infeasible"
     assert res["optimized"]["segment_clearance"][0]["keeps_margin"]
 
 
 @pytest.mark.slow
 def test_soft_map_obstacle_lowers_the_violation():
-    margin = 1.2
+    margin = 3.2
 
     def violation(cfg):
         scene = build_scene(cfg)
