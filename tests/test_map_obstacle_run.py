@@ -140,3 +140,43 @@ def test_callers_without_the_map_say_so(tmp_path):
     assert not (tmp_path / "c").exists()
     with pytest.raises(ConfigError, match="kind 'map'.*needs them"):
         session_from_config(hard)
+
+
+def test_guard_groups_count_the_map_rows():
+    """A hard map obstacle has one row per segment: the hard sphere after it gets its own
+    rows (its values the numpy sphere clearance), and the guard names each with its amount
+    (the map's: margin minus the smooth minimum, within 0.1 margin of the exact distance)."""
+    from nlpplan.app.options import planner_options
+    from nlpplan.model.map_obstacle import map_segment_clearance
+    from nlpplan.model.segments import sphere_segment_clearance
+    from nlpplan.planner import Planner
+    from nlpplan.planner.guard import broken_constraints
+    from nlpplan.problem.base import constraint_groups
+
+    X = np.array([[0.0, 0.3, 0.0], [1.0, -0.2, 0.1], [20.0, 5.0, 5.0]])
+    cfg = config_from_dict({**CLOUD, "solver": {"name": "ipopt", "compiled": False},
+                            "obstacles": [{"kind": "map", "margin": 0.5, "hard": True},
+                                          {"kind": "sphere", "center": [3.0, 0.2, 0.0],
+                                           "radius": 0.5, "margin": 0.2, "hard": True}]})
+    planner = Planner(planner_options(cfg, X), 2)
+    problem, _ = planner.problem_and_solver()
+    groups = {k: rows for k, _, rows in constraint_groups(problem.shape)}
+    M = problem.shape.n_cameras
+    assert groups["obstacles[0]"] == slice(3, 3 + M - 1)
+    assert groups["obstacles[1]"] == slice(3 + M - 1, 3 + 2 * (M - 1))
+    s, g = np.array([6.0, 0, 0]), np.array([-6.0, 0, 0])
+    data = planner.data(X[:2], np.tile([1.0, 0, 0, 1, 0, 1], (2, 1)), s, g, np.zeros(3))
+    w = problem.straight_waypoints(s, g)
+    x = np.asarray(problem.initial_variables(w, data), float).ravel()
+    e = np.asarray(problem.constraints(x, problem.pack(data))[0], float).ravel()
+    P = problem.path(x, s, g)
+    np.testing.assert_allclose(e[groups["obstacles[1]"]],
+                               0.2 - sphere_segment_clearance(P[:-1], P[1:], [3, 0.2, 0], 0.5),
+                               atol=1e-9)
+    exact = map_segment_clearance(P[:-1], P[1:], X)[0]
+    rows = e[groups["obstacles[0]"]]
+    assert np.all(rows >= 0.5 - exact - 1e-9) and np.all(rows <= 0.5 - exact + 0.05 + 1e-9)
+    broken = broken_constraints(problem, x, data, problem.pack(data), math.inf)
+    assert set(broken) == {"obstacles[0]", "obstacles[1]"}
+    assert broken["obstacles[0]"][0] == pytest.approx(rows.max())
+    assert "hard obstacles[0] (map)" in broken["obstacles[0]"][1]
