@@ -73,7 +73,8 @@ def main() -> None:
             s = [r["solve"] for r in rs]
             ratio = (f"{min(s) / min(base):.2f}, "
                      f"{statistics.median(s) / statistics.median(base):.2f}")
-            print(f"| {case} ({scene.n_points} points) | {variant} (margin {margin}) | "
+            label = variant if variant == "without" else f"with (margin {margin})"
+            print(f"| {case} ({scene.n_points} points) | {label} | "
                   f"{min(b):.2f} / {statistics.median(b):.2f} | "
                   f"{min(s):.2f} / {statistics.median(s):.2f} | {ratio} | "
                   f"{rs[0]['iterations']} | {rs[0]['held']} | {rs[0]['clearance']:.3f} | "
