@@ -180,3 +180,25 @@ def test_guard_groups_count_the_map_rows():
     assert set(broken) == {"obstacles[0]", "obstacles[1]"}
     assert broken["obstacles[0]"][0] == pytest.approx(rows.max())
     assert "hard obstacles[0] (map)" in broken["obstacles[0]"][1]
+
+
+def test_figures_draw_the_other_obstacles_and_skip_the_map():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from nlpplan.app.plotting import obstacle_extent, plot_footprints, plot_obstacles
+
+    cfg = config_from_dict({**CLOUD, "obstacles": [
+        {"kind": "map", "margin": 0.5}, {"kind": "sphere", "center": [1, 2, 3], "radius": 0.5}]})
+    (box,) = obstacle_extent(cfg.obstacles)
+    np.testing.assert_allclose(box, [[0.5, 1.5, 2.5], [1.5, 2.5, 3.5]])
+    fig = plt.figure()
+    ax3 = fig.add_subplot(1, 2, 1, projection="3d")
+    ax3.set_xlim(-5, 5), ax3.set_ylim(-5, 5), ax3.set_zlim(-5, 5)
+    plot_obstacles(ax3, cfg.obstacles)
+    ax2 = fig.add_subplot(1, 2, 2)
+    plot_footprints(ax2, cfg.obstacles)
+    assert len(ax2.patches) == 1  # the sphere's footprint, nothing for the map
+    plt.close(fig)
