@@ -202,3 +202,23 @@ def test_figures_draw_the_other_obstacles_and_skip_the_map():
     plot_footprints(ax2, cfg.obstacles)
     assert len(ax2.patches) == 1  # the sphere's footprint, nothing for the map
     plt.close(fig)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name, hard", [("ipopt", True), ("sqp", True), ("lm", False),
+                                        ("paper-lm", False), ("ipopt", False),
+                                        ("sqp", False)])
+def test_every_solver_takes_the_map(name, hard):
+    """Hard (IPOPT, SQP): the plan keeps the margin on every segment (brute force); soft
+    (every solver): it comes no nearer the map than the straight path (0.95 of 1.0)."""
+    cfg = config_from_dict({**CLOUD, "solver": {"name": name, "compiled": False},
+                            "obstacles": [{**CLOUD["obstacles"][0], "hard": hard}]})
+    scene = build_scene(cfg)
+    res = plan_scene(cfg, scene)
+    plan, half = dense_clearance(res["optimized"]["path"], scene.points)
+    straight, _ = dense_clearance(res["straight"]["path"], scene.points)
+    assert straight < 1.0 - half and res["optimized"]["status"] != "failed"
+    if hard:
+        assert plan >= 1.0 - 1e-6 and res["optimized"]["breaks"] == {}
+    else:
+        assert plan > straight
