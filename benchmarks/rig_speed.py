@@ -12,7 +12,9 @@ solve time (min and median of ``REPEATS`` solves after a warm-up, the two interl
 ratio to mono, iterations, time per iteration and its ratio, the hard-evaluated U/U0; then
 one call of each problem Function (median of ``CALLS``, interleaved) and its ratio.
 
-Run from the repository root: ``PYTHONPATH=. python benchmarks/rig_speed.py``; recorded in
+Run from the repository root: ``PYTHONPATH=. python benchmarks/rig_speed.py
+[solver:hessian ...]`` (default ``lm:gauss-newton ipopt:exact``; ``paper-lm:gauss-newton``
+plans with its own numpy residuals, so its rows have no Function table); recorded in
 benchmarks/rig_speed.md.
 """
 
@@ -79,7 +81,7 @@ def solve_table(solver: str, hessian: str) -> list[str]:
                    f"{med / statistics.median(base['times']):.2f} | {r['sol'].iterations} | "
                    f"{per_it[name]:.4f} | {per_it[name] / per_it['mono']:.2f} | "
                    f"{rep['relative_uncertainty']:.4g} | {r['sol'].status.value} |")
-    out += ["", function_table(rows), ""]
+    out += ["", function_table(rows), ""] if solver != "paper-lm" else [""]
     return out
 
 
@@ -105,8 +107,9 @@ def function_table(rows: dict) -> str:
 
 
 def main() -> None:
+    solvers = [tuple(a.split(":")) for a in sys.argv[1:]] or SOLVERS
     print("# Two-camera rig vs one camera (N = 1000, K = 10)\n")
-    for solver, hessian in SOLVERS:
+    for solver, hessian in solvers:
         print("\n".join(solve_table(solver, hessian)), flush=True)
     np.set_printoptions(precision=4)
 
