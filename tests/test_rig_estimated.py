@@ -205,3 +205,23 @@ def test_planner_plans_a_rig_with_estimated_poses_and_reports_gtsam_marginal():
                                rtol=1e-6)
     assert report.uncertainty_known_poses < report.uncertainty
     assert report.uncertainty < report.uncertainty / report.relative_uncertainty  # below U0
+
+
+@pytest.mark.compiler
+@pytest.mark.slow
+def test_compiled_estimated_rig_functions_equal_the_virtual_machine(tmp_path, monkeypatch):
+    from nlpplan.codegen import build
+    from nlpplan.codegen.compiled import compile_problem
+
+    if build.find_compiler() is None:
+        pytest.skip("needs a C compiler")
+    monkeypatch.setenv("NLPPLAN_CACHE", str(tmp_path))
+    pr, data, x = make("yaw", n=8, K=2)
+    comp = compile_problem(pr, True, exact_hessian=True)
+    assert comp.compiled and comp.pose_aware
+    p = pr.pack(data)
+    for name in ("cost", "residual_jac", "gradient", "hessian", "evaluate_hard"):
+        a, b = getattr(pr, name)(x, p), getattr(comp, name)(x, p)
+        a, b = (a, b) if isinstance(a, (tuple, list)) else ((a,), (b,))
+        for u, v in zip(a, b, strict=True):
+            np.testing.assert_allclose(np.asarray(v), np.asarray(u), rtol=1e-9, atol=1e-13)
