@@ -225,3 +225,39 @@ def test_compiled_estimated_rig_functions_equal_the_virtual_machine(tmp_path, mo
         a, b = (a, b) if isinstance(a, (tuple, list)) else ((a,), (b,))
         for u, v in zip(a, b, strict=True):
             np.testing.assert_allclose(np.asarray(v), np.asarray(u), rtol=1e-9, atol=1e-13)
+
+
+@pytest.mark.compiler
+@pytest.mark.slow
+def test_estimated_rig_export_plans_as_python(tmp_path, monkeypatch):
+    import shutil
+    import subprocess
+
+    from test_orientation_codegen import _python_plan
+    from test_pose_aware_codegen import CONFIG, SMALL
+
+    from nlpplan.app.cli import main
+    from nlpplan.codegen import build
+
+    compiler = build.find_compiler()
+    if compiler is None or shutil.which("make") is None:
+        pytest.skip("needs a C compiler and make")
+    monkeypatch.setenv("NLPPLAN_CACHE", str(tmp_path / "cache"))
+    sets = [*SMALL, "rig=[{position: [0, 0, 0]}, {position: [0.3, 0, 0], sigma: 1.5}]"]
+    out = tmp_path / "planner"
+    assert main(["codegen", str(CONFIG), "--out", str(out),
+                 *[a for s in sets for a in ("--set", s)]]) == 0
+    make = subprocess.run(["make", f"CC={compiler}", "PROGRAM=plan_demo"], cwd=out,
+                          capture_output=True, text=True)
+    assert make.returncode == 0, make.stderr
+    run = subprocess.run(["./plan_demo"], cwd=out, capture_output=True, text=True)
+    assert run.returncode in (0, 2), run.stderr
+    rows = [[float(v) for v in line.split()] for line in run.stdout.splitlines()]
+    planner, data, sol = _python_plan(sets, "configs/pointcloud.yaml")
+    assert planner.problem_and_solver()[0].pose_aware and planner.options.rig
+    M = sol.path.shape[0]
+    np.testing.assert_allclose(np.array(rows[:M]), sol.path, rtol=0, atol=1e-8)
+    w_line = planner.problem_and_solver()[0].straight_waypoints(data.start, data.goal)
+    assert np.max(np.abs(sol.path[1:-1].ravel() - w_line)) > 0.05  # a plan, not the line
+    hard = float(run.stderr.split("hard-visibility C = ")[1].split()[0])
+    assert hard == pytest.approx(planner.evaluate(sol.w, data)["cost"], rel=1e-9)
