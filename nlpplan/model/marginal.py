@@ -79,7 +79,7 @@ from nlpplan.model.information import (
     trace_inv_sym3,
     visibility_weight,
 )
-from nlpplan.model.rig import camera_pose
+from nlpplan.model.rig import camera_pose, rig_poses
 
 POSE_DOF = 6
 CRITERIA = ("a", "relative-a", "d-opt")
@@ -502,22 +502,26 @@ def _numeric_views(intr, X, rotations, centres, sigma, visibility, sharpness):
     else:
         weights = np.asarray(visibility, dtype=float).reshape(F, N)
     Lam = np.empty((F, N, 3, 3))
-    E = np.zeros((F, N, 3, 6))
     for j, (R, p) in enumerate(zip(rotations, centres, strict=True)):
         J = projection_jacobians(intr, R, p, X)
         Lam[j] = weights[j][:, None, None] * np.einsum("nai,naj->nij", J, J) / sigma**2
+    return weights, Lam, _numeric_E(X, centres)
+
+
+def _numeric_E(X, centres) -> np.ndarray:
+    """``E = [[X - p]x, I]`` (F, N, 3, 6) of the points from each pose's centre ``p``."""
+    E = np.zeros((len(centres), len(X), 3, 6))
+    for j, p in enumerate(centres):
         d = X - np.asarray(p, dtype=float).reshape(3)
         E[j, :, 0, 1], E[j, :, 0, 2], E[j, :, 1, 2] = -d[:, 2], d[:, 1], -d[:, 0]
         E[j, :, 1, 0], E[j, :, 2, 0], E[j, :, 2, 1] = d[:, 2], -d[:, 1], d[:, 0]
         E[j, :, :, 3:] = np.eye(3)
-    return weights, Lam, E
+    return E
 
 
 def _numeric_rig_views(rig, X, rotations, centres, sigma, visibility, sharpness):
     """Weights (F, n_cameras, N) and summed view information Lambda (F, N, 3, 3) of the
     cameras of ``rig`` on the bodies at ``rotations`` (world-to-body), ``centres``."""
-    from nlpplan.model.rig import rig_poses
-
     if not isinstance(visibility, str):
         raise ConfigError("marginal_uncertainty with a rig takes visibility 'hard', 'soft' "
                           "or 'all' (the weights come from each camera's pose)")
@@ -568,11 +572,13 @@ def marginal_uncertainty(intr: Intrinsics, X, prior6, rotations, centres, sigma:
     L0 = np.asarray(prior6, dtype=float)
     L0 = L0 if L0.shape[-2:] == (3, 3) else matrix_from_sym3(L0.reshape(-1, 6))
     F, N = len(rotations), len(X)
-    weights, Lam, E = _numeric_views(intr, X, rotations, centres, sigma, visibility,
-                                     sharpness)
     if rig:  # the bodies' poses: E at the body, Lambda summed over the cameras
         weights, Lam = _numeric_rig_views(rig, X, rotations, centres, sigma, visibility,
                                           sharpness)
+        E = _numeric_E(X, centres)
+    else:
+        weights, Lam, E = _numeric_views(intr, X, rotations, centres, sigma, visibility,
+                                         sharpness)
     A = L0 + Lam.sum(0)
     eig_min = np.linalg.eigvalsh(A)[:, 0]
     if np.any(eig_min <= 1e-12 * np.abs(A).max(axis=(1, 2))):
