@@ -10,11 +10,39 @@ from __future__ import annotations
 
 
 class NlpplanError(Exception):
-    """Base of every error nlpplan raises on purpose."""
+    """Base of every error nlpplan raises on purpose.
+
+    ``key``: the names of the arguments the message is about (one name or a tuple), as the
+    raising API calls them (``"ProblemShape.n_free"``, ``"SolverOptions.max_iter"``); each
+    appears in the message as it is. The app maps them to its config keys
+    (``nlpplan.app.config.keys``). None: the message names no argument (or names it in the
+    caller's terms already).
+    """
+
+    def __init__(self, *args, key: str | tuple[str, ...] | None = None):
+        super().__init__(*args)
+        self.key = key
+
+    @property
+    def keys(self) -> tuple[str, ...]:
+        """``key`` as a tuple (empty without one)."""
+        if self.key is None:
+            return ()
+        return (self.key,) if isinstance(self.key, str) else tuple(self.key)
+
+    def __reduce__(self):  # keep ``key`` across processes (the sweep's workers)
+        return (_rebuild, (type(self), self.args, self.key))
+
+
+def _rebuild(cls, args, key):
+    """An error of ``cls`` with ``args`` and ``key`` (unpickling ``NlpplanError``)."""
+    return cls(*args, key=key)
 
 
 class ConfigError(NlpplanError, ValueError):
-    """Invalid configuration; the message names the dotted field, the value and what is valid."""
+    """Invalid configuration or argument; the message names the field (the config's dotted
+    key in the app, the argument's own name in the core: ``key``), the value and what is
+    valid."""
 
 
 class SceneError(NlpplanError, ValueError):

@@ -70,7 +70,7 @@ def test_valid_backend_options_reach_the_backend(problem, name, options):
 
 @pytest.mark.parametrize("value", [0, 2**31, -1, 2.5, True])
 def test_max_iter_outside_a_c_int_is_refused(value):
-    with pytest.raises(SolverError, match=r"solver\.max_iter: expected an integer with 1 <= "
+    with pytest.raises(SolverError, match=r"SolverOptions\.max_iter: expected an integer with 1 <= "
                                           r"max_iter <= 2147483647"):
         SolverOptions(max_iter=value)
     assert SolverOptions(max_iter=2**31 - 1).max_iter == 2**31 - 1

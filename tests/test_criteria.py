@@ -265,9 +265,9 @@ def test_planner_relative_a_weights_and_report():
 
 
 def test_d_opt_refuses_the_ellipsoid_bound():
-    with pytest.raises(ConfigError, match="d-opt.*bound: none"):
+    with pytest.raises(ConfigError, match="d-opt.*PlannerOptions.bound none"):
         PlannerOptions(INTR, criterion="d-opt")  # bound: tight, the default
-    with pytest.raises(ValueError, match="cost.criterion must be one of"):
+    with pytest.raises(ValueError, match="^criterion must be one of"):
         PlannerOptions(INTR, criterion="e-opt")
     PlannerOptions(INTR, criterion="d-opt", bound="none")
 

@@ -153,15 +153,22 @@ def test_gradient_and_hessians_match_central_differences(case):
     np.testing.assert_allclose(np.sum(r ** 2), cost(x), rtol=1e-10)
 
 
-@pytest.mark.parametrize("kwargs, word", [
-    ({"orientation": "roll"}, "camera.orientation"),
-    ({"orientation": "yaw", "pitch": 2.0}, "camera.pitch"),
-    ({"orientation": "yaw-pitch", "pitch_limits": (0.5, -0.5)}, "camera.pitch_limits"),
-    ({"orientation": "free", "goal_orientation": "up"}, "path.goal_orientation"),
+@pytest.mark.parametrize("kwargs, word, yaml", [
+    ({"orientation": "roll"}, "orientation", "camera.orientation"),
+    ({"orientation": "yaw", "pitch": 2.0}, "pitch", "camera.pitch"),
+    ({"orientation": "yaw-pitch", "pitch_limits": (0.5, -0.5)}, "pitch_limits",
+     "camera.pitch_limits"),
+    ({"orientation": "free", "goal_orientation": "up"}, "goal_orientation",
+     "path.goal_orientation"),
 ])
-def test_bad_orientation_settings_name_the_key(kwargs, word):
-    with pytest.raises(ConfigError, match=word):
+def test_bad_orientation_settings_name_the_key(kwargs, word, yaml):
+    # the core names its argument; the app's table names the config key
+    from nlpplan.app.config.keys import yaml_error
+
+    with pytest.raises(ConfigError, match=rf"^ProblemShape\.{word} must be") as err:
         ProblemShape(5, 2, INTR, **kwargs)
+    assert err.value.key == f"ProblemShape.{word}"
+    assert str(yaml_error(err.value)).startswith(f"{yaml} must be")
 
 
 # ------------------------------------------------------------------ solvers and planner
@@ -290,7 +297,7 @@ def test_paper_lm_refuses_max_turn():
 
     planner = Planner(PlannerOptions(intrinsics=INTR, orientation="yaw", gamma=1e-3,
                                      max_turn=0.5, solver=SolverOptions(name="paper-lm")), 10)
-    with pytest.raises(SolverError, match="camera.max_turn"):
+    with pytest.raises(SolverError, match="ProblemShape.max_turn"):
         planner.problem_and_solver()
 
 

@@ -53,7 +53,7 @@ def test_criterion_names_and_bad_p():
     for bad in (0, 2.5, 65, "x", True):
         with pytest.raises(ConfigError, match="criterion_p"):
             criteria.criterion_name("phi-p", bad)
-    with pytest.raises(ConfigError, match="cost.criterion"):
+    with pytest.raises(ConfigError, match="^criterion must be one of"):
         criteria.measure_of("a-opt:2")
 
 

@@ -142,7 +142,7 @@ def test_rejects_data_without_or_with_bad_pose_sigmas(problem):
                         interest=data.interest, alpha=1e-4)
     with pytest.raises(ConfigError, match="pose"):
         problem.pack(plain)
-    with pytest.raises(ConfigError, match="pose_prior_sigma"):
+    with pytest.raises(ConfigError, match="rotation_sigma and position_sigma"):
         problem.pack(make_data(25, rs=0.0))
 
 

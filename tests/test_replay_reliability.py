@@ -258,8 +258,8 @@ def test_estimated_poses_take_one_camera():
     cfg = load_config(ROOT / "configs/localization.yaml", ["receding.enabled=false"])
     s = session_from_config(cfg)
     other = cfg.camera.intrinsics().__class__(800.0, 800.0, 400.0, 300.0, 800.0, 600.0)
-    with pytest.raises(SessionError, match="cost.poses: estimated adjusts every image with one "
-                                           "camera"):
+    with pytest.raises(SessionError, match="PoseOptions.mode estimated adjusts every image "
+                                           "with one camera"):
         s.add_image("a", np.eye(3), [0, 0, 0], {1: (10.0, 10.0)}, camera=other)
     assert s.n_images == 0
     with pytest.raises(SessionError, match="camera must be an Intrinsics"):

@@ -237,7 +237,7 @@ def test_paper_lm_and_estimated_poses_refuse_a_rig():
         ViewPathProblem(shape, poses="estimated")
     from nlpplan.planner import PlannerOptions
 
-    with pytest.raises(ConfigError, match="cost.poses: estimated"):
+    with pytest.raises(ConfigError, match="PoseOptions.mode estimated"):
         PlannerOptions(INTR, rig=RIG, poses="estimated")
     # one camera on the body plans with estimated poses as without a rig
     assert PlannerOptions(INTR, rig=RIG[:1], poses="estimated").poses.estimated

@@ -308,17 +308,17 @@ def test_scalar_residual_makes_gauss_newton_stall_and_vector_does_not():
 
 # ------------------------------------------------------------------------- options, failures
 def test_owned_options_are_validated_and_backend_options_pass_through(problem):
-    with pytest.raises(ValueError, match=r"solver.options.damping must be one of .*madsen"):
+    with pytest.raises(ValueError, match=r"SolverOptions.options.damping must be one of .*madsen"):
         make_solver("lm", problem, solver_config(name="lm", options={"damping": "strong"}))
     with pytest.raises(ValueError, match="unknown option.*'tua'.*valid options"):
         make_solver("lm", problem, solver_config(name="lm", options={"tua": 1.0}))
-    with pytest.raises(ValueError, match="solver.options.tau must be a number > 0"):
+    with pytest.raises(ValueError, match="SolverOptions.options.tau must be a number > 0"):
         make_solver("paper-lm", problem, solver_config(name="paper-lm", options={"tau": -1}))
-    with pytest.raises(ValueError, match=r"solver.hessian.*paper-lm.*gauss-newton"):
+    with pytest.raises(ValueError, match=r"SolverOptions.hessian.*paper-lm.*gauss-newton"):
         make_solver("paper-lm", problem, solver_config(name="paper-lm", hessian="lbfgs"))
-    with pytest.raises(ValueError, match=r"solver.hessian.*sqp"):
+    with pytest.raises(ValueError, match=r"SolverOptions.hessian.*sqp"):
         make_solver("sqp", problem, solver_config(name="sqp", hessian="exact"))
-    with pytest.raises(ValueError, match="solver.name must be one of"):
+    with pytest.raises(ValueError, match="SolverOptions.name must be one of"):
         make_solver("newton", problem, solver_config())
     assert set(SOLVERS) == set(NAMES)
     for name in NAMES:  # an unset solver.hessian is the solver's default

@@ -27,6 +27,7 @@ import warnings
 
 from nlpplan._version import __version__
 from nlpplan.app import interrupts
+from nlpplan.app.config.keys import yaml_error
 from nlpplan.errors import ConfigError, NlpplanError, ResultError, Terminated
 
 EXIT_ERROR = 2
@@ -163,7 +164,10 @@ _stdout_closed = False
 
 
 def _one_line(err: BaseException) -> str:
-    """The first line of an error's message (a library's message may hold a dump)."""
+    """The first line of an error's message (a library's message may hold a dump), in the
+    config's keys (``config.keys``)."""
+    if isinstance(err, NlpplanError):
+        err = yaml_error(err)
     return (str(err).strip().splitlines() or [type(err).__name__])[0]
 
 

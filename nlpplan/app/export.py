@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 
+from nlpplan.app.config.keys import yaml_keys
 from nlpplan.app.options import planner_options, solver_options
 from nlpplan.app.output import check_target, write_marker
 from nlpplan.app.runs import check_goal
@@ -23,6 +24,7 @@ from nlpplan.problem.marginal import MarginalViewPathProblem
 from nlpplan.scenes.scene import interest_point
 
 
+@yaml_keys()
 def export_config(cfg, out_dir: str | os.PathLike, force: bool = False) -> dict:
     """Write the embedded planner of ``cfg``'s scene to ``out_dir`` (replaced atomically).
 

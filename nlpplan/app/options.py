@@ -6,6 +6,7 @@ config as the plain dict of ``result.json["receding"]``."""
 
 from __future__ import annotations
 
+from nlpplan.app.config.keys import yaml_keys
 from nlpplan.app.config.rig import rig_cameras
 from nlpplan.errors import ConfigError
 from nlpplan.loop.receding import RecedingOptions, run_receding
@@ -28,6 +29,7 @@ __all__ = ["planner_options", "receding_options", "receding_result", "session_fr
            "session_options", "solver_options"]
 
 
+@yaml_keys()
 def solver_options(cfg) -> SolverOptions:
     """The ``SolverOptions`` of a config's ``solver`` section."""
     s = cfg.solver
@@ -36,6 +38,7 @@ def solver_options(cfg) -> SolverOptions:
                          options=s.options)
 
 
+@yaml_keys()
 def planner_options(cfg) -> PlannerOptions:
     """The ``PlannerOptions`` of a config (obstacles built with
     ``model.obstacles.build_obstacles``)."""
@@ -67,6 +70,7 @@ def planner_options(cfg) -> PlannerOptions:
         waypoints=int(cfg.path.waypoints), rig=rig_cameras(cfg))
 
 
+@yaml_keys()
 def receding_options(cfg) -> RecedingOptions:
     """The ``RecedingOptions`` of a config (``path``, ``receding``, ``scene.regularization``,
     ``seed``). ``ConfigError`` for ``receding.horizon: fixed``: the simulated loop flies the
@@ -91,6 +95,7 @@ def receding_options(cfg) -> RecedingOptions:
         regularization=cfg.scene.regularization, seed=int(cfg.seed))
 
 
+@yaml_keys()
 def receding_result(cfg, scene: Scene, planner: Planner | None = None,
                     frames: list | None = None) -> dict:
     """The receding horizon of ``cfg`` on ``scene`` (the simulator of its truth, bundle
@@ -99,6 +104,7 @@ def receding_result(cfg, scene: Scene, planner: Planner | None = None,
     return run_receding(receding_options(cfg), scene, planner, frames=frames).to_dict()
 
 
+@yaml_keys()
 def session_options(cfg) -> SessionOptions:
     """The ``SessionOptions`` of a config (``path.goal``, ``path.interest``,
     ``receding.horizon``, ``receding.spacing``, the ``session`` section)."""
@@ -115,6 +121,7 @@ def session_options(cfg) -> SessionOptions:
         bucket_base=int(s.bucket_base), bucket_growth=float(s.bucket_growth))
 
 
+@yaml_keys()
 def session_from_config(cfg) -> Session:
     """``Session(planner_options(cfg), session_options(cfg))``: an empty online session."""
     return Session(planner_options(cfg), session_options(cfg))

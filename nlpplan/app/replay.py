@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nlpplan.app.config.keys import yaml_keys
 from nlpplan.app.options import session_from_config
 from nlpplan.app.output import atomic_dir, atomic_output_file, check_recording, json_safe
 from nlpplan.errors import ConfigError, ResultError
@@ -145,6 +146,7 @@ def map_comparison(session, rec: Reconstruction) -> dict:
             "buckets": sorted({b for b, _, _ in session.builds})}
 
 
+@yaml_keys()
 def replay(cfg, out_dir: str | os.PathLike, rerun_path=None, log=None,
            force: bool = False, bag=None) -> dict:
     """Replay ``cfg``'s COLMAP model (text or binary; or the ROS 2 bag ``bag``:

@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 
+from nlpplan.app.config.keys import yaml_error, yaml_keys
 from nlpplan.app.interrupts import reraise_pending
 from nlpplan.app.options import planner_options, receding_result
 from nlpplan.app.progress import compile_estimate_s
@@ -145,6 +146,7 @@ def run_planner(options, n_points: int, report=_silent) -> tuple[Planner, SolveP
     return planner, progress
 
 
+@yaml_keys()
 def plan_scene(cfg, scene: Scene, frames: list | None = None, report=_silent) -> dict:
     """Plan on ``scene`` and compare with the straight path (one run, no sweep); with
     ``receding.enabled`` also fly the receding horizon (``result["receding"]``, see
@@ -269,6 +271,8 @@ def run_one(cfg) -> dict:
         return plan_scene(cfg, build_scene(cfg))
     except (NlpplanError, ValueError, RuntimeError, ArithmeticError) as err:
         reraise_pending()  # an interrupt is never a failed grid point
+        if isinstance(err, NlpplanError):
+            err = yaml_error(err)
         return {"error": f"{type(err).__name__}: {err}"}
 
 

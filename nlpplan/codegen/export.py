@@ -476,17 +476,18 @@ def export_planner(problem: ViewPathProblem, data: ProblemData, options: SolverO
         raise ConfigError(f"bound kind must be one of {tuple(BOUND_CODES)}, got {bound_kind!r}")
     criteria.check_criterion(criterion)
     if criteria.measure_of(criterion) != problem.shape.measure:
-        raise ConfigError(f"cost.criterion {criterion!r} has the measure "
+        raise ConfigError(f"criterion {criterion!r} has the measure "
                           f"{criteria.measure_of(criterion)!r}, the problem "
-                          f"{problem.shape.measure!r}")
+                          f"{problem.shape.measure!r}", key="criterion")
     if not criteria.has_residual(problem.shape.measure):
         raise SolverError(f"the C export solves with Gauss-Newton SQP, which needs a residual "
-                          f"form, and cost.criterion {criterion!r} has none: export a-opt or "
-                          "relative-a, or plan d-opt in Python (ipopt or lm, hessian exact)")
+                          f"form, and criterion {criterion!r} has none: export a-opt or "
+                          "relative-a, or plan d-opt in Python (ipopt or lm, hessian exact)",
+                          key="criterion")
     if pose_aware(problem) and criterion != "a-opt":
-        raise SolverError(f"cost.criterion {criterion!r} with cost.poses: estimated: the "
-                          "exported pose-aware planner weighs every point 1/N (a-opt); export "
-                          "a-opt, or plan relative-a with estimated poses in Python")
+        raise SolverError(f"criterion {criterion!r} with estimated poses: the exported "
+                          "pose-aware planner weighs every point 1/N (a-opt); export a-opt, or "
+                          "plan relative-a with estimated poses in Python", key="criterion")
     K = problem.shape.n_free
     w0 = problem.straight_waypoints(data.start, data.goal) if w0 is None else w0
     out = Path(out_dir)

@@ -45,13 +45,15 @@ def bucket_size(n: int, base: int = 256, growth: float = 2.0) -> int:
     ``GROWTH_RANGE`` or a map larger than ``MAX_CAPACITY`` points."""
     if isinstance(base, bool) or not isinstance(base, (int, np.integer, float)) or \
             not (np.isfinite(base) and int(base) == base and 1 <= base <= MAX_CAPACITY):
-        raise SessionError(f"bucket base (session.bucket_base) must be an integer in [1, "
-                           f"{MAX_CAPACITY}] [points], got {base!r}")
+        raise SessionError(f"bucket base (SessionOptions.bucket_base) must be an integer in "
+                           f"[1, {MAX_CAPACITY}] [points], got {base!r}",
+                           key="SessionOptions.bucket_base")
     lo, hi = GROWTH_RANGE
     if isinstance(growth, bool) or not isinstance(growth, (int, float, np.number)) or \
             not (np.isfinite(growth) and lo <= growth <= hi):
-        raise SessionError(f"bucket growth (session.bucket_growth) must be a number in "
-                           f"[{lo:g}, {hi:g}], got {growth!r}")
+        raise SessionError(f"bucket growth (SessionOptions.bucket_growth) must be a number in "
+                           f"[{lo:g}, {hi:g}], got {growth!r}",
+                           key="SessionOptions.bucket_growth")
     if n > MAX_CAPACITY:
         raise SessionError(f"the map has {n} points, more than the largest bucket a session "
                            f"plans on ({MAX_CAPACITY} points)")

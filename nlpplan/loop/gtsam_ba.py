@@ -38,13 +38,13 @@ HISTORY_SIGMA = 1e-8  # prior standard deviation of the known history poses [rad
 
 
 def _gtsam():
-    return require_extra("gtsam", "slam", "the full bundle adjustment (cost.poses: estimated)")
+    return require_extra("gtsam", "slam", "the full bundle adjustment (estimated poses)")
 
 
 def check_camera(intr: Intrinsics) -> None:
     """``ConfigError`` unless gtsam's ``Cal3DS2`` projects like ``intr`` (``GTSAM_MODELS``)."""
     if intr.model not in GTSAM_MODELS:
-        raise ConfigError(f"the full bundle adjustment (cost.poses: estimated) supports the "
+        raise ConfigError(f"the full bundle adjustment (estimated poses) supports the "
                           f"camera models {GTSAM_MODELS} (gtsam Cal3DS2), got {intr.model!r}")
 
 

@@ -150,7 +150,8 @@ class PointMap:
         camera = _checked_camera(self, camera)
         if not known and self.pose_prior_sigma is None:
             raise SessionError("a measured (not known) image pose needs the pose prior of "
-                               "cost.poses: estimated (cost.pose_prior_sigma)")
+                               "estimated poses (PointMap.pose_prior_sigma)",
+                               key="PointMap.pose_prior_sigma")
         k = len(self.centres)
         saved = (list(self.rotations), list(self.centres), self.ids, self.points, self.prior,
                  set(self.dropped), self.last_rms_px)
@@ -361,8 +362,9 @@ def _checked_camera(pmap: PointMap, camera) -> Intrinsics:
         raise SessionError(f"camera must be an Intrinsics (the image's camera), got "
                            f"{type(camera).__name__}")
     if pmap.pose_prior_sigma is not None and camera != pmap.intrinsics:
-        raise SessionError("cost.poses: estimated adjusts every image with one camera "
-                           "(the planning camera); this image's camera differs from it")
+        raise SessionError("PoseOptions.mode estimated adjusts every image with one camera "
+                           "(the planning camera); this image's camera differs from it",
+                           key="PoseOptions.mode")
     return camera
 
 

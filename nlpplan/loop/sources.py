@@ -155,7 +155,7 @@ def image_rng(seed: int, trial: int, image: int) -> np.random.Generator:
 def simulated_source(truth, intrinsics: Intrinsics, sigma: float, seed: int) -> SimulatedImages:
     """The simulator of a scene's ``points_true``; ``SceneError`` if the scene has none."""
     if truth is None:
-        raise SceneError("receding.enabled: the receding horizon simulates images of the true "
+        raise SceneError("the simulated receding horizon simulates images of the true "
                          "points, and this scene has no points_true (give points_true in the "
                          "scene file, or use a simulated scene)")
     return SimulatedImages(np.asarray(truth, dtype=float), intrinsics, float(sigma), int(seed))

@@ -491,7 +491,7 @@ def oriented_rotation(mode: str, p, c, theta, up, pitch: float = 0.0):
         return heading_rotation(theta[0], theta[1], up)
     if mode == "free":
         return relative_rotation(theta, p, c, up)
-    raise ConfigError(f"camera.orientation must be one of {ORIENTATIONS}, got {mode!r}")
+    raise ConfigError(f"orientation mode must be one of {ORIENTATIONS}, got {mode!r}")
 
 
 def look_at_angles(mode: str, p, c, up):

@@ -73,8 +73,8 @@ def _phi_p(p) -> int:
     except ValueError:
         v = None
     if v is None or not 1 <= v <= PHI_P_MAX:
-        raise ConfigError(f"the phi-p criterion's p (cost.criterion_p) must be an integer in "
-                          f"[1, {PHI_P_MAX}], got {p!r}")
+        raise ConfigError(f"the phi-p criterion's p (criterion_p) must be an integer in "
+                          f"[1, {PHI_P_MAX}], got {p!r}", key="criterion_p")
     return v
 
 
@@ -89,7 +89,8 @@ def measure_of(criterion: str) -> str:
     differs); ``ConfigError`` naming the choices for an unknown one."""
     name, param = _split(criterion)
     if name not in CRITERIA or (param is not None and name != "phi-p"):
-        raise ConfigError(f"cost.criterion must be one of {CRITERIA}, got {criterion!r}")
+        raise ConfigError(f"criterion must be one of {CRITERIA}, got {criterion!r}",
+                          key="criterion")
     if name == "phi-p":
         return f"phi-p:{_phi_p(1 if param is None else param)}"
     return MEASURE[name]

@@ -284,8 +284,8 @@ def check_information_range(prior6: np.ndarray) -> None:
         raise SceneError(
             f"prior information of point {i} (and {out.size - 1} more) is not finite or "
             f"beyond {INFO_MAX:g} ({prior6[i].tolist()}): an information J^T J / sigma^2 "
-            f"overflowed (camera.sigma far too small; >= {SIGMA_MIN:g} px is accepted) or a "
-            "given prior holds inf/NaN or absurdly large values")
+            f"overflowed (the pixel noise sigma far too small; >= {SIGMA_MIN:g} px is "
+            "accepted) or a given prior holds inf/NaN or absurdly large values", key="sigma")
 
 
 def check_sigma(sigma) -> float:
@@ -308,9 +308,8 @@ def check_positive_definite(prior6: np.ndarray) -> None:
         raise SceneError(
             f"prior information of point {i} (and {bad.size - 1} more) is singular or not "
             f"positive definite (eigenvalues {ev[i].tolist()}): the point is seen by fewer "
-            "than two history cameras; add history cameras, drop the point, or set "
-            "scene.regularization > 0"
-        )
+            "than two history cameras; add history cameras, drop the point, or set a "
+            "regularization > 0", key="regularization")
 
 
 def look_at_information(intr: Intrinsics, X: np.ndarray, cameras, interest, up, sigma: float,

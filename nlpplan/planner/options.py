@@ -8,8 +8,9 @@ the problem's shape through ``Planner.shape``). The flat keywords of earlier ver
 (``alpha=``, ``inset=``, ``poses="estimated"``, ``orientation="yaw"``, ...) are accepted
 by the constructor and sorted into the groups (``FLAT``).
 
-Errors name the options' own fields (``PlannerOptions.cost.alpha``...); the app maps them
-to the config's keys.
+Errors name the options' own fields (``VisibilityOptions.sharpness``, ``PoseOptions.mode``,
+...) in the message and in their ``key``; the app maps them to the config's keys
+(``nlpplan.app.config.keys``).
 """
 
 from __future__ import annotations
@@ -71,11 +72,14 @@ class VisibilityOptions:
 
     def __post_init__(self):
         if self.sharpness is not None and not self.sharpness > 0:
-            raise ConfigError(f"visibility.sharpness must be > 0, got {self.sharpness!r}")
+            raise ConfigError(f"VisibilityOptions.sharpness must be > 0, got "
+                              f"{self.sharpness!r}", key="VisibilityOptions.sharpness")
         if not self.gap_tol > 0:
-            raise ConfigError(f"visibility.gap_tol must be > 0, got {self.gap_tol!r}")
+            raise ConfigError(f"VisibilityOptions.gap_tol must be > 0, got {self.gap_tol!r}",
+                              key="VisibilityOptions.gap_tol")
         if not self.inset >= 0:
-            raise ConfigError(f"visibility.inset must be >= 0, got {self.inset!r}")
+            raise ConfigError(f"VisibilityOptions.inset must be >= 0, got {self.inset!r}",
+                              key="VisibilityOptions.inset")
 
 
 @dataclass(frozen=True)
@@ -109,11 +113,13 @@ class PoseOptions:
 
     def __post_init__(self):
         if self.mode not in POSE_MODES:
-            raise ConfigError(f"cost.poses must be one of {POSE_MODES}, got {self.mode!r}")
+            raise ConfigError(f"PoseOptions.mode must be one of {POSE_MODES}, got "
+                              f"{self.mode!r}", key="PoseOptions.mode")
         sig = tuple(float(s) for s in self.prior_sigma)
         if len(sig) != 2 or not all(math.isfinite(s) and s > 0 for s in sig):
-            raise ConfigError("cost.pose_prior_sigma must be two positive numbers [rad, scene "
-                              f"units], got {self.prior_sigma!r}")
+            raise ConfigError("PoseOptions.prior_sigma must be two positive numbers [rad, "
+                              f"scene units], got {self.prior_sigma!r}",
+                              key="PoseOptions.prior_sigma")
         object.__setattr__(self, "prior_sigma", sig)
 
     @property
@@ -222,23 +228,28 @@ class PlannerOptions:
 
     def _check(self) -> None:
         if self.bound not in BOUND_KINDS:
-            raise ConfigError(f"bound must be one of {BOUND_KINDS}, got {self.bound!r}")
+            raise ConfigError(f"PlannerOptions.bound must be one of {BOUND_KINDS}, got "
+                              f"{self.bound!r}", key="PlannerOptions.bound")
         crit = self.cost.criterion
         if self.bound != "none" and not criteria.has_lower_bound(crit):
             raise ConfigError(
-                f"bound: {self.bound} needs a lower bound of the criterion (Theorem 1), and "
-                f"cost.criterion {crit!r} has none: use bound: none, or a criterion with one "
-                f"({', '.join(c for c in criteria.CRITERIA if criteria.has_lower_bound(c))})")
+                f"PlannerOptions.bound {self.bound} needs a lower bound of the criterion "
+                f"(Theorem 1), and CostOptions.criterion {crit!r} has none: use "
+                "PlannerOptions.bound none, or a criterion with one "
+                f"({', '.join(c for c in criteria.CRITERIA if criteria.has_lower_bound(c))})",
+                key=("PlannerOptions.bound", "CostOptions.criterion"))
         sharpness_from_edge(self.intrinsics, self.visibility.edge)  # validates edge
         rig = self.rig
         if self.poses.estimated and (len(rig) > 1 or (rig and not rig[0].is_body)):
-            raise ConfigError("cost.poses: estimated plans one camera per pose; a rig of several "
-                              "cameras (or one off the body) needs cost.poses: known")
+            raise ConfigError("PoseOptions.mode estimated plans one camera per pose; a rig of "
+                              "several cameras (or one off the body) needs PoseOptions.mode "
+                              "known", key="PoseOptions.mode")
         if self.poses.estimated and crit not in ("a-opt", "relative-a"):
             raise ConfigError(
-                f"cost.criterion {crit!r} with cost.poses: estimated: the marginal "
+                f"CostOptions.criterion {crit!r} with PoseOptions.mode estimated: the marginal "
                 "(pose-aware) problem has the criteria linear in the covariances only; use "
-                "cost.criterion: a-opt or relative-a, or cost.poses: known")
+                "CostOptions.criterion a-opt or relative-a, or PoseOptions.mode known",
+                key=("CostOptions.criterion", "PoseOptions.mode"))
 
     @property
     def sharpness_px(self) -> float:

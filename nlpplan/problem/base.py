@@ -115,17 +115,21 @@ class ProblemShape:
     def __post_init__(self):
         object.__setattr__(self, "rig", check_rig(self.rig))
         if not self.interest_margin >= 0:
-            raise ConfigError(f"interest_margin must be >= 0, got {self.interest_margin!r}")
+            raise ConfigError(f"ProblemShape.interest_margin must be >= 0, got "
+                              f"{self.interest_margin!r}", key="ProblemShape.interest_margin")
         if not self.edge_inset >= 0:
-            raise ConfigError(f"visibility.inset must be >= 0, got {self.edge_inset!r}")
+            raise ConfigError(f"ProblemShape.edge_inset must be >= 0, got {self.edge_inset!r}",
+                              key="ProblemShape.edge_inset")
         if self.n_points < 1:
-            raise ConfigError(f"n_points must be >= 1, got {self.n_points}")
+            raise ConfigError(f"ProblemShape.n_points must be >= 1, got {self.n_points}",
+                              key="ProblemShape.n_points")
         if self.n_free < 1:
-            raise ConfigError(f"path.waypoints must be >= 1, got {self.n_free}")
+            raise ConfigError(f"ProblemShape.n_free must be >= 1, got {self.n_free}",
+                              key="ProblemShape.n_free")
         if self.residual_form not in costs.RESIDUAL_FORMS:
-            raise ConfigError(
-                f"cost.residual must be one of {costs.RESIDUAL_FORMS}, got {self.residual_form!r}"
-            )
+            raise ConfigError(f"ProblemShape.residual_form must be one of "
+                              f"{costs.RESIDUAL_FORMS}, got {self.residual_form!r}",
+                              key="ProblemShape.residual_form")
         criteria.check_measure(self.measure)
         check_orientation(self.orientation, self.pitch, self.pitch_limits,
                           self.goal_orientation)
@@ -133,10 +137,11 @@ class ProblemShape:
         object.__setattr__(self, "pitch_limits", tuple(float(v) for v in self.pitch_limits))
         mt = float(self.max_turn)
         if not (mt == float("inf") or (np.isfinite(mt) and 0 < mt <= np.pi)):
-            raise ConfigError(f"camera.max_turn must be an angle in (0, pi] rad or null (none), "
-                              f"got {self.max_turn!r}")
+            raise ConfigError(f"ProblemShape.max_turn must be an angle in (0, pi] rad or inf "
+                              f"(none), got {self.max_turn!r}", key="ProblemShape.max_turn")
         if mt != float("inf") and not self.turning:
-            raise ConfigError("max_turn needs turning=True (the turn terms are in the graph)")
+            raise ConfigError("ProblemShape.max_turn needs turning=True (the turn terms are in "
+                              "the graph)", key="ProblemShape.max_turn")
 
     @property
     def visibility(self) -> LogisticVisibility:
@@ -213,19 +218,21 @@ def constraint_groups(shape: ProblemShape) -> list[tuple[str, str, slice]]:
 def check_orientation(mode: str, pitch: float, limits, goal: str) -> None:
     """Raise ``ConfigError`` naming the bad orientation setting and what is accepted."""
     if mode not in ORIENTATIONS:
-        raise ConfigError(f"camera.orientation must be one of {ORIENTATIONS}, got {mode!r}")
+        raise ConfigError(f"ProblemShape.orientation must be one of {ORIENTATIONS}, got "
+                          f"{mode!r}", key="ProblemShape.orientation")
     if goal not in GOAL_ORIENTATIONS:
-        raise ConfigError(f"path.goal_orientation must be one of {GOAL_ORIENTATIONS}, got "
-                          f"{goal!r}")
+        raise ConfigError(f"ProblemShape.goal_orientation must be one of {GOAL_ORIENTATIONS}, "
+                          f"got {goal!r}", key="ProblemShape.goal_orientation")
     top = np.pi / 2 - PITCH_MARGIN
     if not (np.isfinite(pitch) and abs(pitch) < top):
-        raise ConfigError(f"camera.pitch must be a finite angle in (-{top:.4f}, {top:.4f}) "
-                          f"rad, got {pitch!r}")
+        raise ConfigError(f"ProblemShape.pitch must be a finite angle in (-{top:.4f}, "
+                          f"{top:.4f}) rad, got {pitch!r}", key="ProblemShape.pitch")
     lim = tuple(limits)
     ok = len(lim) == 2 and all(isinstance(v, (int, float)) and np.isfinite(v) for v in lim)
     if not (ok and -top < lim[0] < lim[1] < top):
-        raise ConfigError("camera.pitch_limits must be [lower, upper] with "
-                          f"-{top:.4f} < lower < upper < {top:.4f} rad, got {limits!r}")
+        raise ConfigError("ProblemShape.pitch_limits must be [lower, upper] with "
+                          f"-{top:.4f} < lower < upper < {top:.4f} rad, got {limits!r}",
+                          key="ProblemShape.pitch_limits")
 
 
 def check_goal_rotation(R, orientation: str, pitch: float, pitch_limits, up,
@@ -234,21 +241,27 @@ def check_goal_rotation(R, orientation: str, pitch: float, pitch_limits, up,
     mode: a rotation (``camera.check_rotation``), and in the yaw modes one the camera can
     take (zero roll; ``yaw``: the pitch ``pitch``; ``yaw-pitch``: a pitch within
     ``pitch_limits``) [rad]; ``error`` naming what is wrong and what is accepted."""
+    keys = ("ProblemShape.goal_orientation", "ProblemData.goal_rotation")
     if R is None:
-        raise error("path.goal_orientation: given needs the goal rotation "
-                    "(path.goal_rotation, ProblemData.goal_rotation): a 3 x 3 "
-                    "world-to-camera rotation, got none")
-    R = check_rotation(R, "path.goal_rotation", error, ROTATION_ATOL)
+        raise error("ProblemShape.goal_orientation given needs the goal rotation "
+                    "(ProblemData.goal_rotation): a 3 x 3 world-to-camera rotation, got "
+                    "none", key=keys)
+    try:
+        R = check_rotation(R, "ProblemData.goal_rotation", error, ROTATION_ATOL)
+    except error as err:
+        raise error(str(err), key=keys[1]) from None
     if orientation not in ("yaw", "yaw-pitch"):
         return R
     _, p, roll = heading_pitch_roll(R, up)
     lo, hi = (pitch, pitch) if orientation == "yaw" else tuple(pitch_limits)
     if abs(roll) > ROTATION_ATOL or not lo - ROTATION_ATOL <= p <= hi + ROTATION_ATOL:
-        want = (f"pitch {pitch:.6g} rad (camera.pitch)" if orientation == "yaw"
-                else f"pitch in [{lo:.6g}, {hi:.6g}] rad (camera.pitch_limits)")
-        raise error(f"path.goal_rotation: camera.orientation {orientation} takes rotations "
-                    f"of zero roll and {want}; the given one has roll {roll:.6g} rad and "
-                    f"pitch {p:.6g} rad")
+        want = (f"pitch {pitch:.6g} rad (ProblemShape.pitch)" if orientation == "yaw"
+                else f"pitch in [{lo:.6g}, {hi:.6g}] rad (ProblemShape.pitch_limits)")
+        raise error(f"ProblemData.goal_rotation: ProblemShape.orientation {orientation} takes "
+                    f"rotations of zero roll and {want}; the given one has roll {roll:.6g} "
+                    f"rad and pitch {p:.6g} rad",
+                    key=("ProblemData.goal_rotation", "ProblemShape.orientation",
+                         "ProblemShape.pitch", "ProblemShape.pitch_limits"))
     return R
 
 

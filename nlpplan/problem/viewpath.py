@@ -48,8 +48,8 @@ def default_terms(shape: ProblemShape, poses: str = "known") -> list:
     if poses not in POSES:
         raise ConfigError(f"poses must be one of {POSES}, got {poses!r}")
     if poses == "estimated" and not single_camera(shape):
-        raise ConfigError("cost.poses: estimated plans one camera per pose; a rig of several "
-                          "cameras (or one off the body) needs cost.poses: known")
+        raise ConfigError("poses estimated plans one camera per pose; a rig of several "
+                          "cameras (or one off the body) needs poses known")
     uncertainty = KnownPoses() if poses == "known" else EstimatedPoses()
     return ([uncertainty, PathLength(), Obstacles()]
             + ([InterestClearance()] if has_clearance(shape) else [])

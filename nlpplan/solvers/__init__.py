@@ -37,7 +37,8 @@ def make_solver(name: str, problem, config) -> Solver:
     try:
         cls = SOLVERS[name]
     except KeyError:
-        raise SolverError(f"solver.name must be one of {SOLVER_NAMES}, got {name!r}") from None
+        raise SolverError(f"SolverOptions.name must be one of {SOLVER_NAMES}, got {name!r}",
+                          key="SolverOptions.name") from None
     return cls(problem, SolverOptions.of(config))
 
 

@@ -41,6 +41,10 @@ import casadi as ca
 
 from nlpplan.errors import SolverError
 
+# The core's name of the backend options (an error's ``key``; the app says solver.options).
+OPTIONS_KEY = "SolverOptions.options"
+OPTIONS_PREFIX = OPTIONS_KEY + "."
+
 INT_MIN, INT_MAX = -(2**31), 2**31 - 1  # IPOPT's Index is a C int
 INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1  # casadi_int
 _LIST_HINT = "python -m nlpplan.solvers.backend_options"
@@ -262,7 +266,7 @@ def _check_ipopt_value(spec: IpoptOption, value, where: str):
     return v
 
 
-def validate_ipopt_options(options: Mapping, *, prefix: str = "solver.options.ipopt.") -> dict:
+def validate_ipopt_options(options: Mapping, *, prefix: str = OPTIONS_PREFIX + "ipopt.") -> dict:
     """Check IPOPT's own options (the ``ipopt`` dict CasADi passes on).
 
     Parameters
@@ -270,7 +274,7 @@ def validate_ipopt_options(options: Mapping, *, prefix: str = "solver.options.ip
     options : Mapping
         IPOPT option names to values, e.g. ``{"max_iter": 3, "mu_strategy": "adaptive"}``.
     prefix : str
-        Prepended to a name in messages (the config's dotted key).
+        Prepended to a name in messages (the options' dotted name).
 
     Returns
     -------
@@ -426,7 +430,7 @@ def _validate_casadi(kind: str, plugin: str, options: Mapping, prefix: str, what
 
 
 def validate_nlpsol_options(plugin: str, options: Mapping, *,
-                            prefix: str = "solver.options.") -> dict:
+                            prefix: str = OPTIONS_PREFIX) -> dict:
     """Check CasADi-level options of the nlpsol ``plugin`` (``"ipopt"``, ``"sqpmethod"``).
 
     A nested plugin dict (``{"ipopt": {...}}``) and dotted ``"ipopt.xxx"`` keys go to
@@ -457,7 +461,7 @@ def validate_nlpsol_options(plugin: str, options: Mapping, *,
 
 
 def validate_sqpmethod_options(options: Mapping, *, qpsol: str = "qrqp",
-                               prefix: str = "solver.options.") -> dict:
+                               prefix: str = OPTIONS_PREFIX) -> dict:
     """Check ``sqpmethod`` options as ``solver.options`` holds them for ``solver: sqp``.
 
     Parameters
@@ -491,7 +495,8 @@ def validate_sqpmethod_options(options: Mapping, *, qpsol: str = "qrqp",
             dotted[key[len("qpsol_options."):]] = value
         elif isinstance(key, str) and (key == "ipopt" or key.startswith("ipopt.")):
             raise SolverError(f"{prefix}{key}: an IPOPT option, but the solver is sqp "
-                              "(sqpmethod); set solver.name: ipopt or remove it")
+                              "(sqpmethod); set SolverOptions.name ipopt or remove it",
+                              key=("SolverOptions.options", "SolverOptions.name"))
         else:
             top[key] = value
     out = validate_nlpsol_options("sqpmethod", {**top, "qpsol": qp}, prefix=prefix)
@@ -506,7 +511,7 @@ def validate_sqpmethod_options(options: Mapping, *, qpsol: str = "qrqp",
 
 
 def validate_solver_options(solver: str, options: Mapping, *,
-                            prefix: str = "solver.options.") -> dict:
+                            prefix: str = OPTIONS_PREFIX) -> dict:
     """Check ``solver.options`` for nlpplan's ``solver.name`` (``ipopt`` or ``sqp``).
 
     For ``ipopt``: ``"ipopt.xxx"`` keys are IPOPT's, the others CasADi's nlpsol options; a
@@ -515,8 +520,17 @@ def validate_solver_options(solver: str, options: Mapping, *,
     ``sqp``: see ``validate_sqpmethod_options``. Other solvers own their options
     (``base.owned_options``): returned unchanged.
     """
-    if solver == "sqp":
-        return validate_sqpmethod_options(options, prefix=prefix)
+    try:
+        if solver == "sqp":
+            return validate_sqpmethod_options(options, prefix=prefix)
+        return _validate_ipopt_solver(solver, options, prefix)
+    except SolverError as err:
+        err.key = err.key or OPTIONS_KEY
+        raise
+
+
+def _validate_ipopt_solver(solver: str, options: Mapping, prefix: str) -> dict:
+    """``validate_solver_options`` of a solver other than ``sqp``."""
     if solver != "ipopt":
         return dict(options)
     if not isinstance(options, Mapping):
@@ -538,7 +552,7 @@ _CPP = re.compile(r"^(?:\.\.\.|/)?[^\s:]*\.(?:cpp|hpp|h):\d+:\s*")
 
 
 def backend_error_message(err: BaseException | str, options: Mapping | None = None, *,
-                          plugin: str | None = None, prefix: str = "solver.options.") -> str:
+                          plugin: str | None = None, prefix: str = OPTIONS_PREFIX) -> str:
     """One line for a CasADi/IPOPT exception raised while building or running a solver.
 
     Names the option when it can: from CasADi's text (``Unknown option: x``, ``No such IPOPT

@@ -137,8 +137,9 @@ class SolverOptions:
         m = self.max_iter
         if (isinstance(m, bool) or not isinstance(m, (int, np.integer))
                 or not 1 <= int(m) <= MAX_ITER_LIMIT):
-            raise SolverError(f"solver.max_iter: expected an integer with 1 <= max_iter <= "
-                              f"{MAX_ITER_LIMIT} (IPOPT's C int), got {m!r}")
+            raise SolverError(f"SolverOptions.max_iter: expected an integer with 1 <= max_iter "
+                              f"<= {MAX_ITER_LIMIT} (IPOPT's C int), got {m!r}",
+                              key="SolverOptions.max_iter")
 
     @classmethod
     def of(cls, obj) -> SolverOptions:
@@ -204,11 +205,11 @@ def with_warnings(message: str, warned: list[str]) -> str:
     return f"{message} (CasADi warned: {warned[0]}{more})"
 
 
-def check_choice(option: str, value, choices) -> None:
+def check_choice(option: str, value, choices, key: str | None = None) -> None:
     """Raise ``SolverError`` naming ``option`` and the valid ``choices`` if ``value`` is not
-    one."""
+    one (``key``: the error's, the argument ``option`` names)."""
     if value not in choices:
-        raise SolverError(f"{option} must be one of {tuple(choices)}, got {value!r}")
+        raise SolverError(f"{option} must be one of {tuple(choices)}, got {value!r}", key=key)
 
 
 def choice(default: str, choices: tuple, doc: str = ""):
@@ -238,20 +239,22 @@ class OwnedOptions:
         valid = [f for f in fields(cls) if f.name not in exclude]
         unknown = sorted(set(options) - {f.name for f in valid})
         if unknown:
-            raise SolverError(f"solver.options for {solver}: unknown option(s) {unknown}; "
-                              f"valid options are {sorted(f.name for f in valid)}")
+            raise SolverError(f"SolverOptions.options for {solver}: unknown option(s) "
+                              f"{unknown}; valid options are {sorted(f.name for f in valid)}",
+                              key="SolverOptions.options")
         values = {}
         for f in valid:
             if f.name not in options:
                 continue
-            value, name = options[f.name], f"solver.options.{f.name}"
+            value, name = options[f.name], f"SolverOptions.options.{f.name}"
             if f.metadata["choices"] is float:
                 ok = isinstance(value, (int, float)) and not isinstance(value, bool)
                 if not (ok and math.isfinite(value) and value > 0):
-                    raise SolverError(f"{name} must be a number > 0, got {value!r}")
+                    raise SolverError(f"{name} must be a number > 0, got {value!r}",
+                                      key="SolverOptions.options")
                 value = float(value)
             else:
-                check_choice(name, value, f.metadata["choices"])
+                check_choice(name, value, f.metadata["choices"], key="SolverOptions.options")
             values[f.name] = value
         return cls(**values)
 
@@ -273,15 +276,16 @@ class Solver(ABC):
         self.config = config = SolverOptions.of(config)
         # ``solver.hessian`` unset (None) means this solver's default for the problem.
         self.hessian = config.hessian or self.default_hessian(problem.shape)
-        check_choice(f"solver.hessian (for solver {self.name})", self.hessian, self.hessians)
+        check_choice(f"SolverOptions.hessian (for solver {self.name})", self.hessian,
+                     self.hessians, key="SolverOptions.hessian")
         # Gauss-Newton (every solver's "gauss-newton", paper-lm's only) needs |r|^2 = C.
         measure = problem.shape.measure
         if self.hessian == "gauss-newton" and not criteria.has_residual(measure):
             raise SolverError(
                 f"solver {self.name} with hessian gauss-newton needs a residual form of the "
-                f"criterion, and the {measure!r} measure (cost.criterion d-opt) has none "
+                f"measure, and the {measure!r} measure (criterion d-opt) has none "
                 "(log det is unbounded below): use solver ipopt with hessian exact or lbfgs, "
-                "lm with hessian exact, or sqp with hessian lbfgs")
+                "lm with hessian exact, or sqp with hessian lbfgs", key="criterion")
 
     @classmethod
     def default_hessian(cls, shape) -> str:

@@ -18,7 +18,11 @@ import numpy as np
 
 from nlpplan.errors import SolverError
 from nlpplan.problem import ProblemData
-from nlpplan.solvers.backend_options import backend_error_message, validate_solver_options
+from nlpplan.solvers.backend_options import (
+    OPTIONS_KEY,
+    backend_error_message,
+    validate_solver_options,
+)
 from nlpplan.solvers.base import (
     USER_STOP,
     Solver,
@@ -123,8 +127,8 @@ class IpoptSolver(Solver):
                 self._solvers[warm] = ca.nlpsol(f"ipopt_{'warm' if warm else 'cold'}", "ipopt",
                                                 self._nlp, opts)
             except RuntimeError as err:  # what the option lists could not tell
-                raise SolverError(backend_error_message(err, sopt.options, plugin="ipopt")) \
-                    from None
+                raise SolverError(backend_error_message(err, sopt.options, plugin="ipopt"),
+                                  key=OPTIONS_KEY) from None
         return self._solvers[warm]
 
     def solve(self, data: ProblemData, w0=None, bound: float = math.inf,

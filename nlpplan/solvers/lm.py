@@ -511,8 +511,9 @@ class LMSolver(Solver):
                                     exclude=() if exact else ("hessian_reuse",))
         if problem.n_constraints > problem.shape.n_free:
             raise SolverError(f"solver {self.name} handles only the ellipsoid bound, not hard "
-                              "obstacle constraints nor camera.max_turn: use solver ipopt "
-                              "or sqp, or soft obstacles and no max_turn")
+                              "obstacle constraints nor ProblemShape.max_turn: use solver "
+                              "ipopt or sqp, or soft obstacles and no max_turn",
+                              key="ProblemShape.max_turn")
         w, p = problem.w_sym, problem.p_sym
         # Normal equations inside CasADi: only 3K + (3K)^2 numbers cross into Python. The
         # loop works at half scale: g = J^T r = grad(C)/2, H ~ hess(C)/2.

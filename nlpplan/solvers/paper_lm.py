@@ -128,8 +128,9 @@ class PaperLMSolver(Solver):
         self.options = PaperLMOptions.of(self.name, self.config.options)
         if problem.n_constraints > problem.shape.n_free:
             raise SolverError(f"solver {self.name} handles only the ellipsoid bound, not hard "
-                              "obstacle constraints or camera.max_turn: use solver ipopt or "
-                              "sqp, soft obstacles, or camera.max_turn null")
+                              "obstacle constraints or ProblemShape.max_turn: use solver ipopt "
+                              "or sqp, soft obstacles, or no ProblemShape.max_turn",
+                              key="ProblemShape.max_turn")
         shape = problem.shape
         _refuse_rig(self.name, shape)
         N, K = shape.n_points, shape.n_free

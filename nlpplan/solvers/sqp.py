@@ -28,7 +28,11 @@ import numpy as np
 
 from nlpplan.errors import SolverError
 from nlpplan.problem import ProblemData
-from nlpplan.solvers.backend_options import backend_error_message, validate_solver_options
+from nlpplan.solvers.backend_options import (
+    OPTIONS_KEY,
+    backend_error_message,
+    validate_solver_options,
+)
 from nlpplan.solvers.base import (
     USER_STOP,
     Solver,
@@ -166,7 +170,8 @@ def sqp_nlpsol(problem, config, name: str = "sqp", hessian: str = "gauss-newton"
     try:
         return ca.nlpsol(name, "sqpmethod", nlp, opts)
     except RuntimeError as err:  # what the option lists could not tell
-        raise SolverError(backend_error_message(err, backend, plugin="sqpmethod")) from None
+        raise SolverError(backend_error_message(err, backend, plugin="sqpmethod"),
+                          key=OPTIONS_KEY) from None
 
 
 class SqpSolver(Solver):

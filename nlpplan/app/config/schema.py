@@ -47,6 +47,7 @@ from nlpplan.app.config.fields import (
     _vector,
     _within,
 )
+from nlpplan.app.config.keys import yaml_keys
 from nlpplan.app.config.rig import rig_cameras, rig_entries
 from nlpplan.app.resolve import resolve_config
 from nlpplan.errors import ConfigError
@@ -250,7 +251,8 @@ class CameraConfig(_Section):
     max_turn: float | None = _field(None, _number(gt=0, optional=True))
 
     def _validate(self) -> None:
-        check_orientation(self.orientation, self.pitch, self.pitch_limits, "look-at")
+        with yaml_keys():
+            check_orientation(self.orientation, self.pitch, self.pitch_limits, "look-at")
         if self.max_turn is not None and not self.max_turn <= 3.141592653589793:
             raise ConfigError(f"camera.max_turn must be an angle in (0, pi] rad or null, got "
                               f"{self.max_turn!r}")
@@ -762,8 +764,9 @@ class Config(_Section):
         rig_cameras(self)  # the rig's cameras against the camera section
         if self.path.goal_rotation is not None:  # the yaw modes' roll and pitch
             cam = self.camera
-            check_goal_rotation(self.path.goal_rotation, cam.orientation, cam.pitch,
-                                cam.pitch_limits, cam.up, ConfigError)
+            with yaml_keys():
+                check_goal_rotation(self.path.goal_rotation, cam.orientation, cam.pitch,
+                                    cam.pitch_limits, cam.up, ConfigError)
         self._scene_defaults()
 
     def _check_criterion_bound(self) -> None:

@@ -159,9 +159,10 @@ def check_supported(shape: ProblemShape) -> None:
     """``ConfigError`` unless the kernels cover ``shape``: look-at cameras without the
     turning term (the orientation variables and the turning cost have no kernels)."""
     if shape.orientation != "look-at" or shape.turning:
-        raise ConfigError("point kernels cover camera.orientation look-at without the turning "
-                          f"cost; got orientation {shape.orientation!r}, turning "
-                          f"{shape.turning}: use solver.compiled (the CasADi code)")
+        raise ConfigError("point kernels cover ProblemShape.orientation look-at without the "
+                          f"turning cost; got orientation {shape.orientation!r}, turning "
+                          f"{shape.turning}: use SolverOptions.compiled (the CasADi code)",
+                          key=("ProblemShape.orientation", "SolverOptions.compiled"))
 
 
 def _point_ports(F: int, with_rho: bool):

@@ -88,12 +88,11 @@ class MarginalParamLayout(ParamLayout):
         missing = [s for s in POSE_SCALARS if not hasattr(values, s)]
         if missing:
             raise ConfigError(f"the pose-aware problem needs {missing} in its data "
-                              "(use MarginalProblemData or Planner.data with cost.poses: "
-                              "estimated)")
+                              "(use MarginalProblemData or Planner.data with estimated poses)")
         sig = [float(getattr(values, s)) for s in POSE_SCALARS]
         if not all(np.isfinite(s) and s > 0 for s in sig):
-            raise ConfigError(f"cost.pose_prior_sigma must be two positive numbers [rad, "
-                              f"scene units], got {sig}")
+            raise ConfigError(f"rotation_sigma and position_sigma must be positive numbers "
+                              f"[rad, scene units], got {sig}", key=POSE_SCALARS)
         p = super().pack(values, rotations)
         for name, v in zip(POSE_SCALARS, sig, strict=True):
             p[self.slices[name]] = v
