@@ -12,7 +12,7 @@ import pytest
 from nlpplan.model.camera import Intrinsics, rotation_numeric
 from nlpplan.model.information import information_from_views
 from nlpplan.problem import ProblemData, ProblemShape, ViewPathProblem
-from nlpplan.solvers import SolverOptions, make_solver
+from nlpplan.solvers import SolverOptions, iterations, make_solver
 from nlpplan.solvers import lm as lm_module
 from nlpplan.solvers import sqp as sqp_module
 
@@ -66,24 +66,23 @@ class _Interrupt(ca.Callback):
         return [0]
 
 
-def _iteration_callback(problem):
-    n = problem.w_sym.numel()
-    sp = {"x": ca.Sparsity.dense(n, 1), "f": ca.Sparsity.dense(1, 1),
-          "lam_x": ca.Sparsity.dense(n, 1)}
-    names = [ca.nlpsol_out(i) for i in range(ca.nlpsol_n_out())]
-    return _Interrupt([sp.get(nm, ca.Sparsity(0, 0)) for nm in names], after=2, names=names)
-
-
 def test_ipopt_interrupted_in_its_iterations_raises(problem, data, monkeypatch):
     # IPOPT reports a KeyboardInterrupt in its iteration callback (and a Ctrl-C) as
-    # User_Requested_Stop; nlpplan sets no callback, so that status is an interrupt.
-    cb = _iteration_callback(problem)
-    monkeypatch.setattr(ViewPathProblem, "nlpsol_options",
-                        property(lambda self: {"iteration_callback": cb}))
+    # User_Requested_Stop; unless the caller's on_iteration asked to stop (the monitor's
+    # flag) that status is an interrupt.
+    calls = []
+
+    def interrupted(self, arg):
+        calls.append(float(arg[1]))
+        if len(calls) >= 2:
+            raise KeyboardInterrupt
+        return [0]
+
+    monkeypatch.setattr(iterations.Monitor, "eval", interrupted)
     solver = make_solver("ipopt", problem, SolverOptions(hessian="gauss-newton"))
     with pytest.raises(KeyboardInterrupt):
         solver.solve(data)
-    assert cb.calls == 2  # it did run, and stopped where interrupted
+    assert len(calls) == 2  # it did run, and stopped where interrupted
 
 
 def test_ipopt_user_requested_stop_is_an_interrupt(problem, data, monkeypatch):
@@ -111,7 +110,7 @@ def test_sqp_interrupted_in_its_monitor_raises(problem, data, monkeypatch):
             raise KeyboardInterrupt
         return [0]
 
-    monkeypatch.setattr(sqp_module._Monitor, "eval", interrupted)
+    monkeypatch.setattr(sqp_module.Monitor, "eval", interrupted)
     solver = make_solver("sqp", problem, SolverOptions(name="sqp"))
     with pytest.raises(KeyboardInterrupt):
         solver.solve(data)
@@ -121,7 +120,7 @@ def test_sqp_interrupted_in_its_monitor_raises(problem, data, monkeypatch):
 def test_sqp_user_stop_without_its_deadline_is_an_interrupt(problem, data, monkeypatch):
     # a callback returning nonzero is sqpmethod's User_Requested_Stop; nlpplan's own stop
     # (the time limit) stays a TIME_LIMIT status, any other is an interrupt
-    monkeypatch.setattr(sqp_module._Monitor, "eval", lambda self, arg: [1])
+    monkeypatch.setattr(sqp_module.Monitor, "eval", lambda self, arg: [1])
     solver = make_solver("sqp", problem, SolverOptions(name="sqp"))
     with pytest.raises(KeyboardInterrupt):
         solver.solve(data)

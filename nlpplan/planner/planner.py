@@ -28,7 +28,7 @@ from nlpplan.planner.report import PlanReport, plan_report, turning_value
 from nlpplan.planner.staged import simpler_planner, stages_of, with_stages
 from nlpplan.problem import ProblemData, ProblemShape, ViewPathProblem
 from nlpplan.problem.marginal import MarginalProblemData
-from nlpplan.solvers import SOLVERS, SolveResult, make_solver
+from nlpplan.solvers import SOLVERS, IterationInfo, SolveResult, make_solver
 
 
 def _nothing(*_args) -> None:
@@ -38,10 +38,16 @@ def _nothing(*_args) -> None:
 @dataclass(frozen=True)
 class PlanCallbacks:
     """What ``Planner.plan`` calls: ``interrupt()`` before and after every solve (raise
-    there to stop, e.g. on a pending signal), ``solved(result)`` after every plan."""
+    there to stop, e.g. on a pending signal), ``solved(result)`` after every plan, and
+    ``iteration(info)`` (``solvers.IterationInfo``: the solver, the iteration, the cost,
+    step and gradient norms where the solver has them) at every iteration of every solve
+    (the continuation's and the multistart's too); ``iteration`` returning True (or
+    raising ``KeyboardInterrupt``) stops that solve with the status ``stopped`` and its
+    last iterate (the guard still compares it with the start). None: not followed."""
 
     interrupt: Callable[[], None] = _nothing
     solved: Callable[[SolveResult], None] = _nothing
+    iteration: Callable[[IterationInfo], bool | None] | None = None
 
 
 class Planner:
@@ -99,7 +105,9 @@ class Planner:
             default = cls.default_hessian(base.shape) if cls is not None else ""
             problem = compile_problem(base, sc.compiled,
                                       exact_hessian=(sc.hessian or default) == "exact")
-            self._cache[K] = (problem, make_solver(sc.name, problem, sc))
+            solver = make_solver(sc.name, problem, sc)
+            solver.on_iteration = self.callbacks.iteration
+            self._cache[K] = (problem, solver)
         return self._cache[K]
 
     @property

@@ -150,7 +150,8 @@ def simpler_planner(planner):
     opts = simpler_options(planner.options)
     if opts is None:
         return None
-    callbacks = type(planner.callbacks)(interrupt=planner.callbacks.interrupt)
+    callbacks = type(planner.callbacks)(interrupt=planner.callbacks.interrupt,
+                                        iteration=planner.callbacks.iteration)
     return type(planner)(opts, planner.n_points, callbacks)
 
 

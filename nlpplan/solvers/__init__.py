@@ -17,6 +17,7 @@ from __future__ import annotations
 from nlpplan.errors import SolverError
 from nlpplan.solvers.base import OwnedOptions, Solver, SolveResult, SolverOptions, SolveStatus
 from nlpplan.solvers.ipopt import IpoptSolver
+from nlpplan.solvers.iterations import IterationInfo
 from nlpplan.solvers.lm import DampingOptions, LMOptions, LMSolver
 from nlpplan.solvers.paper_lm import PaperLMOptions, PaperLMSolver
 from nlpplan.solvers.sqp import SqpSolver
@@ -42,6 +43,6 @@ def make_solver(name: str, problem, config) -> Solver:
     return cls(problem, SolverOptions.of(config))
 
 
-__all__ = ["HESSIANS", "SOLVERS", "SOLVER_NAMES", "DampingOptions", "LMOptions", "OwnedOptions",
-           "PaperLMOptions", "SolveResult", "SolveStatus", "Solver", "SolverOptions",
-           "make_solver"]
+__all__ = ["HESSIANS", "SOLVERS", "SOLVER_NAMES", "DampingOptions", "IterationInfo", "LMOptions",
+           "OwnedOptions", "PaperLMOptions", "SolveResult", "SolveStatus", "Solver",
+           "SolverOptions", "make_solver"]

@@ -25,6 +25,7 @@ import numpy as np
 from nlpplan.errors import SolverError
 from nlpplan.model import criteria
 from nlpplan.problem import Problem, ProblemData
+from nlpplan.solvers.iterations import IterationCallback
 
 MAX_ITER_LIMIT = 2**31 - 1  # largest C int: IPOPT's max_iter (larger wraps to negative)
 
@@ -38,6 +39,7 @@ class SolveStatus(str, enum.Enum):
     TIME_LIMIT = "time_limit"  # stopped by solver.time_limit: the best iterate is returned
     INFEASIBLE = "infeasible"
     NONFINITE = "nonfinite"  # a NaN or infinity appeared: the last finite iterate is returned
+    STOPPED = "stopped"  # the iteration callback asked to stop: the last iterate is returned
     FAILED = "failed"
 
     @property
@@ -274,6 +276,9 @@ class Solver(ABC):
     def __init__(self, problem: Problem, config: SolverOptions):
         self.problem = problem
         self.config = config = SolverOptions.of(config)
+        # Called once per iteration with an ``iterations.IterationInfo`` (None: no one
+        # follows); True (or a KeyboardInterrupt) stops the solve with ``STOPPED``.
+        self.on_iteration: IterationCallback | None = None
         # ``solver.hessian`` unset (None) means this solver's default for the problem.
         self.hessian = config.hessian or self.default_hessian(problem.shape)
         check_choice(f"SolverOptions.hessian (for solver {self.name})", self.hessian,
@@ -314,7 +319,7 @@ class Solver(ABC):
             damping) are reused; the parameters may have changed.
 
         Never raises on numerical failure: the status says what happened and ``w`` is the
-        best iterate.
+        best iterate. Calls ``on_iteration`` once per iteration (``iterations``).
         """
 
     def start_point(self, data: ProblemData, w0, warm: SolveResult | None) -> np.ndarray:

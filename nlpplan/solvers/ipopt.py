@@ -32,6 +32,7 @@ from nlpplan.solvers.base import (
     raise_if_interrupted,
     with_warnings,
 )
+from nlpplan.solvers.iterations import Monitor
 
 _STATUS = {
     "Solve_Succeeded": SolveStatus.SUCCESS,
@@ -95,6 +96,7 @@ class IpoptSolver(Solver):
                 ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
         # solver.options checked against IPOPT's and CasADi's own option lists, once
         self._backend = validate_solver_options("ipopt", self.config.options)
+        self._monitor = Monitor(self.name, w.numel(), pr.n_constraints, pr.layout.solver_size)
         self._solvers: dict[bool, ca.Function] = {}
         # Both solvers now: a re-solve builds nothing, and a bad backend option fails here.
         for warm in (False, True):
@@ -114,7 +116,8 @@ class IpoptSolver(Solver):
             if warm:
                 ipopt.update(WARM_OPTIONS)
             opts = {"print_time": False, "error_on_fail": False, "ipopt": ipopt,
-                    "grad_f": self._fns["grad_f"], **self.problem.nlpsol_options}
+                    "grad_f": self._fns["grad_f"], **self.problem.nlpsol_options,
+                    "iteration_callback": self._monitor}
             if "hess_lag" in self._fns:
                 opts["hess_lag"] = self._fns["hess_lag"]
             # Backend options pass through untouched ("ipopt.xxx" keys or top-level nlpsol keys).
@@ -135,6 +138,7 @@ class IpoptSolver(Solver):
               warm: SolveResult | None = None) -> SolveResult:
         w0, pd, c0, scale, args, use_warm = self.nlpsol_args(data, w0, bound, warm)
         solver = self._solver(use_warm)
+        self._monitor.reset(None, scale, self.on_iteration)
         t0 = time.perf_counter()
         try:
             with casadi_warnings() as warned:
@@ -146,10 +150,12 @@ class IpoptSolver(Solver):
         seconds = time.perf_counter() - t0
         stats = solver.stats()
         text = stats.get("return_status", "unknown")
-        if text == USER_STOP:  # nlpplan sets no IPOPT callback: a Ctrl-C stopped it
+        if text == USER_STOP and not self._monitor.stopped:  # a Ctrl-C stopped it
             raise KeyboardInterrupt("IPOPT solve interrupted (User_Requested_Stop)")
         status = _STATUS.get(text, SolveStatus.SUCCESS if stats.get("success") else
                              SolveStatus.FAILED)
+        if self._monitor.stopped:
+            status, text = SolveStatus.STOPPED, "stopped by the iteration callback"
         objs = list(stats.get("iterations", {}).get("obj", []))
         history = [o / scale for o in objs] if objs else [c0]
         w = np.asarray(sol["x"]).ravel()

@@ -55,6 +55,7 @@ from nlpplan.solvers.base import (
     positive,
     raise_if_interrupted,
 )
+from nlpplan.solvers.iterations import IterationCallback, IterationInfo, ask_to_stop
 
 DAMPINGS = ("madsen-nielsen", "none")
 
@@ -187,6 +188,7 @@ class _Iterate:
     nu: float = 2.0
     k: int = 0  # iterations (step attempts)
     history: list = field(default_factory=list)
+    step: float | None = None  # |x - x_previous| of the last accepted step (None: none yet)
 
 
 class NormalEquations:
@@ -390,10 +392,36 @@ def _finite(C, g, H) -> bool:
                 and (H is None or np.all(np.isfinite(H))))
 
 
+class _Follower:
+    """Reports the loop's iterates to ``callback`` (``IterationInfo``): ``follow(it,
+    stat)`` True when it asks to stop; ``last(it)`` reports an iterate the loop ends at
+    without another check (a stall after a rejected step)."""
+
+    def __init__(self, callback: IterationCallback, name: str):
+        self.callback, self.name = callback, name
+        self.x, self.k, self.stat = None, -1, math.nan
+
+    def __call__(self, it: _Iterate, stat: float) -> bool:
+        moved = self.x is not None and not np.array_equal(self.x, it.x)
+        self.x, self.k, self.stat = it.x, it.k, float(stat)
+        info = IterationInfo(self.name, it.k, float(it.C), it.step if moved else None,
+                             float(stat))
+        return ask_to_stop(self.callback, info)
+
+    def last(self, it: _Iterate) -> None:
+        if it.k > self.k:
+            self(it, self.stat)  # the loop ends anyway
+
+
+def _follower(callback: IterationCallback | None, name: str) -> _Follower | None:
+    return None if callback is None else _Follower(callback, name)
+
+
 def run_loop(model, rule, w0: np.ndarray, ell: Ellipsoid, stop: _Stopping,
-             tau: float) -> LMOutcome:
+             tau: float, follow=None) -> LMOutcome:
     """The projected, damped loop of ``model`` (``NormalEquations`` or ``LazyHessian``)
-    with ``rule`` (``MadsenNielsen`` or ``LineSearch``); see ``levenberg_marquardt``."""
+    with ``rule`` (``MadsenNielsen`` or ``LineSearch``); see ``levenberg_marquardt``.
+    ``follow(it, stat)`` (``_follower``) sees every iterate; True stops the loop."""
     t0 = time.perf_counter()
     x = ell.project_flat(w0)
     C, g, H = model.start(x)
@@ -404,6 +432,8 @@ def run_loop(model, rule, w0: np.ndarray, ell: Ellipsoid, stop: _Stopping,
     it = _Iterate(x, C, g, H, hmax, tau, mu=tau * hmax, history=[C])
 
     def done(status, message):
+        if follow is not None:
+            follow.last(it)
         return LMOutcome(it.x, it.C, status, message, it.k, it.history,
                          it.mu / max(it.hmax, TINY), model.evaluations, it.H, model.hessians)
 
@@ -411,6 +441,9 @@ def run_loop(model, rule, w0: np.ndarray, ell: Ellipsoid, stop: _Stopping,
         stat = projected_gradient(ell, it.x, 2.0 * it.g)
         model.observe(stat)
         ended = stop.check(it, stat, t0)
+        if follow is not None and follow(it, stat):  # the returned iterate is seen too
+            ended = ended or (SolveStatus.STOPPED, f"stopped by the iteration callback "
+                                                   f"after {it.k} iterations")
         if ended:
             return done(*ended)
         it.k += 1
@@ -429,6 +462,7 @@ def run_loop(model, rule, w0: np.ndarray, ell: Ellipsoid, stop: _Stopping,
                 continue
             return done(*stop.stalled(it, why, stat))
         xt, Ct = out
+        it.step = float(np.linalg.norm(xt - it.x))
         it.x = xt
         Cn, gn, Hn = model.accepted(it, xt, Ct)
         if not _finite(Cn, gn, Hn):
@@ -444,7 +478,9 @@ def levenberg_marquardt(normal, cost, w0: np.ndarray, ell: Ellipsoid, *, max_ite
                         damping: str = _DEFAULTS.damping, tau: float = _DEFAULTS.tau,
                         acceptable_tol: float = _DEFAULTS.acceptable_tol,
                         xtol: float = _DEFAULTS.xtol, hessian=None,
-                        H0: np.ndarray | None = None, reuse: float = 0.0) -> LMOutcome:
+                        H0: np.ndarray | None = None, reuse: float = 0.0,
+                        callback: IterationCallback | None = None,
+                        name: str = "lm") -> LMOutcome:
     """Minimize ``C(w) = |r(w)|^2`` inside the ellipsoid ``ell``.
 
     Parameters
@@ -469,6 +505,8 @@ def levenberg_marquardt(normal, cost, w0: np.ndarray, ell: Ellipsoid, *, max_ite
     H0 : with ``hessian``, a Hessian to take the first step with instead of evaluating one
         (a warm start: the previous solve's last Hessian).
     reuse : with ``hessian``, the reuse factor of ``LazyHessian`` (0: never keep).
+    callback : ``Solver.on_iteration`` (``iterations``): sees every iterate (``name`` the
+        solver's); True (or a KeyboardInterrupt) ends the loop with ``STOPPED``.
 
     Returns
     -------
@@ -478,7 +516,7 @@ def levenberg_marquardt(normal, cost, w0: np.ndarray, ell: Ellipsoid, *, max_ite
              else LazyHessian(normal, hessian, H0, reuse))
     rule = LineSearch() if damping == "none" else MadsenNielsen()
     stop = _Stopping(max_iter, tol, time_limit, acceptable_tol, xtol)
-    return run_loop(model, rule, w0, ell, stop, tau)
+    return run_loop(model, rule, w0, ell, stop, tau, _follower(callback, name))
 
 
 class LMSolver(Solver):
@@ -603,7 +641,8 @@ class LMSolver(Solver):
                     max_iter=int(self.config.max_iter), tol=float(self.config.tol),
                     time_limit=self.config.time_limit, damping=opts.damping, tau=tau,
                     acceptable_tol=opts.acceptable_tol, xtol=opts.xtol, hessian=hessian,
-                    H0=H0, reuse=opts.hessian_reuse if hessian is not None else 0.0)
+                    H0=H0, reuse=opts.hessian_reuse if hessian is not None else 0.0,
+                    callback=self.on_iteration, name=self.name)
         except (RuntimeError, np.linalg.LinAlgError, FloatingPointError) as err:
             raise_if_interrupted(err)  # Ctrl-C inside a CasADi evaluation
             return self.result(w0, data, p, SolveStatus.FAILED, str(err).splitlines()[0], 0,

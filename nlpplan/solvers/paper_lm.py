@@ -354,7 +354,8 @@ class PaperLMSolver(Solver):
                     normal, cost, w0, self._feasible_set(data, bound),
                     max_iter=int(self.config.max_iter), tol=float(self.config.tol),
                     time_limit=self.config.time_limit, damping=opts.damping, tau=tau,
-                    acceptable_tol=opts.acceptable_tol, xtol=opts.xtol)
+                    acceptable_tol=opts.acceptable_tol, xtol=opts.xtol,
+                    callback=self.on_iteration, name=self.name)
         except (RuntimeError, np.linalg.LinAlgError, FloatingPointError) as err:
             raise_if_interrupted(err)  # Ctrl-C inside a CasADi evaluation
             return self.result(w0, data, p, SolveStatus.FAILED, str(err).splitlines()[0], 0,

@@ -13,8 +13,9 @@ for IPOPT. The Hessian of the Lagrangian is, by ``solver.hessian``:
 ``eigen-reflect``/``eigen-clip`` convexification fails inside ``sqpmethod`` on this problem
 and ``regularize`` takes ~100 iterations; use IPOPT for exact Newton.
 
-``sqpmethod`` has no wall-time limit: a Python iteration callback records the cost history
-and stops the solve at ``solver.time_limit``. Backend options pass through untouched:
+``sqpmethod`` has no wall-time limit: a Python iteration callback (``iterations.Monitor``)
+records the cost history, reports every iteration to ``on_iteration`` and stops the solve
+at ``solver.time_limit``. Backend options pass through untouched:
 top-level ``sqpmethod`` keys as they are, ``qpsol_options.xxx`` keys into the QP options.
 """
 
@@ -42,6 +43,7 @@ from nlpplan.solvers.base import (
     raise_if_interrupted,
     with_warnings,
 )
+from nlpplan.solvers.iterations import Monitor
 
 _STATUS = {
     "Solve_Succeeded": SolveStatus.SUCCESS,
@@ -61,45 +63,6 @@ _STATUS = {
 DEFAULT_OPTIONS = {"beta": 0.5, "c1": 0.25, "max_iter_ls": 10}
 # With orientation variables (see sqp_nlpsol).
 ORIENTED_OPTIONS = {"convexify_strategy": "regularize", "convexify_margin": 1e-6}
-
-
-class _Monitor(ca.Callback):
-    """Iteration callback: records the (scaled) cost and stops at the deadline."""
-
-    def __init__(self, n_x: int, n_g: int, n_p: int):
-        ca.Callback.__init__(self)
-        self._sp = {"x": ca.Sparsity.dense(n_x, 1), "f": ca.Sparsity.dense(1, 1),
-                    "g": ca.Sparsity.dense(n_g, 1), "lam_x": ca.Sparsity.dense(n_x, 1),
-                    "lam_g": ca.Sparsity.dense(n_g, 1), "lam_p": ca.Sparsity.dense(n_p, 1)}
-        self.reset(None)
-        self.construct("sqp_monitor", {})
-
-    def reset(self, time_limit):
-        self.objs: list[float] = []
-        self.deadline = None if time_limit is None else time.perf_counter() + time_limit
-        self.timed_out = False
-
-    def get_n_in(self):
-        return ca.nlpsol_n_out()
-
-    def get_n_out(self):
-        return 1
-
-    def get_name_in(self, i):
-        return ca.nlpsol_out(i)
-
-    def get_name_out(self, i):
-        return "ret"
-
-    def get_sparsity_in(self, i):
-        return self._sp.get(ca.nlpsol_out(i), ca.Sparsity(0, 0))
-
-    def eval(self, arg):
-        self.objs.append(float(arg[1]))
-        if self.deadline is not None and time.perf_counter() >= self.deadline:
-            self.timed_out = True
-            return [1]  # nonzero: stop
-        return [0]
 
 
 def sqp_nlpsol(problem, config, name: str = "sqp", hessian: str = "gauss-newton",
@@ -182,15 +145,15 @@ class SqpSolver(Solver):
 
     def __init__(self, problem, config):
         super().__init__(problem, config)
-        self._monitor = _Monitor(problem.w_sym.numel(), problem.n_constraints,
-                                 problem.layout.solver_size)
+        self._monitor = Monitor(self.name, problem.w_sym.numel(), problem.n_constraints,
+                                problem.layout.solver_size)
         self._solver = sqp_nlpsol(problem, self.config, hessian=self.hessian,
                                   monitor=self._monitor)
 
     def solve(self, data: ProblemData, w0=None, bound: float = math.inf,
               warm: SolveResult | None = None) -> SolveResult:
         w0, pd, c0, scale, args, use_warm = self.nlpsol_args(data, w0, bound, warm)
-        self._monitor.reset(self.config.time_limit)
+        self._monitor.reset(self.config.time_limit, scale, self.on_iteration)
         t0 = time.perf_counter()
         try:
             with casadi_warnings() as warned:
@@ -206,9 +169,12 @@ class SqpSolver(Solver):
             stats = {"return_status": "unknown (stats unavailable)", "success": False,
                      "iter_count": len(self._monitor.objs) - 1}
         text = stats.get("return_status", "unknown")
-        if text == USER_STOP and not self._monitor.timed_out:  # stopped, not by the monitor
+        stopped, timed_out = self._monitor.stopped, self._monitor.timed_out
+        if text == USER_STOP and not (stopped or timed_out):  # stopped, not by the monitor
             raise KeyboardInterrupt("sqpmethod solve interrupted (User_Requested_Stop)")
-        if self._monitor.timed_out:
+        if stopped:
+            status, text = SolveStatus.STOPPED, "stopped by the iteration callback"
+        elif timed_out:
             status = SolveStatus.TIME_LIMIT
         else:
             status = _STATUS.get(text, SolveStatus.SUCCESS if stats.get("success") else
