@@ -104,7 +104,15 @@ def test_the_planner_passes_its_callback_to_every_solve():
     assert sol.improved and seen and seen[0].iteration == 0
     assert [i.iteration for i in seen] == list(range(len(seen)))  # one solve
     assert seen[-1].cost == pytest.approx(sol.cost, rel=1e-9)
-    stopped = Planner(opts, len(data.points), PlanCallbacks(iteration=lambda i: i.iteration >= 1))
-    out = stopped.plan(data)  # stopped after one step, then guarded: never a crash
-    assert out.status in (SolveStatus.STOPPED, SolveStatus.SUCCESS)
-    assert out.status == SolveStatus.STOPPED or not out.improved
+    calls: list[IterationInfo] = []
+
+    def stop_after_one(info):
+        calls.append(info)
+        return info.iteration >= 1
+
+    sharp = PlannerOptions(INTR, waypoints=2, inset=0.0,  # with the continuation
+                           solver=SolverOptions(name="lm", compiled=False))
+    out = Planner(sharp, len(data.points), PlanCallbacks(iteration=stop_after_one)).plan(data)
+    # stopped after one step (and no continuation stage after it), then guarded
+    assert [i.iteration for i in calls] == [0, 1]
+    assert out.status == SolveStatus.STOPPED and out.iterations == 1

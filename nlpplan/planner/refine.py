@@ -13,7 +13,7 @@ import numpy as np
 
 from nlpplan.planner.report import hard_cost, turning_value
 from nlpplan.problem import ProblemData
-from nlpplan.solvers import SolveResult
+from nlpplan.solvers import SolveResult, SolveStatus
 
 # At most this many warm re-solves, each this many times sharper than the one before.
 CONTINUATION_STAGES = 4
@@ -40,8 +40,8 @@ def sharpen(problem, solver, sol: SolveResult, data: ProblemData, bound: float,
     ``multistart`` stays the first solve's list."""
     stages = [(sol, {**smooth_hard_gap(problem, sol, data), "iterations": sol.iterations})]
     for _ in range(CONTINUATION_STAGES):
-        if stages[-1][1]["gap"] <= gap_tol:
-            break
+        if stages[-1][1]["gap"] <= gap_tol or stages[-1][0].status == SolveStatus.STOPPED:
+            break  # close enough, or the iteration callback asked to stop
         data = dataclasses.replace(data, prior=data.prior6,
                                    sharpness=data.sharpness * CONTINUATION_FACTOR)
         nxt = solver.solve(data, stages[-1][0].w, bound, None)
