@@ -18,15 +18,15 @@ import numpy as np
 from nlpplan.app.interrupts import reraise_pending
 from nlpplan.app.output import atomic_dir, atomic_output_file, check_recording, json_safe
 from nlpplan.app.progress import as_reporter
-from nlpplan.app.runs import expected_information, plan_scene, point_gains, run_one
+from nlpplan.app.runs import plan_scene, point_gains, run_one
 from nlpplan.app.scene import build_scene
 from nlpplan.app.sweep import receding_table, run_grid, sweep_grid, table_markdown
 from nlpplan.errors import ResultError
 from nlpplan.model.information import matrix_from_sym3
 from nlpplan.scenes.scene import Scene, interest_point
 
-__all__ = ["atomic_dir", "check_result", "expected_information", "json_safe", "plan_scene",
-           "run", "run_one", "run_sweep", "sweep_grid"]
+__all__ = ["atomic_dir", "check_result", "json_safe", "plan_scene", "run", "run_one",
+           "run_sweep", "sweep_grid"]
 
 # The reported numbers of one run that must be finite (else ``check_result`` fails it).
 FINITE_KEYS = ("relative_uncertainty", "uncertainty", "path_cost", "cost")
@@ -162,11 +162,12 @@ def run(cfg, out_dir: str | os.PathLike | None = None, workers: int = 1,
             report.note(f"{cfg.name}: building the scene ({cfg.scene.kind})")
             scene = build_scene(cfg)
             frames: list = []
-            result = plan_scene(cfg, scene, frames, report=report.note)
+            reports: dict = {}
+            result = plan_scene(cfg, scene, frames, report=report.note, reports=reports)
             interest = interest_point(cfg.path.interest, scene.points)
             add_times(cfg, result)
             _write_scene(tmp / "scene.npz", scene, interest, cfg, result)
-            gain, uncertainty = point_gains(cfg, scene, result, interest)
+            gain, uncertainty = point_gains(reports, scene.prior)
             result["exports"] = _export_plan(cfg, scene, result, gain, uncertainty, tmp)
             if rrd is not None:
                 from nlpplan.app.viz import record_run

@@ -335,14 +335,6 @@ def plot_alpha_paths(ax, points, paths, labels, styles=None):
     return ax
 
 
-def _expected(cfg, frame: dict) -> np.ndarray:
-    """Expected information of a receding frame: its prior plus the plan's future views."""
-    from nlpplan.app.runs import information_after
-
-    return information_after(cfg, frame["points"], frame["prior"], frame["plan"],
-                             frame["interest"])
-
-
 def _receding_panel(ax, V, frame, info, scale, straight, goal):
     P = frame["points"]
     ax.scatter(*V.T(P).T, s=3, c="0.35", depthshade=False)
@@ -358,11 +350,14 @@ def write_receding_figure(cfg, scene, frames: list[dict], out_dir: Path) -> list
     ellipsoids and the first plan, then every re-plan of trial 0 with the ellipsoids
     expected after all of its observations, all at one sigma scale (``ellipsoid_scale``),
     each with the straight path and the images taken; the last panel the paths from above.
-    Returns the file name."""
+    The expected information and U of a plan are its report's (the frame's
+    ``information`` and ``uncertainty``, ``loop.receding``). Returns the file name."""
     V = ViewFrame(cfg.camera.up, cfg.output.frame)
     plans = [f for f in frames if len(f["plan"]) > 2] or frames[:1]
-    panels = [(frames[0], frames[0]["prior"], "prior")]
-    panels += [(f, _expected(cfg, f), "expected after the plan") for f in plans]
+    u0 = float(np.mean(trace_inv_sym3_array(frames[0]["prior"])))  # U of the first estimate
+    panels = [(frames[0], frames[0]["prior"], "prior", u0)]
+    panels += [(f, f["information"], "expected after the plan", f["uncertainty"])
+               for f in plans]
     everything = [scene.history, frames[0]["points"]] + [f["plan"] for f in frames]
     extent = float(np.ptp(np.vstack(everything), axis=0).max())
     scale = ellipsoid_scale(frames[0]["points"], frames[0]["prior"], extent)
@@ -372,19 +367,17 @@ def write_receding_figure(cfg, scene, frames: list[dict], out_dir: Path) -> list
     fig = plt.figure(figsize=(4.8 * cols, 3.9 * rows + 0.6))
     goal = np.asarray(cfg.path.goal, float)
     straight = np.vstack([scene.history[-1], goal])
-    u0 = float(np.mean(trace_inv_sym3_array(frames[0]["prior"])))  # U of the first estimate
-    for k, (frame, info, what) in enumerate(panels):
+    for k, (frame, info, what, u) in enumerate(panels):
         ax = fig.add_subplot(rows, cols, k + 1, projection="3d")
         _receding_panel(ax, V, frame, info, scale, straight, goal)
         _equal(ax, V, everything, depth=0.35, zoom=1.05)
         ax.view_init(elev=35, azim=-70)
-        u = float(np.mean(trace_inv_sym3_array(info)) / u0)
-        ax.set_title(f"({chr(97 + k)}) {len(frame['cameras'])} images, {what}: U/U0 {u:.2g}",
-                     fontsize=8)
+        ax.set_title(f"({chr(97 + k)}) {len(frame['cameras'])} images, {what}: U/U0 "
+                     f"{u / u0:.2g}", fontsize=8)
     ax2 = fig.add_subplot(rows, cols, len(panels) + 1)
     ax2.scatter(*V.T(frames[0]["points"])[:, :2].T, s=3, c="0.35")
     paths = {"straight path": (straight, STYLE["straight"])}
-    for k, (frame, _, _) in enumerate(panels):
+    for k, (frame, *_) in enumerate(panels):
         paths[f"plan ({chr(97 + k)})"] = (frame["plan"], {"lw": 1.0, "marker": "o", "ms": 2})
     _draw_paths(ax2, V, paths, scene.history[-1], goal, three_d=False)
     _equal(ax2, V, everything, three_d=False)
@@ -550,21 +543,17 @@ def _hull(P: np.ndarray) -> np.ndarray:
     return np.array(half(pts) + half(pts[::-1]))
 
 
-def write_run_figures(cfg, scene, result: dict, out_dir: Path, gain=None) -> list[str]:
+def write_run_figures(cfg, scene, result: dict, out_dir: Path, gain) -> list[str]:
     """``plan.png``: the scene in 3D (its up vector up) and from above, with the images
     taken, the straight path and the plan, start, goal and interest point, the planned
     cameras' frustums, and the points coloured by the plan's gain over the straight path
     (``gain``: per point, trace of the covariance after the plan over that after the
-    straight path, hard visibility; computed when None); C and U/U0 of both in the title.
-    And ``convergence.png``. Returns the file names."""
+    straight path, hard visibility: ``runs.point_gains`` of the plans' reports); C and
+    U/U0 of both in the title. And ``convergence.png``. Returns the file names."""
     from nlpplan.scenes.scene import interest_point
 
     out_dir = Path(out_dir)
     interest = interest_point(cfg.path.interest, scene.points)
-    if gain is None:
-        from nlpplan.app.runs import point_gains
-
-        gain, _ = point_gains(cfg, scene, result, interest)
     V = ViewFrame(cfg.camera.up, cfg.output.frame)
     fig = plt.figure(figsize=(12, 5.8))
     ax = fig.add_subplot(1, 2, 1, projection="3d")

@@ -1,8 +1,8 @@
 """One planning run: plan a scene, compare with the straight path, report as a dict.
 
 ``plan_scene`` is what ``nlpplan run`` does for one config without a sweep; ``run_one``
-is one grid point of a sweep (an error becomes an ``error`` entry); ``expected_information``
-is shared with the figures.
+is one grid point of a sweep (an error becomes an ``error`` entry); ``point_gains`` gives
+the figures and exports the per-point numbers of the plans' reports (``PlanReport``).
 """
 
 from __future__ import annotations
@@ -18,44 +18,17 @@ from nlpplan.app.options import planner_options, receding_result
 from nlpplan.app.progress import compile_estimate_s
 from nlpplan.app.scene import build_scene
 from nlpplan.errors import NlpplanError
-from nlpplan.model.camera import check_pose, rotation_numeric
-from nlpplan.model.information import information_from_views, trace_inv_sym3_array
+from nlpplan.model.camera import check_pose
+from nlpplan.model.information import trace_inv_sym3_array
 from nlpplan.planner import PlanCallbacks, Planner, prior_uncertainty
 from nlpplan.planner.guard import path_breaks
 from nlpplan.problem.terms.clearance import LOOK_AT_MODES
 from nlpplan.scenes.scene import Scene, interest_point
 
-__all__ = ["expected_information", "information_after", "plan_scene", "point_gains",
-           "run_one"]
+__all__ = ["plan_scene", "point_gains", "run_one"]
 
 # Relative slack of the check that the optimized waypoints lie inside the ellipsoid bound.
 BOUND_RTOL = 1e-9
-
-
-def expected_information(cfg, scene: Scene, path: np.ndarray, interest,
-                         rotations=None) -> np.ndarray:
-    """Prior plus the hard-visibility information of the future cameras of ``path``
-    (all but the start), (N, 6): the expected information after flying the path."""
-    return information_after(cfg, scene.points, scene.prior, path, interest, rotations)
-
-
-def information_after(cfg, points, prior, path, interest, rotations=None) -> np.ndarray:
-    """``prior`` (N, 6) plus the hard-visibility information of ``points`` from the cameras
-    of ``path`` but its start (``cfg.camera``), with ``rotations`` (M, 3, 3, world-to-camera,
-    start to goal: a plan's ``rotations``), or each looking at ``interest`` when None."""
-    intr = cfg.camera.intrinsics()
-    cams = np.asarray(path)[1:]
-    if rotations is None:
-        Rs = [rotation_numeric(p, interest, cfg.camera.up) for p in cams]
-    else:
-        Rs = list(np.asarray(rotations, dtype=float)[1:])
-    if cfg.rig:  # every camera of the rig at the body poses
-        from nlpplan.app.config.rig import rig_cameras
-        from nlpplan.model.rig import rig_information
-
-        rig = rig_cameras(cfg)
-        return prior + rig_information(rig, points, Rs, cams, rig[0].sigma)
-    return prior + information_from_views(intr, points, Rs, cams, cfg.camera.sigma)
 
 
 def check_goal(cfg, goal, interest, start=None) -> None:
@@ -76,15 +49,14 @@ def check_goal(cfg, goal, interest, start=None) -> None:
                    f"the straight path's waypoint {k + 1} (of path.waypoints = {K})")
 
 
-def point_gains(cfg, scene: Scene, result: dict, interest) -> tuple[np.ndarray, np.ndarray]:
+def point_gains(reports: dict, prior) -> tuple[np.ndarray, np.ndarray]:
     """Per map point, the plan's gain over the straight path, ``trace(posterior cov of the
-    plan) / trace(posterior cov of the straight path)`` (hard visibility; < 1 where the plan
-    does better), and the prior uncertainty ``trace(prior cov)`` [units^2]."""
-    info = {k: expected_information(cfg, scene, np.asarray(result[k]["path"]), interest,
-                                    result[k].get("rotations"))
-            for k in ("optimized", "straight")}
-    return (trace_inv_sym3_array(info["optimized"]) / trace_inv_sym3_array(info["straight"]),
-            trace_inv_sym3_array(scene.prior))
+    plan) / trace(posterior cov of the straight path)`` (the ``traces`` of the reports
+    ``reports["optimized"]`` and ``reports["straight"]``, ``plan_scene``'s: hard
+    visibility; < 1 where the plan does better), and the prior uncertainty ``trace(prior
+    cov)`` of ``prior`` (N, 6) [units^2]."""
+    return (np.asarray(reports["optimized"].traces) / np.asarray(reports["straight"].traces),
+            trace_inv_sym3_array(np.asarray(prior)))
 
 
 def _silent(message: str) -> None:
@@ -147,20 +119,23 @@ def run_planner(options, n_points: int, report=_silent) -> tuple[Planner, SolveP
 
 
 @yaml_keys()
-def plan_scene(cfg, scene: Scene, frames: list | None = None, report=_silent) -> dict:
+def plan_scene(cfg, scene: Scene, frames: list | None = None, report=_silent,
+               reports: dict | None = None) -> dict:
     """Plan on ``scene`` and compare with the straight path (one run, no sweep); with
     ``receding.enabled`` also fly the receding horizon (``result["receding"]``, see
     ``options.receding_result``; ``frames`` collects its plans for figures). ``report``
-    receives one progress line per stage (``progress.Reporter.note``).
+    receives one progress line per stage (``progress.Reporter.note``); ``reports``, when
+    a dict, receives the ``PlanReport`` of the ``"optimized"`` and the ``"straight"`` path
+    (their per-point numbers: the figures' and exports').
 
     Floating-point overflow in the reported numbers (e.g. ``cost.q`` large enough that
     segment lengths^q overflow) raises no numpy warning: the non-finite number itself is
     reported (``experiment.check_result`` names it)."""
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        return _plan_scene(cfg, scene, frames, report)
+        return _plan_scene(cfg, scene, frames, report, {} if reports is None else reports)
 
 
-def _plan_scene(cfg, scene: Scene, frames, report) -> dict:
+def _plan_scene(cfg, scene: Scene, frames, report, reports: dict) -> dict:
     t0 = time.perf_counter()
     report(f"building the problem: {scene.n_points} points, {cfg.path.waypoints} waypoints"
            + (f" (compiled: a new shape compiles once, about "
@@ -183,7 +158,9 @@ def _plan_scene(cfg, scene: Scene, frames, report) -> dict:
     sol = _solve_safely(planner, data, w_straight, bounds["L"])
     report(f"solved: {sol.status.value} in {sol.iterations} iterations, "
            f"{sol.solve_time_s:.2f} s")
-    optimized = planner.evaluate(sol.w, data)
+    reports["optimized"] = planner.report(sol.w, data)
+    reports["straight"] = planner.report(w_straight, data)
+    optimized = reports["optimized"].to_dict()
     optimized.update(
         status=sol.status.value, message=sol.message, iterations=sol.iterations,
         solve_time_s=sol.solve_time_s, smooth_cost=sol.cost, history=sol.history,
@@ -193,7 +170,7 @@ def _plan_scene(cfg, scene: Scene, frames, report) -> dict:
     )
     if sol.multistart:  # every start's local minimum (cost, path, status), best first
         optimized["multistart"] = sol.multistart
-    straight = planner.evaluate(w_straight, data)
+    straight = reports["straight"].to_dict()
     straight.update(status="straight", message="straight line, not optimized", iterations=0,
                     solve_time_s=0.0, breaks=path_breaks(planner, w_straight, data))
     result = {

@@ -137,7 +137,8 @@ class RecedingHorizon:
         of the previous plan; ``"straight"`` flies the equally spaced straight path. ``trial``
         selects the images (the simulator's noise). If ``frames`` is a list, one dict per plan
         is appended (estimate, prior, interest, plan, cameras whose images are taken, history
-        included) for figures.
+        included, and from the plan's report the information expected after it and its U)
+        for figures.
         """
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -155,12 +156,13 @@ class RecedingHorizon:
         remaining = None  # the free waypoints still ahead (K_left x 3)
         steps, flown, fallbacks = [], [current.copy()], 0
         for k in range(K + 1):
-            step, w, path, R = self._plan(mode, k, X, prior, (current, current_R), goal,
-                                          interest, remaining)
+            step, w, path, R, report = self._plan(mode, k, X, prior, (current, current_R),
+                                                  goal, interest, remaining, frames is not None)
             if frames is not None:
                 frames.append({"points": X.copy(), "prior": prior.copy(),
                                "interest": interest.copy(), "plan": path.copy(),
-                               "cameras": np.vstack([seen_before, *flown])})
+                               "cameras": np.vstack([seen_before, *flown]),
+                               **_expected(report)})
             nxt = path[1]
             # the plan's variables after its first waypoint (a warm start, theta included)
             remaining = self._advance(w, step.n_free) if step.n_free else None
@@ -196,9 +198,12 @@ class RecedingHorizon:
             total_solve_time_s=float(sum(s.solve_time_s for s in steps)), notes=notes,
             position_error=steps[-1].position_error, rotation_error=steps[-1].rotation_error)
 
-    def _plan(self, mode: str, k: int, X, prior, camera, goal, interest, remaining):
-        """Step ``k``'s report so far, the free waypoints flown, the plan (start to goal)
-        and the rotation of its next camera; ``camera`` the current ``(centre, R)``."""
+    def _plan(self, mode: str, k: int, X, prior, camera, goal, interest, remaining,
+              information: bool = False):
+        """Step ``k``'s report so far, the free waypoints flown, the plan (start to goal),
+        the rotation of its next camera and the plan's ``PlanReport`` (None when only the
+        goal is left; ``information``: with the per-point information); ``camera`` the
+        current ``(centre, R)``."""
         planner = self.planner
         current, current_R = camera
         n_free = int(self.options.waypoints) - k
@@ -209,14 +214,15 @@ class RecedingHorizon:
             step.status = "goal"
             if planner.options.orientation.goal == "given":
                 return step, np.zeros(0), path, np.asarray(
-                    planner.options.orientation.goal_rotation, dtype=float).reshape(3, 3)
+                    planner.options.orientation.goal_rotation, dtype=float).reshape(3, 3), None
             R = rotation_numeric(goal, interest, planner.options.up)
-            return step, np.zeros(0), path, R
+            return step, np.zeros(0), path, R, None
         data = planner.data(X, prior, current, goal, interest, start_rotation=current_R)
         problem, _ = planner.problem_and_solver(n_free)
         if remaining is None:
             remaining = problem.straight_waypoints(current, goal)
-        sol, w, report = plan_step(planner, data, remaining, n_free, mode == "optimized")
+        sol, w, report = plan_step(planner, data, remaining, n_free, mode == "optimized",
+                                   information=information)
         if sol is not None:
             step.status, step.iterations = sol.status.value, sol.iterations
             step.solve_time_s, step.improved = sol.solve_time_s, sol.improved
@@ -225,8 +231,8 @@ class RecedingHorizon:
         # towards the interest point, the pose checked)
         path = np.asarray(report.path)
         if problem.shape.n_theta:
-            return step, w, path, np.asarray(report.rotations[1])
-        return step, w, path, rotation_numeric(path[1], interest, planner.options.up)
+            return step, w, path, np.asarray(report.rotations[1]), report
+        return step, w, path, rotation_numeric(path[1], interest, planner.options.up), report
 
     def _advance(self, w: np.ndarray, n_free: int) -> np.ndarray:
         """The variables of the plan ``w`` (of ``n_free`` waypoints) without its first
@@ -270,6 +276,14 @@ class RecedingHorizon:
             first[mode].stats = TrialStats.of(per_trial[mode])
         return RecedingReport(trials=T, update_interest=bool(self.options.update_interest),
                               seeds=self.source.seeds, runs=first)
+
+
+def _expected(report) -> dict:
+    """A frame's entries from its plan's report: ``information`` (N, 6) expected after the
+    plan and its ``uncertainty`` U (none when only the goal was left)."""
+    if report is None:
+        return {}
+    return {"information": report.information, "uncertainty": float(report.uncertainty)}
 
 
 def run_receding(options: RecedingOptions, scene: Scene, planner: Planner,

@@ -254,13 +254,15 @@ class Planner:
                            references)
 
     # ------------------------------------------------------------------ reports
-    def report(self, w, data: ProblemData, n_free: int | None = None) -> PlanReport:
+    def report(self, w, data: ProblemData, n_free: int | None = None,
+               information: bool = False) -> PlanReport:
         """The ``PlanReport`` of a path (``report.plan_report``): hard visibility, over all
-        points of ``data`` of positive weight."""
+        points of ``data`` of positive weight; ``information``: with the per-point
+        information (``PlanReport.information``, for figures)."""
         problem, _ = self.problem_and_solver(n_free)
         sigma = self.options.poses.prior_sigma if self.pose_aware else None
         return plan_report(problem, w, data, self.options.cost.criterion, self.obstacles,
-                           sigma)
+                           sigma, information)
 
     def evaluate(self, w, data: ProblemData, n_free: int | None = None) -> dict:
         """``report(...).to_dict()``: the report as ``result.json`` holds it."""

@@ -74,7 +74,11 @@ class PlanReport:
     path : (M, 3) start to goal; rotations : (M, 3, 3) world-to-camera.
     uncertainty : U, the mean trace of the point covariances (the marginal one with
         estimated poses) [scene unit^2]; relative_uncertainty : U / U_0.
-    traces : (N,) per-point covariance traces (hard; of the problem's points).
+    traces : (N,) per-point covariance traces (hard, every point of the data; the marginal
+        ones with estimated poses) [scene unit^2].
+    information : (N, 6) SYM3 information of every point after the path's future images
+        with their poses known (``point_information``), where asked for (``plan_report``'s
+        ``information``; the figures' ellipsoids), else None.
     criterion, criterion_value, criterion_prior, relative_criterion : the criterion's name,
         V, V_0 (the prior alone) and V / V_0.
     path_cost : D; obstacle_cost : Phi; turning_cost : T (None without the turning term);
@@ -110,6 +114,7 @@ class PlanReport:
     relative_uncertainty_known_poses: float | None = None
     pose_prior_sigma: list | None = None
     rig_views: list | None = None
+    information: np.ndarray | None = None
 
     def to_dict(self) -> dict:
         """The report as ``result.json`` holds it (plain lists; the optional entries only
@@ -136,30 +141,41 @@ class PlanReport:
         return out
 
 
-def _all_points(problem, x: np.ndarray, data: ProblemData):
-    """``(U, D, Phi, V)`` over all points of ``data`` for a problem built on a subset: the
-    same formulas (hard visibility, guarded look-at poses, the problem's path terms,
-    ``criteria``) evaluated point-vectorized instead of through the problem's fixed-size
-    map."""
+def point_information(problem, x: np.ndarray, data: ProblemData) -> np.ndarray:
+    """(N, 6) SYM3 information of every point of ``data`` after the future cameras of the
+    variables ``x``: the prior plus each camera's (each rig camera's) hard-visibility
+    information with the problem's rotations (guarded look-at poses), point-vectorized
+    (any N: also the points a subset problem leaves out). With known poses its
+    ``trace_inv_sym3_array`` is the problem's hard per-point traces."""
     sh = problem.shape
     cams = problem.path(x, data.start, data.goal)[1:]
     if sh.rig:  # every camera of the rig at the body poses
-        L = data.prior6 + rig_information(sh.rig, data.points, problem.rotations(x, data)[1:],
-                                          cams, data.sigma, "hard")
-    elif sh.n_theta:  # the rotations the problem optimized
-        L = data.prior6 + information_from_views(sh.intrinsics, data.points,
-                                                 problem.rotations(x, data)[1:], cams,
-                                                 data.sigma, "hard")
-    else:
-        L = data.prior6 + look_at_information(sh.intrinsics, data.points, cams, data.interest,
-                                              sh.up, data.sigma, "hard", check=False)
+        return data.prior6 + rig_information(sh.rig, data.points,
+                                             problem.rotations(x, data)[1:], cams, data.sigma,
+                                             "hard")
+    if sh.n_theta or sh.goal_orientation == "given":  # the rotations of the problem
+        return data.prior6 + information_from_views(sh.intrinsics, data.points,
+                                                    problem.rotations(x, data)[1:], cams,
+                                                    data.sigma, "hard")
+    return data.prior6 + look_at_information(sh.intrinsics, data.points, cams, data.interest,
+                                             sh.up, data.sigma, "hard", check=False)
+
+
+def _all_points(problem, x: np.ndarray, data: ProblemData):
+    """``(U, D, Phi, V, traces)`` over all points of ``data`` for a problem built on a
+    subset: the same formulas (``point_information``, the problem's path terms,
+    ``criteria``) evaluated point-vectorized instead of through the problem's fixed-size
+    map."""
+    sh = problem.shape
+    L = point_information(problem, x, data)
     wp = np.asarray(x, dtype=float)[: 3 * sh.n_free]  # the waypoints
     terms = problem.path_terms.call({"w": wp, "start": data.start, "goal": data.goal,
                                      "q": data.q, "offset": data.offset})
     active = data.weights() > 0
     V = criteria.criterion_value(sh.measure, L, data.point_weights, data.n_effective)
-    return (float(np.mean(trace_inv_sym3_array(L[active]))), float(terms["D"]),
-            float(np.sum(np.square(np.asarray(terms["psi"])))), V, None)
+    traces = trace_inv_sym3_array(L)
+    return (float(np.mean(traces[active])), float(terms["D"]),
+            float(np.sum(np.square(np.asarray(terms["psi"])))), V, traces)
 
 
 def _estimated_poses(report: PlanReport, problem, x, data: ProblemData, pose_sigma,
@@ -175,6 +191,8 @@ def _estimated_poses(report: PlanReport, problem, x, data: ProblemData, pose_sig
     m = marginal_uncertainty(problem.shape.intrinsics, data.points, data.prior6, rotations,
                              list(cams), data.sigma, *pose_sigma, visibility="hard")
     U = m["U"] if subset else report.uncertainty
+    if subset:  # every point's marginal trace (the problem's cover its subset only)
+        report.traces = np.asarray(m["traces"], dtype=float)
     u0 = prior_uncertainty(data.prior6)
     T = turning_value(problem, x, data)
     report.uncertainty, report.relative_uncertainty = U, U / u0
@@ -187,10 +205,11 @@ def _estimated_poses(report: PlanReport, problem, x, data: ProblemData, pose_sig
 
 
 def plan_report(problem, x, data: ProblemData, criterion: str, obstacles=(),
-                pose_sigma=None) -> PlanReport:
+                pose_sigma=None, information: bool = False) -> PlanReport:
     """The ``PlanReport`` of the variables (or waypoints) ``x`` on ``data`` (all its points,
     the caller's data before any subset) for ``problem`` with ``criterion``; ``obstacles``
-    for the segment clearances; ``pose_sigma`` (rotation, position) with estimated poses."""
+    for the segment clearances; ``pose_sigma`` (rotation, position) with estimated poses;
+    ``information``: also the per-point information (``PlanReport.information``)."""
     x = problem.initial_variables(np.asarray(x, float), data)
     full = criterion_data(criterion, data)
     subset = data.points.shape[0] != problem.shape.n_points
@@ -215,7 +234,8 @@ def plan_report(problem, x, data: ProblemData, criterion: str, obstacles=(),
         turns=None if T is None else turn_angles(rotations).tolist(),
         segment_clearance=(segments.path_segment_clearance(path, obstacles) if obstacles
                            else None),
-        violation=violation(problem, x, p) if p is not None else None)
+        violation=violation(problem, x, p) if p is not None else None,
+        information=point_information(problem, x, full) if information else None)
     if problem.shape.rig:  # every camera's pose, per waypoint (rotations are the body's)
         report.rig_views = [[{"rotation": R.tolist(), "centre": c.tolist()} for R, c in views]
                             for views in rig_poses(problem.shape.rig, rotations, path)]
