@@ -26,19 +26,19 @@ def problem():
 
 
 @pytest.mark.parametrize(("name", "options", "match"), [
-    ("ipopt", {"foo": 1}, r"solver\.options\.foo: unknown CasADi ipopt option"),
-    ("ipopt", {"ipopt": {"max_iter": 3}}, r"solver\.options\.ipopt: write IPOPT options as "
+    ("ipopt", {"foo": 1}, r"SolverOptions\.options\.foo: unknown CasADi ipopt option"),
+    ("ipopt", {"ipopt": {"max_iter": 3}}, r"SolverOptions\.options\.ipopt: write IPOPT options as "
                                            r"dotted keys"),
-    ("ipopt", {"ipopt.max_iter": 3.5}, r"solver\.options\.ipopt\.max_iter: expected an "
+    ("ipopt", {"ipopt.max_iter": 3.5}, r"SolverOptions\.options\.ipopt\.max_iter: expected an "
                                        r"integer"),
-    ("ipopt", {"ipopt.max_iter": 2**31}, r"solver\.options\.ipopt\.max_iter"),
-    ("ipopt", {"ipopt.mu_strategy": "bogus"}, r"solver\.options\.ipopt\.mu_strategy: "
+    ("ipopt", {"ipopt.max_iter": 2**31}, r"SolverOptions\.options\.ipopt\.max_iter"),
+    ("ipopt", {"ipopt.mu_strategy": "bogus"}, r"SolverOptions\.options\.ipopt\.mu_strategy: "
                                               r"expected one of"),
-    ("ipopt", {"print_time": 3}, r"solver\.options\.print_time: expected a boolean"),
-    ("sqp", {"foo": 1}, r"solver\.options\.foo: unknown CasADi sqpmethod option"),
-    ("sqp", {"ipopt.max_iter": 3}, r"solver\.options\.ipopt\.max_iter: an IPOPT option"),
-    ("sqp", {"max_iter": "a"}, r"solver\.options\.max_iter: expected an integer"),
-    ("sqp", {"qpsol_options.foo": 1}, r"solver\.options\.qpsol_options\.foo: unknown qrqp"),
+    ("ipopt", {"print_time": 3}, r"SolverOptions\.options\.print_time: expected a boolean"),
+    ("sqp", {"foo": 1}, r"SolverOptions\.options\.foo: unknown CasADi sqpmethod option"),
+    ("sqp", {"ipopt.max_iter": 3}, r"SolverOptions\.options\.ipopt\.max_iter: an IPOPT option"),
+    ("sqp", {"max_iter": "a"}, r"SolverOptions\.options\.max_iter: expected an integer"),
+    ("sqp", {"qpsol_options.foo": 1}, r"SolverOptions\.options\.qpsol_options\.foo: unknown qrqp"),
 ])
 def test_bad_backend_options_fail_building_the_solver(problem, name, options, match):
     config = SolverOptions(name=name, hessian="gauss-newton", options=options)

@@ -174,12 +174,13 @@ def test_parse_synthetic_documentation():
 
 
 @pytest.mark.parametrize("options, pattern", [
-    ({"ipopt.foo": 1}, r"solver\.options\.ipopt\.foo: unknown IPOPT option; list them with "
+    ({"ipopt.foo": 1}, r"SolverOptions\.options\.ipopt\.foo: unknown IPOPT option; list them with "
                        r"'python -m nlpplan\.solvers\.backend_options ipopt'"),
     ({"ipopt.maxiter": 3}, r"did you mean max_iter"),
-    ({"foo": 1}, r"solver\.options\.foo: unknown CasADi ipopt option.*ipopt-casadi"),
-    ({"ipopt": {"max_iter": 3}}, r"solver\.options\.ipopt: write IPOPT options as dotted keys "
-                                 r"\('solver\.options\.ipopt\.max_iter: \.\.\.'\)"),
+    ({"foo": 1}, r"SolverOptions\.options\.foo: unknown CasADi ipopt option.*ipopt-casadi"),
+    ({"ipopt": {"max_iter": 3}}, r"SolverOptions\.options\.ipopt: write IPOPT options as "
+                                 r"dotted keys \('SolverOptions\.options\.ipopt\.max_iter: "
+                                 r"\.\.\.'\)"),
     ({"ipopt.max_iter": "a"}, r"ipopt\.max_iter: expected an integer with 0 <= max_iter, "
                               r"got 'a'"),
     ({"ipopt.tol": [1]}, r"ipopt\.tol: expected a number with 0 < tol, got \[1\]"),
@@ -245,7 +246,7 @@ def test_option_list_from_a_subprocess(monkeypatch):
 
 
 @pytest.mark.parametrize("options, pattern", [
-    ({"foo": 1}, r"solver\.options\.foo: unknown CasADi sqpmethod option; .*list them with "
+    ({"foo": 1}, r"SolverOptions\.options\.foo: unknown CasADi sqpmethod option; .*list them with "
                  r"'python -m nlpplan\.solvers\.backend_options sqpmethod'"),
     ({"max_iter_l": 1}, r"did you mean max_iter_ls"),
     ({"max_iter": "a"}, r"max_iter: expected an integer \(OT_INT\), got 'a'"),
@@ -255,7 +256,7 @@ def test_option_list_from_a_subprocess(monkeypatch):
     ({"hessian_approximation": "bogus"}, r"expected one of 'limited-memory', 'exact'"),
     ({"qpsol_options.fooo": 1}, r"qpsol_options\.fooo: unknown qrqp option"),
     ({"qpsol_options": {"max_iter": "x"}}, r"qpsol_options\.max_iter: expected an integer"),
-    ({"ipopt": {"max_iter": 3}}, r"solver\.options\.ipopt: an IPOPT option, but the solver "
+    ({"ipopt": {"max_iter": 3}}, r"SolverOptions\.options\.ipopt: an IPOPT option, but the solver "
                                  r"is sqp"),
     ({"ipopt.max_iter": 3}, r"an IPOPT option, but the solver is sqp"),
 ])
@@ -289,19 +290,21 @@ def test_backend_error_message_names_the_option():
     err = casadi_error("ipopt", {"ipopt": {"max_iter": 2147483648}})
     assert "Invalid options" in str(err)  # CasADi does not name it ...
     msg = bo.backend_error_message(err, {"ipopt": {"max_iter": 2147483648}})
-    assert msg.startswith("solver.options.ipopt.max_iter: 2147483648 is beyond")  # ... this does
+    # ... this does
+    assert msg.startswith("SolverOptions.options.ipopt.max_iter: 2147483648 is beyond")
     assert bo.backend_error_message(err).startswith("IPOPT refused an option value")
     err = casadi_error("ipopt", {"ipopt": {"fooo": 1}})
-    assert bo.backend_error_message(err).startswith("solver.options.ipopt.fooo: unknown IPOPT")
+    assert bo.backend_error_message(err).startswith(
+        "SolverOptions.options.ipopt.fooo: unknown IPOPT")
     err = casadi_error("ipopt", {"ipopt": {"max_iter": "a"}})
     assert bo.backend_error_message(err) == "type mismatch: an IPOPT option expects an integer"
     assert "got 'a'" in bo.backend_error_message(err, {"ipopt.max_iter": "a"})
     err = casadi_error("sqpmethod", {"max_iter_l": 1})
     msg = bo.backend_error_message(err)
-    assert msg.startswith("solver.options.max_iter_l: unknown CasADi sqpmethod option; did you "
-                          "mean max_iter_ls") and "\n" not in msg
+    assert msg.startswith("SolverOptions.options.max_iter_l: unknown CasADi sqpmethod option; "
+                          "did you mean max_iter_ls") and "\n" not in msg
     err = casadi_error("sqpmethod", {"max_iter": "a"})
-    assert bo.backend_error_message(err) == ("solver.options.max_iter: expected OT_INT, "
+    assert bo.backend_error_message(err) == ("SolverOptions.options.max_iter: expected OT_INT, "
                                              "got OT_STRING")
     assert bo.backend_error_message(RuntimeError(".../x.cpp:12: something\nbroke")) == "broke"
 
