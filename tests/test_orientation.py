@@ -475,7 +475,7 @@ def test_max_turn_holds_in_the_plan(solver):
                                solver=SolverOptions(name="lm")), len(X)).problem_and_solver()
 
 
-def test_session_flies_the_planned_rotations_and_warm_starts_theta():
+def test_session_flies_the_planned_rotations_and_warm_starts_theta(monkeypatch):
     from pathlib import Path
 
     from nlpplan.app.config import load_config
@@ -493,14 +493,16 @@ def test_session_flies_the_planned_rotations_and_warm_starts_theta():
     source = SimulatedImages(scene.points_true, po.intrinsics, po.sigma, 0)
     s = session_from_config(cfg)
     seen = []
-    orig = s._warm_theta
+    from nlpplan.loop import session as session_mod
 
-    def spy(planner, w0, data, K):
-        out = orig(planner, w0, data, K)
-        seen.append((K, out.size - w0.size, s._previous))
+    orig = session_mod.next_start
+
+    def spy(planner, previous, current, target, K):
+        out = orig(planner, previous, current, target, K)
+        seen.append((K, out.size - 3 * K, previous))
         return out
 
-    s._warm_theta = spy
+    monkeypatch.setattr(session_mod, "next_start", spy)
     plans = fly_simulated(s, source, scene.history_rotations, scene.history, trial=1)
     assert [p.n_free for p in plans] == [3, 2, 1, 0]
     for p in plans[:-1]:  # the planned rotations: zero roll, the plan's theta

@@ -15,7 +15,6 @@ from nlpplan.app.config import load_config
 from nlpplan.app.options import planner_options, session_from_config, session_options
 from nlpplan.app.scene import build_scene
 from nlpplan.errors import SessionError
-from nlpplan.loop import session as session_mod
 from nlpplan.loop.buckets import bucket_size, pad_data
 from nlpplan.loop.session import Session, SessionOptions, fly_simulated
 from nlpplan.loop.session_map import MapOptions
@@ -143,11 +142,16 @@ def test_fixed_horizon_and_goal_update():
 
 
 def test_warm_start_resamples_the_previous_path():
-    assert np.allclose(session_mod._resample(np.array([[0.0, 0, 0], [4.0, 0, 0]]), 3),
+    from nlpplan.loop.step import resample, warm_positions
+
+    assert np.allclose(resample(np.array([[0.0, 0, 0], [4.0, 0, 0]]), 3),
                        [1, 0, 0, 2, 0, 0, 3, 0, 0])
     # an L-shaped path of length 2 + 2: 3 points 1 apart along it
     poly = np.array([[0.0, 0, 0], [2.0, 0, 0], [2.0, 2, 0]])
-    assert np.allclose(session_mod._resample(poly, 3), [1, 0, 0, 2, 0, 0, 2, 1, 0])
+    assert np.allclose(resample(poly, 3), [1, 0, 0, 2, 0, 0, 2, 1, 0])
+    # no previous plan: the straight path, equally spaced (both loops' first start)
+    assert np.array_equal(warm_positions(None, [0.0, 0, 0], [4.0, 0, 0], 3),
+                          [1, 0, 0, 2, 0, 0, 3, 0, 0])
 
 
 def test_session_errors():

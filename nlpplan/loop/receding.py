@@ -37,7 +37,7 @@ from nlpplan.loop.report import (
     reconstruction_error,
 )
 from nlpplan.loop.sources import ImageSource, NoisyPoseImages, Views, simulated_source
-from nlpplan.loop.step import plan_step
+from nlpplan.loop.step import Previous, plan_step, warm_start
 from nlpplan.model.camera import rotation_numeric
 from nlpplan.model.information import look_at_information
 from nlpplan.planner import Planner, prior_uncertainty
@@ -153,19 +153,19 @@ class RecedingHorizon:
         interest = interest_point(o.interest, X)
         K = int(o.waypoints)
         u_initial = prior_uncertainty(prior)
-        remaining = None  # the free waypoints still ahead (K_left x 3)
+        previous = None  # the last plan (``step.Previous``): the next one's warm start
         steps, flown, fallbacks = [], [current.copy()], 0
         for k in range(K + 1):
             step, w, path, R, report = self._plan(mode, k, X, prior, (current, current_R),
-                                                  goal, interest, remaining, frames is not None)
+                                                  goal, interest, previous, frames is not None)
             if frames is not None:
                 frames.append({"points": X.copy(), "prior": prior.copy(),
                                "interest": interest.copy(), "plan": path.copy(),
                                "cameras": np.vstack([seen_before, *flown]),
                                **_expected(report)})
             nxt = path[1]
-            # the plan's variables after its first waypoint (a warm start, theta included)
-            remaining = self._advance(w, step.n_free) if step.n_free else None
+            n = 3 * step.n_free
+            previous = Previous(path, w[n:] if w.size > n else None, step.n_free, goal)
             obs, mask = self.source.capture(R, nxt, trial, k + 1)
             views.add(R, nxt, obs, mask, self.source.pose_measurement(R, nxt, trial, k + 1))
             X, ba = self.estimator.refine(views, X)
@@ -198,12 +198,13 @@ class RecedingHorizon:
             total_solve_time_s=float(sum(s.solve_time_s for s in steps)), notes=notes,
             position_error=steps[-1].position_error, rotation_error=steps[-1].rotation_error)
 
-    def _plan(self, mode: str, k: int, X, prior, camera, goal, interest, remaining,
+    def _plan(self, mode: str, k: int, X, prior, camera, goal, interest, previous,
               information: bool = False):
         """Step ``k``'s report so far, the free waypoints flown, the plan (start to goal),
         the rotation of its next camera and the plan's ``PlanReport`` (None when only the
         goal is left; ``information``: with the per-point information); ``camera`` the
-        current ``(centre, R)``."""
+        current ``(centre, R)``; ``previous`` the last plan (``step.warm_start``: the
+        optimized run starts from it, the straight run flies the rest of its line)."""
         planner = self.planner
         current, current_R = camera
         n_free = int(self.options.waypoints) - k
@@ -219,9 +220,8 @@ class RecedingHorizon:
             return step, np.zeros(0), path, R, None
         data = planner.data(X, prior, current, goal, interest, start_rotation=current_R)
         problem, _ = planner.problem_and_solver(n_free)
-        if remaining is None:
-            remaining = problem.straight_waypoints(current, goal)
-        sol, w, report = plan_step(planner, data, remaining, n_free, mode == "optimized",
+        w0 = warm_start(planner, previous, current, goal, n_free)
+        sol, w, report = plan_step(planner, data, w0, n_free, mode == "optimized",
                                    information=information)
         if sol is not None:
             step.status, step.iterations = sol.status.value, sol.iterations
@@ -233,21 +233,6 @@ class RecedingHorizon:
         if problem.shape.n_theta:
             return step, w, path, np.asarray(report.rotations[1]), report
         return step, w, path, rotation_numeric(path[1], interest, planner.options.up), report
-
-    def _advance(self, w: np.ndarray, n_free: int) -> np.ndarray:
-        """The variables of the plan ``w`` (of ``n_free`` waypoints) without its first
-        waypoint: its positions, and with orientation variables theirs (the first camera's
-        dropped): the next step's start."""
-        problem, _ = self.planner.problem_and_solver(n_free)
-        sh = problem.shape
-        w = np.asarray(w, dtype=float).reshape(-1)
-        if w.size != sh.n_variables or not sh.n_theta:
-            return w[3: 3 * n_free]
-        nxt, _ = self.planner.problem_and_solver(n_free - 1) if n_free > 1 else (None, None)
-        theta = w[3 * n_free + sh.orientation_dof:]
-        if nxt is None or theta.size != nxt.shape.n_theta:
-            return w[3: 3 * n_free]
-        return np.concatenate([w[3: 3 * n_free], theta])
 
     def _expected_uncertainty(self, X, prior, cameras, interest) -> float:
         """Hard-visibility U of ``prior`` plus the views from ``cameras`` looking at

@@ -34,10 +34,11 @@ blocks that step (2-3 s for a new shape, 0.1-0.2 s from the compile cache); ever
 ``Plan`` reports whether it built one and how long it took. The solve itself obeys
 ``solver.time_limit`` (an anytime result with its status).
 
-Warm starts: the previous plan's free waypoints, the first dropped when K fell by one, kept
-when K and the target are unchanged, otherwise the previous path (from the new centre
-through its remaining waypoints to the new target) resampled at K equal arc-length steps:
-across buckets and K alike.
+Warm starts (``step.warm_start``, the receding loop's too): the previous plan's free
+waypoints and orientation variables, the first dropped when K fell by one, kept when K and
+the target are unchanged, otherwise the previous path (from the new centre through its
+remaining waypoints to the new target) resampled at K equal arc-length steps: across
+buckets and K alike.
 """
 
 from __future__ import annotations
@@ -52,7 +53,8 @@ import numpy as np
 from nlpplan.errors import DegeneratePoseError, SessionError
 from nlpplan.loop.buckets import bucket_size, pad_data
 from nlpplan.loop.session_map import MapOptions, PointMap
-from nlpplan.loop.step import plan_step
+from nlpplan.loop.step import plan_step, warm_positions
+from nlpplan.loop.step import warm_start as next_start
 from nlpplan.model.camera import check_pose, check_rotation, rotation_numeric
 from nlpplan.model.cost import total_cost
 from nlpplan.model.information import look_at_information, trace_inv_sym3_array
@@ -353,7 +355,7 @@ class Session:
         compile_s = time.perf_counter() - t0 if built else 0.0
         if built:
             self.builds.append((B, K, compile_s))
-        w0 = self._warm_theta(planner, self.warm_start(data.start, data.goal, K), data, K)
+        w0 = next_start(planner, self._previous, data.start, data.goal, K)
         # Planner.plan is never worse than its start (the one never-worse check: the start
         # path comes back when the plan is worse under the hard visibility test)
         sol, w, report = plan_step(planner, data, w0, K, solve_data=pad_data(data, B))
@@ -373,38 +375,9 @@ class Session:
                     target=data.goal.copy(), interest=np.asarray(interest, float),
                     theta=np.asarray(w, float)[3 * K:].copy() if w.size > 3 * K else None)
 
-    def _warm_theta(self, planner: Planner, w0: np.ndarray, data, K: int) -> np.ndarray:
-        """``w0`` (3K waypoints) with the previous plan's orientation variables where its
-        waypoints are reused as they are (the first camera's dropped after it was flown);
-        ``w0`` alone otherwise (the solve then starts from the look-at cameras)."""
-        prev = self._previous
-        problem, _ = planner.problem_and_solver(K)
-        sh = problem.shape
-        if not sh.n_theta or prev is None or prev.theta is None:
-            return w0
-        same_target = np.allclose(prev.target, data.goal)
-        theta = None
-        if same_target and K == prev.n_free - 1:
-            theta = prev.theta[sh.orientation_dof:]
-        elif same_target and K == prev.n_free and np.allclose(prev.path[0], data.start):
-            theta = prev.theta
-        if theta is None or theta.size != sh.n_theta:
-            return w0
-        return np.concatenate([w0, theta])
-
     def warm_start(self, current, target, K: int) -> np.ndarray:
-        """Initial free waypoints (3K) from the previous plan (see the module notes)."""
-        prev = self._previous
-        current, target = np.asarray(current, float), np.asarray(target, float)
-        if prev is None or prev.n_free == 0:
-            return _resample(np.vstack([current, target]), K)
-        w = prev.path[1:-1]
-        same_target = np.allclose(prev.target, target)
-        if same_target and K == prev.n_free - 1:
-            return w[1:].reshape(-1)
-        if same_target and K == prev.n_free and np.allclose(prev.path[0], current):
-            return w.reshape(-1)
-        return _resample(np.vstack([current, w, target]), K)
+        """Initial free waypoints (3K) from the previous plan (``step.warm_positions``)."""
+        return warm_positions(self._previous, current, target, K)
 
     def _rotations(self, path: np.ndarray, interest) -> np.ndarray:
         up = self.planner_options.up
@@ -456,14 +429,6 @@ def _same_id(a, b) -> bool:
         return bool(a == b)
     except (ValueError, TypeError):
         return False
-
-
-def _resample(polyline: np.ndarray, K: int) -> np.ndarray:
-    """K interior points (3K) equally spaced by arc length along ``polyline`` (P, 3)."""
-    seg = np.linalg.norm(np.diff(polyline, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    t = s[-1] * np.arange(1, K + 1) / (K + 1)
-    return np.stack([np.interp(t, s, polyline[:, i]) for i in range(3)], axis=1).reshape(-1)
 
 
 def fly_simulated(session: Session, source, rotations, centres, trial: int = 0,
