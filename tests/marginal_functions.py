@@ -8,18 +8,28 @@ import casadi as ca
 
 from nlpplan.errors import ConfigError
 from nlpplan.model.camera import Intrinsics
-from nlpplan.model.information import SYM3
+from nlpplan.model.information import SYM3, trace_inv_sym3
 from nlpplan.model.marginal import (
-    CRITERIA,
     POSE_DOF,
     _check_visibility,
     _coupling_symbols,
     _point_blocks,
     _point_symbols,
     coupling_function,
-    criterion_weights,
     pose_jacobian_function,
 )
+
+CRITERIA = ("a", "relative-a", "d-opt")
+
+
+def criterion_weights(L0, n_points: int, criterion: str):
+    """Per-point weights ``rho`` (1 x N, CasADi) of a criterion linear in ``Sigma_i``:
+    ``1/N`` ("a") or ``1 / (N tr(L0_i^-1))`` ("relative-a"; needs invertible priors)."""
+    if criterion == "a":
+        return ca.DM.ones(1, n_points) / n_points
+    l6 = ca.SX.sym("L0", 6)
+    tr0 = ca.Function("prior_trace", [l6], [trace_inv_sym3(*ca.vertsplit(l6))])
+    return 1 / (n_points * tr0.map(n_points)(L0))
 
 
 def pose_jacobians(intr: Intrinsics, R, p, X):

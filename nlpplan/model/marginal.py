@@ -64,12 +64,10 @@ from nlpplan.model.camera import Intrinsics, project, project_points, projection
 from nlpplan.model.information import (
     SYM3,
     matrix_from_sym3,
-    trace_inv_sym3,
     visibility_weight,
 )
 
 POSE_DOF = 6
-CRITERIA = ("a", "relative-a", "d-opt")
 VISIBILITY = ("soft", "hard", "all")
 
 
@@ -440,16 +438,6 @@ def marginal_traces(t, Wt, S, n_points: int):
     from the mapped blocks (``Wt`` unmasked rows give the points' own values)."""
     quad = ca.sum1(Wt * ca.solve(S, Wt))  # 1 x 3N
     return t + ca.sum1(ca.reshape(quad, 3, n_points))
-
-
-def criterion_weights(L0, n_points: int, criterion: str):
-    """Per-point weights ``rho`` (1 x N, CasADi) of a criterion linear in ``Sigma_i``:
-    ``1/N`` ("a") or ``1 / (N tr(L0_i^-1))`` ("relative-a"; needs invertible priors)."""
-    if criterion == "a":
-        return ca.DM.ones(1, n_points) / n_points
-    l6 = ca.SX.sym("L0", 6)
-    tr0 = ca.Function("prior_trace", [l6], [trace_inv_sym3(*ca.vertsplit(l6))])
-    return 1 / (n_points * tr0.map(n_points)(L0))
 
 
 
