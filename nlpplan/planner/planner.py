@@ -105,9 +105,8 @@ class Planner:
             default = cls.default_hessian(base.shape) if cls is not None else ""
             problem = compile_problem(base, sc.compiled,
                                       exact_hessian=(sc.hessian or default) == "exact")
-            solver = make_solver(sc.name, problem, sc)
-            solver.on_iteration = self.callbacks.iteration
-            self._cache[K] = (problem, solver)
+            self._cache[K] = (problem, make_solver(sc.name, problem, sc))
+            self._cache[K][1].on_iteration = self.callbacks.iteration
         return self._cache[K]
 
     @property

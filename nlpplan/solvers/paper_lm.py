@@ -348,19 +348,18 @@ class PaperLMSolver(Solver):
                 r = self._residual(x, ctx)
                 return float(r @ r)
 
-            tau = opts.initial_tau(warm)
             with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
                 out = levenberg_marquardt(
                     normal, cost, w0, self._feasible_set(data, bound),
                     max_iter=int(self.config.max_iter), tol=float(self.config.tol),
-                    time_limit=self.config.time_limit, damping=opts.damping, tau=tau,
-                    acceptable_tol=opts.acceptable_tol, xtol=opts.xtol,
+                    time_limit=self.config.time_limit, tau=opts.initial_tau(warm),
+                    acceptable_tol=opts.acceptable_tol, xtol=opts.xtol, damping=opts.damping,
                     callback=self.on_iteration, name=self.name)
         except (RuntimeError, np.linalg.LinAlgError, FloatingPointError) as err:
             raise_if_interrupted(err)  # Ctrl-C inside a CasADi evaluation
             return self.result(w0, data, p, SolveStatus.FAILED, str(err).splitlines()[0], 0,
                                time.perf_counter() - t0, [])
-        seconds = time.perf_counter() - t0
-        return self.result(out.w, data, p, out.status, out.message, out.iterations, seconds,
-                           out.history, {"tau": out.tau, "jacobians": out.evaluations,
-                                         "damping": opts.damping, "warm": warm is not None})
+        extra = {"tau": out.tau, "jacobians": out.evaluations, "damping": opts.damping,
+                 "warm": warm is not None}
+        return self.result(out.w, data, p, out.status, out.message, out.iterations,
+                           time.perf_counter() - t0, out.history, extra)
