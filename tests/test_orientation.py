@@ -153,15 +153,22 @@ def test_gradient_and_hessians_match_central_differences(case):
     np.testing.assert_allclose(np.sum(r ** 2), cost(x), rtol=1e-10)
 
 
-@pytest.mark.parametrize("kwargs, word", [
-    ({"orientation": "roll"}, "camera.orientation"),
-    ({"orientation": "yaw", "pitch": 2.0}, "camera.pitch"),
-    ({"orientation": "yaw-pitch", "pitch_limits": (0.5, -0.5)}, "camera.pitch_limits"),
-    ({"orientation": "free", "goal_orientation": "up"}, "path.goal_orientation"),
+@pytest.mark.parametrize("kwargs, word, yaml", [
+    ({"orientation": "roll"}, "orientation", "camera.orientation"),
+    ({"orientation": "yaw", "pitch": 2.0}, "pitch", "camera.pitch"),
+    ({"orientation": "yaw-pitch", "pitch_limits": (0.5, -0.5)}, "pitch_limits",
+     "camera.pitch_limits"),
+    ({"orientation": "free", "goal_orientation": "up"}, "goal_orientation",
+     "path.goal_orientation"),
 ])
-def test_bad_orientation_settings_name_the_key(kwargs, word):
-    with pytest.raises(ConfigError, match=word):
+def test_bad_orientation_settings_name_the_key(kwargs, word, yaml):
+    # the core names its argument; the app's table names the config key
+    from nlpplan.app.config.keys import yaml_error
+
+    with pytest.raises(ConfigError, match=rf"^ProblemShape\.{word} must be") as err:
         ProblemShape(5, 2, INTR, **kwargs)
+    assert err.value.key == f"ProblemShape.{word}"
+    assert str(yaml_error(err.value)).startswith(f"{yaml} must be")
 
 
 # ------------------------------------------------------------------ solvers and planner
@@ -290,7 +297,7 @@ def test_paper_lm_refuses_max_turn():
 
     planner = Planner(PlannerOptions(intrinsics=INTR, orientation="yaw", gamma=1e-3,
                                      max_turn=0.5, solver=SolverOptions(name="paper-lm")), 10)
-    with pytest.raises(SolverError, match="camera.max_turn"):
+    with pytest.raises(SolverError, match="ProblemShape.max_turn"):
         planner.problem_and_solver()
 
 
@@ -468,7 +475,7 @@ def test_max_turn_holds_in_the_plan(solver):
                                solver=SolverOptions(name="lm")), len(X)).problem_and_solver()
 
 
-def test_session_flies_the_planned_rotations_and_warm_starts_theta():
+def test_session_flies_the_planned_rotations_and_warm_starts_theta(monkeypatch):
     from pathlib import Path
 
     from nlpplan.app.config import load_config
@@ -486,14 +493,16 @@ def test_session_flies_the_planned_rotations_and_warm_starts_theta():
     source = SimulatedImages(scene.points_true, po.intrinsics, po.sigma, 0)
     s = session_from_config(cfg)
     seen = []
-    orig = s._warm_theta
+    from nlpplan.loop import session as session_mod
 
-    def spy(planner, w0, data, K):
-        out = orig(planner, w0, data, K)
-        seen.append((K, out.size - w0.size, s._previous))
+    orig = session_mod.next_start
+
+    def spy(planner, previous, current, target, K):
+        out = orig(planner, previous, current, target, K)
+        seen.append((K, out.size - 3 * K, previous))
         return out
 
-    s._warm_theta = spy
+    monkeypatch.setattr(session_mod, "next_start", spy)
     plans = fly_simulated(s, source, scene.history_rotations, scene.history, trial=1)
     assert [p.n_free for p in plans] == [3, 2, 1, 0]
     for p in plans[:-1]:  # the planned rotations: zero roll, the plan's theta

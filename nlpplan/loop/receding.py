@@ -52,7 +52,7 @@ from nlpplan.loop.sources import (
     Views,
     simulated_source,
 )
-from nlpplan.loop.step import plan_step
+from nlpplan.loop.step import Previous, plan_step, warm_start
 from nlpplan.model.camera import rotation_numeric
 from nlpplan.model.information import look_at_information
 from nlpplan.model.rig import camera_pose, rig_information
@@ -157,7 +157,8 @@ class RecedingHorizon:
         of the previous plan; ``"straight"`` flies the equally spaced straight path. ``trial``
         selects the images (the simulator's noise). If ``frames`` is a list, one dict per plan
         is appended (estimate, prior, interest, plan, cameras whose images are taken, history
-        included) for figures.
+        included, and from the plan's report the information expected after it and its U)
+        for figures.
         """
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -172,18 +173,19 @@ class RecedingHorizon:
         interest = interest_point(o.interest, X)
         K = int(o.waypoints)
         u_initial = prior_uncertainty(prior)
-        remaining = None  # the free waypoints still ahead (K_left x 3)
+        previous = None  # the last plan (``step.Previous``): the next one's warm start
         steps, flown, fallbacks = [], [current.copy()], 0
         for k in range(K + 1):
-            step, w, path, R = self._plan(mode, k, X, prior, (current, current_R), goal,
-                                          interest, remaining)
+            step, w, path, R, report = self._plan(mode, k, X, prior, (current, current_R),
+                                                  goal, interest, previous, frames is not None)
             if frames is not None:
                 frames.append({"points": X.copy(), "prior": prior.copy(),
                                "interest": interest.copy(), "plan": path.copy(),
-                               "cameras": np.vstack([seen_before, *flown])})
+                               "cameras": np.vstack([seen_before, *flown]),
+                               **_expected(report)})
             nxt = path[1]
-            # the plan's variables after its first waypoint (a warm start, theta included)
-            remaining = self._advance(w, step.n_free) if step.n_free else None
+            n = 3 * step.n_free
+            previous = Previous(path, w[n:] if w.size > n else None, step.n_free, goal)
             n_seen = self._take_images(views, R, nxt, trial, k + 1)
             X, ba = self.estimator.refine(views, X)
             prior, bad = self.estimator.prior(X, views, start.fallback_prior)
@@ -215,9 +217,13 @@ class RecedingHorizon:
             total_solve_time_s=float(sum(s.solve_time_s for s in steps)), notes=notes,
             position_error=steps[-1].position_error, rotation_error=steps[-1].rotation_error)
 
-    def _plan(self, mode: str, k: int, X, prior, camera, goal, interest, remaining):
-        """Step ``k``'s report so far, the free waypoints flown, the plan (start to goal)
-        and the rotation of its next camera; ``camera`` the current ``(centre, R)``."""
+    def _plan(self, mode: str, k: int, X, prior, camera, goal, interest, previous,
+              information: bool = False):
+        """Step ``k``'s report so far, the free waypoints flown, the plan (start to goal),
+        the rotation of its next camera and the plan's ``PlanReport`` (None when only the
+        goal is left; ``information``: with the per-point information); ``camera`` the
+        current ``(centre, R)``; ``previous`` the last plan (``step.warm_start``: the
+        optimized run starts from it, the straight run flies the rest of its line)."""
         planner = self.planner
         current, current_R = camera
         n_free = int(self.options.waypoints) - k
@@ -232,12 +238,12 @@ class RecedingHorizon:
                 R = rotation_numeric(goal, interest, planner.options.up)
             step.planned_uncertainty = self._expected_uncertainty(X, prior, path[1:], interest,
                                                                   R)
-            return step, np.zeros(0), path, R
+            return step, np.zeros(0), path, R, None
         data = planner.data(X, prior, current, goal, interest, start_rotation=current_R)
         problem, _ = planner.problem_and_solver(n_free)
-        if remaining is None:
-            remaining = problem.straight_waypoints(current, goal)
-        sol, w, report = plan_step(planner, data, remaining, n_free, mode == "optimized")
+        w0 = warm_start(planner, previous, current, goal, n_free)
+        sol, w, report = plan_step(planner, data, w0, n_free, mode == "optimized",
+                                   information=information)
         if sol is not None:
             step.status, step.iterations = sol.status.value, sol.iterations
             step.solve_time_s, step.improved = sol.solve_time_s, sol.improved
@@ -246,8 +252,8 @@ class RecedingHorizon:
         # towards the interest point, the pose checked)
         path = np.asarray(report.path)
         if problem.shape.n_theta:
-            return step, w, path, np.asarray(report.rotations[1])
-        return step, w, path, rotation_numeric(path[1], interest, planner.options.up)
+            return step, w, path, np.asarray(report.rotations[1]), report
+        return step, w, path, rotation_numeric(path[1], interest, planner.options.up), report
 
     def _take_images(self, views: Views, R, p, trial: int, step: int) -> int:
         """The images of step ``step`` at the body pose ``(R, p)`` added to ``views``: one,
@@ -265,21 +271,6 @@ class RecedingHorizon:
             views.add(Rc, pc, obs, mask, None, cam)
             seen += int(mask.sum())
         return seen
-
-    def _advance(self, w: np.ndarray, n_free: int) -> np.ndarray:
-        """The variables of the plan ``w`` (of ``n_free`` waypoints) without its first
-        waypoint: its positions, and with orientation variables theirs (the first camera's
-        dropped): the next step's start."""
-        problem, _ = self.planner.problem_and_solver(n_free)
-        sh = problem.shape
-        w = np.asarray(w, dtype=float).reshape(-1)
-        if w.size != sh.n_variables or not sh.n_theta:
-            return w[3: 3 * n_free]
-        nxt, _ = self.planner.problem_and_solver(n_free - 1) if n_free > 1 else (None, None)
-        theta = w[3 * n_free + sh.orientation_dof:]
-        if nxt is None or theta.size != nxt.shape.n_theta:
-            return w[3: 3 * n_free]
-        return np.concatenate([w[3: 3 * n_free], theta])
 
     def _expected_uncertainty(self, X, prior, cameras, interest, R=None) -> float:
         """Hard-visibility U of ``prior`` plus the views from ``cameras`` looking at
@@ -324,6 +315,14 @@ def _check_rig_loop(planner: Planner, source) -> None:
         raise ConfigError(f"the receding loop with a rig takes one image per camera: its "
                           f"image source must implement RigImageSource.capture_camera, "
                           f"{type(source).__name__} does not")
+
+
+def _expected(report) -> dict:
+    """A frame's entries from its plan's report: ``information`` (N, 6) expected after the
+    plan and its ``uncertainty`` U (none when only the goal was left)."""
+    if report is None:
+        return {}
+    return {"information": report.information, "uncertainty": float(report.uncertainty)}
 
 
 def run_receding(options: RecedingOptions, scene: Scene, planner: Planner,

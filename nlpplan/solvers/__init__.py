@@ -17,6 +17,7 @@ from __future__ import annotations
 from nlpplan.errors import SolverError
 from nlpplan.solvers.base import OwnedOptions, Solver, SolveResult, SolverOptions, SolveStatus
 from nlpplan.solvers.ipopt import IpoptSolver
+from nlpplan.solvers.iterations import IterationInfo
 from nlpplan.solvers.lm import DampingOptions, LMOptions, LMSolver
 from nlpplan.solvers.paper_lm import PaperLMOptions, PaperLMSolver
 from nlpplan.solvers.sqp import SqpSolver
@@ -37,10 +38,11 @@ def make_solver(name: str, problem, config) -> Solver:
     try:
         cls = SOLVERS[name]
     except KeyError:
-        raise SolverError(f"solver.name must be one of {SOLVER_NAMES}, got {name!r}") from None
+        raise SolverError(f"SolverOptions.name must be one of {SOLVER_NAMES}, got {name!r}",
+                          key="SolverOptions.name") from None
     return cls(problem, SolverOptions.of(config))
 
 
-__all__ = ["HESSIANS", "SOLVERS", "SOLVER_NAMES", "DampingOptions", "LMOptions", "OwnedOptions",
-           "PaperLMOptions", "SolveResult", "SolveStatus", "Solver", "SolverOptions",
-           "make_solver"]
+__all__ = ["HESSIANS", "SOLVERS", "SOLVER_NAMES", "DampingOptions", "IterationInfo", "LMOptions",
+           "OwnedOptions", "PaperLMOptions", "SolveResult", "SolveStatus", "Solver",
+           "SolverOptions", "make_solver"]
