@@ -3,17 +3,18 @@
 A refactoring must not change any number: run this on the code before the change and on the
 code after it, then compare (timings, which the shared machine makes noisy, are skipped).
 
-    python experiments/compare_configs.py run OUT [--code DIR]   # OUT/<config>/result.json
+    python experiments/compare_configs.py run OUT [--code DIR] [--set KEY=VALUE ...]
     python experiments/compare_configs.py compare BEFORE AFTER [--exact]  # one a line
 
 ``run`` runs ``nlpplan run configs/NAME.yaml --out OUT/NAME`` for every shipped config with
 the overrides of ``OVERRIDES`` (fewer receding trials, no figures: the runs must stay small
 on a shared machine; the same overrides before and after), with ``--code DIR`` on the front of
 ``PYTHONPATH`` (default: this checkout), so that an older checkout's code can produce the
-"before" set. ``compare`` walks both JSON trees; keys that are timings (``TIMING``) are
-skipped, numbers equal within ``RTOL`` relative (or ``ATOL`` absolute; ``--exact``: none)
-count as equal, and the data files of two checkouts are the same file. It exits 1 when
-anything differs.
+"before" set; ``--set`` adds overrides to every run (e.g. ``visibility.model=fov``, a key the
+older code may not know, on the "after" run only). ``compare`` walks both JSON trees; keys
+that are timings (``TIMING``) are skipped, numbers equal within ``RTOL`` relative (or
+``ATOL`` absolute; ``--exact``: none) count as equal, and the data files of two checkouts
+are the same file. It exits 1 when anything differs.
 """
 
 from __future__ import annotations
@@ -39,13 +40,14 @@ TIMING = re.compile(r"(time|seconds|_s$|elapsed|duration|date|version|build_s)")
 RTOL, ATOL = 1e-9, 1e-15
 
 
-def run(out: Path, code: Path) -> None:
-    """Run every shipped config into ``out/<name>`` with the code of ``code``."""
+def run(out: Path, code: Path, extra: list | None = None) -> None:
+    """Run every shipped config into ``out/<name>`` with the code of ``code`` (``extra``:
+    more ``KEY=VALUE`` overrides for every config)."""
     env = dict(os.environ, PYTHONPATH=f"{code}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
     for cfg in CONFIGS:
         name = cfg.stem
         sets = []
-        for kv in COMMON + OVERRIDES.get(name, []):
+        for kv in COMMON + OVERRIDES.get(name, []) + list(extra or []):
             sets += ["--set", kv]
         cmd = [sys.executable, "-m", "nlpplan", "run", str(cfg), "--out", str(out / name),
                "--quiet", *sets]
@@ -108,7 +110,8 @@ def compare(before: Path, after: Path) -> int:
 if __name__ == "__main__":
     if len(sys.argv) >= 3 and sys.argv[1] == "run":
         code = Path(sys.argv[sys.argv.index("--code") + 1]) if "--code" in sys.argv else ROOT
-        run(Path(sys.argv[2]).resolve(), code.resolve())
+        extra = [sys.argv[i + 1] for i, a in enumerate(sys.argv[:-1]) if a == "--set"]
+        run(Path(sys.argv[2]).resolve(), code.resolve(), extra)
     elif len(sys.argv) in (4, 5) and sys.argv[1] == "compare":
         if sys.argv[4:] == ["--exact"]:
             RTOL, ATOL = 0.0, 0.0

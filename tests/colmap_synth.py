@@ -32,11 +32,14 @@ def project(cam, R, centre, X) -> tuple[np.ndarray, np.ndarray]:
 
 
 def write_model(folder: Path, names, camera_ids, point_ids=None, X=None,
-                cameras=CAMERAS, spacing: float = 0.5) -> dict:
+                cameras=CAMERAS, spacing: float = 0.5, miss: float = 0.0,
+                seed: int = 0) -> dict:
     """Write ``cameras.txt``, ``images.txt``, ``points3D.txt``: image ``k`` named
     ``names[k]`` with camera ``camera_ids[k]`` at x = ``spacing * k`` (identity rotation),
-    image ids 1.. in the given order, the points ``X`` with ``point_ids``. Returns the truth:
-    ``X``, ``point_ids``, ``centres``, ``R``."""
+    image ids 1.. in the given order, the points ``X`` with ``point_ids``; each in-image
+    point is observed, or with ``miss > 0`` missed at that rate (random, ``seed``: the
+    negative evidence of the learned visibility model). Returns the truth: ``X``,
+    ``point_ids``, ``centres``, ``R``."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     X = wall_points() if X is None else X
@@ -47,8 +50,11 @@ def write_model(folder: Path, names, camera_ids, point_ids=None, X=None,
                  for cid, (w, h, fx, fy, cx, cy) in cameras.items()]
     (folder / "cameras.txt").write_text("# cameras\n" + "\n".join(cam_lines) + "\n")
     img_lines, tracks = [], {pid: [] for pid in point_ids}
+    rng = np.random.default_rng(seed)
     for k, (name, cid) in enumerate(zip(names, camera_ids, strict=True)):
         uv, inside = project(cameras[cid], R, centres[k], X)
+        if miss > 0:
+            inside = inside & (rng.uniform(size=inside.size) >= miss)
         kps = []
         for i in np.flatnonzero(inside):
             tracks[point_ids[i]].append((k + 1, len(kps)))

@@ -69,6 +69,20 @@ def information(K, k1, k2, width, height, R, p, X, sigma, sharpness, inset=0.0):
     return w[:, None, None] * np.einsum("nai,naj->nij", J, J) / sigma**2
 
 
+def detection_probability(X, c, R, params, far_coef, axis_coef):
+    """(N,) the learned visibility model's probability, its formula written out (angles and
+    distances by numpy): ``z = b - a (1 - cos(ray, n)) - s (l - m)^2 + g (l - m)
+    - h (1 - cos(axis, X - c))``, ``p = 1 / (1 + exp(-z))``."""
+    ray = c[None, :] - X
+    dist = np.linalg.norm(ray, axis=1)
+    cos_n = np.einsum("ij,ij->i", ray, params[:, :3]) / dist
+    cos_axis = (X - c[None, :]) @ R[2] / dist
+    dl = np.log(dist) - params[:, 5]
+    z = (params[:, 3] - params[:, 4] * (1 - cos_n) - params[:, 6] * dl**2 + far_coef * dl
+         - axis_coef * (1 - cos_axis))
+    return 1 / (1 + np.exp(-z))
+
+
 def uncertainty(prior, L_list):
     """U = mean trace(inv(prior + sum L))."""
     L = prior + sum(L_list)

@@ -350,10 +350,19 @@ def _recompute_u(result, scene):
     k1, k2 = cam["distortion"]
     up, c = np.array(cam["up"], float), scene["interest"]
     out = {}
+    learned = result["visibility"]["model"] == "learned"  # expected information: p_ij times
     for which in ("optimized", "straight"):
         P = np.array(result[which]["path"])
-        Ls = [ref.information(K, k1, k2, cam["width"], cam["height"], ref.look_at(p, c, up), p,
-                              scene["points"], cam["sigma"], None) for p in P[1:]]
+        Ls = []
+        for p in P[1:]:
+            R = ref.look_at(p, c, up)
+            L = ref.information(K, k1, k2, cam["width"], cam["height"], R, p, scene["points"],
+                                cam["sigma"], None)
+            if learned:
+                L = L * ref.detection_probability(scene["points"], p, R,
+                                                  scene["visibility_params"],
+                                                  *scene["visibility_globals"])[:, None, None]
+            Ls.append(L)
         out[which] = ref.uncertainty(scene["prior"], Ls)
     return out
 
@@ -373,6 +382,8 @@ def test_run_on_crane_mast_end_to_end(tmp_path, capsys):
     for which, U in _recompute_u(result, scene).items():
         assert result[which]["uncertainty"] == pytest.approx(U, rel=1e-6)
     assert result["optimized"]["cost"] <= result["straight"]["cost"]
+    assert result["visibility"]["model"] == "learned"  # the default on a COLMAP map
+    assert scene["visibility_params"].shape == (2003, 7)
 
 
 @pytest.mark.slow

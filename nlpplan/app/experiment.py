@@ -56,7 +56,9 @@ def _write_scene(path: Path, scene: Scene, interest, cfg=None, result=None) -> N
     model ``camera_model`` (``camera.CAMERA_MODELS``) with its ``distortion`` coefficients
     in the model's order (``Intrinsics.distortion``: COLMAP's order after fx, fy, cx, cy;
     all of them, e.g. p1, p2 of ``opencv``, k3, k4 of ``opencv_fisheye``) and ``sigma``
-    [px]."""
+    [px]; a plan with the learned visibility model adds the points' ``visibility_params``
+    (N x 7, ``visibility_model.POINT_PARAMS``) and ``visibility_globals`` (far_coef,
+    axis_coef)."""
     arrays = {"points": scene.points, "prior": matrix_from_sym3(scene.prior),
               "history": scene.history, "history_rotations": scene.history_rotations,
               "interest": np.asarray(interest, float)}
@@ -65,6 +67,10 @@ def _write_scene(path: Path, scene: Scene, interest, cfg=None, result=None) -> N
         if "rotations" in rep:
             arrays[f"path_{plan}"] = np.asarray(rep["path"], float)
             arrays[f"rotations_{plan}"] = np.asarray(rep["rotations"], float)
+    if (result or {}).get("visibility", {}).get("model") == "learned":
+        arrays["visibility_params"] = scene.visibility.params
+        arrays["visibility_globals"] = np.array([scene.visibility.far_coef,
+                                                 scene.visibility.axis_coef])
     if cfg is not None:
         intr = cfg.camera.intrinsics()
         arrays["intrinsics"] = np.array([intr.fx, intr.fy, intr.cx, intr.cy, intr.width,

@@ -14,7 +14,7 @@ import numpy as np
 from nlpplan.app.options import planner_options, solver_options
 from nlpplan.app.output import check_target, write_marker
 from nlpplan.app.runs import check_goal
-from nlpplan.app.scene import build_scene
+from nlpplan.app.scene import build_scene, visibility_model
 from nlpplan.codegen.export import export_planner
 from nlpplan.errors import ConfigError
 from nlpplan.planner import Planner
@@ -51,8 +51,8 @@ def export_config(cfg, out_dir: str | os.PathLike, force: bool = False) -> dict:
     t0 = time.perf_counter()
     scene = build_scene(cfg)
     # The planner only for the shape and the parameter values of the config.
-    planner = Planner(planner_options(cfg.with_overrides({"solver.compiled": False})),
-                      scene.n_points)
+    planner = Planner(planner_options(cfg.with_overrides({"solver.compiled": False}),
+                                      visibility_model(cfg, scene)), scene.n_points)
     # the pose-aware problem with cost.poses: estimated (its data carries the sigmas)
     kind = MarginalViewPathProblem if planner.pose_aware else ViewPathProblem
     problem = kind(planner.shape(int(cfg.path.waypoints)))
@@ -61,7 +61,7 @@ def export_config(cfg, out_dir: str | os.PathLike, force: bool = False) -> dict:
     check_goal(cfg, cfg.path.goal, interest, start)
     data = planner.data(scene.points, scene.prior, start, np.asarray(cfg.path.goal, float),
                         interest,
-                        start_rotation=scene.history_rotations[-1])
+                        start_rotation=scene.history_rotations[-1], **scene.visibility_data())
     info = export_planner(problem, data, solver_options(cfg), out, name=cfg.name,
                           bound_kind=cfg.bound, extra={"config": cfg.to_dict()}, started=t0,
                           criterion=planner.options.cost.criterion,

@@ -36,9 +36,10 @@ def solver_options(cfg) -> SolverOptions:
                          options=s.options)
 
 
-def planner_options(cfg) -> PlannerOptions:
+def planner_options(cfg, visibility_model: str | None = None) -> PlannerOptions:
     """The ``PlannerOptions`` of a config (obstacles built with
-    ``model.obstacles.build_obstacles``)."""
+    ``model.obstacles.build_obstacles``); ``visibility_model`` replaces the config's
+    (``Config.visibility_model``) when given."""
     obstacles = ()
     if cfg.obstacles:
         from nlpplan.model.obstacles import build_obstacles
@@ -47,6 +48,7 @@ def planner_options(cfg) -> PlannerOptions:
     cam, cost, vis = cfg.camera, cfg.cost, cfg.visibility
     visibility = VisibilityOptions(sharpness=vis.sharpness, inset=vis.inset,
                                    continuation=vis.continuation, gap_tol=vis.gap_tol,
+                                   model=visibility_model or cfg.visibility_model,
                                    **({} if vis.edge is None else {"edge": vis.edge}))
     return PlannerOptions(
         intrinsics=cam.intrinsics(), up=tuple(float(u) for u in cam.up), sigma=cam.sigma,
@@ -116,5 +118,11 @@ def session_options(cfg) -> SessionOptions:
 
 
 def session_from_config(cfg) -> Session:
-    """``Session(planner_options(cfg), session_options(cfg))``: an empty online session."""
-    return Session(planner_options(cfg), session_options(cfg))
+    """``Session(planner_options(cfg), session_options(cfg))``: an empty online session.
+    The session's map is not fitted to the learned visibility model (yet): it plans with
+    the field-of-view model, and an explicit ``visibility.model: learned`` is an error."""
+    if cfg.visibility.model == "learned":
+        raise ConfigError("visibility.model: learned is not available in online sessions "
+                          "(nlpplan replay, nlpplan.Session) yet: their maps are not fitted "
+                          "to it; use visibility.model: fov")
+    return Session(planner_options(cfg, "fov"), session_options(cfg))

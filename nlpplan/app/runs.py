@@ -15,7 +15,7 @@ import numpy as np
 from nlpplan.app.interrupts import reraise_pending
 from nlpplan.app.options import planner_options, receding_result
 from nlpplan.app.progress import compile_estimate_s
-from nlpplan.app.scene import build_scene
+from nlpplan.app.scene import build_scene, visibility_model
 from nlpplan.errors import NlpplanError
 from nlpplan.model.camera import check_pose, rotation_numeric
 from nlpplan.model.information import information_from_views, trace_inv_sym3_array
@@ -34,20 +34,35 @@ BOUND_RTOL = 1e-9
 def expected_information(cfg, scene: Scene, path: np.ndarray, interest,
                          rotations=None) -> np.ndarray:
     """Prior plus the hard-visibility information of the future cameras of ``path``
-    (all but the start), (N, 6): the expected information after flying the path."""
+    (all but the start), (N, 6): the expected information after flying the path (with
+    the learned visibility model, each view's times its detection probability)."""
+    if visibility_model(cfg, scene) == "learned":
+        return information_after(cfg, scene.points, scene.prior, path, interest, rotations,
+                                 scene.visibility)
     return information_after(cfg, scene.points, scene.prior, path, interest, rotations)
 
 
-def information_after(cfg, points, prior, path, interest, rotations=None) -> np.ndarray:
+def information_after(cfg, points, prior, path, interest, rotations=None,
+                      fit=None) -> np.ndarray:
     """``prior`` (N, 6) plus the hard-visibility information of ``points`` from the cameras
     of ``path`` but its start (``cfg.camera``), with ``rotations`` (M, 3, 3, world-to-camera,
-    start to goal: a plan's ``rotations``), or each looking at ``interest`` when None."""
+    start to goal: a plan's ``rotations``), or each looking at ``interest`` when None;
+    ``fit`` (a ``VisibilityFit`` of ``points``): the learned model's expected information
+    (``visibility_model.learned_information``)."""
     intr = cfg.camera.intrinsics()
     cams = np.asarray(path)[1:]
     if rotations is None:
         Rs = [rotation_numeric(p, interest, cfg.camera.up) for p in cams]
     else:
         Rs = list(np.asarray(rotations, dtype=float)[1:])
+    if fit is not None:
+        from nlpplan.app.config.rig import rig_cameras
+        from nlpplan.model.visibility_model import learned_information
+
+        rig = rig_cameras(cfg) if cfg.rig else ()
+        sigma = rig[0].sigma if rig else cfg.camera.sigma
+        return prior + learned_information(intr, points, Rs, cams, sigma, fit.params,
+                                           fit.far_coef, fit.axis_coef, rig)
     if cfg.rig:  # every camera of the rig at the body poses
         from nlpplan.app.config.rig import rig_cameras
         from nlpplan.model.rig import rig_information
@@ -165,14 +180,15 @@ def _plan_scene(cfg, scene: Scene, frames, report) -> dict:
               f"{compile_estimate_s(cfg.path.waypoints, cfg.cost.poses):.0f} s on 2 cores, then "
               "loads from the cache in 0.1-0.2 s)" if cfg.solver.compiled is not False
               else ""))
-    planner, progress = run_planner(planner_options(cfg), scene.n_points, report)
+    model = visibility_model(cfg, scene)
+    planner, progress = run_planner(planner_options(cfg, model), scene.n_points, report)
     start = scene.history[-1]
     goal = np.asarray(cfg.path.goal, dtype=float)
     interest = interest_point(cfg.path.interest, scene.points)
     check_goal(cfg, goal, interest, start)
     # the start camera's real rotation (a COLMAP scene's start image's; look-at otherwise)
     data = planner.data(scene.points, scene.prior, start, goal, interest,
-                        start_rotation=scene.history_rotations[-1])
+                        start_rotation=scene.history_rotations[-1], **scene.visibility_data())
     problem, _ = planner.problem_and_solver()
     build_s = time.perf_counter() - t0
     bounds = planner.bounds(data)
@@ -197,6 +213,7 @@ def _plan_scene(cfg, scene: Scene, frames, report) -> dict:
     result = {
         "name": cfg.name,
         "scene": {"kind": cfg.scene.kind, "n_points": scene.n_points, "notes": scene.notes},
+        "visibility": scene.visibility_summary(model),
         "u_prior": prior_uncertainty(scene.prior),
         "criterion": cfg.cost.criterion,
         "bound": bounds,

@@ -12,7 +12,23 @@ from nlpplan.scenes.colmap_pycolmap import read_any_model
 from nlpplan.scenes.files import file_scene
 from nlpplan.scenes.simulated import PointLayout, simulated_scene
 
-__all__ = ["build_scene", "point_layout"]
+__all__ = ["build_scene", "point_layout", "visibility_model"]
+
+
+def _fit_request(cfg) -> str | None:
+    """``colmap_scene``'s ``fit_visibility`` for the config's visibility model: required
+    when ``visibility.model: learned`` is written, tried by default, None for ``fov``."""
+    if cfg.visibility_model != "learned":
+        return None
+    return "required" if cfg.visibility.model == "learned" else "default"
+
+
+def visibility_model(cfg, scene: Scene) -> str:
+    """The visibility model a run of ``cfg`` plans ``scene`` with: ``cfg.visibility_model``,
+    or ``fov`` where the default ``learned`` could not be fitted (``scene.visibility`` None,
+    the scene's notes say why)."""
+    model = cfg.visibility_model
+    return "fov" if model == "learned" and scene.visibility is None else model
 
 
 def point_layout(scene_cfg) -> PointLayout:
@@ -45,5 +61,6 @@ def build_scene(cfg, rng: np.random.Generator | None = None) -> Scene:
                             box_percentile=sc.box_percentile, read=read_any_model,
                             max_reprojection_error=sc.max_reprojection_error,
                             positive_depth=sc.positive_depth,
-                            min_triangulation_angle=sc.min_triangulation_angle)
+                            min_triangulation_angle=sc.min_triangulation_angle,
+                            fit_visibility=_fit_request(cfg))
     raise SceneError(f"scene.kind must be one of {SCENE_KINDS}, got {kind!r}")

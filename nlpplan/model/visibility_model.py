@@ -138,6 +138,27 @@ def expected_information(intr: Intrinsics, X, rotations, centres, sigma: float, 
     return total
 
 
+def learned_information(intr: Intrinsics, X, rotations, centres, sigma: float, params,
+                        far_coef: float, axis_coef: float, rig=()) -> np.ndarray:
+    """``expected_information`` of the cameras at ``rotations``, ``centres`` (M poses), or
+    with a ``rig`` (``model.rig``) of every rig camera at those body poses (camera ``k``
+    with its intrinsics and the noise ``sigma * rig[k].sigma / rig[0].sigma`` [px], as
+    ``rig.rig_information``) [1 / scene unit^2]."""
+    if not rig:
+        return expected_information(intr, X, list(rotations), list(centres), sigma, params,
+                                    far_coef, axis_coef)
+    from nlpplan.model.rig import rig_poses
+
+    poses = rig_poses(rig, rotations, centres)
+    total = np.zeros((np.asarray(X).reshape(-1, 3).shape[0], len(SYM3)))
+    for k, cam in enumerate(rig):
+        total += expected_information(cam.intrinsics, X, [v[k][0] for v in poses],
+                                      [v[k][1] for v in poses],
+                                      sigma * (cam.sigma / rig[0].sigma), params, far_coef,
+                                      axis_coef)
+    return total
+
+
 def symbolic_probability_function() -> ca.Function:
     """``p = visibility_p(X, c, R, params, far_coef, axis_coef)`` for one point (SX), the
     form a cost term or the C export embeds."""

@@ -18,6 +18,7 @@ import casadi as ca
 import numpy as np
 
 from nlpplan.codegen import compile_problem
+from nlpplan.errors import ConfigError
 from nlpplan.model import constraints as cons
 from nlpplan.model import criteria
 from nlpplan.planner import prepare as prep
@@ -42,6 +43,19 @@ class PlanCallbacks:
 
     interrupt: Callable[[], None] = _nothing
     solved: Callable[[SolveResult], None] = _nothing
+
+
+def _visibility_data(model: str, params, globals_) -> dict:
+    """``ProblemData``'s learned-model keywords for ``visibility.model`` (none for fov);
+    ``ConfigError`` when ``learned`` has no parameters."""
+    if model != "learned":
+        return {}
+    if params is None:
+        raise ConfigError("visibility.model: learned needs the points' fitted visibility "
+                          "parameters (Planner.data(visibility_params=(N, 7), "
+                          "visibility_globals=(far_coef, axis_coef)), e.g. a COLMAP scene's "
+                          "fit); a map without observations plans with visibility.model: fov")
+    return {"visibility_params": params, "visibility_globals": globals_}
 
 
 class Planner:
@@ -80,7 +94,7 @@ class Planner:
             measure=criteria.measure_of(o.cost.criterion),
             edge_inset=float(o.visibility.inset), orientation=orient.mode, pitch=orient.pitch,
             pitch_limits=tuple(orient.pitch_limits), goal_orientation=orient.goal,
-            turning=o.turning, rig=o.rig,
+            turning=o.turning, rig=o.rig, visibility_model=o.visibility.model,
             max_turn=float("inf") if orient.max_turn is None else float(orient.max_turn))
 
     def has_problem(self, n_free: int | None = None) -> bool:
@@ -109,18 +123,21 @@ class Planner:
 
     # ------------------------------------------------------------------ prepare
     def data(self, points, prior6, start, goal, interest, start_rotation=None,
-             goal_rotation=None) -> ProblemData:
+             goal_rotation=None, visibility_params=None, visibility_globals=None):
         """Parameter values for one solve, with the options' weights (and the pose prior,
         a ``MarginalProblemData``, with estimated poses); ``start_rotation`` the current
         camera's world-to-camera rotation (None: its look-at one), ``goal_rotation`` the
-        goal's (None: ``orientation.goal_rotation``)."""
+        goal's (None: ``orientation.goal_rotation``); ``visibility_params`` (N, 7),
+        ``visibility_globals`` (2): the learned model's (needed by it, ignored by fov)."""
         o, c = self.options, self.options.cost
         if goal_rotation is None and o.orientation.goal_rotation is not None:
             goal_rotation = np.asarray(o.orientation.goal_rotation, dtype=float).reshape(3, 3)
         kw = dict(points=points, prior=prior6, start=start, goal=goal, interest=interest,
                   alpha=c.alpha, q=c.q, offset=c.offset, beta=c.beta,
                   sharpness=o.sharpness_px, sigma=o.sigma, gamma=c.gamma,
-                  start_rotation=start_rotation, goal_rotation=goal_rotation)
+                  start_rotation=start_rotation, goal_rotation=goal_rotation,
+                  **_visibility_data(o.visibility.model, visibility_params,
+                                     visibility_globals))
         if self.pose_aware:
             rs, ps = o.poses.prior_sigma
             return MarginalProblemData(**kw, rotation_sigma=rs, position_sigma=ps)

@@ -87,9 +87,11 @@ def planning_data(criterion: str, n_planned: int, data: ProblemData) -> ProblemD
     scale = n / n_planned
     rho = None if data.point_weights is None else data.point_weights[idx]
     n_eff = None if data.n_effective is None else data.n_effective * n_planned / n
+    vis = {} if data.visibility_params is None else {
+        "visibility_params": data.visibility_params[idx]}  # the subset's own parameters
     return prepared(data, points=data.points[idx], prior=data.prior6[idx],
                     alpha=data.alpha * scale, beta=data.beta * scale, point_weights=rho,
-                    n_effective=n_eff)
+                    n_effective=n_eff, **vis)
 
 
 def criterion_prior(criterion: str, data: ProblemData) -> float:

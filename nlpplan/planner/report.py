@@ -23,6 +23,7 @@ from nlpplan.model.information import (
     trace_inv_sym3_array,
 )
 from nlpplan.model.rig import rig_information, rig_poses
+from nlpplan.model.visibility_model import learned_information
 from nlpplan.planner.prepare import criterion_data, criterion_prior, prior_uncertainty
 from nlpplan.problem import ProblemData
 
@@ -143,7 +144,12 @@ def _all_points(problem, x: np.ndarray, data: ProblemData):
     map."""
     sh = problem.shape
     cams = problem.path(x, data.start, data.goal)[1:]
-    if sh.rig:  # every camera of the rig at the body poses
+    if sh.learned:  # every view's information times its detection probability
+        params, (far, axis) = data.visibility()
+        L = data.prior6 + learned_information(sh.intrinsics, data.points,
+                                              problem.rotations(x, data)[1:], cams,
+                                              data.sigma, params, far, axis, sh.rig)
+    elif sh.rig:  # every camera of the rig at the body poses
         L = data.prior6 + rig_information(sh.rig, data.points, problem.rotations(x, data)[1:],
                                           cams, data.sigma, "hard")
     elif sh.n_theta:  # the rotations the problem optimized

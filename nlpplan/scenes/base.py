@@ -38,6 +38,11 @@ class Scene:
     observations : per history camera, (N, 2) pixels and (N,) mask (simulated scenes), for
         bundle adjustment in the receding horizon.
     notes : what was done to the input (points dropped, ...), reported in result.json.
+    has_map_observations : whether the map carries its observations (which images saw which
+        points: a COLMAP model), the evidence the learned visibility model is fitted to.
+    visibility : the learned visibility model fitted to them
+        (``visibility_evidence.VisibilityFit``), when the builder was asked to fit it; None
+        otherwise.
     """
 
     points: np.ndarray
@@ -47,10 +52,34 @@ class Scene:
     points_true: np.ndarray | None = None
     observations: list = field(default_factory=list)
     notes: list = field(default_factory=list)
+    has_map_observations: bool = False
+    visibility: object | None = None
 
     @property
     def n_points(self) -> int:
         return int(self.points.shape[0])
+
+    def visibility_data(self) -> dict:
+        """The learned model's keywords of ``Planner.data`` (``visibility_params``,
+        ``visibility_globals``), empty without a fit."""
+        fit = self.visibility
+        if fit is None:
+            return {}
+        return {"visibility_params": fit.params,
+                "visibility_globals": (fit.far_coef, fit.axis_coef)}
+
+    def visibility_summary(self, model: str) -> dict:
+        """``result.json["visibility"]``: the model planned with and, for ``learned``, a
+        summary of the fit (pairs, observed pairs, mean log-likelihood per pair [nats], the
+        globals)."""
+        out = {"model": model}
+        fit = self.visibility
+        if model == "learned" and fit is not None:
+            out["fit"] = {"n_pairs": int(fit.n_pairs), "n_positive": int(fit.n_positive),
+                          "log_likelihood": float(fit.log_likelihood),
+                          "far_coef": float(fit.far_coef), "axis_coef": float(fit.axis_coef),
+                          "n_points": int(fit.params.shape[0])}
+        return out
 
 
 def interest_point(interest, points: np.ndarray) -> np.ndarray:

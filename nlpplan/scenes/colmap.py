@@ -53,6 +53,7 @@ from nlpplan.scenes.colmap_reader import (
     read_cameras,
     read_model,
 )
+from nlpplan.scenes.visibility_evidence import fit_reconstruction
 
 # The goal must be farther than this from the start [model units].
 SAME_POSITION_ATOL = 1e-12
@@ -163,8 +164,8 @@ def colmap_scene(path, sigma: float, regularization: float, interest, goal, up,
                  box_percentile: float | None = None, read=read_model,
                  max_reprojection_error: float | None = DEFAULT_MAX_REPROJECTION_ERROR,
                  positive_depth: bool = True,
-                 min_triangulation_angle: float | None = DEFAULT_MIN_TRIANGULATION_ANGLE
-                 ) -> Scene:
+                 min_triangulation_angle: float | None = DEFAULT_MIN_TRIANGULATION_ANGLE,
+                 fit_visibility: str | None = None) -> Scene:
     """The ``Scene`` of a COLMAP model folder ``path`` (see the module docstring).
 
     Parameters
@@ -181,6 +182,12 @@ def colmap_scene(path, sigma: float, regularization: float, interest, goal, up,
         ``colmap_pycolmap.read_any_model`` (text, else binary through pycolmap).
     max_reprojection_error, positive_depth, min_triangulation_angle : COLMAP's kind of
         point filters (``colmap_filters``), on by default, applied before the others.
+    fit_visibility : None (no fit), ``"required"`` or ``"default"``: fit the learned
+        visibility model (``visibility_evidence.fit_reconstruction``) on the points the
+        filters kept, from every image of the model (``Scene.visibility``). A model with
+        nothing to fit (e.g. every in-view point observed) raises ``SceneError`` when
+        required; by default it is noted and ``Scene.visibility`` stays None (the
+        field-of-view model).
     """
     try:
         rec = read(path)
@@ -209,9 +216,32 @@ def colmap_scene(path, sigma: float, regularization: float, interest, goal, up,
     notes.append(f"planning camera: {intrinsics_source} intrinsics fx {intr.fx:g}, "
                  f"{intr.width:g}x{intr.height:g} px; prior from "
                  f"{rec.track_point.size} observations at sigma {sigma:g} px")
+    fit = _fit(rec, fit_visibility, notes)
     return Scene(points=rec.points, prior=prior, history=np.asarray(history, dtype=float),
                  history_rotations=np.asarray(rotations, dtype=float), points_true=None,
-                 notes=notes)
+                 notes=notes, has_map_observations=True, visibility=fit)
+
+
+def _fit(rec: Reconstruction, how: str | None, notes: list):
+    """The learned visibility model of ``rec`` (``colmap_scene``'s ``fit_visibility``),
+    its note appended to ``notes``; None when not asked, or not possible by default."""
+    if how is None:
+        return None
+    if how not in ("required", "default"):
+        raise ValueError(f"fit_visibility must be None, 'required' or 'default', got {how!r}")
+    try:
+        fit = fit_reconstruction(rec)
+    except SceneError as err:
+        if how == "required":
+            raise SceneError(f"visibility.model: learned: {err}; plan with visibility.model: "
+                             "fov") from None
+        notes.append(f"visibility: the learned model could not be fitted ({err}); the "
+                     "field-of-view model plans")
+        return None
+    notes.append(f"visibility: learned model fitted on {fit.n_pairs} (point, image) pairs "
+                 f"of the {rec.n_points} points ({fit.n_positive} observed), mean "
+                 f"log-likelihood {fit.log_likelihood:.4f} per pair")
+    return fit
 
 
 def _up_notes(rec: Reconstruction, up) -> list[str]:

@@ -22,7 +22,7 @@ from nlpplan.app.bench.timing import (
 )
 from nlpplan.app.config import config_from_dict
 from nlpplan.app.options import planner_options, solver_options
-from nlpplan.app.scene import build_scene
+from nlpplan.app.scene import build_scene, visibility_model
 from nlpplan.planner import Planner
 from nlpplan.scenes.scene import interest_point
 from nlpplan.solvers import make_solver
@@ -244,12 +244,13 @@ def colmap_rows(folder: str | Path, opts: dict, log) -> tuple[list[dict], dict]:
         gc.collect()
         rss_reset()
         t0 = time.perf_counter()
-        planner = Planner(planner_options(cfg), scene.n_points)
+        planner = Planner(planner_options(cfg, visibility_model(cfg, scene)), scene.n_points)
         problem, _ = planner.problem_and_solver()
         build_s = time.perf_counter() - t0
         start, goal = scene.history[-1], np.asarray(cfg.path.goal, dtype=float)
         data = planner.data(scene.points, scene.prior, start, goal,
-                            interest_point(cfg.path.interest, scene.points))
+                            interest_point(cfg.path.interest, scene.points),
+                            **scene.visibility_data())
         L = planner.bounds(data)["L"]
         times, cpus, sol = [], [], None
         for _ in range(max(1, min(opts["reps"], COLMAP_MAX_REPS))):

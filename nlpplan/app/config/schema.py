@@ -55,7 +55,12 @@ from nlpplan.model.camera import CAMERA_MODELS, ORIENTATIONS
 from nlpplan.model.cost import RESIDUAL_FORMS
 from nlpplan.model.criteria import CRITERIA, PHI_P_MAX, has_lower_bound
 from nlpplan.planner import POSE_MODES
-from nlpplan.problem.base import GOAL_ORIENTATIONS, check_goal_rotation, check_orientation
+from nlpplan.problem.base import (
+    GOAL_ORIENTATIONS,
+    VISIBILITY_MODELS,
+    check_goal_rotation,
+    check_orientation,
+)
 from nlpplan.scenes.colmap_filters import (
     DEFAULT_MAX_REPROJECTION_ERROR,
     DEFAULT_MIN_TRIANGULATION_ANGLE,
@@ -88,6 +93,9 @@ SIGMA_RANGE = (1e-6, 1e6)
 # enters products with the point information; outside this range those overflow.
 POSE_SIGMA_RANGE = (1e-8, 1e8)
 INTRINSICS_SOURCES = ("model", "config")
+# Scene kinds whose map carries observations (which images saw which points): the learned
+# visibility model can be fitted there (``visibility.model``).
+OBSERVED_SCENE_KINDS = ("colmap",)
 # scene.* keys of COLMAP's point filters: on by default, so only a changed value is an error
 # for another scene kind.
 COLMAP_FILTER_KEYS = ("max_reprojection_error", "positive_depth", "min_triangulation_angle")
@@ -517,6 +525,11 @@ class VisibilityConfig(_Section):
         ``gap_tol`` of its hard cost (``Planner.sharpen``).
     gap_tol : float
         Relative smooth-vs-hard cost gap that ends the continuation [-], > 0.
+    model : str or None
+        ``fov`` (the field-of-view test) or ``learned`` (times each point's detection
+        probability fitted from the map's observations, ``docs/visibility.md``); None (the
+        default): ``learned`` where the map carries observations (``scene.kind: colmap``
+        with known poses), ``fov`` otherwise (``Config.visibility_model``).
     """
 
     _section = "visibility"
@@ -526,6 +539,7 @@ class VisibilityConfig(_Section):
     inset: float = _field(0.5, _number(ge=0))
     continuation: bool = _field(True, _boolean)
     gap_tol: float = _field(2e-3, _number(gt=0))
+    model: str | None = _field(None, _choice(VISIBILITY_MODELS, optional=True))
 
     def _validate(self) -> None:
         if self.edge is not None and self.sharpness is not None:
@@ -765,6 +779,31 @@ class Config(_Section):
             check_goal_rotation(self.path.goal_rotation, cam.orientation, cam.pitch,
                                 cam.pitch_limits, cam.up, ConfigError)
         self._scene_defaults()
+        self._check_visibility_model()
+
+    @property
+    def visibility_model(self) -> str:
+        """The visibility model planned with: ``visibility.model``, or by default
+        ``learned`` where the map carries observations (a COLMAP scene) and the poses are
+        known, ``fov`` otherwise."""
+        if self.visibility.model is not None:
+            return self.visibility.model
+        return "learned" if self.scene.kind in OBSERVED_SCENE_KINDS \
+            and self.cost.poses == "known" else "fov"
+
+    def _check_visibility_model(self) -> None:
+        """``visibility.model: learned`` needs a map with observations and known poses."""
+        if self.visibility.model != "learned":
+            return
+        if self.scene.kind not in OBSERVED_SCENE_KINDS:
+            raise ConfigError(
+                f"visibility.model: learned fits each point's detection probability to the "
+                f"map's observations (which images saw which points), and scene.kind "
+                f"{self.scene.kind!r} has none; use a map with observations (scene.kind: "
+                f"{', '.join(OBSERVED_SCENE_KINDS)}) or visibility.model: fov")
+        if self.cost.poses != "known":
+            raise ConfigError("visibility.model: learned plans with known poses; cost.poses: "
+                              f"{self.cost.poses} takes visibility.model: fov")
 
     def _check_criterion_bound(self) -> None:
         """Theorem 1's bound needs a lower bound of the criterion (``criteria.LOWER_BOUND``)."""
