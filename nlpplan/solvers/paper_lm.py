@@ -107,10 +107,17 @@ def _forward_jacobian(f, w: np.ndarray, step: float):
 
 
 def _refuse_rig(name: str, shape) -> None:
-    """``SolverError`` for a rig of several cameras (the bookkeeping is one per waypoint)."""
+    """``SolverError`` for a rig of several cameras (the bookkeeping is one per waypoint)
+    and for the learned visibility model (the bookkeeping is the field-of-view
+    information's)."""
     if not single_camera(shape):
         raise SolverError(f"solver {name} bookkeeps one camera per waypoint; a rig needs "
                           "solver lm, ipopt or sqp")
+    if shape.learned:
+        raise SolverError(f"solver {name} bookkeeps the field-of-view information of every "
+                          "point itself (the paper's O(MN) scheme), without the learned "
+                          "detection probabilities; with visibility.model: learned use "
+                          "solver lm, ipopt or sqp (or visibility.model: fov)")
 
 
 class PaperLMSolver(Solver):
@@ -118,7 +125,8 @@ class PaperLMSolver(Solver):
 
     Options (``PaperLMOptions``) as ``lm`` (``damping``, ``tau``, ``tau_warm``,
     ``acceptable_tol``, ``xtol``) and ``fd_step``; ``solver.hessian`` must be
-    "gauss-newton" (or unset). Hard obstacle constraints are not supported.
+    "gauss-newton" (or unset). Hard obstacle constraints, rigs and the learned visibility
+    model are not supported.
     """
 
     name = "paper-lm"
