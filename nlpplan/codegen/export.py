@@ -304,18 +304,22 @@ def _num(x: float) -> str:
 
 
 # example.c reads these and version 2 (no gamma, no rotations); version 4 is version 3
-# with the pose prior sigmas (pose-aware exports)
-SCENE_VERSION, SCENE_VERSION_POSES = 3, 4
+# with the pose prior sigmas (pose-aware exports), version 5 version 3 with the learned
+# visibility model's parameters at the end
+SCENE_VERSION, SCENE_VERSION_POSES, SCENE_VERSION_LEARNED = 3, 4, 5
 
 
 def scene_text(name: str, data, n_free: int, bound_kind: str, w0,
-               rotations=None, poses: bool = False) -> str:
+               rotations=None, poses: bool = False, learned: bool = False) -> str:
     """The data file ``example.c`` reads (format documented in the header lines): version
-    ``SCENE_VERSION``, or ``SCENE_VERSION_POSES`` with the pose prior sigmas of ``data``
-    when ``poses``; ``rotations`` the start's and the goal's rotations
-    (``Problem.endpoint_rotations``; None: ``data``'s, which must then hold both)."""
+    ``SCENE_VERSION``, ``SCENE_VERSION_POSES`` with the pose prior sigmas of ``data``
+    when ``poses``, or ``SCENE_VERSION_LEARNED`` with its learned visibility parameters
+    (``ProblemData.visibility``) when ``learned``; ``rotations`` the start's and the goal's
+    rotations (``Problem.endpoint_rotations``; None: ``data``'s, which must then hold
+    both)."""
     R0, RG = (data.start_rotation, data.goal_rotation) if rotations is None else rotations
-    version = SCENE_VERSION_POSES if poses else SCENE_VERSION
+    version = (SCENE_VERSION_POSES if poses else SCENE_VERSION_LEARNED if learned
+               else SCENE_VERSION)
     lines = [
         f"# nlpplan scene '{name}' for the exported planner (nlpplan {__version__}).",
         "# Whitespace-separated numbers; '#' starts a comment. In order: the tag",
@@ -330,6 +334,9 @@ def scene_text(name: str, data, n_free: int, bound_kind: str, w0,
         "# (version 3) gamma (the turning weight) and the start's and the goal's",
         "# world-to-camera rotations, 3 lines of a row each (version 2 ends after the",
         "# waypoints: gamma 0, the look-at rotations).",
+        *(["# (version 5) then N lines 'nx ny nz intercept angle_coef log_dist_mean",
+           "# scale_coef' (the learned visibility model's parameters per point) and one",
+           "# line 'far_coef axis_coef' (its globals)."] if learned else []),
         f"nlpplan-scene {version}",
         f"{data.points.shape[0]} {n_free}",
     ]
@@ -347,6 +354,10 @@ def scene_text(name: str, data, n_free: int, bound_kind: str, w0,
     lines.append(_num(data.gamma))
     for R in (R0, RG):
         lines += [" ".join(_num(v) for v in row) for row in np.asarray(R).reshape(3, 3)]
+    if learned:
+        params, globals_ = data.visibility()
+        lines += [" ".join(_num(v) for v in row) for row in params]
+        lines.append(" ".join(_num(v) for v in globals_))
     return "\n".join(lines) + "\n"
 
 
@@ -384,6 +395,11 @@ def _header_macros(problem: ViewPathProblem, options: SolverOptions) -> dict[str
     for key in POSE_SIGMAS:
         macros[f"P_{key.upper()}"] = str(lay[key].start) if pose_aware(problem) else "-1"
     macros["POSES"] = "estimated" if pose_aware(problem) else "known"
+    # the learned visibility model's parameters (unused, -1, with the field of view)
+    macros["LEARNED"] = str(int(shape.learned))
+    macros["VISIBILITY_MODEL"] = shape.visibility_model
+    for key in ("vis", "far_coef", "axis_coef"):
+        macros[f"P_{key.upper()}"] = str(lay[key].start) if shape.learned else "-1"
     return macros
 
 
@@ -495,7 +511,7 @@ def export_planner(problem: ViewPathProblem, data: ProblemData, options: SolverO
         same = _write_sources(tmp, problem, options, name, criterion)
         (tmp / SCENE_FILE).write_text(rig_comment(problem.shape.rig) + scene_text(
             name, data, K, bound_kind, w0, problem.endpoint_rotations(data),
-            poses=pose_aware(problem)))
+            poses=pose_aware(problem), learned=problem.shape.learned))
         files = {f.name: f.stat().st_size for f in sorted(tmp.iterdir())}
         info = {
             "name": name, "n_points": problem.shape.n_points, "n_free": K,
@@ -504,7 +520,7 @@ def export_planner(problem: ViewPathProblem, data: ProblemData, options: SolverO
             "solver_as_configured": same,
             "bound": bound_kind, "criterion": criterion, "casadi": ca.__version__,
             "poses": "estimated" if pose_aware(problem) else "known",
-            "nlpplan": __version__,
+            "visibility_model": problem.shape.visibility_model, "nlpplan": __version__,
             "files": files, "export_s": time.perf_counter() - t0, **(extra or {}),
         }
         (tmp / "export.json").write_text(json.dumps(info, indent=2, default=str))

@@ -1,6 +1,6 @@
 /*
  * Example driver of the nlpplan embedded planner (scene '@NAME@'): reads a scene file
- * (default nlpplan_scene.txt, version 2, 3 or 4; its format is described in its first
+ * (default nlpplan_scene.txt, version 2 to 5; its format is described in its first
  * lines), plans, and
  * prints the path on stdout, one camera per line "x y z", start to goal; the status and
  * the cost, the never-worse guard's reason and every hard constraint the printed path
@@ -73,7 +73,14 @@ static int read_scene(const char *name, nlpplan_input *in, double **storage) {
         return 0;
     }
     ok = next_token(f, tag, sizeof tag) && strcmp(tag, "nlpplan-scene") == 0 &&
-         read_numbers(f, head, 3) && (head[0] == 2 || head[0] == 3 || head[0] == 4);
+         read_numbers(f, head, 3) && head[0] >= 2 && head[0] <= 5 && head[0] == (int)head[0];
+    if (ok && NLPPLAN_LEARNED && head[0] != 5) {
+        fprintf(stderr, "%s is a version %g scene file: this planner has the learned "
+                "visibility model and needs version 5 (with the points' visibility "
+                "parameters)\n", name, head[0]);
+        fclose(f);
+        return 0;
+    }
     if (ok && NLPPLAN_POSE_AWARE && head[0] < 4) {
         fprintf(stderr, "%s is a version %g scene file: this planner estimates the future "
                 "poses and needs version 4 (with the pose prior sigmas)\n", name, head[0]);
@@ -86,7 +93,7 @@ static int read_scene(const char *name, nlpplan_input *in, double **storage) {
         fclose(f);
         return 0;
     }
-    buf = (double *)malloc((10 * n_points + 3 * n_free) * sizeof(double));
+    buf = (double *)malloc((17 * n_points + 3 * n_free) * sizeof(double));
     *storage = buf;
     ok = ok && buf && read_numbers(f, buf, 3 * n_points) &&
          read_numbers(f, buf + 3 * n_points, 6 * n_points) &&
@@ -94,9 +101,12 @@ static int read_scene(const char *name, nlpplan_input *in, double **storage) {
          read_numbers(f, in->goal, 3) && read_numbers(f, in->interest, 3) &&
          read_numbers(f, scalars, 6) && read_numbers(f, &n_eff, 1) &&
          /* version 4: the pose prior sigmas (rotation [rad], position [unit]) */
-         (head[0] < 4 || read_numbers(f, poses, 2)) &&
+         (head[0] != 4 || read_numbers(f, poses, 2)) &&
          read_numbers(f, bound, 2) && read_numbers(f, buf + 9 * n_points, 3 * n_free) &&
-         read_rotations(f, (int)head[0], in, rot);
+         read_rotations(f, (int)head[0], in, rot) &&
+         /* version 5: the learned visibility model's 7 numbers per point and 2 globals */
+         (head[0] < 5 || (read_numbers(f, buf + 10 * n_points + 3 * n_free, 7 * n_points) &&
+                          read_numbers(f, in->visibility_globals, 2)));
     fclose(f);
     if (!ok) {
         fprintf(stderr, "%s: not a valid nlpplan scene file\n", name);
@@ -115,6 +125,7 @@ static int read_scene(const char *name, nlpplan_input *in, double **storage) {
     in->sigma = scalars[5];
     in->bound_kind = (int)bound[0];
     in->bound = bound[1];
+    if (head[0] == 5) in->visibility_params = buf + 10 * n_points + 3 * n_free;
     in->rotation_sigma = poses[0];
     in->position_sigma = poses[1];
     return 1;

@@ -30,6 +30,11 @@
 #define P_ROTATION_SIGMA @P_ROTATION_SIGMA@
 #define P_POSITION_SIGMA @P_POSITION_SIGMA@
 #define N_PARAM @N_PARAM@ /* the problem's parameters p */
+/* The learned visibility model's parameters (ParamLayout "vis", 7 per point, and the two
+ * globals; -1: not in p). */
+#define P_VIS @P_VIS@
+#define P_FAR_COEF @P_FAR_COEF@
+#define P_AXIS_COEF @P_AXIS_COEF@
 #define P_SCALE @P_SCALE@ /* the cost scale, after p in the solver's parameter */
 #define N_SOLVER_PARAM @N_SOLVER_PARAM@
 /* The end cameras' rotations in p (vec of the 3x3, column-major), the turning cost */
@@ -405,6 +410,30 @@ const char *nlpplan_guard_label(int k) {
     return k >= 0 && k < NLPPLAN_N_GUARD ? LABELS[k] : "";
 }
 
+/* Learned visibility: the points' parameters and the two globals into p (finite, each
+ * mean observing direction a unit vector to 1e-6, as model.visibility_model.check_params).
+ * Returns 0 on bad input; nothing to do with the field-of-view model. */
+static int set_visibility(const nlpplan_input *in, double *p) {
+#if NLPPLAN_LEARNED
+    int i;
+    const double *v = in->visibility_params;
+    if (!v || !all_finite(v, 7 * (size_t)NLPPLAN_N_POINTS) ||
+        !all_finite(in->visibility_globals, 2))
+        return 0;
+    for (i = 0; i < NLPPLAN_N_POINTS; ++i) {
+        const double *n = v + 7 * i;
+        if (!(fabs(sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]) - 1.0) <= 1e-6)) return 0;
+    }
+    memcpy(p + P_VIS, v, 7 * (size_t)NLPPLAN_N_POINTS * sizeof(double));
+    p[P_FAR_COEF] = in->visibility_globals[0];
+    p[P_AXIS_COEF] = in->visibility_globals[1];
+#else
+    (void)in;
+    (void)p;
+#endif
+    return 1;
+}
+
 int nlpplan_plan(const nlpplan_input *in, nlpplan_output *out, nlpplan_workspace *ws) {
     double *p, c0, scale, L, bounds[3], terms[4], kkt[2], f;
     const double *args[8], *chosen;
@@ -431,6 +460,7 @@ int nlpplan_plan(const nlpplan_input *in, nlpplan_output *out, nlpplan_workspace
     p[P_SHARPNESS] = in->sharpness;
     p[P_SIGMA] = in->sigma;
     if (!set_pose_prior(in, p)) return out->status; /* BAD_INPUT */
+    if (!set_visibility(in, p)) return out->status; /* BAD_INPUT */
     /* The turning weight and the end cameras' rotations (given, or the look-at ones). */
     p[P_GAMMA] = in->gamma;
     args[0] = p;

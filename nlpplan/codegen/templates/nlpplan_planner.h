@@ -47,6 +47,8 @@ extern "C" {
 #define NLPPLAN_CRITERION "@CRITERION@"        /* cost.criterion (compiled in) */
 #define NLPPLAN_POSE_AWARE @POSE_AWARE@          /* 1: future poses estimated (marginal U) */
 #define NLPPLAN_POSES "@POSES@"                /* cost.poses (compiled in) */
+#define NLPPLAN_LEARNED @LEARNED@              /* 1: the learned visibility model */
+#define NLPPLAN_VISIBILITY_MODEL "@VISIBILITY_MODEL@" /* visibility.model (compiled in) */
 
 /* Turning cost and the end cameras' rotations (compiled in). T = (M-1) sum_j
  * (3 - tr(R_{j+1}^T R_j)) over the M cameras, the first the start camera's rotation
@@ -83,7 +85,9 @@ enum nlpplan_status {
                                   rotation that is none (or, in the yaw modes, a goal
                                   rotation the camera cannot take), no goal rotation
                                   with NLPPLAN_GOAL_GIVEN; pose-aware: a pose sigma not
-                                  > 0, a weight other than 1, n_effective not 0 or N */
+                                  > 0, a weight other than 1, n_effective not 0 or N;
+                                  learned: visibility_params NULL, not finite or with a
+                                  direction not a unit vector, globals not finite */
     NLPPLAN_NO_MEMORY = 5,     /* workspace missing */
     NLPPLAN_INFEASIBLE = 6     /* the returned path breaks a hard constraint (out filled;
                                   see excess): no path found keeps it, and the initial
@@ -124,6 +128,14 @@ typedef struct {
     const double *goal_rotation;  /* [9] the goal camera's rotation with NLPPLAN_GOAL_GIVEN
                                      (required then; in the yaw modes of zero roll and a
                                      pitch the camera takes), ignored otherwise */
+    /* The learned visibility model, used when NLPPLAN_LEARNED is 1 (ignored else): every
+     * view's weight times the point's detection probability p = logistic(z),
+     * z = b - a (1 - d.n) - s (l - m)^2 + g (l - m) - h (1 - cos_axis) (d the unit ray point
+     * -> camera, l the log distance; nlpplan.model.visibility_model). */
+    const double *visibility_params; /* [N*7] per point nx ny nz (n, a unit vector to 1e-6)
+                                        b (intercept) a (angle_coef) m (log_dist_mean)
+                                        s (scale_coef); required with NLPPLAN_LEARNED */
+    double visibility_globals[2];    /* g (far_coef), h (axis_coef) */
 } nlpplan_input;
 
 /* Results of one plan. */
