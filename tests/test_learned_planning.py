@@ -158,3 +158,38 @@ def test_a_map_without_misses_plans_with_fov_by_default(tmp_path):
     assert plan_scene(cfg, scene)["visibility"] == {"model": "fov"}
     with pytest.raises(SceneError, match="visibility.model: learned: visibility fit"):
         build_scene(config(tmp_path / "m", {"model": "learned"}))
+
+
+def test_detection_figure_colours_are_the_plans_detection_probabilities(model, tmp_path):
+    """``plan_detection``: per point the largest p times the in-image test over the planned
+    cameras, against the model's formula written out (tests/reference.py) and a numpy
+    pinhole; ``detection.png`` is written with the learned model only."""
+    import reference as ref
+
+    from nlpplan.app.plotting import plan_detection, write_run_figures
+
+    cfg = config(model)
+    scene = build_scene(cfg)
+    result = plan_scene(cfg, scene)
+    fit = scene.visibility
+    best = np.zeros(scene.n_points)
+    for R, c in zip(result["optimized"]["rotations"][1:], result["optimized"]["path"][1:],
+                    strict=True):
+        R, c = np.asarray(R), np.asarray(c)
+        Y = (scene.points - c) @ R.T
+        u, v = 500 * Y[:, 0] / Y[:, 2] + 320, 500 * Y[:, 1] / Y[:, 2] + 240
+        inside = (Y[:, 2] > 0) & (u >= 0) & (u <= 640) & (v >= 0) & (v <= 480)
+        p = ref.detection_probability(scene.points, c, R, fit.params, fit.far_coef,
+                                      fit.axis_coef)
+        best = np.maximum(best, inside * p)
+    np.testing.assert_allclose(plan_detection(cfg, scene, result), best, rtol=1e-12,
+                               atol=1e-15)
+    assert best.max() > 0.5 and best.min() < best.max()
+    files = write_run_figures(cfg, scene, result, tmp_path)
+    assert "detection.png" in files and (tmp_path / "detection.png").stat().st_size > 0
+    fov_cfg = config(model, {"model": "fov"})
+    fov_scene = build_scene(fov_cfg)
+    fov_files = write_run_figures(fov_cfg, fov_scene, plan_scene(fov_cfg, fov_scene),
+                                  tmp_path / "fov" if (tmp_path / "fov").mkdir() is None
+                                  else None)
+    assert "detection.png" not in fov_files

@@ -475,15 +475,18 @@ def in_view(points, margin: float = 0.25) -> np.ndarray:
     return np.all((P >= lo - pad) & (P <= hi + pad), axis=1)
 
 
-def _plan_panel(ax, cfg, V, scene, result, gain, three_d: bool, interest):
+def _plan_panel(ax, cfg, V, scene, result, gain, three_d: bool, interest, detection=None):
+    """One panel of ``plan.png`` (points coloured by ``gain``) or, with ``detection`` (N,
+    in [0, 1]), of ``detection.png`` (coloured by it)."""
     opt = np.asarray(result["optimized"]["path"])
     straight = np.asarray(result["straight"]["path"])
     shown = in_view(scene.points)
     Q = V.T(scene.points[shown])
+    colour = (dict(c=np.clip(gain[shown], 1e-12, None), cmap="RdBu_r",
+                   norm=_gain_norm(gain[shown])) if detection is None else
+              dict(c=detection[shown], cmap="viridis", vmin=0.0, vmax=1.0))
     dots = ax.scatter(*(Q[:, d] for d in range(3 if three_d else 2)), s=5 if three_d else 4,
-                      c=np.clip(gain[shown], 1e-12, None), cmap="RdBu_r",
-                      norm=_gain_norm(gain[shown]),
-                      edgecolors="0.5", linewidths=0.1,
+                      **colour, edgecolors="0.5", linewidths=0.1,
                       **({"depthshade": False} if three_d else {}))
     label = ("plan" if result["optimized"].get("improved", True)
              else "plan (= the initial path: no improvement)")
@@ -550,6 +553,63 @@ def _hull(P: np.ndarray) -> np.ndarray:
     return np.array(half(pts) + half(pts[::-1]))
 
 
+def plan_detection(cfg, scene, result: dict) -> np.ndarray:
+    """(N,) per point, the largest detection probability over the planned cameras (all but
+    the start; every rig camera with a rig): the learned model's ``p`` times the hard
+    field-of-view test (``visibility_model.hard_probabilities``)."""
+    from nlpplan.model.visibility_model import hard_probabilities
+
+    fit, o = scene.visibility, result["optimized"]
+    if "rig_views" in o:
+        from nlpplan.app.config.rig import rig_cameras
+
+        rig = rig_cameras(cfg)
+        views = [(rig[k].intrinsics, v["rotation"], v["centre"])
+                 for cams in o["rig_views"][1:] for k, v in enumerate(cams)]
+    else:
+        intr = cfg.camera.intrinsics()
+        views = [(intr, R, c) for R, c in zip(o["rotations"][1:], o["path"][1:], strict=True)]
+    best = np.zeros(scene.n_points)
+    for intr, R, c in views:
+        best = np.maximum(best, hard_probabilities(intr, scene.points, np.asarray(c, float),
+                                                   np.asarray(R, float), fit.params,
+                                                   fit.far_coef, fit.axis_coef))
+    return best
+
+
+def write_detection_figure(cfg, scene, result: dict, out_dir: Path) -> list[str]:
+    """``detection.png`` (learned visibility model only): ``plan.png``'s two views with the
+    points coloured by their detection probability from the planned cameras
+    (``plan_detection``). Returns the file names."""
+    from nlpplan.scenes.scene import interest_point
+
+    interest = interest_point(cfg.path.interest, scene.points)
+    detection = plan_detection(cfg, scene, result)
+    V = ViewFrame(cfg.camera.up, cfg.output.frame)
+    fig = plt.figure(figsize=(12, 5.8))
+    ax = fig.add_subplot(1, 2, 1, projection="3d")
+    dots = _plan_panel(ax, cfg, V, scene, result, None, True, interest, detection)
+    ax.view_init(elev=30, azim=-60)
+    ax2 = fig.add_subplot(1, 2, 2)
+    _plan_panel(ax2, cfg, V, scene, result, None, False, interest, detection)
+    ax2.set_title("from above", fontsize=8)
+    bar = fig.colorbar(dots, cax=fig.add_axes((0.9, 0.2, 0.012, 0.62)))
+    bar.set_label("detection probability from the planned cameras\n(max over the cameras of "
+                  "p times the field-of-view test)", fontsize=7)
+    bar.ax.tick_params(labelsize=6)
+    handles, labels = _legend_handles(ax)
+    fig.legend([dots, *handles], ["map points (colour: detection probability)", *labels],
+               loc="lower center", ncol=4, fontsize=7, frameon=False)
+    seen = detection >= 0.5
+    fig.suptitle(f"{cfg.name}: learned visibility, {int(seen.sum())} of {scene.n_points} "
+                 f"points detected with p >= 0.5 by a planned camera, mean max p "
+                 f"{detection.mean():.3f}; axes in {V.unit}", fontsize=8)
+    fig.subplots_adjust(left=0.0, right=0.86, bottom=0.14, top=0.9, wspace=0.3)
+    fig.savefig(Path(out_dir) / "detection.png", dpi=DPI)
+    plt.close(fig)
+    return ["detection.png"]
+
+
 def write_run_figures(cfg, scene, result: dict, out_dir: Path, gain=None) -> list[str]:
     """``plan.png``: the scene in 3D (its up vector up) and from above, with the images
     taken, the straight path and the plan, start, goal and interest point, the planned
@@ -603,4 +663,7 @@ def write_run_figures(cfg, scene, result: dict, out_dir: Path, gain=None) -> lis
     fig.tight_layout()
     fig.savefig(out_dir / "convergence.png", dpi=DPI)
     plt.close(fig)
+    if result.get("visibility", {}).get("model") == "learned":
+        return ["plan.png", "convergence.png",
+                *write_detection_figure(cfg, scene, result, out_dir)]
     return ["plan.png", "convergence.png"]
