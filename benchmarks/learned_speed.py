@@ -6,8 +6,9 @@ choice) with its start camera and a goal 5 units away; both problems are compile
 default wherever a C compiler is found) and timed side by side in one run, interleaved:
 the Functions a solver calls (cost, gradient, residual Jacobian, Gauss-Newton Hessian) at
 the straight path, and whole plans (solver lm, Gauss-Newton, no continuation, from the
-straight path). Min and median of the repetitions; absolute times are inflated by the
-shared machine, the ratios are the result.
+straight path; and per iteration, as the two problems take different iteration counts),
+fov first in odd repetitions, learned first in even ones. Min and median of the
+repetitions; absolute times are inflated by the shared machine, the ratios are the result.
 
     python benchmarks/learned_speed.py [REPS]
 """
@@ -61,28 +62,31 @@ def setup():
 
 def main(reps: int) -> None:
     runs = setup()
-    times = {m: {f: [] for f in (*FUNCTIONS, "plan")} for m in runs}
+    what = (*FUNCTIONS, "plan", "plan per iteration")
+    times = {m: {f: [] for f in what} for m in runs}
     iters = {}
     for m, (_planner, _data, problem, build) in runs.items():
         print(f"{m}: problem ready in {build:.1f} s (compiled: {problem.compiled})", flush=True)
-    for _ in range(reps):
-        for m, (planner, data, problem, _) in runs.items():
+    for rep in range(reps):
+        order = list(runs.items()) if rep % 2 == 0 else list(runs.items())[::-1]
+        for m, (planner, data, problem, _) in order:
             w0 = problem.straight_waypoints(data.start, data.goal)
             x, p = ca.DM(problem.initial_variables(w0, data)), ca.DM(problem.pack(data))
             for f in FUNCTIONS:
                 fn = problem.function(f)
                 t0 = time.perf_counter()
-                for _ in range(5):
+                for _ in range(10):
                     fn(x, p)
-                times[m][f].append((time.perf_counter() - t0) / 5)
+                times[m][f].append((time.perf_counter() - t0) / 10)
             t0 = time.perf_counter()
             sol = planner.plan(data, w0)
             times[m]["plan"].append(time.perf_counter() - t0)
+            times[m]["plan per iteration"].append(times[m]["plan"][-1] / max(sol.iterations, 1))
             iters[m] = (sol.iterations, sol.status.value, planner.evaluate(sol.w, data)["cost"])
     print(f"N = {N}, K = {K}, {reps} repetitions (interleaved); times [ms]")
     print("| what | fov min | fov median | learned min | learned median | ratio min | "
           "ratio median |\n|---|---|---|---|---|---|---|")
-    for f in (*FUNCTIONS, "plan"):
+    for f in what:
         a, b = np.array(times["fov"][f]) * 1e3, np.array(times["learned"][f]) * 1e3
         print(f"| {f} | {a.min():.3f} | {np.median(a):.3f} | {b.min():.3f} | "
               f"{np.median(b):.3f} | {b.min() / a.min():.3f} | "

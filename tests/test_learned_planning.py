@@ -165,7 +165,6 @@ def test_detection_figure_colours_are_the_plans_detection_probabilities(model, t
     cameras, against the model's formula written out (tests/reference.py) and a numpy
     pinhole; ``detection.png`` is written with the learned model only."""
     import reference as ref
-
     from nlpplan.app.plotting import plan_detection, write_run_figures
 
     cfg = config(model)

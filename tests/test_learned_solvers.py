@@ -2,14 +2,13 @@
 minimum with the exact Hessian (another solver), the plan at a stationary point of the
 learned cost (central differences of the cost), the multistart and the staged (oriented)
 plans carrying the model's data, the never-worse guard comparing under the learned model,
-and paper-lm's refusal."""
+and paper-lm's own bookkeeping of the learned information."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from nlpplan.errors import SolverError
 from nlpplan.model.camera import Intrinsics
 from nlpplan.model.information import look_at_information
 from nlpplan.planner import Planner, PlannerOptions
@@ -66,7 +65,8 @@ def reference():
 
 
 @pytest.mark.parametrize("name,hessian", [("ipopt", "gauss-newton"), ("lm", "exact"),
-                                          ("lm", "gauss-newton"), ("sqp", "gauss-newton")])
+                                          ("lm", "gauss-newton"), ("sqp", "gauss-newton"),
+                                          ("paper-lm", "gauss-newton")])
 def test_every_solver_reaches_ipopts_minimum(reference, name, hessian):
     ref_sol, ref = reference
     sol, rep, _ = _plan(_planner(name, hessian))
@@ -129,10 +129,29 @@ def test_staged_orientation_and_the_guard_use_the_learned_model():
     assert fov.hard_cost(np.asarray(sol.w), fov_data) < rep["cost"]  # fov sees more
 
 
-def test_paper_lm_refuses_learned():
-    planner = _planner("paper-lm")
-    with pytest.raises(SolverError, match="visibility.model: learned use solver lm"):
-        planner.problem_and_solver()
+def test_paper_lm_bookkeeps_the_learned_information():
+    """paper-lm's own residual (its O(MN) information bookkeeping, with the learned
+    probabilities) against the problem's residual (the terms' one formula), at a path off
+    the straight line, in look-at and yaw."""
+    import casadi as ca
+
+    for orientation in ("look-at", "yaw"):
+        planner = _planner("paper-lm", orientation=orientation)
+        problem, solver = planner.problem_and_solver()
+        data = planner.planning_data(_data(planner))
+        x = problem.initial_variables(problem.straight_waypoints(START, GOAL)
+                                      + np.tile([0.3, -0.5, 0.1], K), data)
+        x = x + 0.05 * np.random.default_rng(0).normal(size=x.size)
+        ctx = solver._setup(data)
+        mine = solver._residual(x, ctx)
+        ref = np.asarray(problem.residual(ca.DM(x), ca.DM(problem.pack(data)))).ravel()
+        # (the problem's interest-clearance rows are exact zeros here; paper-lm has none)
+        np.testing.assert_allclose(np.sort(mine[mine != 0]), np.sort(ref[ref != 0]),
+                                   rtol=1e-9, atol=1e-13)
+        fov = _planner("paper-lm", model="fov", orientation=orientation)
+        fov_solver = fov.problem_and_solver()[1]
+        r_fov = fov_solver._residual(x, fov_solver._setup(fov.planning_data(_data(fov))))
+        assert abs(r_fov @ r_fov - mine @ mine) > 1e-4 * (mine @ mine)  # another cost
 
 
 def test_estimated_poses_refuse_learned():

@@ -43,6 +43,7 @@ from nlpplan.model.camera import oriented_rotation, pose_function
 from nlpplan.model.constraints import Ellipsoid, PoseSet
 from nlpplan.model.criteria import point_measure
 from nlpplan.model.information import view_information_function
+from nlpplan.model.visibility_model import N_POINT_PARAMS, detection_probability
 from nlpplan.problem import SCALARS, ProblemData
 from nlpplan.problem.poses import camera_rotations
 from nlpplan.problem.terms.clearance import clearance_function, has_clearance
@@ -85,12 +86,52 @@ def _turn_residual(solver, x, args) -> np.ndarray:
             np.asarray(solver._turn_res_one(ca.DM(x), *args)).ravel())
 
 
+def _view_information(shape):
+    """``info(X, R, p, sigma, sharpness[, params, far_coef, axis_coef])`` of one point and
+    one camera: the soft field-of-view information (``information.view_information_function``)
+    or, with the learned visibility model, times the point's detection probability
+    (``visibility_model.detection_probability``; its parameters are inputs 5 to 7); and the
+    indices of the inputs every point shares (the learned model's globals)."""
+    info = view_information_function(shape.intrinsics, "soft", shape.edge_inset)
+    if not shape.learned:
+        return info, []
+    args = [ca.SX.sym(n, *info.size_in(k)) for k, n in enumerate(info.name_in())]
+    V, g, h = ca.SX.sym("vis", N_POINT_PARAMS), ca.SX.sym("far_coef"), ca.SX.sym("axis_coef")
+    X, R, p = args[:3]
+    L = info(*args) * detection_probability(X, p, R, V, g, h)
+    return ca.Function("view_info_learned", [*args, V, g, h], [L]), [6, 7]
+
+
+def _visibility_args(shape, data: ProblemData) -> list:
+    """The learned model's inputs of ``_view_information``: the points' parameters (7 x N)
+    and the globals; none for the field-of-view model."""
+    if not shape.learned:
+        return []
+    params, globals_ = data.visibility()
+    return [ca.DM(params.T), *globals_]
+
+
+def _path_residuals(problem, K: int):
+    """The path and obstacle residuals ``[sqrt(alpha) rD; sqrt(beta) psi]`` of one path and
+    of the ``3K + 1`` columns of a forward-difference batch (the problem's path terms)."""
+    w = ca.SX.sym("w", 3 * K)
+    start, goal = ca.SX.sym("start", 3), ca.SX.sym("goal", 3)
+    q, offset, alpha, beta = (ca.SX.sym(n) for n in ("q", "offset", "alpha", "beta"))
+    terms = problem.path_terms.call({"w": w, "start": start, "goal": goal, "q": q,
+                                     "offset": offset})
+    rD, psi = terms["rD"], terms["psi"]
+    path_res = ca.Function("paper_path_res", [w, start, goal, q, offset, alpha, beta],
+                           [ca.vertcat(ca.sqrt(alpha) * rD, ca.sqrt(beta) * psi)])
+    return path_res, path_res.map("paper_path_res_map", "serial", 3 * K + 1,
+                                  [1, 2, 3, 4, 5, 6], [])
+
+
 def _information(fn, R: np.ndarray, P: np.ndarray, ctx) -> np.ndarray:
     """Information (n_cam, N, 6) of every point from the cameras at the rows of ``P`` with
     the rotations ``R`` (9 x n_cam, column-major 3 x 3 each)."""
     Rcat = ca.DM(R.T.reshape(-1, 3, 3).transpose(0, 2, 1).transpose(1, 0, 2).reshape(3, -1))
     L = np.asarray(fn(ctx["X"], Rcat, ca.DM(P.T), ctx["scal"]["sigma"],
-                      ctx["scal"]["sharpness"]))  # 6 x (N n_cam)
+                      ctx["scal"]["sharpness"], *ctx["vis"]))  # 6 x (N n_cam)
     return L.reshape(6, P.shape[0], ctx["N"]).transpose(1, 2, 0)
 
 
@@ -107,17 +148,11 @@ def _forward_jacobian(f, w: np.ndarray, step: float):
 
 
 def _refuse_rig(name: str, shape) -> None:
-    """``SolverError`` for a rig of several cameras (the bookkeeping is one per waypoint)
-    and for the learned visibility model (the bookkeeping is the field-of-view
-    information's)."""
+    """``SolverError`` for a rig of several cameras (the bookkeeping is one per waypoint)."""
     if not single_camera(shape):
         raise SolverError(f"solver {name} bookkeeps one camera per waypoint; a rig needs "
                           "solver lm, ipopt or sqp")
-    if shape.learned:
-        raise SolverError(f"solver {name} bookkeeps the field-of-view information of every "
-                          "point itself (the paper's O(MN) scheme), without the learned "
-                          "detection probabilities; with visibility.model: learned use "
-                          "solver lm, ipopt or sqp (or visibility.model: fov)")
+
 
 
 class PaperLMSolver(Solver):
@@ -142,25 +177,16 @@ class PaperLMSolver(Solver):
         _refuse_rig(self.name, shape)
         N, K = shape.n_points, shape.n_free
         self._pose = pose_function(tuple(float(u) for u in shape.up))
-        info = view_information_function(shape.intrinsics, "soft", shape.edge_inset)
+        info, glob = _view_information(shape)
         # One call evaluates every point in every camera of a batch: map over the points
-        # (pose, sigma, sharpness shared), then over the cameras (points shared).
-        per_cam = info.map("paper_info_points", "serial", N, [1, 2, 3, 4], [])
-        self._info_jac = per_cam.map("paper_info_jac", "serial", 4 * K, [0, 3, 4], [])
-        self._info_cost = per_cam.map("paper_info_cost", "serial", K, [0, 3, 4], [])
+        # (pose, sigma, sharpness shared), then over the cameras (points shared; the
+        # learned model's parameters are the points').
+        per_cam = info.map("paper_info_points", "serial", N, [1, 2, 3, 4, *glob], [])
+        self._shared = [0, 3, 4, *range(5, info.n_in())]
+        self._info_jac = per_cam.map("paper_info_jac", "serial", 4 * K, self._shared, [])
+        self._info_cost = per_cam.map("paper_info_cost", "serial", K, self._shared, [])
         self._info_one = per_cam
-        # Path and obstacle residuals of a batch of paths (columns of w).
-        w = ca.SX.sym("w", 3 * K)
-        start, goal = ca.SX.sym("start", 3), ca.SX.sym("goal", 3)
-        q, offset, alpha, beta = (ca.SX.sym(n) for n in ("q", "offset", "alpha", "beta"))
-        terms = problem.path_terms.call({"w": w, "start": start, "goal": goal, "q": q,
-                                         "offset": offset})
-        rD, psi = terms["rD"], terms["psi"]
-        path_res = ca.Function("paper_path_res", [w, start, goal, q, offset, alpha, beta],
-                               [ca.vertcat(ca.sqrt(alpha) * rD, ca.sqrt(beta) * psi)])
-        self._path_res = path_res.map("paper_path_res_map", "serial", 3 * K + 1,
-                                      [1, 2, 3, 4, 5, 6], [])
-        self._path_res_one = path_res
+        self._path_res_one, self._path_res = _path_residuals(problem, K)
         if shape.n_theta:
             self._oriented_functions(shape, per_cam)
         if shape.turning:
@@ -199,9 +225,10 @@ class PaperLMSolver(Solver):
         R = oriented_rotation(shape.orientation, P, c, th, ca.DM(shape.up), shape.pitch)
         self._oriented_pose = ca.Function("paper_pose", [P, th, c], [ca.reshape(R, 9, 1)])
         self._n_cams = shape.n_oriented  # the waypoints, and the goal when it is oriented
-        self._info_cams = per_cam.map("paper_info_cams", "serial", self._n_cams, [0, 3, 4], [])
+        self._info_cams = per_cam.map("paper_info_cams", "serial", self._n_cams,
+                                      self._shared, [])
         self._info_vars = per_cam.map("paper_info_vars", "serial", shape.n_variables,
-                                      [0, 3, 4], [])
+                                      self._shared, [])
 
     # ------------------------------------------------------------------ numerics
     def _setup(self, data: ProblemData):
@@ -210,16 +237,17 @@ class PaperLMSolver(Solver):
         shape = self.problem.shape
         c = ca.DM(data.interest)
         X = ca.DM(data.points.T)
+        vis = _visibility_args(shape, data)
         # the problem's start and goal cameras (the goal's the mode's, or the given one)
         Rs = self.problem.rotations(self.problem.straight_waypoints(data.start, data.goal), data)
         R_start, R_goal = (ca.DM(R.ravel(order="F")) for R in (Rs[0], Rs[-1]))
         L_goal = np.asarray(self._info_one(X, ca.reshape(R_goal, 3, 3), ca.DM(data.goal),
-                                           data.sigma, data.sharpness)).T
+                                           data.sigma, data.sharpness, *vis)).T
         oriented = bool(shape.n_theta)
         if oriented and shape.n_oriented > shape.n_free:  # the goal's orientation is a variable
             L_goal = np.zeros_like(L_goal)
         scal = {s: float(getattr(data, s)) for s in SCALARS}
-        return {"X": X, "c": c, "L_fixed": data.prior6 + L_goal, "scal": scal,
+        return {"X": X, "c": c, "L_fixed": data.prior6 + L_goal, "scal": scal, "vis": vis,
                 "path_args": [ca.DM(data.start), ca.DM(data.goal), scal["q"], scal["offset"],
                               scal["alpha"], scal["beta"]],
                 "N": shape.n_points, "K": shape.n_free, "oriented": oriented,
