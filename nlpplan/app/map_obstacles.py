@@ -64,26 +64,28 @@ def check_map_solver(cfg) -> None:
                 "cost.beta)")
 
 
-def culling_bound(cfg, scene, start, goal, interest, start_rotation=None) -> float:
+def culling_bound(cfg, scene, start, goal, interest, start_rotation=None,
+                  model: str | None = None) -> float:
     """``L`` [scene units] of the ellipsoid the map obstacle is culled to (module notes):
     the run's Theorem-1 bound, from a virtual-machine planner whose map holds the points
-    near the straight path; ``inf`` with ``bound: none`` or the receding horizon."""
+    near the straight path; ``inf`` with ``bound: none`` or the receding horizon;
+    ``model`` the run's visibility model (``app.scene.visibility_model``)."""
     if cfg.bound == "none" or cfg.receding.enabled:
         return math.inf
     s, g = np.asarray(start, float), np.asarray(goal, float)
     near = (s, g, float(np.linalg.norm(g - s)))
     vm = cfg.with_overrides({"solver.compiled": False})
-    planner = Planner(planner_options(vm, scene.points, near), scene.n_points)
+    planner = Planner(planner_options(vm, scene.points, near, model), scene.n_points)
     data = planner.data(scene.points, scene.prior, s, g, interest,
-                        start_rotation=start_rotation)
+                        start_rotation=start_rotation, **scene.visibility_data())
     return float(planner.bounds(data)["L"])
 
 
-def map_options(cfg, scene, start, goal, bound: float):
+def map_options(cfg, scene, start, goal, bound: float, model: str | None = None):
     """The run's ``PlannerOptions`` with the map culled to the ellipsoid ``(start, goal,
-    bound)`` (``inf``: every point)."""
+    bound)`` (``inf``: every point), with the visibility model ``model``."""
     ell = (np.asarray(start, float), np.asarray(goal, float), float(bound))
-    return planner_options(cfg, scene.points, ell)
+    return planner_options(cfg, scene.points, ell, model)
 
 
 def segment_clearance(cfg, points, path, start=None, goal=None,

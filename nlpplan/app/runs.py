@@ -17,7 +17,7 @@ from nlpplan.app.config.keys import yaml_error, yaml_keys
 from nlpplan.app.interrupts import reraise_pending
 from nlpplan.app.options import planner_options, receding_result
 from nlpplan.app.progress import compile_estimate_s
-from nlpplan.app.scene import build_scene
+from nlpplan.app.scene import build_scene, visibility_model
 from nlpplan.errors import NlpplanError
 from nlpplan.model.camera import check_pose
 from nlpplan.model.information import trace_inv_sym3_array
@@ -178,6 +178,7 @@ def _plan_scene(cfg, scene: Scene, frames, report, reports: dict) -> dict:
     result = {
         "name": cfg.name,
         "scene": {"kind": cfg.scene.kind, "n_points": scene.n_points, "notes": scene.notes},
+        "visibility": scene.visibility_summary(planner.options.visibility.model),
         "u_prior": prior_uncertainty(scene.prior),
         "criterion": cfg.cost.criterion,
         "bound": bounds,
@@ -205,16 +206,17 @@ def _run_planner(cfg, scene: Scene, start, goal, interest, report):
     COLMAP scene's start image's, look-at otherwise), its bounds and the ellipsoid bound
     the map obstacle was culled to (None without one; ``app.map_obstacles``)."""
     rotation = scene.history_rotations[-1]
+    model = visibility_model(cfg, scene)
     cull = None
     if maps.has_map(cfg):
         maps.check_map_solver(cfg)
-        cull = maps.culling_bound(cfg, scene, start, goal, interest, rotation)
+        cull = maps.culling_bound(cfg, scene, start, goal, interest, rotation, model)
     while True:
-        options = planner_options(cfg) if cull is None else maps.map_options(
-            cfg, scene, start, goal, cull)
+        options = (planner_options(cfg, visibility_model=model) if cull is None
+                   else maps.map_options(cfg, scene, start, goal, cull, model))
         planner, progress = run_planner(options, scene.n_points, report)
         data = planner.data(scene.points, scene.prior, start, goal, interest,
-                            start_rotation=rotation)
+                            start_rotation=rotation, **scene.visibility_data())
         bounds = planner.bounds(data)
         if cull is None or not bounds["L"] > cull:
             return planner, progress, data, bounds, cull

@@ -49,7 +49,7 @@ from nlpplan.problem import SCALARS, ProblemData
 from nlpplan.problem.poses import camera_rotations
 from nlpplan.problem.terms.clearance import clearance_function, has_clearance
 from nlpplan.problem.viewpath import single_camera
-from nlpplan.problem.views import waypoint_information
+from nlpplan.problem.views import detection_symbols, waypoint_information
 from nlpplan.solvers.base import Solver, SolveResult, SolveStatus, positive, raise_if_interrupted
 from nlpplan.solvers.lm import DampingOptions, levenberg_marquardt
 
@@ -88,12 +88,36 @@ def _turn_residual(solver, x, args) -> np.ndarray:
             np.asarray(solver._turn_res_one(ca.DM(x), *args)).ravel())
 
 
+def _visibility_args(shape, data: ProblemData) -> list:
+    """The learned model's inputs of ``waypoint_information_function``: the points'
+    parameters (7 x N) and the globals; none for the field-of-view model."""
+    if not shape.learned:
+        return []
+    params, globals_ = data.visibility()
+    return [ca.DM(params.T), *globals_]
+
+
+def _path_residuals(problem, K: int):
+    """The path and obstacle residuals ``[sqrt(alpha) rD; sqrt(beta) psi]`` of one path and
+    of the ``3K + 1`` columns of a forward-difference batch (the problem's path terms)."""
+    w = ca.SX.sym("w", 3 * K)
+    start, goal = ca.SX.sym("start", 3), ca.SX.sym("goal", 3)
+    q, offset, alpha, beta = (ca.SX.sym(n) for n in ("q", "offset", "alpha", "beta"))
+    terms = problem.path_terms.call({"w": w, "start": start, "goal": goal, "q": q,
+                                     "offset": offset})
+    rD, psi = terms["rD"], terms["psi"]
+    path_res = ca.Function("paper_path_res", [w, start, goal, q, offset, alpha, beta],
+                           [ca.vertcat(ca.sqrt(alpha) * rD, ca.sqrt(beta) * psi)])
+    return path_res, path_res.map("paper_path_res_map", "serial", 3 * K + 1,
+                                  [1, 2, 3, 4, 5, 6], [])
+
+
 def _information(fn, R: np.ndarray, P: np.ndarray, ctx) -> np.ndarray:
     """Information (n_cam, N, 6) of every point from the cameras at the rows of ``P`` with
     the rotations ``R`` (9 x n_cam, column-major 3 x 3 each)."""
     Rcat = ca.DM(R.T.reshape(-1, 3, 3).transpose(0, 2, 1).transpose(1, 0, 2).reshape(3, -1))
     L = np.asarray(fn(ctx["X"], Rcat, ca.DM(P.T), ctx["scal"]["sigma"],
-                      ctx["scal"]["sharpness"]))  # 6 x (N n_cam)
+                      ctx["scal"]["sharpness"], *ctx["vis"]))  # 6 x (N n_cam)
     return L.reshape(6, P.shape[0], ctx["N"]).transpose(1, 2, 0)
 
 
@@ -109,19 +133,24 @@ def _forward_jacobian(f, w: np.ndarray, step: float):
     return r0, J
 
 
-def waypoint_information_function(shape) -> ca.Function:
-    """``L6 = info(X, R, p, sigma, sharpness)``: the soft information of one point from
-    every view of a waypoint at ``(R, p)`` (world-to-body rotation, position): the planning
-    camera's (``information.view_information_function``), or with a rig the sum over its
-    cameras (``views.waypoint_information``: each camera's pose, visibility and noise)."""
-    if single_camera(shape):
-        return view_information_function(shape.intrinsics, "soft", shape.edge_inset)
+def waypoint_information_function(shape) -> tuple[ca.Function, list[int]]:
+    """``L6 = info(X, R, p, sigma, sharpness[, vis, far_coef, axis_coef])``: the soft
+    information of one point from every view of a waypoint at ``(R, p)`` (world-to-body
+    rotation, position): the planning camera's (``information.view_information_function``),
+    or with a rig or the learned visibility model ``views.waypoint_information`` (each
+    camera's pose, visibility and noise; each view's weight times the point's detection
+    probability, its parameters and the two globals last); and the indices of the inputs
+    every point shares besides the pose, sigma and sharpness (the learned model's
+    globals)."""
+    if single_camera(shape) and not shape.learned:
+        return view_information_function(shape.intrinsics, "soft", shape.edge_inset), []
     X, R, p = ca.SX.sym("X", 3), ca.SX.sym("R", 3, 3), ca.SX.sym("p", 3)
     sigma, sharp = ca.SX.sym("sigma"), ca.SX.sym("sharpness")
+    lane, shared, detect = detection_symbols(shape.learned)
     L = waypoint_information(shape.intrinsics, R, p, X, sigma, shape.visibility, sharp,
-                             shape.rig)
-    return ca.Function("waypoint_info", [X, R, p, sigma, sharp], [L],
-                       ["X", "R", "p", "sigma", "sharpness"], ["L"])
+                             shape.rig, detect)
+    return (ca.Function("waypoint_info", [X, R, p, sigma, sharp, *lane, *shared], [L]),
+            [6, 7] if shape.learned else [])
 
 
 class PaperLMSolver(Solver):
@@ -129,7 +158,8 @@ class PaperLMSolver(Solver):
 
     Options (``PaperLMOptions``) as ``lm`` (``damping``, ``tau``, ``tau_warm``,
     ``acceptable_tol``, ``xtol``) and ``fd_step``; ``solver.hessian`` must be
-    "gauss-newton" (or unset). Hard obstacle constraints are not supported.
+    "gauss-newton" (or unset). Hard obstacle constraints, rigs and the learned visibility
+    model are not supported.
     """
 
     name = "paper-lm"
@@ -146,25 +176,16 @@ class PaperLMSolver(Solver):
         shape = problem.shape
         N, K = shape.n_points, shape.n_free
         self._pose = pose_function(tuple(float(u) for u in shape.up))
-        info = waypoint_information_function(shape)
+        info, glob = waypoint_information_function(shape)
         # One call evaluates every point in every waypoint of a batch: map over the points
-        # (pose, sigma, sharpness shared), then over the waypoints (points shared).
-        per_cam = info.map("paper_info_points", "serial", N, [1, 2, 3, 4], [])
-        self._info_jac = per_cam.map("paper_info_jac", "serial", 4 * K, [0, 3, 4], [])
-        self._info_cost = per_cam.map("paper_info_cost", "serial", K, [0, 3, 4], [])
+        # (pose, sigma, sharpness shared), then over the waypoints (points shared; the
+        # learned model's parameters are the points').
+        per_cam = info.map("paper_info_points", "serial", N, [1, 2, 3, 4, *glob], [])
+        self._shared = [0, 3, 4, *range(5, info.n_in())]
+        self._info_jac = per_cam.map("paper_info_jac", "serial", 4 * K, self._shared, [])
+        self._info_cost = per_cam.map("paper_info_cost", "serial", K, self._shared, [])
         self._info_one = per_cam
-        # Path and obstacle residuals of a batch of paths (columns of w).
-        w = ca.SX.sym("w", 3 * K)
-        start, goal = ca.SX.sym("start", 3), ca.SX.sym("goal", 3)
-        q, offset, alpha, beta = (ca.SX.sym(n) for n in ("q", "offset", "alpha", "beta"))
-        terms = problem.path_terms.call({"w": w, "start": start, "goal": goal, "q": q,
-                                         "offset": offset})
-        rD, psi = terms["rD"], terms["psi"]
-        path_res = ca.Function("paper_path_res", [w, start, goal, q, offset, alpha, beta],
-                               [ca.vertcat(ca.sqrt(alpha) * rD, ca.sqrt(beta) * psi)])
-        self._path_res = path_res.map("paper_path_res_map", "serial", 3 * K + 1,
-                                      [1, 2, 3, 4, 5, 6], [])
-        self._path_res_one = path_res
+        self._path_res_one, self._path_res = _path_residuals(problem, K)
         if shape.n_theta:
             self._oriented_functions(shape, per_cam)
         if shape.turning:
@@ -203,9 +224,10 @@ class PaperLMSolver(Solver):
         R = oriented_rotation(shape.orientation, P, c, th, ca.DM(shape.up), shape.pitch)
         self._oriented_pose = ca.Function("paper_pose", [P, th, c], [ca.reshape(R, 9, 1)])
         self._n_cams = shape.n_oriented  # the waypoints, and the goal when it is oriented
-        self._info_cams = per_cam.map("paper_info_cams", "serial", self._n_cams, [0, 3, 4], [])
+        self._info_cams = per_cam.map("paper_info_cams", "serial", self._n_cams,
+                                      self._shared, [])
         self._info_vars = per_cam.map("paper_info_vars", "serial", shape.n_variables,
-                                      [0, 3, 4], [])
+                                      self._shared, [])
 
     # ------------------------------------------------------------------ numerics
     def _setup(self, data: ProblemData):
@@ -214,16 +236,17 @@ class PaperLMSolver(Solver):
         shape = self.problem.shape
         c = ca.DM(data.interest)
         X = ca.DM(data.points.T)
+        vis = _visibility_args(shape, data)
         # the problem's start and goal cameras (the goal's the mode's, or the given one)
         Rs = self.problem.rotations(self.problem.straight_waypoints(data.start, data.goal), data)
         R_start, R_goal = (ca.DM(R.ravel(order="F")) for R in (Rs[0], Rs[-1]))
         L_goal = np.asarray(self._info_one(X, ca.reshape(R_goal, 3, 3), ca.DM(data.goal),
-                                           data.sigma, data.sharpness)).T
+                                           data.sigma, data.sharpness, *vis)).T
         oriented = bool(shape.n_theta)
         if oriented and shape.n_oriented > shape.n_free:  # the goal's orientation is a variable
             L_goal = np.zeros_like(L_goal)
         scal = {s: float(getattr(data, s)) for s in SCALARS}
-        return {"X": X, "c": c, "L_fixed": data.prior6 + L_goal, "scal": scal,
+        return {"X": X, "c": c, "L_fixed": data.prior6 + L_goal, "scal": scal, "vis": vis,
                 "path_args": [ca.DM(data.start), ca.DM(data.goal), scal["q"], scal["offset"],
                               scal["alpha"], scal["beta"]],
                 "N": shape.n_points, "K": shape.n_free, "oriented": oriented,
