@@ -46,13 +46,11 @@ def config(model, visibility=None, **cost):
 def test_defaults_and_refusals(model):
     assert config(model).visibility_model == "learned"  # a map with observations
     assert config(model, {"model": "fov"}).visibility_model == "fov"
-    assert config(model, poses="estimated").visibility_model == "fov"
+    assert config(model, poses="estimated").visibility_model == "learned"
     cloud = config_from_dict({"scene": {"kind": "cloud", "n_points": 10}})
     assert cloud.visibility_model == "fov"
     with pytest.raises(ConfigError, match="scene.kind 'cloud' has none"):
         config_from_dict({"scene": {"kind": "cloud"}, "visibility": {"model": "learned"}})
-    with pytest.raises(ConfigError, match="known poses"):
-        config(model, {"model": "learned"}, poses="estimated")
     with pytest.raises(ConfigError, match="expected one of 'fov', 'learned'"):
         config(model, {"model": "seen"})
 

@@ -530,8 +530,8 @@ class VisibilityConfig(_Section):
     model : str or None
         ``fov`` (the field-of-view test) or ``learned`` (times each point's detection
         probability fitted from the map's observations, ``docs/visibility.md``); None (the
-        default): ``learned`` where the map carries observations (``scene.kind: colmap``
-        with known poses), ``fov`` otherwise (``Config.visibility_model``).
+        default): ``learned`` where the map carries observations (``scene.kind: colmap``),
+        ``fov`` otherwise (``Config.visibility_model``).
     """
 
     _section = "visibility"
@@ -787,15 +787,14 @@ class Config(_Section):
     @property
     def visibility_model(self) -> str:
         """The visibility model planned with: ``visibility.model``, or by default
-        ``learned`` where the map carries observations (a COLMAP scene) and the poses are
-        known, ``fov`` otherwise."""
+        ``learned`` where the map carries observations (a COLMAP scene), ``fov``
+        otherwise."""
         if self.visibility.model is not None:
             return self.visibility.model
-        return "learned" if self.scene.kind in OBSERVED_SCENE_KINDS \
-            and self.cost.poses == "known" else "fov"
+        return "learned" if self.scene.kind in OBSERVED_SCENE_KINDS else "fov"
 
     def _check_visibility_model(self) -> None:
-        """``visibility.model: learned`` needs a map with observations and known poses."""
+        """``visibility.model: learned`` needs a map with observations."""
         if self.visibility.model != "learned":
             return
         if self.scene.kind not in OBSERVED_SCENE_KINDS:
@@ -804,9 +803,6 @@ class Config(_Section):
                 f"map's observations (which images saw which points), and scene.kind "
                 f"{self.scene.kind!r} has none; use a map with observations (scene.kind: "
                 f"{', '.join(OBSERVED_SCENE_KINDS)}) or visibility.model: fov")
-        if self.cost.poses != "known":
-            raise ConfigError("visibility.model: learned plans with known poses; cost.poses: "
-                              f"{self.cost.poses} takes visibility.model: fov")
 
     def _check_criterion_bound(self) -> None:
         """Theorem 1's bound needs a lower bound of the criterion (``criteria.LOWER_BOUND``)."""
