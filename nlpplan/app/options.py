@@ -32,7 +32,8 @@ def solver_options(cfg) -> SolverOptions:
     """The ``SolverOptions`` of a config's ``solver`` section."""
     s = cfg.solver
     return SolverOptions(name=s.name, max_iter=s.max_iter, tol=s.tol, time_limit=s.time_limit,
-                         multistart=s.multistart, compiled=s.compiled, hessian=s.hessian,
+                         multistart=s.multistart, compiled=s.compiled, kernels=s.kernels,
+                         hessian=s.hessian,
                          options=s.options)
 
 

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from nlpplan.codegen import compile_problem
+from nlpplan.codegen.backend import ProblemBuilder
 from nlpplan.model import constraints as cons
 from nlpplan.model import criteria
 from nlpplan.planner import prepare as prep
@@ -26,7 +26,7 @@ from nlpplan.planner.options import PlannerOptions
 from nlpplan.planner.refine import sharpen, smooth_hard_gap
 from nlpplan.planner.report import PlanReport, plan_report, turning_value
 from nlpplan.planner.staged import simpler_planner, stages_of, with_stages
-from nlpplan.problem import ProblemData, ProblemShape, ViewPathProblem
+from nlpplan.problem import ProblemData, ProblemShape
 from nlpplan.problem.marginal import MarginalProblemData
 from nlpplan.solvers import SOLVERS, SolveResult, make_solver
 
@@ -52,10 +52,13 @@ class Planner:
     options : PlannerOptions
     n_points : N, points of the scene (planned on, or the ``cost.subset`` of them).
     callbacks : PlanCallbacks (default: none).
+    builder : ``codegen.backend.ProblemBuilder`` (default: one of the solver options);
+        planners sharing one share its point kernels (a session's, of every map size).
     """
 
     def __init__(self, options: PlannerOptions, n_points: int,
-                 callbacks: PlanCallbacks | None = None):
+                 callbacks: PlanCallbacks | None = None,
+                 builder: ProblemBuilder | None = None):
         if not isinstance(options, PlannerOptions):
             raise TypeError("Planner takes PlannerOptions (nlpplan.app.options.planner_options "
                             f"builds them from a config), got {type(options).__name__}")
@@ -68,6 +71,8 @@ class Planner:
         self._cache: dict[int, tuple] = {}
         self.obstacles = options.obstacles.items
         self._simpler: Planner | None | bool = False  # simpler(): built when first asked
+        sc = options.solver
+        self.builder = builder or ProblemBuilder(sc.kernels, sc.compiled)
 
     # ------------------------------------------------------------------ problems
     def shape(self, n_free: int) -> ProblemShape:
@@ -91,14 +96,12 @@ class Planner:
         """The (problem, solver) pair for ``n_free`` free waypoints, built once."""
         K = int(self.options.waypoints if n_free is None else n_free)
         if K not in self._cache:
-            # solver.compiled (None: wherever a C compiler is found): compiled C, cached; the
-            # exact Hessian's library compiles alongside when the solver will use it.
-            sc = self.options.solver
-            base = ViewPathProblem(self.shape(K), poses=self.options.poses.mode)
+            # codegen.backend: the kernels, CasADi's C (with the exact Hessian's if used), VM
+            sc, shape = self.options.solver, self.shape(K)
             cls = SOLVERS.get(sc.name)
-            default = cls.default_hessian(base.shape) if cls is not None else ""
-            problem = compile_problem(base, sc.compiled,
-                                      exact_hessian=(sc.hessian or default) == "exact")
+            default = cls.default_hessian(shape) if cls is not None else ""
+            problem = self.builder.problem(shape, self.options.poses.mode,
+                                           exact_hessian=(sc.hessian or default) == "exact")
             self._cache[K] = (problem, make_solver(sc.name, problem, sc))
         return self._cache[K]
 

@@ -145,13 +145,14 @@ def _label(options: PlannerOptions) -> str:
 
 
 def simpler_planner(planner):
-    """A planner (``planner``'s class, its point count and interrupt callback) of
+    """A planner (``planner``'s class, its point count, interrupt callback and problem
+    builder) of
     ``simpler_options(planner.options)``, or None."""
     opts = simpler_options(planner.options)
     if opts is None:
         return None
     callbacks = type(planner.callbacks)(interrupt=planner.callbacks.interrupt)
-    return type(planner)(opts, planner.n_points, callbacks)
+    return type(planner)(opts, planner.n_points, callbacks, planner.builder)
 
 
 def with_stages(sol, stages: list, options: PlannerOptions, plans=()):

@@ -491,6 +491,10 @@ class Problem(ABC):
     FUNCTIONS = ("cost", "residual", "residual_jac", "gradient", "gn_hessian", "hessian",
                  "constraint_hessian", "constraints", "evaluate_hard")
     compiled = False  # whether the Functions run as compiled C
+    # Evaluations beyond ``FUNCTIONS`` that ``function`` and ``buffered`` also take, for the
+    # solvers that can use them: ``"lm_normal"``, LM's normal equations ``|r|^2, Jr^T r,
+    # Jr^T Jr`` in one pass (the point kernels' ``KernelProblem``).
+    EXTRA_FUNCTIONS: tuple[str, ...] = ()
     # Whether the future poses are estimated with the points (the marginal U): what the
     # pose-aware solver paths (paper-lm's residual, the C export's data) switch on.
     pose_aware = False

@@ -118,6 +118,10 @@ class SolverOptions:
         Extra initial paths sampled inside the ellipsoid bound, >= 0.
     compiled : bool or None
         Run compiled C of the problem's functions; None: wherever a C compiler is found.
+    kernels : bool or None
+        Run the point kernels (``codegen.kernels``, ``codegen.backend``) where compiled C
+        runs; None: wherever they cover the shape (else CasADi's generated code); True:
+        required (``ConfigError`` where they do not cover it); False: CasADi's code.
     hessian : str or None
         One of the solver's ``hessians``; None: the solver's default (its first).
     options : Mapping
@@ -130,6 +134,7 @@ class SolverOptions:
     time_limit: float | None = None
     multistart: int = 0
     compiled: bool | None = None
+    kernels: bool | None = None
     hessian: str | None = None
     options: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
 

@@ -518,6 +518,8 @@ class LMSolver(Solver):
         # loop works at half scale: g = J^T r = grad(C)/2, H ~ hess(C)/2.
         if exact:
             self._normal = None  # gradient and Hessian called separately (lazy Hessian)
+        elif "lm_normal" in problem.EXTRA_FUNCTIONS:
+            self._normal = problem.function("lm_normal")  # the problem's own, one pass
         else:
             r, J = problem.residual_jac(w, p)
             outs = [ca.sumsqr(r), ca.mtimes(J.T, r), ca.mtimes(J.T, J)]
@@ -529,7 +531,9 @@ class LMSolver(Solver):
         of LM's own normal equations, ``"normal"``), through a buffer made once per solver
         where the Function allows one."""
         if key not in self._buffers:
-            if key == "normal":
+            if key == "normal" and "lm_normal" in self.problem.EXTRA_FUNCTIONS:
+                f, buf = self._normal, self.problem.buffered("lm_normal")
+            elif key == "normal":
                 f = self._normal
                 buf = BufferedFunction(f) if BufferedFunction.usable(f) else None
             else:

@@ -4,7 +4,6 @@ code per function (see benchmarks/kernels.py for what is measured and how)."""
 from __future__ import annotations
 
 import ctypes
-import dataclasses
 import statistics
 import subprocess
 import tempfile
@@ -13,9 +12,6 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
-
-from nlpplan.codegen import compile_problem
-from nlpplan.problem import ViewPathProblem
 
 # Functions timed: name in the Problem protocol, label, kernel driver (for the flop count).
 FUNCTIONS = (("cost", "cost", "cost"), ("gradient", "cost + gradient", "grad"),
@@ -133,12 +129,10 @@ def kernel_rows(N: int = 1000, M: int = 12, reps: int = 15, seed: int = 0, log=p
 
     cfg = scene_config(N, M, seed, 60.0)
     scene = build_scene(cfg)
-    planner = Planner(planner_options(cfg.with_overrides({"solver.compiled": True})),
+    planner = Planner(planner_options(cfg.with_overrides({"solver.compiled": True,
+                                                         "solver.kernels": False})),
                       scene.n_points)
-    comp, _ = planner.problem_and_solver(M - 2)
-    # the kernels leave the interest clearance out (kernels.library.point_shape)
-    comp = compile_problem(ViewPathProblem(dataclasses.replace(comp.shape,
-                                                               interest_margin=0.0)), True)
+    comp, _ = planner.problem_and_solver(M - 2)  # CasADi's generated code
     data = planner.data(scene.points, scene.prior, scene.history[-1],
                         np.asarray(cfg.path.goal, float),
                         interest_point(cfg.path.interest, scene.points))

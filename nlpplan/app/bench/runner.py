@@ -49,7 +49,8 @@ class Runner:
         # The planner of lm-exact compiled: the compiled problem (both libraries) and its base.
         t0 = time.perf_counter()
         planner = Planner(planner_options(
-            cfg.with_overrides({"solver.compiled": bool(opts["compiled"])})), scene.n_points)
+            cfg.with_overrides({"solver.compiled": bool(opts["compiled"]),
+                                "solver.kernels": False})), scene.n_points)
         self.planner = planner
         compiled, _ = planner.problem_and_solver(K)
         self.build_total_s = time.perf_counter() - t0

@@ -553,6 +553,11 @@ class SolverConfig(_Section):
         Generate, compile (once per shape, cached) and run C code of the problem's
         functions; None (the default) where a C compiler is found, else CasADi's virtual
         machine (see ``nlpplan.codegen``).
+    kernels : bool or None
+        Run the point kernels (SIMD C, any number of points per compiled shape:
+        ``nlpplan.codegen.backend``) where compiled C runs; None (the default) wherever they
+        cover the shape (known poses, ``camera.orientation: look-at``, no turning cost, no
+        rig), else CasADi's generated code; true requires them; false: CasADi's code.
     hessian : str or None
         One of ``HESSIANS``; None (the default) takes the solver's own default: ``exact`` for
         IPOPT (its filter line search cycles on some scenes with Gauss-Newton),
@@ -571,6 +576,7 @@ class SolverConfig(_Section):
     time_limit: float | None = _field(None, _number(gt=0, optional=True))
     multistart: int = _field(0, _integer(ge=0, le=MAX_MULTISTART))
     compiled: bool | None = _field(None, _auto_boolean)
+    kernels: bool | None = _field(None, _auto_boolean)
     hessian: str | None = _field(None, _choice(HESSIANS, optional=True))
     options: Mapping[str, Any] = _field(FrozenDict(), _options)
 

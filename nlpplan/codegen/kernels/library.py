@@ -95,9 +95,9 @@ def _kernel_source_hash() -> str:
 
 
 def point_shape(shape: ProblemShape) -> ProblemShape:
-    """``shape`` with one point: what the kernels depend on (every point count shares them),
-    and no interest clearance (``problem.terms.clearance``: the kernels do not implement
-    it; it is exactly zero away from the interest point)."""
+    """``shape`` with one point and no interest clearance: what the point kernels depend on
+    (every point count shares them; the clearance is per waypoint, in the frame of
+    ``kernels.problem``)."""
     import dataclasses
 
     return dataclasses.replace(shape, n_points=1, interest_margin=0.0)

@@ -35,12 +35,14 @@ from nlpplan.codegen.kernels.library import KernelLibrary, point_shape
 from nlpplan.problem.base import SCALARS, BufferedFunction, ParamLayout, Problem, ProblemShape
 from nlpplan.problem.poses import future_poses as _future_poses
 from nlpplan.problem.poses import initial_function as _initial_function
+from nlpplan.problem.terms.clearance import clearance_function, has_clearance
 from nlpplan.problem.terms.path import _constraint_hessian
 from nlpplan.problem.terms.path import path_terms as _path_terms
 
 # Entries of the frame's small parameter vector, in order (slices of ``ParamLayout``).
 SMALL = ("start", "goal", "interest", *SCALARS, "n_eff", "start_rotation", "goal_rotation")
-FRAME_OUT = ("Pf", "Rf", "J", "D", "rD", "JD", "psi", "Jpsi", "e", "Je", "HD", "HPhi")
+FRAME_OUT = ("Pf", "Rf", "J", "D", "rD", "JD", "psi", "Jpsi", "e", "Je", "HD", "HPhi", "rB",
+             "JB", "HB")
 
 
 def _frame_function(shape: ProblemShape) -> ca.Function:
@@ -55,7 +57,10 @@ def _frame_function(shape: ProblemShape) -> ca.Function:
                                      parts["goal_rotation"])
     D, rD, JD, psi, Jpsi, e, Je, HD, HPhi = _path_terms(shape)(
         x, parts["start"], parts["goal"], parts["q"], parts["offset"])
-    outs = [Pf, Rf, J, D, rD, JD, psi, Jpsi, e, Je, HD, HPhi]
+    # the interest clearance (terms.clearance): per waypoint, not per point; exact zeros
+    # (and unused) without it
+    rB, JB, HB = clearance_function(shape)(x, parts["start"], parts["goal"], parts["interest"])
+    outs = [Pf, Rf, J, D, rD, JD, psi, Jpsi, e, Je, HD, HPhi, rB, JB, HB]
     return ca.Function("kernel_frame", [x, s], [ca.densify(o) for o in outs], ["x", "s"],
                        list(FRAME_OUT))
 
@@ -66,14 +71,19 @@ class PointKernels:
     Parameters
     ----------
     shape : the problem's shape (its ``n_points`` is ignored); look-at cameras without the
-        turning term (``source.check_supported``).
+        turning term (``source.check_supported``), with or without the interest clearance
+        (in the frame: it is per waypoint).
     compiler : path of the C compiler (``build.find_compiler``).
     isa : ``"native"``, ``"portable"`` or None (``library.kernel_isa``).
     """
 
     def __init__(self, shape: ProblemShape, compiler: str, isa: str | None = None):
-        self.shape = point_shape(shape)
-        self.library = KernelLibrary(self.shape, compiler, isa)
+        import dataclasses
+
+        # the library has no interest clearance (``point_shape``); the frame has it
+        self.shape = dataclasses.replace(shape, n_points=1)
+        self.library = KernelLibrary(point_shape(shape), compiler, isa)
+        self.clearance = has_clearance(self.shape)
         # the frame's formulas are this module's (not among build.GRAPH_MODULES)
         own = hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:16]
         key = f"{self.shape.key()}-kernel-frame-{own}"
@@ -137,13 +147,18 @@ class _Core:
         psi = fr[6]
         return self.sc["alpha"], self.sc["beta"], float(fr[3][0]), float(psi @ psi)
 
+    def barrier(self, fr) -> float:
+        """``B``, the interest clearance's value (0 without it)."""
+        return float(fr[12] @ fr[12]) if self.k.clearance else 0.0
+
     # ------------------------------------------------------------ evaluations
     def cost(self, x, outs):
         fr = self.poses(x)
         self.lib.cost(*self.args(), self.acc.ctypes.data)
         alpha, beta, D, Phi = self.path(fr)
         U = self.acc[0] / self.sc["n_eff"]
-        outs[0][0], outs[1][0], outs[2][0], outs[3][0] = U + alpha * D + beta * Phi, U, D, Phi
+        C = U + alpha * D + beta * Phi + self.barrier(fr)
+        outs[0][0], outs[1][0], outs[2][0], outs[3][0] = C, U, D, Phi
 
     def _path_jac(self, fr):
         nx = self.nx
@@ -157,14 +172,25 @@ class _Core:
         n_eff, nx = self.sc["n_eff"], self.nx
         J = fr[2].reshape(nx, 12 * self.F).T
         rD, JD, psi, Jpsi = self._path_jac(fr)
-        outs[0][0] = self.acc[0] / n_eff + alpha * (rD @ rD) + beta * Phi
+        outs[0][0] = self.acc[0] / n_eff + alpha * (rD @ rD) + beta * Phi + self.barrier(fr)
         outs[1][:] = (J.T @ self.acc[1:]) / n_eff + 2 * alpha * (JD.T @ rD) \
             + 2 * beta * (Jpsi.T @ psi)
+        if self.k.clearance:
+            outs[1][:] += 2 * (self._clearance_jac(fr).T @ fr[12])
+
+    def _clearance_jac(self, fr):
+        return fr[13].reshape(self.nx, fr[12].size).T
 
     def _path_rows(self, fr):
+        """The residual rows after the points' and their Jacobian: path length, obstacles,
+        the interest clearance (the terms' order, ``viewpath.default_terms``)."""
         rD, JD, psi, Jpsi = self._path_jac(fr)
         a, b = np.sqrt(self.sc["alpha"]), np.sqrt(self.sc["beta"])
-        return np.concatenate([a * rD, b * psi]), np.vstack([a * JD, b * Jpsi])
+        rows, jacs = [a * rD, b * psi], [a * JD, b * Jpsi]
+        if self.k.clearance:
+            rows.append(fr[12])
+            jacs.append(self._clearance_jac(fr))
+        return np.concatenate(rows), np.vstack(jacs)
 
     def residual(self, x, outs):
         fr = self.poses(x)
@@ -218,6 +244,8 @@ class _Core:
         Hm /= self.sc["n_eff"]
         Hm += self.sc["alpha"] * fr[10].reshape(nx, nx) + self.sc["beta"] * fr[11].reshape(nx,
                                                                                            nx)
+        if self.k.clearance:
+            Hm += fr[14].reshape(nx, nx)
 
     def evaluate_hard(self, x, outs):
         fr = self.poses(x)
@@ -311,9 +339,7 @@ class KernelProblem(Problem):
     supply their own, as with ``CompiledProblem``)."""
 
     compiled = True
-    # Evaluations beyond the protocol's FUNCTIONS (``buffered`` and ``function`` take them):
-    # what a solver may look for (LM's normal equations in one pass).
-    EXTRA_FUNCTIONS = ("lm_normal",)
+    EXTRA_FUNCTIONS = ("lm_normal",)  # LM's normal equations in one pass (``Problem``)
 
     def __init__(self, kernels: PointKernels, n_points: int):
         import dataclasses
@@ -342,7 +368,8 @@ class KernelProblem(Problem):
         lam = ca.MX.sym("lam_g", e.shape[0])
         self.w_sym, self.p_sym, self.e_expr = w, p, e
         self.n_constraints = int(e.shape[0])
-        self.n_residuals = N + int(rD.shape[0]) + int(psi.shape[0])
+        n_clear = self.shape.n_free if self.kernels.clearance else 0
+        self.n_residuals = N + int(rD.shape[0]) + int(psi.shape[0]) + n_clear
         nr = self.n_residuals
 
         def sig(name, outs, names):
