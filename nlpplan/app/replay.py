@@ -75,6 +75,7 @@ def replay_session(cfg, rec: Reconstruction | None, recorder=None, log=None, fra
     (``(name, R, centre, keypoints)`` tuples, e.g. ``ros2_bag.read_observation_bag``, taken
     with the planning camera) to the config's session; returns ``(session, steps)``."""
     session = session_from_config(cfg)
+    session.warm_up()  # every problem a plan can need: no step blocks on a compile
     steps = []
     if frames is None:
         cameras = image_cameras(cfg, rec)
@@ -181,6 +182,8 @@ def replay(cfg, out_dir: str | os.PathLike, rerun_path=None, log=None,
             check_recording(rrd)
         result = {"name": cfg.name, "replay": {
             "steps": steps, "final": final, "total_s": time.perf_counter() - t0,
+            "warm_up": session.planners.warmed,
+            "builds_after_warm_up": len(session.builds) - session.planners.warmed["n_builds"],
             "builds": [{"bucket": b, "n_free": k, "compile_s": s}
                        for b, k, s in session.builds]}, "config": cfg.to_dict()}
         np.savez(tmp / "replay_map.npz", point_ids=session.map.ids, points=session.map.points,

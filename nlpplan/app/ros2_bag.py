@@ -303,7 +303,7 @@ def replay_bag(cfg, bag, out_dir, replay_session, log=None, force: bool = False)
                  if m.ids.size else None}
         result = {"name": cfg.name, "replay": {
             "source": {"bag": str(bag)}, "steps": steps, "final": final,
-            "total_s": time.perf_counter() - t0,
+            "total_s": time.perf_counter() - t0, "warm_up": session.planners.warmed,
             "builds": [{"bucket": b, "n_free": k, "compile_s": s}
                        for b, k, s in session.builds]}, "config": cfg.to_dict()}
         np.savez(tmp / "replay_map.npz", point_ids=m.ids, points=m.points,

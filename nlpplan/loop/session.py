@@ -27,12 +27,16 @@ target with ``ceil(distance / spacing) - 1`` waypoints, and within one spacing t
 the segment to the goal. ``spacing`` defaults to the distance at the goal's setting over
 K + 1.
 
-Compiles. The problems are built for capacity buckets of N (``buckets``): one ``Planner``
-per bucket, each caching its problem per K, so a map that grows builds one shape per
-(bucket, K) touched, and a step builds at most one shape (its own bucket and K). Building
-blocks that step (2-3 s for a new shape, 0.1-0.2 s from the compile cache); every
-``Plan`` reports whether it built one and how long it took. The solve itself obeys
-``solver.time_limit`` (an anytime result with its status).
+Compiles (``planners``). On the point kernels (the default where they cover the problem:
+known poses, look-at cameras) the point count is a runtime value: every plan is on exactly
+the map's points, each K compiles once, and ``warm_up()`` compiles every K the horizon
+can need before the first plan, so no step blocks on a compile. Elsewhere the problems are
+built for capacity buckets of N (``buckets``): one ``Planner`` per bucket, each caching its
+problem per K, so a map that grows builds one shape per (bucket, K) touched, and a step
+builds at most one shape (its own bucket and K), blocking that step (2-3 s for a new shape,
+0.1-0.2 s from the compile cache). Every ``Plan`` reports whether it built something and
+how long it took. The solve itself obeys ``solver.time_limit`` (an anytime result with
+its status).
 
 Warm starts: the previous plan's free waypoints, the first dropped when K fell by one, kept
 when K and the target are unchanged, otherwise the previous path (from the new centre
@@ -43,7 +47,6 @@ across buckets and K alike.
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -51,6 +54,7 @@ import numpy as np
 
 from nlpplan.errors import DegeneratePoseError, SessionError
 from nlpplan.loop.buckets import bucket_size, pad_data
+from nlpplan.loop.planners import SessionPlanners
 from nlpplan.loop.session_map import MapOptions, PointMap
 from nlpplan.loop.step import plan_step
 from nlpplan.model.camera import check_pose, check_rotation, rotation_numeric
@@ -186,8 +190,8 @@ class Session:
         self.map = PointMap(planner_options.intrinsics, float(planner_options.sigma),
                             options.map,
                             tuple(planner_options.poses.prior_sigma) if estimated else None)
-        self.planners: dict[int, Planner] = {}
-        self.builds: list[tuple[int, int, float]] = []  # (bucket, K, seconds) per build
+        self.planners = SessionPlanners(planner_options, options.bucket_base,
+                                        options.bucket_growth)
         self._previous: Plan | None = None
         self._bodies: list[tuple[np.ndarray, np.ndarray]] = []  # body pose of each image
         self.set_goal(options.goal)
@@ -280,11 +284,17 @@ class Session:
         return R, center, obs
 
     # ------------------------------------------------------------------ planning
-    def planner(self, bucket: int) -> Planner:
-        """The planner of capacity ``bucket`` (built on first use)."""
-        if bucket not in self.planners:
-            self.planners[bucket] = Planner(self.planner_options, bucket)
-        return self.planners[bucket]
+    @property
+    def builds(self) -> list[tuple[int, int, float]]:
+        """Every build, ``(bucket, K, seconds)`` (bucket 0: the point kernels, any N)."""
+        return self.planners.builds
+
+    def warm_up(self) -> float:
+        """Build every problem a plan can need (every K of the horizon, 1 to
+        ``waypoints``) now: on the kernels all map sizes, else the current map's bucket.
+        Returns the seconds it took."""
+        return self.planners.warm_up(self.n_points,
+                                     range(1, int(self.planner_options.waypoints) + 1))
 
     def horizon(self, current: np.ndarray) -> tuple[int, np.ndarray]:
         """``(K, target)`` of a plan from ``current`` (K = 0: only the segment is left)."""
@@ -314,9 +324,7 @@ class Session:
         X, prior = self.map.points, self.map.prior
         interest = interest_point(self.options.interest, X)
         _check_target(target, interest, self.planner_options)
-        N = X.shape[0]
-        B = bucket_size(N, self.options.bucket_base, self.options.bucket_growth)
-        planner = self.planner(B)
+        planner, B = self.planners.planner(X.shape[0], K)
         # the turning cost turns from the last image's actual rotation (add_image's R)
         data = planner.data(X, prior, current, target, interest,
                             start_rotation=current_R)
@@ -347,16 +355,12 @@ class Session:
                     compile_s=0.0, target=data.goal.copy(), interest=np.asarray(interest, float))
 
     def _solve(self, planner: Planner, data, K: int, B: int, interest) -> Plan:
-        built = not planner.has_problem(K)
-        t0 = time.perf_counter()
-        planner.problem_and_solver(K)
-        compile_s = time.perf_counter() - t0 if built else 0.0
-        if built:
-            self.builds.append((B, K, compile_s))
+        built, compile_s = self.planners.prepare(planner, B, K)
         w0 = self._warm_theta(planner, self.warm_start(data.start, data.goal, K), data, K)
         # Planner.plan is never worse than its start (the one never-worse check: the start
         # path comes back when the plan is worse under the hard visibility test)
-        sol, w, report = plan_step(planner, data, w0, K, solve_data=pad_data(data, B))
+        padded = data if B == data.points.shape[0] else pad_data(data, B)
+        sol, w, report = plan_step(planner, data, w0, K, solve_data=padded)
         start = planner.report(w0, data, K)
         improved = bool(sol.improved)
         path = np.asarray(report.path, dtype=float)

@@ -627,7 +627,8 @@ class SessionConfig(_Section):
         keeps all.
     bucket_base, bucket_growth : int, float
         Capacity buckets ``ceil(base * growth^k)`` of the compiled problems
-        (``nlpplan.loop.buckets``).
+        (``nlpplan.loop.buckets``) where the point kernels do not apply (on the kernels a
+        plan is on exactly the map's points).
     full_every : int
         The whole map is adjusted every this many images; in between only the points the
         image observed (``loop.session_map``, known poses); 1: after every image.
