@@ -126,3 +126,42 @@ def test_full_every_is_checked():
     for bad in (0, -1, 1.5, True):
         with pytest.raises(SessionError, match="full_every must be an integer >= 1"):
             MapOptions(full_every=bad)
+
+
+def test_candidates_and_dense_tracks_equal_a_per_track_reference(lund):
+    """The map's vectorized track arrays and parallax test against a loop over the tracks:
+    the observations of each track, and the candidates (enough views, not in the map, the
+    largest angle between two rays at least ``min_parallax_deg``) in the tracks' order."""
+    cfg, rec = lund
+    (m,) = _maps(cfg, full=dict(min_views=4)).values()  # tracks, no point enters
+    for k in range(3):
+        m.add(rec.image_names[k], rec.rotations[k], rec.centres[k], image_keypoints(rec, k))
+    assert not m.n_points
+    ids = list(m.tracks)[::7]
+    obs, masks = m._dense(ids)
+    for i, pid in enumerate(ids):
+        seen = {j: (u, v) for j, u, v in m.tracks[pid]}
+        assert [j for j in range(len(m.centres)) if masks[j][i]] == sorted(seen)
+        for j, uv in seen.items():
+            np.testing.assert_array_equal(obs[j][i], uv)
+    angles = {}
+    for pid, track in m.tracks.items():
+        if len(track) < 2 or pid in m.dropped:
+            continue
+        rays = []
+        for j, u, v in track:
+            c, R = m.cameras[j], np.asarray(m.rotations[j])
+            d = R.T @ np.array([(u - c.cx) / c.fx, (v - c.cy) / c.fy, 1.0])
+            rays.append(d / np.linalg.norm(d))
+        rays = np.array(rays)
+        angles[pid] = np.degrees(np.arccos(np.clip(np.min(rays @ rays.T), -1, 1)))
+    # a threshold between two tracks' parallaxes near the median: about half pass
+    a = np.sort(list(angles.values()))
+    threshold = 0.5 * (a[a.size // 2] + a[a.size // 2 + 1])
+    assert a[a.size // 2 + 1] - a[a.size // 2] > 1e-9
+    m.options = dataclasses.replace(m.options, min_views=2, min_parallax_deg=threshold)
+    want = [pid for pid, angle in angles.items() if angle >= threshold]
+    assert 0 < len(want) < len(angles)
+    assert m._candidates() == want
+    fresh = {pid: None for pid in reversed(list(m.tracks)[::3])}
+    assert m._candidates(fresh) == [p for p in want if p in fresh]

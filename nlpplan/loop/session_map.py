@@ -129,6 +129,9 @@ class PointMap:
     dropped: set = field(default_factory=set)
     last_rms_px: float = 0.0
     _cams: MapCameras = field(init=False, repr=False, compare=False)
+    # point id -> rank of its track's creation (the order of ``tracks``)
+    _order: dict = field(init=False, repr=False, compare=False, default_factory=dict)
+    _ranks: int = field(init=False, repr=False, compare=False, default=0)
 
     def __post_init__(self):
         self._cams = MapCameras(self.options.compiled)
@@ -161,6 +164,8 @@ class PointMap:
         self.image_ids.append(image_id)
         try:
             for pid, (u, v) in observations.items():
+                if pid not in self.tracks:
+                    self._order[pid], self._ranks = self._ranks, self._ranks + 1
                 track = self.tracks.setdefault(pid, [])
                 if not track or track[-1][0] != k:  # seen twice in one image: counts once
                     track.append((k, float(u), float(v)))
@@ -239,37 +244,47 @@ class PointMap:
         in_map = set(self.ids.tolist())
         o = self.options
         cos_min = np.cos(np.radians(o.min_parallax_deg))
-        out = []
-        for pid, track in self.tracks.items():
-            if len(track) < o.min_views or pid in in_map or pid in self.dropped or (
-                    fresh is not None and pid not in fresh):
-                continue
-            rays = self._rays(track)
-            if o.min_parallax_deg <= 0 or np.min(rays @ rays.T) <= cos_min:
-                out.append(pid)
-        return out
+        tracks = self.tracks
+        if fresh is not None:  # in the tracks' order (the map's order of entry)
+            fresh = sorted((p for p in fresh if p in tracks), key=self._order.__getitem__)
+        out = [pid for pid in (tracks if fresh is None else fresh)
+               if len(tracks[pid]) >= o.min_views and pid not in in_map
+               and pid not in self.dropped]
+        if o.min_parallax_deg <= 0 or not out:
+            return out
+        return [pid for pid, c in zip(out, self._min_cosines(out), strict=True)
+                if c <= cos_min]
 
-    def _rays(self, track) -> np.ndarray:
-        """Unit viewing rays (world frame) of a track's observations (distortion ignored,
-        enough for a parallax test)."""
-        idx = [t[0] for t in track]
-        cams = [self.cameras[j] for j in idx]
-        m = np.array([[(u - c.cx) / c.fx, (v - c.cy) / c.fy, 1.0]
-                      for c, (_, u, v) in zip(cams, track, strict=True)])
-        Rs = np.asarray([self.rotations[j] for j in idx])
-        d = np.einsum("nji,nj->ni", Rs, m)  # R^T m
-        return d / np.linalg.norm(d, axis=1, keepdims=True)
+    def _min_cosines(self, ids) -> np.ndarray:
+        """Per track of ``ids``, the smallest cosine between two of its unit viewing rays
+        (world frame; distortion ignored, enough for a parallax test)."""
+        obs, masks = self._dense(ids)
+        n, n_img = len(ids), len(self.centres)
+        d = np.full((n, n_img, 3), np.nan)
+        for k, c in enumerate(self.cameras):
+            m = masks[k]
+            if m.any():
+                uv = obs[k][m]
+                ray = np.column_stack([(uv[:, 0] - c.cx) / c.fx, (uv[:, 1] - c.cy) / c.fy,
+                                       np.ones(uv.shape[0])])
+                d[m, k] = ray @ np.asarray(self.rotations[k])  # R^T m
+        d /= np.linalg.norm(d, axis=2, keepdims=True)
+        cos = np.einsum("nid,njd->nij", d, d)
+        return np.nanmin(cos.reshape(n, -1), axis=1)
 
     def _dense(self, ids) -> tuple[list, list]:
         """Per image, (N, 2) pixels (NaN where unseen) and (N,) masks of the points ``ids``."""
-        n_img = len(self.centres)
-        obs = [np.full((len(ids), 2), np.nan) for _ in range(n_img)]
-        masks = [np.zeros(len(ids), dtype=bool) for _ in range(n_img)]
-        for i, pid in enumerate(ids):
-            for k, u, v in self.tracks[pid]:
-                obs[k][i] = (u, v)
-                masks[k][i] = True
-        return obs, masks
+        n_img, n = len(self.centres), len(ids)
+        obs = np.full((n_img, n, 2), np.nan)
+        masks = np.zeros((n_img, n), dtype=bool)
+        tracks = self.tracks
+        flat = [(i, *t) for i, pid in enumerate(ids) for t in tracks[pid]]
+        if flat:
+            a = np.array(flat)
+            i, k = a[:, 0].astype(np.intp), a[:, 1].astype(np.intp)
+            obs[k, i] = a[:, 2:]
+            masks[k, i] = True
+        return list(obs), list(masks)
 
     def _enter_new(self, fresh=None) -> int:
         """Triangulate the candidates and append those in front of their cameras."""
@@ -283,8 +298,8 @@ class PointMap:
                         [self.centres[k] for k in used], [obs[k] for k in used],
                         [masks[k] for k in used], projection=self._projections(used))
         ok = np.all(np.isfinite(X), axis=1)
-        for k in used:
-            _, depth = project_points(self.cameras[k], self.rotations[k], self.centres[k], X)
+        for k in used:  # in front: the depth z_c . (X - p) of camera.project
+            depth = (X - np.asarray(self.centres[k])) @ np.asarray(self.rotations[k])[2]
             ok &= ~masks[k] | (depth > 0)
         cand = np.asarray(cand, dtype=np.int64)
         self.dropped.update(int(p) for p in cand[~ok])
@@ -350,6 +365,7 @@ def _undo(pmap: PointMap, k: int, saved) -> None:
         pmap.tracks[pid].pop()
         if not pmap.tracks[pid]:
             del pmap.tracks[pid]
+            del pmap._order[pid]
 
 
 def _checked_camera(pmap: PointMap, camera) -> Intrinsics:

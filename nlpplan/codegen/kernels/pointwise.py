@@ -85,6 +85,9 @@ class PointwiseKernel:
         fn.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
         fn.restype = ctypes.c_int
         self._fn = fn
+        ends = np.cumsum(self.sizes)
+        self._columns = [slice(int(e - k), int(e)) for e, k in zip(ends, self.sizes,
+                                                                   strict=True)]
 
     def __call__(self, *args) -> list[np.ndarray]:
         """Outputs (N, n_j) of the inputs in ``f``'s order: per-point ones (N, n_i)."""
@@ -104,7 +107,7 @@ class PointwiseKernel:
         out = np.empty((n, sum(self.sizes)))
         if n:
             self._fn(n, A.ctypes.data, S.ctypes.data, out.ctypes.data)
-        return np.split(out, np.cumsum(self.sizes)[:-1], axis=1)
+        return [out[:, c] for c in self._columns]
 
 
 @functools.lru_cache(maxsize=16)
