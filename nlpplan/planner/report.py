@@ -194,6 +194,9 @@ def plan_report(problem, x, data: ProblemData, criterion: str, obstacles=(),
     x = problem.initial_variables(np.asarray(x, float), data)
     full = criterion_data(criterion, data)
     subset = data.points.shape[0] != problem.shape.n_points
+    if subset and problem.with_points(data.points.shape[0]) is not None:
+        # the same formulas on all points, compiled (the kernels: nothing is built)
+        problem, subset = problem.with_points(data.points.shape[0]), False
     p = problem.pack(full) if not subset else None
     if not subset:
         U, traces, D, Phi, V, _ = problem.evaluate_hard(x, p)

@@ -554,6 +554,12 @@ class Problem(ABC):
         "evaluate_hard", "``U, traces, D, Phi, criterion, values = evaluate_hard(w, p)``: hard "
         "visibility (``U`` the mean trace over the points of positive weight).")
 
+    def with_points(self, n_points: int) -> Problem | None:
+        """This problem's formulas on ``n_points`` points where that builds and compiles
+        nothing (the point kernels' ``KernelProblem``), else None: what the report of a
+        ``cost.subset`` plan evaluates all points with."""
+        return None
+
     def buffered(self, name: str) -> BufferedFunction | None:
         """A new ``BufferedFunction`` of the Function ``name``, or None where a buffer
         cannot evaluate it (sparse inputs or outputs)."""

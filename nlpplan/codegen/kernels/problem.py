@@ -353,6 +353,7 @@ class KernelProblem(Problem):
         self.build_time_s = 0.0
         self._signatures = self._symbolic()
         self._callbacks: dict[str, ca.Function] = {}
+        self._sized: dict[int, KernelProblem] = {}
         self._objective = self.function("cost")(self.w_sym, self.p_sym)[0]
         self.C_expr = self._objective
 
@@ -397,6 +398,15 @@ class KernelProblem(Problem):
 
     def signature(self, name: str) -> ca.Function:
         return self._signatures[name]
+
+    def with_points(self, n_points: int) -> KernelProblem:
+        """The problem of ``n_points`` points on the same kernels (kept: built once)."""
+        n = int(n_points)
+        if n == self.shape.n_points:
+            return self
+        if n not in self._sized:
+            self._sized[n] = KernelProblem(self.kernels, n)
+        return self._sized[n]
 
     def function(self, name: str) -> ca.Function:
         if name == "constraint_hessian":

@@ -1,0 +1,121 @@
+"""The planner on the point kernels against CasADi's generated code, side by side in one run.
+
+1. The shipped 11,383-point map (``configs/lund_door.yaml``: lm, exact Hessian, K = 4):
+   one whole plan (``Planner.plan``: bound, solve, continuation, guard) per backend,
+   interleaved, after both are built (build and compile times reported apart); the hard
+   cost of both plans and their largest waypoint difference.
+2. The bench scene at N = 1000, M = 12 (``app.bench.grid.scene_config``): the cold solve
+   (from the straight path, ``solver.solve`` as ``nlpplan bench`` times it) of lm-exact on
+   the kernels, on CasADi's code and of paper-lm (the paper's LM in numpy); the warm
+   re-solve after one more image on the kernels and on CasADi's code.
+
+Run from the repository root: ``PYTHONPATH=. python benchmarks/kernel_planner.py [reps]``;
+recorded in benchmarks/kernel_planner.md.
+"""
+
+from __future__ import annotations
+
+import statistics
+import sys
+import time
+
+import numpy as np
+
+from nlpplan.app.bench.grid import one_more_image, scene_config
+from nlpplan.app.config import load_config
+from nlpplan.app.options import planner_options, solver_options
+from nlpplan.app.scene import build_scene
+from nlpplan.planner import Planner
+from nlpplan.scenes.scene import interest_point
+from nlpplan.solvers.paper_lm import PaperLMSolver
+
+
+def stats(ts) -> str:
+    return f"min {min(ts):.4f} s, median {statistics.median(ts):.4f} s"
+
+
+def lund_door(reps: int) -> None:
+    cfg = load_config("configs/lund_door.yaml", ["output.figures=false"])
+    scene = build_scene(cfg)
+    planners, data = {}, None
+    for tag, kernels in (("kernels", True), ("casadi", False)):
+        t0 = time.perf_counter()
+        pl = Planner(planner_options(cfg.with_overrides({"solver.kernels": kernels})),
+                     scene.n_points)
+        problem, _ = pl.problem_and_solver()
+        print(f"lund_door {tag}: built in {time.perf_counter() - t0:.2f} s (compile "
+              f"{problem.compile_time_s:.2f} s)", flush=True)
+        planners[tag] = pl
+        data = pl.data(scene.points, scene.prior, scene.history[-1], cfg.path.goal,
+                       interest_point(cfg.path.interest, scene.points),
+                       start_rotation=scene.history_rotations[-1])
+    times = {tag: [] for tag in planners}
+    sols = {}
+    for _ in range(reps):
+        for tag, pl in planners.items():
+            t0 = time.perf_counter()
+            sols[tag] = pl.plan(data)
+            times[tag].append(time.perf_counter() - t0)
+    hard = {tag: planners[tag].report(sols[tag].w, data).cost for tag in planners}
+    for tag in planners:
+        s = sols[tag]
+        print(f"lund_door plan {tag}: {stats(times[tag])}; {s.iterations} iterations, "
+              f"status {s.status.value}, hard C {hard[tag]:.12e}")
+    r = [c / k for c, k in zip(times["casadi"], times["kernels"], strict=True)]
+    print(f"lund_door casadi / kernels per rep: min {min(r):.2f}, median "
+          f"{statistics.median(r):.2f}; max |dw| "
+          f"{np.max(np.abs(sols['kernels'].w - sols['casadi'].w)):.2e}", flush=True)
+
+
+def bench_scene(reps: int, N: int = 1000, M: int = 12) -> None:
+    cfg = scene_config(N, M, 0, 60.0)
+    scene = build_scene(cfg)
+    K = M - 2
+    goal, start = np.asarray(cfg.path.goal, float), scene.history[-1]
+    X1, prior1 = one_more_image(cfg, scene, 0)
+    runs = {}
+    for tag, kernels in (("kernels", True), ("casadi", False)):
+        c = cfg.with_overrides({"solver.name": "lm", "solver.hessian": "exact",
+                                "solver.kernels": kernels})
+        pl = Planner(planner_options(c), scene.n_points)
+        problem, solver = pl.problem_and_solver(K)
+        data = pl.data(scene.points, scene.prior, start, goal,
+                       interest_point("centroid", scene.points))
+        warm = pl.data(X1, prior1, start, goal, interest_point("centroid", X1))
+        runs[tag] = (pl, problem, solver, data, warm, pl.bounds(data, K)["L"],
+                     pl.bounds(warm, K)["L"])
+    base_cfg = cfg.with_overrides({"solver.name": "paper-lm", "solver.hessian": None,
+                                   "solver.compiled": False})
+    base_pl = Planner(planner_options(base_cfg), scene.n_points)
+    base, _ = base_pl.problem_and_solver(K)
+    plm = PaperLMSolver(base, solver_options(base_cfg))
+    times = {"kernels": [], "casadi": [], "paper-lm": [], "kernels-warm": [],
+             "casadi-warm": []}
+    out = {}
+    for _ in range(reps):
+        for tag, (_, _, solver, data, warm, L, Lw) in runs.items():
+            t0 = time.perf_counter()
+            cold = solver.solve(data, None, L)
+            times[tag].append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            hot = solver.solve(warm, cold.w, Lw, warm=cold)
+            times[f"{tag}-warm"].append(time.perf_counter() - t0)
+            out[tag], out[f"{tag}-warm"] = cold, hot
+        data, L = runs["kernels"][3], runs["kernels"][5]
+        t0 = time.perf_counter()
+        out["paper-lm"] = plm.solve(data, None, L)
+        times["paper-lm"].append(time.perf_counter() - t0)
+    for tag, ts in times.items():
+        s = out[tag]
+        print(f"N={N} M={M} {tag}: {stats(ts)}; {s.iterations} iterations, smooth C "
+              f"{s.cost:.10e}")
+    for a, b in (("paper-lm", "kernels"), ("paper-lm", "casadi"), ("casadi", "kernels"),
+                 ("kernels", "kernels-warm"), ("casadi-warm", "kernels-warm")):
+        r = [x / y for x, y in zip(times[a], times[b], strict=True)]
+        print(f"  {a} / {b}: min {min(r):.1f}, median {statistics.median(r):.1f}")
+
+
+if __name__ == "__main__":
+    reps = int(sys.argv[1]) if len(sys.argv) > 1 else 3
+    bench_scene(reps)
+    lund_door(reps)
