@@ -252,25 +252,8 @@ class PointMap:
                and pid not in self.dropped]
         if o.min_parallax_deg <= 0 or not out:
             return out
-        return [pid for pid, c in zip(out, self._min_cosines(out), strict=True)
+        return [pid for pid, c in zip(out, _min_cosines(self, out), strict=True)
                 if c <= cos_min]
-
-    def _min_cosines(self, ids) -> np.ndarray:
-        """Per track of ``ids``, the smallest cosine between two of its unit viewing rays
-        (world frame; distortion ignored, enough for a parallax test)."""
-        obs, masks = self._dense(ids)
-        n, n_img = len(ids), len(self.centres)
-        d = np.full((n, n_img, 3), np.nan)
-        for k, c in enumerate(self.cameras):
-            m = masks[k]
-            if m.any():
-                uv = obs[k][m]
-                ray = np.column_stack([(uv[:, 0] - c.cx) / c.fx, (uv[:, 1] - c.cy) / c.fy,
-                                       np.ones(uv.shape[0])])
-                d[m, k] = ray @ np.asarray(self.rotations[k])  # R^T m
-        d /= np.linalg.norm(d, axis=2, keepdims=True)
-        cos = np.einsum("nid,njd->nij", d, d)
-        return np.nanmin(cos.reshape(n, -1), axis=1)
 
     def _dense(self, ids) -> tuple[list, list]:
         """Per image, (N, 2) pixels (NaN where unseen) and (N,) masks of the points ``ids``."""
@@ -396,3 +379,21 @@ def _inliers(pmap: PointMap, X, L, views, obs, masks) -> np.ndarray:
     bad, _ = singular_points(L)
     keep[bad] = False
     return keep
+
+
+def _min_cosines(pmap: PointMap, ids) -> np.ndarray:
+    """Per track of ``ids``, the smallest cosine between two of its unit viewing rays
+    (world frame; distortion ignored, enough for a parallax test)."""
+    obs, masks = pmap._dense(ids)
+    n, n_img = len(ids), len(pmap.centres)
+    d = np.full((n, n_img, 3), np.nan)
+    for k, c in enumerate(pmap.cameras):
+        m = masks[k]
+        if m.any():
+            uv = obs[k][m]
+            ray = np.column_stack([(uv[:, 0] - c.cx) / c.fx, (uv[:, 1] - c.cy) / c.fy,
+                                   np.ones(uv.shape[0])])
+            d[m, k] = ray @ np.asarray(pmap.rotations[k])  # R^T m
+    d /= np.linalg.norm(d, axis=2, keepdims=True)
+    cos = np.einsum("nid,njd->nij", d, d)
+    return np.nanmin(cos.reshape(n, -1), axis=1)
