@@ -80,9 +80,12 @@ class SessionPlanners:
 
     def warm_up(self, n_points: int, Ks) -> float:
         """Build every K in ``Ks`` for a map of ``n_points`` points (all map sizes on the
-        kernels; that size's bucket elsewhere); returns the seconds it took."""
+        kernels; that size's bucket elsewhere, nothing before the map has a point);
+        returns the seconds it took."""
         t0, n0 = time.perf_counter(), len(self.builds)
         for K in Ks:
+            if not self.kernels(K) and n_points < 1:
+                continue  # no map yet: its first bucket is unknown
             planner, B = self.planner(max(int(n_points), 1), K)
             self.prepare(planner, B, K)
         seconds = time.perf_counter() - t0
