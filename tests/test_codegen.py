@@ -138,11 +138,12 @@ def _plan(cfg):
                                                 ("ipopt", "gauss-newton", 1e-12)])
 def test_compiled_plan_equals_the_virtual_machine_plan(solver, hessian, tol):
     """Same solver, same start: the compiled plan is the VM plan (bitwise where the
-    functions are the same; the exact Hessian is assembled differently, to rounding)."""
+    functions are the same; the exact Hessian is assembled differently, to rounding).
+    CasADi's generated code (the point kernels against it: test_kernel_planner)."""
     runs = {}
     for compiled in (False, True):
         cfg = _cfg(f"solver.name={solver}", f"solver.hessian={hessian}",
-                   f"solver.compiled={str(compiled).lower()}")
+                   f"solver.compiled={str(compiled).lower()}", "solver.kernels=false")
         planner, sol = _plan(cfg)
         problem, _ = planner.problem_and_solver()
         assert isinstance(problem, CompiledProblem) == compiled
