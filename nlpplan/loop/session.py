@@ -290,9 +290,8 @@ class Session:
         return self.planners.builds
 
     def warm_up(self) -> float:
-        """Build every problem a plan can need (every K of the horizon, 1 to
-        ``waypoints``) now: on the kernels all map sizes, else the current map's bucket
-        (none while the map is empty).
+        """Build every problem a plan can need (every K from 1 to ``waypoints``) now: on the
+        kernels all map sizes, else the current map's bucket (none while the map is empty).
         Returns the seconds it took."""
         return self.planners.warm_up(self.n_points,
                                      range(1, int(self.planner_options.waypoints) + 1))
