@@ -564,6 +564,10 @@ class Problem(ABC):
     FUNCTIONS = ("cost", "residual", "residual_jac", "gradient", "gn_hessian", "hessian",
                  "constraint_hessian", "constraints", "evaluate_hard")
     compiled = False  # whether the Functions run as compiled C
+    # Evaluations beyond ``FUNCTIONS`` that ``function`` and ``buffered`` also take, for the
+    # solvers that can use them: ``"lm_normal"``, LM's normal equations ``|r|^2, Jr^T r,
+    # Jr^T Jr`` in one pass (the point kernels' ``KernelProblem``).
+    EXTRA_FUNCTIONS: tuple[str, ...] = ()
     # Whether the future poses are estimated with the points (the marginal U): what the
     # pose-aware solver paths (paper-lm's residual, the C export's data) switch on.
     pose_aware = False
@@ -622,6 +626,12 @@ class Problem(ABC):
     evaluate_hard = _function_property(
         "evaluate_hard", "``U, traces, D, Phi, criterion, values = evaluate_hard(w, p)``: hard "
         "visibility (``U`` the mean trace over the points of positive weight).")
+
+    def with_points(self, n_points: int) -> Problem | None:
+        """This problem's formulas on ``n_points`` points where that builds and compiles
+        nothing (the point kernels' ``KernelProblem``), else None: what the report of a
+        ``cost.subset`` plan evaluates all points with."""
+        return None
 
     def buffered(self, name: str) -> BufferedFunction | None:
         """A new ``BufferedFunction`` of the Function ``name``, or None where a buffer
