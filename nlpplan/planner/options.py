@@ -23,6 +23,7 @@ from nlpplan.model import criteria
 from nlpplan.model.camera import Intrinsics
 from nlpplan.model.information import sharpness_from_edge
 from nlpplan.model.rig import check_rig
+from nlpplan.problem.base import VISIBILITY_MODELS
 from nlpplan.problem.terms.visibility import VISIBILITY_INSET
 from nlpplan.solvers import SolverOptions
 
@@ -60,7 +61,9 @@ class VisibilityOptions:
 
     sharpness : [1/px]; None: from ``edge`` (a fraction of the image diagonal);
     inset : centre of the logistic edges inside the border [ramp widths];
-    continuation : re-solve sharper until the smooth-vs-hard gap is within ``gap_tol``.
+    continuation : re-solve sharper until the smooth-vs-hard gap is within ``gap_tol``;
+    model : ``problem.base.VISIBILITY_MODELS``: ``"fov"`` (the field-of-view test) or
+        ``"learned"`` (times the points' detection probability, ``ProblemShape``).
     """
 
     sharpness: float | None = None
@@ -68,8 +71,12 @@ class VisibilityOptions:
     inset: float = VISIBILITY_INSET
     continuation: bool = True
     gap_tol: float = 2e-3
+    model: str = "fov"
 
     def __post_init__(self):
+        if self.model not in VISIBILITY_MODELS:
+            raise ConfigError(f"visibility.model must be one of {VISIBILITY_MODELS}, got "
+                              f"{self.model!r}")
         if self.sharpness is not None and not self.sharpness > 0:
             raise ConfigError(f"visibility.sharpness must be > 0, got {self.sharpness!r}")
         if not self.gap_tol > 0:

@@ -80,7 +80,7 @@ class Planner:
             measure=criteria.measure_of(o.cost.criterion),
             edge_inset=float(o.visibility.inset), orientation=orient.mode, pitch=orient.pitch,
             pitch_limits=tuple(orient.pitch_limits), goal_orientation=orient.goal,
-            turning=o.turning, rig=o.rig,
+            turning=o.turning, rig=o.rig, visibility_model=o.visibility.model,
             max_turn=float("inf") if orient.max_turn is None else float(orient.max_turn))
 
     def has_problem(self, n_free: int | None = None) -> bool:
