@@ -16,7 +16,8 @@ geometrically the problem holds ``(g - 1) / ln g`` times the points (1.44x for g
 more than 20 solves' padding, so the fewer buckets win.
 
 Masking: padded slots get weight 0 in ``ProblemData.point_weights``, an identity prior and
-the interest point as position, and ``n_effective`` stays the real normalizer; a point of
+the interest point as position (and with the learned visibility model neutral parameters),
+and ``n_effective`` stays the real normalizer; a point of
 weight 0 changes neither the cost nor any derivative, so the padded problem is exactly the
 unpadded one.
 """
@@ -32,6 +33,8 @@ from nlpplan.errors import SessionError
 from nlpplan.problem import ProblemData
 
 IDENTITY6 = np.array([1.0, 0.0, 0.0, 1.0, 0.0, 1.0])  # SYM3 of I: (00, 01, 02, 11, 12, 22)
+# A padded slot's learned visibility parameters (model.visibility_model.POINT_PARAMS).
+PAD_VISIBILITY = np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
 # Limits checked before anything is allocated. A bucket is one problem of that many points
 # (its arrays and generated code grow with it); a growth near 1 would make nearly every map
 # size its own bucket, i.e. a compile per image.
@@ -76,7 +79,11 @@ def pad_data(data: ProblemData, capacity: int) -> ProblemData:
     pad = capacity - n
     points = np.vstack([data.points, np.repeat(data.interest[None, :], pad, axis=0)])
     prior = np.vstack([data.prior6, np.repeat(IDENTITY6[None, :], pad, axis=0)])
+    extra = {}
+    if data.visibility_params is not None:  # any unit direction: the slot has weight 0
+        extra["visibility_params"] = np.vstack([data.visibility_params,
+                                                np.repeat(PAD_VISIBILITY[None], pad, axis=0)])
     # replace keeps the fields of subclasses (the pose-aware data's pose prior sigmas)
     return dataclasses.replace(data, points=points, prior=prior,
                                point_weights=np.concatenate([data.weights(), np.zeros(pad)]),
-                               n_effective=data.normalizer())
+                               n_effective=data.normalizer(), **extra)

@@ -52,11 +52,17 @@ import numpy as np
 from nlpplan.errors import DegeneratePoseError, SessionError
 from nlpplan.loop.buckets import bucket_size, pad_data
 from nlpplan.loop.session_map import MapOptions, PointMap
+from nlpplan.loop.session_visibility import (
+    fov_options,
+    plan_model,
+    target_information,
+    with_visibility,
+)
 from nlpplan.loop.step import plan_step
 from nlpplan.model.camera import check_pose, check_rotation, rotation_numeric
 from nlpplan.model.cost import total_cost
-from nlpplan.model.information import look_at_information, trace_inv_sym3_array
-from nlpplan.model.rig import body_pose, rig_information, rig_poses
+from nlpplan.model.information import trace_inv_sym3_array
+from nlpplan.model.rig import body_pose, rig_poses
 from nlpplan.planner import Planner, PlannerOptions
 from nlpplan.problem.base import ROTATION_ATOL
 from nlpplan.scenes.base import CENTROID, interest_point
@@ -126,6 +132,9 @@ class Plan:
         look-at; None otherwise): the next plan's warm start.
     rig_views : with a rig (``path``, ``rotations`` the body's): per pose on the path a list
         over the rig's cameras of ``(R world-to-camera, centre)``; None otherwise.
+    visibility : the model the plan was made and reported with, ``"fov"`` or ``"learned"``
+        (``session_visibility``); visibility_note : why ``fov`` when ``learned`` was asked
+        for, or where the learned weights come from ("" for ``fov`` asked for).
     """
 
     path: np.ndarray
@@ -147,6 +156,8 @@ class Plan:
     interest: np.ndarray
     theta: np.ndarray | None = None
     rig_views: list | None = None
+    visibility: str = "fov"
+    visibility_note: str = ""
 
     def to_dict(self) -> dict:
         out = {k: (v.tolist() if isinstance(v, np.ndarray) else v)
@@ -186,7 +197,8 @@ class Session:
         self.map = PointMap(planner_options.intrinsics, float(planner_options.sigma),
                             options.map,
                             tuple(planner_options.poses.prior_sigma) if estimated else None)
-        self.planners: dict[int, Planner] = {}
+        self.planners: dict[tuple[int, str], Planner] = {}  # by (bucket, visibility model)
+        self.visibility = None  # the map's learned model at the last plan (learned asked)
         self.builds: list[tuple[int, int, float]] = []  # (bucket, K, seconds) per build
         self._previous: Plan | None = None
         self._bodies: list[tuple[np.ndarray, np.ndarray]] = []  # body pose of each image
@@ -233,7 +245,7 @@ class Session:
         dict: ``entered``, ``dropped`` (points this image added to / removed from the map),
         ``observed`` (its keypoints), ``rms_px`` (the adjustment's RMS [px]), ``n_points``.
         """
-        R, center, obs = self._check_image(image_id, R, center, observations)
+        R, center, obs = _check_image(self, image_id, R, center, observations)
         body, camera = _rig_camera(self.planner_options.rig, camera, R, center)
         camera = self.map.check_camera(camera)
         if self._planned_since_goal:
@@ -251,40 +263,16 @@ class Session:
         """The body pose ``(R, centre)`` of the last image (the camera's without a rig)."""
         return tuple(np.asarray(v, float) for v in self._bodies[-1])
 
-    def _check_image(self, image_id, R, center, observations):
-        try:
-            hash(image_id)
-        except TypeError:
-            raise SessionError(f"image_id must be hashable (a number, a string, a tuple), got "
-                               f"{type(image_id).__name__}") from None
-        if any(_same_id(image_id, seen) for seen in self.map.image_ids):
-            raise SessionError(f"image_id {image_id!r} was already added to this session")
-        # the check the plan's start rotation gets (ProblemData.start_rotation)
-        R = check_rotation(R, "R", SessionError, ROTATION_ATOL)
-        center = np.array(_vector3(center, "center"))
-        if not isinstance(observations, Mapping):
-            raise SessionError("observations must be a mapping point id -> (u, v) [px], got "
-                               f"{type(observations).__name__}")
-        obs = {}
-        for pid, uv in observations.items():
-            if isinstance(pid, bool) or not isinstance(pid, (int, np.integer)):
-                raise SessionError(f"observations: point ids must be integers, got {pid!r}")
-            if not POINT_ID_MIN <= int(pid) <= POINT_ID_MAX:
-                raise SessionError(f"observations: point id {int(pid)} is outside the 64-bit "
-                                   f"signed range [-2^63, 2^63 - 1] the map stores ids in")
-            a = np.asarray(uv, dtype=float)
-            if a.shape != (2,) or not np.all(np.isfinite(a)):
-                raise SessionError(f"observations[{pid}] must be a finite pixel (u, v) [px], "
-                                   f"got {uv!r}")
-            obs[int(pid)] = a
-        return R, center, obs
-
     # ------------------------------------------------------------------ planning
-    def planner(self, bucket: int) -> Planner:
-        """The planner of capacity ``bucket`` (built on first use)."""
-        if bucket not in self.planners:
-            self.planners[bucket] = Planner(self.planner_options, bucket)
-        return self.planners[bucket]
+    def planner(self, bucket: int, model: str | None = None) -> Planner:
+        """The planner of capacity ``bucket`` with the visibility ``model`` (None: the
+        options'; built on first use)."""
+        o = self.planner_options
+        model = o.visibility.model if model is None else model
+        if (bucket, model) not in self.planners:
+            self.planners[bucket, model] = Planner(
+                o if model == o.visibility.model else fov_options(o), bucket)
+        return self.planners[bucket, model]
 
     def horizon(self, current: np.ndarray) -> tuple[int, np.ndarray]:
         """``(K, target)`` of a plan from ``current`` (K = 0: only the segment is left)."""
@@ -316,27 +304,33 @@ class Session:
         _check_target(target, interest, self.planner_options)
         N = X.shape[0]
         B = bucket_size(N, self.options.bucket_base, self.options.bucket_growth)
-        planner = self.planner(B)
+        model, note, self.visibility = plan_model(self.planner_options, self.map)
+        planner = self.planner(B, model)
         # the turning cost turns from the last image's actual rotation (add_image's R)
         data = planner.data(X, prior, current, target, interest,
                             start_rotation=current_R)
+        learned = self.visibility if model == "learned" else None
+        if learned is not None:
+            data = with_visibility(data, learned)
         if K == 0:
-            plan = self._segment(planner, data, B, interest)
+            plan = self._segment(planner, data, B, interest, learned)
         else:
             plan = self._solve(planner, data, K, B, interest)
+        plan.visibility, plan.visibility_note = model, note
         if self.planner_options.rig:
             plan.rig_views = rig_poses(self.planner_options.rig, plan.rotations, plan.path)
         self._previous = plan
         self._planned_since_goal = True
         return plan
 
-    def _segment(self, planner, data, B, interest) -> Plan:
+    def _segment(self, planner, data, B, interest, learned=None) -> Plan:
         """The plan with no free waypoint left: the segment to the target, reported with
-        the hard-visibility U of the prior plus the target's image."""
+        the hard-visibility U of the prior plus the target's image (``learned``: its
+        expected information)."""
         path = np.vstack([data.start, data.goal])
-        o = self.planner_options
-        L = data.prior6 + _target_information(o, data.points, path,
-                                              self._rotations(path, interest), interest)
+        L = data.prior6 + target_information(self.planner_options, data.points, path,
+                                             self._rotations(path, interest), interest,
+                                             learned)
         U = float(np.mean(trace_inv_sym3_array(L)))
         D = abs(float(np.linalg.norm(path[1] - path[0])) - data.offset) ** data.q
         C = total_cost(U, D, 0.0, None, data.alpha, 0.0, 0.0)  # no obstacle, no turn
@@ -416,6 +410,36 @@ class Session:
         return np.array(Rs)
 
 
+def _check_image(session, image_id, R, center, observations):
+    """``(R, center, observations)`` of an image checked for ``Session.add_image``."""
+    try:
+        hash(image_id)
+    except TypeError:
+        raise SessionError(f"image_id must be hashable (a number, a string, a tuple), got "
+                           f"{type(image_id).__name__}") from None
+    if any(_same_id(image_id, seen) for seen in session.map.image_ids):
+        raise SessionError(f"image_id {image_id!r} was already added to this session")
+    # the check the plan's start rotation gets (ProblemData.start_rotation)
+    R = check_rotation(R, "R", SessionError, ROTATION_ATOL)
+    center = np.array(_vector3(center, "center"))
+    if not isinstance(observations, Mapping):
+        raise SessionError("observations must be a mapping point id -> (u, v) [px], got "
+                           f"{type(observations).__name__}")
+    obs = {}
+    for pid, uv in observations.items():
+        if isinstance(pid, bool) or not isinstance(pid, (int, np.integer)):
+            raise SessionError(f"observations: point ids must be integers, got {pid!r}")
+        if not POINT_ID_MIN <= int(pid) <= POINT_ID_MAX:
+            raise SessionError(f"observations: point id {int(pid)} is outside the 64-bit "
+                               f"signed range [-2^63, 2^63 - 1] the map stores ids in")
+        a = np.asarray(uv, dtype=float)
+        if a.shape != (2,) or not np.all(np.isfinite(a)):
+            raise SessionError(f"observations[{pid}] must be a finite pixel (u, v) [px], "
+                               f"got {uv!r}")
+        obs[int(pid)] = a
+    return R, center, obs
+
+
 def _rig_camera(rig, camera, R, center):
     """``((R_body, p_body), intrinsics)`` of an image of camera ``camera``: with a rig the
     rig's camera of that index, else the camera itself at its pose."""
@@ -427,14 +451,6 @@ def _rig_camera(rig, camera, R, center):
                            f"image, 0 to {len(rig) - 1}, got {camera!r}")
     cam = rig[int(camera)]
     return body_pose(cam, R, center), cam.intrinsics
-
-
-def _target_information(o: PlannerOptions, X, path, rotations, interest) -> np.ndarray:
-    """Hard-visibility information of the target's image(s) (``path[1:]``): every camera
-    of the rig at the body's ``rotations``, or the planning camera looking at ``interest``."""
-    if o.rig:
-        return rig_information(o.rig, X, rotations[1:], path[1:], o.sigma)
-    return look_at_information(o.intrinsics, X, path[1:], interest, o.up, o.sigma)
 
 
 def _check_target(target, interest, options: PlannerOptions) -> None:

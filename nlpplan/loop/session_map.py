@@ -46,6 +46,7 @@ import numpy as np
 from nlpplan.errors import SessionError
 from nlpplan.estimation import bundle_adjust, triangulate
 from nlpplan.loop.map_cameras import MapCameras
+from nlpplan.loop.map_evidence import MapEvidence, VisibilityState
 from nlpplan.loop.sources import Views
 from nlpplan.model.camera import Intrinsics, project_points
 from nlpplan.model.information import singular_points
@@ -68,6 +69,10 @@ class MapOptions:
         compiled C (``codegen.kernels.pointwise``: the same formulas, many points per
         instruction) instead of CasADi's virtual machine; without a compiler, or if it fails,
         the virtual machine with one warning.
+    visibility_every : the learned visibility model's global weights are refit every this
+        many images (``loop.map_evidence``; the per-point parameters follow every image).
+    visibility_min_pairs : usable (point, image) pairs the first fit needs (before: the
+        field-of-view model).
     """
 
     min_views: int = 2
@@ -75,6 +80,8 @@ class MapOptions:
     max_reprojection_px: float | None = 4.0
     full_every: int = 1
     compiled: bool = False
+    visibility_every: int = 1
+    visibility_min_pairs: int = 100
 
     def __post_init__(self):
         if int(self.min_views) != self.min_views or self.min_views < 2:
@@ -91,6 +98,10 @@ class MapOptions:
                 or self.full_every < 1:
             raise SessionError("full_every must be an integer >= 1 (images between two "
                                f"adjustments of the whole map), got {self.full_every!r}")
+        for name, v in (("visibility_every", self.visibility_every),
+                        ("visibility_min_pairs", self.visibility_min_pairs)):
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise SessionError(f"{name} must be an integer >= 1, got {v!r}")
 
 
 @dataclass
@@ -129,9 +140,12 @@ class PointMap:
     dropped: set = field(default_factory=set)
     last_rms_px: float = 0.0
     _cams: MapCameras = field(init=False, repr=False, compare=False)
+    evidence: MapEvidence = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
         self._cams = MapCameras(self.options.compiled)
+        self.evidence = MapEvidence(int(self.options.visibility_every),
+                                    int(self.options.visibility_min_pairs))
         if self.pose_prior_sigma is not None:
             from nlpplan.loop.gtsam_ba import check_camera
 
@@ -154,6 +168,7 @@ class PointMap:
         k = len(self.centres)
         saved = (list(self.rotations), list(self.centres), self.ids, self.points, self.prior,
                  set(self.dropped), self.last_rms_px)
+        mark = self.evidence.mark()
         self.cameras.append(camera)
         self.rotations.append(R)
         self.centres.append(center)
@@ -167,12 +182,18 @@ class PointMap:
             entered = self._enter_new(observations)
             touched = self._touched(observations, k)
             n_dropped = self._refine() if touched is None else self._refine_points(touched)
+            self.evidence.record(self, k, observations, np.setdiff1d(self.ids, saved[2]))
         except BaseException:  # nothing of a refused image stays: the map is as before
             _undo(self, k, saved)
+            self.evidence.undo(mark)
             raise
         return {"entered": entered, "dropped": n_dropped, "observed": len(observations),
                 "rms_px": self.last_rms_px,
                 "adjusted": self.n_points + n_dropped if touched is None else touched.size}
+
+    def visibility(self) -> VisibilityState:
+        """The learned visibility model of the current points (``MapEvidence.state``)."""
+        return self.evidence.state(self)
 
     def check_camera(self, camera) -> Intrinsics:
         """``camera`` (None: ``intrinsics``) if an image may be added with it, else
@@ -244,21 +265,10 @@ class PointMap:
             if len(track) < o.min_views or pid in in_map or pid in self.dropped or (
                     fresh is not None and pid not in fresh):
                 continue
-            rays = self._rays(track)
+            rays = _rays(self, track)
             if o.min_parallax_deg <= 0 or np.min(rays @ rays.T) <= cos_min:
                 out.append(pid)
         return out
-
-    def _rays(self, track) -> np.ndarray:
-        """Unit viewing rays (world frame) of a track's observations (distortion ignored,
-        enough for a parallax test)."""
-        idx = [t[0] for t in track]
-        cams = [self.cameras[j] for j in idx]
-        m = np.array([[(u - c.cx) / c.fx, (v - c.cy) / c.fy, 1.0]
-                      for c, (_, u, v) in zip(cams, track, strict=True)])
-        Rs = np.asarray([self.rotations[j] for j in idx])
-        d = np.einsum("nji,nj->ni", Rs, m)  # R^T m
-        return d / np.linalg.norm(d, axis=1, keepdims=True)
 
     def _dense(self, ids) -> tuple[list, list]:
         """Per image, (N, 2) pixels (NaN where unseen) and (N,) masks of the points ``ids``."""
@@ -338,6 +348,18 @@ class PointMap:
             total += float(np.sum(r * r))
             count += int(masks[k].sum())
         return float(np.sqrt(total / count)) if count else float("nan")
+
+
+def _rays(pmap: PointMap, track) -> np.ndarray:
+    """Unit viewing rays (world frame) of a track's observations (distortion ignored,
+    enough for a parallax test)."""
+    idx = [t[0] for t in track]
+    cams = [pmap.cameras[j] for j in idx]
+    m = np.array([[(u - c.cx) / c.fx, (v - c.cy) / c.fy, 1.0]
+                  for c, (_, u, v) in zip(cams, track, strict=True)])
+    Rs = np.asarray([pmap.rotations[j] for j in idx])
+    d = np.einsum("nji,nj->ni", Rs, m)  # R^T m
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
 
 
 def _undo(pmap: PointMap, k: int, saved) -> None:

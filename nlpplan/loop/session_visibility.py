@@ -1,0 +1,73 @@
+"""Which visibility model a session's plan uses, and the learned model's data and target
+information (``session.Session.plan``; the map's evidence: ``map_evidence``).
+
+``PlannerOptions.visibility.model: learned`` plans with the map's fitted model
+(``PointMap.visibility``) once the map has one; the plan is made with the field-of-view
+test, and its ``visibility_note`` says why, while the fit has too little evidence, with
+estimated poses (``cost.poses: estimated``: the pose-aware problem takes the field-of-view
+model only) and with a feature subset (``cost.subset``: the subset's report over all
+points evaluates the field-of-view test only). ``fov`` is the field-of-view test
+exactly: the plan is ``Planner.plan``'s on the map's data, as before the learned model.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from nlpplan.loop.map_evidence import VisibilityState
+from nlpplan.model.information import look_at_information
+from nlpplan.model.rig import rig_information, rig_poses
+from nlpplan.model.visibility_model import expected_information
+from nlpplan.planner import PlannerOptions
+from nlpplan.problem import ProblemData
+
+
+def plan_model(options: PlannerOptions, map_) -> tuple[str, str, VisibilityState | None]:
+    """``(model, note, state)`` of the next plan: ``state`` the map's learned model
+    (None when ``options`` ask for ``fov``), ``model`` what the plan uses (module notes)."""
+    if options.visibility.model == "fov":
+        return "fov", "", None
+    state = map_.visibility()
+    if options.poses.estimated:
+        return "fov", ("visibility.model learned plans with known poses; cost.poses: "
+                       "estimated plans with the field-of-view test"), state
+    if options.cost.subset is not None:
+        return "fov", ("visibility.model learned plans on every point; with cost.subset the "
+                       "plan uses the field-of-view test"), state
+    return state.model, state.note, state
+
+
+def fov_options(options: PlannerOptions) -> PlannerOptions:
+    """``options`` with the field-of-view model (the fallback planner's)."""
+    return dataclasses.replace(options, visibility=dataclasses.replace(options.visibility,
+                                                                       model="fov"))
+
+
+def with_visibility(data: ProblemData, state: VisibilityState) -> ProblemData:
+    """``data`` with the state's per-point parameters and globals."""
+    return dataclasses.replace(data, visibility_params=state.params,
+                               visibility_globals=state.globals)
+
+
+def target_information(o: PlannerOptions, X, path, rotations, interest,
+                       state: VisibilityState | None = None) -> np.ndarray:
+    """Hard-visibility information (N, 6) of the target's image(s) (``path[1:]``): every
+    camera of the rig at the body's ``rotations``, or the planning camera at ``rotations``
+    (learned; look-at ``interest`` for ``fov``, as always); with ``state`` each view
+    weighted by its detection probability (the expected information)."""
+    if state is None:
+        if o.rig:
+            return rig_information(o.rig, X, rotations[1:], path[1:], o.sigma)
+        return look_at_information(o.intrinsics, X, path[1:], interest, o.up, o.sigma)
+    args = (state.params, *state.globals)
+    if not o.rig:
+        return expected_information(o.intrinsics, X, rotations[1:], path[1:], o.sigma, *args)
+    poses = rig_poses(o.rig, rotations[1:], path[1:])
+    total = np.zeros((np.asarray(X).reshape(-1, 3).shape[0], 6))
+    for k, cam in enumerate(o.rig):  # each camera with its noise (rig_information's)
+        total += expected_information(cam.intrinsics, X, [v[k][0] for v in poses],
+                                      [v[k][1] for v in poses],
+                                      o.sigma * (cam.sigma / o.rig[0].sigma), *args)
+    return total
