@@ -6,6 +6,8 @@ config as the plain dict of ``result.json["receding"]``."""
 
 from __future__ import annotations
 
+import dataclasses
+
 from nlpplan.app.config.rig import rig_cameras
 from nlpplan.errors import ConfigError
 from nlpplan.loop.receding import RecedingOptions, run_receding
@@ -47,6 +49,7 @@ def planner_options(cfg) -> PlannerOptions:
     cam, cost, vis = cfg.camera, cfg.cost, cfg.visibility
     visibility = VisibilityOptions(sharpness=vis.sharpness, inset=vis.inset,
                                    continuation=vis.continuation, gap_tol=vis.gap_tol,
+                                   model=vis.model or "fov",
                                    **({} if vis.edge is None else {"edge": vis.edge}))
     return PlannerOptions(
         intrinsics=cam.intrinsics(), up=tuple(float(u) for u in cam.up), sigma=cam.sigma,
@@ -111,10 +114,18 @@ def session_options(cfg) -> SessionOptions:
         spacing=cfg.receding.spacing, interest=interest,
         map=MapOptions(min_views=int(s.min_views), min_parallax_deg=float(s.min_parallax_deg),
                        max_reprojection_px=s.max_reprojection_px,
-                       full_every=int(s.full_every), compiled=bool(s.compiled_map)),
+                       full_every=int(s.full_every), compiled=bool(s.compiled_map),
+                       visibility_every=int(s.visibility_every),
+                       visibility_min_pairs=int(s.visibility_min_pairs)),
         bucket_base=int(s.bucket_base), bucket_growth=float(s.bucket_growth))
 
 
 def session_from_config(cfg) -> Session:
-    """``Session(planner_options(cfg), session_options(cfg))``: an empty online session."""
-    return Session(planner_options(cfg), session_options(cfg))
+    """``Session(planner_options(cfg), session_options(cfg))``: an empty online session;
+    its visibility model is ``visibility.model``, by default (None) ``learned``: a session's
+    map carries its observations."""
+    po = planner_options(cfg)
+    if cfg.visibility.model is None:
+        po = dataclasses.replace(po, visibility=dataclasses.replace(po.visibility,
+                                                                    model="learned"))
+    return Session(po, session_options(cfg))

@@ -7,7 +7,10 @@ The model (text, or binary through pycolmap) is read, and its images, in natural
 ``points3D.txt`` but those ids). Each image is added with its own camera from the model
 (``scene.intrinsics: model``); with ``scene.intrinsics: config`` every image is projected
 with the config's camera, and a warning says so when that differs from a model camera.
-After each image, once the map has a point, the session plans to the goal. The output folder
+After each image, once the map has a point, the session plans to the goal, by default with
+the learned visibility model refit from the session's map (``visibility.model``; a step's
+``visibility`` says which model its plan used and ``visibility_note`` why ``fov`` while the
+fit lacks evidence; ``visibility_s`` the evidence and refit time [s]). The output folder
 (``output.atomic_dir``) holds ``result.json`` (``replay.steps``, one per image, and
 ``replay.final``: the session's map against the model's points) and ``replay_map.npz``
 (``point_ids`` as in the model, ``points``, ``prior`` (N x 3 x 3)). A replay whose map ends
@@ -98,7 +101,10 @@ def replay_session(cfg, rec: Reconstruction | None, recorder=None, log=None, fra
                         compile_s=plan.compile_s, solve_time_s=plan.solve_time_s,
                         status=plan.status, iterations=plan.iterations,
                         improved=plan.improved, path=plan.path, cost=plan.cost,
-                        uncertainty=plan.uncertainty)
+                        uncertainty=plan.uncertainty, visibility=plan.visibility,
+                        visibility_note=plan.visibility_note,
+                        visibility_s=(None if session.visibility is None
+                                      else session.visibility.seconds))
             if plan.rig_views is not None:  # every camera's pose on the body's path
                 step["rig_views"] = plan.to_dict()["rig_views"]
         else:

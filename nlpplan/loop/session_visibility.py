@@ -26,16 +26,17 @@ from nlpplan.problem import ProblemData
 
 def plan_model(options: PlannerOptions, map_) -> tuple[str, str, VisibilityState | None]:
     """``(model, note, state)`` of the next plan: ``state`` the map's learned model
-    (None when ``options`` ask for ``fov``), ``model`` what the plan uses (module notes)."""
+    (None when it is not used: ``fov`` asked for, estimated poses, a subset), ``model``
+    what the plan uses (module notes)."""
     if options.visibility.model == "fov":
         return "fov", "", None
-    state = map_.visibility()
     if options.poses.estimated:
         return "fov", ("visibility.model learned plans with known poses; cost.poses: "
-                       "estimated plans with the field-of-view test"), state
+                       "estimated plans with the field-of-view test"), None
     if options.cost.subset is not None:
         return "fov", ("visibility.model learned plans on every point; with cost.subset the "
-                       "plan uses the field-of-view test"), state
+                       "plan uses the field-of-view test"), None
+    state = map_.visibility()
     return state.model, state.note, state
 
 

@@ -22,7 +22,7 @@ import os
 import numpy as np
 
 from nlpplan.loop.session import Session, SessionOptions
-from nlpplan.planner import PlannerOptions
+from nlpplan.planner import PlannerOptions, VisibilityOptions
 from nlpplan.scenes.colmap_reader import Reconstruction, estimate_up
 
 __all__ = ["add_images", "from_colmap", "image_keypoints", "model_frames"]
@@ -66,9 +66,9 @@ def from_colmap(path: str | os.PathLike, goal, planner_options: PlannerOptions |
     ----------
     path : COLMAP model folder (``cameras``, ``images``, ``points3D``; ``.txt`` or ``.bin``).
     goal : (3,) goal [model units].
-    planner_options : the planning options; None: the model's camera and up with the
-        defaults of ``PlannerOptions`` and ``planner_fields`` (e.g. ``waypoints=4``,
-        ``alpha=1e-6``).
+    planner_options : the planning options; None: the model's camera and up, the learned
+        visibility model (the map carries observations), the defaults of ``PlannerOptions``
+        and ``planner_fields`` (e.g. ``waypoints=4``, ``alpha=1e-6``).
     session_options : None: ``SessionOptions(goal)``; given: its goal is replaced by ``goal``.
     images : feed only the first this many images in name order (None: all).
     """
@@ -77,7 +77,8 @@ def from_colmap(path: str | os.PathLike, goal, planner_options: PlannerOptions |
     rec = read_any_model(path)
     if planner_options is None:
         fields = {"intrinsics": planning_camera_any(path).intrinsics(),
-                  "up": tuple(float(v) for v in estimate_up(rec)), **planner_fields}
+                  "up": tuple(float(v) for v in estimate_up(rec)),
+                  "visibility": VisibilityOptions(model="learned"), **planner_fields}
         planner_options = PlannerOptions(**fields)
     elif planner_fields:
         planner_options = dataclasses.replace(planner_options, **planner_fields)

@@ -55,7 +55,12 @@ from nlpplan.model.camera import CAMERA_MODELS, ORIENTATIONS
 from nlpplan.model.cost import RESIDUAL_FORMS
 from nlpplan.model.criteria import CRITERIA, PHI_P_MAX, has_lower_bound
 from nlpplan.planner import POSE_MODES
-from nlpplan.problem.base import GOAL_ORIENTATIONS, check_goal_rotation, check_orientation
+from nlpplan.problem.base import (
+    GOAL_ORIENTATIONS,
+    VISIBILITY_MODELS,
+    check_goal_rotation,
+    check_orientation,
+)
 from nlpplan.scenes.colmap_filters import (
     DEFAULT_MAX_REPROJECTION_ERROR,
     DEFAULT_MIN_TRIANGULATION_ANGLE,
@@ -517,6 +522,11 @@ class VisibilityConfig(_Section):
         ``gap_tol`` of its hard cost (``Planner.sharpen``).
     gap_tol : float
         Relative smooth-vs-hard cost gap that ends the continuation [-], > 0.
+    model : str or None
+        ``fov`` (the field-of-view test) or ``learned`` (times each point's detection
+        probability fitted from the map's observations, ``docs/visibility.md``); None (the
+        default): ``learned`` where the map carries observations (online sessions and
+        ``nlpplan replay``), ``fov`` otherwise.
     """
 
     _section = "visibility"
@@ -526,6 +536,7 @@ class VisibilityConfig(_Section):
     inset: float = _field(0.5, _number(ge=0))
     continuation: bool = _field(True, _boolean)
     gap_tol: float = _field(2e-3, _number(gt=0))
+    model: str | None = _field(None, _choice(VISIBILITY_MODELS, optional=True))
 
     def _validate(self) -> None:
         if self.edge is not None and self.sharpness is not None:
@@ -628,6 +639,13 @@ class SessionConfig(_Section):
     compiled_map : bool
         The map's adjustment projects and builds priors in compiled C
         (``codegen.kernels.pointwise``) instead of CasADi's virtual machine.
+    visibility_every : int
+        With ``visibility.model: learned`` the model's global weights are refit from the
+        map every this many images, >= 1 (``loop.map_evidence``; each point's parameters
+        follow every image).
+    visibility_min_pairs : int
+        Usable (point, image) pairs the first fit needs, >= 1; before it the session plans
+        with the field-of-view test (the plan's ``visibility_note`` says so).
     """
 
     _section = "session"
@@ -639,6 +657,8 @@ class SessionConfig(_Section):
     bucket_growth: float = _field(2.0, _number(gt=1))
     full_every: int = _field(1, _integer(ge=1))
     compiled_map: bool = _field(False, _boolean)
+    visibility_every: int = _field(1, _integer(ge=1))
+    visibility_min_pairs: int = _field(100, _integer(ge=1))
 
 
 @dataclass(frozen=True)
