@@ -18,7 +18,7 @@ import numpy as np
 
 from nlpplan.loop.map_evidence import VisibilityState
 from nlpplan.model.information import look_at_information
-from nlpplan.model.rig import rig_information, rig_poses
+from nlpplan.model.rig import rig_expected_information, rig_information
 from nlpplan.model.visibility_model import expected_information
 from nlpplan.planner import PlannerOptions
 from nlpplan.problem import ProblemData
@@ -63,12 +63,6 @@ def target_information(o: PlannerOptions, X, path, rotations, interest,
             return rig_information(o.rig, X, rotations[1:], path[1:], o.sigma)
         return look_at_information(o.intrinsics, X, path[1:], interest, o.up, o.sigma)
     args = (state.params, *state.globals)
-    if not o.rig:
-        return expected_information(o.intrinsics, X, rotations[1:], path[1:], o.sigma, *args)
-    poses = rig_poses(o.rig, rotations[1:], path[1:])
-    total = np.zeros((np.asarray(X).reshape(-1, 3).shape[0], 6))
-    for k, cam in enumerate(o.rig):  # each camera with its noise (rig_information's)
-        total += expected_information(cam.intrinsics, X, [v[k][0] for v in poses],
-                                      [v[k][1] for v in poses],
-                                      o.sigma * (cam.sigma / o.rig[0].sigma), *args)
-    return total
+    if o.rig:
+        return rig_expected_information(o.rig, X, rotations[1:], path[1:], o.sigma, *args)
+    return expected_information(o.intrinsics, X, rotations[1:], path[1:], o.sigma, *args)

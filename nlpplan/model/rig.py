@@ -135,6 +135,22 @@ def rig_information(rig, X, rotations, centres, sigma: float, visibility: str = 
     return total
 
 
+def rig_expected_information(rig, X, rotations, centres, sigma: float, params,
+                             far_coef: float, axis_coef: float) -> np.ndarray:
+    """``rig_information`` (hard) with every view weighted by the point's learned detection
+    probability from that camera (``visibility_model.expected_information`` per camera)."""
+    from nlpplan.model.visibility_model import expected_information
+
+    poses = rig_poses(rig, rotations, centres)
+    total = np.zeros((np.asarray(X).reshape(-1, 3).shape[0], 6))
+    for k, cam in enumerate(rig):
+        total += expected_information(cam.intrinsics, X, [v[k][0] for v in poses],
+                                      [v[k][1] for v in poses],
+                                      sigma * (cam.sigma / rig[0].sigma), params, far_coef,
+                                      axis_coef)
+    return total
+
+
 def describe_rig(rig) -> list[str]:
     """One text line per camera of ``rig``: ``k fx fy cx cy width height model
     [distortion] sigma rotation (9, row-major) position (3)`` (numbers with ``repr``)."""

@@ -22,7 +22,8 @@ from nlpplan.model.information import (
     look_at_information,
     trace_inv_sym3_array,
 )
-from nlpplan.model.rig import rig_information, rig_poses
+from nlpplan.model.rig import rig_expected_information, rig_information, rig_poses
+from nlpplan.model.visibility_model import expected_information
 from nlpplan.planner.prepare import criterion_data, criterion_prior, prior_uncertainty
 from nlpplan.problem import ProblemData
 
@@ -139,11 +140,19 @@ class PlanReport:
 def _all_points(problem, x: np.ndarray, data: ProblemData):
     """``(U, D, Phi, V)`` over all points of ``data`` for a problem built on a subset: the
     same formulas (hard visibility, guarded look-at poses, the problem's path terms,
-    ``criteria``) evaluated point-vectorized instead of through the problem's fixed-size
-    map."""
+    ``criteria``; with the learned model the expected information of
+    ``data.visibility()``) evaluated point-vectorized instead of through the problem's
+    fixed-size map."""
     sh = problem.shape
     cams = problem.path(x, data.start, data.goal)[1:]
-    if sh.rig:  # every camera of the rig at the body poses
+    if sh.learned:  # the expected information at the problem's rotations
+        vis, (far, axis) = data.visibility()
+        Rs = problem.rotations(x, data)[1:]
+        L = data.prior6 + (
+            rig_expected_information(sh.rig, data.points, Rs, cams, data.sigma, vis, far, axis)
+            if sh.rig else expected_information(sh.intrinsics, data.points, Rs, cams,
+                                                data.sigma, vis, far, axis))
+    elif sh.rig:  # every camera of the rig at the body poses
         L = data.prior6 + rig_information(sh.rig, data.points, problem.rotations(x, data)[1:],
                                           cams, data.sigma, "hard")
     elif sh.n_theta:  # the rotations the problem optimized
