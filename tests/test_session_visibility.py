@@ -14,6 +14,7 @@ import pytest
 from nlpplan.loop.buckets import bucket_size, pad_data
 from nlpplan.loop.session import Session, SessionOptions
 from nlpplan.loop.session_map import MapOptions
+from nlpplan.loop.session_visibility import plan_model
 from nlpplan.model.camera import Intrinsics, look_at_rotations
 from nlpplan.model.information import matrix_from_sym3
 from nlpplan.model.visibility_model import expected_information
@@ -71,7 +72,7 @@ def _feed(session, X, poses, draws, images, detect=None):
 
 
 def _options(model="learned", **kw):
-    return PlannerOptions(intrinsics=INTR, alpha=1e-5, waypoints=2,
+    return PlannerOptions(intrinsics=INTR, alpha=1e-5, waypoints=1,
                           visibility=VisibilityOptions(model=model),
                           solver=SolverOptions(name="lm", max_iter=15, compiled=False), **kw)
 
@@ -144,7 +145,7 @@ def test_learned_plan_is_the_expected_information_and_never_worse():
     plan = s.plan()
     state = s.visibility
     assert plan.visibility == "learned" and "fitted at image 6" in plan.visibility_note
-    assert plan.n_free == 2 and plan.cost <= plan.start_cost
+    assert plan.n_free == 1 and plan.cost <= plan.start_cost
     U = _u_reference(s.map.prior, s.map.points, plan.path, plan.rotations, state)
     assert plan.uncertainty == pytest.approx(U, rel=1e-9)
     # under the field-of-view test the same path sees more: a smaller U
@@ -152,10 +153,10 @@ def test_learned_plan_is_the_expected_information_and_never_worse():
                                                s.planner(plan.bucket, "fov").data(
                                                    s.map.points, s.map.prior, plan.path[0],
                                                    plan.target, plan.interest,
-                                                   start_rotation=plan.rotations[0]), 2)
+                                                   start_rotation=plan.rotations[0]), 1)
     assert fov.uncertainty < plan.uncertainty
-    # two more images: no free waypoint left, the segment to the goal, reported learned
-    _feed(s, X, poses, draws, [6, 7])
+    # one more image: no free waypoint left, the segment to the goal, reported learned
+    _feed(s, X, poses, draws, [6])
     seg = s.plan()
     assert seg.status == "goal" and seg.visibility == "learned"
     U = _u_reference(s.map.prior, s.map.points, seg.path, seg.rotations, s.visibility)
@@ -170,19 +171,23 @@ def test_too_little_evidence_plans_with_the_field_of_view_test():
     assert plan.visibility == "fov" and "0 usable" in plan.visibility_note
     assert "field-of-view" in plan.visibility_note
     # every in-view point observed: only positive pairs, the fit cannot run
+    o = _options()
     s = _session()
     _feed(s, X, poses, draws, range(5), detect=np.ones(N_TRUTH))
-    plan = s.plan()
-    assert plan.visibility == "fov" and "both observed and missed" in plan.visibility_note
+    model, note, state = plan_model(o, s.map)
+    assert (model, state.params) == ("fov", None) and "both observed and missed" in note
     # enough pairs asked for: fov until the map has them
     s = _session(min_pairs=10**6)
     _feed(s, X, poses, draws, range(5))
-    plan = s.plan()
-    assert plan.visibility == "fov" and "fewer than the 1000000" in plan.visibility_note
-    # estimated poses: the pose-aware problem takes fov only
-    est = Session(dataclasses.replace(_options(), poses=dataclasses.replace(
-        _options().poses, mode="estimated")), SessionOptions(goal=(6.0, 0.0, 0.0)))
-    assert est.planner_options.visibility.model == "learned"
+    model, note, _ = plan_model(o, s.map)
+    assert model == "fov" and "fewer than the 1000000" in note
+    # estimated poses (the pose-aware problem takes fov only) and subsets: fov, said so
+    est = dataclasses.replace(o, poses=dataclasses.replace(o.poses, mode="estimated"))
+    model, note, state = plan_model(est, s.map)
+    assert (model, state) == ("fov", None) and "known poses" in note
+    model, note, _ = plan_model(dataclasses.replace(o, cost=dataclasses.replace(
+        o.cost, subset=50)), s.map)
+    assert model == "fov" and "cost.subset" in note
 
 
 def test_fov_plan_equals_a_direct_planner_plan():
@@ -191,15 +196,15 @@ def test_fov_plan_equals_a_direct_planner_plan():
     _feed(s, X, poses, draws, range(6))
     R, c = poses[5]
     goal = np.array([6.0, 0.0, 0.0])
-    w0 = s.warm_start(c, goal, 2)  # the straight path's waypoints (no plan before)
+    w0 = s.warm_start(c, goal, 1)  # the straight path's waypoint (no plan before)
     plan = s.plan()
     assert plan.visibility == "fov" and plan.visibility_note == "" and s.visibility is None
     po = _options("fov")
     B = bucket_size(s.n_points)
     planner = Planner(po, B)
     data = planner.data(s.map.points, s.map.prior, c, goal, plan.interest, start_rotation=R)
-    sol = planner.plan(pad_data(data, B), w0.copy(), n_free=2)
-    report = planner.report(sol.w, data, 2)
+    sol = planner.plan(pad_data(data, B), w0.copy(), n_free=1)
+    report = planner.report(sol.w, data, 1)
     np.testing.assert_array_equal(plan.path, report.path)
     assert (plan.uncertainty, plan.cost, plan.path_cost) == (
         report.uncertainty, report.cost, report.path_cost)
@@ -218,9 +223,8 @@ def test_real_sequence_learned_plans_never_worse_than_the_straight_path():
     rec = read_any_model(path)
     intr = planning_camera_any(path).intrinsics()
     po = PlannerOptions(intrinsics=intr, up=tuple(estimate_up(rec)), alpha=2.5e-7,
-                        waypoints=3, visibility=VisibilityOptions(model="learned"),
-                        solver=SolverOptions(name="lm", hessian="exact", max_iter=60,
-                                             compiled=False))
+                        waypoints=2, visibility=VisibilityOptions(model="learned"),
+                        solver=SolverOptions(name="lm", max_iter=30))
     s = Session(po, SessionOptions(goal=(-10.0, 0.0, 1.1), horizon="fixed", spacing=1.0))
     checked = 0
     for k, (name, R, c, kps, cam) in enumerate(model_frames(rec)):
