@@ -250,3 +250,37 @@ def test_real_sequence_learned_plans_never_worse_than_the_straight_path():
         assert C <= hard_cost(straight, Rs) * (1 + 1e-9), (name, plan.status)
         checked += 1
     assert checked == len(rec.image_names) - 3
+
+
+@pytest.mark.slow
+def test_rig_session_plans_with_every_cameras_expected_information():
+    """A two-camera rig (the second 0.5 to the right, noise 2 px): each body pose's two
+    images added with ``camera=k``; the plan's U is the sum over both cameras of the numpy
+    expected information at the composed camera poses."""
+    from nlpplan.model.rig import RigCamera
+
+    rig = (RigCamera(INTR), RigCamera(INTR, sigma=2.0, position=(0.5, 0.0, 0.0)))
+    X, poses, draws = _scene(5)
+    o = dataclasses.replace(_options(), rig=rig)
+    s = Session(o, SessionOptions(goal=(6.0, 0.0, 0.0)))
+    for k in range(6):
+        R, c = poses[k]
+        for i, offset in enumerate((0.0, 0.5)):
+            ci = c + R.T @ np.array([offset, 0.0, 0.0])
+            inside = _in_view(X, R, ci)
+            seen = inside & (draws[(k + 3 * i) % N_IMAGES] < 0.7)
+            Y = (X - ci) @ R.T
+            uv = np.column_stack([INTR.fx * Y[:, 0] / Y[:, 2] + INTR.cx,
+                                  INTR.fy * Y[:, 1] / Y[:, 2] + INTR.cy])
+            s.add_image((k, i), R, ci, {int(j): uv[j] for j in np.flatnonzero(seen)},
+                        camera=i)
+    plan = s.plan()
+    st = s.visibility
+    assert plan.visibility == "learned" and len(plan.rig_views) == len(plan.path)
+    L = s.map.prior.copy()
+    for views in plan.rig_views[1:]:
+        for (Rc, cc), sigma in zip(views, (1.0, 2.0), strict=True):
+            L += expected_information(INTR, s.map.points, [Rc], [cc], sigma, st.params,
+                                      *st.globals)
+    U = np.mean([np.trace(np.linalg.inv(matrix_from_sym3(a))) for a in L])
+    assert plan.uncertainty == pytest.approx(U, rel=1e-9)
