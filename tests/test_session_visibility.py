@@ -284,3 +284,28 @@ def test_rig_session_plans_with_every_cameras_expected_information():
                                       *st.globals)
     U = np.mean([np.trace(np.linalg.inv(matrix_from_sym3(a))) for a in L])
     assert plan.uncertainty == pytest.approx(U, rel=1e-9)
+
+
+def test_config_keys_of_the_sessions_visibility():
+    from nlpplan.app.config import load_config
+    from nlpplan.app.options import planner_options, session_from_config
+    from nlpplan.errors import ConfigError
+
+    cfg = load_config(ROOT / "configs/lund_door.yaml")
+    assert cfg.visibility.model is None
+    assert planner_options(cfg).visibility.model == "fov"  # a scene's default: not mine
+    s = session_from_config(cfg)
+    assert s.planner_options.visibility.model == "learned"
+    assert (s.options.map.visibility_every, s.options.map.visibility_min_pairs) == (1, 100)
+    cfg = load_config(ROOT / "configs/lund_door.yaml",
+                      ["visibility.model=fov", "session.visibility_every=4",
+                       "session.visibility_min_pairs=7"])
+    s = session_from_config(cfg)
+    assert s.planner_options.visibility.model == "fov"
+    assert (s.map.evidence.refit_every, s.map.evidence.min_pairs) == (4, 7)
+    with pytest.raises(ConfigError, match="visibility.model"):
+        load_config(ROOT / "configs/lund_door.yaml", ["visibility.model=seen"])
+    with pytest.raises(ConfigError, match="visibility_every"):
+        load_config(ROOT / "configs/lund_door.yaml", ["session.visibility_every=0"])
+    with pytest.raises(Exception, match="visibility_every must be an integer >= 1"):
+        MapOptions(visibility_every=0)
