@@ -23,6 +23,7 @@ Prints markdown tables (times are wall times on a shared machine).
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
@@ -98,8 +99,9 @@ def plans(name: str, extra) -> list[dict]:
     rows = []
     for frame in model_frames(rec):
         row = {"image": frame[0]}
-        for m, s in sessions.items():
+        for s in sessions.values():
             s.add_image(frame[0], *frame[1:4], camera=frame[4])
+        for m, s in sessions.items():
             if not s.n_points:
                 break
             plan = s.plan()
@@ -123,6 +125,7 @@ def main() -> None:
     ap.add_argument("--maps", nargs="*", default=["crane_mast", "lund_door"])
     ap.add_argument("--plans", nargs="*", default=["crane_mast"])
     ap.add_argument("--set", action="append", default=[], dest="extra")
+    ap.add_argument("--json", help="also write the plans' rows to this file")
     a = ap.parse_args()
     for name in a.maps:
         rows = costs(name, a.extra)
@@ -141,6 +144,8 @@ def main() -> None:
         print(f"\nrefit / map update: min {ratio.min():.3f}, median {np.median(ratio):.3f}")
     for name in a.plans:
         rows = plans(name, a.extra)
+        if a.json:
+            Path(a.json).write_text(json.dumps(rows, indent=1))
         print(f"\n### {name}: plans with fov and with learned, U under both models\n")
         print("| image | N | K | fov plan: U fov | U learned | learned plan: model | U fov | "
               "U learned | learned/fov plan's U learned |")
