@@ -27,6 +27,12 @@ target with ``ceil(distance / spacing) - 1`` waypoints, and within one spacing t
 the segment to the goal. ``spacing`` defaults to the distance at the goal's setting over
 K + 1.
 
+Visibility (``PlannerOptions.visibility.model``). ``learned``: the map keeps the model's
+evidence as images arrive and refits it (``map_evidence``); each plan uses the map's model
+of that moment, or the field-of-view test while the fit lacks evidence
+(``session_visibility``: ``Plan.visibility``, ``Plan.visibility_note``). ``fov``: the
+field-of-view test, never fitted.
+
 Compiles. The problems are built for capacity buckets of N (``buckets``): one ``Planner``
 per bucket, each caching its problem per K, so a map that grows builds one shape per
 (bucket, K) touched, and a step builds at most one shape (its own bucket and K). Building
