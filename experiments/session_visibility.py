@@ -92,6 +92,26 @@ def _u_both(session, plan, state):
     return u_fov, float(np.mean(trace_inv_sym3_array(lrn)))
 
 
+def _straight(session, plan):
+    """The straight path of ``plan`` (its start to its target, K equal steps), its cameras
+    looking at the plan's interest point (the first keeps the plan's rotation)."""
+    from types import SimpleNamespace
+
+    from nlpplan.model.camera import look_at_rotations
+
+    path = np.linspace(plan.path[0], plan.target, plan.n_free + 2)
+    Rs = np.concatenate([plan.rotations[:1], look_at_rotations(
+        path[1:], plan.interest, session.planner_options.up)])
+    return SimpleNamespace(path=path, rotations=Rs)
+
+
+def _path_cost(path, session) -> float:
+    """``D = (M-1)^(q-1) sum |segment|^q`` (offset 0, ``model.cost.path_cost``)."""
+    q = session.planner_options.cost.q
+    seg = np.linalg.norm(np.diff(np.asarray(path), axis=0), axis=1)
+    return float(len(seg) ** (q - 1) * np.sum(seg**q))
+
+
 def plans(name: str, extra) -> list[dict]:
     """Per image the fov and the learned plan, each U under both models."""
     rec = read_any_model(ROOT / "data" / name)
@@ -107,8 +127,18 @@ def plans(name: str, extra) -> list[dict]:
             plan = s.plan()
             state = s.map.visibility()  # the map's model now (the fov session's too)
             u_fov, u_lrn = _u_both(s, plan, state)
+            straight = _straight(s, plan)
+            s_fov, s_lrn = _u_both(s, straight, state)
+            aD, aDs = (s.planner_options.cost.alpha * _path_cost(p.path, s)
+                       for p in (plan, straight))
             row.update({"N": s.n_points, f"{m}_model": plan.visibility,
                         f"{m}_U_fov": u_fov, f"{m}_U_learned": u_lrn,
+                        f"{m}_C_fov": u_fov + aD,
+                        f"{m}_C_learned": None if u_lrn is None else u_lrn + aD,
+                        f"{m}_straight_C_fov": s_fov + aDs,
+                        f"{m}_straight_C_learned": None if s_lrn is None else s_lrn + aDs,
+                        f"{m}_start_cost": plan.start_cost, f"{m}_cost": plan.cost,
+                        f"{m}_improved": plan.improved, f"{m}_path": plan.path.tolist(),
                         f"{m}_reported": plan.uncertainty, f"{m}_solve_s": plan.solve_time_s,
                         f"{m}_K": plan.n_free, f"{m}_status": plan.status})
         if "N" in row:
@@ -147,16 +177,15 @@ def main() -> None:
         if a.json:
             Path(a.json).write_text(json.dumps(rows, indent=1))
         print(f"\n### {name}: plans with fov and with learned, U under both models\n")
-        print("| image | N | K | fov plan: U fov | U learned | learned plan: model | U fov | "
-              "U learned | learned/fov plan's U learned |")
-        print("|---|--:|--:|--:|--:|---|--:|--:|--:|")
+        print("| image | N | K | fov plan: U fov | U learned | C learned | learned plan: model "
+              "| U fov | U learned | C learned | straight: C learned |")
+        print("|---|--:|--:|--:|--:|--:|---|--:|--:|--:|--:|")
         for r in rows:
-            ratio = (None if r.get("learned_U_learned") is None or r.get("fov_U_learned") is None
-                     else r["learned_U_learned"] / r["fov_U_learned"])
             print(f"| {r['image']} | {r['N']} | {r['fov_K']} | {_f(r['fov_U_fov'])} | "
-                  f"{_f(r['fov_U_learned'])} | {r['learned_model']} | "
-                  f"{_f(r['learned_U_fov'])} | {_f(r['learned_U_learned'])} | "
-                  f"{_f(ratio, '.4f')} |")
+                  f"{_f(r['fov_U_learned'])} | {_f(r['fov_C_learned'])} | "
+                  f"{r['learned_model']} | {_f(r['learned_U_fov'])} | "
+                  f"{_f(r['learned_U_learned'])} | {_f(r['learned_C_learned'])} | "
+                  f"{_f(r['learned_straight_C_learned'])} |")
 
 
 if __name__ == "__main__":
