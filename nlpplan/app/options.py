@@ -6,6 +6,8 @@ config as the plain dict of ``result.json["receding"]``."""
 
 from __future__ import annotations
 
+import dataclasses
+
 from nlpplan.app.config.keys import yaml_keys
 from nlpplan.app.config.rig import rig_cameras
 from nlpplan.errors import ConfigError
@@ -122,17 +124,19 @@ def session_options(cfg) -> SessionOptions:
         spacing=cfg.receding.spacing, interest=interest,
         map=MapOptions(min_views=int(s.min_views), min_parallax_deg=float(s.min_parallax_deg),
                        max_reprojection_px=s.max_reprojection_px,
-                       full_every=int(s.full_every), compiled=bool(s.compiled_map)),
+                       full_every=int(s.full_every), compiled=bool(s.compiled_map),
+                       visibility_every=int(s.visibility_every),
+                       visibility_min_pairs=int(s.visibility_min_pairs)),
         bucket_base=int(s.bucket_base), bucket_growth=float(s.bucket_growth))
 
 
 @yaml_keys()
 def session_from_config(cfg) -> Session:
-    """``Session(planner_options(cfg), session_options(cfg))``: an empty online session.
-    The session's map is not fitted to the learned visibility model (yet): it plans with
-    the field-of-view model, and an explicit ``visibility.model: learned`` is an error."""
-    if cfg.visibility.model == "learned":
-        raise ConfigError("visibility.model: learned is not available in online sessions "
-                          "(nlpplan replay, nlpplan.Session) yet: their maps are not fitted "
-                          "to it; use visibility.model: fov")
-    return Session(planner_options(cfg, "fov"), session_options(cfg))
+    """``Session(planner_options(cfg), session_options(cfg))``: an empty online session;
+    its visibility model is ``visibility.model``, by default (None) ``learned``: a session's
+    map carries its observations."""
+    po = planner_options(cfg)
+    if cfg.visibility.model is None:
+        po = dataclasses.replace(po, visibility=dataclasses.replace(po.visibility,
+                                                                    model="learned"))
+    return Session(po, session_options(cfg))

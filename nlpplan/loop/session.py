@@ -27,6 +27,19 @@ target with ``ceil(distance / spacing) - 1`` waypoints, and within one spacing t
 the segment to the goal. ``spacing`` defaults to the distance at the goal's setting over
 K + 1.
 
+Visibility (``PlannerOptions.visibility.model``). ``learned``: the map keeps the model's
+evidence as images arrive and refits it (``map_evidence``); each plan uses the map's model
+of that moment, or the field-of-view test while the fit lacks evidence
+(``session_visibility``: ``Plan.visibility``, ``Plan.visibility_note``). ``fov``: the
+field-of-view test, never fitted.
+
+Compiles. The problems are built for capacity buckets of N (``buckets``): one ``Planner``
+per bucket, each caching its problem per K, so a map that grows builds one shape per
+(bucket, K) touched, and a step builds at most one shape (its own bucket and K). Building
+blocks that step (2-3 s for a new shape, 0.1-0.2 s from the compile cache); every
+``Plan`` reports whether it built one and how long it took. The solve itself obeys
+``solver.time_limit`` (an anytime result with its status).
+
 Compiles (``planners``). On the point kernels (the default where they cover the problem:
 known poses, look-at cameras) the point count is a runtime value: every plan is on exactly
 the map's points, each K compiles once, and ``warm_up()`` compiles every K the horizon
@@ -57,12 +70,18 @@ from nlpplan.errors import DegeneratePoseError, SessionError
 from nlpplan.loop.buckets import bucket_size, pad_data
 from nlpplan.loop.planners import SessionPlanners
 from nlpplan.loop.session_map import MapOptions, PointMap, checked_sigma
+from nlpplan.loop.session_visibility import (
+    fov_options,
+    plan_model,
+    target_information,
+    with_visibility,
+)
 from nlpplan.loop.step import plan_step, warm_positions
 from nlpplan.loop.step import warm_start as next_start
 from nlpplan.model.camera import check_pose, check_rotation, rotation_numeric
 from nlpplan.model.cost import total_cost
-from nlpplan.model.information import look_at_information, trace_inv_sym3_array
-from nlpplan.model.rig import body_pose, rig_information, rig_poses
+from nlpplan.model.information import trace_inv_sym3_array
+from nlpplan.model.rig import body_pose, rig_poses
 from nlpplan.planner import Planner, PlannerOptions
 from nlpplan.problem.base import ROTATION_ATOL
 from nlpplan.scenes.base import CENTROID, interest_point
@@ -132,6 +151,9 @@ class Plan:
         look-at; None otherwise): the next plan's warm start.
     rig_views : with a rig (``path``, ``rotations`` the body's): per pose on the path a list
         over the rig's cameras of ``(R world-to-camera, centre)``; None otherwise.
+    visibility : the model the plan was made and reported with, ``"fov"`` or ``"learned"``
+        (``session_visibility``); visibility_note : why ``fov`` when ``learned`` was asked
+        for, or where the learned weights come from ("" for ``fov`` asked for).
     """
 
     path: np.ndarray
@@ -153,6 +175,8 @@ class Plan:
     interest: np.ndarray
     theta: np.ndarray | None = None
     rig_views: list | None = None
+    visibility: str = "fov"
+    visibility_note: str = ""
 
     def to_dict(self) -> dict:
         out = {k: (v.tolist() if isinstance(v, np.ndarray) else v)
@@ -192,8 +216,12 @@ class Session:
         self.map = PointMap(planner_options.intrinsics, float(planner_options.sigma),
                             options.map,
                             tuple(planner_options.poses.prior_sigma) if estimated else None)
+        # the planners of the options' visibility model, and the field-of-view fallback's
+        # of a learned session while its map lacks evidence (``session_visibility``)
         self.planners = SessionPlanners(planner_options, options.bucket_base,
                                         options.bucket_growth)
+        self._fallback: SessionPlanners | None = None
+        self.visibility = None  # the map's learned model at the last plan (learned asked)
         self._previous: Plan | None = None
         self._bodies: list[tuple[np.ndarray, np.ndarray]] = []  # body pose of each image
         self.set_goal(options.goal)
@@ -239,7 +267,7 @@ class Session:
         dict: ``entered``, ``dropped`` (points this image added to / removed from the map),
         ``observed`` (its keypoints), ``rms_px`` (the adjustment's RMS [px]), ``n_points``.
         """
-        R, center, obs = self._check_image(image_id, R, center, observations)
+        R, center, obs = _check_image(self, image_id, R, center, observations)
         body, camera, sigma = _rig_camera(self.planner_options.rig, camera, R, center)
         camera, sigma = self.map.check_camera(camera), checked_sigma(self.map, sigma)
         if self._planned_since_goal:
@@ -257,46 +285,39 @@ class Session:
         """The body pose ``(R, centre)`` of the last image (the camera's without a rig)."""
         return tuple(np.asarray(v, float) for v in self._bodies[-1])
 
-    def _check_image(self, image_id, R, center, observations):
-        try:
-            hash(image_id)
-        except TypeError:
-            raise SessionError(f"image_id must be hashable (a number, a string, a tuple), got "
-                               f"{type(image_id).__name__}") from None
-        if any(_same_id(image_id, seen) for seen in self.map.image_ids):
-            raise SessionError(f"image_id {image_id!r} was already added to this session")
-        # the check the plan's start rotation gets (ProblemData.start_rotation)
-        R = check_rotation(R, "R", SessionError, ROTATION_ATOL)
-        center = np.array(_vector3(center, "center"))
-        if not isinstance(observations, Mapping):
-            raise SessionError("observations must be a mapping point id -> (u, v) [px], got "
-                               f"{type(observations).__name__}")
-        obs = {}
-        for pid, uv in observations.items():
-            if isinstance(pid, bool) or not isinstance(pid, (int, np.integer)):
-                raise SessionError(f"observations: point ids must be integers, got {pid!r}")
-            if not POINT_ID_MIN <= int(pid) <= POINT_ID_MAX:
-                raise SessionError(f"observations: point id {int(pid)} is outside the 64-bit "
-                                   f"signed range [-2^63, 2^63 - 1] the map stores ids in")
-            a = np.asarray(uv, dtype=float)
-            if a.shape != (2,) or not np.all(np.isfinite(a)):
-                raise SessionError(f"observations[{pid}] must be a finite pixel (u, v) [px], "
-                                   f"got {uv!r}")
-            obs[int(pid)] = a
-        return R, center, obs
-
     # ------------------------------------------------------------------ planning
     @property
     def builds(self) -> list[tuple[int, int, float]]:
-        """Every build, ``(bucket, K, seconds)`` (bucket 0: the point kernels, any N)."""
-        return self.planners.builds
+        """Every build, ``(bucket, K, seconds)`` (bucket 0: the point kernels, any N), the
+        options' visibility model's, then the field-of-view fallback's."""
+        more = self._fallback.builds if self._fallback is not None else []
+        return self.planners.builds + more
+
+    def planners_of(self, model: str | None = None) -> SessionPlanners:
+        """The ``SessionPlanners`` of the visibility ``model`` (None: the options')."""
+        o = self.planner_options
+        if model is None or model == o.visibility.model:
+            return self.planners
+        if self._fallback is None:
+            self._fallback = SessionPlanners(fov_options(o), self.options.bucket_base,
+                                             self.options.bucket_growth)
+        return self._fallback
+
+    def planner(self, n_points: int, model: str | None = None, K: int = 1) -> Planner:
+        """The planner of a plan on ``n_points`` points (or a bucket's capacity) with K
+        free waypoints and the visibility ``model`` (None: the options')."""
+        return self.planners_of(model).planner(n_points, K)[0]
 
     def warm_up(self) -> float:
         """Build every problem a plan can need (every K from 1 to ``waypoints``) now: on the
-        kernels all map sizes, else the current map's bucket (none while the map is empty).
-        Returns the seconds it took."""
-        return self.planners.warm_up(self.n_points,
-                                     range(1, int(self.planner_options.waypoints) + 1))
+        kernels all map sizes, else the current map's bucket (none while the map is empty);
+        a learned session also its field-of-view fallback's. Returns the seconds it took."""
+        Ks = range(1, int(self.planner_options.waypoints) + 1)
+        seconds = self.planners.warm_up(self.n_points, Ks)
+        if self.planner_options.visibility.model != "fov":
+            seconds += self.planners_of("fov").warm_up(self.n_points, Ks)
+            self.planners.warmed = {"seconds": seconds, "n_builds": len(self.builds)}
+        return seconds
 
     def horizon(self, current: np.ndarray) -> tuple[int, np.ndarray]:
         """``(K, target)`` of a plan from ``current`` (K = 0: only the segment is left)."""
@@ -326,27 +347,34 @@ class Session:
         X, prior = self.map.points, self.map.prior
         interest = interest_point(self.options.interest, X)
         _check_target(target, interest, self.planner_options)
-        planner, B = self.planners.planner(X.shape[0], K)
+        model, note, self.visibility = plan_model(self.planner_options, self.map)
+        planners = self.planners_of(model)
+        planner, B = planners.planner(X.shape[0], K)
         # the turning cost turns from the last image's actual rotation (add_image's R)
         data = planner.data(X, prior, current, target, interest,
                             start_rotation=current_R)
+        learned = self.visibility if model == "learned" else None
+        if learned is not None:
+            data = with_visibility(data, learned)
         if K == 0:
-            plan = self._segment(planner, data, B, interest)
+            plan = self._segment(planner, data, B, interest, learned)
         else:
-            plan = self._solve(planner, data, K, B, interest)
+            plan = self._solve(planner, data, K, B, interest, planners)
+        plan.visibility, plan.visibility_note = model, note
         if self.planner_options.rig:
             plan.rig_views = rig_poses(self.planner_options.rig, plan.rotations, plan.path)
         self._previous = plan
         self._planned_since_goal = True
         return plan
 
-    def _segment(self, planner, data, B, interest) -> Plan:
+    def _segment(self, planner, data, B, interest, learned=None) -> Plan:
         """The plan with no free waypoint left: the segment to the target, reported with
-        the hard-visibility U of the prior plus the target's image."""
+        the hard-visibility U of the prior plus the target's image (``learned``: its
+        expected information)."""
         path = np.vstack([data.start, data.goal])
-        o = self.planner_options
-        L = data.prior6 + _target_information(o, data.points, path,
-                                              self._rotations(path, interest), interest)
+        L = data.prior6 + target_information(self.planner_options, data.points, path,
+                                             self._rotations(path, interest), interest,
+                                             learned)
         U = float(np.mean(trace_inv_sym3_array(L)))
         D = abs(float(np.linalg.norm(path[1] - path[0])) - data.offset) ** data.q
         C = total_cost(U, D, 0.0, None, data.alpha, 0.0, 0.0)  # no obstacle, no turn
@@ -356,8 +384,9 @@ class Session:
                     n_points=data.points.shape[0], bucket=B, n_free=0, compiled=False,
                     compile_s=0.0, target=data.goal.copy(), interest=np.asarray(interest, float))
 
-    def _solve(self, planner: Planner, data, K: int, B: int, interest) -> Plan:
-        built, compile_s = self.planners.prepare(planner, B, K)
+    def _solve(self, planner: Planner, data, K: int, B: int, interest,
+               planners: SessionPlanners) -> Plan:
+        built, compile_s = planners.prepare(planner, B, K)
         w0 = next_start(planner, self._previous, data.start, data.goal, K)
         # Planner.plan is never worse than its start (the one never-worse check: the start
         # path comes back when the plan is worse under the hard visibility test)
@@ -393,6 +422,36 @@ class Session:
         return np.array(Rs)
 
 
+def _check_image(session, image_id, R, center, observations):
+    """``(R, center, observations)`` of an image checked for ``Session.add_image``."""
+    try:
+        hash(image_id)
+    except TypeError:
+        raise SessionError(f"image_id must be hashable (a number, a string, a tuple), got "
+                           f"{type(image_id).__name__}") from None
+    if any(_same_id(image_id, seen) for seen in session.map.image_ids):
+        raise SessionError(f"image_id {image_id!r} was already added to this session")
+    # the check the plan's start rotation gets (ProblemData.start_rotation)
+    R = check_rotation(R, "R", SessionError, ROTATION_ATOL)
+    center = np.array(_vector3(center, "center"))
+    if not isinstance(observations, Mapping):
+        raise SessionError("observations must be a mapping point id -> (u, v) [px], got "
+                           f"{type(observations).__name__}")
+    obs = {}
+    for pid, uv in observations.items():
+        if isinstance(pid, bool) or not isinstance(pid, (int, np.integer)):
+            raise SessionError(f"observations: point ids must be integers, got {pid!r}")
+        if not POINT_ID_MIN <= int(pid) <= POINT_ID_MAX:
+            raise SessionError(f"observations: point id {int(pid)} is outside the 64-bit "
+                               f"signed range [-2^63, 2^63 - 1] the map stores ids in")
+        a = np.asarray(uv, dtype=float)
+        if a.shape != (2,) or not np.all(np.isfinite(a)):
+            raise SessionError(f"observations[{pid}] must be a finite pixel (u, v) [px], "
+                               f"got {uv!r}")
+        obs[int(pid)] = a
+    return R, center, obs
+
+
 def _rig_camera(rig, camera, R, center):
     """``((R_body, p_body), intrinsics, sigma)`` of an image of camera ``camera``: with a
     rig the rig's camera of that index (its pixel noise), else the camera itself at its
@@ -405,14 +464,6 @@ def _rig_camera(rig, camera, R, center):
                            f"image, 0 to {len(rig) - 1}, got {camera!r}")
     cam = rig[int(camera)]
     return body_pose(cam, R, center), cam.intrinsics, cam.sigma
-
-
-def _target_information(o: PlannerOptions, X, path, rotations, interest) -> np.ndarray:
-    """Hard-visibility information of the target's image(s) (``path[1:]``): every camera
-    of the rig at the body's ``rotations``, or the planning camera looking at ``interest``."""
-    if o.rig:
-        return rig_information(o.rig, X, rotations[1:], path[1:], o.sigma)
-    return look_at_information(o.intrinsics, X, path[1:], interest, o.up, o.sigma)
 
 
 def _check_target(target, interest, options: PlannerOptions) -> None:

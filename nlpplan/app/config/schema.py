@@ -530,8 +530,9 @@ class VisibilityConfig(_Section):
     model : str or None
         ``fov`` (the field-of-view test) or ``learned`` (times each point's detection
         probability fitted from the map's observations, ``docs/visibility.md``); None (the
-        default): ``learned`` where the map carries observations (``scene.kind: colmap``),
-        ``fov`` otherwise (``Config.visibility_model``).
+        default): ``learned`` where the map carries observations (``scene.kind: colmap``,
+        online sessions and ``nlpplan replay``), ``fov`` otherwise
+        (``Config.visibility_model``).
     """
 
     _section = "visibility"
@@ -651,6 +652,13 @@ class SessionConfig(_Section):
     compiled_map : bool
         The map's adjustment projects and builds priors in compiled C
         (``codegen.kernels.pointwise``) instead of CasADi's virtual machine.
+    visibility_every : int
+        With ``visibility.model: learned`` the model's global weights are refit from the
+        map every this many images, >= 1 (``loop.map_evidence``; each point's parameters
+        follow every image).
+    visibility_min_pairs : int
+        Usable (point, image) pairs the first fit needs, >= 1; before it the session plans
+        with the field-of-view test (the plan's ``visibility_note`` says so).
     """
 
     _section = "session"
@@ -662,6 +670,8 @@ class SessionConfig(_Section):
     bucket_growth: float = _field(2.0, _number(gt=1))
     full_every: int = _field(1, _integer(ge=1))
     compiled_map: bool = _field(False, _boolean)
+    visibility_every: int = _field(1, _integer(ge=1))
+    visibility_min_pairs: int = _field(100, _integer(ge=1))
 
 
 @dataclass(frozen=True)
