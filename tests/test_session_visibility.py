@@ -291,7 +291,7 @@ def test_config_keys_of_the_sessions_visibility():
 
     cfg = load_config(ROOT / "configs/lund_door.yaml")
     assert cfg.visibility.model is None
-    assert planner_options(cfg).visibility.model == "fov"  # a scene's default: not mine
+    assert planner_options(cfg).visibility.model == "learned"  # a COLMAP scene's default
     s = session_from_config(cfg)
     assert s.planner_options.visibility.model == "learned"
     assert (s.options.map.visibility_every, s.options.map.visibility_min_pairs) == (1, 100)

@@ -32,6 +32,7 @@ from nlpplan.app.config.keys import yaml_keys
 from nlpplan.app.options import session_from_config
 from nlpplan.app.output import atomic_dir, atomic_output_file, check_recording, json_safe
 from nlpplan.errors import ConfigError, ResultError
+from nlpplan.loop.session_map import reprojection_rms
 from nlpplan.loop.sessions import add_images, image_keypoints, model_frames
 from nlpplan.model.information import matrix_from_sym3
 from nlpplan.scenes.colmap_pycolmap import read_any_model
@@ -140,8 +141,8 @@ def map_comparison(session, rec: Reconstruction) -> dict:
     obs, masks = m._dense(m.ids.tolist())
     dist = np.concatenate([np.linalg.norm(X_colmap[mk] - np.asarray(c), axis=1)
                            for c, mk in zip(m.centres, masks, strict=True)])
-    rms_s = m.reprojection_rms(m.points, m.ids)
-    rms_c = m.reprojection_rms(X_colmap, m.ids)
+    rms_s = reprojection_rms(m, m.points, m.ids)
+    rms_c = reprojection_rms(m, X_colmap, m.ids)
     return {"status": "ok", "n_points": int(m.ids.size), "n_model_points": rec.n_points,
             "n_dropped": len(m.dropped), "n_observations": int(sum(k.sum() for k in masks)),
             "median_point_error": float(np.median(err)),

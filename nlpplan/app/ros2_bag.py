@@ -288,6 +288,7 @@ def replay_bag(cfg, bag, out_dir, replay_session, log=None, force: bool = False)
     import time
 
     from nlpplan.app.output import atomic_dir, json_safe
+    from nlpplan.loop.session_map import reprojection_rms
     from nlpplan.model.information import matrix_from_sym3
 
     frames = read_observation_bag(bag)
@@ -299,7 +300,7 @@ def replay_bag(cfg, bag, out_dir, replay_session, log=None, force: bool = False)
         m = session.map
         final = {"n_points": int(m.ids.size), "n_images": len(frames),
                  "n_dropped": len(m.dropped),
-                 "reprojection_rms_session": m.reprojection_rms(m.points, m.ids)
+                 "reprojection_rms_session": reprojection_rms(m, m.points, m.ids)
                  if m.ids.size else None}
         result = {"name": cfg.name, "replay": {
             "source": {"bag": str(bag)}, "steps": steps, "final": final,

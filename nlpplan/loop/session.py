@@ -74,7 +74,7 @@ from nlpplan.loop.session_visibility import (
     fov_options,
     plan_model,
     target_information,
-    with_visibility,
+    visibility_data,
 )
 from nlpplan.loop.step import plan_step, warm_positions
 from nlpplan.loop.step import warm_start as next_start
@@ -351,11 +351,9 @@ class Session:
         planners = self.planners_of(model)
         planner, B = planners.planner(X.shape[0], K)
         # the turning cost turns from the last image's actual rotation (add_image's R)
-        data = planner.data(X, prior, current, target, interest,
-                            start_rotation=current_R)
         learned = self.visibility if model == "learned" else None
-        if learned is not None:
-            data = with_visibility(data, learned)
+        data = planner.data(X, prior, current, target, interest, start_rotation=current_R,
+                            **visibility_data(learned))
         if K == 0:
             plan = self._segment(planner, data, B, interest, learned)
         else:

@@ -356,17 +356,17 @@ class PointMap:
                 self.rotations[j], self.centres[j] = R, c
         return X, info, ba.last["information"]
 
-    def reprojection_rms(self, X: np.ndarray, ids) -> float:
-        """RMS [px] over every observation of the points ``ids`` placed at ``X`` (N, 3);
-        NaN without an observation (an empty map has no error, not a zero one)."""
-        obs, masks = self._dense(list(ids))
-        total, count = 0.0, 0
-        for k in range(len(self.centres)):
-            uv, _ = project_points(self.cameras[k], self.rotations[k], self.centres[k], X)
-            r = uv[masks[k]] - obs[k][masks[k]]
-            total += float(np.sum(r * r))
-            count += int(masks[k].sum())
-        return float(np.sqrt(total / count)) if count else float("nan")
+def reprojection_rms(pmap: PointMap, X: np.ndarray, ids) -> float:
+    """RMS [px] over every observation in ``pmap`` of the points ``ids`` placed at ``X``
+    (N, 3); NaN without an observation (an empty map has no error, not a zero one)."""
+    obs, masks = pmap._dense(list(ids))
+    total, count = 0.0, 0
+    for k in range(len(pmap.centres)):
+        uv, _ = project_points(pmap.cameras[k], pmap.rotations[k], pmap.centres[k], X)
+        r = uv[masks[k]] - obs[k][masks[k]]
+        total += float(np.sum(r * r))
+        count += int(masks[k].sum())
+    return float(np.sqrt(total / count)) if count else float("nan")
 
 
 def _rays(pmap: PointMap, track) -> np.ndarray:

@@ -20,7 +20,6 @@ from nlpplan.model.information import look_at_information
 from nlpplan.model.rig import rig_information
 from nlpplan.model.visibility_model import learned_information
 from nlpplan.planner import PlannerOptions
-from nlpplan.problem import ProblemData
 
 
 def plan_model(options: PlannerOptions, map_) -> tuple[str, str, VisibilityState | None]:
@@ -38,10 +37,12 @@ def fov_options(options: PlannerOptions) -> PlannerOptions:
                                                                        model="fov"))
 
 
-def with_visibility(data: ProblemData, state: VisibilityState) -> ProblemData:
-    """``data`` with the state's per-point parameters and globals."""
-    return dataclasses.replace(data, visibility_params=state.params,
-                               visibility_globals=state.globals)
+def visibility_data(state: VisibilityState | None) -> dict:
+    """``Planner.data``'s keywords of the state's per-point parameters and globals (none
+    without a state)."""
+    if state is None:
+        return {}
+    return {"visibility_params": state.params, "visibility_globals": state.globals}
 
 
 def target_information(o: PlannerOptions, X, path, rotations, interest,

@@ -24,7 +24,7 @@ from nlpplan.model import criteria
 from nlpplan.planner import prepare as prep
 from nlpplan.planner.guard import Guarded, broken_constraints, check_endpoints, never_worse
 from nlpplan.planner.options import PlannerOptions
-from nlpplan.planner.refine import sharpen, smooth_hard_gap
+from nlpplan.planner.refine import sharpen
 from nlpplan.planner.report import PlanReport, plan_report, turning_value
 from nlpplan.planner.staged import simpler_planner, stages_of, with_stages
 from nlpplan.problem import ProblemData, ProblemShape
@@ -183,7 +183,7 @@ class Planner:
         _, u0_path, d0, phi0 = (float(v) for v in problem.cost(w0, pd))
         # Theorem 1 with the turning cost: every term of C is >= 0, so alpha D(P*) <= C(P0)
         # still holds with gamma T(P0) among the initial path's other terms.
-        other0 = data.beta * phi0 + self.turning_term(problem, np.asarray(w0).ravel(), data)
+        other0 = data.beta * phi0 + _turning_term(problem, np.asarray(w0).ravel(), data)
         kw = dict(n_cameras=problem.shape.n_cameras, q=data.q, alpha=data.alpha,
                   offset=data.offset, d_initial=d0, beta_phi_initial=other0)
         paper, tight = math.inf, math.inf
@@ -296,27 +296,18 @@ class Planner:
         c = self.report(w, data, n_free).cost
         return c if math.isfinite(c) else math.inf
 
-    def smooth_hard_gap(self, sol: SolveResult, data: ProblemData,
-                        n_free: int | None = None) -> dict:
-        """``refine.smooth_hard_gap`` of the plan ``sol`` (solved on the prepared ``data``)."""
-        problem, _ = self.problem_and_solver(n_free)
-        return smooth_hard_gap(problem, sol, data)
-
     def sharpen(self, sol: SolveResult, data: ProblemData, bound: float,
                 n_free: int | None = None) -> SolveResult:
         """``refine.sharpen``: the sharpness continuation from the plan ``sol``."""
         problem, solver = self.problem_and_solver(n_free)
         return sharpen(problem, solver, sol, data, bound, self.options.visibility.gap_tol)
 
-    @staticmethod
-    def turning_term(problem, w, data: ProblemData, weight: float | None = None) -> float:
-        """``gamma T`` of the cameras of ``w`` (``weight`` instead of ``data.gamma`` when
-        given); 0 when the problem has no turning term."""
-        T = turning_value(problem, w, data)
-        if T is None:
-            return 0.0
-        return float((data.gamma if weight is None else weight) * T)
-
     def check_endpoints(self, data: ProblemData) -> None:
         """``guard.check_endpoints`` of this planner's obstacles."""
         check_endpoints(self.obstacles, data)
+
+
+def _turning_term(problem, w, data: ProblemData) -> float:
+    """``gamma T`` of the cameras of ``w``; 0 when the problem has no turning term."""
+    T = turning_value(problem, w, data)
+    return 0.0 if T is None else float(data.gamma * T)
