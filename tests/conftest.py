@@ -9,7 +9,9 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).parent))
 
 # Compiled code goes to a cache of this test session, not the user's (~/.cache/nlpplan),
-# unless NLPPLAN_CACHE says where: tests then also prove the cold compile path.
+# unless NLPPLAN_CACHE says where: tests then also prove the cold compile path. Under
+# pytest-xdist the controller sets it before it starts the workers, so they share one cache
+# (its lock files let one compile what both ask for) and it is removed once, at the end.
 if "NLPPLAN_CACHE" not in os.environ:
     os.environ["NLPPLAN_CACHE"] = tempfile.mkdtemp(prefix="nlpplan-test-cache-")
     atexit.register(shutil.rmtree, os.environ["NLPPLAN_CACHE"], True)

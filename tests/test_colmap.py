@@ -203,9 +203,10 @@ def test_all_supported_models(tmp_path):
 
 @pytest.fixture(scope="module")
 def lund():
-    t0 = time.perf_counter()
+    # CPU seconds, not wall: a loaded machine (a parallel test run) stretches the wall time
+    t0 = time.process_time()
     rec = read_model(DATA / "lund_door")
-    return rec, time.perf_counter() - t0
+    return rec, time.process_time() - t0
 
 
 def test_real_models_load_fast_and_whole(lund):

@@ -231,7 +231,9 @@ def lund_replay(tmp_path_factory):
     code = main(["replay", str(ROOT / "configs/lund_door.yaml"), "--out", str(out / "run"),
                  "--rerun", str(rrd), "--set", "solver.time_limit=5", "--set",
                  "receding.horizon=fixed", "--set", "path.waypoints=1",
-                 "--set", "solver.max_iter=20"])
+                 "--set", "solver.max_iter=20",
+                 # the map and the recording are checked, not the plans: one solve a step
+                 "--set", "visibility.continuation=false"])
     assert code == 0
     return json.loads((out / "run" / "result.json").read_text()), out / "run", rrd
 
