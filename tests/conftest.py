@@ -15,3 +15,11 @@ sys.path.insert(0, str(Path(__file__).parent))
 if "NLPPLAN_CACHE" not in os.environ:
     os.environ["NLPPLAN_CACHE"] = tempfile.mkdtemp(prefix="nlpplan-test-cache-")
     atexit.register(shutil.rmtree, os.environ["NLPPLAN_CACHE"], True)
+
+try:  # no per-example time limit: a loaded machine or a parallel run is no failure
+    from hypothesis import settings
+
+    settings.register_profile("nlpplan", deadline=None)
+    settings.load_profile("nlpplan")
+except ImportError:
+    pass

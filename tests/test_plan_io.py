@@ -18,7 +18,9 @@ Rotation = pytest.importorskip("scipy.spatial.transform").Rotation
 
 ROOT = Path(__file__).resolve().parents[1]
 FAST = ["output.figures=false", "solver.max_iter=30"]
-LUND = ["scene.min_track=12"]  # 1,154 of the 11,384 points
+# 1,154 of the 11,384 points; one solve (binary against text and the exports are checked,
+# not the continuation)
+LUND = ["scene.min_track=12", "visibility.continuation=false"]
 
 
 def run(config, out, *sets):
