@@ -403,7 +403,9 @@ def test_turning_cost_starts_from_the_models_start_image(tmp_path, capsys):
     code = main(["run", str(ROOT / "configs/lund_door.yaml"), "--out", str(out),
                  "--set", "scene.path=../data/crane_mast", "--set", "path.goal=[-7, 0, 2]",
                  "--set", "scene.box_percentile=1", "--set", "output.figures=false",
-                 "--set", "cost.gamma=1e-5", "--set", "camera.orientation=yaw"])
+                 "--set", "cost.gamma=1e-5", "--set", "camera.orientation=yaw",
+                 # the start rotation is checked: the virtual machine (a compile costs more)
+                 "--set", "solver.compiled=false"])
     assert code == 0, capsys.readouterr().err
     result = json.loads((out / "result.json").read_text())
     rec = read_model(DATA / "crane_mast")

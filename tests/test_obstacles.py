@@ -185,8 +185,11 @@ def _sphere_case(hard: bool, solver: str, **over):
     """configs/obstacles.yaml reduced to its ball on the straight line (60 points)."""
     cfg = load_config(ROOT / "configs/obstacles.yaml")
     ball = {**cfg.obstacles[0].to_dict(), "hard": hard}
+    # the virtual machine: the compiled obstacle terms are test_codegen's (a compile here
+    # costs ten times the solve)
     return cfg.with_overrides({"obstacles": [ball], "scene.n_points": 60, "solver.name": solver,
-                               "path.waypoints": 4, "output.figures": False, **over})
+                               "path.waypoints": 4, "output.figures": False,
+                               "solver.compiled": False, **over})
 
 
 @pytest.mark.parametrize(("hard", "solver"), [(False, "ipopt"), (False, "lm"), (True, "ipopt"),

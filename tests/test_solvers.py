@@ -278,7 +278,9 @@ def test_planner_plan_runs_multistart():
         "scene": {"kind": "cloud"}, "path": {"history": [[6, 0, 0], [5, 0, 0]],
                                              "goal": [-5, 0, 0], "waypoints": K},
         "cost": {"alpha": 1e-7, "q": 3}, "bound": "tight",
-        "solver": {"name": "lm", "multistart": 2, "hessian": "gauss-newton"}})
+        # the virtual machine: multistart is checked, not the compiled code (test_codegen)
+        "solver": {"name": "lm", "multistart": 2, "hessian": "gauss-newton",
+                   "compiled": False}})
     data0 = cloud()
     planner = Planner(planner_options(cfg), 40)
     data = planner.data(data0.points, data0.prior6, data0.start, data0.goal, data0.interest)
