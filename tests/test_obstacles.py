@@ -257,8 +257,9 @@ def test_segment_samples_are_configurable():
 
 def test_obstacles_config_end_to_end_with_figure(tmp_path):
     out = tmp_path / "obs"
+    # the virtual machine: the compiles of this shape cost ten times its solves
     assert main(["run", str(ROOT / "configs/obstacles.yaml"), "--out", str(out),
-                 "--set", "scene.n_points=60"]) == 0
+                 "--set", "scene.n_points=60", "--set", "solver.compiled=false"]) == 0
     result = json.loads((out / "result.json").read_text())
     assert (out / "plan.png").stat().st_size > 1000
     cfg = result["config"]
