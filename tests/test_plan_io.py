@@ -18,9 +18,7 @@ Rotation = pytest.importorskip("scipy.spatial.transform").Rotation
 
 ROOT = Path(__file__).resolve().parents[1]
 FAST = ["output.figures=false", "solver.max_iter=30"]
-# 1,154 of the 11,384 points; one solve (binary against text and the exports are checked,
-# not the continuation)
-LUND = ["scene.min_track=12", "visibility.continuation=false"]
+LUND = ["scene.min_track=12"]  # 1,154 of the 11,384 points
 
 
 def run(config, out, *sets):

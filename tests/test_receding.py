@@ -19,7 +19,10 @@ from nlpplan.loop.report import mean_interval, t_quantile
 from nlpplan.planner import Planner, prior_uncertainty
 
 ROOT = Path(__file__).resolve().parents[1]
-SMALL = ["scene.n_points=30", "path.waypoints=2", "output.figures=false"]
+# the virtual machine: the loop is checked here, the compiled code in test_codegen (the
+# compiles of these small shapes cost more than all their solves)
+SMALL = ["scene.n_points=30", "path.waypoints=2", "output.figures=false",
+         "solver.compiled=false"]
 
 
 def small_config(*overrides, config="configs/pointcloud.yaml"):
