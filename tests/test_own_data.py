@@ -100,9 +100,7 @@ def test_replay_a_ros2_bag_of_poses_and_keypoints(tmp_path):
         np.testing.assert_allclose(R1, R0, atol=1e-7)
         np.testing.assert_array_equal(c1, c0)
         assert all(np.array_equal(k0[p], k1[p]) for p in k0)
-    # the map is checked, not the plans: one solve a step
-    sets = ["path.waypoints=2", "solver.max_iter=20", "output.figures=false",
-            "visibility.continuation=false"]
+    sets = ["path.waypoints=2", "solver.max_iter=20", "output.figures=false"]
     args = ["replay", str(ROOT / "configs/lund_door.yaml"), "--bag", str(bag), "--out",
             str(tmp_path / "out")]
     for s in sets:

@@ -174,6 +174,7 @@ scene: {kind: file, points: s.npz}
 path: {history: [[3, 0, 0], [2, 0, 0]], goal: [-3, 0, 0], waypoints: 2}
 cost: {alpha: 1.0e-6, q: 3}
 receding: {enabled: true, trials: 2}
+solver: {compiled: false}
 output: {figures: false}
 """)
     return cfg
@@ -207,6 +208,7 @@ def test_receding_without_truth_is_a_clean_error(tmp_path, capsys):
 scene: {kind: file, points: p.npy}
 path: {history: [[3, 0, 0], [2, 0, 0]], goal: [-3, 0, 0], waypoints: 1}
 receding: {enabled: true}
+solver: {compiled: false}
 output: {figures: false}
 """)
     assert main(["run", str(cfg), "--out", str(tmp_path / "o")]) == 2
