@@ -128,9 +128,12 @@ def test_planned_rotations_report_the_dense_marginal_U(mode, goal):
     pl, data = planner(mode, goal, "ipopt", "gauss-newton")
     problem, _ = pl.problem_and_solver()
     assert problem.pose_aware
-    sol = pl.plan(data)
+    # from the straight path (a given start: one solve, not the staged starts of
+    # test_staged): the reported U of the planned rotations is checked
+    straight = problem.straight_waypoints(data.start, data.goal)
+    sol = pl.plan(data, straight)
     rep = pl.evaluate(sol.w, data)
-    start = pl.evaluate(problem.straight_waypoints(data.start, data.goal), data)
+    start = pl.evaluate(straight, data)
     assert rep["cost"] < start["cost"]
     P, Rs = ref_rotations(mode, sol.w, K, data.start, data.goal, data.interest,
                           problem.shape.pitch, goal == "free")
