@@ -203,9 +203,10 @@ def test_all_supported_models(tmp_path):
 
 @pytest.fixture(scope="module")
 def lund():
-    t0 = time.perf_counter()
+    # CPU seconds, not wall: a loaded machine (a parallel test run) stretches the wall time
+    t0 = time.process_time()
     rec = read_model(DATA / "lund_door")
-    return rec, time.perf_counter() - t0
+    return rec, time.process_time() - t0
 
 
 def test_real_models_load_fast_and_whole(lund):
@@ -413,7 +414,9 @@ def test_turning_cost_starts_from_the_models_start_image(tmp_path, capsys):
     code = main(["run", str(ROOT / "configs/lund_door.yaml"), "--out", str(out),
                  "--set", "scene.path=../data/crane_mast", "--set", "path.goal=[-7, 0, 2]",
                  "--set", "scene.box_percentile=1", "--set", "output.figures=false",
-                 "--set", "cost.gamma=1e-5", "--set", "camera.orientation=yaw"])
+                 "--set", "cost.gamma=1e-5", "--set", "camera.orientation=yaw",
+                 # the start rotation is checked: the virtual machine (a compile costs more)
+                 "--set", "solver.compiled=false"])
     assert code == 0, capsys.readouterr().err
     result = json.loads((out / "result.json").read_text())
     rec = read_model(DATA / "crane_mast")

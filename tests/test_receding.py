@@ -19,7 +19,10 @@ from nlpplan.loop.report import mean_interval, t_quantile
 from nlpplan.planner import Planner, prior_uncertainty
 
 ROOT = Path(__file__).resolve().parents[1]
-SMALL = ["scene.n_points=30", "path.waypoints=2", "output.figures=false"]
+# the virtual machine: the loop is checked here, the compiled code in test_codegen (the
+# compiles of these small shapes cost more than all their solves)
+SMALL = ["scene.n_points=30", "path.waypoints=2", "output.figures=false",
+         "solver.compiled=false"]
 
 
 def small_config(*overrides, config="configs/pointcloud.yaml"):
@@ -171,6 +174,7 @@ scene: {kind: file, points: s.npz}
 path: {history: [[3, 0, 0], [2, 0, 0]], goal: [-3, 0, 0], waypoints: 2}
 cost: {alpha: 1.0e-6, q: 3}
 receding: {enabled: true, trials: 2}
+solver: {compiled: false}
 output: {figures: false}
 """)
     return cfg
@@ -204,6 +208,7 @@ def test_receding_without_truth_is_a_clean_error(tmp_path, capsys):
 scene: {kind: file, points: p.npy}
 path: {history: [[3, 0, 0], [2, 0, 0]], goal: [-3, 0, 0], waypoints: 1}
 receding: {enabled: true}
+solver: {compiled: false}
 output: {figures: false}
 """)
     assert main(["run", str(cfg), "--out", str(tmp_path / "o")]) == 2
