@@ -21,8 +21,8 @@ Scenes: two-cluster scenes like ``configs/two_sides.yaml`` (80 points in two clu
 over all points), the configs' solvers.
 
 Run from the repository root:
-``PYTHONPATH=. python experiments/orientation_modes.py [--seeds 1,2,3] [--no-maps]
-[--no-estimated]`` > experiments/orientation_modes.md.
+``PYTHONPATH=. python experiments/orientation_modes.py [--seeds 1,2,3 | --seeds none]
+[--no-maps] [--no-estimated]`` > experiments/orientation_modes.md.
 """
 
 from __future__ import annotations
@@ -129,7 +129,8 @@ def main() -> None:
     argv = sys.argv[1:]
     seeds = SEEDS
     if "--seeds" in argv:
-        seeds = tuple(int(s) for s in argv[argv.index("--seeds") + 1].split(","))
+        arg = argv[argv.index("--seeds") + 1]
+        seeds = () if arg == "none" else tuple(int(s) for s in arg.split(","))
     est = "--no-estimated" not in argv
     print("# Orientation modes and pose models: straight, staged and multistart starts\n")
     print(f"Recorded by `PYTHONPATH=. python experiments/orientation_modes.py {' '.join(argv)}`"

@@ -274,7 +274,7 @@ NAN = float("nan")
     ({"path": {"interest": "middle"}},
      "path.interest: expected 'centroid' or 3 finite numbers, got 'middle'"),
     ({"solver": {"name": "ipot"}},
-     "solver.name: expected one of 'ipopt', 'lm', 'sqp', 'paper-lm', got 'ipot' "
+     "solver.name: expected one of 'ipopt', 'lm', 'sqp', 'paper-lm', 'trust-region', got 'ipot' "
      "(did you mean 'ipopt'?)"),
     ({"bound": "loose"}, "bound: expected one of 'paper', 'tight', 'none', got 'loose'"),
     ({"cost": {"alpha": True}}, "cost.alpha: expected a number > 0, got true"),

@@ -320,7 +320,8 @@ def test_owned_options_are_validated_and_backend_options_pass_through(problem):
         make_solver("sqp", problem, solver_config(name="sqp", hessian="exact"))
     with pytest.raises(ValueError, match="solver.name must be one of"):
         make_solver("newton", problem, solver_config())
-    assert set(SOLVERS) == set(NAMES)
+    # trust-region (exact Hessian only) has its own tests: tests/test_trust_region.py
+    assert set(SOLVERS) == {*NAMES, "trust-region"}
     for name in NAMES:  # an unset solver.hessian is the solver's default
         unset = SolverOptions(name=name, max_iter=10, compiled=False, hessian=None)
         default = "exact" if name == "ipopt" else "gauss-newton"

@@ -5,6 +5,8 @@
 - ``ipopt``: IPOPT (Gauss-Newton, exact or L-BFGS Hessian), warm starts with multipliers.
 - ``lm``: Levenberg-Marquardt / Gauss-Newton on the residual form, exact CasADi Jacobians.
 - ``sqp``: CasADi ``sqpmethod`` + ``qrqp`` with a Gauss-Newton Hessian (code-generatable).
+- ``trust-region``: Newton's method with the exact Hessian in a trust region (the exact
+  subproblem), which follows negative curvature; LM's bounds and stopping tests.
 - ``paper-lm``: the paper's LM (section 6.1) in numpy, forward differences with the
   information bookkeeping of 4 evaluations per camera.
 
@@ -20,9 +22,11 @@ from nlpplan.solvers.ipopt import IpoptSolver
 from nlpplan.solvers.lm import DampingOptions, LMOptions, LMSolver
 from nlpplan.solvers.paper_lm import PaperLMOptions, PaperLMSolver
 from nlpplan.solvers.sqp import SqpSolver
+from nlpplan.solvers.trust_region import TrustRegionOptions, TrustRegionSolver
 
 SOLVERS: dict[str, type[Solver]] = {
     "ipopt": IpoptSolver, "lm": LMSolver, "sqp": SqpSolver, "paper-lm": PaperLMSolver,
+    "trust-region": TrustRegionSolver,
 }
 SOLVER_NAMES: tuple[str, ...] = tuple(SOLVERS)
 # The union of the solvers' valid solver.hessian values: most widely offered first, ties in
@@ -43,4 +47,5 @@ def make_solver(name: str, problem, config) -> Solver:
 
 __all__ = ["HESSIANS", "SOLVERS", "SOLVER_NAMES", "DampingOptions", "LMOptions", "OwnedOptions",
            "PaperLMOptions", "SolveResult", "SolveStatus", "Solver", "SolverOptions",
+           "TrustRegionOptions", "TrustRegionSolver",
            "make_solver"]

@@ -444,7 +444,8 @@ def levenberg_marquardt(normal, cost, w0: np.ndarray, ell: Ellipsoid, *, max_ite
                         damping: str = _DEFAULTS.damping, tau: float = _DEFAULTS.tau,
                         acceptable_tol: float = _DEFAULTS.acceptable_tol,
                         xtol: float = _DEFAULTS.xtol, hessian=None,
-                        H0: np.ndarray | None = None, reuse: float = 0.0) -> LMOutcome:
+                        H0: np.ndarray | None = None, reuse: float = 0.0,
+                        rule=None) -> LMOutcome:
     """Minimize ``C(w) = |r(w)|^2`` inside the ellipsoid ``ell``.
 
     Parameters
@@ -469,6 +470,7 @@ def levenberg_marquardt(normal, cost, w0: np.ndarray, ell: Ellipsoid, *, max_ite
     H0 : with ``hessian``, a Hessian to take the first step with instead of evaluating one
         (a warm start: the previous solve's last Hessian).
     reuse : with ``hessian``, the reuse factor of ``LazyHessian`` (0: never keep).
+    rule : a step rule instead of ``damping``'s (``trust_region.TrustRegion``).
 
     Returns
     -------
@@ -476,7 +478,8 @@ def levenberg_marquardt(normal, cost, w0: np.ndarray, ell: Ellipsoid, *, max_ite
     """
     model = (NormalEquations(normal, cost) if hessian is None
              else LazyHessian(normal, hessian, H0, reuse))
-    rule = LineSearch() if damping == "none" else MadsenNielsen()
+    if rule is None:
+        rule = LineSearch() if damping == "none" else MadsenNielsen()
     stop = _Stopping(max_iter, tol, time_limit, acceptable_tol, xtol)
     return run_loop(model, rule, w0, ell, stop, tau)
 
@@ -503,12 +506,13 @@ class LMSolver(Solver):
 
     name = "lm"
     hessians = ("gauss-newton", "exact")
+    options_class = LMOptions  # the owned solver.options
 
     def __init__(self, problem, config):
         super().__init__(problem, config)
         exact = self.hessian == "exact"
-        self.options = LMOptions.of(self.name, self.config.options,
-                                    exclude=() if exact else ("hessian_reuse",))
+        self.options = self.options_class.of(self.name, self.config.options,
+                                             exclude=() if exact else ("hessian_reuse",))
         if problem.n_constraints > problem.shape.n_free:
             raise SolverError(f"solver {self.name} handles only the ellipsoid bound, not hard "
                               "obstacle constraints nor camera.max_turn: use solver ipopt "
@@ -569,6 +573,12 @@ class LMSolver(Solver):
 
         return normal, cost, None
 
+    def step_rule(self, warm: SolveResult | None):
+        """The loop's step rule, or None for the ``damping`` option's (``MadsenNielsen`` or
+        ``LineSearch``); a subclass's rule has ``state() -> dict`` for the result's
+        ``extra``."""
+        return None
+
     def _feasible_set(self, data: ProblemData, bound: float):
         """The ellipsoid bound on the waypoints; with orientation variables times their
         box (``PoseSet``): the projection acts on the positions and clips the pitches."""
@@ -592,6 +602,7 @@ class LMSolver(Solver):
             H0 = warm.extra.get("hessian")
             if H0 is not None and np.shape(H0) != (w0.size, w0.size):
                 H0 = None
+        rule = self.step_rule(warm)
         t0 = time.perf_counter()
         try:
             # overflow in numpy (a far-off start) is found by the loop's finiteness checks
@@ -602,7 +613,8 @@ class LMSolver(Solver):
                     max_iter=int(self.config.max_iter), tol=float(self.config.tol),
                     time_limit=self.config.time_limit, damping=opts.damping, tau=tau,
                     acceptable_tol=opts.acceptable_tol, xtol=opts.xtol, hessian=hessian,
-                    H0=H0, reuse=opts.hessian_reuse if hessian is not None else 0.0)
+                    H0=H0, reuse=opts.hessian_reuse if hessian is not None else 0.0,
+                    rule=rule)
         except (RuntimeError, np.linalg.LinAlgError, FloatingPointError) as err:
             raise_if_interrupted(err)  # Ctrl-C inside a CasADi evaluation
             return self.result(w0, data, p, SolveStatus.FAILED, str(err).splitlines()[0], 0,
@@ -612,5 +624,7 @@ class LMSolver(Solver):
                  "warm": warm is not None}
         if hessian is not None:
             extra.update(hessian=out.hessian, hessians=out.hessians)
+        if rule is not None:
+            extra.update(rule.state())
         return self.result(out.w, data, p, out.status, out.message, out.iterations, seconds,
                            out.history, extra)
