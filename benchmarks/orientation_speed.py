@@ -21,7 +21,8 @@ the exact and the Gauss-Newton Hessian in the positions and the angles (``--curv
 that table alone).
 
 Run from the repository root:
-``PYTHONPATH=. python benchmarks/orientation_speed.py [--no-vm] [--exact-only] [--curvature]``
+``PYTHONPATH=. python benchmarks/orientation_speed.py [--no-vm] [--exact-only] [--curvature]
+[--solves-only] [--repeats R]``
 (every oriented mode twice: from the straight start, ``(straight)``, the solve before the
 staged starts, and ``(staged)``, from the simpler mode's plan, the stages' iterations and
 times included); recorded in
@@ -45,7 +46,8 @@ from nlpplan.scenes.scene import interest_point
 
 ROOT = Path(__file__).resolve().parents[1]
 MODES = ("look-at", "yaw", "yaw-pitch", "free")
-SOLVERS = (("ipopt", "exact"), ("ipopt", "gauss-newton"), ("lm", "exact"))
+SOLVERS = (("ipopt", "exact"), ("ipopt", "gauss-newton"), ("lm", "exact"),
+           ("trust-region", "exact"))
 REPEATS = 3  # --repeats R: another count
 CALLS = 9
 FUNCTIONS = ("cost", "gradient", "residual_jac", "gn_hessian", "hessian")
@@ -206,6 +208,8 @@ def main() -> None:
             if hessian == "gauss-newton" and (not compiled or "--exact-only" in sys.argv):
                 continue  # the slowest solves; the exact ones tell the same
             print_solves(solver, hessian, compiled)
+    if "--solves-only" in sys.argv:
+        return
     print("## Functions\n")
     for compiled in ((True, False) if vm else (True,)):
         print_functions(compiled)

@@ -154,6 +154,22 @@ def test_each_mode_never_worse_than_the_simpler_one(seed):
         assert costs["yaw"] <= costs["look-at"] * (1 + 1e-9), (seed, costs)
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [1, 4])
+def test_never_worse_with_the_trust_region_solver(seed):
+    """The chain's order by construction does not depend on the solver: the same with
+    ``trust-region`` (and its C, an independent solver's, never above IPOPT's look-at)."""
+    X, prior = two_clusters(seed)
+    costs = {}
+    for mode in MODES:
+        sol, data = plan(options(mode, name="trust-region", hessian=None), X, prior)
+        costs[mode] = hard_known(sol, data)
+        np.testing.assert_allclose(costs[mode], sol.extra["hard_cost"], rtol=1e-8)
+    for simpler, richer in zip(MODES[1:-1], MODES[2:], strict=True):
+        assert costs[richer] <= costs[simpler] * (1 + 1e-9), (seed, costs)
+    assert costs["free"] <= costs["look-at"] * (1 + 1e-9), (seed, costs)
+
+
 def yaw_camera(R):
     """The zero-roll camera of ``R``'s heading at pitch 0 (rows x_c, y_c, z_c)."""
     z = R[2] - (R[2] @ UP) * UP
