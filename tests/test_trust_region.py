@@ -117,6 +117,7 @@ def test_look_at_minimum_is_ipopts(case):
     assert again.iterations <= 2 and again.cost == pytest.approx(res.cost, rel=1e-9)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ["yaw", "yaw-pitch", "free"])
 def test_oriented_minimum_is_ipopts(mode):
     """The oriented modes have many local minima (from the straight path IPOPT and the trust
