@@ -52,9 +52,10 @@ SECULAR_RTOL = 1e-10  # relative accuracy of |d| = Delta
 @dataclass(frozen=True)
 class TrustRegionOptions(DampingOptions):
     """Options of ``trust-region`` (``solver.options``): the initial radius and LM's
-    stopping options (``acceptable_tol``, ``xtol``); ``damping`` is unused."""
+    stopping options (``acceptable_tol``, ``xtol``); ``tau`` and ``tau_warm`` are unused
+    (the trust region has no damping), ``damping`` names the step rule."""
 
-    damping: str = choice("madsen-nielsen", ("madsen-nielsen",), "unused (LM's option)")
+    damping: str = choice("trust-region", ("trust-region",), "the step rule (only this)")
     radius: float = positive(1.0, "initial trust radius [scene units and rad, one norm]")
     max_radius: float = positive(1e3, "largest trust radius")
     hessian_reuse: float = positive(0.1, "keep H while |projected g| drops by this factor "
