@@ -26,7 +26,8 @@ SOLVERS = [("ipopt", "exact"), ("ipopt", "gauss-newton"), ("lm", "exact"),
            ("lm", "gauss-newton"), ("sqp", "gauss-newton"), ("paper-lm", "gauss-newton")]
 SCENES = {
     "pointcloud": ("pointcloud.yaml", ["scene.n_points=45", "path.waypoints=3"]),
-    # a real map (2,122 points), planned on its 300 most uncertain points, reported on all
+    # a real map (2,122 points), planned on its 300 most uncertain points, reported on all;
+    # with its default visibility model, the learned one (the points' fitted parameters)
     "crane_mast": ("crane_mast.yaml", ["cost.subset=300", "path.waypoints=3",
                                        "output.figures=false"]),
 }
@@ -66,7 +67,7 @@ def plan(cfg, scene, kernels: bool, builders: dict):
     assert backend == ("kernels" if kernels else "casadi"), key
     data = planner.data(scene.points, scene.prior, scene.history[-1], c.path.goal,
                         interest_point(c.path.interest, scene.points),
-                        start_rotation=scene.history_rotations[-1])
+                        start_rotation=scene.history_rotations[-1], **scene.visibility_data())
     return planner, data, planner.plan(data)
 
 
@@ -106,3 +107,6 @@ def test_the_backend_follows_the_options_and_refuses_what_the_kernels_lack(scene
     yaw = Planner(planner_options(cfg.with_overrides({"camera.orientation": "yaw"})),
                   scene.n_points).shape(3)
     assert "look-at" in kernel_gap(yaw, "known")
+    real, real_scene = scenes["crane_mast"]  # learned by default (a COLMAP map)
+    learned = Planner(planner_options(real), real_scene.n_points).shape(3)
+    assert learned.learned and kernel_gap(learned, "known") is None

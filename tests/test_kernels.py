@@ -68,6 +68,30 @@ def shape(n=N):
     return ProblemShape(n, 3, INTR, obstacles=OBSTACLES, interest_margin=0.0)
 
 
+def learned_shape(n=N):
+    return dataclasses.replace(shape(n), visibility_model="learned")
+
+
+def learned_data(n=N, seed=3, weights=False):
+    """``scene_data`` with the learned model's parameters: observing directions towards the
+    cameras' side, intercepts and coefficients spread so that the detection probabilities
+    span (0, 1) (``test_learned_kernels_equal_casadis_generated_code`` checks it)."""
+    rng = np.random.default_rng(seed + 100)
+    d = rng.normal(size=(n, 3)) + [0.0, -2.0, 0.0]
+    params = np.column_stack([d / np.linalg.norm(d, axis=1)[:, None],
+                              rng.uniform(-1, 2, n), rng.uniform(0.5, 3, n),
+                              np.log(rng.uniform(2, 6, n)), rng.uniform(0.1, 1, n)])
+    return dataclasses.replace(scene_data(n, seed, weights), visibility_params=params,
+                               visibility_globals=(0.4, 1.5))
+
+
+@pytest.fixture(scope="module")
+def learned_kernels():
+    if COMPILER is None:
+        pytest.skip("no C compiler")
+    return PointKernels(learned_shape(), COMPILER)
+
+
 @pytest.fixture(scope="module")
 def kernels():
     if COMPILER is None:
@@ -125,6 +149,37 @@ def test_kernels_equal_casadis_generated_code(kernels, weights):
     compiled = CompiledProblem(ViewPathProblem(shape()), COMPILER, exact_hessian=True)
     compare(kernels.problem(N), compiled, scene_data(weights=weights),
             np.random.default_rng(1))
+
+
+@pytest.mark.compiler
+@pytest.mark.slow
+@requires_cc
+@pytest.mark.parametrize("weights", [False, True])
+def test_learned_kernels_equal_casadis_generated_code(learned_kernels, weights):
+    """With the learned visibility model (the points' parameters read in place from ``p``,
+    the globals shared) every kernel function equals CasADi's generated C to 1e-12
+    relative; the detection probabilities matter (the uncertainty is not the field-of-view
+    one's)."""
+    sh = learned_shape()
+    compiled = CompiledProblem(ViewPathProblem(sh), COMPILER, exact_hessian=True)
+    data = learned_data(weights=weights)
+    compare(learned_kernels.problem(N), compiled, data, np.random.default_rng(1))
+    fov = ViewPathProblem(shape())
+    w = fov.straight_waypoints(data.start, data.goal)
+    u_fov = float(fov.cost(w, fov.pack(data))[1])
+    u_learned = float(compiled.cost(w, compiled.pack(data))[1])
+    assert u_learned > 1.2 * u_fov  # less information: a larger mean trace
+
+
+@pytest.mark.compiler
+@pytest.mark.slow
+@requires_cc
+def test_learned_kernels_serve_every_point_count(learned_kernels):
+    """One learned library for 1, 9 and 1000 points, each equal to the virtual machine's
+    problem of its size (the padded last block and the in-place ``vis`` slice)."""
+    for n in (1, 9, 1000):
+        compare(learned_kernels.problem(n), ViewPathProblem(learned_shape(n)),
+                learned_data(n, seed=n, weights=n > 1), np.random.default_rng(n))
 
 
 @pytest.mark.compiler
@@ -230,6 +285,31 @@ def test_plans_with_kernels_equal_the_compiled_problems(kernels, name, hessian):
     # short of tol in a flat valley) then takes another number of rounding-sized steps
     # (here 32 against 29): its plan and cost still agree
     if a.status.value != "acceptable":
+        assert a.iterations == b.iterations
+    assert np.max(np.abs(a.w - b.w)) <= 1e-8 * max(1.0, np.max(np.abs(a.w)))
+    assert abs(a.cost - b.cost) <= 1e-10 * abs(a.cost)
+
+
+@pytest.mark.compiler
+@pytest.mark.slow
+@requires_cc
+@pytest.mark.parametrize("name,hessian", [("lm", "exact"), ("lm", "gauss-newton"),
+                                          ("ipopt", "exact"), ("ipopt", "gauss-newton")])
+def test_learned_plans_with_kernels_equal_the_compiled_problems(learned_kernels, name,
+                                                                hessian):
+    """The learned model: LM and IPOPT on the kernels return the compiled problem's plan to
+    1e-8 (LM with the soft obstacle only)."""
+    sh = learned_shape()
+    ker = learned_kernels.problem(N)
+    if name == "lm":
+        sh = dataclasses.replace(sh, obstacles=OBSTACLES[:1])
+        ker = PointKernels(sh, COMPILER).problem(N)
+    compiled = CompiledProblem(ViewPathProblem(sh), COMPILER, exact_hessian=True)
+    data = learned_data(weights=True)
+    a = make_solver(name, compiled, _solver_cfg(name, hessian)).solve(data, bound=12.0)
+    b = make_solver(name, ker, _solver_cfg(name, hessian)).solve(data, bound=12.0)
+    assert a.status == b.status
+    if a.status.value != "acceptable":  # (as the field-of-view test above)
         assert a.iterations == b.iterations
     assert np.max(np.abs(a.w - b.w)) <= 1e-8 * max(1.0, np.max(np.abs(a.w)))
     assert abs(a.cost - b.cost) <= 1e-10 * abs(a.cost)

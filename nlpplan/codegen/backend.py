@@ -41,8 +41,6 @@ def kernel_gap(shape: ProblemShape, poses: str) -> str | None:
         return f"cost.poses {poses!r} (the kernels have known poses)"
     if shape.rig:
         return "a camera rig (the kernels have one camera per waypoint)"
-    if shape.learned:
-        return "visibility_model learned (the kernels have the field-of-view test)"
     try:
         check_supported(shape)
     except ConfigError as err:

@@ -33,15 +33,15 @@ LANES = 8  # NLPK_W, points per block
 
 _DP = ctypes.POINTER(ctypes.c_double)
 _INT, _DBL, _PTR = ctypes.c_int, ctypes.c_double, ctypes.c_void_p
-SIGNATURES = {
-    "nlpk_cost": [_INT, _PTR, _PTR, _PTR, _PTR, _PTR],
-    "nlpk_grad": [_INT, _PTR, _PTR, _PTR, _PTR, _PTR],
-    "nlpk_trace": [_INT, _PTR, _PTR, _PTR, _PTR],
-    "nlpk_hard": [_INT, _PTR, _PTR, _PTR, _PTR, _PTR],
-    "nlpk_jac": [_INT, _PTR, _PTR, _PTR, _PTR, _PTR, _DBL, _PTR, _PTR, _INT],
-    "nlpk_gn": [_INT, _PTR, _PTR, _PTR, _PTR, _PTR, _DBL, _PTR],
-    "nlpk_normal": [_INT, _PTR, _PTR, _PTR, _PTR, _PTR, _DBL, _PTR],
-    "nlpk_hess": [_INT, _PTR, _PTR, _PTR, _PTR, _PTR, _PTR],
+SIGNATURES = {  # (the source module's notes: vis NULL for the field-of-view test)
+    "nlpk_cost": [_INT, _PTR, _PTR, _PTR, _PTR, _PTR, _PTR],
+    "nlpk_grad": [_INT, _PTR, _PTR, _PTR, _PTR, _PTR, _PTR],
+    "nlpk_trace": [_INT, _PTR, _PTR, _PTR, _PTR, _PTR],
+    "nlpk_hard": [_INT, _PTR, _PTR, _PTR, _PTR, _PTR, _PTR],
+    "nlpk_jac": [_INT, _PTR, _PTR, _PTR, _PTR, _PTR, _PTR, _DBL, _PTR, _PTR, _INT],
+    "nlpk_gn": [_INT, _PTR, _PTR, _PTR, _PTR, _PTR, _PTR, _DBL, _PTR],
+    "nlpk_normal": [_INT, _PTR, _PTR, _PTR, _PTR, _PTR, _PTR, _DBL, _PTR],
+    "nlpk_hess": [_INT, _PTR, _PTR, _PTR, _PTR, _PTR, _PTR, _PTR],
 }
 
 

@@ -10,7 +10,8 @@ graph of N points), implementing the ``nlpplan.problem.Problem`` protocol:
 
 - ``buffered(name)``: an evaluator with the interface of ``BufferedFunction`` (``w``,
   ``p``, ``out``, call): frame, kernel, and the few products with the path terms in
-  numpy; the kernels read ``X``, ``L0`` and ``rho`` in place in ``p``. Besides the
+  numpy; the kernels read ``X``, ``L0``, ``rho`` (and, with the learned visibility
+  model, the points' ``vis``) in place in ``p``. Besides the
   protocol's names, ``lm_normal``: LM's normal equations ``|r|^2, Jr^T r, Jr^T Jr`` in one
   pass.
 - ``function(name)``: a CasADi Function of the same values (a ``Callback`` on raw buffers,
@@ -32,6 +33,7 @@ import numpy as np
 
 from nlpplan.codegen import build
 from nlpplan.codegen.kernels.library import KernelLibrary, point_shape
+from nlpplan.model.visibility_model import GLOBAL_PARAMS
 from nlpplan.problem.base import SCALARS, BufferedFunction, ParamLayout, Problem, ProblemShape
 from nlpplan.problem.poses import future_poses as _future_poses
 from nlpplan.problem.poses import initial_function as _initial_function
@@ -72,7 +74,7 @@ class PointKernels:
     ----------
     shape : the problem's shape (its ``n_points`` is ignored); look-at cameras without the
         turning term (``source.check_supported``), with or without the interest clearance
-        (in the frame: it is per waypoint).
+        (in the frame: it is per waypoint), either visibility model.
     compiler : path of the C compiler (``build.find_compiler``).
     isa : ``"native"``, ``"portable"`` or None (``library.kernel_isa``).
     """
@@ -115,7 +117,9 @@ class _Core:
         sh = kernels.shape
         self.n, self.F, self.nx = layout.n_points, sh.n_future, sh.n_variables
         self.frame = BufferedFunction(kernels.frame)
-        self.S = np.zeros(12 * self.F + 5)
+        self.learned = sh.learned
+        # the learned model's globals after the interest point (``source`` module notes)
+        self.S = np.zeros(12 * self.F + 5 + (len(GLOBAL_PARAMS) if self.learned else 0))
         self.acc = np.zeros(1 + 12 * self.F)
         self.normal_out = np.zeros(1 + self.nx + self.nx * self.nx)
 
@@ -125,11 +129,15 @@ class _Core:
         self.p = p
         self.frame.p[:] = np.concatenate([p[lay[k]] for k in SMALL])
         self.sc = {k: float(p[lay[k].start]) for k in (*SCALARS, "n_eff")}
-        self.addr = {k: p.ctypes.data + 8 * lay[k].start for k in ("X", "L0", "rho")}
+        per_point = ("X", "L0", "rho") + (("vis",) if self.learned else ())
+        self.addr = {k: p.ctypes.data + 8 * lay[k].start for k in per_point}
+        self.addr.setdefault("vis", None)  # NULL: the field-of-view kernels read none
         F = self.F
         self.S[12 * F] = self.sc["sigma"]
         self.S[12 * F + 1] = self.sc["sharpness"]
-        self.S[12 * F + 2:] = p[lay["interest"]]
+        self.S[12 * F + 2: 12 * F + 5] = p[lay["interest"]]
+        if self.learned:
+            self.S[12 * F + 5:] = [p[lay[g].start] for g in GLOBAL_PARAMS]
 
     def poses(self, x):
         out = self.frame(x)
@@ -140,7 +148,7 @@ class _Core:
 
     def args(self):
         a = self.addr
-        return self.n, a["X"], a["L0"], a["rho"], self.S.ctypes.data
+        return self.n, a["X"], a["L0"], a["vis"], a["rho"], self.S.ctypes.data
 
     def path(self, fr):
         """``(alpha, beta, D, Phi)`` of the frame outputs."""
@@ -196,7 +204,8 @@ class _Core:
         fr = self.poses(x)
         r = outs[0]
         S = self.S.ctypes.data
-        self.lib.trace(self.n, self.addr["X"], self.addr["L0"], S, r.ctypes.data)
+        a = self.addr
+        self.lib.trace(self.n, a["X"], a["L0"], a["vis"], S, r.ctypes.data)
         rho = self.p[self.lay["rho"]]
         r[: self.n] = np.sqrt(rho * r[: self.n] / self.sc["n_eff"])
         r[self.n:] = self._path_rows(fr)[0]
@@ -250,7 +259,8 @@ class _Core:
     def evaluate_hard(self, x, outs):
         fr = self.poses(x)
         U, traces, D, Phi, crit, values = outs
-        self.lib.hard(self.n, self.addr["X"], self.addr["L0"], self.S.ctypes.data,
+        a = self.addr
+        self.lib.hard(self.n, a["X"], a["L0"], a["vis"], self.S.ctypes.data,
                       values.ctypes.data, traces.ctypes.data)
         rho = self.p[self.lay["rho"]]
         active = rho > 0
@@ -346,7 +356,7 @@ class KernelProblem(Problem):
 
         self.kernels = kernels
         self.shape = dataclasses.replace(kernels.shape, n_points=int(n_points))
-        self.layout = ParamLayout(self.shape.n_points)
+        self.layout = ParamLayout(self.shape.n_points, self.shape.learned)
         self.path_terms = kernels.path_terms
         self.future_poses = kernels.future_poses
         self.initial_function = kernels.initial_function

@@ -4,23 +4,26 @@ runtime number of points.
 
 Every driver walks the points in blocks of ``NLPK_W`` lanes (a macro, default 8: one
 AVX-512 register of doubles, two AVX2 ones, four SSE2/NEON ones). A block's lane inputs
-are the points' ``X`` (3), ``L0`` (6) and weight ``rho`` (rows 0-9 of block ``A``); the
-last block is filled with copies of the last point at weight 0, which add exact zeros
-(every summed output carries the factor ``rho``). Shared input ``S``: ``[vec(Pf) (3F);
-vec(Rf) (9F); sigma; sharpness; c (3)]``. The drivers (``N`` a runtime argument):
+are the points' ``X`` (3), ``L0`` (6) and weight ``rho`` (rows 0-9 of block ``A``) and,
+with the learned visibility model, the point's 7 parameters ``vis`` (rows 10-16; ``vis``
+is then read point after point as ``ParamLayout``'s slice, else unused: NULL); the last
+block is filled with copies of the last point at weight 0, which add exact zeros (every
+summed output carries the factor ``rho``). Shared input ``S``: ``[vec(Pf) (3F); vec(Rf)
+(9F); sigma; sharpness; c (3)]``, then the learned model's ``far_coef, axis_coef``. The
+drivers (``N`` a runtime argument):
 
-- ``nlpk_cost(n, X, L0, rho, S, out)``: ``out[0] = sum_i rho_i c_i``.
-- ``nlpk_grad(n, X, L0, rho, S, out)``: ``out = [sum rho c; sum rho dc/dz]`` (1 + 12F,
+- ``nlpk_cost(n, X, L0, vis, rho, S, out)``: ``out[0] = sum_i rho_i c_i``.
+- ``nlpk_grad(n, X, L0, vis, rho, S, out)``: ``out = [sum rho c; sum rho dc/dz]`` (1 + 12F,
   ``z = [vec(Pf); vec(Rf)]``).
-- ``nlpk_trace(n, X, L0, S, t)``: per point, the measure ``c_i``.
-- ``nlpk_hard(n, X, L0, S, c, t)``: per point, the hard-visibility measure and trace.
-- ``nlpk_jac(n, X, L0, rho, S, J, n_eff, r, Jr, ldj)``: the points' residuals
+- ``nlpk_trace(n, X, L0, vis, S, t)``: per point, the measure ``c_i``.
+- ``nlpk_hard(n, X, L0, vis, S, c, t)``: per point, the hard-visibility measure and trace.
+- ``nlpk_jac(n, X, L0, vis, rho, S, J, n_eff, r, Jr, ldj)``: the points' residuals
   ``r_i = sqrt(rho_i c_i / n_eff)`` and Jacobian rows ``f_i dc_i/dz J`` (``J`` the dense
   pose Jacobian, 12F x NX column-major; rows i of ``Jr``, leading dimension ``ldj``).
-- ``nlpk_gn(n, X, L0, rho, S, J, n_eff, H)``: ``sum_i (Jr_i)^T Jr_i`` (NX x NX).
-- ``nlpk_normal(n, X, L0, rho, S, J, n_eff, out)``: ``[|r|^2; Jr^T r; Jr^T Jr]`` of the
-  points' rows (1 + NX + NX^2): LM's normal equations in one pass.
-- ``nlpk_hess(n, X, L0, rho, S, C, Ssum)``: ``sum_i rho_i T_i H_i T_i^T`` (NX x NX) and
+- ``nlpk_gn(n, X, L0, vis, rho, S, J, n_eff, H)``: ``sum_i (Jr_i)^T Jr_i`` (NX x NX).
+- ``nlpk_normal(n, X, L0, vis, rho, S, J, n_eff, out)``: ``[|r|^2; Jr^T r; Jr^T Jr]`` of
+  the points' rows (1 + NX + NX^2): LM's normal equations in one pass.
+- ``nlpk_hess(n, X, L0, vis, rho, S, C, Ssum)``: ``sum_i rho_i T_i H_i T_i^T`` (NX x NX) and
   ``sum_i rho_i S_ij`` (3 x 3 per free camera) of ``viewpath._uncertainty_hessian``.
 
 All return 0.
@@ -32,12 +35,13 @@ from dataclasses import dataclass
 
 from nlpplan.codegen.kernels.emit import Body, Port, lane_body
 from nlpplan.errors import ConfigError
+from nlpplan.model.visibility_model import GLOBAL_PARAMS, N_POINT_PARAMS
 from nlpplan.problem.base import ProblemShape
 from nlpplan.problem.poses import future_poses as _future_poses
 from nlpplan.problem.terms.known_poses import _point_curvature, _point_functions, _view_curvature
 
-# Rows of the point block A.
-ROW_X, ROW_L0, ROW_RHO, A_ROWS = 0, 3, 9, 10
+# Rows of the point block A (the learned model's point parameters last, where it has them).
+ROW_X, ROW_L0, ROW_RHO, ROW_VIS, A_ROWS = 0, 3, 9, 10, 10
 
 PRELUDE = r"""
 #include <math.h>
@@ -96,18 +100,6 @@ NLPK_INLINE double nlpk_tanh(double x)
     return small ? x + d : (x < 0 ? -big : big);
 }
 
-/* A block of points: rows X (3), L0 (6), rho (1); lanes past n copy the last point with
-   weight 0. */
-static void nlpk_load(int n, int base, const double* X, const double* L0, const double* rho,
-                      double* A)
-{
-    for (int l = 0; l < NLPK_W; ++l) {
-        const int i = base + l < n ? base + l : n - 1;
-        for (int k = 0; k < 3; ++k) A[k * NLPK_W + l] = X[3 * i + k];
-        for (int k = 0; k < 6; ++k) A[(3 + k) * NLPK_W + l] = L0[6 * i + k];
-        A[9 * NLPK_W + l] = base + l < n ? (rho ? rho[i] : 1.0) : 0.0;
-    }
-}
 
 static double nlpk_lanesum(const double* v)
 {
@@ -157,7 +149,8 @@ class KernelSource:
 
 def check_supported(shape: ProblemShape) -> None:
     """``ConfigError`` unless the kernels cover ``shape``: look-at cameras without the
-    turning term (the orientation variables and the turning cost have no kernels)."""
+    turning term (the orientation variables and the turning cost have no kernels), either
+    visibility model."""
     if shape.orientation != "look-at" or shape.turning:
         raise ConfigError("point kernels cover ProblemShape.orientation look-at without the "
                           f"turning cost; got orientation {shape.orientation!r}, turning "
@@ -165,29 +158,40 @@ def check_supported(shape: ProblemShape) -> None:
                           key=("ProblemShape.orientation", "SolverOptions.compiled"))
 
 
-def _point_ports(F: int, with_rho: bool):
+def _detect_ports(learned: bool, first_global: int) -> list[Port]:
+    """The learned model's inputs (the per-point functions' last): the point's parameters in
+    the lane block, the two globals from entry ``first_global`` of the shared vector."""
+    if not learned:
+        return []
+    return [Port("A", ROW_VIS), Port("S", first_global), Port("S", first_global + 1)]
+
+
+def _point_ports(F: int, with_rho: bool, learned: bool):
     ports = [Port("A", ROW_X), Port("A", ROW_L0), Port("S", 0), Port("S", 3 * F),
              Port("S", 12 * F), Port("S", 12 * F + 1)]
-    return ports + ([Port("A", ROW_RHO)] if with_rho else [])
+    return ports + ([Port("A", ROW_RHO)] if with_rho else []) \
+        + _detect_ports(learned, 12 * F + 5)
 
 
 def _bodies(shape: ProblemShape) -> dict[str, Body]:
-    F = shape.n_future
+    F, lr = shape.n_future, shape.learned
     trace, grad = _point_functions(shape)
     hard, _ = _point_functions(shape, hard=True)
     out = {
-        "body_trace": lane_body(trace, "body_trace", _point_ports(F, False),
+        "body_trace": lane_body(trace, "body_trace", _point_ports(F, False, lr),
                                 [Port("O", 0)], ["A", "O"]),
-        "body_grad": lane_body(grad, "body_grad", _point_ports(F, True),
+        "body_grad": lane_body(grad, "body_grad", _point_ports(F, True, lr),
                                [Port("O", 0), Port("O", 1)], ["A", "O"]),
-        "body_hard": lane_body(hard, "body_hard", _point_ports(F, False),
+        "body_hard": lane_body(hard, "body_hard", _point_ports(F, False, lr),
                                [Port("O", 0), Port("O", 1)], ["A", "O"]),
-        "body_curv": lane_body(_point_curvature(shape), "body_curv", _point_ports(F, False),
+        "body_curv": lane_body(_point_curvature(shape), "body_curv", _point_ports(F, False, lr),
                                [Port("O", 0), Port("O", 6)], ["A", "O"]),
-        # (X, P, c, sigma, sharpness, G, H): shared [P; c; sigma; sharpness] per camera
+        # (X, P, c, sigma, sharpness, G, H[, vis, far_coef, axis_coef]): shared [P; c;
+        # sigma; sharpness[; far_coef; axis_coef]] per camera
         "body_view": lane_body(_view_curvature(shape), "body_view",
                                [Port("A", ROW_X), Port("S", 0), Port("S", 3), Port("S", 6),
-                                Port("S", 7), Port("B", 0), Port("B", 6)],
+                                Port("S", 7), Port("B", 0), Port("B", 6)]
+                               + _detect_ports(lr, 8),
                                [Port("O", 0), Port("O", 18), Port("O", 36)], ["A", "B", "O"]),
     }
     return out
@@ -214,12 +218,25 @@ def _chain(shape: ProblemShape) -> str:
 
 # The drivers (module notes), after the shape's NLPK_F, NLPK_K, NLPK_NX, NLPK_NZ.
 DRIVERS = r"""
-int nlpk_cost(int n, const double* X, const double* L0, const double* rho, const double* S,
-              double* out)
+/* A block of points: rows X (3), L0 (6), rho (1), then the learned model's point
+   parameters vis (NLPK_NV: 7, or none); lanes past n copy the last point with weight 0. */
+static void nlpk_load(int n, int base, const double* X, const double* L0, const double* vis,
+                      const double* rho, double* A)
 {
-    double A[10 * NLPK_W], O[NLPK_W], acc[NLPK_W] = {0};
+    for (int l = 0; l < NLPK_W; ++l) {
+        const int i = base + l < n ? base + l : n - 1;
+        for (int k = 0; k < 3; ++k) A[k * NLPK_W + l] = X[3 * i + k];
+        for (int k = 0; k < 6; ++k) A[(3 + k) * NLPK_W + l] = L0[6 * i + k];
+        A[9 * NLPK_W + l] = base + l < n ? (rho ? rho[i] : 1.0) : 0.0;
+        for (int k = 0; k < NLPK_NV; ++k) A[(10 + k) * NLPK_W + l] = vis[(long)NLPK_NV * i + k];
+    }
+}
+int nlpk_cost(int n, const double* X, const double* L0, const double* vis,
+              const double* rho, const double* S, double* out)
+{
+    double A[NLPK_AROWS * NLPK_W], O[NLPK_W], acc[NLPK_W] = {0};
     for (int base = 0; base < n; base += NLPK_W) {
-        nlpk_load(n, base, X, L0, rho, A);
+        nlpk_load(n, base, X, L0, vis, rho, A);
         body_trace(A, O, S);
         for (int l = 0; l < NLPK_W; ++l) acc[l] += A[9 * NLPK_W + l] * O[l];
     }
@@ -227,13 +244,13 @@ int nlpk_cost(int n, const double* X, const double* L0, const double* rho, const
     return 0;
 }
 
-int nlpk_grad(int n, const double* X, const double* L0, const double* rho, const double* S,
-              double* out)
+int nlpk_grad(int n, const double* X, const double* L0, const double* vis,
+              const double* rho, const double* S, double* out)
 {
-    double A[10 * NLPK_W], O[(1 + NLPK_NZ) * NLPK_W], acc[(1 + NLPK_NZ) * NLPK_W];
+    double A[NLPK_AROWS * NLPK_W], O[(1 + NLPK_NZ) * NLPK_W], acc[(1 + NLPK_NZ) * NLPK_W];
     memset(acc, 0, sizeof acc);
     for (int base = 0; base < n; base += NLPK_W) {
-        nlpk_load(n, base, X, L0, rho, A);
+        nlpk_load(n, base, X, L0, vis, rho, A);
         body_grad(A, O, S);
         for (int k = 0; k < (1 + NLPK_NZ) * NLPK_W; ++k) acc[k] += O[k];
     }
@@ -241,22 +258,24 @@ int nlpk_grad(int n, const double* X, const double* L0, const double* rho, const
     return 0;
 }
 
-int nlpk_trace(int n, const double* X, const double* L0, const double* S, double* t)
+int nlpk_trace(int n, const double* X, const double* L0, const double* vis, const double* S,
+               double* t)
 {
-    double A[10 * NLPK_W], O[NLPK_W];
+    double A[NLPK_AROWS * NLPK_W], O[NLPK_W];
     for (int base = 0; base < n; base += NLPK_W) {
-        nlpk_load(n, base, X, L0, 0, A);
+        nlpk_load(n, base, X, L0, vis, 0, A);
         body_trace(A, O, S);
         for (int l = 0; l < NLPK_W && base + l < n; ++l) t[base + l] = O[l];
     }
     return 0;
 }
 
-int nlpk_hard(int n, const double* X, const double* L0, const double* S, double* c, double* t)
+int nlpk_hard(int n, const double* X, const double* L0, const double* vis, const double* S,
+              double* c, double* t)
 {
-    double A[10 * NLPK_W], O[2 * NLPK_W];
+    double A[NLPK_AROWS * NLPK_W], O[2 * NLPK_W];
     for (int base = 0; base < n; base += NLPK_W) {
-        nlpk_load(n, base, X, L0, 0, A);
+        nlpk_load(n, base, X, L0, vis, 0, A);
         body_hard(A, O, S);
         for (int l = 0; l < NLPK_W && base + l < n; ++l) {
             c[base + l] = O[l];
@@ -268,12 +287,12 @@ int nlpk_hard(int n, const double* X, const double* L0, const double* S, double*
 
 /* The Jacobian rows of one block: Ab = f_i dc_i/dz J with f_i = rho_i / (2 sqrt(n_eff rho_i
    c_i)) (0 for rho_i = 0), and the residuals r_i = sqrt(rho_i c_i / n_eff). */
-static void nlpk_rows(int n, int base, const double* X, const double* L0, const double* rho,
-                      const double* S, const double* J, double n_eff, double* A, double* O,
-                      double* r, double* Ab)
+static void nlpk_rows(int n, int base, const double* X, const double* L0,
+                      const double* vis, const double* rho, const double* S,
+                      const double* J, double n_eff, double* A, double* O, double* r, double* Ab)
 {
     double fac[NLPK_W];
-    nlpk_load(n, base, X, L0, 0, A);
+    nlpk_load(n, base, X, L0, vis, 0, A);
     body_grad(A, O, S);
     for (int l = 0; l < NLPK_W; ++l) {
         const int i = base + l < n ? base + l : n - 1;
@@ -285,12 +304,13 @@ static void nlpk_rows(int n, int base, const double* X, const double* L0, const 
     nlpk_chain(O, J, fac, Ab);
 }
 
-int nlpk_jac(int n, const double* X, const double* L0, const double* rho, const double* S,
-             const double* J, double n_eff, double* r, double* Jr, int ldj)
+int nlpk_jac(int n, const double* X, const double* L0, const double* vis,
+             const double* rho, const double* S, const double* J, double n_eff, double* r,
+             double* Jr, int ldj)
 {
-    double A[10 * NLPK_W], O[(1 + NLPK_NZ) * NLPK_W], rb[NLPK_W], Ab[NLPK_NX * NLPK_W];
+    double A[NLPK_AROWS * NLPK_W], O[(1 + NLPK_NZ) * NLPK_W], rb[NLPK_W], Ab[NLPK_NX * NLPK_W];
     for (int base = 0; base < n; base += NLPK_W) {
-        nlpk_rows(n, base, X, L0, rho, S, J, n_eff, A, O, rb, Ab);
+        nlpk_rows(n, base, X, L0, vis, rho, S, J, n_eff, A, O, rb, Ab);
         for (int l = 0; l < NLPK_W && base + l < n; ++l) {
             r[base + l] = rb[l];
             for (int c = 0; c < NLPK_NX; ++c) Jr[(long)c * ldj + base + l] = Ab[c * NLPK_W + l];
@@ -310,14 +330,14 @@ static void nlpk_unpack_sym(const double* acc, double* H)
         }
 }
 
-int nlpk_gn(int n, const double* X, const double* L0, const double* rho, const double* S,
-            const double* J, double n_eff, double* H)
+int nlpk_gn(int n, const double* X, const double* L0, const double* vis, const double* rho,
+            const double* S, const double* J, double n_eff, double* H)
 {
-    double A[10 * NLPK_W], O[(1 + NLPK_NZ) * NLPK_W], rb[NLPK_W], Ab[NLPK_NX * NLPK_W];
+    double A[NLPK_AROWS * NLPK_W], O[(1 + NLPK_NZ) * NLPK_W], rb[NLPK_W], Ab[NLPK_NX * NLPK_W];
     double acc[NLPK_NT * NLPK_W];
     memset(acc, 0, sizeof acc);
     for (int base = 0; base < n; base += NLPK_W) {
-        nlpk_rows(n, base, X, L0, rho, S, J, n_eff, A, O, rb, Ab);
+        nlpk_rows(n, base, X, L0, vis, rho, S, J, n_eff, A, O, rb, Ab);
         int k = 0;
         for (int p = 0; p < NLPK_NX; ++p)
             for (int q = p; q < NLPK_NX; ++q, ++k) {
@@ -330,16 +350,17 @@ int nlpk_gn(int n, const double* X, const double* L0, const double* rho, const d
     return 0;
 }
 
-int nlpk_normal(int n, const double* X, const double* L0, const double* rho, const double* S,
-                const double* J, double n_eff, double* out)
+int nlpk_normal(int n, const double* X, const double* L0, const double* vis,
+                const double* rho, const double* S, const double* J, double n_eff,
+                double* out)
 {
-    double A[10 * NLPK_W], O[(1 + NLPK_NZ) * NLPK_W], rb[NLPK_W], Ab[NLPK_NX * NLPK_W];
+    double A[NLPK_AROWS * NLPK_W], O[(1 + NLPK_NZ) * NLPK_W], rb[NLPK_W], Ab[NLPK_NX * NLPK_W];
     double acc[NLPK_NT * NLPK_W], accg[NLPK_NX * NLPK_W], accc[NLPK_W];
     memset(acc, 0, sizeof acc);
     memset(accg, 0, sizeof accg);
     memset(accc, 0, sizeof accc);
     for (int base = 0; base < n; base += NLPK_W) {
-        nlpk_rows(n, base, X, L0, rho, S, J, n_eff, A, O, rb, Ab);
+        nlpk_rows(n, base, X, L0, vis, rho, S, J, n_eff, A, O, rb, Ab);
         for (int l = 0; l < NLPK_W; ++l) accc[l] += rb[l] * rb[l];
         for (int p = 0; p < NLPK_NX; ++p) {
             NLPK_SIMD
@@ -362,18 +383,19 @@ int nlpk_normal(int n, const double* X, const double* L0, const double* rho, con
 /* Row q of rho (H a)^T in the view outputs V of a block. */
 #define NLPK_TH(q) (V + ((q) / 3) * 45 * NLPK_W + (18 + (q) % 3) * NLPK_W)
 
-int nlpk_hess(int n, const double* X, const double* L0, const double* rho, const double* S,
-              double* C, double* Ssum)
+int nlpk_hess(int n, const double* X, const double* L0, const double* vis,
+              const double* rho, const double* S, double* C, double* Ssum)
 {
-    double A[10 * NLPK_W], GH[42 * NLPK_W], Sj[8];
+    double A[NLPK_AROWS * NLPK_W], GH[42 * NLPK_W], Sj[8 + NLPK_NG];
     double V[NLPK_K * 45 * NLPK_W], acc[NLPK_NT * NLPK_W], accS[NLPK_K * 9 * NLPK_W];
     memset(acc, 0, sizeof acc);
     memset(accS, 0, sizeof accS);
     for (int k = 0; k < 3; ++k) Sj[3 + k] = S[12 * NLPK_F + 2 + k];
     Sj[6] = S[12 * NLPK_F];
     Sj[7] = S[12 * NLPK_F + 1];
+    for (int k = 0; k < NLPK_NG; ++k) Sj[8 + k] = S[12 * NLPK_F + 5 + k];
     for (int base = 0; base < n; base += NLPK_W) {
-        nlpk_load(n, base, X, L0, rho, A);
+        nlpk_load(n, base, X, L0, vis, rho, A);
         const double* w = A + 9 * NLPK_W;
         body_curv(A, GH, S);
         for (int j = 0; j < NLPK_K; ++j) {
@@ -436,10 +458,12 @@ int nlpk_hess(int n, const double* X, const double* L0, const double* rho, const
 """
 
 
-def _drivers(F: int, K: int, nx: int) -> str:
+def _drivers(F: int, K: int, nx: int, learned: bool) -> str:
+    nv = N_POINT_PARAMS if learned else 0
     return (f"#define NLPK_F {F}\n#define NLPK_K {K}\n#define NLPK_NX {nx}\n"
             f"#define NLPK_NZ {12 * F}\n#define NLPK_NT (NLPK_NX * (NLPK_NX + 1) / 2)\n"
-            + DRIVERS)
+            f"#define NLPK_NV {nv}\n#define NLPK_NG {len(GLOBAL_PARAMS) if learned else 0}\n"
+            f"#define NLPK_AROWS {A_ROWS + nv}\n" + DRIVERS)
 
 
 def kernel_source(shape: ProblemShape) -> KernelSource:
@@ -448,6 +472,6 @@ def kernel_source(shape: ProblemShape) -> KernelSource:
     K, F, nx = shape.n_free, shape.n_future, shape.n_variables
     bodies = _bodies(shape)
     parts = [PRELUDE] + [b.code for b in bodies.values()] + [_chain(shape),
-                                                             _drivers(F, K, nx)]
+                                                             _drivers(F, K, nx, shape.learned)]
     return KernelSource("\n".join(parts), bodies, F, K, nx)
 
