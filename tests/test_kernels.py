@@ -244,6 +244,42 @@ void tanh_block(int n, const double* x, double* y)
 
 
 @pytest.mark.compiler
+@requires_cc
+def test_log_is_accurate_to_two_ulps():
+    """The kernels' branch-free log against libm's (numpy) from subnormals to the largest
+    double, near 1 (where it is small) and at its special values."""
+    code = PRELUDE + """
+void log_block(int n, const double* x, double* y)
+{
+    for (int b = 0; b < n; b += NLPK_W) {
+        NLPK_SIMD
+        for (int l = 0; l < NLPK_W; ++l) y[b + l] = nlpk_log(x[b + l]);
+    }
+}
+"""
+    rec = build.build_c_library("log_test", lambda: code, "log test", COMPILER,
+                                ["-O2", "-fopenmp-simd", "-fno-math-errno", "-fPIC",
+                                 "-shared"])
+    fn = ctypes.CDLL(str(rec.path)).log_block
+    rng = np.random.default_rng(0)
+    x = np.concatenate([10.0 ** rng.uniform(-323, 308, 40000),
+                        1.0 + rng.uniform(-0.3, 0.3, 20000) * 10.0 ** rng.uniform(-16, 0, 20000),
+                        np.linspace(0.5, 2.0, 20001)[:-1],
+                        [np.sqrt(0.5), np.nextafter(np.sqrt(0.5), 0), np.sqrt(2.0), 1.0,
+                         5e-324, 2.2250738585072014e-308, np.finfo(float).max, 2.0]])
+    x = x[: x.size // 8 * 8]
+    y = np.empty_like(x)
+    fn(ctypes.c_int(x.size), ctypes.c_void_p(x.ctypes.data), ctypes.c_void_p(y.ctypes.data))
+    ref = np.log(x)
+    assert np.all(np.abs(y - ref) <= 4.5e-16 * np.abs(ref))
+    special = np.array([0.0, -0.0, -1.0, -np.inf, np.inf, np.nan, 1.0, 1.0])
+    out = np.empty_like(special)
+    fn(ctypes.c_int(8), ctypes.c_void_p(special.ctypes.data), ctypes.c_void_p(out.ctypes.data))
+    np.testing.assert_array_equal(out[:2], [-np.inf, -np.inf])
+    assert np.all(np.isnan(out[[2, 3, 5]])) and out[4] == np.inf and out[6] == 0.0
+
+
+@pytest.mark.compiler
 @pytest.mark.slow
 @requires_cc
 def test_the_portable_build_equals_the_native_one(kernels, monkeypatch):

@@ -10,7 +10,8 @@ renamed to single assignments so that
   the lane loop (the look-at pose of a camera and its derivatives, ``1 / sigma^2``);
 - a denominator used more than once (or a shared one) is inverted once and the divisions
   become products (``x / z``, ``y / z``, ``x / z^2``, ... share ``1 / z``);
-- ``tanh`` is ``nlpk_tanh`` (kernel source), branch-free so the loop vectorizes;
+- ``tanh`` is ``nlpk_tanh`` and ``log`` ``nlpk_log`` (kernel source), branch-free so the
+  loop vectorizes;
 - common subexpressions are merged first (``casadi.cse``).
 
 The lane loop carries ``#pragma omp simd``; it needs no instruction set and compiles
@@ -36,18 +37,20 @@ _BINARY = {ca.OP_ADD: "({0} + {1})", ca.OP_SUB: "({0} - {1})", ca.OP_MUL: "({0} 
            ca.OP_COPYSIGN: "copysign({0}, {1})"}
 _UNARY = {ca.OP_NEG: "(-{0})", ca.OP_SQ: "({0} * {0})", ca.OP_TWICE: "(2.0 * {0})",
           ca.OP_INV: "(1.0 / {0})", ca.OP_SQRT: "sqrt({0})", ca.OP_FABS: "fabs({0})",
-          ca.OP_TANH: "nlpk_tanh({0})", ca.OP_EXP: "exp({0})", ca.OP_LOG: "log({0})",
+          ca.OP_TANH: "nlpk_tanh({0})", ca.OP_EXP: "exp({0})", ca.OP_LOG: "nlpk_log({0})",
           ca.OP_NOT: "(double)({0} == 0)", ca.OP_SIN: "sin({0})", ca.OP_COS: "cos({0})",
           ca.OP_TAN: "tan({0})", ca.OP_ATAN: "atan({0})", ca.OP_ASIN: "asin({0})",
           ca.OP_ACOS: "acos({0})", ca.OP_FLOOR: "floor({0})", ca.OP_CEIL: "ceil({0})",
           ca.OP_SIGN: "(({0} > 0) - ({0} < 0))", ca.OP_ASSIGN: "{0}"}
 # Floating-point operations each op costs (for the flop counts of the benchmark records):
-# arithmetic, comparisons and selections 1, tanh what nlpk_tanh executes.
+# arithmetic, comparisons and selections 1, tanh and log what nlpk_tanh and nlpk_log
+# execute.
 TANH_FLOPS = 58
-_FLOPS = {ca.OP_TANH: TANH_FLOPS, ca.OP_ASSIGN: 0}
+LOG_FLOPS = 40
+_FLOPS = {ca.OP_TANH: TANH_FLOPS, ca.OP_LOG: LOG_FLOPS, ca.OP_ASSIGN: 0}
 # Ops that only vectorize through a vector math library: a body using them still compiles
 # and is exact, its loop runs one lane at a time.
-SCALAR_OPS = {ca.OP_POW, ca.OP_CONSTPOW, ca.OP_ATAN2, ca.OP_EXP, ca.OP_LOG, ca.OP_SIN,
+SCALAR_OPS = {ca.OP_POW, ca.OP_CONSTPOW, ca.OP_ATAN2, ca.OP_EXP, ca.OP_SIN,
               ca.OP_COS, ca.OP_TAN, ca.OP_ATAN, ca.OP_ASIN, ca.OP_ACOS}
 
 

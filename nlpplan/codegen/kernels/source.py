@@ -100,6 +100,44 @@ NLPK_INLINE double nlpk_tanh(double x)
     return small ? x + d : (x < 0 ? -big : big);
 }
 
+/* log without branches or calls (the lane loops vectorize; the learned visibility model's
+   log distance): x = 2^k m, m in [sqrt(2)/2, sqrt(2)) (the bits of x shifted by those of
+   sqrt(2)/2, musl's reduction), log m = 2 atanh(s) with s = (m - 1) / (m + 1), |s| <=
+   0.1716, by its odd series to s^23 (truncation below 1e-18 relative), k ln 2 in two
+   parts; subnormals scaled by 2^54 first; 0, negatives, inf and NaN as libm's (selects).
+   k is built in double from the exponent bits (no integer conversion). Always inlined. */
+NLPK_INLINE double nlpk_log(double x)
+{
+    const int sub = x < 2.2250738585072014e-308;
+    const double y = sub ? x * 18014398509481984.0 : x;
+    uint64_t bits;
+    memcpy(&bits, &y, sizeof bits);
+    const uint64_t ix = bits + (0x3ff0000000000000ULL - 0x3fe6a09e667f3bcdULL);
+    const uint64_t mb = (ix & 0x000fffffffffffffULL) + 0x3fe6a09e667f3bcdULL;
+    const uint64_t kb = (ix >> 52) | 0x4330000000000000ULL;
+    double m, kd;
+    memcpy(&m, &mb, sizeof m);
+    memcpy(&kd, &kb, sizeof kd);
+    const double k = kd - 4503599627370496.0 - 1023.0 - (sub ? 54.0 : 0.0);
+    const double f = m - 1.0;
+    const double t = f / (2.0 + f);
+    const double z = t * t;
+    double q = 1.0 / 23;
+    q = q * z + 1.0 / 21;
+    q = q * z + 1.0 / 19;
+    q = q * z + 1.0 / 17;
+    q = q * z + 1.0 / 15;
+    q = q * z + 1.0 / 13;
+    q = q * z + 1.0 / 11;
+    q = q * z + 1.0 / 9;
+    q = q * z + 1.0 / 7;
+    q = q * z + 1.0 / 5;
+    q = q * z + 1.0 / 3;
+    const double r = k * 6.93147180369123816490e-01
+                     + (k * 1.90821492927058770002e-10 + (f - t * (f - 2.0 * z * q)));
+    return x > 0 ? (x < INFINITY ? r : x) : (x == 0 ? -INFINITY : NAN);
+}
+
 
 static double nlpk_lanesum(const double* v)
 {
