@@ -75,7 +75,7 @@ def learned_shape(n=N):
 def learned_data(n=N, seed=3, weights=False):
     """``scene_data`` with the learned model's parameters: observing directions towards the
     cameras' side, intercepts and coefficients spread so that the detection probabilities
-    span (0, 1) (``test_learned_kernels_equal_casadis_generated_code`` checks it)."""
+    matter (``test_learned_kernels_equal_casadis_generated_code`` checks it)."""
     rng = np.random.default_rng(seed + 100)
     d = rng.normal(size=(n, 3)) + [0.0, -2.0, 0.0]
     params = np.column_stack([d / np.linalg.norm(d, axis=1)[:, None],

@@ -6,7 +6,7 @@ generated code, or CasADi's virtual machine.
 - the point kernels (``codegen.kernels``: SIMD C, the point count a runtime argument) when
   ``kernels`` is True or None (the default), ``compiled`` is not False, a C compiler is
   found and the kernels cover the shape (``kernel_gap``: known poses, look-at cameras,
-  no turning term, one camera per waypoint);
+  no turning term, one camera per waypoint; either visibility model);
 - else CasADi's generated code (``compiled.compile_problem``: one shape per point count);
 - else the virtual machine.
 
