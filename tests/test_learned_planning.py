@@ -164,10 +164,12 @@ def test_detection_figure_colours_are_the_plans_detection_probabilities(model, t
     pinhole; ``detection.png`` is written with the learned model only."""
     import reference as ref
     from nlpplan.app.plotting import plan_detection, write_run_figures
+    from nlpplan.app.runs import point_gains
 
     cfg = config(model)
     scene = build_scene(cfg)
-    result = plan_scene(cfg, scene)
+    reports: dict = {}
+    result = plan_scene(cfg, scene, reports=reports)
     fit = scene.visibility
     best = np.zeros(scene.n_points)
     for R, c in zip(result["optimized"]["rotations"][1:], result["optimized"]["path"][1:],
@@ -182,11 +184,13 @@ def test_detection_figure_colours_are_the_plans_detection_probabilities(model, t
     np.testing.assert_allclose(plan_detection(cfg, scene, result), best, rtol=1e-12,
                                atol=1e-15)
     assert best.max() > 0.5 and best.min() < best.max()
-    files = write_run_figures(cfg, scene, result, tmp_path)
+    files = write_run_figures(cfg, scene, result, tmp_path, point_gains(reports, scene.prior)[0])
     assert "detection.png" in files and (tmp_path / "detection.png").stat().st_size > 0
     fov_cfg = config(model, {"model": "fov"})
     fov_scene = build_scene(fov_cfg)
-    fov_files = write_run_figures(fov_cfg, fov_scene, plan_scene(fov_cfg, fov_scene),
-                                  tmp_path / "fov" if (tmp_path / "fov").mkdir() is None
-                                  else None)
+    fov_reports: dict = {}
+    fov_result = plan_scene(fov_cfg, fov_scene, reports=fov_reports)
+    (tmp_path / "fov").mkdir()
+    fov_files = write_run_figures(fov_cfg, fov_scene, fov_result, tmp_path / "fov",
+                                  point_gains(fov_reports, fov_scene.prior)[0])
     assert "detection.png" not in fov_files

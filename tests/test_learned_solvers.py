@@ -154,8 +154,13 @@ def test_paper_lm_bookkeeps_the_learned_information():
         assert abs(r_fov @ r_fov - mine @ mine) > 1e-4 * (mine @ mine)  # another cost
 
 
-def test_estimated_poses_refuse_learned():
-    from nlpplan.errors import ConfigError
-
-    with pytest.raises(ConfigError, match="known poses"):
-        _planner("lm", poses="estimated")
+def test_estimated_poses_plan_with_the_learned_model():
+    # the marginal problem weighs its views by the detection probability too (its values:
+    # tests/test_learned_problem.py); LM's plan is never worse than the straight path
+    planner = _planner("lm", poses="estimated")
+    problem, _ = planner.problem_and_solver()
+    assert problem.pose_aware and problem.shape.learned
+    data = _data(planner)
+    w0 = problem.straight_waypoints(data.start, data.goal)
+    sol = planner.plan(data, w0)
+    assert planner.hard_cost(sol.w, data) <= planner.hard_cost(w0, data)

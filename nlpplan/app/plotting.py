@@ -617,7 +617,7 @@ def write_detection_figure(cfg, scene, result: dict, out_dir: Path) -> list[str]
     return ["detection.png"]
 
 
-def write_run_figures(cfg, scene, result: dict, out_dir: Path, gain=None) -> list[str]:
+def write_run_figures(cfg, scene, result: dict, out_dir: Path, gain) -> list[str]:
     """``plan.png``: the scene in 3D (its up vector up) and from above, with the images
     taken, the straight path and the plan, start, goal and interest point, the planned
     cameras' frustums, and the points coloured by the plan's gain over the straight path
