@@ -86,9 +86,9 @@ def test_registered_with_the_other_solvers():
     pr = ViewPathProblem(ProblemShape(40, K, INTR, edge_inset=0.0))
     unset = solver_config(name="trust-region", hessian=None)
     assert make_solver("trust-region", pr, unset).hessian == "exact"
-    with pytest.raises(ValueError, match=r"solver.hessian.*trust-region"):
+    with pytest.raises(ValueError, match=r"SolverOptions.hessian.*trust-region"):
         make_solver("trust-region", pr, solver_config(name="trust-region"))  # gauss-newton
-    with pytest.raises(ValueError, match="solver.options.radius must be a number > 0"):
+    with pytest.raises(ValueError, match=r"SolverOptions.options.radius must be a number > 0"):
         make_solver("trust-region", pr, solver_config(name="trust-region", hessian=None,
                                                       options={"radius": 0}))
     data = cloud()
