@@ -7,6 +7,10 @@ from pathlib import Path
 
 # The independent numpy reference lives beside the tests.
 sys.path.insert(0, str(Path(__file__).parent))
+# and the tests of every part (tests/<part>/): some share their scenes and helpers
+for _part in sorted(p for p in Path(__file__).parent.iterdir() if p.is_dir()
+                    and not p.name.startswith(("_", "."))):
+    sys.path.insert(0, str(_part))
 
 # Compiled code goes to a cache of this test session, not the user's (~/.cache/nlpplan),
 # unless NLPPLAN_CACHE says where: tests then also prove the cold compile path. Under

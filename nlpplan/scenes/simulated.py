@@ -90,8 +90,9 @@ def simulated_scene(layout: PointLayout, intr: Intrinsics, history, interest, up
     notes = []
     if not keep.any():
         # A plain ValueError on purpose, for now: a sweep records a failed grid point as
-        # "<class name>: <message>" (app.experiment.run_one) and tests/test_sweep.py expects
-        # "ValueError" there; becomes SceneError once run_one reports the builtin category.
+        # "<class name>: <message>" (app.experiment.run_one) and tests/app/test_sweep.py
+        # expects "ValueError" there; becomes SceneError once run_one reports the builtin
+        # category.
         raise SceneError(f"scene: no point of the {layout.kind} scene is seen by two history "
                          "cameras; move path.history or scene.center")
     if not keep.all():
