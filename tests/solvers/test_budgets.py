@@ -67,7 +67,8 @@ def test_bucket_sizes_match_the_definition(base, growth):
     ("bucket_growth", 1 + 1e-15, r"SessionOptions.bucket_growth\) must be a number in \[1.1, 16\]"),
     ("bucket_growth", float("inf"), r"bucket_growth\) must be a number in \[1.1, 16\]"),
     ("bucket_growth", 1e6, r"bucket_growth\) must be a number in \[1.1, 16\]"),
-    ("bucket_base", 2**40, rf"SessionOptions.bucket_base\) must be an integer in \[1, {MAX_CAPACITY}\]"),
+    ("bucket_base", 2**40,
+     rf"SessionOptions.bucket_base\) must be an integer in \[1, {MAX_CAPACITY}\]"),
     ("bucket_base", 0, r"bucket_base\) must be an integer in \[1, "),
     ("bucket_base", 2.5, r"bucket_base\) must be an integer in \[1, "),
 ])
