@@ -71,8 +71,10 @@ def export_config(cfg, out_dir: str | os.PathLike, force: bool = False) -> dict:
     data = planner.data(scene.points, scene.prior, start, np.asarray(cfg.path.goal, float),
                         interest,
                         start_rotation=scene.history_rotations[-1], **scene.visibility_data())
+    vis = planner.options.visibility
     info = export_planner(problem, data, solver_options(cfg), out, name=cfg.name,
                           bound_kind=cfg.bound, extra={"config": cfg.to_dict()}, started=t0,
                           criterion=planner.options.cost.criterion,
+                          gap_tol=vis.gap_tol if vis.continuation else None,
                           finish=lambda tmp: write_marker(tmp, "codegen"))
     return info

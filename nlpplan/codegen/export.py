@@ -61,6 +61,7 @@ from nlpplan.problem import SCALARS, ProblemData, ViewPathProblem
 from nlpplan.problem.base import ROTATION_ATOL, constraint_groups
 from nlpplan.problem.poses import camera_rotations
 from nlpplan.solvers.base import SolverOptions
+from nlpplan.solvers.continuation import CONTINUATION_FACTOR, CONTINUATION_STAGES
 from nlpplan.solvers.sqp import sqp_nlpsol
 
 TEMPLATES = ("nlpplan_planner.h", "nlpplan_planner.c", "example.c", "Makefile", "README.md")
@@ -451,8 +452,20 @@ def _fill(text: str, values: dict[str, str]) -> str:
     return text
 
 
+def continuation_macros(gap_tol: float | None) -> dict[str, str]:
+    """The template fields of the sharpness continuation (``solvers.continuation``'s
+    schedule; ``gap_tol`` None: one solve at the configured sharpness)."""
+    if gap_tol is not None and not (math.isfinite(gap_tol) and gap_tol > 0):
+        raise ConfigError(f"the continuation's gap_tol must be a finite number > 0 (or None: "
+                          f"no continuation), got {gap_tol!r}", key="visibility.gap_tol")
+    return {"CONTINUATION": str(int(gap_tol is not None)),
+            "CONTINUATION_STAGES": str(CONTINUATION_STAGES),
+            "CONTINUATION_FACTOR": _num(CONTINUATION_FACTOR),
+            "GAP_TOL": _num(1.0 if gap_tol is None else gap_tol)}
+
+
 def _write_sources(tmp: Path, problem: ViewPathProblem, options: SolverOptions,
-                   name: str, criterion: str) -> bool:
+                   name: str, criterion: str, gap_tol: float | None) -> bool:
     """The generated C and the filled templates; whether ``options`` ask for the export's
     solver."""
     cg = ca.CodeGenerator(f"{GENERATED}.c", {"with_header": True, "main": False})
@@ -461,6 +474,7 @@ def _write_sources(tmp: Path, problem: ViewPathProblem, options: SolverOptions,
     cg.generate(str(tmp) + os.sep)
     macros = _header_macros(problem, options)
     macros["CRITERION"] = criterion
+    macros.update(continuation_macros(gap_tol))
     macros.update(_rig_macros(problem.shape.rig))
     same = as_configured(options)
     macros.update(NAME=name, SOLVER_NOTE="" if same else (
@@ -476,7 +490,8 @@ def _write_sources(tmp: Path, problem: ViewPathProblem, options: SolverOptions,
 def export_planner(problem: ViewPathProblem, data: ProblemData, options: SolverOptions,
                    out_dir: str | os.PathLike, *, name: str, bound_kind: str, w0=None,
                    extra: dict | None = None, started: float | None = None,
-                   criterion: str = "a-opt", finish=None) -> dict:
+                   criterion: str = "a-opt", finish=None,
+                   gap_tol: float | None = None) -> dict:
     """Write the embedded planner of ``problem`` to ``out_dir`` (replaced atomically).
 
     Parameters
@@ -498,6 +513,9 @@ def export_planner(problem: ViewPathProblem, data: ProblemData, options: SolverO
         (the command line writes its output marker there).
     criterion : ``cost.criterion`` (``model.criteria.CRITERIA``); its measure must be the
         problem's and have a residual form (the SQP is Gauss-Newton: not ``d-opt``).
+    gap_tol : the sharpness continuation's ``visibility.gap_tol`` [-]: the C planner runs
+        ``planner.refine.sharpen``'s schedule (``solvers.continuation``); None: it solves
+        once at the scene's sharpness (``visibility.continuation: false``).
 
     Returns
     -------
@@ -530,7 +548,7 @@ def export_planner(problem: ViewPathProblem, data: ProblemData, options: SolverO
     out = Path(out_dir)
     out.parent.mkdir(parents=True, exist_ok=True)
     with atomic_folder(out, finish=finish) as tmp:
-        same = _write_sources(tmp, problem, options, name, criterion)
+        same = _write_sources(tmp, problem, options, name, criterion, gap_tol)
         (tmp / SCENE_FILE).write_text(rig_comment(problem.shape.rig) + scene_text(
             name, data, K, bound_kind, w0, problem.endpoint_rotations(data),
             poses=pose_aware(problem), learned=problem.shape.learned)
@@ -542,6 +560,9 @@ def export_planner(problem: ViewPathProblem, data: ProblemData, options: SolverO
             "gauss-newton", "max_iter": int(options.max_iter), "tol": options.tol,
             "solver_as_configured": same,
             "bound": bound_kind, "criterion": criterion, "casadi": ca.__version__,
+            "continuation": None if gap_tol is None else {
+                "gap_tol": gap_tol, "stages": CONTINUATION_STAGES,
+                "factor": CONTINUATION_FACTOR},
             "poses": "estimated" if pose_aware(problem) else "known",
             "visibility_model": problem.shape.visibility_model, "nlpplan": __version__,
             "files": files, "export_s": time.perf_counter() - t0, **(extra or {}),

@@ -2,7 +2,8 @@
 
 While the smooth-vs-hard gap of the plan exceeds ``visibility.gap_tol``, re-solve from it
 with a ``CONTINUATION_FACTOR`` times sharper visibility (at most ``CONTINUATION_STAGES``
-times); keep, among the stages within ``gap_tol``, the one of least hard cost.
+times); keep, among the stages within ``gap_tol``, the one of least hard cost. The
+schedule (``solvers.continuation``) is also the exported C planner's.
 """
 
 from __future__ import annotations
@@ -14,10 +15,7 @@ import numpy as np
 from nlpplan.planner.report import hard_cost, turning_value
 from nlpplan.problem import ProblemData
 from nlpplan.solvers import SolveResult, SolveStatus
-
-# At most this many warm re-solves, each this many times sharper than the one before.
-CONTINUATION_STAGES = 4
-CONTINUATION_FACTOR = 4.0
+from nlpplan.solvers.continuation import CONTINUATION_FACTOR, CONTINUATION_STAGES, stage_gap
 
 
 def smooth_hard_gap(problem, sol: SolveResult, data: ProblemData) -> dict:
@@ -29,7 +27,7 @@ def smooth_hard_gap(problem, sol: SolveResult, data: ProblemData) -> dict:
     T = turning_value(problem, x, data)
     hard = hard_cost(float(V), float(D), float(Phi), 0.0 if T is None else T, data)
     return {"sharpness": float(data.sharpness), "smooth": float(sol.cost), "hard": hard,
-            "gap": abs(float(sol.cost) - hard) / hard}
+            "gap": stage_gap(sol.cost, hard)}
 
 
 def sharpen(problem, solver, sol: SolveResult, data: ProblemData, bound: float,

@@ -233,6 +233,8 @@ int main(int argc, char **argv) {
             out.start_hard_cost, out.improved ? "" : ": the plan did not improve on the "
             "initial path, the initial path is printed");
     fprintf(stderr, "guard: %s\n", out.reason);
+    fprintf(stderr, "continuation: %d solve(s), kept sharpness %.17g\n", out.stages,
+            out.sharpness);
     for (j = 0; j < NLPPLAN_N_GUARD; ++j)
         if (out.excess[j] > 0)
             fprintf(stderr, "the printed path breaks %s by %.6g%s\n", nlpplan_guard_label(j),

@@ -100,6 +100,9 @@ struct nlpplan_workspace {
     double lbx[NLPPLAN_N_VARIABLES], ubx[NLPPLAN_N_VARIABLES], lam_x[NLPPLAN_N_VARIABLES];
     double lbg[NLPPLAN_N_CONSTRAINTS + 1], ubg[NLPPLAN_N_CONSTRAINTS + 1];
     double lam_g[NLPPLAN_N_CONSTRAINTS + 1];
+    /* the continuation: a stage's start, the kept stage's variables and multipliers */
+    double xs[NLPPLAN_N_VARIABLES], bx[NLPPLAN_N_VARIABLES], blam_x[NLPPLAN_N_VARIABLES];
+    double blam_g[NLPPLAN_N_CONSTRAINTS + 1];
     double mask[NLPPLAN_N_POINTS]; /* the caller's point weights (or all 1) */
     double look_at[2][9]; /* the start's and the goal's look-at rotations (row-major) */
 };
@@ -434,8 +437,98 @@ static int set_visibility(const nlpplan_input *in, double *p) {
     return 1;
 }
 
+/* One SQP solve from `start` (not ws->x) with ws->p: cost scale 1 / C(start), as the
+ * Python solvers (U ~ 1e-4 makes absolute tolerances meaningless otherwise), cold
+ * multipliers; the solution into ws->x, ws->lam_x, ws->lam_g. Nonzero: an error. */
+static int solve_stage(nlpplan_workspace *ws, const double *start) {
+    const double *args[8];
+    double *outs[6], c0, f;
+    args[0] = start;
+    args[1] = ws->p;
+    outs[0] = &c0;
+    outs[1] = outs[2] = outs[3] = NULL;
+    if (call(ws, F_COST, args, 2, outs, 4)) return 1;
+    ws->p[P_SCALE] = isfinite(c0) && c0 > 0 ? 1.0 / c0 : 1.0;
+    /* inputs x0 p lbx ubx lbg ubg lam_x0 lam_g0, outputs x f g lam_x lam_g lam_p (NULL
+     * bounds: -inf / +inf; NULL multipliers: 0) */
+    args[0] = start;
+    args[1] = ws->p;
+    args[2] = ws->lbx;
+    args[3] = ws->ubx;
+    args[4] = ws->lbg;
+    args[5] = ws->ubg;
+    args[6] = args[7] = NULL;
+    outs[0] = ws->x;
+    outs[1] = &f;
+    outs[2] = outs[5] = NULL;
+    outs[3] = ws->lam_x;
+    outs[4] = ws->lam_g;
+    return call(ws, F_SOLVE, args, 8, outs, 6);
+}
+
+/* The relative smooth-vs-hard gap of ws->x at ws->p's sharpness (stage_gap of
+ * nlpplan.solvers.continuation) and its hard cost. */
+static int stage_gap(nlpplan_workspace *ws, double L, double *hard, double *gap) {
+    const double *args[3];
+    double *outs[4], smooth, excess[NLPPLAN_N_GUARD + 1], code;
+    args[0] = ws->x;
+    args[1] = ws->p;
+    args[2] = &L;
+    outs[0] = &smooth;
+    outs[1] = outs[2] = outs[3] = NULL;
+    if (call(ws, F_COST, args, 2, outs, 4)) return 1;
+    outs[0] = hard;
+    outs[1] = excess;
+    outs[2] = &code;
+    if (call(ws, F_HARD, args, 3, outs, 3)) return 1;
+    *gap = fabs(smooth - *hard) / *hard;
+    return 0;
+}
+
+/* The sharpness continuation of nlpplan.planner.refine.sharpen from the stage-0 plan in
+ * ws->x: re-solve from the last stage, NLPPLAN_CONTINUATION_FACTOR times sharper, while its
+ * gap exceeds NLPPLAN_GAP_TOL (at most NLPPLAN_CONTINUATION_STAGES times); leaves the kept
+ * stage (the first of least hard cost within NLPPLAN_GAP_TOL, else the last) in ws->x and
+ * its multipliers, sharpness and scale in ws and ws->p. */
+static int continuation(nlpplan_workspace *ws, double L, nlpplan_output *out) {
+#if NLPPLAN_CONTINUATION
+    double *p = ws->p, hard, gap, best = INFINITY, best_s = 0, best_scale = 0;
+    int k, kept = 0;
+    for (k = 0;; ++k) {
+        if (stage_gap(ws, L, &hard, &gap)) return 1;
+        if (gap <= NLPPLAN_GAP_TOL && (!kept || hard < best)) {
+            kept = 1;
+            best = hard;
+            best_s = p[P_SHARPNESS];
+            best_scale = p[P_SCALE];
+            memcpy(ws->bx, ws->x, sizeof(ws->x));
+            memcpy(ws->blam_x, ws->lam_x, sizeof(ws->lam_x));
+            memcpy(ws->blam_g, ws->lam_g, sizeof(ws->lam_g));
+        }
+        if (gap <= NLPPLAN_GAP_TOL || k == NLPPLAN_CONTINUATION_STAGES) break;
+        memcpy(ws->xs, ws->x, sizeof(ws->x));
+        p[P_SHARPNESS] *= NLPPLAN_CONTINUATION_FACTOR;
+        if (solve_stage(ws, ws->xs)) return 1;
+        out->stages += 1;
+    }
+    if (kept) {
+        memcpy(ws->x, ws->bx, sizeof(ws->x));
+        memcpy(ws->lam_x, ws->blam_x, sizeof(ws->lam_x));
+        memcpy(ws->lam_g, ws->blam_g, sizeof(ws->lam_g));
+        p[P_SHARPNESS] = best_s;
+        p[P_SCALE] = best_scale;
+    }
+    out->sharpness = p[P_SHARPNESS];
+#else
+    (void)ws;
+    (void)L;
+    (void)out;
+#endif
+    return 0;
+}
+
 int nlpplan_plan(const nlpplan_input *in, nlpplan_output *out, nlpplan_workspace *ws) {
-    double *p, c0, scale, L, bounds[3], terms[4], kkt[2], f;
+    double *p, s0, L, bounds[3], terms[4], kkt[2];
     const double *args[8], *chosen;
     double *outs[6];
     int k, flag;
@@ -516,31 +609,13 @@ int nlpplan_plan(const nlpplan_input *in, nlpplan_output *out, nlpplan_workspace
         ws->lam_g[k] = 0.0;
     }
 
-    /* Cost scale 1 / C(w0), as the Python solvers: U ~ 1e-4 makes absolute tolerances
-     * meaningless otherwise. */
-    args[0] = ws->x0;
-    args[1] = p;
-    outs[0] = &c0;
-    outs[1] = outs[2] = outs[3] = NULL;
-    if (call(ws, F_COST, args, 2, outs, 4)) return out->status = NLPPLAN_SOLVER_ERROR;
-    scale = isfinite(c0) && c0 > 0 ? 1.0 / c0 : 1.0;
-    p[P_SCALE] = scale;
-
-    /* Solve: inputs x0 p lbx ubx lbg ubg lam_x0 lam_g0, outputs x f g lam_x lam_g lam_p
-     * (NULL bounds: -inf / +inf; NULL multipliers: 0). */
-    args[0] = ws->x0;
-    args[1] = p;
-    args[2] = ws->lbx;
-    args[3] = ws->ubx;
-    args[4] = ws->lbg;
-    args[5] = ws->ubg;
-    args[6] = args[7] = NULL;
-    outs[0] = ws->x;
-    outs[1] = &f;
-    outs[2] = outs[5] = NULL;
-    outs[3] = ws->lam_x;
-    outs[4] = ws->lam_g;
-    flag = call(ws, F_SOLVE, args, 8, outs, 6);
+    /* Solve (and, with NLPPLAN_CONTINUATION, continue in the sharpness). */
+    s0 = p[P_SHARPNESS];
+    flag = solve_stage(ws, ws->x0);
+    out->stages = 1;
+    out->sharpness = s0;
+    if (!flag) flag = continuation(ws, L, out);
+    p[P_SHARPNESS] = s0; /* the guard and the reported cost at the input sharpness */
 
     for (k = 0; k < 3; ++k) {
         out->path[k] = in->start[k];
@@ -576,6 +651,7 @@ int nlpplan_plan(const nlpplan_input *in, nlpplan_output *out, nlpplan_workspace
     out->path_cost = terms[2];
     out->obstacle_cost = terms[3];
 
+    p[P_SHARPNESS] = out->sharpness; /* the KKT values at the kept stage's (and scale) */
     args[0] = ws->x;
     args[1] = p;
     args[2] = ws->lam_g;
@@ -584,6 +660,7 @@ int nlpplan_plan(const nlpplan_input *in, nlpplan_output *out, nlpplan_workspace
     outs[0] = &kkt[0];
     outs[1] = &kkt[1];
     if (call(ws, F_KKT, args, 5, outs, 2)) return out->status = NLPPLAN_SOLVER_ERROR;
+    p[P_SHARPNESS] = s0;
     out->dual_infeasibility = kkt[0];
     out->primal_infeasibility = kkt[1];
 

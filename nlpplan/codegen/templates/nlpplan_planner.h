@@ -49,6 +49,16 @@ extern "C" {
 #define NLPPLAN_POSES "@POSES@"                /* cost.poses (compiled in) */
 #define NLPPLAN_LEARNED @LEARNED@              /* 1: the learned visibility model */
 #define NLPPLAN_VISIBILITY_MODEL "@VISIBILITY_MODEL@" /* visibility.model (compiled in) */
+/* The sharpness continuation (visibility.continuation; the Python planner's schedule):
+ * while the plan's relative smooth-vs-hard cost gap |C_smooth - C_hard| / C_hard exceeds
+ * NLPPLAN_GAP_TOL, re-solve from it at NLPPLAN_CONTINUATION_FACTOR times the sharpness, at
+ * most NLPPLAN_CONTINUATION_STAGES times; the stage of least hard cost among those within
+ * NLPPLAN_GAP_TOL is kept (none within: the last), then the never-worse guard. 0: one solve
+ * at nlpplan_input.sharpness. */
+#define NLPPLAN_CONTINUATION @CONTINUATION@
+#define NLPPLAN_CONTINUATION_STAGES @CONTINUATION_STAGES@
+#define NLPPLAN_CONTINUATION_FACTOR @CONTINUATION_FACTOR@
+#define NLPPLAN_GAP_TOL @GAP_TOL@
 
 /* Turning cost and the end cameras' rotations (compiled in). T = (M-1) sum_j
  * (3 - tr(R_{j+1}^T R_j)) over the M cameras, the first the start camera's rotation
@@ -159,6 +169,10 @@ typedef struct {
                                            better than the initial path by the guard's
                                            rules below); 0: the initial path is returned */
     int status;                         /* enum nlpplan_status (of the solver's solution) */
+    int stages;                         /* solves run: 1 + the continuation's re-solves */
+    double sharpness;                   /* the kept stage's sharpness [1/px]: the two
+                                           infeasibilities are at it, cost and uncertainty
+                                           at nlpplan_input.sharpness */
     /* The never-worse guard (the rules of nlpplan.planner.guard): the solver's path
      * replaces the initial path only when strictly better: valid over invalid, keeping
      * every hard constraint over breaking one, then the lower hard cost. */
