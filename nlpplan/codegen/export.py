@@ -464,6 +464,12 @@ def continuation_macros(gap_tol: float | None) -> dict[str, str]:
             "GAP_TOL": _num(1.0 if gap_tol is None else gap_tol)}
 
 
+def continuation_info(gap_tol: float | None) -> dict | None:
+    """``export.json``'s record of the compiled continuation (None: one solve)."""
+    return None if gap_tol is None else {
+        "gap_tol": gap_tol, "stages": CONTINUATION_STAGES, "factor": CONTINUATION_FACTOR}
+
+
 def _write_sources(tmp: Path, problem: ViewPathProblem, options: SolverOptions,
                    name: str, criterion: str, gap_tol: float | None) -> bool:
     """The generated C and the filled templates; whether ``options`` ask for the export's
@@ -560,9 +566,7 @@ def export_planner(problem: ViewPathProblem, data: ProblemData, options: SolverO
             "gauss-newton", "max_iter": int(options.max_iter), "tol": options.tol,
             "solver_as_configured": same,
             "bound": bound_kind, "criterion": criterion, "casadi": ca.__version__,
-            "continuation": None if gap_tol is None else {
-                "gap_tol": gap_tol, "stages": CONTINUATION_STAGES,
-                "factor": CONTINUATION_FACTOR},
+            "continuation": continuation_info(gap_tol),
             "poses": "estimated" if pose_aware(problem) else "known",
             "visibility_model": problem.shape.visibility_model, "nlpplan": __version__,
             "files": files, "export_s": time.perf_counter() - t0, **(extra or {}),
