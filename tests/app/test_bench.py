@@ -84,3 +84,34 @@ def test_default_output_is_a_new_run_folder_and_progress_counts_down(tmp_path, m
     points = [line for line in lines if line.startswith("grid point")]
     assert [p.split(":")[0] for p in points] == ["grid point 1/2", "grid point 2/2"]
     assert "s left" in points[1] and "compiles in about" in points[0]
+
+
+def test_colmap_rows_name_the_visibility_model_and_backend(tmp_path):
+    """The real-scene rows plan with the config's default visibility model (learned where
+    the map's misses fit one) and say so, with the backend that ran (virtual machine here)."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from colmap_synth import wall_points, write_model
+
+    from nlpplan.app.bench import colmap_rows, markdown
+    from nlpplan.app.config import config_from_dict
+    from nlpplan.app.scene import build_scene
+
+    folder = tmp_path / "m"
+    write_model(folder, [f"im{k:02d}.png" for k in range(8)], [1] * 8, X=wall_points(30),
+                miss=0.35, spacing=0.6)
+    scene = build_scene(config_from_dict({"camera": {"up": [0, -1, 0]},
+                                          "scene": {"kind": "colmap", "path": str(folder)}}))
+    assert scene.visibility is not None  # the misses fit a learned model
+    rows, info = colmap_rows(folder, {"reps": 1, "compiled": False}, lambda msg: None)
+    assert info["visibility"] == "learned" and info["backend"] == "vm"
+    assert [r["method"] for r in rows] == ["lm-exact/vm", "lm-gn/vm", "sqp-gn/vm",
+                                           "ipopt-gn/vm", "ipopt-exact/vm"]
+    for r in rows:
+        assert r["visibility"] == "learned" and r["backend"] == "vm", r
+        assert math.isfinite(r["u_all"]) and r["u_all"] > 0
+    assert rows[0]["u_all_vs_full"] == 1.0
+    md = markdown({"rows": rows, "colmap": info, "summary": {"acceptance": {}},
+                   "setup": {"quick": True}, "machine": {}})
+    assert "visibility model learned, backend vm" in md

@@ -29,7 +29,7 @@ through ``/proc/self/clear_refs`` before each run where Linux allows it, else th
 peak so far), so it includes everything the process holds (CasADi, the other methods'
 problems of that grid point).
 
-``summary`` checks the acceptance targets of issue 6 (``acceptance``) and ``colmap`` plans
+``summary`` checks the first round's acceptance targets (``acceptance``) and ``colmap`` plans
 on a real reconstruction (lund_door) at full size and with ``cost.subset``. Measured
 numbers and how to reproduce them: benchmarks/README.md.
 

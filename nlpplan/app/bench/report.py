@@ -1,4 +1,4 @@
-"""The benchmark's report: the acceptance checks of issue 6 (``acceptance``), ``bench.md``
+"""The benchmark's report: the first round's acceptance checks (``acceptance``), ``bench.md``
 (``markdown``) and ``scaling.png`` (``plot``).
 """
 
@@ -12,13 +12,13 @@ import numpy as np
 from nlpplan.app.bench.grid import ROW_KEYS
 from nlpplan.app.bench.timing import fmt_s
 
-# Acceptance targets of issue 6: speed-up over paper-lm cold, cold over warm time, largest
+# The first round's acceptance targets: speed-up over paper-lm cold, cold over warm time, largest
 # exponent of cold time over N, and the relative cost slack against paper-lm's.
 TARGET_SPEEDUP_VS_PAPER = 20
 TARGET_WARM_SPEEDUP = 3
 TARGET_N_EXPONENT = 1.2
 COST_RTOL = 1e-9
-# The issue's reference points at N = 1000, M = 12 [s]: cost+Jacobian evaluation compiled,
+# The first round's reference points at N = 1000, M = 12 [s]: cost+Jacobian evaluation compiled,
 # a cold and a warm solve.
 REF_EVAL_S = 0.8e-3
 REF_COLD_S = 80e-3
@@ -43,7 +43,7 @@ def exponent(rows, method: str, key: str = "N", fixed: dict | None = None) -> fl
 
 
 def acceptance(rows, n_at: int, m_at: int) -> dict:
-    """The checks of issue 6 at N = ``n_at``, M = ``m_at`` (``None`` where not measurable).
+    """The first round's checks at N = ``n_at``, M = ``m_at`` (``None`` where not measurable).
 
     - ``speedup_vs_paper``: paper-lm's cold time over the best nlpplan solver's (the
       fastest converged one cold), target >= 20, at a cost no worse (relative 1e-9);
@@ -80,7 +80,7 @@ def acceptance(rows, n_at: int, m_at: int) -> dict:
     out["exponents"] = {name: {"N": exponent(rows, name, "N", {"M": m_at}),
                                "M": exponent(rows, name, "M", {"N": N})}
                         for name in dict.fromkeys(r["method"] for r in at)}
-    # The reference points of the issue (N = 1000, M = 12).
+    # The first round's reference points (N = 1000, M = 12).
     refs = {}
     ev = _find(rows, "eval-cost+jac/compiled", N, m_at)
     if ev:
@@ -127,7 +127,7 @@ def markdown(result: dict) -> str:
                          f" {'PASS' if acc['n_exponent_ok'] else 'FAIL'}")
         refs = acc.get("reference_ratios", {})
         if refs:
-            lines.append("- against the issue's reference points (ratio < 1: faster): "
+            lines.append("- against the first round's reference points (ratio < 1: faster): "
                          + "; ".join(f"{k}: {v:.2f}" for k, v in refs.items()))
         lines.append("")
     head = "| " + " | ".join(ROW_KEYS) + " |"
@@ -157,7 +157,10 @@ def markdown(result: dict) -> str:
     col = result.get("colmap")
     if col_rows:
         lines += table(col_rows, f"Real scene: {Path(col['folder']).name}, "
-                                 f"{col['points']} points (cost: minimized on the N planned)")
+                                 f"{col['points']} points, visibility model "
+                                 f"{col.get('visibility', 'fov')}, backend "
+                                 f"{col.get('backend', '-')} (cost: minimized on the N "
+                                 "planned)")
         lines += ["Over all points (hard visibility) of each plan, and relative to the "
                   "full-size lm-exact plan:", "",
                   "| method | planned N | U all | C = U + alpha D all | U vs full | C vs full |",

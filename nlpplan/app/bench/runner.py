@@ -217,25 +217,31 @@ def colmap_rows(folder: str | Path, opts: dict, log) -> tuple[list[dict], dict]:
     alpha = 1e-5, q = 2, tight bound, -y up, the model's camera). Each row's ``cost`` is the
     minimized (smooth) cost on the points planned on; ``u_all`` and ``c_all`` the
     hard-visibility U and C = U + alpha D of the plan over all points, ``*_vs_full`` their
-    ratios to the full-size lm-exact plan's.
+    ratios to the full-size lm-exact plan's. Every row names its ``visibility`` model (the
+    config's default: ``learned`` where the scene fitted one, else ``fov``) and its
+    ``backend`` (``codegen.backend``: ``kernels``, ``casadi`` or ``vm``); ``opts["compiled"]``
+    false plans in CasADi's virtual machine (the ``/vm`` rows).
     """
     raw = {
         "name": "lund_door", "seed": 0, "camera": {"sigma": 1.0, "up": [0, -1, 0]},
         "scene": {"kind": "colmap", "path": str(Path(folder).resolve())},
         "path": {"goal": [1.0, 0.0, 8.0], "waypoints": 4},
         "cost": {"alpha": 1.0e-5, "q": 2}, "bound": "tight",
-        "solver": {"name": "lm", "hessian": "exact", "max_iter": 200, "compiled": True},
+        "solver": {"name": "lm", "hessian": "exact", "max_iter": 200,
+                   "compiled": bool(opts.get("compiled", True))},
     }
     base_cfg = config_from_dict(raw)
     t0 = time.perf_counter()
     scene = build_scene(base_cfg)
     scene_s = time.perf_counter() - t0
+    model = visibility_model(base_cfg, scene)
     info = {"folder": str(folder), "points": scene.n_points, "scene_s": scene_s,
-            "notes": list(scene.notes)}
-    runs = [(f"{s}-{_SHORT[h]}/compiled", s, h, None) for s, h in
+            "notes": list(scene.notes), "visibility": model}
+    tag = "compiled" if base_cfg.solver.compiled else "vm"
+    runs = [(f"{s}-{_SHORT[h]}/{tag}", s, h, None) for s, h in
             (("lm", "exact"), ("lm", "gauss-newton"), ("sqp", "gauss-newton"),
              ("ipopt", "gauss-newton"), ("ipopt", "exact"))]
-    runs += [(f"lm-exact/compiled subset={k}", "lm", "exact", k) for k in SUBSETS
+    runs += [(f"lm-exact/{tag} subset={k}", "lm", "exact", k) for k in SUBSETS
              if k < scene.n_points]
     rows = []
     full = None
@@ -245,9 +251,11 @@ def colmap_rows(folder: str | Path, opts: dict, log) -> tuple[list[dict], dict]:
         gc.collect()
         rss_reset()
         t0 = time.perf_counter()
-        planner = Planner(planner_options(cfg, visibility_model(cfg, scene)), scene.n_points)
+        planner = Planner(planner_options(cfg, model), scene.n_points)
         problem, _ = planner.problem_and_solver()
         build_s = time.perf_counter() - t0
+        backend = planner.builder.prepare(problem.shape, planner.options.poses.mode)
+        info.setdefault("backend", backend)
         start, goal = scene.history[-1], np.asarray(cfg.path.goal, dtype=float)
         data = planner.data(scene.points, scene.prior, start, goal,
                             interest_point(cfg.path.interest, scene.points),
@@ -267,6 +275,7 @@ def colmap_rows(folder: str | Path, opts: dict, log) -> tuple[list[dict], dict]:
             "cold_s": median(times), "warm_s": None, "iterations": sol.iterations,
             "cost": sol.cost, "build_s": build_s, "peak_rss_mb": rss_peak_mb(),
             "group": "colmap", "points_total": scene.n_points, "status": sol.status.value,
+            "visibility": model, "backend": backend,
             "u_all": report["uncertainty"], "path_cost": report["path_cost"],
             "c_all": report["cost"], "cold_cpu_s": median(cpus),
             "u_all_vs_full": None if full is None else report["uncertainty"] / full["uncertainty"],
