@@ -46,6 +46,7 @@ def test_rows_have_the_schema_and_files_are_written(bench):
         if r["group"] == "solver":
             assert r["warm_s"] > 0 and r["iterations"] >= 0 and r["warm_iterations"] >= 0
             assert 1 <= r["reps"] <= GRID["reps"]
+            assert 0 < r["cold_min_s"] <= r["cold_s"] and 0 < r["warm_min_s"] <= r["warm_s"]
         else:
             assert r["warm_s"] is None
     acc = saved["summary"]["acceptance"]

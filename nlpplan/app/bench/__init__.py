@@ -3,8 +3,9 @@
 What is timed (rows of ``bench.json``, see ``ROW_KEYS``):
 
 - every nlpplan solver (``SOLVER_METHODS``: IPOPT exact / Gauss-Newton / L-BFGS, LM
-  Gauss-Newton and exact, SQP Gauss-Newton), each on the compiled problem and on CasADi's
-  virtual machine;
+  Gauss-Newton and exact, SQP Gauss-Newton, trust-region exact), each on the compiled
+  problem (CasADi's generated code: ``solver.kernels`` off, the point kernels have their
+  own table) and on CasADi's virtual machine;
 - ``paper-lm``: the paper's finite-difference LM with the section 6.1 bookkeeping;
 - ``scipy-lsq``: ``scipy.optimize.least_squares`` with its defaults (trust-region
   reflective, its own 2-point finite differences) on the problem's residual (compiled),

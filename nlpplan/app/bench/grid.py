@@ -36,7 +36,8 @@ class Method:
 
 
 SOLVER_METHODS = (("ipopt", "exact"), ("ipopt", "gauss-newton"), ("ipopt", "lbfgs"),
-                  ("lm", "gauss-newton"), ("lm", "exact"), ("sqp", "gauss-newton"))
+                  ("lm", "gauss-newton"), ("lm", "exact"), ("sqp", "gauss-newton"),
+                  ("trust-region", "exact"))
 _SHORT = {"exact": "exact", "gauss-newton": "gn", "lbfgs": "lbfgs"}
 
 

@@ -154,6 +154,7 @@ class Runner:
             "capped": bool(any(c["capped"] for c in cold + warm)), "reps": len(cold),
             "cold_cpu_s": median([c["cpu"] for c in cold]),
             "warm_cpu_s": median([w["cpu"] for w in warm]),
+            "cold_min_s": min(c["s"] for c in cold), "warm_min_s": min(w["s"] for w in warm),
         }
 
     def eval_rows(self) -> list[dict]:
