@@ -21,6 +21,6 @@ cost: {alpha: 1.0e-5, q: 2}
 bound: tight
 # lm with the exact Hessian: the real-map default chosen in experiments/real_maps.md (within
 # 0.03 % of the best of four solvers on all 24 cases there, converged on all, the fastest);
-# 0.6 s per solve at full size (benchmarks/README.md), times the continuation's re-solves.
+# 1.4 s per plan at full size, the continuation's re-solves included (docs/performance.md).
 solver: {name: lm, hessian: exact, max_iter: 200}
 output: {figures: true}

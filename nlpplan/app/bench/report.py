@@ -158,8 +158,8 @@ def markdown(result: dict) -> str:
     if col_rows:
         lines += table(col_rows, f"Real scene: {Path(col['folder']).name}, "
                                  f"{col['points']} points, visibility model "
-                                 f"{col.get('visibility', 'fov')}, backend "
-                                 f"{col.get('backend', '-')} (cost: minimized on the N "
+                                 f"{col.get('visibility', 'not recorded')}, backend "
+                                 f"{col.get('backend', 'not recorded')} (cost: minimized on the N "
                                  "planned)")
         lines += ["Over all points (hard visibility) of each plan, and relative to the "
                   "full-size lm-exact plan:", "",
