@@ -3,8 +3,9 @@
 What is timed (rows of ``bench.json``, see ``ROW_KEYS``):
 
 - every nlpplan solver (``SOLVER_METHODS``: IPOPT exact / Gauss-Newton / L-BFGS, LM
-  Gauss-Newton and exact, SQP Gauss-Newton), each on the compiled problem and on CasADi's
-  virtual machine;
+  Gauss-Newton and exact, SQP Gauss-Newton, trust-region exact), each on the compiled
+  problem (CasADi's generated code: ``solver.kernels`` off, the point kernels have their
+  own table) and on CasADi's virtual machine;
 - ``paper-lm``: the paper's finite-difference LM with the section 6.1 bookkeeping;
 - ``scipy-lsq``: ``scipy.optimize.least_squares`` with its defaults (trust-region
   reflective, its own 2-point finite differences) on the problem's residual (compiled),
@@ -29,7 +30,7 @@ through ``/proc/self/clear_refs`` before each run where Linux allows it, else th
 peak so far), so it includes everything the process holds (CasADi, the other methods'
 problems of that grid point).
 
-``summary`` checks the acceptance targets of issue 6 (``acceptance``) and ``colmap`` plans
+``summary`` checks the first round's acceptance targets (``acceptance``) and ``colmap`` plans
 on a real reconstruction (lund_door) at full size and with ``cost.subset``. Measured
 numbers and how to reproduce them: benchmarks/README.md.
 
