@@ -295,7 +295,9 @@ def crane():
     from nlpplan.app.options import planner_options
     from nlpplan.app.scene import build_scene
 
-    cfg = load_config(Path(__file__).resolve().parents[2] / "configs/crane_mast_relative.yaml")
+    # the criteria under the field-of-view test (the numpy reference's visibility)
+    cfg = load_config(Path(__file__).resolve().parents[2] / "configs/crane_mast_relative.yaml",
+                      ["visibility.model=fov"])
     scene = build_scene(cfg)
     planners = {kind: Planner(planner_options(cfg.with_overrides({"cost.criterion": kind})),
                               scene.n_points) for kind in ("a-opt", "relative-a")}

@@ -135,8 +135,11 @@ def _goal(name, kind):
 @pytest.mark.slow
 @pytest.mark.parametrize("name,goal,alpha_factor", REAL_CASES)
 def test_real_map_plans_within_gap_and_not_worse_than_straight(name, goal, alpha_factor):
+    # the field-of-view test's continuation (its numpy reference: ref.hard_cost); the
+    # learned model's plans on these maps: tests/app/test_learned_planning.py
     goal = None if goal is None else _goal(name, goal)
-    cfg, planner, data = _case(name, goal=goal, alpha_factor=alpha_factor)
+    cfg, planner, data = _case(name, ["visibility.model=fov"], goal=goal,
+                               alpha_factor=alpha_factor)
     gap, c_plan, c_straight = _check_plan(cfg, planner, data)
     assert gap <= GAP_BOUND
     assert c_plan <= c_straight
