@@ -91,6 +91,26 @@ class Terminated(BaseException):  # noqa: N818 - an interrupt like KeyboardInter
     A ``BaseException`` like ``KeyboardInterrupt``: no ``except Exception`` swallows it."""
 
 
+# Interrupts raised inside Python code that CasADi called (a Callback evaluating the point
+# kernels): re-raised there, CasADi would print their traceback and turn them into an
+# evaluation error; the callback fails its evaluation instead and leaves the interrupt here,
+# and the solver raises it when the solve returns (``raise_deferred_interrupt``).
+_DEFERRED: list[BaseException] = []
+
+
+def defer_interrupt(exc: BaseException) -> None:
+    """Keep ``exc`` (a ``KeyboardInterrupt`` or ``Terminated``) for ``raise_deferred_interrupt``."""
+    _DEFERRED.append(exc)
+
+
+def raise_deferred_interrupt() -> None:
+    """Raise the first interrupt ``defer_interrupt`` kept (and forget them all); else nothing."""
+    if _DEFERRED:
+        exc = _DEFERRED[0]
+        _DEFERRED.clear()
+        raise exc
+
+
 class MissingExtraError(NlpplanError, ImportError):
     """An optional dependency is not installed; the message names the extra to install."""
 

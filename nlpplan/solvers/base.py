@@ -22,7 +22,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from nlpplan.errors import SolverError
+from nlpplan.errors import SolverError, raise_deferred_interrupt
 from nlpplan.model import criteria
 from nlpplan.problem import Problem, ProblemData
 from nlpplan.solvers.iterations import IterationCallback
@@ -377,7 +377,9 @@ class Solver(ABC):
     def result(self, w, data: ProblemData, p, status: SolveStatus, message: str,
                iterations: int, seconds: float, history, extra=None) -> SolveResult:
         """Assemble a ``SolveResult``, evaluating the cost terms at ``w``; a non-finite
-        iterate is reported as such instead of raised."""
+        iterate is reported as such instead of raised. An interrupt that a callback of the
+        solve kept (``errors.defer_interrupt``) is raised here: never a result."""
+        raise_deferred_interrupt()
         w = np.asarray(w, dtype=float).reshape(-1)
         terms = [float(v) for v in self.problem.cost(w, p)]
         if not (np.all(np.isfinite(w)) and all(math.isfinite(v) for v in terms)):

@@ -121,3 +121,29 @@ def test_the_backend_follows_the_options_and_refuses_what_the_kernels_lack(scene
     real, real_scene = scenes["crane_mast"]  # learned by default (a COLMAP map)
     learned = Planner(planner_options(real), real_scene.n_points).shape(3)
     assert learned.learned and kernel_gap(learned, "known") is None
+
+
+@pytest.mark.compiler
+@requires_cc
+def test_an_interrupt_inside_a_kernel_evaluation_stops_the_solve_without_a_traceback(
+        scenes, builders, monkeypatch, capfd):
+    # IPOPT calls the kernels through a casadi.Callback: an interrupt raised there (the
+    # command line's SIGINT / SIGTERM handlers raise in whatever code runs) must reach the
+    # caller as the interrupt, not as CasADi's evaluation error with a printed traceback
+    from nlpplan.codegen.kernels import problem as kp
+
+    cfg, scene = scenes[next(iter(SCENES))]
+    cfg = cfg.with_overrides({"solver.name": "ipopt", "solver.hessian": "exact"})
+    original, calls = kp._Core.gradient, []
+
+    def interrupted(self, x, outs):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return original(self, x, outs)
+
+    monkeypatch.setattr(kp._Core, "gradient", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        plan(cfg, scene, True, builders)
+    assert len(calls) == 3
+    assert "Traceback" not in capfd.readouterr().err

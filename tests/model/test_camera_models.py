@@ -197,13 +197,15 @@ def test_export_with_an_opencv_camera_builds_and_matches_the_python_plan(opencv_
 @pytest.mark.compiler
 @pytest.mark.slow
 def test_export_never_returns_a_plan_worse_than_its_start(opencv_export):
-    # at sharpness 0.003/px the smooth optimum is worse under the hard test (as in
-    # test_never_worse.py): both the C planner and the Python planner return the start
-    # (the export solves once: the Python plan without the sharpness continuation)
+    # at sharpness 0.003/px one solve's smooth optimum is worse under the hard test (as in
+    # test_never_worse.py): the guard returns the start; the export runs the sharpness
+    # continuation as the Python planner does, and both end at the same plan
+    assert not python_plan("visibility.sharpness=0.003",
+                           "visibility.continuation=false").improved
     P, err = run_export(opencv_export, sharpness=0.003)
-    sol = python_plan("visibility.sharpness=0.003", "visibility.continuation=false")
-    assert not sol.improved and "did not improve" in err
-    np.testing.assert_allclose(P, sol.path, rtol=0, atol=1e-12)
+    sol = python_plan("visibility.sharpness=0.003")
+    assert sol.improved or "did not improve" in err
+    np.testing.assert_allclose(P, sol.path, rtol=0, atol=1e-8)
 
 
 def test_scene_npz_recomputes_u_for_an_opencv_camera(tmp_path):

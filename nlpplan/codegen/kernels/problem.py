@@ -33,6 +33,7 @@ import numpy as np
 
 from nlpplan.codegen import build
 from nlpplan.codegen.kernels.library import KernelLibrary, point_shape
+from nlpplan.errors import Terminated, defer_interrupt
 from nlpplan.model.visibility_model import GLOBAL_PARAMS
 from nlpplan.problem.base import SCALARS, BufferedFunction, ParamLayout, Problem, ProblemShape
 from nlpplan.problem.poses import future_poses as _future_poses
@@ -339,7 +340,11 @@ class _KernelCallback(ca.Callback):
             self._core.bind(self._bound)
         outs = [s if r is None else np.frombuffer(r, dtype=np.float64)
                 for r, s in zip(res, self._scratch, strict=True)]
-        self._eval(w, outs)
+        try:
+            self._eval(w, outs)
+        except (KeyboardInterrupt, Terminated) as exc:  # no traceback from CasADi
+            defer_interrupt(exc)
+            return 1
         return 0
 
 
