@@ -126,3 +126,25 @@ def criterion(prior, L_list, kind, weights=None, n_eff=None):
             c = c / np.trace(np.linalg.inv(prior), axis1=1, axis2=2)
     w = np.ones(len(c)) if weights is None else np.asarray(weights, float)
     return float(np.sum(w * c) / (len(c) if n_eff is None else n_eff))
+
+
+def check_derivatives(pr, p, x, h=1e-6, hess_rtol=1e-4, hess_atol=1e-5):
+    """Assert a problem's gradient, exact Hessian and residual Jacobian at ``x`` against
+    central differences of its cost, gradient and residual (step ``h``), and that the
+    residual's squared norm is the cost. ``hess_rtol``, ``hess_atol`` (relative to the
+    largest difference entry): the Hessian's tolerances."""
+    cost = lambda v: float(pr.cost(v, p)[0])  # noqa: E731
+    grad = lambda v: np.asarray(pr.gradient(v, p)[1]).ravel()  # noqa: E731
+    E = np.eye(x.size)
+    g_fd = np.array([(cost(x + h * e) - cost(x - h * e)) / (2 * h) for e in E])
+    g = grad(x)
+    np.testing.assert_allclose(g, g_fd, rtol=1e-4, atol=1e-6 * np.abs(g_fd).max())
+    H = np.asarray(pr.hessian(x, p))
+    H_fd = np.column_stack([(grad(x + h * e) - grad(x - h * e)) / (2 * h) for e in E])
+    np.testing.assert_allclose(H, H_fd, rtol=hess_rtol, atol=hess_atol * np.abs(H_fd).max())
+    r, J = (np.asarray(v) for v in pr.residual_jac(x, p))
+    J_fd = np.column_stack([(np.asarray(pr.residual(x + h * e, p)).ravel()
+                             - np.asarray(pr.residual(x - h * e, p)).ravel()) / (2 * h)
+                            for e in E])
+    np.testing.assert_allclose(J, J_fd, rtol=1e-4, atol=1e-6 * np.abs(J_fd).max())
+    np.testing.assert_allclose(np.sum(r ** 2), cost(x), rtol=1e-10)

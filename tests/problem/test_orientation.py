@@ -134,23 +134,7 @@ def test_cost_and_hard_uncertainty_match_numpy(case):
 
 def test_gradient_and_hessians_match_central_differences(case):
     pr, data, x = case
-    p = pr.pack(data)
-    h = 1e-6
-    cost = lambda v: float(pr.cost(v, p)[0])  # noqa: E731
-    grad = lambda v: np.asarray(pr.gradient(v, p)[1]).ravel()  # noqa: E731
-    E = np.eye(x.size)
-    g_fd = np.array([(cost(x + h * e) - cost(x - h * e)) / (2 * h) for e in E])
-    g = grad(x)
-    np.testing.assert_allclose(g, g_fd, rtol=1e-4, atol=1e-6 * np.abs(g_fd).max())
-    H = np.asarray(pr.hessian(x, p))
-    H_fd = np.column_stack([(grad(x + h * e) - grad(x - h * e)) / (2 * h) for e in E])
-    np.testing.assert_allclose(H, H_fd, rtol=1e-4, atol=1e-5 * np.abs(H_fd).max())
-    r, J = (np.asarray(v) for v in pr.residual_jac(x, p))
-    J_fd = np.column_stack([(np.asarray(pr.residual(x + h * e, p)).ravel()
-                             - np.asarray(pr.residual(x - h * e, p)).ravel()) / (2 * h)
-                            for e in E])
-    np.testing.assert_allclose(J, J_fd, rtol=1e-4, atol=1e-6 * np.abs(J_fd).max())
-    np.testing.assert_allclose(np.sum(r ** 2), cost(x), rtol=1e-10)
+    ref.check_derivatives(pr, pr.pack(data), x)
 
 
 @pytest.mark.parametrize("kwargs, word, yaml", [

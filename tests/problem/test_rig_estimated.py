@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from test_rig import INTR, RIG, UP
 
+import reference as ref
 import reference_marginal as refm
 from nlpplan.model.camera import rotation_numeric
 from nlpplan.model.information import information_from_views, matrix_from_sym3
@@ -157,24 +158,8 @@ def test_rig_marginal_matches_gtsam_and_the_dense_inverse(mode):
 @pytest.mark.parametrize("mode, goal", [(m, "look-at") for m in MODES] + [("free", "free")])
 def test_rig_marginal_derivatives_match_central_differences(mode, goal):
     pr, data, x = make(mode, goal=goal, n=12, K=2)
-    p = pr.pack(data)
-    h = 1e-6
-    cost = lambda v: float(pr.cost(v, p)[0])  # noqa: E731
-    grad = lambda v: np.asarray(pr.gradient(v, p)[1]).ravel()  # noqa: E731
-    E = np.eye(x.size)
-    g_fd = np.array([(cost(x + h * e) - cost(x - h * e)) / (2 * h) for e in E])
-    g = grad(x)
-    np.testing.assert_allclose(g, g_fd, rtol=1e-4, atol=1e-6 * np.abs(g_fd).max())
-    H = np.asarray(pr.hessian(x, p))
-    H_fd = np.column_stack([(grad(x + h * e) - grad(x - h * e)) / (2 * h) for e in E])
     # the coupling's Hessian is itself differences of its exact gradient (module notes)
-    np.testing.assert_allclose(H, H_fd, rtol=1e-3, atol=1e-4 * np.abs(H_fd).max())
-    r, J = (np.asarray(v) for v in pr.residual_jac(x, p))
-    J_fd = np.column_stack([(np.asarray(pr.residual(x + h * e, p)).ravel()
-                             - np.asarray(pr.residual(x - h * e, p)).ravel()) / (2 * h)
-                            for e in E])
-    np.testing.assert_allclose(J, J_fd, rtol=1e-4, atol=1e-6 * np.abs(J_fd).max())
-    np.testing.assert_allclose(np.sum(r ** 2), cost(x), rtol=1e-10)
+    ref.check_derivatives(pr, pr.pack(data), x, hess_rtol=1e-3, hess_atol=1e-4)
 
 
 def test_one_body_camera_rig_estimated_is_bitwise_the_problem_without_one():
