@@ -41,10 +41,22 @@ def as_reporter(progress) -> Reporter:
     return progress if isinstance(progress, Reporter) else Reporter(progress)
 
 
-def compile_estimate_s(waypoints: int, poses: str = "known") -> float:
+def compile_estimate_s(waypoints: int, poses: str = "known", backend: str = "casadi") -> float:
     """A rough compile time [s] of one problem shape with K ``waypoints`` on a 2-core
-    machine, for progress lines: the generated functions are unrolled over the cameras, so
-    it grows with K (measured 1.3 s at K = 4, 2.6 s at K = 10, 5.4 s at K = 20, hardly
-    more for larger N); the pose-aware problem (``poses: estimated``) about 20 times that
-    (configs/localization.yaml, K = 4: 38 s to a ready problem)."""
-    return (0.6 + 0.24 * max(int(waypoints), 1)) * (20.0 if poses == "estimated" else 1.0)
+    machine, for progress lines.
+
+    ``backend`` is ``codegen.backend.ProblemBuilder.backend``'s answer. CasADi's generated
+    code (``"casadi"``) is unrolled over the cameras, so it grows with K (measured 1.3 s at
+    K = 4, 2.6 s at K = 10, 5.4 s at K = 20, hardly more for larger N); the pose-aware
+    problem (``poses: estimated``) about 20 times that (configs/localization.yaml, K = 4:
+    38 s to a ready problem). The point kernels (``"kernels"``) compile once per K for
+    every N, and their per-pair bodies grow with the pairs of cameras: measured 3.1 s at
+    K = 4, 12 s at K = 10, 54 s at K = 20 (fit ``0.5 + 0.13 K^2``). ``"vm"`` compiles
+    nothing (0).
+    """
+    k = max(int(waypoints), 1)
+    if backend == "vm":
+        return 0.0
+    if backend == "kernels":
+        return 0.5 + 0.13 * k * k
+    return (0.6 + 0.24 * k) * (20.0 if poses == "estimated" else 1.0)

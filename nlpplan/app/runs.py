@@ -138,11 +138,6 @@ def plan_scene(cfg, scene: Scene, frames: list | None = None, report=_silent,
 
 def _plan_scene(cfg, scene: Scene, frames, report, reports: dict) -> dict:
     t0 = time.perf_counter()
-    report(f"building the problem: {scene.n_points} points, {cfg.path.waypoints} waypoints"
-           + (f" (compiled: a new shape compiles once, about "
-              f"{compile_estimate_s(cfg.path.waypoints, cfg.cost.poses):.0f} s on 2 cores, then "
-              "loads from the cache in 0.1-0.2 s)" if cfg.solver.compiled is not False
-              else ""))
     start = scene.history[-1]
     goal = np.asarray(cfg.path.goal, dtype=float)
     interest = interest_point(cfg.path.interest, scene.points)
@@ -207,7 +202,7 @@ def _run_planner(cfg, scene: Scene, start, goal, interest, report):
     the map obstacle was culled to (None without one; ``app.map_obstacles``)."""
     rotation = scene.history_rotations[-1]
     model = visibility_model(cfg, scene)
-    cull = None
+    cull, first = None, True
     if maps.has_map(cfg):
         maps.check_map_solver(cfg)
         cull = maps.culling_bound(cfg, scene, start, goal, interest, rotation, model)
@@ -215,12 +210,29 @@ def _run_planner(cfg, scene: Scene, start, goal, interest, report):
         options = (planner_options(cfg, visibility_model=model) if cull is None
                    else maps.map_options(cfg, scene, start, goal, cull, model))
         planner, progress = run_planner(options, scene.n_points, report)
+        if first:
+            report(_building_line(cfg, planner, scene.n_points))
+            first = False
         data = planner.data(scene.points, scene.prior, start, goal, interest,
                             start_rotation=rotation, **scene.visibility_data())
         bounds = planner.bounds(data)
         if cull is None or not bounds["L"] > cull:
             return planner, progress, data, bounds, cull
         cull = math.inf  # the culled map's bound was smaller (module notes of map_obstacles)
+
+
+def _building_line(cfg, planner, n_points: int) -> str:
+    """The progress line before the problem's build, with the compile it may need (the
+    backend ``planner`` will build: the point kernels, CasADi's code or none)."""
+    K = int(cfg.path.waypoints)
+    backend = planner.builder.backend(planner.shape(K), cfg.cost.poses)
+    line = f"building the problem: {n_points} points, {K} waypoints"
+    if backend == "vm":
+        return line
+    what = ("the point kernels: a new K compiles once for every point count"
+            if backend == "kernels" else "compiled: a new shape compiles once")
+    return (f"{line} ({what}, about {compile_estimate_s(K, cfg.cost.poses, backend):.0f} s "
+            "on 2 cores, then loads from the cache in 0.1-0.2 s)")
 
 
 def _solve_safely(planner, data, w0, bound: float):

@@ -347,6 +347,27 @@ def test_progress_and_quiet_flags(tmp_path, capsys):
     assert code == 0 and err == ""
 
 
+def test_building_line_names_the_backend_it_compiles():
+    """The progress line's compile estimate is that of the backend the planner will build:
+    none in the virtual machine, the point kernels' (once per K) where they apply."""
+    from nlpplan.app.options import planner_options
+    from nlpplan.app.progress import compile_estimate_s
+    from nlpplan.app.runs import _building_line, run_planner
+    from nlpplan.codegen import build
+
+    lines = {}
+    for compiled in ("false", "null"):
+        cfg = load_config(POINTCLOUD, [f"solver.compiled={compiled}"])
+        planner, _ = run_planner(planner_options(cfg), 10)
+        lines[compiled] = _building_line(cfg, planner, 10)
+    assert "compiles" not in lines["false"]
+    if build.find_compiler() is not None:
+        K = load_config(POINTCLOUD).path.waypoints
+        assert "point kernels" in lines["null"]
+        assert f"about {compile_estimate_s(K, 'known', 'kernels'):.0f} s" in lines["null"]
+    assert compile_estimate_s(20, "known", "kernels") > 4 * compile_estimate_s(20)
+
+
 # --------------------------------------------------------------------------------------------
 # Item 3 (subprocess): real signals at random moments
 
