@@ -141,13 +141,14 @@ class MapEvidence:
                   oi, op)
         fit, params, counts = None, None, (np.zeros(N), np.zeros(N))
         if N:
-            if self.fit is None or n_img - self.fitted_at >= self.refit_every:
-                fit = self._refit(arrays, (vi, vp), n_img)
             try:
-                ev, _ = collect_evidence(*arrays, in_view=(vi, vp))
+                collected = collect_evidence(*arrays, in_view=(vi, vp))
             except SceneError as err:  # a point at a camera centre: no evidence to use
                 self.note = f"no visibility evidence at image {n_img}: {err}"
             else:
+                ev = collected[0]
+                if self.fit is None or n_img - self.fitted_at >= self.refit_every:
+                    fit = self._refit(arrays, (vi, vp), n_img, collected)
                 counts = (ev.n_observed, ev.n_missed)
                 if fit is not None:
                     params, far, axis = fit.params, fit.far_coef, fit.axis_coef
@@ -164,11 +165,14 @@ class MapEvidence:
             n_positive=0 if last is None else last.n_positive,
             n_observed=counts[0], n_missed=counts[1], seconds=time.perf_counter() - t0)
 
-    def _refit(self, arrays, in_view, n_img: int) -> VisibilityFit | None:
-        """``fit_visibility`` of the map's arrays, kept when it has ``min_pairs`` pairs;
-        None (the previous weights stay, ``note`` says why) otherwise."""
+    def _refit(self, arrays, in_view, n_img: int, collected) -> VisibilityFit | None:
+        """``fit_visibility`` of the map's arrays (their ``collect_evidence``: ``collected``),
+        started from the last fit's weights (the same optimum: ``logistic_fit``), kept when
+        it has ``min_pairs`` pairs; None (the previous weights stay, ``note`` says why)
+        otherwise."""
+        start = None if self.fit is None else self.fit.weights
         try:
-            fit = fit_visibility(*arrays, in_view=in_view)
+            fit = fit_visibility(*arrays, in_view=in_view, start=start, collected=collected)
         except SceneError as err:
             fit, why = None, str(err)
         else:

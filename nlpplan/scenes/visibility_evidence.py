@@ -164,12 +164,17 @@ def pair_features(ev: PointEvidence, points, centres, rotations, image, point, o
 
 
 def logistic_fit(F: np.ndarray, y: np.ndarray, ridge: float = RIDGE,
-                 max_iter: int = 50) -> tuple[np.ndarray, float]:
+                 max_iter: int = 50, start: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, float]:
     """Penalized maximum-likelihood logistic regression by Newton's method.
 
     The columns after the first (the intercept) are standardized, penalized by
     ``ridge * P * |w|^2 / 2`` and the weights mapped back. Returns the weights and the mean
     log-likelihood per row [nats].
+
+    ``start``: weights (in ``F``'s units, as returned) to start Newton from, e.g. the last
+    fit of a growing map; the objective is strictly convex (the ridge), so the optimum is
+    the same and only the iterations it takes change. None starts from zero.
     """
     mu, sd = F[:, 1:].mean(axis=0), F[:, 1:].std(axis=0)
     sd = np.where(sd > 0, sd, 1.0)
@@ -178,16 +183,33 @@ def logistic_fit(F: np.ndarray, y: np.ndarray, ridge: float = RIDGE,
     pen = np.full(Z.shape[1], ridge * P)
     pen[0] = 0.0
     w = np.zeros(Z.shape[1])
+    if start is not None:  # the standardized weights of the same linear predictor
+        start = np.asarray(start, dtype=float)
+        w[1:] = start[1:] * sd
+        w[0] = start[0] + mu @ start[1:]
+        if not np.all(np.isfinite(w)):
+            w[:] = 0.0
+    def objective(v, z):
+        return float(np.sum(np.logaddexp(0, z) - y * z) + 0.5 * pen @ (v * v))
+
+    z = Z @ w
+    f = objective(w, z)
     for _ in range(max_iter):
-        z = Z @ w
         p = 0.5 * (1 + np.tanh(0.5 * z))
         g = Z.T @ (p - y) + pen * w
         H = (Z * (p * (1 - p))[:, None]).T @ Z + np.diag(pen + 1e-9 * P)
         step = np.linalg.solve(H, g)
-        w -= step
+        # halve a step that does not decrease the objective (a start far from the optimum:
+        # Newton's full steps are taken near it, where they always decrease it)
+        for _ in range(40):
+            z_new = Z @ (w - step)
+            f_new = objective(w - step, z_new)
+            if f_new <= f or np.max(np.abs(step)) < 1e-8:
+                break
+            step = 0.5 * step
+        w, z, f = w - step, z_new, f_new
         if np.max(np.abs(step)) < 1e-8:
             break
-    z = Z @ w
     loglik = float(np.mean(y * z - np.logaddexp(0, z)))
     wb = w[1:] / sd
     return np.concatenate([[w[0] - mu @ wb], wb]), loglik
@@ -215,16 +237,21 @@ def point_params(ev: PointEvidence, weights: np.ndarray,
 
 def fit_visibility(points, centres, rotations, intrinsics, obs_image, obs_point,
                    ridge: float = RIDGE, min_track: int = MIN_TRACK,
-                   in_view=None, drop: tuple[str, ...] = ()) -> VisibilityFit:
+                   in_view=None, drop: tuple[str, ...] = (), *, start=None,
+                   collected=None) -> VisibilityFit:
     """Fit the model to a map's evidence (the module docstring; inputs as
     ``collect_evidence``). A pair enters the fit when its point has ``min_track`` observing
     images besides the pair's own, the condition a map point meets for a new image (the
     maps keep points seen at least twice). ``SceneError`` when there is nothing to fit (no
     such pair, or only observed or only missed pairs). ``drop``: names of ``FEATURES`` left
-    out of the fit (their weights 0), for ablations."""
+    out of the fit (their weights 0), for ablations. ``start``: ``logistic_fit``'s start
+    weights (the same fit, fewer iterations); ``collected``: ``collect_evidence``'s result
+    of these inputs when the caller has it (it is not recomputed)."""
     points = np.asarray(points, dtype=float)
-    ev, (image, point, observed) = collect_evidence(points, centres, rotations, intrinsics,
-                                                    obs_image, obs_point, in_view)
+    if collected is None:
+        collected = collect_evidence(points, centres, rotations, intrinsics, obs_image,
+                                     obs_point, in_view)
+    ev, (image, point, observed) = collected
     F, keep = pair_features(ev, points, np.asarray(centres, float), rotations, image, point,
                             observed, min_track)
     unknown = set(drop) - set(FEATURES[1:])
@@ -237,7 +264,7 @@ def fit_visibility(points, centres, rotations, intrinsics, obs_image, obs_point,
         raise SceneError(f"visibility fit: {y.size} usable (point, image) pairs, "
                          f"{int(y.sum())} observed; the fit needs points seen in >= 2 images "
                          "and both observed and missed pairs")
-    weights, loglik = logistic_fit(F, y, ridge)
+    weights, loglik = logistic_fit(F, y, ridge, start=start)
     params, far, axis = point_params(ev, weights, len(centres))
     return VisibilityFit(params=params, far_coef=far, axis_coef=axis, weights=weights,
                          n_pairs=int(y.size), n_positive=int(y.sum()), log_likelihood=loglik)

@@ -210,6 +210,32 @@ def test_logistic_fit_is_the_penalized_maximum_likelihood():
     np.testing.assert_allclose(w, w_ref, rtol=1e-5, atol=1e-6)
 
 
+def test_logistic_fit_from_a_start_reaches_the_same_optimum():
+    """A start (a growing map's last fit, in F's units) changes the iterations only: the
+    optimum is the BFGS reference's of the full objective, from any start."""
+    rng = np.random.default_rng(8)
+    F = np.column_stack([np.ones(800), rng.normal(size=(800, 3)) * [1, 3, 0.2] + [0, 2, 1]])
+    y = (rng.uniform(size=800) < 1 / (1 + np.exp(-F @ [-0.5, 1.0, -0.4, 2.0]))).astype(float)
+    cold, ll = logistic_fit(F, y, ridge=1e-3)
+    near, _ = logistic_fit(F[:600], y[:600], ridge=1e-3)  # the fit of a smaller map
+    for start in (near, np.array([3.0, -2.0, 1.0, 5.0]), np.full(4, np.nan)):
+        w, ll2 = logistic_fit(F, y, ridge=1e-3, start=start)
+        np.testing.assert_allclose(w, cold, rtol=1e-9, atol=1e-10)
+        assert ll2 == pytest.approx(ll, rel=1e-12)
+    # fewer Newton iterations from the near start than from zero
+    assert _newton_iterations(F, y, near) < _newton_iterations(F, y, None)
+
+
+def _newton_iterations(F, y, start) -> int:
+    iterations = 0
+    for n in range(1, 51):
+        w, _ = logistic_fit(F, y, ridge=1e-3, max_iter=n, start=start)
+        iterations = n
+        if np.allclose(w, logistic_fit(F, y, ridge=1e-3)[0], rtol=1e-12, atol=1e-13):
+            break
+    return iterations
+
+
 def test_fit_recovers_a_far_side():
     """Observations drawn from 'seen from the front half only': the fitted model gives a
     camera in front of a point a high probability and one behind it a low one."""
