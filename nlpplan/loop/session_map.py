@@ -47,7 +47,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from nlpplan.errors import SessionError
-from nlpplan.estimation import bundle_adjust, triangulate
+from nlpplan.estimation import _view_projections, bundle_adjust, triangulate
+from nlpplan.loop.map_adjust import Observations, adjust_points, finish
 from nlpplan.loop.map_cameras import MapCameras
 from nlpplan.loop.map_evidence import MapEvidence, VisibilityState
 from nlpplan.loop.sources import Views
@@ -68,6 +69,10 @@ class MapOptions:
     full_every : every this many images the whole map is adjusted; in between only the
         points the image observed (module notes: incremental updates). 1 (default): every
         image adjusts the whole map.
+    sparse : known poses: the adjustment, the priors and the outlier test on flat
+        observations (``loop.map_adjust``: work proportional to the observations, the same
+        iteration as ``bundle_adjust``); False: ``bundle_adjust`` on dense (images x points)
+        arrays (the reference; the same maps to rounding).
     compiled : evaluate the adjustment's projections and the priors' view information in
         compiled C (``codegen.kernels.pointwise``: the same formulas, many points per
         instruction) instead of CasADi's virtual machine; without a compiler, or if it fails,
@@ -82,6 +87,7 @@ class MapOptions:
     min_parallax_deg: float = 1.0
     max_reprojection_px: float | None = 4.0
     full_every: int = 1
+    sparse: bool = True
     compiled: bool = False
     visibility_every: int = 1
     visibility_min_pairs: int = 100
@@ -148,6 +154,8 @@ class PointMap:
     # point id -> rank of its track's creation (the order of ``tracks``)
     _order: dict = field(init=False, repr=False, compare=False, default_factory=dict)
     _ranks: int = field(init=False, repr=False, compare=False, default=0)
+    # per image: (T,) point ids and (T, 2) pixels of its observations (the tracks, flat)
+    _log: list = field(init=False, repr=False, compare=False, default_factory=list)
     evidence: MapEvidence = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
@@ -193,6 +201,7 @@ class PointMap:
                 track = self.tracks.setdefault(pid, [])
                 if not track or track[-1][0] != k:  # seen twice in one image: counts once
                     track.append((k, float(u), float(v)))
+            self._log.append(_flat_image(observations))
             entered = self._enter_new(observations)
             touched = self._touched(observations, k)
             n_dropped = self._refine() if touched is None else self._refine_points(touched)
@@ -226,6 +235,39 @@ class PointMap:
     def _projections(self, views):
         return self._cams.projections([self.cameras[k] for k in views])
 
+    def _view_functions(self, views) -> list:
+        """Per image of ``views``, its projection (compiled, else CasADi's)."""
+        fs = self._projections(views)
+        return fs if fs is not None else _view_projections(None, [self.cameras[k] for k in
+                                                                  views], len(views))
+
+    def _flat(self, ids) -> tuple[Observations, list]:
+        """The observations of the points ``ids`` (indices into ``ids``) in the images
+        that observed any of them (view indices into the returned list of images)."""
+        ids = np.asarray(ids, dtype=np.int64)
+        if not self._log or not ids.size:
+            return Observations.of([], [], np.zeros((0, 2)), ids.size, 0), []
+        pid = np.concatenate([a for a, _ in self._log])
+        uv = np.concatenate([b for _, b in self._log])
+        img = np.repeat(np.arange(len(self._log)), [a.size for a, _ in self._log])
+        order = np.argsort(ids, kind="stable")
+        at = np.minimum(np.searchsorted(ids[order], pid), ids.size - 1)
+        hit = ids[order][at] == pid
+        used = np.unique(img[hit])
+        return Observations.of(order[at[hit]], np.searchsorted(used, img[hit]), uv[hit],
+                               ids.size, used.size), used.tolist()
+
+    def _adjust_flat(self, idx) -> tuple[np.ndarray, dict, np.ndarray, np.ndarray]:
+        """Known poses, ``options.sparse``: the map points ``idx`` adjusted over every
+        observation (``map_adjust``); their points, the adjustment's info, priors and the
+        keep test (``_keep``)."""
+        obs, used = self._flat(self.ids[idx])
+        fs = self._view_functions(used)
+        Rs, cs = [self.rotations[j] for j in used], [self.centres[j] for j in used]
+        X, info = adjust_points(fs, Rs, cs, obs, self.points[idx])
+        L, worst = finish(fs, Rs, cs, obs, X, [self.sigmas[j] for j in used])
+        return X, info, L, _keep(self, L, worst)
+
     def _project(self, k: int, X) -> np.ndarray:
         """Pixels (N, 2) of the points ``X`` in image ``k``."""
         return self._cams.project(self.cameras[k], self.rotations[k], self.centres[k], X)
@@ -250,15 +292,10 @@ class PointMap:
             return 0
         new = self.ids.size - self.prior.shape[0]  # entered now (observed: all in idx)
         self.prior = np.vstack([self.prior, np.zeros((new, 6))])
-        obs, masks = self._dense(self.ids[idx].tolist())
-        used = [j for j in range(len(self.centres)) if masks[j].any()]
-        Rs, cs = [self.rotations[j] for j in used], [self.centres[j] for j in used]
-        obs, masks = [obs[j] for j in used], [masks[j] for j in used]
-        X, info = bundle_adjust([self.cameras[j] for j in used], Rs, cs, obs, masks,
-                                self.points[idx], underdetermined="keep",
-                                projection=self._projections(used))
-        L = self._information(X, masks, used)
-        keep = _inliers(self, X, L, used, obs, masks)
+        if self.options.sparse:
+            X, info, L, keep = self._adjust_flat(idx)
+        else:
+            X, info, L, keep = self._adjust_dense(idx)
         self.points[idx], self.prior[idx] = X, L
         gone = idx[~keep]
         self.dropped.update(int(p) for p in self.ids[gone])
@@ -327,19 +364,31 @@ class PointMap:
         if not self.ids.size:
             return 0
         ids = self.ids.tolist()
-        obs, masks = self._dense(ids)
         if any(m is not None for m in self.measured):
+            obs, masks = self._dense(ids)
             X, info, L = self._full_adjustment(obs, masks)
+            keep = _inliers(self, X, L, list(range(len(self.centres))), obs, masks)
+        elif self.options.sparse:
+            X, info, L, keep = self._adjust_flat(np.arange(self.ids.size))
         else:
-            X, info = bundle_adjust(list(self.cameras), self.rotations, self.centres, obs,
-                                    masks, self.points, underdetermined="keep",
-                                    projection=self._projections(range(len(self.centres))))
-            L = self._information(X, masks)
-        keep = _inliers(self, X, L, list(range(len(self.centres))), obs, masks)
+            X, info, L, keep = self._adjust_dense(np.arange(self.ids.size))
         self.dropped.update(int(p) for p in self.ids[~keep])
         self.ids, self.points, self.prior = self.ids[keep], X[keep], L[keep]
         self.last_rms_px = float(info["rms_px"])
         return int((~keep).sum())
+
+    def _adjust_dense(self, idx) -> tuple[np.ndarray, dict, np.ndarray, np.ndarray]:
+        """``_adjust_flat`` with ``bundle_adjust`` on dense arrays (the images that
+        observed any of the points)."""
+        obs, masks = self._dense(self.ids[idx].tolist())
+        used = [j for j in range(len(self.centres)) if masks[j].any()]
+        Rs, cs = [self.rotations[j] for j in used], [self.centres[j] for j in used]
+        obs, masks = [obs[j] for j in used], [masks[j] for j in used]
+        X, info = bundle_adjust([self.cameras[j] for j in used], Rs, cs, obs, masks,
+                                self.points[idx], underdetermined="keep",
+                                projection=self._projections(used))
+        L = self._information(X, masks, used)
+        return X, info, L, _inliers(self, X, L, used, obs, masks)
 
     def _full_adjustment(self, obs, masks):
         """Points and measured poses jointly (``gtsam_ba.FullBundleAdjustment``); the
@@ -385,7 +434,7 @@ def _undo(pmap: PointMap, k: int, saved) -> None:
     """Forget image ``k`` (the last) and restore the map ``saved`` before it."""
     (pmap.rotations, pmap.centres, pmap.ids, pmap.points, pmap.prior, pmap.dropped,
      pmap.last_rms_px) = saved
-    for lst in (pmap.cameras, pmap.sigmas, pmap.measured, pmap.image_ids):
+    for lst in (pmap.cameras, pmap.sigmas, pmap.measured, pmap.image_ids, pmap._log):
         del lst[k:]
     for pid in [p for p, t in pmap.tracks.items() if t and t[-1][0] == k]:
         pmap.tracks[pid].pop()
@@ -427,19 +476,34 @@ def checked_sigma(pmap: PointMap, sigma) -> float:
 
 
 def _inliers(pmap: PointMap, X, L, views, obs, masks) -> np.ndarray:
-    """Which points keep: reprojection error within ``max_reprojection_px`` in every
-    image of ``views`` (indices) that observed them, and a positive definite prior."""
-    keep = np.ones(X.shape[0], dtype=bool)
+    """``_keep`` with the worst reprojection error over the images ``views`` (indices)
+    and their dense ``obs``, ``masks``."""
+    worst = np.zeros(X.shape[0])
     if pmap.options.max_reprojection_px is not None:
-        worst = np.zeros(X.shape[0])
         for k, o, m in zip(views, obs, masks, strict=True):
             uv = pmap._project(k, X)
             e = np.where(m, np.linalg.norm(uv - np.nan_to_num(o), axis=1), 0.0)
             worst = np.maximum(worst, e)
+    return _keep(pmap, L, worst)
+
+
+def _keep(pmap: PointMap, L, worst) -> np.ndarray:
+    """Which points keep: the worst reprojection error [px] of a point over its
+    observations within ``max_reprojection_px``, and a positive definite prior."""
+    keep = np.ones(L.shape[0], dtype=bool)
+    if pmap.options.max_reprojection_px is not None:
         keep &= ~(worst > pmap.options.max_reprojection_px)
     bad, _ = singular_points(L)
     keep[bad] = False
     return keep
+
+
+def _flat_image(observations) -> tuple[np.ndarray, np.ndarray]:
+    """(T,) point ids and (T, 2) pixels [px] of one image's observations."""
+    pid = np.fromiter(observations, np.int64, len(observations))
+    uv = np.array([(float(u), float(v)) for u, v in observations.values()],
+                  dtype=float).reshape(-1, 2)
+    return pid, uv
 
 
 def _min_cosines(pmap: PointMap, ids) -> np.ndarray:
