@@ -24,7 +24,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from nlpplan.errors import SceneError
-from nlpplan.estimation import MU_FACTOR, MU_MIN, MU_REJECT, _check_start, _project, _rms
+from nlpplan.estimation import (
+    MU_FACTOR,
+    MU_MIN,
+    MU_REJECT,
+    PARALLEL_EIG,
+    _check_start,
+    _first,
+    _project,
+    _rms,
+)
 
 # The six SYM3 entries (information.SYM3's order) as index pairs into a 3-vector.
 _SYM3 = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
@@ -242,3 +251,73 @@ def finish(fs, rotations, centres, obs: Observations, X, sigmas) -> tuple[np.nda
     worst = np.zeros(obs.n)
     np.maximum.at(worst, obs.point, np.linalg.norm(uv - obs.uv, axis=1))
     return L, worst
+
+
+def triangulate_points(cameras, fs, rotations, centres, obs: Observations,
+                       max_iter: int = 20, tol: float = 1e-12) -> np.ndarray:
+    """``estimation.triangulate`` on flat observations: the rays' least-squares midpoint,
+    then ``adjust_points``.
+
+    Parameters
+    ----------
+    cameras : per view, its ``Intrinsics`` (the midpoint's rays ignore the distortion, as
+        ``triangulate``'s).
+    fs, rotations, centres, obs, max_iter, tol : as ``adjust_points``'s.
+
+    Returns
+    -------
+    X : (n, 3) points [scene units].
+
+    Raises
+    ------
+    SceneError
+        A point observed fewer than twice, or with (nearly) parallel rays.
+    """
+    counts = obs.counts()
+    few = np.flatnonzero(counts < 2)
+    if few.size:
+        raise SceneError(f"{few.size} point(s) are observed in fewer than 2 views and cannot "
+                         f"be triangulated (indices {_first(few)})")
+    X0 = _midpoint(cameras, rotations, centres, obs)
+    X, _ = adjust_points(fs, rotations, centres, obs, X0, max_iter=max_iter, tol=tol)
+    return X
+
+
+def _midpoint(cameras, rotations, centres, obs: Observations) -> np.ndarray:
+    """Least-squares midpoint ``sum_j P_j (X - p_j) = 0`` of each point's rays,
+    ``P_j = I - d_j d_j^T`` (``estimation._midpoint``'s)."""
+    d = np.empty((obs.point.size, 3))
+    for j, (c, R) in enumerate(zip(cameras, rotations, strict=True)):
+        a, b = obs.starts[j], obs.starts[j + 1]
+        uv = obs.uv[a:b]
+        ray = np.column_stack([(uv[:, 0] - c.cx) / c.fx, (uv[:, 1] - c.cy) / c.fy,
+                               np.ones(b - a)])
+        d[a:b] = ray @ np.asarray(R, dtype=float)  # R^T ray: camera to world
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    P = np.eye(3) - d[:, :, None] * d[:, None, :]
+    A = np.empty((obs.n, 3, 3))
+    for a, b in _SYM3:
+        A[:, a, b] = A[:, b, a] = np.bincount(obs.point, weights=P[:, a, b], minlength=obs.n)
+    Pp = np.empty((obs.point.size, 3))
+    for j, c in enumerate(centres):
+        a, b = obs.starts[j], obs.starts[j + 1]
+        Pp[a:b] = P[a:b] @ np.asarray(c, dtype=float).reshape(3)
+    rhs = np.column_stack(_sums(obs.point, obs.n, *Pp.T))
+    lam = np.linalg.eigvalsh(A)[:, 0]
+    bad = np.flatnonzero(~(lam > PARALLEL_EIG))
+    if bad.size:
+        raise SceneError(
+            f"{bad.size} point(s) have (nearly) parallel viewing rays, so their depth is "
+            f"undetermined (indices {_first(bad)}): the camera baseline is too short")
+    return np.linalg.solve(A, rhs[..., None])[..., 0]
+
+
+def depths(rotations, centres, obs: Observations, X) -> np.ndarray:
+    """(M,) depth ``z_c . (X - p)`` [scene units] of each observation's point in its view
+    (``camera.project``'s)."""
+    out = np.empty(obs.point.size)
+    X = np.asarray(X, dtype=float)
+    for j, (R, c) in enumerate(zip(rotations, centres, strict=True)):
+        a, b = obs.starts[j], obs.starts[j + 1]
+        out[a:b] = (X[obs.point[a:b]] - np.asarray(c, dtype=float)) @ np.asarray(R)[2]
+    return out

@@ -44,6 +44,14 @@ class MapCameras:
             return project_points(camera, R, c, X)[0]
         return proj(X.T, R, c)[0].T
 
+    def project_depth(self, camera: Intrinsics, R, c, X) -> tuple[np.ndarray, np.ndarray]:
+        """Pixels (N, 2) [px] and depths (N,) [scene units] of the points ``X``."""
+        proj, _ = self.evaluators(camera)
+        if proj is None:
+            return project_points(camera, R, c, X)
+        uv, depth, _ = proj(np.asarray(X, dtype=float).T, R, c)
+        return uv.T, depth.reshape(-1)
+
     def information(self, cameras, rotations, centres, X, masks, sigmas) -> np.ndarray:
         """(N, 6) information of the points ``X`` from the views (one camera, rotation,
         centre, observed mask and pixel noise [px] each; ``sigmas`` one number: every

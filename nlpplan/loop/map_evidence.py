@@ -5,7 +5,8 @@ Per image the map records two sets of (image, point id) pairs:
 
 - **observed**: the point ids of the image's keypoints (its tracks' entries);
 - **in view**: the map points the hard field-of-view test puts inside the image
-  (``visibility_model.hard_field_of_view``, the image's own camera and pose). When an image
+  (``visibility_model.hard_field_of_view``, the image's own camera and pose, projected
+  compiled when the map is: ``MapOptions.compiled``). When an image
   is added every map point of that moment is tested against it; a point that enters the
   map is tested against every earlier image. So every (image, map point) pair is tested
   once, with the point where the map had it then (a later adjustment moves points by a
@@ -32,7 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from nlpplan.errors import SceneError
-from nlpplan.model.visibility_model import hard_field_of_view
+from nlpplan.model.visibility_model import in_image
 from nlpplan.scenes.visibility_evidence import (
     VisibilityFit,
     collect_evidence,
@@ -92,15 +93,13 @@ class MapEvidence:
         self.obs_pid.append(ids)
         if not pmap.ids.size:
             return
-        inside = hard_field_of_view(pmap.cameras[k], pmap.rotations[k], pmap.centres[k],
-                                    pmap.points) > 0
+        inside = _in_view(pmap, k, pmap.points)
         self._add_view(k, pmap.ids[inside])
         if entered.size:
             X = pmap.points[np.isin(pmap.ids, entered)]
             new = pmap.ids[np.isin(pmap.ids, entered)]
             for j in range(k):
-                inside = hard_field_of_view(pmap.cameras[j], pmap.rotations[j],
-                                            pmap.centres[j], X) > 0
+                inside = _in_view(pmap, j, X)
                 self._add_view(j, new[inside])
 
     def _add_view(self, k: int, pids: np.ndarray) -> None:
@@ -185,3 +184,12 @@ class MapEvidence:
         self.note = (f"visibility weights fitted at image {n_img} ({fit.n_pairs} pairs, "
                      f"{fit.n_positive} observed)")
         return fit
+
+
+def _in_view(pmap, k: int, X) -> np.ndarray:
+    """(N,) bool: the hard field-of-view test of the points ``X`` in image ``k``
+    (``visibility_model.in_image``, projected with the map's cameras: compiled when the
+    map is)."""
+    camera = pmap.cameras[k]
+    return in_image(camera, *pmap._cams.project_depth(camera, pmap.rotations[k],
+                                                      pmap.centres[k], X)) > 0

@@ -48,7 +48,13 @@ import numpy as np
 
 from nlpplan.errors import SessionError
 from nlpplan.estimation import _view_projections, bundle_adjust, triangulate
-from nlpplan.loop.map_adjust import Observations, adjust_points, finish
+from nlpplan.loop.map_adjust import (
+    Observations,
+    adjust_points,
+    depths,
+    finish,
+    triangulate_points,
+)
 from nlpplan.loop.map_cameras import MapCameras
 from nlpplan.loop.map_evidence import MapEvidence, VisibilityState
 from nlpplan.loop.sources import Views
@@ -343,20 +349,36 @@ class PointMap:
         cand = self._candidates(fresh if fixed else None)
         if not cand:
             return 0
+        X, ok = self._triangulate(cand)
+        cand = np.asarray(cand, dtype=np.int64)
+        self.dropped.update(int(p) for p in cand[~ok])
+        self.ids = np.concatenate([self.ids, cand[ok]])
+        self.points = np.vstack([self.points, X[ok]])
+        return int(ok.sum())
+
+    def _triangulate(self, cand) -> tuple[np.ndarray, np.ndarray]:
+        """The tracks ``cand`` triangulated from every image that observed them, and
+        which are finite and in front of each of those images (the depth
+        ``z_c . (X - p)`` of ``camera.project``)."""
+        if self.options.sparse and all(m is None for m in self.measured):
+            obs, used = self._flat(cand)
+            Rs, cs = [self.rotations[k] for k in used], [self.centres[k] for k in used]
+            X = triangulate_points([self.cameras[k] for k in used],
+                                   self._view_functions(used), Rs, cs, obs)
+            ok = np.all(np.isfinite(X), axis=1)
+            behind = np.bincount(obs.point, weights=~(depths(Rs, cs, obs, X) > 0),
+                                 minlength=obs.n)
+            return X, ok & (behind == 0)
         obs, masks = self._dense(cand)
         used = [k for k in range(len(self.centres)) if masks[k].any()]
         X = triangulate([self.cameras[k] for k in used], [self.rotations[k] for k in used],
                         [self.centres[k] for k in used], [obs[k] for k in used],
                         [masks[k] for k in used], projection=self._projections(used))
         ok = np.all(np.isfinite(X), axis=1)
-        for k in used:  # in front: the depth z_c . (X - p) of camera.project
+        for k in used:
             depth = (X - np.asarray(self.centres[k])) @ np.asarray(self.rotations[k])[2]
             ok &= ~masks[k] | (depth > 0)
-        cand = np.asarray(cand, dtype=np.int64)
-        self.dropped.update(int(p) for p in cand[~ok])
-        self.ids = np.concatenate([self.ids, cand[ok]])
-        self.points = np.vstack([self.points, X[ok]])
-        return int(ok.sum())
+        return X, ok
 
     def _refine(self) -> int:
         """Bundle adjustment of every map point over every observation, outliers dropped,

@@ -109,7 +109,13 @@ def point_probabilities(X, c, R, params, far_coef: float, axis_coef: float) -> n
 def hard_field_of_view(intr: Intrinsics, R, c, X) -> np.ndarray:
     """(N,) 0/1: the hard field-of-view test (positive depth, pixel inside the image), the
     same test as ``information.visibility_weight`` with ``sharpness=None``."""
-    uv, depth = project_points(intr, R, c, X)
+    return in_image(intr, *project_points(intr, R, c, X))
+
+
+def in_image(intr: Intrinsics, uv, depth) -> np.ndarray:
+    """(N,) 0/1: ``hard_field_of_view`` of points already projected: pixels (N, 2) [px] and
+    depths (N,) [scene units]."""
+    uv, depth = np.asarray(uv, dtype=float).reshape(-1, 2), np.asarray(depth).reshape(-1)
     inside = ((depth > 0) & (uv[:, 0] >= 0) & (uv[:, 0] <= intr.width) & (uv[:, 1] >= 0)
               & (uv[:, 1] <= intr.height))
     return inside.astype(float)
