@@ -201,13 +201,7 @@ class PointMap:
         self.measured.append(None if known else (R, center))
         self.image_ids.append(image_id)
         try:
-            for pid, (u, v) in observations.items():
-                if pid not in self.tracks:
-                    self._order[pid], self._ranks = self._ranks, self._ranks + 1
-                track = self.tracks.setdefault(pid, [])
-                if not track or track[-1][0] != k:  # seen twice in one image: counts once
-                    track.append((k, float(u), float(v)))
-            self._log.append(_flat_image(observations))
+            self._log.append(self._record(k, observations))
             entered = self._enter_new(observations)
             touched = self._touched(observations, k)
             n_dropped = self._refine() if touched is None else self._refine_points(touched)
@@ -219,6 +213,28 @@ class PointMap:
         return {"entered": entered, "dropped": n_dropped, "observed": len(observations),
                 "rms_px": self.last_rms_px,
                 "adjusted": self.n_points + n_dropped if touched is None else touched.size}
+
+    def _record(self, k: int, observations) -> tuple[np.ndarray, np.ndarray]:
+        """Append image ``k``'s observations to the tracks; its (T,) point ids and (T, 2)
+        pixels [px] (the ``_log`` entry)."""
+        tracks, order, rank = self.tracks, self._order, self._ranks
+        pids, pix = [], []
+        try:
+            for pid, (u, v) in observations.items():
+                fu, fv = float(u), float(v)
+                track = tracks.get(pid)
+                if track is None:
+                    tracks[pid] = [(k, fu, fv)]
+                    order[pid], rank = rank, rank + 1
+                elif track[-1][0] != k:  # seen twice in one image: counts once
+                    track.append((k, fu, fv))
+                else:
+                    continue
+                pids.append(pid)
+                pix.append((fu, fv))
+        finally:
+            self._ranks = rank
+        return np.array(pids, dtype=np.int64), np.array(pix, dtype=float).reshape(-1, 2)
 
     def visibility(self) -> VisibilityState:
         """The learned visibility model of the current points (``MapEvidence.state``)."""
@@ -315,19 +331,32 @@ class PointMap:
         """Ids not yet in the map, never dropped, with enough views and parallax; only
         those in ``fresh`` when given (the ids the last image observed: with fixed poses no
         other track changed since the last test)."""
-        in_map = set(self.ids.tolist())
         o = self.options
         cos_min = np.cos(np.radians(o.min_parallax_deg))
-        tracks = self.tracks
-        if fresh is not None:  # in the tracks' order (the map's order of entry)
-            fresh = sorted((p for p in fresh if p in tracks), key=self._order.__getitem__)
-        out = [pid for pid in (tracks if fresh is None else fresh)
-               if len(tracks[pid]) >= o.min_views and pid not in in_map
-               and pid not in self.dropped]
+        if fresh is not None:
+            out = self._fresh_candidates(fresh)
+        else:
+            in_map = set(self.ids.tolist())
+            out = [pid for pid, t in self.tracks.items() if len(t) >= o.min_views
+                   and pid not in in_map and pid not in self.dropped]
         if o.min_parallax_deg <= 0 or not out:
             return out
         return [pid for pid, c in zip(out, _min_cosines(self, out), strict=True)
                 if c <= cos_min]
+
+    def _fresh_candidates(self, fresh) -> list:
+        """The ids of ``fresh`` with a track of ``min_views`` or more, not in the map and
+        never dropped, in the tracks' order (of creation: of first entry in ``_log``)."""
+        f = np.unique(np.fromiter(fresh, np.int64))
+        if not self._log or not f.size:
+            return []
+        logged, first, counts = np.unique(np.concatenate([a for a, _ in self._log]),
+                                          return_index=True, return_counts=True)
+        at = np.minimum(np.searchsorted(logged, f), logged.size - 1)
+        ok = (logged[at] == f) & (counts[at] >= self.options.min_views)
+        ok &= ~np.isin(f, self.ids) & ~np.isin(f, np.fromiter(self.dropped, np.int64,
+                                                                len(self.dropped)))
+        return f[ok][np.argsort(first[at[ok]], kind="stable")].tolist()
 
     def _dense(self, ids) -> tuple[list, list]:
         """Per image, (N, 2) pixels (NaN where unseen) and (N,) masks of the points ``ids``."""
@@ -519,13 +548,6 @@ def _keep(pmap: PointMap, L, worst) -> np.ndarray:
     keep[bad] = False
     return keep
 
-
-def _flat_image(observations) -> tuple[np.ndarray, np.ndarray]:
-    """(T,) point ids and (T, 2) pixels [px] of one image's observations."""
-    pid = np.fromiter(observations, np.int64, len(observations))
-    uv = np.array([(float(u), float(v)) for u, v in observations.values()],
-                  dtype=float).reshape(-1, 2)
-    return pid, uv
 
 
 def _min_cosines(pmap: PointMap, ids) -> np.ndarray:
