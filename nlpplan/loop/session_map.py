@@ -26,8 +26,11 @@ with its camera, and each image's information in the priors is ``J^T J / sigma_k
 with its own noise (the adjustment itself is unweighted). Estimated poses (gtsam) take
 one camera and one noise for all images.
 
-Memory: the adjustment works on dense (images x map points) arrays, built afresh at each
-update: ``O(I N)`` per image added.
+Work and memory: with known poses (``MapOptions.sparse``, the default) the adjustment, the
+priors, the outlier test and the triangulation of new points work on the flat observations
+(``loop.map_adjust``; the map keeps each image's observations as arrays beside the tracks):
+``O(observations)`` per update. ``sparse`` False (the reference) and measured poses build
+dense (images x map points) arrays: ``O(I N)``.
 
 Incremental updates (``MapOptions.full_every`` > 1, known poses): with the poses fixed every
 point's adjustment is its own problem (no point couples to another: the BA graph has no
@@ -79,8 +82,9 @@ class MapOptions:
         observations (``loop.map_adjust``: work proportional to the observations, the same
         iteration as ``bundle_adjust``); False: ``bundle_adjust`` on dense (images x points)
         arrays (the reference; the same maps to rounding).
-    compiled : evaluate the adjustment's projections and the priors' view information in
-        compiled C (``codegen.kernels.pointwise``: the same formulas, many points per
+    compiled : evaluate the map's projections (the adjustment, the priors: their
+        Jacobians, or ``sparse`` False the view information; the outlier and in-view tests)
+        in compiled C (``codegen.kernels.pointwise``: the same formulas, many points per
         instruction) instead of CasADi's virtual machine; without a compiler, or if it fails,
         the virtual machine with one warning.
     visibility_every : the learned visibility model's global weights are refit every this

@@ -648,10 +648,13 @@ class SessionConfig(_Section):
         plan is on exactly the map's points).
     full_every : int
         The whole map is adjusted every this many images; in between only the points the
-        image observed (``loop.session_map``, known poses); 1: after every image.
+        image observed (``loop.session_map``, known poses); 1: after every image. Default
+        10 (the maps agree with those adjusted in full after every image to about 1e-10,
+        benchmarks/incremental_map.md).
     compiled_map : bool
-        The map's adjustment projects and builds priors in compiled C
-        (``codegen.kernels.pointwise``) instead of CasADi's virtual machine.
+        The map's projections (its adjustment, priors, outlier and in-view tests) run in
+        compiled C (``codegen.kernels.pointwise``) instead of CasADi's virtual machine;
+        without a C compiler, CasADi's with one warning. Default true.
     visibility_every : int
         With ``visibility.model: learned`` the model's global weights are refit from the
         map every this many images, >= 1 (``loop.map_evidence``; each point's parameters
@@ -668,8 +671,8 @@ class SessionConfig(_Section):
     max_reprojection_px: float | None = _field(4.0, _number(gt=0, optional=True))
     bucket_base: int = _field(256, _integer(ge=1, le=MAX_POINTS))
     bucket_growth: float = _field(2.0, _number(gt=1))
-    full_every: int = _field(1, _integer(ge=1))
-    compiled_map: bool = _field(False, _boolean)
+    full_every: int = _field(10, _integer(ge=1))
+    compiled_map: bool = _field(True, _boolean)
     visibility_every: int = _field(1, _integer(ge=1))
     visibility_min_pairs: int = _field(100, _integer(ge=1))
 
