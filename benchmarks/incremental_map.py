@@ -165,10 +165,12 @@ def _report(wall, cpu, load, checks) -> None:
     for tag, t in wall.items():
         print(f"| {tag} | {min(t):.3f} | {statistics.median(t):.3f} | {max(t):.3f} | "
               f"{sum(t):.1f} | {statistics.median(cpu[tag]):.3f} |")
-    first = next(iter(wall))
-    for tag in wall:
-        ratio = np.median(np.array(wall[first]) / np.array(wall[tag]))
-        print(f"- median per-image ratio {first} / {tag}: {ratio:.1f}x")
+    refs = [tag for tag in wall if tag.startswith("before")] or [next(iter(wall))]
+    for ref in refs:  # per image, the reference's time over each path's
+        print(f"\nper-image ratio {ref} / path, min / median:")
+        for tag in wall:
+            r = np.array(wall[ref][1:]) / np.array(wall[tag][1:])  # image 0: an empty map
+            print(f"- {tag}: {r.min():.1f}x / {np.median(r):.1f}x")
     print("\nequivalence (after image k):")
     for k, c in checks:
         print(f"- {k}: {c}")

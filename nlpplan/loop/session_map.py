@@ -205,7 +205,7 @@ class PointMap:
         self.measured.append(None if known else (R, center))
         self.image_ids.append(image_id)
         try:
-            self._log.append(self._record(k, observations))
+            self._log.append(_record(self, k, observations))
             entered = self._enter_new(observations)
             touched = self._touched(observations, k)
             n_dropped = self._refine() if touched is None else self._refine_points(touched)
@@ -217,28 +217,6 @@ class PointMap:
         return {"entered": entered, "dropped": n_dropped, "observed": len(observations),
                 "rms_px": self.last_rms_px,
                 "adjusted": self.n_points + n_dropped if touched is None else touched.size}
-
-    def _record(self, k: int, observations) -> tuple[np.ndarray, np.ndarray]:
-        """Append image ``k``'s observations to the tracks; its (T,) point ids and (T, 2)
-        pixels [px] (the ``_log`` entry)."""
-        tracks, order, rank = self.tracks, self._order, self._ranks
-        pids, pix = [], []
-        try:
-            for pid, (u, v) in observations.items():
-                fu, fv = float(u), float(v)
-                track = tracks.get(pid)
-                if track is None:
-                    tracks[pid] = [(k, fu, fv)]
-                    order[pid], rank = rank, rank + 1
-                elif track[-1][0] != k:  # seen twice in one image: counts once
-                    track.append((k, fu, fv))
-                else:
-                    continue
-                pids.append(pid)
-                pix.append((fu, fv))
-        finally:
-            self._ranks = rank
-        return np.array(pids, dtype=np.int64), np.array(pix, dtype=float).reshape(-1, 2)
 
     def visibility(self) -> VisibilityState:
         """The learned visibility model of the current points (``MapEvidence.state``)."""
@@ -260,39 +238,6 @@ class PointMap:
 
     def _projections(self, views):
         return self._cams.projections([self.cameras[k] for k in views])
-
-    def _view_functions(self, views) -> list:
-        """Per image of ``views``, its projection (compiled, else CasADi's)."""
-        fs = self._projections(views)
-        return fs if fs is not None else _view_projections(None, [self.cameras[k] for k in
-                                                                  views], len(views))
-
-    def _flat(self, ids) -> tuple[Observations, list]:
-        """The observations of the points ``ids`` (indices into ``ids``) in the images
-        that observed any of them (view indices into the returned list of images)."""
-        ids = np.asarray(ids, dtype=np.int64)
-        if not self._log or not ids.size:
-            return Observations.of([], [], np.zeros((0, 2)), ids.size, 0), []
-        pid = np.concatenate([a for a, _ in self._log])
-        uv = np.concatenate([b for _, b in self._log])
-        img = np.repeat(np.arange(len(self._log)), [a.size for a, _ in self._log])
-        order = np.argsort(ids, kind="stable")
-        at = np.minimum(np.searchsorted(ids[order], pid), ids.size - 1)
-        hit = ids[order][at] == pid
-        used = np.unique(img[hit])
-        return Observations.of(order[at[hit]], np.searchsorted(used, img[hit]), uv[hit],
-                               ids.size, used.size), used.tolist()
-
-    def _adjust_flat(self, idx) -> tuple[np.ndarray, dict, np.ndarray, np.ndarray]:
-        """Known poses, ``options.sparse``: the map points ``idx`` adjusted over every
-        observation (``map_adjust``); their points, the adjustment's info, priors and the
-        keep test (``_keep``)."""
-        obs, used = self._flat(self.ids[idx])
-        fs = self._view_functions(used)
-        Rs, cs = [self.rotations[j] for j in used], [self.centres[j] for j in used]
-        X, info = adjust_points(fs, Rs, cs, obs, self.points[idx])
-        L, worst = finish(fs, Rs, cs, obs, X, [self.sigmas[j] for j in used])
-        return X, info, L, _keep(self, L, worst)
 
     def _project(self, k: int, X) -> np.ndarray:
         """Pixels (N, 2) of the points ``X`` in image ``k``."""
@@ -319,9 +264,9 @@ class PointMap:
         new = self.ids.size - self.prior.shape[0]  # entered now (observed: all in idx)
         self.prior = np.vstack([self.prior, np.zeros((new, 6))])
         if self.options.sparse:
-            X, info, L, keep = self._adjust_flat(idx)
+            X, info, L, keep = _adjust_flat(self, idx)
         else:
-            X, info, L, keep = self._adjust_dense(idx)
+            X, info, L, keep = _adjust_dense(self, idx)
         self.points[idx], self.prior[idx] = X, L
         gone = idx[~keep]
         self.dropped.update(int(p) for p in self.ids[gone])
@@ -338,7 +283,7 @@ class PointMap:
         o = self.options
         cos_min = np.cos(np.radians(o.min_parallax_deg))
         if fresh is not None:
-            out = self._fresh_candidates(fresh)
+            out = _fresh_candidates(self, fresh)
         else:
             in_map = set(self.ids.tolist())
             out = [pid for pid, t in self.tracks.items() if len(t) >= o.min_views
@@ -347,20 +292,6 @@ class PointMap:
             return out
         return [pid for pid, c in zip(out, _min_cosines(self, out), strict=True)
                 if c <= cos_min]
-
-    def _fresh_candidates(self, fresh) -> list:
-        """The ids of ``fresh`` with a track of ``min_views`` or more, not in the map and
-        never dropped, in the tracks' order (of creation: of first entry in ``_log``)."""
-        f = np.unique(np.fromiter(fresh, np.int64))
-        if not self._log or not f.size:
-            return []
-        logged, first, counts = np.unique(np.concatenate([a for a, _ in self._log]),
-                                          return_index=True, return_counts=True)
-        at = np.minimum(np.searchsorted(logged, f), logged.size - 1)
-        ok = (logged[at] == f) & (counts[at] >= self.options.min_views)
-        ok &= ~np.isin(f, self.ids) & ~np.isin(f, np.fromiter(self.dropped, np.int64,
-                                                                len(self.dropped)))
-        return f[ok][np.argsort(first[at[ok]], kind="stable")].tolist()
 
     def _dense(self, ids) -> tuple[list, list]:
         """Per image, (N, 2) pixels (NaN where unseen) and (N,) masks of the points ``ids``."""
@@ -382,36 +313,12 @@ class PointMap:
         cand = self._candidates(fresh if fixed else None)
         if not cand:
             return 0
-        X, ok = self._triangulate(cand)
+        X, ok = _triangulate(self, cand)
         cand = np.asarray(cand, dtype=np.int64)
         self.dropped.update(int(p) for p in cand[~ok])
         self.ids = np.concatenate([self.ids, cand[ok]])
         self.points = np.vstack([self.points, X[ok]])
         return int(ok.sum())
-
-    def _triangulate(self, cand) -> tuple[np.ndarray, np.ndarray]:
-        """The tracks ``cand`` triangulated from every image that observed them, and
-        which are finite and in front of each of those images (the depth
-        ``z_c . (X - p)`` of ``camera.project``)."""
-        if self.options.sparse and all(m is None for m in self.measured):
-            obs, used = self._flat(cand)
-            Rs, cs = [self.rotations[k] for k in used], [self.centres[k] for k in used]
-            X = triangulate_points([self.cameras[k] for k in used],
-                                   self._view_functions(used), Rs, cs, obs)
-            ok = np.all(np.isfinite(X), axis=1)
-            behind = np.bincount(obs.point, weights=~(depths(Rs, cs, obs, X) > 0),
-                                 minlength=obs.n)
-            return X, ok & (behind == 0)
-        obs, masks = self._dense(cand)
-        used = [k for k in range(len(self.centres)) if masks[k].any()]
-        X = triangulate([self.cameras[k] for k in used], [self.rotations[k] for k in used],
-                        [self.centres[k] for k in used], [obs[k] for k in used],
-                        [masks[k] for k in used], projection=self._projections(used))
-        ok = np.all(np.isfinite(X), axis=1)
-        for k in used:
-            depth = (X - np.asarray(self.centres[k])) @ np.asarray(self.rotations[k])[2]
-            ok &= ~masks[k] | (depth > 0)
-        return X, ok
 
     def _refine(self) -> int:
         """Bundle adjustment of every map point over every observation, outliers dropped,
@@ -424,26 +331,13 @@ class PointMap:
             X, info, L = self._full_adjustment(obs, masks)
             keep = _inliers(self, X, L, list(range(len(self.centres))), obs, masks)
         elif self.options.sparse:
-            X, info, L, keep = self._adjust_flat(np.arange(self.ids.size))
+            X, info, L, keep = _adjust_flat(self, np.arange(self.ids.size))
         else:
-            X, info, L, keep = self._adjust_dense(np.arange(self.ids.size))
+            X, info, L, keep = _adjust_dense(self, np.arange(self.ids.size))
         self.dropped.update(int(p) for p in self.ids[~keep])
         self.ids, self.points, self.prior = self.ids[keep], X[keep], L[keep]
         self.last_rms_px = float(info["rms_px"])
         return int((~keep).sum())
-
-    def _adjust_dense(self, idx) -> tuple[np.ndarray, dict, np.ndarray, np.ndarray]:
-        """``_adjust_flat`` with ``bundle_adjust`` on dense arrays (the images that
-        observed any of the points)."""
-        obs, masks = self._dense(self.ids[idx].tolist())
-        used = [j for j in range(len(self.centres)) if masks[j].any()]
-        Rs, cs = [self.rotations[j] for j in used], [self.centres[j] for j in used]
-        obs, masks = [obs[j] for j in used], [masks[j] for j in used]
-        X, info = bundle_adjust([self.cameras[j] for j in used], Rs, cs, obs, masks,
-                                self.points[idx], underdetermined="keep",
-                                projection=self._projections(used))
-        L = self._information(X, masks, used)
-        return X, info, L, _inliers(self, X, L, used, obs, masks)
 
     def _full_adjustment(self, obs, masks):
         """Points and measured poses jointly (``gtsam_ba.FullBundleAdjustment``); the
@@ -459,6 +353,120 @@ class PointMap:
             if self.measured[j] is not None:
                 self.rotations[j], self.centres[j] = R, c
         return X, info, ba.last["information"]
+
+
+def _record(pmap: PointMap, k: int, observations) -> tuple[np.ndarray, np.ndarray]:
+    """Append image ``k``'s observations to the tracks; its (T,) point ids and (T, 2)
+    pixels [px] (the ``_log`` entry)."""
+    tracks, order, rank = pmap.tracks, pmap._order, pmap._ranks
+    pids, pix = [], []
+    try:
+        for pid, (u, v) in observations.items():
+            fu, fv = float(u), float(v)
+            track = tracks.get(pid)
+            if track is None:
+                tracks[pid] = [(k, fu, fv)]
+                order[pid], rank = rank, rank + 1
+            elif track[-1][0] != k:  # seen twice in one image: counts once
+                track.append((k, fu, fv))
+            else:
+                continue
+            pids.append(pid)
+            pix.append((fu, fv))
+    finally:
+        pmap._ranks = rank
+    return np.array(pids, dtype=np.int64), np.array(pix, dtype=float).reshape(-1, 2)
+
+
+def _view_functions(pmap: PointMap, views) -> list:
+    """Per image of ``views``, its projection (compiled, else CasADi's)."""
+    fs = pmap._projections(views)
+    return fs if fs is not None else _view_projections(None, [pmap.cameras[k] for k in
+                                                              views], len(views))
+
+
+def _flat(pmap: PointMap, ids) -> tuple[Observations, list]:
+    """The observations of the points ``ids`` (indices into ``ids``) in the images
+    that observed any of them (view indices into the returned list of images)."""
+    ids = np.asarray(ids, dtype=np.int64)
+    if not pmap._log or not ids.size:
+        return Observations.of([], [], np.zeros((0, 2)), ids.size, 0), []
+    pid = np.concatenate([a for a, _ in pmap._log])
+    uv = np.concatenate([b for _, b in pmap._log])
+    img = np.repeat(np.arange(len(pmap._log)), [a.size for a, _ in pmap._log])
+    order = np.argsort(ids, kind="stable")
+    at = np.minimum(np.searchsorted(ids[order], pid), ids.size - 1)
+    hit = ids[order][at] == pid
+    used = np.unique(img[hit])
+    return Observations.of(order[at[hit]], np.searchsorted(used, img[hit]), uv[hit],
+                           ids.size, used.size), used.tolist()
+
+
+def _adjust_flat(pmap: PointMap, idx) -> tuple[np.ndarray, dict, np.ndarray, np.ndarray]:
+    """Known poses, ``options.sparse``: the map points ``idx`` adjusted over every
+    observation (``map_adjust``); their points, the adjustment's info, priors and the
+    keep test (``_keep``)."""
+    obs, used = _flat(pmap, pmap.ids[idx])
+    fs = _view_functions(pmap, used)
+    Rs, cs = [pmap.rotations[j] for j in used], [pmap.centres[j] for j in used]
+    X, info = adjust_points(fs, Rs, cs, obs, pmap.points[idx])
+    L, worst = finish(fs, Rs, cs, obs, X, [pmap.sigmas[j] for j in used])
+    return X, info, L, _keep(pmap, L, worst)
+
+
+def _adjust_dense(pmap: PointMap, idx) -> tuple[np.ndarray, dict, np.ndarray, np.ndarray]:
+    """``_adjust_flat`` with ``bundle_adjust`` on dense arrays (the images that
+    observed any of the points)."""
+    obs, masks = pmap._dense(pmap.ids[idx].tolist())
+    used = [j for j in range(len(pmap.centres)) if masks[j].any()]
+    Rs, cs = [pmap.rotations[j] for j in used], [pmap.centres[j] for j in used]
+    obs, masks = [obs[j] for j in used], [masks[j] for j in used]
+    X, info = bundle_adjust([pmap.cameras[j] for j in used], Rs, cs, obs, masks,
+                            pmap.points[idx], underdetermined="keep",
+                            projection=pmap._projections(used))
+    L = pmap._information(X, masks, used)
+    return X, info, L, _inliers(pmap, X, L, used, obs, masks)
+
+
+def _triangulate(pmap: PointMap, cand) -> tuple[np.ndarray, np.ndarray]:
+    """The tracks ``cand`` triangulated from every image that observed them, and
+    which are finite and in front of each of those images (the depth
+    ``z_c . (X - p)`` of ``camera.project``)."""
+    if pmap.options.sparse and all(m is None for m in pmap.measured):
+        obs, used = _flat(pmap, cand)
+        Rs, cs = [pmap.rotations[k] for k in used], [pmap.centres[k] for k in used]
+        X = triangulate_points([pmap.cameras[k] for k in used],
+                               _view_functions(pmap, used), Rs, cs, obs)
+        ok = np.all(np.isfinite(X), axis=1)
+        behind = np.bincount(obs.point, weights=~(depths(Rs, cs, obs, X) > 0),
+                             minlength=obs.n)
+        return X, ok & (behind == 0)
+    obs, masks = pmap._dense(cand)
+    used = [k for k in range(len(pmap.centres)) if masks[k].any()]
+    X = triangulate([pmap.cameras[k] for k in used], [pmap.rotations[k] for k in used],
+                    [pmap.centres[k] for k in used], [obs[k] for k in used],
+                    [masks[k] for k in used], projection=pmap._projections(used))
+    ok = np.all(np.isfinite(X), axis=1)
+    for k in used:
+        depth = (X - np.asarray(pmap.centres[k])) @ np.asarray(pmap.rotations[k])[2]
+        ok &= ~masks[k] | (depth > 0)
+    return X, ok
+
+
+def _fresh_candidates(pmap: PointMap, fresh) -> list:
+    """The ids of ``fresh`` with a track of ``min_views`` or more, not in the map and
+    never dropped, in the tracks' order (of creation: of first entry in ``_log``)."""
+    f = np.unique(np.fromiter(fresh, np.int64))
+    if not pmap._log or not f.size:
+        return []
+    logged, first, counts = np.unique(np.concatenate([a for a, _ in pmap._log]),
+                                      return_index=True, return_counts=True)
+    at = np.minimum(np.searchsorted(logged, f), logged.size - 1)
+    ok = (logged[at] == f) & (counts[at] >= pmap.options.min_views)
+    ok &= ~np.isin(f, pmap.ids) & ~np.isin(f, np.fromiter(pmap.dropped, np.int64,
+                                                            len(pmap.dropped)))
+    return f[ok][np.argsort(first[at[ok]], kind="stable")].tolist()
+
 
 def reprojection_rms(pmap: PointMap, X: np.ndarray, ids) -> float:
     """RMS [px] over every observation in ``pmap`` of the points ``ids`` placed at ``X``
