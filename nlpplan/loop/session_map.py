@@ -356,26 +356,28 @@ class PointMap:
 
 
 def _record(pmap: PointMap, k: int, observations) -> tuple[np.ndarray, np.ndarray]:
-    """Append image ``k``'s observations to the tracks; its (T,) point ids and (T, 2)
-    pixels [px] (the ``_log`` entry)."""
-    tracks, order, rank = pmap.tracks, pmap._order, pmap._ranks
-    pids, pix = [], []
+    """Append image ``k``'s observations (a mapping: one entry per point id) to the tracks;
+    its (T,) point ids and (T, 2) pixels [px] (the ``_log`` entry)."""
+    keys = list(observations)
     try:
-        for pid, (u, v) in observations.items():
-            fu, fv = float(u), float(v)
+        uv = np.array(list(observations.values()), dtype=float).reshape(len(keys), -1) \
+            if keys else np.zeros((0, 2))
+    except (TypeError, ValueError):
+        uv = None
+    if uv is None or uv.shape[1:] != (2,):
+        raise SessionError("observations must map each point id to one pixel (u, v) [px]")
+    tracks, order, rank = pmap.tracks, pmap._order, pmap._ranks
+    try:
+        for pid, u, v in zip(keys, uv[:, 0].tolist(), uv[:, 1].tolist(), strict=True):
             track = tracks.get(pid)
             if track is None:
-                tracks[pid] = [(k, fu, fv)]
+                tracks[pid] = [(k, u, v)]
                 order[pid], rank = rank, rank + 1
-            elif track[-1][0] != k:  # seen twice in one image: counts once
-                track.append((k, fu, fv))
             else:
-                continue
-            pids.append(pid)
-            pix.append((fu, fv))
+                track.append((k, u, v))
     finally:
         pmap._ranks = rank
-    return np.array(pids, dtype=np.int64), np.array(pix, dtype=float).reshape(-1, 2)
+    return np.array(keys, dtype=np.int64).reshape(-1), uv
 
 
 def _view_functions(pmap: PointMap, views) -> list:

@@ -13,7 +13,7 @@ import pytest
 from nlpplan.app.config import load_config
 from nlpplan.app.options import session_from_config
 from nlpplan.app.replay import image_keypoints
-from nlpplan.errors import SceneError
+from nlpplan.errors import SceneError, SessionError
 from nlpplan.estimation import bundle_adjust, simulate_image, triangulate
 from nlpplan.loop.map_adjust import (
     Observations,
@@ -174,3 +174,15 @@ def test_session_maps_on_flat_and_dense_arrays_are_equal():
             assert np.max(np.linalg.norm(a.prior - b.prior, axis=1)
                           / np.linalg.norm(a.prior, axis=1)) <= 1e-9
     assert a.n_points > 1000 and a.dropped == b.dropped
+
+
+def test_an_image_with_a_bad_pixel_is_refused_whole():
+    """``PointMap.add`` refuses observations that are not one (u, v) per point id, and
+    the map keeps no trace of the image (tracks, flat log, cameras)."""
+    m = PointMap(OPENCV, 1.0)
+    m.add("a", np.eye(3), np.zeros(3), {1: (300.0, 200.0), 2: np.array([310.0, 210.0])})
+    for bad in ({1: (301.0, 201.0, 1.0)}, {1: (301.0,), 2: (1.0, 2.0)}, {3: "uv"}):
+        with pytest.raises(SessionError, match=r"one pixel \(u, v\)"):
+            m.add("b", np.eye(3), np.ones(3), bad)
+        assert m.tracks == {1: [(0, 300.0, 200.0)], 2: [(0, 310.0, 210.0)]}
+        assert len(m._log) == len(m.cameras) == len(m.centres) == 1
