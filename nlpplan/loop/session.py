@@ -435,19 +435,39 @@ def _check_image(session, image_id, R, center, observations):
     if not isinstance(observations, Mapping):
         raise SessionError("observations must be a mapping point id -> (u, v) [px], got "
                            f"{type(observations).__name__}")
-    obs = {}
-    for pid, uv in observations.items():
+    return R, center, _checked_observations(observations)
+
+
+def _checked_observations(observations: Mapping) -> dict:
+    """``{int id: (2,) float pixel}`` of an image's keypoints, every id and pixel checked:
+    all at once, then one by one only to name the first bad entry."""
+    keys, values = list(observations), list(observations.values())
+    kinds = set(map(type, keys))
+    ok = all(issubclass(t, (int, np.integer)) and not issubclass(t, (bool, np.bool_))
+             for t in kinds)
+    try:
+        ids = np.array([int(p) for p in keys] if ok else [], dtype=np.int64)
+        uv = np.array(values, dtype=float).reshape(len(keys), -1) if keys else \
+            np.zeros((0, 2))
+        ok = ok and uv.shape[1] == 2 and bool(np.all(np.isfinite(uv)))
+    except (OverflowError, TypeError, ValueError):
+        ok = False
+    if ok:
+        return dict(zip(ids.tolist(), uv, strict=True))
+    for pid, value in zip(keys, values, strict=True):  # the first bad entry, named
         if isinstance(pid, bool) or not isinstance(pid, (int, np.integer)):
             raise SessionError(f"observations: point ids must be integers, got {pid!r}")
         if not POINT_ID_MIN <= int(pid) <= POINT_ID_MAX:
             raise SessionError(f"observations: point id {int(pid)} is outside the 64-bit "
                                f"signed range [-2^63, 2^63 - 1] the map stores ids in")
-        a = np.asarray(uv, dtype=float)
+        try:
+            a = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            a = np.zeros(0)
         if a.shape != (2,) or not np.all(np.isfinite(a)):
             raise SessionError(f"observations[{pid}] must be a finite pixel (u, v) [px], "
-                               f"got {uv!r}")
-        obs[int(pid)] = a
-    return R, center, obs
+                               f"got {value!r}")
+    raise SessionError("observations must map point ids to finite pixels (u, v) [px]")
 
 
 def _rig_camera(rig, camera, R, center):

@@ -186,3 +186,27 @@ def test_an_image_with_a_bad_pixel_is_refused_whole():
             m.add("b", np.eye(3), np.ones(3), bad)
         assert m.tracks == {1: [(0, 300.0, 200.0)], 2: [(0, 310.0, 210.0)]}
         assert len(m._log) == len(m.cameras) == len(m.centres) == 1
+
+
+@pytest.mark.parametrize("bad,match", [
+    ({5: (1.0, 2.0), True: (1.0, 2.0)}, "point ids must be integers, got True"),
+    ({5: (1.0, 2.0), np.bool_(True): (1.0, 2.0)}, "point ids must be integers"),
+    ({1: (1.0, 2.0), 2.0: (1.0, 2.0)}, "point ids must be integers, got 2.0"),
+    ({1: (1.0, 2.0), 2**63: (1.0, 2.0)}, r"point id 9223372036854775808 is outside"),
+    ({1: (1.0, 2.0), 7: (1.0, 2.0, 3.0)}, r"observations\[7\] must be a finite pixel"),
+    ({1: (1.0, 2.0), 7: "uv"}, r"observations\[7\] must be a finite pixel"),
+    ({1: (1.0, 2.0), 7: (np.inf, 2.0)}, r"observations\[7\] must be a finite pixel"),
+    ({1: [1.0, 2.0], 7: [[1.0, 2.0]]}, r"observations\[7\] must be a finite pixel"),
+])
+def test_session_keypoints_are_checked_all_at_once_and_named_one_by_one(bad, match):
+    """``Session.add_image``'s keypoint check (arrays first, then the first bad entry
+    named) refuses what the entry-by-entry check refused, with its message; good keypoints
+    keep their ids as ints and their pixels as floats."""
+    from nlpplan.loop.session import _checked_observations
+
+    with pytest.raises(SessionError, match=match):
+        _checked_observations(bad)
+    good = _checked_observations({np.int64(4): (1, 2), -3: np.array([0.5, 7.0])})
+    assert [type(k) for k in good] == [int, int] and list(good) == [4, -3]
+    np.testing.assert_array_equal(good[4], [1.0, 2.0])
+    assert good[-3].dtype == float and _checked_observations({}) == {}
