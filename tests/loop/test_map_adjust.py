@@ -13,6 +13,7 @@ import pytest
 from nlpplan.app.config import load_config
 from nlpplan.app.options import session_from_config
 from nlpplan.app.replay import image_keypoints
+from nlpplan.codegen import build
 from nlpplan.errors import SceneError, SessionError
 from nlpplan.estimation import bundle_adjust, simulate_image, triangulate
 from nlpplan.loop.map_adjust import (
@@ -150,16 +151,19 @@ def test_bad_observations_are_refused():
 
 
 @pytest.mark.slow
-def test_session_maps_on_flat_and_dense_arrays_are_equal():
-    """lund_door's first images (incremental and full updates, CasADi's projections): the
-    map on flat observations equals the one ``bundle_adjust`` builds on dense arrays after
-    every image: the same ids, points to 1e-9 of their distance to the first camera, priors
-    to 1e-9 relative, the same rms."""
+@pytest.mark.parametrize("compiled", [
+    False, pytest.param(True, marks=[pytest.mark.compiler, pytest.mark.skipif(
+        build.find_compiler() is None, reason="no C compiler on PATH")])])
+def test_session_maps_on_flat_and_dense_arrays_are_equal(compiled):
+    """lund_door's first images (incremental and full updates, CasADi's or the compiled
+    projections): the map on flat observations equals the one ``bundle_adjust`` builds on
+    dense arrays after every image: the same ids, points to 1e-9 of their distance to the
+    first camera, priors to 1e-9 relative, the same rms."""
     cfg = load_config(ROOT / "configs/lund_door.yaml")
     rec = read_model(cfg.scene.path)
     base = session_from_config(cfg).map
     maps = {s: PointMap(base.intrinsics, base.sigma, dataclasses.replace(
-        base.options, sparse=s, full_every=3, compiled=False)) for s in (True, False)}
+        base.options, sparse=s, full_every=3, compiled=compiled)) for s in (True, False)}
     for k in range(5):
         obs = image_keypoints(rec, k)
         infos = {s: m.add(rec.image_names[k], rec.rotations[k], rec.centres[k], obs)
