@@ -26,8 +26,11 @@ with its camera, and each image's information in the priors is ``J^T J / sigma_k
 with its own noise (the adjustment itself is unweighted). Estimated poses (gtsam) take
 one camera and one noise for all images.
 
-Memory: the adjustment works on dense (images x map points) arrays, built afresh at each
-update: ``O(I N)`` per image added.
+Work and memory: with known poses (``MapOptions.sparse``, the default) the adjustment, the
+priors, the outlier test and the triangulation of new points work on the flat observations
+(``loop.map_adjust``; the map keeps each image's observations as arrays beside the tracks):
+``O(observations)`` per update. ``sparse`` False (the reference) and measured poses build
+dense (images x map points) arrays: ``O(I N)``.
 
 Incremental updates (``MapOptions.full_every`` > 1, known poses): with the poses fixed every
 point's adjustment is its own problem (no point couples to another: the BA graph has no
@@ -47,7 +50,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from nlpplan.errors import SessionError
-from nlpplan.estimation import bundle_adjust, triangulate
+from nlpplan.estimation import _view_projections, bundle_adjust, triangulate
+from nlpplan.loop.map_adjust import (
+    Observations,
+    adjust_points,
+    depths,
+    finish,
+    triangulate_points,
+)
 from nlpplan.loop.map_cameras import MapCameras
 from nlpplan.loop.map_evidence import MapEvidence, VisibilityState
 from nlpplan.loop.sources import Views
@@ -68,8 +78,13 @@ class MapOptions:
     full_every : every this many images the whole map is adjusted; in between only the
         points the image observed (module notes: incremental updates). 1 (default): every
         image adjusts the whole map.
-    compiled : evaluate the adjustment's projections and the priors' view information in
-        compiled C (``codegen.kernels.pointwise``: the same formulas, many points per
+    sparse : known poses: the adjustment, the priors and the outlier test on flat
+        observations (``loop.map_adjust``: work proportional to the observations, the same
+        iteration as ``bundle_adjust``); False: ``bundle_adjust`` on dense (images x points)
+        arrays (the reference; the same maps to rounding).
+    compiled : evaluate the map's projections (the adjustment, the priors: their
+        Jacobians, or ``sparse`` False the view information; the outlier and in-view tests)
+        in compiled C (``codegen.kernels.pointwise``: the same formulas, many points per
         instruction) instead of CasADi's virtual machine; without a compiler, or if it fails,
         the virtual machine with one warning.
     visibility_every : the learned visibility model's global weights are refit every this
@@ -82,6 +97,7 @@ class MapOptions:
     min_parallax_deg: float = 1.0
     max_reprojection_px: float | None = 4.0
     full_every: int = 1
+    sparse: bool = True
     compiled: bool = False
     visibility_every: int = 1
     visibility_min_pairs: int = 100
@@ -148,6 +164,8 @@ class PointMap:
     # point id -> rank of its track's creation (the order of ``tracks``)
     _order: dict = field(init=False, repr=False, compare=False, default_factory=dict)
     _ranks: int = field(init=False, repr=False, compare=False, default=0)
+    # per image: (T,) point ids and (T, 2) pixels of its observations (the tracks, flat)
+    _log: list = field(init=False, repr=False, compare=False, default_factory=list)
     evidence: MapEvidence = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
@@ -187,12 +205,7 @@ class PointMap:
         self.measured.append(None if known else (R, center))
         self.image_ids.append(image_id)
         try:
-            for pid, (u, v) in observations.items():
-                if pid not in self.tracks:
-                    self._order[pid], self._ranks = self._ranks, self._ranks + 1
-                track = self.tracks.setdefault(pid, [])
-                if not track or track[-1][0] != k:  # seen twice in one image: counts once
-                    track.append((k, float(u), float(v)))
+            self._log.append(_record(self, k, observations))
             entered = self._enter_new(observations)
             touched = self._touched(observations, k)
             n_dropped = self._refine() if touched is None else self._refine_points(touched)
@@ -250,15 +263,10 @@ class PointMap:
             return 0
         new = self.ids.size - self.prior.shape[0]  # entered now (observed: all in idx)
         self.prior = np.vstack([self.prior, np.zeros((new, 6))])
-        obs, masks = self._dense(self.ids[idx].tolist())
-        used = [j for j in range(len(self.centres)) if masks[j].any()]
-        Rs, cs = [self.rotations[j] for j in used], [self.centres[j] for j in used]
-        obs, masks = [obs[j] for j in used], [masks[j] for j in used]
-        X, info = bundle_adjust([self.cameras[j] for j in used], Rs, cs, obs, masks,
-                                self.points[idx], underdetermined="keep",
-                                projection=self._projections(used))
-        L = self._information(X, masks, used)
-        keep = _inliers(self, X, L, used, obs, masks)
+        if self.options.sparse:
+            X, info, L, keep = _adjust_flat(self, idx)
+        else:
+            X, info, L, keep = _adjust_dense(self, idx)
         self.points[idx], self.prior[idx] = X, L
         gone = idx[~keep]
         self.dropped.update(int(p) for p in self.ids[gone])
@@ -272,15 +280,14 @@ class PointMap:
         """Ids not yet in the map, never dropped, with enough views and parallax; only
         those in ``fresh`` when given (the ids the last image observed: with fixed poses no
         other track changed since the last test)."""
-        in_map = set(self.ids.tolist())
         o = self.options
         cos_min = np.cos(np.radians(o.min_parallax_deg))
-        tracks = self.tracks
-        if fresh is not None:  # in the tracks' order (the map's order of entry)
-            fresh = sorted((p for p in fresh if p in tracks), key=self._order.__getitem__)
-        out = [pid for pid in (tracks if fresh is None else fresh)
-               if len(tracks[pid]) >= o.min_views and pid not in in_map
-               and pid not in self.dropped]
+        if fresh is not None:
+            out = _fresh_candidates(self, fresh)
+        else:
+            in_map = set(self.ids.tolist())
+            out = [pid for pid, t in self.tracks.items() if len(t) >= o.min_views
+                   and pid not in in_map and pid not in self.dropped]
         if o.min_parallax_deg <= 0 or not out:
             return out
         return [pid for pid, c in zip(out, _min_cosines(self, out), strict=True)
@@ -306,15 +313,7 @@ class PointMap:
         cand = self._candidates(fresh if fixed else None)
         if not cand:
             return 0
-        obs, masks = self._dense(cand)
-        used = [k for k in range(len(self.centres)) if masks[k].any()]
-        X = triangulate([self.cameras[k] for k in used], [self.rotations[k] for k in used],
-                        [self.centres[k] for k in used], [obs[k] for k in used],
-                        [masks[k] for k in used], projection=self._projections(used))
-        ok = np.all(np.isfinite(X), axis=1)
-        for k in used:  # in front: the depth z_c . (X - p) of camera.project
-            depth = (X - np.asarray(self.centres[k])) @ np.asarray(self.rotations[k])[2]
-            ok &= ~masks[k] | (depth > 0)
+        X, ok = _triangulate(self, cand)
         cand = np.asarray(cand, dtype=np.int64)
         self.dropped.update(int(p) for p in cand[~ok])
         self.ids = np.concatenate([self.ids, cand[ok]])
@@ -327,15 +326,14 @@ class PointMap:
         if not self.ids.size:
             return 0
         ids = self.ids.tolist()
-        obs, masks = self._dense(ids)
         if any(m is not None for m in self.measured):
+            obs, masks = self._dense(ids)
             X, info, L = self._full_adjustment(obs, masks)
+            keep = _inliers(self, X, L, list(range(len(self.centres))), obs, masks)
+        elif self.options.sparse:
+            X, info, L, keep = _adjust_flat(self, np.arange(self.ids.size))
         else:
-            X, info = bundle_adjust(list(self.cameras), self.rotations, self.centres, obs,
-                                    masks, self.points, underdetermined="keep",
-                                    projection=self._projections(range(len(self.centres))))
-            L = self._information(X, masks)
-        keep = _inliers(self, X, L, list(range(len(self.centres))), obs, masks)
+            X, info, L, keep = _adjust_dense(self, np.arange(self.ids.size))
         self.dropped.update(int(p) for p in self.ids[~keep])
         self.ids, self.points, self.prior = self.ids[keep], X[keep], L[keep]
         self.last_rms_px = float(info["rms_px"])
@@ -355,6 +353,122 @@ class PointMap:
             if self.measured[j] is not None:
                 self.rotations[j], self.centres[j] = R, c
         return X, info, ba.last["information"]
+
+
+def _record(pmap: PointMap, k: int, observations) -> tuple[np.ndarray, np.ndarray]:
+    """Append image ``k``'s observations (a mapping: one entry per point id) to the tracks;
+    its (T,) point ids and (T, 2) pixels [px] (the ``_log`` entry)."""
+    keys = list(observations)
+    try:
+        uv = np.array(list(observations.values()), dtype=float).reshape(len(keys), -1) \
+            if keys else np.zeros((0, 2))
+    except (TypeError, ValueError):
+        uv = None
+    if uv is None or uv.shape[1:] != (2,):
+        raise SessionError("observations must map each point id to one pixel (u, v) [px]")
+    tracks, order, rank = pmap.tracks, pmap._order, pmap._ranks
+    try:
+        for pid, u, v in zip(keys, uv[:, 0].tolist(), uv[:, 1].tolist(), strict=True):
+            track = tracks.get(pid)
+            if track is None:
+                tracks[pid] = [(k, u, v)]
+                order[pid], rank = rank, rank + 1
+            else:
+                track.append((k, u, v))
+    finally:
+        pmap._ranks = rank
+    return np.array(keys, dtype=np.int64).reshape(-1), uv
+
+
+def _view_functions(pmap: PointMap, views) -> list:
+    """Per image of ``views``, its projection (compiled, else CasADi's)."""
+    fs = pmap._projections(views)
+    return fs if fs is not None else _view_projections(None, [pmap.cameras[k] for k in
+                                                              views], len(views))
+
+
+def _flat(pmap: PointMap, ids) -> tuple[Observations, list]:
+    """The observations of the points ``ids`` (indices into ``ids``) in the images
+    that observed any of them (view indices into the returned list of images)."""
+    ids = np.asarray(ids, dtype=np.int64)
+    if not pmap._log or not ids.size:
+        return Observations.of([], [], np.zeros((0, 2)), ids.size, 0), []
+    pid = np.concatenate([a for a, _ in pmap._log])
+    uv = np.concatenate([b for _, b in pmap._log])
+    img = np.repeat(np.arange(len(pmap._log)), [a.size for a, _ in pmap._log])
+    order = np.argsort(ids, kind="stable")
+    at = np.minimum(np.searchsorted(ids[order], pid), ids.size - 1)
+    hit = ids[order][at] == pid
+    used = np.unique(img[hit])
+    return Observations.of(order[at[hit]], np.searchsorted(used, img[hit]), uv[hit],
+                           ids.size, used.size), used.tolist()
+
+
+def _adjust_flat(pmap: PointMap, idx) -> tuple[np.ndarray, dict, np.ndarray, np.ndarray]:
+    """Known poses, ``options.sparse``: the map points ``idx`` adjusted over every
+    observation (``map_adjust``); their points, the adjustment's info, priors and the
+    keep test (``_keep``)."""
+    obs, used = _flat(pmap, pmap.ids[idx])
+    fs = _view_functions(pmap, used)
+    Rs, cs = [pmap.rotations[j] for j in used], [pmap.centres[j] for j in used]
+    X, info = adjust_points(fs, Rs, cs, obs, pmap.points[idx])
+    L, worst = finish(fs, Rs, cs, obs, X, [pmap.sigmas[j] for j in used])
+    return X, info, L, _keep(pmap, L, worst)
+
+
+def _adjust_dense(pmap: PointMap, idx) -> tuple[np.ndarray, dict, np.ndarray, np.ndarray]:
+    """``_adjust_flat`` with ``bundle_adjust`` on dense arrays (the images that
+    observed any of the points)."""
+    obs, masks = pmap._dense(pmap.ids[idx].tolist())
+    used = [j for j in range(len(pmap.centres)) if masks[j].any()]
+    Rs, cs = [pmap.rotations[j] for j in used], [pmap.centres[j] for j in used]
+    obs, masks = [obs[j] for j in used], [masks[j] for j in used]
+    X, info = bundle_adjust([pmap.cameras[j] for j in used], Rs, cs, obs, masks,
+                            pmap.points[idx], underdetermined="keep",
+                            projection=pmap._projections(used))
+    L = pmap._information(X, masks, used)
+    return X, info, L, _inliers(pmap, X, L, used, obs, masks)
+
+
+def _triangulate(pmap: PointMap, cand) -> tuple[np.ndarray, np.ndarray]:
+    """The tracks ``cand`` triangulated from every image that observed them, and
+    which are finite and in front of each of those images (the depth
+    ``z_c . (X - p)`` of ``camera.project``)."""
+    if pmap.options.sparse and all(m is None for m in pmap.measured):
+        obs, used = _flat(pmap, cand)
+        Rs, cs = [pmap.rotations[k] for k in used], [pmap.centres[k] for k in used]
+        X = triangulate_points([pmap.cameras[k] for k in used],
+                               _view_functions(pmap, used), Rs, cs, obs)
+        ok = np.all(np.isfinite(X), axis=1)
+        behind = np.bincount(obs.point, weights=~(depths(Rs, cs, obs, X) > 0),
+                             minlength=obs.n)
+        return X, ok & (behind == 0)
+    obs, masks = pmap._dense(cand)
+    used = [k for k in range(len(pmap.centres)) if masks[k].any()]
+    X = triangulate([pmap.cameras[k] for k in used], [pmap.rotations[k] for k in used],
+                    [pmap.centres[k] for k in used], [obs[k] for k in used],
+                    [masks[k] for k in used], projection=pmap._projections(used))
+    ok = np.all(np.isfinite(X), axis=1)
+    for k in used:
+        depth = (X - np.asarray(pmap.centres[k])) @ np.asarray(pmap.rotations[k])[2]
+        ok &= ~masks[k] | (depth > 0)
+    return X, ok
+
+
+def _fresh_candidates(pmap: PointMap, fresh) -> list:
+    """The ids of ``fresh`` with a track of ``min_views`` or more, not in the map and
+    never dropped, in the tracks' order (of creation: of first entry in ``_log``)."""
+    f = np.unique(np.fromiter(fresh, np.int64))
+    if not pmap._log or not f.size:
+        return []
+    logged, first, counts = np.unique(np.concatenate([a for a, _ in pmap._log]),
+                                      return_index=True, return_counts=True)
+    at = np.minimum(np.searchsorted(logged, f), logged.size - 1)
+    ok = (logged[at] == f) & (counts[at] >= pmap.options.min_views)
+    ok &= ~np.isin(f, pmap.ids) & ~np.isin(f, np.fromiter(pmap.dropped, np.int64,
+                                                            len(pmap.dropped)))
+    return f[ok][np.argsort(first[at[ok]], kind="stable")].tolist()
+
 
 def reprojection_rms(pmap: PointMap, X: np.ndarray, ids) -> float:
     """RMS [px] over every observation in ``pmap`` of the points ``ids`` placed at ``X``
@@ -385,7 +499,7 @@ def _undo(pmap: PointMap, k: int, saved) -> None:
     """Forget image ``k`` (the last) and restore the map ``saved`` before it."""
     (pmap.rotations, pmap.centres, pmap.ids, pmap.points, pmap.prior, pmap.dropped,
      pmap.last_rms_px) = saved
-    for lst in (pmap.cameras, pmap.sigmas, pmap.measured, pmap.image_ids):
+    for lst in (pmap.cameras, pmap.sigmas, pmap.measured, pmap.image_ids, pmap._log):
         del lst[k:]
     for pid in [p for p, t in pmap.tracks.items() if t and t[-1][0] == k]:
         pmap.tracks[pid].pop()
@@ -427,19 +541,27 @@ def checked_sigma(pmap: PointMap, sigma) -> float:
 
 
 def _inliers(pmap: PointMap, X, L, views, obs, masks) -> np.ndarray:
-    """Which points keep: reprojection error within ``max_reprojection_px`` in every
-    image of ``views`` (indices) that observed them, and a positive definite prior."""
-    keep = np.ones(X.shape[0], dtype=bool)
+    """``_keep`` with the worst reprojection error over the images ``views`` (indices)
+    and their dense ``obs``, ``masks``."""
+    worst = np.zeros(X.shape[0])
     if pmap.options.max_reprojection_px is not None:
-        worst = np.zeros(X.shape[0])
         for k, o, m in zip(views, obs, masks, strict=True):
             uv = pmap._project(k, X)
             e = np.where(m, np.linalg.norm(uv - np.nan_to_num(o), axis=1), 0.0)
             worst = np.maximum(worst, e)
+    return _keep(pmap, L, worst)
+
+
+def _keep(pmap: PointMap, L, worst) -> np.ndarray:
+    """Which points keep: the worst reprojection error [px] of a point over its
+    observations within ``max_reprojection_px``, and a positive definite prior."""
+    keep = np.ones(L.shape[0], dtype=bool)
+    if pmap.options.max_reprojection_px is not None:
         keep &= ~(worst > pmap.options.max_reprojection_px)
     bad, _ = singular_points(L)
     keep[bad] = False
     return keep
+
 
 
 def _min_cosines(pmap: PointMap, ids) -> np.ndarray:
