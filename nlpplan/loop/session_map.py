@@ -61,7 +61,7 @@ from nlpplan.loop.map_adjust import (
 from nlpplan.loop.map_cameras import MapCameras
 from nlpplan.loop.map_evidence import MapEvidence, VisibilityState
 from nlpplan.loop.sources import Views
-from nlpplan.model.camera import Intrinsics, project_points
+from nlpplan.model.camera import Intrinsics
 from nlpplan.model.information import singular_points
 
 
@@ -474,10 +474,12 @@ def reprojection_rms(pmap: PointMap, X: np.ndarray, ids) -> float:
     """RMS [px] over every observation in ``pmap`` of the points ``ids`` placed at ``X``
     (N, 3); NaN without an observation (an empty map has no error, not a zero one)."""
     obs, masks = pmap._dense(list(ids))
+    X = np.asarray(X, dtype=float)
     total, count = 0.0, 0
-    for k in range(len(pmap.centres)):
-        uv, _ = project_points(pmap.cameras[k], pmap.rotations[k], pmap.centres[k], X)
-        r = uv[masks[k]] - obs[k][masks[k]]
+    for k in range(len(pmap.centres)):  # the map's projection (compiled when it is)
+        if not masks[k].any():
+            continue
+        r = pmap._project(k, X[masks[k]]) - obs[k][masks[k]]
         total += float(np.sum(r * r))
         count += int(masks[k].sum())
     return float(np.sqrt(total / count)) if count else float("nan")
