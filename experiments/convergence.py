@@ -1,0 +1,128 @@
+"""Convergence on real and aerial-type maps: iterations per continuation stage, status,
+hard C and time of ipopt, lm (exact) and lm (gauss-newton) on every shipped COLMAP config
+and on the generated aerial model (experiments/aerial_model.py) in two units: metres, and
+units of 40 m (a COLMAP model's scale is arbitrary; a plan must not depend on it).
+
+Run from the repository root:
+    python experiments/convergence.py [--aerial DIR] [--only NAME ...] > out.md
+``--aerial DIR``: where the aerial models and their configs are written (default
+/tmp/nlpplan-aerial). Costs are the planner's hard-visibility evaluation of the returned
+plan; iterations are summed over the continuation's stages (per stage in brackets).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # this checkout's nlpplan, not an installed one
+sys.path.insert(0, str(ROOT / "experiments"))
+
+from aerial_model import write_aerial_model  # noqa: E402
+
+from nlpplan.app.config import load_config  # noqa: E402
+from nlpplan.app.options import planner_options  # noqa: E402
+from nlpplan.app.scene import build_scene, visibility_model  # noqa: E402
+from nlpplan.planner import Planner, PlanCallbacks, prior_uncertainty  # noqa: E402
+from nlpplan.scenes.scene import interest_point  # noqa: E402
+
+SHIPPED = ("lund_door", "crane_mast", "crane_mast_relative")
+SOLVERS = {
+    "ipopt exact": ["solver.name=ipopt", "solver.hessian=exact"],
+    "lm exact": ["solver.name=lm", "solver.hessian=exact"],
+    "lm gauss-newton": ["solver.name=lm", "solver.hessian=gauss-newton"],
+}
+UNITS = {"aerial_m": 1.0, "aerial_u40": 40.0, "aerial_km": 1000.0, "aerial_cm": 0.01}
+
+
+def planner_and_data(cfg, goal, callbacks: PlanCallbacks | None = None):
+    """The run's planner (``cfg``'s visibility model) and data, as ``nlpplan run`` builds
+    them: the start camera's real rotation, the map's visibility fit."""
+    scene = build_scene(cfg)
+    options = planner_options(cfg, visibility_model=visibility_model(cfg, scene))
+    planner = Planner(options, scene.n_points, callbacks)
+    data = planner.data(scene.points, scene.prior, scene.history[-1],
+                        np.asarray(goal, float),
+                        interest_point(cfg.path.interest, scene.points),
+                        start_rotation=scene.history_rotations[-1],
+                        **scene.visibility_data())
+    return planner, data
+
+
+def aerial_config(folder: Path, name: str, unit: float) -> Path:
+    """Write the aerial model in ``unit`` [m] and its config (lund_door's, adapted: z up,
+    the goal 3 image spacings on along the last strip and 2 spacings across it, alpha
+    with alpha D(straight) = U_0 / 10); returns the config's path."""
+    model = folder / name
+    out = write_aerial_model(model, unit)
+    h = float(np.linalg.norm(out["centres"][-1] - out["centres"][-2]))
+    across = np.array([0.0, -1.0, 0.0])
+    goal = out["start"] + 3 * h * out["flight"] + 2 * h * across
+    cfg = folder / f"{name}.yaml"
+    cfg.write_text(
+        f"name: {name}\nseed: 0\ncamera: {{sigma: 1.0, up: [0, 0, 1]}}\n"
+        f"scene: {{kind: colmap, path: {model}}}\n"
+        f"path: {{goal: [{', '.join(repr(float(v)) for v in goal)}], waypoints: 4}}\n"
+        "cost: {alpha: 1.0, q: 2}\nbound: tight\n"
+        "solver: {name: lm, hessian: exact, max_iter: 200}\noutput: {figures: false}\n")
+    planner, data = planner_and_data(load_config(cfg), goal)
+    problem, _ = planner.problem_and_solver()
+    D = planner.evaluate(problem.straight_waypoints(data.start, goal), data)["path_cost"]
+    alpha = prior_uncertainty(data.prior6) / (10 * D)
+    cfg.write_text(cfg.read_text().replace("alpha: 1.0,", f"alpha: {alpha!r},"))
+    return cfg
+
+
+def run(cfg_path: Path, overrides: list[str], log: list | None = None) -> dict:
+    """One plan of the config with ``overrides``: hard C, straight hard C, iterations
+    (total and per stage), status, solve and wall time."""
+    cfg = load_config(cfg_path, overrides)
+    iteration = None if log is None else log.append
+    planner, data = planner_and_data(cfg, cfg.path.goal, PlanCallbacks(iteration=iteration))
+    t0 = time.perf_counter()
+    sol = planner.plan(data)
+    wall = time.perf_counter() - t0
+    problem, _ = planner.problem_and_solver()
+    hard = planner.evaluate(sol.w, data)["cost"]
+    straight = planner.evaluate(problem.straight_waypoints(data.start, data.goal), data)["cost"]
+    stages = [int(s["iterations"]) for s in sol.extra.get("continuation", [])]
+    return {"hard": hard, "straight": straight, "iterations": sol.iterations,
+            "stages": stages, "status": sol.status.value, "time": sol.solve_time_s,
+            "wall": wall, "w": np.asarray(sol.w, float)}
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--aerial", default="/tmp/nlpplan-aerial")
+    ap.add_argument("--only", nargs="*")
+    ap.add_argument("--solvers", nargs="*")
+    args = ap.parse_args(argv)
+    folder = Path(args.aerial)
+    folder.mkdir(parents=True, exist_ok=True)
+    configs = {n: ROOT / "configs" / f"{n}.yaml" for n in SHIPPED}
+    configs.update({n: aerial_config(folder, n, u) for n, u in UNITS.items()
+                    if not args.only or n in args.only})
+    print("| map | solver | hard C plan | hard C straight | plan/straight - 1 | iterations "
+          "(stages) | status | solve time [s] |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name, path in configs.items():
+        if args.only and name not in args.only:
+            continue
+        for solver, overrides in SOLVERS.items():
+            if args.solvers and solver not in args.solvers:
+                continue
+            r = run(path, overrides)
+            stages = "+".join(str(s) for s in r["stages"])
+            print(f"| {name} | {solver} | {r['hard']:.6g} | {r['straight']:.6g} | "
+                  f"{r['hard'] / r['straight'] - 1:+.3e} | {r['iterations']} ({stages}) | "
+                  f"{r['status']} | {r['time']:.2f} |")
+            sys.stdout.flush()
+
+
+if __name__ == "__main__":
+    main()
