@@ -247,15 +247,18 @@ class Ellipsoid:
         return self.project(pts)  # rounding only
 
 
-def projected_gradient(ell: Ellipsoid, x: np.ndarray, grad: np.ndarray) -> float:
+def projected_gradient(ell: Ellipsoid, x: np.ndarray, grad: np.ndarray,
+                       unit: np.ndarray | None = None) -> float:
     """Max-norm of the projected gradient ``(x - P(x - s grad)) / s`` for a step ``s`` that
     moves by ~``PROJECTED_GRADIENT_MOVE`` scene units: ``grad`` itself away from the
-    boundary, its part along the boundary on it."""
+    boundary, its part along the boundary on it. With ``unit`` (one per entry of ``x``),
+    the max-norm of ``unit`` times it: the gradient in the variables ``x / unit``."""
     gmax = float(np.max(np.abs(grad))) if grad.size else 0.0
     if gmax == 0.0 or not math.isfinite(gmax):
         return gmax
     s = PROJECTED_GRADIENT_MOVE * (1.0 + float(np.max(np.abs(x)))) / gmax
-    return float(np.max(np.abs(x - ell.project_flat(x - s * grad)))) / s
+    v = np.abs(x - ell.project_flat(x - s * grad)) / s
+    return float(np.max(v if unit is None else unit * v))
 
 
 class PoseSet:

@@ -677,6 +677,15 @@ class Problem(ABC):
                 costs.turn_measure_of_angle(self.shape.max_turn)
         return ub
 
+    def constraint_is_length(self) -> np.ndarray:
+        """Which rows of ``constraints`` are lengths [scene units] (the ellipsoid sums, the
+        hard obstacles), as opposed to the turn rows (an angle measure, last, with a finite
+        ``shape.max_turn``): ``solvers.units`` divides the lengths by the solve's length."""
+        rows = np.ones(self.n_constraints, dtype=bool)
+        if np.isfinite(self.shape.max_turn):
+            rows[self.n_constraints - (self.shape.n_cameras - 1):] = False
+        return rows
+
     @property
     def n_variables(self) -> int:
         """Length of the variable vector ``x = [w (3K); theta]``."""

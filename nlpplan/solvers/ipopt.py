@@ -33,6 +33,7 @@ from nlpplan.solvers.base import (
     with_warnings,
 )
 from nlpplan.solvers.iterations import Monitor
+from nlpplan.solvers.units import numeric_units, symbolic_units
 
 _STATUS = {
     "Solve_Succeeded": SolveStatus.SUCCESS,
@@ -80,19 +81,29 @@ class IpoptSolver(Solver):
         pr = problem
         w, p = pr.w_sym, pr.p_sym
         ps, s = pr.layout.solver_symbols(p)
-        # A compiled problem's objective is a compiled call (no derivatives: supplied below).
-        self._nlp = {"x": w, "p": ps, "f": s * pr.objective, "g": pr.e_expr}
+        # IPOPT solves in the unit-free variables x of ``solvers.units``: w = o + u x, the
+        # length rows of the constraints times gs.
+        x = ca.MX.sym("x", pr.n_variables)
+        o, u, gs = symbolic_units(pr, p)
+        # A compiled problem's objective is a compiled call (no derivatives: supplied below;
+        # a Function of its own, so the constraints' Jacobian never differentiates it).
+        f = ca.Function("f_w", [w, ps], [s * pr.objective])(o + u * x, ps)
+        e = ca.Function("e_w", [w, p], [pr.e_expr])(o + u * x, p)
+        self._nlp = {"x": x, "p": ps, "f": f, "g": gs * e}
         C, g = pr.gradient(w, p)
-        self._fns = {"grad_f": ca.Function("grad_f", [w, ps], [s * C, s * g],
+        grad_w = ca.Function("grad_w", [w, ps], [s * C, s * g])
+        fx, gx = grad_w(o + u * x, ps)
+        self._fns = {"grad_f": ca.Function("grad_f", [x, ps], [fx, u * gx],
                                            ["x", "p"], ["f", "grad_f_x"])}
         if self.hessian in ("gauss-newton", "exact"):
             lam_f = ca.MX.sym("lam_f")
             lam_g = ca.MX.sym("lam_g", pr.n_constraints)
             Hc = pr.constraint_hessian(w, p, lam_g)
             Hf = pr.gn_hessian if self.hessian == "gauss-newton" else pr.hessian
-            H = lam_f * s * Hf(w, p) + Hc
+            hess_w = ca.Function("hess_w", [w, ps, lam_f, lam_g], [lam_f * s * Hf(w, p) + Hc])
+            H = hess_w(o + u * x, ps, lam_f, gs * lam_g)
             self._fns["hess_lag"] = ca.Function(
-                "hess_lag", [w, ps, lam_f, lam_g], [ca.triu(H)],
+                "hess_lag", [x, ps, lam_f, lam_g], [ca.triu((u @ u.T) * H)],
                 ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
         # solver.options checked against IPOPT's and CasADi's own option lists, once
         self._backend = validate_solver_options("ipopt", self.config.options)
@@ -137,8 +148,13 @@ class IpoptSolver(Solver):
     def solve(self, data: ProblemData, w0=None, bound: float = math.inf,
               warm: SolveResult | None = None) -> SolveResult:
         w0, pd, c0, scale, args, use_warm = self.nlpsol_args(data, w0, bound, warm)
+        units = numeric_units(self.problem, data.start, data.goal)
+        args["x0"] = units.to_x(w0)
+        args["ubg"] = units.g_scale * args["ubg"]
+        if "lbx" in args:  # the pitch limits: angles, unit 1 and offset 0
+            args["lbx"], args["ubx"] = units.to_x(args["lbx"]), units.to_x(args["ubx"])
         solver = self._solver(use_warm)
-        self._monitor.reset(None, scale, self.on_iteration)
+        self._monitor.reset(None, scale, self.on_iteration, units.to_w)
         t0 = time.perf_counter()
         try:
             with casadi_warnings() as warned:
@@ -158,7 +174,8 @@ class IpoptSolver(Solver):
             status, text = SolveStatus.STOPPED, "stopped by the iteration callback"
         objs = list(stats.get("iterations", {}).get("obj", []))
         history = [o / scale for o in objs] if objs else [c0]
-        w = np.asarray(sol["x"]).ravel()
+        w = units.to_w(np.asarray(sol["x"]).ravel())
+        # the multipliers of the unit-free problem (a warm start's, of the same problem)
         extra = {"lam_g": np.asarray(sol["lam_g"]).ravel(),
                  "lam_x": np.asarray(sol["lam_x"]).ravel(), "warm": use_warm}
         return self.result(w, data, pd, status, with_warnings(text, warned),

@@ -68,15 +68,17 @@ class Monitor(ca.Callback):
         self.construct(f"{name}_monitor", {})
 
     def reset(self, time_limit: float | None = None, scale: float = 1.0,
-              callback: IterationCallback | None = None) -> None:
+              callback: IterationCallback | None = None, to_w=None) -> None:
         """Before a solve: ``scale`` the cost's (``C = f / scale``), the caller's
-        ``callback``."""
+        ``callback``, ``to_w`` the problem's variables of the solver's (``Units.to_w``;
+        None: the same)."""
         self.objs: list[float] = []
         self.deadline = None if time_limit is None else time.perf_counter() + time_limit
         self.timed_out = False
         self.stopped = False
         self.scale = float(scale)
         self.callback = callback
+        self.to_w = to_w
         self._x: np.ndarray | None = None
 
     def get_n_in(self):
@@ -98,6 +100,7 @@ class Monitor(ca.Callback):
         self.objs.append(float(arg[1]))
         if self.callback is not None:
             x = np.asarray(arg[0], dtype=float).ravel()
+            x = x if self.to_w is None else self.to_w(x)
             step = None if self._x is None else float(np.linalg.norm(x - self._x))
             self._x = x
             cost = self.objs[-1] / self.scale if math.isfinite(self.scale) else self.objs[-1]

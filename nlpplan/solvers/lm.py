@@ -56,6 +56,7 @@ from nlpplan.solvers.base import (
     raise_if_interrupted,
 )
 from nlpplan.solvers.iterations import IterationCallback, IterationInfo, ask_to_stop
+from nlpplan.solvers.units import numeric_units
 
 DAMPINGS = ("madsen-nielsen", "none")
 
@@ -364,10 +365,17 @@ class _Stopping:
     time_limit: float | None
     acceptable_tol: float
     xtol: float
+    unit: np.ndarray | None = None  # the variables' units (``solvers.units``), None: 1
+
+    def statistic(self, ell, x: np.ndarray, g: np.ndarray) -> float:
+        """The tests' projected gradient of ``C`` (``g = J^T r``: half the gradient) in
+        the unit-free variables ``x / unit``."""
+        return projected_gradient(ell, x, 2.0 * g, self.unit)
 
     def check(self, it: _Iterate, stat: float, t0: float):
         """``(status, message)`` when the loop ends at this iterate, else None. Relative to
-        ``|C|``: a criterion without a lower bound (d-opt) makes C negative."""
+        ``|C|``: a criterion without a lower bound (d-opt) makes C negative; ``stat`` is
+        ``statistic``."""
         size = abs(it.C)
         if stat <= self.tol * size:
             return SolveStatus.SUCCESS, (f"relative projected gradient {stat / size:.2e} "
@@ -440,7 +448,8 @@ def run_loop(model, rule, w0: np.ndarray, ell: Ellipsoid, stop: _Stopping,
     while True:
         stat = projected_gradient(ell, it.x, 2.0 * it.g)
         model.observe(stat)
-        ended = stop.check(it, stat, t0)
+        rel = stat if stop.unit is None else stop.statistic(ell, it.x, it.g)
+        ended = stop.check(it, rel, t0)
         if follow is not None and follow(it, stat):  # the returned iterate is seen too
             ended = ended or (SolveStatus.STOPPED, f"stopped by the iteration callback "
                                                    f"after {it.k} iterations")
@@ -460,7 +469,7 @@ def run_loop(model, rule, w0: np.ndarray, ell: Ellipsoid, stop: _Stopping,
             why = out[0]() if kind == "reject" else out[0]
             if why is None:
                 continue
-            return done(*stop.stalled(it, why, stat))
+            return done(*stop.stalled(it, why, rel))
         xt, Ct = out
         it.step = float(np.linalg.norm(xt - it.x))
         it.x = xt
@@ -480,7 +489,8 @@ def levenberg_marquardt(normal, cost, w0: np.ndarray, ell: Ellipsoid, *, max_ite
                         xtol: float = _DEFAULTS.xtol, hessian=None,
                         H0: np.ndarray | None = None, reuse: float = 0.0,
                         callback: IterationCallback | None = None,
-                        name: str = "lm", rule=None) -> LMOutcome:
+                        name: str = "lm", rule=None,
+                        unit: np.ndarray | None = None) -> LMOutcome:
     """Minimize ``C(w) = |r(w)|^2`` inside the ellipsoid ``ell``.
 
     Parameters
@@ -491,7 +501,7 @@ def levenberg_marquardt(normal, cost, w0: np.ndarray, ell: Ellipsoid, *, max_ite
     ell : the bound.
     max_iter : iterations (step attempts, accepted or not) before ``MAX_ITER``.
     tol : converged when the projected gradient of ``C`` is at most ``tol |C|``
-        [1 / scene unit] (relative first-order optimality).
+        (relative first-order optimality) in the variables ``w / unit``.
     time_limit : wall time [s] before ``TIME_LIMIT``, or None.
     damping : "madsen-nielsen" (LM, ``MadsenNielsen``) or "none" (Gauss-Newton with
         backtracking, ``LineSearch``).
@@ -508,6 +518,9 @@ def levenberg_marquardt(normal, cost, w0: np.ndarray, ell: Ellipsoid, *, max_ite
     callback : ``Solver.on_iteration`` (``iterations``): sees every iterate (``name`` the
         solver's); True (or a KeyboardInterrupt) ends the loop with ``STOPPED``.
     rule : a step rule instead of ``damping``'s (``trust_region.TrustRegion``).
+    unit : the variables' units (``solvers.units.Units.unit``: the start-goal distance
+        for the positions, 1 for the angles): the tests ``tol``, ``acceptable_tol`` are
+        then free of the scene's unit; None: per scene unit (``paper-lm``).
 
     Returns
     -------
@@ -517,7 +530,7 @@ def levenberg_marquardt(normal, cost, w0: np.ndarray, ell: Ellipsoid, *, max_ite
              else LazyHessian(normal, hessian, H0, reuse))
     if rule is None:
         rule = LineSearch() if damping == "none" else MadsenNielsen()
-    stop = _Stopping(max_iter, tol, time_limit, acceptable_tol, xtol)
+    stop = _Stopping(max_iter, tol, time_limit, acceptable_tol, xtol, unit)
     return run_loop(model, rule, w0, ell, stop, tau, _follower(callback, name))
 
 
@@ -657,7 +670,8 @@ class LMSolver(Solver):
                     time_limit=self.config.time_limit, damping=opts.damping, tau=tau,
                     acceptable_tol=opts.acceptable_tol, xtol=opts.xtol, hessian=hessian,
                     H0=H0, reuse=opts.hessian_reuse if hessian is not None else 0.0,
-                    callback=self.on_iteration, name=self.name, rule=rule)
+                    callback=self.on_iteration, name=self.name, rule=rule,
+                    unit=numeric_units(self.problem, data.start, data.goal).unit)
         except (RuntimeError, np.linalg.LinAlgError, FloatingPointError) as err:
             raise_if_interrupted(err)  # Ctrl-C inside a CasADi evaluation
             return self.result(w0, data, p, SolveStatus.FAILED, str(err).splitlines()[0], 0,
