@@ -28,7 +28,7 @@ from aerial_model import write_aerial_model  # noqa: E402
 from nlpplan.app.config import load_config  # noqa: E402
 from nlpplan.app.options import planner_options  # noqa: E402
 from nlpplan.app.scene import build_scene, visibility_model  # noqa: E402
-from nlpplan.planner import Planner, PlanCallbacks, prior_uncertainty  # noqa: E402
+from nlpplan.planner import PlanCallbacks, Planner, prior_uncertainty  # noqa: E402
 from nlpplan.scenes.scene import interest_point  # noqa: E402
 
 SHIPPED = ("lund_door", "crane_mast", "crane_mast_relative")
