@@ -7,14 +7,15 @@ this writes one in COLMAP's text format (``cameras.txt``, ``images.txt``,
 
 - ground: ``n_points`` points uniform over ``extent`` [m] (x, y), height a sum of two
   smooth hills and a ripple (relief about 12 m), world z up;
-- cameras: one 4000 x 3000 px camera (f = 2900 px, a DJI-class 84 deg lens), oblique
+- cameras: one 4000 x 3000 px camera (f = 2900 px: 69 deg across, a DJI-class lens), oblique
   images first (45 deg tilt, looking at the field centre from its four sides, at the
   flight altitude), then a lawnmower of nadir strips at ``altitude`` [m] with 75 % along-
   track overlap; the last nadir image is the start (image-name order is the history);
 - observations: the pinhole projection of the true point plus Gaussian pixel noise
   (``pixel_noise`` px), only in-image points in front of the camera; the stored point is
   the true one plus Gaussian noise (``point_noise`` m, COLMAP's triangulation error);
-  points seen by fewer than two images are dropped;
+  points seen by fewer than two images are dropped (COLMAP-like: a reprojection error
+  of about 1 px rms);
 - ``unit``: every length is divided by it (COLMAP models have an arbitrary scale; 1.0
   writes metres, 40.0 a model in units of 40 m, about the camera spacing).
 
@@ -81,16 +82,17 @@ def project(R, centre, X):
 
 
 def quaternion(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion (w, x, y, z) of the rotation matrix ``R`` (w > 0)."""
-    w = np.sqrt(max(1.0 + np.trace(R), 1e-12)) / 2
-    q = np.array([w, (R[2, 1] - R[1, 2]) / (4 * w), (R[0, 2] - R[2, 0]) / (4 * w),
-                  (R[1, 0] - R[0, 1]) / (4 * w)])
-    return q / np.linalg.norm(q)
+    """Unit quaternion (w, x, y, z) of the rotation matrix ``R`` (scipy: robust also at
+    180 degrees, where a nadir camera's is)."""
+    from scipy.spatial.transform import Rotation
+
+    x, y, z, w = Rotation.from_matrix(R).as_quat()
+    return np.array([w, x, y, z])
 
 
 def write_aerial_model(folder, unit: float = 1.0, n_points: int = 4000,
                        extent=(320.0, 200.0), altitude: float = 80.0,
-                       pixel_noise: float = 0.5, point_noise: float = 0.05,
+                       pixel_noise: float = 0.5, point_noise: float = 0.02,
                        seed: int = 0) -> dict:
     """Write the model into ``folder`` (created); returns ``{"points", "centres",
     "start", "flight"}`` in the model's units (the last image's centre is the start,

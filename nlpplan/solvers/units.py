@@ -1,5 +1,5 @@
 """The solvers' unit-free variables: waypoints measured from the start in units of the
-start-goal distance.
+straight path's waypoint spacing.
 
 A reconstruction's unit is arbitrary (COLMAP's is the first baseline; an aerial model's
 may be metres over a kilometre, or a georeferenced offset), while a solver's tolerances
@@ -8,9 +8,12 @@ is ``1 / length`` and its Hessian ``1 / length^2``, so IPOPT's ``tol``, its boun
 and its constraint tolerance, and LM's first-order test mean something else on every
 map: on an aerial model in centimetres IPOPT ran into ``max_iter`` and returned the
 straight path, on the same model in metres it converged (experiments/convergence.md).
-Measured in ``length = |goal - start|`` from the start, every solver sees the same numbers
-whatever the unit and wherever the origin: the plan of a scene scaled by ``s`` is ``s``
-times the plan, with the same iterations.
+Measured from the start in ``length = |goal - start| / (K + 1)`` (the spacing of the K
+waypoints on the straight path), every solver sees the same numbers whatever the unit and
+wherever the origin: the plan of a scene scaled by ``s`` is ``s`` times the plan, with the
+same iterations. (The whole distance ``|goal - start|`` made the tests K + 1 times stricter
+and put IPOPT's ``tol = 1e-8`` below the rounding of the gradient on a small cloud with an
+active bound: 300 iterations instead of 50.)
 
 ``x = (w - offset) / unit`` with ``offset`` the start for every waypoint (0 for the
 orientation variables) and ``unit`` the length for the positions (1 for the angles, which
@@ -59,8 +62,8 @@ def numeric_units(problem, start, goal) -> Units:
     """The ``Units`` of a solve from ``start`` to ``goal`` (3,) [scene units]."""
     n_w, n_t, rows = _pattern(problem)
     start = np.asarray(start, float).reshape(3)
-    length = max(float(np.linalg.norm(np.asarray(goal, float).reshape(3) - start)),
-                 MIN_LENGTH)
+    length = max(float(np.linalg.norm(np.asarray(goal, float).reshape(3) - start))
+                 / (n_w // 3 + 1), MIN_LENGTH)
     offset = np.concatenate([np.tile(start, n_w // 3), np.zeros(n_t)])
     unit = np.concatenate([np.full(n_w, length), np.ones(n_t)])
     return Units(length, offset, unit, np.where(rows, 1.0 / length, 1.0))
@@ -72,7 +75,7 @@ def symbolic_units(problem, p: ca.MX) -> tuple[ca.MX, ca.MX, ca.MX]:
     n_w, n_t, rows = _pattern(problem)
     sl = problem.layout.slices
     start, goal = p[sl["start"]], p[sl["goal"]]
-    length = ca.fmax(ca.norm_2(goal - start), MIN_LENGTH)
+    length = ca.fmax(ca.norm_2(goal - start) / (n_w // 3 + 1), MIN_LENGTH)
     offset = ca.vertcat(ca.repmat(start, n_w // 3, 1), ca.MX.zeros(n_t, 1))
     unit = ca.vertcat(length * ca.MX.ones(n_w, 1), ca.MX.ones(n_t, 1))
     mask = ca.DM(rows.astype(float))
