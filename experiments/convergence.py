@@ -37,6 +37,7 @@ SOLVERS = {
     "lm exact": ["solver.name=lm", "solver.hessian=exact"],
     "lm gauss-newton": ["solver.name=lm", "solver.hessian=gauss-newton"],
 }
+ALPHAS = {"x 1": 1.0, "/ 10": 0.1, "/ 100": 0.01}
 UNITS = {"aerial_m": 1.0, "aerial_u40": 40.0, "aerial_km": 1000.0, "aerial_cm": 0.01}
 
 
@@ -56,26 +57,44 @@ def planner_and_data(cfg, goal, callbacks: PlanCallbacks | None = None):
 
 def aerial_config(folder: Path, name: str, unit: float) -> Path:
     """Write the aerial model in ``unit`` [m] and its config (lund_door's, adapted: z up,
-    the goal 3 image spacings on along the last strip and 2 spacings across it, alpha
-    with alpha D(straight) = U_0 / 10); returns the config's path."""
+    the goal and alpha of ``aerial_cases``); returns the config's path."""
     model = folder / name
-    out = write_aerial_model(model, unit)
-    h = float(np.linalg.norm(out["centres"][-1] - out["centres"][-2]))
-    across = np.array([0.0, -1.0, 0.0])
-    goal = out["start"] + 3 * h * out["flight"] + 2 * h * across
+    write_aerial_model(model, unit)
     cfg = folder / f"{name}.yaml"
     cfg.write_text(
         f"name: {name}\nseed: 0\ncamera: {{sigma: 1.0, up: [0, 0, 1]}}\n"
         f"scene: {{kind: colmap, path: {model}}}\n"
-        f"path: {{goal: [{', '.join(repr(float(v)) for v in goal)}], waypoints: 4}}\n"
+        "path: {goal: [0.0, 0.0, 0.0], waypoints: 4}\n"
         "cost: {alpha: 1.0, q: 2}\nbound: tight\n"
         "solver: {name: lm, hessian: exact, max_iter: 200}\noutput: {figures: false}\n")
-    planner, data = planner_and_data(load_config(cfg), goal)
-    problem, _ = planner.problem_and_solver()
-    D = planner.evaluate(problem.straight_waypoints(data.start, goal), data)["path_cost"]
-    alpha = prior_uncertainty(data.prior6) / (10 * D)
-    cfg.write_text(cfg.read_text().replace("alpha: 1.0,", f"alpha: {alpha!r},"))
     return cfg
+
+
+def aerial_cases(cfg_path: Path) -> list[tuple[str, list[str]]]:
+    """``(label, overrides)`` of the aerial map: two goals from the model's cameras (h
+    their last spacing, t the last strip's direction): ``along`` = start + 3 h t + 2 h
+    across (to the side of the field), ``down`` = half way to the median ground point (a
+    descent over the field); three weights alpha* x (1, 1/10, 1/100) with alpha*
+    D(straight) = U_0 / 10."""
+    cfg = load_config(cfg_path)
+    scene = build_scene(cfg)
+    H = np.asarray(scene.history, float)
+    s, h = H[-1], float(np.linalg.norm(H[-1] - H[-2]))
+    t = (H[-1] - H[-2]) / h
+    across = np.cross([0.0, 0.0, 1.0], t)
+    across = -across if across @ (np.median(scene.points, axis=0) - s) < 0 else across
+    goals = {"along": s + 3 * h * t - 2 * h * across,
+             "down": s + 0.5 * (np.median(scene.points, axis=0) - s)}
+    out = []
+    for label, goal in goals.items():
+        g = "[" + ", ".join(repr(float(v)) for v in goal) + "]"
+        planner, data = planner_and_data(load_config(cfg_path, [f"path.goal={g}"]), goal)
+        problem, _ = planner.problem_and_solver()
+        D = planner.evaluate(problem.straight_waypoints(data.start, goal), data)["path_cost"]
+        a_star = prior_uncertainty(data.prior6) / (10 * D)
+        out += [(f"{label}, alpha* {name}", [f"path.goal={g}", f"cost.alpha={a_star * f!r}"])
+                for name, f in ALPHAS.items()]
+    return out
 
 
 def run(cfg_path: Path, overrides: list[str], log: list | None = None) -> dict:
@@ -104,21 +123,23 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
     folder = Path(args.aerial)
     folder.mkdir(parents=True, exist_ok=True)
-    configs = {n: ROOT / "configs" / f"{n}.yaml" for n in SHIPPED}
-    configs.update({n: aerial_config(folder, n, u) for n, u in UNITS.items()
-                    if not args.only or n in args.only})
-    print("| map | solver | hard C plan | hard C straight | plan/straight - 1 | iterations "
-          "(stages) | status | solve time [s] |")
-    print("|---|---|---|---|---|---|---|---|")
-    for name, path in configs.items():
+    cases = [(n, ROOT / "configs" / f"{n}.yaml", "config", []) for n in SHIPPED]
+    for n, u in UNITS.items():
+        if not args.only or n in args.only:
+            path = aerial_config(folder, n, u)
+            cases += [(n, path, label, ov) for label, ov in aerial_cases(path)]
+    print("| map | case | solver | hard C plan | hard C straight | plan/straight - 1 | "
+          "iterations (stages) | status | solve time [s] |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for name, path, label, ov in cases:
         if args.only and name not in args.only:
             continue
         for solver, overrides in SOLVERS.items():
             if args.solvers and solver not in args.solvers:
                 continue
-            r = run(path, overrides)
+            r = run(path, [*ov, *overrides])
             stages = "+".join(str(s) for s in r["stages"])
-            print(f"| {name} | {solver} | {r['hard']:.6g} | {r['straight']:.6g} | "
+            print(f"| {name} | {label} | {solver} | {r['hard']:.6g} | {r['straight']:.6g} | "
                   f"{r['hard'] / r['straight'] - 1:+.3e} | {r['iterations']} ({stages}) | "
                   f"{r['status']} | {r['time']:.2f} |")
             sys.stdout.flush()

@@ -629,10 +629,10 @@ class LMSolver(Solver):
 
         return normal, cost, None
 
-    def step_rule(self, warm: SolveResult | None):
+    def step_rule(self, warm: SolveResult | None, unit: np.ndarray):
         """The loop's step rule, or None for the ``damping`` option's (``MadsenNielsen`` or
         ``LineSearch``); a subclass's rule has ``state() -> dict`` for the result's
-        ``extra``."""
+        ``extra``. ``unit``: the variables' units (``solvers.units``)."""
         return None
 
     def _feasible_set(self, data: ProblemData, bound: float):
@@ -658,7 +658,8 @@ class LMSolver(Solver):
             H0 = warm.extra.get("hessian")
             if H0 is not None and np.shape(H0) != (w0.size, w0.size):
                 H0 = None
-        rule = self.step_rule(warm)
+        unit = numeric_units(self.problem, data.start, data.goal).unit
+        rule = self.step_rule(warm, unit)
         t0 = time.perf_counter()
         try:
             # overflow in numpy (a far-off start) is found by the loop's finiteness checks
@@ -670,8 +671,7 @@ class LMSolver(Solver):
                     time_limit=self.config.time_limit, damping=opts.damping, tau=tau,
                     acceptable_tol=opts.acceptable_tol, xtol=opts.xtol, hessian=hessian,
                     H0=H0, reuse=opts.hessian_reuse if hessian is not None else 0.0,
-                    callback=self.on_iteration, name=self.name, rule=rule,
-                    unit=numeric_units(self.problem, data.start, data.goal).unit)
+                    callback=self.on_iteration, name=self.name, rule=rule, unit=unit)
         except (RuntimeError, np.linalg.LinAlgError, FloatingPointError) as err:
             raise_if_interrupted(err)  # Ctrl-C inside a CasADi evaluation
             return self.result(w0, data, p, SolveStatus.FAILED, str(err).splitlines()[0], 0,

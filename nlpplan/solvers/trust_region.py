@@ -56,8 +56,9 @@ class TrustRegionOptions(DampingOptions):
     (the trust region has no damping), ``damping`` names the step rule."""
 
     damping: str = choice("trust-region", ("trust-region",), "the step rule (only this)")
-    radius: float = positive(1.0, "initial trust radius [scene units and rad, one norm]")
-    max_radius: float = positive(1e3, "largest trust radius")
+    radius: float = positive(1.0, "initial trust radius [straight-path waypoint spacings "
+                             "and rad, one norm]")
+    max_radius: float = positive(1e3, "largest trust radius [the same]")
     hessian_reuse: float = positive(0.1, "keep H while |projected g| drops by this factor "
                                     "per step (LM's LazyHessian)")
 
@@ -133,23 +134,29 @@ class TrustRegion:
     null space of the active normals ``A``, projected into the feasible set; the radius is
     the rule's state (``radius``, read back as the result's ``extra["radius"]``)."""
 
-    def __init__(self, radius: float, max_radius: float):
+    def __init__(self, radius: float, max_radius: float, unit: np.ndarray | None = None):
         self.radius = float(radius)
         self.max_radius = float(max_radius)
+        # the ball is in the unit-free variables x / unit (``solvers.units``), None: 1
+        self.unit = None if unit is None else np.asarray(unit, dtype=float)
 
     def state(self) -> dict:
         """What a warm start reuses (``extra["radius"]``)."""
         return {"radius": self.radius}
 
     def step(self, it: _Iterate, Hl, A, ell, trial, xtol: float):
-        if self.radius <= xtol * (np.linalg.norm(it.x) + xtol):
+        u = np.ones(it.g.size) if self.unit is None else self.unit
+        if self.radius <= xtol * (np.linalg.norm(it.x / u) + xtol):
             return ("stall", "trust radius below xtol")
-        Z = null_space(A, it.g.size)
+        # the subproblem in x / u: gradient u g, Hessian u Hl u, active normals A u
+        gs, Hs = u * it.g, u[:, None] * Hl * u[None, :]
+        Z = null_space(A * u[None, :], it.g.size)
         # LM's half scale: minimizing 2 g.d + d.Hl.d is minimizing g.d + d.Hl.d / 2.
         if Z is None:
-            h = subproblem(it.g, Hl, self.radius)
+            hs = subproblem(gs, Hs, self.radius)
         else:
-            h = Z @ subproblem(Z.T @ it.g, Z.T @ Hl @ Z, self.radius)
+            hs = Z @ subproblem(Z.T @ gs, Z.T @ Hs @ Z, self.radius)
+        h = u * hs
         xt = ell.project_flat(it.x + h)
         d = xt - it.x
         if _negligible(d, it.x, xtol):
@@ -157,9 +164,9 @@ class TrustRegion:
         Ct = trial(xt)
         pred = _predicted(it.g, Hl, d)
         rho = (it.C - Ct) / pred if pred > 0 and math.isfinite(Ct) else -math.inf
-        on_boundary = np.linalg.norm(h) >= 0.99 * self.radius
+        on_boundary = np.linalg.norm(hs) >= 0.99 * self.radius
         if rho < SHRINK_BELOW:
-            self.radius = SHRINK_FACTOR * float(np.linalg.norm(d))
+            self.radius = SHRINK_FACTOR * float(np.linalg.norm(d / u))
         elif rho > GROW_ABOVE and on_boundary:
             self.radius = min(GROW_FACTOR * self.radius, self.max_radius)
         if math.isfinite(Ct) and Ct < it.C and rho > ETA_ACCEPT:
@@ -176,8 +183,8 @@ class TrustRegionSolver(LMSolver):
     hessians = ("exact",)
     options_class = TrustRegionOptions
 
-    def step_rule(self, warm):
+    def step_rule(self, warm, unit):
         radius = self.options.radius
         if warm is not None and "radius" in warm.extra:
             radius = float(np.clip(warm.extra["radius"], self.config.tol, self.options.radius))
-        return TrustRegion(radius, self.options.max_radius)
+        return TrustRegion(radius, self.options.max_radius, unit)

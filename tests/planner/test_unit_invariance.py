@@ -52,7 +52,7 @@ def _plan(solver: str, unit: float, alpha: float):
     return sol, stages, planner.hard_cost(sol.w, data), planner, data
 
 
-@pytest.mark.parametrize("solver", ["ipopt", "lm"])
+@pytest.mark.parametrize("solver", ["ipopt", "lm", "trust-region"])
 def test_a_plan_scales_with_the_unit(solver):
     X, L0, start, goal = _aerial()
     D = float(np.sum(np.diff(np.linspace(start, goal, K + 2), axis=0) ** 2))
