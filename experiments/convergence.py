@@ -36,6 +36,7 @@ SOLVERS = {
     "ipopt exact": ["solver.name=ipopt", "solver.hessian=exact"],
     "lm exact": ["solver.name=lm", "solver.hessian=exact"],
     "lm gauss-newton": ["solver.name=lm", "solver.hessian=gauss-newton"],
+    "trust-region": ["solver.name=trust-region", "solver.hessian=exact"],
 }
 ALPHAS = {"x 1": 1.0, "/ 10": 0.1, "/ 100": 0.01}
 UNITS = {"aerial_m": 1.0, "aerial_u40": 40.0, "aerial_km": 1000.0, "aerial_cm": 0.01}
