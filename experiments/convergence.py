@@ -5,6 +5,7 @@ units of 40 m (a COLMAP model's scale is arbitrary; a plan must not depend on it
 
 Run from the repository root:
     python experiments/convergence.py [--aerial DIR] [--only NAME ...] > out.md
+    python experiments/convergence.py compare BEFORE.md AFTER.md  # the tables side by side
 ``--aerial DIR``: where the aerial models and their configs are written (default
 /tmp/nlpplan-aerial). Costs are the planner's hard-visibility evaluation of the returned
 plan; iterations are summed over the continuation's stages (per stage in brackets).
@@ -116,7 +117,62 @@ def run(cfg_path: Path, overrides: list[str], log: list | None = None) -> dict:
             "wall": wall, "w": np.asarray(sol.w, float)}
 
 
+def read_table(path: Path) -> dict:
+    """``{(map, case, solver): row}`` of a table this script printed."""
+    rows = {}
+    for line in Path(path).read_text().splitlines()[2:]:
+        f = [c.strip() for c in line.strip("|").split("|")]
+        rows[tuple(f[:3])] = {"hard": float(f[3]), "gain": float(f[5]),
+                              "iterations": int(f[6].split()[0]), "stages": f[6].split()[1],
+                              "status": f[7]}
+    return rows
+
+
+def unit_spread(rows: dict, solver: str) -> tuple[int, float]:
+    """Over the aerial cases: the largest range of the iterations across the model's units
+    and the largest relative range of the hard C in metres (C times the unit squared)."""
+    worst_it, worst_c = 0, 0.0
+    cases = {case for (m, case, sv) in rows if m in UNITS and sv == solver}
+    for case in cases:
+        its = [rows[(m, case, solver)]["iterations"] for m in UNITS]
+        cs = [rows[(m, case, solver)]["hard"] * u ** 2 for m, u in UNITS.items()]
+        worst_it = max(worst_it, max(its) - min(its))
+        worst_c = max(worst_c, (max(cs) - min(cs)) / min(cs))
+    return worst_it, worst_c
+
+
+def compare(before: Path, after: Path) -> None:
+    """Print the two tables side by side and a summary per solver."""
+    b, a = read_table(before), read_table(after)
+    print("| map | case | solver | iterations before -> after (stages after) | status "
+          "before -> after | plan/straight - 1 before -> after |")
+    print("|---|---|---|---|---|---|")
+    for key, ra in a.items():
+        rb = b[key]
+        print(f"| {' | '.join(key)} | {rb['iterations']} -> {ra['iterations']} "
+              f"{ra['stages']} | {rb['status']} -> {ra['status']} | {rb['gain']:+.3e} -> "
+              f"{ra['gain']:+.3e} |")
+    print("\n| solver | aerial iterations median / max, before -> after | aerial statuses "
+          "after | iteration range over the 4 units, before -> after | hard C range over "
+          "the units, before -> after |")
+    print("|---|---|---|---|---|")
+    def its(rows, solver):
+        v = [r["iterations"] for (m, _, sv), r in rows.items() if m in UNITS and sv == solver]
+        return f"{np.median(v):g} / {max(v)}"
+
+    for solver in SOLVERS:
+        st = [r["status"] for (m, _, sv), r in a.items() if m in UNITS and sv == solver]
+        counts = ", ".join(f"{k} {st.count(k)}" for k in sorted(set(st)))
+        (ib, cb), (ia, ca) = unit_spread(b, solver), unit_spread(a, solver)
+        print(f"| {solver} | {its(b, solver)} -> {its(a, solver)} | {counts} | {ib} -> {ia} | "
+              f"{cb:.1e} -> {ca:.1e} |")
+
+
 def main(argv=None) -> None:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["compare"]:
+        compare(Path(argv[1]), Path(argv[2]))
+        return
     ap = argparse.ArgumentParser()
     ap.add_argument("--aerial", default="/tmp/nlpplan-aerial")
     ap.add_argument("--only", nargs="*")
