@@ -113,7 +113,8 @@ class SolverOptions:
         Iteration limit, 1 <= max_iter <= 2**31 - 1 (IPOPT's is a C ``int``; one range
         for every solver, checked here so that no backend wraps it around).
     tol : float
-        Convergence tolerance, > 0.
+        Convergence tolerance, > 0 (ipopt, lm, trust-region: in the unit-free variables of
+        ``solvers.units``, so the same on a map in any unit).
     time_limit : float or None
         Wall-clock limit per solve [s]; None: no limit.
     multistart : int

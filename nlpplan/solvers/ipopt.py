@@ -1,7 +1,10 @@
 """IPOPT through CasADi's ``nlpsol``.
 
 The cost is scaled by ``1 / C(w0)`` (a parameter, so nothing is rebuilt): with U ~ 1e-4
-IPOPT's absolute tolerances would otherwise be meaningless. The gradient is supplied as
+IPOPT's absolute tolerances would otherwise be meaningless; for the same reason the
+variables are the unit-free ``x`` of ``solvers.units`` (waypoints from the start in
+straight-path waypoint spacings, the length constraints divided by that spacing), not the
+waypoints in scene units. The gradient is supplied as
 ``2 Jr^T r`` from the explicitly chained residual Jacobian; the Hessian is the
 Gauss-Newton ``2 Jr^T Jr`` plus the exact constraint curvature (``hessian:
 gauss-newton``), the exact Hessian assembled per point (``exact``, see
