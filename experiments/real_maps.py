@@ -24,7 +24,7 @@ sys.path.insert(0, str(ROOT))  # this checkout's nlpplan, not an installed one
 
 from nlpplan.app.config import load_config  # noqa: E402
 from nlpplan.app.options import planner_options  # noqa: E402
-from nlpplan.app.scene import build_scene  # noqa: E402
+from nlpplan.app.scene import build_scene, visibility_model  # noqa: E402
 from nlpplan.planner import Planner, prior_uncertainty  # noqa: E402
 from nlpplan.scenes.scene import interest_point  # noqa: E402
 
@@ -57,11 +57,10 @@ def cases(name: str):
     """``(goal label, goal, alpha)`` of one map, with its scene and config."""
     cfg = load_config(ROOT / "configs" / f"{name}.yaml")
     scene = build_scene(cfg)
-    planner = Planner(planner_options(cfg), scene.n_points)
+    planner = _planner(cfg, scene)
     out = []
     for label, goal in goals(scene, cfg.camera.up).items():
-        data = planner.data(scene.points, scene.prior, scene.history[-1], goal,
-                            interest_point(cfg.path.interest, scene.points))
+        data = _data(planner, cfg, scene, goal)
         problem, _ = planner.problem_and_solver()
         D = planner.evaluate(problem.straight_waypoints(data.start, goal), data)["path_cost"]
         a_star = prior_uncertainty(data.prior6) / (10 * D)
@@ -69,13 +68,27 @@ def cases(name: str):
     return cfg, scene, out
 
 
+def _planner(cfg, scene) -> Planner:
+    """The run's planner, with the visibility model ``nlpplan run`` uses on this scene."""
+    return Planner(planner_options(cfg, visibility_model=visibility_model(cfg, scene)),
+                   scene.n_points)
+
+
+def _data(planner: Planner, cfg, scene, goal):
+    """The planning data of ``nlpplan run``: the start image's rotation, the scene's
+    learned visibility parameters (when the model is learned)."""
+    return planner.data(scene.points, scene.prior, scene.history[-1], goal,
+                        interest_point(cfg.path.interest, scene.points),
+                        start_rotation=scene.history_rotations[-1],
+                        **scene.visibility_data())
+
+
 def run_case(name: str, scene, goal, alpha: float, overrides: list[str]) -> dict:
     """One plan of one solver: hard C of plan and straight, gap, iterations, time."""
     cfg = load_config(ROOT / "configs" / f"{name}.yaml",
                       [f"cost.alpha={alpha!r}", "solver.max_iter=200", *overrides])
-    planner = Planner(planner_options(cfg), scene.n_points)
-    data = planner.data(scene.points, scene.prior, scene.history[-1], goal,
-                        interest_point(cfg.path.interest, scene.points))
+    planner = _planner(cfg, scene)
+    data = _data(planner, cfg, scene, goal)
     sol = planner.plan(data)
     problem, _ = planner.problem_and_solver()
     hard = planner.evaluate(sol.w, data)["cost"]
