@@ -99,6 +99,9 @@ class OrientationOptions:
     max_turn : largest rotation between consecutive cameras, or None.
     staged : start an oriented solve from the plan of the simpler mode (``planner.staged``:
         look-at -> yaw -> yaw-pitch -> free) and guard against it (default True).
+    carry_sharpness : a staged solve starts at the visibility sharpness of the simpler
+        plan's kept continuation stage, not at the configured one (``staged.
+        carried_sharpness``; default True).
     """
 
     mode: str = "look-at"
@@ -108,6 +111,7 @@ class OrientationOptions:
     goal_rotation: tuple | None = None
     max_turn: float | None = None
     staged: bool = True
+    carry_sharpness: bool = True
 
 
 @dataclass(frozen=True)

@@ -24,9 +24,9 @@ from nlpplan.model import criteria
 from nlpplan.planner import prepare as prep
 from nlpplan.planner.guard import Guarded, broken_constraints, check_endpoints, never_worse
 from nlpplan.planner.options import PlannerOptions
-from nlpplan.planner.refine import sharpen
+from nlpplan.planner.refine import CONTINUATION_STAGES, sharpen
 from nlpplan.planner.report import PlanReport, plan_report, turning_value
-from nlpplan.planner.staged import simpler_planner, stages_of, with_stages
+from nlpplan.planner.staged import carried_sharpness, simpler_planner, stages_of, with_stages
 from nlpplan.problem import ProblemData, ProblemShape
 from nlpplan.problem.marginal import MarginalProblemData
 from nlpplan.solvers import SOLVERS, IterationInfo, SolveResult, make_solver
@@ -226,10 +226,11 @@ class Planner:
         if bound is None:
             bounds = self.bounds(data, n_free)
             bound = bounds["L"]
+        data, max_stages = carried_sharpness(data, stages, self.options)
         self.callbacks.interrupt()
         sol = with_stages(self._solve(problem, solver, full, data, w0, warm, bound, bounds,
-                                      n_free, (*refs, *references)), stages, self.options,
-                          plans)
+                                      n_free, (*refs, *references), max_stages), stages,
+                          self.options, plans)
         self.callbacks.interrupt()
         self.callbacks.solved(sol)
         return sol
@@ -240,8 +241,10 @@ class Planner:
             self._simpler = simpler_planner(self)
         return self._simpler
 
-    def _solve(self, problem, solver, full, data, w0, warm, bound, bounds, n_free, references):
-        """Solve (one start or multistart), refine and guard (see ``plan``)."""
+    def _solve(self, problem, solver, full, data, w0, warm, bound, bounds, n_free, references,
+               max_stages=CONTINUATION_STAGES):
+        """Solve (one start or multistart), refine (at most ``max_stages`` re-solves) and
+        guard (see ``plan``)."""
         o = self.options
         k = int(o.solver.multistart or 0)
 
@@ -249,7 +252,7 @@ class Planner:
             return self.hard_cost(w, full, n_free)
 
         def refine(s, d, b):
-            return sharpen(problem, solver, s, d, b, o.visibility.gap_tol)
+            return sharpen(problem, solver, s, d, b, o.visibility.gap_tol, max_stages)
 
         if k <= 0:
             sol = solver.solve(data, w0, bound, warm)

@@ -31,25 +31,32 @@ def smooth_hard_gap(problem, sol: SolveResult, data: ProblemData) -> dict:
 
 
 def sharpen(problem, solver, sol: SolveResult, data: ProblemData, bound: float,
-            gap_tol: float) -> SolveResult:
-    """Continuation in the sharpness from the plan ``sol`` (solved on ``data``): returns
-    the chosen stage with the iterations, times and cost histories of all stages summed;
-    ``extra["continuation"]`` lists every stage's ``smooth_hard_gap`` and iterations;
-    ``multistart`` stays the first solve's list."""
-    stages = [(sol, {**smooth_hard_gap(problem, sol, data), "iterations": sol.iterations})]
-    for _ in range(CONTINUATION_STAGES):
+            gap_tol: float, max_stages: int = CONTINUATION_STAGES) -> SolveResult:
+    """Continuation in the sharpness from the plan ``sol`` (solved on ``data``; at most
+    ``max_stages`` re-solves): returns the chosen stage with the iterations, times and
+    cost histories of all stages summed; ``extra["continuation"]`` lists every stage's
+    ``smooth_hard_gap``, iterations and seconds, ``extra["kept"]`` the chosen stage's
+    index in it; ``multistart`` stays the first solve's list."""
+    stages = [(sol, _info(problem, sol, data))]
+    for _ in range(max_stages):
         if stages[-1][1]["gap"] <= gap_tol or stages[-1][0].status == SolveStatus.STOPPED:
             break  # close enough, or the iteration callback asked to stop
         data = dataclasses.replace(data, prior=data.prior6,
                                    sharpness=data.sharpness * CONTINUATION_FACTOR)
         nxt = solver.solve(data, stages[-1][0].w, bound, None)
-        stages.append((nxt, {**smooth_hard_gap(problem, nxt, data),
-                             "iterations": nxt.iterations}))
-    within = [st for st in stages if st[1]["gap"] <= gap_tol]
-    best = min(within, key=lambda st: st[1]["hard"])[0] if within else stages[-1][0]
+        stages.append((nxt, _info(problem, nxt, data)))
+    within = [i for i, st in enumerate(stages) if st[1]["gap"] <= gap_tol]
+    kept = min(within, key=lambda i: stages[i][1]["hard"]) if within else len(stages) - 1
+    best = stages[kept][0]
     history = [c for st, _ in stages for c in st.history]
     return dataclasses.replace(
         best, iterations=sum(st.iterations for st, _ in stages),
         solve_time_s=sum(st.solve_time_s for st, _ in stages), history=history,
-        extra={**best.extra, "continuation": [info for _, info in stages]},
+        extra={**best.extra, "continuation": [info for _, info in stages], "kept": kept},
         multistart=sol.multistart)
+
+
+def _info(problem, sol: SolveResult, data: ProblemData) -> dict:
+    """One continuation stage of ``extra["continuation"]``."""
+    return {**smooth_hard_gap(problem, sol, data), "iterations": sol.iterations,
+            "solve_time_s": float(sol.solve_time_s)}

@@ -16,6 +16,7 @@ the known-pose plan of the same orientation mode (itself staged).
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -27,6 +28,7 @@ from nlpplan.planner.options import PlannerOptions
 from nlpplan.planner.prepare import PlanningData
 from nlpplan.problem import ProblemData
 from nlpplan.problem.marginal import MarginalProblemData
+from nlpplan.solvers.continuation import CONTINUATION_FACTOR, CONTINUATION_STAGES
 
 # The mode each oriented mode starts from (see the module notes).
 SIMPLER_MODE = {"yaw": "look-at", "yaw-pitch": "yaw", "free": "yaw-pitch"}
@@ -102,10 +104,13 @@ def convert_variables(problem, rotations: np.ndarray, w: np.ndarray,
 
 
 def stage_entry(options: PlannerOptions, sol) -> dict:
-    """One stage of ``extra["stages"]``: the model, its hard C and its cost in time."""
+    """One stage of ``extra["stages"]``: the model, its hard C, its cost in time and its
+    continuation stages (``refine.sharpen``'s ``extra["continuation"]``)."""
     return {"orientation": options.orientation.mode, "poses": options.poses.mode,
             "hard_cost": float(sol.extra.get("hard_cost", np.nan)),
-            "iterations": int(sol.iterations), "solve_time_s": float(sol.solve_time_s)}
+            "iterations": int(sol.iterations), "solve_time_s": float(sol.solve_time_s),
+            "continuation": [dict(c) for c in sol.extra.get("continuation", [])],
+            "kept": int(sol.extra.get("kept", 0))}
 
 
 def staged_start(sub, problem, full: ProblemData, data: ProblemData, n_free, bound):
@@ -136,6 +141,28 @@ def stages_of(planner, problem, solver, full: ProblemData, data: ProblemData, w0
                                               bound)
     straight = Reference("straight path", solver.start_point(data, None, None))
     return start, stages, [straight, *refs], plans
+
+
+def carried_sharpness(data: ProblemData, stages: list, options: PlannerOptions):
+    """``(data, max_stages)`` of the richer solve: with ``orientation.carry_sharpness`` and
+    a simpler stage, ``data`` at the sharpness of the simpler plan's kept continuation
+    stage (that plan's smooth cost is within ``gap_tol`` of its hard cost there, so the
+    richer solve need not re-run the smoother stages from it) and the continuation's
+    re-solves left after the simpler plan's (so that the sharpest stage is a plan's alone);
+    else ``data`` and ``CONTINUATION_STAGES``."""
+    if not stages or not options.orientation.carry_sharpness:
+        return data, CONTINUATION_STAGES
+    last = stages[-1]
+    cont = last.get("continuation") or []
+    if not cont:
+        return data, CONTINUATION_STAGES
+    sharp = float(cont[min(int(last.get("kept", 0)), len(cont) - 1)]["sharpness"])
+    done = max(0, round(math.log(sharp / float(data.sharpness), CONTINUATION_FACTOR)))
+    if done == 0:
+        return data, CONTINUATION_STAGES
+    data = dataclasses.replace(data, prior=data.prior6,
+                               sharpness=float(data.sharpness) * CONTINUATION_FACTOR**done)
+    return data, max(0, CONTINUATION_STAGES - done)
 
 
 def _label(options: PlannerOptions) -> str:
