@@ -22,10 +22,12 @@ that table alone).
 
 Run from the repository root:
 ``PYTHONPATH=. python benchmarks/orientation_speed.py [--no-vm] [--exact-only] [--curvature]
-[--solves-only] [--repeats R]``
+[--solves-only] [--repeats R] [--schedules] [--solvers ipopt,lm,trust-region]``
 (every oriented mode twice: from the straight start, ``(straight)``, the solve before the
 staged starts, and ``(staged)``, from the simpler mode's plan, the stages' iterations and
-times included); recorded in
+times included; ``--schedules``: the staged rows with the restarted and the carried
+schedule instead, and look-at on CasADi's code beside the point kernels; the solve
+times' median and min); recorded in
 benchmarks/orientation_speed.md.
 """
 
@@ -53,21 +55,25 @@ CALLS = 9
 FUNCTIONS = ("cost", "gradient", "residual_jac", "gn_hessian", "hessian")
 
 
-def staged_options(opts, staged: bool):
-    """``opts`` with the staged start (``planner.staged``) on or off."""
-    return dataclasses.replace(opts, orientation=dataclasses.replace(opts.orientation,
-                                                                     staged=staged))
+def staged_options(opts, staged: bool, carry: bool = True):
+    """``opts`` with the staged start (``planner.staged``) on or off and its schedule
+    (``orientation.carry_sharpness``)."""
+    return dataclasses.replace(opts, orientation=dataclasses.replace(
+        opts.orientation, staged=staged, carry_sharpness=carry))
 
 
-def setup(mode: str, solver: str, hessian: str, compiled: bool, staged: bool = True) -> dict:
+def setup(mode: str, solver: str, hessian: str, compiled: bool, staged: bool = True,
+          carry: bool = True, kernels: bool | None = None) -> dict:
     goal = "look-at" if mode == "look-at" else "free"
     sets = ["scene.n_points=1000", "path.waypoints=10", "receding.enabled=false",
             "output.figures=false", f"solver.name={solver}", f"solver.hessian={hessian}",
             f"solver.compiled={str(compiled).lower()}", f"camera.orientation={mode}",
             f"path.goal_orientation={goal}"]
+    if kernels is False:
+        sets.append("solver.kernels=false")
     cfg = load_config(ROOT / "configs" / "pointcloud.yaml", sets)
     scene = build_scene(cfg)
-    planner = Planner(staged_options(planner_options(cfg), staged), scene.n_points)
+    planner = Planner(staged_options(planner_options(cfg), staged, carry), scene.n_points)
     data = planner.data(scene.points, scene.prior, scene.history[-1], cfg.path.goal,
                         interest_point(cfg.path.interest, scene.points))
     t0 = time.perf_counter()
@@ -83,10 +89,27 @@ def first_stage(sol) -> list[float]:
     return list(sol.history[: n + 1])
 
 
+def row_setups(solver: str, hessian: str, compiled: bool) -> dict:
+    """The rows: every mode from the straight start and staged (``--schedules``: instead
+    look-at on CasADi's code beside the kernels, and every oriented mode staged with the
+    restarted and the carried schedule, ``orientation.carry_sharpness`` off and on)."""
+    if "--schedules" not in sys.argv:
+        return {f"{m} ({'staged' if st else 'straight'})": setup(m, solver, hessian, compiled,
+                                                                 st)
+                for m in MODES for st in ((False, True) if m != "look-at" else (True,))}
+    rows = {"look-at (staged)": setup("look-at", solver, hessian, compiled),
+            "look-at (CasADi code)": setup("look-at", solver, hessian, compiled,
+                                           kernels=False)}
+    for m in MODES[1:]:
+        for carry in (False, True):
+            rows[f"{m} ({'carried' if carry else 'restart'})"] = setup(
+                m, solver, hessian, compiled, carry=carry)
+    return rows
+
+
 def solve_rows(solver: str, hessian: str, compiled: bool) -> list[dict]:
-    """Every mode from the straight start (``staged`` off: before) and staged (after)."""
-    rows = {f"{m} ({'staged' if st else 'straight'})": setup(m, solver, hessian, compiled, st)
-            for m in MODES for st in ((False, True) if m != "look-at" else (True,))}
+    """Every row of ``row_setups``, solved."""
+    rows = row_setups(solver, hessian, compiled)
     for r in rows.values():  # warm-up (first calls allocate); the VM's solve is slow
         if compiled:
             r["sol"] = r["planner"].plan(r["data"])
@@ -109,6 +132,7 @@ def solve_rows(solver: str, hessian: str, compiled: bool) -> list[dict]:
         reach = next((k for k, c in enumerate(hist) if c <= ref_smooth * (1 + 1e-9)), None)
         out.append({"mode": m, "n_var": r["problem"].n_variables, "build": r["build"],
                     "time": float(np.median(r["times"])), "iters": sol.iterations,
+                    "min": float(np.min(r["times"])),
                     "U": rep["relative_uncertainty"], "C": rep["cost"], "reach": reach,
                     "stages": [st["iterations"] for st in sol.extra.get("stages")
                                or sol.extra.get("continuation", [])],
@@ -122,10 +146,10 @@ def print_solves(solver: str, hessian: str, compiled: bool) -> None:
     per0 = la["time"] / max(la["iters"], 1)
     kind = "compiled" if compiled else "VM"
     print(f"### {solver} ({hessian}), {kind}\n")
-    print("| orientation | variables | build [s] | solve [s] | / look-at | iterations (stages) "
-          "| s / iteration | / look-at | U/U0 | C | C / C(look-at) | reaches look-at's cost "
-          "after | time to it [s] | / look-at | status |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| orientation | variables | build [s] | solve [s] | / look-at | min [s] | / look-at "
+          "| iterations (stages) | s / iteration | / look-at | U/U0 | C | C / C(look-at) "
+          "| reaches look-at's cost after | time to it [s] | / look-at | status |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         per = r["time"] / max(r["iters"], 1)
         stages = "+".join(str(s) for s in r["stages"]) or str(r["iters"])
@@ -136,7 +160,8 @@ def print_solves(solver: str, hessian: str, compiled: bool) -> None:
             reach, t_reach = f"{r['reach']} it.", f"{t:.3f}"
             ratio = f"{t / (per0 * max(la['reach'], 1)):.2f}"
         print(f"| {r['mode']} | {r['n_var']} | {r['build']:.1f} | {r['time']:.3f} | "
-              f"{r['time'] / la['time']:.2f} | {r['iters']} ({stages}) | {per:.4f} | "
+              f"{r['time'] / la['time']:.2f} | {r['min']:.3f} | {r['min'] / la['min']:.2f} | "
+              f"{r['iters']} ({stages}) | {per:.4f} | "
               f"{per / per0:.2f} | {r['U']:.5f} | {r['C']:.6g} | {r['C'] / la['C']:.4f} | "
               f"{reach} | {t_reach} | {ratio} | {r['status']} |")
     print()
@@ -204,7 +229,11 @@ def main() -> None:
           f"({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}).\n")
     print("## Solves\n")
     for compiled in ((True, False) if vm else (True,)):
+        names = sys.argv[sys.argv.index("--solvers") + 1].split(",") \
+            if "--solvers" in sys.argv else None
         for solver, hessian in SOLVERS:
+            if names is not None and solver not in names:
+                continue
             if hessian == "gauss-newton" and (not compiled or "--exact-only" in sys.argv):
                 continue  # the slowest solves; the exact ones tell the same
             print_solves(solver, hessian, compiled)

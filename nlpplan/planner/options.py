@@ -101,7 +101,9 @@ class OrientationOptions:
         look-at -> yaw -> yaw-pitch -> free) and guard against it (default True).
     carry_sharpness : a staged solve starts at the visibility sharpness of the simpler
         plan's kept continuation stage, not at the configured one (``staged.
-        carried_sharpness``; default True).
+        carried_sharpness``; default False: it saves iterations only where the kept stage is
+        the second one, and an oriented solve started sharp can end far above the
+        restarted one, docs/orientation.md).
     """
 
     mode: str = "look-at"
@@ -111,7 +113,7 @@ class OrientationOptions:
     goal_rotation: tuple | None = None
     max_turn: float | None = None
     staged: bool = True
-    carry_sharpness: bool = True
+    carry_sharpness: bool = False
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,7 @@
-"""The staged schedule (``staged.carried_sharpness``): a richer model's solve starts at the
-sharpness of the simpler plan's kept continuation stage and runs only the continuation's
-re-solves left after the simpler plan's. Checked on the schedule's own rule (sharpness,
+"""The staged schedule (``staged.carried_sharpness``): with ``orientation.carry_sharpness``
+(off by default) a richer model's solve starts at the sharpness of the simpler plan's kept
+continuation stage and runs only the continuation's re-solves left after the simpler
+plan's. Checked on the schedule's own rule (sharpness,
 stage counts) and on its result: every mode's plan no worse than the simpler mode's under
 the hard C recomputed by the numpy reference (tests/reference.py) from the plans' cameras."""
 
@@ -35,7 +36,7 @@ def stage(sharpness: list[float], kept: int) -> dict:
                                                        CONTINUATION_STAGES - 2)])
 def test_carried_sharpness_is_the_kept_stages(kept, factor, left):
     X, prior = two_clusters(1, 10)
-    opts = options("free")
+    opts = carry(options("free"), True)
     data = Planner(opts, len(X)).data(X, prior, START, GOAL, X.mean(axis=0))
     s0 = float(data.sharpness)
     stages = [stage([0.1], 0), stage([s0 * CONTINUATION_FACTOR**k for k in range(3)], kept)]
@@ -43,8 +44,9 @@ def test_carried_sharpness_is_the_kept_stages(kept, factor, left):
     assert d.sharpness == pytest.approx(s0 * factor, rel=1e-12) and m == left
     np.testing.assert_array_equal(d.prior6, data.prior6)  # only the sharpness changes
     np.testing.assert_array_equal(d.points, data.points)
-    # off, or nothing before (the simplest model): the configured sharpness, every stage
-    for st, o in ((stages, carry(opts, False)), ([], opts)):
+    # off (the default), or nothing before (the simplest model): the configured
+    # sharpness, every stage
+    for st, o in ((stages, carry(opts, False)), (stages, options("free")), ([], opts)):
         d, m = carried_sharpness(data, st, o)
         assert d is data and m == CONTINUATION_STAGES
 
@@ -55,7 +57,7 @@ def test_carried_schedule_never_worse_than_the_simpler_mode(seed):
     # the scene of test_staged at 4x its sharpness: the oriented plans need the
     # continuation there, so that the carried schedule differs from the restarted one
     X, prior = two_clusters(seed)
-    opts = options("free")
+    opts = carry(options("free"), True)
     opts = dataclasses.replace(opts, visibility=dataclasses.replace(opts.visibility,
                                                                     sharpness=0.4))
     pl = Planner(opts, len(X))
