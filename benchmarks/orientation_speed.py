@@ -55,7 +55,7 @@ CALLS = 9
 FUNCTIONS = ("cost", "gradient", "residual_jac", "gn_hessian", "hessian")
 
 
-def staged_options(opts, staged: bool, carry: bool = True):
+def staged_options(opts, staged: bool, carry: bool = False):
     """``opts`` with the staged start (``planner.staged``) on or off and its schedule
     (``orientation.carry_sharpness``)."""
     return dataclasses.replace(opts, orientation=dataclasses.replace(
@@ -63,7 +63,7 @@ def staged_options(opts, staged: bool, carry: bool = True):
 
 
 def setup(mode: str, solver: str, hessian: str, compiled: bool, staged: bool = True,
-          carry: bool = True, kernels: bool | None = None) -> dict:
+          carry: bool = False, kernels: bool | None = None) -> dict:
     goal = "look-at" if mode == "look-at" else "free"
     sets = ["scene.n_points=1000", "path.waypoints=10", "receding.enabled=false",
             "output.figures=false", f"solver.name={solver}", f"solver.hessian={hessian}",
