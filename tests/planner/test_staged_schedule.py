@@ -72,12 +72,21 @@ def test_carried_schedule_never_worse_than_the_simpler_mode(seed):
     for k, (simpler, richer) in enumerate(zip(costs[1:-1], costs[2:], strict=True)):
         assert richer <= simpler * (1 + 1e-9), (seed, k, costs)  # free <= yaw-pitch <= yaw
     assert costs[-1] <= costs[0] * (1 + 1e-9), (seed, costs)  # free <= look-at
+    tol = opts.visibility.gap_tol
+    for st, c in zip(stages, costs, strict=True):
+        # the kept continuation stage: the first of least hard C within gap_tol, else the
+        # last; the returned plan (the guard's choice) is no worse than it (numpy's C)
+        cont = st["continuation"]
+        within = [k for k, x in enumerate(cont) if x["gap"] <= tol]
+        rule = min(within, key=lambda k: cont[k]["hard"]) if within else len(cont) - 1
+        assert st["kept"] == rule, (seed, st)
+        assert c <= cont[rule]["hard"] * (1 + 1e-8), (seed, c, cont)
     for before, after in zip(stages[:-1], stages[1:], strict=True):
         kept = before["continuation"][before["kept"]]["sharpness"]
         cont = after["continuation"]
         assert cont[0]["sharpness"] == pytest.approx(kept, rel=1e-12), (seed, stages)
         # never sharper than a plan of the mode alone may get
         assert cont[-1]["sharpness"] <= 0.4 * CONTINUATION_FACTOR**CONTINUATION_STAGES
-        assert all(c["gap"] > opts.visibility.gap_tol for c in cont[:-1])
+        assert all(c["gap"] > tol for c in cont[:-1])
     # the schedule is exercised: some stage starts sharper than the configured sharpness
     assert any(st["continuation"][0]["sharpness"] > 0.4 for st in stages[1:]), stages
