@@ -101,9 +101,9 @@ class OrientationOptions:
         look-at -> yaw -> yaw-pitch -> free) and guard against it (default True).
     carry_sharpness : a staged solve starts at the visibility sharpness of the simpler
         plan's kept continuation stage, not at the configured one (``staged.
-        carried_sharpness``; default False: it saves iterations only where the kept stage is
-        the second one, and an oriented solve started sharp can end far above the
-        restarted one, docs/orientation.md).
+        carried_sharpness``; default False: where the simpler plan keeps a sharp stage, an
+        oriented solve started there can end far above the restarted one,
+        docs/orientation.md).
     """
 
     mode: str = "look-at"
