@@ -99,6 +99,11 @@ class OrientationOptions:
     max_turn : largest rotation between consecutive cameras, or None.
     staged : start an oriented solve from the plan of the simpler mode (``planner.staged``:
         look-at -> yaw -> yaw-pitch -> free) and guard against it (default True).
+    carry_sharpness : a staged solve starts at the visibility sharpness of the simpler
+        plan's kept continuation stage, not at the configured one (``staged.
+        carried_sharpness``; default False: where the simpler plan keeps a sharp stage, an
+        oriented solve started there can end far above the restarted one,
+        docs/orientation.md).
     """
 
     mode: str = "look-at"
@@ -108,6 +113,7 @@ class OrientationOptions:
     goal_rotation: tuple | None = None
     max_turn: float | None = None
     staged: bool = True
+    carry_sharpness: bool = False
 
 
 @dataclass(frozen=True)
