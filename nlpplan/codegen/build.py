@@ -91,6 +91,7 @@ _PROBE = ("import ctypes, sys\nlib = ctypes.CDLL(sys.argv[1])\nfor name in sys.a
 # Modules whose code defines the generated graphs: part of the cache key.
 GRAPH_MODULES = ("model.camera", "model.information", "model.cost", "model.criteria",
                  "model.constraints", "model.obstacles", "model.segments", "model.marginal",
+                 "model.marginal_blas",
                  "problem.base", "problem.viewpath", "problem.marginal", "problem.poses",
                  "problem.views", "problem.terms.base", "problem.terms.visibility",
                  "problem.terms.known_poses", "problem.terms.estimated_poses",

@@ -16,6 +16,12 @@ constraint Hessian (small, SX, kept in the virtual machine). Besides:
   above) and passes ``nlpsol_options`` (``no_nlp_grad``: CasADi otherwise differentiates
   the objective once more, for ``lam_p``). Timings: benchmarks/README.md.
 
+The estimated-pose problem with the numpy coupling (``model.marginal_blas``: its callbacks
+do not code-generate) compiles its ``leaves`` instead, the mapped per-point SX Functions,
+into one library, and is rebuilt on their compiled twins (``LeafCompiledProblem``): the
+per-point work compiled, the dense products and the 6F x 6F solve in numpy, the rest of
+each Function's graph (small) in the virtual machine.
+
 ``compile_problem`` decides: compile when asked (``True``) or by default where a compiler
 is found (``None``); without a compiler, if it fails or times out, or if the compile cache
 cannot be written, it warns once (per cause) and returns the virtual-machine problem.
@@ -29,6 +35,7 @@ import casadi as ca
 
 from nlpplan.codegen import build
 from nlpplan.problem import Problem, ViewPathProblem
+from nlpplan.problem.marginal import MarginalViewPathProblem
 
 CORE_FUNCTIONS = ("cost", "residual", "residual_jac", "gradient", "gn_hessian", "constraints",
                   "evaluate_hard")
@@ -135,6 +142,27 @@ class CompiledProblem(Problem):
         return sum(r.generate_s + r.compile_s for r in self.records)
 
 
+class LeafCompiledProblem(MarginalViewPathProblem):
+    """The estimated-pose problem ``base`` (numpy coupling) rebuilt on its compiled leaves
+    (module notes); the protocol's Functions are CasADi's virtual machine around them,
+    ``nlpsol_options`` the base's (no derivatives of the objective)."""
+
+    compiled = True
+
+    def __init__(self, base: ViewPathProblem, compiler: str):
+        names = tuple(sorted(base.leaves))
+        self.records = build.build_libraries(
+            [("leaves", names, lambda: [base.leaves[n] for n in names])], base.cache_key,
+            compiler, describe={"shape": repr(base.shape), "problem": "leaves"})
+        loaded = {name: build.load(self.records[0], name) for name in names}
+        super().__init__(base.shape, leaves=loaded)
+
+    @property
+    def compile_time_s(self) -> float:
+        """Seconds spent generating and compiling the leaves (0 when cached)."""
+        return sum(r.generate_s + r.compile_s for r in self.records)
+
+
 def compile_problem(problem: ViewPathProblem, compiled: bool | None = None,
                     exact_hessian: bool = False):
     """``problem`` compiled, or itself.
@@ -161,6 +189,8 @@ def compile_problem(problem: ViewPathProblem, compiled: bool | None = None,
                    "solver.compiled: false to silence this)")
         return problem
     try:
+        if problem.leaves:  # the numpy coupling: its leaves compiled
+            return LeafCompiledProblem(problem, compiler)
         return CompiledProblem(problem, compiler, exact_hessian)
     except build.CacheError as err:
         _warn_once("cache-unusable", f"solver.compiled: {err}; running CasADi's virtual "

@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import hashlib
 from abc import ABC, abstractmethod
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
 
 import casadi as ca
 import numpy as np
@@ -571,6 +573,9 @@ class Problem(ABC):
     # Whether the future poses are estimated with the points (the marginal U): what the
     # pose-aware solver paths (paper-lm's residual, the C export's data) switch on.
     pose_aware = False
+    # The mapped per-point Functions by name that a problem with numpy callbacks calls (the
+    # estimated-pose term's numpy coupling): what ``codegen`` compiles for it; empty else.
+    leaves: Mapping[str, ca.Function] = MappingProxyType({})
     # The attributes every implementation sets (a compiled problem takes all of its base's).
     ATTRIBUTES = ("shape", "layout", "n_residuals", "n_constraints", "w_sym", "p_sym",
                   "C_expr", "e_expr", "path_terms", "future_poses", "initial_function",

@@ -19,7 +19,9 @@ __all__ = ["HESSIAN_STEP", "POSE_SCALARS", "MarginalParamLayout", "MarginalProbl
 
 class MarginalViewPathProblem(ViewPathProblem):
     """``ViewPathProblem(shape, poses="estimated")``: U the marginal mean trace, the
-    residual with ``N + 1`` uncertainty rows, ``p`` as ``MarginalParamLayout``."""
+    residual with ``N + 1`` uncertainty rows, ``p`` as ``MarginalParamLayout``;
+    ``coupling``, ``leaves`` as ``ViewPathProblem``."""
 
-    def __init__(self, shape: ProblemShape):
-        super().__init__(shape, poses="estimated")
+    def __init__(self, shape: ProblemShape, coupling: str = "numpy",
+                 leaves: dict | None = None):
+        super().__init__(shape, poses="estimated", coupling=coupling, leaves=leaves)

@@ -39,7 +39,8 @@ __all__ = ["HESSIAN_CHUNK", "POSES", "ViewPathProblem", "assemble", "camera_rota
 POSES = ("known", "estimated")  # the uncertainty terms, by how the future poses are known
 
 
-def default_terms(shape: ProblemShape, poses: str = "known") -> list:
+def default_terms(shape: ProblemShape, poses: str = "known", coupling: str = "numpy",
+                  leaves: dict | None = None) -> list:
     """The terms of the view-path cost, in the order they are summed: the uncertainty
     (``poses`` ``known`` or ``estimated``), the path length, the obstacles, the interest
     clearance of the look-at modes (``terms.clearance``: exact zeros away from the
@@ -47,7 +48,7 @@ def default_terms(shape: ProblemShape, poses: str = "known") -> list:
     ``shape.turning`` (its residual rows last)."""
     if poses not in POSES:
         raise ConfigError(f"poses must be one of {POSES}, got {poses!r}")
-    uncertainty = KnownPoses() if poses == "known" else EstimatedPoses()
+    uncertainty = KnownPoses() if poses == "known" else EstimatedPoses(coupling, leaves)
     return ([uncertainty, PathLength(), Obstacles()]
             + ([InterestClearance()] if has_clearance(shape) else [])
             + ([Turning()] if shape.turning else []))
@@ -123,14 +124,20 @@ class ViewPathProblem(SymbolicProblem):
     poses : ``"known"`` (the uncertainty of ``terms.known_poses``) or ``"estimated"``
         (``terms.estimated_poses``: the marginal U, ``pose_aware``, the parameters of
         ``MarginalParamLayout``).
+    coupling : estimated poses: ``"numpy"`` (default: the pose coupling's dense products in
+        numpy, ``model.marginal_blas``; not code-generated) or ``"casadi"`` (CasADi's
+        products: the C export's).
+    leaves : estimated poses, numpy coupling: replacements (compiled twins) of the mapped
+        per-point Functions by name; ``leaves`` (attribute) has the ones the Functions call.
 
     ``w_sym``, ``p_sym`` and the expressions ``C_expr``, ``e_expr`` give solvers the
     symbolic NLP (for exact Hessians). ``build_time_s``: seconds the construction took.
     """
 
-    def __init__(self, shape: ProblemShape, poses: str = "known"):
+    def __init__(self, shape: ProblemShape, poses: str = "known", coupling: str = "numpy",
+                 leaves: dict | None = None):
         t0 = time.perf_counter()
-        terms = default_terms(shape, poses)
+        terms = default_terms(shape, poses, coupling, leaves)
         uncertainty = terms[0]
         self.shape, self.terms = shape, terms
         self.layout = uncertainty.layout(shape.n_points, shape.learned)
@@ -150,7 +157,15 @@ class ViewPathProblem(SymbolicProblem):
         self.w_sym, self.p_sym = w, p
         self.C_expr, self.e_expr = C, e
         self.n_residuals, self.n_constraints = n_r, int(e.shape[0])
+        self.leaves = dict(uncertainty.leaves.used) if poses == "estimated" else {}
+        self._nlpsol_options = dict(uncertainty.nlpsol_options) if poses == "estimated" else {}
         self.build_time_s = time.perf_counter() - t0
+
+    @property
+    def nlpsol_options(self) -> dict:
+        """``{}``, or with the numpy coupling (no derivatives of its callbacks) nlpsol's
+        ``no_nlp_grad`` (the solvers supply every derivative)."""
+        return dict(self._nlpsol_options)
 
     @property
     def cache_key(self) -> str:

@@ -57,6 +57,7 @@ import numpy as np
 
 from nlpplan.errors import ConfigError
 from nlpplan.model import marginal as mg
+from nlpplan.model import marginal_blas as blas
 from nlpplan.model.visibility_model import GLOBAL_PARAMS, N_POINT_PARAMS
 from nlpplan.problem.base import SOLVER_SCALARS, ParamLayout, ProblemData, ProblemShape
 from nlpplan.problem.poses import future_poses
@@ -160,21 +161,23 @@ def _coupling_gradient(shape: ProblemShape, with_trace: bool = False) -> ca.Func
                                          rig=shape.rig, learned=shape.learned)
 
 
-def _coupling_hessian(shape: ProblemShape) -> ca.Function:
+def _coupling_hessian(shape: ProblemShape, gradient: ca.Function | None = None) -> ca.Function:
     """``H = f(x, p)``: Hessian of ``V`` in the variables ``x = [w; theta]`` (``n`` =
     ``shape.n_variables``) by differences of the exact gradient ``(dz/dx)^T dV/dz`` (n x n,
     symmetrized), steps ``h_k = HESSIAN_STEP (1 + |x_k|)``, all in one map: forward in the
     3K waypoint coordinates (measured against the AD Hessian, forward at this step and
     central at 6e-6 both err by about 2e-5 relative, limited by the gradient's rounding;
     benchmarks/pose_aware.md), central in the orientation variables (forward ones erred by
-    4e-4 there): 1 + 3K + 2 n_theta gradient evaluations.
+    4e-4 there): 1 + 3K + 2 n_theta gradient evaluations. ``gradient``: the Function of
+    ``(V, dV/dz)`` (``_coupling_gradient``'s inputs; default that CasADi one).
     """
     n = shape.n_variables
     lay = _layout(shape).slices
     w, p = ca.MX.sym("w", n), ca.MX.sym("p", _layout(shape).size)
     start, goal, c = p[lay["start"]], p[lay["goal"]], p[lay["interest"]]
     Pf, Rf, Jpose = future_poses(shape)(w, start, goal, c, p[lay["goal_rotation"]])
-    _, dz = _call(_coupling_gradient(shape), _coupling_args(shape, p), Pf, Rf)
+    gradient = _coupling_gradient(shape) if gradient is None else gradient
+    _, dz = _call(gradient, _coupling_args(shape, p), Pf, Rf)
     grad = ca.Function("coupling_grad_w", [w, p], [ca.mtimes(Jpose.T, dz)])
     h = HESSIAN_STEP * (1 + ca.fabs(w))
     m = 3 * shape.n_free  # waypoint coordinates first, then the orientation variables
@@ -210,6 +213,67 @@ def _hard_traces(shape: ProblemShape) -> ca.Function:
     return ca.Function("marginal_hard", [Pf, Rf, p], [U, traces, ca.sum2(rho * traces)])
 
 
+COUPLINGS = ("numpy", "casadi")  # where the dense products of the pose coupling run
+
+
+class Leaves:
+    """The mapped per-point SX Functions a numpy-coupling term calls (``used``, by name),
+    each replaced by the Function of the same name in ``replace`` when given (their
+    compiled twins: ``codegen.compiled.compile_leaves``)."""
+
+    def __init__(self, replace: dict | None = None):
+        self.replace = dict(replace or {})
+        self.used: dict[str, ca.Function] = {}
+
+    def __call__(self, fn: ca.Function) -> ca.Function:
+        name = fn.name()
+        self.used[name] = fn
+        return self.replace.get(name, fn)
+
+
+def _numpy_functions(shape: ProblemShape, leaf: Leaves) -> dict:
+    """The coupling Functions of the numpy path (``model.marginal_blas``), with the inputs
+    and outputs of the CasADi ones: ``value`` ``(V, t)``, ``gradient`` and
+    ``gradient_trace`` ``(V, dV/dz)`` (the latter of the whole weighted trace) and
+    ``hard`` ``(U, traces, criterion) = f(Pf, Rf, p)``."""
+    N, F = shape.n_points, shape.n_future
+    intr, inset, par = shape.intrinsics, float(shape.edge_inset), shape.parallelization
+    names, syms = mg._coupling_symbols(N, F, shape.learned)
+    blocks = leaf(blas.blocks_map(intr, N, F, "soft", inset, par, shape.rig, shape.learned))
+    out = {"value": ca.Function("marginal_coupling_soft", syms,
+                                list(blas.value_expressions(blocks, syms, N, F)), names,
+                                ["V", "t"])}
+    for key, trace in (("gradient", False), ("gradient_trace", True)):
+        adjoint = leaf(blas.adjoint_map(intr, N, F, inset, par, trace, shape.rig,
+                                        shape.learned))
+        out[key] = ca.Function(f"marginal_coupling_{key}", syms,
+                               list(blas.gradient_expressions(blocks, adjoint, syms, N, F,
+                                                              trace)), names, ["V", "dV"])
+    hard = leaf(blas.blocks_map(intr, N, F, "hard", 0.0, par, shape.rig, shape.learned))
+    Pf, Rf = ca.MX.sym("Pf", 3, F), ca.MX.sym("Rf", 9, F)
+    p = ca.MX.sym("p", _layout(shape).size)
+    args = _coupling_args(shape, p)
+    X, L0, sigma, sharp, rs, ps, rho = args[:7]
+    active = p[_layout(shape).slices["rho"]].T > 0
+    traces = blas.hard_traces_expressions(
+        hard, [X, L0, Pf, Rf, sigma, sharp, rs, ps, rho, *args[7:]], active, N, F)
+    U = ca.sum2(ca.if_else(active, traces, 0)) / ca.sum2(active)
+    out["hard"] = ca.Function("marginal_hard", [Pf, Rf, p],
+                              [U, traces, ca.sum2(rho * traces)])
+    return out
+
+
+def _casadi_functions(shape: ProblemShape) -> dict:
+    """The coupling Functions of ``model.marginal`` (CasADi's products: code-generates)."""
+    value = _marginal_coupling(shape, hard=False)
+    names, syms = mg._coupling_symbols(shape.n_points, shape.n_future, shape.learned)
+    V, _, t = value(*syms)
+    return {"value": ca.Function("marginal_coupling_soft", syms, [V, t], names, ["V", "t"]),
+            "gradient": _coupling_gradient(shape),
+            "gradient_trace": _coupling_gradient(shape, with_trace=True),
+            "hard": _hard_traces(shape)}
+
+
 class EstimatedPoses:
     """The marginal uncertainty term (see the module notes): ``V = (1/n_eff) sum_i rho_i
     tr(A_i^-1) + V_pose``; residual rows the known-pose ones and ``sqrt(V_pose)``; the exact
@@ -218,6 +282,16 @@ class EstimatedPoses:
 
     name = "uncertainty"
     pose_aware = True
+
+    def __init__(self, coupling: str = "numpy", leaves: dict | None = None):
+        if coupling not in COUPLINGS:
+            raise ConfigError(f"coupling must be one of {COUPLINGS}, got {coupling!r}")
+        self.coupling = coupling
+        self.leaves = Leaves(leaves)
+        # numpy callbacks (and compiled leaves) carry no derivatives: nlpsol must not
+        # differentiate the objective (every solver supplies its own derivatives)
+        self.nlpsol_options = ({"no_nlp_grad": True, "calc_lam_p": False}
+                               if coupling == "numpy" else {})
 
     @staticmethod
     def layout(n_points: int, learned: bool = False) -> ParamLayout:
@@ -233,21 +307,27 @@ class EstimatedPoses:
         shape, rho, n_eff = sym.shape, sym.rho, sym.n_eff
         cargs = _coupling_args(shape, sym.p)
         Pf, Rf = sym.Pf, sym.Rf
+        fns = (_numpy_functions(shape, self.leaves) if self.coupling == "numpy"
+               else _casadi_functions(shape))
+        # the known-pose rows' map is a leaf too (compiled with the coupling's blocks)
+        grad_map = point_maps(shape)[1]
+        grad_map = self.leaves(grad_map) if self.coupling == "numpy" else grad_map
         # cost: the known-pose traces come with the coupling's blocks (one pass)
-        V_only, _, t_only = _call(_marginal_coupling(shape, hard=False), cargs, Pf, Rf)
-        V, dVz = _call(_coupling_gradient(shape), cargs, Pf, Rf)
+        V_only, t_only = _call(fns["value"], cargs, Pf, Rf)
+        V, dVz = _call(fns["gradient"], cargs, Pf, Rf)
         U = ca.sum2(rho * t_only) / n_eff + V_only
-        rU, JU = known_rows(shape, sym, point_maps(shape)[1])
+        rU, JU = known_rows(shape, sym, grad_map)
         rV = ca.sqrt(V)
         gV = ca.mtimes(sym.Jpose.T, dVz)  # nx: dV/dz chained with the poses' Jacobian
         JV = ca.if_else(V > 0, 0.5 / rV, 0) * gV.T
         # the gradient alone: U and dU/dz in one pass of the adjoint (no per-point rows)
-        U_g, dUz = _call(_coupling_gradient(shape, with_trace=True), cargs, Pf, Rf)
-        U_hard, traces, crit = _hard_traces(shape)(Pf, Rf, sym.p)
+        U_g, dUz = _call(fns["gradient_trace"], cargs, Pf, Rf)
+        U_hard, traces, crit = fns["hard"](Pf, Rf, sym.p)
         # the protocol's criterion outputs: the weighted trace criterion (a-opt, relative-a
         # through the weights) and the per-point traces
         hard = {"U": U_hard, "traces": traces, "criterion": crit, "values": traces}
         return Piece(cost=U, r=[rU, rV], Jr=[JU, JV], grad_cost=U_g,
                      grad=ca.mtimes(sym.Jpose.T, dUz),
                      hessian=known_uncertainty_hessian(shape, sym),
-                     late_hessian=_coupling_hessian(shape)(sym.w, sym.p), hard=hard)
+                     late_hessian=_coupling_hessian(shape, fns["gradient"])(sym.w, sym.p),
+                     hard=hard)
