@@ -11,6 +11,12 @@ machine. ``--max-iter-exact``: iteration limit of the exact-Hessian rows (their 
 iteration time is the comparable figure when the limit is hit). Run from the repository
 root: ``python benchmarks/pose_aware.py [--compiled] [--n 1000] [--k 10]``; recorded in
 benchmarks/pose_aware.md.
+
+Rows per solver: ``known`` (compiled: the point kernels, the default backend there),
+``known (casadi)`` (compiled only: CasADi's generated code, ``solver.kernels: false``),
+``estimated`` (the numpy coupling, ``model.marginal_blas``; compiled: its per-point leaves
+compiled) and ``estimated (casadi)`` (CasADi's products, ``coupling="casadi"``: the code
+before the numpy coupling, for the side-by-side ratio). ``--variants`` picks some.
 """
 
 import argparse
@@ -20,12 +26,20 @@ import time
 
 import numpy as np
 
+from nlpplan.codegen.backend import ProblemBuilder
 from nlpplan.model.camera import Intrinsics
 from nlpplan.model.information import look_at_information
 from nlpplan.planner import Planner, PlannerOptions
 from nlpplan.solvers import SolverOptions
 
 ROWS = (("ipopt", "gauss-newton"), ("ipopt", "exact"), ("lm", "gauss-newton"), ("lm", "exact"))
+VARIANTS = ("known", "known (casadi)", "estimated", "estimated (casadi)")
+
+
+def _builder(variant: str, compiled: bool):
+    if variant == "estimated (casadi)":
+        return ProblemBuilder(None, compiled, coupling="casadi")
+    return ProblemBuilder(False if variant == "known (casadi)" else None, compiled)
 
 
 def _scene(N):
@@ -47,17 +61,20 @@ def _median_call(f, w, p):
     return float(np.median(ts))
 
 
-def run(N: int, K: int, compiled: bool, max_iter_exact: int, rows=ROWS) -> None:
+def run(N: int, K: int, compiled: bool, max_iter_exact: int, rows=ROWS,
+        variants=VARIANTS) -> None:
     intr, X, L0, start, goal, c = _scene(N)
     for solver, hessian in rows:
-        for poses in ("known", "estimated"):
+        for variant in variants:
+            if variant == "known (casadi)" and not compiled:
+                continue  # the same as "known" in the virtual machine
             max_iter = max_iter_exact if hessian == "exact" else 200
             opts = PlannerOptions(intrinsics=intr, alpha=5e-8, q=3.0, waypoints=K,
-                                  poses=poses,
+                                  poses=variant.split()[0],
                                   solver=SolverOptions(name=solver, hessian=hessian,
                                                        compiled=compiled, max_iter=max_iter,
                                                        tol=1e-8))
-            planner = Planner(opts, N)
+            planner = Planner(opts, N, builder=_builder(variant, compiled))
             t0 = time.perf_counter()
             problem, _ = planner.problem_and_solver()
             build = time.perf_counter() - t0
@@ -70,10 +87,10 @@ def run(N: int, K: int, compiled: bool, max_iter_exact: int, rows=ROWS) -> None:
                 ev["cost_hessian"] = _median_call(problem.hessian, w, p)
             rep = planner.evaluate(w, data)
             per = sol.solve_time_s / max(sol.iterations, 1)
-            print(f"| {solver} ({hessian}) | {poses} | {build:.1f} | {sol.solve_time_s:.2f} | "
-                  f"{sol.iterations} | {per:.3f} | {sol.status.value} | {ev['cost']:.4f} | "
+            print(f"| {solver} ({hessian}) | {variant} | {build:.1f} | {sol.solve_time_s:.2f} | "
+                  f"{sol.iterations} | {per:.4f} | {sol.status.value} | {ev['cost']:.4f} | "
                   f"{ev['gradient']:.4f} | {ev['residual_jac']:.4f} | "
-                  f"{ev.get('cost_hessian', float('nan')):.3f} | {rep['uncertainty']:.4g} |",
+                  f"{ev.get('cost_hessian', float('nan')):.3f} | {rep['uncertainty']:.7g} |",
                   flush=True)
 
 
@@ -86,7 +103,10 @@ def main() -> None:
                     help="iteration limit of the exact-Hessian rows")
     ap.add_argument("--rows", default="all",
                     help="comma-separated solver:hessian rows, e.g. lm:exact (default all)")
+    ap.add_argument("--variants", default="all",
+                    help=f"comma-separated rows of {VARIANTS} (default all)")
     a = ap.parse_args()
+    variants = VARIANTS if a.variants == "all" else tuple(a.variants.split(","))
     rows = ROWS if a.rows == "all" else tuple(tuple(r.split(":")) for r in a.rows.split(","))
     if a.compiled and "NLPPLAN_CACHE" not in os.environ:
         os.environ["NLPPLAN_CACHE"] = tempfile.mkdtemp(prefix="nlpplan-bench-")
@@ -94,7 +114,9 @@ def main() -> None:
     print("| solver | poses | build [s] | solve [s] | iterations | per iter [s] | status | "
           "cost [s] | gradient [s] | residual_jac [s] | cost_hessian [s] | U at the plan |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
-    run(a.n, a.k, a.compiled, a.max_iter_exact, rows)
+    print(f"load average {os.getloadavg()[0]:.1f} at the start")
+    run(a.n, a.k, a.compiled, a.max_iter_exact, rows, variants)
+    print(f"load average {os.getloadavg()[0]:.1f} at the end")
 
 
 if __name__ == "__main__":

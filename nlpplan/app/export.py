@@ -63,8 +63,10 @@ def export_config(cfg, out_dir: str | os.PathLike, force: bool = False) -> dict:
     planner = Planner(planner_options(cfg.with_overrides({"solver.compiled": False}),
                                       visibility_model(cfg, scene)), scene.n_points)
     # the pose-aware problem with cost.poses: estimated (its data carries the sigmas)
-    kind = MarginalViewPathProblem if planner.pose_aware else ViewPathProblem
-    problem = kind(planner.shape(int(cfg.path.waypoints)))
+    shape = planner.shape(int(cfg.path.waypoints))
+    # CasADi's products of the pose coupling: they code-generate (numpy's do not)
+    problem = (MarginalViewPathProblem(shape, coupling="casadi") if planner.pose_aware
+               else ViewPathProblem(shape))
     start = scene.history[-1]
     interest = interest_point(cfg.path.interest, scene.points)
     check_goal(cfg, cfg.path.goal, interest, start)

@@ -69,11 +69,16 @@ class ProblemBuilder:
     ----------
     kernels : ``solver.kernels`` (None: wherever they cover the shape).
     compiled : ``solver.compiled`` (False: neither kernels nor CasADi's code).
+    coupling : the estimated-pose problems' pose coupling (``ViewPathProblem``):
+        ``"numpy"`` (default; compiled: its per-point leaves) or ``"casadi"`` (CasADi's
+        products, the arithmetic of the C export).
     """
 
-    def __init__(self, kernels: bool | None = None, compiled: bool | None = None):
+    def __init__(self, kernels: bool | None = None, compiled: bool | None = None,
+                 coupling: str = "numpy"):
         self.kernels = kernels
         self.compiled = compiled
+        self.coupling = coupling
         self._point_kernels: dict[ProblemShape, PointKernels | None] = {}
         self.builds: list[Build] = []
 
@@ -128,7 +133,7 @@ class ProblemBuilder:
         library now)."""
         if self.prepare(shape, poses) == "kernels":
             return self.point_kernels(shape).problem(shape.n_points)
-        base = ViewPathProblem(shape, poses=poses)
+        base = ViewPathProblem(shape, poses=poses, coupling=self.coupling)
         problem = compile_problem(base, self.compiled, exact_hessian=exact_hessian)
         if problem is not base and problem.compile_time_s > 0:
             self.builds.append(Build("casadi", problem.cache_key, shape.n_free,

@@ -34,6 +34,7 @@ import warnings
 import casadi as ca
 
 from nlpplan.codegen import build
+from nlpplan.errors import ConfigError
 from nlpplan.problem import Problem, ViewPathProblem
 from nlpplan.problem.marginal import MarginalViewPathProblem
 
@@ -65,6 +66,11 @@ class CompiledProblem(Problem):
     compiled = True
 
     def __init__(self, base: Problem, compiler: str, exact_hessian: bool = False):
+        if base.leaves:
+            raise ConfigError("CompiledProblem: this problem calls numpy (the estimated-pose "
+                              "term's numpy coupling), which does not code-generate; use "
+                              "compile_problem (it compiles the problem's leaves) or the "
+                              "coupling 'casadi'")
         self.base = base
         self.compiler = compiler
         self.records: list[build.BuildRecord] = []

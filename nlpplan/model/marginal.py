@@ -295,6 +295,50 @@ def point_blocks_function(intr: Intrinsics, n_future: int, visibility: str = "so
                        ["t", "Bt", "Wt", "Cp", "Ainv"])
 
 
+def _adjoint_psi(intr, F, X, Pf, Rf, sigma, sharp, visibility, inset, rig, ds, Abar, Rbar,
+                 Qd):
+    """``psi = sum_j <Abar - E_j Rbar_j - E_j Qd_j E_j^T, Lambda_j>`` of one point (the bars
+    held fixed: its gradient in the poses is the point's part of ``dV``, see
+    ``point_adjoint_function``) and the point's unmasked ``B^T`` (6F x 3)."""
+    psi, Bt = 0, []
+    for j in range(F):
+        Lam, E = _view_terms(intr, X, ca.reshape(Rf[:, j], 3, 3), Pf[:, j], sigma, sharp,
+                             visibility, inset, tuple(rig), tuple(ds) or None)
+        k = slice(POSE_DOF * j, POSE_DOF * (j + 1))
+        Lbar = Abar - ca.mtimes(E, Rbar[k, :]) - ca.mtimes(E, ca.mtimes(Qd[:, k], E.T))
+        psi = psi + ca.dot(Lbar, Lam)
+        Bt.append(-ca.mtimes(E.T, Lam))
+    return psi, ca.vertcat(*Bt)
+
+
+@functools.lru_cache(maxsize=32)
+def point_bars_adjoint_function(intr: Intrinsics, n_future: int, visibility: str = "soft",
+                                inset: float = 0.0, rig: tuple = (),
+                                learned: bool = False) -> ca.Function:
+    """``dz = f(X, Pf, Rf, sigma, sharpness, m, Abar, Rbar, Qd)``: one point's part of the
+    gradient of ``V`` (or of the whole weighted trace) in ``z = [vec(Pf); vec(Rf)]`` (12F),
+    ``point_adjoint_function`` with its bars given: ``Abar`` (6, SYM3; with the trace's
+    ``- rho A^-2`` for the whole weighted trace) and ``Rbar`` (6F x 3), as computed there
+    from ``P``, ``Q`` and ``A^-1`` (``model.marginal_blas`` does that in numpy), ``Qd``
+    (6 x 6F) the diagonal blocks of ``Q``; ``m`` the mask. ``rig``, ``learned`` (its inputs
+    last): as ``point_blocks_function``.
+    """
+    _check_visibility(visibility)
+    F = int(n_future)
+    n = POSE_DOF * F
+    _, (X, _, Pf, Rf, sigma, sharp) = _point_symbols(F)
+    m, a6 = ca.SX.sym("m"), ca.SX.sym("Abar", 6)
+    Rbar, Qd = ca.SX.sym("Rbar", n, 3), ca.SX.sym("Qd", POSE_DOF, n)
+    dn, ds = _detect_symbols(learned)
+    psi, _ = _adjoint_psi(intr, F, X, Pf, Rf, sigma, sharp, visibility, inset, rig, ds,
+                          matrix_from_sym3_sx(a6), Rbar, Qd)
+    dz = m * ca.gradient(psi, ca.vertcat(ca.vec(Pf), ca.vec(Rf)))
+    return ca.Function("marginal_point_bars_adjoint",
+                       [X, Pf, Rf, sigma, sharp, m, a6, Rbar, Qd] + ds, [dz],
+                       ["X", "Pf", "Rf", "sigma", "sharpness", "m", "Abar", "Rbar", "Qd"] + dn,
+                       ["dz"])
+
+
 @functools.lru_cache(maxsize=32)
 def point_adjoint_function(intr: Intrinsics, n_future: int, visibility: str = "soft",
                            inset: float = 0.0, with_trace: bool = False,
@@ -325,16 +369,9 @@ def point_adjoint_function(intr: Intrinsics, n_future: int, visibility: str = "s
     Ainv = matrix_from_sym3_sx(a6)
     Abar_s, Rbar_s = ca.SX.sym("Abar", 3, 3), ca.SX.sym("Rbar", n, 3)
     dn, ds = _detect_symbols(learned)
-    psi, Bt = 0, []
-    for j in range(F):
-        Lam, E = _view_terms(intr, X, ca.reshape(Rf[:, j], 3, 3), Pf[:, j], sigma, sharp,
-                             visibility, inset, tuple(rig), tuple(ds) or None)
-        k = slice(POSE_DOF * j, POSE_DOF * (j + 1))
-        Lbar = Abar_s - ca.mtimes(E, Rbar_s[k, :]) - ca.mtimes(E, ca.mtimes(Qd[:, k], E.T))
-        psi = psi + ca.dot(Lbar, Lam)
-        Bt.append(-ca.mtimes(E.T, Lam))
+    psi, Bt = _adjoint_psi(intr, F, X, Pf, Rf, sigma, sharp, visibility, inset, rig, ds,
+                           Abar_s, Rbar_s, Qd)
     dz = ca.gradient(psi, ca.vertcat(ca.vec(Pf), ca.vec(Rf)))
-    Bt = ca.vertcat(*Bt)  # 6F x 3, the point's (unmasked) B^T
     PBA = ca.mtimes(PB, Ainv)
     Rbar = 2 * ca.mtimes(rho * PBA + QB, Ainv)
     Abar = -ca.mtimes(Ainv, ca.mtimes(ca.mtimes(Bt.T, 2 * rho * PBA + QB), Ainv))

@@ -9,9 +9,14 @@ not: the caller passes them) and the coupling is a ``casadi.Callback`` that does
 products and the 6F x 6F solve in numpy:
 
 - ``value_callback``: ``V = f(Bt, Wt, Cp, rho3, rotation_sigma, position_sigma)``.
-- ``adjoint_callback``: ``(V, PB, QB, Qd) = f(...)`` (same inputs), the inputs of
-  ``model.marginal.point_adjoint_function``: ``P = S^-1``, ``Q = P G P``, ``PB = P Bt``,
-  ``QB = Q Bt`` (6F x 3N), ``Qd`` the diagonal 6x6 blocks of ``Q`` side by side.
+- ``adjoint_callback``: ``(V, Abar, Abar_trace, Rbar, Qd) = f(Bt, Wt, Cp, rho3, Ainv,
+  rotation_sigma, position_sigma)``, the bars of ``model.marginal.point_adjoint_function``
+  for every point, the inputs of ``point_bars_adjoint_function``: with ``P = S^-1``,
+  ``Q = P G P``, ``PB = P Bt``, ``QB = Q Bt``, ``Rbar_i = 2 (rho_i PB_i A_i^-1 + QB_i)
+  A_i^-1`` (6F x 3N), ``Abar_i = -A_i^-1 Bt_i^T (2 rho_i PB_i A_i^-1 + QB_i) A_i^-1``
+  symmetrized (6 x N, SYM3), ``Abar_trace = Abar - rho A^-2`` (the whole weighted trace's)
+  and ``Qd`` the diagonal 6x6 blocks of ``Q`` side by side. The per-point 3x3 products run
+  here batched, not in the per-point SX (a third of its instructions).
 - ``traces_callback``: ``quad = f(Bt, Wt, Cp, rotation_sigma, position_sigma)``, the
   per-point ``tr(W_i S^-1 W_i^T)`` (1 x N) of ``model.marginal.marginal_traces``.
 
@@ -32,6 +37,7 @@ import casadi as ca
 import numpy as np
 
 from nlpplan.model import marginal as mg
+from nlpplan.model.information import SYM3, matrix_from_sym3
 
 POSE_DOF = mg.POSE_DOF
 
@@ -97,9 +103,9 @@ class _Coupling(ca.Callback):
         self.kind, self.N, self.F = kind, int(n_points), int(n_future)
         n, N3 = POSE_DOF * self.F, 3 * self.N
         ins = [(n, N3), (n, N3), (21, self.F)] + ([(1, N3)] if kind != "traces" else [])
-        self._in = ins + [(1, 1), (1, 1)]
+        self._in = ins + ([(6, self.N)] if kind == "adjoint" else []) + [(1, 1), (1, 1)]
         self._out = {"value": [(1, 1)],
-                     "adjoint": [(1, 1), (n, N3), (n, N3), (POSE_DOF, n)],
+                     "adjoint": [(1, 1), (6, self.N), (6, self.N), (n, N3), (POSE_DOF, n)],
                      "traces": [(1, self.N)]}[kind]
         self.construct(f"marginal_coupling_{kind}_blas", {})
 
@@ -144,16 +150,35 @@ class _Coupling(ca.Callback):
         V = float(np.sum(P * G))
         if self.kind == "value":
             return [V]
-        out = [V, None, None, None]
-        if any(wanted[1:]):
-            Q = P @ G @ P
-            n = POSE_DOF * self.F
-            if wanted[1] or wanted[2]:
-                PQB = np.vstack([P, Q]) @ Bt
-                out[1], out[2] = PQB[:n], PQB[n:]
-            out[3] = np.hstack([Q[POSE_DOF * j:POSE_DOF * (j + 1),
-                                  POSE_DOF * j:POSE_DOF * (j + 1)] for j in range(self.F)])
-        return out
+        Q = P @ G @ P
+        Qd = np.hstack([Q[POSE_DOF * j:POSE_DOF * (j + 1), POSE_DOF * j:POSE_DOF * (j + 1)]
+                        for j in range(self.F)])
+        if not any(wanted[1:4]):
+            return [V, None, None, None, Qd]
+        return [V, *self._bars(Bt, P, Q, a[3][0, ::3], a[4], wanted), Qd]
+
+    def _bars(self, Bt, P, Q, rho, ainv6, wanted):
+        """``Abar``, ``Abar_trace`` (6 x N, SYM3) and ``Rbar`` (6F x 3N): module notes."""
+        N, n = self.N, POSE_DOF * self.F
+        Ainv = matrix_from_sym3(ainv6.T)  # N x 3 x 3
+
+        def per_point(M):  # n x 3N -> N x n x 3
+            return M.reshape(n, N, 3).transpose(1, 0, 2)
+
+        PQB = np.vstack([P, Q]) @ Bt
+        PBA, QB = per_point(PQB[:n]) @ Ainv, per_point(PQB[n:])
+        Wbar = 2 * rho[:, None, None] * PBA + QB  # dV/dWt_i
+        Rbar = ((Wbar + QB) @ Ainv).transpose(1, 0, 2).reshape(n, 3 * N)
+        Abar = -Ainv @ (per_point(Bt).transpose(0, 2, 1) @ Wbar) @ Ainv
+        Abar = 0.5 * (Abar + Abar.transpose(0, 2, 1))
+        Abar_t = Abar - rho[:, None, None] * (Ainv @ Ainv) if wanted[2] else None
+        return (_sym3(Abar) if wanted[1] else None,
+                _sym3(Abar_t) if wanted[2] else None, Rbar)
+
+
+def _sym3(M):
+    """SYM3 entries (6 x N) of symmetric N x 3 x 3 matrices."""
+    return np.stack([M[:, r, c] for r, c in SYM3])
 
 
 @functools.lru_cache(maxsize=64)
@@ -168,7 +193,8 @@ def value_callback(n_points: int, n_future: int) -> ca.Function:
 
 
 def adjoint_callback(n_points: int, n_future: int) -> ca.Function:
-    """``(V, PB, QB, Qd) = f(Bt, Wt, Cp, rho3, rotation_sigma, position_sigma)``."""
+    """``(V, Abar, Abar_trace, Rbar, Qd) = f(Bt, Wt, Cp, rho3, Ainv, rotation_sigma,
+    position_sigma)`` (module notes)."""
     return _callback("adjoint", n_points, n_future)
 
 
@@ -190,14 +216,13 @@ def blocks_map(intr, n_points: int, n_future: int, visibility: str = "soft",
 
 @functools.lru_cache(maxsize=32)
 def adjoint_map(intr, n_points: int, n_future: int, inset: float = 0.0,
-                parallelization: str = "serial", with_trace: bool = False, rig: tuple = (),
+                parallelization: str = "serial", rig: tuple = (),
                 learned: bool = False) -> ca.Function:
-    """``model.marginal.point_adjoint_function`` (soft visibility) mapped over
-    ``n_points``, the gradients summed; named by ``with_trace``."""
-    fn = mg.point_adjoint_function(intr, n_future, "soft", inset, with_trace, rig, learned)
-    name = "marginal_adjoint_trace" if with_trace else "marginal_adjoint"
-    return fn.map(name, parallelization, int(n_points),
-                  [2, 3, 4, 5, 11] + ([13, 14] if learned else []), [0])
+    """``model.marginal.point_bars_adjoint_function`` (soft visibility) mapped over
+    ``n_points``, the gradients summed (the value's and the whole trace's: by its bars)."""
+    fn = mg.point_bars_adjoint_function(intr, n_future, "soft", inset, rig, learned)
+    return fn.map("marginal_bars_adjoint", parallelization, int(n_points),
+                  [1, 2, 3, 4, 8] + ([10, 11] if learned else []), [0])
 
 
 def value_expressions(blocks: ca.Function, syms, n_points: int, n_future: int):
@@ -215,15 +240,17 @@ def value_expressions(blocks: ca.Function, syms, n_points: int, n_future: int):
 def gradient_expressions(blocks: ca.Function, adjoint: ca.Function, syms, n_points: int,
                          n_future: int, with_trace: bool = False):
     """``(value, dz)`` (MX) as ``model.marginal.coupling_gradient_function``: ``V`` (with
-    ``with_trace`` the whole weighted trace; ``adjoint`` must be the map of the same
-    ``with_trace``) and its exact gradient in ``z = [vec(Pf); vec(Rf)]`` (12F)."""
+    ``with_trace`` the whole weighted trace; ``adjoint`` the mapped
+    ``point_bars_adjoint_function``, ``adjoint_map`` or its compiled twin) and its exact
+    gradient in ``z = [vec(Pf); vec(Rf)]`` (12F)."""
     X, L0, Pf, Rf, sigma, sharp, rs, ps, rho = syms[:9]
     detect = syms[9:]
     mask = ca.if_else(rho > 0, 1, 0)
     t, Bt, Wt, Cp, Ainv6 = blocks(X, L0, Pf, Rf, sigma, sharp, mask, *detect)
-    V, PB, QB, Qd = adjoint_callback(n_points, n_future)(
-        Bt, Wt, Cp, mg.triple_weights(rho, n_points), rs, ps)
-    dz = adjoint(X, L0, Pf, Rf, sigma, sharp, mask, rho, Ainv6, PB, QB, Qd, *detect)
+    V, Abar, Abar_t, Rbar, Qd = adjoint_callback(n_points, n_future)(
+        Bt, Wt, Cp, mg.triple_weights(rho, n_points), Ainv6, rs, ps)
+    dz = adjoint(X, Pf, Rf, sigma, sharp, mask, Abar_t if with_trace else Abar, Rbar, Qd,
+                 *detect)
     return (V + ca.sum2(rho * t) if with_trace else V), dz
 
 

@@ -16,6 +16,7 @@ from nlpplan.app.config import load_config
 from nlpplan.app.options import planner_options
 from nlpplan.app.scene import build_scene
 from nlpplan.codegen import build
+from nlpplan.codegen.backend import ProblemBuilder
 from nlpplan.codegen.compiled import CompiledProblem
 from nlpplan.planner import Planner
 from nlpplan.problem import ViewPathProblem
@@ -45,13 +46,15 @@ def _sets(mode, goal):
             "visibility.continuation=false"]
 
 
-def _python_plan(sets, config="configs/pointcloud.yaml"):
+def _python_plan(sets, config="configs/pointcloud.yaml", coupling="numpy"):
     """The Python plan of the config, from the start camera's real rotation (what runs and
     the export pass: the scene's last history camera), solved from the straight path as
-    the export solves (a given start: not staged from the simpler mode's plan)."""
+    the export solves (a given start: not staged from the simpler mode's plan);
+    ``coupling``: the estimated-pose problems' (``codegen.backend.ProblemBuilder``)."""
     cfg = load_config(ROOT / config, [*sets, "solver.compiled=false"])
     scene = build_scene(cfg)
-    planner = Planner(planner_options(cfg), scene.n_points)
+    planner = Planner(planner_options(cfg), scene.n_points,
+                      builder=ProblemBuilder(compiled=False, coupling=coupling))
     data = planner.data(scene.points, scene.prior, scene.history[-1], cfg.path.goal,
                         interest_point(cfg.path.interest, scene.points),
                         start_rotation=scene.history_rotations[-1])

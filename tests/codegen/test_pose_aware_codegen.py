@@ -91,7 +91,9 @@ def test_export_plans_as_the_python_sqp(exported, mode):
     run = subprocess.run(["./plan_demo"], cwd=out, capture_output=True, text=True)
     assert run.returncode in (0, 2), run.stderr
     rows = [[float(v) for v in line.split()] for line in run.stdout.splitlines()]
-    planner, data, sol = _python_plan(_sets(mode))
+    # the export's arithmetic: CasADi's products of the pose coupling (numpy's round
+    # differently, and the SQP stops within its tolerance elsewhere: 6e-7 here)
+    planner, data, sol = _python_plan(_sets(mode), coupling="casadi")
     assert planner.problem_and_solver()[0].pose_aware
     M = sol.path.shape[0]
     np.testing.assert_allclose(np.array(rows[:M]), sol.path, rtol=0, atol=1e-8)

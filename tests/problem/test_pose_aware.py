@@ -221,7 +221,7 @@ def test_compiled_pose_aware_functions_agree_with_the_virtual_machine(tmp_path, 
     if compiler is None:
         pytest.skip("no C compiler")
     monkeypatch.setenv("NLPPLAN_CACHE", str(tmp_path))
-    vm = MarginalViewPathProblem(ProblemShape(12, 2, INTR, edge_inset=0.0))
+    vm = MarginalViewPathProblem(ProblemShape(12, 2, INTR, edge_inset=0.0), coupling="casadi")
     cp = CompiledProblem(vm, compiler)
     known = CompiledProblem(ViewPathProblem(ProblemShape(12, 2, INTR, edge_inset=0.0)), compiler)
     assert cp.records[0].key != known.records[0].key  # its own cache entry

@@ -70,7 +70,9 @@ def _plan(name, hessian, compiled, poses):
 def test_the_compiled_problem_exposes_its_base_protocol(compiler, kind):
     from nlpplan.codegen.compiled import CompiledProblem
 
-    base = kind(ProblemShape(N, K, INTR, edge_inset=0.0))
+    shape = ProblemShape(N, K, INTR, edge_inset=0.0)
+    # CasADi's products: the numpy coupling's callbacks do not code-generate
+    base = kind(shape) if kind is ViewPathProblem else kind(shape, coupling="casadi")
     cp = CompiledProblem(base, compiler)
     for name in Problem.ATTRIBUTES:
         assert getattr(cp, name) is getattr(base, name) or \

@@ -243,9 +243,8 @@ def _numpy_functions(shape: ProblemShape, leaf: Leaves) -> dict:
     out = {"value": ca.Function("marginal_coupling_soft", syms,
                                 list(blas.value_expressions(blocks, syms, N, F)), names,
                                 ["V", "t"])}
+    adjoint = leaf(blas.adjoint_map(intr, N, F, inset, par, shape.rig, shape.learned))
     for key, trace in (("gradient", False), ("gradient_trace", True)):
-        adjoint = leaf(blas.adjoint_map(intr, N, F, inset, par, trace, shape.rig,
-                                        shape.learned))
         out[key] = ca.Function(f"marginal_coupling_{key}", syms,
                                list(blas.gradient_expressions(blocks, adjoint, syms, N, F,
                                                               trace)), names, ["V", "dV"])
