@@ -325,8 +325,11 @@ class EstimatedPoses:
         # the protocol's criterion outputs: the weighted trace criterion (a-opt, relative-a
         # through the weights) and the per-point traces
         hard = {"U": U_hard, "traces": traces, "criterion": crit, "values": traces}
+        known_H = known_uncertainty_hessian(shape, sym)
+        if self.coupling == "numpy":  # a leaf: compiled with the others
+            known_H = self.leaves(ca.Function("known_uncertainty_hessian", [sym.w, sym.p],
+                                              [known_H]))(sym.w, sym.p)
         return Piece(cost=U, r=[rU, rV], Jr=[JU, JV], grad_cost=U_g,
-                     grad=ca.mtimes(sym.Jpose.T, dUz),
-                     hessian=known_uncertainty_hessian(shape, sym),
+                     grad=ca.mtimes(sym.Jpose.T, dUz), hessian=known_H,
                      late_hessian=_coupling_hessian(shape, fns["gradient"])(sym.w, sym.p),
                      hard=hard)
