@@ -1,4 +1,4 @@
-"""Pose-aware vs known-pose solve time at N = 1000 points, K = 10 free waypoints (issue 14).
+"""Pose-aware vs known-pose solve time at N = 1000 points, K = 10 free waypoints.
 
 The scene of the bench harness's size: a cloud of N points beside a straight 20-unit path,
 two history cameras. Both problems are solved by IPOPT (Gauss-Newton and exact Hessian) and
