@@ -161,7 +161,8 @@ def _coupling_gradient(shape: ProblemShape, with_trace: bool = False) -> ca.Func
                                          rig=shape.rig, learned=shape.learned)
 
 
-def _coupling_hessian(shape: ProblemShape, gradient: ca.Function | None = None) -> ca.Function:
+def _coupling_hessian(shape: ProblemShape, gradient: ca.Function | None = None,
+                      parallelization: str | None = None) -> ca.Function:
     """``H = f(x, p)``: Hessian of ``V`` in the variables ``x = [w; theta]`` (``n`` =
     ``shape.n_variables``) by differences of the exact gradient ``(dz/dx)^T dV/dz`` (n x n,
     symmetrized), steps ``h_k = HESSIAN_STEP (1 + |x_k|)``, all in one map: forward in the
@@ -169,7 +170,9 @@ def _coupling_hessian(shape: ProblemShape, gradient: ca.Function | None = None) 
     central at 6e-6 both err by about 2e-5 relative, limited by the gradient's rounding;
     benchmarks/pose_aware.md), central in the orientation variables (forward ones erred by
     4e-4 there): 1 + 3K + 2 n_theta gradient evaluations. ``gradient``: the Function of
-    ``(V, dV/dz)`` (``_coupling_gradient``'s inputs; default that CasADi one).
+    ``(V, dV/dz)`` (``_coupling_gradient``'s inputs; default that CasADi one);
+    ``parallelization`` of the map (default the shape's; "serial" for a gradient that calls
+    Python, the numpy coupling).
     """
     n = shape.n_variables
     lay = _layout(shape).slices
@@ -183,7 +186,8 @@ def _coupling_hessian(shape: ProblemShape, gradient: ca.Function | None = None) 
     m = 3 * shape.n_free  # waypoint coordinates first, then the orientation variables
     E = ca.diag(h)
     W = ca.horzcat(w, ca.repmat(w, 1, n) + E, ca.repmat(w, 1, n - m) - E[:, m:])
-    G = grad.map("coupling_grad_fd", shape.parallelization, 1 + 2 * n - m, [1], [])(W, p)
+    par = shape.parallelization if parallelization is None else parallelization
+    G = grad.map("coupling_grad_fd", par, 1 + 2 * n - m, [1], [])(W, p)
     plus = G[:, 1:n + 1]
     H = ca.horzcat((plus[:, :m] - ca.repmat(G[:, 0], 1, m)) / ca.repmat(h[:m].T, n, 1),
                    (plus[:, m:] - G[:, n + 1:]) / ca.repmat(2 * h[m:].T, n, 1))
@@ -331,5 +335,7 @@ class EstimatedPoses:
                                               [known_H]))(sym.w, sym.p)
         return Piece(cost=U, r=[rU, rV], Jr=[JU, JV], grad_cost=U_g,
                      grad=ca.mtimes(sym.Jpose.T, dUz), hessian=known_H,
-                     late_hessian=_coupling_hessian(shape, fns["gradient"])(sym.w, sym.p),
+                     late_hessian=_coupling_hessian(
+                         shape, fns["gradient"],
+                         "serial" if self.coupling == "numpy" else None)(sym.w, sym.p),
                      hard=hard)
