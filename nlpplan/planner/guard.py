@@ -147,7 +147,7 @@ def broken_constraints(problem, x: np.ndarray, data: ProblemData, p, bound: floa
     (``problem.base.constraint_groups``), ``camera.pitch_limits``; ``x`` must be valid
     (``_invalid``)."""
     sh = problem.shape
-    e = np.asarray(problem.constraints(x, p)[0], float).ravel()
+    e = problem.evaluate("constraints", x, p)[0]
     out: dict = {}
     for key, label, rows in constraint_groups(sh):
         if rows.stop <= rows.start:

@@ -14,7 +14,6 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
-import casadi as ca
 import numpy as np
 
 from nlpplan.codegen.backend import ProblemBuilder
@@ -177,13 +176,13 @@ class Planner:
         (``d-opt``) has neither: both are ``inf``."""
         data = self.planning_data(data)
         problem, _ = self.problem_and_solver(n_free)
-        w0 = ca.DM(problem.initial_variables(problem.straight_waypoints(data.start, data.goal),
-                                             data))
-        pd = ca.DM(problem.pack(data))  # packed and converted once for both calls below
-        _, u0_path, d0, phi0 = (float(v) for v in problem.cost(w0, pd))
+        w0 = np.asarray(problem.initial_variables(
+            problem.straight_waypoints(data.start, data.goal), data), float).ravel()
+        pd = problem.pack(data)  # packed once for both evaluations below
+        _, u0_path, d0, phi0 = (float(v[0]) for v in problem.evaluate("cost", w0, pd))
         # Theorem 1 with the turning cost: every term of C is >= 0, so alpha D(P*) <= C(P0)
         # still holds with gamma T(P0) among the initial path's other terms.
-        other0 = data.beta * phi0 + _turning_term(problem, np.asarray(w0).ravel(), data)
+        other0 = data.beta * phi0 + _turning_term(problem, w0, data)
         kw = dict(n_cameras=problem.shape.n_cameras, q=data.q, alpha=data.alpha,
                   offset=data.offset, d_initial=d0, beta_phi_initial=other0)
         paper, tight = math.inf, math.inf
@@ -194,7 +193,7 @@ class Planner:
         L = {"paper": paper, "tight": tight, "none": math.inf}[kind]
         # Theorem 1 bounds C(P*) by C(P0) only for a feasible P0: when the straight path
         # violates a hard obstacle constraint no bound computed from it is valid.
-        broken = broken_constraints(problem, np.asarray(w0).ravel(), data, pd, math.inf)
+        broken = broken_constraints(problem, w0, data, pd, math.inf)
         if broken:
             what = "; ".join(text for _, text in broken.values())
             return {"kind": kind, "L": math.inf, "paper": paper, "tight": tight,

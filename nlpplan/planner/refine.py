@@ -23,9 +23,9 @@ def smooth_hard_gap(problem, sol: SolveResult, data: ProblemData) -> dict:
     ``{"sharpness", "smooth", "hard", "gap"}`` with the smooth cost at ``data.sharpness``
     [1/px], the hard cost over the planned points and ``gap = |smooth - hard| / hard``."""
     x = np.asarray(sol.w, float)
-    _, _, D, Phi, V, _ = problem.evaluate_hard(x, problem.pack(data))
+    _, _, D, Phi, V, _ = problem.evaluate("evaluate_hard", x, problem.pack(data))
     T = turning_value(problem, x, data)
-    hard = hard_cost(float(V), float(D), float(Phi), 0.0 if T is None else T, data)
+    hard = hard_cost(float(V[0]), float(D[0]), float(Phi[0]), 0.0 if T is None else T, data)
     return {"sharpness": float(data.sharpness), "smooth": float(sol.cost), "hard": hard,
             "gap": stage_gap(sol.cost, hard)}
 

@@ -50,7 +50,7 @@ def violation(problem, x, p) -> float:
     feasible; ``-inf`` without hard constraints, ``inf`` for a non-finite ``x``)."""
     if not np.all(np.isfinite(x)):
         return math.inf
-    obst = hard_violations(problem, problem.constraints(np.asarray(x, float), p)[0])
+    obst = hard_violations(problem, problem.evaluate("constraints", x, p)[0])
     return float(obst.max()) if obst.size else -math.inf
 
 
@@ -225,8 +225,8 @@ def plan_report(problem, x, data: ProblemData, criterion: str, obstacles=(),
         problem, subset = problem.with_points(data.points.shape[0]), False
     p = problem.pack(full) if not subset else None
     if not subset:
-        U, traces, D, Phi, V, _ = problem.evaluate_hard(x, p)
-        traces = np.asarray(traces, float).ravel()
+        U, traces, D, Phi, V, _ = problem.evaluate("evaluate_hard", x, p)
+        U, D, Phi, V = U[0], D[0], Phi[0], V[0]
     else:
         U, D, Phi, V, traces = _all_points(problem, x, full)
     U, D, Phi, V = float(U), float(D), float(Phi), float(V)

@@ -639,6 +639,24 @@ class Problem(ABC):
         f = self.function(name)
         return BufferedFunction(f) if BufferedFunction.usable(f) else None
 
+    def evaluate(self, name: str, x, p) -> list[np.ndarray]:
+        """The outputs of the Function ``name`` at the variables ``x`` and the packed
+        parameters ``p`` (numpy or DM) as flat numpy arrays (copies; a matrix column-major):
+        through one ``buffered`` evaluator per name kept by the problem, so that ``p`` is
+        copied into its buffer, not converted to a DM on every call (at 10^4 points that
+        conversion cost more than the point kernels' evaluation); a plain call where no
+        buffer applies. What the planner's guard, report and continuation evaluate with."""
+        cache = self.__dict__.setdefault("_evaluators", {})
+        if name not in cache:
+            cache[name] = self.buffered(name)
+        buf = cache[name]
+        x = np.asarray(x, dtype=float).ravel()
+        if buf is None:
+            return [np.asarray(v, dtype=float).ravel(order="F")
+                    for v in self.function(name)(ca.DM(x), ca.DM(p))]
+        buf.p[:] = np.asarray(p, dtype=float).ravel()
+        return [o.copy() for o in buf(x)]
+
     # ----------------------------------------------------------------- helpers
     def pack(self, data: ProblemData) -> np.ndarray:
         """Flat parameter vector; checks that ``data`` has this problem's size."""

@@ -381,7 +381,7 @@ class Solver(ABC):
         solve kept (``errors.defer_interrupt``) is raised here: never a result."""
         raise_deferred_interrupt()
         w = np.asarray(w, dtype=float).reshape(-1)
-        terms = [float(v) for v in self.problem.cost(w, p)]
+        terms = [float(v[0]) for v in self.problem.evaluate("cost", w, p)]
         if not (np.all(np.isfinite(w)) and all(math.isfinite(v) for v in terms)):
             status = SolveStatus.NONFINITE
         return SolveResult(

@@ -636,7 +636,6 @@ class LMSolver(Solver):
               warm: SolveResult | None = None) -> SolveResult:
         w0 = self.start_point(data, w0, warm)
         pn = self.problem.pack(data)
-        p = ca.DM(pn)  # converted once per solve (for the final report)
         normal, cost, hessian = self._callbacks(pn)
         opts = self.options
         tau = opts.initial_tau(warm)
@@ -660,7 +659,7 @@ class LMSolver(Solver):
                     callback=self.on_iteration, name=self.name, rule=rule)
         except (RuntimeError, np.linalg.LinAlgError, FloatingPointError) as err:
             raise_if_interrupted(err)  # Ctrl-C inside a CasADi evaluation
-            return self.result(w0, data, p, SolveStatus.FAILED, str(err).splitlines()[0], 0,
+            return self.result(w0, data, pn, SolveStatus.FAILED, str(err).splitlines()[0], 0,
                                time.perf_counter() - t0, [])
         seconds = time.perf_counter() - t0
         extra = {"tau": out.tau, "jacobians": out.evaluations, "damping": opts.damping,
@@ -669,5 +668,5 @@ class LMSolver(Solver):
             extra.update(hessian=out.hessian, hessians=out.hessians)
         if rule is not None:
             extra.update(rule.state())
-        return self.result(out.w, data, p, out.status, out.message, out.iterations, seconds,
+        return self.result(out.w, data, pn, out.status, out.message, out.iterations, seconds,
                            out.history, extra)
