@@ -534,6 +534,9 @@ def _function_property(name: str, doc: str) -> property:
     return property(get)
 
 
+LOOK_AT_MEMO = 64  # endpoint look-at rotations a problem keeps (``endpoint_rotations``)
+
+
 class Problem(ABC):
     """The evaluation protocol of the view-path NLP, what every solver uses.
 
@@ -673,9 +676,17 @@ class Problem(ABC):
         look-at rotations (guarded, unchecked) where it has none; the goal's checked
         against the shape with ``goal_orientation: given`` (``check_goal_rotation``)."""
         pose = pose_function(self.shape.up)
+        # a plan asks for the same endpoints' rotations a dozen times (each pack, report,
+        # guard candidate): each pair is computed once (a CasADi call costs 0.1 ms)
+        memo = self.__dict__.setdefault("_look_at", {})
 
         def look(p):
-            return np.asarray(pose(p, data.interest)).reshape(3, 3, order="F")
+            key = (np.asarray(p, float).tobytes(), np.asarray(data.interest, float).tobytes())
+            if key not in memo:
+                if len(memo) >= LOOK_AT_MEMO:
+                    memo.clear()
+                memo[key] = np.asarray(pose(p, data.interest)).reshape(3, 3, order="F")
+            return memo[key].copy()
 
         R0 = look(data.start) if data.start_rotation is None else data.start_rotation
         if self.shape.goal_orientation == "given":
