@@ -9,8 +9,16 @@
    the kernels, on CasADi's code and of paper-lm (the paper's LM in numpy); the warm
    re-solve after one more image on the kernels and on CasADi's code.
 
-Run from the repository root: ``PYTHONPATH=. python benchmarks/kernel_planner.py [reps]``;
-recorded in benchmarks/kernel_planner.md.
+3. Warm re-plans on the kernels at N = 1000, M = 12 (``Planner.plan``: bound, solve,
+   continuation, guard), each against the cold plan of the same data (from the straight
+   path): after one more image (the same start, the previous plan's waypoints) and with the
+   start moved to the previous plan's first waypoint (same map, same K, the previous path
+   resampled: ``loop.step.warm_positions``), each as a session plans today (``w0`` only)
+   and with the previous ``SolveResult`` as ``warm`` too (LM's damping and last Hessian).
+
+Run from the repository root: ``PYTHONPATH=. python benchmarks/kernel_planner.py [reps]
+[parts]`` (parts: a subset of ``bench,warm,lund``, default all); recorded in
+benchmarks/kernel_planner.md.
 """
 
 from __future__ import annotations
@@ -25,6 +33,7 @@ from nlpplan.app.bench.grid import one_more_image, scene_config
 from nlpplan.app.config import load_config
 from nlpplan.app.options import planner_options, solver_options
 from nlpplan.app.scene import build_scene
+from nlpplan.loop.step import Previous, warm_positions
 from nlpplan.planner import Planner
 from nlpplan.scenes.scene import interest_point
 from nlpplan.solvers.paper_lm import PaperLMSolver
@@ -115,7 +124,57 @@ def bench_scene(reps: int, N: int = 1000, M: int = 12) -> None:
         print(f"  {a} / {b}: min {min(r):.1f}, median {statistics.median(r):.1f}")
 
 
+def _ratios(times, a, b) -> str:
+    r = [x / y for x, y in zip(times[a], times[b], strict=True)]
+    return f"{a} / {b}: min {min(r):.2f}, median {statistics.median(r):.2f}"
+
+
+def warm_plans(reps: int, N: int = 1000, M: int = 12) -> None:
+    cfg = scene_config(N, M, 0, 60.0).with_overrides({"solver.name": "lm",
+                                                      "solver.hessian": "exact",
+                                                      "solver.kernels": True})
+    scene = build_scene(cfg)
+    K = M - 2
+    goal, start = np.asarray(cfg.path.goal, float), scene.history[-1]
+    pl = Planner(planner_options(cfg), scene.n_points)
+    pl.problem_and_solver(K)
+    first = pl.data(scene.points, scene.prior, start, goal,
+                    interest_point("centroid", scene.points))
+    prev = pl.plan(first, n_free=K)
+    X1, prior1 = one_more_image(cfg, scene, 0)
+    moved = prev.path[1]
+    changes = {
+        "one more image": (pl.data(X1, prior1, start, goal, interest_point("centroid", X1)),
+                           start),
+        "start moved a step": (pl.data(scene.points, scene.prior, moved, goal,
+                                       interest_point("centroid", scene.points)), moved)}
+    for change, (data, current) in changes.items():
+        w0 = warm_positions(Previous(prev.path, None, K, goal), current, goal, K)
+        runs = {"cold": lambda d=data: pl.plan(d, n_free=K),
+                "warm": lambda d=data, w=w0: pl.plan(d, w.copy(), n_free=K),
+                "warm+result": lambda d=data, w=w0: pl.plan(d, w.copy(), n_free=K, warm=prev)}
+        times, out = {tag: [] for tag in runs}, {}
+        for _ in range(reps):
+            for tag, run in runs.items():
+                t0 = time.perf_counter()
+                out[tag] = run()
+                times[tag].append(time.perf_counter() - t0)
+        for tag, ts in times.items():
+            s = out[tag]
+            stages = "+".join(str(c["iterations"]) for c in s.extra["continuation"])
+            print(f"N={N} M={M} {change}, {tag}: {stats(ts)}; {s.iterations} iterations "
+                  f"({stages}), {s.extra.get('hessians')} Hessians, status "
+                  f"{s.status.value}, hard C {s.extra['hard_cost']:.12e}")
+        print(f"  {_ratios(times, 'cold', 'warm')}; {_ratios(times, 'cold', 'warm+result')}",
+              flush=True)
+
+
 if __name__ == "__main__":
     reps = int(sys.argv[1]) if len(sys.argv) > 1 else 3
-    bench_scene(reps)
-    lund_door(reps)
+    parts = sys.argv[2].split(",") if len(sys.argv) > 2 else ["bench", "warm", "lund"]
+    if "bench" in parts:
+        bench_scene(reps)
+    if "warm" in parts:
+        warm_plans(max(reps, 5))
+    if "lund" in parts:
+        lund_door(reps)

@@ -24,7 +24,7 @@ from nlpplan.planner import prepare as prep
 from nlpplan.planner.guard import Guarded, broken_constraints, check_endpoints, never_worse
 from nlpplan.planner.options import PlannerOptions
 from nlpplan.planner.refine import sharpen
-from nlpplan.planner.report import PlanReport, plan_report, turning_value
+from nlpplan.planner.report import PlanReport, plan_cost, plan_report, turning_value
 from nlpplan.planner.staged import simpler_planner, stages_of, with_stages
 from nlpplan.problem import ProblemData, ProblemShape
 from nlpplan.problem.marginal import MarginalProblemData
@@ -288,11 +288,13 @@ class Planner:
 
     def hard_cost(self, w, data: ProblemData, n_free: int | None = None) -> float:
         """Hard-visibility ``C`` of the free waypoints ``w`` over all points of ``data``
-        (the report's ``cost``); ``inf`` for a non-finite ``w``."""
+        (the report's ``cost``, ``report.plan_cost``); ``inf`` for a non-finite ``w``."""
         w = np.asarray(w, float)
         if not np.all(np.isfinite(w)):
             return math.inf
-        c = self.report(w, data, n_free).cost
+        problem, _ = self.problem_and_solver(n_free)
+        sigma = self.options.poses.prior_sigma if self.pose_aware else None
+        c = plan_cost(problem, w, data, self.options.cost.criterion, sigma)
         return c if math.isfinite(c) else math.inf
 
     def sharpen(self, sol: SolveResult, data: ProblemData, bound: float,

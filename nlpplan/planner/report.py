@@ -211,6 +211,34 @@ def _estimated_poses(report: PlanReport, problem, x, data: ProblemData, pose_sig
     report.pose_prior_sigma = list(pose_sigma)
 
 
+def _hard_terms(problem, x: np.ndarray, data: ProblemData, criterion: str):
+    """``(problem, full, p, (U, D, Phi, V), traces)`` of the variables ``x`` on all points
+    of ``data`` under the hard test: ``problem`` on all of them where it can be (the
+    kernels' ``with_points``), ``full`` the criterion's data, ``p`` its packed parameters
+    (None when only ``_all_points`` can evaluate them)."""
+    full = criterion_data(criterion, data)
+    subset = data.points.shape[0] != problem.shape.n_points
+    if subset and problem.with_points(data.points.shape[0]) is not None:
+        # the same formulas on all points, compiled (the kernels: nothing is built)
+        problem, subset = problem.with_points(data.points.shape[0]), False
+    if subset:
+        U, D, Phi, V, traces = _all_points(problem, x, full)
+        return problem, full, None, (float(U), float(D), float(Phi), float(V)), traces
+    p = problem.pack(full)
+    U, traces, D, Phi, V, _ = problem.evaluate("evaluate_hard", x, p)
+    return problem, full, p, (float(U[0]), float(D[0]), float(Phi[0]), float(V[0])), traces
+
+
+def plan_cost(problem, x, data: ProblemData, criterion: str, pose_sigma=None) -> float:
+    """``plan_report(problem, x, data, criterion, pose_sigma=pose_sigma).cost`` (the same
+    number) without the rest of the report: what the never-worse guard ranks paths by."""
+    if pose_sigma is not None:  # the marginal U: the report's own composition
+        return plan_report(problem, x, data, criterion, (), pose_sigma).cost
+    x = problem.initial_variables(np.asarray(x, float), data)
+    problem, _, _, (_, D, Phi, V), _ = _hard_terms(problem, x, data, criterion)
+    return hard_cost(V, D, Phi, turning_value(problem, x, data), data)
+
+
 def plan_report(problem, x, data: ProblemData, criterion: str, obstacles=(),
                 pose_sigma=None, information: bool = False) -> PlanReport:
     """The ``PlanReport`` of the variables (or waypoints) ``x`` on ``data`` (all its points,
@@ -218,18 +246,8 @@ def plan_report(problem, x, data: ProblemData, criterion: str, obstacles=(),
     for the segment clearances; ``pose_sigma`` (rotation, position) with estimated poses;
     ``information``: also the per-point information (``PlanReport.information``)."""
     x = problem.initial_variables(np.asarray(x, float), data)
-    full = criterion_data(criterion, data)
-    subset = data.points.shape[0] != problem.shape.n_points
-    if subset and problem.with_points(data.points.shape[0]) is not None:
-        # the same formulas on all points, compiled (the kernels: nothing is built)
-        problem, subset = problem.with_points(data.points.shape[0]), False
-    p = problem.pack(full) if not subset else None
-    if not subset:
-        U, traces, D, Phi, V, _ = problem.evaluate("evaluate_hard", x, p)
-        U, D, Phi, V = U[0], D[0], Phi[0], V[0]
-    else:
-        U, D, Phi, V, traces = _all_points(problem, x, full)
-    U, D, Phi, V = float(U), float(D), float(Phi), float(V)
+    problem, full, p, (U, D, Phi, V), traces = _hard_terms(problem, x, data, criterion)
+    subset = p is None
     active = full.weights() > 0
     u0 = prior_uncertainty(data.prior6 if active.all() else data.prior6[active])
     v0 = criterion_prior(criterion, full)
