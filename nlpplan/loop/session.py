@@ -55,7 +55,9 @@ Warm starts (``step.warm_start``, the receding loop's too): the previous plan's 
 waypoints and orientation variables, the first dropped when K fell by one, kept when K and
 the target are unchanged, otherwise the previous path (from the new centre through its
 remaining waypoints to the new target) resampled at K equal arc-length steps: across
-buckets and K alike.
+buckets and K alike. A plan of the same K and visibility model as the one before also
+reuses that solve's result (``Planner.plan``'s ``warm``: LM's damping and last Hessian,
+IPOPT's multipliers).
 """
 
 from __future__ import annotations
@@ -85,6 +87,7 @@ from nlpplan.model.rig import body_pose, rig_poses
 from nlpplan.planner import Planner, PlannerOptions
 from nlpplan.problem.base import ROTATION_ATOL
 from nlpplan.scenes.base import CENTROID, interest_point
+from nlpplan.solvers import SolveResult
 
 HORIZONS = ("shrinking", "fixed")
 # Point ids are stored as int64 (``PointMap.ids``).
@@ -223,6 +226,9 @@ class Session:
         self._fallback: SessionPlanners | None = None
         self.visibility = None  # the map's learned model at the last plan (learned asked)
         self._previous: Plan | None = None
+        # the last solve's result and its (model, K): the next solve of the same reuses its
+        # damping and last Hessian (LM; IPOPT its multipliers)
+        self._previous_solve: tuple[str, int, SolveResult] | None = None
         self._bodies: list[tuple[np.ndarray, np.ndarray]] = []  # body pose of each image
         self.set_goal(options.goal)
 
@@ -357,7 +363,7 @@ class Session:
         if K == 0:
             plan = self._segment(planner, data, B, interest, learned)
         else:
-            plan = self._solve(planner, data, K, B, interest, planners)
+            plan = self._solve(planner, data, K, B, interest, planners, model)
         plan.visibility, plan.visibility_note = model, note
         if self.planner_options.rig:
             plan.rig_views = rig_poses(self.planner_options.rig, plan.rotations, plan.path)
@@ -383,13 +389,16 @@ class Session:
                     compile_s=0.0, target=data.goal.copy(), interest=np.asarray(interest, float))
 
     def _solve(self, planner: Planner, data, K: int, B: int, interest,
-               planners: SessionPlanners) -> Plan:
+               planners: SessionPlanners, model: str) -> Plan:
         built, compile_s = planners.prepare(planner, B, K)
         w0 = next_start(planner, self._previous, data.start, data.goal, K)
         # Planner.plan is never worse than its start (the one never-worse check: the start
         # path comes back when the plan is worse under the hard visibility test)
         padded = data if B == data.points.shape[0] else pad_data(data, B)
-        sol, w, report = plan_step(planner, data, w0, K, solve_data=padded)
+        last = self._previous_solve
+        warm = last[2] if last is not None and last[:2] == (model, K) else None
+        sol, w, report = plan_step(planner, data, w0, K, solve_data=padded, warm=warm)
+        self._previous_solve = (model, K, sol)
         start = planner.report(w0, data, K)
         improved = bool(sol.improved)
         path = np.asarray(report.path, dtype=float)

@@ -16,16 +16,19 @@ from nlpplan.solvers import SolveResult
 
 def plan_step(planner: Planner, data: ProblemData, w0: np.ndarray, n_free: int,
               optimize: bool = True, solve_data: ProblemData | None = None,
-              information: bool = False
+              information: bool = False, warm: SolveResult | None = None
               ) -> tuple[SolveResult | None, np.ndarray, PlanReport]:
     """``(sol, w, report)``: with ``optimize`` the plan of ``planner`` from ``w0`` on
     ``solve_data`` (default ``data``; e.g. the session's padded data), its variables ``w``
     (``w0`` if the solve's are not finite: a failed solve flies its start) and the report
     of ``w`` on ``data`` (``information``: with the per-point information, for figures);
-    without, ``(None, w0, report of w0)`` (the straight run)."""
+    without, ``(None, w0, report of w0)`` (the straight run). ``warm``: a previous plan of
+    the same shape whose damping and last Hessian (LM) or multipliers (IPOPT) the solve
+    reuses (``Solver.solve``'s ``warm``)."""
     sol, w = None, np.asarray(w0, dtype=float).reshape(-1)
     if optimize:
-        sol = planner.plan(data if solve_data is None else solve_data, w.copy(), n_free=n_free)
+        sol = planner.plan(data if solve_data is None else solve_data, w.copy(), warm=warm,
+                           n_free=n_free)
         if np.all(np.isfinite(sol.w)):
             w = np.asarray(sol.w, dtype=float)
     return sol, w, planner.report(w, data, n_free, information)
