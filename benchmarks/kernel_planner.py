@@ -15,9 +15,11 @@
    start moved to the previous plan's first waypoint (same map, same K, the previous path
    resampled: ``loop.step.warm_positions``), each as a session plans today (``w0`` only)
    and with the previous ``SolveResult`` as ``warm`` too (LM's damping and last Hessian).
+4. The same three on the shipped map (the config's learned model), the start moved to the
+   first plan's first waypoint.
 
 Run from the repository root: ``PYTHONPATH=. python benchmarks/kernel_planner.py [reps]
-[parts]`` (parts: a subset of ``bench,warm,lund``, default all); recorded in
+[parts]`` (parts: a subset of ``bench,warm,lund,lundwarm``, default all); recorded in
 benchmarks/kernel_planner.md.
 """
 
@@ -169,12 +171,50 @@ def warm_plans(reps: int, N: int = 1000, M: int = 12) -> None:
               flush=True)
 
 
+def lund_door_warm(reps: int) -> None:
+    """The shipped map's re-plan with the start moved to the plan's first waypoint (same
+    K), cold / warm / warm+result as in ``warm_plans``."""
+    cfg = load_config("configs/lund_door.yaml", ["output.figures=false"])
+    scene = build_scene(cfg)
+    pl = Planner(planner_options(cfg), scene.n_points)
+    pl.problem_and_solver()
+    K, goal = cfg.path.waypoints, np.asarray(cfg.path.goal, float)
+    interest = interest_point(cfg.path.interest, scene.points)
+
+    def data_from(start):
+        return pl.data(scene.points, scene.prior, start, goal, interest,
+                       start_rotation=scene.history_rotations[-1], **scene.visibility_data())
+
+    prev = pl.plan(data_from(scene.history[-1]))
+    moved = prev.path[1]
+    data = data_from(moved)
+    w0 = warm_positions(Previous(prev.path, None, K, goal), moved, goal, K)
+    runs = {"cold": lambda: pl.plan(data), "warm": lambda: pl.plan(data, w0.copy()),
+            "warm+result": lambda: pl.plan(data, w0.copy(), warm=prev)}
+    times, out = {tag: [] for tag in runs}, {}
+    for _ in range(reps):
+        for tag, run in runs.items():
+            t0 = time.perf_counter()
+            out[tag] = run()
+            times[tag].append(time.perf_counter() - t0)
+    for tag, ts in times.items():
+        s = out[tag]
+        stages = "+".join(str(c["iterations"]) for c in s.extra["continuation"])
+        print(f"lund_door start moved a step, {tag}: {stats(ts)}; {s.iterations} iterations "
+              f"({stages}), status {s.status.value}, hard C {s.extra['hard_cost']:.12e}")
+    print(f"  {_ratios(times, 'cold', 'warm')}; {_ratios(times, 'cold', 'warm+result')}",
+          flush=True)
+
+
 if __name__ == "__main__":
     reps = int(sys.argv[1]) if len(sys.argv) > 1 else 3
-    parts = sys.argv[2].split(",") if len(sys.argv) > 2 else ["bench", "warm", "lund"]
+    parts = (sys.argv[2].split(",") if len(sys.argv) > 2
+             else ["bench", "warm", "lund", "lundwarm"])
     if "bench" in parts:
         bench_scene(reps)
     if "warm" in parts:
         warm_plans(max(reps, 5))
     if "lund" in parts:
         lund_door(reps)
+    if "lundwarm" in parts:
+        lund_door_warm(reps)
