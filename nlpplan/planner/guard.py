@@ -11,7 +11,7 @@ with reference paths: the path the solve started from, and any others a caller p
   ``FAR_FACTOR`` times the scene's size from the start;
 - every hard constraint it was asked to keep: the ellipsoid bound of the solve, the hard
   obstacles (each named), ``camera.max_turn``, ``camera.pitch_limits``;
-- its hard cost (``report.plan_report``'s ``C``, over all points).
+- its hard cost (``report.plan_report``'s ``C``, over all points: ``report.plan_cost``).
 
 ``choose`` picks the best (``better``): a valid path beats an invalid one, a feasible one
 an infeasible one, and among feasible paths the least hard cost wins; among paths that
