@@ -350,16 +350,15 @@ class Solver(ABC):
         """Arguments of a CasADi ``nlpsol`` call whose parameter is ``[p; scale]``
         (``ParamLayout.solver_vector``).
 
-        Returns ``(w0, pd, c0, scale, args, use_warm)``: the start, the parameters as a
-        ``DM`` (converted once: a numpy argument is converted on every call), the
+        Returns ``(w0, p, c0, scale, args, use_warm)``: the start, the packed parameters
+        (numpy: ``Problem.evaluate`` and ``result`` copy them into buffers, no DM), the
         initial cost, the cost scale ``1 / C(w0)``, the call's arguments and whether the
         warm result's multipliers are used (only when their size matches).
         """
         pr = self.problem
         w0 = self.start_point(data, w0, warm)
         p = pr.pack(data)
-        pd = ca.DM(p)
-        c0 = float(pr.cost(ca.DM(w0), pd)[0])
+        c0 = float(pr.evaluate("cost", w0, p)[0][0])
         # 1 / |C(w0)|: a criterion without a lower bound (d-opt) can make C negative.
         scale = 1.0 / abs(c0) if math.isfinite(c0) and c0 != 0 else 1.0
         args = {"x0": w0, "p": ca.DM(pr.layout.solver_vector(p, scale)),
@@ -372,7 +371,7 @@ class Solver(ABC):
         if use_warm:
             args["lam_g0"] = warm.extra["lam_g"]
             args["lam_x0"] = warm.extra["lam_x"]
-        return w0, pd, c0, scale, args, use_warm
+        return w0, p, c0, scale, args, use_warm
 
     def result(self, w, data: ProblemData, p, status: SolveStatus, message: str,
                iterations: int, seconds: float, history, extra=None) -> SolveResult:
