@@ -17,6 +17,8 @@
    and with the previous ``SolveResult`` as ``warm`` too (LM's damping and last Hessian).
 4. The same three on the shipped map (the config's learned model), the start moved to the
    first plan's first waypoint.
+5. ``reuse`` (not in the default parts): one plan of the shipped map per LM
+   ``hessian_reuse`` factor (0.1, the default; 0.3; 1.0), fov and learned, interleaved.
 
 Run from the repository root: ``PYTHONPATH=. python benchmarks/kernel_planner.py [reps]
 [parts]`` (parts: a subset of ``bench,warm,lund,lundwarm``, default all); recorded in
@@ -206,6 +208,48 @@ def lund_door_warm(reps: int) -> None:
           flush=True)
 
 
+def hessian_reuse(reps: int, factors=(0.1, 0.3, 1.0)) -> None:
+    """One plan of the shipped map per ``solver.options.hessian_reuse`` factor (0.1 the
+    default) and visibility model, interleaved: Hessians and gradients per plan summed over
+    the continuation's solves, iterations, hard C."""
+    base = load_config("configs/lund_door.yaml", ["output.figures=false"])
+    scene = build_scene(base)
+    for model in ("fov", "learned"):
+        cfg0 = base.with_overrides({"visibility.model": model})
+        planners, counts = {}, {}
+        for r in factors:
+            pl = Planner(planner_options(cfg0.with_overrides(
+                {"solver.options": {"hessian_reuse": float(r)}})), scene.n_points)
+            _, solver = pl.problem_and_solver()
+            counts[r] = [0, 0]
+
+            def counted(*a, _solve=solver.solve, _c=counts[r], **k):
+                res = _solve(*a, **k)
+                _c[0] += res.extra.get("hessians", 0)
+                _c[1] += res.extra.get("jacobians", 0)
+                return res
+
+            solver.solve = counted
+            planners[r] = pl
+        data = pl.data(scene.points, scene.prior, scene.history[-1], cfg0.path.goal,
+                       interest_point(cfg0.path.interest, scene.points),
+                       start_rotation=scene.history_rotations[-1], **scene.visibility_data())
+        times, out = {r: [] for r in factors}, {}
+        for _ in range(reps):
+            for r, pl in planners.items():
+                t0 = time.perf_counter()
+                out[r] = pl.plan(data)
+                times[r].append(time.perf_counter() - t0)
+        for r in factors:
+            s = out[r]
+            stages = "+".join(str(c["iterations"]) for c in s.extra["continuation"])
+            print(f"lund_door {model} hessian_reuse {r}: {stats(times[r])}; "
+                  f"{counts[r][0] / reps:.0f} Hessians, {counts[r][1] / reps:.0f} gradients, "
+                  f"{s.iterations} iterations ({stages}), hard C {s.extra['hard_cost']:.12e}")
+        for r in factors[1:]:
+            print(f"  {_ratios(times, factors[0], r)}", flush=True)
+
+
 if __name__ == "__main__":
     reps = int(sys.argv[1]) if len(sys.argv) > 1 else 3
     parts = (sys.argv[2].split(",") if len(sys.argv) > 2
@@ -218,3 +262,5 @@ if __name__ == "__main__":
         lund_door(reps)
     if "lundwarm" in parts:
         lund_door_warm(reps)
+    if "reuse" in parts:
+        hessian_reuse(reps)
