@@ -536,6 +536,9 @@ def _function_property(name: str, doc: str) -> property:
     return property(get)
 
 
+LOOK_AT_MEMO = 64  # endpoint look-at rotations a problem keeps (``endpoint_rotations``)
+
+
 class Problem(ABC):
     """The evaluation protocol of the view-path NLP, what every solver uses.
 
@@ -644,6 +647,24 @@ class Problem(ABC):
         f = self.function(name)
         return BufferedFunction(f) if BufferedFunction.usable(f) else None
 
+    def evaluate(self, name: str, x, p) -> list[np.ndarray]:
+        """The outputs of the Function ``name`` at the variables ``x`` and the packed
+        parameters ``p`` (numpy or DM) as flat numpy arrays (copies; a matrix column-major):
+        through one ``buffered`` evaluator per name kept by the problem, so that ``p`` is
+        copied into its buffer, not converted to a DM on every call (at 10^4 points that
+        conversion cost more than the point kernels' evaluation); a plain call where no
+        buffer applies. What the planner's guard, report and continuation evaluate with."""
+        cache = self.__dict__.setdefault("_evaluators", {})
+        if name not in cache:
+            cache[name] = self.buffered(name)
+        buf = cache[name]
+        x = np.asarray(x, dtype=float).ravel()
+        if buf is None:
+            return [np.asarray(v, dtype=float).ravel(order="F")
+                    for v in self.function(name)(ca.DM(x), ca.DM(p))]
+        buf.p[:] = np.asarray(p, dtype=float).ravel()
+        return [o.copy() for o in buf(x)]
+
     # ----------------------------------------------------------------- helpers
     def pack(self, data: ProblemData) -> np.ndarray:
         """Flat parameter vector; checks that ``data`` has this problem's size."""
@@ -660,9 +681,17 @@ class Problem(ABC):
         look-at rotations (guarded, unchecked) where it has none; the goal's checked
         against the shape with ``goal_orientation: given`` (``check_goal_rotation``)."""
         pose = pose_function(self.shape.up)
+        # a plan asks for the same endpoints' rotations a dozen times (each pack, report,
+        # guard candidate): each pair is computed once (a CasADi call costs 0.1 ms)
+        memo = self.__dict__.setdefault("_look_at", {})
 
         def look(p):
-            return np.asarray(pose(p, data.interest)).reshape(3, 3, order="F")
+            key = (np.asarray(p, float).tobytes(), np.asarray(data.interest, float).tobytes())
+            if key not in memo:
+                if len(memo) >= LOOK_AT_MEMO:
+                    memo.clear()
+                memo[key] = np.asarray(pose(p, data.interest)).reshape(3, 3, order="F")
+            return memo[key].copy()
 
         R0 = look(data.start) if data.start_rotation is None else data.start_rotation
         if self.shape.goal_orientation == "given":
