@@ -19,7 +19,6 @@ import dataclasses
 import math
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from nlpplan.errors import SceneError
 from nlpplan.model.camera import heading_pitch_roll, rotation_numeric
@@ -89,6 +88,9 @@ def convert_variables(problem, rotations: np.ndarray, w: np.ndarray,
     for j in range(sh.n_oriented):
         R, p = np.asarray(rotations[j + 1], dtype=float), P[j + 1]
         if sh.orientation == "free":
+            # imported here: scipy.spatial is a third of the CLI's import time
+            from scipy.spatial.transform import Rotation
+
             La = rotation_numeric(p, data.interest, sh.up)
             theta.append(Rotation.from_matrix(La @ R.T).as_rotvec())
             continue
