@@ -84,14 +84,18 @@ def test_every_solver_plans_on_kernels_as_on_casadis_code(scenes, builders, scen
     cfg = cfg.with_overrides({"solver.name": name, "solver.hessian": hessian})
     pa, data, a = plan(cfg, scene, False, builders)
     pb, _, b = plan(cfg, scene, True, builders)
-    assert a.status == b.status
     # Gauss-Newton's linear convergence on the learned crane mast (lm and sqp: 60-120
     # iterations of steps shrinking by a constant factor) stops a few rounding-sized steps
-    # apart (121 against 116 measured; every evaluation agreeing to 1e-15): the plans and
-    # costs below still agree; the quickly converging solves take the same iterations
+    # apart (121 against 116 measured; every evaluation agreeing to 1e-15), and so may stop
+    # on the tolerance on one backend and on a stall below acceptable_tol on the other (lm:
+    # 125 against 120, the plans 2.4e-8 apart): the plans and costs below still agree; the
+    # quickly converging solves take the same iterations and end the same way
     if a.iterations <= 50:
+        assert a.status == b.status
         assert a.iterations == b.iterations
     else:
+        assert {a.status.value, b.status.value} <= {"success", "acceptable"}, (a.status,
+                                                                              b.status)
         assert abs(a.iterations - b.iterations) <= 0.05 * a.iterations
     scale = max(1.0, float(np.max(np.abs(a.w))))
     assert np.max(np.abs(a.w - b.w)) <= 1e-8 * scale
