@@ -12,8 +12,18 @@ pose measurement per image) and ``FullBundleAdjustment`` (GTSAM: points and path
 the same seeds give both planners the same noise. Also reported: the first plan's marginal
 and known-pose U (hard visibility) against the straight path's.
 
+Improved plans (recorded 2026-12-22): both planners run ``solver.multistart:
+MULTISTART`` (sampled detour paths besides the warm start, each guarded, ranked by the
+planner's hard C: the marginal one for estimated poses), and the estimated-pose planner
+starts every plan from the known-pose plan of the same start (``StagedFromKnown``: the
+library stages only a plan without a start, ``planner.staged``, and the receding loop
+always gives one, the straight path or the previous plan; the start is kept as a guard
+reference, so the plan is never worse than either).
+
 Run from the repository root: ``python experiments/pose_aware/run.py [trials]`` (default
-50); writes experiments/pose_aware/results.json and prints the table of README.md.
+50); writes experiments/pose_aware/results.json and prints the tables of README.md (the
+paired differences also against results_before.json, the plans before multistart and
+staging, same seeds).
 """
 
 import json
@@ -21,6 +31,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import yaml
 
 from nlpplan.app.config.loader import config_from_dict
@@ -30,10 +41,33 @@ from nlpplan.loop.gtsam_ba import FullBundleAdjustment
 from nlpplan.loop.receding import RecedingHorizon
 from nlpplan.loop.sources import NoisyPoseImages
 from nlpplan.planner import Planner
+from nlpplan.planner.guard import Reference
+from nlpplan.planner.staged import convert_variables, simpler_data
 
 SCENES = ("pointcloud", "doorway", "localization")
 SIGMAS = [0.02, 0.2]
 KEYS = ("reconstruction_error", "relative_error", "position_error", "rotation_error")
+MULTISTART = 2  # sampled starts per plan, besides the warm start
+BEFORE = Path("experiments/pose_aware/results_before.json")
+
+
+class StagedFromKnown(Planner):
+    """The pose-aware planner whose plans from a given start ``w0`` start from the
+    known-pose plan from ``w0`` (``simpler()``, multistart too), with ``w0`` kept as a
+    guard reference; without ``w0`` the library's staging does the same."""
+
+    def plan(self, data, w0=None, warm=None, n_free=None, bound=None, references=()):
+        sub = self.simpler()
+        if w0 is None or warm is not None or sub is None:
+            return super().plan(data, w0, warm, n_free, bound, references)
+        known = sub.plan(simpler_data(data, sub.options), w0, n_free=n_free, bound=bound)
+        problem = self.problem_and_solver(n_free)[0]
+        start = convert_variables(problem, known.rotations, known.w, data)
+        refs = (Reference("warm start", np.asarray(w0, float)), *references)
+        sol = super().plan(data, start, n_free=n_free, bound=bound, references=refs)
+        sol.iterations += known.iterations
+        sol.solve_time_s += known.solve_time_s
+        return sol
 
 
 def config(name: str, poses: str, trials: int):
@@ -42,7 +76,8 @@ def config(name: str, poses: str, trials: int):
     cost["poses"] = poses
     cost.setdefault("pose_prior_sigma", SIGMAS)
     raw["cost"] = cost
-    raw["solver"] = {"name": "sqp", "compiled": False, "max_iter": 100, "tol": 1e-8}
+    raw["solver"] = {"name": "sqp", "compiled": False, "max_iter": 100, "tol": 1e-8,
+                     "multistart": MULTISTART}
     raw["receding"] = {"enabled": True, "update_interest": True, "trials": trials}
     raw["output"] = {"figures": False}
     return config_from_dict(raw, base_dir="configs")
@@ -76,7 +111,7 @@ def config_for_eval(cfg):
 
 def fly(cfg, scene):
     po = planner_options(cfg)
-    planner = Planner(po, scene.n_points)
+    planner = (StagedFromKnown if po.poses.estimated else Planner)(po, scene.n_points)
     ro = receding_options(cfg)
     source = NoisyPoseImages(scene.points_true, po.intrinsics, po.sigma, ro.seed,
                              rotation_sigma=po.poses.prior_sigma[0],
@@ -90,21 +125,65 @@ def fly(cfg, scene):
                      for m in ("optimized", "straight")}
 
 
+def run_scene(name: str, trials: int) -> dict:
+    """Both planners of scene ``name`` flown ``trials`` times, and their first plans."""
+    out = {}
+    for poses in ("known", "estimated"):
+        cfg = config(name, poses, trials)
+        scene = build_scene(cfg)
+        t0 = time.perf_counter()
+        planner, flown = fly(cfg, scene)
+        out[poses] = {"flown": flown, "first_plan": first_plan(planner, scene, cfg),
+                      "seconds": time.perf_counter() - t0}
+        print(name, poses, f"{time.perf_counter() - t0:.0f} s", flush=True)
+    return out
+
+
 def main(trials: int) -> None:
-    results = {"trials": trials, "pose_prior_sigma": SIGMAS}
+    results = {"trials": trials, "pose_prior_sigma": SIGMAS, "multistart": MULTISTART,
+               "estimated_start": "known-pose plan"}
     for name in SCENES:
-        results[name] = {}
-        for poses in ("known", "estimated"):
-            cfg = config(name, poses, trials)
-            scene = build_scene(cfg)
-            t0 = time.perf_counter()
-            planner, flown = fly(cfg, scene)
-            results[name][poses] = {"flown": flown, "first_plan": first_plan(planner, scene,
-                                                                              cfg),
-                                    "seconds": time.perf_counter() - t0}
-            print(name, poses, f"{time.perf_counter() - t0:.0f} s", flush=True)
+        results[name] = run_scene(name, trials)
+    report(results)
+
+
+def report(results) -> None:
+    """Write results.json and print the tables (see the module notes)."""
+    trials = results["trials"]
     Path("experiments/pose_aware/results.json").write_text(json.dumps(results, indent=1))
     table(results)
+    before = json.loads(BEFORE.read_text()) if BEFORE.exists() else None
+    print()
+    paired(results, results, "known")
+    if before is not None and before["trials"] == trials:
+        print()
+        paired(results, before, "known")
+        print()
+        paired(results, before, "estimated")
+
+
+def _diff(new, old):
+    """Paired difference new - old in % of old's mean, its 95 % t interval, wins."""
+    from scipy import stats
+
+    a, b = np.asarray(new, float), np.asarray(old, float)
+    d = (a - b) / np.mean(b) * 100.0
+    h = stats.t.ppf(0.975, len(d) - 1) * np.std(d, ddof=1) / np.sqrt(len(d))
+    m = float(np.mean(d))
+    return f"{m:+.2f} % [{m - h:+.2f}, {m + h:+.2f}] ({int(np.sum(a < b))}/{len(d)})"
+
+
+def paired(results, base, plan: str) -> None:
+    """Paired differences, estimated-pose plans of ``results`` minus ``plan`` plans of
+    ``base`` (same seeds), per trial, in % of ``base``'s mean; trials where lower."""
+    which = "this run" if base is results else "before"
+    print(f"| scene | vs {plan} ({which}) | recon. error | relative error | position error "
+          "| rotation error |")
+    print("|---|---|---|---|---|---|")
+    for name in SCENES:
+        new = results[name]["estimated"]["flown"]["optimized"]["trials"]
+        old = base[name][plan]["flown"]["optimized"]["trials"]
+        print(f"| {name} | {plan} | " + " | ".join(_diff(new[k], old[k]) for k in KEYS) + " |")
 
 
 def _fmt(mean, ci, scale=1.0, digits=4):
