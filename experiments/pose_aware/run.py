@@ -39,6 +39,7 @@ from nlpplan.app.options import planner_options, receding_options
 from nlpplan.app.scene import build_scene
 from nlpplan.loop.gtsam_ba import FullBundleAdjustment
 from nlpplan.loop.receding import RecedingHorizon
+from nlpplan.loop.report import TrialStats
 from nlpplan.loop.sources import NoisyPoseImages
 from nlpplan.planner import Planner
 from nlpplan.planner.guard import Reference
@@ -109,7 +110,8 @@ def config_for_eval(cfg):
     return dataclasses.replace(cfg, cost=dataclasses.replace(cfg.cost, poses="estimated"))
 
 
-def fly(cfg, scene):
+def flight(cfg, scene):
+    """The planner (``StagedFromKnown`` for estimated poses) and its receding horizon."""
     po = planner_options(cfg)
     planner = (StagedFromKnown if po.poses.estimated else Planner)(po, scene.n_points)
     ro = receding_options(cfg)
@@ -118,24 +120,44 @@ def fly(cfg, scene):
                              position_sigma=po.poses.prior_sigma[1])
     estimator = FullBundleAdjustment(po.intrinsics, po.sigma, *po.poses.prior_sigma,
                                      regularization=ro.regularization)
-    rep = RecedingHorizon(ro, planner, scene, source, estimator).run()
-    return planner, {m: {"mean": {k: rep.runs[m].stats.mean.get(k) for k in KEYS},
-                         "ci95": {k: rep.runs[m].stats.ci95.get(k) for k in KEYS},
-                         "trials": {k: rep.runs[m].stats.trials.get(k) for k in KEYS}}
-                     for m in ("optimized", "straight")}
+    return planner, RecedingHorizon(ro, planner, scene, source, estimator)
 
 
-def run_scene(name: str, trials: int) -> dict:
-    """Both planners of scene ``name`` flown ``trials`` times, and their first plans."""
+def _stats(per_trial: dict) -> dict:
+    st = TrialStats.of(per_trial)
+    return {"mean": {k: st.mean.get(k) for k in KEYS}, "ci95": {k: st.ci95.get(k) for k in KEYS},
+            "trials": {k: st.trials.get(k) for k in KEYS}}
+
+
+def run_scene(name: str, trials: int, checkpoint: Path | None = None) -> dict:
+    """Both planners of scene ``name`` flown ``trials`` times, trial by trial (trial ``t``:
+    the same history images and noise for both, ``RecedingHorizon.trial_start`` and
+    ``fly``; the straight path once, it does not depend on the planner), and their first
+    plans. ``checkpoint``: the trials so far written there after every trial."""
+    cfgs = {poses: config(name, poses, trials) for poses in ("known", "estimated")}
+    scene = build_scene(cfgs["known"])
+    flights = {poses: flight(cfg, scene) for poses, cfg in cfgs.items()}
+    runs = {"known": "optimized", "estimated": "optimized", "straight": "straight"}
+    per_trial: dict = {r: {} for r in runs}
+    seconds = dict.fromkeys(runs, 0.0)
+    for t in range(trials):
+        start = flights["known"][1].trial_start(t)
+        for r, mode in runs.items():
+            t0 = time.perf_counter()
+            rh = flights["known" if r == "straight" else r][1]
+            for key, value in rh.fly(start, t, mode).trial_values().items():
+                per_trial[r].setdefault(key, []).append(value)
+            seconds[r] += time.perf_counter() - t0
+        if checkpoint is not None:
+            checkpoint.write_text(json.dumps({"trials_done": t + 1, "per_trial": per_trial,
+                                              "seconds": seconds}))
+        print(name, "trial", t, {r: round(v) for r, v in seconds.items()}, flush=True)
     out = {}
     for poses in ("known", "estimated"):
-        cfg = config(name, poses, trials)
-        scene = build_scene(cfg)
-        t0 = time.perf_counter()
-        planner, flown = fly(cfg, scene)
-        out[poses] = {"flown": flown, "first_plan": first_plan(planner, scene, cfg),
-                      "seconds": time.perf_counter() - t0}
-        print(name, poses, f"{time.perf_counter() - t0:.0f} s", flush=True)
+        planner = flights[poses][0]
+        flown = {"optimized": _stats(per_trial[poses]), "straight": _stats(per_trial["straight"])}
+        out[poses] = {"flown": flown, "first_plan": first_plan(planner, scene, cfgs[poses]),
+                      "seconds": seconds[poses]}
     return out
 
 
