@@ -22,7 +22,8 @@ over all points), the configs' solvers.
 
 Run from the repository root:
 ``PYTHONPATH=. python experiments/orientation_modes.py [--seeds 1,2,3 | --seeds none]
-[--no-maps] [--no-estimated]`` > experiments/orientation_modes.md.
+[--no-maps | --maps lund_door,crane_mast] [--no-estimated | --only-estimated]`` (tables in
+Markdown on stdout, recorded in experiments/orientation_modes.md).
 """
 
 from __future__ import annotations
@@ -103,12 +104,12 @@ def run(opts, args, n, mode, poses, start):
     return pl, data, sol, time.perf_counter() - t0
 
 
-def table(name, opts, args, n, estimated: bool) -> None:
+def table(name, opts, args, n, estimated: bool, known: bool = True) -> None:
     print(f"### {name}\n")
     print("| orientation | poses | " + " | ".join(f"C {s}" for s in STARTS)
           + " | " + " | ".join(f"time {s} [s]" for s in STARTS) + " | known-pose plan's C |")
     print("|---|---|" + "---|" * (2 * len(STARTS) + 1))
-    for poses in ("known", "estimated") if estimated else ("known",):
+    for poses in ("known",) * known + ("estimated",) * estimated:
         for mode in MODES if poses == "known" else EST_MODES:
             cs, ts, known_c = [], [], []
             for start in STARTS:
@@ -132,16 +133,20 @@ def main() -> None:
         arg = argv[argv.index("--seeds") + 1]
         seeds = () if arg == "none" else tuple(int(s) for s in arg.split(","))
     est = "--no-estimated" not in argv
+    known = "--only-estimated" not in argv
+    maps = ("lund_door", "crane_mast")
+    if "--maps" in argv:
+        maps = tuple(argv[argv.index("--maps") + 1].split(","))
     print("# Orientation modes and pose models: straight, staged and multistart starts\n")
     print(f"Recorded by `PYTHONPATH=. python experiments/orientation_modes.py {' '.join(argv)}`"
           f" ({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}). Hard C (estimated "
           "poses: the marginal hard C; last column: the known-pose plans' marginal C, "
           "straight / staged / multistart). Times are whole solves on a shared machine.\n")
     for seed in seeds:
-        table(*cluster_scene(seed), est)
+        table(*cluster_scene(seed), est, known)
     if "--no-maps" not in argv:
-        for name in ("lund_door", "crane_mast"):
-            table(*map_scene(name), est)
+        for name in maps:
+            table(*map_scene(name), est, known)
 
 
 if __name__ == "__main__":
