@@ -10,7 +10,10 @@ pose-aware report, hard visibility) of
   from the known-pose plan),
 - Nelder-Mead (scipy, adaptive) on the marginal hard C over the free waypoints (3K
   variables, inside the planner's ellipsoid bound: outside it the objective is +inf),
-  started from the improved known-pose plan and from the improved pose-aware plan.
+  started from the improved known-pose plan and from the improved pose-aware plan;
+- differential evolution (scipy, a global search; seed 0, the improved pose-aware plan
+  one member of the first population) over the ellipsoid's bounding box, every candidate
+  projected onto the ellipsoid, then Nelder-Mead from its best.
 
 Run from the repository root: ``python experiments/pose_aware/derivative_free.py
 [scene] [max evaluations]`` (default doorway, 4000); prints a Markdown table.
@@ -23,7 +26,7 @@ import sys
 import time
 
 import numpy as np
-from scipy.optimize import minimize
+from scipy.optimize import differential_evolution, minimize
 
 sys.path.insert(0, "experiments/pose_aware")
 
@@ -69,6 +72,19 @@ def search(f, w0, max_evals: int, scale: float):
     return r.x, float(r.fun), int(r.nfev), time.perf_counter() - t0
 
 
+def global_search(f, ell, w0, max_evals: int):
+    """Differential evolution on ``f`` of the waypoints projected onto ``ell``."""
+    t0 = time.perf_counter()
+    n = len(w0)
+    half = np.full(3, ell.a)  # the bounding box of the ellipsoid (finite L)
+    lo, hi = np.tile(ell.centre - half, n // 3), np.tile(ell.centre + half, n // 3)
+    popsize = 8
+    r = differential_evolution(lambda w: f(ell.project_flat(w)), list(zip(lo, hi, strict=True)),
+                               maxiter=max(1, max_evals // (popsize * n) - 1),
+                               popsize=popsize, seed=0, polish=False, x0=w0, tol=0.0)
+    return ell.project_flat(r.x), float(r.fun), int(r.nfev), time.perf_counter() - t0
+
+
 def main(name: str = "doorway", max_evals: int = 4000) -> None:
     rows = []
     for improved in (False, True):
@@ -96,6 +112,12 @@ def main(name: str = "doorway", max_evals: int = 4000) -> None:
         w, c, nfev, t = search(f, np.asarray(w0, float)[: 3 * pl_m.options.waypoints],
                                max_evals, scale)
         rows.append((f"Nelder-Mead from the {label}", c, t, nfev, w))
+    if ell is not None:
+        w0 = np.asarray(rows[3][4], float)[: 3 * pl_m.options.waypoints]
+        w, c, nfev, t = global_search(f, ell, w0, max_evals)
+        rows.append(("differential evolution", c, t, nfev, w))
+        w, c, nfev, t = search(f, w, max_evals // 4, scale)
+        rows.append(("Nelder-Mead from differential evolution's best", c, t, nfev, w))
     base = rows[2][1]
     print(f"{name}, first plan, K = {pl_m.options.waypoints}, bound L = {L:.6g}\n")
     print("| plan | marginal hard C | vs improved known-pose plan | time [s] | evaluations |")
