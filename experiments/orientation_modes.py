@@ -18,11 +18,13 @@ Scenes: two-cluster scenes like ``configs/two_sides.yaml`` (80 points in two clu
 7-9 m either side of the path, isotropic prior, IPOPT exact, q = 3, camera pitch 0, limits
 +-0.6 rad), generated here for ``SEEDS``; the real maps ``configs/lund_door.yaml`` and
 ``configs/crane_mast.yaml`` planned on their ``SUBSET`` most uncertain points (reports
-over all points), the configs' solvers.
+over all points), the configs' solvers, the field-of-view visibility model
+(``MAP_VISIBILITY``).
 
 Run from the repository root:
 ``PYTHONPATH=. python experiments/orientation_modes.py [--seeds 1,2,3 | --seeds none]
-[--no-maps | --maps lund_door,crane_mast] [--no-estimated | --only-estimated]`` (tables in
+[--no-maps | --maps lund_door,crane_mast] [--map-visibility fov | learned]
+[--no-estimated | --only-estimated]`` (tables in
 Markdown on stdout, recorded in experiments/orientation_modes.md).
 """
 
@@ -50,6 +52,9 @@ STARTS = ("straight", "staged", "multistart")
 MULTISTART = 4
 SEEDS = (1, 2, 3)
 SUBSET = 300
+# The maps' visibility model: fov, the model of the recorded map rows (the configs now
+# default to the learned model on COLMAP maps; --map-visibility learned plans with it).
+MAP_VISIBILITY = "fov"
 INTR = Intrinsics(500.0, 500.0, 320.0, 240.0, 640.0, 480.0)
 
 
@@ -83,22 +88,25 @@ def cluster_scene(seed: int):
                           solver=SolverOptions(name="ipopt", max_iter=200, tol=1e-8,
                                                hessian="exact"))
     args = (X, prior, np.array([7.0, 0.0, 0.0]), np.array([-15.0, 0.0, 0.0]), X.mean(axis=0))
-    return f"two clusters, seed {seed}", opts, args, len(X)
+    return f"two clusters, seed {seed}", opts, (args, {}), len(X)
 
 
-def map_scene(name: str):
+def map_scene(name: str, visibility: str = MAP_VISIBILITY):
+    """A real map's config planned on its ``SUBSET`` most uncertain points with the
+    ``visibility`` model (the learned one with the map's fit)."""
     cfg = load_config(ROOT / "configs" / f"{name}.yaml",
                       ["receding.enabled=false", "output.figures=false",
-                       f"cost.subset={SUBSET}"])
+                       f"cost.subset={SUBSET}", f"visibility.model={visibility}"])
     scene = build_scene(cfg)
     args = (scene.points, scene.prior, scene.history[-1], cfg.path.goal,
             interest_point(cfg.path.interest, scene.points))
-    return f"{name} (subset {SUBSET})", planner_options(cfg), args, scene.n_points
+    return (f"{name} (subset {SUBSET}, {visibility} visibility)", planner_options(cfg),
+            (args, scene.visibility_data()), scene.n_points)
 
 
 def run(opts, args, n, mode, poses, start):
     pl = Planner(vary(opts, mode, poses, start), n)
-    data = pl.data(*args)
+    data = pl.data(*args[0], **args[1])
     t0 = time.perf_counter()
     sol = pl.plan(data)
     return pl, data, sol, time.perf_counter() - t0
@@ -137,6 +145,9 @@ def main() -> None:
     maps = ("lund_door", "crane_mast")
     if "--maps" in argv:
         maps = tuple(argv[argv.index("--maps") + 1].split(","))
+    vis = MAP_VISIBILITY
+    if "--map-visibility" in argv:
+        vis = argv[argv.index("--map-visibility") + 1]
     print("# Orientation modes and pose models: straight, staged and multistart starts\n")
     print(f"Recorded by `PYTHONPATH=. python experiments/orientation_modes.py {' '.join(argv)}`"
           f" ({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}). Hard C (estimated "
@@ -146,7 +157,7 @@ def main() -> None:
         table(*cluster_scene(seed), est, known)
     if "--no-maps" not in argv:
         for name in maps:
-            table(*map_scene(name), est, known)
+            table(*map_scene(name, vis), est, known)
 
 
 if __name__ == "__main__":
