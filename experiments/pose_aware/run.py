@@ -152,13 +152,35 @@ def run_scene(name: str, trials: int, checkpoint: Path | None = None) -> dict:
             checkpoint.write_text(json.dumps({"trials_done": t + 1, "per_trial": per_trial,
                                               "seconds": seconds}))
         print(name, "trial", t, {r: round(v) for r, v in seconds.items()}, flush=True)
+    return assemble(name, trials, per_trial, seconds,
+                    {poses: f[0] for poses, f in flights.items()}, scene)
+
+
+def assemble(name: str, trials: int, per_trial: dict, seconds: dict, planners=None,
+             scene=None) -> dict:
+    """Scene ``name``'s results of the trials flown (``per_trial``: each run's values by
+    trial) and the first plans (of ``planners``, else of new ones)."""
     out = {}
     for poses in ("known", "estimated"):
-        planner = flights[poses][0]
+        cfg = config(name, poses, trials)
+        scene = scene or build_scene(cfg)
+        planner = planners[poses] if planners else flight(cfg, scene)[0]
         flown = {"optimized": _stats(per_trial[poses]), "straight": _stats(per_trial["straight"])}
-        out[poses] = {"flown": flown, "first_plan": first_plan(planner, scene, cfgs[poses]),
-                      "seconds": seconds[poses]}
+        out[poses] = {"flown": flown, "first_plan": first_plan(planner, scene, cfg),
+                      "seconds": seconds[poses],
+                      "trials_done": len(per_trial[poses]["relative_error"])}
     return out
+
+
+def from_checkpoints(trials: int, folder: Path) -> None:
+    """``report`` of the trials that runs of ``run_scene`` (one process per scene) wrote to
+    their checkpoints ``folder/pa_<scene>_<trials>.partial.json`` so far."""
+    results = {"trials": trials, "pose_prior_sigma": SIGMAS, "multistart": MULTISTART,
+               "estimated_start": "known-pose plan"}
+    for name in SCENES:
+        ck = json.loads((folder / f"pa_{name}_{trials}.partial.json").read_text())
+        results[name] = assemble(name, trials, ck["per_trial"], ck["seconds"])
+    report(results)
 
 
 def main(trials: int) -> None:
@@ -177,7 +199,7 @@ def report(results) -> None:
     before = json.loads(BEFORE.read_text()) if BEFORE.exists() else None
     print()
     paired(results, results, "known")
-    if before is not None and before["trials"] == trials:
+    if before is not None and before["trials"] >= trials:
         print()
         paired(results, before, "known")
         print()
@@ -205,7 +227,9 @@ def paired(results, base, plan: str) -> None:
     for name in SCENES:
         new = results[name]["estimated"]["flown"]["optimized"]["trials"]
         old = base[name][plan]["flown"]["optimized"]["trials"]
-        print(f"| {name} | {plan} | " + " | ".join(_diff(new[k], old[k]) for k in KEYS) + " |")
+        n = len(new["relative_error"])  # trial t has the same noise in every run: pairs
+        print(f"| {name} | {plan} | " + " | ".join(_diff(new[k], old[k][:n]) for k in KEYS)
+              + " |")
 
 
 def _fmt(mean, ci, scale=1.0, digits=4):
@@ -241,4 +265,8 @@ def table(results) -> None:
 
 
 if __name__ == "__main__":
-    main(int(sys.argv[1]) if len(sys.argv) > 1 else 50)
+    if "--from-checkpoints" in sys.argv:
+        from_checkpoints(int(sys.argv[1]), Path(sys.argv[sys.argv.index("--from-checkpoints")
+                                                        + 1]))
+    else:
+        main(int(sys.argv[1]) if len(sys.argv) > 1 else 50)
