@@ -129,18 +129,20 @@ def _stats(per_trial: dict) -> dict:
             "trials": {k: st.trials.get(k) for k in KEYS}}
 
 
-def run_scene(name: str, trials: int, checkpoint: Path | None = None) -> dict:
+def run_scene(name: str, trials: int, checkpoint: Path | None = None, first: int = 0) -> dict:
     """Both planners of scene ``name`` flown ``trials`` times, trial by trial (trial ``t``:
     the same history images and noise for both, ``RecedingHorizon.trial_start`` and
     ``fly``; the straight path once, it does not depend on the planner), and their first
-    plans. ``checkpoint``: the trials so far written there after every trial."""
+    plans. ``checkpoint``: the trials so far written there after every trial; ``first``:
+    the first trial flown (trials ``first`` to ``trials - 1``: one scene's trials split
+    over processes give the same values)."""
     cfgs = {poses: config(name, poses, trials) for poses in ("known", "estimated")}
     scene = build_scene(cfgs["known"])
     flights = {poses: flight(cfg, scene) for poses, cfg in cfgs.items()}
     runs = {"known": "optimized", "estimated": "optimized", "straight": "straight"}
     per_trial: dict = {r: {} for r in runs}
     seconds = dict.fromkeys(runs, 0.0)
-    for t in range(trials):
+    for t in range(first, trials):
         start = flights["known"][1].trial_start(t)
         for r, mode in runs.items():
             t0 = time.perf_counter()
@@ -149,8 +151,8 @@ def run_scene(name: str, trials: int, checkpoint: Path | None = None) -> dict:
                 per_trial[r].setdefault(key, []).append(value)
             seconds[r] += time.perf_counter() - t0
         if checkpoint is not None:
-            checkpoint.write_text(json.dumps({"trials_done": t + 1, "per_trial": per_trial,
-                                              "seconds": seconds}))
+            checkpoint.write_text(json.dumps({"trials_done": t + 1 - first, "first": first,
+                                              "per_trial": per_trial, "seconds": seconds}))
         print(name, "trial", t, {r: round(v) for r, v in seconds.items()}, flush=True)
     return assemble(name, trials, per_trial, seconds,
                     {poses: f[0] for poses, f in flights.items()}, scene)
@@ -172,14 +174,37 @@ def assemble(name: str, trials: int, per_trial: dict, seconds: dict, planners=No
     return out
 
 
+def merge_checkpoints(paths) -> tuple[dict, dict, list]:
+    """The per-trial values, seconds and trial indices of ``run_scene`` checkpoints of one
+    scene (``first`` their first trial), in trial order, each trial once."""
+    by_trial, seconds = {}, {}
+    for path in paths:
+        ck = json.loads(Path(path).read_text())
+        first = ck.get("first", 0)
+        for r, values in ck["per_trial"].items():
+            for key, v in values.items():
+                for i, x in enumerate(v):
+                    by_trial.setdefault(first + i, {}).setdefault(r, {})[key] = x
+        for r, sec in ck["seconds"].items():
+            seconds[r] = seconds.get(r, 0.0) + sec
+    index = sorted(t for t, runs in by_trial.items()
+                   if all(len(runs.get(r, {})) for r in ("known", "estimated", "straight")))
+    per_trial = {r: {k: [by_trial[t][r][k] for t in index] for k in by_trial[index[0]][r]}
+                 for r in ("known", "estimated", "straight")}
+    return per_trial, seconds, index
+
+
 def from_checkpoints(trials: int, folder: Path) -> None:
-    """``report`` of the trials that runs of ``run_scene`` (one process per scene) wrote to
-    their checkpoints ``folder/pa_<scene>_<trials>.partial.json`` so far."""
+    """``report`` of the trials that runs of ``run_scene`` (one process per scene, or per
+    part of a scene's trials) wrote to their checkpoints
+    ``folder/pa_<scene>_<trials>*.partial.json`` so far."""
     results = {"trials": trials, "pose_prior_sigma": SIGMAS, "multistart": MULTISTART,
                "estimated_start": "known-pose plan"}
     for name in SCENES:
-        ck = json.loads((folder / f"pa_{name}_{trials}.partial.json").read_text())
-        results[name] = assemble(name, trials, ck["per_trial"], ck["seconds"])
+        paths = sorted(folder.glob(f"pa_{name}_{trials}*.partial.json"))
+        per_trial, seconds, index = merge_checkpoints(paths)
+        results[name] = assemble(name, trials, per_trial, seconds)
+        results[name]["trial_index"] = index
     report(results)
 
 
@@ -227,8 +252,10 @@ def paired(results, base, plan: str) -> None:
     for name in SCENES:
         new = results[name]["estimated"]["flown"]["optimized"]["trials"]
         old = base[name][plan]["flown"]["optimized"]["trials"]
-        n = len(new["relative_error"])  # trial t has the same noise in every run: pairs
-        print(f"| {name} | {plan} | " + " | ".join(_diff(new[k], old[k][:n]) for k in KEYS)
+        # trial t has the same noise in every run: the pairs are by trial index
+        index = results[name].get("trial_index") or range(len(new["relative_error"]))
+        pick = (lambda v: v) if base is results else (lambda v: [v[t] for t in index])
+        print(f"| {name} | {plan} | " + " | ".join(_diff(new[k], pick(old[k])) for k in KEYS)
               + " |")
 
 
