@@ -254,9 +254,9 @@ def paired(results, base, plan: str) -> None:
         old = base[name][plan]["flown"]["optimized"]["trials"]
         # trial t has the same noise in every run: the pairs are by trial index
         index = results[name].get("trial_index") or range(len(new["relative_error"]))
-        pick = (lambda v: v) if base is results else (lambda v: [v[t] for t in index])
-        print(f"| {name} | {plan} | " + " | ".join(_diff(new[k], pick(old[k])) for k in KEYS)
-              + " |")
+        pairs = [_diff(new[k], old[k] if base is results else [old[k][t] for t in index])
+                 for k in KEYS]
+        print(f"| {name} | {plan} | " + " | ".join(pairs) + " |")
 
 
 def _fmt(mean, ci, scale=1.0, digits=4):
