@@ -1,4 +1,4 @@
-"""Known-pose vs pose-aware plans, both flown with the full bundle adjustment (issue 14).
+"""Known-pose vs pose-aware plans, both flown with the full bundle adjustment.
 
 For each scene (configs/pointcloud.yaml, doorway.yaml, localization.yaml) two planners are
 built from the config, ``cost.poses: known`` and ``estimated`` (pose priors 0.02 rad / 0.2
