@@ -23,7 +23,8 @@ reference, so the plan is never worse than either).
 Run from the repository root: ``python experiments/pose_aware/run.py [trials]`` (default
 50); writes experiments/pose_aware/results.json and prints the tables of README.md (the
 paired differences also against results_before.json, the plans before multistart and
-staging, same seeds).
+staging, same seeds); ``run.py 50 --from-checkpoints DIR`` assembles the results of
+``run_scene`` runs split over processes; ``run.py --table`` prints the recorded tables.
 """
 
 import json
@@ -216,10 +217,11 @@ def main(trials: int) -> None:
     report(results)
 
 
-def report(results) -> None:
-    """Write results.json and print the tables (see the module notes)."""
+def report(results, write: bool = True) -> None:
+    """Write results.json (``write``) and print the tables (see the module notes)."""
     trials = results["trials"]
-    Path("experiments/pose_aware/results.json").write_text(json.dumps(results, indent=1))
+    if write:
+        Path("experiments/pose_aware/results.json").write_text(json.dumps(results, indent=1))
     table(results)
     before = json.loads(BEFORE.read_text()) if BEFORE.exists() else None
     print()
@@ -229,6 +231,8 @@ def report(results) -> None:
         paired(results, before, "known")
         print()
         paired(results, before, "estimated")
+        print()
+        paired(results, before, "known", mine="known")
 
 
 def _diff(new, old):
@@ -242,21 +246,21 @@ def _diff(new, old):
     return f"{m:+.2f} % [{m - h:+.2f}, {m + h:+.2f}] ({int(np.sum(a < b))}/{len(d)})"
 
 
-def paired(results, base, plan: str) -> None:
-    """Paired differences, estimated-pose plans of ``results`` minus ``plan`` plans of
-    ``base`` (same seeds), per trial, in % of ``base``'s mean; trials where lower."""
+def paired(results, base, plan: str, mine: str = "estimated") -> None:
+    """Paired differences, ``mine`` plans of ``results`` minus ``plan`` plans of ``base``
+    (same seeds), per trial, in % of ``base``'s mean; trials where lower."""
     which = "this run" if base is results else "before"
-    print(f"| scene | vs {plan} ({which}) | recon. error | relative error | position error "
-          "| rotation error |")
+    print(f"| scene | {mine} - {plan} ({which}) | recon. error | relative error "
+          "| position error | rotation error |")
     print("|---|---|---|---|---|---|")
     for name in SCENES:
-        new = results[name]["estimated"]["flown"]["optimized"]["trials"]
+        new = results[name][mine]["flown"]["optimized"]["trials"]
         old = base[name][plan]["flown"]["optimized"]["trials"]
         # trial t has the same noise in every run: the pairs are by trial index
         index = results[name].get("trial_index") or range(len(new["relative_error"]))
         pairs = [_diff(new[k], old[k] if base is results else [old[k][t] for t in index])
                  for k in KEYS]
-        print(f"| {name} | {plan} | " + " | ".join(pairs) + " |")
+        print(f"| {name} | | " + " | ".join(pairs) + " |")
 
 
 def _fmt(mean, ci, scale=1.0, digits=4):
@@ -292,7 +296,9 @@ def table(results) -> None:
 
 
 if __name__ == "__main__":
-    if "--from-checkpoints" in sys.argv:
+    if "--table" in sys.argv:  # the tables of the recorded results.json
+        report(json.loads(Path("experiments/pose_aware/results.json").read_text()), False)
+    elif "--from-checkpoints" in sys.argv:
         from_checkpoints(int(sys.argv[1]), Path(sys.argv[sys.argv.index("--from-checkpoints")
                                                         + 1]))
     else:
