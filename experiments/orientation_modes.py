@@ -18,11 +18,14 @@ Scenes: two-cluster scenes like ``configs/two_sides.yaml`` (80 points in two clu
 7-9 m either side of the path, isotropic prior, IPOPT exact, q = 3, camera pitch 0, limits
 +-0.6 rad), generated here for ``SEEDS``; the real maps ``configs/lund_door.yaml`` and
 ``configs/crane_mast.yaml`` planned on their ``SUBSET`` most uncertain points (reports
-over all points), the configs' solvers.
+over all points), the configs' solvers, the field-of-view visibility model
+(``MAP_VISIBILITY``).
 
 Run from the repository root:
 ``PYTHONPATH=. python experiments/orientation_modes.py [--seeds 1,2,3 | --seeds none]
-[--no-maps] [--no-estimated]`` > experiments/orientation_modes.md.
+[--no-maps | --maps lund_door,crane_mast] [--map-visibility fov | learned]
+[--no-estimated | --only-estimated]`` (tables in
+Markdown on stdout, recorded in experiments/orientation_modes.md).
 """
 
 from __future__ import annotations
@@ -49,6 +52,9 @@ STARTS = ("straight", "staged", "multistart")
 MULTISTART = 4
 SEEDS = (1, 2, 3)
 SUBSET = 300
+# The maps' visibility model: fov, the model of the recorded map rows (the configs now
+# default to the learned model on COLMAP maps; --map-visibility learned plans with it).
+MAP_VISIBILITY = "fov"
 INTR = Intrinsics(500.0, 500.0, 320.0, 240.0, 640.0, 480.0)
 
 
@@ -82,33 +88,36 @@ def cluster_scene(seed: int):
                           solver=SolverOptions(name="ipopt", max_iter=200, tol=1e-8,
                                                hessian="exact"))
     args = (X, prior, np.array([7.0, 0.0, 0.0]), np.array([-15.0, 0.0, 0.0]), X.mean(axis=0))
-    return f"two clusters, seed {seed}", opts, args, len(X)
+    return f"two clusters, seed {seed}", opts, (args, {}), len(X)
 
 
-def map_scene(name: str):
+def map_scene(name: str, visibility: str = MAP_VISIBILITY):
+    """A real map's config planned on its ``SUBSET`` most uncertain points with the
+    ``visibility`` model (the learned one with the map's fit)."""
     cfg = load_config(ROOT / "configs" / f"{name}.yaml",
                       ["receding.enabled=false", "output.figures=false",
-                       f"cost.subset={SUBSET}"])
+                       f"cost.subset={SUBSET}", f"visibility.model={visibility}"])
     scene = build_scene(cfg)
     args = (scene.points, scene.prior, scene.history[-1], cfg.path.goal,
             interest_point(cfg.path.interest, scene.points))
-    return f"{name} (subset {SUBSET})", planner_options(cfg), args, scene.n_points
+    return (f"{name} (subset {SUBSET}, {visibility} visibility)", planner_options(cfg),
+            (args, scene.visibility_data()), scene.n_points)
 
 
 def run(opts, args, n, mode, poses, start):
     pl = Planner(vary(opts, mode, poses, start), n)
-    data = pl.data(*args)
+    data = pl.data(*args[0], **args[1])
     t0 = time.perf_counter()
     sol = pl.plan(data)
     return pl, data, sol, time.perf_counter() - t0
 
 
-def table(name, opts, args, n, estimated: bool) -> None:
+def table(name, opts, args, n, estimated: bool, known: bool = True) -> None:
     print(f"### {name}\n")
     print("| orientation | poses | " + " | ".join(f"C {s}" for s in STARTS)
           + " | " + " | ".join(f"time {s} [s]" for s in STARTS) + " | known-pose plan's C |")
     print("|---|---|" + "---|" * (2 * len(STARTS) + 1))
-    for poses in ("known", "estimated") if estimated else ("known",):
+    for poses in ("known",) * known + ("estimated",) * estimated:
         for mode in MODES if poses == "known" else EST_MODES:
             cs, ts, known_c = [], [], []
             for start in STARTS:
@@ -132,16 +141,23 @@ def main() -> None:
         arg = argv[argv.index("--seeds") + 1]
         seeds = () if arg == "none" else tuple(int(s) for s in arg.split(","))
     est = "--no-estimated" not in argv
+    known = "--only-estimated" not in argv
+    maps = ("lund_door", "crane_mast")
+    if "--maps" in argv:
+        maps = tuple(argv[argv.index("--maps") + 1].split(","))
+    vis = MAP_VISIBILITY
+    if "--map-visibility" in argv:
+        vis = argv[argv.index("--map-visibility") + 1]
     print("# Orientation modes and pose models: straight, staged and multistart starts\n")
     print(f"Recorded by `PYTHONPATH=. python experiments/orientation_modes.py {' '.join(argv)}`"
           f" ({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}). Hard C (estimated "
           "poses: the marginal hard C; last column: the known-pose plans' marginal C, "
           "straight / staged / multistart). Times are whole solves on a shared machine.\n")
     for seed in seeds:
-        table(*cluster_scene(seed), est)
+        table(*cluster_scene(seed), est, known)
     if "--no-maps" not in argv:
-        for name in ("lund_door", "crane_mast"):
-            table(*map_scene(name), est)
+        for name in maps:
+            table(*map_scene(name, vis), est, known)
 
 
 if __name__ == "__main__":
