@@ -269,11 +269,25 @@ def _damped_step(views: _Views, X: np.ndarray, active: np.ndarray, mu: np.ndarra
         g[sel] += J[:, 0, :] * r[:, 0, None] + J[:, 1, :] * r[:, 1, None]
         c[sel] += np.sum(r * r, axis=1)
     scale /= len(views.Rs)
+    return damped_update(X, active, H, g, c, mu, scale, tol,
+                         lambda Xt: views.costs(active, Xt))
+
+
+def damped_update(X: np.ndarray, active: np.ndarray, H: np.ndarray, g: np.ndarray,
+                  c: np.ndarray, mu: np.ndarray, scale: np.ndarray, tol: float,
+                  trial_costs) -> tuple[np.ndarray, np.ndarray]:
+    """The safeguarded step of ``bundle_adjust`` for the ``active`` points from their normal
+    equations: ``H`` (n, 3, 3) ``J^T J``, ``g`` (n, 3) ``J^T r``, ``c`` (n,) costs [px^2],
+    ``scale`` (n,) mean distances to the views [scene units]; ``trial_costs(Xt)`` the costs
+    at the trial points. A step that increases a point's cost is rejected (more damping);
+    accepted steps update ``X`` in place. Returns the points still active and their
+    damping (the stopping rule of ``bundle_adjust``)."""
+    Xa = X[active]
     d = np.einsum("nii->ni", H)
     Hd = H + (mu + MU_MIN)[:, None, None] * (d[:, :, None] * np.eye(3))
     dx = -np.linalg.solve(Hd, g[..., None])[..., 0]
     Xt = Xa + dx
-    ct = views.costs(active, Xt)
+    ct = trial_costs(Xt)
     # NaN trial costs compare False: rejected like any increase.
     accept = ct <= c
     X[active[accept]] = Xt[accept]

@@ -25,14 +25,12 @@ import numpy as np
 
 from nlpplan.errors import SceneError
 from nlpplan.estimation import (
-    MU_FACTOR,
-    MU_MIN,
-    MU_REJECT,
     PARALLEL_EIG,
     _check_start,
     _first,
     _project,
     _rms,
+    damped_update,
 )
 
 # The six SYM3 entries (information.SYM3's order) as index pairs into a 3-vector.
@@ -207,19 +205,8 @@ def _damped_step(views, X: np.ndarray, active: np.ndarray, mu: np.ndarray,
     for p in ps:  # the mean distance to every view, as bundle_adjust's
         scale += np.linalg.norm(Xa - p, axis=1)
     scale /= len(ps)
-    d = np.einsum("nii->ni", H)
-    Hd = H + (mu + MU_MIN)[:, None, None] * (d[:, :, None] * np.eye(3))
-    dx = -np.linalg.solve(Hd, g[..., None])[..., 0]
-    Xt = Xa + dx
-    ct = _costs(fs, Rs, ps, obs, rows, local, na, Xt)
-    accept = ct <= c  # NaN trial costs compare False: rejected like any increase
-    X[active[accept]] = Xt[accept]
-    mu = np.where(accept, mu / MU_FACTOR, np.maximum(MU_FACTOR * mu, MU_REJECT))
-    mu[mu < MU_REJECT] = 0.0
-    pred = -(2 * np.einsum("ni,ni->n", g, dx) + np.einsum("ni,nij,nj->n", dx, H, dx))
-    small = np.linalg.norm(dx, axis=1) <= tol * scale
-    done = small | (pred <= tol * c)
-    return active[~done], mu[~done]
+    return damped_update(X, active, H, g, c, mu, scale, tol,
+                         lambda Xt: _costs(fs, Rs, ps, obs, rows, local, na, Xt))
 
 
 def finish(fs, rotations, centres, obs: Observations, X, sigmas) -> tuple[np.ndarray,
