@@ -217,8 +217,8 @@ class Planner:
         full = data
         data = self.planning_data(data)
         problem, solver = self.problem_and_solver(n_free)
-        w0, stages, refs, plans = stages_of(self, problem, solver, full, data, w0, warm,
-                                            n_free, bound)
+        w0, stages, refs, plans, runs = stages_of(self, problem, solver, full, data, w0, warm,
+                                                  n_free, bound)
         if w0 is None:
             w0 = problem.straight_waypoints(data.start, data.goal)
         bounds = None
@@ -229,7 +229,7 @@ class Planner:
         self.callbacks.interrupt()
         sol = with_stages(self._solve(problem, solver, full, data, w0, warm, bound, bounds,
                                       n_free, (*refs, *references), max_stages), stages,
-                          self.options, plans)
+                          self.options, plans, runs)
         self.callbacks.interrupt()
         self.callbacks.solved(sol)
         return sol

@@ -126,23 +126,27 @@ def staged_start(sub, problem, full: ProblemData, data: ProblemData, n_free, bou
     sol = sub.plan(simpler_data(full, sub.options), n_free=n_free, bound=bound)
     stages = [dict(st) for st in sol.extra.get("stages") or [stage_entry(sub.options, sol)]]
     plans = sol.extra.get("stage_plans") or [(_label(sub.options), sol.rotations, sol.w)]
+    runs = list(sol.extra.get("stage_runs", []))
     refs = [Reference(f"{name} plan", convert_variables(problem, R, w, data))
             for name, R, w in plans]
-    return refs[-1].w, stages, refs, plans
+    # a stage's multistart plan is its best run by its own C, not by this model's: every
+    # other run (the single-start plan among them) is a reference too
+    runs_refs = [Reference(name, convert_variables(problem, R, w, data)) for name, R, w in runs]
+    return refs[-1].w, stages, [*refs, *runs_refs], plans, runs
 
 
 def stages_of(planner, problem, solver, full: ProblemData, data: ProblemData, w0, warm,
               n_free, bound):
-    """``(w0, stages, references, plans)`` of ``Planner.plan``: without a start (``w0`` and
-    ``warm`` None) and with a simpler model, the simpler plan as the start
-    (``staged_start``) and the straight path and every stage's plan as the guard's
-    references; else ``w0`` as given and nothing more."""
+    """``(w0, stages, references, plans, runs)`` of ``Planner.plan``: without a start (``w0``
+    and ``warm`` None) and with a simpler model, the simpler plan as the start
+    (``staged_start``) and the straight path, every stage's plan and every stage's other
+    multistart runs as the guard's references; else ``w0`` as given and nothing more."""
     if w0 is not None or warm is not None or planner.simpler() is None:
-        return w0, [], [], []
-    start, stages, refs, plans = staged_start(planner.simpler(), problem, full, data, n_free,
-                                              bound)
+        return w0, [], [], [], []
+    start, stages, refs, plans, runs = staged_start(planner.simpler(), problem, full, data,
+                                                    n_free, bound)
     straight = Reference("straight path", solver.start_point(data, None, None))
-    return start, stages, [straight, *refs], plans
+    return start, stages, [straight, *refs], plans, runs
 
 
 def carried_sharpness(data: ProblemData, stages: list, options: PlannerOptions):
@@ -185,13 +189,19 @@ def simpler_planner(planner):
     return type(planner)(opts, planner.n_points, callbacks, planner.builder)
 
 
-def with_stages(sol, stages: list, options: PlannerOptions, plans=()):
+def with_stages(sol, stages: list, options: PlannerOptions, plans=(), runs=()):
     """``sol`` (the last stage's plan) with ``extra["stages"]``, every stage's plan
     (``extra["stage_plans"]``: the earlier ``plans`` and this one, ``(model, rotations,
-    w)``, for a richer planner's guard) and the totals of all stages' iterations and
-    seconds; ``sol`` itself without earlier stages."""
+    w)``, for a richer planner's guard), every stage's distinct multistart runs
+    (``extra["stage_runs"]``: the earlier ``runs`` and this solve's
+    ``extra["multistart_runs"]``, ``(name, rotations, w)``, named ``"<model> run <i>"``)
+    and the totals of all stages' iterations and seconds; ``sol`` itself without earlier
+    stages."""
+    own = [(f"{_label(options)} run {i}", R, w)
+           for i, w, R in sol.extra.get("multistart_runs", ())]
     sol.extra = {**sol.extra, "stage_plans": [*plans, (_label(options), sol.rotations,
-                                                       sol.w)]}
+                                                       sol.w)],
+                 "stage_runs": [*runs, *own]}
     if stages:
         sol.extra = {**sol.extra, "stages": [*stages, stage_entry(options, sol)]}
         sol.iterations += sum(st["iterations"] for st in stages)

@@ -163,7 +163,10 @@ def solve_multistart(solver: Solver, data, w0, bound: float, count: int, seed: i
     satisfies the constraints; the primary run if none does; the cost is the hard-visibility
     ``extra["hard_cost"]`` where the solver reports it, as the planner's never-worse guard
     does, else the solver's smooth cost), with ``solve_time_s`` the total
-    wall time, ``extra["multistart_best"]`` its index and ``multistart`` one entry per run:
+    wall time, ``extra["multistart_best"]`` its index, ``extra["multistart_runs"]`` every
+    distinct minimum's ``(index, w, rotations)`` (the run's variables and
+    ``SolveResult.rotations``, for a richer model's guard; not JSON) and ``multistart`` one
+    entry per run:
     ``{"start", "cost", "uncertainty", "path_cost", "status", "iterations", "solve_time_s",
     "path" (M x 3), "initial_path" (M x 3), "same_as", "best", "improved"}`` (and "note"
     when the solver's result says why it is its start) where ``same_as`` is the
@@ -201,6 +204,8 @@ def solve_multistart(solver: Solver, data, w0, bound: float, count: int, seed: i
     out = results[best]
     out.solve_time_s = time.perf_counter() - t0
     out.message = f"multistart: best of {len(starts)} starts is start {best}; {out.message}"
-    out.extra = {**out.extra, "multistart_best": best}
+    runs = [(i, r.w, r.rotations) for i, (r, e) in enumerate(zip(results, entries, strict=True))
+            if r is not None and e["same_as"] is None]
+    out.extra = {**out.extra, "multistart_best": best, "multistart_runs": runs}
     out.multistart = entries
     return out
