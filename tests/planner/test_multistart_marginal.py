@@ -6,6 +6,7 @@ through test_staged.hard_marginal) and their look-at cameras (tests/reference.lo
 
 from __future__ import annotations
 
+import dataclasses
 import types
 
 import numpy as np
@@ -15,6 +16,7 @@ from test_staged import hard_marginal, options, two_clusters
 
 import reference as ref
 from nlpplan.planner import Planner
+from nlpplan.planner.staged import simpler_data
 
 START, GOAL = np.array([7.0, 0.0, 0.0]), np.array([-15.0, 0.0, 0.0])
 
@@ -52,3 +54,40 @@ def test_multistart_ranks_estimated_pose_runs_by_the_marginal_hard_cost():
         pl.simpler().problem_and_solver()[0].path(known[2], data.start, data.goal)), data),
         data)
     assert c_plan <= c_known * (1 + 1e-9), (c_plan, c_known)
+
+
+def run_plan(R, w, data):
+    """The cameras of a run's ``(rotations, w)`` as ``hard_marginal`` reads a plan."""
+    K = len(R) - 2
+    P = np.vstack([data.start, np.reshape(np.asarray(w)[: 3 * K], (K, 3)), data.goal])
+    return types.SimpleNamespace(path=P, rotations=np.asarray(R, dtype=float))
+
+
+@pytest.mark.slow
+def test_estimated_pose_multistart_never_worse_than_any_known_pose_run():
+    # yaw with estimated poses, multistart 2: the known-pose stage (itself multistart,
+    # staged from look-at) ranks its runs by the known-pose C; every distinct run is a
+    # reference of the pose-aware solve, so the plan's marginal hard C (numpy) is not
+    # above any of them, the single-start run 0 among them
+    X, prior = two_clusters(1, 16)
+    opts = dataclasses.replace(options("yaw", poses="estimated", multistart=2), waypoints=3)
+    pl = Planner(opts, len(X))
+    data = pl.data(X, prior, START, GOAL, X.mean(axis=0))
+    sol = pl.plan(data)
+    # the known-pose stage's own runs, listed by its multistart entries (JSON: paths only)
+    known = pl.simpler().plan(simpler_data(data, pl.simpler().options))
+    distinct = [e for e in known.multistart if e["path"] is not None and e["same_as"] is None]
+    assert distinct and distinct[0]["start"] == 0
+    runs = {name: run_plan(R, w, data) for name, R, w in sol.extra["stage_runs"]}
+    guard = {g["name"]: g["cost"] for g in sol.extra["guard"]}
+    c_plan = hard_marginal(sol, data)
+    np.testing.assert_allclose(c_plan, sol.extra["hard_cost"], rtol=1e-7)
+    for e in distinct:
+        name = f"yaw run {e['start']}"
+        assert name in runs and name in guard, (name, sorted(guard))
+        np.testing.assert_allclose(runs[name].path, e["path"], atol=1e-9)
+        c_run = hard_marginal(runs[name], data)
+        np.testing.assert_allclose(guard[name], c_run, rtol=1e-7)  # converted exactly
+        assert c_plan <= c_run * (1 + 1e-9), (name, c_plan, c_run)
+    # the look-at stage's runs are references too
+    assert any(n.startswith("look-at run ") for n in guard), sorted(guard)
