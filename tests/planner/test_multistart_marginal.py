@@ -69,8 +69,10 @@ def test_estimated_pose_multistart_never_worse_than_any_known_pose_run():
     # staged from look-at) ranks its runs by the known-pose C; every distinct run is a
     # reference of the pose-aware solve, so the plan's marginal hard C (numpy) is not
     # above any of them, the single-start run 0 among them
-    X, prior = two_clusters(1, 16)
-    opts = dataclasses.replace(options("yaw", poses="estimated", multistart=2), waypoints=3)
+    # (a scene where a run of the known-pose stage other than its plan has the lower
+    # marginal C)
+    X, prior = two_clusters(1, 30)
+    opts = dataclasses.replace(options("yaw", poses="estimated", multistart=2), waypoints=4)
     pl = Planner(opts, len(X))
     data = pl.data(X, prior, START, GOAL, X.mean(axis=0))
     sol = pl.plan(data)
