@@ -21,11 +21,24 @@ from nlpplan.errors import ConfigError
 from nlpplan.model import constraints as cons
 from nlpplan.model import criteria
 from nlpplan.planner import prepare as prep
-from nlpplan.planner.guard import Guarded, broken_constraints, check_endpoints, never_worse
+from nlpplan.planner.guard import (
+    Guarded,
+    Reference,
+    broken_constraints,
+    check_endpoints,
+    never_worse,
+)
 from nlpplan.planner.options import PlannerOptions
 from nlpplan.planner.refine import CONTINUATION_STAGES, sharpen
 from nlpplan.planner.report import PlanReport, plan_cost, plan_report, turning_value
-from nlpplan.planner.staged import carried_sharpness, simpler_planner, stages_of, with_stages
+from nlpplan.planner.staged import (
+    carried_sharpness,
+    simpler_planner,
+    single_start,
+    stages_of,
+    with_single_start,
+    with_stages,
+)
 from nlpplan.problem import ProblemData, ProblemShape
 from nlpplan.problem.marginal import MarginalProblemData
 from nlpplan.solvers import SOLVERS, IterationInfo, SolveResult, make_solver
@@ -225,11 +238,15 @@ class Planner:
         if bound is None:
             bounds = self.bounds(data, n_free)
             bound = bounds["L"]
+        single = single_start(self, full, stages, n_free, bound)
+        if single is not None:
+            refs = [*refs, Reference("single-start plan", single.w)]
         data, max_stages = carried_sharpness(data, stages, self.options)
         self.callbacks.interrupt()
         sol = with_stages(self._solve(problem, solver, full, data, w0, warm, bound, bounds,
                                       n_free, (*refs, *references), max_stages), stages,
                           self.options, plans, runs)
+        sol = with_single_start(sol, single)
         self.callbacks.interrupt()
         self.callbacks.solved(sol)
         return sol

@@ -149,6 +149,36 @@ def stages_of(planner, problem, solver, full: ProblemData, data: ProblemData, w0
     return start, stages, [straight, *refs], plans, runs
 
 
+def single_start(planner, full: ProblemData, stages: list, n_free, bound):
+    """With ``solver.multistart`` and simpler stages (``stages``), the plan of
+    ``planner``'s options without multistart (staged, every stage from one start; the
+    same variables), for the guard; else None. A stage's multistart run 0 starts from the
+    simpler stage's best run, not from its single-start plan, so the single-start chain
+    is no run of any stage: as a reference it makes the multistart plan never worse."""
+    if not planner.options.solver.multistart or not stages:
+        return None
+    opts = planner.options
+    opts = dataclasses.replace(opts, solver=dataclasses.replace(opts.solver, multistart=0))
+    callbacks = type(planner.callbacks)(interrupt=planner.callbacks.interrupt,
+                                        iteration=planner.callbacks.iteration)
+    return type(planner)(opts, planner.n_points, callbacks, planner.builder).plan(
+        full, n_free=n_free, bound=bound)
+
+
+def with_single_start(sol, single):
+    """``sol`` with the ``single_start`` plan ``single`` (None: ``sol``) in its totals of
+    iterations and seconds and as ``extra["single_start"]`` (its hard C, iterations,
+    seconds)."""
+    if single is None:
+        return sol
+    sol.iterations += int(single.iterations)
+    sol.solve_time_s += float(single.solve_time_s)
+    sol.extra = {**sol.extra, "single_start": {
+        "hard_cost": float(single.extra.get("hard_cost", np.nan)),
+        "iterations": int(single.iterations), "solve_time_s": float(single.solve_time_s)}}
+    return sol
+
+
 def carried_sharpness(data: ProblemData, stages: list, options: PlannerOptions):
     """``(data, max_stages)`` of the richer solve: with ``orientation.carry_sharpness`` and
     a simpler stage, ``data`` at the sharpness of the simpler plan's kept continuation

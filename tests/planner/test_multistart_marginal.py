@@ -6,7 +6,6 @@ through test_staged.hard_marginal) and their look-at cameras (tests/reference.lo
 
 from __future__ import annotations
 
-import dataclasses
 import types
 
 import numpy as np
@@ -64,26 +63,29 @@ def run_plan(R, w, data):
 
 
 @pytest.mark.slow
-def test_estimated_pose_multistart_never_worse_than_any_known_pose_run():
-    # yaw with estimated poses, multistart 2: the known-pose stage (itself multistart,
-    # staged from look-at) ranks its runs by the known-pose C; every distinct run is a
-    # reference of the pose-aware solve, so the plan's marginal hard C (numpy) is not
-    # above any of them, the single-start run 0 among them
-    # (a scene where a run of the known-pose stage other than its plan has the lower
-    # marginal C)
-    X, prior = two_clusters(1, 30)
-    opts = dataclasses.replace(options("yaw", poses="estimated", multistart=2), waypoints=4)
-    pl = Planner(opts, len(X))
+def test_estimated_pose_multistart_never_worse_than_single_start_and_known_pose_runs():
+    # yaw with estimated poses, multistart 4: the known-pose stage (itself multistart,
+    # staged from look-at) ranks its runs by the known-pose C, and its run 0 starts from
+    # the look-at multistart plan; every distinct run and the single-start staged plan
+    # are references of the pose-aware solve, so the plan's marginal hard C (numpy) is
+    # not above any of them (on this scene the single-start plan is below every run)
+    X, prior = two_clusters(4)
+    pl = Planner(options("yaw", poses="estimated", multistart=4), len(X))
     data = pl.data(X, prior, START, GOAL, X.mean(axis=0))
     sol = pl.plan(data)
+    guard = {g["name"]: g["cost"] for g in sol.extra["guard"]}
+    c_plan = hard_marginal(sol, data)
+    np.testing.assert_allclose(c_plan, sol.extra["hard_cost"], rtol=1e-7)
+    # the single-start staged plan, planned on its own
+    single = Planner(options("yaw", poses="estimated"), len(X)).plan(data)
+    c_single = hard_marginal(single, data)
+    np.testing.assert_allclose(guard["single-start plan"], c_single, rtol=1e-7)
+    assert c_plan <= c_single * (1 + 1e-9), (c_plan, c_single)
     # the known-pose stage's own runs, listed by its multistart entries (JSON: paths only)
     known = pl.simpler().plan(simpler_data(data, pl.simpler().options))
     distinct = [e for e in known.multistart if e["path"] is not None and e["same_as"] is None]
     assert distinct and distinct[0]["start"] == 0
     runs = {name: run_plan(R, w, data) for name, R, w in sol.extra["stage_runs"]}
-    guard = {g["name"]: g["cost"] for g in sol.extra["guard"]}
-    c_plan = hard_marginal(sol, data)
-    np.testing.assert_allclose(c_plan, sol.extra["hard_cost"], rtol=1e-7)
     for e in distinct:
         name = f"yaw run {e['start']}"
         assert name in runs and name in guard, (name, sorted(guard))
