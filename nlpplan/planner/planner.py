@@ -232,15 +232,15 @@ class Planner:
         problem, solver = self.problem_and_solver(n_free)
         w0, stages, refs, plans, runs = stages_of(self, problem, solver, full, data, w0, warm,
                                                   n_free, bound)
+        single = single_start(self, full, stages, n_free, bound)
+        if single is not None:
+            refs = [*refs, Reference("single-start plan", single.w)]
         if w0 is None:
             w0 = problem.straight_waypoints(data.start, data.goal)
         bounds = None
         if bound is None:
             bounds = self.bounds(data, n_free)
             bound = bounds["L"]
-        single = single_start(self, full, stages, n_free, bound)
-        if single is not None:
-            refs = [*refs, Reference("single-start plan", single.w)]
         data, max_stages = carried_sharpness(data, stages, self.options)
         self.callbacks.interrupt()
         sol = with_stages(self._solve(problem, solver, full, data, w0, warm, bound, bounds,

@@ -64,13 +64,13 @@ def run_plan(R, w, data):
 
 @pytest.mark.slow
 def test_estimated_pose_multistart_never_worse_than_single_start_and_known_pose_runs():
-    # yaw with estimated poses, multistart 4: the known-pose stage (itself multistart,
+    # yaw with estimated poses, multistart 2: the known-pose stage (itself multistart,
     # staged from look-at) ranks its runs by the known-pose C, and its run 0 starts from
     # the look-at multistart plan; every distinct run and the single-start staged plan
     # are references of the pose-aware solve, so the plan's marginal hard C (numpy) is
-    # not above any of them (on this scene the single-start plan is below every run)
-    X, prior = two_clusters(4)
-    pl = Planner(options("yaw", poses="estimated", multistart=4), len(X))
+    # not above any of them (a scene where no run reaches the single-start plan's C)
+    X, prior = two_clusters(7, 30)
+    pl = Planner(options("yaw", poses="estimated", multistart=2), len(X))
     data = pl.data(X, prior, START, GOAL, X.mean(axis=0))
     sol = pl.plan(data)
     guard = {g["name"]: g["cost"] for g in sol.extra["guard"]}
