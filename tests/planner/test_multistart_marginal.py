@@ -68,8 +68,9 @@ def test_estimated_pose_multistart_never_worse_than_single_start_and_known_pose_
     # staged from look-at) ranks its runs by the known-pose C, and its run 0 starts from
     # the look-at multistart plan; every distinct run and the single-start staged plan
     # are references of the pose-aware solve, so the plan's marginal hard C (numpy) is
-    # not above any of them (a scene where no run reaches the single-start plan's C)
-    X, prior = two_clusters(7, 30)
+    # not above any of them (a scene where, without the single-start reference, the
+    # multistart plan is above the single-start plan)
+    X, prior = two_clusters(2, 30)
     pl = Planner(options("yaw", poses="estimated", multistart=2), len(X))
     data = pl.data(X, prior, START, GOAL, X.mean(axis=0))
     sol = pl.plan(data)
