@@ -23,7 +23,6 @@ from nlpplan.model import criteria
 from nlpplan.planner import prepare as prep
 from nlpplan.planner.guard import (
     Guarded,
-    Reference,
     broken_constraints,
     check_endpoints,
     never_worse,
@@ -103,6 +102,7 @@ class Planner:
         self._cache: dict[int, tuple] = {}
         self.obstacles = options.obstacles.items
         self._simpler: Planner | None | bool = False  # simpler(): built when first asked
+        self._single: Planner | None = None  # staged.single_start's, built when first needed
         sc = options.solver
         self.builder = builder or ProblemBuilder(sc.kernels, sc.compiled)
 
@@ -232,9 +232,7 @@ class Planner:
         problem, solver = self.problem_and_solver(n_free)
         w0, stages, refs, plans, runs = stages_of(self, problem, solver, full, data, w0, warm,
                                                   n_free, bound)
-        single = single_start(self, full, stages, n_free, bound)
-        if single is not None:
-            refs = [*refs, Reference("single-start plan", single.w)]
+        single, refs = single_start(self, full, stages, refs, n_free, bound)
         if w0 is None:
             w0 = problem.straight_waypoints(data.start, data.goal)
         bounds = None

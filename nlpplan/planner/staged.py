@@ -149,20 +149,29 @@ def stages_of(planner, problem, solver, full: ProblemData, data: ProblemData, w0
     return start, stages, [straight, *refs], plans, runs
 
 
-def single_start(planner, full: ProblemData, stages: list, n_free, bound):
-    """With ``solver.multistart`` and simpler stages (``stages``), the plan of
-    ``planner``'s options without multistart (staged, every stage from one start; the
-    same variables), for the guard; else None. A stage's multistart run 0 starts from the
-    simpler stage's best run, not from its single-start plan, so the single-start chain
-    is no run of any stage: as a reference it makes the multistart plan never worse."""
+def single_start(planner, full: ProblemData, stages: list, refs: list, n_free, bound):
+    """``(single, refs)``: with ``solver.multistart`` and simpler stages (``stages``), the
+    plan of ``planner``'s options without multistart (staged, every stage from one start;
+    the same variables) and ``refs`` with it as ``Reference("single-start plan")``; else
+    ``(None, refs)``. A stage's multistart run 0 starts from the simpler stage's best run,
+    not from its single-start plan, so the single-start chain is no run of any stage: as
+    a reference it makes the multistart plan never worse than it."""
     if not planner.options.solver.multistart or not stages:
-        return None
+        return None, refs
+    if planner._single is None:
+        planner._single = single_start_planner(planner)
+    single = planner._single.plan(full, n_free=n_free, bound=bound)
+    return single, [*refs, Reference("single-start plan", single.w)]
+
+
+def single_start_planner(planner):
+    """A planner (``planner``'s class, its point count, interrupt callback and problem
+    builder) of ``planner``'s options without multistart."""
     opts = planner.options
     opts = dataclasses.replace(opts, solver=dataclasses.replace(opts.solver, multistart=0))
     callbacks = type(planner.callbacks)(interrupt=planner.callbacks.interrupt,
                                         iteration=planner.callbacks.iteration)
-    return type(planner)(opts, planner.n_points, callbacks, planner.builder).plan(
-        full, n_free=n_free, bound=bound)
+    return type(planner)(opts, planner.n_points, callbacks, planner.builder)
 
 
 def with_single_start(sol, single):
