@@ -21,11 +21,23 @@ from nlpplan.errors import ConfigError
 from nlpplan.model import constraints as cons
 from nlpplan.model import criteria
 from nlpplan.planner import prepare as prep
-from nlpplan.planner.guard import Guarded, broken_constraints, check_endpoints, never_worse
+from nlpplan.planner.guard import (
+    Guarded,
+    broken_constraints,
+    check_endpoints,
+    never_worse,
+)
 from nlpplan.planner.options import PlannerOptions
 from nlpplan.planner.refine import CONTINUATION_STAGES, sharpen
 from nlpplan.planner.report import PlanReport, plan_cost, plan_report, turning_value
-from nlpplan.planner.staged import carried_sharpness, simpler_planner, stages_of, with_stages
+from nlpplan.planner.staged import (
+    carried_sharpness,
+    simpler_planner,
+    single_start,
+    stages_of,
+    with_single_start,
+    with_stages,
+)
 from nlpplan.problem import ProblemData, ProblemShape
 from nlpplan.problem.marginal import MarginalProblemData
 from nlpplan.solvers import SOLVERS, IterationInfo, SolveResult, make_solver
@@ -90,6 +102,7 @@ class Planner:
         self._cache: dict[int, tuple] = {}
         self.obstacles = options.obstacles.items
         self._simpler: Planner | None | bool = False  # simpler(): built when first asked
+        self._single: Planner | None = None  # staged.single_start's, built when first needed
         sc = options.solver
         self.builder = builder or ProblemBuilder(sc.kernels, sc.compiled)
 
@@ -217,8 +230,9 @@ class Planner:
         full = data
         data = self.planning_data(data)
         problem, solver = self.problem_and_solver(n_free)
-        w0, stages, refs, plans = stages_of(self, problem, solver, full, data, w0, warm,
-                                            n_free, bound)
+        w0, stages, refs, plans, runs = stages_of(self, problem, solver, full, data, w0, warm,
+                                                  n_free, bound)
+        single, refs = single_start(self, full, stages, refs, n_free, bound)
         if w0 is None:
             w0 = problem.straight_waypoints(data.start, data.goal)
         bounds = None
@@ -229,7 +243,8 @@ class Planner:
         self.callbacks.interrupt()
         sol = with_stages(self._solve(problem, solver, full, data, w0, warm, bound, bounds,
                                       n_free, (*refs, *references), max_stages), stages,
-                          self.options, plans)
+                          self.options, plans, runs)
+        sol = with_single_start(sol, single)
         self.callbacks.interrupt()
         self.callbacks.solved(sol)
         return sol

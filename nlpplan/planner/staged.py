@@ -126,23 +126,66 @@ def staged_start(sub, problem, full: ProblemData, data: ProblemData, n_free, bou
     sol = sub.plan(simpler_data(full, sub.options), n_free=n_free, bound=bound)
     stages = [dict(st) for st in sol.extra.get("stages") or [stage_entry(sub.options, sol)]]
     plans = sol.extra.get("stage_plans") or [(_label(sub.options), sol.rotations, sol.w)]
+    runs = list(sol.extra.get("stage_runs", []))
     refs = [Reference(f"{name} plan", convert_variables(problem, R, w, data))
             for name, R, w in plans]
-    return refs[-1].w, stages, refs, plans
+    # a stage's multistart plan is its best run by its own C, not by this model's: every
+    # other run (the single-start plan among them) is a reference too
+    runs_refs = [Reference(name, convert_variables(problem, R, w, data)) for name, R, w in runs]
+    return refs[-1].w, stages, [*refs, *runs_refs], plans, runs
 
 
 def stages_of(planner, problem, solver, full: ProblemData, data: ProblemData, w0, warm,
               n_free, bound):
-    """``(w0, stages, references, plans)`` of ``Planner.plan``: without a start (``w0`` and
-    ``warm`` None) and with a simpler model, the simpler plan as the start
-    (``staged_start``) and the straight path and every stage's plan as the guard's
-    references; else ``w0`` as given and nothing more."""
+    """``(w0, stages, references, plans, runs)`` of ``Planner.plan``: without a start (``w0``
+    and ``warm`` None) and with a simpler model, the simpler plan as the start
+    (``staged_start``) and the straight path, every stage's plan and every stage's other
+    multistart runs as the guard's references; else ``w0`` as given and nothing more."""
     if w0 is not None or warm is not None or planner.simpler() is None:
-        return w0, [], [], []
-    start, stages, refs, plans = staged_start(planner.simpler(), problem, full, data, n_free,
-                                              bound)
+        return w0, [], [], [], []
+    start, stages, refs, plans, runs = staged_start(planner.simpler(), problem, full, data,
+                                                    n_free, bound)
     straight = Reference("straight path", solver.start_point(data, None, None))
-    return start, stages, [straight, *refs], plans
+    return start, stages, [straight, *refs], plans, runs
+
+
+def single_start(planner, full: ProblemData, stages: list, refs: list, n_free, bound):
+    """``(single, refs)``: with ``solver.multistart`` and simpler stages (``stages``), the
+    plan of ``planner``'s options without multistart (staged, every stage from one start;
+    the same variables) and ``refs`` with it as ``Reference("single-start plan")``; else
+    ``(None, refs)``. A stage's multistart run 0 starts from the simpler stage's best run,
+    not from its single-start plan, so the single-start chain is no run of any stage: as
+    a reference it makes the multistart plan never worse than it."""
+    if not planner.options.solver.multistart or not stages:
+        return None, refs
+    if planner._single is None:
+        planner._single = single_start_planner(planner)
+    single = planner._single.plan(full, n_free=n_free, bound=bound)
+    return single, [*refs, Reference("single-start plan", single.w)]
+
+
+def single_start_planner(planner):
+    """A planner (``planner``'s class, its point count, interrupt callback and problem
+    builder) of ``planner``'s options without multistart."""
+    opts = planner.options
+    opts = dataclasses.replace(opts, solver=dataclasses.replace(opts.solver, multistart=0))
+    callbacks = type(planner.callbacks)(interrupt=planner.callbacks.interrupt,
+                                        iteration=planner.callbacks.iteration)
+    return type(planner)(opts, planner.n_points, callbacks, planner.builder)
+
+
+def with_single_start(sol, single):
+    """``sol`` with the ``single_start`` plan ``single`` (None: ``sol``) in its totals of
+    iterations and seconds and as ``extra["single_start"]`` (its hard C, iterations,
+    seconds)."""
+    if single is None:
+        return sol
+    sol.iterations += int(single.iterations)
+    sol.solve_time_s += float(single.solve_time_s)
+    sol.extra = {**sol.extra, "single_start": {
+        "hard_cost": float(single.extra.get("hard_cost", np.nan)),
+        "iterations": int(single.iterations), "solve_time_s": float(single.solve_time_s)}}
+    return sol
 
 
 def carried_sharpness(data: ProblemData, stages: list, options: PlannerOptions):
@@ -185,13 +228,19 @@ def simpler_planner(planner):
     return type(planner)(opts, planner.n_points, callbacks, planner.builder)
 
 
-def with_stages(sol, stages: list, options: PlannerOptions, plans=()):
+def with_stages(sol, stages: list, options: PlannerOptions, plans=(), runs=()):
     """``sol`` (the last stage's plan) with ``extra["stages"]``, every stage's plan
     (``extra["stage_plans"]``: the earlier ``plans`` and this one, ``(model, rotations,
-    w)``, for a richer planner's guard) and the totals of all stages' iterations and
-    seconds; ``sol`` itself without earlier stages."""
+    w)``, for a richer planner's guard), every stage's distinct multistart runs
+    (``extra["stage_runs"]``: the earlier ``runs`` and this solve's
+    ``extra["multistart_runs"]``, ``(name, rotations, w)``, named ``"<model> run <i>"``)
+    and the totals of all stages' iterations and seconds; ``sol`` itself without earlier
+    stages."""
+    own = [(f"{_label(options)} run {i}", R, w)
+           for i, w, R in sol.extra.get("multistart_runs", ())]
     sol.extra = {**sol.extra, "stage_plans": [*plans, (_label(options), sol.rotations,
-                                                       sol.w)]}
+                                                       sol.w)],
+                 "stage_runs": [*runs, *own]}
     if stages:
         sol.extra = {**sol.extra, "stages": [*stages, stage_entry(options, sol)]}
         sol.iterations += sum(st["iterations"] for st in stages)
