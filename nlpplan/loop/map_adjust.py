@@ -32,9 +32,7 @@ from nlpplan.estimation import (
     _rms,
     damped_update,
 )
-
-# The six SYM3 entries (information.SYM3's order) as index pairs into a 3-vector.
-_SYM3 = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+from nlpplan.model.information import SYM3
 
 
 @dataclass(frozen=True)
@@ -194,12 +192,12 @@ def _damped_step(views, X: np.ndarray, active: np.ndarray, mu: np.ndarray,
     # J^T J, J^T r and r^T r of the two pixel rows per observation, summed per point in
     # the views' order (bundle_adjust's sums, the same rounding)
     h = _sums(local, na, *(J[:, 0, a] * J[:, 0, b] + J[:, 1, a] * J[:, 1, b]
-                           for a, b in _SYM3))
+                           for a, b in SYM3))
     g = np.column_stack(_sums(local, na, *(J[:, 0, a] * r[:, 0] + J[:, 1, a] * r[:, 1]
                                            for a in range(3))))
     c = _sums(local, na, r[:, 0] * r[:, 0] + r[:, 1] * r[:, 1])[0]
     H = np.empty((na, 3, 3))
-    for e, (a, b) in enumerate(_SYM3):
+    for e, (a, b) in enumerate(SYM3):
         H[:, a, b] = H[:, b, a] = h[e]
     scale = np.zeros(na)
     for p in ps:  # the mean distance to every view, as bundle_adjust's
@@ -234,7 +232,7 @@ def finish(fs, rotations, centres, obs: Observations, X, sigmas) -> tuple[np.nda
     w = 1.0 / np.asarray(sigmas, dtype=float)[obs.view] ** 2
     L = np.column_stack(_sums(obs.point, obs.n,
                               *((J[:, 0, a] * J[:, 0, b] + J[:, 1, a] * J[:, 1, b]) * w
-                                for a, b in _SYM3)))
+                                for a, b in SYM3)))
     worst = np.zeros(obs.n)
     np.maximum.at(worst, obs.point, np.linalg.norm(uv - obs.uv, axis=1))
     return L, worst
@@ -283,7 +281,7 @@ def _midpoint(cameras, rotations, centres, obs: Observations) -> np.ndarray:
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     P = np.eye(3) - d[:, :, None] * d[:, None, :]
     A = np.empty((obs.n, 3, 3))
-    for a, b in _SYM3:
+    for a, b in SYM3:
         A[:, a, b] = A[:, b, a] = np.bincount(obs.point, weights=P[:, a, b], minlength=obs.n)
     Pp = np.empty((obs.point.size, 3))
     for j, c in enumerate(centres):

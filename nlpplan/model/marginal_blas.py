@@ -37,7 +37,7 @@ import casadi as ca
 import numpy as np
 
 from nlpplan.model import marginal as mg
-from nlpplan.model.information import SYM3, matrix_from_sym3
+from nlpplan.model.information import matrix_from_sym3, sym3_from_matrix
 
 POSE_DOF = mg.POSE_DOF
 
@@ -172,13 +172,8 @@ class _Coupling(ca.Callback):
         Abar = -Ainv @ (per_point(Bt).transpose(0, 2, 1) @ Wbar) @ Ainv
         Abar = 0.5 * (Abar + Abar.transpose(0, 2, 1))
         Abar_t = Abar - rho[:, None, None] * (Ainv @ Ainv) if wanted[2] else None
-        return (_sym3(Abar) if wanted[1] else None,
-                _sym3(Abar_t) if wanted[2] else None, Rbar)
-
-
-def _sym3(M):
-    """SYM3 entries (6 x N) of symmetric N x 3 x 3 matrices."""
-    return np.stack([M[:, r, c] for r, c in SYM3])
+        return (sym3_from_matrix(Abar).T if wanted[1] else None,
+                sym3_from_matrix(Abar_t).T if wanted[2] else None, Rbar)
 
 
 @functools.lru_cache(maxsize=64)

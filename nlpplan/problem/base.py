@@ -716,8 +716,9 @@ class Problem(ABC):
         hard obstacles), as opposed to the turn rows (an angle measure, last, with a finite
         ``shape.max_turn``): ``solvers.units`` divides the lengths by the solve's length."""
         rows = np.ones(self.n_constraints, dtype=bool)
-        if np.isfinite(self.shape.max_turn):
-            rows[self.n_constraints - (self.shape.n_cameras - 1):] = False
+        for key, _, group in constraint_groups(self.shape):
+            if key == "max_turn":
+                rows[group] = False
         return rows
 
     @property
