@@ -6,7 +6,10 @@ broad exceptions to record a failure and go on (a failed sweep point, a failed s
 ``reraise_pending`` first: an interrupt that a library turned into another exception (CasADi
 converts an exception raised inside its C++ code into ``TypeError``/``RuntimeError``) then
 still stops the run instead of being recorded as a failure. ``deferred`` holds both signals
-off for a few file renames, so an interrupt never splits an output swap.
+off for a few file renames, so an interrupt never splits an output swap. A signal that
+arrives while CasADi runs a Python callback (the point kernels, the numpy pose coupling,
+the iteration callback) is kept (``errors.defer_interrupt``) and raised when the solve
+returns.
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ import contextlib
 import signal
 import threading
 
-from nlpplan.errors import Terminated
+from nlpplan.errors import Terminated, defer_interrupt
 
 __all__ = ["EXIT_CODES", "deferred", "handled", "pending", "reraise_pending"]
 
@@ -28,7 +31,27 @@ _pending: list[int] = []  # signals received since ``handled`` was entered
 
 def _on_signal(signum, frame) -> None:
     _pending.append(signum)
-    raise KeyboardInterrupt if signum == signal.SIGINT else Terminated()
+    exc = KeyboardInterrupt() if signum == signal.SIGINT else Terminated()
+    if _in_casadi_callback(frame):
+        # raised into CasADi's C++ it prints a traceback and fails the evaluation: kept
+        # instead, the solver raises it when the solve returns (``Solver.result``) and the
+        # planner's interrupt check before the next solve (``reraise_pending``)
+        defer_interrupt(exc)
+        return
+    raise exc
+
+
+def _in_casadi_callback(frame) -> bool:
+    """Whether ``frame`` (or a frame it was called from) evaluates a ``casadi.Callback``:
+    Python called back from a CasADi Function, e.g. the point kernels inside IPOPT. The
+    signal can arrive before the callback's own guard (its first instruction)."""
+    import casadi as ca
+
+    while frame is not None:
+        if isinstance(frame.f_locals.get("self"), ca.Callback):
+            return True
+        frame = frame.f_back
+    return False
 
 
 def pending() -> int | None:

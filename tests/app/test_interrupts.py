@@ -153,3 +153,41 @@ def test_damped_solvers_interrupted_inside_casadi_raise(name, problem, data, mon
     # CasADi's report of it is a RuntimeError naming KeyboardInterrupt: confirm the premise
     with pytest.raises(RuntimeError, match="KeyboardInterrupt"):
         boom(ca.DM(0.0))
+
+
+def test_a_signal_inside_a_casadi_callback_is_kept_for_the_solver():
+    """The signal handler raises its interrupt in plain Python, but keeps it while CasADi
+    runs a Python callback (raised into CasADi's C++ it would print a traceback and fail
+    the evaluation): the callback's Function returns its value and the solver's result
+    raises the kept interrupt."""
+    import signal
+    import sys
+
+    from nlpplan.app import interrupts
+    from nlpplan.errors import Terminated, raise_deferred_interrupt
+
+    class Twice(ca.Callback):
+        def __init__(self):
+            ca.Callback.__init__(self)
+            self.construct("twice", {})
+
+        def get_n_in(self):
+            return 1
+
+        def get_n_out(self):
+            return 1
+
+        def eval(self, arg):
+            interrupts._on_signal(signal.SIGTERM, sys._getframe())  # as if it arrived here
+            return [2 * arg[0]]
+
+    f = Twice()
+    interrupts._pending.clear()
+    assert float(f(ca.DM(3.0))) == 6.0
+    assert interrupts.pending() == signal.SIGTERM
+    with pytest.raises(Terminated):
+        raise_deferred_interrupt()
+    raise_deferred_interrupt()  # kept once
+    with pytest.raises(KeyboardInterrupt):
+        interrupts._on_signal(signal.SIGINT, sys._getframe())
+    interrupts._pending.clear()
